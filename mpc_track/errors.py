@@ -1,0 +1,27 @@
+"""The exceptions mpc-track raises on bad input.
+
+Each is a subclass of the built-in a caller would expect (``ValueError`` for bad values), so
+``except ValueError`` keeps working, and of :class:`MpcTrackError`, so one clause catches all.
+"""
+
+from __future__ import annotations
+
+
+class MpcTrackError(Exception):
+    """Base class of every error raised by mpc-track on purpose."""
+
+
+class FormationError(MpcTrackError, ValueError):
+    """The formation (graph or distances) cannot be used: the message says why."""
+
+
+class PositionError(MpcTrackError, ValueError):
+    """Positions of agents or target have the wrong shape, are not finite, or coincide."""
+
+
+class ParameterError(MpcTrackError, ValueError):
+    """A controller parameter (α, a bound, a time) is out of its valid range."""
+
+
+class PlannerError(MpcTrackError, ValueError):
+    """The planner was configured with an option its solver cannot honour."""

@@ -1,0 +1,346 @@
+"""The sampled formation-tracking planner: the next positions are argmin V_tot (Remark 3).
+
+At each sample N the paper's protocol moves the boats along the gradient flow (20) of V_tot;
+its equilibrium, the minimiser of V_tot, is where each boat is sent. The NLP is built once
+per formation graph and backend, with the sample positions x_{·,N}, the target x_{T,N}, the
+weights α and the distances d as parameters, so all of them may change on every call.
+
+Internally the problem is solved in coordinates centred on the target and scaled by the
+largest desired distance L: y = (x − x_T)/L. V_tot scales exactly as L²·V_tot(y; d/L), so the
+solver sees an O(1) problem whatever the ENU offset or the formation size.
+
+Backends
+--------
+``"ipopt"``  IPOPT, exact Hessian by CasADi (default; supports the bounds).
+``"sqp"``    CasADi ``sqpmethod`` with the ``daqp`` dense active-set QP solver and the Gauss–Newton
+             Hessian JᵀJ of the residual form (supports the bounds): the fast backend. JᵀJ is
+             positive semi-definite, so every QP is convex; with the exact Hessian, which is
+             indefinite away from Φ, sqpmethod stalled or stopped on saddle points
+             (``benchmarks/planner.py`` compares them). Only the step bound's (convex) curvature
+             is added to JᵀJ. daqp beat qrqp, qpOASES, OSQP and ProxQP at n = 3 and 64.
+``"lm"``     scipy ``least_squares(method="lm")`` (MINPACK Levenberg–Marquardt, as the paper's
+             Apache Commons Math solver) on the residual form V_tot = ½‖r‖², Jacobian by
+             CasADi. Unconstrained only.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import least_squares
+
+from mpc_track import potentials
+from mpc_track.errors import ParameterError, PlannerError
+from mpc_track.formation import Formation
+
+SOLVERS = ("ipopt", "sqp", "lm")
+DEFAULT_ALPHA = 0.05
+_IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+_LM_STATUS = {
+    -1: "improper input parameters",
+    0: "maximum number of function evaluations exceeded",
+    1: "gtol satisfied",
+    2: "ftol satisfied",
+    3: "xtol satisfied",
+    4: "ftol and xtol satisfied",
+}
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The result of one planning call.
+
+    Attributes
+    ----------
+    positions : ndarray, shape (n, 2)
+        Planned next positions x_{i}, metres ENU. On failure, the solver's last iterate if
+        finite, otherwise the sample positions x_{·,N} (hold).
+    objective : float
+        V_tot at ``positions``, m².
+    iterations : int
+        Solver iterations (LM: Jacobian evaluations).
+    solve_time_s : float
+        Wall time of the solver call, seconds.
+    status : str
+        The solver's own status text.
+    success : bool
+        True only when the solver reports convergence to its tolerances.
+    solver : str
+        Backend name.
+    """
+
+    positions: np.ndarray
+    objective: float
+    iterations: int
+    solve_time_s: float
+    status: str
+    success: bool
+    solver: str
+
+
+@dataclass
+class _WarmStart:
+    y: np.ndarray | None = None
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+
+class FormationPlanner:
+    """Solve argmin_x V_tot(x; x_{·,N}, x_{T,N}, α, d) once per sample.
+
+    Parameters
+    ----------
+    formation : Formation
+        Graph and default distances.
+    alpha : float or array_like (n,)
+        Default movement weights α_i ≥ 0 of eq. (20), 1/s. The default 0.05 is small
+        enough that one plan lands within a few per cent of Φ yet makes the minimiser
+        unique: with α = 0 the whole formation may rotate about the target at no cost, and
+        the proximal term picks the rotation that moves the boats least. At a fixed point
+        (boats at their plan) the α term vanishes, so the closed loop still reaches Φ exactly.
+    solver : {"ipopt", "sqp", "lm"}
+        Backend (see the module docstring).
+    cost : {"centroid", "target-node"}
+        Objective form, see :func:`mpc_track.potentials.total_potential`.
+    max_step : float, optional
+        Bound on each boat's move per sample, ‖x_i − x_{i,N}‖ ≤ max_step (m), i.e. v_max·τ.
+    min_separation : float, optional
+        Bound ‖x_i − x_j‖ ≥ min_separation (m) on every pair of boats, edges or not.
+    warm_start : bool
+        Start each solve from the previous solution (relative to the target) instead of
+        from x_{·,N}.
+    tol : float
+        Convergence tolerance on the scaled problem (gradient / KKT error, dimensionless).
+    max_iter : int
+        Iteration limit of the backend.
+
+    Raises
+    ------
+    PlannerError
+        Unknown solver or cost, or bounds requested from a backend that cannot honour them.
+    ParameterError
+        Negative α or non-positive bounds.
+    """
+
+    def __init__(
+        self,
+        formation: Formation,
+        alpha=DEFAULT_ALPHA,
+        solver: str = "ipopt",
+        cost: str = "centroid",
+        max_step: float | None = None,
+        min_separation: float | None = None,
+        warm_start: bool = True,
+        tol: float = 1e-10,
+        max_iter: int = 200,
+    ):
+        if not isinstance(formation, Formation):
+            raise PlannerError(f"formation must be a Formation, got {type(formation).__name__}")
+        if solver not in SOLVERS:
+            raise PlannerError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
+        if cost not in potentials.COSTS:
+            raise PlannerError(f"unknown cost {cost!r}; choose one of {potentials.COSTS}")
+        for name, bound in (("max_step", max_step), ("min_separation", min_separation)):
+            if bound is not None and not (np.isfinite(bound) and bound > 0):
+                raise ParameterError(f"{name} must be a positive number of metres or None, got {bound}")
+        if solver == "lm" and (max_step is not None or min_separation is not None):
+            raise PlannerError(
+                "Levenberg-Marquardt cannot honour max_step or min_separation (it is an "
+                "unconstrained least-squares method); use solver='ipopt' or 'sqp' for bounds"
+            )
+        if not (np.isfinite(tol) and tol > 0) or int(max_iter) < 1:
+            raise ParameterError(f"tol must be > 0 and max_iter >= 1, got {tol}, {max_iter}")
+        self.formation = formation
+        self.alpha = potentials.check_alpha(alpha, formation.n)
+        self.solver = solver
+        self.cost = cost
+        self.max_step = max_step
+        self.min_separation = min_separation
+        self.warm_start = warm_start
+        self.tol = float(tol)
+        self.max_iter = int(max_iter)
+        self._warm = _WarmStart()
+        self._build()
+
+    # --- construction ------------------------------------------------------------------
+    def _build(self) -> None:
+        s = potentials.symbols(self.formation)
+        n = s.n
+        # parameters in scaled, target-centred coordinates: x_t ≡ 0
+        p = ca.vertcat(s.x_n, s.alpha, s.d, s.c)
+        residuals = ca.substitute(s.residuals(self.cost), s.x_t, ca.DM.zeros(2))
+        objective = 0.5 * ca.sumsqr(residuals)
+        self._objective = ca.Function("objective", [s.x, p], [objective])
+        if self.solver == "lm":
+            self._residual_jac = ca.Function(
+                "residual_jac", [s.x, p], [residuals, ca.jacobian(residuals, s.x)]
+            )
+            return
+        g, self._lbg, self._ubg = [], [], []
+        pts = ca.reshape(s.x, 2, n)
+        if self.max_step is not None:
+            g.append(ca.sum1((pts - ca.reshape(s.x_n, 2, n)) ** 2).T)
+            self._lbg.append(np.full(n, -np.inf))
+            self._ubg.append(np.full(n, 1.0))  # rescaled per call
+        if self.min_separation is not None:
+            i, j = np.triu_indices(n, 1)
+            g.append(ca.vertcat(*[ca.sumsqr(pts[:, a] - pts[:, b]) for a, b in zip(i, j)]))
+            self._lbg.append(np.full(len(i), 1.0))  # rescaled per call
+            self._ubg.append(np.full(len(i), np.inf))
+        self._n_step = n if self.max_step is not None else 0
+        nlp = {"x": s.x, "p": p, "f": objective, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
+        if self.solver == "ipopt":
+            opts = {
+                "print_time": False,
+                "record_time": True,
+                "ipopt": {
+                    "print_level": 0,
+                    "sb": "yes",
+                    "tol": self.tol,
+                    "max_iter": self.max_iter,
+                    "hessian_approximation": "exact",
+                    "warm_start_init_point": "yes" if (g and self.warm_start) else "no",
+                    "mu_strategy": "adaptive",
+                    # bounds are physical (speed, separation): do not let IPOPT relax them
+                    "bound_relax_factor": 0.0,
+                    "constr_viol_tol": self.tol,
+                },
+            }
+        else:
+            jac = ca.jacobian(residuals, s.x)
+            lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", nlp["g"].numel())
+            hess = lam_f * (jac.T @ jac)
+            if self.max_step is not None:
+                # the step bound's curvature 2λ_i·I (λ_i ≥ 0) is kept: its linearisation at
+                # x_{·,N} is empty, so without it the first QP is blind to the bound
+                step_weight = ca.fmax(lam_g[: self._n_step], 0)
+                hess += ca.hessian(ca.dot(step_weight, nlp["g"][: self._n_step]), s.x)[0]
+            gauss_newton = ca.Function(
+                "nlp_hess_l", [s.x, p, lam_f, lam_g], [hess],
+                ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"],
+            )
+            opts = {
+                "hess_lag": gauss_newton,
+                "print_time": False,
+                "record_time": True,
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+                "qpsol": "daqp",
+                "qpsol_options": {"error_on_fail": False},
+                "max_iter": self.max_iter,
+                "tol_du": self.tol,
+                "tol_pr": self.tol,
+                "error_on_fail": False,
+            }
+        self._nlp = ca.nlpsol(f"plan_{self.solver}", self.solver if self.solver == "ipopt" else "sqpmethod", nlp, opts)
+
+    # --- solving -----------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the warm start (e.g. after the formation lost track of the target)."""
+        self._warm = _WarmStart()
+
+    def plan(self, x_n, x_t, *, alpha=None, distances=None) -> Plan:
+        """Plan the next positions.
+
+        Parameters
+        ----------
+        x_n : array_like, shape (n, 2)
+            Boat positions x_{i,N} at the sample, metres ENU.
+        x_t : array_like, shape (2,)
+            Target position x_{T,N}, metres ENU.
+        alpha : float or array_like (n,), optional
+            Weights for this call (default: the constructor's).
+        distances : array_like (m,), optional
+            Desired distances for this call (default: the formation's); validated as a
+            :class:`Formation` would validate them.
+
+        Returns
+        -------
+        Plan
+        """
+        f = self.formation
+        xs = potentials.check_positions(x_n, f.n, "boat positions x_n")
+        target = potentials.check_point(x_t)
+        potentials._check_apart(xs, f)
+        a = self.alpha if alpha is None else potentials.check_alpha(alpha, f.n)
+        shape_f = f if distances is None else f.with_distances(distances)
+        scale = float(shape_f.distances.max())
+        y_n = (xs - target) / scale
+        params = np.concatenate([y_n.ravel(), a, shape_f.distances / scale, shape_f.centre_distances / scale])
+        y0 = self._warm.y if (self.warm_start and self._warm.y is not None) else y_n.ravel()
+
+        start = time.perf_counter()
+        if self.solver == "lm":
+            y, iterations, status, success = self._solve_lm(y0, params)
+        else:
+            y, iterations, status, success = self._solve_nlp(y0, params, scale)
+        elapsed = time.perf_counter() - start
+
+        if not np.all(np.isfinite(y)):
+            y, success, status = y_n.ravel(), False, f"{status}; non-finite iterate, holding x_n"
+        if success:
+            self._warm.y = y.copy()
+        else:
+            self.reset()
+        objective = scale**2 * float(self._objective(y, params))
+        return Plan(
+            positions=target + scale * y.reshape(f.n, 2),
+            objective=objective,
+            iterations=int(iterations),
+            solve_time_s=elapsed,
+            status=status,
+            success=bool(success),
+            solver=self.solver,
+        )
+
+    def _solve_nlp(self, y0, params, scale):
+        lbg = np.concatenate(self._lbg) if self._lbg else np.zeros(0)
+        ubg = np.concatenate(self._ubg) if self._ubg else np.zeros(0)
+        if self.max_step is not None:
+            ubg[: self._n_step] = (self.max_step / scale) ** 2
+        if self.min_separation is not None:
+            lbg[self._n_step :] = (self.min_separation / scale) ** 2
+        args = {"x0": y0, "p": params, "lbg": lbg, "ubg": ubg}
+        if self.warm_start and self._warm.lam_g is not None and len(lbg):
+            args["lam_g0"] = self._warm.lam_g
+            args["lam_x0"] = self._warm.lam_x
+        sol = self._nlp(**args)
+        stats = self._nlp.stats()
+        status = str(stats.get("return_status", "unknown"))
+        if self.solver == "ipopt":
+            success = status in _IPOPT_OK
+        else:
+            success = bool(stats.get("success", False))
+        if success and len(lbg):
+            self._warm.lam_g = np.array(sol["lam_g"]).ravel()
+            self._warm.lam_x = np.array(sol["lam_x"]).ravel()
+        return np.array(sol["x"]).ravel(), stats.get("iter_count", 0), status, success
+
+    def _solve_lm(self, y0, params):
+        cache: dict = {}
+
+        def evaluate(y):
+            key = y.tobytes()
+            if key not in cache:
+                cache.clear()
+                r, jac = self._residual_jac(y, params)
+                cache[key] = (np.array(r).ravel(), np.array(jac))
+            return cache[key]
+
+        result = least_squares(
+            lambda y: evaluate(y)[0],
+            y0,
+            jac=lambda y: evaluate(y)[1],
+            method="lm",
+            xtol=self.tol,
+            ftol=self.tol,
+            gtol=self.tol,
+            max_nfev=100 * self.max_iter,
+        )
+        status = _LM_STATUS.get(result.status, f"status {result.status}")
+        return result.x, result.njev or result.nfev, status, result.status > 0
