@@ -38,6 +38,7 @@ from mpc_track.formation import Formation
 
 SOLVERS = ("ipopt", "sqp", "lm")
 DEFAULT_ALPHA = 0.05
+_LEVENBERG_SHIFT = 1e-8  # scaled units: a 1e-8 relative change of the Gauss–Newton Hessian
 _IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 _LM_STATUS = {
     -1: "improper input parameters",
@@ -172,8 +173,9 @@ class FormationPlanner:
         n = s.n
         # parameters in scaled, target-centred coordinates: x_t ≡ 0
         p = ca.vertcat(s.x_n, s.alpha, s.d, s.c)
-        residuals = ca.substitute(s.residuals(self.cost), s.x_t, ca.DM.zeros(2))
-        objective = 0.5 * ca.sumsqr(residuals)
+        target_at_origin = lambda expr: ca.substitute(expr, s.x_t, ca.DM.zeros(2))  # noqa: E731
+        residuals = target_at_origin(s.residuals(self.cost))
+        objective = target_at_origin(s.total(self.cost))
         self._objective = ca.Function("objective", [s.x, p], [objective])
         if self.solver == "lm":
             self._residual_jac = ca.Function(
@@ -211,9 +213,13 @@ class FormationPlanner:
                 },
             }
         else:
-            jac = ca.jacobian(residuals, s.x)
+            jac = ca.jacobian(target_at_origin(s.shape_residuals(self.cost)), s.x)
             lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", nlp["g"].numel())
-            hess = lam_f * (jac.T @ jac)
+            # JᵀJ of the shape residuals plus the α term's exact (diagonal) Hessian, plus a
+            # tiny Levenberg shift: with α = 0 rotations about the target cost nothing and JᵀJ
+            # is singular. It changes steps, never the stationary point.
+            diagonal = ca.repmat(s.alpha.T, 2, 1).reshape((2 * n, 1)) + _LEVENBERG_SHIFT
+            hess = lam_f * (jac.T @ jac + ca.diag(diagonal))
             if self.max_step is not None:
                 # the step bound's curvature 2λ_i·I (λ_i ≥ 0) is kept: its linearisation at
                 # x_{·,N} is empty, so without it the first QP is blind to the bound

@@ -82,15 +82,22 @@ class Symbols:
         return self.formation_flow - ca.reshape(pull, 2 * self.n, 1)
 
     def total(self, cost: str) -> ca.SX:
-        """V_tot of the chosen cost form (see :func:`total_potential`)."""
-        return 0.5 * ca.sumsqr(self.residuals(cost))
+        """V_tot of the chosen cost form (see :func:`total_potential`).
 
-    def residuals(self, cost: str) -> ca.SX:
-        """r(x) with V_tot = ½‖r‖²: the form Levenberg–Marquardt and Gauss–Newton minimise."""
+        The α term is written out rather than as ½‖√α·(x − x_N)‖², whose derivative in α is
+        infinite at α = 0 (solvers evaluate parameter sensitivities).
+        """
+        return 0.5 * ca.sumsqr(self.shape_residuals(cost)) + 0.5 * ca.dot(self.alpha, self.movement_squared)
+
+    @property
+    def movement_squared(self) -> ca.SX:
+        """(n,) ‖x_i − x_{i,N}‖², m²."""
+        return ca.sum1(ca.reshape(self.x - self.x_n, 2, self.n) ** 2).T
+
+    def shape_residuals(self, cost: str) -> ca.SX:
+        """The residuals of V_tot's anchor (centroid or target-node) and edge terms."""
         n = self.n
         pts = ca.reshape(self.x, 2, n)  # column i is x_i
-        prev = ca.reshape(self.x_n, 2, n)
-        move = ca.reshape(ca.repmat(ca.sqrt(self.alpha).T, 2, 1) * (pts - prev), 2 * n, 1)
         edge = _gamma_residual(self.beta, self.d**2)
         if cost == "centroid":
             # ½·(1/n)‖Σ x̃_i‖² = (1/2n)‖Σ x̃_i‖²  (Remark 2's V_1)
@@ -101,7 +108,13 @@ class Symbols:
             anchor = _gamma_residual(to_target, self.c**2)
         else:
             raise ParameterError(f"unknown cost form {cost!r}; choose one of {COSTS}")
-        return ca.vertcat(anchor, edge, move)
+        return ca.vertcat(anchor, edge)
+
+    def residuals(self, cost: str) -> ca.SX:
+        """r(x) with V_tot = ½‖r‖²: the form Levenberg–Marquardt minimises."""
+        weights = ca.repmat(ca.sqrt(self.alpha).T, 2, 1)
+        move = ca.reshape(weights * ca.reshape(self.x - self.x_n, 2, self.n), 2 * self.n, 1)
+        return ca.vertcat(self.shape_residuals(cost), move)
 
 
 @lru_cache(maxsize=64)

@@ -1,0 +1,222 @@
+"""NLP correctness of the planner: every backend finds the equilibrium of flow (20)."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from mpc_track import Formation, FormationError, FormationPlanner, ParameterError, PlannerError, PositionError
+from mpc_track import potentials
+
+SOLVERS = ("ipopt", "sqp", "lm")
+
+
+def scenario(n, seed, spread=15.0, radius=50.0):
+    """A formation, perturbed sample positions x_N and a target near their centroid."""
+    rng = np.random.default_rng(seed)
+    f = Formation.regular_polygon(n, radius)
+    angle = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    offset = np.array([3200.0, -1500.0])  # far from the ENU origin on purpose
+    x_n = offset + f.shape @ rot.T + rng.normal(0, spread, (n, 2))
+    x_t = offset + rng.normal(0, 10.0, 2)
+    return f, x_n, x_t
+
+
+def flow_equilibrium(f, x_n, x_t, alpha, t_final=400.0):
+    """Integrate (20) from x_N with x_N and x_T frozen until it settles (independent of the NLP)."""
+
+    def rhs(_, flat):
+        return potentials.sampled_velocity(flat.reshape(-1, 2), f, x_t, x_n, alpha).ravel()
+
+    sol = solve_ivp(rhs, (0.0, t_final), x_n.ravel(), method="LSODA", rtol=1e-12, atol=1e-10)
+    assert sol.success
+    x = sol.y[:, -1].reshape(-1, 2)
+    assert np.abs(rhs(0, x.ravel())).max() < 1e-8, "flow did not settle"
+    return x
+
+
+def relative_gap(a, b, x_t, f):
+    return np.abs(a - b).max() / f.distances.max()
+
+
+@pytest.mark.parametrize("n", [3, 4, 6])
+@pytest.mark.parametrize("alpha", [0.2, 1.0, "per-agent"])
+def test_every_backend_finds_the_equilibrium_of_flow_20(n, alpha):
+    f, x_n, x_t = scenario(n, seed=10 * n + (7 if alpha == "per-agent" else int(alpha * 10)))
+    a = np.linspace(0.2, 2.0, n) if alpha == "per-agent" else alpha
+    expected = flow_equilibrium(f, x_n, x_t, a)
+    for solver in SOLVERS:
+        plan = FormationPlanner(f, alpha=a, solver=solver).plan(x_n, x_t)
+        assert plan.success, (solver, plan.status)
+        assert relative_gap(plan.positions, expected, x_t, f) < 1e-6, solver
+        assert plan.objective == pytest.approx(potentials.total_potential(expected, f, x_t, x_n, a), rel=1e-6, abs=1e-9)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_alpha_zero_reaches_phi_with_centroid_on_target(solver):
+    # with α = 0 the minimiser is a circle of rotations: compare the invariants only
+    f, x_n, x_t = scenario(4, seed=3)
+    plan = FormationPlanner(f, alpha=0.0, solver=solver).plan(x_n, x_t)
+    assert plan.success
+    e = f.edges
+    lengths = np.linalg.norm(plan.positions[e[:, 0]] - plan.positions[e[:, 1]], axis=1)
+    np.testing.assert_allclose(lengths, f.distances, rtol=1e-6)
+    np.testing.assert_allclose(plan.positions.mean(axis=0), x_t, atol=1e-6 * f.distances.max())
+    assert plan.objective < 1e-8
+
+
+def least_moving_exact_formation(f, x_n, x_t):
+    """Rotation of the shape about x_T closest to x_N (orthogonal Procrustes, closed form)."""
+    a, b = f.shape, x_n - x_t
+    u, _, vt = np.linalg.svd(b.T @ a)
+    rot = u @ np.diag([1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return x_t + a @ rot.T
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_default_plan_moves_no_more_than_the_least_moving_exact_formation(seed):
+    f, x_n, x_t = scenario(3, seed=seed, spread=25.0)
+    plan = FormationPlanner(f).plan(x_n, x_t)
+    again = FormationPlanner(f).plan(x_n, x_t)
+    assert plan.success and np.array_equal(plan.positions, again.positions)  # well defined
+    best = least_moving_exact_formation(f, x_n, x_t)
+    # V_tot(plan) <= V_tot(best) = (α/2)Σ‖best − x_N‖² and V_tot(plan) >= (α/2)Σ‖plan − x_N‖²
+    assert np.sum((plan.positions - x_n) ** 2) <= np.sum((best - x_n) ** 2) * (1 + 1e-9)
+    # and the plan is that formation to within a few per cent of the edge lengths
+    e = f.edges
+    lengths = np.linalg.norm(plan.positions[e[:, 0]] - plan.positions[e[:, 1]], axis=1)
+    assert np.abs(lengths / f.distances - 1).max() < 0.05
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_target_node_cost_holds_each_boat_at_its_centre_distance(solver):
+    f, x_n, x_t = scenario(3, seed=5)
+    zero = FormationPlanner(f, alpha=0.0, solver=solver, cost="target-node").plan(x_n, x_t)
+    assert zero.success
+    np.testing.assert_allclose(np.linalg.norm(zero.positions - x_t, axis=1), f.centre_distances, rtol=1e-6)
+    # with α > 0 it is the equilibrium of its own gradient flow, and the backends agree
+    a = 0.3
+    flow = solve_ivp(
+        lambda _, y: -potentials.gradient(potentials.total_potential, y.reshape(-1, 2), f, x_t, x_n, a, cost="target-node").ravel(),
+        (0, 300), x_n.ravel(), method="LSODA", rtol=1e-12, atol=1e-10,
+    ).y[:, -1].reshape(-1, 2)
+    plan = FormationPlanner(f, alpha=a, solver=solver, cost="target-node").plan(x_n, x_t)
+    assert plan.success and relative_gap(plan.positions, flow, x_t, f) < 1e-6
+
+
+def test_large_sparse_formation_backends_agree():
+    k = np.arange(24)
+    pts = 20 * np.sqrt(k + 0.5)[:, None] * np.column_stack([np.cos(k * np.pi * (3 - 5**0.5)), np.sin(k * np.pi * (3 - 5**0.5))])
+    f = Formation.triangulated(pts)
+    rng = np.random.default_rng(2)
+    x_n, x_t = pts + rng.normal(0, 3, pts.shape), np.array([4.0, -2.0])
+    plans = [FormationPlanner(f, alpha=0.2, solver=s).plan(x_n, x_t) for s in SOLVERS]
+    assert all(p.success for p in plans)
+    for p in plans[1:]:
+        assert relative_gap(p.positions, plans[0].positions, x_t, f) < 1e-6
+
+
+def test_warm_start_changes_speed_not_the_answer():
+    f, x_n, x_t = scenario(3, seed=8)
+    warm, cold = FormationPlanner(f, alpha=0.3), FormationPlanner(f, alpha=0.3, warm_start=False)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        x_t = x_t + rng.normal(0, 1.0, 2)
+        a, b = warm.plan(x_n, x_t), cold.plan(x_n, x_t)
+        assert a.success and b.success
+        assert relative_gap(a.positions, b.positions, x_t, f) < 1e-7
+        x_n = a.positions + rng.normal(0, 0.5, (3, 2))
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
+def test_parameters_change_without_rebuilding(solver):
+    f, x_n, x_t = scenario(3, seed=1)
+    planner = FormationPlanner(f, alpha=0.0, solver=solver)
+    nlp = planner._nlp
+    wider = np.array([100.0, 110.0, 120.0])
+    plan = planner.plan(x_n, x_t, distances=wider)
+    assert planner._nlp is nlp and plan.success
+    e = f.edges
+    np.testing.assert_allclose(np.linalg.norm(plan.positions[e[:, 0]] - plan.positions[e[:, 1]], axis=1), wider, rtol=1e-6)
+    per_call = planner.plan(x_n, x_t, alpha=[5.0, 0.0, 0.0])
+    assert per_call.success and np.linalg.norm(per_call.positions[0] - x_n[0]) < np.linalg.norm(per_call.positions[1] - x_n[1])
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
+def test_constrained_plans_respect_max_step_and_min_separation(solver):
+    f, x_n, x_t = scenario(3, seed=4, spread=30.0)
+    free = FormationPlanner(f, alpha=0.1, solver=solver).plan(x_n, x_t)
+    i, j = np.triu_indices(3, 1)
+    closest = np.linalg.norm(x_n[i] - x_n[j], axis=1).min()
+    step, separation = 12.0, closest + 15.0  # feasible: two 12 m moves can open a pair by 24 m
+    assert np.linalg.norm(free.positions - x_n, axis=1).max() > step  # the bound binds
+    bounded = FormationPlanner(f, alpha=0.1, solver=solver, max_step=step, min_separation=separation).plan(x_n, x_t)
+    assert bounded.success, bounded.status
+    assert np.linalg.norm(bounded.positions - x_n, axis=1).max() <= step * (1 + 1e-8)
+    assert np.linalg.norm(bounded.positions[i] - bounded.positions[j], axis=1).min() >= separation * (1 - 1e-8)
+    other = FormationPlanner(f, alpha=0.1, solver="ipopt" if solver == "sqp" else "sqp", max_step=step, min_separation=separation)
+    assert relative_gap(other.plan(x_n, x_t).positions, bounded.positions, x_t, f) < 1e-6
+
+
+def test_min_separation_also_guards_non_neighbours():
+    # a 4-agent minimally rigid graph leaves one pair without an edge
+    pts = np.array([[0.0, 0.0], [60.0, 0.0], [30.0, 50.0], [30.0, -50.0]])
+    f = Formation.minimally_rigid(pts)
+    assert f.m == 5
+    unlinked = {(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)} - {tuple(sorted(e)) for e in f.edges.tolist()}
+    a, b = unlinked.pop()
+    x_n = f.shape.copy()
+    x_n[a], x_n[b] = [0.0, 0.5], [0.0, -0.5]  # squeeze the unlinked pair together
+    plan = FormationPlanner(f, alpha=5.0, min_separation=20.0).plan(x_n, np.zeros(2))
+    assert plan.success
+    assert np.linalg.norm(plan.positions[a] - plan.positions[b]) >= 20.0 * (1 - 1e-8)
+
+
+def test_lm_refuses_constraints():
+    f = Formation.regular_polygon(3, 50)
+    with pytest.raises(PlannerError, match="Levenberg-Marquardt cannot honour"):
+        FormationPlanner(f, solver="lm", max_step=10.0)
+    with pytest.raises(PlannerError, match="min_separation"):
+        FormationPlanner(f, solver="lm", min_separation=5.0)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_failed_solve_is_never_a_success(solver):
+    f, x_n, x_t = scenario(6, seed=0, spread=60.0)
+    plan = FormationPlanner(f, alpha=0.01, solver=solver, max_iter=1).plan(x_n, x_t + 500.0)
+    assert not plan.success
+    assert np.all(np.isfinite(plan.positions)) and plan.positions.shape == (6, 2)
+
+
+def test_bad_input_raises_the_specific_error():
+    f, x_n, x_t = scenario(3, seed=0)
+    planner = FormationPlanner(f)
+    for bad in (np.full((3, 2), np.nan), np.full((3, 2), np.inf), np.zeros((4, 2)), np.zeros(6)):
+        with pytest.raises(PositionError, match="shape|NaN"):
+            planner.plan(bad, x_t)
+    with pytest.raises(PositionError, match="target"):
+        planner.plan(x_n, [np.nan, 0.0])
+    coincident = x_n.copy()
+    coincident[1] = coincident[0]
+    with pytest.raises(PositionError, match="coincide"):
+        planner.plan(coincident, x_t)
+    with pytest.raises(ParameterError, match="alpha"):
+        FormationPlanner(f, alpha=-0.1)
+    with pytest.raises(ParameterError, match="alpha"):
+        planner.plan(x_n, x_t, alpha=[0.1, -1.0, 0.1])
+    with pytest.raises(FormationError, match="realised"):
+        planner.plan(x_n, x_t, distances=[1.0, 1.0, 5.0])
+    with pytest.raises(PlannerError, match="unknown solver"):
+        FormationPlanner(f, solver="newton")
+    with pytest.raises(PlannerError, match="unknown cost"):
+        FormationPlanner(f, cost="nearest")
+    with pytest.raises(ParameterError, match="max_step"):
+        FormationPlanner(f, max_step=-1.0)
+    assert np.all(np.isfinite(x_n))  # inputs untouched
+
+
+def test_plan_does_not_modify_its_inputs():
+    f, x_n, x_t = scenario(3, seed=0)
+    before = (x_n.copy(), x_t.copy())
+    FormationPlanner(f).plan(x_n, x_t)
+    assert np.array_equal(before[0], x_n) and np.array_equal(before[1], x_t)
