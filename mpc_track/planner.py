@@ -39,6 +39,7 @@ from mpc_track.formation import Formation
 SOLVERS = ("ipopt", "sqp", "lm")
 DEFAULT_ALPHA = 0.05
 _LEVENBERG_SHIFT = 1e-8  # scaled units: a 1e-8 relative change of the Gauss–Newton Hessian
+_LM_RELATIVE_TOL = 1e-14
 _IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 _LM_STATUS = {
     -1: "improper input parameters",
@@ -343,8 +344,10 @@ class FormationPlanner:
             y0,
             jac=lambda y: evaluate(y)[1],
             method="lm",
-            xtol=self.tol,
-            ftol=self.tol,
+            # MINPACK's ftol/xtol are relative: at 1e-10 it stopped with the weakly curved
+            # rotation mode (curvature α) unconverged, mm away from IPOPT's minimiser
+            xtol=min(self.tol, _LM_RELATIVE_TOL),
+            ftol=min(self.tol, _LM_RELATIVE_TOL),
             gtol=self.tol,
             max_nfev=100 * self.max_iter,
         )
