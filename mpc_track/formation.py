@@ -150,7 +150,10 @@ class Formation:
         try:
             tri = Delaunay(pts)
         except Exception as exc:  # qhull fails on collinear input
-            raise FormationError(f"cannot triangulate the points: {exc}") from exc
+            first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise FormationError(
+                f"cannot triangulate the points (are they collinear?): {first_line}"
+            ) from exc
         simplices = tri.simplices
         pairs = np.vstack([simplices[:, [0, 1]], simplices[:, [1, 2]], simplices[:, [0, 2]]])
         pairs = np.unique(np.sort(pairs, axis=1), axis=0)
