@@ -15,8 +15,8 @@ Backends
 ``"sqp"``    CasADi ``sqpmethod`` with the ``daqp`` dense active-set QP solver and the Gauss–Newton
              Hessian JᵀJ of the residual form (supports the bounds): the fast backend. JᵀJ is
              positive semi-definite, so every QP is convex; with the exact Hessian, which is
-             indefinite away from Φ, sqpmethod stalled or stopped on saddle points
-             (``benchmarks/planner.py`` compares them). Only the step bound's (convex) curvature
+             indefinite away from Φ, sqpmethod stalled (200 iterations at n = 3) or stopped on
+             a saddle point in development trials. Only the step bound's (convex) curvature
              is added to JᵀJ. daqp beat qrqp, qpOASES, OSQP and ProxQP at n = 3 and 64.
 ``"lm"``     scipy ``least_squares(method="lm")`` (MINPACK Levenberg–Marquardt, as the paper's
              Apache Commons Math solver) on the residual form V_tot = ½‖r‖², Jacobian by
@@ -40,6 +40,7 @@ SOLVERS = ("ipopt", "sqp", "lm")
 DEFAULT_ALPHA = 0.05
 _LEVENBERG_SHIFT = 1e-8  # scaled units: a 1e-8 relative change of the Gauss–Newton Hessian
 _LM_RELATIVE_TOL = 1e-14
+_SQP_STALL = "Search_Direction_Becomes_Too_Small"
 _IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 _LM_STATUS = {
     -1: "improper input parameters",
@@ -245,6 +246,10 @@ class FormationPlanner:
                 "error_on_fail": False,
             }
         self._nlp = ca.nlpsol(f"plan_{self.solver}", self.solver if self.solver == "ipopt" else "sqpmethod", nlp, opts)
+        lam = ca.SX.sym("lam", nlp["g"].numel())
+        self._kkt = ca.Function(
+            "kkt", [s.x, p, lam], [ca.gradient(objective, s.x) + ca.jacobian(nlp["g"], s.x).T @ lam, nlp["g"]]
+        )
 
     # --- solving -----------------------------------------------------------------------
     def reset(self) -> None:
@@ -323,10 +328,21 @@ class FormationPlanner:
             success = status in _IPOPT_OK
         else:
             success = bool(stats.get("success", False))
+            if not success and status == _SQP_STALL:
+                success = self._verified_stationary(sol, params, lbg, ubg)
+                status += "; KKT verified" if success else ""
         if success and len(lbg):
             self._warm.lam_g = np.array(sol["lam_g"]).ravel()
             self._warm.lam_x = np.array(sol["lam_x"]).ravel()
         return np.array(sol["x"]).ravel(), stats.get("iter_count", 0), status, success
+
+    def _verified_stationary(self, sol, params, lbg, ubg) -> bool:
+        """sqpmethod stops with "search direction too small" when the step underflows at the
+        optimum before its own test fires; accept the point only if its KKT conditions hold:
+        stationarity ‖∇f + J_gᵀλ‖∞ and constraint violation within √tol (scaled units)."""
+        gradient, g = (np.array(v).ravel() for v in self._kkt(sol["x"], params, sol["lam_g"]))
+        violation = np.maximum(0.0, np.maximum(g - ubg, lbg - g)).max(initial=0.0)
+        return bool(np.abs(gradient).max() <= np.sqrt(self.tol) and violation <= self.tol)
 
     def _solve_lm(self, y0, params):
         cache: dict = {}

@@ -1,0 +1,141 @@
+"""The ``mpc-track`` command line.
+
+Subcommands
+-----------
+``demo``  closed-loop planner demo on a built-in simulated fleet (see :mod:`services.demo`).
+
+Importing this module is cheap (argparse only): each subcommand imports what it needs, so
+``mpc-track --help`` answers at once. Bad input is reported as one line on stderr with exit
+code 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+SOLVERS = ("ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
+
+
+class UsageError(Exception):
+    """The command line itself is malformed (raised instead of argparse's exit)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but an error is one line (not usage + message) and is raised, not exited,
+    so :func:`main` returns the code instead of killing the caller's interpreter."""
+
+    def error(self, message):
+        raise UsageError(f"{self.prog}: error: {message} (see '{self.prog} --help')")
+
+
+def parse_alpha(text: str) -> float | tuple[float, ...]:
+    """``"A"`` → A, ``"A1,A2,..."`` → (A1, A2, ...); values in 1/s.
+
+    Only the syntax is checked here; the count and the signs are checked by the demo's
+    config, which knows n.
+
+    Raises
+    ------
+    ValueError
+        ``text`` is not one number or a comma-separated list of numbers.
+    """
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"--alpha must be a number or comma-separated numbers (1/s), got {text!r}") from None
+    return values[0] if len(values) == 1 else values
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser (also used by the tests)."""
+    parser = _Parser(
+        prog="mpc-track",
+        description="Formation tracking of an acoustically tagged target with a fleet of ASVs "
+        "(Ringbäck et al.).",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    demo = commands.add_parser(
+        "demo",
+        help="closed-loop planner demo on a built-in simulated fleet",
+        description="Closed-loop planner demo: ideal single-integrator boats (at most 1.5 m/s) "
+        "start nearly collinear and form a regular polygon around a target that drives a seeded "
+        "waypoint path at 0.5 m/s. Writes demo.png, summary.json and trajectory.csv.",
+    )
+    demo.add_argument("--n", type=int, default=3, help="number of boats, 3..12 (default 3)")
+    demo.add_argument("--radius", type=float, default=50.0, metavar="M",
+                      help="formation radius r in metres: desired boat-target distance (default 50)")
+    demo.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
+    demo.add_argument("--alpha", type=str, default="0.05", metavar="A[,A2,...]",
+                      help="movement weight(s) alpha >= 0 of eq. (20), 1/s: one value, or one per boat (default 0.05)")
+    demo.add_argument("--samples", type=int, default=40, help="number of planning samples (default 40)")
+    demo.add_argument("--tau", type=float, default=8.0, metavar="S", help="sample period in seconds (default 8)")
+    demo.add_argument("--seed", type=int, default=0, help="seed of the start and the target path (default 0)")
+    demo.add_argument("--out", default="out/demo", metavar="DIR", help="output directory (default out/demo)")
+    demo.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    demo.set_defaults(handler=_demo)
+    return parser
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mpc-track")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _demo(args) -> int:
+    from services import demo  # numpy, casadi, matplotlib: only when needed
+
+    config = demo.DemoConfig(
+        n=args.n, radius_m=args.radius, solver=args.solver, alpha=parse_alpha(args.alpha),
+        samples=args.samples, tau_s=args.tau, seed=args.seed,
+    )
+    summary = demo.run(config, args.out, progress=not args.no_progress)
+    print(demo.format_summary(summary))
+    return EXIT_OK
+
+
+def main(argv=None) -> int:
+    """Run the command line; returns the exit code (0 ok, 1 failure, 2 bad input)."""
+    try:
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except UsageError as exc:
+            print(exc, file=sys.stderr)
+            return EXIT_USAGE
+        except SystemExit as exc:  # --help and --version exit through argparse
+            return exc.code if isinstance(exc.code, int) else EXIT_OK
+        if args.command is None:
+            parser.print_help(sys.stderr)
+            return EXIT_USAGE
+        try:
+            return args.handler(args)
+        except ValueError as exc:  # includes every mpc_track input error (MpcTrackError + ValueError)
+            print(f"mpc-track {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("mpc-track: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        # an mpc_track error that is not a ValueError is still a known, explained failure
+        from mpc_track import MpcTrackError
+
+        if isinstance(exc, MpcTrackError):
+            print(f"mpc-track: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        if isinstance(exc, OSError):
+            print(f"mpc-track: error: {exc}", file=sys.stderr)
+            return EXIT_FAILURE
+        raise  # a bug: keep the traceback
+
+
+if __name__ == "__main__":
+    sys.exit(main())
