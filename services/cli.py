@@ -2,7 +2,8 @@
 
 Subcommands
 -----------
-``demo``  closed-loop planner demo on a built-in simulated fleet (see :mod:`services.demo`).
+``demo``      closed-loop planner demo on an ideal fleet (see :mod:`services.demo`).
+``simulate``  a paper scenario with boat physics and acoustics (see :mod:`services.simulation`).
 
 Importing this module is cheap (argparse only): each subcommand imports what it needs, so
 ``mpc-track --help`` answers at once. Bad input is reported as one line on stderr with exit
@@ -78,6 +79,24 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out/demo", metavar="DIR", help="output directory (default out/demo)")
     demo.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     demo.set_defaults(handler=_demo)
+
+    sim = commands.add_parser(
+        "simulate",
+        help="closed-loop simulation of a paper experiment (boats, autopilots, acoustics)",
+        description="Simulate a scenario named after the paper's experiments: duckling physics "
+        "and autopilots, the tag's pings, the target's motion and the controller in closed loop. "
+        "Writes summary.json and PNG plots (distances, estimation error, trajectories).",
+    )
+    sim.add_argument("--scenario", metavar="NAME", help="scenario name (see --list)")
+    sim.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    sim.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
+    sim.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+    sim.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
+    sim.add_argument("--alpha", type=str, metavar="A[,A2,...]", help="movement weight(s) alpha >= 0, 1/s")
+    sim.add_argument("--radius", type=float, metavar="M", help="formation radius r, metres")
+    sim.add_argument("--out", default="out/simulate", metavar="DIR", help="output directory (default out/simulate)")
+    sim.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    sim.set_defaults(handler=_simulate)
     return parser
 
 
@@ -99,6 +118,44 @@ def _demo(args) -> int:
     )
     summary = demo.run(config, args.out, progress=not args.no_progress)
     print(demo.format_summary(summary))
+    return EXIT_OK
+
+
+def _simulate(args) -> int:
+    import json
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from services import report, scenarios, simulation
+
+    if args.list:
+        for name, scenario in scenarios.SCENARIOS.items():
+            print(f"{name:12s} {scenario.duration_s:5.0f} s  {scenario.description}")
+        return EXIT_OK
+    if not args.scenario:
+        raise ValueError("give --scenario NAME (or --list to see them)")
+    if args.duration is not None and args.duration <= 0:
+        raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
+    scenario = scenarios.get_scenario(args.scenario).with_overrides(
+        duration_s=args.duration, radius_m=args.radius,
+        alpha=None if args.alpha is None else parse_alpha(args.alpha),
+    )
+    config = simulation.SimulationConfig(seed=args.seed, solver=args.solver)
+    with tqdm(total=scenario.duration_s, unit="s", disable=args.no_progress, desc=scenario.name) as bar:
+        record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n))
+    summary = simulation.summarize(scenario, config, record)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    plots = report.write_plots(record, scenario, out)
+    err, form = summary["estimation_error_m"], summary["formation"]
+    print(f"{scenario.name}: {scenario.duration_s:.0f} s simulated in {record.cpu_s:.2f} s CPU; "
+          f"estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m; final edge error "
+          f"{form['final_edge_error_max_m']:.2f} m, centroid error {form['final_centroid_error_m']:.1f} m, "
+          f"closest approach {form['min_separation_m']:.1f} m; energy "
+          + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
+    print(f"wrote {out / 'summary.json'} and " + ", ".join(p.name for p in plots))
     return EXIT_OK
 
 

@@ -1,0 +1,95 @@
+"""Plots of a simulation run, drawn like the paper's figures, written as PNG files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from services.scenarios import Scenario  # noqa: E402
+from services.simulation import Record  # noqa: E402
+
+_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
+
+
+def plot_distances(record: Record, scenario: Scenario, path: Path) -> Path:
+    """Fig. 10: boat–target and boat–boat distances against time, with r and the edge length."""
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    n = record.boats.shape[1]
+    to_target = np.linalg.norm(record.boats - record.target[:, None, :], axis=2)
+    for i in range(n):
+        top.plot(record.t_s, to_target[:, i], color=_COLOURS[i % 6], label=f"boat {i}")
+    top.axhline(scenario.radius_m, color="k", ls="--", label=f"r = {scenario.radius_m:g} m")
+    top.set_ylabel("boat–target (m)")
+    top.legend(loc="upper right", fontsize=8)
+    edge = 2 * scenario.radius_m * np.sin(np.pi / n)
+    i, j = np.triu_indices(n, 1)
+    for a, b in zip(i, j):
+        bottom.plot(record.t_s, np.linalg.norm(record.boats[:, a] - record.boats[:, b], axis=1), label=f"{a}–{b}")
+    bottom.axhline(edge, color="k", ls="--", label=f"d = {edge:.1f} m")
+    bottom.set_ylabel("boat–boat (m)")
+    bottom.set_xlabel("time (s)")
+    bottom.legend(loc="upper right", fontsize=8, ncol=2)
+    fig.suptitle(f"{scenario.name}: formation convergence (cf. Fig. 10)")
+    return _save(fig, path)
+
+
+def plot_estimation(record: Record, scenario: Scenario, path: Path) -> Path:
+    """Fig. 12: estimation error against time (in-radius dashed) and the target's path."""
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 7), gridspec_kw={"height_ratios": [1, 1.4]})
+    error = np.linalg.norm(record.estimates - record.target_at_sample, axis=1)
+    top.step(record.sample_t_s, error, where="post", color="tab:red")
+    top.axhline(scenario.radius_m / 2, color="k", ls="--", label="in-radius r/2")
+    top.set_xlabel("time (s)")
+    top.set_ylabel("estimation error (m)")
+    top.legend(loc="upper right", fontsize=8)
+    bottom.plot(record.target[:, 0], record.target[:, 1], "k-", label="target")
+    bottom.plot(*record.target[0], "ko", mfc="none")
+    bottom.plot(*record.target[-1], "ko")
+    bottom.plot(record.estimates[:, 0], record.estimates[:, 1], "r.", ms=3, label="estimate")
+    bottom.set_aspect("equal", adjustable="datalim")
+    bottom.set_xlabel("east (m)")
+    bottom.set_ylabel("north (m)")
+    bottom.legend(loc="best", fontsize=8)
+    fig.suptitle(f"{scenario.name}: target estimation (cf. Fig. 12)")
+    return _save(fig, path)
+
+
+def plot_trajectories(record: Record, scenario: Scenario, path: Path) -> Path:
+    """Boats and target in the plane, with the formation drawn at a few instants (cf. Fig. 11)."""
+    fig, ax = plt.subplots(figsize=(7, 7))
+    n = record.boats.shape[1]
+    for i in range(n):
+        ax.plot(record.boats[:, i, 0], record.boats[:, i, 1], color=_COLOURS[i % 6], lw=1, label=f"boat {i}")
+    ax.plot(record.target[:, 0], record.target[:, 1], "k-", lw=1.5, label="target")
+    for k in np.linspace(0, len(record.t_s) - 1, 4).astype(int):
+        ring = np.vstack([record.boats[k], record.boats[k][:1]])
+        ax.plot(ring[:, 0], ring[:, 1], color="0.6", lw=0.8, ls=":")
+        ax.plot(*record.target[k], "k.", ms=8)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"{scenario.name}: trajectories")
+    return _save(fig, path)
+
+
+def write_plots(record: Record, scenario: Scenario, out_dir: Path) -> list[Path]:
+    """All plots of a run into ``out_dir``; returns their paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return [
+        plot_distances(record, scenario, out_dir / "distances.png"),
+        plot_estimation(record, scenario, out_dir / "estimation.png"),
+        plot_trajectories(record, scenario, out_dir / "trajectories.png"),
+    ]
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,116 @@
+"""Named simulation scenarios after the paper's experiments (§VI, Fig. 9–13).
+
+A scenario fixes the fleet, the formation radius, α, the target's motion and the starting
+positions; the seed varies the target's path, the noise and the starting jitter. Times in
+seconds, positions in metres ENU around the mission origin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+
+from models.target import Stationary, TargetModel, paper_target_path
+
+
+class ScenarioError(ValueError):
+    """Unknown scenario or a parameter it cannot take."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a simulation run needs besides the seed.
+
+    ``alpha`` has one weight per boat (1/s); ``start`` builds the initial boat positions
+    (n, 2) from a numpy Generator; ``target`` builds the target model from a seed and the
+    duration.
+    """
+
+    name: str
+    description: str
+    n: int = 3
+    radius_m: float = 50.0
+    duration_s: float = 700.0
+    alpha: tuple[float, ...] = (0.05, 0.05, 0.05)
+    tau_s: float = 8.0
+    start: Callable[[np.random.Generator, float], np.ndarray] = field(repr=False, default=None)
+    target: Callable[[int, float], TargetModel] = field(repr=False, default=None)
+
+    def with_overrides(self, *, duration_s=None, alpha=None, radius_m=None) -> Scenario:
+        """A copy with the CLI's overrides applied and checked."""
+        out = self
+        if duration_s is not None:
+            if not (np.isfinite(duration_s) and duration_s > 0):
+                raise ScenarioError(f"duration must be a positive number of seconds, got {duration_s}")
+            out = replace(out, duration_s=float(duration_s))
+        if radius_m is not None:
+            if not (np.isfinite(radius_m) and radius_m > 0):
+                raise ScenarioError(f"radius must be a positive number of metres, got {radius_m}")
+            out = replace(out, radius_m=float(radius_m))
+        if alpha is not None:
+            values = np.atleast_1d(np.asarray(alpha, float))
+            if values.size not in (1, out.n):
+                raise ScenarioError(f"alpha needs one value or one per boat ({out.n}), got {values.size}")
+            a = tuple(float(v) for v in np.broadcast_to(values, (out.n,)))
+            if not all(np.isfinite(v) and v >= 0 for v in a):
+                raise ScenarioError(f"alpha must be finite and >= 0, got {a}")
+            out = replace(out, alpha=a)
+        return out
+
+
+def _around(points: np.ndarray, jitter_m: float):
+    def start(rng: np.random.Generator, radius_m: float) -> np.ndarray:
+        return points * radius_m / 50.0 + rng.normal(0.0, jitter_m, points.shape)
+
+    return start
+
+
+# Fig. 9: the ducklings start almost on a line south of the target (scaled with the radius).
+_NEARLY_COLLINEAR = np.array([[-70.0, -45.0], [-5.0, -40.0], [65.0, -30.0]])
+# Fig. 12/13: the boats had already gathered roughly around the target.
+_ROUGH_TRIANGLE = np.array([[0.0, 55.0], [-40.0, -20.0], [45.0, -30.0]])
+
+
+def _paper_path(seed: int, duration_s: float) -> TargetModel:
+    return paper_target_path(origin=(0.0, 0.0), heading_rad=np.deg2rad(20.0), seed=seed)
+
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in [
+        Scenario(
+            "paper-fig9",
+            "Fig. 9/10: nearly collinear start around a target that hardly moves; r = 50 m",
+            duration_s=300.0,
+            start=_around(_NEARLY_COLLINEAR, 2.0),
+            target=lambda seed, duration: Stationary((0.0, 0.0), depth_m=1.0),
+        ),
+        *[
+            Scenario(
+                f"paper-r{r}",
+                f"Fig. 12/13: a 700 s run with r = {r} m following a walking-pace target path",
+                radius_m=float(r),
+                start=_around(_ROUGH_TRIANGLE, 3.0),
+                target=_paper_path,
+            )
+            for r in (25, 50, 100)
+        ],
+        Scenario(
+            "paper-fig11",
+            "Fig. 11: α raised on boat 0 (the paper's blue agent) to save its energy; r = 50 m",
+            alpha=(1.0, 0.05, 0.05),
+            start=_around(_ROUGH_TRIANGLE, 3.0),
+            target=_paper_path,
+        ),
+    ]
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    """The scenario called ``name``, or :class:`ScenarioError` listing the known ones."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ScenarioError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}") from None

@@ -1,0 +1,191 @@
+"""The in-process closed loop: boats, target and acoustics from ``models``; the controller
+from ``mpc_track`` through one :class:`~mpc_track.tracker.Tracker`.
+
+Every τ seconds the tracker takes the pings heard since the last sample and the boats'
+reported state, and returns waypoints and speeds; between samples the boats' physics and
+autopilots run on a finer fixed step. A run is deterministic for its seed: every random
+draw comes from generators spawned from it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from models import vessel
+from models.acoustics import AcousticChannel, ChannelParams, TagParams
+from models.autopilot import Autopilot
+from models.target import TargetModel
+from mpc_track import Formation, FormationPlanner
+from mpc_track.estimation import Estimate
+from mpc_track.guidance import Guidance
+from mpc_track.tracker import Commands, FleetState, Tracker
+from services.scenarios import Scenario
+
+
+class NoisyTruthEstimator:
+    """Simulation-only stand-in for the TDOA estimator: the true target plus Gaussian noise.
+
+    It implements the same ``update(t_s, detections) -> Estimate`` as the real estimator,
+    so the tracker cannot tell them apart. ``sigma_m`` is the per-axis standard deviation.
+    """
+
+    def __init__(self, target: TargetModel, sigma_m: float, rng: np.random.Generator):
+        if not (np.isfinite(sigma_m) and sigma_m >= 0):
+            raise ValueError(f"sigma_m must be >= 0, got {sigma_m}")
+        self.target, self.sigma_m, self.rng = target, float(sigma_m), rng
+
+    def update(self, t_s: float, detections: Sequence) -> Estimate:
+        noise = self.rng.normal(0.0, self.sigma_m, 2)
+        covariance = np.diag([self.sigma_m**2] * 2 + [0.0, 0.0])
+        return Estimate(
+            t_s, self.target.position(t_s) + noise, np.asarray(self.target.velocity(t_s), float),
+            covariance, valid=True, info={"stage": "truth+noise", "detections": len(detections)},
+        )
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """Settings of one run beyond the scenario. ``physics_dt_s`` is the fixed physics step,
+    ``record_dt_s`` the spacing of recorded boat/target positions (both seconds)."""
+
+    seed: int = 0
+    solver: str = "ipopt"
+    physics_dt_s: float = 0.25
+    record_dt_s: float = 1.0
+    estimator_sigma_m: float = 2.0
+    current_mps: tuple[float, float] = (0.0, 0.0)
+    vessel: vessel.VesselParams = field(default_factory=lambda: vessel.DUCKLING)
+
+
+@dataclass
+class Record:
+    """What a run leaves behind (arrays over time; seconds, metres, ENU)."""
+
+    t_s: np.ndarray  # (k,) recording times
+    boats: np.ndarray  # (k, n, 2) true positions
+    target: np.ndarray  # (k, 2) true target
+    sample_t_s: np.ndarray  # (s,) sample times
+    estimates: np.ndarray  # (s, 2) estimated target at each sample
+    target_at_sample: np.ndarray  # (s, 2) true target at each sample
+    solve_ms: np.ndarray  # (s,) planner solve times
+    failures: int
+    energy_wh: np.ndarray  # (n,) electrical energy used
+    distance_m: np.ndarray  # (n,) distance travelled
+    detections: int
+    pings: int
+    cpu_s: float
+    events: list[str]
+
+
+def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
+             progress: Callable[[float], None] | None = None) -> Record:
+    """Run ``scenario`` in closed loop and return its :class:`Record`.
+
+    ``progress``, if given, is called with the simulated time after every sample.
+    """
+    start_cpu = time.process_time()
+    seeds = np.random.SeedSequence(config.seed).spawn(4)
+    rng_start, rng_estimator, rng_channel, _ = (np.random.default_rng(s) for s in seeds)
+    target = scenario.target(config.seed, scenario.duration_s)
+    formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
+    planner = FormationPlanner(formation, alpha=np.array(scenario.alpha), solver=config.solver,
+                               max_step=config.vessel.max_speed_mps * scenario.tau_s)
+    guidance = Guidance(tau_s=scenario.tau_s, max_speed_mps=config.vessel.max_speed_mps)
+    tracker = Tracker(planner, NoisyTruthEstimator(target, config.estimator_sigma_m, rng_estimator), guidance)
+    channel = AcousticChannel(TagParams(tag_id=1, period_s=scenario.tau_s), ChannelParams(), rng_channel)
+
+    state = vessel.VesselState.initial(scenario.start(rng_start, scenario.radius_m),
+                                       heading=np.pi / 2, params=config.vessel)
+    autopilot = Autopilot(config.vessel, n=scenario.n)
+    current = np.asarray(config.current_mps, float)
+    dt = config.physics_dt_s
+    steps_per_sample = int(round(scenario.tau_s / dt))
+    record_every = max(1, int(round(config.record_dt_s / dt)))
+
+    times, boats, truth = [0.0], [state.positions.copy()], [target.position(0.0)]
+    sample_t, estimates, truth_at_sample, solve_ms, events = [], [], [], [], []
+    distance = np.zeros(scenario.n)
+    failures = heard = pings = 0
+    pending: list = []
+    samples = int(np.floor(scenario.duration_s / scenario.tau_s + 1e-9))
+    t = 0.0
+    for k in range(samples):
+        fleet = FleetState(state.positions, state.heading, state.surge_mps, state.battery_wh,
+                           state.battery_wh > 0)
+        commands: Commands = tracker.step(t, fleet, pending)
+        pending = []
+        sample_t.append(t)
+        estimates.append(commands.estimate.position)
+        truth_at_sample.append(target.position(t))
+        if commands.plan is not None:
+            solve_ms.append(1e3 * commands.plan.solve_time_s)
+            failures += not commands.plan.success
+        events += [f"t={t:.0f}s: {e}" for e in commands.events]
+        for ping_detections, _ in channel.listen(target, t, t + scenario.tau_s, state.positions):
+            pending += ping_detections
+            heard += len(ping_detections)
+            pings += 1
+        for j in range(steps_per_sample):
+            thrust_left, thrust_right = autopilot.command(state, commands.waypoints, commands.speeds_mps, dt,
+                                                          active=~commands.hold)
+            previous = state.positions
+            state = vessel.step(state, thrust_left, thrust_right, dt, current, params=config.vessel)
+            distance += np.linalg.norm(state.positions - previous, axis=1)
+            if (j + 1) % record_every == 0:
+                times.append(t + (j + 1) * dt)
+                boats.append(state.positions.copy())
+                truth.append(target.position(times[-1]))
+        t = (k + 1) * scenario.tau_s
+        if progress is not None:
+            progress(t)
+
+    return Record(
+        t_s=np.array(times), boats=np.array(boats), target=np.array(truth),
+        sample_t_s=np.array(sample_t), estimates=np.array(estimates),
+        target_at_sample=np.array(truth_at_sample), solve_ms=np.array(solve_ms),
+        failures=failures, energy_wh=state.energy_used_wh.copy(), distance_m=distance,
+        detections=heard, pings=pings, cpu_s=time.process_time() - start_cpu, events=events,
+    )
+
+
+def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> dict:
+    """The run's ``summary.json`` content; errors against the true target and boats."""
+    error = np.linalg.norm(record.estimates - record.target_at_sample, axis=1)
+    final = record.boats[-1]
+    formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
+    e = formation.edges
+    edge_error = np.abs(np.linalg.norm(final[e[:, 0]] - final[e[:, 1]], axis=1) - formation.distances)
+    i, j = np.triu_indices(scenario.n, 1)
+    separation = np.linalg.norm(record.boats[:, i] - record.boats[:, j], axis=2)
+    solve = record.solve_ms if len(record.solve_ms) else np.array([np.nan])
+    return {
+        "scenario": {
+            "name": scenario.name, "n": scenario.n, "radius_m": scenario.radius_m,
+            "duration_s": scenario.duration_s, "tau_s": scenario.tau_s, "alpha": list(scenario.alpha),
+            "seed": config.seed, "solver": config.solver, "physics_dt_s": config.physics_dt_s,
+            "estimator": "truth+noise", "estimator_sigma_m": config.estimator_sigma_m,
+            "current_mps": list(config.current_mps),
+        },
+        "estimation_error_m": {
+            "max": float(error.max()), "rmse": float(np.sqrt(np.mean(error**2))),
+            "p95": float(np.percentile(error, 95)),
+        },
+        "formation": {
+            "final_edge_error_max_m": float(edge_error.max()),
+            "final_centroid_error_m": float(np.linalg.norm(final.mean(axis=0) - record.target[-1])),
+            "min_separation_m": float(separation.min()),
+        },
+        "energy_wh": record.energy_wh.tolist(),
+        "distance_m": record.distance_m.tolist(),
+        "solver": {
+            "median_ms": float(np.median(solve)), "max_ms": float(np.max(solve)),
+            "failures": int(record.failures),
+        },
+        "acoustics": {"pings": record.pings, "detections": record.detections},
+        "cpu_s": record.cpu_s,
+        "events": record.events[:50],
+    }

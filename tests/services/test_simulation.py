@@ -1,0 +1,102 @@
+"""The closed loop reproduces the paper's experiments (Fig. 10, 11) and is deterministic."""
+
+import json
+
+import numpy as np
+import pytest
+
+from services.cli import main
+from services.scenarios import SCENARIOS, ScenarioError, get_scenario
+from services.simulation import SimulationConfig, simulate, summarize
+
+
+@pytest.fixture(scope="module")
+def r50():
+    scenario = get_scenario("paper-r50")
+    record = simulate(scenario, SimulationConfig(seed=3))
+    return scenario, record, summarize(scenario, SimulationConfig(seed=3), record)
+
+
+def test_paper_r50_converges_to_r_and_sqrt3_r_with_the_centroid_on_the_target(r50):
+    scenario, record, summary = r50
+    late = record.t_s > 200.0
+    r = scenario.radius_m
+    i, j = np.triu_indices(3, 1)
+    edges = np.linalg.norm(record.boats[late][:, i] - record.boats[late][:, j], axis=2)
+    assert np.abs(np.median(edges, axis=0) - np.sqrt(3) * r).max() < 0.05 * r
+    to_target = np.linalg.norm(record.boats[late] - record.target[late][:, None], axis=2)
+    assert np.abs(np.median(to_target, axis=0) - r).max() < 0.25 * r
+    centroid_error = np.linalg.norm(record.boats[late].mean(axis=1) - record.target[late], axis=1)
+    assert np.median(centroid_error) < 0.25 * r  # the paper's in-radius is r/2
+    assert summary["formation"]["min_separation_m"] > 0.5 * np.sqrt(3) * r
+    assert summary["solver"]["failures"] == 0
+    assert summary["estimation_error_m"]["max"] < r / 2
+
+
+def test_summary_has_the_promised_fields(r50):
+    _, _, summary = r50
+    for key in ("max", "rmse", "p95"):
+        assert summary["estimation_error_m"][key] >= 0
+    assert set(summary["formation"]) == {"final_edge_error_max_m", "final_centroid_error_m", "min_separation_m"}
+    assert len(summary["energy_wh"]) == len(summary["distance_m"]) == 3
+    assert {"median_ms", "max_ms", "failures"} <= set(summary["solver"])
+    assert summary["scenario"]["name"] == "paper-r50"
+    json.dumps(summary)
+
+
+def test_raising_alpha_on_one_boat_shortens_its_path_and_saves_energy(r50):
+    _, _, base = r50
+    scenario = get_scenario("paper-fig11")
+    summary = summarize(scenario, SimulationConfig(seed=3), simulate(scenario, SimulationConfig(seed=3)))
+    assert summary["distance_m"][0] < 0.85 * base["distance_m"][0]
+    assert summary["energy_wh"][0] < 0.85 * base["energy_wh"][0]
+    assert summary["distance_m"][0] < min(summary["distance_m"][1:])
+
+
+def test_one_seed_gives_identical_summaries():
+    scenario = get_scenario("paper-fig9").with_overrides(duration_s=120.0)
+    runs = [summarize(scenario, SimulationConfig(seed=5), simulate(scenario, SimulationConfig(seed=5))) for _ in range(2)]
+    for summary in runs:  # wall-clock measurements differ by nature
+        summary.pop("cpu_s")
+        for key in ("median_ms", "max_ms"):
+            summary["solver"].pop(key)
+    assert runs[0] == runs[1]
+    other = summarize(scenario, SimulationConfig(seed=6), simulate(scenario, SimulationConfig(seed=6)))
+    assert other["distance_m"] != runs[0]["distance_m"]
+
+
+def test_overrides_are_checked():
+    base = get_scenario("paper-r50")
+    with pytest.raises(ScenarioError, match="unknown scenario"):
+        get_scenario("paper-fig99")
+    with pytest.raises(ScenarioError, match="duration"):
+        base.with_overrides(duration_s=-1.0)
+    with pytest.raises(ScenarioError, match="one per boat"):
+        base.with_overrides(alpha=[1.0, 2.0])
+    with pytest.raises(ScenarioError, match="alpha"):
+        base.with_overrides(alpha=-1.0)
+    assert base.with_overrides(alpha=0.5).alpha == (0.5, 0.5, 0.5)
+
+
+def test_cli_simulate_writes_summary_and_plots(tmp_path, capsys):
+    assert main(["simulate", "--list"]) == 0
+    assert set(SCENARIOS) <= set(capsys.readouterr().out.split())
+    code = main(["simulate", "--scenario", "paper-fig9", "--duration", "64", "--seed", "2", "--out", str(tmp_path), "--no-progress"])
+    assert code == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["scenario"]["duration_s"] == 64.0 and summary["scenario"]["seed"] == 2
+    for name in ("distances.png", "estimation.png", "trajectories.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--scenario", "nope"], "unknown scenario"),
+    (["--scenario", "paper-r50", "--duration", "-5"], "positive"),
+    (["--scenario", "paper-r50", "--alpha", "a,b"], "--alpha"),
+    (["--scenario", "paper-r50", "--alpha", "1,2"], "one per boat"),
+    ([], "--scenario"),
+])
+def test_cli_simulate_bad_input_is_one_clear_line(argv, message, capsys, tmp_path):
+    assert main(["simulate", *argv, "--out", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
