@@ -30,6 +30,7 @@ from typing import Callable
 import numpy as np
 
 from models.errors import ModelError
+from models.checks import finite_float as _finite, readonly as _readonly
 
 __all__ = [
     "TagParams",
@@ -47,14 +48,6 @@ _ARRIVAL_TOL_S = 1e-10
 _ARRIVAL_MAX_ITER = 8
 
 
-def _finite(value, what: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"{what} must be a real number, got {value!r}") from exc
-    if not math.isfinite(x):
-        raise ModelError(f"{what} must be finite, got {x}")
-    return x
 
 
 def _nonneg(value, what: str) -> float:
@@ -70,9 +63,6 @@ def _int_id(value, what: str) -> int:
     return int(value)
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
 
 
 def detection_probability(range_m, midpoint_m: float = 750.0, width_m: float = 75.0):

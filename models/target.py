@@ -31,6 +31,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from models.errors import ModelError
+from models.checks import finite_float as _finite_float, readonly as _readonly
 
 __all__ = [
     "TargetModel",
@@ -47,14 +48,6 @@ FISH_DEPTH_M = 5.0
 
 
 # --- input checks ----------------------------------------------------------------------------
-def _finite_float(value, what: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"{what} must be a real number, got {value!r}") from exc
-    if not math.isfinite(x):
-        raise ModelError(f"{what} must be finite, got {x}")
-    return x
 
 
 def _depth(value, what: str = "depth_m") -> float:
@@ -86,9 +79,6 @@ def _times(t) -> tuple[np.ndarray, bool]:
     return np.atleast_1d(arr), arr.ndim == 0
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
 
 
 # --- interface -------------------------------------------------------------------------------

@@ -1,0 +1,26 @@
+"""Input checks shared by the plant models (each raises :class:`~models.errors.ModelError`)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from models.errors import ModelError
+
+
+def finite_float(value, what: str) -> float:
+    """``value`` as a finite float, or ModelError naming ``what``."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{what} must be a real number, got {value!r}") from exc
+    if not math.isfinite(x):
+        raise ModelError(f"{what} must be finite, got {x}")
+    return x
+
+
+def readonly(a: np.ndarray) -> np.ndarray:
+    """``a``, flagged read-only (returned arrays must not be edited by callers)."""
+    a.setflags(write=False)
+    return a
