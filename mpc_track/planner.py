@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
+from models import vessel
 from mpc_track import potentials
 from mpc_track.errors import ParameterError, PlannerError
 from mpc_track.formation import Formation
@@ -40,6 +41,7 @@ SOLVERS = ("ipopt", "sqp", "lm")
 DEFAULT_ALPHA = 0.05
 _LEVENBERG_SHIFT = 1e-8  # scaled units: a 1e-8 relative change of the Gauss–Newton Hessian
 _LM_RELATIVE_TOL = 1e-14
+_ENERGY_SMOOTHING = 1e-6  # scaled units (1e-6·L): smooths ‖Δ‖³ where its Hessian is singular
 _SQP_STALL = "Search_Direction_Becomes_Too_Small"
 _IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 _LM_STATUS = {
@@ -52,6 +54,14 @@ _LM_STATUS = {
 }
 
 
+def _check_energy_weight(weight, n: int) -> np.ndarray:
+    w = np.array(weight, dtype=float)
+    w = np.full(n, float(w)) if w.ndim == 0 else w
+    if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ParameterError(f"energy_weight must be a scalar or {n} finite values >= 0 (m²/Wh), got {weight!r}")
+    return w
+
+
 @dataclass(frozen=True)
 class Plan:
     """The result of one planning call.
@@ -62,7 +72,7 @@ class Plan:
         Planned next positions x_{i}, metres ENU. On failure, the solver's last iterate if
         finite, otherwise the sample positions x_{·,N} (hold).
     objective : float
-        V_tot at ``positions``, m².
+        V_tot at ``positions`` plus the energy term if one is set, m².
     iterations : int
         Solver iterations (LM: Jacobian evaluations).
     solve_time_s : float
@@ -120,6 +130,17 @@ class FormationPlanner:
         Convergence tolerance on the scaled problem (gradient / KKT error, dimensionless).
     max_iter : int
         Iteration limit of the backend.
+    energy_weight : float or array_like (n,)
+        W_i ≥ 0 in m²/Wh: adds Σ_i W_i·E_i to V_tot, where E_i = k·‖x_i − x_{i,N}‖³/τ² is the
+        propulsion energy (Wh) of boat i covering its move in one sample at constant speed,
+        from the vessel model's quadratic resistance (:func:`models.vessel.propulsion_energy_wh`;
+        P ∝ u³ so E ∝ s³/τ²). 0 (default) is the paper's objective. For the duckling, a 1 m/s
+        move over τ = 8 s costs 0.52 Wh, so W = 100 prices it at 52 m² of V_tot. Where α is
+        a quadratic stand-in for movement cost, this term is the model's own energy.
+    tau_s : float
+        Sample period τ (s) for the energy term.
+    vessel_params : models.vessel.VesselParams
+        The boats, for the energy term.
 
     Raises
     ------
@@ -140,6 +161,9 @@ class FormationPlanner:
         warm_start: bool = True,
         tol: float = 1e-10,
         max_iter: int = 200,
+        energy_weight=0.0,
+        tau_s: float = 8.0,
+        vessel_params: vessel.VesselParams = vessel.DUCKLING,
     ):
         if not isinstance(formation, Formation):
             raise PlannerError(f"formation must be a Formation, got {type(formation).__name__}")
@@ -150,6 +174,14 @@ class FormationPlanner:
         for name, bound in (("max_step", max_step), ("min_separation", min_separation)):
             if bound is not None and not (np.isfinite(bound) and bound > 0):
                 raise ParameterError(f"{name} must be a positive number of metres or None, got {bound}")
+        self.energy_weight = _check_energy_weight(energy_weight, formation.n)
+        if solver == "lm" and np.any(self.energy_weight > 0):
+            raise PlannerError(
+                "Levenberg-Marquardt takes only the paper's V_tot: the energy term is not a sum of "
+                "smooth squares; use solver='ipopt' or 'sqp' with energy_weight"
+            )
+        if not (np.isfinite(tau_s) and tau_s > 0):
+            raise ParameterError(f"tau_s must be a positive number of seconds, got {tau_s}")
         if solver == "lm" and (max_step is not None or min_separation is not None):
             raise PlannerError(
                 "Levenberg-Marquardt cannot honour max_step or min_separation (it is an "
@@ -166,6 +198,10 @@ class FormationPlanner:
         self.warm_start = warm_start
         self.tol = float(tol)
         self.max_iter = int(max_iter)
+        self.tau_s = float(tau_s)
+        self.vessel_params = vessel_params
+        # E(s, τ) = k·s³/τ² (Wh): the cube law of models.vessel, read off at s = 1 m, τ = 1 s
+        self._energy_k = float(vessel.propulsion_energy_wh(1.0, 1.0, vessel_params))
         self._warm = _WarmStart()
         self._build()
 
@@ -174,10 +210,14 @@ class FormationPlanner:
         s = potentials.symbols(self.formation)
         n = s.n
         # parameters in scaled, target-centred coordinates: x_t ≡ 0
-        p = ca.vertcat(s.x_n, s.alpha, s.d, s.c)
+        energy = ca.SX.sym("energy", n)  # per-boat coefficient of the scaled energy term
+        p = ca.vertcat(s.x_n, s.alpha, s.d, s.c, energy)
         target_at_origin = lambda expr: ca.substitute(expr, s.x_t, ca.DM.zeros(2))  # noqa: E731
         residuals = target_at_origin(s.residuals(self.cost))
-        objective = target_at_origin(s.total(self.cost))
+        # ‖Δ_i‖³ smoothed at the origin: (‖Δ‖² + ε²)^{3/2} − ε³ is C² where ‖Δ‖³'s Hessian is not
+        move_cubed = (s.movement_squared + _ENERGY_SMOOTHING**2) ** 1.5 - _ENERGY_SMOOTHING**3
+        energy_term = ca.dot(energy, move_cubed)
+        objective = target_at_origin(s.total(self.cost)) + energy_term
         self._objective = ca.Function("objective", [s.x, p], [objective])
         if self.solver == "lm":
             self._residual_jac = ca.Function(
@@ -221,7 +261,7 @@ class FormationPlanner:
             # tiny Levenberg shift: with α = 0 rotations about the target cost nothing and JᵀJ
             # is singular. It changes steps, never the stationary point.
             diagonal = ca.repmat(s.alpha.T, 2, 1).reshape((2 * n, 1)) + _LEVENBERG_SHIFT
-            hess = lam_f * (jac.T @ jac + ca.diag(diagonal))
+            hess = lam_f * (jac.T @ jac + ca.diag(diagonal) + ca.hessian(energy_term, s.x)[0])  # convex
             if self.max_step is not None:
                 # the step bound's curvature 2λ_i·I (λ_i ≥ 0) is kept: its linearisation at
                 # x_{·,N} is empty, so without it the first QP is blind to the bound
@@ -256,7 +296,7 @@ class FormationPlanner:
         """Forget the warm start (e.g. after the formation lost track of the target)."""
         self._warm = _WarmStart()
 
-    def plan(self, x_n, x_t, *, alpha=None, distances=None) -> Plan:
+    def plan(self, x_n, x_t, *, alpha=None, distances=None, energy_weight=None) -> Plan:
         """Plan the next positions.
 
         Parameters
@@ -270,6 +310,9 @@ class FormationPlanner:
         distances : array_like (m,), optional
             Desired distances for this call (default: the formation's); validated as a
             :class:`Formation` would validate them.
+        energy_weight : float or array_like (n,), optional
+            Energy weights for this call, m²/Wh (default: the constructor's); e.g. raised for
+            a boat whose battery runs low.
 
         Returns
         -------
@@ -283,7 +326,12 @@ class FormationPlanner:
         shape_f = f if distances is None else f.with_distances(distances)
         scale = float(shape_f.distances.max())
         y_n = (xs - target) / scale
-        params = np.concatenate([y_n.ravel(), a, shape_f.distances / scale, shape_f.centre_distances / scale])
+        w = self.energy_weight if energy_weight is None else _check_energy_weight(energy_weight, f.n)
+        if self.solver == "lm" and np.any(w > 0):
+            raise PlannerError("Levenberg-Marquardt cannot take an energy term; use 'ipopt' or 'sqp'")
+        # W·k·s³/τ² in m², with s = L·‖Δy‖, divided by L² like the rest of V_tot
+        energy = w * self._energy_k * scale / self.tau_s**2
+        params = np.concatenate([y_n.ravel(), a, shape_f.distances / scale, shape_f.centre_distances / scale, energy])
         y0 = self._warm.y if (self.warm_start and self._warm.y is not None) else y_n.ravel()
 
         start = time.perf_counter()

@@ -91,6 +91,7 @@ class Tracker:
                 sub, alpha=full.alpha[list(key)], solver=full.solver, cost=full.cost,
                 max_step=full.max_step, min_separation=full.min_separation,
                 warm_start=full.warm_start, tol=full.tol, max_iter=full.max_iter,
+                energy_weight=full.energy_weight[list(key)], tau_s=full.tau_s, vessel_params=full.vessel_params,
             )
         return self._planners[key]
 

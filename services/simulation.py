@@ -57,6 +57,7 @@ class SimulationConfig:
     physics_dt_s: float = 0.25
     record_dt_s: float = 1.0
     estimator_sigma_m: float = 2.0
+    gps_sigma_m: float = 1.0  # per axis, on the positions the boats report to the tracker
     current_mps: tuple[float, float] = (0.0, 0.0)
     vessel: vessel.VesselParams = field(default_factory=lambda: vessel.DUCKLING)
 
@@ -89,11 +90,12 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     """
     start_cpu = time.process_time()
     seeds = np.random.SeedSequence(config.seed).spawn(4)
-    rng_start, rng_estimator, rng_channel, _ = (np.random.default_rng(s) for s in seeds)
+    rng_start, rng_estimator, rng_channel, rng_gps = (np.random.default_rng(s) for s in seeds)
     target = scenario.target(config.seed, scenario.duration_s)
     formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
     planner = FormationPlanner(formation, alpha=np.array(scenario.alpha), solver=config.solver,
-                               max_step=config.vessel.max_speed_mps * scenario.tau_s)
+                               max_step=config.vessel.max_speed_mps * scenario.tau_s,
+                               tau_s=scenario.tau_s, vessel_params=config.vessel)
     guidance = Guidance(tau_s=scenario.tau_s, max_speed_mps=config.vessel.max_speed_mps)
     tracker = Tracker(planner, NoisyTruthEstimator(target, config.estimator_sigma_m, rng_estimator), guidance)
     channel = AcousticChannel(TagParams(tag_id=1, period_s=scenario.tau_s), ChannelParams(), rng_channel)
@@ -114,8 +116,8 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     samples = int(np.floor(scenario.duration_s / scenario.tau_s + 1e-9))
     t = 0.0
     for k in range(samples):
-        fleet = FleetState(state.positions, state.heading, state.surge_mps, state.battery_wh,
-                           state.battery_wh > 0)
+        reported = state.positions + rng_gps.normal(0.0, config.gps_sigma_m, state.positions.shape)
+        fleet = FleetState(reported, state.heading, state.surge_mps, state.battery_wh, state.battery_wh > 0)
         commands: Commands = tracker.step(t, fleet, pending)
         pending = []
         sample_t.append(t)
@@ -168,6 +170,7 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> d
             "duration_s": scenario.duration_s, "tau_s": scenario.tau_s, "alpha": list(scenario.alpha),
             "seed": config.seed, "solver": config.solver, "physics_dt_s": config.physics_dt_s,
             "estimator": "truth+noise", "estimator_sigma_m": config.estimator_sigma_m,
+            "gps_sigma_m": config.gps_sigma_m,
             "current_mps": list(config.current_mps),
         },
         "estimation_error_m": {

@@ -220,3 +220,53 @@ def test_plan_does_not_modify_its_inputs():
     before = (x_n.copy(), x_t.copy())
     FormationPlanner(f).plan(x_n, x_t)
     assert np.array_equal(before[0], x_n) and np.array_equal(before[1], x_t)
+
+
+def planned_energy_objective(x, f, x_n, x_t, alpha, weight, tau_s=8.0):
+    """V_tot + Σ W_i·E_i with E_i from the vessel model itself (independent of the NLP)."""
+    from models.vessel import propulsion_energy_wh
+
+    moves = np.linalg.norm(x - x_n, axis=1)
+    energy = propulsion_energy_wh(moves, tau_s)  # raises beyond the boat's 1.5 m/s
+    return potentials.total_potential(x, f, x_t, x_n, alpha) + float(np.dot(weight, energy))
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
+def test_energy_term_is_the_vessel_models_energy_and_is_minimised(solver):
+    f, x_n, x_t = scenario(3, seed=12, spread=3.0)
+    x_t = x_n.mean(axis=0) + 4.0  # moves stay within the boats' 1.5 m/s·τ
+    weight = np.array([400.0, 50.0, 50.0])
+    plan = FormationPlanner(f, alpha=0.05, solver=solver, energy_weight=weight).plan(x_n, x_t)
+    assert np.linalg.norm(plan.positions - x_n, axis=1).max() < 12.0
+    assert plan.success, plan.status
+    value = planned_energy_objective(plan.positions, f, x_n, x_t, 0.05, weight)
+    assert plan.objective == pytest.approx(value, rel=1e-7)
+    # stationary: central differences of the independent objective vanish at the plan
+    h, grad = 1e-4, np.zeros(6)
+    for k in range(6):
+        step = np.zeros(6)
+        step[k] = h
+        grad[k] = (planned_energy_objective(plan.positions + step.reshape(3, 2), f, x_n, x_t, 0.05, weight)
+                   - planned_energy_objective(plan.positions - step.reshape(3, 2), f, x_n, x_t, 0.05, weight)) / (2 * h)
+    assert np.abs(grad).max() < 1e-5 * np.abs(potentials.gradient(potentials.total_potential, x_n, f, x_t, x_n, 0.05)).max()
+
+
+def test_energy_weight_shortens_the_expensive_boats_move_and_changes_per_call():
+    f, x_n, x_t = scenario(3, seed=13, spread=20.0)
+    planner = FormationPlanner(f, alpha=0.05, energy_weight=0.0)
+    free = planner.plan(x_n, x_t)
+    costly = planner.plan(x_n, x_t, energy_weight=[2000.0, 0.0, 0.0])
+    assert free.success and costly.success
+    move = lambda p: np.linalg.norm(p.positions - x_n, axis=1)  # noqa: E731
+    assert move(costly)[0] < 0.8 * move(free)[0]
+    assert planner.plan(x_n, x_t).positions == pytest.approx(free.positions, abs=1e-6)
+
+
+def test_energy_weight_is_checked_and_lm_refuses_it():
+    f = Formation.regular_polygon(3, 50)
+    with pytest.raises(PlannerError, match="energy"):
+        FormationPlanner(f, solver="lm", energy_weight=1.0)
+    with pytest.raises(ParameterError, match="energy_weight"):
+        FormationPlanner(f, energy_weight=[-1.0, 0.0, 0.0])
+    with pytest.raises(ParameterError, match="tau_s"):
+        FormationPlanner(f, tau_s=0.0)
