@@ -235,10 +235,14 @@ class WaypointPath(TargetModel):
         # Knots: (arrive_0, depart_0, arrive_1, depart_1, ...) with the waypoint repeated.
         self._kt = np.column_stack([arrive, depart]).ravel()
         self._kp = np.repeat(wp, 2, axis=0)
-        dt = np.diff(self._kt)
-        moving = dt > 0
-        seg_v = np.zeros((len(dt), 2))
-        seg_v[moving] = np.diff(self._kp, axis=0)[moving] / dt[moving, None]
+        # Knot interval 2i is the dwell at waypoint i, 2i + 1 the leg i → i + 1. A leg's
+        # velocity is its direction times its speed, not Δposition/Δtime: the knot times come
+        # from a cumulative sum whose rounding would otherwise show up on very short legs.
+        seg_v = np.zeros((2 * k - 1, 2))
+        legs = lengths > 0
+        direction = np.zeros((k - 1, 2))
+        direction[legs] = np.diff(wp, axis=0)[legs] / lengths[legs, None]
+        seg_v[1::2] = direction * speeds[:, None]
         self._seg_v = seg_v
         # Defined for all t (the class defaults): waits at waypoint 0 before start_time_s and
         # stays at the last waypoint after finish_time_s.
