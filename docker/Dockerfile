@@ -1,11 +1,11 @@
 # syntax=docker/dockerfile:1
-# mpc-track image: the `mpc-track` command, running the demo by default.
+# mpc-track image: the `mpc-track` command, running the paper-r50 simulation by default.
 #
 # Build from the repository root (the build context must hold pyproject.toml and the packages):
 #     docker build -f docker/Dockerfile -t mpc-track .
-# Run the demo, writing demo.png / summary.json / trajectory.csv into ./out on the host:
+# Run the simulation, writing summary.json and the PNG plots into ./out on the host:
 #     mkdir -p out && docker run --rm --user "$(id -u):$(id -g)" -v "$PWD/out:/data/out" mpc-track
-# Any other subcommand or option: docker run --rm mpc-track demo --help
+# Any other subcommand or option: docker run --rm mpc-track simulate --help
 #
 # Written without a Docker engine at hand (the development machines have none): it has not
 # been built here yet. Every dependency ships manylinux wheels except filterpy, a pure-Python
@@ -41,4 +41,4 @@ USER mpc
 WORKDIR /data
 VOLUME ["/data"]
 ENTRYPOINT ["mpc-track"]
-CMD ["demo", "--out", "/data/out"]
+CMD ["simulate", "--scenario", "paper-r50", "--out", "/data/out"]
