@@ -25,3 +25,7 @@ class ParameterError(MpcTrackError, ValueError):
 
 class PlannerError(MpcTrackError, ValueError):
     """The planner was configured with an option its solver cannot honour."""
+
+
+class EstimationError(MpcTrackError, ValueError):
+    """Target-estimation input (TOAs, receivers, depths, detections, settings) is unusable."""

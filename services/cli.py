@@ -94,6 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
     sim.add_argument("--alpha", type=str, metavar="A[,A2,...]", help="movement weight(s) alpha >= 0, 1/s")
     sim.add_argument("--radius", type=float, metavar="M", help="formation radius r, metres")
+    sim.add_argument("--estimator", choices=("cascade", "truth"), default="cascade",
+                     help="target estimator: the TDOA cascade (default) or truth + 2 m noise")
+    sim.add_argument("--wire", action="store_true",
+                     help="pass every detection through a $TBR line (emit, parse, convert back)")
     sim.add_argument("--out", default="out/simulate", metavar="DIR", help="output directory (default out/simulate)")
     sim.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sim.set_defaults(handler=_simulate)
@@ -141,7 +145,7 @@ def _simulate(args) -> int:
         duration_s=args.duration, radius_m=args.radius,
         alpha=None if args.alpha is None else parse_alpha(args.alpha),
     )
-    config = simulation.SimulationConfig(seed=args.seed, solver=args.solver)
+    config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire)
     with tqdm(total=scenario.duration_s, unit="s", disable=args.no_progress, desc=scenario.name) as bar:
         record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n))
     summary = simulation.summarize(scenario, config, record)
@@ -151,7 +155,8 @@ def _simulate(args) -> int:
     plots = report.write_plots(record, scenario, out)
     err, form = summary["estimation_error_m"], summary["formation"]
     print(f"{scenario.name}: {scenario.duration_s:.0f} s simulated in {record.cpu_s:.2f} s CPU; "
-          f"estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m; final edge error "
+          f"estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m "
+          f"(CRLB median {summary['crlb_m']['median'] or float('nan'):.1f} m); final edge error "
           f"{form['final_edge_error_max_m']:.2f} m, centroid error {form['final_centroid_error_m']:.1f} m, "
           f"closest approach {form['min_separation_m']:.1f} m; energy "
           + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")

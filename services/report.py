@@ -42,7 +42,9 @@ def plot_estimation(record: Record, scenario: Scenario, path: Path) -> Path:
     """Fig. 12: estimation error against time (in-radius dashed) and the target's path."""
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 7), gridspec_kw={"height_ratios": [1, 1.4]})
     error = np.linalg.norm(record.estimates - record.target_at_sample, axis=1)
-    top.step(record.sample_t_s, error, where="post", color="tab:red")
+    top.step(record.sample_t_s, error, where="post", color="tab:red", label="error")
+    if np.isfinite(record.crlb_m).any():
+        top.step(record.sample_t_s, record.crlb_m, where="post", color="tab:gray", label="√trace CRLB (one ping)")
     top.axhline(scenario.radius_m / 2, color="k", ls="--", label="in-radius r/2")
     top.set_xlabel("time (s)")
     top.set_ylabel("estimation error (m)")

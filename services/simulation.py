@@ -21,9 +21,18 @@ from models.autopilot import Autopilot
 from models.target import TargetModel
 from mpc_track import Formation, FormationPlanner
 from mpc_track.estimation import Estimate
+from mpc_track.estimation.cascade import CascadeConfig, TdoaCascade
 from mpc_track.guidance import Guidance
 from mpc_track.tracker import Commands, FleetState, Tracker
+from services.geodesy import MissionOrigin
+from services.receivers import parse_tbr_line, to_detection
 from services.scenarios import Scenario
+from services.tbr_emitter import format_tbr_line
+
+ESTIMATORS = ("cascade", "truth")
+# Lännerstasundet, Stockholm, where the paper's experiments ran (§VI)
+MISSION_ORIGIN = MissionOrigin(59.32, 18.25)
+_WIRE_EPOCH_UNIX_S = 1_780_000_000  # simulated t = 0 on the receivers' clocks
 
 
 class NoisyTruthEstimator:
@@ -50,16 +59,55 @@ class NoisyTruthEstimator:
 @dataclass(frozen=True)
 class SimulationConfig:
     """Settings of one run beyond the scenario. ``physics_dt_s`` is the fixed physics step,
-    ``record_dt_s`` the spacing of recorded boat/target positions (both seconds)."""
+    ``record_dt_s`` the spacing of recorded boat/target positions (both seconds).
+    ``estimator`` is "cascade" (the TDOA cascade on the simulated pings) or "truth" (the true
+    target plus ``estimator_sigma_m`` noise, for comparisons). With ``wire`` every detection
+    travels as a ``$TBR`` line (emitted, parsed, converted back), as from real receivers.
+    """
 
     seed: int = 0
     solver: str = "ipopt"
     physics_dt_s: float = 0.25
     record_dt_s: float = 1.0
+    estimator: str = "cascade"
+    wire: bool = False
     estimator_sigma_m: float = 2.0
     gps_sigma_m: float = 1.0  # per axis, on the positions the boats report to the tracker
     current_mps: tuple[float, float] = (0.0, 0.0)
     vessel: vessel.VesselParams = field(default_factory=lambda: vessel.DUCKLING)
+    channel: ChannelParams = field(default_factory=ChannelParams)
+
+    def __post_init__(self):
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {self.estimator!r}; choose one of {ESTIMATORS}")
+        if not (self.physics_dt_s > 0 and self.record_dt_s > 0):
+            raise ValueError("physics_dt_s and record_dt_s must be > 0 s")
+
+
+def make_estimator(config: SimulationConfig, target: TargetModel, rng: np.random.Generator):
+    """The estimator the tracker gets: the TDOA cascade tuned to the channel, or truth + noise."""
+    if config.estimator == "truth":
+        return NoisyTruthEstimator(target, config.estimator_sigma_m, rng)
+    ch = config.channel
+    return TdoaCascade(CascadeConfig(
+        sound_speed_mps=ch.sound_speed_mps, receiver_depth_m=ch.receiver_depth_m,
+        toa_sigma_s=ch.toa_sigma_s, receiver_position_sigma_m=ch.receiver_position_sigma_m,
+    ))
+
+
+def through_the_wire(detections: list, origin: MissionOrigin = MISSION_ORIGIN) -> list:
+    """Send detections as ``$TBR`` lines and read them back, as the service would receive them.
+
+    Four decimals of arc-minutes (0.19 m) keep the wire's quantisation well below the GPS
+    noise; the DESIGN example's three (1.9 m) would add ~0.5 m RMS.
+    """
+    out = []
+    for det in detections:
+        line = format_tbr_line(det, origin, serial=det.receiver_id + 1, epoch_unix_s=_WIRE_EPOCH_UNIX_S,
+                               minute_decimals=4)
+        tbr = parse_tbr_line(line + "\r\n")
+        out.append(to_detection(tbr, origin, receiver_id=tbr.serial_number - 1, epoch_unix_s=_WIRE_EPOCH_UNIX_S))
+    return out
 
 
 @dataclass
@@ -80,6 +128,8 @@ class Record:
     pings: int
     cpu_s: float
     events: list[str]
+    crlb_m: np.ndarray  # (s,) √trace of the CRLB of the geometry at each sample (NaN: none)
+    estimator: dict  # the estimator's counters (pings, gated, partial, reinit, ...)
 
 
 def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
@@ -97,8 +147,9 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
                                max_step=config.vessel.max_speed_mps * scenario.tau_s,
                                tau_s=scenario.tau_s, vessel_params=config.vessel)
     guidance = Guidance(tau_s=scenario.tau_s, max_speed_mps=config.vessel.max_speed_mps)
-    tracker = Tracker(planner, NoisyTruthEstimator(target, config.estimator_sigma_m, rng_estimator), guidance)
-    channel = AcousticChannel(TagParams(tag_id=1, period_s=scenario.tau_s), ChannelParams(), rng_channel)
+    estimator = make_estimator(config, target, rng_estimator)
+    tracker = Tracker(planner, estimator, guidance)
+    channel = AcousticChannel(TagParams(tag_id=1, period_s=scenario.tau_s), config.channel, rng_channel)
 
     state = vessel.VesselState.initial(scenario.start(rng_start, scenario.radius_m),
                                        heading=np.pi / 2, params=config.vessel)
@@ -109,7 +160,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     record_every = max(1, int(round(config.record_dt_s / dt)))
 
     times, boats, truth = [0.0], [state.positions.copy()], [target.position(0.0)]
-    sample_t, estimates, truth_at_sample, solve_ms, events = [], [], [], [], []
+    sample_t, estimates, truth_at_sample, solve_ms, events, crlb = [], [], [], [], [], []
     distance = np.zeros(scenario.n)
     failures = heard = pings = 0
     pending: list = []
@@ -121,14 +172,15 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
         commands: Commands = tracker.step(t, fleet, pending)
         pending = []
         sample_t.append(t)
-        estimates.append(commands.estimate.position)
+        estimates.append(commands.estimate.position if commands.estimate.valid else np.full(2, np.nan))
+        crlb.append(commands.estimate.info.get("crlb_m", np.nan))
         truth_at_sample.append(target.position(t))
         if commands.plan is not None:
             solve_ms.append(1e3 * commands.plan.solve_time_s)
             failures += not commands.plan.success
         events += [f"t={t:.0f}s: {e}" for e in commands.events]
         for ping_detections, _ in channel.listen(target, t, t + scenario.tau_s, state.positions):
-            pending += ping_detections
+            pending += through_the_wire(ping_detections) if config.wire else ping_detections
             heard += len(ping_detections)
             pings += 1
         for j in range(steps_per_sample):
@@ -151,12 +203,16 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
         target_at_sample=np.array(truth_at_sample), solve_ms=np.array(solve_ms),
         failures=failures, energy_wh=state.energy_used_wh.copy(), distance_m=distance,
         detections=heard, pings=pings, cpu_s=time.process_time() - start_cpu, events=events,
+        crlb_m=np.array(crlb, float), estimator=getattr(estimator, "counters", {}),
     )
 
 
 def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> dict:
     """The run's ``summary.json`` content; errors against the true target and boats."""
     error = np.linalg.norm(record.estimates - record.target_at_sample, axis=1)
+    valid = np.isfinite(error)
+    error = error[valid] if valid.any() else np.array([np.nan])
+    crlb = record.crlb_m[np.isfinite(record.crlb_m)]
     final = record.boats[-1]
     formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
     e = formation.edges
@@ -169,14 +225,17 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> d
             "name": scenario.name, "n": scenario.n, "radius_m": scenario.radius_m,
             "duration_s": scenario.duration_s, "tau_s": scenario.tau_s, "alpha": list(scenario.alpha),
             "seed": config.seed, "solver": config.solver, "physics_dt_s": config.physics_dt_s,
-            "estimator": "truth+noise", "estimator_sigma_m": config.estimator_sigma_m,
+            "estimator": config.estimator, "estimator_sigma_m": config.estimator_sigma_m, "wire": config.wire,
             "gps_sigma_m": config.gps_sigma_m,
             "current_mps": list(config.current_mps),
         },
         "estimation_error_m": {
             "max": float(error.max()), "rmse": float(np.sqrt(np.mean(error**2))),
             "p95": float(np.percentile(error, 95)),
+            "samples_without_estimate": int((~valid).sum()),
         },
+        "crlb_m": {"median": float(np.median(crlb)) if crlb.size else None},
+        "estimator": record.estimator,
         "formation": {
             "final_edge_error_max_m": float(edge_error.max()),
             "final_centroid_error_m": float(np.linalg.norm(final.mean(axis=0) - record.target[-1])),

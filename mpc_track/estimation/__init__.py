@@ -48,3 +48,32 @@ class TargetEstimator(Protocol):
 
     def update(self, t_s: float, detections: Sequence) -> Estimate:  # pragma: no cover - protocol
         ...
+
+
+# The implementations import Estimate from here, so they come after it.
+from mpc_track.estimation.tdoa import (  # noqa: E402
+    FixCandidate, Ping, group_pings, slant_ranges, tdoa_covariance, tdoa_fix, tdoa_fix_candidates,
+    tdoa_jacobian, tdoa_residuals,
+)
+from mpc_track.estimation.crlb import crlb_rmse, posterior_crlb, steady_state_crlb, tdoa_crlb  # noqa: E402
+from mpc_track.estimation.cascade import CascadeConfig, TdoaCascade  # noqa: E402
+
+__all__ = [
+    "CascadeConfig",
+    "Estimate",
+    "FixCandidate",
+    "Ping",
+    "TargetEstimator",
+    "TdoaCascade",
+    "crlb_rmse",
+    "group_pings",
+    "posterior_crlb",
+    "slant_ranges",
+    "steady_state_crlb",
+    "tdoa_covariance",
+    "tdoa_crlb",
+    "tdoa_fix",
+    "tdoa_fix_candidates",
+    "tdoa_jacobian",
+    "tdoa_residuals",
+]

@@ -41,6 +41,8 @@ def test_summary_has_the_promised_fields(r50):
     assert len(summary["energy_wh"]) == len(summary["distance_m"]) == 3
     assert {"median_ms", "max_ms", "failures"} <= set(summary["solver"])
     assert summary["scenario"]["name"] == "paper-r50"
+    assert summary["crlb_m"]["median"] > 0
+    assert summary["estimator"]["pings"] >= 80 and "gated" in summary["estimator"]
     json.dumps(summary)
 
 
@@ -100,3 +102,38 @@ def test_cli_simulate_bad_input_is_one_clear_line(argv, message, capsys, tmp_pat
     assert main(["simulate", *argv, "--out", str(tmp_path), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_detections_survive_the_wire_within_its_resolution():
+    from models.acoustics import AcousticChannel, ChannelParams, TagParams
+    from services.simulation import through_the_wire
+
+    channel = AcousticChannel(TagParams(tag_id=1), ChannelParams(), 4)
+    receivers = np.array([[0.0, 50.0], [-43.3, -25.0], [43.3, -25.0]])
+    sent, _ = channel.propagate(16.0, (3.0, -2.0), 1.0, receivers)
+    received = through_the_wire(sent)
+    assert [d.receiver_id for d in received] == [d.receiver_id for d in sent]
+    for a, b in zip(sent, received):
+        assert abs(a.toa_s - b.toa_s) <= 0.5e-3 + 1e-9  # the line carries milliseconds
+        assert np.abs(a.receiver_position - b.receiver_position).max() < 0.2  # 1e-4 arc-minute
+        assert b.tag_id == a.tag_id
+
+
+def test_the_cascade_tracks_through_the_wire_as_well_as_in_process():
+    scenario = get_scenario("paper-r50").with_overrides(duration_s=300.0)
+    direct, wired = (summarize(scenario, cfg, simulate(scenario, cfg))
+                     for cfg in (SimulationConfig(seed=9), SimulationConfig(seed=9, wire=True)))
+    assert direct["scenario"]["estimator"] == "cascade" and wired["scenario"]["wire"]
+    assert wired["estimator"]["pings"] == direct["estimator"]["pings"] > 30
+    assert wired["estimation_error_m"]["rmse"] < 1.3 * direct["estimation_error_m"]["rmse"] + 0.5
+    assert direct["crlb_m"]["median"] > 0
+
+
+def test_truth_estimator_remains_for_comparisons():
+    scenario = get_scenario("paper-fig9").with_overrides(duration_s=80.0)
+    config = SimulationConfig(seed=1, estimator="truth", estimator_sigma_m=0.5)
+    summary = summarize(scenario, config, simulate(scenario, config))
+    assert summary["estimation_error_m"]["max"] < 0.5 * 5  # 5σ of a 2-D Gaussian never seen in 10 draws
+    assert summary["crlb_m"]["median"] is None
+    with pytest.raises(ValueError, match="unknown estimator"):
+        SimulationConfig(estimator="oracle")

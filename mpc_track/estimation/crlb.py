@@ -1,0 +1,254 @@
+"""Cramér–Rao bounds for the tag position: one ping, and a constant-velocity filter.
+
+Single ping. The range differences of one ping (:mod:`mpc_track.estimation.tdoa`, eq. (1))
+are, to first order, Gaussian with mean f(x) and the covariance R of eq. (2) (timestamp
+error σ_t and receiver-GPS error σ_p, the latter treated as measurement noise: the reported
+receiver positions are the only information about the true ones). The Fisher information
+of the horizontal position and the bound are
+
+    J(x) = Hᵀ R⁻¹ H,   H = ∂f/∂x (m−1, 2),   cov(x̂) ⪰ J⁻¹                      (5)
+
+for any unbiased estimator from that ping alone. The same J follows from the arrival times
+with the emission time as a nuisance parameter (the Schur complement of the TOA
+information); it does not depend on the reference receiver. With three receivers at the
+vertices of an equilateral triangle and the tag below its centre (horizontal range r,
+slant range ρ) J = 3r² / (2vρ²) I with v = c²σ_t² + σ_p² r²/ρ²: at the paper's r = 50 m,
+σ_t = 1 ms, σ_p = 1 m, h ≈ 0 the bound is 2.08 m (√trace).
+
+Filtered. A filter that combines many pings beats the single-ping bound by averaging: for
+a constant-velocity target the steady-state position error of the cascade is *below*
+√trace J⁻¹. The matching bound is the posterior (Bayesian) CRLB of Tichavský, Muravchik &
+Nehorai (1998) for the linear constant-velocity model with white-noise acceleration of
+spectral density q (m²/s³) and the measurement information (5) at the true positions,
+
+    Pₖ⁻ = F Pₖ₋₁ Fᵀ + Q,   Pₖ = (Pₖ⁻⁻¹ + Hₚᵀ Jₖ Hₚ)⁻¹,   Hₚ = [I₂ 0]             (6)
+
+(:func:`posterior_crlb`; :func:`steady_state_crlb` for a fixed geometry, the Riccati
+equation's fixed point). It is a lower bound only if the target really moves as that model
+with that q; for a target on a straight line at constant speed the true bound tends to 0
+and (6) with the filter's q is instead the error the ideally linearised filter predicts.
+
+Units: metres, seconds; covariances m² (position) and (m/s)² (velocity); the state is
+(east, north, v_east, v_north). Bad input raises :class:`~mpc_track.errors.EstimationError`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from mpc_track.errors import EstimationError
+from mpc_track.estimation.tdoa import (
+    DEFAULT_RECEIVER_DEPTH_M, DEFAULT_RECEIVER_POSITION_SIGMA_M, DEFAULT_SOUND_SPEED_MPS,
+    DEFAULT_TOA_SIGMA_S, _depth, _position, _receivers, _sigma, _speed, covariance_from_units, model,
+)
+
+__all__ = [
+    "constant_velocity_model",
+    "crlb_rmse",
+    "fisher_information",
+    "posterior_crlb",
+    "steady_state_crlb",
+    "tdoa_crlb",
+]
+
+_H_POSITION = np.hstack([np.eye(2), np.zeros((2, 2))])
+
+
+def fisher_kernel(x, s, h, var_range, var_pos) -> np.ndarray:
+    """Unchecked J = HᵀR⁻¹H (2, 2) of eq. (5), reference receiver 0."""
+    _, u, _, H = model(x, s, h, 0)
+    R = covariance_from_units(u, 0, var_range, var_pos)
+    return H.T @ np.linalg.solve(R, H)
+
+
+def fisher_information(position, receivers, tag_depth_m, *, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M,
+                       sound_speed_mps=DEFAULT_SOUND_SPEED_MPS, toa_sigma_s=DEFAULT_TOA_SIGMA_S,
+                       receiver_position_sigma_m=DEFAULT_RECEIVER_POSITION_SIGMA_M) -> np.ndarray:
+    """Fisher information J = HᵀR⁻¹H of one ping for the horizontal tag position, eq. (5).
+
+    Parameters
+    ----------
+    position : array_like, shape (2,)
+        True tag position x, m.
+    receivers : array_like, shape (m, 2)
+        Receiver positions, m, m ≥ 2.
+    tag_depth_m, receiver_depth_m : float
+        z_T, z_R, m positive down.
+    sound_speed_mps : float
+        c, m/s.
+    toa_sigma_s, receiver_position_sigma_m : float
+        σ_t (s) and σ_p (m per axis); not both 0.
+
+    Returns
+    -------
+    numpy.ndarray, shape (2, 2)
+        J, 1/m², symmetric positive semi-definite (rank 1 for m = 2).
+    """
+    x, s = _position(position), _receivers(receivers, 2)
+    h = _depth(tag_depth_m, "tag_depth_m") - _depth(receiver_depth_m, "receiver_depth_m")
+    c = _speed(sound_speed_mps)
+    var_range = (c * _sigma(toa_sigma_s, "toa_sigma_s")) ** 2
+    var_pos = _sigma(receiver_position_sigma_m, "receiver_position_sigma_m") ** 2
+    if var_range == 0 and var_pos == 0:
+        raise EstimationError("toa_sigma_s and receiver_position_sigma_m are both 0: the bound is 0")
+    J = fisher_kernel(x, s, h, var_range, var_pos)
+    return 0.5 * (J + J.T)
+
+
+def _invert_information(J: np.ndarray) -> np.ndarray:
+    try:
+        L = np.linalg.cholesky(J)
+    except np.linalg.LinAlgError:
+        return np.full((2, 2), np.inf)
+    Li = np.linalg.solve(L, np.eye(2))
+    if not np.all(np.isfinite(Li)) or np.linalg.cond(J) > 1e14:
+        return np.full((2, 2), np.inf)
+    return Li.T @ Li  # J⁻¹ = L⁻ᵀL⁻¹
+
+
+def tdoa_crlb(position, receivers, tag_depth_m, *, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M,
+              sound_speed_mps=DEFAULT_SOUND_SPEED_MPS, toa_sigma_s=DEFAULT_TOA_SIGMA_S,
+              receiver_position_sigma_m=DEFAULT_RECEIVER_POSITION_SIGMA_M) -> np.ndarray:
+    """Single-ping Cramér–Rao bound J⁻¹ of the horizontal tag position, eq. (5).
+
+    Parameters as :func:`fisher_information`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (2, 2)
+        The bound, m²; all ``inf`` where J is singular (m = 2, collinear receivers with the
+        tag on their line).
+    """
+    return _invert_information(fisher_information(
+        position, receivers, tag_depth_m, receiver_depth_m=receiver_depth_m,
+        sound_speed_mps=sound_speed_mps, toa_sigma_s=toa_sigma_s,
+        receiver_position_sigma_m=receiver_position_sigma_m))
+
+
+def crlb_rmse(position, receivers, tag_depth_m, **kwargs) -> float:
+    """√trace of :func:`tdoa_crlb` (same arguments): the lowest horizontal RMS error, m, of
+    an unbiased single-ping estimate (``inf`` where the geometry is singular)."""
+    return float(np.sqrt(np.trace(tdoa_crlb(position, receivers, tag_depth_m, **kwargs))))
+
+
+def constant_velocity_model(dt_s: float, process_noise_psd: float) -> tuple[np.ndarray, np.ndarray]:
+    """Transition F and process noise Q of the constant-velocity model over ``dt_s``.
+
+    State (e, n, v_e, v_n); white-noise acceleration of spectral density q per axis:
+    F = [[I, Δt I], [0, I]], Q = q [[Δt³/3 I, Δt²/2 I], [Δt²/2 I, Δt I]] (|Δt| in Q, so a
+    negative Δt extrapolates backwards with growing uncertainty).
+
+    Parameters
+    ----------
+    dt_s : float
+        Δt, s.
+    process_noise_psd : float
+        q, m²/s³, ≥ 0.
+
+    Returns
+    -------
+    F, Q : numpy.ndarray, shape (4, 4)
+    """
+    dt, q = float(dt_s), float(process_noise_psd)
+    a = abs(dt)
+    F = np.eye(4)
+    F[0, 2] = F[1, 3] = dt
+    q11, q12, q22 = q * a**3 / 3.0, q * a * a / 2.0, q * a
+    Q = np.array([[q11, 0, q12, 0], [0, q11, 0, q12], [q12, 0, q22, 0], [0, q12, 0, q22]])
+    return F, Q
+
+
+def _check_psd(process_noise_psd) -> float:
+    q = float(process_noise_psd)
+    if not (np.isfinite(q) and q >= 0):
+        raise EstimationError(f"process_noise_psd must be finite and >= 0 (m²/s³), got {process_noise_psd}")
+    return q
+
+
+def posterior_crlb(fisher, times_s, process_noise_psd: float, prior_covariance) -> np.ndarray:
+    """Posterior CRLB of the constant-velocity state after each ping, recursion (6).
+
+    P⁻ = FPFᵀ + Q, then P = P⁻ − P⁻Hₚᵀ(I + J HₚP⁻Hₚᵀ)⁻¹ J HₚP⁻ (the information update
+    (P⁻⁻¹ + HₚᵀJHₚ)⁻¹ written without inverses, valid for a singular J, e.g. two
+    receivers).
+
+    Parameters
+    ----------
+    fisher : array_like, shape (k, 2, 2)
+        Fisher information of each ping at the true position, eq. (5), 1/m².
+    times_s : array_like, shape (k,)
+        Non-decreasing ping times, s; the prior refers to ``times_s[0]``.
+    process_noise_psd : float
+        q, m²/s³.
+    prior_covariance : array_like, shape (4, 4)
+        Covariance of the state before the first ping (m², (m/s)²).
+
+    Returns
+    -------
+    numpy.ndarray, shape (k, 4, 4)
+        The bound after each ping.
+    """
+    J = np.array(fisher, dtype=float)
+    t = np.array(times_s, dtype=float)
+    P = np.array(prior_covariance, dtype=float)
+    if J.ndim != 3 or J.shape[1:] != (2, 2) or t.shape != (J.shape[0],) or P.shape != (4, 4):
+        raise EstimationError(f"need fisher (k, 2, 2), times_s (k,), prior (4, 4); got {J.shape}, "
+                              f"{t.shape}, {P.shape}")
+    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(t)) and np.all(np.isfinite(P))):
+        raise EstimationError("fisher, times_s and prior_covariance must be finite")
+    if np.any(np.diff(t) < 0):
+        raise EstimationError("times_s must be non-decreasing")
+    q = _check_psd(process_noise_psd)
+    out = np.empty((len(t), 4, 4))
+    t_prev = t[0] if len(t) else 0.0
+    for k in range(len(t)):
+        F, Q = constant_velocity_model(t[k] - t_prev, q)
+        P = F @ P @ F.T + Q
+        PH = P @ _H_POSITION.T  # (4, 2)
+        gain = np.linalg.solve(np.eye(2) + J[k] @ PH[:2], J[k] @ PH.T)  # (I + J S)⁻¹ J Hₚ P⁻
+        P = P - PH @ gain
+        P = 0.5 * (P + P.T)
+        out[k] = P
+        t_prev = t[k]
+    return out
+
+
+def steady_state_crlb(fisher, period_s: float, process_noise_psd: float) -> np.ndarray:
+    """Fixed point of (6) for one geometry repeated every ``period_s``: the steady-state
+    posterior bound (4, 4) just after a ping.
+
+    Solves the discrete algebraic Riccati equation of the prior covariance with measurement
+    covariance J⁻¹ (scipy ``solve_discrete_are``) and applies one measurement update.
+
+    Parameters
+    ----------
+    fisher : array_like, shape (2, 2)
+        Per-ping Fisher information, eq. (5), positive definite, 1/m².
+    period_s : float
+        τ, s, > 0.
+    process_noise_psd : float
+        q, m²/s³, > 0.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4, 4)
+    """
+    J = np.array(fisher, dtype=float)
+    if J.shape != (2, 2) or not np.all(np.isfinite(J)):
+        raise EstimationError(f"fisher must be a finite (2, 2) array, got {J.shape}")
+    tau = float(period_s)
+    if not (np.isfinite(tau) and tau > 0):
+        raise EstimationError(f"period_s must be > 0, got {period_s}")
+    q = _check_psd(process_noise_psd)
+    if q == 0:
+        raise EstimationError("process_noise_psd must be > 0 for a steady state (q = 0: the bound → 0)")
+    R = _invert_information(0.5 * (J + J.T))
+    if not np.all(np.isfinite(R)):
+        raise EstimationError("the per-ping information is singular: no steady state")
+    F, Q = constant_velocity_model(tau, q)
+    prior = solve_discrete_are(F.T, _H_POSITION.T, Q, R)
+    S = _H_POSITION @ prior @ _H_POSITION.T + R
+    PH = prior @ _H_POSITION.T
+    post = prior - PH @ np.linalg.solve(S, PH.T)
+    return 0.5 * (post + post.T)
