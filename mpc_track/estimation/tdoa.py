@@ -32,6 +32,8 @@ reference unless every other arrival is later still. Weighted with the full cova
 estimates, χ² values and the Cramér–Rao bound do not depend on the choice: changing the
 reference is an invertible linear map of d under which R transforms alike.
 
+:func:`group_pings` turns the detections heard since the last sample into pings.
+
 Units: metres, seconds, m/s; positions (east, north) in local ENU; depths positive down.
 Shapes: one position is ``(2,)``, m receivers ``(m, 2)``, TOAs ``(m,)``. Inputs are never
 modified. Bad input raises :class:`~mpc_track.errors.EstimationError`.
@@ -441,7 +443,8 @@ def _quadratic_roots(a: float, b: float, c: float) -> tuple[list[float], bool]:
     return ([q / a] if q == 0 else [q / a, c / q]), True
 
 
-def _closed_form_seeds(s: np.ndarray, d: np.ndarray, h: float, ref: int, tol_m: float) -> list[np.ndarray]:
+def _closed_form_seeds(s: np.ndarray, d: np.ndarray, h: float, ref: int,
+                       tol_m: float) -> list[tuple[np.ndarray, bool]]:
     """Closed-form solutions of (1) without noise weighting ("quadratic in the reference range").
 
     Shift to the reference, y = x − s_r, a_i = s_i − s_r. Squaring ρ_i = ρ_r + d_i and
@@ -460,6 +463,8 @@ def _closed_form_seeds(s: np.ndarray, d: np.ndarray, h: float, ref: int, tol_m: 
     hyperbolas; tol absorbs noise). For m ≥ 4 the SR-LS solution of Beck, Stoica & Li
     (2008) — (3) in least squares subject to ρ_r² = ‖y‖² + h², a generalised trust-region
     problem solved by a 1-D root search on its multiplier — is added as a further seed.
+    Returns (position (2,), exact) pairs; exact: a real root of (4) for m = 3 on the right
+    branch, which Gauss–Newton would not move.
     """
     others = _others(len(s), ref)
     a = s[others] - s[ref]

@@ -246,3 +246,32 @@ def test_inconsistent_toas_raise():
     s = triangle(50.0)
     with pytest.raises(EstimationError, match="no position"):
         tdoa_fix(s, [0.0, 0.5, 0.5], 5.0, toa_sigma_s=1e-6, receiver_position_sigma_m=0.0)
+
+
+# --- grouping --------------------------------------------------------------------------------
+class _Det:
+    def __init__(self, receiver_id, toa_s, receiver_position, tag_id=1, depth_m=5.0):
+        self.receiver_id, self.toa_s, self.tag_id, self.depth_m = receiver_id, toa_s, tag_id, depth_m
+        self.receiver_position = np.asarray(receiver_position, float)
+
+
+def test_group_pings_splits_by_tag_and_window_and_keeps_the_direct_path():
+    from mpc_track.estimation import group_pings
+
+    s = triangle(50.0)  # spread ≈ 87 m → window 0.058 s + slack 0.06 s
+    dets = []
+    for k, t_e in enumerate((0.0, 8.0)):
+        t = toas([5.0, 5.0], s, 5.0, t_e=t_e)
+        dets += [_Det(i, t[i], s[i]) for i in range(3)]
+        dets += [_Det(i, t[i] + 0.002, s[i], tag_id=9) for i in range(2)]  # another tag, same time
+    dets.append(_Det(0, dets[0].toa_s + 0.03, s[0]))  # a 30 ms echo of receiver 0, ping 0
+    pings = group_pings(dets[::-1], 1500.0, 0.06)  # order does not matter
+    assert [(p.tag_id, len(p.toa_s)) for p in pings] == [(1, 3), (9, 2), (1, 3), (9, 2)]
+    first = pings[0]
+    assert first.toa_s[list(first.receiver_ids).index(0)] == dets[0].toa_s  # the earliest kept
+    assert first.receiver_positions.shape == (3, 2) and first.depth_m == 5.0
+    assert group_pings([], 1500.0) == [] and group_pings(None, 1500.0) == []
+    with pytest.raises(EstimationError, match="receiver_position"):
+        group_pings([_Det(0, 1.0, [0.0, 0.0, 0.0])])
+    with pytest.raises(EstimationError, match="timing_slack"):
+        group_pings([], 1500.0, -1.0)
