@@ -33,6 +33,7 @@ ESTIMATORS = ("cascade", "truth")
 # Lännerstasundet, Stockholm, where the paper's experiments ran (§VI)
 MISSION_ORIGIN = MissionOrigin(59.32, 18.25)
 _WIRE_EPOCH_UNIX_S = 1_780_000_000  # simulated t = 0 on the receivers' clocks
+_PING_LEAD_S = 1.0  # a ping's arrivals and grouping window fit well inside it
 
 
 class NoisyTruthEstimator:
@@ -149,7 +150,10 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     guidance = Guidance(tau_s=scenario.tau_s, max_speed_mps=config.vessel.max_speed_mps)
     estimator = make_estimator(config, target, rng_estimator)
     tracker = Tracker(planner, estimator, guidance)
-    channel = AcousticChannel(TagParams(tag_id=1, period_s=scenario.tau_s), config.channel, rng_channel)
+    # Sample N starts just after a ping has been heard (DESIGN, "Time and sampling"): the tag
+    # pings 1 s before each sample, so the estimate is extrapolated by ~1 s, not by τ.
+    tag = TagParams(tag_id=1, period_s=scenario.tau_s, phase_s=scenario.tau_s - _PING_LEAD_S)
+    channel = AcousticChannel(tag, config.channel, rng_channel)
 
     state = vessel.VesselState.initial(scenario.start(rng_start, scenario.radius_m),
                                        heading=np.pi / 2, params=config.vessel)
@@ -179,16 +183,22 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
             solve_ms.append(1e3 * commands.plan.solve_time_s)
             failures += not commands.plan.success
         events += [f"t={t:.0f}s: {e}" for e in commands.events]
-        for ping_detections, _ in channel.listen(target, t, t + scenario.tau_s, state.positions):
-            pending += through_the_wire(ping_detections) if config.wire else ping_detections
-            heard += len(ping_detections)
-            pings += 1
+        emissions = list(channel.emission_times(t, t + scenario.tau_s))
         for j in range(steps_per_sample):
             thrust_left, thrust_right = autopilot.command(state, commands.waypoints, commands.speeds_mps, dt,
                                                           active=~commands.hold)
-            previous = state.positions
+            previous, t0 = state.positions, t + j * dt
             state = vessel.step(state, thrust_left, thrust_right, dt, current, params=config.vessel)
             distance += np.linalg.norm(state.positions - previous, axis=1)
+            while emissions and emissions[0] < t0 + dt:
+                emit = emissions.pop(0)
+                # receivers move on at this step's velocity while the sound travels (< 1 s)
+                velocity = (state.positions - previous) / dt
+                detections, _ = channel.propagate(emit, target.position(emit), target.depth(emit),
+                                                  lambda s, p=previous, v=velocity, t0=t0: p + v * (s - t0))
+                pending += through_the_wire(detections) if config.wire else detections
+                heard += len(detections)
+                pings += 1
             if (j + 1) % record_every == 0:
                 times.append(t + (j + 1) * dt)
                 boats.append(state.positions.copy())

@@ -30,7 +30,11 @@ def test_paper_r50_converges_to_r_and_sqrt3_r_with_the_centroid_on_the_target(r5
     assert np.median(centroid_error) < 0.25 * r  # the paper's in-radius is r/2
     assert summary["formation"]["min_separation_m"] > 0.5 * np.sqrt(3) * r
     assert summary["solver"]["failures"] == 0
-    assert summary["estimation_error_m"]["max"] < r / 2
+    # the paper's field bound is the in-radius r/2; in simulation the cascade does far better,
+    # close to the single-ping Cramér–Rao bound of the geometry
+    assert summary["estimation_error_m"]["max"] < 0.4 * r / 2
+    assert summary["estimation_error_m"]["rmse"] < 1.5 * summary["crlb_m"]["median"]
+    assert summary["estimation_error_m"]["samples_without_estimate"] == 1  # t = 0, before any ping
 
 
 def test_summary_has_the_promised_fields(r50):
