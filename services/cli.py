@@ -4,6 +4,7 @@ Subcommands
 -----------
 ``demo``      closed-loop planner demo on an ideal fleet (see :mod:`services.demo`).
 ``simulate``  a paper scenario with boat physics and acoustics (see :mod:`services.simulation`).
+``replay``    re-run the tracker on a run log (see :mod:`services.runlog`).
 
 Importing this module is cheap (argparse only): each subcommand imports what it needs, so
 ``mpc-track --help`` answers at once. Bad input is reported as one line on stderr with exit
@@ -101,6 +102,16 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", default="out/simulate", metavar="DIR", help="output directory (default out/simulate)")
     sim.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sim.set_defaults(handler=_simulate)
+
+    rep = commands.add_parser(
+        "replay",
+        help="re-run the tracker on a run log's inputs and compare its answers",
+        description="Rebuild the tracker of a logged run (simulate writes DIR/run.jsonl, one "
+        "flushed line per sample, so a crashed run keeps its log), feed it the logged fleet "
+        "reports and detections, and report whether it answers the same.",
+    )
+    rep.add_argument("log", metavar="RUN_JSONL", help="a run log written by mpc-track simulate")
+    rep.set_defaults(handler=_replay)
     return parser
 
 
@@ -131,7 +142,7 @@ def _simulate(args) -> int:
 
     from tqdm import tqdm
 
-    from services import report, scenarios, simulation
+    from services import report, runlog, scenarios, simulation
 
     if args.list:
         for name, scenario in scenarios.SCENARIOS.items():
@@ -146,11 +157,12 @@ def _simulate(args) -> int:
         alpha=None if args.alpha is None else parse_alpha(args.alpha),
     )
     config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire)
-    with tqdm(total=scenario.duration_s, unit="s", disable=args.no_progress, desc=scenario.name) as bar:
-        record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n))
-    summary = simulation.summarize(scenario, config, record)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    with runlog.RunLogWriter(out / "run.jsonl", runlog.config_header(scenario, config)) as log, \
+            tqdm(total=scenario.duration_s, unit="s", disable=args.no_progress, desc=scenario.name) as bar:
+        record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n), log=log)
+    summary = simulation.summarize(scenario, config, record)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plots = report.write_plots(record, scenario, out)
     err, form = summary["estimation_error_m"], summary["formation"]
@@ -160,8 +172,19 @@ def _simulate(args) -> int:
           f"{form['final_edge_error_max_m']:.2f} m, centroid error {form['final_centroid_error_m']:.1f} m, "
           f"closest approach {form['min_separation_m']:.1f} m; energy "
           + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
-    print(f"wrote {out / 'summary.json'} and " + ", ".join(p.name for p in plots))
+    print(f"wrote {out / 'summary.json'}, {out / 'run.jsonl'} and " + ", ".join(p.name for p in plots))
     return EXIT_OK
+
+
+def _replay(args) -> int:
+    from services import runlog
+
+    result = runlog.replay(args.log)
+    verdict = "identical" if result.identical else "DIFFERENT"
+    print(f"{args.log}: {result.samples} samples replayed, answers {verdict} (max waypoint difference "
+          f"{result.max_waypoint_difference_m:.3g} m, speed {result.max_speed_difference_mps:.3g} m/s, "
+          f"{result.hold_mismatches} hold mismatches)")
+    return EXIT_OK if result.identical else EXIT_FAILURE
 
 
 def main(argv=None) -> int:

@@ -133,23 +133,35 @@ class Record:
     estimator: dict  # the estimator's counters (pings, gated, partial, reinit, ...)
 
 
-def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
-             progress: Callable[[float], None] | None = None) -> Record:
-    """Run ``scenario`` in closed loop and return its :class:`Record`.
+def _random_streams(seed: int) -> list[np.random.Generator]:
+    """Independent generators for: start positions, estimator, acoustic channel, GPS."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
 
-    ``progress``, if given, is called with the simulated time after every sample.
-    """
-    start_cpu = time.process_time()
-    seeds = np.random.SeedSequence(config.seed).spawn(4)
-    rng_start, rng_estimator, rng_channel, rng_gps = (np.random.default_rng(s) for s in seeds)
+
+def build_tracker(scenario: Scenario, config: SimulationConfig) -> Tracker:
+    """The run's tracker, built from the scenario and the config alone (so a replay of a run
+    log gets the very same one)."""
     target = scenario.target(config.seed, scenario.duration_s)
     formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
     planner = FormationPlanner(formation, alpha=np.array(scenario.alpha), solver=config.solver,
                                max_step=config.vessel.max_speed_mps * scenario.tau_s,
                                tau_s=scenario.tau_s, vessel_params=config.vessel)
     guidance = Guidance(tau_s=scenario.tau_s, max_speed_mps=config.vessel.max_speed_mps)
-    estimator = make_estimator(config, target, rng_estimator)
-    tracker = Tracker(planner, estimator, guidance)
+    return Tracker(planner, make_estimator(config, target, _random_streams(config.seed)[1]), guidance)
+
+
+def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
+             progress: Callable[[float], None] | None = None, log=None) -> Record:
+    """Run ``scenario`` in closed loop and return its :class:`Record`.
+
+    ``progress``, if given, is called with the simulated time after every sample; ``log``, a
+    :class:`services.runlog.RunLogWriter`, gets every tracker step as it happens.
+    """
+    start_cpu = time.process_time()
+    rng_start, _, rng_channel, rng_gps = _random_streams(config.seed)
+    target = scenario.target(config.seed, scenario.duration_s)
+    tracker = build_tracker(scenario, config)
+    estimator = tracker.estimator
     # Sample N starts just after a ping has been heard (DESIGN, "Time and sampling"): the tag
     # pings 1 s before each sample, so the estimate is extrapolated by ~1 s, not by τ.
     tag = TagParams(tag_id=1, period_s=scenario.tau_s, phase_s=scenario.tau_s - _PING_LEAD_S)
@@ -174,6 +186,8 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
         reported = state.positions + rng_gps.normal(0.0, config.gps_sigma_m, state.positions.shape)
         fleet = FleetState(reported, state.heading, state.surge_mps, state.battery_wh, state.battery_wh > 0)
         commands: Commands = tracker.step(t, fleet, pending)
+        if log is not None:
+            log.sample(t, fleet, pending, commands)
         pending = []
         sample_t.append(t)
         estimates.append(commands.estimate.position if commands.estimate.valid else np.full(2, np.nan))

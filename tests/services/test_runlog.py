@@ -1,0 +1,76 @@
+"""Run logs are flushed per sample and a replay of one reproduces the tracker's answers."""
+
+import json
+
+import pytest
+
+from services.cli import main
+from services.runlog import RunLogError, RunLogWriter, config_header, read_run_log, replay
+from services.scenarios import get_scenario
+from services.simulation import SimulationConfig, simulate
+
+
+def run_with_log(path, estimator="cascade", seconds=96.0):
+    scenario = get_scenario("paper-r50").with_overrides(duration_s=seconds)
+    config = SimulationConfig(seed=4, estimator=estimator)
+    with RunLogWriter(path, config_header(scenario, config)) as log:
+        record = simulate(scenario, config, log=log)
+    return record
+
+
+@pytest.mark.parametrize("estimator", ["cascade", "truth"])
+def test_replay_reproduces_every_answer(tmp_path, estimator):
+    path = tmp_path / "run.jsonl"
+    run_with_log(path, estimator)
+    header, samples = read_run_log(path)
+    assert header["scenario"] == "paper-r50" and len(samples) == 12
+    assert sum(len(s["detections"]) for s in samples) >= 30  # pings were logged, not just commands
+    report = replay(path)
+    assert report.identical and report.samples == 12
+
+
+def test_a_crashed_run_replays_up_to_its_last_complete_line(tmp_path):
+    path = tmp_path / "run.jsonl"
+    run_with_log(path)
+    text = path.read_text()
+    path.write_text(text[: len(text) - 40])  # the process died while writing the last sample
+    report = replay(path)
+    assert report.identical and report.samples == 11
+
+
+def test_a_tampered_log_is_reported_different(tmp_path, capsys):
+    path = tmp_path / "run.jsonl"
+    run_with_log(path)
+    lines = path.read_text().splitlines()
+    record = json.loads(lines[5])
+    record["commands"]["waypoints"][0][0] += 3.0
+    lines[5] = json.dumps(record)
+    path.write_text("\n".join(lines) + "\n")
+    assert not replay(path).identical
+    assert main(["replay", str(path)]) == 1
+    assert "DIFFERENT" in capsys.readouterr().out
+
+
+def test_the_writer_flushes_each_sample(tmp_path):
+    path = tmp_path / "run.jsonl"
+    scenario, config = get_scenario("paper-fig9"), SimulationConfig()
+    writer = RunLogWriter(path, config_header(scenario, config))
+    assert json.loads(path.read_text().splitlines()[0])["type"] == "header"  # before close
+    writer.close()
+
+
+def test_unreadable_logs_say_where(tmp_path, capsys):
+    path = tmp_path / "run.jsonl"
+    run_with_log(path, seconds=24.0)
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([lines[0], "{not json", *lines[1:]]) + "\n")
+    with pytest.raises(RunLogError, match=":2: not JSON"):
+        read_run_log(path)
+    assert main(["replay", str(path)]) == 2
+    assert ":2: not JSON" in capsys.readouterr().err
+    (tmp_path / "empty.jsonl").write_text("")
+    with pytest.raises(RunLogError, match="empty"):
+        read_run_log(tmp_path / "empty.jsonl")
+    (tmp_path / "other.jsonl").write_text('{"type": "something"}\n')
+    with pytest.raises(RunLogError, match="not an mpc-track run log"):
+        read_run_log(tmp_path / "other.jsonl")
