@@ -1,4 +1,4 @@
-"""A closed-loop planner demo on a built-in simulated fleet (a stand-in for the simulator).
+"""A planner-only closed loop on an ideal fleet (any n), beside the full simulator.
 
 Boats are ideal single integrators: at every sample N (period τ) the planner plans from the
 boats' positions x_{·,N} and the target position x_{T,N}, and each boat then moves in a
@@ -9,9 +9,9 @@ planner sees the true target position. The target drives a seeded waypoint path 
 nearly collinear with it, as in Fig. 9.
 
 Positions are ``(n, 2)`` arrays, metres, local ENU; times in seconds; agents 0-based.
-The real simulator (``models`` plant, low-level autopilot, acoustics, ``Tracker``) replaces
-this module later; the CLI only depends on :func:`run`, :func:`format_summary` and
-:class:`DemoConfig`.
+The full simulator (:mod:`services.simulation`: ``models`` plant, low-level autopilot,
+acoustics, TDOA estimation, ``Tracker``) is ``mpc-track simulate``; this demo isolates the
+planner, e.g. to watch formations of more than three boats.
 """
 
 from __future__ import annotations
