@@ -25,7 +25,7 @@ eXogenous Kalman filter (XKF) of Johansen & Fossen (2017):
 Gating (per receiver). Each ping is first tested whole against the stage-3 prior:
 ν = d − f(x̄⁻) − H(x̂₃⁻ − x̄⁻), χ² = νᵀ(HP₃⁻Hᵀ + R)⁻¹ν against the ``gate_probability``
 quantile with m − 1 degrees of freedom. A ping that fails is explained, if it can be, by the
-likelier (likelihood × prior) of
+likeliest (likelihood × prior) of
 
 * *multipath at receiver j* (m ≥ 3): the ping without j passes (reference re-chosen as the
   earliest remaining arrival) and j arrived *late* against the rest by an amount within
@@ -34,30 +34,57 @@ likelier (likelihood × prior) of
   used (a fix if ≥ 3 remain, else a partial update); with m ≥ 4 the test repeats;
 * *a manoeuvre*: the whole ping passes with the prior inflated by the process noise of
   ``maneuver_psd`` over the last step (prior ``maneuver_probability``); the inflation is
-  applied to both stages (:attr:`TdoaCascade.maneuvers`).
+  applied to both stages (:attr:`TdoaCascade.maneuvers`);
+* *the last gating was wrong* (the last ping was explained by multipath at one receiver):
+  the target manoeuvred there instead. Both pings are taken whole from the state before the
+  last one, inflated by the manoeuvre, and their joint likelihood (prior
+  ``maneuver_probability``) is weighed against the last ping's multipath explanation
+  followed by this ping's best option; if it wins both stages take that branch and this
+  ping is used whole (counted in :attr:`TdoaCascade.retracted` and ``maneuvers``).
 
-A ping that neither explains is gated whole: a *miss*. A 10–50 ms late arrival (15–75 m)
+A ping that none explains is gated whole: a *miss*. A 10–50 ms late arrival (15–75 m)
 is 5–25 σ at the paper's noise; with three receivers the prior is the only redundancy, so
 delays near 10 ms can slip through (they move the fix by ≈ ⅔ of the range error).
+Multipath is independent between pings (as in :mod:`models.acoustics`), so the same
+receiver late again has the prior p of the first time; only after a suspect (rule (d)), a
+filter perhaps pulled off by a late arrival that slipped through (which the two-ping test
+does not cover), does it pay a second factor p.
 
-Recovery. (a) ``max_misses`` misses — pings whose fix was rejected or which were gated whole
-— without a clean update between them: the all-receiver fixes of the recent misses (up to
-``max_misses`` + 2 of them) are searched for ``max_misses`` that form a constant-velocity
-track (a small Kalman filter through them, every root combination, χ² test); if one does
-both stages restart from it (a wrong prior is abandoned this way). (b) When the two stages
-disagree (χ² of the position difference with P₂ + P₃ above the ``divergence_probability``
-quantile, 2 dof) stage 3 restarts from stage 2, which cannot have diverged. (c) When √trace
-of the stage-2 position covariance exceeds ``max_position_sigma_m`` or the estimated speed
-exceeds ``max_speed_mps`` the estimate is invalid and the next ping heard by ≥ 3 receivers
-restarts both stages from its fix. (d) A ping accepted whole with a χ² above the
-``suspect_probability`` quantile is a *suspect*: if a later ping is gated whole but passes
-from the state before the last one or two consecutive suspects, they are undone
-(:attr:`TdoaCascade.retracted`).
-(e) is the manoeuvre test above. (f) When stage 3 is uncertain (√trace P₃⁻ >
-``restart_sigma_m``, after partial pings) and a ping heard by ≥ 3 receivers fails the whole-
-ping test, both stages restart from that ping's fix. A restart from one fix takes, of two
-roots, the one nearest the prediction (f) or the receivers' centroid (first fix, (c)): the
-formation surrounds the target. Restarts are counted in :attr:`TdoaCascade.reinit`.
+Start and confirmation. A track (re)started from one fix — the first ping, rules (c), (f)
+and (a) with ``max_misses`` < 3 — or from ``prior_position`` is *tentative*. With three
+receivers a ping has no redundancy, so a multipath arrival in the first one (a fix 10–50 m
+off) cannot be seen, and the broad velocity prior (``initial_velocity_sigma_mps`` × 8 s)
+would let the next ping set a velocity of ~2 m/s against which the good pings look like
+multipath. While tentative, every complete ping's fix joins the recent ones (up to
+``CONFIRM_FIXES`` + 2); when ``CONFIRM_FIXES`` = 3 of them fit a constant-velocity track
+(the test of rule (a)) both stages restart from it, *confirmed*. Otherwise a fix that passes
+the stage-2 gate updates both stages with the whole ping (no per-receiver gating: a
+tentative prediction cannot tell a late receiver), and one that fails it restarts the track
+from itself, keeping the recent fixes: with no three consistent, any two fit a track, so
+the newest is as good a start as any and a later ping can confirm any three. **The
+estimate is not valid while tentative** (``info["tentative"]``) and the tracker holds the
+boats: 16 s after the first ping when the first three fixes agree, 24 s with one bad fix
+among them. Holding costs less than a confident estimate 20–40 m off would.
+
+Recovery (of a confirmed track). (a) ``max_misses`` misses — pings whose fix was rejected or
+which were gated whole — without a clean update between them: the all-receiver fixes of the
+recent misses (up to ``max_misses`` + 2 of them) are searched for ``max_misses`` that form a
+constant-velocity track (a small Kalman filter through them, every root combination, χ²
+test, no faster than ``max_speed_mps``); if one does both stages restart from it. (b) When
+the two stages disagree (χ² of the position difference with P₂ + P₃ above the
+``divergence_probability`` quantile, 2 dof) stage 3 restarts from stage 2, which cannot have
+diverged. (c) When √trace of the stage-2 position covariance exceeds
+``max_position_sigma_m`` or the estimated speed exceeds ``max_speed_mps`` the estimate is
+invalid and the next ping heard by ≥ 3 receivers restarts both stages from its fix. (d) A
+ping accepted whole with a χ² above the ``suspect_probability`` quantile is a *suspect*: if
+a later ping is gated whole but passes from the state before the last one or two consecutive
+suspects, they are undone (:attr:`TdoaCascade.retracted`). (e) is the manoeuvre test above
+and its converse, the last gating undone. (f) When stage 3 is uncertain (√trace P₃⁻ >
+``restart_sigma_m``, after partial pings) and a ping heard by ≥ 3 receivers fails the
+whole-ping test, both stages restart from that ping's fix. A restart from one fix
+(tentative) takes, of two roots, the one nearest the prediction (f) or the receivers'
+centroid (first fix, (c)): the formation surrounds the target. Restarts, a tentative track's
+included, are counted in :attr:`TdoaCascade.reinit` (its confirmation is not).
 
 Pings. ``update`` gets whatever was heard since the last call: zero, one or several pings,
 in any order; :func:`~mpc_track.estimation.tdoa.group_pings` sorts them out (per tag, by a
@@ -96,6 +123,7 @@ __all__ = ["CascadeConfig", "TdoaCascade"]
 _H_POSITION = np.hstack([np.eye(2), np.zeros((2, 2))])
 _LOG_2PI = math.log(2.0 * math.pi)
 STAGES = ("none", "fix", "xkf", "partial")  # the values of Estimate.info["stage"]
+CONFIRM_FIXES = 3  # fixes on one constant-velocity track that confirm it: the fewest with redundancy
 
 
 def _spd_inverse(S: np.ndarray) -> np.ndarray:
@@ -243,6 +271,18 @@ class CascadeConfig:
 
 
 @dataclass
+class _Gating:
+    """A ping explained by multipath at one receiver, for the next ping to question (rule (e))."""
+    state: tuple  # (t, x₂, P₂, x₃, P₃): the predicted state it was applied to
+    ping: Ping
+    h: float
+    maneuver_dq: np.ndarray  # (4, 4): what a manoeuvre would have added to that prediction
+    log_likelihood: float  # log prior × density of the ping under the multipath explanation
+    receiver: int  # id of the gated receiver
+    after_suspect: bool  # a suspect (rule (d)) stood when it was gated
+
+
+@dataclass
 class _Outcome:
     stage: str = "none"
     gated: list[int] = field(default_factory=list)
@@ -262,9 +302,9 @@ class TdoaCascade:
     config : CascadeConfig
     prior_position : array_like, shape (2,), optional
         A prior of the target position, m. Without it the cascade starts at the first
-        ping heard by ≥ 3 receivers. With it the filters start there (velocity 0) and the
-        estimate becomes valid with the first measurement accepted by the gates; a wrong,
-        over-confident prior is abandoned after ``max_misses`` rejected pings.
+        ping heard by ≥ 3 receivers. With it the filters start there (velocity 0), as a
+        tentative track: the first fix it rejects restarts the track from that fix, and the
+        estimate becomes valid once three fixes fit a track (see the module notes).
     prior_sigma_m : float
         σ of each prior position component, m (default 100 m).
 
@@ -281,11 +321,11 @@ class TdoaCascade:
     gated : int
         Detections rejected by the gate (a ping gated whole counts all its receivers).
     retracted : int
-        Suspect pings undone (rule (d)).
+        Suspect pings undone (rule (d)) and gatings undone (rule (e)).
     maneuvers : int
         Pings accepted as manoeuvres (rule (e)).
     reinit : int
-        Restarts (rules (a)–(c), (f)) and stage-3 resets (rule (b)).
+        Restarts (rules (a)–(c), (f), of a tentative track) and stage-3 resets (rule (b)).
     skipped, stale, other_tags : int
         Pings heard by one receiver only; pings older than the filters; detections of
         other tags.
@@ -309,23 +349,23 @@ class TdoaCascade:
         self.xkf = self._new_filter()
         self._tag: int | None = config.tag_id
         self._has_state = False  # the filters hold a state (from a prior or a fix)
-        self._locked = False  # a measurement was accepted since the last (re)start
+        self._tentative = True  # not yet confirmed by CONFIRM_FIXES fixes (see the module notes)
         self._t_filter = -math.inf
         self._t_last_call = -math.inf
         self._misses = 0
         # (t, x₂, P₂, x₃, P₃) before each of the last (≤ 2) consecutive suspect pings
         self._suspects: deque = deque(maxlen=2)
-        # (t, fix candidates) of the recent misses; two spare slots let rule (a) skip outliers
-        self._streak: deque = deque(maxlen=config.max_misses + 2)
+        # (t, fix candidates) of the recent pings the track has not explained: every complete
+        # ping while tentative, the misses while confirmed; two spare slots skip outliers
+        self._streak: deque = deque(maxlen=max(config.max_misses, CONFIRM_FIXES) + 2)
         self._geometry: tuple[np.ndarray, float] | None = None
         self.pings = self.fixes = self.rejected_fixes = self.partial = self.gated = 0
         self.reinit = self.skipped = self.stale = self.other_tags = self.retracted = 0
         self.maneuvers = 0
         self._maneuver_dq = np.zeros((4, 4))
-        self._maneuver_q = np.zeros((2, 2))
         self._log_maneuver = math.log(config.maneuver_probability)
         self._log_p_mp = math.log(config.multipath_probability)
-        self._last_gated: set[int] = set()  # receiver ids gated as multipath at the last ping
+        self._last_gating: _Gating | None = None  # the last ping, if explained by multipath
         if prior_position is not None:
             p = np.array(prior_position, dtype=float)
             if p.shape != (2,) or not np.all(np.isfinite(p)):
@@ -359,14 +399,15 @@ class TdoaCascade:
         -------
         Estimate
             Position (2,), velocity (2,), covariance (4, 4) of the stage-3 state predicted
-            to ``t_s`` (all nan and inf before the first fix); ``valid`` once locked and while
-            √trace of the position covariance ≤ ``max_position_sigma_m`` and the speed ≤
-            ``max_speed_mps``; ``info`` with ``stage`` (of the last ping processed,
+            to ``t_s`` (all nan and inf before the first fix); ``valid`` once the track is
+            confirmed and while √trace of the position covariance ≤ ``max_position_sigma_m``
+            and the speed ≤ ``max_speed_mps``; ``info`` with ``stage`` (of the last ping processed,
             "none" | "fix" | "xkf" | "partial"), ``stages`` (every ping), ``pings``,
             ``gated_receivers`` (ids), ``reinitialised``, ``crlb_m`` (√trace of the
             single-ping bound for the last ping's receivers at the estimate, m; inf for two
             receivers, nan before any ping), ``candidates`` (roots of the last fix),
-            ``retracted``, ``maneuver``, ``detections`` and ``misses`` (of the current streak).
+            ``retracted``, ``maneuver``, ``detections``, ``misses`` (of the current streak) and
+            ``tentative`` (the track is not confirmed yet).
         """
         try:
             t = float(t_s)
@@ -405,9 +446,10 @@ class TdoaCascade:
         kf.inv = _spd_inverse
         return kf
 
-    def _start(self, state: np.ndarray, covariance: np.ndarray, t_s: float | None) -> None:
+    def _start(self, state: np.ndarray, covariance: np.ndarray, t_s: float | None, confirmed: bool = False) -> None:
         """(Re)start both stages at ``state``: a position (2,) with its (2, 2) covariance
-        (velocity 0 ± ``initial_velocity_sigma_mps``), or a full (4,) state and (4, 4)."""
+        (velocity 0 ± ``initial_velocity_sigma_mps``), or a full (4,) state and (4, 4).
+        The track is tentative unless ``confirmed``; the recent fixes (``_streak``) are kept."""
         if len(state) == 2:
             x = np.array([state[0], state[1], 0.0, 0.0])
             P = np.zeros((4, 4))
@@ -420,10 +462,10 @@ class TdoaCascade:
             kf.P = P.copy()
             kf.x_post, kf.P_post = kf.x.copy(), kf.P.copy()
         self._has_state = True
-        self._locked = t_s is not None
+        self._tentative = not confirmed
         self._misses = 0
-        self._streak.clear()
         self._suspects.clear()
+        self._last_gating = None
         if t_s is not None:
             self._t_filter = t_s
 
@@ -434,7 +476,6 @@ class TdoaCascade:
         F, Q = constant_velocity_model(dt, self.config.process_noise_psd)
         # rule (e): what a manoeuvre adds to the prior, Q(q_manoeuvre) − Q(q), over this step
         self._maneuver_dq = constant_velocity_model(dt, self.config.maneuver_psd)[1] - Q
-        self._maneuver_q = self._maneuver_dq[:2, :2]
         self.exogenous.predict(F=F, Q=Q)
         self.xkf.predict(F=F, Q=Q)
         self._t_filter = t_s
@@ -473,8 +514,11 @@ class TdoaCascade:
             return out
 
         self._predict(t_ping)
+        if self._tentative:
+            self._process_tentative(ping, h, t_ping, out)
+            return out
         everyone = np.arange(m)
-        score, _ = self._gate_chi2(ping, everyone, h)
+        score = self._gate_chi2(ping, everyone, h)
         if (m >= 3 and score > 1.0 and self._position_sigma(self.xkf.P) > cfg.restart_sigma_m
                 and self._restart_from_fix(ping, h, t_ping, out, near=self.xkf.x[:2])):
             # rule (f): an uncertain filter (coasting on partial pings) that disagrees with a
@@ -482,12 +526,17 @@ class TdoaCascade:
             out.reinitialised = True
             self.reinit += 1
             return out
-        inliers, gated, maneuver = self._classify(ping, h, score)
+        inliers, gated, verdict, gating = self._classify(ping, h, score)
+        if verdict == "undo":  # the last ping was the manoeuvre: the filters hold that branch
+            out.retracted = out.maneuver = True
+            self.retracted += 1
+            self.maneuvers += 1
+            score = self._gate_chi2(ping, everyone, h)
         if len(inliers) == 0 and self._suspects and self._retract(ping, h, t_ping):
             out.retracted = True
-            score, _ = self._gate_chi2(ping, everyone, h)
-            inliers, gated, maneuver = everyone, [], False
-        if maneuver:
+            score = self._gate_chi2(ping, everyone, h)
+            inliers, gated, verdict = everyone, [], ""
+        if verdict == "maneuver":
             for kf in (self.exogenous, self.xkf):
                 kf.P = kf.P + self._maneuver_dq
             out.maneuver = True
@@ -504,7 +553,7 @@ class TdoaCascade:
                 self._suspects.clear()
         out.gated = [int(ping.receiver_ids[i]) for i in gated]
         self.gated += len(gated)
-        self._last_gated = set(out.gated) if len(inliers) else set()
+        self._last_gating = gating
         fix_rejected, fix_all = False, None
         if len(inliers) >= 3:
             status, found = self._stage2(ping, inliers, h, out)
@@ -515,7 +564,6 @@ class TdoaCascade:
             self._stage3(ping, inliers, h)
             out.stage = "xkf" if len(inliers) >= 3 else "partial"
             self.partial += len(inliers) == 2
-            self._locked = True
         if out.stage == "none" or fix_rejected:  # a miss: see rule (a)
             self._misses += 1
             if m >= 3:
@@ -523,7 +571,7 @@ class TdoaCascade:
                     fix_all = self._fix(ping, np.arange(m), h)
                 if fix_all:
                     self._streak.append((t_ping, fix_all))
-            if self._misses >= cfg.max_misses and self._restart_from_streak(ping, h, t_ping, out):
+            if self._misses >= cfg.max_misses and self._restart_from_streak(ping, h, t_ping, out, cfg.max_misses):
                 out.reinitialised = True
                 self.reinit += 1
                 return out
@@ -532,6 +580,29 @@ class TdoaCascade:
             self._streak.clear()
         self._check_divergence(out)
         return out
+
+    def _process_tentative(self, ping: Ping, h: float, t_ping: float, out: _Outcome) -> None:
+        """A ping for a tentative track (see the module notes): its fix joins the recent ones,
+        which confirm the track if CONFIRM_FIXES of them fit one; else the fix updates the
+        track if it passes the stage-2 gate, or restarts the track if it does not. No
+        per-receiver gating: the prediction of a tentative track cannot tell a late receiver."""
+        m = len(ping.toa_s)
+        everyone = np.arange(m)
+        status, found = self._stage2(ping, everyone, h, out) if m >= 3 else (None, ())
+        if found:
+            self._streak.append((t_ping, found))
+            if self._restart_from_streak(ping, h, t_ping, out, CONFIRM_FIXES):
+                return
+        if status is False:
+            self._restart_from_fix(ping, h, t_ping, out, near=self.exogenous.x[:2], found=found)
+            out.reinitialised = True
+            self.reinit += 1
+            return
+        if status or self._gate_chi2(ping, everyone, h) <= 1.0:
+            self._stage3(ping, everyone, h)
+            out.stage = "xkf" if m >= 3 else "partial"
+            self.partial += m == 2
+        self._check_divergence(out)
 
     def _lost(self) -> bool:
         """Rule (c): the estimate is lost if stage 2 has grown too uncertain or stage 3 moves
@@ -569,31 +640,36 @@ class TdoaCascade:
                 self.rejected_fixes += 1
         return tuple(kept)
 
-    def _restart_from_fix(self, ping: Ping, h: float, t_ping: float, out: _Outcome, near=None) -> bool:
-        """Start both stages at this ping's fix: of two roots the one nearest ``near`` (2,),
-        by default the receivers' centroid (the formation surrounds the target)."""
-        found = self._fix(ping, np.arange(len(ping.toa_s)), h)
+    def _restart_from_fix(self, ping: Ping, h: float, t_ping: float, out: _Outcome, near=None,
+                          found=None) -> bool:
+        """Start both stages, tentatively, at this ping's fix (candidates ``found`` if known):
+        of two roots the one nearest ``near`` (2,), by default the receivers' centroid (the
+        formation surrounds the target). The fix joins the recent ones (``_streak``)."""
+        if found is None:
+            found = self._fix(ping, np.arange(len(ping.toa_s)), h)
         out.candidates = len(found)
         if not found:
             return False
         centroid = ping.receiver_positions.mean(axis=0) if near is None else near
         best = min(found, key=lambda f: float(np.sum((f.position - centroid) ** 2)))
         self._start(best.position, best.covariance, t_ping)
+        if not self._streak or self._streak[-1][0] != t_ping:  # unless already there
+            self._streak.append((t_ping, found))
         out.stage = "fix"
         self.fixes += 1
         return True
 
-    def _restart_from_streak(self, ping: Ping, h: float, t_ping: float, out: _Outcome) -> bool:
-        """Rule (a): restart from k = ``max_misses`` fixes of the recent missed pings (the last
-        k + 2), if they form a constant-velocity track (with k < 3, from this ping's fix).
+    def _restart_from_streak(self, ping: Ping, h: float, t_ping: float, out: _Outcome, k: int) -> bool:
+        """Rule (a) and confirmation: restart, confirmed, from k of the recent fixes
+        (``_streak``) if they form a constant-velocity track (with k < 3, tentatively from
+        this ping's fix).
 
         For every k of the recent fixes and every choice of root per ping a Kalman filter is
         run through them from the first (velocity 0 ± ``initial_velocity_sigma_mps``); the
         choice with the smallest Σ νᵀS⁻¹ν is taken if that passes the ``gate_probability``
-        quantile with 2(k − 1) dof, and both stages restart from that filter's state.
-        Otherwise the fixes are not self-consistent (outliers among them) and nothing is
-        restarted."""
-        k = self.config.max_misses
+        quantile with 2(k − 1) dof and its speed is at most ``max_speed_mps``, and both
+        stages restart from that filter's state. Otherwise the fixes are not self-consistent
+        (outliers among them) and nothing is restarted."""
         if k < 3:
             return self._restart_from_fix(ping, h, t_ping, out)
         if len(self._streak) < k:
@@ -604,16 +680,17 @@ class TdoaCascade:
             streak = [recent[i] for i in subset]
             for choice in itertools.product(*(range(len(f)) for _, f in streak)):
                 track = self._track([(t, f[i]) for (t, f), i in zip(streak, choice)])
-                if track is not None and (best is None or track[0] < best[0]):
+                if (track is not None and (best is None or track[0] < best[0])
+                        and math.hypot(track[1][2], track[1][3]) <= self.config.max_speed_mps):
                     best = track
         if best is None or best[0] > self._threshold(2 * (k - 1)):
             return False
         chi2, x, P, t_end = best
         F, Q = constant_velocity_model(t_ping - t_end, self.config.process_noise_psd)
-        self._start(F @ x, F @ P @ F.T + Q, t_ping)
+        self._streak.clear()
+        self._start(F @ x, F @ P @ F.T + Q, t_ping, confirmed=True)
         out.stage = "fix"
         out.candidates = len(recent[-1][1])
-        self._streak.clear()
         return True
 
     def _track(self, fixes: list[tuple[float, FixCandidate]]):
@@ -678,8 +755,7 @@ class TdoaCascade:
         for back, (t_prev, x2, P2, x3, P3) in enumerate(reversed(self._suspects), start=1):
             F, Q = constant_velocity_model(t_ping - t_prev, self.config.process_noise_psd)
             x2, P2, x3, P3 = F @ x2, F @ P2 @ F.T + Q, F @ x3, F @ P3 @ F.T + Q
-            score, _ = self._gate_chi2(ping, np.arange(len(ping.toa_s)), h, (x2[:2], x3[:2], P3[:2, :2]))
-            if score <= 1.0:
+            if self._gate_chi2(ping, np.arange(len(ping.toa_s)), h, (x2[:2], x3, P3)) <= 1.0:
                 self.exogenous.x, self.exogenous.P, self.xkf.x, self.xkf.P = x2, P2, x3, P3
                 self._suspects.clear()
                 self.retracted += back
@@ -687,28 +763,27 @@ class TdoaCascade:
         return False
 
     def _innovation(self, ping: Ping, idx, h: float, state=None, extra=None):
-        """XKF innovation of receivers ``idx``: (χ², log det 2πS, position after the update).
+        """XKF innovation of receivers ``idx``: (χ², log det 2πS, x (4,), P (4, 4) after the update).
 
-        ν = d − f(x̄) − H(x̂₃⁻ − x̄), S = H P₃⁻ Hᵀ + R (positions only); ``state`` =
-        (x̄, x̂₃⁻, P₃⁻) defaults to the filters' own; ``extra`` (2, 2) is added to P₃⁻."""
-        if state is None:
-            state = (self.exogenous.x[:2], self.xkf.x[:2], self.xkf.P[:2, :2])
-        xbar, x_prior, P_prior = state
+        ν = d − f(x̄) − H(x̂₃⁻ − x̄), S = H P₃⁻ Hᵀ + R; ``state`` = (x̄ (2,), x̂₃⁻ (4,),
+        P₃⁻ (4, 4)) defaults to the filters' own; ``extra`` (4, 4) is added to P₃⁻."""
+        xbar, x, P = (self.exogenous.x[:2], self.xkf.x, self.xkf.P) if state is None else state
         if extra is not None:
-            P_prior = P_prior + extra
+            P = P + extra
         r, H, R = self._linearised(ping, idx, h, xbar)
-        nu = r - H @ (x_prior - xbar)
-        L = cholesky(H @ P_prior @ H.T + R)  # S = HPHᵀ + R
+        nu = r - H @ (x[:2] - xbar)
+        PH = P[:, :2] @ H.T  # P Hᵀ of the full state
+        L = cholesky(H @ PH[:2] + R)  # S = HPHᵀ + R
         if L is None:
-            return math.inf, math.inf, x_prior
+            return math.inf, math.inf, x, P
         w = cho_solve(L, nu)
         logdet = 2.0 * float(np.sum(np.log(np.diag(L)))) + len(nu) * _LOG_2PI
-        return float(nu @ w), logdet, x_prior + P_prior @ (H.T @ w)
+        P_post = P - PH @ cho_solve(L, PH.T)
+        return float(nu @ w), logdet, x + PH @ w, 0.5 * (P_post + P_post.T)
 
-    def _gate_chi2(self, ping: Ping, idx, h: float, state=None) -> tuple[float, np.ndarray]:
-        """χ² of the XKF innovation of ``idx`` over its gate threshold, and the updated position."""
-        chi2, _, x_post = self._innovation(ping, idx, h, state)
-        return chi2 / self._threshold(len(idx) - 1), x_post
+    def _gate_chi2(self, ping: Ping, idx, h: float, state=None) -> float:
+        """χ² of the XKF innovation of ``idx`` over its gate threshold."""
+        return self._innovation(ping, idx, h, state)[0] / self._threshold(len(idx) - 1)
 
     def _threshold(self, dof: int) -> float:
         if dof >= len(self._gate):
@@ -723,52 +798,88 @@ class TdoaCascade:
         rho_r = math.sqrt(float(np.sum((x - s[ref]) ** 2)) + h * h)
         return self.config.sound_speed_mps * (toa[j] - toa[ref]) - (rho_j - rho_r)
 
-    def _classify(self, ping: Ping, h: float, score: float) -> tuple[np.ndarray, list[int], bool]:
-        """Inliers, gated receivers and whether the ping is a manoeuvre (rule (e)).
+    def _classify(self, ping: Ping, h: float, score: float):
+        """Explain a ping that fails the gate (``score`` = its normalised χ² > 1) by the
+        likeliest of the explanations in the module notes (multipath at j, manoeuvre, the
+        last gating undone; dropping j repeats the test on the rest). Returns (inliers,
+        gated receivers, verdict "" | "maneuver" | "undo", the :class:`_Gating` record of
+        this ping for the next one, or None). With "undo" the filters have taken the branch
+        of :meth:`_undo_gating` and this ping is to be used whole.
 
-        While the ping fails the gate (``score`` = its normalised χ² > 1), two explanations
-        are weighed by likelihood × prior probability:
-
-        * *multipath at receiver j* (m ≥ 3): the ping without j passes the gate and j arrived
-          late by δ̂ within ``multipath_delay_s`` (×c) — likelihood of the rest × the uniform
-          density of δ, prior ``multipath_probability``;
-        * *manoeuvre*: the whole ping passes with the prior inflated by the process noise of
-          ``maneuver_psd`` over the last prediction — prior ``maneuver_probability``.
-
-        The likelier one wins (dropping j repeats the test on the rest). With neither,
-        every arrival is gated and the ping is a miss."""
-        cfg = self.config
+        The same receiver late again after a gating is, like the first, a multipath arrival
+        of prior p, and "the filter is off" is weighed by the two-ping likelihood; the
+        second factor p of earlier versions, which counted the first arrival twice, is kept
+        only after a suspect (the module notes). Neither a larger margin for the manoeuvre
+        nor a speed bound on it would separate the two: in the estimation benchmark (120
+        runs of cv+mp, paper, fish) all 6 cases of the same receiver late again with a
+        manoeuvre fitting too were stops or a filter off, at log-likelihood margins of −1.6
+        to −3.4 and jumps of 14–21 m from the last estimate (the drift being corrected);
+        the one true double multipath in 100 closed-loop runs (paper-r50, seed 6) had −2.8
+        and 15 m. A bound on either refuses right manoeuvres; the two-ping test sees that
+        no manoeuvre explained the first of the two pings (χ² 51 there)."""
         idx = np.arange(len(ping.toa_s))
+        if score <= 1.0:
+            return idx, [], "", None
+        cfg = self.config
         gated: list[int] = []
         lo, hi = (cfg.sound_speed_mps * d for d in cfg.multipath_delay_s)
         log_mp = math.log(cfg.multipath_probability / (hi - lo)) if hi > lo else -math.inf
+        last = self._last_gating
+        undo = None if last is None else self._undo_gating(ping, h, last)
+        state = (self._t_filter, self.exogenous.x.copy(), self.exogenous.P.copy(), self.xkf.x.copy(),
+                 self.xkf.P.copy())
         while score > 1.0:
-            options = []
-            chi2_c, logdet_c, _ = self._innovation(ping, idx, h, extra=self._maneuver_q)
+            options = [] if undo is None or gated else [(undo[0], -2, 0.0)]
+            chi2_c, logdet_c, _, _ = self._innovation(ping, idx, h, extra=self._maneuver_dq)
             if chi2_c <= self._threshold(len(idx) - 1):
                 options.append((-0.5 * (chi2_c + logdet_c) + self._log_maneuver, -1, chi2_c))
             if len(idx) >= 3:
                 for k in range(len(idx)):
                     rest = np.delete(idx, k)
-                    chi2_r, logdet_r, x_post = self._innovation(ping, rest, h)
+                    chi2_r, logdet_r, x_post, _ = self._innovation(ping, rest, h)
                     if chi2_r > self._threshold(len(rest) - 1):
                         continue
-                    if lo <= self._excess_m(ping, rest, int(idx[k]), x_post, h) <= hi:
-                        # the simulated multipath is independent between pings: the same
-                        # receiver late again is a second coincidence (prior p²), more
-                        # likely a filter that is off (a stop the model did not foresee)
-                        again = int(ping.receiver_ids[idx[k]]) in self._last_gated
-                        options.append((-0.5 * (chi2_r + logdet_r) + log_mp + again * self._log_p_mp, k,
+                    if lo <= self._excess_m(ping, rest, int(idx[k]), x_post[:2], h) <= hi:
+                        twice = (last is not None and last.after_suspect  # see above
+                                 and last.receiver == int(ping.receiver_ids[idx[k]]))
+                        options.append((-0.5 * (chi2_r + logdet_r) + log_mp + twice * self._log_p_mp, k,
                                         chi2_r))
             if not options:
-                return np.array([], dtype=int), gated + [int(i) for i in idx], False
-            _, k, chi2_best = max(options)
-            if k < 0:
-                return idx, gated, True
+                return np.array([], dtype=int), gated + [int(i) for i in idx], "", None
+            best, k, chi2_best = max(options)
+            if k == -2:
+                for kf in (self.exogenous, self.xkf):
+                    kf.x, kf.P = undo[1].copy(), undo[2].copy()
+                return idx, [], "undo", None
+            if k == -1:
+                return idx, gated, "maneuver", None
             gated.append(int(idx[k]))
             idx = np.delete(idx, k)
             score = chi2_best / self._threshold(len(idx) - 1)
-        return idx, gated, False
+        if len(gated) != 1:
+            return idx, gated, "", None
+        return idx, gated, "", _Gating(state, ping, h, self._maneuver_dq.copy(), best,
+                                       int(ping.receiver_ids[gated[0]]), bool(self._suspects))
+
+    def _undo_gating(self, ping: Ping, h: float, last: _Gating):
+        """The hypothesis that ``last`` was a manoeuvre, not multipath: the XKF from the state
+        it was applied to, inflated by the manoeuvre, takes it whole and predicts to this
+        ping. Returns (log prior × likelihood of both pings whole, less that of the last
+        one's multipath explanation; x (4,), P (4, 4) predicted to this ping) if both pass
+        the gate whole, else None."""
+        t, x2, _, x3, P3 = last.state
+        everyone = np.arange(len(last.ping.toa_s))
+        chi2_a, logdet_a, x, P = self._innovation(last.ping, everyone, last.h, (x2[:2], x3, P3), last.maneuver_dq)
+        if chi2_a > self._threshold(len(everyone) - 1):
+            return None
+        F, Q = constant_velocity_model(self._t_filter - t, self.config.process_noise_psd)
+        x, P = F @ x, F @ P @ F.T + Q
+        everyone = np.arange(len(ping.toa_s))
+        chi2_b, logdet_b, _, _ = self._innovation(ping, everyone, h, (x[:2], x, P))
+        if chi2_b > self._threshold(len(everyone) - 1):
+            return None
+        log_both = self._log_maneuver - 0.5 * (chi2_a + logdet_a + chi2_b + logdet_b)
+        return log_both - last.log_likelihood, x, P
 
     def _stage3(self, ping: Ping, idx, h: float) -> None:
         """XKF update with the range differences of ``idx``, linearised about stage 2."""
@@ -800,7 +911,8 @@ class TdoaCascade:
         P = F @ self.xkf.P @ F.T + Q
         P = 0.5 * (P + P.T)
         info["crlb_m"] = self._crlb(x[:2])
-        valid = (self._locked and self._position_sigma(P) <= self.config.max_position_sigma_m
+        info["tentative"] = self._tentative
+        valid = (not self._tentative and self._position_sigma(P) <= self.config.max_position_sigma_m
                  and math.hypot(x[2], x[3]) <= self.config.max_speed_mps)
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=valid, info=info)
 

@@ -83,10 +83,11 @@ def test_is_a_target_estimator_and_reports_what_the_recorder_needs():
     assert first.info["stage"] == "none" and first.info["pings"] == 0 and np.isnan(first.info["crlb_m"])
     run = simulate(0, 3, cascade=est, channel=ChannelParams(multipath_probability=0.0))
     e = run.estimates[0]
-    assert e.valid and e.info["stage"] == "fix"
-    for key in ("stage", "pings", "gated_receivers", "reinitialised", "crlb_m"):
+    assert not e.valid and e.info["stage"] == "fix" and e.info["tentative"]  # one fix is not a track
+    for key in ("stage", "pings", "gated_receivers", "reinitialised", "crlb_m", "tentative"):
         assert key in e.info
-    assert run.estimates[1].info["stage"] == "xkf"
+    assert run.estimates[1].info["stage"] == "xkf" and not run.estimates[1].valid
+    assert run.estimates[2].valid and not run.estimates[2].info["tentative"]  # three fixes confirm it
     assert e.position.shape == (2,) and e.velocity.shape == (2,) and e.covariance.shape == (4, 4)
     assert run.estimates[-1].info["crlb_m"] == pytest.approx(run.bounds[-1], rel=0.05)
     assert set(est.counters) >= {"pings", "gated", "partial", "reinit"}
@@ -228,6 +229,51 @@ def test_several_pings_in_one_update_equal_one_at_a_time():
     np.testing.assert_allclose(e_batch.covariance, e_one.covariance, atol=1e-9)
 
 
+def late(detections, receiver, delay_s):
+    """``detections`` with ``receiver``'s arrival ``delay_s`` late (a multipath arrival)."""
+    return [type(d)(d.receiver_id, d.toa_s + delay_s, d.receiver_position, d.tag_id, d.depth_m)
+            if d.receiver_id == receiver else d for d in detections]
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("bad_ping", [0, 1])
+def test_a_track_started_on_a_multipath_fix_is_not_trusted_until_confirmed(seed, bad_ping):
+    """The first (or second) ping has one arrival 15–40 ms late: with three receivers nothing
+    in that ping shows it, and its fix is 10–60 m off (a cascade trusting one fix reported
+    it, or a velocity fitted to it, as valid: 17–82 m errors in 9 of these 12 cases). The
+    track stays tentative (not valid) until three fixes fit one constant-velocity track."""
+    receiver, delay = seed % 3, float(np.random.default_rng(seed).uniform(0.015, 0.040))
+
+    def drop(k, detections):
+        return late(detections, receiver, delay) if k == bad_ping else detections
+
+    run = simulate(seed, 20, channel=ChannelParams(multipath_probability=0.0), drop=drop)
+    first_valid = next(k for k, e in enumerate(run.estimates) if e.valid)
+    assert first_valid in (2, 3)  # three good fixes by the fourth ping: held ≤ 24 s
+    assert all(e.info["tentative"] for e in run.estimates[:first_valid])
+    assert np.all(np.isfinite(run.errors[first_valid:]))
+    assert np.nanmax(run.errors) < 10.0
+
+
+def test_the_same_receiver_late_twice_is_two_multipath_arrivals_not_a_manoeuvre():
+    """After convergence one receiver is 40 ms, then 15 ms late on consecutive pings. No
+    manoeuvre explains the first ping whole, so the two-ping test rejects "the first gating
+    was wrong" and the second is one more multipath arrival (prior p, as the first), not a
+    15–20 m jump. With three receivers it stays ambiguous now and then (the 15 ms ping may
+    pass whole, or a manoeuvre fit it better): most seeds, not all (a p² prior for the
+    second arrival, the earlier rule, got none of these 8)."""
+    kept = 0
+    for seed in range(8):
+        def drop(k, detections, receiver=seed % 3):
+            return late(detections, receiver, {20: 0.040, 21: 0.015}.get(k, 0.0))
+
+        run = simulate(seed, 26, channel=ChannelParams(multipath_probability=0.0), drop=drop)
+        assert np.nanmax(run.errors[22:]) < 6.0
+        gated = [run.estimates[k].info["gated_receivers"] for k in (20, 21)]
+        kept += bool(np.nanmax(run.errors[19:22]) < 6.0 and gated == [[seed % 3]] * 2)
+    assert kept >= 6
+
+
 def test_a_late_echo_of_a_receiver_keeps_the_first_arrival():
     rng = np.random.default_rng(9)
     ch = AcousticChannel(TagParams(tag_id=1), ChannelParams(multipath_probability=0.0), rng)
@@ -277,7 +323,7 @@ def test_duck_typed_detections_are_accepted_and_not_modified():
     ducks = [Duck(i, 10.0 + rho[i] / 1500.0, s[i]) for i in range(3)]
     before = [d.receiver_position.copy() for d in ducks]
     e = TdoaCascade().update(11.0, ducks)
-    assert e.valid and np.linalg.norm(e.position) < 1e-6
+    assert e.info["tentative"] and np.linalg.norm(e.position) < 1e-6
     for d, b in zip(ducks, before):
         np.testing.assert_array_equal(d.receiver_position, b)
 

@@ -34,7 +34,8 @@ def test_paper_r50_converges_to_r_and_sqrt3_r_with_the_centroid_on_the_target(r5
     # close to the single-ping Cramér–Rao bound of the geometry
     assert summary["estimation_error_m"]["max"] < 0.4 * r / 2
     assert summary["estimation_error_m"]["rmse"] < 1.5 * summary["crlb_m"]["median"]
-    assert summary["estimation_error_m"]["samples_without_estimate"] == 1  # t = 0, before any ping
+    # t = 0 (no ping yet), 8 s and 16 s: the track stays tentative until three fixes fit it
+    assert summary["estimation_error_m"]["samples_without_estimate"] == 3
 
 
 def test_summary_has_the_promised_fields(r50):
