@@ -21,7 +21,7 @@ from models.autopilot import Autopilot
 from models.target import TargetModel
 from mpc_track import Formation, FormationPlanner
 from mpc_track.estimation import Estimate
-from mpc_track.estimation.cascade import CascadeConfig, TdoaCascade
+from mpc_track.estimation import CascadeConfig, TdoaCascade
 from mpc_track.guidance import Guidance
 from mpc_track.tracker import Commands, FleetState, Tracker
 from services.geodesy import MissionOrigin

@@ -56,7 +56,8 @@ from mpc_track.estimation.tdoa import (  # noqa: E402
     tdoa_jacobian, tdoa_residuals,
 )
 from mpc_track.estimation.crlb import crlb_rmse, posterior_crlb, steady_state_crlb, tdoa_crlb  # noqa: E402
-from mpc_track.estimation.cascade import CascadeConfig, TdoaCascade  # noqa: E402
+from mpc_track.estimation.cascade import TdoaCascade  # noqa: E402
+from mpc_track.estimation.config import CascadeConfig  # noqa: E402
 
 __all__ = [
     "CascadeConfig",

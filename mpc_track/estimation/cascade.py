@@ -112,13 +112,14 @@ from scipy.stats import chi2 as _chi2
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import Estimate
+from mpc_track.estimation.config import CascadeConfig
 from mpc_track.estimation.crlb import _invert_information, constant_velocity_model, fisher_kernel
 from mpc_track.estimation.tdoa import (
     COINCIDENT_M, FixCandidate, Ping, _collinear, cho_solve, cholesky, covariance_from_units, group_pings, model,
     solve_fix,
 )
 
-__all__ = ["CascadeConfig", "TdoaCascade"]
+__all__ = ["TdoaCascade"]
 
 _H_POSITION = np.hstack([np.eye(2), np.zeros((2, 2))])
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -139,135 +140,6 @@ def _mahalanobis2(residual: np.ndarray, S: np.ndarray) -> float:
     """rᵀS⁻¹r by Cholesky; inf if S is not positive definite."""
     L = cholesky(S)
     return math.inf if L is None else float(residual @ cho_solve(L, residual))
-
-
-@dataclass(frozen=True)
-class CascadeConfig:
-    """Settings of :class:`TdoaCascade` (validated on construction).
-
-    Parameters
-    ----------
-    sound_speed_mps : float
-        c, m/s, > 0.
-    receiver_depth_m : float
-        Hydrophone depth z_R, m positive down, ≥ 0.
-    toa_sigma_s : float
-        Timestamp error σ_t, s, ≥ 0 (paper: ≈ 1 ms).
-    receiver_position_sigma_m : float
-        Receiver GPS error σ_p per axis, m, ≥ 0 (paper's ± 2 m as 2σ: 1 m).
-    process_noise_psd : float
-        q, spectral density of the white-noise acceleration of the constant-velocity model,
-        m²/s³, > 0. 0.002 lets the velocity wander by √(qτ) = 0.13 m/s per 8 s ping (a fish
-        at ≈ 0.3 m/s); sudden stops are left to the manoeuvre test.
-    gate_probability : float
-        Probability in (0, 1) that a correct measurement passes a gate (χ² quantile).
-    divergence_probability : float
-        Quantile in (0, 1) of the stage-2/stage-3 consistency test (2 dof).
-    suspect_probability : float
-        χ² quantile (< ``gate_probability``) above which an accepted ping is a suspect that
-        the next ping may undo (rule (d)).
-    multipath_probability : float
-        Prior probability that an arrival is a late (multipath) one, in (0, 1).
-    multipath_delay_s : (float, float)
-        Range (low, high) of the lateness that the gate attributes to multipath, s; wider than
-        the simulator's 10–50 ms to allow for the noise of its estimate.
-    maneuver_psd : float
-        Process noise of the manoeuvre hypothesis (rule (e)), m²/s³, ≥ ``process_noise_psd``;
-        0.05 allows a velocity change of √(0.05 · 8) ≈ 0.6 m/s (1σ) between pings.
-    maneuver_probability : float
-        Prior probability of a manoeuvre at a ping, in (0, 1).
-    max_range_m : float
-        Range gate: largest plausible slant range from a receiver that heard a ping, m.
-    initial_velocity_sigma_mps : float
-        σ of each velocity component when a stage starts from a fix (velocity 0), m/s.
-    max_misses : int
-        Consecutive misses (see the module notes) before both stages restart from a fix.
-    max_position_sigma_m : float
-        √trace of the position covariance beyond which the estimate is lost, m.
-    max_speed_mps : float
-        Fastest plausible target, m/s; a faster estimate is lost (rule (c)).
-    restart_sigma_m : float
-        √trace of the stage-3 position covariance above which a complete ping that fails
-        the gate restarts the filters from its fix (rule (f)), m.
-    timing_slack_s : float
-        Added to the receivers' largest spread over c to make the ping-grouping window, s;
-        covers timing noise and a multipath delay (≤ 50 ms).
-    tag_id : int or None
-        Tag to track; None tracks the first tag heard (other tags are ignored and counted).
-    """
-
-    sound_speed_mps: float = 1500.0
-    receiver_depth_m: float = 0.5
-    toa_sigma_s: float = 1e-3
-    receiver_position_sigma_m: float = 1.0
-    process_noise_psd: float = 0.002
-    gate_probability: float = 0.999
-    divergence_probability: float = 0.9999
-    suspect_probability: float = 0.9
-    multipath_probability: float = 0.02
-    multipath_delay_s: tuple[float, float] = (0.005, 0.080)
-    maneuver_psd: float = 0.05
-    maneuver_probability: float = 0.1
-    max_range_m: float = 1500.0
-    initial_velocity_sigma_mps: float = 1.0
-    max_misses: int = 3
-    max_position_sigma_m: float = 50.0
-    max_speed_mps: float = 2.0
-    restart_sigma_m: float = 10.0
-    timing_slack_s: float = 0.06
-    tag_id: int | None = None
-
-    def __post_init__(self):
-        def number(name, low=None, low_open=False, high=None, high_open=False):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise EstimationError(f"{name} must be a number, got {value!r}")
-            x = float(value)
-            if not math.isfinite(x):
-                raise EstimationError(f"{name} must be finite, got {x}")
-            if low is not None and (x < low or (low_open and x == low)):
-                raise EstimationError(f"{name} must be {'>' if low_open else '>='} {low}, got {x}")
-            if high is not None and (x > high or (high_open and x == high)):
-                raise EstimationError(f"{name} must be {'<' if high_open else '<='} {high}, got {x}")
-            object.__setattr__(self, name, x)
-
-        number("sound_speed_mps", 0, True)
-        number("receiver_depth_m", 0)
-        number("toa_sigma_s", 0)
-        number("receiver_position_sigma_m", 0)
-        if self.toa_sigma_s == 0 and self.receiver_position_sigma_m == 0:
-            raise EstimationError("toa_sigma_s and receiver_position_sigma_m cannot both be 0")
-        number("process_noise_psd", 0, True)
-        number("gate_probability", 0, True, 1, True)
-        number("divergence_probability", 0, True, 1, True)
-        number("suspect_probability", 0, True, 1, True)
-        if self.suspect_probability >= self.gate_probability:
-            raise EstimationError("suspect_probability must be below gate_probability")
-        number("multipath_probability", 0, True, 1, True)
-        number("maneuver_probability", 0, True, 1, True)
-        number("maneuver_psd", 0, True)
-        if self.maneuver_psd < self.process_noise_psd:
-            raise EstimationError("maneuver_psd must be >= process_noise_psd")
-        try:
-            lo, hi = (float(x) for x in self.multipath_delay_s)
-        except (TypeError, ValueError) as exc:
-            raise EstimationError(f"multipath_delay_s must be a pair (low, high) of seconds, got "
-                                  f"{self.multipath_delay_s!r}") from exc
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
-            raise EstimationError(f"multipath_delay_s must satisfy 0 <= low < high, got {(lo, hi)}")
-        object.__setattr__(self, "multipath_delay_s", (lo, hi))
-        number("max_range_m", 0, True)
-        number("initial_velocity_sigma_mps", 0, True)
-        number("max_position_sigma_m", 0, True)
-        number("max_speed_mps", 0, True)
-        number("restart_sigma_m", 0, True)
-        number("timing_slack_s", 0)
-        if isinstance(self.max_misses, bool) or not isinstance(self.max_misses, (int, np.integer)) \
-                or self.max_misses < 1:
-            raise EstimationError(f"max_misses must be an integer >= 1, got {self.max_misses!r}")
-        if self.tag_id is not None and (isinstance(self.tag_id, bool)
-                                        or not isinstance(self.tag_id, (int, np.integer)) or self.tag_id < 0):
-            raise EstimationError(f"tag_id must be None or an integer >= 0, got {self.tag_id!r}")
 
 
 @dataclass
