@@ -9,14 +9,18 @@ import numpy as np
 from models.errors import ModelError
 
 
-def finite_float(value, what: str) -> float:
-    """``value`` as a finite float, or ModelError naming ``what``."""
+def finite_float(value, what: str, error: type[ValueError] = ModelError) -> float:
+    """``value`` as a finite float, or ``error`` (a ValueError subclass) naming ``what``.
+
+    The higher layers pass their own error class (EstimationError, PositionError)."""
+    if isinstance(value, bool):
+        raise error(f"{what} must be a real number, got {value!r}")
     try:
         x = float(value)
     except (TypeError, ValueError) as exc:
-        raise ModelError(f"{what} must be a real number, got {value!r}") from exc
+        raise error(f"{what} must be a real number, got {value!r}") from exc
     if not math.isfinite(x):
-        raise ModelError(f"{what} must be finite, got {x}")
+        raise error(f"{what} must be finite, got {x}")
     return x
 
 

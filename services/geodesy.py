@@ -14,12 +14,12 @@ shape. Inputs are never modified.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import pymap3d
 
+from models.checks import finite_float
 from mpc_track.errors import PositionError
 
 __all__ = ["MissionOrigin"]
@@ -61,16 +61,7 @@ class MissionOrigin:
 
     def __post_init__(self):
         for name in ("lat_deg", "lon_deg", "alt_m"):
-            value = getattr(self, name)
-            if isinstance(value, bool):
-                raise PositionError(f"{name} must be a real number, got {value!r}")
-            try:
-                x = float(value)
-            except (TypeError, ValueError) as exc:
-                raise PositionError(f"{name} must be a real number, got {value!r}") from exc
-            if not math.isfinite(x):
-                raise PositionError(f"{name} must be finite, got {x}")
-            object.__setattr__(self, name, x)
+            object.__setattr__(self, name, finite_float(getattr(self, name), name, PositionError))
         if abs(self.lat_deg) > 90:
             raise PositionError(f"lat_deg must be in [-90, 90], got {self.lat_deg}")
         if abs(self.lon_deg) > 180:

@@ -110,6 +110,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.stats import chi2 as _chi2
 
+from models.checks import finite_float
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import Estimate
 from mpc_track.estimation.config import CascadeConfig
@@ -281,12 +282,7 @@ class TdoaCascade:
             ``retracted``, ``maneuver``, ``detections``, ``misses`` (of the current streak) and
             ``tentative`` (the track is not confirmed yet).
         """
-        try:
-            t = float(t_s)
-        except (TypeError, ValueError) as exc:
-            raise EstimationError(f"t_s must be a time in s, got {t_s!r}") from exc
-        if not math.isfinite(t):
-            raise EstimationError(f"t_s must be finite, got {t}")
+        t = finite_float(t_s, "t_s (s)", EstimationError)
         if t < self._t_last_call:
             raise EstimationError(f"t_s went backwards: {t} after {self._t_last_call}")
         pings = group_pings(detections, self.config.sound_speed_mps, self.config.timing_slack_s)

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
+from models.checks import finite_float
 from mpc_track.errors import EstimationError
 
 __all__ = [
@@ -88,13 +89,7 @@ _TINY_RANGE_M = 1e-12
 
 
 def _float(value, what: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as exc:
-        raise EstimationError(f"{what} must be a real number, got {value!r}") from exc
-    if not math.isfinite(x):
-        raise EstimationError(f"{what} must be finite, got {x}")
-    return x
+    return finite_float(value, what, EstimationError)
 
 
 def _depth(value, what: str) -> float:
