@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="closed-loop simulation of a paper experiment (boats, autopilots, acoustics)",
         description="Simulate a scenario named after the paper's experiments: duckling physics "
         "and autopilots, the tag's pings, the target's motion and the controller in closed loop. "
-        "Writes summary.json and PNG plots (distances, estimation error, trajectories).",
+        "Writes summary.json, PNG plots (distances, estimation error, trajectories) and run.jsonl.",
     )
     sim.add_argument("--scenario", metavar="NAME", help="scenario name (see --list)")
     sim.add_argument("--list", action="store_true", help="list the scenarios and exit")
