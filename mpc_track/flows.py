@@ -18,7 +18,7 @@ from scipy.integrate import solve_ivp
 
 from mpc_track.errors import ParameterError
 from mpc_track.formation import Formation
-from mpc_track.potentials import _check_apart, _function, check_alpha, check_point, check_positions
+from mpc_track.potentials import check_alpha, check_apart, check_point, check_positions, compiled
 
 _IMPLICIT = ("LSODA", "BDF", "Radau")
 
@@ -52,8 +52,7 @@ class FlowResult:
 def _field(formation: Formation, what: str, x_n: np.ndarray, alpha: np.ndarray):
     """CasADi f(x, x_t) and its Jacobian ∂f/∂x, with x_n, α, d and c frozen as constants."""
     n = formation.n
-    key = np.ascontiguousarray(formation.edges, np.int64).tobytes()
-    full = _function(n, key, what, None, 0)
+    full = compiled(formation, what)
     x, x_t = ca.SX.sym("x", 2 * n), ca.SX.sym("x_t", 2)
     expr = full(x, x_n.ravel(), x_t, alpha, formation.distances, formation.centre_distances)
     return ca.Function("velocity", [x, x_t], [expr]), ca.Function("jacobian", [x, x_t], [ca.jacobian(expr, x)])
@@ -86,7 +85,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 def _start(formation: Formation, x0) -> np.ndarray:
     x = check_positions(x0, formation.n, "initial positions x0")
-    _check_apart(x, formation)  # (5) is infinite at coincident neighbours
+    check_apart(x, formation)  # (5) is infinite at coincident neighbours
     return x
 
 

@@ -321,7 +321,7 @@ class FormationPlanner:
         f = self.formation
         xs = potentials.check_positions(x_n, f.n, "boat positions x_n")
         target = potentials.check_point(x_t)
-        potentials._check_apart(xs, f)
+        potentials.check_apart(xs, f)
         a = self.alpha if alpha is None else potentials.check_alpha(alpha, f.n)
         shape_f = f if distances is None else f.with_distances(distances)
         scale = float(shape_f.distances.max())

@@ -137,9 +137,21 @@ def _symbols_for(n: int, edges_key: bytes) -> Symbols:
     )
 
 
+def _graph_key(formation: Formation) -> tuple[int, bytes]:
+    """The cache key of a formation's graph: symbolic expressions depend on n and edges only."""
+    return formation.n, np.ascontiguousarray(formation.edges, np.int64).tobytes()
+
+
 def symbols(formation: Formation) -> Symbols:
     """The cached symbolic expressions of ``formation``'s graph (distances stay symbolic)."""
-    return _symbols_for(formation.n, np.ascontiguousarray(formation.edges, np.int64).tobytes())
+    return _symbols_for(*_graph_key(formation))
+
+
+def compiled(formation: Formation, what: str, cost: str | None = None, order: int = 0) -> ca.Function:
+    """The cached CasADi function of one expression of ``formation``'s graph, inputs
+    (x, x_n, x_t, alpha, d, c): ``what`` names a potential or flow ("formation_flow",
+    "sampled_flow", "collision", "total", …), ``order`` 0/1/2 its value/gradient/Hessian."""
+    return _function(*_graph_key(formation), what, cost, order)
 
 
 # --- numeric evaluation --------------------------------------------------------------------
@@ -195,7 +207,8 @@ def check_alpha(alpha, n: int) -> np.ndarray:
     return a
 
 
-def _check_apart(x: np.ndarray, formation: Formation) -> None:
+def check_apart(x: np.ndarray, formation: Formation) -> None:
+    """:class:`PositionError` if two neighbours of ``formation`` coincide in ``x`` (n, 2)."""
     e = formation.edges
     gaps = np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1)
     tiny = 1e-9 * float(formation.distances.max())
@@ -210,7 +223,7 @@ def _check_apart(x: np.ndarray, formation: Formation) -> None:
 def _evaluate(what: str, x, formation: Formation, *, cost=None, order=0, x_t=None, x_n=None, alpha=None):
     n = formation.n
     xs = check_positions(x, n)
-    _check_apart(xs, formation)
+    check_apart(xs, formation)
     args = {
         "x": xs.ravel(),
         "x_n": np.zeros(2 * n) if x_n is None else check_positions(x_n, n, "sample positions x_n").ravel(),
@@ -223,8 +236,7 @@ def _evaluate(what: str, x, formation: Formation, *, cost=None, order=0, x_t=Non
         gaps = np.linalg.norm(xs - args["x_t"], axis=1)
         if np.any(gaps <= 1e-9 * float(formation.distances.max())):
             raise PositionError(f"agent {int(np.argmin(gaps))} sits on the target: the target-node potential is infinite there")
-    key = np.ascontiguousarray(formation.edges, np.int64).tobytes()
-    out = _function(n, key, what, cost, order)(*[args[k] for k in _INPUTS])
+    out = compiled(formation, what, cost, order)(*[args[k] for k in _INPUTS])
     return np.array(out.full())
 
 
