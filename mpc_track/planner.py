@@ -291,6 +291,18 @@ class FormationPlanner:
             "kkt", [s.x, p, lam], [ca.gradient(objective, s.x) + ca.jacobian(nlp["g"], s.x).T @ lam, nlp["g"]]
         )
 
+    def for_agents(self, agents) -> FormationPlanner:
+        """A planner with these settings for a subset of the agents (0-based indices): the
+        sub-shape of the formation on a complete graph, and the agents' own α and energy
+        weights. Used when boats drop out."""
+        keep = [int(i) for i in agents]
+        return FormationPlanner(
+            Formation.from_points(self.formation.shape[keep]), alpha=self.alpha[keep], solver=self.solver,
+            cost=self.cost, max_step=self.max_step, min_separation=self.min_separation,
+            warm_start=self.warm_start, tol=self.tol, max_iter=self.max_iter,
+            energy_weight=self.energy_weight[keep], tau_s=self.tau_s, vessel_params=self.vessel_params,
+        )
+
     # --- solving -----------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the warm start (e.g. after the formation lost track of the target)."""

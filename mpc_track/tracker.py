@@ -85,14 +85,7 @@ class Tracker:
         """The (cached) planner of the boats flagged ``alive``."""
         key = tuple(int(i) for i in np.flatnonzero(alive))
         if key not in self._planners:
-            full = self._planners[tuple(range(self.formation.n))]
-            sub = Formation.from_points(self.formation.shape[list(key)])
-            self._planners[key] = FormationPlanner(
-                sub, alpha=full.alpha[list(key)], solver=full.solver, cost=full.cost,
-                max_step=full.max_step, min_separation=full.min_separation,
-                warm_start=full.warm_start, tol=full.tol, max_iter=full.max_iter,
-                energy_weight=full.energy_weight[list(key)], tau_s=full.tau_s, vessel_params=full.vessel_params,
-            )
+            self._planners[key] = self._planners[tuple(range(self.formation.n))].for_agents(key)
         return self._planners[key]
 
     def step(self, t_s: float, fleet: FleetState, detections: Sequence = ()) -> Commands:

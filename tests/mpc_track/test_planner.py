@@ -270,3 +270,15 @@ def test_energy_weight_is_checked_and_lm_refuses_it():
         FormationPlanner(f, energy_weight=[-1.0, 0.0, 0.0])
     with pytest.raises(ParameterError, match="tau_s"):
         FormationPlanner(f, tau_s=0.0)
+
+
+def test_for_agents_keeps_every_setting_and_the_agents_own_weights():
+    f = Formation.regular_polygon(4, 50)
+    full = FormationPlanner(f, alpha=[0.1, 0.2, 0.3, 0.4], solver="sqp", cost="target-node", max_step=12.0,
+                            min_separation=20.0, tol=1e-9, max_iter=50, energy_weight=[1.0, 2.0, 3.0, 4.0], tau_s=6.0)
+    sub = full.for_agents([0, 2, 3])
+    assert (sub.solver, sub.cost, sub.max_step, sub.min_separation, sub.tol, sub.max_iter, sub.tau_s) == \
+        ("sqp", "target-node", 12.0, 20.0, 1e-9, 50, 6.0)
+    np.testing.assert_array_equal(sub.alpha, [0.1, 0.3, 0.4])
+    np.testing.assert_array_equal(sub.energy_weight, [1.0, 3.0, 4.0])
+    np.testing.assert_allclose(sub.formation.shape + f.shape[[0, 2, 3]].mean(axis=0), f.shape[[0, 2, 3]])
