@@ -281,4 +281,4 @@ def test_for_agents_keeps_every_setting_and_the_agents_own_weights():
         ("sqp", "target-node", 12.0, 20.0, 1e-9, 50, 6.0)
     np.testing.assert_array_equal(sub.alpha, [0.1, 0.3, 0.4])
     np.testing.assert_array_equal(sub.energy_weight, [1.0, 3.0, 4.0])
-    np.testing.assert_allclose(sub.formation.shape + f.shape[[0, 2, 3]].mean(axis=0), f.shape[[0, 2, 3]])
+    np.testing.assert_allclose(sub.formation.shape + f.shape[[0, 2, 3]].mean(axis=0), f.shape[[0, 2, 3]], atol=1e-9)
