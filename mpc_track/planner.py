@@ -54,11 +54,16 @@ _LM_STATUS = {
 }
 
 
-def _check_energy_weight(weight, n: int) -> np.ndarray:
+def _check_energy_weight(weight, n: int, solver: str) -> np.ndarray:
     w = np.array(weight, dtype=float)
     w = np.full(n, float(w)) if w.ndim == 0 else w
     if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0):
         raise ParameterError(f"energy_weight must be a scalar or {n} finite values >= 0 (m²/Wh), got {weight!r}")
+    if solver == "lm" and np.any(w > 0):
+        raise PlannerError(
+            "Levenberg-Marquardt takes only the paper's V_tot: the energy term is not a sum of "
+            "smooth squares; use solver='ipopt' or 'sqp' with energy_weight"
+        )
     return w
 
 
@@ -174,12 +179,7 @@ class FormationPlanner:
         for name, bound in (("max_step", max_step), ("min_separation", min_separation)):
             if bound is not None and not (np.isfinite(bound) and bound > 0):
                 raise ParameterError(f"{name} must be a positive number of metres or None, got {bound}")
-        self.energy_weight = _check_energy_weight(energy_weight, formation.n)
-        if solver == "lm" and np.any(self.energy_weight > 0):
-            raise PlannerError(
-                "Levenberg-Marquardt takes only the paper's V_tot: the energy term is not a sum of "
-                "smooth squares; use solver='ipopt' or 'sqp' with energy_weight"
-            )
+        self.energy_weight = _check_energy_weight(energy_weight, formation.n, solver)
         if not (np.isfinite(tau_s) and tau_s > 0):
             raise ParameterError(f"tau_s must be a positive number of seconds, got {tau_s}")
         if solver == "lm" and (max_step is not None or min_separation is not None):
@@ -338,9 +338,7 @@ class FormationPlanner:
         shape_f = f if distances is None else f.with_distances(distances)
         scale = float(shape_f.distances.max())
         y_n = (xs - target) / scale
-        w = self.energy_weight if energy_weight is None else _check_energy_weight(energy_weight, f.n)
-        if self.solver == "lm" and np.any(w > 0):
-            raise PlannerError("Levenberg-Marquardt cannot take an energy term; use 'ipopt' or 'sqp'")
+        w = self.energy_weight if energy_weight is None else _check_energy_weight(energy_weight, f.n, self.solver)
         # W·k·s³/τ² in m², with s = L·‖Δy‖, divided by L² like the rest of V_tot
         energy = w * self._energy_k * scale / self.tau_s**2
         params = np.concatenate([y_n.ravel(), a, shape_f.distances / scale, shape_f.centre_distances / scale, energy])

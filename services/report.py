@@ -53,10 +53,7 @@ def plot_estimation(record: Record, scenario: Scenario, path: Path) -> Path:
     bottom.plot(*record.target[0], "ko", mfc="none")
     bottom.plot(*record.target[-1], "ko")
     bottom.plot(record.estimates[:, 0], record.estimates[:, 1], "r.", ms=3, label="estimate")
-    bottom.set_aspect("equal", adjustable="datalim")
-    bottom.set_xlabel("east (m)")
-    bottom.set_ylabel("north (m)")
-    bottom.legend(loc="best", fontsize=8)
+    _plan_view(bottom)
     fig.suptitle(f"{scenario.name}: target estimation (cf. Fig. 12)")
     return _save(fig, path)
 
@@ -72,10 +69,7 @@ def plot_trajectories(record: Record, scenario: Scenario, path: Path) -> Path:
         ring = np.vstack([record.boats[k], record.boats[k][:1]])
         ax.plot(ring[:, 0], ring[:, 1], color="0.6", lw=0.8, ls=":")
         ax.plot(*record.target[k], "k.", ms=8)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.legend(loc="best", fontsize=8)
+    _plan_view(ax)
     ax.set_title(f"{scenario.name}: trajectories")
     return _save(fig, path)
 
@@ -88,6 +82,14 @@ def write_plots(record: Record, scenario: Scenario, out_dir: Path) -> list[Path]
         plot_estimation(record, scenario, out_dir / "estimation.png"),
         plot_trajectories(record, scenario, out_dir / "trajectories.png"),
     ]
+
+
+def _plan_view(ax) -> None:
+    """Axes of a map in ENU metres, true to scale."""
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.legend(loc="best", fontsize=8)
 
 
 def _save(fig, path: Path) -> Path:
