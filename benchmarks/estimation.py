@@ -19,9 +19,9 @@ would keep it — and the paper's noise (1 ms timestamps, σ_p = 1 m GPS per axi
   exceed 1.2 m/s redrawn) — the filter's model is true, so the posterior CRLB is a lower
   bound (up to that mild conditioning);
 * ``cv+mp``: the same with 2 % multipath arrivals (10–50 ms late);
-* ``paper``: the Fig. 12-like path of :func:`models.target.paper_target_path` (0.8 m/s legs,
+* ``paper``: the Fig. 12-like path of :func:`mpc_track.models.target.paper_target_path` (0.8 m/s legs,
   stops), 2 % multipath — the model is wrong at every stop;
-* ``fish``: :class:`models.target.CorrelatedRandomWalk` (0.3 m/s), 2 % multipath.
+* ``fish``: :class:`mpc_track.models.target.CorrelatedRandomWalk` (0.3 m/s), 2 % multipath.
 
 The estimate is taken 0.5 s after each emission (all arrivals are in) and compared with the
 truth; the first 15 pings of a run (the start-up) are left out. Per scenario the table gives
@@ -53,8 +53,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from models.acoustics import AcousticChannel, ChannelParams, TagParams
-from models.target import CorrelatedRandomWalk, paper_target_path
+from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
+from mpc_track.models.target import CorrelatedRandomWalk, paper_target_path
 from mpc_track.estimation import CascadeConfig, TdoaCascade, posterior_crlb
 from mpc_track.estimation.crlb import _invert_information, constant_velocity_model, fisher_information
 

@@ -12,8 +12,8 @@ import cProfile
 import pstats
 import statistics
 
-from services.scenarios import get_scenario
-from services.simulation import SimulationConfig, simulate
+from mpc_track.services.scenarios import get_scenario
+from mpc_track.services.simulation import SimulationConfig, simulate
 
 GOAL_CPU_S = 0.5
 

@@ -18,7 +18,7 @@ the direct one). The receiver reports position x_i(t_i) + e_i with e_i ~ N(0, σ
 What a receiver reports is a :class:`Detection`; what really happened (for the simulator's
 scoring) is a separate :class:`PingTruth`. All randomness comes from the
 ``numpy.random.Generator`` given to :class:`AcousticChannel`. Bad input raises
-:class:`models.errors.ModelError`.
+:class:`mpc_track.models.errors.ModelError`.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ from typing import Callable
 
 import numpy as np
 
-from models.errors import ModelError
-from models.checks import finite_float as _finite, readonly as _readonly
+from mpc_track.models.errors import ModelError
+from mpc_track.models.checks import finite_float as _finite, readonly as _readonly
 
 __all__ = [
     "TagParams",
@@ -487,7 +487,7 @@ class AcousticChannel:
         """Propagate every ping emitted in [t0_s, t1_s) by a target model.
 
         ``target`` is anything with ``position(t) -> (2,)`` and ``depth(t) -> float`` (a
-        :mod:`models.target` model). Returns one ``(detections, truth)`` pair per ping, in
+        :mod:`mpc_track.models.target` model). Returns one ``(detections, truth)`` pair per ping, in
         emission order.
         """
         return [self.propagate(t, target.position(t), target.depth(t), receiver_positions,

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
-from models.vessel import DUCKLING, ModelError, VesselParams, VesselState
+from mpc_track.models.vessel import DUCKLING, ModelError, VesselParams, VesselState
 
 __all__ = [
     "ANALYSIS_SAMPLE_TIME_S",

@@ -1,4 +1,4 @@
-"""Input checks shared by the plant models (each raises :class:`~models.errors.ModelError`)."""
+"""Input checks shared by the plant models (each raises :class:`~mpc_track.models.errors.ModelError`)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from models.errors import ModelError
+from mpc_track.models.errors import ModelError
 
 
 def finite_float(value, what: str, error: type[ValueError] = ModelError) -> float:

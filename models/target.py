@@ -20,7 +20,7 @@ Three models:
   diffuses with a configured correlation time and whose speed is a log-normal process around
   a mean, pre-generated on a fixed time grid at construction (deterministic for a seed).
 
-Bad input raises :class:`models.errors.ModelError`.
+Bad input raises :class:`mpc_track.models.errors.ModelError`.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from models.errors import ModelError
-from models.checks import finite_float as _finite_float, readonly as _readonly
+from mpc_track.models.errors import ModelError
+from mpc_track.models.checks import finite_float as _finite_float, readonly as _readonly
 
 __all__ = [
     "TargetModel",

@@ -33,8 +33,8 @@ from types import MappingProxyType
 import numpy as np
 
 # ModelError is shared by all plant models (target, acoustics, vessel, autopilot); it lives in
-# models.errors and is re-exported here, so models.vessel.ModelError is the same class.
-from models.errors import ModelError
+# mpc_track.models.errors and is re-exported here, so mpc_track.models.vessel.ModelError is the same class.
+from mpc_track.models.errors import ModelError
 
 __all__ = [
     "DUCKLING",

@@ -7,8 +7,10 @@ Each is a subclass of the built-in a caller would expect (``ValueError`` for bad
 from __future__ import annotations
 
 
-class MpcTrackError(Exception):
-    """Base class of every error raised by mpc-track on purpose."""
+from mpc_track.models.errors import MpcTrackError  # the root lives in the bottom layer
+
+__all__ = ["EstimationError", "FormationError", "MpcTrackError", "ParameterError", "PlannerError",
+           "PositionError"]
 
 
 class FormationError(MpcTrackError, ValueError):

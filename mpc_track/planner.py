@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
-from models import vessel
+from mpc_track.models import vessel
 from mpc_track import potentials
 from mpc_track.errors import ParameterError, PlannerError
 from mpc_track.formation import Formation
@@ -138,13 +138,13 @@ class FormationPlanner:
     energy_weight : float or array_like (n,)
         W_i ≥ 0 in m²/Wh: adds Σ_i W_i·E_i to V_tot, where E_i = k·‖x_i − x_{i,N}‖³/τ² is the
         propulsion energy (Wh) of boat i covering its move in one sample at constant speed,
-        from the vessel model's quadratic resistance (:func:`models.vessel.propulsion_energy_wh`;
+        from the vessel model's quadratic resistance (:func:`mpc_track.models.vessel.propulsion_energy_wh`;
         P ∝ u³ so E ∝ s³/τ²). 0 (default) is the paper's objective. For the duckling, a 1 m/s
         move over τ = 8 s costs 0.52 Wh, so W = 100 prices it at 52 m² of V_tot. Where α is
         a quadratic stand-in for movement cost, this term is the model's own energy.
     tau_s : float
         Sample period τ (s) for the energy term.
-    vessel_params : models.vessel.VesselParams
+    vessel_params : mpc_track.models.vessel.VesselParams
         The boats, for the energy term.
 
     Raises
@@ -200,7 +200,7 @@ class FormationPlanner:
         self.max_iter = int(max_iter)
         self.tau_s = float(tau_s)
         self.vessel_params = vessel_params
-        # E(s, τ) = k·s³/τ² (Wh): the cube law of models.vessel, read off at s = 1 m, τ = 1 s
+        # E(s, τ) = k·s³/τ² (Wh): the cube law of mpc_track.models.vessel, read off at s = 1 m, τ = 1 s
         self._energy_k = float(vessel.propulsion_energy_wh(1.0, 1.0, vessel_params))
         self._warm = _WarmStart()
         self._build()

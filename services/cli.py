@@ -2,9 +2,9 @@
 
 Subcommands
 -----------
-``demo``      closed-loop planner demo on an ideal fleet (see :mod:`services.demo`).
-``simulate``  a paper scenario with boat physics and acoustics (see :mod:`services.simulation`).
-``replay``    re-run the tracker on a run log (see :mod:`services.runlog`).
+``demo``      closed-loop planner demo on an ideal fleet (see :mod:`mpc_track.services.demo`).
+``simulate``  a paper scenario with boat physics and acoustics (see :mod:`mpc_track.services.simulation`).
+``replay``    re-run the tracker on a run log (see :mod:`mpc_track.services.runlog`).
 
 Importing this module is cheap (argparse only): each subcommand imports what it needs, so
 ``mpc-track --help`` answers at once. Bad input is reported as one line on stderr with exit
@@ -125,7 +125,7 @@ def _version() -> str:
 
 
 def _demo(args) -> int:
-    from services import demo  # numpy, casadi, matplotlib: only when needed
+    from mpc_track.services import demo  # numpy, casadi, matplotlib: only when needed
 
     config = demo.DemoConfig(
         n=args.n, radius_m=args.radius, solver=args.solver, alpha=parse_alpha(args.alpha),
@@ -142,7 +142,7 @@ def _simulate(args) -> int:
 
     from tqdm import tqdm
 
-    from services import report, runlog, scenarios, simulation
+    from mpc_track.services import report, runlog, scenarios, simulation
 
     if args.list:
         for name, scenario in scenarios.SCENARIOS.items():
@@ -177,7 +177,7 @@ def _simulate(args) -> int:
 
 
 def _replay(args) -> int:
-    from services import runlog
+    from mpc_track.services import runlog
 
     result = runlog.replay(args.log)
     verdict = "identical" if result.identical else "DIFFERENT"

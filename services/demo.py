@@ -9,7 +9,7 @@ planner sees the true target position. The target drives a seeded waypoint path 
 nearly collinear with it, as in Fig. 9.
 
 Positions are ``(n, 2)`` arrays, metres, local ENU; times in seconds; agents 0-based.
-The full simulator (:mod:`services.simulation`: ``models`` plant, low-level autopilot,
+The full simulator (:mod:`mpc_track.services.simulation`: ``models`` plant, low-level autopilot,
 acoustics, TDOA estimation, ``Tracker``) is ``mpc-track simulate``; this demo isolates the
 planner, e.g. to watch formations of more than three boats.
 """

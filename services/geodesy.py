@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymap3d
 
-from models.checks import finite_float
+from mpc_track.models.checks import finite_float
 from mpc_track.errors import PositionError
 
 __all__ = ["MissionOrigin"]

@@ -20,8 +20,8 @@ Three line variants are accepted (DESIGN.md, "Wire formats → Receivers"):
 :func:`parse_tbr_line` turns one line into a :class:`TbrDetection` or a
 :class:`TbrSensorReading`, or raises :class:`ProtocolError` whose ``reason`` says why (a short
 key, the ones in :data:`REASONS`). :func:`to_detection` makes the controller's
-:class:`models.acoustics.Detection` (ENU position, depth from tag data). The asyncio UDP
-listener and the grouping of one ping's detections live in :mod:`services.tbr_feed`.
+:class:`mpc_track.models.acoustics.Detection` (ENU position, depth from tag data). The asyncio UDP
+listener and the grouping of one ping's detections live in :mod:`mpc_track.services.tbr_feed`.
 Times are unix seconds (float) unless a name says otherwise.
 """
 
@@ -35,9 +35,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.acoustics import Detection
+from mpc_track.models.acoustics import Detection
 from mpc_track.errors import MpcTrackError, ParameterError
-from services.geodesy import MissionOrigin
+from mpc_track.services.geodesy import MissionOrigin
 
 __all__ = [
     "REASONS",
@@ -440,7 +440,7 @@ def to_detection(tbr: TbrDetection, origin: MissionOrigin,
                  receiver_id: int | Mapping[str | int, int], *,
                  depth_scaling: DepthScaling | Mapping[int, DepthScaling] = DEFAULT_DEPTH_SCALING,
                  fallback_position=None, epoch_unix_s: int = 0) -> Detection:
-    """The controller's :class:`~models.acoustics.Detection` of one detection line.
+    """The controller's :class:`~mpc_track.models.acoustics.Detection` of one detection line.
 
     Parameters
     ----------

@@ -10,8 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from services.scenarios import Scenario  # noqa: E402
-from services.simulation import Record  # noqa: E402
+from mpc_track.services.scenarios import Scenario  # noqa: E402
+from mpc_track.services.simulation import Record  # noqa: E402
 
 _COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
 

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from models.acoustics import ChannelParams, Detection
-from models.vessel import VesselParams
+from mpc_track.models.acoustics import ChannelParams, Detection
+from mpc_track.models.vessel import VesselParams
 from mpc_track.tracker import Commands, FleetState
 
 LOG_VERSION = 1
@@ -118,7 +118,7 @@ class ReplayReport:
 
 def replay(path: str | Path) -> ReplayReport:
     """Rebuild the logged run's tracker, feed it the logged inputs, compare its answers."""
-    from services import scenarios, simulation  # the simulator builds trackers; import late
+    from mpc_track.services import scenarios, simulation  # the simulator builds trackers; import late
 
     header, samples = read_run_log(path)
     try:

@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from models.target import Stationary, TargetModel, paper_target_path
+from mpc_track.models.target import Stationary, TargetModel, paper_target_path
 
 
 class ScenarioError(ValueError):

@@ -15,19 +15,19 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from models import vessel
-from models.acoustics import AcousticChannel, ChannelParams, TagParams
-from models.autopilot import Autopilot
-from models.target import TargetModel
+from mpc_track.models import vessel
+from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
+from mpc_track.models.autopilot import Autopilot
+from mpc_track.models.target import TargetModel
 from mpc_track import Formation, FormationPlanner
 from mpc_track.estimation import Estimate
 from mpc_track.estimation import CascadeConfig, TdoaCascade
 from mpc_track.guidance import Guidance
 from mpc_track.tracker import Commands, FleetState, Tracker
-from services.geodesy import MissionOrigin
-from services.receivers import parse_tbr_line, to_detection
-from services.scenarios import Scenario
-from services.tbr_emitter import format_tbr_line
+from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.receivers import parse_tbr_line, to_detection
+from mpc_track.services.scenarios import Scenario
+from mpc_track.services.tbr_emitter import format_tbr_line
 
 ESTIMATORS = ("cascade", "truth")
 # Lännerstasundet, Stockholm, where the paper's experiments ran (§VI)
@@ -155,7 +155,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     """Run ``scenario`` in closed loop and return its :class:`Record`.
 
     ``progress``, if given, is called with the simulated time after every sample; ``log``, a
-    :class:`services.runlog.RunLogWriter`, gets every tracker step as it happens.
+    :class:`mpc_track.services.runlog.RunLogWriter`, gets every tracker step as it happens.
     """
     start_cpu = time.process_time()
     rng_start, _, rng_channel, rng_gps = _random_streams(config.seed)

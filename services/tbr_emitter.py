@@ -1,14 +1,14 @@
 """Write ``$TBR`` receiver lines, so simulated receivers speak the wire format of real ones.
 
-The inverse of :func:`services.receivers.parse_tbr_line`: :func:`format_tbr_record` writes a
-:class:`~services.receivers.TbrDetection` (variant 1 with its checksum, or variant 2), and
-:func:`format_tbr_line` writes a :class:`models.acoustics.Detection` (simulated time, ENU
+The inverse of :func:`mpc_track.services.receivers.parse_tbr_line`: :func:`format_tbr_record` writes a
+:class:`~mpc_track.services.receivers.TbrDetection` (variant 1 with its checksum, or variant 2), and
+:func:`format_tbr_line` writes a :class:`mpc_track.models.acoustics.Detection` (simulated time, ENU
 position) as the line a receiver would send. :func:`format_sensor_line` writes a sensor line.
 
 Wire resolution (what survives a round trip): time 1 ms; variant-1 position 10^-d arc-minute
 (d = ``minute_decimals``, 3 as the KTH forwarder sends: 1.852 m north, 1.852·cos φ m east);
 variant-2 position 10^-6 degree (0.11 m); depth one count of the tag's
-:class:`~services.receivers.DepthScaling`; SNR 1 dB (integers, as the receiver sends). Lines are
+:class:`~mpc_track.services.receivers.DepthScaling`; SNR 1 dB (integers, as the receiver sends). Lines are
 returned without a line terminator (send ``line + "\\r\\n"``).
 """
 
@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import math
 
-from models.acoustics import Detection
+from mpc_track.models.acoustics import Detection
 from mpc_track.errors import ParameterError
-from services.geodesy import MissionOrigin
-from services.receivers import (DEFAULT_DEPTH_SCALING, MAX_UNIX_S, MIN_UNIX_S, DepthScaling,
+from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.receivers import (DEFAULT_DEPTH_SCALING, MAX_UNIX_S, MIN_UNIX_S, DepthScaling,
                                 ProtocolError, TbrDetection, TbrSensorReading, nmea_checksum,
                                 parse_tbr_line)
 
@@ -87,7 +87,7 @@ def format_tbr_record(tbr: TbrDetection, *, minute_decimals: int = 3,
     ------
     ParameterError
         If a field cannot be written, or the line would not parse (a value out of range):
-        the line is checked with :func:`~services.receivers.parse_tbr_line` before it is
+        the line is checked with :func:`~mpc_track.services.receivers.parse_tbr_line` before it is
         returned, so an emitter never sends what the feed would reject.
     """
     if not isinstance(tbr, TbrDetection):
@@ -138,7 +138,7 @@ def format_tbr_line(detection: Detection, origin: MissionOrigin, serial: str | i
 
     Parameters
     ----------
-    detection : models.acoustics.Detection
+    detection : mpc_track.models.acoustics.Detection
         ``toa_s`` is simulated time (s since ``epoch_unix_s``); ``receiver_position`` (east,
         north) m in ``origin``'s frame.
     origin : MissionOrigin
@@ -165,7 +165,7 @@ def format_tbr_line(detection: Detection, origin: MissionOrigin, serial: str | i
     (NaN is written as 0).
     """
     if not isinstance(detection, Detection):
-        raise ParameterError(f"detection must be a models.acoustics.Detection, got "
+        raise ParameterError(f"detection must be a mpc_track.models.acoustics.Detection, got "
                              f"{type(detection).__name__}")
     if isinstance(epoch_unix_s, bool) or not isinstance(epoch_unix_s, int):
         raise ParameterError(f"epoch_unix_s must be an int, got {epoch_unix_s!r}")

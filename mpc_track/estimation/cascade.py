@@ -45,7 +45,7 @@ likeliest (likelihood × prior) of
 A ping that none explains is gated whole: a *miss*. A 10–50 ms late arrival (15–75 m)
 is 5–25 σ at the paper's noise; with three receivers the prior is the only redundancy, so
 delays near 10 ms can slip through (they move the fix by ≈ ⅔ of the range error).
-Multipath is independent between pings (as in :mod:`models.acoustics`), so the same
+Multipath is independent between pings (as in :mod:`mpc_track.models.acoustics`), so the same
 receiver late again has the prior p of the first time; only after a suspect (rule (d)), a
 filter perhaps pulled off by a late arrival that slipped through (which the two-ping test
 does not cover), does it pay a second factor p.
@@ -110,7 +110,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.stats import chi2 as _chi2
 
-from models.checks import finite_float
+from mpc_track.models.checks import finite_float
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import Estimate
 from mpc_track.estimation.config import CascadeConfig
@@ -266,7 +266,7 @@ class TdoaCascade:
         detections : sequence
             Objects with ``receiver_id`` (int ≥ 0), ``toa_s`` (s), ``receiver_position``
             ((2,) m at reception), ``tag_id`` and ``depth_m`` (m positive down), e.g.
-            :class:`models.acoustics.Detection`; zero, one or several pings.
+            :class:`mpc_track.models.acoustics.Detection`; zero, one or several pings.
 
         Returns
         -------

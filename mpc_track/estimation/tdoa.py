@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from models.checks import finite_float
+from mpc_track.models.checks import finite_float
 from mpc_track.errors import EstimationError
 
 __all__ = [
@@ -728,7 +728,7 @@ def group_pings(detections, sound_speed_mps=DEFAULT_SOUND_SPEED_MPS, timing_slac
     detections : iterable
         Objects with ``receiver_id`` (int ≥ 0), ``toa_s`` (s), ``receiver_position``
         ((2,) m), ``tag_id`` (int ≥ 0) and ``depth_m`` (m, ≥ 0), e.g.
-        :class:`models.acoustics.Detection`; None is no detections.
+        :class:`mpc_track.models.acoustics.Detection`; None is no detections.
     sound_speed_mps : float
         c, m/s.
     timing_slack_s : float

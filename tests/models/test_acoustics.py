@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models.acoustics import (
+from mpc_track.models.acoustics import (
     AcousticChannel,
     ChannelParams,
     Detection,
@@ -15,8 +15,8 @@ from models.acoustics import (
     TagParams,
     detection_probability,
 )
-from models.errors import ModelError
-from models.target import Stationary
+from mpc_track.models.errors import ModelError
+from mpc_track.models.target import Stationary
 
 TAG = TagParams(tag_id=7)
 RECEIVERS = np.array([[60.0, 10.0], [-40.0, 45.0], [-20.0, -55.0]])

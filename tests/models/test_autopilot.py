@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models.autopilot import (
+from mpc_track.models.autopilot import (
     ANALYSIS_SAMPLE_TIME_S,
     DEFAULT_GAINS,
     MIN_GAIN_MARGIN_DB,
@@ -22,7 +22,7 @@ from models.autopilot import (
     stability_margins,
     yaw_rate_loop,
 )
-from models.vessel import DUCKLING, ModelError, VesselState, step
+from mpc_track.models.vessel import DUCKLING, ModelError, VesselState, step
 
 P = DUCKLING
 

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from models.errors import ModelError
-from models.target import CorrelatedRandomWalk, Stationary, WaypointPath, paper_target_path
+from mpc_track.models.errors import ModelError
+from mpc_track.models.target import CorrelatedRandomWalk, Stationary, WaypointPath, paper_target_path
 
 
 def central_difference(model, t, h=1e-3):

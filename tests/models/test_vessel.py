@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models.vessel import (
+from mpc_track.models.vessel import (
     DUCKLING,
     HOTEL_LOAD_BREAKDOWN_W,
     ModelError,
@@ -88,9 +88,9 @@ def test_bad_params_raise(kwargs, match):
 
 
 def test_model_error_is_the_shared_value_error():
-    import models.errors
+    import mpc_track.models.errors
 
-    assert ModelError is models.errors.ModelError and issubclass(ModelError, ValueError)
+    assert ModelError is mpc_track.models.errors.ModelError and issubclass(ModelError, ValueError)
 
 
 # --- surge ------------------------------------------------------------------------------

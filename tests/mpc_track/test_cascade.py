@@ -1,4 +1,4 @@
-"""The TDOA cascade on pings simulated by models.acoustics: convergence where a plain EKF
+"""The TDOA cascade on pings simulated by mpc_track.models.acoustics: convergence where a plain EKF
 fails, accuracy against the Cramér–Rao bound, outliers, silent receivers, bad input."""
 
 from dataclasses import dataclass
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from models.acoustics import AcousticChannel, ChannelParams, TagParams
+from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import (
     CascadeConfig, Estimate, TargetEstimator, TdoaCascade, crlb_rmse, steady_state_crlb, tdoa_covariance,

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
-from models.acoustics import AcousticChannel, ChannelParams, TagParams
+from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import crlb_rmse, posterior_crlb, steady_state_crlb, tdoa_crlb, tdoa_fix
 from mpc_track.estimation.crlb import constant_velocity_model, fisher_information

@@ -224,7 +224,7 @@ def test_plan_does_not_modify_its_inputs():
 
 def planned_energy_objective(x, f, x_n, x_t, alpha, weight, tau_s=8.0):
     """V_tot + Σ W_i·E_i with E_i from the vessel model itself (independent of the NLP)."""
-    from models.vessel import propulsion_energy_wh
+    from mpc_track.models.vessel import propulsion_energy_wh
 
     moves = np.linalg.norm(x - x_n, axis=1)
     energy = propulsion_energy_wh(moves, tau_s)  # raises beyond the boat's 1.5 m/s

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.cli import main, parse_alpha
+from mpc_track.services.cli import main, parse_alpha
 
 V_MAX_MPS = 1.5  # the duckling's top speed, which the demo's boats must respect
 
@@ -27,7 +27,7 @@ def _command() -> list[str]:
     if script.exists():
         return [str(script)]
     found = shutil.which("mpc-track")
-    return [found] if found else [sys.executable, "-m", "services.cli"]
+    return [found] if found else [sys.executable, "-m", "mpc_track.services.cli"]
 
 
 def _run(*args: str, cwd=None) -> subprocess.CompletedProcess:
@@ -57,7 +57,7 @@ def test_main_returns_codes_instead_of_exiting(capsys):
 
 
 def test_importing_the_cli_is_light():
-    code = "import sys, services.cli; print(sorted(m for m in ('numpy', 'casadi', 'matplotlib', 'scipy') if m in sys.modules))"
+    code = "import sys, mpc_track.services.cli; print(sorted(m for m in ('numpy', 'casadi', 'matplotlib', 'scipy') if m in sys.modules))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mpc_track.errors import PositionError
-from services.geodesy import MissionOrigin
+from mpc_track.services.geodesy import MissionOrigin
 
 # WGS 84
 A_M = 6378137.0

@@ -10,13 +10,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
+from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 from mpc_track.errors import MpcTrackError, ParameterError
-from services.geodesy import MissionOrigin
-from services.receivers import (REASONS, DepthScaling, ProtocolError, TbrDetection,
+from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.receivers import (REASONS, DepthScaling, ProtocolError, TbrDetection,
                                 TbrSensorReading, nmea_checksum, parse_tbr_line, to_detection)
-from services.tbr_feed import GroupingParams, PingGrouper, TbrFeed
-from services.tbr_emitter import (DEFAULT_EPOCH_UNIX_S, format_sensor_line, format_tbr_line,
+from mpc_track.estimation.grouping import GroupingParams, PingGrouper
+from mpc_track.services.tbr_feed import TbrFeed
+from mpc_track.services.tbr_emitter import (DEFAULT_EPOCH_UNIX_S, format_sensor_line, format_tbr_line,
                                   format_tbr_record)
 
 V1 = "$TBR,000001,1464349787,245,S256,1,0,8,2329,4807.192,N,1131.161,E,1,12,0.9*11"

@@ -4,10 +4,10 @@ import json
 
 import pytest
 
-from services.cli import main
-from services.runlog import RunLogError, RunLogWriter, config_header, read_run_log, replay
-from services.scenarios import get_scenario
-from services.simulation import SimulationConfig, simulate
+from mpc_track.services.cli import main
+from mpc_track.services.runlog import RunLogError, RunLogWriter, config_header, read_run_log, replay
+from mpc_track.services.scenarios import get_scenario
+from mpc_track.services.simulation import SimulationConfig, simulate
 
 
 def run_with_log(path, estimator="cascade", seconds=96.0):

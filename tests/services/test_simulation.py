@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from services.cli import main
-from services.scenarios import SCENARIOS, ScenarioError, get_scenario
-from services.simulation import SimulationConfig, simulate, summarize
+from mpc_track.services.cli import main
+from mpc_track.services.scenarios import SCENARIOS, ScenarioError, get_scenario
+from mpc_track.services.simulation import SimulationConfig, simulate, summarize
 
 
 @pytest.fixture(scope="module")
@@ -110,8 +110,8 @@ def test_cli_simulate_bad_input_is_one_clear_line(argv, message, capsys, tmp_pat
 
 
 def test_detections_survive_the_wire_within_its_resolution():
-    from models.acoustics import AcousticChannel, ChannelParams, TagParams
-    from services.simulation import through_the_wire
+    from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
+    from mpc_track.services.simulation import through_the_wire
 
     channel = AcousticChannel(TagParams(tag_id=1), ChannelParams(), 4)
     receivers = np.array([[0.0, 50.0], [-43.3, -25.0], [43.3, -25.0]])
