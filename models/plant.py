@@ -109,6 +109,7 @@ class Plant:
         self._active = np.zeros(self.n, bool)
         self._distance = np.zeros(self.n)
         self._steps = 0
+        self.pings_emitted = 0
         self._emissions: list[float] = []
         self._scheduled_until_s = 0.0
 
@@ -164,6 +165,7 @@ class Plant:
         self._distance += np.linalg.norm(moved, axis=1)
         detections: list[Detection] = []
         for emit in self._emissions_before(t0 + dt):
+            self.pings_emitted += 1
             velocity = moved / dt
             heard, _ = self.channel.propagate(emit, self.target.position(emit), self.target.depth(emit),
                                               lambda s, p=previous, v=velocity: p + v * (s - t0))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from mpc_track.models.errors import MpcTrackError  # the root lives in the bottom layer
 
-__all__ = ["EstimationError", "FormationError", "MpcTrackError", "ParameterError", "PlannerError",
+__all__ = ["ConfigError", "EstimationError", "FormationError", "MpcTrackError", "ParameterError", "PlannerError",
            "PositionError"]
 
 
@@ -31,3 +31,8 @@ class PlannerError(MpcTrackError, ValueError):
 
 class EstimationError(MpcTrackError, ValueError):
     """Target-estimation input (TOAs, receivers, depths, detections, settings) is unusable."""
+
+
+class ConfigError(MpcTrackError, ValueError):
+    """A configuration (tracker, run, service) has a missing, unknown or invalid key: the
+    message names the key and says what is allowed."""

@@ -7,8 +7,10 @@ Subcommands
 ``replay``    re-run the tracker on a run log (see :mod:`mpc_track.services.runlog`).
 
 Importing this module is cheap (argparse only): each subcommand imports what it needs, so
-``mpc-track --help`` answers at once. Bad input is reported as one line on stderr with exit
-code 2, never as a traceback.
+``mpc-track --help`` answers at once. Every error the project raises on purpose (a subclass of
+:class:`~mpc_track.models.errors.MpcTrackError`) is reported as one line on stderr with exit
+code 2; an OSError (a file or socket refused) as one line with exit code 1; anything else is
+a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -16,11 +18,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from mpc_track.models.errors import MpcTrackError  # light: no numpy, no CasADi
+
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 SOLVERS = ("ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
 
 
-class UsageError(Exception):
+class UsageError(MpcTrackError, ValueError):
     """The command line itself is malformed (raised instead of argparse's exit)."""
 
 
@@ -40,14 +44,14 @@ def parse_alpha(text: str) -> float | tuple[float, ...]:
 
     Raises
     ------
-    ValueError
+    UsageError
         ``text`` is not one number or a comma-separated list of numbers.
     """
     parts = [p.strip() for p in str(text).split(",")]
     try:
         values = tuple(float(p) for p in parts)
     except ValueError:
-        raise ValueError(f"--alpha must be a number or comma-separated numbers (1/s), got {text!r}") from None
+        raise UsageError(f"--alpha must be a number or comma-separated numbers (1/s), got {text!r}") from None
     return values[0] if len(values) == 1 else values
 
 
@@ -110,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
         "flushed line per sample, so a crashed run keeps its log), feed it the logged fleet "
         "reports and detections, and report whether it answers the same.",
     )
-    rep.add_argument("log", metavar="RUN_JSONL", help="a run log written by mpc-track simulate")
+    rep.add_argument("log", metavar="RUN_JSONL", help="a run log (run.jsonl) of any mpc-track runtime")
     rep.set_defaults(handler=_replay)
     return parser
 
@@ -149,9 +153,9 @@ def _simulate(args) -> int:
             print(f"{name:12s} {scenario.duration_s:5.0f} s  {scenario.description}")
         return EXIT_OK
     if not args.scenario:
-        raise ValueError("give --scenario NAME (or --list to see them)")
+        raise UsageError("give --scenario NAME (or --list to see them)")
     if args.duration is not None and args.duration <= 0:
-        raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
+        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
     scenario = scenarios.get_scenario(args.scenario).with_overrides(
         duration_s=args.duration, radius_m=args.radius,
         alpha=None if args.alpha is None else parse_alpha(args.alpha),
@@ -159,7 +163,8 @@ def _simulate(args) -> int:
     config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with runlog.RunLogWriter(out / "run.jsonl", runlog.config_header(scenario, config)) as log, \
+    with runlog.RunLogWriter(out / "run.jsonl", simulation.tracker_config(scenario, config),
+                             simulation.run_facts(scenario, config)) as log, \
             tqdm(total=scenario.duration_s, unit="s", disable=args.no_progress, desc=scenario.name) as bar:
         record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n), log=log)
     summary = simulation.summarize(scenario, config, record)
@@ -203,23 +208,16 @@ def main(argv=None) -> int:
             return EXIT_USAGE
         try:
             return args.handler(args)
-        except ValueError as exc:  # includes every mpc_track input error (MpcTrackError + ValueError)
+        except MpcTrackError as exc:  # every error the project raises on purpose
             print(f"mpc-track {args.command}: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
+        except OSError as exc:  # the file system or the network said no: not a bug either
+            print(f"mpc-track {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_FAILURE
+        # anything else is a bug and keeps its traceback
     except KeyboardInterrupt:
         print("mpc-track: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:
-        # an mpc_track error that is not a ValueError is still a known, explained failure
-        from mpc_track import MpcTrackError
-
-        if isinstance(exc, MpcTrackError):
-            print(f"mpc-track: error: {exc}", file=sys.stderr)
-            return EXIT_USAGE
-        if isinstance(exc, OSError):
-            print(f"mpc-track: error: {exc}", file=sys.stderr)
-            return EXIT_FAILURE
-        raise  # a bug: keep the traceback
 
 
 if __name__ == "__main__":

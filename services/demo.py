@@ -1,10 +1,11 @@
 """A planner-only closed loop on an ideal fleet (any n), beside the full simulator.
 
-Boats are ideal single integrators: at every sample N (period τ) the planner plans from the
-boats' positions x_{·,N} and the target position x_{T,N}, and each boat then moves in a
-straight line at constant speed toward its planned point, covering at most v_max·τ
+Boats are ideal single integrators (:class:`~mpc_track.models.plant.Plant` with
+``ideal=True``): at every sample N (period τ) the :class:`~mpc_track.tracker.Tracker` plans
+from the boats' positions x_{·,N} and the target position x_{T,N}, and each boat then moves in
+a straight line at constant speed toward its planned point, covering at most v_max·τ
 (v_max = 1.5 m/s, the ducklings' top speed, Table I of the paper). Estimation is ideal: the
-planner sees the true target position. The target drives a seeded waypoint path at
+planner sees the true target position; guidance commands every move (no arrival radius). The target drives a seeded waypoint path at
 0.5 m/s, like the hand-driven target boat of the paper's experiments, and the boats start
 nearly collinear with it, as in Fig. 9.
 
@@ -16,6 +17,7 @@ planner, e.g. to watch formations of more than three boats.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -25,7 +27,13 @@ from pathlib import Path
 import numpy as np
 
 from mpc_track import Formation, FormationPlanner, ParameterError
-from mpc_track.planner import DEFAULT_ALPHA, SOLVERS
+from mpc_track.guidance import Guidance
+from mpc_track.models import vessel
+from mpc_track.models.plant import Plant
+from mpc_track.models.target import WaypointPath
+from mpc_track.planner import DEFAULT_ALPHA, SOLVERS, PlannerConfig
+from mpc_track.services.simulation import NoisyTruthEstimator
+from mpc_track.tracker import FleetState, Tracker
 
 V_MAX_MPS = 1.5  # ducklings' maximum speed (paper, Table I)
 TARGET_SPEED_MPS = 0.5  # a slowly hand-driven target boat
@@ -153,16 +161,6 @@ def target_path(config: DemoConfig, rng: np.random.Generator) -> np.ndarray:
     return np.array(points)
 
 
-def along_path(waypoints: np.ndarray, distance_m: float) -> np.ndarray:
-    """The point ``distance_m`` metres along the polyline ``waypoints`` (clamped to its end)."""
-    legs = np.diff(waypoints, axis=0)
-    lengths = np.linalg.norm(legs, axis=1)
-    cumulative = np.concatenate([[0.0], np.cumsum(lengths)])
-    k = int(np.clip(np.searchsorted(cumulative, distance_m, side="right") - 1, 0, len(legs) - 1))
-    fraction = np.clip((distance_m - cumulative[k]) / lengths[k], 0.0, 1.0)
-    return waypoints[k] + fraction * legs[k]
-
-
 def start_positions(config: DemoConfig, target: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Boats nearly collinear with the target (Fig. 9), ``(n, 2)`` metres.
 
@@ -180,38 +178,38 @@ def start_positions(config: DemoConfig, target: np.ndarray, rng: np.random.Gener
     return target - 8.0 * across + np.outer(k * length, along) + np.outer(offsets, across)
 
 
-def move(boats: np.ndarray, goals: np.ndarray, max_step_m: float) -> np.ndarray:
-    """Single-integrator step: each boat goes straight toward its goal, at most
-    ``max_step_m`` metres (v_max·τ). Returns the new ``(n, 2)`` positions."""
-    step = goals - boats
-    length = np.linalg.norm(step, axis=1, keepdims=True)
-    scale = np.minimum(1.0, max_step_m / np.maximum(length, 1e-12))
-    return boats + scale * step
-
-
 def simulate(config: DemoConfig, progress: bool = False) -> DemoResult:
     """Run the closed loop of :class:`DemoConfig` and return the whole record."""
     from tqdm import tqdm
 
     rng = np.random.default_rng(config.seed)
     formation = Formation.regular_polygon(config.n, config.radius_m)
-    planner = FormationPlanner(formation, alpha=config.alphas, solver=config.solver)
-    waypoints = target_path(config, rng)
-    t_s = config.tau_s * np.arange(config.samples + 1)
-    target = np.array([along_path(waypoints, config.target_speed_mps * t) for t in t_s])
+    target = WaypointPath(target_path(config, rng), config.target_speed_mps)
     boats = np.empty((config.samples + 1, config.n, 2))
-    boats[0] = start_positions(config, target[0], rng)
+    boats[0] = start_positions(config, target.position(0.0), rng)
+    plant = Plant(boats[0], target, None, ideal=True,
+                  vessel_params=dataclasses.replace(vessel.DUCKLING, max_speed_mps=config.v_max_mps))
+    planner = FormationPlanner(formation, PlannerConfig(alpha=tuple(config.alphas), solver=config.solver,
+                                                        tau_s=config.tau_s))
+    guidance = Guidance(tau_s=config.tau_s, max_speed_mps=config.v_max_mps, min_speed_mps=0.0, hold_radius_m=0.0)
+    tracker = Tracker(planner, NoisyTruthEstimator(target, 0.0, rng), guidance)
+    t_s = config.tau_s * np.arange(config.samples + 1)
     plans = np.empty((config.samples, config.n, 2))
     solve_s, success, statuses = np.empty(config.samples), np.empty(config.samples, bool), []
-    max_step_m = config.v_max_mps * config.tau_s
     for k in tqdm(range(config.samples), desc=f"demo ({config.solver})", unit="sample",
                   disable=not progress, file=sys.stderr):
-        plan = planner.plan(boats[k], target[k])
+        report = plant.report()
+        fleet = FleetState(report.positions, report.headings_rad, report.speeds_mps, report.battery_wh,
+                           np.ones(config.n, bool))
+        commands = tracker.step(t_s[k], fleet)
+        plan = commands.plan
         plans[k], solve_s[k], success[k] = plan.positions, plan.solve_time_s, plan.success
         statuses.append(plan.status)
-        # a failed plan still carries the solver's best finite iterate (or x_n: hold)
-        boats[k + 1] = move(boats[k], plan.positions, max_step_m)
-    return DemoResult(config, formation, t_s, boats, target, plans, solve_s, success, tuple(statuses))
+        plant.command(commands.waypoints, commands.speeds_mps, commands.hold)  # a failed plan holds
+        plant.advance(config.tau_s)
+        boats[k + 1] = plant.report().positions
+    targets = np.array([target.position(t) for t in t_s])
+    return DemoResult(config, formation, t_s, boats, targets, plans, solve_s, success, tuple(statuses))
 
 
 # --- measures ----------------------------------------------------------------------------
@@ -222,7 +220,7 @@ def pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def min_separation(boats_m: np.ndarray) -> tuple[float, int, int, float]:
     """Closest approach of any two boats over the whole run, assuming each moves at constant
-    velocity between consecutive samples (which :func:`move` implies).
+    velocity between consecutive samples (as the ideal boats move).
 
     Parameters
     ----------

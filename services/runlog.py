@@ -1,60 +1,84 @@
 """Run logs: one JSON line per sample, flushed as it is written, and their replay.
 
-A run log holds everything the :class:`~mpc_track.tracker.Tracker` was given (the fleet's
-reports and the detections) and everything it answered (waypoints, speeds, hold, estimate,
-plan status), after a header line that says how the tracker was built. If a run dies, the
-log up to the last sample survives; :func:`replay` rebuilds the tracker, feeds it the logged
-inputs and reports whether it answers the same — for debugging a run after the fact.
-Floats are written with Python's shortest round-trip repr, so a replay sees the exact inputs.
+A run log starts with a header that holds the run's :class:`~mpc_track.config.TrackerConfig`
+(``"tracker"``) and what the runtime wants to say about itself (``"run"``: the scenario and
+seed of a simulation, the connections of the service). Then one line per sample: everything
+the :class:`~mpc_track.tracker.Tracker` was given (the fleet's reports and the detections) and
+everything it answered (waypoints, speeds, hold, the estimate, the plan's status, events),
+plus whatever the runtime adds (the service's events and loop lag). If a run dies, the log up
+to the last sample survives; :func:`replay` rebuilds the tracker from the header alone, feeds
+it the logged inputs and reports whether it answers the same — so a run of any runtime
+replays without knowing where it came from. Floats are written with Python's shortest
+round-trip repr, so a replay sees the exact inputs; a value that is not finite (the position
+of an invalid estimate) is written as null.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
-from mpc_track.models.acoustics import ChannelParams, Detection
-from mpc_track.models.vessel import VesselParams
+from mpc_track.config import TrackerConfig, build_tracker
+from mpc_track.errors import ConfigError
+from mpc_track.estimation import Estimate
+from mpc_track.models.acoustics import Detection
+from mpc_track.models.errors import MpcTrackError
 from mpc_track.tracker import Commands, FleetState
 
-LOG_VERSION = 1
+LOG_VERSION = 2
+_FLEET_FIELDS = ("positions", "headings", "speeds_mps", "battery_wh", "alive")
 
 
-class RunLogError(ValueError):
+class RunLogError(MpcTrackError, ValueError):
     """A run log that cannot be read or replayed; the message says which line and why."""
 
 
 class RunLogWriter:
     """Append-only JSON-lines writer; every line is flushed at once (a crash loses nothing
-    already written)."""
+    already written).
 
-    def __init__(self, path: str | Path, header: dict):
+    Parameters
+    ----------
+    path : str or Path
+        The log file (its folder is created).
+    tracker : TrackerConfig
+        Written into the header: what :func:`replay` rebuilds the tracker from.
+    run : dict
+        JSON-able facts about the run (runtime, scenario, seed, connections…), for people.
+    """
+
+    def __init__(self, path: str | Path, tracker: TrackerConfig, run: dict | None = None):
+        if not isinstance(tracker, TrackerConfig):
+            raise ConfigError(f"tracker must be a TrackerConfig, got {type(tracker).__name__}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = self.path.open("w", encoding="utf-8")
-        self._write({"type": "header", "version": LOG_VERSION, **header})
+        self._write({"type": "header", "version": LOG_VERSION, "tracker": tracker.to_dict(), "run": run or {}})
 
-    def sample(self, t_s: float, fleet: FleetState, detections, commands: Commands) -> None:
-        """Log one tracker step: its inputs and its answer."""
+    def sample(self, t_s: float, fleet: FleetState, detections, commands: Commands, **extra) -> None:
+        """Log one tracker step: its inputs, its answer, and the runtime's ``extra`` fields."""
         plan = commands.plan
         self._write({
             "type": "sample",
             "t_s": t_s,
-            "fleet": {name: np.asarray(getattr(fleet, name)).tolist()
-                      for name in ("positions", "headings", "speeds_mps", "battery_wh", "alive")},
+            "fleet": {name: np.asarray(getattr(fleet, name)).tolist() for name in _FLEET_FIELDS},
             "detections": [_detection_to_dict(d) for d in detections],
             "commands": {"waypoints": commands.waypoints.tolist(), "speeds_mps": commands.speeds_mps.tolist(),
                          "hold": commands.hold.tolist()},
-            "estimate": {"valid": bool(commands.estimate.valid),
-                         "position": np.nan_to_num(commands.estimate.position, nan=0.0).tolist()},
+            "estimate": _estimate_to_dict(commands.estimate),
             "plan": None if plan is None else {"status": plan.status, "success": plan.success,
                                                "iterations": plan.iterations},
             "events": commands.events,
+            **extra,
         })
+
+    def event(self, t_s: float, text: str, **fields) -> None:
+        """Log something that happened between samples (a boat lost, an operator's command)."""
+        self._write({"type": "event", "t_s": t_s, "text": text, **fields})
 
     def close(self) -> None:
         self._file.close()
@@ -68,18 +92,6 @@ class RunLogWriter:
     def _write(self, record: dict) -> None:
         self._file.write(json.dumps(record, allow_nan=False) + "\n")
         self._file.flush()
-
-
-def config_header(scenario, config) -> dict:
-    """What :func:`replay` needs to rebuild the run's tracker."""
-    return {
-        "scenario": scenario.name, "duration_s": scenario.duration_s, "radius_m": scenario.radius_m,
-        "alpha": list(scenario.alpha),
-        "config": {**{f.name: getattr(config, f.name) for f in dataclasses.fields(config)
-                      if f.name not in ("vessel", "channel", "current_mps")},
-                   "current_mps": list(config.current_mps),
-                   "vessel": dataclasses.asdict(config.vessel), "channel": dataclasses.asdict(config.channel)},
-    }
 
 
 def read_run_log(path: str | Path) -> tuple[dict, list[dict]]:
@@ -117,26 +129,23 @@ class ReplayReport:
 
 
 def replay(path: str | Path) -> ReplayReport:
-    """Rebuild the logged run's tracker, feed it the logged inputs, compare its answers."""
-    from mpc_track.services import scenarios, simulation  # the simulator builds trackers; import late
-
+    """Rebuild the logged run's tracker from the header, feed it the logged inputs, compare
+    its answers. A run whose estimator was the runtime's own ("external", e.g. the
+    simulator's truth + noise) gets the logged estimates back as its estimator's answers."""
     header, samples = read_run_log(path)
     try:
-        cfg = dict(header["config"])
-        cfg["vessel"] = VesselParams(**cfg["vessel"])
-        cfg["channel"] = ChannelParams(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg["channel"].items()})
-        cfg["current_mps"] = tuple(cfg["current_mps"])
-        config = simulation.SimulationConfig(**cfg)
-        scenario = scenarios.get_scenario(header["scenario"]).with_overrides(
-            duration_s=header["duration_s"], radius_m=header["radius_m"], alpha=header["alpha"])
-    except (KeyError, TypeError) as exc:
-        raise RunLogError(f"{path}:1: the header cannot rebuild the run ({exc})") from None
-    tracker = simulation.build_tracker(scenario, config)
+        config = TrackerConfig.from_dict(header["tracker"])
+    except KeyError:
+        raise RunLogError(f"{path}:1: the header holds no tracker configuration") from None
+    except ConfigError as exc:
+        raise RunLogError(f"{path}:1: the header cannot rebuild the tracker ({exc})") from None
+    estimator = LoggedEstimator([r["estimate"] for r in samples]) if config.estimator == "external" else None
+    tracker = build_tracker(config, estimator)
     worst_waypoint = worst_speed = 0.0
     mismatches = 0
     for record in samples:
         fleet = FleetState(*(np.asarray(record["fleet"][k], dtype=bool if k == "alive" else float)
-                             for k in ("positions", "headings", "speeds_mps", "battery_wh", "alive")))
+                             for k in _FLEET_FIELDS))
         detections = [_detection_from_dict(d) for d in record["detections"]]
         answer = tracker.step(record["t_s"], fleet, detections)
         logged = record["commands"]
@@ -144,6 +153,41 @@ def replay(path: str | Path) -> ReplayReport:
         worst_speed = max(worst_speed, float(np.abs(answer.speeds_mps - np.asarray(logged["speeds_mps"])).max()))
         mismatches += int(np.sum(answer.hold != np.asarray(logged["hold"])))
     return ReplayReport(len(samples), worst_waypoint, worst_speed, mismatches)
+
+
+class LoggedEstimator:
+    """Answers each ``update`` with the next logged estimate (for runs whose estimator was the
+    runtime's own and is not part of the tracker's configuration)."""
+
+    def __init__(self, estimates: Sequence[dict]):
+        self._estimates = list(estimates)
+        self._next = 0
+
+    def update(self, t_s: float, detections) -> Estimate:
+        if self._next >= len(self._estimates):
+            raise RunLogError("the replay asked for more estimates than the log holds")
+        logged = self._estimates[self._next]
+        self._next += 1
+        return _estimate_from_dict(t_s, logged)
+
+
+def _finite_or_none(values):
+    a = np.asarray(values, dtype=float)
+    return a.tolist() if np.all(np.isfinite(a)) else None
+
+
+def _estimate_to_dict(e: Estimate) -> dict:
+    return {"valid": bool(e.valid), "position": _finite_or_none(e.position) if e.valid else None,
+            "velocity": _finite_or_none(e.velocity), "covariance": _finite_or_none(e.covariance),
+            "stage": e.info.get("stage")}
+
+
+def _estimate_from_dict(t_s: float, d: dict) -> Estimate:
+    def array(value, shape):
+        return np.full(shape, np.nan) if value is None else np.asarray(value, float)
+
+    return Estimate(t_s, array(d["position"], 2), array(d["velocity"], 2), array(d["covariance"], (4, 4)),
+                    valid=bool(d["valid"]), info={"stage": d.get("stage")})
 
 
 def _detection_to_dict(d: Detection) -> dict:

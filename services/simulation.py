@@ -1,10 +1,11 @@
-"""The in-process closed loop: boats, target and acoustics from ``models``; the controller
-from ``mpc_track`` through one :class:`~mpc_track.tracker.Tracker`.
+"""The in-process closed loop: boats, target and acoustics from ``mpc_track.models`` (one
+:class:`~mpc_track.models.plant.Plant`); the controller from ``mpc_track`` through one
+:class:`~mpc_track.tracker.Tracker` built from its :class:`~mpc_track.config.TrackerConfig`.
 
-Every τ seconds the tracker takes the pings heard since the last sample and the boats'
-reported state, and returns waypoints and speeds; between samples the boats' physics and
-autopilots run on a finer fixed step. A run is deterministic for its seed: every random
-draw comes from generators spawned from it.
+The plant runs on a fixed physics step; every detection goes to the
+:class:`~mpc_track.sampling.Sampler` (the one the service uses), which starts a sample when a
+ping's detections are complete, or τ after the last sample if the target is silent. A run is
+deterministic for its seed: every random draw comes from generators spawned from it.
 """
 
 from __future__ import annotations
@@ -15,25 +16,28 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from mpc_track.config import TrackerConfig, build_tracker
+from mpc_track.errors import ConfigError
+from mpc_track.estimation import CascadeConfig, Estimate
+from mpc_track.formation import Formation
+from mpc_track.guidance import Guidance
 from mpc_track.models import vessel
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
-from mpc_track.models.autopilot import Autopilot
+from mpc_track.models.plant import Plant
 from mpc_track.models.target import TargetModel
-from mpc_track import Formation, FormationPlanner
-from mpc_track.estimation import Estimate
-from mpc_track.estimation import CascadeConfig, TdoaCascade
-from mpc_track.guidance import Guidance
-from mpc_track.tracker import Commands, FleetState, Tracker
+from mpc_track.planner import PlannerConfig
+from mpc_track.sampling import Sampler
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.receivers import parse_tbr_line, to_detection
 from mpc_track.services.scenarios import Scenario
 from mpc_track.services.tbr_emitter import format_tbr_line
+from mpc_track.tracker import Commands, FleetState
 
 ESTIMATORS = ("cascade", "truth")
 # Lännerstasundet, Stockholm, where the paper's experiments ran (§VI)
 MISSION_ORIGIN = MissionOrigin(59.32, 18.25)
 _WIRE_EPOCH_UNIX_S = 1_780_000_000  # simulated t = 0 on the receivers' clocks
-_PING_LEAD_S = 1.0  # a ping's arrivals and grouping window fit well inside it
+_FIRST_PING_S = 7.0  # the tag's first ping after the start (its schedule is its own)
 
 
 class NoisyTruthEstimator:
@@ -45,7 +49,7 @@ class NoisyTruthEstimator:
 
     def __init__(self, target: TargetModel, sigma_m: float, rng: np.random.Generator):
         if not (np.isfinite(sigma_m) and sigma_m >= 0):
-            raise ValueError(f"sigma_m must be >= 0, got {sigma_m}")
+            raise ConfigError(f"estimator_sigma_m must be >= 0 m, got {sigma_m}")
         self.target, self.sigma_m, self.rng = target, float(sigma_m), rng
 
     def update(self, t_s: float, detections: Sequence) -> Estimate:
@@ -64,6 +68,7 @@ class SimulationConfig:
     ``estimator`` is "cascade" (the TDOA cascade on the simulated pings) or "truth" (the true
     target plus ``estimator_sigma_m`` noise, for comparisons). With ``wire`` every detection
     travels as a ``$TBR`` line (emitted, parsed, converted back), as from real receivers.
+    ``ideal_boats`` replaces the duckling by single integrators (:class:`Plant` ``ideal``).
     """
 
     seed: int = 0
@@ -77,38 +82,48 @@ class SimulationConfig:
     current_mps: tuple[float, float] = (0.0, 0.0)
     vessel: vessel.VesselParams = field(default_factory=lambda: vessel.DUCKLING)
     channel: ChannelParams = field(default_factory=ChannelParams)
+    ideal_boats: bool = False
 
     def __post_init__(self):
         if self.estimator not in ESTIMATORS:
-            raise ValueError(f"unknown estimator {self.estimator!r}; choose one of {ESTIMATORS}")
+            raise ConfigError(f"unknown estimator {self.estimator!r}; choose one of {ESTIMATORS}")
         if not (self.physics_dt_s > 0 and self.record_dt_s > 0):
-            raise ValueError("physics_dt_s and record_dt_s must be > 0 s")
+            raise ConfigError("physics_dt_s and record_dt_s must be > 0 s")
 
 
-def make_estimator(config: SimulationConfig, target: TargetModel, rng: np.random.Generator):
-    """The estimator the tracker gets: the TDOA cascade tuned to the channel, or truth + noise."""
-    if config.estimator == "truth":
-        return NoisyTruthEstimator(target, config.estimator_sigma_m, rng)
+def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfig:
+    """The tracker configuration of a simulated run: the scenario's formation and α, the
+    config's solver, the cascade tuned to the simulated channel."""
     ch = config.channel
-    return TdoaCascade(CascadeConfig(
-        sound_speed_mps=ch.sound_speed_mps, receiver_depth_m=ch.receiver_depth_m,
-        toa_sigma_s=ch.toa_sigma_s, receiver_position_sigma_m=ch.receiver_position_sigma_m,
-    ))
+    max_speed = config.vessel.max_speed_mps
+    return TrackerConfig(
+        formation=Formation.regular_polygon(scenario.n, scenario.radius_m),
+        planner=PlannerConfig(alpha=tuple(scenario.alpha), solver=config.solver,
+                              max_step_m=max_speed * scenario.tau_s, tau_s=scenario.tau_s, vessel=config.vessel),
+        guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed),
+        estimator="cascade" if config.estimator == "cascade" else "external",
+        cascade=CascadeConfig(sound_speed_mps=ch.sound_speed_mps, receiver_depth_m=ch.receiver_depth_m,
+                              toa_sigma_s=ch.toa_sigma_s, receiver_position_sigma_m=ch.receiver_position_sigma_m),
+    )
 
 
-def through_the_wire(detections: list, origin: MissionOrigin = MISSION_ORIGIN) -> list:
-    """Send detections as ``$TBR`` lines and read them back, as the service would receive them.
+def run_facts(scenario: Scenario, config: SimulationConfig) -> dict:
+    """What the run log's header says about a simulated run besides the tracker's settings."""
+    return {"runtime": "simulate", "scenario": scenario.name, "duration_s": scenario.duration_s,
+            "seed": config.seed, "estimator": config.estimator, "wire": config.wire,
+            "ideal_boats": config.ideal_boats}
+
+
+def through_the_wire(detection, origin: MissionOrigin = MISSION_ORIGIN):
+    """Send a detection as a ``$TBR`` line and read it back, as the service would receive it.
 
     Four decimals of arc-minutes (0.19 m) keep the wire's quantisation well below the GPS
     noise; the DESIGN example's three (1.9 m) would add ~0.5 m RMS.
     """
-    out = []
-    for det in detections:
-        line = format_tbr_line(det, origin, serial=det.receiver_id + 1, epoch_unix_s=_WIRE_EPOCH_UNIX_S,
-                               minute_decimals=4)
-        tbr = parse_tbr_line(line + "\r\n")
-        out.append(to_detection(tbr, origin, receiver_id=tbr.serial_number - 1, epoch_unix_s=_WIRE_EPOCH_UNIX_S))
-    return out
+    line = format_tbr_line(detection, origin, serial=detection.receiver_id + 1, epoch_unix_s=_WIRE_EPOCH_UNIX_S,
+                           minute_decimals=4)
+    tbr = parse_tbr_line(line + "\r\n")
+    return to_detection(tbr, origin, receiver_id=tbr.serial_number - 1, epoch_unix_s=_WIRE_EPOCH_UNIX_S)
 
 
 @dataclass
@@ -119,7 +134,7 @@ class Record:
     boats: np.ndarray  # (k, n, 2) true positions
     target: np.ndarray  # (k, 2) true target
     sample_t_s: np.ndarray  # (s,) sample times
-    estimates: np.ndarray  # (s, 2) estimated target at each sample
+    estimates: np.ndarray  # (s, 2) estimated target at each sample (NaN: no valid estimate)
     target_at_sample: np.ndarray  # (s, 2) true target at each sample
     solve_ms: np.ndarray  # (s,) planner solve times
     failures: int
@@ -138,18 +153,6 @@ def _random_streams(seed: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
 
 
-def build_tracker(scenario: Scenario, config: SimulationConfig) -> Tracker:
-    """The run's tracker, built from the scenario and the config alone (so a replay of a run
-    log gets the very same one)."""
-    target = scenario.target(config.seed, scenario.duration_s)
-    formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
-    planner = FormationPlanner(formation, alpha=np.array(scenario.alpha), solver=config.solver,
-                               max_step=config.vessel.max_speed_mps * scenario.tau_s,
-                               tau_s=scenario.tau_s, vessel_params=config.vessel)
-    guidance = Guidance(tau_s=scenario.tau_s, max_speed_mps=config.vessel.max_speed_mps)
-    return Tracker(planner, make_estimator(config, target, _random_streams(config.seed)[1]), guidance)
-
-
 def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
              progress: Callable[[float], None] | None = None, log=None) -> Record:
     """Run ``scenario`` in closed loop and return its :class:`Record`.
@@ -158,76 +161,61 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     :class:`mpc_track.services.runlog.RunLogWriter`, gets every tracker step as it happens.
     """
     start_cpu = time.process_time()
-    rng_start, _, rng_channel, rng_gps = _random_streams(config.seed)
+    rng_start, rng_estimator, rng_channel, rng_gps = _random_streams(config.seed)
     target = scenario.target(config.seed, scenario.duration_s)
-    tracker = build_tracker(scenario, config)
-    estimator = tracker.estimator
-    # Sample N starts just after a ping has been heard (DESIGN, "Time and sampling"): the tag
-    # pings 1 s before each sample, so the estimate is extrapolated by ~1 s, not by τ.
-    tag = TagParams(tag_id=1, period_s=scenario.tau_s, phase_s=scenario.tau_s - _PING_LEAD_S)
-    channel = AcousticChannel(tag, config.channel, rng_channel)
+    settings = tracker_config(scenario, config)
+    estimator = (NoisyTruthEstimator(target, config.estimator_sigma_m, rng_estimator)
+                 if config.estimator == "truth" else None)
+    tracker = build_tracker(settings, estimator)
+    tag = TagParams(tag_id=1, period_s=scenario.tau_s, phase_s=_FIRST_PING_S)
+    plant = Plant(scenario.start(rng_start, scenario.radius_m), target,
+                  AcousticChannel(tag, config.channel, rng_channel), vessel_params=config.vessel,
+                  current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats)
+    sampler = Sampler(scenario.tau_s, settings.grouping)
+    steps = int(np.floor(scenario.duration_s / config.physics_dt_s + 1e-9))
+    record_every = max(1, int(round(config.record_dt_s / config.physics_dt_s)))
 
-    state = vessel.VesselState.initial(scenario.start(rng_start, scenario.radius_m),
-                                       heading=np.pi / 2, params=config.vessel)
-    autopilot = Autopilot(config.vessel, n=scenario.n)
-    current = np.asarray(config.current_mps, float)
-    dt = config.physics_dt_s
-    steps_per_sample = int(round(scenario.tau_s / dt))
-    record_every = max(1, int(round(config.record_dt_s / dt)))
-
-    times, boats, truth = [0.0], [state.positions.copy()], [target.position(0.0)]
+    times, boats, truth = [0.0], [plant.state.positions.copy()], [target.position(0.0)]
     sample_t, estimates, truth_at_sample, solve_ms, events, crlb = [], [], [], [], [], []
-    distance = np.zeros(scenario.n)
-    failures = heard = pings = 0
-    pending: list = []
-    samples = int(np.floor(scenario.duration_s / scenario.tau_s + 1e-9))
-    t = 0.0
-    for k in range(samples):
-        reported = state.positions + rng_gps.normal(0.0, config.gps_sigma_m, state.positions.shape)
-        fleet = FleetState(reported, state.heading, state.surge_mps, state.battery_wh, state.battery_wh > 0)
-        commands: Commands = tracker.step(t, fleet, pending)
-        if log is not None:
-            log.sample(t, fleet, pending, commands)
-        pending = []
-        sample_t.append(t)
-        estimates.append(commands.estimate.position if commands.estimate.valid else np.full(2, np.nan))
-        crlb.append(commands.estimate.info.get("crlb_m", np.nan))
-        truth_at_sample.append(target.position(t))
-        if commands.plan is not None:
-            solve_ms.append(1e3 * commands.plan.solve_time_s)
-            failures += not commands.plan.success
-        events += [f"t={t:.0f}s: {e}" for e in commands.events]
-        emissions = list(channel.emission_times(t, t + scenario.tau_s))
-        for j in range(steps_per_sample):
-            thrust_left, thrust_right = autopilot.command(state, commands.waypoints, commands.speeds_mps, dt,
-                                                          active=~commands.hold)
-            previous, t0 = state.positions, t + j * dt
-            state = vessel.step(state, thrust_left, thrust_right, dt, current, params=config.vessel)
-            distance += np.linalg.norm(state.positions - previous, axis=1)
-            while emissions and emissions[0] < t0 + dt:
-                emit = emissions.pop(0)
-                # receivers move on at this step's velocity while the sound travels (< 1 s)
-                velocity = (state.positions - previous) / dt
-                detections, _ = channel.propagate(emit, target.position(emit), target.depth(emit),
-                                                  lambda s, p=previous, v=velocity, t0=t0: p + v * (s - t0))
-                pending += through_the_wire(detections) if config.wire else detections
-                heard += len(detections)
-                pings += 1
-            if (j + 1) % record_every == 0:
-                times.append(t + (j + 1) * dt)
-                boats.append(state.positions.copy())
-                truth.append(target.position(times[-1]))
-        t = (k + 1) * scenario.tau_s
-        if progress is not None:
-            progress(t)
+    failures = heard = 0
+    for k in range(1, steps + 1):
+        for detection in plant.step():
+            sampler.add(through_the_wire(detection) if config.wire else detection)
+            heard += 1
+        t = plant.t_s
+        sample = sampler.poll(t)
+        if sample is not None:
+            report = plant.report()
+            reported = report.positions + rng_gps.normal(0.0, config.gps_sigma_m, report.positions.shape)
+            fleet = FleetState(reported, report.headings_rad, report.speeds_mps, report.battery_wh,
+                               report.battery_wh > 0)
+            commands: Commands = tracker.step(t, fleet, sample.detections)
+            if log is not None:
+                log.sample(t, fleet, sample.detections, commands)
+            plant.command(commands.waypoints, commands.speeds_mps, commands.hold)
+            sample_t.append(t)
+            estimates.append(commands.estimate.position if commands.estimate.valid else np.full(2, np.nan))
+            crlb.append(commands.estimate.info.get("crlb_m", np.nan))
+            truth_at_sample.append(target.position(t))
+            if commands.plan is not None:
+                solve_ms.append(1e3 * commands.plan.solve_time_s)
+                failures += not commands.plan.success
+            events += [f"t={t:.0f}s: {e}" for e in commands.events]
+            if progress is not None:
+                progress(t)
+        if k % record_every == 0:
+            times.append(t)
+            boats.append(plant.state.positions.copy())
+            truth.append(target.position(t))
 
+    report = plant.report()
     return Record(
         t_s=np.array(times), boats=np.array(boats), target=np.array(truth),
-        sample_t_s=np.array(sample_t), estimates=np.array(estimates),
-        target_at_sample=np.array(truth_at_sample), solve_ms=np.array(solve_ms),
-        failures=failures, energy_wh=state.energy_used_wh.copy(), distance_m=distance,
-        detections=heard, pings=pings, cpu_s=time.process_time() - start_cpu, events=events,
-        crlb_m=np.array(crlb, float), estimator=getattr(estimator, "counters", {}),
+        sample_t_s=np.array(sample_t), estimates=np.array(estimates).reshape(-1, 2),
+        target_at_sample=np.array(truth_at_sample).reshape(-1, 2), solve_ms=np.array(solve_ms),
+        failures=failures, energy_wh=report.energy_used_wh, distance_m=report.distance_m,
+        detections=heard, pings=plant.pings_emitted, cpu_s=time.process_time() - start_cpu, events=events,
+        crlb_m=np.array(crlb, float), estimator=getattr(tracker.estimator, "counters", {}),
     )
 
 

@@ -25,22 +25,6 @@ def test_min_separation_at_an_end_point():
     assert (distance, when) == (pytest.approx(5.0), 0.0)
 
 
-def test_move_is_capped_at_max_step_and_never_overshoots():
-    boats = np.zeros((2, 2))
-    goals = np.array([[30.0, 40.0], [3.0, 4.0]])  # 50 m and 5 m away
-    moved = demo.move(boats, goals, 12.0)
-    assert moved[0] == pytest.approx([7.2, 9.6])  # 12 m along (0.6, 0.8)
-    assert moved[1] == pytest.approx([3.0, 4.0])
-    assert np.all(boats == 0)  # inputs untouched
-
-
-def test_along_path_is_arc_length_and_clamped():
-    waypoints = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
-    assert demo.along_path(waypoints, 0.0) == pytest.approx([0.0, 0.0])
-    assert demo.along_path(waypoints, 15.0) == pytest.approx([10.0, 5.0])
-    assert demo.along_path(waypoints, 99.0) == pytest.approx([10.0, 10.0])
-
-
 def test_target_drives_at_its_speed():
     cfg = demo.DemoConfig(samples=10)
     result = demo.simulate(cfg)

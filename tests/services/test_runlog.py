@@ -5,15 +5,15 @@ import json
 import pytest
 
 from mpc_track.services.cli import main
-from mpc_track.services.runlog import RunLogError, RunLogWriter, config_header, read_run_log, replay
+from mpc_track.services.runlog import RunLogError, RunLogWriter, read_run_log, replay
 from mpc_track.services.scenarios import get_scenario
-from mpc_track.services.simulation import SimulationConfig, simulate
+from mpc_track.services.simulation import SimulationConfig, run_facts, simulate, tracker_config
 
 
 def run_with_log(path, estimator="cascade", seconds=96.0):
     scenario = get_scenario("paper-r50").with_overrides(duration_s=seconds)
     config = SimulationConfig(seed=4, estimator=estimator)
-    with RunLogWriter(path, config_header(scenario, config)) as log:
+    with RunLogWriter(path, tracker_config(scenario, config), run_facts(scenario, config)) as log:
         record = simulate(scenario, config, log=log)
     return record
 
@@ -23,10 +23,29 @@ def test_replay_reproduces_every_answer(tmp_path, estimator):
     path = tmp_path / "run.jsonl"
     run_with_log(path, estimator)
     header, samples = read_run_log(path)
-    assert header["scenario"] == "paper-r50" and len(samples) == 12
+    assert header["run"]["scenario"] == "paper-r50" and len(samples) == 12  # pings at 7, 15, …, 95 s
     assert sum(len(s["detections"]) for s in samples) >= 30  # pings were logged, not just commands
     report = replay(path)
     assert report.identical and report.samples == 12
+
+
+def test_replay_needs_nothing_but_the_header(tmp_path):
+    """A log whose header names no scenario (as the service's and field runs' do) replays."""
+    path = tmp_path / "run.jsonl"
+    run_with_log(path)
+    lines = path.read_text().splitlines()
+    header = json.loads(lines[0])
+    header["run"] = {"runtime": "somewhere else"}
+    path.write_text("\n".join([json.dumps(header), *lines[1:]]) + "\n")
+    assert replay(path).identical
+
+
+def test_an_invalid_estimate_is_logged_as_null_not_as_a_position(tmp_path):
+    path = tmp_path / "run.jsonl"
+    run_with_log(path, seconds=24.0)
+    _, samples = read_run_log(path)
+    tentative = [s["estimate"] for s in samples if not s["estimate"]["valid"]]
+    assert tentative and all(e["position"] is None for e in tentative)
 
 
 def test_a_crashed_run_replays_up_to_its_last_complete_line(tmp_path):
@@ -36,6 +55,9 @@ def test_a_crashed_run_replays_up_to_its_last_complete_line(tmp_path):
     path.write_text(text[: len(text) - 40])  # the process died while writing the last sample
     report = replay(path)
     assert report.identical and report.samples == 11
+    with pytest.raises(RunLogError, match="no tracker configuration"):
+        path.write_text('{"type": "header", "version": 2}\n')
+        replay(path)
 
 
 def test_a_tampered_log_is_reported_different(tmp_path, capsys):
@@ -54,7 +76,7 @@ def test_a_tampered_log_is_reported_different(tmp_path, capsys):
 def test_the_writer_flushes_each_sample(tmp_path):
     path = tmp_path / "run.jsonl"
     scenario, config = get_scenario("paper-fig9"), SimulationConfig()
-    writer = RunLogWriter(path, config_header(scenario, config))
+    writer = RunLogWriter(path, tracker_config(scenario, config))
     assert json.loads(path.read_text().splitlines()[0])["type"] == "header"  # before close
     writer.close()
 

@@ -1,0 +1,171 @@
+"""The tracker's whole configuration, as one frozen, serialisable object, and its one builder.
+
+A :class:`TrackerConfig` says everything that decides the :class:`~mpc_track.tracker.Tracker`'s
+answers: the formation, the planner's settings, the guidance, the estimator and how a ping's
+detections are grouped. Every runtime (the in-process simulator, the service, a field run)
+writes it as the header of its run log (:meth:`TrackerConfig.to_dict`, plain JSON types), and
+``mpc-track replay`` rebuilds the very same tracker from that header alone
+(:meth:`TrackerConfig.from_dict` and :func:`build_tracker`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mpc_track.errors import ConfigError, MpcTrackError
+from mpc_track.estimation import CascadeConfig, TargetEstimator, TdoaCascade
+from mpc_track.estimation.grouping import GroupingParams
+from mpc_track.formation import Formation
+from mpc_track.guidance import Guidance
+from mpc_track.planner import FormationPlanner, PlannerConfig
+from mpc_track.tracker import Tracker
+
+__all__ = ["ESTIMATORS", "TrackerConfig", "build_tracker", "default_grouping"]
+
+#: "cascade": the TDOA cascade on the detections. "external": an estimator the runtime
+#: supplies (the simulator's truth + noise); a replay feeds it the logged estimates.
+ESTIMATORS = ("cascade", "external")
+
+
+def default_grouping(formation: Formation, sound_speed_mps: float = 1500.0) -> GroupingParams:
+    """Ping grouping for a fleet flying ``formation``: receivers at most twice the formation's
+    diameter apart (room for the gathering phase), and a ping complete once every boat heard it."""
+    diameter_m = 2.0 * float(np.max(formation.centre_distances))
+    return GroupingParams(max_baseline_m=2.0 * diameter_m, sound_speed_mps=sound_speed_mps,
+                          complete_at=formation.n)
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Everything that builds a :class:`~mpc_track.tracker.Tracker`.
+
+    Parameters
+    ----------
+    formation : Formation
+        The desired formation (graph and distances, m).
+    planner : PlannerConfig
+        The planner's settings (α, solver, bounds, energy term, τ).
+    guidance : Guidance
+        Plan → waypoint and speed.
+    estimator : {"cascade", "external"}
+        See :data:`ESTIMATORS`.
+    cascade : CascadeConfig
+        The TDOA cascade's settings (used when ``estimator == "cascade"``).
+    grouping : GroupingParams or None
+        How the runtime's :class:`~mpc_track.sampling.Sampler` groups a ping's detections;
+        None: :func:`default_grouping` of the formation and the cascade's sound speed.
+    """
+
+    formation: Formation
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    guidance: Guidance = field(default_factory=Guidance)
+    estimator: str = "cascade"
+    cascade: CascadeConfig = field(default_factory=CascadeConfig)
+    grouping: GroupingParams | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.formation, Formation):
+            raise ConfigError(f"formation must be a Formation, got {type(self.formation).__name__}")
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError(f"unknown estimator {self.estimator!r}; choose one of {ESTIMATORS}")
+        for name, kind in (("planner", PlannerConfig), ("guidance", Guidance), ("cascade", CascadeConfig)):
+            if not isinstance(getattr(self, name), kind):
+                raise ConfigError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
+        if self.planner.tau_s != self.guidance.tau_s:
+            raise ConfigError(f"the planner's tau_s ({self.planner.tau_s} s) and the guidance's "
+                              f"({self.guidance.tau_s} s) must agree: both are the sample period")
+        if self.grouping is None:
+            object.__setattr__(self, "grouping", default_grouping(self.formation, self.cascade.sound_speed_mps))
+        elif not isinstance(self.grouping, GroupingParams):
+            raise ConfigError(f"grouping must be a GroupingParams or None, got {type(self.grouping).__name__}")
+
+    @property
+    def tau_s(self) -> float:
+        """The sample period τ, s."""
+        return self.planner.tau_s
+
+    def to_dict(self) -> dict:
+        """Plain JSON types (dicts, lists, numbers, strings, None)."""
+        out = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "formation"}
+        out["formation"] = {"n": self.formation.n, "edges": self.formation.edges.tolist(),
+                            "distances": self.formation.distances.tolist()}
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TrackerConfig:
+        """Inverse of :meth:`to_dict`; :class:`~mpc_track.errors.ConfigError` names the key
+        that is missing, unknown or invalid."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"a tracker configuration must be a mapping, got {type(data).__name__}")
+        try:
+            f = data["formation"]
+            formation = Formation(int(f["n"]), [tuple(e) for e in f["edges"]], f["distances"])
+        except KeyError as exc:
+            raise ConfigError(f"tracker configuration: formation needs key {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"tracker configuration: formation is not valid ({exc})") from None
+        return _build(cls, {**data, "formation": formation}, "tracker")
+
+
+def build_tracker(config: TrackerConfig, estimator: TargetEstimator | None = None) -> Tracker:
+    """The tracker of ``config``. ``estimator`` is required when ``config.estimator`` is
+    "external" and refused otherwise."""
+    if not isinstance(config, TrackerConfig):
+        raise ConfigError(f"config must be a TrackerConfig, got {type(config).__name__}")
+    if (estimator is None) != (config.estimator == "cascade"):
+        raise ConfigError("pass an estimator exactly when config.estimator is 'external' "
+                          f"(it is {config.estimator!r})")
+    if estimator is None:
+        estimator = TdoaCascade(config.cascade)
+    return Tracker(FormationPlanner(config.formation, config.planner), estimator, config.guidance)
+
+
+# --- serialisation of nested frozen dataclasses ----------------------------------------------
+def _plain(value):
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value) if f.init}
+    if isinstance(value, (tuple, list, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _build(cls, data: dict, where: str):
+    """An instance of the dataclass ``cls`` from ``data``: nested dataclass fields from their
+    dicts, lists to tuples; unknown or invalid keys raise ConfigError naming them."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; known: {sorted(names)}")
+    values = {}
+    for name, raw in data.items():
+        kind = _dataclass_in(hints[name])
+        if kind is not None and isinstance(raw, dict):
+            values[name] = _build(kind, raw, f"{where}.{name}")
+        else:
+            values[name] = _tuples(raw)
+    try:
+        return cls(**values)
+    except MpcTrackError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    except TypeError as exc:  # a required key is missing
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _dataclass_in(hint):
+    """The dataclass type in a field's annotation (``X`` or ``X | None``), else None."""
+    candidates = typing.get_args(hint) or (hint,)
+    found = [c for c in candidates if isinstance(c, type) and dataclasses.is_dataclass(c)]
+    return found[0] if found else None
+
+
+def _tuples(value):
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value

@@ -1,0 +1,107 @@
+"""When a sample starts: when a ping's detections are complete, or τ after the last sample.
+
+DESIGN "Time and sampling": sample N starts when a ping has been heard — its detections are
+complete when every receiver has reported it or when the longest baseline's travel time plus a
+margin has passed since its first arrival (:class:`~mpc_track.estimation.grouping.PingGrouper`)
+— or, if the target is silent, a period τ plus that same grouping horizon after the last
+sample (the horizon is the longest a ping's group can take to close, so a ping that is on time
+always wins over the silence timer). Both runtimes call this one :class:`Sampler` with their own
+clock: simulated time in the in-process simulator, the fleet's and receivers' timestamps in the
+service. It holds no clock of its own.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mpc_track.errors import ParameterError
+from mpc_track.estimation.grouping import GroupingParams, PingGroup, PingGrouper
+
+__all__ = ["Sample", "Sampler"]
+
+
+@dataclass(frozen=True)
+class Sample:
+    """A sample that is due: at ``t_s`` (s, the caller's clock), with the ``detections`` of
+    the pings completed since the last sample (one per receiver and ping, in time order), how
+    many ``pings`` they are, and why it started: ``"ping"`` or ``"silent"`` (no ping completed
+    within τ + the grouping horizon)."""
+
+    t_s: float
+    detections: tuple
+    reason: str
+    pings: int = 0
+
+
+class Sampler:
+    """Decide when each sample starts, and hand it the pings completed since the last one.
+
+    Parameters
+    ----------
+    tau_s : float
+        Sample period τ, s (> 0): the tag's ping period.
+    grouping : GroupingParams
+        How one ping's detections are gathered; ``grouping.complete_at`` (e.g. the number of
+        receivers) lets a sample start as soon as every receiver has heard the ping.
+    start_s : float
+        Clock reading at which the silence timer starts, s.
+
+    Examples
+    --------
+    Feed every detection as it arrives with :meth:`add`, and call :meth:`poll` with the
+    current time after each arrival or tick; it returns a :class:`Sample` when one is due::
+
+        sampler = Sampler(8.0, GroupingParams(max_baseline_m=500.0, complete_at=3))
+        for detection in new_detections:
+            sampler.add(detection)
+        sample = sampler.poll(now_s)
+        if sample is not None:
+            commands = tracker.step(sample.t_s, fleet, sample.detections)
+    """
+
+    def __init__(self, tau_s: float, grouping: GroupingParams, start_s: float = 0.0):
+        if not (isinstance(tau_s, (int, float)) and math.isfinite(tau_s) and tau_s > 0):
+            raise ParameterError(f"tau_s must be a positive number of seconds, got {tau_s!r}")
+        if not isinstance(grouping, GroupingParams):
+            raise ParameterError(f"grouping must be a GroupingParams, got {type(grouping).__name__}")
+        if not (isinstance(start_s, (int, float)) and math.isfinite(start_s)):
+            raise ParameterError(f"start_s must be a finite time in seconds, got {start_s!r}")
+        self.tau_s = float(tau_s)
+        self.grouping = grouping
+        self._grouper = PingGrouper(grouping)
+        self._ready: list[PingGroup] = []
+        self._last_s = float(start_s)
+        self.samples = 0
+        self.silent_samples = 0
+
+    @property
+    def silence_timeout_s(self) -> float:
+        """How long after the last sample a silent target still triggers one, s."""
+        return self.tau_s + self.grouping.window_s + self.grouping.latency_s
+
+    @property
+    def grouper(self) -> PingGrouper:
+        """The ping grouper (its ``duplicates`` and ``late`` counters are the sampler's)."""
+        return self._grouper
+
+    def add(self, detection) -> None:
+        """Take one detection (anything with ``tag_id``, ``toa_s`` and a receiver key)."""
+        self._ready += self._grouper.add(detection)
+
+    def poll(self, now_s: float) -> Sample | None:
+        """The sample due at ``now_s`` (s, never going back), or None."""
+        if not (isinstance(now_s, (int, float)) and math.isfinite(now_s)):
+            raise ParameterError(f"now_s must be a finite time in seconds, got {now_s!r}")
+        self._ready += self._grouper.advance(now_s)
+        if self._ready:
+            groups, self._ready = self._ready, []
+            sample = Sample(float(now_s), tuple(d for g in groups for d in g.detections), "ping", len(groups))
+        elif now_s - self._last_s >= self.silence_timeout_s:
+            sample = Sample(float(now_s), (), "silent")
+            self.silent_samples += 1
+        else:
+            return None
+        self._last_s = float(now_s)
+        self.samples += 1
+        return sample

@@ -1,0 +1,72 @@
+"""The sampler: a sample starts when a ping's detections are complete, or τ plus the grouping
+horizon after the last sample when the target is silent."""
+
+from dataclasses import dataclass
+
+import pytest
+
+from mpc_track.errors import ParameterError
+from mpc_track.estimation.grouping import GroupingParams
+from mpc_track.sampling import Sampler
+
+
+@dataclass(frozen=True)
+class Arrival:
+    receiver_id: int
+    toa_s: float
+    tag_id: int = 1
+
+
+GROUPING = GroupingParams(max_baseline_m=300.0, sound_speed_mps=1500.0, timing_slack_s=0.1, latency_s=0.5,
+                          complete_at=3)
+
+
+def test_a_ping_heard_by_every_receiver_starts_a_sample_at_once():
+    sampler = Sampler(8.0, GROUPING)
+    for receiver, toa in ((0, 7.05), (2, 7.12), (1, 7.20)):
+        assert sampler.poll(toa) is None or receiver == 1
+        sampler.add(Arrival(receiver, toa))
+    sample = sampler.poll(7.25)
+    assert sample.reason == "ping" and sample.pings == 1 and sample.t_s == 7.25
+    assert [d.receiver_id for d in sample.detections] == [0, 2, 1]  # in time order
+    assert sampler.poll(7.5) is None
+
+
+def test_a_ping_heard_by_two_receivers_waits_for_its_window():
+    sampler = Sampler(8.0, GROUPING)
+    sampler.add(Arrival(0, 7.0))
+    sampler.add(Arrival(1, 7.1))
+    horizon = GROUPING.window_s + GROUPING.latency_s  # 0.2 + 0.1 + 0.5 s
+    assert sampler.poll(7.0 + horizon - 1e-6) is None
+    sample = sampler.poll(7.0 + horizon + 1e-6)
+    assert sample.reason == "ping" and len(sample.detections) == 2
+
+
+def test_a_silent_target_gets_a_sample_tau_plus_the_horizon_after_the_last():
+    sampler = Sampler(8.0, GROUPING, start_s=100.0)
+    timeout = 8.0 + GROUPING.window_s + GROUPING.latency_s
+    assert sampler.silence_timeout_s == pytest.approx(timeout)
+    assert sampler.poll(100.0 + timeout - 1e-6) is None
+    first = sampler.poll(100.0 + timeout + 1e-9)
+    assert first.reason == "silent" and first.detections == ()
+    assert sampler.poll(first.t_s + timeout - 1e-6) is None
+    assert sampler.poll(first.t_s + timeout + 1e-9).reason == "silent"
+    assert sampler.silent_samples == 2 and sampler.samples == 2
+
+
+def test_pings_of_two_tags_share_one_sample():
+    sampler = Sampler(8.0, GROUPING)
+    for tag in (1, 2):
+        for receiver in range(3):
+            sampler.add(Arrival(receiver, 3.0 + 0.01 * receiver, tag))
+    sample = sampler.poll(3.1)
+    assert sample.pings == 2 and len(sample.detections) == 6
+
+
+def test_bad_settings_and_clocks_are_refused():
+    with pytest.raises(ParameterError, match="tau_s"):
+        Sampler(0.0, GROUPING)
+    with pytest.raises(ParameterError, match="grouping"):
+        Sampler(8.0, {"max_baseline_m": 300})
+    with pytest.raises(ParameterError, match="now_s"):
+        Sampler(8.0, GROUPING).poll(float("nan"))
