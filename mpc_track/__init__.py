@@ -14,12 +14,14 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
+    "FlowError": "mpc_track.errors",
     "Formation": "mpc_track.formation",
     "FormationError": "mpc_track.errors",
     "FormationPlanner": "mpc_track.planner",
     "MpcTrackError": "mpc_track.errors",
     "ParameterError": "mpc_track.errors",
     "Plan": "mpc_track.planner",
+    "PlannerConfig": "mpc_track.planner",
     "PlannerError": "mpc_track.errors",
     "PositionError": "mpc_track.errors",
 }

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from mpc_track.models.errors import MpcTrackError  # the root lives in the bottom layer
 
-__all__ = ["EstimationError", "FormationError", "MpcTrackError", "ParameterError", "PlannerError",
-           "PositionError"]
+__all__ = ["EstimationError", "FlowError", "FormationError", "MpcTrackError", "ParameterError",
+           "PlannerError", "PositionError"]
 
 
 class FormationError(MpcTrackError, ValueError):
@@ -31,3 +31,7 @@ class PlannerError(MpcTrackError, ValueError):
 
 class EstimationError(MpcTrackError, ValueError):
     """Target-estimation input (TOAs, receivers, depths, detections, settings) is unusable."""
+
+
+class FlowError(MpcTrackError):
+    """Integrating a flow failed (the ODE solver gave up); not bad input, so no ValueError."""

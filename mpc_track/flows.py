@@ -16,9 +16,11 @@ import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from mpc_track.errors import ParameterError
+from mpc_track.errors import FlowError, ParameterError
 from mpc_track.formation import Formation
-from mpc_track.potentials import check_alpha, check_apart, check_point, check_positions, compiled
+from mpc_track.models.checks import readonly
+from mpc_track.potentials import compiled
+from mpc_track.validation import check_alpha, check_apart, check_point, check_positions, check_positive
 
 _IMPLICIT = ("LSODA", "BDF", "Radau")
 
@@ -58,29 +60,26 @@ def _field(formation: Formation, what: str, x_n: np.ndarray, alpha: np.ndarray):
     return ca.Function("velocity", [x, x_t], [expr]), ca.Function("jacobian", [x, x_t], [ca.jacobian(expr, x)])
 
 
-def _check_times(t_final, t_eval):
-    if not np.isscalar(t_final) or not np.isfinite(t_final) or t_final <= 0:
-        raise ParameterError(f"t_final must be a finite number of seconds > 0, got {t_final!r}")
+def _check_times(t_final_s, t_eval):
+    t_final_s = check_positive(t_final_s, "t_final_s (s)")
     if t_eval is None:
-        return float(t_final), None
+        return t_final_s, None
     te = np.array(t_eval, dtype=float).reshape(-1)
-    if te.size == 0 or not np.all(np.isfinite(te)) or te[0] < 0 or te[-1] > t_final or np.any(np.diff(te) <= 0):
-        raise ParameterError(f"t_eval must be finite, strictly increasing and within [0, t_final = {t_final}] s")
-    return float(t_final), te
+    if te.size == 0 or not np.all(np.isfinite(te)) or te[0] < 0 or te[-1] > t_final_s or np.any(np.diff(te) <= 0):
+        raise ParameterError(f"t_eval must be finite, strictly increasing and within [0, t_final_s = {t_final_s}] s")
+    return t_final_s, te
 
 
-def _integrate(formation, x0, t_final, t_eval, rhs, jac, rtol, atol, method) -> FlowResult:
+def _integrate(formation, x0, t_final_s, t_eval, rhs, jac, rtol, atol, method) -> FlowResult:
     options = {"jac": jac} if method in _IMPLICIT else {}
-    sol = solve_ivp(rhs, (0.0, t_final), x0.ravel(), method=method, t_eval=t_eval, rtol=rtol, atol=atol, **options)
+    sol = solve_ivp(rhs, (0.0, t_final_s), x0.ravel(), method=method, t_eval=t_eval, rtol=rtol, atol=atol, **options)
     if not sol.success:
-        raise RuntimeError(f"integration of the flow failed at t = {sol.t[-1]:.6g} s: {sol.message}")
-    return FlowResult(t=_readonly(sol.t), x=_readonly(sol.y.T.reshape(-1, formation.n, 2)))
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a)
-    a.setflags(write=False)
-    return a
+        raise FlowError(
+            f"integration of the flow failed at t = {sol.t[-1]:.6g} s: {sol.message}; try a tighter "
+            "rtol/atol or an implicit method (LSODA, BDF, Radau) for a stiff flow"
+        )
+    return FlowResult(t=readonly(np.ascontiguousarray(sol.t)),
+                      x=readonly(np.ascontiguousarray(sol.y.T.reshape(-1, formation.n, 2))))
 
 
 def _start(formation: Formation, x0) -> np.ndarray:
@@ -89,7 +88,7 @@ def _start(formation: Formation, x0) -> np.ndarray:
     return x
 
 
-def formation_flow(formation: Formation, x0, t_final: float, *, t_eval=None, rtol=1e-9, atol=1e-9,
+def formation_flow(formation: Formation, x0, t_final_s: float, *, t_eval=None, rtol=1e-9, atol=1e-9,
                    method="LSODA") -> FlowResult:
     """Integrate the formation flow ẋ = −Rᵀ(z)e, eq. (8), from x(0) = ``x0``.
 
@@ -99,10 +98,10 @@ def formation_flow(formation: Formation, x0, t_final: float, *, t_eval=None, rto
         Graph and desired distances d_ij (m).
     x0 : array_like, shape (n, 2)
         Initial positions (m); neighbours must not coincide.
-    t_final : float
+    t_final_s : float
         End time (s), > 0.
     t_eval : array_like, shape (k,), optional
-        Times (s) in [0, t_final] to report; by default the solver's own steps.
+        Times (s) in [0, t_final_s] to report; by default the solver's own steps.
     rtol, atol, method
         Passed to :func:`scipy.integrate.solve_ivp` (atol in metres).
 
@@ -112,14 +111,14 @@ def formation_flow(formation: Formation, x0, t_final: float, *, t_eval=None, rto
         ``t`` (k,) s and ``x`` (k, n, 2) m.
     """
     x = _start(formation, x0)
-    t_final, t_eval = _check_times(t_final, t_eval)
+    t_final_s, t_eval = _check_times(t_final_s, t_eval)
     f, j = _field(formation, "formation_flow", np.zeros((formation.n, 2)), np.zeros(formation.n))
     origin = np.zeros(2)
-    return _integrate(formation, x, t_final, t_eval, lambda t, y: f(y, origin).full().ravel(),
+    return _integrate(formation, x, t_final_s, t_eval, lambda t, y: f(y, origin).full().ravel(),
                       lambda t, y: j(y, origin).full(), rtol, atol, method)
 
 
-def tracking_flow(formation: Formation, x0, t_final: float, target_position, target_velocity, *,
+def tracking_flow(formation: Formation, x0, t_final_s: float, target_position, target_velocity, *,
                   t_eval=None, rtol=1e-9, atol=1e-9, method="LSODA") -> FlowResult:
     """Integrate the tracking flow (12): ẋ_i = v_T − (x_c − x_T) − Σ_j ρ_k (x_i − x_j).
 
@@ -130,7 +129,7 @@ def tracking_flow(formation: Formation, x0, t_final: float, target_position, tar
     :func:`formation_flow`.
     """
     x = _start(formation, x0)
-    t_final, t_eval = _check_times(t_final, t_eval)
+    t_final_s, t_eval = _check_times(t_final_s, t_eval)
     if callable(target_position) != callable(target_velocity):
         raise ParameterError("target_position and target_velocity must both be callables or both (2,) arrays")
     if callable(target_position):
@@ -147,11 +146,11 @@ def tracking_flow(formation: Formation, x0, t_final: float, target_position, tar
     def rhs(t, y):
         return f(y, np.asarray(position(t), float)).full().ravel() + np.tile(np.asarray(velocity(t), float), n)
 
-    return _integrate(formation, x, t_final, t_eval, rhs, lambda t, y: j(y, np.asarray(position(t), float)).full(),
+    return _integrate(formation, x, t_final_s, t_eval, rhs, lambda t, y: j(y, np.asarray(position(t), float)).full(),
                       rtol, atol, method)
 
 
-def sampled_flow(formation: Formation, x0, t_final: float, x_t, x_n, alpha, *, t_eval=None, rtol=1e-9,
+def sampled_flow(formation: Formation, x0, t_final_s: float, x_t, x_n, alpha, *, t_eval=None, rtol=1e-9,
                  atol=1e-9, method="LSODA") -> FlowResult:
     """Integrate the sampled, energy-aware flow (20) over one sampling interval:
 
@@ -163,11 +162,11 @@ def sampled_flow(formation: Formation, x0, t_final: float, x_t, x_n, alpha, *, t
     :func:`formation_flow`.
     """
     x = _start(formation, x0)
-    t_final, t_eval = _check_times(t_final, t_eval)
+    t_final_s, t_eval = _check_times(t_final_s, t_eval)
     target = check_point(x_t)
     f, j = _field(formation, "sampled_flow", check_positions(x_n, formation.n, "sample positions x_n"),
                   check_alpha(alpha, formation.n))
-    return _integrate(formation, x, t_final, t_eval, lambda t, y: f(y, target).full().ravel(),
+    return _integrate(formation, x, t_final_s, t_eval, lambda t, y: f(y, target).full().ravel(),
                       lambda t, y: j(y, target).full(), rtol, atol, method)
 
 

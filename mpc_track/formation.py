@@ -13,18 +13,14 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import Delaunay
+from scipy.spatial import Delaunay, QhullError
 
 from mpc_track.errors import FormationError
+from mpc_track.models.checks import finite_float, readonly
 
 # Relative edge-length error below which a realisation counts as exact.
 _REALIZATION_TOL = 1e-6
 _REALIZATION_STARTS = 8
-
-
-def _readonly(array: np.ndarray) -> np.ndarray:
-    array.setflags(write=False)
-    return array
 
 
 def _as_points(points, what: str = "points") -> np.ndarray:
@@ -39,6 +35,13 @@ def _as_points(points, what: str = "points") -> np.ndarray:
         k = int(np.argmin(gaps[i, j]))
         raise FormationError(f"{what} {i[k]} and {j[k]} coincide: a shape needs distinct vertices")
     return pts
+
+
+def _check_radius(radius_m) -> float:
+    r = finite_float(radius_m, "radius_m (m)", FormationError)
+    if r <= 0:
+        raise FormationError(f"radius_m must be a positive number of metres, got {r}")
+    return r
 
 
 def complete_edges(n: int) -> np.ndarray:
@@ -94,8 +97,8 @@ class Formation:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
             raise FormationError(f"a formation needs an integer n >= 2 agents, got {n!r}")
         self._n = int(n)
-        self._edges = _readonly(self._check_edges(edges))
-        self._distances = _readonly(self._check_distances(distances, len(self._edges)))
+        self._edges = readonly(self._check_edges(edges))
+        self._distances = readonly(self._check_distances(distances, len(self._edges)))
         self._check_connected()
         self._check_rigid()
         if shape is None:
@@ -113,22 +116,21 @@ class Formation:
                 "or pass allow_unrealizable=True to track the best compromise"
             )
         centred = shape - shape.mean(axis=0)
-        self._shape = _readonly(centred)
-        self._centre_distances = _readonly(np.linalg.norm(centred, axis=1))
+        self._shape = readonly(centred)
+        self._centre_distances = readonly(np.linalg.norm(centred, axis=1))
 
     # --- constructors --------------------------------------------------------------------
     @classmethod
-    def regular_polygon(cls, n: int, radius: float) -> Formation:
-        """Regular n-gon of circumradius ``radius`` (m), complete graph.
+    def regular_polygon(cls, n: int, radius_m: float) -> Formation:
+        """Regular n-gon of circumradius ``radius_m`` (m), complete graph.
 
-        Vertex k sits at angle π/2 + 2πk/n; for n = 3 every side is √3·radius.
+        Vertex k sits at angle π/2 + 2πk/n; for n = 3 every side is √3·radius_m.
         """
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
             raise FormationError(f"a regular polygon needs an integer n >= 2, got {n!r}")
-        if not np.isfinite(radius) or radius <= 0:
-            raise FormationError(f"radius must be a positive finite number of metres, got {radius}")
+        radius_m = _check_radius(radius_m)
         angles = np.pi / 2 + 2 * np.pi * np.arange(n) / n
-        return cls.from_points(radius * np.column_stack([np.cos(angles), np.sin(angles)]))
+        return cls.from_points(radius_m * np.column_stack([np.cos(angles), np.sin(angles)]))
 
     @classmethod
     def from_points(cls, points, edges=None) -> Formation:
@@ -149,7 +151,7 @@ class Formation:
             return cls.from_points(pts)
         try:
             tri = Delaunay(pts)
-        except Exception as exc:  # qhull fails on collinear input
+        except QhullError as exc:  # qhull fails on collinear input
             first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise FormationError(
                 f"cannot triangulate the points (are they collinear?): {first_line}"
@@ -222,6 +224,24 @@ class Formation:
         """Distance of each vertex of :attr:`shape` from its centroid, ``(n,)`` metres; r for
         every vertex of a regular polygon of circumradius r."""
         return self._centre_distances
+
+    @property
+    def radius_m(self) -> float:
+        """The largest distance of a vertex of :attr:`shape` from its centroid, metres: the
+        circumradius of a regular polygon."""
+        return float(self._centre_distances.max())
+
+    def scaled(self, radius_m: float) -> Formation:
+        """The same graph and shape, scaled so that :attr:`radius_m` is ``radius_m`` (m).
+
+        Every distance is multiplied by ``radius_m / self.radius_m``; for a regular polygon
+        this is ``Formation.regular_polygon(n, radius_m)``. Its :attr:`distances` can be
+        passed to :meth:`FormationPlanner.plan <mpc_track.planner.FormationPlanner.plan>`
+        to change the formation's size per call without rebuilding the planner.
+        """
+        factor = _check_radius(radius_m) / self.radius_m
+        return Formation(self._n, self._edges, factor * self._distances, shape=factor * self._shape,
+                         allow_unrealizable=not self._realizable)
 
     def incidence(self) -> np.ndarray:
         """The incidence matrix B, ``(n, m)``: B[i, k] = 1 if edge k leaves i, −1 if it enters i."""

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpc_track.errors import ParameterError
-from mpc_track.potentials import check_positions
+from mpc_track.validation import check_non_negative, check_positions, check_positive
 
 
 @dataclass(frozen=True)
@@ -48,16 +48,15 @@ class Guidance:
     hold_radius_m: float = 5.0
 
     def __post_init__(self):
+        # stored as plain floats, so the object compares, hashes and serialises by value
         for name in ("tau_s", "max_speed_mps"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ParameterError(f"{name} must be a positive finite number, got {value}")
-        if not (0 <= self.min_speed_mps <= self.max_speed_mps):
+            object.__setattr__(self, name, check_positive(getattr(self, name), f"Guidance.{name}"))
+        for name in ("min_speed_mps", "hold_radius_m"):
+            object.__setattr__(self, name, check_non_negative(getattr(self, name), f"Guidance.{name}"))
+        if self.min_speed_mps > self.max_speed_mps:
             raise ParameterError(
-                f"min_speed_mps must lie in [0, max_speed_mps={self.max_speed_mps}], got {self.min_speed_mps}"
+                f"Guidance.min_speed_mps must lie in [0, max_speed_mps={self.max_speed_mps}], got {self.min_speed_mps}"
             )
-        if not (np.isfinite(self.hold_radius_m) and self.hold_radius_m >= 0):
-            raise ParameterError(f"hold_radius_m must be >= 0, got {self.hold_radius_m}")
 
     def command(self, positions, planned) -> GuidanceCommand:
         """Waypoint = plan; speed = ‖plan − position‖/τ clipped to [min, max] speed (silently:

@@ -26,16 +26,19 @@ Backends
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 
 import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
-from mpc_track.models import vessel
 from mpc_track import potentials
 from mpc_track.errors import ParameterError, PlannerError
 from mpc_track.formation import Formation
+from mpc_track.models.checks import readonly
+from mpc_track.models.vessel import DUCKLING, VesselParams, propulsion_energy_wh
+from mpc_track.validation import (check_alpha, check_apart, check_count, check_per_agent, check_point,
+                                  check_positions, check_positive)
 
 SOLVERS = ("ipopt", "sqp", "lm")
 DEFAULT_ALPHA = 0.05
@@ -54,17 +57,135 @@ _LM_STATUS = {
 }
 
 
-def _check_energy_weight(weight, n: int, solver: str) -> np.ndarray:
-    w = np.array(weight, dtype=float)
-    w = np.full(n, float(w)) if w.ndim == 0 else w
-    if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ParameterError(f"energy_weight must be a scalar or {n} finite values >= 0 (m²/Wh), got {weight!r}")
-    if solver == "lm" and np.any(w > 0):
+def _refuse_energy_for_lm(weights, solver: str) -> None:
+    if solver == "lm" and np.any(np.asarray(weights) > 0):
         raise PlannerError(
             "Levenberg-Marquardt takes only the paper's V_tot: the energy term is not a sum of "
             "smooth squares; use solver='ipopt' or 'sqp' with energy_weight"
         )
-    return w
+
+
+def _weights(value, name: str, unit: str) -> float | tuple[float, ...]:
+    """A setting that is one value or one per boat, as a float or a tuple of floats (≥ 0)."""
+    a = check_per_agent(value, max(np.size(value), 1), f"PlannerConfig.{name}", unit)
+    return float(a[0]) if np.ndim(value) == 0 else tuple(float(v) for v in a)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """The settings of a :class:`FormationPlanner`, frozen: the compiled NLP depends on them.
+
+    Serialisable: ``dataclasses.asdict(config)`` holds only numbers, strings, booleans, None
+    and lists, and :meth:`from_dict` rebuilds the config from it.
+
+    Parameters
+    ----------
+    alpha : float or tuple of float (n,)
+        Movement weights α_i ≥ 0 of eq. (20), 1/s: one for every boat or one per boat. The
+        default 0.05 is small enough that one plan lands within a few per cent of Φ yet makes
+        the minimiser unique: with α = 0 the whole formation may rotate about the target at no
+        cost, and the proximal term picks the rotation that moves the boats least. At a fixed
+        point (boats at their plan) the α term vanishes, so the closed loop still reaches Φ
+        exactly. :meth:`FormationPlanner.plan` may override it per call.
+    solver : {"ipopt", "sqp", "lm"}
+        Backend (see the module docstring).
+    cost : {"centroid", "target-node"}
+        Objective form, see :func:`mpc_track.potentials.total_potential`.
+    max_step_m : float, optional
+        Bound on each boat's move per sample, ‖x_i − x_{i,N}‖ ≤ max_step_m (m), i.e. v_max·τ.
+    min_separation_m : float, optional
+        Bound ‖x_i − x_j‖ ≥ min_separation_m (m) on every pair of boats, edges or not.
+    warm_start : bool
+        Start each solve from the previous solution (relative to the target) instead of
+        from x_{·,N}.
+    tol : float
+        Convergence tolerance on the scaled problem (gradient / KKT error, dimensionless).
+    max_iter : int
+        Iteration limit of the backend.
+    energy_weight : float or tuple of float (n,)
+        W_i ≥ 0 in m²/Wh: adds Σ_i W_i·E_i to V_tot, where E_i = k·‖x_i − x_{i,N}‖³/τ² is the
+        propulsion energy (Wh) of boat i covering its move in one sample at constant speed,
+        from the vessel model's quadratic resistance (:func:`mpc_track.models.vessel.propulsion_energy_wh`;
+        P ∝ u³ so E ∝ s³/τ²). 0 (default) is the paper's objective. For the duckling, a 1 m/s
+        move over τ = 8 s costs 0.52 Wh, so W = 100 prices it at 52 m² of V_tot. Where α is
+        a quadratic stand-in for movement cost, this term is the model's own energy.
+    tau_s : float
+        Sample period τ (s) for the energy term.
+    vessel : mpc_track.models.vessel.VesselParams
+        The boats, for the energy term.
+
+    Raises
+    ------
+    PlannerError
+        Unknown solver or cost, or bounds or energy weights requested from the backend that
+        cannot honour them (``"lm"``).
+    ParameterError
+        Negative or non-finite α or energy weight, non-positive bounds, τ or tolerance, a
+        non-integer or non-positive iteration limit, a vessel that is not a VesselParams.
+    """
+
+    alpha: float | tuple[float, ...] = DEFAULT_ALPHA
+    solver: str = "ipopt"
+    cost: str = "centroid"
+    max_step_m: float | None = None
+    min_separation_m: float | None = None
+    warm_start: bool = True
+    tol: float = 1e-10
+    max_iter: int = 200
+    energy_weight: float | tuple[float, ...] = 0.0
+    tau_s: float = 8.0
+    vessel: VesselParams = DUCKLING
+
+    def __post_init__(self):
+        def store(name, value):  # frozen: normalise through object.__setattr__
+            object.__setattr__(self, name, value)
+
+        if self.solver not in SOLVERS:
+            raise PlannerError(f"unknown solver {self.solver!r}; choose one of {SOLVERS}")
+        if self.cost not in potentials.COSTS:
+            raise PlannerError(f"unknown cost {self.cost!r}; choose one of {potentials.COSTS}")
+        store("alpha", _weights(self.alpha, "alpha", "1/s"))
+        store("energy_weight", _weights(self.energy_weight, "energy_weight", "m²/Wh"))
+        for name in ("max_step_m", "min_separation_m"):
+            bound = getattr(self, name)
+            if bound is not None:
+                store(name, check_positive(bound, f"PlannerConfig.{name} (m, or None for no bound)"))
+        if not isinstance(self.warm_start, (bool, np.bool_)):
+            raise ParameterError(f"PlannerConfig.warm_start must be True or False, got {self.warm_start!r}")
+        store("warm_start", bool(self.warm_start))
+        store("tol", check_positive(self.tol, "PlannerConfig.tol"))
+        store("max_iter", check_count(self.max_iter, "PlannerConfig.max_iter"))
+        store("tau_s", check_positive(self.tau_s, "PlannerConfig.tau_s (s)"))
+        if not isinstance(self.vessel, VesselParams):
+            raise ParameterError(f"PlannerConfig.vessel must be a VesselParams, got {type(self.vessel).__name__}")
+        if self.solver == "lm" and (self.max_step_m is not None or self.min_separation_m is not None):
+            raise PlannerError(
+                "Levenberg-Marquardt cannot honour max_step_m or min_separation_m (it is an "
+                "unconstrained least-squares method); use solver='ipopt' or 'sqp' for bounds"
+            )
+        _refuse_energy_for_lm(self.energy_weight, self.solver)
+
+    @classmethod
+    def from_dict(cls, settings: dict) -> PlannerConfig:
+        """The config of ``dataclasses.asdict(config)`` (e.g. read back from JSON).
+
+        Raises
+        ------
+        ParameterError
+            Keys that are not fields of :class:`PlannerConfig`, or a vessel that
+            :class:`~mpc_track.models.vessel.VesselParams` refuses.
+        """
+        known = {f.name for f in fields(cls)}
+        unknown = set(settings) - known
+        if unknown:
+            raise ParameterError(f"unknown PlannerConfig field(s) {sorted(unknown)}; known: {sorted(known)}")
+        values = dict(settings)
+        if isinstance(values.get("vessel"), dict):
+            vessel_fields = {f.name for f in fields(VesselParams)}
+            if set(values["vessel"]) - vessel_fields:
+                raise ParameterError(f"unknown VesselParams field(s) {sorted(set(values['vessel']) - vessel_fields)}")
+            values["vessel"] = VesselParams(**values["vessel"])
+        return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -114,155 +235,109 @@ class FormationPlanner:
     ----------
     formation : Formation
         Graph and default distances.
-    alpha : float or array_like (n,)
-        Default movement weights α_i ≥ 0 of eq. (20), 1/s. The default 0.05 is small
-        enough that one plan lands within a few per cent of Φ yet makes the minimiser
-        unique: with α = 0 the whole formation may rotate about the target at no cost, and
-        the proximal term picks the rotation that moves the boats least. At a fixed point
-        (boats at their plan) the α term vanishes, so the closed loop still reaches Φ exactly.
-    solver : {"ipopt", "sqp", "lm"}
-        Backend (see the module docstring).
-    cost : {"centroid", "target-node"}
-        Objective form, see :func:`mpc_track.potentials.total_potential`.
-    max_step : float, optional
-        Bound on each boat's move per sample, ‖x_i − x_{i,N}‖ ≤ max_step (m), i.e. v_max·τ.
-    min_separation : float, optional
-        Bound ‖x_i − x_j‖ ≥ min_separation (m) on every pair of boats, edges or not.
-    warm_start : bool
-        Start each solve from the previous solution (relative to the target) instead of
-        from x_{·,N}.
-    tol : float
-        Convergence tolerance on the scaled problem (gradient / KKT error, dimensionless).
-    max_iter : int
-        Iteration limit of the backend.
-    energy_weight : float or array_like (n,)
-        W_i ≥ 0 in m²/Wh: adds Σ_i W_i·E_i to V_tot, where E_i = k·‖x_i − x_{i,N}‖³/τ² is the
-        propulsion energy (Wh) of boat i covering its move in one sample at constant speed,
-        from the vessel model's quadratic resistance (:func:`mpc_track.models.vessel.propulsion_energy_wh`;
-        P ∝ u³ so E ∝ s³/τ²). 0 (default) is the paper's objective. For the duckling, a 1 m/s
-        move over τ = 8 s costs 0.52 Wh, so W = 100 prices it at 52 m² of V_tot. Where α is
-        a quadratic stand-in for movement cost, this term is the model's own energy.
-    tau_s : float
-        Sample period τ (s) for the energy term.
-    vessel_params : mpc_track.models.vessel.VesselParams
-        The boats, for the energy term.
+    config : PlannerConfig
+        The settings; per-agent α and energy weights must have one value per boat of
+        ``formation``. The NLP is compiled from them once, here: they cannot change
+        afterwards (see :meth:`plan` for what may change on every call, and
+        :meth:`for_agents` for the survivors' planner).
 
     Raises
     ------
     PlannerError
-        Unknown solver or cost, or bounds requested from a backend that cannot honour them.
+        ``formation`` is not a Formation or ``config`` not a PlannerConfig.
     ParameterError
-        Negative α or non-positive bounds.
+        Per-agent α or energy weights whose length is not the formation's n.
     """
 
-    def __init__(
-        self,
-        formation: Formation,
-        alpha=DEFAULT_ALPHA,
-        solver: str = "ipopt",
-        cost: str = "centroid",
-        max_step: float | None = None,
-        min_separation: float | None = None,
-        warm_start: bool = True,
-        tol: float = 1e-10,
-        max_iter: int = 200,
-        energy_weight=0.0,
-        tau_s: float = 8.0,
-        vessel_params: vessel.VesselParams = vessel.DUCKLING,
-    ):
+    # no other attributes: ``planner.max_step_m = 1`` raises instead of silently changing nothing
+    __slots__ = ("_formation", "_config", "_alpha", "_energy_weight", "_energy_k", "_warm", "_objective",
+                 "_residual_jac", "_lbg", "_ubg", "_n_step", "_nlp", "_kkt")
+
+    def __init__(self, formation: Formation, config: PlannerConfig = PlannerConfig()):
         if not isinstance(formation, Formation):
             raise PlannerError(f"formation must be a Formation, got {type(formation).__name__}")
-        if solver not in SOLVERS:
-            raise PlannerError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
-        if cost not in potentials.COSTS:
-            raise PlannerError(f"unknown cost {cost!r}; choose one of {potentials.COSTS}")
-        for name, bound in (("max_step", max_step), ("min_separation", min_separation)):
-            if bound is not None and not (np.isfinite(bound) and bound > 0):
-                raise ParameterError(f"{name} must be a positive number of metres or None, got {bound}")
-        self.energy_weight = _check_energy_weight(energy_weight, formation.n, solver)
-        if not (np.isfinite(tau_s) and tau_s > 0):
-            raise ParameterError(f"tau_s must be a positive number of seconds, got {tau_s}")
-        if solver == "lm" and (max_step is not None or min_separation is not None):
-            raise PlannerError(
-                "Levenberg-Marquardt cannot honour max_step or min_separation (it is an "
-                "unconstrained least-squares method); use solver='ipopt' or 'sqp' for bounds"
-            )
-        if not (np.isfinite(tol) and tol > 0) or int(max_iter) < 1:
-            raise ParameterError(f"tol must be > 0 and max_iter >= 1, got {tol}, {max_iter}")
-        self.formation = formation
-        self.alpha = potentials.check_alpha(alpha, formation.n)
-        self.solver = solver
-        self.cost = cost
-        self.max_step = max_step
-        self.min_separation = min_separation
-        self.warm_start = warm_start
-        self.tol = float(tol)
-        self.max_iter = int(max_iter)
-        self.tau_s = float(tau_s)
-        self.vessel_params = vessel_params
+        if not isinstance(config, PlannerConfig):
+            raise PlannerError(f"config must be a PlannerConfig, got {type(config).__name__}")
+        self._formation = formation
+        self._config = config
+        self._alpha = readonly(check_alpha(config.alpha, formation.n))
+        self._energy_weight = readonly(check_per_agent(config.energy_weight, formation.n, "energy_weight", "m²/Wh"))
         # E(s, τ) = k·s³/τ² (Wh): the cube law of mpc_track.models.vessel, read off at s = 1 m, τ = 1 s
-        self._energy_k = float(vessel.propulsion_energy_wh(1.0, 1.0, vessel_params))
+        self._energy_k = float(propulsion_energy_wh(1.0, 1.0, config.vessel))
         self._warm = _WarmStart()
         self._build()
 
+    @property
+    def formation(self) -> Formation:
+        """The formation this planner was compiled for (graph and default distances)."""
+        return self._formation
+
+    @property
+    def config(self) -> PlannerConfig:
+        """The planner's settings (frozen)."""
+        return self._config
+
     # --- construction ------------------------------------------------------------------
     def _build(self) -> None:
-        s = potentials.symbols(self.formation)
+        s = potentials.symbols(self._formation)
         n = s.n
         # parameters in scaled, target-centred coordinates: x_t ≡ 0
         energy = ca.SX.sym("energy", n)  # per-boat coefficient of the scaled energy term
         p = ca.vertcat(s.x_n, s.alpha, s.d, s.c, energy)
-        target_at_origin = lambda expr: ca.substitute(expr, s.x_t, ca.DM.zeros(2))  # noqa: E731
-        residuals = target_at_origin(s.residuals(self.cost))
+
+        def target_at_origin(expr):
+            return ca.substitute(expr, s.x_t, ca.DM.zeros(2))
+
+        residuals = target_at_origin(s.residuals(self._config.cost))
         # ‖Δ_i‖³ smoothed at the origin: (‖Δ‖² + ε²)^{3/2} − ε³ is C² where ‖Δ‖³'s Hessian is not
         move_cubed = (s.movement_squared + _ENERGY_SMOOTHING**2) ** 1.5 - _ENERGY_SMOOTHING**3
         energy_term = ca.dot(energy, move_cubed)
-        objective = target_at_origin(s.total(self.cost)) + energy_term
+        objective = target_at_origin(s.total(self._config.cost)) + energy_term
         self._objective = ca.Function("objective", [s.x, p], [objective])
-        if self.solver == "lm":
+        if self._config.solver == "lm":
             self._residual_jac = ca.Function(
                 "residual_jac", [s.x, p], [residuals, ca.jacobian(residuals, s.x)]
             )
             return
         g, self._lbg, self._ubg = [], [], []
         pts = ca.reshape(s.x, 2, n)
-        if self.max_step is not None:
+        if self._config.max_step_m is not None:
             g.append(ca.sum1((pts - ca.reshape(s.x_n, 2, n)) ** 2).T)
             self._lbg.append(np.full(n, -np.inf))
             self._ubg.append(np.full(n, 1.0))  # rescaled per call
-        if self.min_separation is not None:
+        if self._config.min_separation_m is not None:
             i, j = np.triu_indices(n, 1)
             g.append(ca.vertcat(*[ca.sumsqr(pts[:, a] - pts[:, b]) for a, b in zip(i, j)]))
             self._lbg.append(np.full(len(i), 1.0))  # rescaled per call
             self._ubg.append(np.full(len(i), np.inf))
-        self._n_step = n if self.max_step is not None else 0
+        self._n_step = n if self._config.max_step_m is not None else 0
         nlp = {"x": s.x, "p": p, "f": objective, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
-        if self.solver == "ipopt":
+        if self._config.solver == "ipopt":
             opts = {
                 "print_time": False,
                 "record_time": True,
                 "ipopt": {
                     "print_level": 0,
                     "sb": "yes",
-                    "tol": self.tol,
-                    "max_iter": self.max_iter,
+                    "tol": self._config.tol,
+                    "max_iter": self._config.max_iter,
                     "hessian_approximation": "exact",
-                    "warm_start_init_point": "yes" if (g and self.warm_start) else "no",
+                    "warm_start_init_point": "yes" if (g and self._config.warm_start) else "no",
                     "mu_strategy": "adaptive",
                     # bounds are physical (speed, separation): do not let IPOPT relax them
                     "bound_relax_factor": 0.0,
-                    "constr_viol_tol": self.tol,
+                    "constr_viol_tol": self._config.tol,
                 },
             }
         else:
-            jac = ca.jacobian(target_at_origin(s.shape_residuals(self.cost)), s.x)
+            jac = ca.jacobian(target_at_origin(s.shape_residuals(self._config.cost)), s.x)
             lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", nlp["g"].numel())
             # JᵀJ of the shape residuals plus the α term's exact (diagonal) Hessian, plus a
             # tiny Levenberg shift: with α = 0 rotations about the target cost nothing and JᵀJ
             # is singular. It changes steps, never the stationary point.
             diagonal = ca.repmat(s.alpha.T, 2, 1).reshape((2 * n, 1)) + _LEVENBERG_SHIFT
             hess = lam_f * (jac.T @ jac + ca.diag(diagonal) + ca.hessian(energy_term, s.x)[0])  # convex
-            if self.max_step is not None:
+            if self._config.max_step_m is not None:
                 # the step bound's curvature 2λ_i·I (λ_i ≥ 0) is kept: its linearisation at
                 # x_{·,N} is empty, so without it the first QP is blind to the bound
                 step_weight = ca.fmax(lam_g[: self._n_step], 0)
@@ -280,28 +355,45 @@ class FormationPlanner:
                 "print_status": False,
                 "qpsol": "daqp",
                 "qpsol_options": {"error_on_fail": False},
-                "max_iter": self.max_iter,
-                "tol_du": self.tol,
-                "tol_pr": self.tol,
+                "max_iter": self._config.max_iter,
+                "tol_du": self._config.tol,
+                "tol_pr": self._config.tol,
                 "error_on_fail": False,
             }
-        self._nlp = ca.nlpsol(f"plan_{self.solver}", self.solver if self.solver == "ipopt" else "sqpmethod", nlp, opts)
+        self._nlp = ca.nlpsol(f"plan_{self._config.solver}", self._config.solver if self._config.solver == "ipopt" else "sqpmethod", nlp, opts)
         lam = ca.SX.sym("lam", nlp["g"].numel())
         self._kkt = ca.Function(
             "kkt", [s.x, p, lam], [ca.gradient(objective, s.x) + ca.jacobian(nlp["g"], s.x).T @ lam, nlp["g"]]
         )
 
     def for_agents(self, agents) -> FormationPlanner:
-        """A planner with these settings for a subset of the agents (0-based indices): the
-        sub-shape of the formation on a complete graph, and the agents' own α and energy
-        weights. Used when boats drop out."""
+        """The planner of a subset of the boats (e.g. the survivors when boats drop out).
+
+        Same settings (``dataclasses.replace`` of :attr:`config`); the formation is the
+        sub-shape of these agents on a complete graph; per-agent α and energy weights are the
+        agents' own.
+
+        Parameters
+        ----------
+        agents : sequence of int
+            0-based indices of at least 2 distinct agents of this planner's formation.
+
+        Raises
+        ------
+        ParameterError
+            Fewer than 2 agents, repeated agents, or indices outside 0..n−1.
+        """
+        n = self._formation.n
         keep = [int(i) for i in agents]
-        return FormationPlanner(
-            Formation.from_points(self.formation.shape[keep]), alpha=self.alpha[keep], solver=self.solver,
-            cost=self.cost, max_step=self.max_step, min_separation=self.min_separation,
-            warm_start=self.warm_start, tol=self.tol, max_iter=self.max_iter,
-            energy_weight=self.energy_weight[keep], tau_s=self.tau_s, vessel_params=self.vessel_params,
-        )
+        if len(keep) < 2 or len(set(keep)) != len(keep) or min(keep) < 0 or max(keep) >= n:
+            raise ParameterError(f"agents must be at least 2 distinct indices in 0..{n - 1}, got {keep}")
+        c = self._config
+
+        def own(value):
+            return value if np.ndim(value) == 0 else tuple(value[i] for i in keep)
+
+        return FormationPlanner(Formation.from_points(self._formation.shape[keep]),
+                                replace(c, alpha=own(c.alpha), energy_weight=own(c.energy_weight)))
 
     # --- solving -----------------------------------------------------------------------
     def reset(self) -> None:
@@ -309,7 +401,18 @@ class FormationPlanner:
         self._warm = _WarmStart()
 
     def plan(self, x_n, x_t, *, alpha=None, distances=None, energy_weight=None) -> Plan:
-        """Plan the next positions.
+        """Plan the next positions: argmin_x V_tot(x; x_{·,N}, x_{T,N}, α, d) (+ energy term).
+
+        The per-call path: everything that may legitimately change from one sample to the next
+        is an argument here and a parameter of the compiled NLP, so changing it never rebuilds
+        anything. That is the target (``x_t``), the boats (``x_n``), the movement weights
+        (``alpha``, e.g. raised for a boat whose battery runs low), the formation's desired
+        distances (``distances``: its size, e.g. ``formation.scaled(radius_m).distances``
+        for a new radius, or any other realisable distances on the same graph) and the energy
+        weights (``energy_weight``). What the NLP is compiled from — the graph, the solver,
+        the cost form, the presence of the bounds — is fixed by :attr:`formation` and
+        :attr:`config`; for another of those, build another planner (:meth:`for_agents` for
+        a subset of the boats).
 
         Parameters
         ----------
@@ -318,34 +421,51 @@ class FormationPlanner:
         x_t : array_like, shape (2,)
             Target position x_{T,N}, metres ENU.
         alpha : float or array_like (n,), optional
-            Weights for this call (default: the constructor's).
+            Movement weights α_i ≥ 0 for this call, 1/s, one for all boats or one per boat
+            (default: ``config.alpha``).
         distances : array_like (m,), optional
-            Desired distances for this call (default: the formation's); validated as a
-            :class:`Formation` would validate them.
+            Desired distances d_ij for this call, metres, in the order of
+            ``formation.edges`` (default: the formation's); validated as a :class:`Formation`
+            would validate them. The bounds ``max_step_m`` and ``min_separation_m`` stay.
         energy_weight : float or array_like (n,), optional
-            Energy weights for this call, m²/Wh (default: the constructor's); e.g. raised for
-            a boat whose battery runs low.
+            Energy weights W_i ≥ 0 for this call, m²/Wh (default: ``config.energy_weight``).
 
         Returns
         -------
         Plan
+
+        Raises
+        ------
+        PositionError
+            Positions of the wrong shape, not finite, or neighbours that coincide.
+        ParameterError
+            α or energy weights negative, not finite or not one per boat.
+        FormationError
+            Distances that are not one positive value per edge, or not realisable in the
+            plane (unless the formation itself was built unrealisable).
+        PlannerError
+            Energy weights > 0 for the ``"lm"`` backend.
         """
-        f = self.formation
-        xs = potentials.check_positions(x_n, f.n, "boat positions x_n")
-        target = potentials.check_point(x_t)
-        potentials.check_apart(xs, f)
-        a = self.alpha if alpha is None else potentials.check_alpha(alpha, f.n)
+        f = self._formation
+        xs = check_positions(x_n, f.n, "boat positions x_n")
+        target = check_point(x_t)
+        check_apart(xs, f)
+        a = self._alpha if alpha is None else check_alpha(alpha, f.n)
         shape_f = f if distances is None else f.with_distances(distances)
         scale = float(shape_f.distances.max())
         y_n = (xs - target) / scale
-        w = self.energy_weight if energy_weight is None else _check_energy_weight(energy_weight, f.n, self.solver)
+        if energy_weight is None:
+            w = self._energy_weight
+        else:
+            w = check_per_agent(energy_weight, f.n, "energy_weight", "m²/Wh")
+            _refuse_energy_for_lm(w, self._config.solver)
         # W·k·s³/τ² in m², with s = L·‖Δy‖, divided by L² like the rest of V_tot
-        energy = w * self._energy_k * scale / self.tau_s**2
+        energy = w * self._energy_k * scale / self._config.tau_s**2
         params = np.concatenate([y_n.ravel(), a, shape_f.distances / scale, shape_f.centre_distances / scale, energy])
-        y0 = self._warm.y if (self.warm_start and self._warm.y is not None) else y_n.ravel()
+        y0 = self._warm.y if (self._config.warm_start and self._warm.y is not None) else y_n.ravel()
 
         start = time.perf_counter()
-        if self.solver == "lm":
+        if self._config.solver == "lm":
             y, iterations, status, success = self._solve_lm(y0, params)
         else:
             y, iterations, status, success = self._solve_nlp(y0, params, scale)
@@ -365,24 +485,24 @@ class FormationPlanner:
             solve_time_s=elapsed,
             status=status,
             success=bool(success),
-            solver=self.solver,
+            solver=self._config.solver,
         )
 
     def _solve_nlp(self, y0, params, scale):
         lbg = np.concatenate(self._lbg) if self._lbg else np.zeros(0)
         ubg = np.concatenate(self._ubg) if self._ubg else np.zeros(0)
-        if self.max_step is not None:
-            ubg[: self._n_step] = (self.max_step / scale) ** 2
-        if self.min_separation is not None:
-            lbg[self._n_step :] = (self.min_separation / scale) ** 2
+        if self._config.max_step_m is not None:
+            ubg[: self._n_step] = (self._config.max_step_m / scale) ** 2
+        if self._config.min_separation_m is not None:
+            lbg[self._n_step :] = (self._config.min_separation_m / scale) ** 2
         args = {"x0": y0, "p": params, "lbg": lbg, "ubg": ubg}
-        if self.warm_start and self._warm.lam_g is not None and len(lbg):
+        if self._config.warm_start and self._warm.lam_g is not None and len(lbg):
             args["lam_g0"] = self._warm.lam_g
             args["lam_x0"] = self._warm.lam_x
         sol = self._nlp(**args)
         stats = self._nlp.stats()
         status = str(stats.get("return_status", "unknown"))
-        if self.solver == "ipopt":
+        if self._config.solver == "ipopt":
             success = status in _IPOPT_OK
         else:
             success = bool(stats.get("success", False))
@@ -400,7 +520,7 @@ class FormationPlanner:
         stationarity ‖∇f + J_gᵀλ‖∞ and constraint violation within √tol (scaled units)."""
         gradient, g = (np.array(v).ravel() for v in self._kkt(sol["x"], params, sol["lam_g"]))
         violation = np.maximum(0.0, np.maximum(g - ubg, lbg - g)).max(initial=0.0)
-        return bool(np.abs(gradient).max() <= np.sqrt(self.tol) and violation <= self.tol)
+        return bool(np.abs(gradient).max() <= np.sqrt(self._config.tol) and violation <= self._config.tol)
 
     def _solve_lm(self, y0, params):
         cache: dict = {}
@@ -420,10 +540,10 @@ class FormationPlanner:
             method="lm",
             # MINPACK's ftol/xtol are relative: at 1e-10 it stopped with the weakly curved
             # rotation mode (curvature α) unconverged, mm away from IPOPT's minimiser
-            xtol=min(self.tol, _LM_RELATIVE_TOL),
-            ftol=min(self.tol, _LM_RELATIVE_TOL),
-            gtol=self.tol,
-            max_nfev=100 * self.max_iter,
+            xtol=min(self._config.tol, _LM_RELATIVE_TOL),
+            ftol=min(self._config.tol, _LM_RELATIVE_TOL),
+            gtol=self._config.tol,
+            max_nfev=100 * self._config.max_iter,
         )
         status = _LM_STATUS.get(result.status, f"status {result.status}")
         return result.x, result.njev or result.nfev, status, result.status > 0

@@ -31,8 +31,12 @@ import numpy as np
 
 from mpc_track.errors import ParameterError, PositionError
 from mpc_track.formation import Formation
+from mpc_track.validation import check_alpha, check_apart, check_point, check_positions
 
 COSTS = ("centroid", "target-node")
+#: The expressions :func:`compiled` knows; the first three are scalar potentials (m⁴, m², m²).
+EXPRESSIONS = ("classic", "collision", "total", "rho", "rigidity", "formation_flow", "sampled_flow")
+_SCALAR = EXPRESSIONS[:3]
 
 
 # --- symbolic definitions (the one home of each equation) ---------------------------------
@@ -148,10 +152,40 @@ def symbols(formation: Formation) -> Symbols:
 
 
 def compiled(formation: Formation, what: str, cost: str | None = None, order: int = 0) -> ca.Function:
-    """The cached CasADi function of one expression of ``formation``'s graph, inputs
-    (x, x_n, x_t, alpha, d, c): ``what`` names a potential or flow ("formation_flow",
-    "sampled_flow", "collision", "total", …), ``order`` 0/1/2 its value/gradient/Hessian."""
-    return _function(*_graph_key(formation), what, cost, order)
+    """The cached CasADi function of one expression of ``formation``'s graph.
+
+    Parameters
+    ----------
+    formation : Formation
+        The graph (n, edges); distances stay inputs of the function.
+    what : str
+        One of :data:`EXPRESSIONS`: a potential ("classic", "collision", "total"), a flow
+        ("formation_flow", "sampled_flow") or a building block ("rho", "rigidity").
+    cost : {"centroid", "target-node"}, optional
+        The cost form; required for "total", ignored otherwise.
+    order : {0, 1, 2}
+        Value, gradient or Hessian with respect to x; 1 and 2 only for the scalar potentials.
+
+    Returns
+    -------
+    casadi.Function
+        Inputs (x, x_n, x_t, alpha, d, c) as in :class:`Symbols`, one output ``out``.
+
+    Raises
+    ------
+    ParameterError
+        Unknown ``what`` or ``cost``, or a derivative of a vector-valued expression.
+    """
+    if what not in EXPRESSIONS:
+        raise ParameterError(f"unknown expression {what!r}; choose one of {EXPRESSIONS}")
+    if what == "total" and cost not in COSTS:
+        raise ParameterError(f"'total' needs a cost form, one of {COSTS}; got {cost!r}")
+    if order not in (0, 1, 2) or (order and what not in _SCALAR):
+        raise ParameterError(
+            f"order must be 0 (value), 1 (gradient) or 2 (Hessian), the last two only for {_SCALAR}; "
+            f"got order={order!r} for {what!r}"
+        )
+    return _function(*_graph_key(formation), what, cost if what == "total" else None, order)
 
 
 # --- numeric evaluation --------------------------------------------------------------------
@@ -161,63 +195,18 @@ _INPUTS = ("x", "x_n", "x_t", "alpha", "d", "c")
 @lru_cache(maxsize=256)
 def _function(n: int, edges_key: bytes, what: str, cost: str | None, order: int) -> ca.Function:
     s = _symbols_for(n, edges_key)
-    expr = {
-        "classic": s.classic, "collision": s.collision, "rho": s.rho, "rigidity": s.rigidity,
-        "formation_flow": s.formation_flow, "sampled_flow": s.sampled_flow,
-    }.get(what)
-    if expr is None:
+    if what == "total":
         expr = s.total(cost)
+    else:
+        expr = {
+            "classic": s.classic, "collision": s.collision, "rho": s.rho, "rigidity": s.rigidity,
+            "formation_flow": s.formation_flow, "sampled_flow": s.sampled_flow,
+        }[what]
     if order == 1:
         expr = ca.gradient(expr, s.x)
     elif order == 2:
         expr = ca.hessian(expr, s.x)[0]
     return ca.Function(f"{what}_{str(cost).replace('-', '_')}_{order}", [getattr(s, k) for k in _INPUTS], [expr], list(_INPUTS), ["out"])
-
-
-def check_positions(x, n: int, what: str = "positions") -> np.ndarray:
-    """``x`` as a fresh float ``(n, 2)`` array, or :class:`PositionError` saying what is wrong."""
-    arr = np.array(x, dtype=float)
-    if arr.shape != (n, 2):
-        raise PositionError(f"{what} must have shape ({n}, 2) (one ENU east/north row per agent, m), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        rows = sorted(set(np.argwhere(~np.isfinite(arr))[:, 0].tolist()))
-        raise PositionError(f"{what} of agent(s) {rows} are NaN or infinite")
-    return arr
-
-
-def check_point(p, what: str = "target position") -> np.ndarray:
-    """``p`` as a fresh float ``(2,)`` array, or :class:`PositionError`."""
-    arr = np.array(p, dtype=float)
-    if arr.shape != (2,):
-        raise PositionError(f"{what} must have shape (2,) (east, north), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise PositionError(f"{what} is NaN or infinite: {arr}")
-    return arr
-
-
-def check_alpha(alpha, n: int) -> np.ndarray:
-    """α as an ``(n,)`` array of finite values ≥ 0 (a scalar applies to every agent)."""
-    a = np.array(alpha, dtype=float)
-    if a.ndim == 0:
-        a = np.full(n, float(a))
-    if a.shape != (n,):
-        raise ParameterError(f"alpha must be a scalar or have one value per agent ({n}), got shape {a.shape}")
-    if not np.all(np.isfinite(a)) or np.any(a < 0):
-        raise ParameterError(f"alpha must be finite and >= 0 (1/s), got {a.tolist()}")
-    return a
-
-
-def check_apart(x: np.ndarray, formation: Formation) -> None:
-    """:class:`PositionError` if two neighbours of ``formation`` coincide in ``x`` (n, 2)."""
-    e = formation.edges
-    gaps = np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1)
-    tiny = 1e-9 * float(formation.distances.max())
-    if np.any(gaps <= tiny):
-        k = int(np.argmin(gaps))
-        raise PositionError(
-            f"agents {e[k, 0]} and {e[k, 1]} coincide (distance {gaps[k]:.3g} m): the collision "
-            "potential (5) is infinite there; separate them before planning"
-        )
 
 
 def _evaluate(what: str, x, formation: Formation, *, cost=None, order=0, x_t=None, x_n=None, alpha=None):

@@ -16,7 +16,7 @@ from mpc_track.estimation import Estimate, TargetEstimator
 from mpc_track.formation import Formation
 from mpc_track.guidance import Guidance
 from mpc_track.planner import FormationPlanner, Plan
-from mpc_track.potentials import check_positions
+from mpc_track.validation import check_positions
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc_track import Formation, FormationPlanner, ParameterError
+from mpc_track import Formation, FormationPlanner, ParameterError, PlannerConfig
 from mpc_track.planner import DEFAULT_ALPHA, SOLVERS
 
 V_MAX_MPS = 1.5  # ducklings' maximum speed (paper, Table I)
@@ -195,7 +195,7 @@ def simulate(config: DemoConfig, progress: bool = False) -> DemoResult:
 
     rng = np.random.default_rng(config.seed)
     formation = Formation.regular_polygon(config.n, config.radius_m)
-    planner = FormationPlanner(formation, alpha=config.alphas, solver=config.solver)
+    planner = FormationPlanner(formation, PlannerConfig(alpha=config.alphas, solver=config.solver))
     waypoints = target_path(config, rng)
     t_s = config.tau_s * np.arange(config.samples + 1)
     target = np.array([along_path(waypoints, config.target_speed_mps * t) for t in t_s])

@@ -19,7 +19,7 @@ from mpc_track.models import vessel
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.models.autopilot import Autopilot
 from mpc_track.models.target import TargetModel
-from mpc_track import Formation, FormationPlanner
+from mpc_track import Formation, FormationPlanner, PlannerConfig
 from mpc_track.estimation import Estimate
 from mpc_track.estimation import CascadeConfig, TdoaCascade
 from mpc_track.guidance import Guidance
@@ -143,9 +143,7 @@ def build_tracker(scenario: Scenario, config: SimulationConfig) -> Tracker:
     log gets the very same one)."""
     target = scenario.target(config.seed, scenario.duration_s)
     formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
-    planner = FormationPlanner(formation, alpha=np.array(scenario.alpha), solver=config.solver,
-                               max_step=config.vessel.max_speed_mps * scenario.tau_s,
-                               tau_s=scenario.tau_s, vessel_params=config.vessel)
+    planner = FormationPlanner(formation, PlannerConfig(alpha=tuple(scenario.alpha), solver=config.solver, max_step_m=config.vessel.max_speed_mps * scenario.tau_s, tau_s=scenario.tau_s, vessel=config.vessel))
     guidance = Guidance(tau_s=scenario.tau_s, max_speed_mps=config.vessel.max_speed_mps)
     return Tracker(planner, make_estimator(config, target, _random_streams(config.seed)[1]), guidance)
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mpc_track import Formation, FormationPlanner, ParameterError
+from mpc_track import Formation, FormationPlanner, ParameterError, PlannerConfig
 from mpc_track.estimation import Estimate
 from mpc_track.guidance import Guidance
 from mpc_track.tracker import FleetState, Tracker
@@ -74,7 +74,7 @@ def test_tracker_holds_without_an_estimate_and_plans_for_survivors():
 
 def test_tracker_holds_when_the_planner_fails():
     f = Formation.regular_polygon(3, 50)
-    tracker = Tracker(FormationPlanner(f, max_iter=1), FixedEstimator([500.0, 500.0]), Guidance())
+    tracker = Tracker(FormationPlanner(f, PlannerConfig(max_iter=1)), FixedEstimator([500.0, 500.0]), Guidance())
     out = tracker.step(0.0, fleet(np.array([[0.0, 0.0], [30.0, 5.0], [60.0, -10.0]])))
     assert out.hold.all() and not out.plan.success and "planner failed" in out.events[0]
 
