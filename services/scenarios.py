@@ -12,10 +12,11 @@ from typing import Callable
 
 import numpy as np
 
+from mpc_track.models.errors import MpcTrackError
 from mpc_track.models.target import Stationary, TargetModel, paper_target_path
 
 
-class ScenarioError(ValueError):
+class ScenarioError(MpcTrackError, ValueError):
     """Unknown scenario or a parameter it cannot take."""
 
 

@@ -34,8 +34,8 @@ def test_paper_r50_converges_to_r_and_sqrt3_r_with_the_centroid_on_the_target(r5
     # close to the single-ping Cramér–Rao bound of the geometry
     assert summary["estimation_error_m"]["max"] < 0.4 * r / 2
     assert summary["estimation_error_m"]["rmse"] < 1.5 * summary["crlb_m"]["median"]
-    # t = 0 (no ping yet), 8 s and 16 s: the track stays tentative until three fixes fit it
-    assert summary["estimation_error_m"]["samples_without_estimate"] == 3
+    # the samples of the pings at 7 s and 15 s: the track stays tentative until three fixes fit it
+    assert summary["estimation_error_m"]["samples_without_estimate"] == 2
 
 
 def test_summary_has_the_promised_fields(r50):
@@ -116,7 +116,7 @@ def test_detections_survive_the_wire_within_its_resolution():
     channel = AcousticChannel(TagParams(tag_id=1), ChannelParams(), 4)
     receivers = np.array([[0.0, 50.0], [-43.3, -25.0], [43.3, -25.0]])
     sent, _ = channel.propagate(16.0, (3.0, -2.0), 1.0, receivers)
-    received = through_the_wire(sent)
+    received = [through_the_wire(d) for d in sent]
     assert [d.receiver_id for d in received] == [d.receiver_id for d in sent]
     for a, b in zip(sent, received):
         assert abs(a.toa_s - b.toa_s) <= 0.5e-3 + 1e-9  # the line carries milliseconds
