@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from mpc_track import Formation, FormationPlanner
+from mpc_track import Formation, FormationPlanner, PlannerConfig
 
 BACKENDS = ("ipopt", "sqp", "lm")
 MODES = ("cold", "warm")
@@ -108,7 +108,7 @@ def input_sequence(formation: Formation, count: int, seed: int) -> list[tuple[np
     afterwards sit at the reference plan plus 0.5 m of noise.
     """
     rng = np.random.default_rng(seed)
-    reference = FormationPlanner(formation, solver="ipopt", warm_start=False)
+    reference = FormationPlanner(formation, PlannerConfig(solver="ipopt", warm_start=False))
     target = np.array([100.0, -40.0])  # off the origin, so the ENU offset is exercised
     heading = rng.uniform(0.0, 2.0 * math.pi)
     boats = target + formation.shape + 2.0 * rng.standard_normal(formation.shape.shape)
@@ -134,7 +134,8 @@ def run(sizes, repeats: int, seed: int, progress: bool = True) -> list[Cell]:
             sequence = input_sequence(formation, count, seed + n)
             for mode in MODES:
                 bar.set_postfix_str(f"n={n} {mode}")
-                planners = {b: FormationPlanner(formation, solver=b, warm_start=(mode == "warm")) for b in BACKENDS}
+                planners = {b: FormationPlanner(formation, PlannerConfig(solver=b, warm_start=(mode == "warm")))
+                            for b in BACKENDS}
                 records = {b: [] for b in BACKENDS}  # (solve s, wall s, iterations, success)
                 statuses = {b: {} for b in BACKENDS}  # status text -> count, failed solves only
                 gc.collect()

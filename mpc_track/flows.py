@@ -75,8 +75,8 @@ def _integrate(formation, x0, t_final_s, t_eval, rhs, jac, rtol, atol, method) -
     sol = solve_ivp(rhs, (0.0, t_final_s), x0.ravel(), method=method, t_eval=t_eval, rtol=rtol, atol=atol, **options)
     if not sol.success:
         raise FlowError(
-            f"integration of the flow failed at t = {sol.t[-1]:.6g} s: {sol.message}; try a tighter "
-            "rtol/atol or an implicit method (LSODA, BDF, Radau) for a stiff flow"
+            f"integration of the flow failed at t = {sol.t[-1]:.6g} s: {sol.message}; check that target "
+            "callables stay finite, and use an implicit method (LSODA, BDF, Radau) for a stiff flow"
         )
     return FlowResult(t=readonly(np.ascontiguousarray(sol.t)),
                       x=readonly(np.ascontiguousarray(sol.y.T.reshape(-1, formation.n, 2))))

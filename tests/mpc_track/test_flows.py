@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mpc_track import potentials as P
-from mpc_track.errors import ParameterError, PositionError
+from mpc_track.errors import FlowError, MpcTrackError, ParameterError, PositionError
 from mpc_track.flows import FlowResult, formation_flow, sampled_flow, tracking_flow
 from mpc_track.formation import Formation
 
@@ -276,10 +276,10 @@ F3 = Formation.regular_polygon(3, 10.0)
 X3 = F3.shape.copy()
 
 
-@pytest.mark.parametrize("t_final", [0.0, -1.0, np.nan, np.inf, [1.0, 2.0]])
-def test_bad_t_final_raises(t_final):
-    with pytest.raises(ParameterError, match="t_final"):
-        formation_flow(F3, X3, t_final)
+@pytest.mark.parametrize("t_final_s", [0.0, -1.0, np.nan, np.inf, [1.0, 2.0], "soon"])
+def test_bad_t_final_raises(t_final_s):
+    with pytest.raises(ParameterError, match="t_final_s"):
+        formation_flow(F3, X3, t_final_s)
 
 
 @pytest.mark.parametrize("t_eval", [[0.0, 2.0], [-1.0, 0.5], [0.5, 0.2], [0.0, np.nan], []])
@@ -307,3 +307,13 @@ def test_bad_inputs_raise():
         sampled_flow(F3, X3, 1.0, [0.0, 0.0], X3[:1], 1.0)
     with pytest.raises(PositionError, match="target position"):
         sampled_flow(F3, X3, 1.0, [0.0, np.inf], X3, 1.0)
+
+
+def test_a_failed_integration_raises_flow_error_not_a_value_error():
+    # a target that leaves the reals at t = 1 s: RK45's step size collapses there
+    def position(t):
+        return np.zeros(2) if t < 1.0 else np.array([np.nan, 0.0])
+
+    with pytest.raises(FlowError, match=r"failed at t = 1 s") as caught:
+        tracking_flow(F3, X3, 5.0, position, lambda t: np.zeros(2), method="RK45")
+    assert isinstance(caught.value, MpcTrackError) and not isinstance(caught.value, ValueError)

@@ -224,3 +224,42 @@ def test_from_points_is_realizable_and_shape_reproduces_distances(pts):
 def test_triangulated_rejects_collinear_points():
     with pytest.raises(FormationError, match="cannot triangulate"):
         Formation.triangulated([[0, 0], [1, 1], [2, 2], [3, 3]])
+
+
+@pytest.mark.parametrize("n", [3, 5])
+def test_scaled_regular_polygon_is_the_polygon_of_that_radius(n):
+    f = Formation.regular_polygon(n, 50.0)
+    assert f.radius_m == pytest.approx(50.0, rel=1e-12)
+    g = f.scaled(80.0)
+    want = Formation.regular_polygon(n, 80.0)
+    np.testing.assert_array_equal(g.edges, f.edges)
+    np.testing.assert_allclose(g.distances, want.distances, rtol=1e-12)
+    np.testing.assert_allclose(g.shape, want.shape, atol=1e-12 * 80.0)
+    np.testing.assert_allclose(g.centre_distances, 80.0, rtol=1e-12)
+    assert g.radius_m == pytest.approx(80.0, rel=1e-12) and g.realizable
+
+
+def test_scaled_keeps_a_sparse_graph_and_its_proportions():
+    pts = np.array([[0.0, 0.0], [40.0, 5.0], [10.0, 30.0], [50.0, 40.0], [25.0, -20.0]])
+    f = Formation.triangulated(pts)
+    radius = np.linalg.norm(pts - pts.mean(axis=0), axis=1).max()  # from the points, not the class
+    assert f.radius_m == pytest.approx(radius, rel=1e-12)
+    g = f.scaled(2.5 * radius)
+    np.testing.assert_array_equal(g.edges, f.edges)
+    np.testing.assert_allclose(g.distances, 2.5 * edge_lengths(pts, f.edges), rtol=1e-12)
+    np.testing.assert_allclose(edge_lengths(g.shape, g.edges), g.distances, rtol=1e-12)
+
+
+def test_scaled_keeps_an_unrealizable_formation_unrealizable():
+    f = Formation(3, PAPER_EDGES, [1.0, 1.0, 5.0], allow_unrealizable=True)
+    g = f.scaled(3.0 * f.radius_m)
+    assert not g.realizable
+    np.testing.assert_allclose(g.distances, [3.0, 3.0, 15.0], rtol=1e-12)
+
+
+@pytest.mark.parametrize("radius_m", [0.0, -5.0, np.nan, np.inf, "big"])
+def test_scaled_and_regular_polygon_refuse_bad_radii(radius_m):
+    with pytest.raises(FormationError, match="radius_m"):
+        Formation.regular_polygon(3, 50.0).scaled(radius_m)
+    with pytest.raises(FormationError, match="radius_m"):
+        Formation.regular_polygon(3, radius_m)

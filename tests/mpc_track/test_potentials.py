@@ -446,3 +446,28 @@ def test_inputs_are_not_mutated():
     P.hessian(P.total_potential, x, TRI, x_t, x_n, 1.0)
     for a, b in zip((x, x_n, x_t), before):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    "what, cost, order, match",
+    [("colision", None, 0, r"unknown expression 'colision'; choose one of \('classic', 'collision', 'total'"),
+     ("total", None, 0, r"'total' needs a cost form, one of \('centroid', 'target-node'\)"),
+     ("total", "nearest", 0, "needs a cost form"),
+     ("rho", None, 1, r"order must be 0 .* only for \('classic', 'collision', 'total'\); got order=1 for 'rho'"),
+     ("collision", None, 3, "order must be 0")],
+)
+def test_compiled_refuses_unknown_names_and_orders(what, cost, order, match):
+    with pytest.raises(ParameterError, match=match):
+        P.compiled(TRI, what, cost, order)
+
+
+def test_compiled_knows_every_expression_it_lists():
+    x = GOOD.ravel() + 0.1
+    args = (x, GOOD.ravel(), np.zeros(2), np.ones(3), TRI.distances, TRI.centre_distances)
+    for what in P.EXPRESSIONS:
+        value = np.array(P.compiled(TRI, what, "centroid" if what == "total" else None)(*args))
+        assert value.size and np.all(np.isfinite(value)), what
+    # the collision potential (5) by hand, independent of CasADi
+    beta = np.sum((x.reshape(3, 2)[TRI.edges[:, 0]] - x.reshape(3, 2)[TRI.edges[:, 1]]) ** 2, axis=1)
+    by_hand = np.sum((beta - TRI.distances**2) ** 2 / beta)
+    assert float(P.compiled(TRI, "collision")(*args)) == pytest.approx(by_hand, rel=1e-12)
