@@ -170,4 +170,4 @@ def sampled_flow(formation: Formation, x0, t_final_s: float, x_t, x_n, alpha, *,
                       lambda t, y: j(y, target).full(), rtol, atol, method)
 
 
-__all__ = ["FlowResult", "formation_flow", "tracking_flow", "sampled_flow"]
+__all__ = ["FlowResult", "formation_flow", "sampled_flow", "tracking_flow"]

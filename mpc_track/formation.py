@@ -7,7 +7,7 @@ it is rigid and realisable, and :class:`Formation` checks both on construction.
 
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -277,9 +277,10 @@ class Formation:
             raise FormationError("a formation needs at least one edge")
         if e.ndim != 2 or e.shape[1] != 2:
             raise FormationError(f"edges must have shape (m, 2), got {e.shape}")
-        if not np.issubdtype(e.dtype, np.integer):
-            if not np.all(np.isfinite(e.astype(float))) or np.any(e != np.round(e)):
-                raise FormationError("edges must hold integer agent indices")
+        if not np.issubdtype(e.dtype, np.integer) and (
+            not np.all(np.isfinite(e.astype(float))) or np.any(e != np.round(e))
+        ):
+            raise FormationError("edges must hold integer agent indices")
         return e.astype(np.int64)
 
     def _check_edges(self, edges) -> np.ndarray:

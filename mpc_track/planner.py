@@ -66,8 +66,17 @@ def _refuse_energy_for_lm(weights, solver: str) -> None:
 
 
 def _weights(value, name: str, unit: str) -> float | tuple[float, ...]:
-    """A setting that is one value or one per boat, as a float or a tuple of floats (≥ 0)."""
-    a = check_per_agent(value, max(np.size(value), 1), f"PlannerConfig.{name}", unit)
+    """A setting that is one value or one per boat, as a float or a tuple of floats (≥ 0); the
+    number of boats is checked by the planner, which knows it."""
+    what = f"PlannerConfig.{name}"
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{what} must be a number or one number per boat ({unit}), got {value!r}") from exc
+    if a.ndim > 1 or (a.ndim == 1 and a.size == 0):
+        raise ParameterError(f"{what} must be a number or a flat, non-empty sequence of one per boat ({unit}), "
+                             f"got shape {a.shape}")
+    a = check_per_agent(a, max(a.size, 1), what, unit)
     return float(a[0]) if np.ndim(value) == 0 else tuple(float(v) for v in a)
 
 
@@ -250,8 +259,8 @@ class FormationPlanner:
     """
 
     # no other attributes: ``planner.max_step_m = 1`` raises instead of silently changing nothing
-    __slots__ = ("_formation", "_config", "_alpha", "_energy_weight", "_energy_k", "_warm", "_objective",
-                 "_residual_jac", "_lbg", "_ubg", "_n_step", "_nlp", "_kkt")
+    __slots__ = ("_alpha", "_config", "_energy_k", "_energy_weight", "_formation", "_kkt", "_lbg", "_n_step",
+                 "_nlp", "_objective", "_residual_jac", "_ubg", "_warm")
 
     def __init__(self, formation: Formation, config: PlannerConfig = PlannerConfig()):
         if not isinstance(formation, Formation):

@@ -22,9 +22,9 @@ proves it at random points).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Callable
 
 import casadi as ca
 import numpy as np
@@ -338,4 +338,4 @@ def _derivative(potential, order, x, formation, *args, **kwargs):
     unknown = set(bound) - set(names)
     if unknown or not {"x_t", "x_n", "alpha"} <= set(bound):
         raise ParameterError("total_potential derivatives need x_t, x_n, alpha and optionally cost")
-    return _evaluate("total", x, formation, order=order, **{**{"cost": "centroid"}, **bound})
+    return _evaluate("total", x, formation, order=order, **{"cost": "centroid", **bound})

@@ -8,8 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from mpc_track import (Formation, FormationError, FormationPlanner, ParameterError, PlannerConfig, PlannerError,
-                       PositionError)
-from mpc_track import potentials
+                       PositionError, potentials)
 from mpc_track.models.vessel import VesselParams
 
 SOLVERS = ("ipopt", "sqp", "lm")
@@ -335,6 +334,8 @@ def test_planner_settings_cannot_be_changed_after_construction():
     ("alpha", -0.1, ParameterError, "PlannerConfig.alpha must be finite and >= 0"),
     ("alpha", (0.1, np.nan), ParameterError, "PlannerConfig.alpha must be finite"),
     ("alpha", "fast", ParameterError, "PlannerConfig.alpha must be a number"),
+    ("alpha", [[0.1, 0.2]], ParameterError, r"PlannerConfig.alpha must be .* flat, non-empty .* shape \(1, 2\)"),
+    ("alpha", (), ParameterError, r"PlannerConfig.alpha must be .* flat, non-empty"),
     ("energy_weight", [-1.0], ParameterError, "PlannerConfig.energy_weight must be finite and >= 0"),
     ("max_step_m", -1.0, ParameterError, "PlannerConfig.max_step_m .* must be > 0"),
     ("min_separation_m", np.inf, ParameterError, "PlannerConfig.min_separation_m .* must be finite"),

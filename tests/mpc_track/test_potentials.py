@@ -361,7 +361,7 @@ def test_potentials_never_negative(name, data):
     x_n = data.draw(arrays(np.float64, (f.n, 2), elements=coords))
     x_t = data.draw(arrays(np.float64, (2,), elements=coords))
     alpha = data.draw(arrays(np.float64, (f.n,), elements=st.floats(0, 10)))
-    z, beta = edge_vectors(x, f)
+    _, beta = edge_vectors(x, f)
     assume(beta.min() > 1e-6 and np.sum((x - x_t) ** 2, axis=1).min() > 1e-6)
     v = P.collision_potential(x, f)
     assert v >= 0 and P.classic_potential(x, f) >= 0
