@@ -288,6 +288,7 @@ class FormationPlanner:
 
     # --- construction ------------------------------------------------------------------
     def _build(self) -> None:
+        c = self._config
         s = potentials.symbols(self._formation)
         n = s.n
         # parameters in scaled, target-centred coordinates: x_t ≡ 0
@@ -297,56 +298,56 @@ class FormationPlanner:
         def target_at_origin(expr):
             return ca.substitute(expr, s.x_t, ca.DM.zeros(2))
 
-        residuals = target_at_origin(s.residuals(self._config.cost))
+        residuals = target_at_origin(s.residuals(c.cost))
         # ‖Δ_i‖³ smoothed at the origin: (‖Δ‖² + ε²)^{3/2} − ε³ is C² where ‖Δ‖³'s Hessian is not
         move_cubed = (s.movement_squared + _ENERGY_SMOOTHING**2) ** 1.5 - _ENERGY_SMOOTHING**3
         energy_term = ca.dot(energy, move_cubed)
-        objective = target_at_origin(s.total(self._config.cost)) + energy_term
+        objective = target_at_origin(s.total(c.cost)) + energy_term
         self._objective = ca.Function("objective", [s.x, p], [objective])
-        if self._config.solver == "lm":
+        if c.solver == "lm":
             self._residual_jac = ca.Function(
                 "residual_jac", [s.x, p], [residuals, ca.jacobian(residuals, s.x)]
             )
             return
         g, self._lbg, self._ubg = [], [], []
         pts = ca.reshape(s.x, 2, n)
-        if self._config.max_step_m is not None:
+        if c.max_step_m is not None:
             g.append(ca.sum1((pts - ca.reshape(s.x_n, 2, n)) ** 2).T)
             self._lbg.append(np.full(n, -np.inf))
             self._ubg.append(np.full(n, 1.0))  # rescaled per call
-        if self._config.min_separation_m is not None:
+        if c.min_separation_m is not None:
             i, j = np.triu_indices(n, 1)
             g.append(ca.vertcat(*[ca.sumsqr(pts[:, a] - pts[:, b]) for a, b in zip(i, j)]))
             self._lbg.append(np.full(len(i), 1.0))  # rescaled per call
             self._ubg.append(np.full(len(i), np.inf))
-        self._n_step = n if self._config.max_step_m is not None else 0
+        self._n_step = n if c.max_step_m is not None else 0
         nlp = {"x": s.x, "p": p, "f": objective, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
-        if self._config.solver == "ipopt":
+        if c.solver == "ipopt":
             opts = {
                 "print_time": False,
                 "record_time": True,
                 "ipopt": {
                     "print_level": 0,
                     "sb": "yes",
-                    "tol": self._config.tol,
-                    "max_iter": self._config.max_iter,
+                    "tol": c.tol,
+                    "max_iter": c.max_iter,
                     "hessian_approximation": "exact",
-                    "warm_start_init_point": "yes" if (g and self._config.warm_start) else "no",
+                    "warm_start_init_point": "yes" if (g and c.warm_start) else "no",
                     "mu_strategy": "adaptive",
                     # bounds are physical (speed, separation): do not let IPOPT relax them
                     "bound_relax_factor": 0.0,
-                    "constr_viol_tol": self._config.tol,
+                    "constr_viol_tol": c.tol,
                 },
             }
         else:
-            jac = ca.jacobian(target_at_origin(s.shape_residuals(self._config.cost)), s.x)
+            jac = ca.jacobian(target_at_origin(s.shape_residuals(c.cost)), s.x)
             lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", nlp["g"].numel())
             # JᵀJ of the shape residuals plus the α term's exact (diagonal) Hessian, plus a
             # tiny Levenberg shift: with α = 0 rotations about the target cost nothing and JᵀJ
             # is singular. It changes steps, never the stationary point.
             diagonal = ca.repmat(s.alpha.T, 2, 1).reshape((2 * n, 1)) + _LEVENBERG_SHIFT
             hess = lam_f * (jac.T @ jac + ca.diag(diagonal) + ca.hessian(energy_term, s.x)[0])  # convex
-            if self._config.max_step_m is not None:
+            if c.max_step_m is not None:
                 # the step bound's curvature 2λ_i·I (λ_i ≥ 0) is kept: its linearisation at
                 # x_{·,N} is empty, so without it the first QP is blind to the bound
                 step_weight = ca.fmax(lam_g[: self._n_step], 0)
@@ -364,12 +365,12 @@ class FormationPlanner:
                 "print_status": False,
                 "qpsol": "daqp",
                 "qpsol_options": {"error_on_fail": False},
-                "max_iter": self._config.max_iter,
-                "tol_du": self._config.tol,
-                "tol_pr": self._config.tol,
+                "max_iter": c.max_iter,
+                "tol_du": c.tol,
+                "tol_pr": c.tol,
                 "error_on_fail": False,
             }
-        self._nlp = ca.nlpsol(f"plan_{self._config.solver}", self._config.solver if self._config.solver == "ipopt" else "sqpmethod", nlp, opts)
+        self._nlp = ca.nlpsol(f"plan_{c.solver}", "ipopt" if c.solver == "ipopt" else "sqpmethod", nlp, opts)
         lam = ca.SX.sym("lam", nlp["g"].numel())
         self._kkt = ca.Function(
             "kkt", [s.x, p, lam], [ca.gradient(objective, s.x) + ca.jacobian(nlp["g"], s.x).T @ lam, nlp["g"]]
