@@ -24,7 +24,7 @@ from mpc_track.guidance import Guidance
 from mpc_track.planner import FormationPlanner, PlannerConfig
 from mpc_track.tracker import Tracker
 
-__all__ = ["ESTIMATORS", "TrackerConfig", "build_tracker", "default_grouping"]
+__all__ = ["ESTIMATORS", "TrackerConfig", "build_tracker", "dataclass_from_dict", "default_grouping"]
 
 #: "cascade": the TDOA cascade on the detections. "external": an estimator the runtime
 #: supplies (the simulator's truth + noise); a replay feeds it the logged estimates.
@@ -108,7 +108,7 @@ class TrackerConfig:
             raise ConfigError(f"tracker configuration: formation needs key {exc}") from None
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"tracker configuration: formation is not valid ({exc})") from None
-        return _build(cls, {**data, "formation": formation}, "tracker")
+        return dataclass_from_dict(cls, {**data, "formation": formation}, "tracker")
 
 
 def build_tracker(config: TrackerConfig, estimator: TargetEstimator | None = None) -> Tracker:
@@ -135,9 +135,11 @@ def _plain(value):
     return value
 
 
-def _build(cls, data: dict, where: str):
-    """An instance of the dataclass ``cls`` from ``data``: nested dataclass fields from their
-    dicts, lists to tuples; unknown or invalid keys raise ConfigError naming them."""
+def dataclass_from_dict(cls, data: dict, where: str):
+    """An instance of the frozen dataclass ``cls`` from plain ``data`` (JSON, TOML): nested
+    dataclass fields (``X``, ``X | None``, ``tuple[X, ...]``) from their dicts, lists to tuples;
+    a missing, unknown or invalid key raises :class:`~mpc_track.errors.ConfigError` naming it
+    as ``where.key``."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where} must be a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
@@ -147,9 +149,12 @@ def _build(cls, data: dict, where: str):
         raise ConfigError(f"{where}: unknown key(s) {unknown}; known: {sorted(names)}")
     values = {}
     for name, raw in data.items():
-        kind = _dataclass_in(hints[name])
-        if kind is not None and isinstance(raw, dict):
-            values[name] = _build(kind, raw, f"{where}.{name}")
+        kind, many = _dataclass_in(hints[name])
+        if kind is not None and many and isinstance(raw, (list, tuple)):
+            values[name] = tuple(item if isinstance(item, kind) else dataclass_from_dict(kind, item, f"{where}.{name}[{i}]")
+                                 for i, item in enumerate(raw))
+        elif kind is not None and isinstance(raw, dict):
+            values[name] = dataclass_from_dict(kind, raw, f"{where}.{name}")
         else:
             values[name] = _tuples(raw)
     try:
@@ -160,11 +165,17 @@ def _build(cls, data: dict, where: str):
         raise ConfigError(f"{where}: {exc}") from None
 
 
-def _dataclass_in(hint):
-    """The dataclass type in a field's annotation (``X`` or ``X | None``), else None."""
+def _dataclass_in(hint) -> tuple[type | None, bool]:
+    """The dataclass type in a field's annotation and whether the field holds a tuple of them
+    (``X``, ``X | None`` → (X, False); ``tuple[X, ...]`` → (X, True)), else (None, False)."""
+    if typing.get_origin(hint) is tuple:
+        args = typing.get_args(hint)
+        if args and isinstance(args[0], type) and dataclasses.is_dataclass(args[0]):
+            return args[0], True
+        return None, False
     candidates = typing.get_args(hint) or (hint,)
     found = [c for c in candidates if isinstance(c, type) and dataclasses.is_dataclass(c)]
-    return found[0] if found else None
+    return (found[0], False) if found else (None, False)
 
 
 def _tuples(value):

@@ -1,0 +1,407 @@
+"""The tracking service: listen to the boats and the receivers, and every sample send each boat a
+waypoint and a speed over MAVLink — around the same :class:`~mpc_track.tracker.Tracker` and
+:class:`~mpc_track.sampling.Sampler` the in-process simulator uses.
+
+One asyncio program. The :class:`~mpc_track.services.mavlink.Link` owns the MAVLink connections,
+the ground-station heartbeat and the boats' heartbeat watch; the service's own
+:class:`asyncio.TaskGroup` owns the ``$TBR`` receiver socket's consumer, the sample loop, the
+event-loop lag watch and the link-event recorder. The planner runs in a worker thread, so
+telemetry keeps flowing while it solves.
+
+Time is the fleet's: the boats' SYSTEM_TIME (through the link's fleet clock) and the receivers'
+``$TBR`` timestamps, both unix seconds, counted from the mission epoch (the fleet clock at start,
+whole seconds). Against the simulated fleet at 20× the same code runs 20× faster than the wall.
+
+Safety rules: a boat is commanded only while it is heard, in GUIDED, armed, has a position and
+has not been sent home; an operator who takes a boat out of GUIDED gets it (the service plans
+without it until it is back); a command that is denied or never acknowledged drops the boat from
+the next sample's plan; a boat below its battery reserve is sent home (RTL). On stop (SIGINT,
+SIGTERM, the end of ``duration_s``) every boat it commanded is set to HOLD and the logs are
+closed; if the service dies instead, the boats' own GCS failsafe holds them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from mpc_track.config import build_tracker
+from mpc_track.models.errors import MpcTrackError
+from mpc_track.models.vessel import DUCKLING
+from mpc_track.sampling import Sample, Sampler
+from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.mavlink import CommandError, Link, LinkConfig, LinkError, LinkEvent
+from mpc_track.services.receivers import ProtocolError, to_detection
+from mpc_track.services.runlog import RunLogWriter
+from mpc_track.services.service_config import ServiceConfig
+from mpc_track.services.tbr_feed import TbrFeed
+from mpc_track.tracker import Commands, FleetState
+
+__all__ = ["ServiceSummary", "TrackingService", "run_directory_files"]
+
+log = logging.getLogger(__name__)
+
+STREAM_RATES_HZ = {"GLOBAL_POSITION_INT": 5.0, "SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
+_TICK_FLEET_S = 0.1  # the sample loop looks at the clock this often (fleet seconds)
+_LAG_PERIOD_WALL_S = 0.05
+_HOLD_TIMEOUT_WALL_S = 5.0
+
+
+def run_directory_files(out: Path) -> dict[str, Path]:
+    """The files of a new session in run directory ``out``: ``run.jsonl``, ``mavlink.tlog`` and
+    ``tbr.jsonl`` — or ``run-2.jsonl``, ``mavlink-2.tlog``… when a session (say, one killed and
+    restarted) already wrote there, so nothing recorded is ever overwritten."""
+    out.mkdir(parents=True, exist_ok=True)
+    k = 1
+    while (out / ("run.jsonl" if k == 1 else f"run-{k}.jsonl")).exists():
+        k += 1
+    suffix = "" if k == 1 else f"-{k}"
+    return {"run": out / f"run{suffix}.jsonl", "tlog": out / f"mavlink{suffix}.tlog",
+            "tbr": out / f"tbr{suffix}.jsonl"}
+
+
+@dataclass
+class ServiceSummary:
+    """What a service session did (wall times in ms)."""
+
+    samples: int = 0
+    silent_samples: int = 0
+    commands_sent: int = 0
+    command_failures: int = 0
+    detections: int = 0
+    detections_refused: collections.Counter = field(default_factory=collections.Counter)
+    events: list[str] = field(default_factory=list)
+    latency_ms: list[float] = field(default_factory=list)
+    loop_lag_ms: list[float] = field(default_factory=list)
+    files: dict[str, str] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        def stats(values):
+            if not values:
+                return None
+            a = np.asarray(values)
+            return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+        return {"samples": self.samples, "silent_samples": self.silent_samples,
+                "commands_sent": self.commands_sent, "command_failures": self.command_failures,
+                "detections": self.detections, "detections_refused": dict(self.detections_refused),
+                "latency_ms": stats(self.latency_ms), "loop_lag_ms": stats(self.loop_lag_ms),
+                "events": self.events[:200], "files": self.files}
+
+
+class _TbrSocket(asyncio.DatagramProtocol):
+    """The receivers' UDP socket: each datagram is recorded raw, then parsed by the feed."""
+
+    def __init__(self, feed: TbrFeed, record: Callable[[bytes], None]):
+        self._feed, self._record = feed, record
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self._record(data)
+        self._feed.feed_datagram(data)
+
+
+class TrackingService:
+    """The long-lived tracking service (``mpc-track serve``).
+
+    Parameters
+    ----------
+    config : ServiceConfig
+    status : callable or None
+        Called with one human line per sample and per event (default: print).
+    """
+
+    def __init__(self, config: ServiceConfig, status: Callable[[str], None] | None = print):
+        if not isinstance(config, ServiceConfig):
+            raise MpcTrackError(f"config must be a ServiceConfig, got {type(config).__name__}")
+        self.config = config
+        self.tracker_config = config.tracker_config()
+        self.tracker = build_tracker(self.tracker_config)
+        self.sampler: Sampler | None = None
+        self.summary = ServiceSummary()
+        self._status = status or (lambda line: None)
+        self._sysids = [b.sysid for b in config.boats]
+        self._receiver_index = {b.serial: k for k, b in enumerate(config.boats)}
+        connections = list(dict.fromkeys([*config.mavlink, *(b.connection for b in config.boats if b.connection)]))
+        self._files = run_directory_files(Path(config.out))
+        self.summary.files = {k: str(v) for k, v in self._files.items()}
+        origin = MissionOrigin(*config.origin) if config.origin else MissionOrigin(0.0, 0.0)
+        self.link = Link(connections, origin, LinkConfig(
+            lost_after_s=config.lost_after_s, signing_passphrase=config.signing_passphrase(),
+            tlog_path=str(self._files["tlog"]), battery_capacity_wh=DUCKLING.battery_energy_wh))
+        self.feed = TbrFeed()
+        self.epoch_unix_s = 0
+        self._wake = asyncio.Event()
+        self._sent_home: set[int] = set()
+        self._suspended: set[int] = set()  # a command failed: out of the next sample's plan
+        self._commanded: set[int] = set()
+        self._lag_since_sample_ms = 0.0
+        self._runlog: RunLogWriter | None = None
+        self._tbr_file = None
+        self._pending_events: list[str] = []
+
+    # --- the session ---------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event | None = None, duration_s: float | None = None) -> ServiceSummary:
+        """Run until ``stop`` is set or ``duration_s`` fleet seconds after start; returns the
+        session's summary. Every boat the service commanded is left in HOLD."""
+        stop = stop or asyncio.Event()
+        async with self.link:
+            unsubscribe = self.link.subscribe(self._on_link_event)
+            try:
+                await self._start_up()
+                self._open_logs()
+                transport = await self._open_tbr_socket()
+                try:
+                    async with asyncio.TaskGroup() as tasks:
+                        tasks.create_task(self._receive_detections(stop), name="tbr detections")
+                        tasks.create_task(self._sample_loop(stop, duration_s), name="sample loop")
+                        tasks.create_task(self._watch_lag(stop), name="loop lag")
+                finally:
+                    transport.close()
+                    await self._hold_all()
+            finally:
+                unsubscribe()
+                self._close_logs()
+        return self.summary
+
+    async def _start_up(self) -> None:
+        """Every boat heard and positioned, the origin set, stream rates asked for, and (only if
+        the configuration allows it) GUIDED and armed."""
+        timeout = self.config.startup_timeout_s
+        for sysid in self._sysids:
+            await self.link.boat(sysid).wait_heartbeat(timeout_s=timeout)
+        deadline = time.monotonic() + timeout
+        while any(self.link.boat(s).state.lat_deg is None for s in self._sysids):
+            if time.monotonic() > deadline:
+                missing = [s for s in self._sysids if self.link.boat(s).state.lat_deg is None]
+                raise LinkError(f"boats {missing} sent no position (GLOBAL_POSITION_INT) within {timeout} s")
+            await asyncio.sleep(0.02)
+        if self.config.origin is None:
+            first = self.link.boat(self._sysids[0]).state
+            self.link.origin = MissionOrigin(first.lat_deg, first.lon_deg)
+            self._say(f"mission origin: boat {self._sysids[0]}'s position {first.lat_deg:.6f}, {first.lon_deg:.6f}")
+        for sysid in self._sysids:
+            boat = self.link.boat(sysid)
+            for message, rate_hz in STREAM_RATES_HZ.items():
+                try:
+                    await boat.set_message_interval(message, rate_hz)
+                except CommandError as exc:  # a boat that keeps its own rates is still usable
+                    self._say(f"boat {sysid}: stream rate of {message} not set ({exc})")
+            if self.config.arm:
+                await boat.set_mode("GUIDED")
+                await boat.arm()
+                self._say(f"boat {sysid}: GUIDED and armed")
+        self.epoch_unix_s = int(math.floor(self.link.fleet_time_s))
+        self.sampler = Sampler(self.config.tau_s, self.tracker_config.grouping, start_s=self.now_s())
+        if not self.config.arm:
+            self._say("waiting for the operator: boats are commanded only while in GUIDED and armed")
+
+    def now_s(self) -> float:
+        """Mission time: the fleet clock minus the mission epoch, s."""
+        return self.link.fleet_time_s - self.epoch_unix_s
+
+    # --- inputs ------------------------------------------------------------------------------------
+    async def _open_tbr_socket(self):
+        host, port = self.config.tbr.removeprefix("udpin:").rsplit(":", 1)
+        loop = asyncio.get_running_loop()
+        transport, _ = await loop.create_datagram_endpoint(
+            lambda: _TbrSocket(self.feed, self._record_tbr), local_addr=(host, int(port)))
+        self.tbr_address = transport.get_extra_info("sockname")[:2]
+        return transport
+
+    def _record_tbr(self, data: bytes) -> None:
+        record = {"fleet_s": self.link.fleet_time_s, "wall_s": time.time(), "data": data.decode("latin-1")}
+        self._tbr_file.write(json.dumps(record) + "\n")
+        self._tbr_file.flush()
+
+    async def _receive_detections(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            getter = asyncio.ensure_future(self.feed.queue.get())
+            stopper = asyncio.ensure_future(stop.wait())
+            done, pending = await asyncio.wait({getter, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            for task in pending:
+                task.cancel()
+            if getter not in done:
+                break
+            tbr = getter.result()
+            index = self._receiver_index.get(int(tbr.serial)) if str(tbr.serial).isdigit() else None
+            fallback = None
+            if index is not None:
+                fallback = self.link.boat(self._sysids[index]).state.position_enu_m
+            try:
+                detection = to_detection(tbr, self.link.origin, self._receiver_index, epoch_unix_s=self.epoch_unix_s,
+                                         fallback_position=fallback)
+            except ProtocolError as exc:
+                self.summary.detections_refused[exc.reason] += 1
+                continue
+            self.summary.detections += 1
+            self.sampler.add(detection)
+            self._wake.set()
+
+    def _on_link_event(self, event: LinkEvent) -> None:
+        if event.sysid not in self._sysids:
+            return
+        text = f"boat {event.sysid} {event.kind}" + (f" ({event.detail})" if event.detail else "")
+        self._pending_events.append(text)
+        if self._runlog is not None:
+            self._runlog.event(event.fleet_time_s - self.epoch_unix_s, text, kind=event.kind, sysid=event.sysid)
+        self._say(text)
+
+    # --- the sample loop ---------------------------------------------------------------------------
+    async def _sample_loop(self, stop: asyncio.Event, duration_s: float | None) -> None:
+        while not stop.is_set():
+            try:
+                await asyncio.wait_for(self._wake.wait(), self.link.clock.wall_for(_TICK_FLEET_S))
+            except TimeoutError:
+                pass
+            self._wake.clear()
+            now = self.now_s()
+            if duration_s is not None and now >= duration_s:
+                stop.set()
+                break
+            sample = self.sampler.poll(now)
+            if sample is not None:
+                await self._run_sample(sample)
+
+    async def _run_sample(self, sample: Sample) -> None:
+        started = time.perf_counter()
+        events = self._pending_events
+        self._pending_events = []
+        events += await self._send_low_batteries_home()
+        fleet = self._fleet_state()
+        self._suspended.clear()
+        commands: Commands = await asyncio.to_thread(self.tracker.step, sample.t_s, fleet, sample.detections)
+        events += commands.events
+        events += await self._send(commands, fleet.alive)
+        latency_ms = 1e3 * (time.perf_counter() - started)
+        self.summary.samples += 1
+        self.summary.silent_samples += sample.reason == "silent"
+        self.summary.latency_ms.append(latency_ms)
+        self.summary.events += [f"t={sample.t_s:.0f}s: {e}" for e in events]
+        self._runlog.sample(sample.t_s, fleet, sample.detections, commands,
+                            service={"reason": sample.reason, "events": events, "latency_ms": latency_ms,
+                                     "loop_lag_ms": self._lag_since_sample_ms})
+        self._lag_since_sample_ms = 0.0
+        self._say(self._status_line(sample, fleet, commands, latency_ms))
+
+    def _fleet_state(self) -> FleetState:
+        """The tracker's view of the boats now; ``alive`` = may be commanded this sample."""
+        n = len(self._sysids)
+        positions, headings, speeds, battery = np.zeros((n, 2)), np.zeros(n), np.zeros(n), np.zeros(n)
+        alive = np.zeros(n, bool)
+        for k, sysid in enumerate(self._sysids):
+            s = self.link.boat(sysid).state
+            if s.position_enu_m is not None:
+                positions[k] = s.position_enu_m
+            headings[k] = s.heading_rad or 0.0
+            speeds[k] = s.speed_mps or 0.0
+            battery[k] = s.battery_remaining_wh or 0.0
+            alive[k] = (s.heard and not s.lost and s.mode == "GUIDED" and bool(s.armed)
+                        and s.position_enu_m is not None and sysid not in self._sent_home
+                        and sysid not in self._suspended)
+        return FleetState(positions, headings, speeds, battery, alive)
+
+    async def _send(self, commands: Commands, alive: np.ndarray) -> list[str]:
+        """Each moving boat its waypoint and speed, concurrently; a failure suspends the boat."""
+        movers = [k for k in range(len(self._sysids)) if alive[k] and not commands.hold[k]]
+        finite = np.all(np.isfinite(commands.waypoints[movers])) and np.all(np.isfinite(commands.speeds_mps[movers]))
+        if not finite:  # never a NaN on the wire
+            return ["non-finite command withheld: holding"]
+
+        async def one(k: int) -> str | None:
+            boat = self.link.boat(self._sysids[k])
+            east, north = (float(v) for v in commands.waypoints[k])
+            speed = float(commands.speeds_mps[k])
+            try:
+                if self.config.command == "reposition":
+                    await boat.goto(east, north, speed)
+                else:
+                    await boat.goto_position_target(east, north, speed)
+            except (CommandError, LinkError) as exc:
+                self._suspended.add(self._sysids[k])
+                self.summary.command_failures += 1
+                return f"boat {self._sysids[k]}: command failed, out of the next plan ({exc})"
+            self._commanded.add(self._sysids[k])
+            self.summary.commands_sent += 1
+            return None
+
+        results = await asyncio.gather(*(one(k) for k in movers))
+        return [r for r in results if r]
+
+    async def _send_low_batteries_home(self) -> list[str]:
+        events = []
+        for sysid in self._sysids:
+            s = self.link.boat(sysid).state
+            pct = s.battery_remaining_pct
+            if sysid in self._sent_home or pct is None or pct >= self.config.battery_reserve_pct or s.lost:
+                continue
+            try:
+                await self.link.boat(sysid).set_mode("RTL")
+            except (CommandError, LinkError) as exc:
+                events.append(f"boat {sysid}: battery {pct:.0f} % below the reserve, RTL refused ({exc})")
+                continue
+            self._sent_home.add(sysid)
+            events.append(f"boat {sysid}: battery {pct:.0f} % below the {self.config.battery_reserve_pct:.0f} % "
+                          "reserve: sent home (RTL), the rest re-plan")
+        return events
+
+    async def _hold_all(self) -> None:
+        """HOLD every boat this session commanded (confirmed by its heartbeat, bounded in time)."""
+        async def hold(sysid: int) -> None:
+            boat = self.link.boat(sysid)
+            if boat.state.lost or boat.state.mode in ("HOLD", "RTL", "MANUAL"):
+                return
+            try:
+                await asyncio.wait_for(boat.set_mode("HOLD"), _HOLD_TIMEOUT_WALL_S)
+                self._say(f"boat {sysid}: HOLD")
+            except (CommandError, LinkError, TimeoutError) as exc:
+                self._say(f"boat {sysid}: could not set HOLD ({exc!r}); its GCS failsafe will")
+
+        await asyncio.gather(*(hold(s) for s in sorted(self._commanded)))
+
+    async def _watch_lag(self, stop: asyncio.Event) -> None:
+        """How late the event loop wakes a sleeper: the service's responsiveness, ms."""
+        while not stop.is_set():
+            before = time.perf_counter()
+            await asyncio.sleep(_LAG_PERIOD_WALL_S)
+            lag_ms = max(0.0, 1e3 * (time.perf_counter() - before - _LAG_PERIOD_WALL_S))
+            self.summary.loop_lag_ms.append(lag_ms)
+            self._lag_since_sample_ms = max(self._lag_since_sample_ms, lag_ms)
+
+    # --- records -----------------------------------------------------------------------------------
+    def _open_logs(self) -> None:
+        facts = {"runtime": "serve", "mavlink": list(self.link.connection_names), "tbr": self.config.tbr,
+                 "sysids": self._sysids, "origin": [self.link.origin.lat_deg, self.link.origin.lon_deg],
+                 "epoch_unix_s": self.epoch_unix_s, "tlog": self._files["tlog"].name, "tbr_lines": self._files["tbr"].name}
+        self._runlog = RunLogWriter(self._files["run"], self.tracker_config, facts)
+        self._tbr_file = self._files["tbr"].open("a", encoding="utf-8")
+
+    def _close_logs(self) -> None:
+        if self._runlog is not None:
+            self._runlog.close()
+        if self._tbr_file is not None:
+            self._tbr_file.close()
+
+    def _say(self, line: str) -> None:
+        log.info(line)
+        self._status(line)
+
+    def _status_line(self, sample: Sample, fleet: FleetState, commands: Commands, latency_ms: float) -> str:
+        e = commands.estimate
+        if e.valid:
+            sigma = math.sqrt(max(0.0, float(np.trace(e.covariance[:2, :2]))))
+            where = f"target ({e.position[0]:7.1f}, {e.position[1]:7.1f}) m ±{sigma:4.1f}"
+        else:
+            where = "target: no estimate yet     "
+        moving = int(np.sum(fleet.alive & ~commands.hold))
+        return (f"t={sample.t_s:7.1f}s {sample.reason:6s} {len(sample.detections)} det  {where}  "
+                f"boats {int(fleet.alive.sum())}/{len(fleet.alive)} usable, {moving} moving  "
+                f"latency {latency_ms:5.1f} ms")
