@@ -1,7 +1,7 @@
 """Write ``$TBR`` receiver lines, so simulated receivers speak the wire format of real ones.
 
-The inverse of :func:`mpc_track.services.receivers.parse_tbr_line`: :func:`format_tbr_record` writes a
-:class:`~mpc_track.services.receivers.TbrDetection` (variant 1 with its checksum, or variant 2), and
+The inverse of :func:`mpc_track.services.tbr_lines.parse_tbr_line`: :func:`format_tbr_record` writes a
+:class:`~mpc_track.services.tbr_lines.TbrDetection` (variant 1 with its checksum, or variant 2), and
 :func:`format_tbr_line` writes a :class:`mpc_track.models.acoustics.Detection` (simulated time, ENU
 position) as the line a receiver would send. :func:`format_sensor_line` writes a sensor line.
 
@@ -19,9 +19,9 @@ import math
 from mpc_track.models.acoustics import Detection
 from mpc_track.errors import ParameterError
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.receivers import (DEFAULT_DEPTH_SCALING, MAX_UNIX_S, MIN_UNIX_S, DepthScaling,
-                                ProtocolError, TbrDetection, TbrSensorReading, nmea_checksum,
-                                parse_tbr_line)
+from mpc_track.services.receivers import DEFAULT_DEPTH_SCALING, DepthScaling
+from mpc_track.services.tbr_lines import (MAX_UNIX_S, MIN_UNIX_S, ProtocolError, TbrDetection,
+                                          TbrSensorReading, nmea_checksum, parse_tbr_line)
 
 __all__ = ["DEFAULT_EPOCH_UNIX_S", "format_tbr_line", "format_tbr_record",
            "format_sensor_line"]
@@ -68,8 +68,13 @@ def _serial_text(serial: str | int) -> str:
 
 
 def format_tbr_record(tbr: TbrDetection, *, minute_decimals: int = 3,
-                      pad_degrees: bool = False, degree_decimals: int = 6) -> str:
+                      pad_degrees: bool = False, degree_decimals: int = 6,
+                      trailing_empty_field: bool = False) -> str:
     """The line of a :class:`TbrDetection`, in its ``variant`` (1: with checksum, or 2).
+
+    A variant-2 detection without ``memory_address`` is written as firmware 1.0.2 does (8
+    fields, and then without a position); blank ``tag_data`` as an empty field (ID-only
+    protocols).
 
     Parameters
     ----------
@@ -82,12 +87,15 @@ def format_tbr_record(tbr: TbrDetection, *, minute_decimals: int = 3,
         The parser takes both.
     degree_decimals : int
         Decimals of the degrees of a variant-2 position, 1..8.
+    trailing_empty_field : bool
+        End a variant-1 line in one empty field, as the ducklings' forwarder does (the
+        checksum covers that comma).
 
     Raises
     ------
     ParameterError
         If a field cannot be written, or the line would not parse (a value out of range):
-        the line is checked with :func:`~mpc_track.services.receivers.parse_tbr_line` before it is
+        the line is checked with :func:`~mpc_track.services.tbr_lines.parse_tbr_line` before it is
         returned, so an emitter never sends what the feed would reject.
     """
     if not isinstance(tbr, TbrDetection):
@@ -101,6 +109,8 @@ def format_tbr_record(tbr: TbrDetection, *, minute_decimals: int = 3,
     core = [tbr.serial, str(tbr.unix_s), f"{tbr.ms:03d}", tbr.protocol, str(tbr.tag_id), data,
             _plain(tbr.snr)]
     if tbr.variant == 1:
+        if tbr.memory_address is None:
+            raise ParameterError("a variant-1 ($TBR) line needs memory_address")
         if tbr.lat_deg is None:
             position = ["", "", "", ""]
         else:
@@ -109,12 +119,17 @@ def format_tbr_record(tbr: TbrDetection, *, minute_decimals: int = 3,
         gps = ["" if tbr.fix_quality is None else str(tbr.fix_quality),
                "" if tbr.satellites is None else str(tbr.satellites),
                "" if tbr.hdop is None else _plain(tbr.hdop, 2)]
-        body = ",".join(["TBR", *core, str(tbr.memory_address), *position, *gps])
+        tail = [""] if trailing_empty_field else []
+        body = ",".join(["TBR", *core, str(tbr.memory_address), *position, *gps, *tail])
         line = f"${body}*{nmea_checksum(body)}"
     elif tbr.variant == 2:
         if tbr.listen_frequency_khz is None:
             raise ParameterError("a variant-2 line needs listen_frequency_khz")
-        fields = [*core, str(tbr.listen_frequency_khz), str(tbr.memory_address)]
+        fields = [*core, str(tbr.listen_frequency_khz)]
+        if tbr.memory_address is not None:
+            fields.append(str(tbr.memory_address))
+        elif tbr.lat_deg is not None:
+            raise ParameterError("a firmware 1.0.2 line (no memory_address) carries no position")
         if tbr.lat_deg is not None:
             fields += [f"{tbr.lat_deg:.{degree_decimals}f}", f"{tbr.lon_deg:.{degree_decimals}f}"]
         line = "$" + ",".join(fields)
@@ -131,9 +146,10 @@ def format_tbr_line(detection: Detection, origin: MissionOrigin, serial: str | i
                     variant: int = 1, tag_data: int | None = None,
                     depth_scaling: DepthScaling = DEFAULT_DEPTH_SCALING,
                     epoch_unix_s: int = DEFAULT_EPOCH_UNIX_S, protocol: str = "S256",
-                    memory_address: int = 0, fix_quality: int = 1, satellites: int = 12,
+                    memory_address: int | None = 0, fix_quality: int = 1, satellites: int = 12,
                     hdop: float = 0.9, listen_frequency_khz: int = 69,
-                    minute_decimals: int = 3, pad_degrees: bool = False) -> str:
+                    minute_decimals: int = 3, pad_degrees: bool = False,
+                    trailing_empty_field: bool = False) -> str:
     """The line receiver ``serial`` would send for a simulated :class:`Detection`.
 
     Parameters
@@ -156,7 +172,7 @@ def format_tbr_line(detection: Detection, origin: MissionOrigin, serial: str | i
     minute_decimals : int
         Decimals of the arc-minutes (variant 1): 3 as the forwarder sends (1.85 m), 4 (0.19 m)
         or more where the other end accepts them (the parser takes 1..8).
-    pad_degrees : bool
+    pad_degrees, trailing_empty_field : bool
         See :func:`format_tbr_record`.
 
     Notes
@@ -186,18 +202,20 @@ def format_tbr_line(detection: Detection, origin: MissionOrigin, serial: str | i
         fix_quality=fix_quality if variant == 1 else None,
         satellites=satellites if variant == 1 else None, hdop=hdop if variant == 1 else None,
         listen_frequency_khz=listen_frequency_khz if variant == 2 else None)
-    return format_tbr_record(tbr, minute_decimals=minute_decimals, pad_degrees=pad_degrees)
+    return format_tbr_record(tbr, minute_decimals=minute_decimals, pad_degrees=pad_degrees,
+                             trailing_empty_field=trailing_empty_field)
 
 
 def format_sensor_line(reading: TbrSensorReading) -> str:
     """The sensor line (variant 3) of a :class:`TbrSensorReading` (checked like
-    :func:`format_tbr_record`)."""
+    :func:`format_tbr_record`); without ``memory_address`` as firmware 1.0.2 writes it."""
     if not isinstance(reading, TbrSensorReading):
         raise ParameterError(f"reading must be a TbrSensorReading, got {type(reading).__name__}")
     line = "$" + ",".join([reading.serial, str(reading.unix_s), "TBR Sensor",
                            str(reading.temperature_raw), str(reading.avg_noise),
-                           str(reading.peak_noise), str(reading.listen_frequency_khz),
-                           str(reading.memory_address)])
+                           str(reading.peak_noise), str(reading.listen_frequency_khz)]
+                          + ([] if reading.memory_address is None
+                             else [str(reading.memory_address)]))
     try:
         parse_tbr_line(line)
     except ProtocolError as exc:

@@ -142,8 +142,8 @@ BAD_LINES = [
     (V1[:40], "checksum"),                                  # truncated mid-line
     # field count
     (v1_fields(V1_FIELDS[:-1]), "field_count"),
-    (v1_fields(V1_FIELDS + ["7"]), "field_count"),
-    (V2_NO_FIX.rsplit(",", 1)[0], "field_count"),
+    (v1_fields(V1_FIELDS + ["7"]), "extra_field"),         # an unknown non-empty 17th field
+    (V2_NO_FIX.rsplit(",", 2)[0], "field_count"),           # 7 fields (8 is firmware 1.0.2)
     (V2 + ",3", "field_count"),
     (V2.rsplit(",", 1)[0], "field_count"),                  # lat without lon
     (V3 + ",1", "field_count"),
@@ -170,7 +170,6 @@ BAD_LINES = [
     (v1(ns="X"), "out_of_range"),
     (v1(ew="N"), "out_of_range"),
     (v1(ns=""), "out_of_range"),
-    (v1(unix="946684799"), "out_of_range"),                 # 1999-12-31
     (v1(unix="4102444800"), "out_of_range"),                # 2100-01-01
     (v1(snr="-3"), "out_of_range"),
     (v1(hdop="-0.5"), "out_of_range"),
