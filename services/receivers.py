@@ -36,7 +36,9 @@ __all__ = [
     "PositionLimits",
     "DEFAULT_POSITION_LIMITS",
     "check_receiver_map",
+    "receiver_key",
     "match_receiver",
+    "require_clock_set",
     "to_detection",
 ]
 
@@ -215,9 +217,16 @@ def check_receiver_map(receivers: Mapping[str | int, int]) -> dict[str | int, fr
     return spelled
 
 
+def receiver_key(spelled: Mapping[str | int, frozenset[int]], serial: str) -> str | int | None:
+    """The configured serial (a key of ``spelled``, from :func:`check_receiver_map`) that a
+    line's ``serial`` matches, or None."""
+    wanted = serial_numbers(serial)
+    return next((key for key, numbers in spelled.items() if numbers & wanted), None)
+
+
 def match_receiver(receivers: Mapping[str | int, int], serial: str) -> int:
     """The id of the configured receiver whose serial matches the line's ``serial`` under the
-    spellings of :func:`serial_numbers`.
+    spellings of :func:`~mpc_track.services.tbr_lines.serial_numbers`.
 
     Raises
     ------
@@ -226,13 +235,11 @@ def match_receiver(receivers: Mapping[str | int, int], serial: str) -> int:
     ParameterError
         If two configured receivers would match the same line.
     """
-    spelled = check_receiver_map(receivers)
-    wanted = serial_numbers(serial)
-    for key, numbers in spelled.items():
-        if numbers & wanted:
-            return receivers[key]
-    raise ProtocolError("unknown_receiver", f"receiver serial {serial} is not in the receiver "
-                        f"map (configured: {', '.join(map(str, receivers)) or 'none'})")
+    key = receiver_key(check_receiver_map(receivers), serial)
+    if key is None:
+        raise ProtocolError("unknown_receiver", f"receiver serial {serial} is not in the "
+                            f"receiver map (configured: {', '.join(map(str, receivers)) or 'none'})")
+    return receivers[key]
 
 
 def _boat_position(value) -> np.ndarray | None:
@@ -246,6 +253,14 @@ def _boat_position(value) -> np.ndarray | None:
         raise ParameterError(f"fallback_position must be 2 finite metres (east, north), got "
                              f"{value!r}")
     return position
+
+
+def require_clock_set(tbr: TbrDetection) -> None:
+    """ProtocolError("clock_not_set") if the receiver's clock was never set: it counts seconds
+    from power-up, so its times cannot be compared with the other receivers'."""
+    if not tbr.clock_set:
+        raise ProtocolError("clock_not_set", f"receiver {tbr.serial}'s clock was never set (it "
+                            f"reads {tbr.unix_s} s, counting from power-up): sync its clock")
 
 
 def to_detection(tbr: TbrDetection, origin: MissionOrigin,
@@ -292,9 +307,7 @@ def to_detection(tbr: TbrDetection, origin: MissionOrigin,
     """
     if not isinstance(tbr, TbrDetection):
         raise ParameterError(f"tbr must be a TbrDetection, got {type(tbr).__name__}")
-    if not tbr.clock_set:
-        raise ProtocolError("clock_not_set", f"receiver {tbr.serial}'s clock was never set (it "
-                            f"reads {tbr.unix_s} s, counting from power-up): sync its clock")
+    require_clock_set(tbr)
     if isinstance(receiver_id, Mapping):
         rid = match_receiver(receiver_id, tbr.serial)
     else:
