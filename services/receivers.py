@@ -237,8 +237,9 @@ def match_receiver(receivers: Mapping[str | int, int], serial: str) -> int:
     """
     key = receiver_key(check_receiver_map(receivers), serial)
     if key is None:
+        configured = ", ".join(map(str, receivers)) or "none"
         raise ProtocolError("unknown_receiver", f"receiver serial {serial} is not in the "
-                            f"receiver map (configured: {', '.join(map(str, receivers)) or 'none'})")
+                            f"receiver map (configured: {configured})")
     return receivers[key]
 
 

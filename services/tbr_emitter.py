@@ -1,15 +1,17 @@
 """Write ``$TBR`` receiver lines, so simulated receivers speak the wire format of real ones.
 
-The inverse of :func:`mpc_track.services.tbr_lines.parse_tbr_line`: :func:`format_tbr_record` writes a
-:class:`~mpc_track.services.tbr_lines.TbrDetection` (variant 1 with its checksum, or variant 2), and
-:func:`format_tbr_line` writes a :class:`mpc_track.models.acoustics.Detection` (simulated time, ENU
-position) as the line a receiver would send. :func:`format_sensor_line` writes a sensor line.
+The inverse of :func:`mpc_track.services.tbr_lines.parse_tbr_line`: :func:`format_tbr_record`
+writes a :class:`~mpc_track.services.tbr_lines.TbrDetection` (variant 1 with its checksum, or
+variant 2, in every shape the parser accepts), and :func:`format_tbr_line` writes a
+:class:`mpc_track.models.acoustics.Detection` (simulated time, ENU position) as the line a
+receiver would send. :func:`format_sensor_line` writes a sensor line.
 
 Wire resolution (what survives a round trip): time 1 ms; variant-1 position 10^-d arc-minute
 (d = ``minute_decimals``, 3 as the KTH forwarder sends: 1.852 m north, 1.852·cos φ m east);
 variant-2 position 10^-6 degree (0.11 m); depth one count of the tag's
-:class:`~mpc_track.services.receivers.DepthScaling`; SNR 1 dB (integers, as the receiver sends). Lines are
-returned without a line terminator (send ``line + "\\r\\n"``).
+:class:`~mpc_track.services.receivers.DepthScaling`; SNR 1 dB (integers, as the receiver
+sends). Lines are returned without a line terminator (send ``line + "\\r"`` as a receiver
+does, or ``"\\r\\n"``).
 """
 
 from __future__ import annotations

@@ -19,13 +19,14 @@ The line shapes accepted (DESIGN.md, "Wire formats → Receivers", and what the 
        $<serial>,<unix s>,TBR Sensor,<temperature raw>,<avg noise>,<peak noise>,
             <listen freq kHz>[,<memory address>]
 
-ID-only tag protocols (:data:`ID_ONLY_PROTOCOLS`: R64K, R256, R04K, R01M, OPi) carry no tag data:
-the field is blank or 0, and the tag's depth comes from a :class:`~mpc_track.services.receivers.TagDepths`. A receiver whose
-clock was never set counts seconds from power-up (``unix s`` < :data:`MIN_UNIX_S`): the line
-parses (a sensor line stays useful) and :attr:`TbrDetection.clock_set` is False;
-:func:`~mpc_track.services.receivers.to_detection` refuses it ("clock_not_set"). Framing (several records per datagram, NUL
-padding, noise before ``$``) and control lines (``ack01``, ``SN=…``) are
-:mod:`mpc_track.services.tbr_framing`'s.
+ID-only tag protocols (:data:`ID_ONLY_PROTOCOLS`: R64K, R256, R04K, R01M, OPi) carry no tag
+data: the field is blank or 0, and the tag's depth comes from a
+:class:`~mpc_track.services.receivers.TagDepths`. A receiver whose clock was never set counts
+seconds from power-up (``unix s`` < :data:`MIN_UNIX_S`): the line parses (a sensor line stays
+useful) and :attr:`TbrDetection.clock_set` is False;
+:func:`~mpc_track.services.receivers.to_detection` refuses it ("clock_not_set"). Framing
+(several records per datagram, NUL padding, noise before ``$``) and control lines (``ack01``,
+``SN=…``) are :mod:`mpc_track.services.tbr_framing`'s.
 
 :func:`parse_tbr_line` turns one line into a :class:`TbrDetection` or a
 :class:`TbrSensorReading`, or raises :class:`ProtocolError` whose ``reason`` says why (a short

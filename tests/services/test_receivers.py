@@ -24,7 +24,14 @@ V1 = "$TBR,000001,1464349787,245,S256,1,0,8,2329,4807.192,N,1131.161,E,1,12,0.9*
 V2 = "$00045,1478085106,279,S256,40,14,43,67,103,63.332303,10.075933"
 V2_NO_FIX = "$00045,1478085106,279,S256,40,14,43,67,103"
 V3 = "$001129,1551087600,TBR Sensor,280,3,8,69,12"
-VALID = (V1, V2, V2_NO_FIX, V3)
+# Shapes real receivers and forwarders also send (issue 9, tested in test_tbr_lines.py): the
+# forwarder's trailing empty field, firmware 1.0.2, ID-only data, an unset clock, a cut line.
+_FORWARDER_BODY = "TBR,000123,1700000000,017,S256,7,3,41,512,6330.12345,N,01012.54321,E,2,11,1.1,"
+REAL_SHAPES = (f"${_FORWARDER_BODY}*{nmea_checksum(_FORWARDER_BODY)}",
+               "$00042,1700000000,017,S256,7,3,41,69", "$00042,1700000000,TBR Sensor,280,3,8,69",
+               "$00077,1700000000,017,R64K,1023,,24,69,9", "$00077,0000002185,897,S256,7,3,41,69,512",
+               "$00077,1700000000,017,S256,7,3,41,69,512,61.234567,1")
+VALID = (V1, V2, V2_NO_FIX, V3, *REAL_SHAPES)
 V1_FIELDS = V1[1:V1.index("*")].split(",")
 
 ORIGIN = MissionOrigin(63.4305, 10.3951)
@@ -229,7 +236,8 @@ def test_random_bytes_never_raise_anything_but_protocol_error(data):
     _only_protocol_errors(b"$" + data)
 
 
-_ALPHABET = st.sampled_from(list("0123456789,.*$-NSEW TBRabcdefX\r\n\x00\xff") + ["Sensor"])
+_ALPHABET = st.sampled_from(list("0123456789,.*$-NSEW TBRabcdefX\r\n\x00\xff")
+                            + ["Sensor", "R64K", "ack01"])
 
 
 @FAST
