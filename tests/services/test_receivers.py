@@ -26,10 +26,13 @@ V2_NO_FIX = "$00045,1478085106,279,S256,40,14,43,67,103"
 V3 = "$001129,1551087600,TBR Sensor,280,3,8,69,12"
 # Shapes real receivers and forwarders also send (issue 9, tested in test_tbr_lines.py): the
 # forwarder's trailing empty field, firmware 1.0.2, ID-only data, an unset clock, a cut line.
-_FORWARDER_BODY = "TBR,000123,1700000000,017,S256,7,3,41,512,6330.12345,N,01012.54321,E,2,11,1.1,"
+_FORWARDER_BODY = ("TBR,000123,1700000000,017,S256,7,3,41,512,6330.12345,N,01012.54321,E,"
+                   "2,11,1.1,")
 REAL_SHAPES = (f"${_FORWARDER_BODY}*{nmea_checksum(_FORWARDER_BODY)}",
-               "$00042,1700000000,017,S256,7,3,41,69", "$00042,1700000000,TBR Sensor,280,3,8,69",
-               "$00077,1700000000,017,R64K,1023,,24,69,9", "$00077,0000002185,897,S256,7,3,41,69,512",
+               "$00042,1700000000,017,S256,7,3,41,69",
+               "$00042,1700000000,TBR Sensor,280,3,8,69",
+               "$00077,1700000000,017,R64K,1023,,24,69,9",
+               "$00077,0000002185,897,S256,7,3,41,69,512",
                "$00077,1700000000,017,S256,7,3,41,69,512,61.234567,1")
 VALID = (V1, V2, V2_NO_FIX, V3, *REAL_SHAPES)
 V1_FIELDS = V1[1:V1.index("*")].split(",")
