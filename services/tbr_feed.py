@@ -55,6 +55,9 @@ class ReceiverCounters:
     clock_not_set : bool
         Whether the latest line showed a clock counting from power-up.
     address_gaps, lost_lines, address_resets, duplicates : int
+        Jumps forward, lines missing in them, steps back, repeated addresses.
+    addressed_lines : int
+        Lines received with an address (duplicates aside): the base of :attr:`loss_rate`.
     last_memory_address : int or None
     """
 
