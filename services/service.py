@@ -23,7 +23,6 @@ closed; if the service dies instead, the boats' own GCS failsafe holds them.
 from __future__ import annotations
 
 import asyncio
-import collections
 import json
 import logging
 import math
@@ -40,7 +39,7 @@ from mpc_track.models.vessel import DUCKLING
 from mpc_track.sampling import Sample, Sampler
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink import CommandError, Link, LinkConfig, LinkError, LinkEvent
-from mpc_track.services.receivers import ProtocolError, to_detection
+from mpc_track.services.receiver_registry import ReceiverRegistry
 from mpc_track.services.runlog import RunLogWriter
 from mpc_track.services.service_config import ServiceConfig
 from mpc_track.services.tbr_feed import TbrFeed
@@ -78,7 +77,7 @@ class ServiceSummary:
     commands_sent: int = 0
     command_failures: int = 0
     detections: int = 0
-    detections_refused: collections.Counter = field(default_factory=collections.Counter)
+    receiver_feed: dict = field(default_factory=dict)
     events: list[str] = field(default_factory=list)
     latency_ms: list[float] = field(default_factory=list)
     loop_lag_ms: list[float] = field(default_factory=list)
@@ -93,7 +92,7 @@ class ServiceSummary:
 
         return {"samples": self.samples, "silent_samples": self.silent_samples,
                 "commands_sent": self.commands_sent, "command_failures": self.command_failures,
-                "detections": self.detections, "detections_refused": dict(self.detections_refused),
+                "detections": self.detections, "receiver_feed": self.receiver_feed,
                 "latency_ms": stats(self.latency_ms), "loop_lag_ms": stats(self.loop_lag_ms),
                 "events": self.events[:200], "files": self.files}
 
@@ -137,7 +136,7 @@ class TrackingService:
         self.link = Link(connections, origin, LinkConfig(
             lost_after_s=config.lost_after_s, signing_passphrase=config.signing_passphrase(),
             tlog_path=str(self._files["tlog"]), battery_capacity_wh=DUCKLING.battery_energy_wh))
-        self.feed = TbrFeed()
+        self.feed: TbrFeed | None = None  # built once the origin and the epoch are known
         self.epoch_unix_s = 0
         self._wake = asyncio.Event()
         self._sent_home: set[int] = set()
@@ -161,15 +160,20 @@ class TrackingService:
                 transport = await self._open_tbr_socket()
                 try:
                     async with asyncio.TaskGroup() as tasks:
-                        tasks.create_task(self._receive_detections(stop), name="tbr detections")
+                        workers = [tasks.create_task(self._receive_detections(), name="tbr detections"),
+                                   tasks.create_task(self._watch_lag(), name="loop lag")]
                         tasks.create_task(self._sample_loop(stop, duration_s), name="sample loop")
-                        tasks.create_task(self._watch_lag(stop), name="loop lag")
+                        await stop.wait()
+                        for worker in workers:
+                            worker.cancel()
                 finally:
                     transport.close()
                     await self._hold_all()
             finally:
                 unsubscribe()
                 self._close_logs()
+                if self.feed is not None:
+                    self.summary.receiver_feed = self.feed.counters.as_dict()
         return self.summary
 
     async def _start_up(self) -> None:
@@ -201,8 +205,15 @@ class TrackingService:
                 self._say(f"boat {sysid}: GUIDED and armed")
         self.epoch_unix_s = int(math.floor(self.link.fleet_time_s))
         self.sampler = Sampler(self.config.tau_s, self.tracker_config.grouping, start_s=self.now_s())
+        self.feed = TbrFeed(registry=ReceiverRegistry(
+            self._receiver_index, self.link.origin, boat_position=self._boat_position, epoch_unix_s=self.epoch_unix_s))
         if not self.config.arm:
             self._say("waiting for the operator: boats are commanded only while in GUIDED and armed")
+
+    def _boat_position(self, receiver_id: int, toa_s: float):
+        """The receiver's boat's latest telemetry position (a fix-less line's receiver position,
+        and the reference of the feed's plausibility check)."""
+        return self.link.boat(self._sysids[receiver_id]).state.position_enu_m
 
     def now_s(self) -> float:
         """Mission time: the fleet clock minus the mission epoch, s."""
@@ -222,26 +233,10 @@ class TrackingService:
         self._tbr_file.write(json.dumps(record) + "\n")
         self._tbr_file.flush()
 
-    async def _receive_detections(self, stop: asyncio.Event) -> None:
-        while not stop.is_set():
-            getter = asyncio.ensure_future(self.feed.queue.get())
-            stopper = asyncio.ensure_future(stop.wait())
-            done, pending = await asyncio.wait({getter, stopper}, return_when=asyncio.FIRST_COMPLETED)
-            for task in pending:
-                task.cancel()
-            if getter not in done:
-                break
-            tbr = getter.result()
-            index = self._receiver_index.get(int(tbr.serial)) if str(tbr.serial).isdigit() else None
-            fallback = None
-            if index is not None:
-                fallback = self.link.boat(self._sysids[index]).state.position_enu_m
-            try:
-                detection = to_detection(tbr, self.link.origin, self._receiver_index, epoch_unix_s=self.epoch_unix_s,
-                                         fallback_position=fallback)
-            except ProtocolError as exc:
-                self.summary.detections_refused[exc.reason] += 1
-                continue
+    async def _receive_detections(self) -> None:
+        """The feed's checked detections into the sampler, as they arrive (runs until cancelled)."""
+        while True:
+            detection = await self.feed.queue.get()
             self.summary.detections += 1
             self.sampler.add(detection)
             self._wake.set()
@@ -367,9 +362,10 @@ class TrackingService:
 
         await asyncio.gather(*(hold(s) for s in sorted(self._commanded)))
 
-    async def _watch_lag(self, stop: asyncio.Event) -> None:
-        """How late the event loop wakes a sleeper: the service's responsiveness, ms."""
-        while not stop.is_set():
+    async def _watch_lag(self) -> None:
+        """How late the event loop wakes a sleeper: the service's responsiveness, ms (runs until
+        cancelled)."""
+        while True:
             before = time.perf_counter()
             await asyncio.sleep(_LAG_PERIOD_WALL_S)
             lag_ms = max(0.0, 1e3 * (time.perf_counter() - before - _LAG_PERIOD_WALL_S))
