@@ -42,7 +42,8 @@ def compass_deg_to_enu_rad(compass_deg: float) -> float:
     ψ_ENU = π/2 − ψ_compass (radians): north (0°) → π/2, east (90°) → 0.
     """
     angle = math.pi / 2 - math.radians(compass_deg)
-    return math.atan2(math.sin(angle), math.cos(angle))
+    wrapped = math.atan2(math.sin(angle), math.cos(angle))
+    return math.pi if wrapped <= -math.pi else wrapped  # (−π, π]: due west is +π
 
 
 def _frozen(values) -> np.ndarray:
