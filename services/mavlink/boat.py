@@ -270,6 +270,9 @@ class Boat:
         event.set()
 
     def _on_global_position_int(self, msg) -> None:
+        if not (-900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon
+                <= 1_800_000_000) or msg.lat == msg.lon == 0:
+            return  # off the globe, or ArduPilot's (0, 0) before a GPS fix: not a position
         self._lat_e7, self._lon_e7 = msg.lat, msg.lon
         # vx, vy: cm/s north and east (NED) → (east, north) m/s
         self._velocity_enu_mps = _frozen((msg.vy / 100.0, msg.vx / 100.0))
@@ -278,16 +281,18 @@ class Boat:
             self._heading_rad = compass_deg_to_enu_rad(msg.hdg / 100.0)
 
     def _on_attitude(self, msg) -> None:
-        self._heading_rad = compass_deg_to_enu_rad(math.degrees(msg.yaw))
+        if math.isfinite(msg.yaw):
+            self._heading_rad = compass_deg_to_enu_rad(math.degrees(msg.yaw))
 
     def _on_vfr_hud(self, msg) -> None:
         self._heading_rad = compass_deg_to_enu_rad(msg.heading)
-        self._speed_mps = float(msg.groundspeed)
+        if math.isfinite(msg.groundspeed) and msg.groundspeed >= 0:
+            self._speed_mps = float(msg.groundspeed)
 
     def _on_battery_status(self, msg) -> None:
         if msg.id != 0:
             return  # the propulsion battery is battery 0
-        if msg.battery_remaining >= 0:
+        if 0 <= msg.battery_remaining <= 100:  # -1: unknown
             self._battery_pct = float(msg.battery_remaining)
         if msg.energy_consumed >= 0:
             self._battery_consumed_wh = msg.energy_consumed * 100.0 / 3600.0  # hJ → Wh
@@ -297,7 +302,7 @@ class Boat:
             self._battery_current_a = msg.current_battery / 100.0
 
     def _on_sys_status(self, msg) -> None:
-        if msg.battery_remaining >= 0:
+        if 0 <= msg.battery_remaining <= 100:
             self._battery_pct = float(msg.battery_remaining)
         if msg.voltage_battery != _UINT16_UNKNOWN:
             self._battery_voltage_v = msg.voltage_battery / 1000.0

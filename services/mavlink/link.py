@@ -115,6 +115,8 @@ class LinkCounters:
 
     Attributes
     ----------
+    chunks : int
+        Datagrams (UDP) or reads (TCP, serial) handed to the parser.
     received : int
         Messages decoded and accepted (CRC and, when on, signature good).
     sent : int
@@ -133,6 +135,7 @@ class LinkCounters:
         Accepted messages whose handling raised (logged with their traceback).
     """
 
+    chunks: int
     received: int
     sent: int
     dropped_unsigned: int
@@ -202,7 +205,7 @@ class Link:
         self._tlog = TlogWriter(self.config.tlog_path) if self.config.tlog_path else None
         self._runner: asyncio.Task | None = None
         self._next_heartbeat_s = 0.0
-        self._received = self._sent = self._parse_errors = self._unknown = 0
+        self._chunks = self._received = self._sent = self._parse_errors = self._unknown = 0
         self._handler_errors = 0
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -283,7 +286,7 @@ class Link:
     def counters(self) -> LinkCounters:
         """A snapshot of the link's counters."""
         return LinkCounters(
-            received=self._received, sent=self._sent,
+            chunks=self._chunks, received=self._received, sent=self._sent,
             dropped_unsigned=self._signing.reject_count,
             bad_signatures=self._signing.badsig_count,
             parse_errors=self._parse_errors, unknown_messages=self._unknown,
@@ -314,6 +317,7 @@ class Link:
         parser = self._parsers.get(transport)
         if parser is None:
             return  # closing
+        self._chunks += 1
         try:
             messages = parser.parse_buffer(data)
         except Exception as exc:  # pymavlink raising on hostile bytes must not stop the link
