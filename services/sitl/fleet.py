@@ -34,37 +34,22 @@ from mpc_track.models.plant import Plant
 from mpc_track.models.target import CorrelatedRandomWalk, Stationary, TargetModel, paper_target_path
 from mpc_track.models.vessel import DUCKLING, VesselParams
 from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.mavlink.signing import new_signing_state
 from mpc_track.services.sitl.faults import Faults
 from mpc_track.services.sitl.params import ParamTable
 from mpc_track.services.sitl.telemetry import FleetSnapshot
 from mpc_track.services.sitl.vehicle import Vehicle
 from mpc_track.services.tbr_emitter import format_tbr_line
 
-__all__ = ["TARGETS", "Fleet", "FleetConfig", "signing_key", "signing_timestamp"]
+__all__ = ["TARGETS", "Fleet", "FleetConfig"]
 
 TARGETS = ("fish", "paper-path", "stationary")
-# MAVLink 2 signing time: units of 10 µs since 2015-01-01T00:00:00Z.
-_SIGNING_EPOCH_UNIX_S = 1_420_070_400
 _MAX_PEERS = 32
 # Wall time the loop may spend stepping before it lets the sockets in.
 _STEP_BUDGET_S = 0.01
 _TARGET_START_ENU = (0.0, 0.0)
 _FLEET_SOUTH_OF_TARGET_M = 50.0
 _TAG_PERIOD_S = 8.0
-
-
-def signing_key(passphrase: str) -> bytes:
-    """The 32-byte MAVLink 2 signing key of a passphrase: SHA-256, as MAVProxy's
-    ``signing setup`` makes it."""
-    import hashlib
-
-    return hashlib.sha256(passphrase.encode("ascii")).digest()
-
-
-def signing_timestamp(unix_s: float | None = None) -> int:
-    """MAVLink 2 signing timestamp (10 µs units since 2015) of a unix time (default now)."""
-    now = time.time() if unix_s is None else unix_s
-    return int((max(now, _SIGNING_EPOCH_UNIX_S) - _SIGNING_EPOCH_UNIX_S) * 1e5)
 
 
 @dataclass(frozen=True)
@@ -198,8 +183,8 @@ class Fleet:
                            current_mps=config.current_mps, dt_s=config.physics_dt_s)
         self.vehicles = [Vehicle(i + 1, i, start[i], config.origin, ParamTable(i + 1, config.params),
                                  config.vessel.max_speed_mps) for i in range(n)]
+        self._signing = new_signing_state(config.signing_key)
         self._packers = [self._mavlink(i + 1) for i in range(n)]
-        self._shared_streams: dict = {}  # signing replay history, one for all peers
         self._peers: OrderedDict = OrderedDict()  # address → parser, most recent last
         self._destinations = set(config.gcs)
         self.counters: Counter = Counter()
@@ -213,22 +198,17 @@ class Fleet:
 
     # --- MAVLink ends ------------------------------------------------------------------------
     def _mavlink(self, sysid: int) -> mavlink.MAVLink:
+        """A pymavlink end (sysid 0: a parser) on the fleet's one signing state: one outgoing
+        timestamp, one replay table over every peer, fleet-wide rejection counters."""
         mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=Vehicle.compid)
         mav.robust_parsing = True
-        key = self.config.signing_key
-        if key is not None:
-            mav.signing.secret_key = key
-            mav.signing.link_id = 0
-            mav.signing.timestamp = signing_timestamp()
-            mav.signing.sign_outgoing = sysid != 0
-            mav.signing.allow_unsigned_callback = lambda _mav, _msgid: False
+        mav.signing = self._signing
         return mav
 
     def _parser(self, addr) -> mavlink.MAVLink:
         parser = self._peers.get(addr)
         if parser is None:
             parser = self._mavlink(0)
-            parser.signing.stream_timestamps = self._shared_streams
             self._peers[addr] = parser
             while len(self._peers) > _MAX_PEERS:
                 old, _ = self._peers.popitem(last=False)
@@ -245,16 +225,14 @@ class Fleet:
         if loss and self._rng_loss.random() < loss:
             self.counters["datagrams_lost_in"] += 1
             return
-        parser = self._parser(addr)
-        signing = parser.signing
-        bad_before = signing.badsig_count + signing.reject_count + signing.unsigned_count
+        signing = self._signing
+        rejected_before = signing.reject_count
         try:
-            messages = parser.parse_buffer(data) or []
+            messages = self._parser(addr).parse_buffer(data) or []
         except Exception:  # noqa: BLE001 — a datagram must never stop the fleet
             self.counters["parse_errors"] += 1
             return
-        rejected = signing.badsig_count + signing.reject_count + signing.unsigned_count - bad_before
-        self.counters["signature_rejected"] += rejected
+        self.counters["signature_rejected"] += signing.reject_count - rejected_before
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
                 self.counters["bad_data"] += 1
