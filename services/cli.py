@@ -5,6 +5,10 @@ Subcommands
 ``demo``      closed-loop planner demo on an ideal fleet (see :mod:`mpc_track.services.demo`).
 ``simulate``  a paper scenario with boat physics and acoustics (see :mod:`mpc_track.services.simulation`).
 ``replay``    re-run the tracker on a run log (see :mod:`mpc_track.services.runlog`).
+``run``       the simulated fleet and the tracking service over loopback MAVLink (see :mod:`mpc_track.services.mission`).
+``serve``     the tracking service for real boats (see :mod:`mpc_track.services.service`).
+``sitl``      the simulated fleet alone, for any ground station (see :mod:`mpc_track.services.sitl`).
+``report``    summary.json and plots of a run directory (see :mod:`mpc_track.services.scoring`).
 
 Importing this module is cheap (argparse only): each subcommand imports what it needs, so
 ``mpc-track --help`` answers at once. Every error the project raises on purpose (a subclass of
@@ -116,6 +120,64 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("log", metavar="RUN_JSONL", help="a run log (run.jsonl) of any mpc-track runtime")
     rep.set_defaults(handler=_replay)
+
+    run = commands.add_parser(
+        "run",
+        help="the main job: the simulated fleet and the tracking service over real loopback MAVLink",
+        description="Start the simulated fleet (its GCS failsafe on) and the tracking service together "
+        "over loopback UDP; the service arms the boats and tracks the tag, printing one line per sample. "
+        "At the end it scores the run against the fleet's truth: summary.json and the plots of simulate.",
+    )
+    run.add_argument("--boats", type=int, default=3, metavar="N", help="number of boats (default 3)")
+    run.add_argument("--duration", type=float, default=700.0, metavar="S", help="mission seconds (default 700)")
+    run.add_argument("--speedup", type=float, default=20.0, metavar="K",
+                     help="simulated seconds per wall second (default 20)")
+    run.add_argument("--seed", type=int, default=0, help="seed of the simulated fleet (default 0)")
+    run.add_argument("--radius", type=float, default=50.0, metavar="M", help="formation radius r, m (default 50)")
+    run.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
+    run.add_argument("--target", choices=("paper-path", "fish", "stationary"), default="paper-path",
+                     help="the tag's motion (default paper-path)")
+    run.add_argument("--out", default="out/run", metavar="DIR", help="run directory (default out/run)")
+    run.set_defaults(handler=_run)
+
+    serve = commands.add_parser(
+        "serve",
+        help="the tracking service: command real (or simulated) boats over MAVLink",
+        description="Listen to the boats (MAVLink) and the receivers ($TBR lines over UDP), estimate the "
+        "tag, and send each boat in GUIDED a waypoint and a speed every sample. Keys of the TOML --config "
+        "are overridden by the options given. Stops on SIGINT/SIGTERM with every commanded boat in HOLD.",
+    )
+    serve.add_argument("--config", metavar="FILE", help="TOML configuration (see the README)")
+    serve.add_argument("--mavlink", action="append", metavar="URL",
+                       help="MAVLink connection: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, serial:DEV:BAUD")
+    serve.add_argument("--sysids", metavar="1,2,3", help="the boats' system ids, in formation order")
+    serve.add_argument("--tbr", metavar="udpin:HOST:PORT", help="where the receivers' $TBR lines arrive")
+    serve.add_argument("--radius", type=float, metavar="M", help="formation radius r, m")
+    serve.add_argument("--solver", choices=SOLVERS, help="planner backend")
+    serve.add_argument("--arm", action="store_true", default=None, help="let the service set GUIDED and arm")
+    serve.add_argument("--out", metavar="DIR", help="run directory")
+    serve.add_argument("--duration", type=float, metavar="S", help="stop after S mission seconds (default: run until stopped)")
+    serve.set_defaults(handler=_serve)
+
+    from mpc_track.services.sitl.cli import add_arguments as sitl_arguments
+
+    sitl = commands.add_parser(
+        "sitl",
+        help="the simulated fleet: ArduPilot Rover-like boats that MAVSDK and MAVProxy can fly",
+        description="Simulated boats (the duckling's physics, autopilot and battery) behind MAVLink, and "
+        "their receivers sending $TBR lines of a simulated tag.",
+    )
+    sitl_arguments(sitl)
+    sitl.set_defaults(handler=_sitl)
+
+    rpt = commands.add_parser(
+        "report",
+        help="summary.json and plots of a run directory (run or simulate)",
+        description="Score a run directory's run.jsonl against its truth.jsonl and write summary.json "
+        "and the PNG plots beside them.",
+    )
+    rpt.add_argument("dir", metavar="DIR", help="a run directory written by mpc-track run or simulate")
+    rpt.set_defaults(handler=_report)
     return parser
 
 
@@ -147,6 +209,7 @@ def _simulate(args) -> int:
     from tqdm import tqdm
 
     from mpc_track.services import report, runlog, scenarios, simulation
+    from mpc_track.services.scoring import write_truth_log
 
     if args.list:
         for name, scenario in scenarios.SCENARIOS.items():
@@ -170,6 +233,7 @@ def _simulate(args) -> int:
     summary = simulation.summarize(scenario, config, record)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plots = report.write_plots(record, scenario, out)
+    write_truth_log(record, out / "truth.jsonl")
     err, form = summary["estimation_error_m"], summary["formation"]
     print(f"{scenario.name}: {scenario.duration_s:.0f} s simulated in {record.cpu_s:.2f} s CPU; "
           f"estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m "
@@ -177,7 +241,7 @@ def _simulate(args) -> int:
           f"{form['final_edge_error_max_m']:.2f} m, centroid error {form['final_centroid_error_m']:.1f} m, "
           f"closest approach {form['min_separation_m']:.1f} m; energy "
           + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
-    print(f"wrote {out / 'summary.json'}, {out / 'run.jsonl'} and " + ", ".join(p.name for p in plots))
+    print(f"wrote {out / 'summary.json'}, {out / 'run.jsonl'}, truth.jsonl and " + ", ".join(p.name for p in plots))
     return EXIT_OK
 
 
@@ -190,6 +254,71 @@ def _replay(args) -> int:
           f"{result.max_waypoint_difference_m:.3g} m, speed {result.max_speed_difference_mps:.3g} m/s, "
           f"{result.hold_mismatches} hold mismatches)")
     return EXIT_OK if result.identical else EXIT_FAILURE
+
+
+def _run(args) -> int:
+    import asyncio
+
+    from mpc_track.services.mission import MissionSettings, run_mission
+
+    settings = MissionSettings(boats=args.boats, duration_s=args.duration, speedup=args.speedup, seed=args.seed,
+                               radius_m=args.radius, solver=args.solver, target=args.target, out=args.out)
+    summary = asyncio.run(run_mission(settings))
+    print(_summary_line("run", summary))
+    print(f"wrote {args.out}/summary.json, run.jsonl, mavlink.tlog, tbr.jsonl, truth.jsonl and the plots")
+    return EXIT_OK
+
+
+def _serve(args) -> int:
+    import asyncio
+    import signal
+
+    from mpc_track.services.service import TrackingService
+    from mpc_track.services.service_config import load_service_config
+
+    sysids = None if args.sysids is None else [_int_list_item(v, "--sysids") for v in args.sysids.split(",")]
+    config = load_service_config(args.config, mavlink=args.mavlink, boats=sysids, tbr=args.tbr,
+                                 radius_m=args.radius, solver=args.solver, arm=args.arm, out=args.out)
+
+    async def serve() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        summary = await TrackingService(config).run(stop, duration_s=args.duration)
+        print(f"serve: {summary.samples} samples, {summary.commands_sent} commands sent, "
+              f"{summary.command_failures} failed; logs in {config.out}")
+
+    asyncio.run(serve())
+    return EXIT_OK
+
+
+def _int_list_item(text: str, flag: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise UsageError(f"{flag} takes comma-separated integers, got {text!r}") from None
+
+
+def _sitl(args) -> int:
+    from mpc_track.services.sitl.cli import main as sitl_main
+
+    return sitl_main(args)
+
+
+def _report(args) -> int:
+    from mpc_track.services.scoring import report_run_directory
+
+    summary = report_run_directory(args.dir)
+    print(_summary_line("report", summary))
+    return EXIT_OK
+
+
+def _summary_line(what: str, summary: dict) -> str:
+    err, form = summary["estimation_error_m"], summary["formation"]
+    return (f"{what}: estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m; final edge error "
+            f"{form['final_edge_error_max_m']:.2f} m, closest approach {form['min_separation_m']:.1f} m; energy "
+            + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
 
 
 def main(argv=None) -> int:

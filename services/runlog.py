@@ -71,7 +71,7 @@ class RunLogWriter:
                          "hold": commands.hold.tolist()},
             "estimate": _estimate_to_dict(commands.estimate),
             "plan": None if plan is None else {"status": plan.status, "success": plan.success,
-                                               "iterations": plan.iterations},
+                                               "iterations": plan.iterations, "solve_time_s": plan.solve_time_s},
             "events": commands.events,
             **extra,
         })
@@ -173,13 +173,13 @@ class LoggedEstimator:
 
 def _finite_or_none(values):
     a = np.asarray(values, dtype=float)
-    return a.tolist() if np.all(np.isfinite(a)) else None
+    return a.tolist() if a.size and np.all(np.isfinite(a)) else None
 
 
 def _estimate_to_dict(e: Estimate) -> dict:
     return {"valid": bool(e.valid), "position": _finite_or_none(e.position) if e.valid else None,
             "velocity": _finite_or_none(e.velocity), "covariance": _finite_or_none(e.covariance),
-            "stage": e.info.get("stage")}
+            "stage": e.info.get("stage"), "crlb_m": _finite_or_none(e.info.get("crlb_m", np.nan))}
 
 
 def _estimate_from_dict(t_s: float, d: dict) -> Estimate:

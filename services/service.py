@@ -142,6 +142,9 @@ class TrackingService:
         self._sent_home: set[int] = set()
         self._suspended: set[int] = set()  # a command failed: out of the next sample's plan
         self._commanded: set[int] = set()
+        self._inflight: dict[int, asyncio.Task] = {}
+        self._was_lost: set[int] = set()
+        self._tasks: asyncio.TaskGroup | None = None
         self._lag_since_sample_ms = 0.0
         self._runlog: RunLogWriter | None = None
         self._tbr_file = None
@@ -160,11 +163,12 @@ class TrackingService:
                 transport = await self._open_tbr_socket()
                 try:
                     async with asyncio.TaskGroup() as tasks:
+                        self._tasks = tasks
                         workers = [tasks.create_task(self._receive_detections(), name="tbr detections"),
                                    tasks.create_task(self._watch_lag(), name="loop lag")]
                         tasks.create_task(self._sample_loop(stop, duration_s), name="sample loop")
                         await stop.wait()
-                        for worker in workers:
+                        for worker in [*workers, *self._inflight.values()]:
                             worker.cancel()
                 finally:
                     transport.close()
@@ -244,6 +248,11 @@ class TrackingService:
     def _on_link_event(self, event: LinkEvent) -> None:
         if event.sysid not in self._sysids:
             return
+        if event.kind == "lost":
+            self._was_lost.add(event.sysid)
+        elif event.kind == "found" and event.sysid in self._was_lost and self.config.arm:
+            self._was_lost.discard(event.sysid)
+            self._tasks.create_task(self._reengage(event.sysid), name=f"re-engage boat {event.sysid}")
         text = f"boat {event.sysid} {event.kind}" + (f" ({event.detail})" if event.detail else "")
         self._pending_events.append(text)
         if self._runlog is not None:
@@ -272,7 +281,7 @@ class TrackingService:
         self._pending_events = []
         events += await self._send_low_batteries_home()
         fleet = self._fleet_state()
-        self._suspended.clear()
+        self._suspended.clear()  # a failed boat sits out one sample, then is tried again
         commands: Commands = await asyncio.to_thread(self.tracker.step, sample.t_s, fleet, sample.detections)
         events += commands.events
         events += await self._send(commands, fleet.alive)
@@ -282,7 +291,8 @@ class TrackingService:
         self.summary.latency_ms.append(latency_ms)
         self.summary.events += [f"t={sample.t_s:.0f}s: {e}" for e in events]
         self._runlog.sample(sample.t_s, fleet, sample.detections, commands,
-                            service={"reason": sample.reason, "events": events, "latency_ms": latency_ms,
+                            service={"reason": sample.reason, "pings": sample.pings, "events": events,
+                                     "latency_ms": latency_ms,
                                      "loop_lag_ms": self._lag_since_sample_ms})
         self._lag_since_sample_ms = 0.0
         self._say(self._status_line(sample, fleet, commands, latency_ms))
@@ -305,31 +315,58 @@ class TrackingService:
         return FleetState(positions, headings, speeds, battery, alive)
 
     async def _send(self, commands: Commands, alive: np.ndarray) -> list[str]:
-        """Each moving boat its waypoint and speed, concurrently; a failure suspends the boat."""
+        """Each moving boat its waypoint and speed. The commands run as tasks of the session's
+        TaskGroup, so a boat that does not answer never delays the others or the next sample; a
+        command still unanswered when the boat's next one is due is superseded (cancelled). A
+        failure is reported at the next sample and keeps the boat out of that sample's plan."""
         movers = [k for k in range(len(self._sysids)) if alive[k] and not commands.hold[k]]
         finite = np.all(np.isfinite(commands.waypoints[movers])) and np.all(np.isfinite(commands.speeds_mps[movers]))
         if not finite:  # never a NaN on the wire
             return ["non-finite command withheld: holding"]
-
-        async def one(k: int) -> str | None:
-            boat = self.link.boat(self._sysids[k])
+        events = []
+        for k in movers:
+            sysid = self._sysids[k]
+            previous = self._inflight.pop(sysid, None)
+            if previous is not None and not previous.done():
+                previous.cancel()
+                events.append(f"boat {sysid}: previous command still unanswered, superseded")
             east, north = (float(v) for v in commands.waypoints[k])
-            speed = float(commands.speeds_mps[k])
-            try:
-                if self.config.command == "reposition":
-                    await boat.goto(east, north, speed)
-                else:
-                    await boat.goto_position_target(east, north, speed)
-            except (CommandError, LinkError) as exc:
-                self._suspended.add(self._sysids[k])
-                self.summary.command_failures += 1
-                return f"boat {self._sysids[k]}: command failed, out of the next plan ({exc})"
-            self._commanded.add(self._sysids[k])
-            self.summary.commands_sent += 1
-            return None
+            self._inflight[sysid] = self._tasks.create_task(
+                self._command(sysid, east, north, float(commands.speeds_mps[k])), name=f"command boat {sysid}")
+        await asyncio.sleep(0)  # let every command task put its message on the wire
+        return events
 
-        results = await asyncio.gather(*(one(k) for k in movers))
-        return [r for r in results if r]
+    async def _command(self, sysid: int, east_m: float, north_m: float, speed_mps: float) -> None:
+        boat = self.link.boat(sysid)
+        self._commanded.add(sysid)
+        self.summary.commands_sent += 1
+        try:
+            if self.config.command == "reposition":
+                await boat.goto(east_m, north_m, speed_mps)
+            else:
+                await boat.goto_position_target(east_m, north_m, speed_mps)
+        except (CommandError, LinkError) as exc:
+            self._suspended.add(sysid)
+            self.summary.command_failures += 1
+            self._pending_events.append(f"boat {sysid}: command failed, out of the next plan ({exc})")
+
+    async def _reengage(self, sysid: int) -> None:
+        """A boat back from a silence that left it out of GUIDED (its GCS failsafe: HOLD or RTL)
+        is put back to work — only when the service may arm boats, and only after a silence:
+        a mode an operator sets while the boat is connected is never undone."""
+        boat = self.link.boat(sysid)
+        state = boat.state
+        if sysid in self._sent_home or (state.mode == "GUIDED" and state.armed):
+            return
+        try:
+            if state.mode != "GUIDED":
+                await boat.set_mode("GUIDED")
+            if not boat.state.armed:
+                await boat.arm()
+        except (CommandError, LinkError) as exc:
+            self._pending_events.append(f"boat {sysid}: back after a silence in {state.mode}, GUIDED refused ({exc})")
+            return
+        self._pending_events.append(f"boat {sysid}: back after a silence in {state.mode}: GUIDED again")
 
     async def _send_low_batteries_home(self) -> list[str]:
         events = []

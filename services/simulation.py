@@ -133,6 +133,7 @@ class Record:
     t_s: np.ndarray  # (k,) recording times
     boats: np.ndarray  # (k, n, 2) true positions
     target: np.ndarray  # (k, 2) true target
+    battery_wh: np.ndarray  # (k, n) energy left in the batteries
     sample_t_s: np.ndarray  # (s,) sample times
     estimates: np.ndarray  # (s, 2) estimated target at each sample (NaN: no valid estimate)
     target_at_sample: np.ndarray  # (s, 2) true target at each sample
@@ -176,6 +177,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     record_every = max(1, int(round(config.record_dt_s / config.physics_dt_s)))
 
     times, boats, truth = [0.0], [plant.state.positions.copy()], [target.position(0.0)]
+    battery = [plant.state.battery_wh.copy()]
     sample_t, estimates, truth_at_sample, solve_ms, events, crlb = [], [], [], [], [], []
     failures = heard = 0
     for k in range(1, steps + 1):
@@ -206,11 +208,12 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
         if k % record_every == 0:
             times.append(t)
             boats.append(plant.state.positions.copy())
+            battery.append(plant.state.battery_wh.copy())
             truth.append(target.position(t))
 
     report = plant.report()
     return Record(
-        t_s=np.array(times), boats=np.array(boats), target=np.array(truth),
+        t_s=np.array(times), boats=np.array(boats), target=np.array(truth), battery_wh=np.array(battery),
         sample_t_s=np.array(sample_t), estimates=np.array(estimates).reshape(-1, 2),
         target_at_sample=np.array(truth_at_sample).reshape(-1, 2), solve_ms=np.array(solve_ms),
         failures=failures, energy_wh=report.energy_used_wh, distance_m=report.distance_m,

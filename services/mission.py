@@ -1,0 +1,136 @@
+"""``mpc-track run``: the simulated fleet and the tracking service together, over loopback UDP.
+
+The simulated fleet (``mpc-track sitl``) runs as a process of its own — real sockets, real
+MAVLink, its GCS failsafe enabled — and the service drives it exactly as it would drive boats
+on the water (it may arm them). At the end the service's run log is scored against the fleet's
+truth log into the same ``summary.json`` and plots as ``mpc-track simulate``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from mpc_track.errors import ConfigError
+from mpc_track.services import report
+from mpc_track.services.scenarios import Scenario
+from mpc_track.services.scoring import record_from_run
+from mpc_track.services.service import TrackingService
+from mpc_track.services.service_config import ServiceConfig, load_service_config
+from mpc_track.services.simulation import SimulationConfig, summarize
+
+__all__ = ["MissionSettings", "free_udp_port", "run_mission", "start_fleet"]
+
+_FLEET_START_TIMEOUT_S = 30.0
+
+
+@dataclass(frozen=True)
+class MissionSettings:
+    """A simulated mission: ``boats`` (≥ 2), ``duration_s`` and ``speedup`` (simulated seconds
+    per wall second), ``seed``, formation ``radius_m``, planner ``solver``, the fleet's target
+    model (``fish``, ``paper-path`` or ``stationary``) and the run directory ``out``."""
+
+    boats: int = 3
+    duration_s: float = 700.0
+    speedup: float = 20.0
+    seed: int = 0
+    radius_m: float = 50.0
+    solver: str = "ipopt"
+    target: str = "paper-path"
+    out: str = "out/run"
+
+    def __post_init__(self):
+        if isinstance(self.boats, bool) or not isinstance(self.boats, int) or self.boats < 2:
+            raise ConfigError(f"--boats must be an integer >= 2, got {self.boats!r}")
+        for name in ("duration_s", "speedup", "radius_m"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and value < float("inf")):
+                raise ConfigError(f"--{name.split('_')[0]} must be a positive number, got {value!r}")
+        if self.target not in ("fish", "paper-path", "stationary"):
+            raise ConfigError(f"--target must be fish, paper-path or stationary, got {self.target!r}")
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def start_fleet(settings: MissionSettings, gcs_port: int, tbr_port: int, truth_path: Path,
+                extra_args: tuple[str, ...] = ()) -> subprocess.Popen:
+    """The simulated fleet as a child process, sending to the service's ports on 127.0.0.1."""
+    command = [sys.executable, "-m", "mpc_track.services.sitl", "--boats", str(settings.boats),
+               "--gcs", f"udp:127.0.0.1:{gcs_port}", "--tbr", f"udp:127.0.0.1:{tbr_port}",
+               "--speedup", f"{settings.speedup:g}", "--seed", str(settings.seed), "--target", settings.target,
+               "--duration", f"{settings.duration_s + 120.0:g}", "--truth", str(truth_path),
+               "--param", "FS_GCS_ENABLE=1", *extra_args]
+    log = (truth_path.parent / "sitl.log").open("w", encoding="utf-8")
+    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def stop_fleet(fleet: subprocess.Popen) -> None:
+    """SIGTERM (the fleet flushes its truth log), then wait; kill if it does not stop."""
+    if fleet.poll() is None:
+        fleet.send_signal(signal.SIGTERM)
+        try:
+            fleet.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            fleet.kill()
+            fleet.wait()
+
+
+def mission_service_config(settings: MissionSettings, gcs_port: int, tbr_port: int) -> ServiceConfig:
+    """The service's configuration for a simulated mission (it may arm the boats)."""
+    return load_service_config(None, boats=list(range(1, settings.boats + 1)),
+                               mavlink=[f"udpin:127.0.0.1:{gcs_port}"], tbr=f"udpin:127.0.0.1:{tbr_port}",
+                               radius_m=settings.radius_m, solver=settings.solver, arm=True, out=settings.out,
+                               startup_timeout_s=_FLEET_START_TIMEOUT_S)
+
+
+async def run_mission(settings: MissionSettings, status=print) -> dict:
+    """Run the mission; returns the summary (also written to ``out/summary.json``)."""
+    out = Path(settings.out)
+    out.mkdir(parents=True, exist_ok=True)
+    gcs_port, tbr_port = free_udp_port(), free_udp_port()
+    config = mission_service_config(settings, gcs_port, tbr_port)
+    service = TrackingService(config, status=status)
+    truth = out / "truth.jsonl"
+    fleet = start_fleet(settings, gcs_port, tbr_port, truth)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        session = await service.run(stop, duration_s=settings.duration_s)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+        await asyncio.to_thread(stop_fleet, fleet)
+    return write_mission_summary(settings, Path(service.summary.files["run"]), truth, session.as_dict(),
+                                 service.tracker.estimator)
+
+
+def write_mission_summary(settings: MissionSettings, run_log: Path, truth_log: Path, session: dict,
+                          estimator=None) -> dict:
+    """Score ``run_log`` against ``truth_log``; write summary.json and the plots beside them."""
+    record = record_from_run(run_log, truth_log)
+    record.estimator = getattr(estimator, "counters", {})
+    scenario = Scenario("run", f"{settings.boats} simulated boats over MAVLink", n=settings.boats,
+                        radius_m=settings.radius_m, duration_s=settings.duration_s,
+                        alpha=(0.05,) * settings.boats)
+    summary = summarize(scenario, SimulationConfig(seed=settings.seed, solver=settings.solver, physics_dt_s=0.1),
+                        record)
+    summary["scenario"].update({"runtime": "run", "speedup": settings.speedup, "target": settings.target})
+    summary["service"] = session
+    out = run_log.parent
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    report.write_plots(record, scenario, out)
+    return summary

@@ -1,0 +1,184 @@
+"""The tracking service against the simulated fleet over real loopback sockets: the main path,
+every failsafe, recording and replay. Times are the fleet's (sim) seconds; every wait is bounded."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import socket
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mpc_track.services.runlog import read_run_log, replay
+from mpc_track.services.service import TrackingService
+from mpc_track.services.service_config import load_service_config
+from mpc_track.services.sitl.faults import Faults, SilentWindow
+from mpc_track.services.sitl.fleet import Fleet, FleetConfig
+
+SPEEDUP = 10.0
+GUIDED, HOLD, RTL = 15, 4, 11
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@asynccontextmanager
+async def fleet_and_service(tmp_path: Path, fleet: dict | None = None, service: dict | None = None):
+    """A simulated fleet and a service wired to it on 127.0.0.1; yields (fleet, service)."""
+    gcs_port, tbr_port = free_port(), free_port()
+    fleet_config = FleetConfig(**{"boats": 3, "gcs": (("127.0.0.1", gcs_port),), "tbr": ("127.0.0.1", tbr_port),
+                                  "speedup": SPEEDUP, "target": "stationary", "seed": 3,
+                                  "params": {"FS_GCS_ENABLE": 1.0}, "truth_path": str(tmp_path / "truth.jsonl"),
+                                  **(fleet or {})})
+    sim = Fleet(fleet_config)
+    stop_fleet = asyncio.Event()
+    fleet_task = asyncio.create_task(sim.run(stop_fleet))
+    config = load_service_config(None, **{"boats": [1, 2, 3], "mavlink": [f"udpin:127.0.0.1:{gcs_port}"],
+                                          "tbr": f"udpin:127.0.0.1:{tbr_port}", "arm": True, "out": str(tmp_path),
+                                          "startup_timeout_s": 20.0, **(service or {})})
+    lines: list[str] = []
+    tracking = TrackingService(config, status=lines.append)
+    tracking.status_lines = lines
+    try:
+        yield sim, tracking
+    finally:
+        stop_fleet.set()
+        await asyncio.wait_for(fleet_task, 10.0)
+
+
+def samples(path: Path) -> list[dict]:
+    return read_run_log(path)[1]
+
+
+def first_time(records, predicate) -> float | None:
+    return next((r["t_s"] for r in records if predicate(r)), None)
+
+
+async def test_the_service_tracks_and_its_run_replays_bit_for_bit(tmp_path):
+    async with fleet_and_service(tmp_path) as (_, service):
+        summary = await asyncio.wait_for(service.run(duration_s=120.0), 60.0)
+    assert summary.samples >= 12 and summary.commands_sent > 0 and summary.command_failures == 0
+    records = samples(tmp_path / "run.jsonl")
+    # the fleet starts on a line 50 m from the tag (a poor TDOA geometry): once the boats have
+    # gathered, the estimate stays valid
+    assert all(r["estimate"]["valid"] for r in records[-5:])
+    assert replay(tmp_path / "run.jsonl").identical
+    assert (tmp_path / "mavlink.tlog").stat().st_size > 10_000
+    tbr = [json.loads(line) for line in (tmp_path / "tbr.jsonl").read_text().splitlines()]
+    assert len(tbr) >= 30 and all(r["data"].startswith("$TBR") for r in tbr)
+    assert any("latency" in line for line in service.status_lines)
+
+
+async def test_a_silent_boat_is_dropped_and_readmitted(tmp_path):
+    window = SilentWindow(2, 40.0, 70.0)
+    async with fleet_and_service(tmp_path, fleet={"faults": Faults(link_silent=(window,))}) as (sim, service):
+        await asyncio.wait_for(service.run(duration_s=110.0), 60.0)
+        epoch_shift = sim.epoch_unix_s - service.epoch_unix_s
+    records = samples(tmp_path / "run.jsonl")
+    silent = (window.start_s + epoch_shift, window.end_s + epoch_shift)  # on the mission clock
+    dropped = first_time(records, lambda r: r["t_s"] > silent[0] and not r["fleet"]["alive"][1])
+    back = first_time(records, lambda r: r["t_s"] > silent[1] and r["fleet"]["alive"][1])
+    assert dropped is not None and dropped - silent[0] <= 3.0 + 8.0 + 1.0  # lost after 3 s, next sample
+    assert back is not None and back - silent[1] <= 8.0 + 1.0
+    during = [r for r in records if silent[0] + 4.0 < r["t_s"] < silent[1]]
+    assert during and all(r["fleet"]["alive"] == [True, False, True] for r in during)
+    assert all(r["plan"] is not None and r["plan"]["success"] for r in during if r["estimate"]["valid"])
+    events = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()
+              if '"type": "event"' in line]
+    lost = [e for e in events if e["kind"] == "lost" and e["sysid"] == 2]
+    # 3 s after its last heartbeat, which came up to 1 s before the silence began
+    assert lost and 2.0 <= lost[0]["t_s"] - silent[0] <= 4.5
+
+
+class OtherGroundStation:
+    """An operator's ground station: pymavlink over its own UDP socket to the fleet."""
+
+    def __init__(self, fleet_address):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.address = fleet_address
+        self.mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.address)
+
+    def set_mode(self, sysid: int, mode: int) -> None:
+        self.send(self.mav.command_long_encode(sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                               mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode, 0, 0, 0, 0, 0))
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+async def test_an_operator_who_takes_a_boat_gets_it_until_it_is_back_in_guided(tmp_path):
+    async with fleet_and_service(tmp_path) as (sim, service):
+        run = asyncio.create_task(service.run(duration_s=130.0))
+        while service.sampler is None or service.now_s() < 50.0:
+            await asyncio.sleep(0.05)
+        operator = OtherGroundStation(sim.local_address)
+        try:
+            operator.set_mode(3, HOLD)
+            taken_s = service.now_s()
+            while service.now_s() < taken_s + 40.0:
+                await asyncio.sleep(0.05)
+            operator.set_mode(3, GUIDED)
+            returned_s = service.now_s()
+            await asyncio.wait_for(run, 60.0)
+        finally:
+            operator.close()
+    records = samples(tmp_path / "run.jsonl")
+    while_held = [r for r in records if taken_s + 2.0 < r["t_s"] < returned_s]
+    assert while_held and all(not r["fleet"]["alive"][2] for r in while_held)
+    # it was never commanded meanwhile: its waypoint is its own position and it holds
+    assert all(r["commands"]["hold"][2] for r in while_held)
+    back = first_time(records, lambda r: r["t_s"] > returned_s and r["fleet"]["alive"][2])
+    assert back is not None and back - returned_s <= 8.0 + 2.0
+
+
+async def test_a_low_battery_sends_its_boat_home_and_the_rest_replan(tmp_path):
+    # the packs start full (100 %) and lose ~0.14 % per 10 s: a 99.5 % reserve is crossed within a minute
+    async with fleet_and_service(tmp_path, service={"battery_reserve_pct": 99.5}) as (sim, service):
+        await asyncio.wait_for(service.run(duration_s=100.0), 60.0)
+        modes = [v.mode.name for v in sim.vehicles]
+    records = samples(tmp_path / "run.jsonl")
+    home = [e for r in records for e in r["service"]["events"] if "sent home (RTL)" in e]
+    assert home
+    assert "RTL" in modes
+    last = records[-1]
+    assert not all(last["fleet"]["alive"])
+
+
+async def test_a_silent_target_holds_the_formation_and_tracking_resumes(tmp_path):
+    quiet = tuple(SilentWindow(s, 50.0, 90.0) for s in (1, 2, 3))
+    async with fleet_and_service(tmp_path, fleet={"faults": Faults(receiver_silent=quiet)}) as (sim, service):
+        await asyncio.wait_for(service.run(duration_s=130.0), 60.0)
+        shift = sim.epoch_unix_s - service.epoch_unix_s
+    records = samples(tmp_path / "run.jsonl")
+    silent = [r for r in records if r["service"]["reason"] == "silent"]
+    assert silent and all(50.0 + shift <= r["t_s"] <= 90.0 + shift + 9.0 for r in silent)
+    gaps = np.diff([r["t_s"] for r in silent])
+    assert np.all(gaps > 8.0) and np.all(gaps < 8.0 + 2.0)  # tau plus the grouping horizon
+    resumed = first_time(records, lambda r: r["t_s"] > 90.0 + shift and r["service"]["reason"] == "ping")
+    assert resumed is not None and resumed - (90.0 + shift) <= 8.0 + 2.0
+    assert all(r["estimate"]["valid"] for r in records if r["t_s"] >= resumed)
+
+
+async def test_stop_leaves_every_commanded_boat_in_hold(tmp_path):
+    async with fleet_and_service(tmp_path) as (sim, service):
+        stop = asyncio.Event()
+        run = asyncio.create_task(service.run(stop))
+        while not service.summary.commands_sent:
+            await asyncio.sleep(0.05)
+        stop.set()
+        await asyncio.wait_for(run, 20.0)
+        assert [v.mode.name for v in sim.vehicles] == ["HOLD"] * 3
+    text = (tmp_path / "run.jsonl").read_text()
+    assert text.endswith("\n")  # closed after its last complete line
