@@ -182,3 +182,32 @@ async def test_stop_leaves_every_commanded_boat_in_hold(tmp_path):
         assert [v.mode.name for v in sim.vehicles] == ["HOLD"] * 3
     text = (tmp_path / "run.jsonl").read_text()
     assert text.endswith("\n")  # closed after its last complete line
+
+
+async def test_a_refused_command_is_reported_and_keeps_the_boat_out_of_the_next_plan(tmp_path):
+    async with fleet_and_service(tmp_path) as (sim, service):
+        boat = sim.vehicles[1]
+        accept = boat._commands[mavlink.MAV_CMD_DO_REPOSITION]
+        refusing = {"on": False}
+
+        def reposition(*args):  # the fault: boat 2 denies every guided target while "on"
+            return (mavlink.MAV_RESULT_DENIED, []) if refusing["on"] else accept(*args)
+
+        boat._commands[mavlink.MAV_CMD_DO_REPOSITION] = reposition
+        run = asyncio.create_task(service.run(duration_s=120.0))
+        while service.sampler is None or service.now_s() < 40.0:
+            await asyncio.sleep(0.05)
+        refusing["on"], start = True, service.now_s()
+        while service.now_s() < start + 40.0:
+            await asyncio.sleep(0.05)
+        refusing["on"], end = False, service.now_s()
+        await asyncio.wait_for(run, 60.0)
+    records = samples(tmp_path / "run.jsonl")
+    failed = [(r["t_s"], e) for r in records for e in r["service"]["events"] if e.startswith("boat 2: command failed")]
+    assert failed and all(start <= t <= end + 9.0 for t, _ in failed)
+    assert all("DENIED" in e for _, e in failed)
+    for t, _ in failed:  # the sample that reports a failure plans without the boat
+        reporting = next(r for r in records if r["t_s"] == t)
+        assert reporting["fleet"]["alive"] == [True, False, True]
+    late = [r for r in records if r["t_s"] > end + 9.0]
+    assert late and all(r["fleet"]["alive"] == [True, True, True] for r in late)
