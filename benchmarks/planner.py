@@ -56,7 +56,6 @@ QUICK_SIZES = (3, 12, 64)
 POLYGON_RADIUS_M = 50.0
 SUNFLOWER_SPACING_M = 20.0
 WARMUP = 5
-GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
 
 # The issue's goals, on the median solver time (ms).
 GOAL_N3_FASTEST_MS = 0.3
@@ -82,22 +81,11 @@ class Cell:
     failure_statuses: dict
 
 
-def sunflower(n: int, spacing: float = SUNFLOWER_SPACING_M) -> np.ndarray:
-    """Phyllotaxis disc layout, ``(n, 2)`` metres: point k at radius spacing·√(k + ½),
-    angle k times the golden angle π(3 − √5). Each point gets an area of π·spacing², so
-    neighbours are ~1.9·spacing apart (≈ 31–40 m for 20 m) all over the disc: a
-    well-shaped Delaunay triangulation (only the hull has a few long edges)."""
-    k = np.arange(n)
-    radius = spacing * np.sqrt(k + 0.5)
-    angle = k * GOLDEN_ANGLE
-    return np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
-
-
 def formation_for(n: int) -> Formation:
     """The benchmark formation of size n (see the module docstring)."""
     if n <= 6:
         return Formation.regular_polygon(n, POLYGON_RADIUS_M)
-    return Formation.triangulated(sunflower(n))
+    return Formation.sunflower(n, SUNFLOWER_SPACING_M)
 
 
 def input_sequence(formation: Formation, count: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -162,6 +162,22 @@ class Formation:
         return cls.from_points(pts, pairs)
 
     @classmethod
+    def sunflower(cls, n: int, spacing_m: float = 20.0) -> Formation:
+        """A phyllotaxis disc of n agents on its Delaunay triangulation: agent k at radius
+        spacing_m·√(k + ½), angle k times the golden angle π(3 − √5). Each agent gets an area
+        of π·spacing_m², so neighbours are ~1.9·spacing_m apart all over the disc; the graph is
+        rigid and sparse, so large fleets stay well conditioned where a many-vertex polygon's
+        complete graph does not (and any sparse graph on a polygon is nearly flexible)."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise FormationError(f"a sunflower formation needs an integer n >= 2, got {n!r}")
+        if not (np.isfinite(spacing_m) and spacing_m > 0):
+            raise FormationError(f"spacing_m must be a positive number of metres, got {spacing_m!r}")
+        k = np.arange(n)
+        radius = spacing_m * np.sqrt(k + 0.5)
+        angle = k * np.pi * (3.0 - np.sqrt(5.0))
+        return cls.triangulated(np.column_stack([radius * np.cos(angle), radius * np.sin(angle)]))
+
+    @classmethod
     def minimally_rigid(cls, points) -> Formation:
         """The shape of ``points`` on a minimally rigid graph (2n − 3 edges, Laman).
 

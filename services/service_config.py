@@ -44,7 +44,9 @@ from mpc_track.formation import Formation
 from mpc_track.guidance import Guidance
 from mpc_track.planner import SOLVERS, PlannerConfig
 
-__all__ = ["COMMAND_FORMS", "BoatSpec", "ServiceConfig", "load_service_config"]
+__all__ = ["COMMAND_FORMS", "FORMATIONS", "BoatSpec", "ServiceConfig", "load_service_config"]
+
+FORMATIONS = ("polygon", "sunflower")
 
 #: How a waypoint and speed go to a boat: one acknowledged DO_REPOSITION (COMMAND_INT, what
 #: MAVSDK and MAVProxy send), or SET_POSITION_TARGET_GLOBAL_INT + DO_CHANGE_SPEED.
@@ -106,8 +108,14 @@ class ServiceConfig:
         Where the receivers' ``$TBR`` lines arrive: ``udpin:HOST:PORT``.
     origin : (float, float) or None
         Mission origin (lat, lon) in degrees; None: the first boat's first reported position.
+    formation : str
+        "polygon": a regular polygon of radius ``radius_m`` around the target (complete graph;
+        the paper's triangle for three boats); "sunflower": a disc of spacing ``spacing_m`` on
+        its Delaunay triangulation, for large fleets.
     radius_m : float
-        Formation radius r, m (a regular polygon of the boats around the target).
+        Formation radius r, m (polygon).
+    spacing_m : float
+        Neighbour spacing parameter of the sunflower disc, m.
     alpha : float
         Default movement weight α, 1/s.
     solver : str
@@ -141,7 +149,9 @@ class ServiceConfig:
     boats: tuple[BoatSpec, ...] = ()
     tbr: str = "udpin:0.0.0.0:5005"
     origin: tuple[float, float] | None = None
+    formation: str = "polygon"
     radius_m: float = 50.0
+    spacing_m: float = 20.0
     alpha: float = 0.05
     solver: str = "ipopt"
     tau_s: float = 8.0
@@ -188,7 +198,9 @@ class ServiceConfig:
             if not (-90 <= lat <= 90 and -180 <= lon <= 180):
                 raise ConfigError(f"origin must be [lat, lon] in degrees, got {self.origin!r}")
             object.__setattr__(self, "origin", (lat, lon))
-        for name in ("radius_m", "tau_s", "max_speed_mps", "lost_after_s", "startup_timeout_s", "sound_speed_mps"):
+        if self.formation not in FORMATIONS:
+            raise ConfigError(f"formation must be one of {FORMATIONS}, got {self.formation!r}")
+        for name in ("radius_m", "spacing_m", "tau_s", "max_speed_mps", "lost_after_s", "startup_timeout_s", "sound_speed_mps"):
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
         for name in ("alpha", "min_speed_mps", "hold_radius_m", "toa_sigma_s", "receiver_position_sigma_m"):
             object.__setattr__(self, name, _positive(name, getattr(self, name), allow_zero=True))
@@ -226,7 +238,8 @@ class ServiceConfig:
     def tracker_config(self) -> TrackerConfig:
         """The tracker this service runs (written into the run log's header)."""
         return TrackerConfig(
-            formation=Formation.regular_polygon(self.n, self.radius_m),
+            formation=(Formation.regular_polygon(self.n, self.radius_m) if self.formation == "polygon"
+                       else Formation.sunflower(self.n, self.spacing_m)),
             planner=PlannerConfig(alpha=self.alphas, solver=self.solver, max_step_m=self.max_speed_mps * self.tau_s,
                                   tau_s=self.tau_s),
             guidance=Guidance(tau_s=self.tau_s, max_speed_mps=self.max_speed_mps, min_speed_mps=self.min_speed_mps,

@@ -263,3 +263,15 @@ def test_scaled_and_regular_polygon_refuse_bad_radii(radius_m):
         Formation.regular_polygon(3, 50.0).scaled(radius_m)
     with pytest.raises(FormationError, match="radius_m"):
         Formation.regular_polygon(3, radius_m)
+
+
+def test_sunflower_is_a_rigid_sparse_disc_with_even_spacing():
+    f = Formation.sunflower(100, 20.0)
+    assert f.n == 100 and len(f.edges) < 3 * f.n  # Delaunay: sparse
+    # every agent's nearest neighbour is about 1.9 spacings away (area π·spacing² each)
+    points = np.asarray(f.shape)
+    gaps = np.linalg.norm(points[:, None] - points[None], axis=2) + np.diag(np.full(100, np.inf))
+    nearest = gaps.min(axis=1)
+    assert 20.0 < np.median(nearest) < 2.2 * 20.0
+    with pytest.raises(FormationError):
+        Formation.sunflower(1)
