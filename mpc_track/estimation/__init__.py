@@ -1,73 +1,42 @@
-"""Target estimation: what the :class:`~mpc_track.tracker.Tracker` asks of an estimator.
+"""Target estimation: the TDOA measurement model and fix, the Cramér–Rao bounds, the ping
+grouper and the three-stage cascade, behind what the :class:`~mpc_track.tracker.Tracker`
+asks of an estimator (:class:`Estimate`, :class:`TargetEstimator`).
 
-An estimator turns the pings heard since the last sample into an estimate of the target's
-horizontal position and velocity. The TDOA cascade (a later module here) and, in simulation,
-truth plus noise implement the same :class:`TargetEstimator` protocol, so nothing else changes
-when one replaces the other.
+Modules, one idea each: :mod:`.estimate` (the protocol), :mod:`.checks` (input checks),
+:mod:`.spd` (Cholesky solves), :mod:`.state` (the constant-velocity state, its prediction and
+Kalman update), :mod:`.tdoa` (model and fix), :mod:`.crlb` (bounds), :mod:`.grouping`
+(detections → pings), :mod:`.xkf` (stage 3's measurement), :mod:`.gating` (the hypotheses
+of a ping that fails the gate), :mod:`.confirmation` (a track from recent fixes),
+:mod:`.config` and :mod:`.cascade`. This file only re-exports; no module of the package
+imports it.
 """
 
-from __future__ import annotations
-
-from dataclasses import dataclass, field
-from typing import Protocol, Sequence, runtime_checkable
-
-import numpy as np
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """The target estimate at time ``t_s``.
-
-    Attributes
-    ----------
-    t_s : float
-        Time the estimate refers to, seconds.
-    position : ndarray (2,)
-        Horizontal position x̂_T, metres ENU.
-    velocity : ndarray (2,)
-        Velocity v̂_T, m/s.
-    covariance : ndarray (4, 4)
-        Covariance of (east, north, v_east, v_north), m² and (m/s)².
-    valid : bool
-        False until the estimator has locked on (the tracker then holds the boats).
-    info : dict
-        What happened in this update (stage used, gated receivers, …), for the recorder.
-    """
-
-    t_s: float
-    position: np.ndarray
-    velocity: np.ndarray
-    covariance: np.ndarray
-    valid: bool = True
-    info: dict = field(default_factory=dict)
-
-
-@runtime_checkable
-class TargetEstimator(Protocol):
-    """Anything with ``update(t_s, detections) -> Estimate``."""
-
-    def update(self, t_s: float, detections: Sequence) -> Estimate:  # pragma: no cover - protocol
-        ...
-
-
-# The implementations import Estimate from here, so they come after it.
-from mpc_track.estimation.tdoa import (  # noqa: E402
-    FixCandidate, Ping, group_pings, slant_ranges, tdoa_covariance, tdoa_fix, tdoa_fix_candidates,
-    tdoa_jacobian, tdoa_residuals,
+from mpc_track.estimation.cascade import TdoaCascade
+from mpc_track.estimation.config import CascadeConfig
+from mpc_track.estimation.crlb import crlb_rmse, posterior_crlb, steady_state_crlb, tdoa_crlb
+from mpc_track.estimation.estimate import Estimate, TargetEstimator
+from mpc_track.estimation.grouping import GroupingParams, Ping, PingGroup, PingGrouper, group_pings
+from mpc_track.estimation.state import CvState, constant_velocity_model
+from mpc_track.estimation.tdoa import (
+    FixCandidate, impossible_pair, slant_ranges, tdoa_covariance, tdoa_fix, tdoa_fix_candidates, tdoa_jacobian,
+    tdoa_residuals,
 )
-from mpc_track.estimation.crlb import crlb_rmse, posterior_crlb, steady_state_crlb, tdoa_crlb  # noqa: E402
-from mpc_track.estimation.cascade import TdoaCascade  # noqa: E402
-from mpc_track.estimation.config import CascadeConfig  # noqa: E402
 
 __all__ = [
     "CascadeConfig",
+    "CvState",
     "Estimate",
     "FixCandidate",
+    "GroupingParams",
     "Ping",
+    "PingGroup",
+    "PingGrouper",
     "TargetEstimator",
     "TdoaCascade",
+    "constant_velocity_model",
     "crlb_rmse",
     "group_pings",
+    "impossible_pair",
     "posterior_crlb",
     "slant_ranges",
     "steady_state_crlb",

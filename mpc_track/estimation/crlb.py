@@ -38,15 +38,18 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from mpc_track.errors import EstimationError
+from mpc_track.estimation.checks import as_depth, as_non_negative, as_position, as_receivers, as_sound_speed
+from mpc_track.estimation.spd import spd_factor, spd_solve
+from mpc_track.estimation.state import CvState, constant_velocity_model
 from mpc_track.estimation.tdoa import (
     DEFAULT_RECEIVER_DEPTH_M, DEFAULT_RECEIVER_POSITION_SIGMA_M, DEFAULT_SOUND_SPEED_MPS,
-    DEFAULT_TOA_SIGMA_S, _depth, _position, _receivers, _sigma, _speed, covariance_from_units, model,
+    DEFAULT_TOA_SIGMA_S, covariance_from_units, model,
 )
 
 __all__ = [
-    "constant_velocity_model",
     "crlb_rmse",
     "fisher_information",
+    "invert_information",
     "posterior_crlb",
     "steady_state_crlb",
     "tdoa_crlb",
@@ -58,8 +61,10 @@ _H_POSITION = np.hstack([np.eye(2), np.zeros((2, 2))])
 def fisher_kernel(x, s, h, var_range, var_pos) -> np.ndarray:
     """Unchecked J = HᵀR⁻¹H (2, 2) of eq. (5), reference receiver 0."""
     _, u, _, H = model(x, s, h, 0)
-    R = covariance_from_units(u, 0, var_range, var_pos)
-    return H.T @ np.linalg.solve(R, H)
+    factor = spd_factor(covariance_from_units(u, 0, var_range, var_pos))
+    if factor is None:
+        raise EstimationError("the range-difference covariance is not positive definite (σ_t = 0 and σ_p = 0?)")
+    return H.T @ spd_solve(factor, H)
 
 
 def fisher_information(position, receivers, tag_depth_m, *, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M,
@@ -85,26 +90,25 @@ def fisher_information(position, receivers, tag_depth_m, *, receiver_depth_m=DEF
     numpy.ndarray, shape (2, 2)
         J, 1/m², symmetric positive semi-definite (rank 1 for m = 2).
     """
-    x, s = _position(position), _receivers(receivers, 2)
-    h = _depth(tag_depth_m, "tag_depth_m") - _depth(receiver_depth_m, "receiver_depth_m")
-    c = _speed(sound_speed_mps)
-    var_range = (c * _sigma(toa_sigma_s, "toa_sigma_s")) ** 2
-    var_pos = _sigma(receiver_position_sigma_m, "receiver_position_sigma_m") ** 2
+    x, s = as_position(position), as_receivers(receivers, 2)
+    h = as_depth(tag_depth_m, "tag_depth_m") - as_depth(receiver_depth_m, "receiver_depth_m")
+    c = as_sound_speed(sound_speed_mps)
+    var_range = (c * as_non_negative(toa_sigma_s, "toa_sigma_s")) ** 2
+    var_pos = as_non_negative(receiver_position_sigma_m, "receiver_position_sigma_m") ** 2
     if var_range == 0 and var_pos == 0:
         raise EstimationError("toa_sigma_s and receiver_position_sigma_m are both 0: the bound is 0")
     J = fisher_kernel(x, s, h, var_range, var_pos)
     return 0.5 * (J + J.T)
 
 
-def _invert_information(J: np.ndarray) -> np.ndarray:
-    try:
-        L = np.linalg.cholesky(J)
-    except np.linalg.LinAlgError:
-        return np.full((2, 2), np.inf)
-    Li = np.linalg.solve(L, np.eye(2))
-    if not np.all(np.isfinite(Li)) or np.linalg.cond(J) > 1e14:
-        return np.full((2, 2), np.inf)
-    return Li.T @ Li  # J⁻¹ = L⁻ᵀL⁻¹
+def invert_information(J: np.ndarray) -> np.ndarray:
+    """J⁻¹ of a symmetric Fisher information (n, n) by Cholesky; all ``inf`` where J is
+    singular or so ill-conditioned (cond > 1e14) that the bound means nothing."""
+    factor = spd_factor(J)
+    if factor is None or np.linalg.cond(J) > 1e14:
+        return np.full(J.shape, np.inf)
+    inverse = spd_solve(factor, np.eye(len(J)))
+    return inverse if np.all(np.isfinite(inverse)) else np.full(J.shape, np.inf)
 
 
 def tdoa_crlb(position, receivers, tag_depth_m, *, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M,
@@ -120,7 +124,7 @@ def tdoa_crlb(position, receivers, tag_depth_m, *, receiver_depth_m=DEFAULT_RECE
         The bound, m²; all ``inf`` where J is singular (m = 2, collinear receivers with the
         tag on their line).
     """
-    return _invert_information(fisher_information(
+    return invert_information(fisher_information(
         position, receivers, tag_depth_m, receiver_depth_m=receiver_depth_m,
         sound_speed_mps=sound_speed_mps, toa_sigma_s=toa_sigma_s,
         receiver_position_sigma_m=receiver_position_sigma_m))
@@ -130,33 +134,6 @@ def crlb_rmse(position, receivers, tag_depth_m, **kwargs) -> float:
     """√trace of :func:`tdoa_crlb` (same arguments): the lowest horizontal RMS error, m, of
     an unbiased single-ping estimate (``inf`` where the geometry is singular)."""
     return float(np.sqrt(np.trace(tdoa_crlb(position, receivers, tag_depth_m, **kwargs))))
-
-
-def constant_velocity_model(dt_s: float, process_noise_psd: float) -> tuple[np.ndarray, np.ndarray]:
-    """Transition F and process noise Q of the constant-velocity model over ``dt_s``.
-
-    State (e, n, v_e, v_n); white-noise acceleration of spectral density q per axis:
-    F = [[I, Δt I], [0, I]], Q = q [[Δt³/3 I, Δt²/2 I], [Δt²/2 I, Δt I]] (|Δt| in Q, so a
-    negative Δt extrapolates backwards with growing uncertainty).
-
-    Parameters
-    ----------
-    dt_s : float
-        Δt, s.
-    process_noise_psd : float
-        q, m²/s³, ≥ 0.
-
-    Returns
-    -------
-    F, Q : numpy.ndarray, shape (4, 4)
-    """
-    dt, q = float(dt_s), float(process_noise_psd)
-    a = abs(dt)
-    F = np.eye(4)
-    F[0, 2] = F[1, 3] = dt
-    q11, q12, q22 = q * a**3 / 3.0, q * a * a / 2.0, q * a
-    Q = np.array([[q11, 0, q12, 0], [0, q11, 0, q12], [q12, 0, q22, 0], [0, q12, 0, q22]])
-    return F, Q
 
 
 def _check_psd(process_noise_psd) -> float:
@@ -202,15 +179,15 @@ def posterior_crlb(fisher, times_s, process_noise_psd: float, prior_covariance) 
     q = _check_psd(process_noise_psd)
     out = np.empty((len(t), 4, 4))
     t_prev = t[0] if len(t) else 0.0
+    state = CvState(np.zeros(4), P, t_prev)
     for k in range(len(t)):
-        F, Q = constant_velocity_model(t[k] - t_prev, q)
-        P = F @ P @ F.T + Q
+        P = state.predict(t[k], q).P
         PH = P @ _H_POSITION.T  # (4, 2)
         gain = np.linalg.solve(np.eye(2) + J[k] @ PH[:2], J[k] @ PH.T)  # (I + J S)⁻¹ J Hₚ P⁻
         P = P - PH @ gain
         P = 0.5 * (P + P.T)
         out[k] = P
-        t_prev = t[k]
+        state = CvState(state.x, P, t[k])
     return out
 
 
@@ -243,12 +220,10 @@ def steady_state_crlb(fisher, period_s: float, process_noise_psd: float) -> np.n
     q = _check_psd(process_noise_psd)
     if q == 0:
         raise EstimationError("process_noise_psd must be > 0 for a steady state (q = 0: the bound → 0)")
-    R = _invert_information(0.5 * (J + J.T))
+    R = invert_information(0.5 * (J + J.T))
     if not np.all(np.isfinite(R)):
         raise EstimationError("the per-ping information is singular: no steady state")
     F, Q = constant_velocity_model(tau, q)
     prior = solve_discrete_are(F.T, _H_POSITION.T, Q, R)
-    S = _H_POSITION @ prior @ _H_POSITION.T + R
-    PH = prior @ _H_POSITION.T
-    post = prior - PH @ np.linalg.solve(S, PH.T)
-    return 0.5 * (post + post.T)
+    # the covariance after a measurement of covariance J⁻¹ (the mean plays no part)
+    return CvState(np.zeros(4), prior, 0.0).update(np.zeros(2), _H_POSITION, R).state.P

@@ -1,9 +1,9 @@
 """One ping's detections across receivers, on the detections' own clock.
 
 :class:`PingGrouper` gathers the detections of one ping as they arrive (the live feed, the
-simulated fleet, the in-process simulator); :func:`~mpc_track.estimation.tdoa.group_pings`
-sorts a finished batch with the same class. It works on whatever clock its detections carry
-(``toa_s``), so it runs unchanged at k× real time.
+simulated fleet, the in-process simulator); :func:`group_pings` sorts a finished batch with
+the same class into :class:`Ping` arrays for the estimator. It works on whatever clock its
+detections carry (``toa_s``), so it runs unchanged at k× real time.
 """
 
 from __future__ import annotations
@@ -12,9 +12,12 @@ import logging
 import math
 from dataclasses import dataclass, field
 
-from mpc_track.errors import ParameterError
+import numpy as np
 
-__all__ = ["GroupingParams", "PingGroup", "PingGrouper"]
+from mpc_track.errors import EstimationError, ParameterError
+from mpc_track.estimation.checks import as_non_negative, as_sound_speed
+
+__all__ = ["GroupingParams", "Ping", "PingGroup", "PingGrouper", "group_pings"]
 
 log = logging.getLogger(__name__)
 
@@ -203,3 +206,119 @@ class PingGrouper:
         self._open = [g for g in self._open if g not in due]
         self._closed.extend(due)
         return [g.close() for g in sorted(due, key=lambda g: g.t_min)]
+
+
+# --- a finished batch → pings for the estimator ----------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Ping:
+    """The arrivals of one ping of one tag, one per receiver, in order of arrival.
+
+    Attributes
+    ----------
+    receiver_positions : numpy.ndarray, shape (m, 2)
+        Reported receiver positions at reception, m.
+    toa_s : numpy.ndarray, shape (m,)
+        Times of arrival, s.
+    receiver_ids : numpy.ndarray of int, shape (m,)
+    tag_id : int
+    depth_m : float
+        Tag depth transmitted with the ping (median over the receivers), m positive down.
+    """
+
+    receiver_positions: np.ndarray
+    toa_s: np.ndarray
+    receiver_ids: np.ndarray
+    tag_id: int
+    depth_m: float
+
+
+@dataclass(frozen=True, eq=False)
+class _Arrival:
+    """A detection read and checked once (what :class:`PingGrouper` needs, and the rest)."""
+
+    toa_s: float
+    receiver_id: int
+    receiver_position: np.ndarray  # (2,) m, a copy
+    depth_m: float
+    tag_id: int
+
+
+def _read_detection(k: int, det) -> _Arrival:
+    try:
+        rid, tag = det.receiver_id, det.tag_id
+        toa, depth = float(det.toa_s), float(det.depth_m)
+        pos = np.array(det.receiver_position, dtype=float)  # a copy: the detection is not touched
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise EstimationError(f"detection {k} lacks receiver_id, toa_s, receiver_position, tag_id or "
+                              f"depth_m: {det!r}") from exc
+    for name, value in (("receiver_id", rid), ("tag_id", tag)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise EstimationError(f"detection {k}: {name} must be an integer >= 0, got {value!r}")
+    if not (math.isfinite(toa) and math.isfinite(depth)) or depth < 0:
+        raise EstimationError(f"detection {k}: toa_s and depth_m must be finite, depth >= 0; got {toa}, {depth}")
+    if pos.shape != (2,) or not np.all(np.isfinite(pos)):
+        raise EstimationError(f"detection {k}: receiver_position must be a finite (2,) array, "
+                              f"got {det.receiver_position!r}")
+    return _Arrival(toa, int(rid), pos, depth, int(tag))
+
+
+def _ping(group: PingGroup) -> Ping:
+    arrivals = group.detections
+    return Ping(np.array([a.receiver_position for a in arrivals]), np.array([a.toa_s for a in arrivals]),
+                np.array([a.receiver_id for a in arrivals]), group.tag_id,
+                float(np.median([a.depth_m for a in arrivals])))
+
+
+def group_pings(detections, sound_speed_mps: float = 1500.0, timing_slack_s: float = 0.06) -> list[Ping]:
+    """Sort a batch of detections into pings, in time order: :class:`PingGrouper` on the batch.
+
+    The detections, sorted by TOA, are added to a grouper whose window is
+    w = (diagonal of the bounding box of the batch's reported receiver positions)/c +
+    ``timing_slack_s`` (the diagonal bounds every baseline), and it is flushed. So, per tag,
+    an arrival later than its ping's first by more than w starts a new ping: the arrivals
+    of one ping differ by at most a baseline over c (the triangle inequality on the slant
+    ranges, the depth being common), plus timing noise and a late (multipath) arrival. Pings
+    of one tag (seconds apart) are not merged as long as w is below the ping period. A
+    receiver heard twice within a ping keeps its earliest arrival (the direct path; an echo
+    is later).
+
+    Parameters
+    ----------
+    detections : iterable
+        Objects with ``receiver_id`` (int ≥ 0), ``toa_s`` (s), ``receiver_position``
+        ((2,) m), ``tag_id`` (int ≥ 0) and ``depth_m`` (m, ≥ 0), e.g.
+        :class:`mpc_track.models.acoustics.Detection`; None is no detections.
+    sound_speed_mps : float
+        c, m/s.
+    timing_slack_s : float
+        s, ≥ 0.
+
+    Returns
+    -------
+    list of Ping
+        Ordered by first arrival.
+
+    Raises
+    ------
+    EstimationError
+        A detection lacking a field or with an invalid one (the message names its index),
+        c ≤ 0 or a negative slack.
+    """
+    c = as_sound_speed(sound_speed_mps)
+    slack = as_non_negative(timing_slack_s, "timing_slack_s")
+    if detections is None:
+        return []
+    try:
+        items = list(detections)
+    except TypeError as exc:
+        raise EstimationError(f"detections must be a sequence, got {type(detections).__name__}") from exc
+    arrivals = sorted((_read_detection(k, d) for k, d in enumerate(items)), key=lambda a: a.toa_s)
+    if not arrivals:
+        return []
+    spread_m = float(np.hypot(*np.ptp(np.array([a.receiver_position for a in arrivals]), axis=0)))
+    grouper = PingGrouper(GroupingParams(max_baseline_m=spread_m, sound_speed_mps=c, timing_slack_s=slack,
+                                         latency_s=0.0))
+    groups = [g for a in arrivals for g in grouper.add(a)] + grouper.flush()
+    return [_ping(g) for g in groups]

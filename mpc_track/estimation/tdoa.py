@@ -32,7 +32,8 @@ reference unless every other arrival is later still. Weighted with the full cova
 estimates, χ² values and the Cramér–Rao bound do not depend on the choice: changing the
 reference is an invertible linear map of d under which R transforms alike.
 
-:func:`group_pings` turns the detections heard since the last sample into pings.
+:func:`impossible_pair` finds a ping that no position explains (a range difference longer
+than its baseline); the fix refuses it.
 
 Units: metres, seconds, m/s; positions (east, north) in local ENU; depths positive down.
 Shapes: one position is ``(2,)``, m receivers ``(m, 2)``, TOAs ``(m,)``. Inputs are never
@@ -45,16 +46,20 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import solve_triangular
 from scipy.optimize import brentq
 
-from mpc_track.models.checks import finite_float
 from mpc_track.errors import EstimationError
+from mpc_track.estimation.checks import (
+    as_depth, as_non_negative, as_position, as_receivers, as_reference, as_sound_speed, as_toas, check_distinct,
+    collinear,
+)
+from mpc_track.estimation.spd import spd_factor, spd_solve
 
 __all__ = [
     "FixCandidate",
-    "Ping",
-    "group_pings",
     "earliest_reference",
+    "impossible_pair",
     "predicted_range_differences",
     "range_differences",
     "slant_ranges",
@@ -70,10 +75,6 @@ DEFAULT_RECEIVER_DEPTH_M = 0.5
 DEFAULT_TOA_SIGMA_S = 1e-3
 DEFAULT_RECEIVER_POSITION_SIGMA_M = 1.0
 
-# Receivers closer than this are "coincident": their TDOA carries no position information.
-COINCIDENT_M = 1e-3
-# |sin| of the smallest angle spanned by the receivers below which they are "collinear".
-_COLLINEAR_SIN = 1e-9
 # A second fix candidate is kept only if its χ² is within this of the best one's
 # (a likelihood ratio of e⁸ ≈ 3000): genuinely ambiguous roots survive, stray ones do not.
 AMBIGUITY_CHI2 = 16.0
@@ -83,92 +84,12 @@ _GN_MAX_ITER = 20
 _GN_STEP_HALVINGS = 8
 _GN_TOL = 1e-7  # step (relative to the largest range) at which Gauss–Newton stops
 _TINY_RANGE_M = 1e-12
-
-
-# --- input checks ----------------------------------------------------------------------------
-
-
-def _float(value, what: str) -> float:
-    return finite_float(value, what, EstimationError)
-
-
-def _depth(value, what: str) -> float:
-    x = _float(value, what)
-    if x < 0:
-        raise EstimationError(f"{what} is metres positive down and must be >= 0, got {x}")
-    return x
-
-
-def _speed(value) -> float:
-    c = _float(value, "sound_speed_mps")
-    if c <= 0:
-        raise EstimationError(f"sound_speed_mps must be > 0, got {c}")
-    return c
-
-
-def _sigma(value, what: str) -> float:
-    x = _float(value, what)
-    if x < 0:
-        raise EstimationError(f"{what} must be >= 0, got {x}")
-    return x
-
-
-def _position(value) -> np.ndarray:
-    try:
-        p = np.array(value, dtype=float)  # a copy: the caller's array is never touched
-    except (TypeError, ValueError) as exc:
-        raise EstimationError(f"position must be a (2,) array of metres, got {value!r}") from exc
-    if p.shape != (2,):
-        raise EstimationError(f"position must have shape (2,) (east, north m), got {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise EstimationError(f"position must be finite, got {p}")
-    return p
-
-
-def _receivers(value, min_count: int = 2) -> np.ndarray:
-    try:
-        s = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise EstimationError(f"receivers must be an (m, 2) array of metres, got {value!r}") from exc
-    if s.ndim != 2 or s.shape[1] != 2:
-        raise EstimationError(f"receivers must have shape (m, 2), got {s.shape}")
-    if s.shape[0] < min_count:
-        raise EstimationError(f"need at least {min_count} receivers, got {s.shape[0]}")
-    if not np.all(np.isfinite(s)):
-        raise EstimationError("receiver positions must be finite")
-    return s
-
-
-def _toas(value, m: int) -> np.ndarray:
-    try:
-        t = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise EstimationError(f"toa_s must be an (m,) array of seconds, got {value!r}") from exc
-    if t.shape != (m,):
-        raise EstimationError(f"toa_s must have shape ({m},) like the receivers, got {t.shape}")
-    if not np.all(np.isfinite(t)):
-        raise EstimationError("toa_s must be finite")
-    return t
-
-
-def _reference(reference, m: int) -> int:
-    if isinstance(reference, bool) or not isinstance(reference, (int, np.integer)):
-        raise EstimationError(f"reference must be an integer index, got {reference!r}")
-    if not 0 <= reference < m:
-        raise EstimationError(f"reference must be in [0, {m}), got {reference}")
-    return int(reference)
-
-
-def check_distinct(receivers: np.ndarray) -> None:
-    """Raise EstimationError if two receivers (``(m, 2)``, m) are closer than 1 mm."""
-    diff = receivers[:, None, :] - receivers[None, :, :]
-    dist2 = np.einsum("ijk,ijk->ij", diff, diff)
-    iu = np.triu_indices(len(receivers), 1)
-    close = dist2[iu] < COINCIDENT_M**2
-    if np.any(close):
-        k = int(np.flatnonzero(close)[0])
-        raise EstimationError(f"receivers {iu[0][k]} and {iu[1][k]} coincide (closer than "
-                              f"{COINCIDENT_M} m): their TDOA carries no information")
+# A range difference may exceed its baseline by this much (rounding) before no noise-free
+# position explains it (impossible_pair's default).
+BASELINE_TOLERANCE_M = 1e-6
+# The fix refuses a ping whose range difference exceeds its baseline by more than this many σ
+# of the noise: a true ping near the extension of a baseline does so with probability < 1e-9.
+IMPOSSIBLE_SIGMAS = 6.0
 
 
 # --- the model (unchecked kernels, also used by the cascade) ----------------------------------
@@ -202,26 +123,11 @@ def covariance_from_units(u: np.ndarray, ref: int, var_range_m2: float, var_pos_
     return np.diag(v[keep]) + v[ref]
 
 
-def cholesky(matrix: np.ndarray) -> np.ndarray | None:
-    """Lower Cholesky factor L (LLᵀ = matrix) of a symmetric matrix, None if it is not
-    positive definite (numpy's LAPACK call: cheap for the few-by-few matrices here)."""
-    try:
-        L = np.linalg.cholesky(matrix)
-    except np.linalg.LinAlgError:
-        return None
-    return L if np.all(np.isfinite(L)) else None
-
-
-def cho_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(LLᵀ)⁻¹b by two triangular solves (numpy's ``solve`` on the small factors)."""
-    return np.linalg.solve(L.T, np.linalg.solve(L, b))
-
-
-def _spd_factor(matrix: np.ndarray, what: str) -> np.ndarray:
-    L = cholesky(matrix)
-    if L is None:
+def _spd_factor(matrix: np.ndarray, what: str):
+    factor = spd_factor(matrix)
+    if factor is None:
         raise EstimationError(f"{what} is not positive definite")
-    return L
+    return factor
 
 
 # --- public model functions ------------------------------------------------------------------
@@ -244,8 +150,8 @@ def slant_ranges(position, receivers, tag_depth_m, receiver_depth_m=DEFAULT_RECE
     numpy.ndarray, shape (m,)
         ρ_i, m.
     """
-    x, s = _position(position), _receivers(receivers, 1)
-    h = _depth(tag_depth_m, "tag_depth_m") - _depth(receiver_depth_m, "receiver_depth_m")
+    x, s = as_position(position), as_receivers(receivers, 1)
+    h = as_depth(tag_depth_m, "tag_depth_m") - as_depth(receiver_depth_m, "receiver_depth_m")
     diff = x - s
     return np.sqrt(np.einsum("ij,ij->i", diff, diff) + h * h)
 
@@ -279,8 +185,8 @@ def range_differences(toa_s, sound_speed_mps=DEFAULT_SOUND_SPEED_MPS, *, referen
     t = np.array(toa_s, dtype=float)
     if t.ndim != 1 or t.size < 2:
         raise EstimationError(f"toa_s must have shape (m,), m >= 2, got {t.shape}")
-    t = _toas(t, t.size)
-    c, ref = _speed(sound_speed_mps), _reference(reference, t.size)
+    t = as_toas(t, t.size)
+    c, ref = as_sound_speed(sound_speed_mps), as_reference(reference, t.size)
     return c * (t[_others(t.size, ref)] - t[ref])
 
 
@@ -290,9 +196,9 @@ def predicted_range_differences(position, receivers, tag_depth_m, receiver_depth
 
     Parameters as :func:`slant_ranges`, m ≥ 2; ``reference`` the index r.
     """
-    x, s = _position(position), _receivers(receivers, 2)
-    h = _depth(tag_depth_m, "tag_depth_m") - _depth(receiver_depth_m, "receiver_depth_m")
-    return model(x, s, h, _reference(reference, len(s)))[2]
+    x, s = as_position(position), as_receivers(receivers, 2)
+    h = as_depth(tag_depth_m, "tag_depth_m") - as_depth(receiver_depth_m, "receiver_depth_m")
+    return model(x, s, h, as_reference(reference, len(s)))[2]
 
 
 def tdoa_residuals(position, receivers, toa_s, tag_depth_m, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M,
@@ -319,8 +225,8 @@ def tdoa_residuals(position, receivers, toa_s, tag_depth_m, receiver_depth_m=DEF
     numpy.ndarray, shape (m − 1,)
         Residuals, m.
     """
-    s = _receivers(receivers, 2)
-    d = range_differences(_toas(toa_s, len(s)), sound_speed_mps, reference=reference)
+    s = as_receivers(receivers, 2)
+    d = range_differences(as_toas(toa_s, len(s)), sound_speed_mps, reference=reference)
     return d - predicted_range_differences(position, s, tag_depth_m, receiver_depth_m, reference=reference)
 
 
@@ -337,9 +243,9 @@ def tdoa_jacobian(position, receivers, tag_depth_m, receiver_depth_m=DEFAULT_REC
     numpy.ndarray, shape (m − 1, 2)
         ∂d/∂x, m/m.
     """
-    x, s = _position(position), _receivers(receivers, 2)
-    h = _depth(tag_depth_m, "tag_depth_m") - _depth(receiver_depth_m, "receiver_depth_m")
-    return model(x, s, h, _reference(reference, len(s)))[3]
+    x, s = as_position(position), as_receivers(receivers, 2)
+    h = as_depth(tag_depth_m, "tag_depth_m") - as_depth(receiver_depth_m, "receiver_depth_m")
+    return model(x, s, h, as_reference(reference, len(s)))[3]
 
 
 def tdoa_covariance(position, receivers, tag_depth_m, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M, *,
@@ -375,12 +281,12 @@ def tdoa_covariance(position, receivers, tag_depth_m, receiver_depth_m=DEFAULT_R
     numpy.ndarray, shape (m − 1, m − 1)
         R, m², symmetric positive semi-definite (definite if σ_t > 0).
     """
-    x, s = _position(position), _receivers(receivers, 2)
-    h = _depth(tag_depth_m, "tag_depth_m") - _depth(receiver_depth_m, "receiver_depth_m")
-    c = _speed(sound_speed_mps)
-    sigma_t = _sigma(toa_sigma_s, "toa_sigma_s")
-    sigma_p = _sigma(receiver_position_sigma_m, "receiver_position_sigma_m")
-    ref = _reference(reference, len(s))
+    x, s = as_position(position), as_receivers(receivers, 2)
+    h = as_depth(tag_depth_m, "tag_depth_m") - as_depth(receiver_depth_m, "receiver_depth_m")
+    c = as_sound_speed(sound_speed_mps)
+    sigma_t = as_non_negative(toa_sigma_s, "toa_sigma_s")
+    sigma_p = as_non_negative(receiver_position_sigma_m, "receiver_position_sigma_m")
+    ref = as_reference(reference, len(s))
     u = model(x, s, h, ref)[1]
     return covariance_from_units(u, ref, (c * sigma_t) ** 2, sigma_p**2)
 
@@ -411,17 +317,6 @@ class FixCandidate:
     chi2: float
     covariance: np.ndarray
     reference_range_m: float
-
-
-def _collinear(s: np.ndarray) -> bool:
-    """Whether the receivers lie on a line: the smaller eigenvalue of their 2×2 scatter
-    matrix is below _COLLINEAR_SIN² times the larger (closed form for a 2×2)."""
-    c = s - s.mean(axis=0)
-    a, b, d = float(c[:, 0] @ c[:, 0]), float(c[:, 0] @ c[:, 1]), float(c[:, 1] @ c[:, 1])
-    half_trace, det = 0.5 * (a + d), a * d - b * b
-    root = math.sqrt(max(half_trace * half_trace - det, 0.0))
-    big, small = half_trace + root, half_trace - root
-    return big <= 0 or small <= _COLLINEAR_SIN**2 * big
 
 
 def _quadratic_roots(a: float, b: float, c: float) -> tuple[list[float], bool]:
@@ -489,10 +384,10 @@ def _sr_ls(G: np.ndarray, b: np.ndarray, h: float) -> np.ndarray | None:
     decreasing on the interval where GᵀG + λD ≻ 0, −1/Λ_max < λ < −1/Λ_min: one root,
     the global minimiser. Returns None in the degenerate ("hard") case.
     """
-    L = cholesky(G.T @ G)
-    if L is None:
+    factor = spd_factor(G.T @ G)
+    if factor is None:
         return None
-    Li = np.linalg.solve(L, np.eye(3))  # L⁻¹ of a 3×3 triangular factor
+    Li = solve_triangular(np.tril(factor[0]), np.eye(3), lower=True)  # L⁻¹ of the 3×3 factor
     K = Li @ np.diag([1.0, 1.0, -1.0]) @ Li.T
     lam, V = np.linalg.eigh(K)
     w = V.T @ (Li @ (G.T @ b))
@@ -529,22 +424,22 @@ def gauss_newton(x0, s, d, h, ref, var_range, var_pos, max_iter=_GN_MAX_ITER):
     """
     x = np.array(x0, dtype=float)
     r, H, factor, rho = _whitened(x, s, d, h, ref, var_range, var_pos)
-    rw = cho_solve(factor, np.column_stack([r, H]))  # R⁻¹[r, H]
+    rw = spd_solve(factor, np.column_stack([r, H]))  # R⁻¹[r, H]
     cost = float(r @ rw[:, 0])
     tol = _GN_TOL * (1.0 + float(np.max(rho)))
     for _ in range(max_iter):
         N = H.T @ rw[:, 1:]  # HᵀR⁻¹H
         g = H.T @ rw[:, 0]  # HᵀR⁻¹r
-        LN = cholesky(N)
+        LN = spd_factor(N)
         if LN is None:
             break
-        step = cho_solve(LN, g)
+        step = spd_solve(LN, g)
         if float(np.sqrt(step @ step)) <= tol:
             # Converged: take the last, tiny step unchecked (the re-weighting of R makes the
             # cost wobble at this scale, which would fool a line search) and stop.
             x = x + step
             r, H, factor, rho = _whitened(x, s, d, h, ref, var_range, var_pos)
-            rw = cho_solve(factor, np.column_stack([r, H]))
+            rw = spd_solve(factor, np.column_stack([r, H]))
             cost = float(r @ rw[:, 0])
             break
         # Line search on the cost with R frozen at x (a proper descent direction for it);
@@ -553,18 +448,46 @@ def gauss_newton(x0, s, d, h, ref, var_range, var_pos, max_iter=_GN_MAX_ITER):
         for _ in range(_GN_STEP_HALVINGS):
             x_new = x + t * step
             r_new = d - model(x_new, s, h, ref)[2]
-            if float(r_new @ cho_solve(factor, r_new)) <= cost + 1e-12 * max(cost, 1.0):
+            if float(r_new @ spd_solve(factor, r_new)) <= cost + 1e-12 * max(cost, 1.0):
                 break
             t *= 0.5
         else:
             break
         x = x_new
         r, H, factor, rho = _whitened(x, s, d, h, ref, var_range, var_pos)
-        rw = cho_solve(factor, np.column_stack([r, H]))
+        rw = spd_solve(factor, np.column_stack([r, H]))
         cost = float(r @ rw[:, 0])
-    LN = cholesky(H.T @ rw[:, 1:])
-    cov = np.full((2, 2), np.inf) if LN is None else cho_solve(LN, np.eye(2))
+    LN = spd_factor(H.T @ rw[:, 1:])
+    cov = np.full((2, 2), np.inf) if LN is None else spd_solve(LN, np.eye(2))
     return x, max(cost, 0.0), 0.5 * (cov + cov.T), rho
+
+
+def impossible_pair(receivers: np.ndarray, toa_s: np.ndarray, sound_speed_mps: float,
+                    tolerance_m: float = BASELINE_TOLERANCE_M):
+    """The pair of receivers whose range difference is longer than their baseline, or None.
+
+    For any tag position |ρ_i − ρ_j| ≤ ‖s_i − s_j‖ (the triangle inequality; the receivers
+    share the depth z_R), so a measured |d_ij| = c|t_i − t_j| longer than the baseline by
+    more than ``tolerance_m`` is explained by no position: noise (near the extension of the
+    baseline), or beyond the noise a clock error, a wrong receiver position, a late
+    (multipath) arrival or two pings merged. Unchecked kernel: ``receivers`` (m, 2) m,
+    ``toa_s`` (m,) s, ``sound_speed_mps`` c.
+
+    Returns
+    -------
+    (i, j, range_difference_m, baseline_m) or None
+        The pair (i < j) with the largest excess |d_ij| − ‖s_i − s_j‖.
+    """
+    diff = receivers[:, None, :] - receivers[None, :, :]
+    baseline = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    d = sound_speed_mps * np.abs(toa_s[:, None] - toa_s[None, :])
+    iu = np.triu_indices(len(toa_s), 1)
+    excess = (d - baseline)[iu]
+    if excess.size == 0 or np.max(excess) <= tolerance_m:
+        return None
+    k = int(np.argmax(excess))
+    i, j = int(iu[0][k]), int(iu[1][k])
+    return i, j, float(d[i, j]), float(baseline[i, j])
 
 
 def solve_fix(s, toa, h, c, var_range, var_pos, refine=True, max_chi2_excess=AMBIGUITY_CHI2):
@@ -573,7 +496,15 @@ def solve_fix(s, toa, h, c, var_range, var_pos, refine=True, max_chi2_excess=AMB
     others = _others(len(s), ref)
     d = c * (toa[others] - toa[ref])
     scale = float(np.max(np.ptp(s, axis=0))) + abs(h)
-    tol = 3.0 * math.sqrt(2.0 * (var_range + var_pos)) + 1e-9 * scale
+    sigma_d = math.sqrt(2.0 * (var_range + var_pos))  # σ of a range difference (an upper bound)
+    tol = 3.0 * sigma_d + 1e-9 * scale
+    pair = impossible_pair(s, toa, c, IMPOSSIBLE_SIGMAS * sigma_d + 1e-9 * scale)
+    if pair is not None:
+        i, j, d_m, baseline_m = pair
+        raise EstimationError(
+            f"impossible ping: receivers {i} and {j} are {baseline_m:.3f} m apart but their arrivals "
+            f"differ by {d_m / c * 1e3:.3f} ms ({d_m:.3f} m at {c:g} m/s), beyond the noise; no position "
+            f"explains that (check the receivers' clock sync and positions, or whether two pings were merged)")
     seeds = _closed_form_seeds(s, d, h, ref, tol)
     if not seeds:
         raise EstimationError("the arrivals admit no position (every root of the closed form has "
@@ -585,16 +516,26 @@ def solve_fix(s, toa, h, c, var_range, var_pos, refine=True, max_chi2_excess=AMB
         # An exact root of three receivers has zero residual: Gauss–Newton would not move it.
         iterations = _GN_MAX_ITER if refine and not exact else 0
         x, chi2, cov, rho = gauss_newton(x0, s, d, h, ref, var_range, var_pos, iterations)
-        if not np.all(np.isfinite(x)):
+        if not np.all(np.isfinite(x)) or _uninformative(cov, float(rho[ref]), scale):
             continue
         if any(np.hypot(*(x - f.position)) < _SAME_CANDIDATE_M for f in found):
             continue
         found.append(FixCandidate(x, float(chi2), cov, float(rho[ref])))
     if not found:
-        raise EstimationError("the fix did not converge to a finite position")
+        raise EstimationError("the fix found no position it can locate (a range difference at or beyond "
+                              "its baseline puts the root at infinity): inconsistent TOAs or a target "
+                              "far outside the receivers")
     found.sort(key=lambda f: f.chi2)
     best = found[0].chi2
     return tuple(f for f in found if f.chi2 <= best + max_chi2_excess)[:2]
+
+
+def _uninformative(covariance: np.ndarray, reference_range_m: float, scale_m: float) -> bool:
+    """A root whose σ (√trace of its covariance, m) exceeds both its range and the receivers'
+    extent carries no position: the asymptote of a hyperbola, where a range difference at or
+    beyond its baseline puts the closed-form root (10¹⁵ m away, say)."""
+    sigma = math.sqrt(float(np.trace(covariance))) if np.all(np.isfinite(covariance)) else math.inf
+    return sigma > max(reference_range_m, scale_m)
 
 
 def tdoa_fix_candidates(receivers, toa_s, tag_depth_m, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M,
@@ -603,16 +544,16 @@ def tdoa_fix_candidates(receivers, toa_s, tag_depth_m, receiver_depth_m=DEFAULT_
                         receiver_position_sigma_m=DEFAULT_RECEIVER_POSITION_SIGMA_M
                         ) -> tuple[FixCandidate, ...]:
     """Every admissible position of one ping, with χ² and covariance: see :func:`tdoa_fix`."""
-    s = _receivers(receivers, 3)
-    toa = _toas(toa_s, len(s))
-    h = _depth(tag_depth_m, "tag_depth_m") - _depth(receiver_depth_m, "receiver_depth_m")
-    c = _speed(sound_speed_mps)
-    sigma_t = _sigma(toa_sigma_s, "toa_sigma_s")
-    sigma_p = _sigma(receiver_position_sigma_m, "receiver_position_sigma_m")
+    s = as_receivers(receivers, 3)
+    toa = as_toas(toa_s, len(s))
+    h = as_depth(tag_depth_m, "tag_depth_m") - as_depth(receiver_depth_m, "receiver_depth_m")
+    c = as_sound_speed(sound_speed_mps)
+    sigma_t = as_non_negative(toa_sigma_s, "toa_sigma_s")
+    sigma_p = as_non_negative(receiver_position_sigma_m, "receiver_position_sigma_m")
     if sigma_t == 0 and sigma_p == 0:
         sigma_t = 1e-9  # weights only: noise-free data still need a positive-definite R
     check_distinct(s)
-    if _collinear(s):
+    if collinear(s):
         raise EstimationError("the receivers are collinear: the fix is ambiguous across their line")
     return solve_fix(s, toa, h, c, (c * sigma_t) ** 2, sigma_p**2, refine=refine)
 
@@ -659,114 +600,14 @@ def tdoa_fix(receivers, toa_s, tag_depth_m, receiver_depth_m=DEFAULT_RECEIVER_DE
     ------
     EstimationError
         m < 3, shapes that do not match, non-finite input, coincident or collinear
-        receivers, c ≤ 0, negative depths or σ, or no admissible root.
+        receivers, c ≤ 0, negative depths or σ, an impossible ping (a range difference
+        longer than the baseline of its two receivers by more than 6σ of the noise:
+        :func:`impossible_pair`), no admissible root, or only roots that locate nothing
+        (σ beyond both their range and the receivers' extent: the asymptote where a range
+        difference at or just past its baseline sends the closed form) — never a point
+        10¹⁵ m away.
     """
     found = tdoa_fix_candidates(receivers, toa_s, tag_depth_m, receiver_depth_m, sound_speed_mps,
                                 refine=refine, toa_sigma_s=toa_sigma_s,
                                 receiver_position_sigma_m=receiver_position_sigma_m)
     return np.array([f.position for f in found])
-
-
-# --- detections → pings ----------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class Ping:
-    """The arrivals of one ping of one tag, one per receiver.
-
-    Attributes
-    ----------
-    receiver_positions : numpy.ndarray, shape (m, 2)
-        Reported receiver positions at reception, m.
-    toa_s : numpy.ndarray, shape (m,)
-        Times of arrival, s.
-    receiver_ids : numpy.ndarray of int, shape (m,)
-    tag_id : int
-    depth_m : float
-        Tag depth transmitted with the ping (median over the receivers), m positive down.
-    """
-
-    receiver_positions: np.ndarray
-    toa_s: np.ndarray
-    receiver_ids: np.ndarray
-    tag_id: int
-    depth_m: float
-
-
-def _read_detection(k: int, det) -> tuple:
-    try:
-        rid, tag = det.receiver_id, det.tag_id
-        toa, depth = float(det.toa_s), float(det.depth_m)
-        pos = np.array(det.receiver_position, dtype=float)  # a copy: the detection is not touched
-    except (AttributeError, TypeError, ValueError) as exc:
-        raise EstimationError(f"detection {k} lacks receiver_id, toa_s, receiver_position, tag_id or "
-                              f"depth_m: {det!r}") from exc
-    for name, value in (("receiver_id", rid), ("tag_id", tag)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-            raise EstimationError(f"detection {k}: {name} must be an integer >= 0, got {value!r}")
-    if not (math.isfinite(toa) and math.isfinite(depth)) or depth < 0:
-        raise EstimationError(f"detection {k}: toa_s and depth_m must be finite, depth >= 0; got {toa}, {depth}")
-    if pos.shape != (2,) or not np.all(np.isfinite(pos)):
-        raise EstimationError(f"detection {k}: receiver_position must be a finite (2,) array, "
-                              f"got {det.receiver_position!r}")
-    return toa, int(rid), pos, depth, int(tag)
-
-
-def group_pings(detections, sound_speed_mps=DEFAULT_SOUND_SPEED_MPS, timing_slack_s: float = 0.06) -> list[Ping]:
-    """Sort detections into pings, in time order.
-
-    Per tag, arrivals sorted by TOA start a new ping when later than the ping's first by more
-    than w = (diagonal of the bounding box of all reported receiver positions)/c +
-    ``timing_slack_s``: the arrivals of one ping differ by at most a baseline over c (the
-    triangle inequality on the slant ranges, the depth being common), plus timing noise and
-    a late (multipath) arrival. Pings of one tag (seconds apart) are not merged as long as
-    w is below the ping period. A receiver heard twice within a ping keeps its earliest
-    arrival (the direct path; an echo is later).
-
-    Parameters
-    ----------
-    detections : iterable
-        Objects with ``receiver_id`` (int ≥ 0), ``toa_s`` (s), ``receiver_position``
-        ((2,) m), ``tag_id`` (int ≥ 0) and ``depth_m`` (m, ≥ 0), e.g.
-        :class:`mpc_track.models.acoustics.Detection`; None is no detections.
-    sound_speed_mps : float
-        c, m/s.
-    timing_slack_s : float
-        s, ≥ 0.
-
-    Returns
-    -------
-    list of Ping
-        Ordered by first arrival.
-    """
-    c = _speed(sound_speed_mps)
-    slack = _sigma(timing_slack_s, "timing_slack_s")
-    if detections is None:
-        return []
-    try:
-        items = list(detections)
-    except TypeError as exc:
-        raise EstimationError(f"detections must be a sequence, got {type(detections).__name__}") from exc
-    rows = sorted((_read_detection(k, d) for k, d in enumerate(items)), key=lambda r: r[0])
-    if not rows:
-        return []
-    spread = float(np.hypot(*np.ptp(np.array([r[2] for r in rows]), axis=0)))  # ≥ every baseline
-    window = spread / c + slack
-    groups: list[list[tuple]] = []
-    open_group: dict[int, list[tuple]] = {}  # the current group of each tag
-    for row in rows:
-        current = open_group.get(row[4])
-        if current is None or row[0] - current[0][0] > window:
-            current = []
-            open_group[row[4]] = current
-            groups.append(current)
-        current.append(row)
-    pings = []
-    for g in groups:
-        first: dict[int, tuple] = {}
-        for row in g:  # sorted by TOA: the first arrival per receiver is the direct path
-            first.setdefault(row[1], row)
-        kept = list(first.values())
-        pings.append(Ping(np.array([r[2] for r in kept]), np.array([r[0] for r in kept]),
-                          np.array([r[1] for r in kept]), g[0][4], float(np.median([r[3] for r in kept]))))
-    return pings
