@@ -36,7 +36,9 @@ truth; the first 15 pings of a run (the start-up) are left out. Per scenario the
 * max error, invalid estimates, and the cascade's counters.
 
 Time: the wall time of ``TdoaCascade.update`` for each three-receiver ping (input checks,
-grouping, all three stages and the output included); **goal: median ≤ 1 ms**.
+grouping, all three stages and the output included); **goal: median ≤ 1 ms**. Beside it, on
+the same pings, the medians of its parts: ``group_pings`` alone and the stage-1 fix alone
+(``tdoa_fix_candidates``), with the update's ratio to each.
 """
 
 from __future__ import annotations
@@ -55,8 +57,10 @@ from tqdm import tqdm
 
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.models.target import CorrelatedRandomWalk, paper_target_path
-from mpc_track.estimation import CascadeConfig, TdoaCascade, posterior_crlb
-from mpc_track.estimation.crlb import _invert_information, constant_velocity_model, fisher_information
+from mpc_track.errors import EstimationError
+from mpc_track.estimation import CascadeConfig, TdoaCascade, group_pings, posterior_crlb, tdoa_fix_candidates
+from mpc_track.estimation.crlb import fisher_information, invert_information
+from mpc_track.estimation.state import constant_velocity_model
 
 SCENARIOS = ("cv", "cv+mp", "paper", "fish")
 TAU_S = 8.0
@@ -132,6 +136,16 @@ def _target(kind, rng, seed, duration_s, q):
     return CorrelatedRandomWalk(seed, (0.0, 0.0), duration_s=duration_s + 20.0, depth_m=depth)
 
 
+def _time(function, *args) -> float:
+    """Wall time of one call, s (a fix that raises counts as done)."""
+    start = time.perf_counter()
+    try:
+        function(*args)
+    except EstimationError:
+        pass
+    return time.perf_counter() - start
+
+
 def run_one(kind: str, seed: int, pings: int, config: CascadeConfig):
     """One run: squared errors, bounds and 3-receiver update times (s) after the warm-up."""
     rng = np.random.default_rng(seed)
@@ -148,7 +162,8 @@ def run_one(kind: str, seed: int, pings: int, config: CascadeConfig):
     channel = AcousticChannel(TagParams(tag_id=1, period_s=TAU_S), ChannelParams(multipath_probability=multipath),
                               rng)
     est = TdoaCascade(config)
-    sq, single, fishers, times_s, update_s, invalid, maxerr = [], [], [], [], [], 0, 0.0
+    sq, single, fishers, times_s, invalid, maxerr = [], [], [], [], 0, 0.0
+    update_s: dict[str, list[float]] = {"update": [], "grouping": [], "fix": []}
     for k in range(pings):
         t_e = TAU_S * k
         x_e = target.position(t_e)
@@ -162,10 +177,16 @@ def run_one(kind: str, seed: int, pings: int, config: CascadeConfig):
         fishers.append(J)
         times_s.append(t_e)
         if len(detections) == 3:
-            update_s.append(elapsed)
+            update_s["update"].append(elapsed)
+            update_s["grouping"].append(_time(group_pings, detections, config.sound_speed_mps,
+                                              config.timing_slack_s))
+            receivers = np.array([d.receiver_position for d in detections])
+            toa = np.array([d.toa_s for d in detections])
+            update_s["fix"].append(_time(tdoa_fix_candidates, receivers, toa, detections[0].depth_m,
+                                         config.receiver_depth_m, config.sound_speed_mps))
         if k < WARMUP_PINGS:
             continue
-        single.append(float(np.trace(_invert_information(fisher_information(
+        single.append(float(np.trace(invert_information(fisher_information(
             x_e, truth.receiver_positions, target.depth(t_e))))))
         if not e.valid:
             invalid += 1
@@ -182,7 +203,7 @@ def run_one(kind: str, seed: int, pings: int, config: CascadeConfig):
 
 def run(kinds, runs: int, pings: int, seed: int, progress: bool = True):
     config = CascadeConfig()
-    rows, all_times = [], []
+    rows, all_times = [], {"update": [], "grouping": [], "fix": []}
     for kind in kinds:
         row = Row(kind, runs)
         sq, single, filtered, counters = [], [], [], {}
@@ -191,7 +212,8 @@ def run(kinds, runs: int, pings: int, seed: int, progress: bool = True):
             sq += s
             single += b
             filtered += f
-            all_times += t
+            for part, values in t.items():
+                all_times[part] += values
             row.invalid += inv
             row.max_error_m = mx if math.isnan(row.max_error_m) else max(row.max_error_m, mx)
             for name, value in c.items():
@@ -202,7 +224,7 @@ def run(kinds, runs: int, pings: int, seed: int, progress: bool = True):
         row.filtered_bound_m = math.sqrt(np.mean(filtered))
         row.counters = counters
         rows.append(row)
-    return rows, np.array(all_times)
+    return rows, {part: np.array(values) for part, values in all_times.items()}
 
 
 def table(rows) -> str:
@@ -218,9 +240,22 @@ def table(rows) -> str:
     return "\n".join(lines)
 
 
-def goals(rows, times_s):
+def timing_table(times_s) -> str:
+    """Medians per three-receiver ping, side by side, with the update's ratio to each part."""
+    update = float(np.median(times_s["update"]))
+    lines = [f"{'per 3-receiver ping':<22} {'median ms':>9} {'p95 ms':>7} {'update / this':>13}"]
+    for part, label in (("update", "TdoaCascade.update"), ("grouping", "group_pings"),
+                        ("fix", "tdoa_fix_candidates")):
+        median = float(np.median(times_s[part]))
+        lines.append(f"{label:<22} {1e3 * median:>9.3f} {1e3 * np.percentile(times_s[part], 95):>7.3f} "
+                     f"{update / median:>13.2f}")
+    return "\n".join(lines)
+
+
+def goals(rows, times):
     out = [{"goal": f"{r.scenario}: RMSE <= {GOAL_RATIO} x single-ping CRLB", "value": f"{r.ratio:.3f}",
             "pass": bool(r.ratio <= GOAL_RATIO)} for r in rows]
+    times_s = times["update"]
     median_ms = 1e3 * float(np.median(times_s))
     out.append({"goal": f"median update per 3-receiver ping <= {GOAL_MS} ms",
                 "value": f"{median_ms:.3f} ms (p95 {1e3 * np.percentile(times_s, 95):.3f} ms, "
@@ -251,6 +286,8 @@ def main(argv=None) -> int:
     results = goals(rows, times_s)
     print(table(rows))
     print()
+    print(timing_table(times_s))
+    print()
     print("goals (bound = single-ping CRLB √trace J⁻¹; 'filtered' = posterior CRLB with the filter's q):")
     for g in results:
         print(f"  {'PASS' if g['pass'] else 'MISS'}  {g['goal']:<52} {g['value']}")
@@ -262,6 +299,7 @@ def main(argv=None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         payload = {"runs": runs, "pings": pings, "seed": args.seed, "elapsed_s": elapsed, "environment": env,
                    "rows": [asdict(r) | {"ratio": r.ratio, "filtered_ratio": r.filtered_ratio} for r in rows],
+                   "median_ms_per_3_receiver_ping": {part: 1e3 * float(np.median(v)) for part, v in times_s.items()},
                    "goals": results}
         args.json.write_text(json.dumps(payload, indent=2))
     return 0 if all(g["pass"] for g in results) else 1

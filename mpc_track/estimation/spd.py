@@ -1,11 +1,15 @@
 """Solves with symmetric positive-definite matrices (covariances, information matrices, normal
-equations): one Cholesky helper for the whole package, on scipy.linalg's ``cho_factor`` /
-``cho_solve``.
+equations): one Cholesky helper for the whole package, on scipy.linalg's Cholesky routines.
+
+The factor is scipy's ``(c, lower)`` pair, so ``scipy.linalg.cho_solve`` accepts it too. The
+matrices here are 2×2 to 4×4 and a ping needs dozens of solves, so the helper calls the
+LAPACK routines behind ``cho_factor`` / ``cho_solve`` (``potrf`` / ``potrs``, from
+``scipy.linalg.get_lapack_funcs``) directly: the same arithmetic without their per-call input
+checks, which cost ~25 µs a call — more than the factorisation. The factor is checked for
+finiteness once instead.
 
 A matrix that is not positive definite (or not finite) gives ``None`` from :func:`spd_factor`
 and callers decide what that means (an infinite χ², a rejected fix); :func:`spd_inverse` raises.
-The matrices here are a few-by-few, so the finiteness checks of scipy are skipped (the
-factor is checked once instead).
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from scipy.linalg import get_lapack_funcs
 
 from mpc_track.errors import EstimationError
 
@@ -21,20 +25,25 @@ __all__ = ["SpdFactor", "log_det", "mahalanobis2", "spd_factor", "spd_inverse", 
 
 SpdFactor = tuple  # (c, lower) as returned by scipy.linalg.cho_factor
 
+_POTRF, _POTRS = get_lapack_funcs(("potrf", "potrs"), (np.zeros((2, 2)),))  # float64
+
 
 def spd_factor(matrix: np.ndarray) -> SpdFactor | None:
     """Cholesky factor of a symmetric (n, n) matrix (scipy's ``(c, lower)``), or None if the
     matrix is not positive definite or not finite."""
-    try:
-        factor = cho_factor(matrix, lower=True, check_finite=False)
-    except (LinAlgError, ValueError):
+    c, info = _POTRF(np.asarray(matrix, dtype=float), lower=1, clean=0)
+    if info != 0 or not np.isfinite(c).all():
         return None
-    return factor if np.all(np.isfinite(factor[0])) else None
+    return c, True
 
 
 def spd_solve(factor: SpdFactor, b: np.ndarray) -> np.ndarray:
     """A⁻¹b for the factor of A; ``b`` (n,) or (n, k)."""
-    return cho_solve(factor, b, check_finite=False)
+    x, info = _POTRS(factor[0], b, lower=1)
+    if info != 0:  # only for malformed arguments (a shape mismatch): a bug of the caller
+        raise EstimationError(f"LAPACK potrs refused its arguments (info {info}): shapes {factor[0].shape}, "
+                              f"{np.shape(b)}")
+    return x
 
 
 def spd_inverse(matrix: np.ndarray, what: str = "the matrix") -> np.ndarray:

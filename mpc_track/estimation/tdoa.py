@@ -481,12 +481,11 @@ def impossible_pair(receivers: np.ndarray, toa_s: np.ndarray, sound_speed_mps: f
     diff = receivers[:, None, :] - receivers[None, :, :]
     baseline = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
     d = sound_speed_mps * np.abs(toa_s[:, None] - toa_s[None, :])
-    iu = np.triu_indices(len(toa_s), 1)
-    excess = (d - baseline)[iu]
-    if excess.size == 0 or np.max(excess) <= tolerance_m:
+    excess = d - baseline  # symmetric, 0 on the diagonal
+    i, j = divmod(int(np.argmax(excess)), len(toa_s))
+    if excess[i, j] <= tolerance_m:
         return None
-    k = int(np.argmax(excess))
-    i, j = int(iu[0][k]), int(iu[1][k])
+    i, j = min(i, j), max(i, j)
     return i, j, float(d[i, j]), float(baseline[i, j])
 
 

@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
+from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import (
     CascadeConfig, Estimate, TargetEstimator, TdoaCascade, crlb_rmse, steady_state_crlb, tdoa_covariance,
     tdoa_jacobian,
 )
-from mpc_track.estimation.crlb import constant_velocity_model, fisher_information
+from mpc_track.estimation.crlb import fisher_information
+from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import predicted_range_differences
 
 TAU_S, DEPTH_M, SPEED_MPS = 8.0, 5.0, 0.5
@@ -370,3 +371,33 @@ def test_monte_carlo_of_geometries_against_the_bound():
         errs.append(run.errors[15:])
         bounds.append(run.bounds[15:])
     assert rmse(np.concatenate(errs)) <= 1.1 * rmse(np.concatenate(bounds))
+
+
+def test_an_impossible_ping_is_counted_and_never_gives_an_absurd_estimate():
+    """Issue 9, point 11: receivers 4 m apart that hear a ping 4.5 ms apart (6.75 m over a 4 m
+    baseline). The cascade counts it, takes no fix from it and stays without an estimate;
+    later, in a running track, a ping whose earliest receiver stamped it 10 m (of range)
+    too early for its nearest baseline is counted too and does not move the estimate."""
+    close = np.array([[0.0, 0.0], [4.0, 0.0], [2.0, 3.0]])
+    est = TdoaCascade()
+    e = est.update(1.0, [Detection(i, t, close[i], 1, DEPTH_M) for i, t in enumerate((0.0, 0.0045, 0.001))])
+    assert est.counters["impossible"] == 1 and est.counters["fixes"] == 0
+    assert not e.valid and np.all(np.isnan(e.position))
+
+    run = simulate(2, 20, channel=ChannelParams(multipath_probability=0.0))
+    est = run.cascade
+    before = est.counters
+    assert before["impossible"] == 0
+    ch = AcousticChannel(TagParams(tag_id=1, period_s=TAU_S), ChannelParams.ideal(), 5)
+    target = run.estimates[-1].position + run.estimates[-1].velocity * TAU_S
+    boats = triangle(50.0) + target
+    detections, _ = ch.propagate(TAU_S * 20, target, DEPTH_M, boats)
+    first = min(detections, key=lambda d: d.toa_s)
+    shift_s = min((np.linalg.norm(d.receiver_position - first.receiver_position) + 10.0
+                   - 1500.0 * (d.toa_s - first.toa_s)) / 1500.0 for d in detections if d is not first)
+    broken = [Detection(d.receiver_id, d.toa_s - (shift_s if d is first else 0.0), d.receiver_position,
+                        d.tag_id, d.depth_m) for d in detections]
+    assert max(d.toa_s for d in broken) - min(d.toa_s for d in broken) < 0.1  # still one ping
+    e = est.update(TAU_S * 20 + 1.0, broken)
+    assert est.counters["impossible"] == 1 and est.counters["pings"] == before["pings"] + 1
+    assert e.valid and np.linalg.norm(e.position - target) < 10.0

@@ -10,7 +10,9 @@ from mpc_track.errors import EstimationError, MpcTrackError
 from mpc_track.estimation import (
     slant_ranges, tdoa_covariance, tdoa_fix, tdoa_fix_candidates, tdoa_jacobian, tdoa_residuals,
 )
-from mpc_track.estimation.tdoa import earliest_reference, predicted_range_differences, range_differences
+from mpc_track.estimation.tdoa import (
+    earliest_reference, impossible_pair, predicted_range_differences, range_differences,
+)
 
 C = 1500.0
 Z_R = 0.5
@@ -248,30 +250,42 @@ def test_inconsistent_toas_raise():
         tdoa_fix(s, [0.0, 0.5, 0.5], 5.0, toa_sigma_s=1e-6, receiver_position_sigma_m=0.0)
 
 
-# --- grouping --------------------------------------------------------------------------------
-class _Det:
-    def __init__(self, receiver_id, toa_s, receiver_position, tag_id=1, depth_m=5.0):
-        self.receiver_id, self.toa_s, self.tag_id, self.depth_m = receiver_id, toa_s, tag_id, depth_m
-        self.receiver_position = np.asarray(receiver_position, float)
+# --- impossible pings (issue 9, point 11) ----------------------------------------------------
+
+CLOSE = np.array([[0.0, 0.0], [4.0, 0.0], [2.0, 3.0]])  # receivers 4 m apart
 
 
-def test_group_pings_splits_by_tag_and_window_and_keeps_the_direct_path():
-    from mpc_track.estimation import group_pings
+@pytest.mark.parametrize("toa", [[0.0, 0.0045, 0.001], [0.0045, 0.0, 0.002], [0.0, 0.0045, 0.0],
+                                 [0.0, 0.0045, 0.0045]])
+def test_a_range_difference_longer_than_its_baseline_gives_no_point(toa):
+    """4 m apart, 4.5 ms apart: 6.75 m of range difference over a 4 m baseline. Within the
+    paper's noise (σ_t = 1 ms) no position can be told apart (the root lies on the asymptote,
+    10¹³–10¹⁶ m away); with 0.1 ms it is beyond the noise: impossible."""
+    with pytest.raises(EstimationError, match="locate"):
+        tdoa_fix(CLOSE, toa, 5.0)
+    with pytest.raises(EstimationError, match=r"impossible ping: receivers \d and \d are \d.\d+ m apart"):
+        tdoa_fix(CLOSE, toa, 5.0, toa_sigma_s=1e-4, receiver_position_sigma_m=0.1)
 
-    s = triangle(50.0)  # spread ≈ 87 m → window 0.058 s + slack 0.06 s
-    dets = []
-    for k, t_e in enumerate((0.0, 8.0)):
-        t = toas([5.0, 5.0], s, 5.0, t_e=t_e)
-        dets += [_Det(i, t[i], s[i]) for i in range(3)]
-        dets += [_Det(i, t[i] + 0.002, s[i], tag_id=9) for i in range(2)]  # another tag, same time
-    dets.append(_Det(0, dets[0].toa_s + 0.03, s[0]))  # a 30 ms echo of receiver 0, ping 0
-    pings = group_pings(dets[::-1], 1500.0, 0.06)  # order does not matter
-    assert [(p.tag_id, len(p.toa_s)) for p in pings] == [(1, 3), (9, 2), (1, 3), (9, 2)]
-    first = pings[0]
-    assert first.toa_s[list(first.receiver_ids).index(0)] == dets[0].toa_s  # the earliest kept
-    assert first.receiver_positions.shape == (3, 2) and first.depth_m == 5.0
-    assert group_pings([], 1500.0) == [] and group_pings(None, 1500.0) == []
-    with pytest.raises(EstimationError, match="receiver_position"):
-        group_pings([_Det(0, 1.0, [0.0, 0.0, 0.0])])
-    with pytest.raises(EstimationError, match="timing_slack"):
-        group_pings([], 1500.0, -1.0)
+
+def test_impossible_pair_is_the_triangle_inequality():
+    rng = np.random.default_rng(3)
+    for _ in range(200):  # every real ping satisfies it
+        s, x, z_t = random_geometry(rng, 4)
+        assert impossible_pair(s, toas(x, s, z_t), C) is None
+    i, j, d_m, baseline_m = impossible_pair(CLOSE, np.array([0.0, 0.0045, 0.001]), C)
+    assert (i, j) == (0, 1) and d_m == pytest.approx(6.75) and baseline_m == pytest.approx(4.0)
+    # at the baseline exactly (the tag far out on its extension, depth equal) it is possible
+    assert impossible_pair(CLOSE, np.array([0.0, 4.0 / C, 0.001]), C) is None
+
+
+def test_an_endfire_ping_past_its_baseline_by_noise_still_gives_its_fix():
+    """The tag beyond receiver 1 on the line from receiver 0, 1 m of noise past the 57 m
+    baseline: not impossible, and the fix is where the tag is (within a few σ)."""
+    s = np.array([[50.0, -35.0], [5.0, 0.0], [0.0, 60.0], [-55.0, -30.0]])
+    x = np.array([-10.0, 12.0])
+    t = toas(x, s, 5.0)
+    d01 = C * (t[1] - t[0])
+    t[1] -= (np.linalg.norm(s[0] - s[1]) - abs(d01) + 1.0) / C  # 1 m past the baseline
+    assert impossible_pair(s, t, C) is not None
+    fix = tdoa_fix(s, t, 5.0)[0]
+    assert np.linalg.norm(fix - x) < 10.0
