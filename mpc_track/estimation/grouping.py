@@ -16,6 +16,7 @@ import numpy as np
 
 from mpc_track.errors import EstimationError, ParameterError
 from mpc_track.estimation.checks import as_non_negative, as_sound_speed
+from mpc_track.models.checks import finite_float
 
 __all__ = ["GroupingParams", "Ping", "PingGroup", "PingGrouper", "group_pings"]
 
@@ -56,8 +57,8 @@ class GroupingParams:
     def __post_init__(self):
         for name, lo, strict in (("max_baseline_m", 0.0, False), ("sound_speed_mps", 0.0, True),
                                  ("timing_slack_s", 0.0, False), ("latency_s", 0.0, False)):
-            value = float(getattr(self, name))
-            if not math.isfinite(value) or value < lo or (strict and value == lo):
+            value = finite_float(getattr(self, name), name, ParameterError)
+            if value < lo or (strict and value == lo):
                 raise ParameterError(f"{name} must be finite and {'>' if strict else '>='} "
                                      f"{lo}, got {getattr(self, name)!r}")
             object.__setattr__(self, name, value)
@@ -142,11 +143,13 @@ class PingGrouper:
 
     def add(self, detection) -> list[PingGroup]:
         """Add one detection; returns the groups this closes (oldest first, often none)."""
-        t = float(detection.toa_s)
-        if not math.isfinite(t):
-            raise ParameterError(f"toa_s must be finite, got {detection.toa_s!r}")
+        try:
+            t = finite_float(detection.toa_s, "toa_s (s)", ParameterError)
+            key = _receiver_key(detection)
+            detection.tag_id
+        except AttributeError as exc:
+            raise ParameterError(f"a detection needs toa_s, tag_id and receiver_id or serial; got {detection!r}") from exc
         window = self.params.window_s
-        key = _receiver_key(detection)
         for group in self._closed:
             if group.tag_id == detection.tag_id and self._fits(group, t):
                 if key in group.members:

@@ -3,6 +3,7 @@ an ideal channel, duplicates and stragglers, the detections' own clock, and grou
 against a direct implementation of its definition."""
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -93,10 +94,20 @@ def test_grouper_emits_a_complete_group_at_once_and_works_on_tbr_detections():
 @pytest.mark.parametrize("kwargs", [dict(max_baseline_m=-1.0), dict(max_baseline_m=math.inf),
                                     dict(max_baseline_m=100.0, sound_speed_mps=0.0),
                                     dict(max_baseline_m=100.0, latency_s=-0.1),
-                                    dict(max_baseline_m=100.0, complete_at=0)])
+                                    dict(max_baseline_m=100.0, complete_at=0),
+                                    dict(max_baseline_m="far"), dict(max_baseline_m=None)])
 def test_bad_grouping_params_raise(kwargs):
     with pytest.raises(ParameterError):
         GroupingParams(**kwargs)
+
+
+def test_a_detection_the_grouper_cannot_read_raises_parameter_error():
+    grouper = PingGrouper(GroupingParams(max_baseline_m=100.0))
+    with pytest.raises(ParameterError, match="toa_s"):
+        grouper.add(object())
+    with pytest.raises(ParameterError, match="finite"):
+        grouper.add(SimpleNamespace(receiver_id=0, toa_s=math.inf, tag_id=1))
+    assert grouper.pending == 0
 
 
 # --- a batch: group_pings --------------------------------------------------------------------
