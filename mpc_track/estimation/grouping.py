@@ -145,32 +145,32 @@ class PingGrouper:
         """Add one detection; returns the groups this closes (oldest first, often none)."""
         try:
             t = finite_float(detection.toa_s, "toa_s (s)", ParameterError)
-            key = _receiver_key(detection)
-            detection.tag_id
+            key, tag_id = _receiver_key(detection), detection.tag_id
         except AttributeError as exc:
-            raise ParameterError(f"a detection needs toa_s, tag_id and receiver_id or serial; got {detection!r}") from exc
+            raise ParameterError(f"a detection needs toa_s, tag_id and receiver_id or serial; "
+                                 f"got {detection!r}") from exc
         window = self.params.window_s
         for group in self._closed:
-            if group.tag_id == detection.tag_id and self._fits(group, t):
+            if group.tag_id == tag_id and self._fits(group, t):
                 if key in group.members:
                     self.duplicates += 1
                 else:
                     self.late += 1
                 log.debug("detection of an emitted ping dropped: receiver %s tag %s toa %.3f s",
-                          key, detection.tag_id, t)
+                          key, tag_id, t)
                 return []
         if t < self._clock - window - self.params.latency_s:
             self.late += 1
             log.debug("late detection dropped: tag %s toa %.3f s, clock %.3f s",
-                      detection.tag_id, t, self._clock)
+                      tag_id, t, self._clock)
             return []
         for group in self._open:
-            if group.tag_id != detection.tag_id or not self._fits(group, t):
+            if group.tag_id != tag_id or not self._fits(group, t):
                 continue
             if key in group.members:
                 self.duplicates += 1
                 log.debug("duplicate detection dropped: receiver %s tag %s toa %.3f s",
-                          key, detection.tag_id, t)
+                          key, tag_id, t)
                 break
             group.members[key] = detection
             group.t_min, group.t_max = min(group.t_min, t), max(group.t_max, t)
