@@ -10,11 +10,11 @@ eXogenous Kalman filter (XKF) of Johansen & Fossen (2017):
    distance to the stage-2 prediction + the root's own χ²" is taken; a root farther than
    ``max_range_m`` (slant) from a receiver that heard the ping is rejected (range gate), and
    the chosen one must pass a χ² gate (2 dof) against the stage-2 prediction.
-2. **Exogenous filter**: a linear Kalman filter (filterpy ``KalmanFilter``) with the
+2. **Exogenous filter**: a linear Kalman filter (:class:`~mpc_track.estimation.state.CvState`) with the
    constant-velocity model, state (e, n, v_e, v_n), fed the fixes with their covariance
    (HᵀR⁻¹H)⁻¹. Linear in its measurements, it cannot diverge through linearisation: the
    globally convergent, exogenous estimate x̄.
-3. **XKF**: a second ``KalmanFilter`` on the raw range differences (eq. (1) of
+3. **XKF** (:mod:`~mpc_track.estimation.xkf`): a second one on the raw range differences (eq. (1) of
    :mod:`~mpc_track.estimation.tdoa`) linearised about x̄, not about its own estimate:
    d ≈ f(x̄) + H(x̄)(x − x̄), i.e. the pseudo-measurement z = d − f(x̄) + H(x̄)x̄ = H(x̄)x + n
    with the covariance R(x̄) of eq. (2). It is a linear time-varying filter, hence stable,
@@ -23,33 +23,13 @@ eXogenous Kalman filter (XKF) of Johansen & Fossen (2017):
    an outlier.
 
 Gating (per receiver; :mod:`~mpc_track.estimation.gating`). Each ping is first tested whole
-against the stage-3 prior:
-ν = d − f(x̄⁻) − H(x̂₃⁻ − x̄⁻), χ² = νᵀ(HP₃⁻Hᵀ + R)⁻¹ν against the ``gate_probability``
-quantile with m − 1 degrees of freedom. A ping that fails is explained, if it can be, by the
-likeliest (likelihood × prior) of
-
-* *multipath at receiver j* (m ≥ 3): the ping without j passes (reference re-chosen as the
-  earliest remaining arrival) and j arrived *late* against the rest by an amount within
-  ``multipath_delay_s`` × c — a late arrival can only be late; prior
-  ``multipath_probability``. Receiver j is gated (:attr:`TdoaCascade.gated`), the rest is
-  used (a fix if ≥ 3 remain, else a partial update); with m ≥ 4 the test repeats;
-* *a manoeuvre*: the whole ping passes with the prior inflated by the process noise of
-  ``maneuver_psd`` over the last step (prior ``maneuver_probability``); the inflation is
-  applied to both stages (:attr:`TdoaCascade.maneuvers`);
-* *the last gating was wrong* (the last ping was explained by multipath at one receiver):
-  the target manoeuvred there instead. Both pings are taken whole from the state before the
-  last one, inflated by the manoeuvre, and their joint likelihood (prior
-  ``maneuver_probability``) is weighed against the last ping's multipath explanation
-  followed by this ping's best option; if it wins both stages take that branch and this
-  ping is used whole (counted in :attr:`TdoaCascade.retracted` and ``maneuvers``).
-
-A ping that none explains is gated whole: a *miss*. A 10–50 ms late arrival (15–75 m)
-is 5–25 σ at the paper's noise; with three receivers the prior is the only redundancy, so
-delays near 10 ms can slip through (they move the fix by ≈ ⅔ of the range error).
-Multipath is independent between pings (as in :mod:`mpc_track.models.acoustics`), so the same
-receiver late again has the prior p of the first time; only after a suspect (rule (d)), a
-filter perhaps pulled off by a late arrival that slipped through (which the two-ping test
-does not cover), does it pay a second factor p.
+against the stage-3 prior (χ² of the XKF innovation, m − 1 dof). A ping that fails is
+explained, if it can be, by the likeliest of multipath at one receiver (it is gated,
+:attr:`TdoaCascade.gated`; the rest is used, a fix if ≥ 3 remain, else a partial update), a
+manoeuvre (both stages' priors inflated, :attr:`TdoaCascade.maneuvers`) or the last gating
+undone (both stages take the branch in which the last ping was a manoeuvre; counted in
+:attr:`TdoaCascade.retracted` and ``maneuvers``). A ping that none explains is gated whole:
+a *miss*.
 
 Start and confirmation. A track (re)started from one fix — the first ping, rules (c), (f)
 and (a) with ``max_misses`` < 3 — or from ``prior_position`` is *tentative*. With three

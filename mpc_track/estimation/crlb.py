@@ -146,9 +146,11 @@ def _check_psd(process_noise_psd) -> float:
 def posterior_crlb(fisher, times_s, process_noise_psd: float, prior_covariance) -> np.ndarray:
     """Posterior CRLB of the constant-velocity state after each ping, recursion (6).
 
-    P⁻ = FPFᵀ + Q, then P = P⁻ − P⁻Hₚᵀ(I + J HₚP⁻Hₚᵀ)⁻¹ J HₚP⁻ (the information update
-    (P⁻⁻¹ + HₚᵀJHₚ)⁻¹ written without inverses, valid for a singular J, e.g. two
-    receivers).
+    P⁻ = FPFᵀ + Q, then the information update P = (P⁻⁻¹ + HₚᵀJHₚ)⁻¹ as the Kalman update of
+    :meth:`~mpc_track.estimation.state.CvState.update` with a whitened measurement: with
+    J = GGᵀ (G (2, r) from the eigenvectors of the r non-zero eigenvalues), z = GᵀHₚx + N(0, I_r)
+    carries exactly the information J — valid for a singular J (two receivers: r = 1; r = 0
+    leaves P⁻).
 
     Parameters
     ----------
@@ -181,14 +183,19 @@ def posterior_crlb(fisher, times_s, process_noise_psd: float, prior_covariance) 
     t_prev = t[0] if len(t) else 0.0
     state = CvState(np.zeros(4), P, t_prev)
     for k in range(len(t)):
-        P = state.predict(t[k], q).P
-        PH = P @ _H_POSITION.T  # (4, 2)
-        gain = np.linalg.solve(np.eye(2) + J[k] @ PH[:2], J[k] @ PH.T)  # (I + J S)⁻¹ J Hₚ P⁻
-        P = P - PH @ gain
-        P = 0.5 * (P + P.T)
-        out[k] = P
-        state = CvState(state.x, P, t[k])
+        state = state.predict(t[k], q)
+        G = _information_factor(0.5 * (J[k] + J[k].T))
+        if G.shape[1]:
+            state = state.update(np.zeros(G.shape[1]), G.T @ _H_POSITION, np.eye(G.shape[1])).state
+        out[k] = state.P
     return out
+
+
+def _information_factor(J: np.ndarray) -> np.ndarray:
+    """G (n, r) with GGᵀ = J for a symmetric positive semi-definite J (n, n), r its numerical rank."""
+    w, V = np.linalg.eigh(J)
+    keep = w > 1e-12 * max(float(w[-1]), 0.0)
+    return V[:, keep] * np.sqrt(w[keep])
 
 
 def steady_state_crlb(fisher, period_s: float, process_noise_psd: float) -> np.ndarray:

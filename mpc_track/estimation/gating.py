@@ -18,8 +18,14 @@ if it can be, by the likeliest (likelihood × prior) of
   ``maneuver_probability``) is weighed against the last ping's multipath explanation
   followed by this ping's best option (:func:`undo_last_gating`).
 
-A ping that none explains is gated whole. See :mod:`~mpc_track.estimation.cascade` for how
-the cascade uses the verdict.
+A ping that none explains is gated whole (a *miss* of the cascade,
+:mod:`~mpc_track.estimation.cascade`). A 10–50 ms late arrival (15–75 m)
+is 5–25 σ at the paper's noise; with three receivers the prior is the only redundancy, so
+delays near 10 ms can slip through (they move the fix by ≈ ⅔ of the range error).
+Multipath is independent between pings (as in :mod:`mpc_track.models.acoustics`), so the same
+receiver late again has the prior p of the first time; only after a suspect (rule (d)), a
+filter perhaps pulled off by a late arrival that slipped through (which the two-ping test
+does not cover), does it pay a second factor p.
 """
 
 from __future__ import annotations

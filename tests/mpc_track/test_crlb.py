@@ -116,6 +116,8 @@ def test_posterior_bound_takes_singular_information():
     assert np.all(np.isfinite(out)) and np.trace(out[0, :2, :2]) < 50.0
     w, _ = np.linalg.eigh(out[0, :2, :2])
     assert w[-1] == pytest.approx(25.0, rel=1e-6)
+    prior = np.diag([25.0, 25.0, 1.0, 1.0])  # no receiver at all: no information, the prior stays
+    np.testing.assert_array_equal(posterior_crlb(np.zeros((1, 2, 2)), [0.0], 0.002, prior)[0], prior)
 
 
 @pytest.mark.parametrize("call", [
