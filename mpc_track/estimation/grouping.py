@@ -1,9 +1,9 @@
 """One ping's detections across receivers, on the detections' own clock.
 
 :class:`PingGrouper` gathers the detections of one ping as they arrive (the live feed, the
-simulated fleet, the in-process simulator); :func:`~mpc_track.estimation.tdoa.group_pings`
-sorts a finished batch with the same class. It works on whatever clock its detections carry
-(``toa_s``), so it runs unchanged at k× real time.
+simulated fleet, the in-process simulator); :func:`group_pings` sorts a finished batch with
+the same class into :class:`Ping` arrays for the estimator. It works on whatever clock its
+detections carry (``toa_s``), so it runs unchanged at k× real time.
 """
 
 from __future__ import annotations
@@ -12,9 +12,13 @@ import logging
 import math
 from dataclasses import dataclass, field
 
-from mpc_track.errors import ParameterError
+import numpy as np
 
-__all__ = ["GroupingParams", "PingGroup", "PingGrouper"]
+from mpc_track.errors import EstimationError, ParameterError
+from mpc_track.estimation.checks import as_non_negative, as_sound_speed
+from mpc_track.models.checks import finite_float
+
+__all__ = ["GroupingParams", "Ping", "PingGroup", "PingGrouper", "group_pings"]
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +57,8 @@ class GroupingParams:
     def __post_init__(self):
         for name, lo, strict in (("max_baseline_m", 0.0, False), ("sound_speed_mps", 0.0, True),
                                  ("timing_slack_s", 0.0, False), ("latency_s", 0.0, False)):
-            value = float(getattr(self, name))
-            if not math.isfinite(value) or value < lo or (strict and value == lo):
+            value = finite_float(getattr(self, name), name, ParameterError)
+            if value < lo or (strict and value == lo):
                 raise ParameterError(f"{name} must be finite and {'>' if strict else '>='} "
                                      f"{lo}, got {getattr(self, name)!r}")
             object.__setattr__(self, name, value)
@@ -139,32 +143,34 @@ class PingGrouper:
 
     def add(self, detection) -> list[PingGroup]:
         """Add one detection; returns the groups this closes (oldest first, often none)."""
-        t = float(detection.toa_s)
-        if not math.isfinite(t):
-            raise ParameterError(f"toa_s must be finite, got {detection.toa_s!r}")
+        try:
+            t = finite_float(detection.toa_s, "toa_s (s)", ParameterError)
+            key, tag_id = _receiver_key(detection), detection.tag_id
+        except AttributeError as exc:
+            raise ParameterError(f"a detection needs toa_s, tag_id and receiver_id or serial; "
+                                 f"got {detection!r}") from exc
         window = self.params.window_s
-        key = _receiver_key(detection)
         for group in self._closed:
-            if group.tag_id == detection.tag_id and self._fits(group, t):
+            if group.tag_id == tag_id and self._fits(group, t):
                 if key in group.members:
                     self.duplicates += 1
                 else:
                     self.late += 1
                 log.debug("detection of an emitted ping dropped: receiver %s tag %s toa %.3f s",
-                          key, detection.tag_id, t)
+                          key, tag_id, t)
                 return []
         if t < self._clock - window - self.params.latency_s:
             self.late += 1
             log.debug("late detection dropped: tag %s toa %.3f s, clock %.3f s",
-                      detection.tag_id, t, self._clock)
+                      tag_id, t, self._clock)
             return []
         for group in self._open:
-            if group.tag_id != detection.tag_id or not self._fits(group, t):
+            if group.tag_id != tag_id or not self._fits(group, t):
                 continue
             if key in group.members:
                 self.duplicates += 1
                 log.debug("duplicate detection dropped: receiver %s tag %s toa %.3f s",
-                          key, detection.tag_id, t)
+                          key, tag_id, t)
                 break
             group.members[key] = detection
             group.t_min, group.t_max = min(group.t_min, t), max(group.t_max, t)
@@ -203,3 +209,119 @@ class PingGrouper:
         self._open = [g for g in self._open if g not in due]
         self._closed.extend(due)
         return [g.close() for g in sorted(due, key=lambda g: g.t_min)]
+
+
+# --- a finished batch → pings for the estimator ----------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Ping:
+    """The arrivals of one ping of one tag, one per receiver, in order of arrival.
+
+    Attributes
+    ----------
+    receiver_positions : numpy.ndarray, shape (m, 2)
+        Reported receiver positions at reception, m.
+    toa_s : numpy.ndarray, shape (m,)
+        Times of arrival, s.
+    receiver_ids : numpy.ndarray of int, shape (m,)
+    tag_id : int
+    depth_m : float
+        Tag depth transmitted with the ping (median over the receivers), m positive down.
+    """
+
+    receiver_positions: np.ndarray
+    toa_s: np.ndarray
+    receiver_ids: np.ndarray
+    tag_id: int
+    depth_m: float
+
+
+@dataclass(frozen=True, eq=False)
+class _Arrival:
+    """A detection read and checked once (what :class:`PingGrouper` needs, and the rest)."""
+
+    toa_s: float
+    receiver_id: int
+    receiver_position: np.ndarray  # (2,) m, a copy
+    depth_m: float
+    tag_id: int
+
+
+def _read_detection(k: int, det) -> _Arrival:
+    try:
+        rid, tag = det.receiver_id, det.tag_id
+        toa, depth = float(det.toa_s), float(det.depth_m)
+        pos = np.array(det.receiver_position, dtype=float)  # a copy: the detection is not touched
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise EstimationError(f"detection {k} lacks receiver_id, toa_s, receiver_position, tag_id or "
+                              f"depth_m: {det!r}") from exc
+    for name, value in (("receiver_id", rid), ("tag_id", tag)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise EstimationError(f"detection {k}: {name} must be an integer >= 0, got {value!r}")
+    if not (math.isfinite(toa) and math.isfinite(depth)) or depth < 0:
+        raise EstimationError(f"detection {k}: toa_s and depth_m must be finite, depth >= 0; got {toa}, {depth}")
+    if pos.shape != (2,) or not np.all(np.isfinite(pos)):
+        raise EstimationError(f"detection {k}: receiver_position must be a finite (2,) array, "
+                              f"got {det.receiver_position!r}")
+    return _Arrival(toa, int(rid), pos, depth, int(tag))
+
+
+def _ping(group: PingGroup) -> Ping:
+    arrivals = group.detections
+    return Ping(np.array([a.receiver_position for a in arrivals]), np.array([a.toa_s for a in arrivals]),
+                np.array([a.receiver_id for a in arrivals]), group.tag_id,
+                float(np.median([a.depth_m for a in arrivals])))
+
+
+def group_pings(detections, sound_speed_mps: float = 1500.0, timing_slack_s: float = 0.06) -> list[Ping]:
+    """Sort a batch of detections into pings, in time order: :class:`PingGrouper` on the batch.
+
+    The detections, sorted by TOA, are added to a grouper whose window is
+    w = (diagonal of the bounding box of the batch's reported receiver positions)/c +
+    ``timing_slack_s`` (the diagonal bounds every baseline), and it is flushed. So, per tag,
+    an arrival later than its ping's first by more than w starts a new ping: the arrivals
+    of one ping differ by at most a baseline over c (the triangle inequality on the slant
+    ranges, the depth being common), plus timing noise and a late (multipath) arrival. Pings
+    of one tag (seconds apart) are not merged as long as w is below the ping period. A
+    receiver heard twice within a ping keeps its earliest arrival (the direct path; an echo
+    is later).
+
+    Parameters
+    ----------
+    detections : iterable
+        Objects with ``receiver_id`` (int ≥ 0), ``toa_s`` (s), ``receiver_position``
+        ((2,) m), ``tag_id`` (int ≥ 0) and ``depth_m`` (m, ≥ 0), e.g.
+        :class:`mpc_track.models.acoustics.Detection`; None is no detections.
+    sound_speed_mps : float
+        c, m/s.
+    timing_slack_s : float
+        s, ≥ 0.
+
+    Returns
+    -------
+    list of Ping
+        Ordered by first arrival.
+
+    Raises
+    ------
+    EstimationError
+        A detection lacking a field or with an invalid one (the message names its index),
+        c ≤ 0 or a negative slack.
+    """
+    c = as_sound_speed(sound_speed_mps)
+    slack = as_non_negative(timing_slack_s, "timing_slack_s")
+    if detections is None:
+        return []
+    try:
+        items = list(detections)
+    except TypeError as exc:
+        raise EstimationError(f"detections must be a sequence, got {type(detections).__name__}") from exc
+    arrivals = sorted((_read_detection(k, d) for k, d in enumerate(items)), key=lambda a: a.toa_s)
+    if not arrivals:
+        return []
+    spread_m = float(np.hypot(*np.ptp(np.array([a.receiver_position for a in arrivals]), axis=0)))
+    grouper = PingGrouper(GroupingParams(max_baseline_m=spread_m, sound_speed_mps=c, timing_slack_s=slack,
+                                         latency_s=0.0))
+    groups = [g for a in arrivals for g in grouper.add(a)] + grouper.flush()
+    return [_ping(g) for g in groups]

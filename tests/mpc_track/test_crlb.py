@@ -8,7 +8,8 @@ from filterpy.kalman import KalmanFilter
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import crlb_rmse, posterior_crlb, steady_state_crlb, tdoa_crlb, tdoa_fix
-from mpc_track.estimation.crlb import constant_velocity_model, fisher_information
+from mpc_track.estimation.crlb import fisher_information
+from mpc_track.estimation.state import constant_velocity_model
 
 C, SIGMA_T, SIGMA_P = 1500.0, 1e-3, 1.0
 
@@ -115,6 +116,8 @@ def test_posterior_bound_takes_singular_information():
     assert np.all(np.isfinite(out)) and np.trace(out[0, :2, :2]) < 50.0
     w, _ = np.linalg.eigh(out[0, :2, :2])
     assert w[-1] == pytest.approx(25.0, rel=1e-6)
+    prior = np.diag([25.0, 25.0, 1.0, 1.0])  # no receiver at all: no information, the prior stays
+    np.testing.assert_array_equal(posterior_crlb(np.zeros((1, 2, 2)), [0.0], 0.002, prior)[0], prior)
 
 
 @pytest.mark.parametrize("call", [
