@@ -72,6 +72,7 @@ def start_fleet(settings: MissionSettings, gcs_port: int, tbr_port: int, truth_p
                "--speedup", f"{settings.speedup:g}", "--seed", str(settings.seed), "--target", settings.target,
                "--duration", f"{settings.duration_s + 120.0:g}", "--truth", str(truth_path),
                "--param", "FS_GCS_ENABLE=1", *extra_args]
+    truth_path.parent.mkdir(parents=True, exist_ok=True)
     log = (truth_path.parent / "sitl.log").open("w", encoding="utf-8")
     return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 

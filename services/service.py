@@ -49,7 +49,8 @@ __all__ = ["ServiceSummary", "TrackingService", "run_directory_files"]
 
 log = logging.getLogger(__name__)
 
-STREAM_RATES_HZ = {"GLOBAL_POSITION_INT": 5.0, "SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
+#: Rates asked of every boat at start (Hz of its clock); GLOBAL_POSITION_INT's is configurable.
+STREAM_RATES_HZ = {"SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
 _TICK_FLEET_S = 0.1  # the sample loop looks at the clock this often (fleet seconds)
 _LAG_PERIOD_WALL_S = 0.05
 _HOLD_TIMEOUT_WALL_S = 5.0
@@ -198,7 +199,8 @@ class TrackingService:
             self._say(f"mission origin: boat {self._sysids[0]}'s position {first.lat_deg:.6f}, {first.lon_deg:.6f}")
         for sysid in self._sysids:
             boat = self.link.boat(sysid)
-            for message, rate_hz in STREAM_RATES_HZ.items():
+            rates = {"GLOBAL_POSITION_INT": self.config.position_rate_hz, **STREAM_RATES_HZ}
+            for message, rate_hz in rates.items():
                 try:
                     await boat.set_message_interval(message, rate_hz)
                 except CommandError as exc:  # a boat that keeps its own rates is still usable

@@ -141,6 +141,8 @@ class ServiceConfig:
         Run directory (tlog, raw ``$TBR`` lines, run.jsonl).
     startup_timeout_s : float
         Wall seconds to wait for every boat's heartbeat and position at start.
+    position_rate_hz : float
+        GLOBAL_POSITION_INT rate asked of every boat (SET_MESSAGE_INTERVAL), Hz of its clock.
     sound_speed_mps, toa_sigma_s, receiver_position_sigma_m : float
         The acoustic channel as the estimator assumes it.
     """
@@ -165,6 +167,7 @@ class ServiceConfig:
     signing_passphrase_file: str | None = None
     out: str = "out/serve"
     startup_timeout_s: float = 60.0
+    position_rate_hz: float = 5.0
     sound_speed_mps: float = 1500.0
     toa_sigma_s: float = 1e-3
     receiver_position_sigma_m: float = 1.0
@@ -200,7 +203,8 @@ class ServiceConfig:
             object.__setattr__(self, "origin", (lat, lon))
         if self.formation not in FORMATIONS:
             raise ConfigError(f"formation must be one of {FORMATIONS}, got {self.formation!r}")
-        for name in ("radius_m", "spacing_m", "tau_s", "max_speed_mps", "lost_after_s", "startup_timeout_s", "sound_speed_mps"):
+        for name in ("radius_m", "spacing_m", "tau_s", "max_speed_mps", "lost_after_s", "startup_timeout_s", "sound_speed_mps",
+                     "position_rate_hz"):
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
         for name in ("alpha", "min_speed_mps", "hold_radius_m", "toa_sigma_s", "receiver_position_sigma_m"):
             object.__setattr__(self, name, _positive(name, getattr(self, name), allow_zero=True))
