@@ -436,13 +436,9 @@ class VesselState:
     def _trusted(cls, positions, heading, surge, yaw_rate, used, battery, power) -> "VesselState":
         # Fast path for step(): the arrays are fresh, of the right shape and finite.
         self = object.__new__(cls)
-        object.__setattr__(self, "positions", positions)
-        object.__setattr__(self, "heading", heading)
-        object.__setattr__(self, "surge_mps", surge)
-        object.__setattr__(self, "yaw_rate", yaw_rate)
-        object.__setattr__(self, "energy_used_wh", used)
-        object.__setattr__(self, "battery_wh", battery)
-        object.__setattr__(self, "power_w", power)
+        self.__dict__.update(positions=positions, heading=heading, surge_mps=surge,
+                             yaw_rate=yaw_rate, energy_used_wh=used, battery_wh=battery,
+                             power_w=power)
         return self
 
     @property
@@ -518,59 +514,109 @@ def step(state: VesselState, thrust_left_n, thrust_right_n, dt_s: float,
     if not (dt > 0.0 and math.isfinite(dt)):
         raise ModelError(f"dt_s must be a finite time step > 0 s, got {dt_s!r}")
     n = state.positions.shape[0]
-    tl = np.asarray(thrust_left_n, dtype=float)
-    tr = np.asarray(thrust_right_n, dtype=float)
-    if tl.shape != (n,) or tr.shape != (n,):
-        tl = np.broadcast_to(tl, (n,)) if tl.ndim == 0 else tl
-        tr = np.broadcast_to(tr, (n,)) if tr.ndim == 0 else tr
-        if tl.shape != (n,) or tr.shape != (n,):
-            raise ModelError(
-                f"thrust_left_n and thrust_right_n must have shape ({n},), got {tl.shape} and "
-                f"{tr.shape}"
-            )
-    if not math.isfinite(tl.sum() + tr.sum()):
+    left = _per_boat(thrust_left_n, n)
+    right = _per_boat(thrust_right_n, n)
+    if left is None or right is None:
+        raise ModelError(
+            f"thrust_left_n and thrust_right_n must have shape ({n},), got "
+            f"{np.shape(thrust_left_n)} and {np.shape(thrust_right_n)}"
+        )
+    if not math.isfinite(sum(left) + sum(right)):
         raise ModelError("thrust_left_n / thrust_right_n contain NaN or infinite values")
     cur = np.asarray(current_mps, dtype=float)
-    if cur.shape != (2,) and cur.shape != (n, 2):
+    if cur.shape == (2,):
+        current = [cur.tolist()] * n
+    elif cur.shape == (n, 2):
+        current = cur.tolist()
+    else:
         raise ModelError(f"current_mps must have shape (2,) or ({n}, 2), got {cur.shape}")
-    if not math.isfinite(cur.sum()):
+    if not math.isfinite(sum(cur.ravel().tolist())):
         raise ModelError("current_mps contains NaN or infinite values")
 
-    t_rev, t_max = params.max_reverse_thrust_n, params.max_thrust_n
-    tl = np.minimum(np.maximum(tl, -t_rev), t_max)
-    tr = np.minimum(np.maximum(tr, -t_rev), t_max)
-
-    # Energy: P·dt, limited by what the battery holds (fraction f of the step powered).
-    al, ar = np.abs(tl), np.abs(tr)
-    power = (al * np.sqrt(al) + ar * np.sqrt(ar)) * _power_coefficient(params) + params.hotel_load_w
-    need_wh = power * (dt / 3600.0)
-    battery = state.battery_wh
-    frac = np.minimum(1.0, battery / np.maximum(need_wh, 1e-300))
-    used_wh = frac * need_wh
-    battery_new = np.maximum(battery - used_wh, 0.0)
-
-    # Surge: quadratic drag taken semi-implicitly (exact steady state, A-stable).
-    u = state.surge_mps
-    m_surge = params.surge_mass_kg
-    k = params.drag_constant_kg_per_m
-    u_new = (u + (dt / m_surge) * frac * (tl + tr)) / (1.0 + (dt * k / m_surge) * np.abs(u))
-
-    # Yaw: linear damping by the trapezoid rule, quadratic damping semi-implicitly.
-    r = state.yaw_rate
-    inertia = params.yaw_inertia_kgm2
-    half_lin = 0.5 * dt * params.yaw_damping_linear_nms / inertia
-    r_new = (r * (1.0 - half_lin) + (dt * params.lever_arm_m / inertia) * frac * (tr - tl)) / (
-        1.0 + half_lin + (dt * params.yaw_damping_quadratic_nms2 / inertia) * np.abs(r)
-    )
-
-    psi = state.heading
-    psi_new = psi + (0.5 * dt) * (r + r_new)
+    # Plain floats, one boat at a time: for a handful of boats this is ~10x cheaper than
+    # numpy's per-call overhead on (n,) arrays, and it evaluates the very same expressions
+    # (same operations in the same order) as the vectorised form in the docstring.
+    c = _step_constants(params)
+    t_rev, t_max = c.max_reverse_thrust_n, c.max_thrust_n
+    hours = dt / 3600.0
+    surge_gain = dt / c.surge_mass_kg
+    surge_drag = dt * c.drag_k / c.surge_mass_kg
+    half_lin = 0.5 * dt * c.yaw_damping_linear_nms / c.yaw_inertia_kgm2
+    yaw_gain = dt * c.lever_arm_m / c.yaw_inertia_kgm2
+    yaw_drag = dt * c.yaw_damping_quadratic_nms2 / c.yaw_inertia_kgm2
     half = 0.5 * dt
-    vel = np.empty((n, 2))
-    vel[:, 0] = u * np.cos(psi) + u_new * np.cos(psi_new)
-    vel[:, 1] = u * np.sin(psi) + u_new * np.sin(psi_new)
-    positions = state.positions + half * vel + dt * cur
-    psi_new = np.pi - np.remainder(np.pi - psi_new, 2.0 * np.pi)  # wrap to (−π, π]
+    pi, two_pi, cos, sin, sqrt = math.pi, 2.0 * math.pi, math.cos, math.sin, math.sqrt
 
-    return VesselState._trusted(positions, psi_new, u_new, r_new, state.energy_used_wh + used_wh,
-                                battery_new, frac * power)
+    positions, headings, surges, yaw_rates, used, batteries, powers = [], [], [], [], [], [], []
+    for (x, y), psi, u, r, spent, battery, tl, tr, (cx, cy) in zip(
+            state.positions.tolist(), state.heading.tolist(), state.surge_mps.tolist(),
+            state.yaw_rate.tolist(), state.energy_used_wh.tolist(), state.battery_wh.tolist(),
+            left, right, current):
+        # Conditional expressions rather than min/max calls: the same clip, half the cost.
+        tl = t_max if tl > t_max else (-t_rev if tl < -t_rev else tl)
+        tr = t_max if tr > t_max else (-t_rev if tr < -t_rev else tr)
+        # Energy: P·dt, limited by what the battery holds (fraction f of the step powered).
+        al, ar = abs(tl), abs(tr)
+        power = (al * sqrt(al) + ar * sqrt(ar)) * c.power_coefficient + c.hotel_load_w
+        need_wh = power * hours
+        frac = battery / (need_wh if need_wh > 1e-300 else 1e-300)
+        frac = frac if frac < 1.0 else 1.0
+        used_wh = frac * need_wh
+        # Surge: quadratic drag taken semi-implicitly (exact steady state, A-stable).
+        u_new = (u + surge_gain * frac * (tl + tr)) / (1.0 + surge_drag * abs(u))
+        # Yaw: linear damping by the trapezoid rule, quadratic damping semi-implicitly.
+        r_new = (r * (1.0 - half_lin) + yaw_gain * frac * (tr - tl)) / (
+            1.0 + half_lin + yaw_drag * abs(r))
+        psi_new = psi + half * (r + r_new)
+        positions.append((x + half * (u * cos(psi) + u_new * cos(psi_new)) + dt * cx,
+                          y + half * (u * sin(psi) + u_new * sin(psi_new)) + dt * cy))
+        headings.append(pi - (pi - psi_new) % two_pi)  # wrap to (−π, π]
+        surges.append(u_new)
+        yaw_rates.append(r_new)
+        used.append(spent + used_wh)
+        battery -= used_wh
+        batteries.append(battery if battery > 0.0 else 0.0)
+        powers.append(frac * power)
+
+    return VesselState._trusted(np.array(positions), np.array(headings), np.array(surges),
+                                np.array(yaw_rates), np.array(used), np.array(batteries),
+                                np.array(powers))
+
+
+def _per_boat(value, n: int) -> list[float] | None:
+    """A scalar or an (n,) array_like as n floats; ``None`` if it has another shape."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (n,):
+        return arr.tolist()
+    if arr.ndim == 0:
+        return [float(arr)] * n
+    return None
+
+
+@dataclass(frozen=True)
+class _StepConstants:
+    """The parameters :func:`step` reads, as plain floats (derived ones computed once)."""
+
+    max_thrust_n: float
+    max_reverse_thrust_n: float
+    power_coefficient: float
+    hotel_load_w: float
+    surge_mass_kg: float
+    drag_k: float
+    yaw_inertia_kgm2: float
+    yaw_damping_linear_nms: float
+    yaw_damping_quadratic_nms2: float
+    lever_arm_m: float
+
+
+def _step_constants(params: VesselParams) -> _StepConstants:
+    # Cached on the (frozen) params object itself: no hashing of its 18 fields per step.
+    constants = params.__dict__.get("_step_constants")
+    if constants is None:
+        constants = _StepConstants(
+            params.max_thrust_n, params.max_reverse_thrust_n, _power_coefficient(params),
+            params.hotel_load_w, params.surge_mass_kg, params.drag_constant_kg_per_m,
+            params.yaw_inertia_kgm2, params.yaw_damping_linear_nms,
+            params.yaw_damping_quadratic_nms2, params.lever_arm_m)
+        object.__setattr__(params, "_step_constants", constants)
+    return constants

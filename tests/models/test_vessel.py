@@ -284,6 +284,85 @@ def test_current_drifts_a_boat_without_thrust_at_the_current_velocity():
     np.testing.assert_allclose(drifted.positions, per_boat * 10.0, rtol=1e-12)
 
 
+# --- the scalar step against the vectorised one it replaced --------------------------------
+def reference_step(s, thrust_left_n, thrust_right_n, dt, current, params=P):
+    """The numpy step of the first implementation, kept here only as an independent check.
+
+    ``s`` is a dict of the state arrays (positions (n, 2), heading, surge, yaw_rate, used,
+    battery); returns the next dict plus the step's mean power.
+    """
+    n = len(s["heading"])
+    tl = np.broadcast_to(np.asarray(thrust_left_n, float), (n,))
+    tr = np.broadcast_to(np.asarray(thrust_right_n, float), (n,))
+    cur = np.asarray(current, float)
+    tl = np.minimum(np.maximum(tl, -params.max_reverse_thrust_n), params.max_thrust_n)
+    tr = np.minimum(np.maximum(tr, -params.max_reverse_thrust_n), params.max_thrust_n)
+    coefficient = 1.0 / (math.sqrt(2.0 * params.water_density_kgm3 * params.disk_area_m2)
+                         * params.thruster_efficiency)
+    al, ar = np.abs(tl), np.abs(tr)
+    power = (al * np.sqrt(al) + ar * np.sqrt(ar)) * coefficient + params.hotel_load_w
+    need_wh = power * (dt / 3600.0)
+    battery = s["battery"]
+    frac = np.minimum(1.0, battery / np.maximum(need_wh, 1e-300))
+    used_wh = frac * need_wh
+    u, m_surge, k = s["surge"], params.surge_mass_kg, params.drag_constant_kg_per_m
+    u_new = (u + (dt / m_surge) * frac * (tl + tr)) / (1.0 + (dt * k / m_surge) * np.abs(u))
+    r, inertia = s["yaw_rate"], params.yaw_inertia_kgm2
+    half_lin = 0.5 * dt * params.yaw_damping_linear_nms / inertia
+    r_new = (r * (1.0 - half_lin) + (dt * params.lever_arm_m / inertia) * frac * (tr - tl)) / (
+        1.0 + half_lin + (dt * params.yaw_damping_quadratic_nms2 / inertia) * np.abs(r))
+    psi = s["heading"]
+    psi_new = psi + (0.5 * dt) * (r + r_new)
+    vel = np.column_stack([u * np.cos(psi) + u_new * np.cos(psi_new),
+                           u * np.sin(psi) + u_new * np.sin(psi_new)])
+    return {
+        "positions": s["positions"] + 0.5 * dt * vel + dt * cur,
+        "heading": np.pi - np.remainder(np.pi - psi_new, 2.0 * np.pi),
+        "surge": u_new, "yaw_rate": r_new, "used": s["used"] + used_wh,
+        "battery": np.maximum(battery - used_wh, 0.0),
+    }, frac * power
+
+
+def as_reference(state):
+    return {"positions": state.positions, "heading": state.heading, "surge": state.surge_mps,
+            "yaw_rate": state.yaw_rate, "used": state.energy_used_wh, "battery": state.battery_wh}
+
+
+@pytest.mark.parametrize("seed, n, dt", [(0, 3, 0.25), (1, 1, 0.1), (2, 6, 0.05)])
+def test_step_gives_the_trajectories_of_the_vectorised_reference(seed, n, dt):
+    # random commands beyond both limits, a per-boat current, one battery that runs out
+    rng = np.random.default_rng(seed)
+    steps = 1500
+    left = rng.uniform(-70.0, 70.0, (steps, n))
+    right = left + rng.normal(0.0, 25.0, (steps, n))
+    current = rng.normal(0.0, 0.2, (n, 2))
+    state = VesselState.initial(rng.uniform(-50.0, 50.0, (n, 2)), rng.uniform(-math.pi, math.pi, n),
+                                surge_mps=rng.uniform(-0.5, 1.5, n), yaw_rate=rng.normal(0.0, 0.5, n),
+                                battery_wh=np.r_[3.0, np.full(n - 1, 300.0)])
+    ref = as_reference(state)
+    worst = 0.0
+    for k in range(steps):
+        state = step(state, left[k], right[k], dt, current)
+        ref, ref_power = reference_step(ref, left[k], right[k], dt, current)
+        worst = max(worst, float(np.max(np.abs(state.positions - ref["positions"]))))
+    assert worst <= 1e-9
+    assert state.battery_wh[0] == 0.0 and ref["battery"][0] == 0.0     # the battery ran out
+    np.testing.assert_allclose(state.heading, ref["heading"], rtol=0, atol=1e-12)
+    for name, field_name in (("surge", "surge_mps"), ("yaw_rate", "yaw_rate"),
+                             ("used", "energy_used_wh"), ("battery", "battery_wh")):
+        np.testing.assert_allclose(getattr(state, field_name), ref[name], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(state.power_w, ref_power, rtol=1e-12)
+
+
+def test_step_takes_scalar_thrusts_and_a_shared_current_like_the_reference():
+    state = VesselState.initial([[0.0, 0.0], [3.0, 4.0]], [0.3, -2.0], surge_mps=[0.5, 1.0])
+    ref = as_reference(state)
+    for _ in range(200):
+        state = step(state, 30.0, [12.0, 45.0], 0.25, (0.1, -0.05))
+        ref, _ = reference_step(ref, 30.0, [12.0, 45.0], 0.25, (0.1, -0.05))
+    np.testing.assert_allclose(state.positions, ref["positions"], rtol=0, atol=1e-9)
+
+
 # --- input handling -------------------------------------------------------------------------
 def test_step_never_mutates_inputs():
     positions = np.array([[0.0, 0.0], [5.0, 5.0]])
