@@ -195,23 +195,48 @@ class Autopilot:
         self.reset()
 
     def reset(self, boats=None) -> None:
-        """Zero the integrators and derivative filters of ``boats`` (index or bool mask).
+        """Zero the integrators and derivative filters of ``boats`` (index, slice or bool mask).
 
         ``None`` resets every boat and the recorded diagnostics.
         """
+        n = self.n
         if boats is None:
-            z = np.zeros(self.n)
-            self._i_h, self._i_r, self._i_u = z.copy(), z.copy(), z.copy()
-            self._d_r, self._d_u = z.copy(), z.copy()
-            self._prev_r, self._prev_u = None, None
-            self.last_heading_error_rad = z.copy()
-            self.last_yaw_rate_ref = z.copy()
-            self.last_common_thrust_n = z.copy()
-            self.last_differential_thrust_n = z.copy()
-            self.last_active = np.zeros(self.n, dtype=bool)
+            # Per-boat controller memory as plain floats (see :meth:`command`).
+            self._i_h, self._i_r, self._i_u = [0.0] * n, [0.0] * n, [0.0] * n
+            self._d_r, self._d_u = [0.0] * n, [0.0] * n
+            self._prev_r = self._prev_u = None
+            zeros = [0.0] * n
+            self._last = (zeros, zeros, zeros, zeros, [False] * n)
             return
-        for arr in (self._i_h, self._i_r, self._i_u, self._d_r, self._d_u):
-            arr[boats] = 0.0
+        for i in np.arange(n)[boats].reshape(-1).tolist():
+            for memory in (self._i_h, self._i_r, self._i_u, self._d_r, self._d_u):
+                memory[i] = 0.0
+
+    # Diagnostics of the last command, shape (n,) each (new arrays).
+    @property
+    def last_heading_error_rad(self) -> np.ndarray:
+        """Heading error e_ψ of the last command, rad, (n,)."""
+        return np.array(self._last[0])
+
+    @property
+    def last_yaw_rate_ref_rad_s(self) -> np.ndarray:
+        """Yaw-rate reference r_ref of the last command, rad/s, (n,) (0 where inactive)."""
+        return np.array(self._last[1])
+
+    @property
+    def last_common_thrust_n(self) -> np.ndarray:
+        """Common thrust c = (T_L + T_R)/2 of the last command, N, (n,)."""
+        return np.array(self._last[2])
+
+    @property
+    def last_differential_thrust_n(self) -> np.ndarray:
+        """Differential thrust ΔT = T_R − T_L of the last command, N, (n,)."""
+        return np.array(self._last[3])
+
+    @property
+    def last_active(self) -> np.ndarray:
+        """(n,) bool: the boats under positional control at the last command."""
+        return np.array(self._last[4], dtype=bool)
 
     def command(self, state: VesselState, waypoints, speeds_mps, dt_s: float, active=None):
         """Thrusts that steer each boat towards its waypoint at its cruise speed.
@@ -250,111 +275,133 @@ class Autopilot:
         if wp.shape != (n, 2):
             raise ModelError(f"waypoints must have shape ({n}, 2), got {wp.shape}")
         v_ref = np.asarray(speeds_mps, dtype=float)
-        if v_ref.shape != (n,):
-            if v_ref.ndim != 0:
-                raise ModelError(
-                    f"speeds_mps must be a scalar or have shape ({n},), got {v_ref.shape}")
-            v_ref = np.full(n, float(v_ref))
-        if not math.isfinite(wp.sum() + v_ref.sum()):
+        if v_ref.shape == (n,):
+            speeds = v_ref.tolist()
+        elif v_ref.ndim == 0:
+            speeds = [float(v_ref)] * n
+        else:
+            raise ModelError(f"speeds_mps must be a scalar or have shape ({n},), got {v_ref.shape}")
+        targets = wp.tolist()
+        if not math.isfinite(sum(wp.ravel().tolist()) + sum(speeds)):
             raise ModelError("waypoints / speeds_mps contain NaN or infinite values")
         v_max = self.params.max_speed_mps
-        if np.any((v_ref < 0.0) | (v_ref > v_max * (1 + 1e-12))):
+        if min(speeds) < 0.0 or max(speeds) > v_max * (1 + 1e-12):
             raise ModelError(
                 f"speeds_mps must lie in [0, {v_max}] m/s (the maximum speed), got "
-                f"[{v_ref.min():.4g}, {v_ref.max():.4g}]"
+                f"[{min(speeds):.4g}, {max(speeds):.4g}]"
             )
-
-        g = self.gains
-        gh, gr, gu = g.heading, g.yaw_rate, g.speed
-        pos = state.positions
-        psi, r, u = state.heading, state.yaw_rate, state.surge_mps
-        dx = wp[:, 0] - pos[:, 0]
-        dy = wp[:, 1] - pos[:, 1]
-        on = np.hypot(dx, dy) >= g.arrival_radius_m
-        if active is not None:
+        if active is None:
+            enabled = [True] * n
+        else:
             act = np.asarray(active, dtype=bool)
             if act.shape != (n,):
                 raise ModelError(f"active must have shape ({n},), got {act.shape}")
-            on = on & act
+            enabled = act.tolist()
 
-        # Heading loop (outer): bearing error → yaw-rate reference. D on measurement: dψ/dt = r.
-        e_h = np.arctan2(dy, dx) - psi
-        e_h = np.pi - np.remainder(np.pi - e_h, 2.0 * np.pi)  # wrap to (−π, π]
-        lim = g.max_yaw_rate_rad_s
-        raw = gh.kp * e_h + self._i_h
-        if gh.kd:
-            raw = raw - gh.kd * r
-        r_ref = np.minimum(np.maximum(raw, -lim), lim)
-        if gh.ki:
-            self._i_h = self._integrate(self._i_h, gh.ki * dt * e_h, raw, r_ref, self._ilim_h)
+        positions = state.positions.tolist()
+        headings, yaw_rates, surges = (state.heading.tolist(), state.yaw_rate.tolist(),
+                                       state.surge_mps.tolist())
+        first = self._prev_r is None
+        prev_r = yaw_rates if first else self._prev_r
+        prev_u = surges if first else self._prev_u
 
-        # Yaw-rate loop (inner): → differential thrust ΔT = T_R − T_L.
-        e_r = r_ref - r
-        raw = gr.kp * e_r + self._i_r
-        if gr.kd:
-            if self._prev_r is not None:  # s/(T_f s + 1) by backward Euler
-                self._d_r = (gr.derivative_filter_s * self._d_r + (r - self._prev_r)) / (
-                    gr.derivative_filter_s + dt)
-            raw = raw - gr.kd * self._d_r
-        diff = np.minimum(np.maximum(raw, -self._dt_lim), self._dt_lim)
-        if gr.ki:
-            self._i_r = self._integrate(self._i_r, gr.ki * dt * e_r, raw, diff, self._ilim_r)
-
-        # Speed loop: feed-forward + PID → total thrust T_L + T_R.
-        e_u = v_ref - u
-        raw = gu.kp * e_u + self._i_u
-        if g.speed_feedforward:
-            raw = raw + self._drag_k * (v_ref * v_ref)  # thrust_for_speed_n, v_ref >= 0
-        if gu.kd:
-            if self._prev_u is not None:
-                self._d_u = (gu.derivative_filter_s * self._d_u + (u - self._prev_u)) / (
-                    gu.derivative_filter_s + dt)
-            raw = raw - gu.kd * self._d_u
-
-        # Yaw priority: weight the common thrust by the heading error, then clip it into
-        # what the differential part leaves: −T_rev + |ΔT|/2 ≤ c ≤ T_max − |ΔT|/2.
-        half_diff = 0.5 * diff
-        c_req = 0.5 * raw
-        weight = np.maximum(np.cos(e_h), 0.0)
+        # The cascade of Fig. 5, one boat at a time on plain floats: for a handful of boats
+        # this is several times cheaper than numpy's per-call overhead on (n,) arrays. The
+        # expressions are those of the module docstring, evaluated in the same order as the
+        # vectorised form would.
+        g = self.gains
+        gh, gr, gu = g.heading, g.yaw_rate, g.speed
+        i_h, i_r, i_u, d_r, d_u = self._i_h, self._i_r, self._i_u, self._d_r, self._d_u
+        lim, dt_lim, radius_m = g.max_yaw_rate_rad_s, self._dt_lim, g.arrival_radius_m
+        ilim_h, ilim_r, ilim_u = self._ilim_h, self._ilim_r, self._ilim_u
+        t_max, t_rev = self.params.max_thrust_n, self.params.max_reverse_thrust_n
+        drag_k = self._drag_k if g.speed_feedforward else 0.0
         p = g.yaw_priority_exponent
-        if p != 1.0:
-            weight = weight**p
-        room = np.abs(half_diff)
-        common = np.minimum(np.maximum(weight * c_req, room - self.params.max_reverse_thrust_n),
-                            self.params.max_thrust_n - room)
-        if gu.ki:
-            self._i_u = self._integrate(self._i_u, gu.ki * dt * e_u, c_req, common, self._ilim_u)
+        pi, two_pi, atan2, cos, hypot = math.pi, 2.0 * math.pi, math.atan2, math.cos, math.hypot
+        left, right, e_hs, r_refs, commons, diffs, ons = [], [], [], [], [], [], []
+        for i in range(n):
+            (x, y), (x_wp, y_wp), psi, r, u = positions[i], targets[i], headings[i], \
+                yaw_rates[i], surges[i]
+            v_ref = speeds[i]
+            dx, dy = x_wp - x, y_wp - y
+            on = enabled[i] and hypot(dx, dy) >= radius_m
 
-        if on.all():
-            left = common - half_diff
-            right = common + half_diff
-        else:
-            off = ~on
-            common = np.where(on, common, 0.0)
-            half_diff = np.where(on, half_diff, 0.0)
-            r_ref = np.where(on, r_ref, 0.0)
-            left = common - half_diff
-            right = common + half_diff
-            for arr in (self._i_h, self._i_r, self._i_u, self._d_r, self._d_u):
-                arr[off] = 0.0
-        self._prev_r, self._prev_u = r, u
-        self.last_heading_error_rad = e_h
-        self.last_yaw_rate_ref = r_ref
-        self.last_common_thrust_n = common
-        self.last_differential_thrust_n = 2.0 * half_diff
-        self.last_active = on
-        return left, right
+            # Heading loop (outer): bearing error → yaw-rate reference; D on measurement (ψ̇ = r).
+            e_h = atan2(dy, dx) - psi
+            e_h = pi - (pi - e_h) % two_pi  # wrap to (−π, π]
+            raw = gh.kp * e_h + i_h[i]
+            if gh.kd:
+                raw = raw - gh.kd * r
+            r_ref = lim if raw > lim else (-lim if raw < -lim else raw)
+            if gh.ki:
+                i_h[i] = _integrate(i_h[i], gh.ki * dt * e_h, raw, r_ref, ilim_h)
 
-    @staticmethod
-    def _integrate(state, increment, requested, applied, limit):
-        """Conditional integration: freeze where the output saturates in the error's direction.
+            # Yaw-rate loop (inner): → differential thrust ΔT = T_R − T_L.
+            e_r = r_ref - r
+            raw = gr.kp * e_r + i_r[i]
+            if gr.kd:
+                if not first:  # s/(T_f s + 1) by backward Euler
+                    d_r[i] = (gr.derivative_filter_s * d_r[i] + (r - prev_r[i])) / (
+                        gr.derivative_filter_s + dt)
+                raw = raw - gr.kd * d_r[i]
+            diff = dt_lim if raw > dt_lim else (-dt_lim if raw < -dt_lim else raw)
+            if gr.ki:
+                i_r[i] = _integrate(i_r[i], gr.ki * dt * e_r, raw, diff, ilim_r)
 
-        ``requested`` and ``applied`` are the loop output before and after saturation (or
-        yaw-priority weighting); the error's sign is that of ``increment``. Frozen where
-        (requested − applied)·increment > 0; the result is clamped to ±limit.
-        """
-        grow = increment * ((requested - applied) * increment <= 0.0)
-        return np.minimum(np.maximum(state + grow, -limit), limit)
+            # Speed loop: feed-forward ½ρCA v_ref² (v_ref >= 0) + PID → total thrust T_L + T_R.
+            e_u = v_ref - u
+            raw = gu.kp * e_u + i_u[i]
+            if drag_k:
+                raw = raw + drag_k * (v_ref * v_ref)
+            if gu.kd:
+                if not first:
+                    d_u[i] = (gu.derivative_filter_s * d_u[i] + (u - prev_u[i])) / (
+                        gu.derivative_filter_s + dt)
+                raw = raw - gu.kd * d_u[i]
+
+            # Yaw priority: weight the common thrust by the heading error, then clip it into
+            # what the differential part leaves: −T_rev + |ΔT|/2 ≤ c ≤ T_max − |ΔT|/2.
+            half_diff = 0.5 * diff
+            c_req = 0.5 * raw
+            weight = cos(e_h)
+            weight = weight if weight > 0.0 else 0.0
+            if p != 1.0:
+                weight = weight**p
+            room = abs(half_diff)
+            common = _clip(weight * c_req, room - t_rev, t_max - room)
+            if gu.ki:
+                i_u[i] = _integrate(i_u[i], gu.ki * dt * e_u, c_req, common, ilim_u)
+
+            if not on:  # inside the arrival radius or held: thrust off, memory cleared
+                common = half_diff = r_ref = 0.0
+                i_h[i] = i_r[i] = i_u[i] = d_r[i] = d_u[i] = 0.0
+            left.append(common - half_diff)
+            right.append(common + half_diff)
+            e_hs.append(e_h)
+            r_refs.append(r_ref)
+            commons.append(common)
+            diffs.append(2.0 * half_diff)
+            ons.append(on)
+        self._prev_r, self._prev_u = yaw_rates, surges
+        self._last = (e_hs, r_refs, commons, diffs, ons)
+        return np.array(left), np.array(right)
+
+
+def _clip(x: float, low: float, high: float) -> float:
+    """min(max(x, low), high) for floats, as numpy.minimum(numpy.maximum(...)) gives it."""
+    return high if x > high else (low if x < low else x)
+
+
+def _integrate(state: float, increment: float, requested: float, applied: float,
+               limit: float) -> float:
+    """Conditional integration: freeze where the output saturates in the error's direction.
+
+    ``requested`` and ``applied`` are the loop output before and after saturation (or
+    yaw-priority weighting); the error's sign is that of ``increment``. Frozen where
+    (requested − applied)·increment > 0; the result is clamped to ±limit.
+    """
+    grow = increment if (requested - applied) * increment <= 0.0 else 0.0
+    return _clip(state + grow, -limit, limit)
 
 
 # --- loop analysis (python-control) -------------------------------------------------------

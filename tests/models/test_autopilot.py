@@ -191,6 +191,119 @@ def test_bad_construction_raises():
         AutopilotGains(arrival_radius_m=0.0)
 
 
+# --- the scalar autopilot against the vectorised one it replaced ----------------------------
+class ReferenceAutopilot:
+    """The numpy autopilot of the first implementation, kept here only as an independent check
+    (no input validation: the inputs come from the test)."""
+
+    def __init__(self, params, gains, n):
+        self.params, self.gains = params, gains
+        t_max, t_rev = params.max_thrust_n, params.max_reverse_thrust_n
+        self.diff_limit = t_max + t_rev
+        self.limits = (gains.heading.integral_limit or gains.max_yaw_rate_rad_s,
+                       gains.yaw_rate.integral_limit or self.diff_limit,
+                       gains.speed.integral_limit or 2 * t_max)
+        self.i_h, self.i_r, self.i_u, self.d_r, self.d_u = (np.zeros(n) for _ in range(5))
+        self.prev_r = self.prev_u = None
+
+    @staticmethod
+    def integrate(state, increment, requested, applied, limit):
+        grow = increment * ((requested - applied) * increment <= 0.0)
+        return np.minimum(np.maximum(state + grow, -limit), limit)
+
+    def command(self, state, waypoints, speeds, dt, active):
+        g, p = self.gains, self.params
+        gh, gr, gu = g.heading, g.yaw_rate, g.speed
+        psi, r, u = state.heading, state.yaw_rate, state.surge_mps
+        dx = waypoints[:, 0] - state.positions[:, 0]
+        dy = waypoints[:, 1] - state.positions[:, 1]
+        on = (np.hypot(dx, dy) >= g.arrival_radius_m) & active
+        e_h = np.arctan2(dy, dx) - psi
+        e_h = np.pi - np.remainder(np.pi - e_h, 2.0 * np.pi)
+        raw = gh.kp * e_h + self.i_h - gh.kd * r
+        r_ref = np.clip(raw, -g.max_yaw_rate_rad_s, g.max_yaw_rate_rad_s)
+        if gh.ki:
+            self.i_h = self.integrate(self.i_h, gh.ki * dt * e_h, raw, r_ref, self.limits[0])
+        e_r = r_ref - r
+        raw = gr.kp * e_r + self.i_r
+        if gr.kd:
+            if self.prev_r is not None:
+                self.d_r = (gr.derivative_filter_s * self.d_r + (r - self.prev_r)) / (
+                    gr.derivative_filter_s + dt)
+            raw = raw - gr.kd * self.d_r
+        diff = np.clip(raw, -self.diff_limit, self.diff_limit)
+        if gr.ki:
+            self.i_r = self.integrate(self.i_r, gr.ki * dt * e_r, raw, diff, self.limits[1])
+        e_u = speeds - u
+        raw = gu.kp * e_u + self.i_u + p.drag_constant_kg_per_m * (speeds * speeds)
+        if gu.kd:
+            if self.prev_u is not None:
+                self.d_u = (gu.derivative_filter_s * self.d_u + (u - self.prev_u)) / (
+                    gu.derivative_filter_s + dt)
+            raw = raw - gu.kd * self.d_u
+        half_diff, c_req = 0.5 * diff, 0.5 * raw
+        weight = np.maximum(np.cos(e_h), 0.0) ** g.yaw_priority_exponent
+        room = np.abs(half_diff)
+        common = np.clip(weight * c_req, room - p.max_reverse_thrust_n, p.max_thrust_n - room)
+        if gu.ki:
+            self.i_u = self.integrate(self.i_u, gu.ki * dt * e_u, c_req, common, self.limits[2])
+        common, half_diff = np.where(on, common, 0.0), np.where(on, half_diff, 0.0)
+        for arr in (self.i_h, self.i_r, self.i_u, self.d_r, self.d_u):
+            arr[~on] = 0.0
+        self.prev_r, self.prev_u = r, u
+        return common - half_diff, common + half_diff
+
+
+FULL_PID = AutopilotGains(
+    heading=PidGains(kp=0.8, ki=0.05, kd=0.1),
+    yaw_rate=PidGains(kp=27.0, ki=30.0, kd=1.0, derivative_filter_s=0.05),
+    speed=PidGains(kp=20.0, ki=20.0, kd=1.0, derivative_filter_s=0.05, integral_limit=15.0),
+    yaw_priority_exponent=2.0,
+)
+
+
+@pytest.mark.parametrize("gains", [DEFAULT_GAINS, FULL_PID], ids=["default", "full-pid"])
+def test_command_gives_the_trajectories_of_the_vectorised_reference(gains):
+    # four boats chasing waypoints that jump every 8 s, some held, some arriving (5 m radius)
+    rng = np.random.default_rng(7)
+    n, dt, samples = 4, 0.25, 60
+    start = VesselState.initial(rng.uniform(-30.0, 30.0, (n, 2)), rng.uniform(-math.pi, math.pi, n))
+    fast, ref_state = start, start
+    autopilot, reference = Autopilot(P, gains, n), ReferenceAutopilot(P, gains, n)
+    worst_m = worst_n = 0.0
+    arrivals = 0
+    for _ in range(samples):
+        waypoints = fast.positions + rng.uniform(-40.0, 40.0, (n, 2)) * rng.choice([0.1, 1.0], (n, 1))
+        speeds = rng.uniform(0.0, 1.5, n)
+        active = rng.random(n) > 0.15
+        for _ in range(32):
+            left, right = autopilot.command(fast, waypoints, speeds, dt, active=active)
+            ref_left, ref_right = reference.command(ref_state, waypoints, speeds, dt, active)
+            worst_n = max(worst_n, float(np.max(np.abs(np.r_[left - ref_left, right - ref_right]))))
+            arrivals += int(np.sum(active & ~autopilot.last_active))
+            fast = step(fast, left, right, dt)
+            ref_state = step(ref_state, ref_left, ref_right, dt)
+            worst_m = max(worst_m, float(np.max(np.abs(fast.positions - ref_state.positions))))
+    assert arrivals > 0                                # the arrival radius was exercised
+    assert worst_m <= 1e-9
+    assert worst_n <= 1e-9
+
+
+def test_reset_of_some_boats_by_index_and_mask():
+    state = VesselState.initial(np.zeros((3, 2)), 0.0, surge_mps=0.3)
+    far = np.tile([100.0, 40.0], (3, 1))
+    wound, fresh = Autopilot(P, n=3), Autopilot(P, n=3)
+    for _ in range(20):
+        wound.command(state, far, 1.0, 0.1)
+    wound.reset(1)
+    wound.reset(np.array([False, False, True]))
+    left, right = wound.command(state, far, 1.0, 0.1)   # default gains: no derivative memory
+    ref_left, ref_right = fresh.command(state, far, 1.0, 0.1)
+    np.testing.assert_array_equal(left[1:], ref_left[1:])
+    np.testing.assert_array_equal(right[1:], ref_right[1:])
+    assert left[0] != ref_left[0]                   # boat 0 kept its integrators
+
+
 # --- loop analysis ------------------------------------------------------------------------
 @pytest.mark.parametrize("dt", [0.0, 0.1, ANALYSIS_SAMPLE_TIME_S])
 def test_margins_meet_the_design_bounds(dt):
