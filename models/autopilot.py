@@ -22,21 +22,24 @@ others are filtered, s/(T_f s + 1)), a forward-Euler integrator in output units,
 a limit, and conditional integration as anti-windup (the integrator is frozen while the
 loop output is saturated in the direction of the error).
 
-The module also gives the loops' linearised transfer functions (python-control) and their
-stability margins; the default gains meet :data:`MIN_PHASE_MARGIN_DEG` and
-:data:`MIN_GAIN_MARGIN_DB` with the sample-and-hold delay of the slowest simulator step
-(:data:`ANALYSIS_SAMPLE_TIME_S`) included.
+The module also gives the loops' linearised transfer functions (python-control, imported
+only when an analysis function is called) and their stability margins; the default gains
+meet :data:`MIN_PHASE_MARGIN_DEG` and :data:`MIN_GAIN_MARGIN_DB` with the sample-and-hold
+delay of the slowest simulator step (:data:`ANALYSIS_SAMPLE_TIME_S`) included.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
 from mpc_track.models.vessel import DUCKLING, ModelError, VesselParams, VesselState
+
+if TYPE_CHECKING:  # python-control costs ~0.9 s to import: only the loop analysis loads it
+    import control
 
 __all__ = [
     "ANALYSIS_SAMPLE_TIME_S",
@@ -405,6 +408,8 @@ def _integrate(state: float, increment: float, requested: float, applied: float,
 
 
 # --- loop analysis (python-control) -------------------------------------------------------
+# Each function imports python-control itself (~0.9 s, scipy.signal and scipy.stats with it):
+# a simulation that never analyses its loops never pays for it.
 @dataclass(frozen=True)
 class Loop:
     """A linearised loop: open-loop L(s) (for margins) and closed-loop reference → output."""
@@ -432,6 +437,8 @@ class LoopMargins:
 
 def _hold_delay(sample_time_s: float) -> control.TransferFunction:
     """e^{−s T/2}, the zero-order hold's mean delay, as a 2nd-order Padé approximant."""
+    import control
+
     if sample_time_s < 0 or not math.isfinite(sample_time_s):
         raise ModelError(f"sample_time_s must be finite and >= 0, got {sample_time_s!r}")
     if sample_time_s == 0:
@@ -441,10 +448,14 @@ def _hold_delay(sample_time_s: float) -> control.TransferFunction:
 
 
 def _pi(g: PidGains) -> control.TransferFunction:
+    import control
+
     return control.tf([g.kp, g.ki], [1.0, 0.0])
 
 
 def _derivative(g: PidGains, filtered: bool = True) -> control.TransferFunction:
+    import control
+
     if filtered:
         return control.tf([g.kd, 0.0], [g.derivative_filter_s, 1.0])
     return control.tf([g.kd, 0.0], [1.0])
@@ -452,6 +463,8 @@ def _derivative(g: PidGains, filtered: bool = True) -> control.TransferFunction:
 
 def _loop(name, plant, g: PidGains, filtered_derivative: bool = True, feedforward=None) -> Loop:
     """L = (C_PI + C_D) P and T = P (F + C_PI)/(1 + (C_PI + C_D) P), D on measurement."""
+    import control
+
     c_pi = _pi(g)
     c_all = c_pi + _derivative(g, filtered_derivative) if g.kd else c_pi
     open_loop = control.minreal(c_all * plant, verbose=False)
@@ -468,6 +481,8 @@ def yaw_rate_loop(params: VesselParams = DUCKLING, gains: AutopilotGains = DEFAU
 
     (The quadratic yaw damping has zero slope at r = 0.) Closed loop: r_ref → r.
     """
+    import control
+
     plant = control.tf([params.lever_arm_m],
                        [params.yaw_inertia_kgm2, params.yaw_damping_linear_nms])
     plant = plant * _hold_delay(sample_time_s)
@@ -482,6 +497,8 @@ def heading_loop(params: VesselParams = DUCKLING, gains: AutopilotGains = DEFAUL
     the measured yaw rate (K_d s, unfiltered). Closed loop: θ_ref → ψ (small errors, no
     saturation of r_ref, yaw priority weight ≈ 1).
     """
+    import control
+
     inner = yaw_rate_loop(params, gains, sample_time_s).closed_loop
     plant = inner * control.tf([1.0], [1.0, 0.0])
     return _loop("heading", plant, gains.heading, filtered_derivative=False)
@@ -496,6 +513,8 @@ def speed_loop(params: VesselParams = DUCKLING, gains: AutopilotGains = DEFAULT_
     d(½ρCA u|u|)/du = ρ C A |u₀|; M = m(1+a). The closed loop v_ref → u includes the
     linearised feed-forward ρ C A u₀ when ``gains.speed_feedforward``.
     """
+    import control
+
     slope = params.water_density_kgm3 * params.drag_area_m2 * abs(float(speed_mps))
     plant = control.tf([1.0], [params.surge_mass_kg, slope]) * _hold_delay(sample_time_s)
     ff = control.tf([slope], [1.0]) if gains.speed_feedforward else None
@@ -512,6 +531,8 @@ def stability_margins(params: VesselParams = DUCKLING, gains: AutopilotGains = D
     dict
         ``{"yaw_rate": LoopMargins, "heading": LoopMargins, "speed": LoopMargins}``.
     """
+    import control
+
     out = {}
     for loop in (yaw_rate_loop(params, gains, sample_time_s),
                  heading_loop(params, gains, sample_time_s),

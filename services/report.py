@@ -1,24 +1,35 @@
-"""Plots of a simulation run, drawn like the paper's figures, written as PNG files."""
+"""Plots of a simulation run, drawn like the paper's figures, written as PNG files.
+
+Drawn cheaply, since every ``mpc-track simulate`` pays for them: matplotlib is imported on
+first use, figures are plain :class:`~matplotlib.figure.Figure` objects on an Agg canvas (no
+pyplot, no global backend switch), margins are fixed (no tight-layout pass, which would draw
+every figure twice), legends have fixed corners (``loc="best"`` tests every data point), and
+PNGs are compressed lightly.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
-from mpc_track.services.scenarios import Scenario  # noqa: E402
-from mpc_track.services.simulation import Record  # noqa: E402
+    from mpc_track.services.scenarios import Scenario
+    from mpc_track.services.simulation import Record
 
 _COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
+_DPI = 110
+# zlib level 1 instead of 6: about a third of the encoding time for ~20 % larger files.
+_PNG_OPTIONS = {"compress_level": 1}
 
 
 def plot_distances(record: Record, scenario: Scenario, path: Path) -> Path:
     """Fig. 10: boat–target and boat–boat distances against time, with r and the edge length."""
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = _figure((8, 6), bottom=0.09, top=0.92)
+    top, bottom = fig.subplots(2, 1, sharex=True)
     n = record.boats.shape[1]
     to_target = np.linalg.norm(record.boats - record.target[:, None, :], axis=2)
     for i in range(n):
@@ -40,7 +51,8 @@ def plot_distances(record: Record, scenario: Scenario, path: Path) -> Path:
 
 def plot_estimation(record: Record, scenario: Scenario, path: Path) -> Path:
     """Fig. 12: estimation error against time (in-radius dashed) and the target's path."""
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 7), gridspec_kw={"height_ratios": [1, 1.4]})
+    fig = _figure((8, 7), bottom=0.08, top=0.93, hspace=0.3)
+    top, bottom = fig.subplots(2, 1, gridspec_kw={"height_ratios": [1, 1.4]})
     error = np.linalg.norm(record.estimates - record.target_at_sample, axis=1)
     top.step(record.sample_t_s, error, where="post", color="tab:red", label="error")
     if np.isfinite(record.crlb_m).any():
@@ -60,15 +72,17 @@ def plot_estimation(record: Record, scenario: Scenario, path: Path) -> Path:
 
 def plot_trajectories(record: Record, scenario: Scenario, path: Path) -> Path:
     """Boats and target in the plane, with the formation drawn at a few instants (cf. Fig. 11)."""
-    fig, ax = plt.subplots(figsize=(7, 7))
+    fig = _figure((7, 7), bottom=0.08, top=0.94)
+    ax = fig.subplots()
     n = record.boats.shape[1]
     for i in range(n):
         ax.plot(record.boats[:, i, 0], record.boats[:, i, 1], color=_COLOURS[i % 6], lw=1, label=f"boat {i}")
     ax.plot(record.target[:, 0], record.target[:, 1], "k-", lw=1.5, label="target")
-    for k in np.linspace(0, len(record.t_s) - 1, 4).astype(int):
-        ring = np.vstack([record.boats[k], record.boats[k][:1]])
-        ax.plot(ring[:, 0], ring[:, 1], color="0.6", lw=0.8, ls=":")
-        ax.plot(*record.target[k], "k.", ms=8)
+    instants = np.linspace(0, len(record.t_s) - 1, 4).astype(int)
+    # the formation at those instants as one line (NaN breaks between the rings), one marker set
+    rings = [np.vstack([record.boats[k], record.boats[k][:1], [np.nan, np.nan]]) for k in instants]
+    ax.plot(*np.vstack(rings).T, color="0.6", lw=0.8, ls=":")
+    ax.plot(record.target[instants, 0], record.target[instants, 1], "k.", ms=8, ls="none")
     _plan_view(ax)
     ax.set_title(f"{scenario.name}: trajectories")
     return _save(fig, path)
@@ -84,16 +98,25 @@ def write_plots(record: Record, scenario: Scenario, out_dir: Path) -> list[Path]
     ]
 
 
+def _figure(size_in: tuple[float, float], *, bottom: float, top: float, hspace: float = 0.15) -> Figure:
+    """A Figure of ``size_in`` inches on its own Agg canvas, with fixed margins (fractions)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size_in, dpi=_DPI)
+    FigureCanvasAgg(fig)
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=bottom, top=top, hspace=hspace)
+    return fig
+
+
 def _plan_view(ax) -> None:
     """Axes of a map in ENU metres, true to scale."""
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8)
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+def _save(fig: Figure, path: Path) -> Path:
+    fig.savefig(path, dpi=_DPI, pil_kwargs=_PNG_OPTIONS)
     return path

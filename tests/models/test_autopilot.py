@@ -2,6 +2,8 @@
 python-control loop analysis checked against closed forms and the nonlinear simulation."""
 
 import math
+import subprocess
+import sys
 
 import control
 import numpy as np
@@ -302,6 +304,20 @@ def test_reset_of_some_boats_by_index_and_mask():
     np.testing.assert_array_equal(left[1:], ref_left[1:])
     np.testing.assert_array_equal(right[1:], ref_right[1:])
     assert left[0] != ref_left[0]                   # boat 0 kept its integrators
+
+
+def test_flying_the_boats_does_not_import_python_control():
+    # python-control (with scipy.signal) costs ~0.9 s of every simulate command's start-up;
+    # only the loop analysis needs it
+    code = ("import sys, numpy as np\n"
+            "from mpc_track.models.autopilot import Autopilot\n"
+            "from mpc_track.models.vessel import VesselState, step\n"
+            "s = VesselState.initial(np.zeros((2, 2)))\n"
+            "left, right = Autopilot(n=2).command(s, [[50.0, 0.0]] * 2, 1.0, 0.25)\n"
+            "step(s, left, right, 0.25)\n"
+            "print('control' in sys.modules, 'scipy.signal' in sys.modules)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert done.stdout.split() == ["False", "False"]
 
 
 # --- loop analysis ------------------------------------------------------------------------
