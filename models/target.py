@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from bisect import bisect_right
 
 import numpy as np
 
@@ -81,6 +82,11 @@ def _times(t) -> tuple[np.ndarray, bool]:
 
 
 
+def _is_scalar_time(t) -> bool:
+    """A plain (or numpy) real scalar, not a bool: the look-up's fast path applies."""
+    return isinstance(t, (float, int, np.floating, np.integer)) and not isinstance(t, (bool, np.bool_))
+
+
 # --- interface -------------------------------------------------------------------------------
 class TargetModel(ABC):
     """A target trajectory: position, velocity and depth as functions of time.
@@ -107,6 +113,8 @@ class TargetModel(ABC):
         numpy.ndarray, shape (2,) or (k, 2)
             (east, north) in metres, local ENU.
         """
+        if _is_scalar_time(t):  # the simulator's case: one time at a time, no array round trip
+            return np.array(self._position_at(self._check_scalar(t)))
         tt, scalar = self._check(t)
         p = self._position(tt)
         return p[0] if scalar else p
@@ -119,22 +127,45 @@ class TargetModel(ABC):
 
     def depth(self, t):
         """Depth at time ``t``: float or shape (k,), metres positive down."""
+        if _is_scalar_time(t):
+            return float(self._depth(np.array([self._check_scalar(t)]))[0])
         tt, scalar = self._check(t)
         d = self._depth(tt)
         return float(d[0]) if scalar else d
 
-    def _check(self, t) -> tuple[np.ndarray, bool]:
-        tt, scalar = _times(t)
+    def _tolerance_s(self) -> float:
         # Relative slack for round-off in t (e.g. start + k·dt summed by the caller).
         finite_ends = [abs(x) for x in (self.start_time_s, self.end_time_s) if math.isfinite(x)]
-        tol = 1e-9 * max([1.0, *finite_ends])
+        return 1e-9 * max([1.0, *finite_ends])
+
+    def _out_of_range(self, t_min_s: float, t_max_s: float) -> ModelError:
+        return ModelError(
+            f"{type(self).__name__} is defined for t in [{self.start_time_s}, "
+            f"{self.end_time_s}] s; got t in [{t_min_s}, {t_max_s}] s — build the model "
+            "with a longer duration or an earlier start"
+        )
+
+    def _check(self, t) -> tuple[np.ndarray, bool]:
+        tt, scalar = _times(t)
+        tol = self._tolerance_s()
         if tt.size and (tt.min() < self.start_time_s - tol or tt.max() > self.end_time_s + tol):
-            raise ModelError(
-                f"{type(self).__name__} is defined for t in [{self.start_time_s}, "
-                f"{self.end_time_s}] s; got t in [{tt.min()}, {tt.max()}] s — build the model "
-                "with a longer duration or an earlier start"
-            )
+            raise self._out_of_range(tt.min(), tt.max())
         return tt, scalar
+
+    def _check_scalar(self, t) -> float:
+        t_s = float(t)
+        if not math.isfinite(t_s):
+            raise ModelError("t must be finite")
+        if not self.start_time_s <= t_s <= self.end_time_s:  # then the slack decides
+            tol = self._tolerance_s()
+            if t_s < self.start_time_s - tol or t_s > self.end_time_s + tol:
+                raise self._out_of_range(t_s, t_s)
+        return t_s
+
+    def _position_at(self, t_s: float):
+        """Position at one checked time as (east, north) floats; models override it with a
+        scalar form of :meth:`_position` (the same expressions, so the same numbers)."""
+        return self._position(np.array([t_s]))[0]
 
     @abstractmethod
     def _position(self, t: np.ndarray) -> np.ndarray: ...
@@ -164,6 +195,9 @@ class Stationary(TargetModel):
 
     def _position(self, t):
         return np.tile(self._p, (len(t), 1))
+
+    def _position_at(self, t_s):
+        return self._p
 
     def _velocity(self, t):
         return np.zeros((len(t), 2))
@@ -244,6 +278,10 @@ class WaypointPath(TargetModel):
         direction[legs] = np.diff(wp, axis=0)[legs] / lengths[legs, None]
         seg_v[1::2] = direction * speeds[:, None]
         self._seg_v = seg_v
+        # The same knots as floats, for the scalar look-up (bisect instead of searchsorted).
+        self._kt_list = self._kt.tolist()
+        self._kp_list = self._kp.tolist()
+        self._seg_v_list = seg_v.tolist()
         # Defined for all t (the class defaults): waits at waypoint 0 before start_time_s and
         # stays at the last waypoint after finish_time_s.
 
@@ -293,6 +331,15 @@ class WaypointPath(TargetModel):
         jm = j[mid]
         out[mid] = self._kp[jm] + self._seg_v[jm] * (t[mid] - self._kt[jm])[:, None]
         return out
+
+    def _position_at(self, t_s):
+        j = bisect_right(self._kt_list, t_s) - 1  # = searchsorted(side="right") - 1
+        if j < 0:
+            return self._kp_list[0]
+        if j >= len(self._kt_list) - 1:
+            return self._kp_list[-1]
+        (x, y), (vx, vy), since_s = self._kp_list[j], self._seg_v_list[j], t_s - self._kt_list[j]
+        return x + vx * since_s, y + vy * since_s
 
     def _velocity(self, t):
         j = self._segment(t)
@@ -503,6 +550,7 @@ class CorrelatedRandomWalk(TargetModel):
         self._v = _readonly(np.diff(pos, axis=0) / dt)
         self._d = _readonly(depth)
         self._dt = dt
+        self._grid_lists = (self._t.tolist(), self._p.tolist(), self._v.tolist())
         self.start_time_s = t0
         self.end_time_s = t0 + duration
 
@@ -543,6 +591,12 @@ class CorrelatedRandomWalk(TargetModel):
     def _position(self, t):
         k = self._index(t)
         return self._p[k] + self._v[k] * (t - self._t[k])[:, None]
+
+    def _position_at(self, t_s):
+        times, positions, velocities = self._grid_lists
+        k = min(max(math.floor((t_s - times[0]) / self._dt), 0), len(velocities) - 1)
+        (x, y), (vx, vy), since_s = positions[k], velocities[k], t_s - times[k]
+        return x + vx * since_s, y + vy * since_s
 
     def _velocity(self, t):
         return self._v[self._index(t)].copy()

@@ -252,3 +252,39 @@ def test_caller_arrays_are_not_modified():
     np.testing.assert_array_equal(wp, before)
     with pytest.raises(ValueError):
         path.waypoints[0, 0] = 1.0  # read-only view
+
+
+# --- the scalar look-up against the vectorised one --------------------------------------------
+def scalar_and_vector_agree(model, t):
+    """Each scalar look-up (Python float, numpy float, int) gives the vectorised row, bit for bit."""
+    rows = model.position(t)
+    for k, time in enumerate(t):
+        for as_given in (float(time), np.float64(time)) + ((int(time),) if time == int(time) else ()):
+            p = model.position(as_given)
+            assert p.shape == (2,) and p.flags.writeable
+            np.testing.assert_array_equal(p, rows[k])
+            assert model.depth(as_given) == model.depth(t)[k]
+
+
+def test_scalar_look_ups_equal_the_vectorised_ones():
+    path = WaypointPath(WAYPOINTS, SPEEDS, STOPS, depth_m=2.0, start_time_s=START)
+    knots = np.concatenate([path.arrival_times_s, path.departure_times_s])
+    scalar_and_vector_agree(path, np.sort(np.concatenate(
+        [knots, np.nextafter(knots, -np.inf), np.linspace(0.0, 500.0, 301), [-1e6, 1e7]])))
+    walk = CorrelatedRandomWalk(3, [5.0, -2.0], duration_s=300.0, dt_s=2.0, start_time_s=10.0,
+                                depth_sigma_m=1.0)
+    grid = walk.grid_times_s
+    scalar_and_vector_agree(walk, np.sort(np.concatenate(
+        [grid, np.nextafter(grid[1:], -np.inf), np.linspace(10.0, 310.0, 257), [310.0 + 1e-8]])))
+    scalar_and_vector_agree(Stationary([1.0, 2.0], depth_m=3.0), np.array([-5.0, 0.0, 1e9]))
+
+
+def test_scalar_look_ups_check_like_the_vectorised_ones():
+    walk = CorrelatedRandomWalk(5, [0.0, 0.0], duration_s=100.0, start_time_s=10.0)
+    for t in (9.9, 110.1, math.nan, math.inf):
+        for look_up in (walk.position, walk.depth):
+            with pytest.raises(ModelError):
+                look_up(t)
+    returned = walk.position(50.0)
+    returned[0] = 1e9                        # a new array each time
+    assert walk.position(50.0)[0] != 1e9
