@@ -251,6 +251,17 @@ class Detection:
             raise ModelError(f"receiver_position must be a finite (2,) array, got {p!r}")
         object.__setattr__(self, "receiver_position", _readonly(p))
 
+    @classmethod
+    def _trusted(cls, receiver_id: int, toa_s: float, receiver_position: np.ndarray, tag_id: int,
+                 depth_m: float, snr_db: float) -> Detection:
+        # For propagate(): every value is already checked and of its type; the position is
+        # a fresh row that nobody else holds.
+        self = object.__new__(cls)
+        self.__dict__.update(receiver_id=receiver_id, toa_s=toa_s,
+                             receiver_position=_readonly(receiver_position), tag_id=tag_id,
+                             depth_m=depth_m, snr_db=snr_db)
+        return self
+
     def __eq__(self, other):
         if not isinstance(other, Detection):
             return NotImplemented
@@ -436,18 +447,24 @@ class AcousticChannel:
 
         rho = slant(x_r)
         if moving:
-            # Per receiver: t_i = t_e + ρ(x_i(t_i))/c by fixed-point iteration.
+            # Per receiver: t_i = t_e + ρ(x_i(t_i))/c by fixed-point iteration, on floats
+            # (slant_xy is slant() written out for one receiver: the same operations).
+            c = ch.sound_speed_mps
+            (x_tag, y_tag), dz2 = x_t.tolist(), dz * dz
+
+            def slant_xy(x, y):
+                return math.sqrt(((x - x_tag) * (x - x_tag) + (y - y_tag) * (y - y_tag)) + dz2)
+
             for i in range(n):
-                t_i = t_e + rho[i] / ch.sound_speed_mps
+                t_i = t_e + float(rho[i]) / c
                 for _ in range(_ARRIVAL_MAX_ITER):
-                    xi = self._receivers(receiver_positions(t_i), n)[i]
-                    t_new = t_e + slant(xi) / ch.sound_speed_mps
+                    t_new = t_e + slant_xy(*self._receiver(receiver_positions(t_i), n, i)) / c
                     converged = abs(t_new - t_i) <= _ARRIVAL_TOL_S
                     t_i = t_new
                     if converged:
                         break
-                x_r[i] = self._receivers(receiver_positions(t_i), n)[i]
-                rho[i] = slant(x_r[i])
+                x_r[i] = xy = self._receiver(receiver_positions(t_i), n, i)
+                rho[i] = slant_xy(*xy)
         arrival = t_e + rho / ch.sound_speed_mps  # t_i = t_e + ρ_i / c
 
         # Fixed draws per receiver, in a fixed order, whatever the outcome.
@@ -466,11 +483,11 @@ class AcousticChannel:
         reported = x_r + gps
         snr = ch.source_snr_db - 20 * np.log10(np.maximum(rho, 1.0))
 
+        toa_list, snr_list, ids_list = toa.tolist(), snr.tolist(), ids.tolist()
         detections = [
-            Detection(receiver_id=int(ids[i]), toa_s=float(toa[i]),
-                      receiver_position=reported[i], tag_id=self.tag.tag_id, depth_m=z_t,
-                      snr_db=float(snr[i]))
-            for i in np.flatnonzero(detected)
+            Detection._trusted(ids_list[i], toa_list[i], reported[i].copy(), self.tag.tag_id, z_t,
+                               snr_list[i])
+            for i in np.flatnonzero(detected).tolist()
         ]
         truth = PingTruth(
             emit_time_s=t_e, tag_id=self.tag.tag_id, tag_position=_readonly(x_t),
@@ -505,6 +522,16 @@ class AcousticChannel:
         if not np.all(np.isfinite(x)):
             raise ModelError("receiver positions must be finite")
         return x
+
+    @staticmethod
+    def _receiver(value, n: int, i: int) -> tuple[float, float]:
+        """Row ``i`` of the (n, 2) receiver positions ``value`` (checked whole), as floats."""
+        x = np.asarray(value, dtype=float)
+        if x.shape != (n, 2):
+            AcousticChannel._receivers(value, n)  # raises, naming what is wrong
+        if not math.isfinite(sum(x.ravel().tolist())):
+            raise ModelError("receiver positions must be finite")
+        return x[i].tolist()
 
     @staticmethod
     def _ids(value, n: int) -> np.ndarray:

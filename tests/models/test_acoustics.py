@@ -233,6 +233,38 @@ def test_channel_is_deterministic_for_a_seed_and_draws_a_fixed_stream():
         np.testing.assert_array_equal(ta.position_error_m, tb.position_error_m)
 
 
+def test_each_ping_draws_the_documented_stream_in_order():
+    # The draws per ping are fixed in number and order (detection, multipath, delay, timestamp
+    # error, GPS error); a generator of the same seed drawn by hand must give every outcome.
+    params = ChannelParams(multipath_probability=0.3, detection_midpoint_m=300.0)
+    channel = AcousticChannel(TAG, params, rng=np.random.default_rng(11))
+    replica = np.random.default_rng(11)
+    replica.integers(0, 2**63)                                   # the jitter key
+    start, velocity = RECEIVERS * 4.0, np.array([[1.0, 0.0], [0.0, -1.2], [0.7, 0.7]])
+    n = len(RECEIVERS)
+    for k in range(30):
+        emit = 8.0 * k + 0.3
+        detections, truth = channel.propagate(emit, [3.0, -4.0], 2.0,
+                                              lambda t, e=emit: start + velocity * (t - e + 1.0))
+        u_detect, u_multipath = replica.random(n), replica.random(n)
+        delay = replica.uniform(*params.multipath_delay_s, size=n)
+        eps = params.toa_sigma_s * replica.standard_normal(n)
+        gps = params.receiver_position_sigma_m * replica.standard_normal((n, 2))
+        np.testing.assert_array_equal(truth.detected, u_detect < truth.detection_probability)
+        np.testing.assert_array_equal(truth.multipath, u_multipath < 0.3)
+        np.testing.assert_array_equal(truth.multipath_delay_s, np.where(truth.multipath, delay, 0.0))
+        np.testing.assert_array_equal(truth.toa_error_s, eps)
+        np.testing.assert_array_equal(truth.position_error_m, gps)
+        heard = np.flatnonzero(truth.detected)
+        assert [d.receiver_id for d in detections] == heard.tolist()
+        for det, i in zip(detections, heard):
+            assert det.toa_s == truth.arrival_time_s[i] + truth.multipath_delay_s[i] + eps[i]
+            np.testing.assert_array_equal(det.receiver_position, truth.receiver_positions[i] + gps[i])
+            assert det == Detection(det.receiver_id, det.toa_s, det.receiver_position, det.tag_id,
+                                    det.depth_m, det.snr_db)         # a valid Detection
+            assert not det.receiver_position.flags.writeable
+
+
 def test_inputs_are_not_modified_and_outputs_are_read_only():
     rx = RECEIVERS.copy()
     tag_xy = np.array([1.0, 2.0])
