@@ -284,7 +284,6 @@ class Autopilot:
             speeds = [float(v_ref)] * n
         else:
             raise ModelError(f"speeds_mps must be a scalar or have shape ({n},), got {v_ref.shape}")
-        targets = wp.tolist()
         if not math.isfinite(sum(wp.ravel().tolist()) + sum(speeds)):
             raise ModelError("waypoints / speeds_mps contain NaN or infinite values")
         v_max = self.params.max_speed_mps
@@ -301,7 +300,12 @@ class Autopilot:
                 raise ModelError(f"active must have shape ({n},), got {act.shape}")
             enabled = act.tolist()
 
-        positions = state.positions.tolist()
+        # Bearing and range to the waypoints with numpy's own arctan2 and hypot, once for all
+        # boats: math.atan2 and math.hypot differ from them in the last bit for a few
+        # percent of arguments, and the planner downstream would amplify that.
+        to_waypoint = wp - state.positions
+        bearings = np.arctan2(to_waypoint[:, 1], to_waypoint[:, 0]).tolist()
+        ranges_m = np.hypot(to_waypoint[:, 0], to_waypoint[:, 1]).tolist()
         headings, yaw_rates, surges = (state.heading.tolist(), state.yaw_rate.tolist(),
                                        state.surge_mps.tolist())
         first = self._prev_r is None
@@ -320,17 +324,14 @@ class Autopilot:
         t_max, t_rev = self.params.max_thrust_n, self.params.max_reverse_thrust_n
         drag_k = self._drag_k if g.speed_feedforward else 0.0
         p = g.yaw_priority_exponent
-        pi, two_pi, atan2, cos, hypot = math.pi, 2.0 * math.pi, math.atan2, math.cos, math.hypot
+        pi, two_pi, cos = math.pi, 2.0 * math.pi, math.cos
         left, right, e_hs, r_refs, commons, diffs, ons = [], [], [], [], [], [], []
         for i in range(n):
-            (x, y), (x_wp, y_wp), psi, r, u = positions[i], targets[i], headings[i], \
-                yaw_rates[i], surges[i]
-            v_ref = speeds[i]
-            dx, dy = x_wp - x, y_wp - y
-            on = enabled[i] and hypot(dx, dy) >= radius_m
+            psi, r, u, v_ref = headings[i], yaw_rates[i], surges[i], speeds[i]
+            on = enabled[i] and ranges_m[i] >= radius_m
 
             # Heading loop (outer): bearing error → yaw-rate reference; D on measurement (ψ̇ = r).
-            e_h = atan2(dy, dx) - psi
+            e_h = bearings[i] - psi
             e_h = pi - (pi - e_h) % two_pi  # wrap to (−π, π]
             raw = gh.kp * e_h + i_h[i]
             if gh.kd:
