@@ -10,7 +10,9 @@ the reference figures measured before the plant was rewritten, medians of:
 - **mission ipopt / mission sqp** — CPU seconds of a whole closed-loop mission
   (``simulate(...).cpu_s``, caches warm);
 - **simulate command** — wall seconds of ``mpc-track simulate --scenario paper-r50`` in a
-  subprocess: interpreter start, imports, the mission, summary, run log and the three plots.
+  subprocess: interpreter start, imports, the mission, summary, run log and the three plots;
+  **simulate cmd CPU** — the same command's user + system CPU seconds, the steadier figure
+  when other jobs share the machine.
 
 Goals (issue 12): plant ≤ 0.1 s CPU per mission; the command ≤ 0.8 s wall.
 
@@ -23,6 +25,7 @@ plant                   0.241 s
 mission ipopt           0.469 s
 mission sqp             0.369 s
 simulate command        2.25 s
+simulate cmd CPU        2.41 s
 ====================  ==========
 """
 
@@ -32,6 +35,7 @@ import argparse
 import cProfile
 import os
 import pstats
+import resource
 import statistics
 import subprocess
 import sys
@@ -48,7 +52,8 @@ from mpc_track.services.scenarios import get_scenario
 
 SCENARIO = "paper-r50"
 #: Medians measured before the change (see the module docstring), seconds.
-BEFORE_S = {"plant": 0.241, "mission ipopt": 0.469, "mission sqp": 0.369, "simulate command": 2.25}
+BEFORE_S = {"plant": 0.241, "mission ipopt": 0.469, "mission sqp": 0.369, "simulate command": 2.25,
+            "simulate cmd CPU": 2.41}
 GOAL_S = {"plant": 0.1, "simulate command": 0.8}
 
 
@@ -114,13 +119,17 @@ def replay_plant(seed: int, commands) -> tuple[float, np.ndarray]:
     return time.process_time() - start, np.array(boats)
 
 
-def command_wall_s(out_dir: str) -> float:
-    """Wall seconds of the whole ``mpc-track simulate`` command in a fresh interpreter."""
+def command_s(out_dir: str) -> tuple[float, float]:
+    """Wall and CPU (user + system) seconds of the whole ``mpc-track simulate`` command in a
+    fresh interpreter. The CPU figure is the one to trust on a loaded machine."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run([sys.executable, "-m", "mpc_track.services.cli", "simulate", "--scenario", SCENARIO,
                     "--out", out_dir, "--no-progress"], check=True, stdout=subprocess.DEVNULL,
                    env={**os.environ, "MPLBACKEND": "Agg"})
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def main() -> None:
@@ -147,7 +156,9 @@ def main() -> None:
             simulation.simulate(scenario, simulation.SimulationConfig(seed=k, solver=solver)).cpu_s
             for k in range(args.repeats))
     with tempfile.TemporaryDirectory() as tmp:
-        medians["simulate command"] = statistics.median(command_wall_s(tmp) for _ in range(args.repeats))
+        runs = [command_s(tmp) for _ in range(args.repeats)]
+    medians["simulate command"] = statistics.median(wall for wall, _ in runs)
+    medians["simulate cmd CPU"] = statistics.median(cpu for _, cpu in runs)
 
     print(f"{SCENARIO}, {scenario.duration_s:.0f} s mission, medians of {args.repeats} "
           "(machine shared with other jobs: expect ±20 %)")

@@ -380,7 +380,7 @@ class VesselState:
         Heading ψ, rad, ENU (0 = east, counter-clockwise), wrapped to (−π, π].
     surge_mps : numpy.ndarray, shape (n,)
         Surge speed through the water u, m/s (negative = astern).
-    yaw_rate : numpy.ndarray, shape (n,)
+    yaw_rate_rad_s : numpy.ndarray, shape (n,)
         Yaw rate r, rad/s, counter-clockwise positive.
     energy_used_wh : numpy.ndarray, shape (n,)
         Electrical energy drawn from the battery so far, Wh.
@@ -395,7 +395,7 @@ class VesselState:
     positions: np.ndarray
     heading: np.ndarray
     surge_mps: np.ndarray
-    yaw_rate: np.ndarray
+    yaw_rate_rad_s: np.ndarray
     energy_used_wh: np.ndarray
     battery_wh: np.ndarray
     power_w: np.ndarray | None = None
@@ -408,7 +408,7 @@ class VesselState:
             raise ModelError("positions contain NaN or infinite values")
         n = pos.shape[0]
         object.__setattr__(self, "positions", pos)
-        for name in ("heading", "surge_mps", "yaw_rate", "energy_used_wh", "battery_wh"):
+        for name in ("heading", "surge_mps", "yaw_rate_rad_s", "energy_used_wh", "battery_wh"):
             object.__setattr__(self, name, _vector(getattr(self, name), n, name))
         power = 0.0 if self.power_w is None else self.power_w
         object.__setattr__(self, "power_w", _vector(power, n, "power_w"))
@@ -420,9 +420,9 @@ class VesselState:
 
     @classmethod
     def initial(cls, positions, heading=0.0, params: VesselParams = DUCKLING, *,
-                surge_mps=0.0, yaw_rate=0.0, battery_wh=None) -> "VesselState":
+                surge_mps=0.0, yaw_rate_rad_s=0.0, battery_wh=None) -> "VesselState":
         """A fleet at ``positions`` (n, 2) m with ``heading`` rad (scalar or (n,)), at rest
-        unless ``surge_mps``/``yaw_rate`` are given, nothing used, batteries full
+        unless ``surge_mps``/``yaw_rate_rad_s`` are given, nothing used, batteries full
         (``params.battery_energy_wh``) unless ``battery_wh`` (scalar or (n,), Wh) is given."""
         pos = np.array(positions, dtype=float)
         if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 1:
@@ -430,14 +430,14 @@ class VesselState:
         n = pos.shape[0]
         battery = params.battery_energy_wh if battery_wh is None else battery_wh
         return cls(pos, _vector(heading, n, "heading"), _vector(surge_mps, n, "surge_mps"),
-                   _vector(yaw_rate, n, "yaw_rate"), np.zeros(n), _vector(battery, n, "battery_wh"))
+                   _vector(yaw_rate_rad_s, n, "yaw_rate_rad_s"), np.zeros(n), _vector(battery, n, "battery_wh"))
 
     @classmethod
     def _trusted(cls, positions, heading, surge, yaw_rate, used, battery, power) -> "VesselState":
         # Fast path for step(): the arrays are fresh, of the right shape and finite.
         self = object.__new__(cls)
         self.__dict__.update(positions=positions, heading=heading, surge_mps=surge,
-                             yaw_rate=yaw_rate, energy_used_wh=used, battery_wh=battery,
+                             yaw_rate_rad_s=yaw_rate, energy_used_wh=used, battery_wh=battery,
                              power_w=power)
         return self
 
@@ -550,7 +550,7 @@ def step(state: VesselState, thrust_left_n, thrust_right_n, dt_s: float,
     positions, headings, surges, yaw_rates, used, batteries, powers = [], [], [], [], [], [], []
     for (x, y), psi, u, r, spent, battery, tl, tr, (cx, cy) in zip(
             state.positions.tolist(), state.heading.tolist(), state.surge_mps.tolist(),
-            state.yaw_rate.tolist(), state.energy_used_wh.tolist(), state.battery_wh.tolist(),
+            state.yaw_rate_rad_s.tolist(), state.energy_used_wh.tolist(), state.battery_wh.tolist(),
             left, right, current):
         # Conditional expressions rather than min/max calls: the same clip, half the cost.
         tl = t_max if tl > t_max else (-t_rev if tl < -t_rev else tl)

@@ -69,7 +69,7 @@ def test_stops_acting_inside_the_arrival_radius_and_resets_integrators():
     assert list(ap.last_active) == [False, False, True]
     # wind up the integrators on a far waypoint, step inside: zero; step out: like new
     far = np.tile([200.0, 50.0], (3, 1))
-    moving = VesselState.initial(positions, 0.0, surge_mps=0.4, yaw_rate=-0.2)
+    moving = VesselState.initial(positions, 0.0, surge_mps=0.4, yaw_rate_rad_s=-0.2)
     for _ in range(30):
         ap.command(moving, far, 1.0, 0.1)
     near = moving.positions + [[3.0, 0.0]] * 3
@@ -135,7 +135,7 @@ def test_differential_thrust_is_kept_when_the_sum_saturates():
 )
 def test_thrusts_stay_within_limits(heading, bearing, surge, yaw_rate, speed, priority):
     gains = AutopilotGains(yaw_priority_exponent=priority)
-    state = VesselState.initial(np.zeros((1, 2)), heading, surge_mps=surge, yaw_rate=yaw_rate)
+    state = VesselState.initial(np.zeros((1, 2)), heading, surge_mps=surge, yaw_rate_rad_s=yaw_rate)
     left, right = Autopilot(P, gains, 1).command(
         state, [[50 * math.cos(bearing), 50 * math.sin(bearing)]], speed, 0.25)
     for t in (left[0], right[0]):
@@ -216,7 +216,7 @@ class ReferenceAutopilot:
     def command(self, state, waypoints, speeds, dt, active):
         g, p = self.gains, self.params
         gh, gr, gu = g.heading, g.yaw_rate, g.speed
-        psi, r, u = state.heading, state.yaw_rate, state.surge_mps
+        psi, r, u = state.heading, state.yaw_rate_rad_s, state.surge_mps
         dx = waypoints[:, 0] - state.positions[:, 0]
         dy = waypoints[:, 1] - state.positions[:, 1]
         on = (np.hypot(dx, dy) >= g.arrival_radius_m) & active

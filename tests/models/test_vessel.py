@@ -133,7 +133,7 @@ def test_steady_yaw_rate_and_turning_circle():
              + 4 * P.yaw_damping_quadratic_nms2 * torque)) / (2 * P.yaw_damping_quadratic_nms2)
     u_exp = math.sqrt((left + right) / K_DRAG)
     settled = run(fleet(1), left, right, dt, int(40 / dt))[-1]
-    assert settled.yaw_rate[0] == pytest.approx(r_exp, rel=1e-6)
+    assert settled.yaw_rate_rad_s[0] == pytest.approx(r_exp, rel=1e-6)
     assert settled.surge_mps[0] == pytest.approx(u_exp, rel=1e-6)
     # in steady state the boat runs a circle of radius u/r counter-clockwise
     radius = u_exp / r_exp
@@ -325,7 +325,7 @@ def reference_step(s, thrust_left_n, thrust_right_n, dt, current, params=P):
 
 def as_reference(state):
     return {"positions": state.positions, "heading": state.heading, "surge": state.surge_mps,
-            "yaw_rate": state.yaw_rate, "used": state.energy_used_wh, "battery": state.battery_wh}
+            "yaw_rate": state.yaw_rate_rad_s, "used": state.energy_used_wh, "battery": state.battery_wh}
 
 
 @pytest.mark.parametrize("seed, n, dt", [(0, 3, 0.25), (1, 1, 0.1), (2, 6, 0.05)])
@@ -337,7 +337,7 @@ def test_step_gives_the_trajectories_of_the_vectorised_reference(seed, n, dt):
     right = left + rng.normal(0.0, 25.0, (steps, n))
     current = rng.normal(0.0, 0.2, (n, 2))
     state = VesselState.initial(rng.uniform(-50.0, 50.0, (n, 2)), rng.uniform(-math.pi, math.pi, n),
-                                surge_mps=rng.uniform(-0.5, 1.5, n), yaw_rate=rng.normal(0.0, 0.5, n),
+                                surge_mps=rng.uniform(-0.5, 1.5, n), yaw_rate_rad_s=rng.normal(0.0, 0.5, n),
                                 battery_wh=np.r_[3.0, np.full(n - 1, 300.0)])
     ref = as_reference(state)
     worst = 0.0
@@ -348,7 +348,7 @@ def test_step_gives_the_trajectories_of_the_vectorised_reference(seed, n, dt):
     assert worst <= 1e-9
     assert state.battery_wh[0] == 0.0 and ref["battery"][0] == 0.0     # the battery ran out
     np.testing.assert_allclose(state.heading, ref["heading"], rtol=0, atol=1e-12)
-    for name, field_name in (("surge", "surge_mps"), ("yaw_rate", "yaw_rate"),
+    for name, field_name in (("surge", "surge_mps"), ("yaw_rate", "yaw_rate_rad_s"),
                              ("used", "energy_used_wh"), ("battery", "battery_wh")):
         np.testing.assert_allclose(getattr(state, field_name), ref[name], rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(state.power_w, ref_power, rtol=1e-12)
