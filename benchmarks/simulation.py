@@ -3,10 +3,11 @@
 Run ``python benchmarks/simulation.py [--repeats 5] [--profile]``. Prints, side by side with
 the reference figures measured before the plant was rewritten, medians of:
 
-- **plant** — CPU seconds of the plant alone over one mission: the boats' autopilots and
-  physics, the target look-ups, the acoustic channel and the truth record, replaying the
-  commands a closed-loop run gave (so no controller runs). The replay must reproduce the
-  closed-loop run's boat trajectories exactly, which the benchmark checks;
+- **plant** — CPU seconds of everything in a closed-loop mission but the controller: the
+  boats' autopilots and physics, the target look-ups, the acoustic channel, the GPS reports
+  and the truth record — ``simulate(...).cpu_s`` minus the CPU spent inside
+  :meth:`~mpc_track.tracker.Tracker.step` (estimator, planner, guidance), measured in the
+  real simulator loop, solver sqp;
 - **mission ipopt / mission sqp** — CPU seconds of a whole closed-loop mission
   (``simulate(...).cpu_s``, caches warm);
 - **simulate command** — wall seconds of ``mpc-track simulate --scenario paper-r50`` in a
@@ -32,6 +33,7 @@ simulate cmd CPU        2.41 s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import os
 import pstats
@@ -42,13 +44,9 @@ import sys
 import tempfile
 import time
 
-import numpy as np
-
-from mpc_track.models import vessel
-from mpc_track.models.acoustics import AcousticChannel, TagParams
-from mpc_track.models.autopilot import Autopilot
 from mpc_track.services import simulation
 from mpc_track.services.scenarios import get_scenario
+from mpc_track.tracker import Tracker
 
 SCENARIO = "paper-r50"
 #: Medians measured before the change (see the module docstring), seconds.
@@ -57,66 +55,32 @@ BEFORE_S = {"plant": 0.241, "mission ipopt": 0.469, "mission sqp": 0.369, "simul
 GOAL_S = {"plant": 0.1, "simulate command": 0.8}
 
 
-class _CommandRecorder:
-    """A run-log stand-in that keeps the tracker's answer at every sample."""
+@contextlib.contextmanager
+def controller_clock():
+    """While active, every :meth:`Tracker.step` adds its CPU seconds to the yielded list."""
+    spent = []
+    original = Tracker.step
 
-    def __init__(self) -> None:
-        self.commands = []
+    def timed(self, *args, **kwargs):
+        start = time.process_time()
+        try:
+            return original(self, *args, **kwargs)
+        finally:
+            spent.append(time.process_time() - start)
 
-    def sample(self, t_s, fleet, detections, commands) -> None:
-        self.commands.append((commands.waypoints.copy(), commands.speeds_mps.copy(), commands.hold.copy()))
+    Tracker.step = timed
+    try:
+        yield spent
+    finally:
+        Tracker.step = original
 
 
-def record_commands(seed: int):
-    """One closed-loop mission: its Record and the commands of every sample."""
+def mission_cpu_s(seed: int, solver: str) -> tuple[float, float]:
+    """CPU seconds of one closed-loop mission: the whole of it, and all but the controller."""
     scenario = get_scenario(SCENARIO)
-    recorder = _CommandRecorder()
-    record = simulation.simulate(scenario, simulation.SimulationConfig(seed=seed, solver="sqp"), log=recorder)
-    return record, recorder.commands
-
-
-def replay_plant(seed: int, commands) -> tuple[float, np.ndarray]:
-    """CPU seconds of the plant alone under recorded commands, and the recorded boat positions.
-
-    Mirrors the plant part of :func:`mpc_track.services.simulation.simulate` (same random
-    streams, same physics step, emission handling and truth record); the controller's answers
-    come from ``commands``.
-    """
-    scenario = get_scenario(SCENARIO)
-    config = simulation.SimulationConfig(seed=seed)
-    start = time.process_time()
-    rng_start, _, rng_channel, rng_gps = simulation._random_streams(seed)
-    target = scenario.target(seed, scenario.duration_s)
-    tag = TagParams(tag_id=1, period_s=scenario.tau_s, phase_s=scenario.tau_s - simulation._PING_LEAD_S)
-    channel = AcousticChannel(tag, config.channel, rng_channel)
-    state = vessel.VesselState.initial(scenario.start(rng_start, scenario.radius_m), heading=np.pi / 2,
-                                       params=config.vessel)
-    autopilot = Autopilot(config.vessel, n=scenario.n)
-    current = np.asarray(config.current_mps, float)
-    dt = config.physics_dt_s
-    steps_per_sample = int(round(scenario.tau_s / dt))
-    record_every = max(1, int(round(config.record_dt_s / dt)))
-    boats, truth = [state.positions.copy()], [target.position(0.0)]
-    distance = np.zeros(scenario.n)
-    t = 0.0
-    for k, (waypoints, speeds, hold) in enumerate(commands):
-        rng_gps.normal(0.0, config.gps_sigma_m, state.positions.shape)  # the boats' GPS reports
-        emissions = list(channel.emission_times(t, t + scenario.tau_s))
-        for j in range(steps_per_sample):
-            left, right = autopilot.command(state, waypoints, speeds, dt, active=~hold)
-            previous, t0 = state.positions, t + j * dt
-            state = vessel.step(state, left, right, dt, current, params=config.vessel)
-            distance += np.linalg.norm(state.positions - previous, axis=1)
-            while emissions and emissions[0] < t0 + dt:
-                emit = emissions.pop(0)
-                velocity = (state.positions - previous) / dt
-                channel.propagate(emit, target.position(emit), target.depth(emit),
-                                  lambda s, p=previous, v=velocity, t0=t0: p + v * (s - t0))
-            if (j + 1) % record_every == 0:
-                boats.append(state.positions.copy())
-                truth.append(target.position(t + (j + 1) * dt))
-        t = (k + 1) * scenario.tau_s
-    return time.process_time() - start, np.array(boats)
+    with controller_clock() as spent:
+        record = simulation.simulate(scenario, simulation.SimulationConfig(seed=seed, solver=solver))
+    return record.cpu_s, record.cpu_s - sum(spent)
 
 
 def command_s(out_dir: str) -> tuple[float, float]:
@@ -135,26 +99,18 @@ def command_s(out_dir: str) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--profile", action="store_true", help="also profile one plant replay")
+    parser.add_argument("--profile", action="store_true", help="also profile one sqp mission")
     args = parser.parse_args()
     scenario = get_scenario(SCENARIO)
 
-    record, commands = record_commands(0)   # also warms the CasADi caches
-    plant, replayed = [], None
-    for _ in range(args.repeats):
-        cpu, replayed = replay_plant(0, commands)
-        plant.append(cpu)
-    gap_m = float(np.max(np.abs(replayed - record.boats)))
-    if gap_m > 1e-9:
-        raise SystemExit(f"the plant replay leaves the closed-loop trajectories by {gap_m:.3g} m: "
-                         "the benchmark no longer mirrors simulate()")
-
-    medians = {"plant": statistics.median(plant)}
-    for solver in ("ipopt", "sqp"):
-        simulation.simulate(scenario, simulation.SimulationConfig(seed=0, solver=solver))  # warm
-        medians[f"mission {solver}"] = statistics.median(
-            simulation.simulate(scenario, simulation.SimulationConfig(seed=k, solver=solver)).cpu_s
-            for k in range(args.repeats))
+    medians, plant = {}, []
+    for solver in ("sqp", "ipopt"):
+        mission_cpu_s(0, solver)  # warm the CasADi caches
+        runs = [mission_cpu_s(seed, solver) for seed in range(args.repeats)]
+        medians[f"mission {solver}"] = statistics.median(total for total, _ in runs)
+        if solver == "sqp":
+            plant = [rest for _, rest in runs]
+    medians = {"plant": statistics.median(plant), **medians}
     with tempfile.TemporaryDirectory() as tmp:
         runs = [command_s(tmp) for _ in range(args.repeats)]
     medians["simulate command"] = statistics.median(wall for wall, _ in runs)
@@ -168,11 +124,10 @@ def main() -> None:
         goal = GOAL_S.get(name)
         verdict = "" if goal is None else f"<= {goal:g} {'PASS' if now <= goal else 'MISS'}"
         print(f"{name:18s} {BEFORE_S[name]:9.3f} {now:9.3f} {BEFORE_S[name] / now:10.1f}x  {verdict} ({unit})")
-    print(f"plant replay reproduces the closed-loop boats to {gap_m:.1e} m")
     if args.profile:
         profiler = cProfile.Profile()
-        profiler.runcall(replay_plant, 0, commands)
-        pstats.Stats(profiler).sort_stats("tottime").print_stats(20)
+        profiler.runcall(simulation.simulate, scenario, simulation.SimulationConfig(seed=0, solver="sqp"))
+        pstats.Stats(profiler).sort_stats("tottime").print_stats(25)
 
 
 if __name__ == "__main__":

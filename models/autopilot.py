@@ -318,6 +318,9 @@ class Autopilot:
         # vectorised form would.
         g = self.gains
         gh, gr, gu = g.heading, g.yaw_rate, g.speed
+        kp_h, kd_h, ki_h_dt = gh.kp, gh.kd, gh.ki * dt
+        kp_r, kd_r, ki_r_dt, tf_r = gr.kp, gr.kd, gr.ki * dt, gr.derivative_filter_s
+        kp_u, kd_u, ki_u_dt, tf_u = gu.kp, gu.kd, gu.ki * dt, gu.derivative_filter_s
         i_h, i_r, i_u, d_r, d_u = self._i_h, self._i_r, self._i_u, self._d_r, self._d_u
         lim, dt_lim, radius_m = g.max_yaw_rate_rad_s, self._dt_lim, g.arrival_radius_m
         ilim_h, ilim_r, ilim_u = self._ilim_h, self._ilim_r, self._ilim_u
@@ -333,35 +336,33 @@ class Autopilot:
             # Heading loop (outer): bearing error → yaw-rate reference; D on measurement (ψ̇ = r).
             e_h = bearings[i] - psi
             e_h = pi - (pi - e_h) % two_pi  # wrap to (−π, π]
-            raw = gh.kp * e_h + i_h[i]
-            if gh.kd:
-                raw = raw - gh.kd * r
+            raw = kp_h * e_h + i_h[i]
+            if kd_h:
+                raw = raw - kd_h * r
             r_ref = lim if raw > lim else (-lim if raw < -lim else raw)
             if gh.ki:
-                i_h[i] = _integrate(i_h[i], gh.ki * dt * e_h, raw, r_ref, ilim_h)
+                i_h[i] = _integrate(i_h[i], ki_h_dt * e_h, raw, r_ref, ilim_h)
 
             # Yaw-rate loop (inner): → differential thrust ΔT = T_R − T_L.
             e_r = r_ref - r
-            raw = gr.kp * e_r + i_r[i]
-            if gr.kd:
+            raw = kp_r * e_r + i_r[i]
+            if kd_r:
                 if not first:  # s/(T_f s + 1) by backward Euler
-                    d_r[i] = (gr.derivative_filter_s * d_r[i] + (r - prev_r[i])) / (
-                        gr.derivative_filter_s + dt)
-                raw = raw - gr.kd * d_r[i]
+                    d_r[i] = (tf_r * d_r[i] + (r - prev_r[i])) / (tf_r + dt)
+                raw = raw - kd_r * d_r[i]
             diff = dt_lim if raw > dt_lim else (-dt_lim if raw < -dt_lim else raw)
             if gr.ki:
-                i_r[i] = _integrate(i_r[i], gr.ki * dt * e_r, raw, diff, ilim_r)
+                i_r[i] = _integrate(i_r[i], ki_r_dt * e_r, raw, diff, ilim_r)
 
             # Speed loop: feed-forward ½ρCA v_ref² (v_ref >= 0) + PID → total thrust T_L + T_R.
             e_u = v_ref - u
-            raw = gu.kp * e_u + i_u[i]
+            raw = kp_u * e_u + i_u[i]
             if drag_k:
                 raw = raw + drag_k * (v_ref * v_ref)
-            if gu.kd:
+            if kd_u:
                 if not first:
-                    d_u[i] = (gu.derivative_filter_s * d_u[i] + (u - prev_u[i])) / (
-                        gu.derivative_filter_s + dt)
-                raw = raw - gu.kd * d_u[i]
+                    d_u[i] = (tf_u * d_u[i] + (u - prev_u[i])) / (tf_u + dt)
+                raw = raw - kd_u * d_u[i]
 
             # Yaw priority: weight the common thrust by the heading error, then clip it into
             # what the differential part leaves: −T_rev + |ΔT|/2 ≤ c ≤ T_max − |ΔT|/2.
@@ -374,7 +375,7 @@ class Autopilot:
             room = abs(half_diff)
             common = _clip(weight * c_req, room - t_rev, t_max - room)
             if gu.ki:
-                i_u[i] = _integrate(i_u[i], gu.ki * dt * e_u, c_req, common, ilim_u)
+                i_u[i] = _integrate(i_u[i], ki_u_dt * e_u, c_req, common, ilim_u)
 
             if not on:  # inside the arrival radius or held: thrust off, memory cleared
                 common = half_diff = r_ref = 0.0
