@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from bisect import bisect_right
 
 import numpy as np
 
@@ -278,7 +277,7 @@ class WaypointPath(TargetModel):
         direction[legs] = np.diff(wp, axis=0)[legs] / lengths[legs, None]
         seg_v[1::2] = direction * speeds[:, None]
         self._seg_v = seg_v
-        # The same knots as floats, for the scalar look-up (bisect instead of searchsorted).
+        # The same knots as floats, for the scalar look-up.
         self._kt_list = self._kt.tolist()
         self._kp_list = self._kp.tolist()
         self._seg_v_list = seg_v.tolist()
@@ -333,7 +332,7 @@ class WaypointPath(TargetModel):
         return out
 
     def _position_at(self, t_s):
-        j = bisect_right(self._kt_list, t_s) - 1  # = searchsorted(side="right") - 1
+        j = int(np.searchsorted(self._kt, t_s, side="right")) - 1  # as _segment()
         if j < 0:
             return self._kp_list[0]
         if j >= len(self._kt_list) - 1:
