@@ -189,7 +189,6 @@ class Autopilot:
         self.n = int(n)
         t_max, t_rev = params.max_thrust_n, params.max_reverse_thrust_n
         self._dt_lim = t_max + t_rev                         # |T_R − T_L| ≤ T_max + T_rev
-        self._sum_lim_hi, self._sum_lim_lo = 2 * t_max, -2 * t_rev
         self._drag_k = params.drag_constant_kg_per_m
         g = gains
         self._ilim_h = g.heading.integral_limit or g.max_yaw_rate_rad_s
