@@ -17,17 +17,21 @@ the reference figures measured before the plant was rewritten, medians of:
 
 Goals (issue 12): plant ≤ 0.1 s CPU per mission; the command ≤ 0.8 s wall.
 
-Reference figures (medians of 5, before the scalar plant, the lazy python-control import and
-the lighter plots; measured on the shared 2-core machine under load from other agents, so
-expect ±20 %):
+Reference figures of the code before the change (scalar plant, lazy python-control, lighter
+plots), medians, on the shared 2-core machine. "Quiet" was measured at a load average of
+≈ 1 (CPU of the command at ≈ 4); "loaded", at 6–8, in the same session as the figures of the
+new code quoted in the merge note (new: plant 0.128, sqp 0.253, ipopt 0.412, command
+4.60 s wall and 2.11 s CPU). The printed "before" column is the quiet one where it exists:
 
-====================  ==========
-plant                   0.241 s
-mission ipopt           0.469 s
-mission sqp             0.369 s
-simulate command        2.25 s
-simulate cmd CPU        2.41 s
-====================  ==========
+====================  ==========  ==========
+figure                quiet       loaded
+====================  ==========  ==========
+plant                 —           0.293 s
+mission sqp           0.369 s     0.411 s
+mission ipopt         0.469 s     0.542 s
+simulate command      2.25 s      5.30 s
+simulate cmd CPU      2.41 s      2.54 s
+====================  ==========  ==========
 """
 
 from __future__ import annotations
@@ -49,8 +53,8 @@ from mpc_track.services.scenarios import get_scenario
 from mpc_track.tracker import Tracker
 
 SCENARIO = "paper-r50"
-#: Medians measured before the change (see the module docstring), seconds.
-BEFORE_S = {"plant": 0.241, "mission ipopt": 0.469, "mission sqp": 0.369, "simulate command": 2.25,
+#: Medians measured before the change (see the module docstring: quiet where measured), seconds.
+BEFORE_S = {"plant": 0.293, "mission sqp": 0.369, "mission ipopt": 0.469, "simulate command": 2.25,
             "simulate cmd CPU": 2.41}
 GOAL_S = {"plant": 0.1, "simulate command": 0.8}
 
