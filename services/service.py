@@ -45,7 +45,7 @@ from mpc_track.services.service_config import ServiceConfig
 from mpc_track.services.tbr_feed import TbrFeed
 from mpc_track.tracker import Commands, FleetState
 
-__all__ = ["ServiceSummary", "TrackingService", "run_directory_files"]
+__all__ = ["ServiceError", "ServiceSummary", "TrackingService", "run_directory_files"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +54,10 @@ STREAM_RATES_HZ = {"SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
 _TICK_FLEET_S = 0.1  # the sample loop looks at the clock this often (fleet seconds)
 _LAG_PERIOD_WALL_S = 0.05
 _HOLD_TIMEOUT_WALL_S = 5.0
+
+
+class ServiceError(MpcTrackError):
+    """The service cannot start or go on (boats that do not answer, refuse to arm…)."""
 
 
 def run_directory_files(out: Path) -> dict[str, Path]:
@@ -197,24 +201,34 @@ class TrackingService:
             first = self.link.boat(self._sysids[0]).state
             self.link.origin = MissionOrigin(first.lat_deg, first.lon_deg)
             self._say(f"mission origin: boat {self._sysids[0]}'s position {first.lat_deg:.6f}, {first.lon_deg:.6f}")
-        for sysid in self._sysids:
-            boat = self.link.boat(sysid)
-            rates = {"GLOBAL_POSITION_INT": self.config.position_rate_hz, **STREAM_RATES_HZ}
-            for message, rate_hz in rates.items():
-                try:
-                    await boat.set_message_interval(message, rate_hz)
-                except CommandError as exc:  # a boat that keeps its own rates is still usable
-                    self._say(f"boat {sysid}: stream rate of {message} not set ({exc})")
-            if self.config.arm:
-                await boat.set_mode("GUIDED")
-                await boat.arm()
-                self._say(f"boat {sysid}: GUIDED and armed")
+        try:
+            async with asyncio.TaskGroup() as boats:  # every boat at once: a fleet of 100 starts in seconds
+                for sysid in self._sysids:
+                    boats.create_task(self._prepare(sysid), name=f"prepare boat {sysid}")
+        except ExceptionGroup as group:
+            if not all(isinstance(e, MpcTrackError) for e in group.exceptions):
+                raise
+            raise ServiceError("start-up failed: " + "; ".join(str(e) for e in group.exceptions)) from None
         self.epoch_unix_s = int(math.floor(self.link.fleet_time_s))
         self.sampler = Sampler(self.config.tau_s, self.tracker_config.grouping, start_s=self.now_s())
         self.feed = TbrFeed(registry=ReceiverRegistry(
             self._receiver_index, self.link.origin, boat_position=self._boat_position, epoch_unix_s=self.epoch_unix_s))
         if not self.config.arm:
             self._say("waiting for the operator: boats are commanded only while in GUIDED and armed")
+
+    async def _prepare(self, sysid: int) -> None:
+        """Ask one boat for the stream rates and, when allowed, set GUIDED and arm it."""
+        boat = self.link.boat(sysid)
+        rates = {"GLOBAL_POSITION_INT": self.config.position_rate_hz, **STREAM_RATES_HZ}
+        for message, rate_hz in rates.items():
+            try:
+                await boat.set_message_interval(message, rate_hz)
+            except CommandError as exc:  # a boat that keeps its own rates is still usable
+                self._say(f"boat {sysid}: stream rate of {message} not set ({exc})")
+        if self.config.arm:
+            await boat.set_mode("GUIDED")
+            await boat.arm()
+            self._say(f"boat {sysid}: GUIDED and armed")
 
     def _boat_position(self, receiver_id: int, toa_s: float):
         """The receiver's boat's latest telemetry position (a fix-less line's receiver position,
