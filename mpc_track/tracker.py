@@ -42,6 +42,33 @@ class FleetState:
 
 
 @dataclass(frozen=True)
+class Overrides:
+    """What an operator (or a rule) may change from one sample to the next without rebuilding
+    anything: ``alpha`` (n,) movement weights α_i, 1/s (None: the planner's configured ones), and
+    ``scale``, a factor on every desired distance (a radius change of the whole formation: the
+    new radius over the configured one). The run log records them, so a replay sees them too."""
+
+    alpha: tuple[float, ...] | None = None
+    scale: float = 1.0
+
+    def __post_init__(self):
+        if not (isinstance(self.scale, (int, float)) and np.isfinite(self.scale) and self.scale > 0):
+            raise ParameterError(f"scale must be a positive factor, got {self.scale!r}")
+        if self.alpha is not None:
+            alpha = tuple(float(a) for a in np.atleast_1d(np.asarray(self.alpha, dtype=float)))
+            if not all(np.isfinite(a) and a >= 0 for a in alpha):
+                raise ParameterError(f"alpha must be finite and >= 0 (1/s), got {self.alpha!r}")
+            object.__setattr__(self, "alpha", alpha)
+        object.__setattr__(self, "scale", float(self.scale))
+
+    def as_dict(self) -> dict:
+        return {"alpha": None if self.alpha is None else list(self.alpha), "scale": self.scale}
+
+
+NO_OVERRIDES = Overrides()
+
+
+@dataclass(frozen=True)
 class Commands:
     """What to send to the boats, and what the recorder keeps.
 
@@ -88,9 +115,14 @@ class Tracker:
             self._planners[key] = self._planners[tuple(range(self.formation.n))].for_agents(key)
         return self._planners[key]
 
-    def step(self, t_s: float, fleet: FleetState, detections: Sequence = ()) -> Commands:
-        """One sample: update the estimate with ``detections``, plan, and command the boats."""
+    def step(self, t_s: float, fleet: FleetState, detections: Sequence = (),
+             overrides: Overrides = NO_OVERRIDES) -> Commands:
+        """One sample: update the estimate with ``detections``, plan, and command the boats.
+
+        ``overrides`` changes α and the formation's size for this sample (see :class:`Overrides`)."""
         n = self.formation.n
+        if overrides.alpha is not None and len(overrides.alpha) != n:
+            raise ParameterError(f"overrides.alpha needs one value per boat ({n}), got {len(overrides.alpha)}")
         if len(fleet.positions) != n:
             raise ParameterError(f"fleet has {len(fleet.positions)} boats, the formation {n}")
         estimate = self.estimator.update(t_s, detections)
@@ -102,7 +134,10 @@ class Tracker:
         if alive.sum() < 2:
             return replace(hold_all, events=[f"only {int(alive.sum())} boat(s) alive: holding"])
         events = [] if alive.all() else [f"planning for boats {np.flatnonzero(alive).tolist()} only"]
-        plan = self.planner_for(alive).plan(here[alive], estimate.position)
+        planner = self.planner_for(alive)
+        alpha = None if overrides.alpha is None else np.asarray(overrides.alpha)[alive]
+        distances = None if overrides.scale == 1.0 else overrides.scale * planner.formation.distances
+        plan = planner.plan(here[alive], estimate.position, alpha=alpha, distances=distances)
         if not plan.success:
             return replace(hold_all, plan=plan, events=events + [f"planner failed ({plan.status}): holding"])
         command = self.guidance.command(here[alive], plan.positions)

@@ -27,7 +27,7 @@ from mpc_track.errors import ConfigError
 from mpc_track.estimation import Estimate
 from mpc_track.models.acoustics import Detection
 from mpc_track.models.errors import MpcTrackError
-from mpc_track.tracker import Commands, FleetState
+from mpc_track.tracker import NO_OVERRIDES, Commands, FleetState, Overrides
 
 LOG_VERSION = 2
 _FLEET_FIELDS = ("positions", "headings", "speeds_mps", "battery_wh", "alive")
@@ -59,14 +59,17 @@ class RunLogWriter:
         self._file = self.path.open("w", encoding="utf-8")
         self._write({"type": "header", "version": LOG_VERSION, "tracker": tracker.to_dict(), "run": run or {}})
 
-    def sample(self, t_s: float, fleet: FleetState, detections, commands: Commands, **extra) -> None:
-        """Log one tracker step: its inputs, its answer, and the runtime's ``extra`` fields."""
+    def sample(self, t_s: float, fleet: FleetState, detections, commands: Commands,
+               overrides: Overrides = NO_OVERRIDES, **extra) -> None:
+        """Log one tracker step: its inputs (``overrides`` too, when any), its answer, and the
+        runtime's ``extra`` fields."""
         plan = commands.plan
         self._write({
             "type": "sample",
             "t_s": t_s,
             "fleet": {name: np.asarray(getattr(fleet, name)).tolist() for name in _FLEET_FIELDS},
             "detections": [_detection_to_dict(d) for d in detections],
+            **({} if overrides == NO_OVERRIDES else {"overrides": overrides.as_dict()}),
             "commands": {"waypoints": commands.waypoints.tolist(), "speeds_mps": commands.speeds_mps.tolist(),
                          "hold": commands.hold.tolist()},
             "estimate": _estimate_to_dict(commands.estimate),
@@ -147,7 +150,8 @@ def replay(path: str | Path) -> ReplayReport:
         fleet = FleetState(*(np.asarray(record["fleet"][k], dtype=bool if k == "alive" else float)
                              for k in _FLEET_FIELDS))
         detections = [_detection_from_dict(d) for d in record["detections"]]
-        answer = tracker.step(record["t_s"], fleet, detections)
+        overrides = Overrides(**record["overrides"]) if "overrides" in record else NO_OVERRIDES
+        answer = tracker.step(record["t_s"], fleet, detections, overrides)
         logged = record["commands"]
         worst_waypoint = max(worst_waypoint, float(np.abs(answer.waypoints - np.asarray(logged["waypoints"])).max()))
         worst_speed = max(worst_speed, float(np.abs(answer.speeds_mps - np.asarray(logged["speeds_mps"])).max()))

@@ -82,3 +82,29 @@ def test_tracker_holds_when_the_planner_fails():
 def test_fleet_state_checks_shapes():
     with pytest.raises(ParameterError, match="battery_wh"):
         FleetState(np.zeros((3, 2)), np.zeros(3), np.zeros(3), np.zeros(2), np.ones(3, bool))
+
+
+def test_overrides_change_alpha_and_the_formations_size_for_one_sample():
+    from mpc_track.errors import ParameterError
+    from mpc_track.estimation import Estimate
+    from mpc_track.guidance import Guidance
+    from mpc_track.planner import FormationPlanner, PlannerConfig
+    from mpc_track.tracker import FleetState, Overrides, Tracker
+
+    class Fixed:
+        def update(self, t_s, detections):
+            return Estimate(t_s, np.zeros(2), np.zeros(2), np.eye(4))
+
+    f = Formation.regular_polygon(3, 50.0)
+    here = np.array([[0.0, 60.0], [-40.0, -20.0], [45.0, -30.0]])
+    fleet = FleetState(here, np.zeros(3), np.zeros(3), np.full(3, 300.0), np.ones(3, bool))
+    tracker = Tracker(FormationPlanner(f, PlannerConfig(alpha=0.05)), Fixed(), Guidance(hold_radius_m=0.0))
+    bigger = tracker.step(0.0, fleet, (), Overrides(scale=1.6)).plan.positions
+    reference = FormationPlanner(Formation.regular_polygon(3, 80.0), PlannerConfig(alpha=0.05, warm_start=False))
+    assert bigger == pytest.approx(reference.plan(here, np.zeros(2)).positions, abs=1e-5)
+    heavy = tracker.step(8.0, fleet, (), Overrides(alpha=(5.0, 0.05, 0.05))).plan.positions
+    assert np.linalg.norm(heavy[0] - here[0]) < 0.2 * np.linalg.norm(bigger[0] - here[0])
+    with pytest.raises(ParameterError, match="one value per boat"):
+        tracker.step(16.0, fleet, (), Overrides(alpha=(1.0, 1.0)))
+    with pytest.raises(ParameterError, match="scale"):
+        Overrides(scale=0.0)
