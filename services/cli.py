@@ -9,6 +9,7 @@ Subcommands
 ``serve``     the tracking service for real boats (see :mod:`mpc_track.services.service`).
 ``sitl``      the simulated fleet alone, for any ground station (see :mod:`mpc_track.services.sitl`).
 ``report``    summary.json and plots of a run directory (see :mod:`mpc_track.services.scoring`).
+``view``      the situation display over a recorded run (see :mod:`mpc_track.services.web`).
 
 Importing this module is cheap (argparse only): each subcommand imports what it needs, so
 ``mpc-track --help`` answers at once. Every error the project raises on purpose (a subclass of
@@ -138,6 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--target", choices=("paper-path", "fish", "stationary"), default="paper-path",
                      help="the tag's motion (default paper-path)")
     run.add_argument("--out", default="out/run", metavar="DIR", help="run directory (default out/run)")
+    _http_arguments(run)
     run.set_defaults(handler=_run)
 
     serve = commands.add_parser(
@@ -157,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--arm", action="store_true", default=None, help="let the service set GUIDED and arm")
     serve.add_argument("--out", metavar="DIR", help="run directory")
     serve.add_argument("--duration", type=float, metavar="S", help="stop after S mission seconds (default: run until stopped)")
+    _http_arguments(serve)
     serve.set_defaults(handler=_serve)
 
     from mpc_track.services.sitl.cli import add_arguments as sitl_arguments
@@ -178,7 +181,38 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rpt.add_argument("dir", metavar="DIR", help="a run directory written by mpc-track run or simulate")
     rpt.set_defaults(handler=_report)
+
+    view = commands.add_parser(
+        "view",
+        help="the situation display over a recorded run directory (time slider, play/pause)",
+        description="Serve the live display's page over a recorded run: DIR/run.jsonl (or a run log "
+        "given directly) and DIR/truth.jsonl when present, with a time slider and play/pause at any speed.",
+    )
+    view.add_argument("dir", metavar="DIR", help="a run directory (run.jsonl [+ truth.jsonl]) or a run log")
+    _http_arguments(view, disable=False)
+    view.set_defaults(handler=_view)
     return parser
+
+
+def _http_arguments(parser: argparse.ArgumentParser, disable: bool = True) -> None:
+    """--http HOST:PORT, --http-token and (for the services) --no-http."""
+    parser.add_argument("--http", default="127.0.0.1:8765", metavar="HOST:PORT",
+                        help="where the situation display listens (default 127.0.0.1:8765; port 0: any free port)")
+    parser.add_argument("--http-token", default=None, metavar="TOKEN",
+                        help="the display's access token for the controls (default: a fresh random one, printed "
+                        "at start as http://HOST:PORT/?token=...; '' for none, allowed on loopback only)")
+    if disable:
+        parser.add_argument("--no-http", action="store_true", help="no situation display")
+
+
+def _http_settings(args):
+    """The display's HttpSettings from the command line (None: --no-http)."""
+    if getattr(args, "no_http", False):
+        return None
+    from mpc_track.services.web.server import HttpSettings, parse_http_address
+
+    host, port = parse_http_address(args.http)
+    return HttpSettings(host, port, args.http_token)
 
 
 def _version() -> str:
@@ -263,7 +297,7 @@ def _run(args) -> int:
 
     settings = MissionSettings(boats=args.boats, duration_s=args.duration, speedup=args.speedup, seed=args.seed,
                                radius_m=args.radius, solver=args.solver, target=args.target, out=args.out)
-    summary = asyncio.run(run_mission(settings))
+    summary = asyncio.run(run_mission(settings, http=_http_settings(args)))
     print(_summary_line("run", summary))
     print(f"wrote {args.out}/summary.json, run.jsonl, mavlink.tlog, tbr.jsonl, truth.jsonl and the plots")
     return EXIT_OK
@@ -279,17 +313,43 @@ def _serve(args) -> int:
     sysids = None if args.sysids is None else [_int_list_item(v, "--sysids") for v in args.sysids.split(",")]
     config = load_service_config(args.config, mavlink=args.mavlink, boats=sysids, tbr=args.tbr,
                                  radius_m=args.radius, solver=args.solver, arm=args.arm, out=args.out)
+    http = _http_settings(args)
 
     async def serve() -> None:
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
-        summary = await TrackingService(config).run(stop, duration_s=args.duration)
+        service = TrackingService(config)
+        if http is None:
+            summary = await service.run(stop, duration_s=args.duration)
+        else:
+            from mpc_track.services.web import run_with_display
+
+            summary = await run_with_display(service, stop, args.duration, http)
         print(f"serve: {summary.samples} samples, {summary.commands_sent} commands sent, "
               f"{summary.command_failures} failed; logs in {config.out}")
 
     asyncio.run(serve())
+    return EXIT_OK
+
+
+def _view(args) -> int:
+    import asyncio
+    import signal
+
+    from mpc_track.services.web import view_run_directory
+
+    http = _http_settings(args)
+
+    async def view() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await view_run_directory(args.dir, http, stop, announce=lambda line: print(line, flush=True))
+
+    asyncio.run(view())
     return EXIT_OK
 
 

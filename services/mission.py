@@ -96,8 +96,9 @@ def mission_service_config(settings: MissionSettings, gcs_port: int, tbr_port: i
                                startup_timeout_s=_FLEET_START_TIMEOUT_S)
 
 
-async def run_mission(settings: MissionSettings, status=print) -> dict:
-    """Run the mission; returns the summary (also written to ``out/summary.json``)."""
+async def run_mission(settings: MissionSettings, status=print, http=None) -> dict:
+    """Run the mission; returns the summary (also written to ``out/summary.json``). ``http``:
+    the live display's :class:`~mpc_track.services.web.HttpSettings` (None: no display)."""
     out = Path(settings.out)
     out.mkdir(parents=True, exist_ok=True)
     gcs_port, tbr_port = free_udp_port(), free_udp_port()
@@ -110,7 +111,12 @@ async def run_mission(settings: MissionSettings, status=print) -> dict:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     try:
-        session = await service.run(stop, duration_s=settings.duration_s)
+        if http is None:
+            session = await service.run(stop, duration_s=settings.duration_s)
+        else:
+            from mpc_track.services.web import run_with_display  # aiohttp only with a display
+
+            session = await run_with_display(service, stop, settings.duration_s, http, truth_path=truth, announce=status)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

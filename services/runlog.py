@@ -60,11 +60,11 @@ class RunLogWriter:
         self._write({"type": "header", "version": LOG_VERSION, "tracker": tracker.to_dict(), "run": run or {}})
 
     def sample(self, t_s: float, fleet: FleetState, detections, commands: Commands,
-               overrides: Overrides = NO_OVERRIDES, **extra) -> None:
+               overrides: Overrides = NO_OVERRIDES, **extra) -> dict:
         """Log one tracker step: its inputs (``overrides`` too, when any), its answer, and the
-        runtime's ``extra`` fields."""
+        runtime's ``extra`` fields. Returns the record written (a live display shows the same)."""
         plan = commands.plan
-        self._write({
+        return self._write({
             "type": "sample",
             "t_s": t_s,
             "fleet": {name: np.asarray(getattr(fleet, name)).tolist() for name in _FLEET_FIELDS},
@@ -79,9 +79,10 @@ class RunLogWriter:
             **extra,
         })
 
-    def event(self, t_s: float, text: str, **fields) -> None:
-        """Log something that happened between samples (a boat lost, an operator's command)."""
-        self._write({"type": "event", "t_s": t_s, "text": text, **fields})
+    def event(self, t_s: float, text: str, **fields) -> dict:
+        """Log something that happened between samples (a boat lost, an operator's command);
+        returns the record written."""
+        return self._write({"type": "event", "t_s": t_s, "text": text, **fields})
 
     def close(self) -> None:
         self._file.close()
@@ -92,9 +93,10 @@ class RunLogWriter:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _write(self, record: dict) -> None:
+    def _write(self, record: dict) -> dict:
         self._file.write(json.dumps(record, allow_nan=False) + "\n")
         self._file.flush()
+        return record
 
 
 def read_run_log(path: str | Path) -> tuple[dict, list[dict]]:

@@ -27,7 +27,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -43,9 +43,10 @@ from mpc_track.services.receiver_registry import ReceiverRegistry
 from mpc_track.services.runlog import RunLogWriter
 from mpc_track.services.service_config import ServiceConfig
 from mpc_track.services.tbr_feed import TbrFeed
-from mpc_track.tracker import Commands, FleetState
+from mpc_track.tracker import NO_OVERRIDES, Commands, FleetState, Overrides
 
-__all__ = ["ServiceError", "ServiceSummary", "TrackingService", "run_directory_files"]
+__all__ = ["OPERATOR_ACTIONS", "OperatorError", "ServiceError", "ServiceSummary", "TrackingService",
+           "run_directory_files"]
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +59,16 @@ _HOLD_TIMEOUT_WALL_S = 5.0
 
 class ServiceError(MpcTrackError):
     """The service cannot start or go on (boats that do not answer, refuse to arm…)."""
+
+
+class OperatorError(ServiceError, ValueError):
+    """An operator's command that cannot be done (unknown action, boat or value); nothing changed."""
+
+
+#: What :meth:`TrackingService.control` accepts: pause tracking (every boat HOLD) and resume;
+#: ``scale`` every desired distance by ``value``; ``alpha`` of boat ``sysid``; ``release`` boat
+#: ``sysid`` from the formation (HOLD, never commanded) and ``take`` it back.
+OPERATOR_ACTIONS = ("pause", "resume", "scale", "alpha", "release", "take")
 
 
 def run_directory_files(out: Path) -> dict[str, Path]:
@@ -154,6 +165,13 @@ class TrackingService:
         self._runlog: RunLogWriter | None = None
         self._tbr_file = None
         self._pending_events: list[str] = []
+        # The operator's hand (see control): overrides go to every tracker step and log line.
+        self.overrides: Overrides = NO_OVERRIDES
+        self._paused = False
+        self._held_by_pause: set[int] = set()
+        self._released: set[int] = set()
+        self._listeners: list[Callable[[dict], None]] = []
+        self.run_facts: dict | None = None  # the run log header's "run" facts, once open
 
     # --- the session ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event | None = None, duration_s: float | None = None) -> ServiceSummary:
@@ -270,9 +288,13 @@ class TrackingService:
             self._was_lost.discard(event.sysid)
             self._tasks.create_task(self._reengage(event.sysid), name=f"re-engage boat {event.sysid}")
         text = f"boat {event.sysid} {event.kind}" + (f" ({event.detail})" if event.detail else "")
+        self._record_event(event.fleet_time_s - self.epoch_unix_s, text, kind=event.kind, sysid=event.sysid)
+
+    def _record_event(self, t_s: float, text: str, **fields) -> None:
+        """An event between samples: into the next sample's events, the run log and the listeners."""
         self._pending_events.append(text)
         if self._runlog is not None:
-            self._runlog.event(event.fleet_time_s - self.epoch_unix_s, text, kind=event.kind, sysid=event.sysid)
+            self._publish(self._runlog.event(t_s, text, **fields))
         self._say(text)
 
     # --- the sample loop ---------------------------------------------------------------------------
@@ -298,7 +320,9 @@ class TrackingService:
         events += await self._send_low_batteries_home()
         fleet = self._fleet_state()
         self._suspended.clear()  # a failed boat sits out one sample, then is tried again
-        commands: Commands = await asyncio.to_thread(self.tracker.step, sample.t_s, fleet, sample.detections)
+        overrides = self.overrides
+        commands: Commands = await asyncio.to_thread(self.tracker.step, sample.t_s, fleet, sample.detections,
+                                                     overrides)
         events += commands.events
         events += await self._send(commands, fleet.alive)
         latency_ms = 1e3 * (time.perf_counter() - started)
@@ -306,10 +330,12 @@ class TrackingService:
         self.summary.silent_samples += sample.reason == "silent"
         self.summary.latency_ms.append(latency_ms)
         self.summary.events += [f"t={sample.t_s:.0f}s: {e}" for e in events]
-        self._runlog.sample(sample.t_s, fleet, sample.detections, commands,
-                            service={"reason": sample.reason, "pings": sample.pings, "events": events,
-                                     "latency_ms": latency_ms,
-                                     "loop_lag_ms": self._lag_since_sample_ms})
+        record = self._runlog.sample(sample.t_s, fleet, sample.detections, commands, overrides,
+                                     service={"reason": sample.reason, "pings": sample.pings, "events": events,
+                                              "latency_ms": latency_ms,
+                                              "loop_lag_ms": self._lag_since_sample_ms,
+                                              "planned_enu_m": _planned_positions(commands, fleet.alive)})
+        self._publish(record)
         self._lag_since_sample_ms = 0.0
         self._say(self._status_line(sample, fleet, commands, latency_ms))
 
@@ -327,7 +353,7 @@ class TrackingService:
             battery[k] = s.battery_remaining_wh or 0.0
             alive[k] = (s.heard and not s.lost and s.mode == "GUIDED" and bool(s.armed)
                         and s.position_enu_m is not None and sysid not in self._sent_home
-                        and sysid not in self._suspended)
+                        and sysid not in self._suspended and sysid not in self._released and not self._paused)
         return FleetState(positions, headings, speeds, battery, alive)
 
     async def _send(self, commands: Commands, alive: np.ndarray) -> list[str]:
@@ -425,12 +451,102 @@ class TrackingService:
             self.summary.loop_lag_ms.append(lag_ms)
             self._lag_since_sample_ms = max(self._lag_since_sample_ms, lag_ms)
 
+    # --- the operator (the live display's hooks) -----------------------------------------------
+    def subscribe(self, callback: Callable[[dict], None]) -> Callable[[], None]:
+        """Call ``callback(record)`` with every sample and event line as it goes into run.jsonl
+        (the same dicts); returns the unsubscriber."""
+        self._listeners.append(callback)
+        return lambda: self._listeners.remove(callback) if callback in self._listeners else None
+
+    def _publish(self, record: dict) -> None:
+        for callback in list(self._listeners):
+            callback(record)
+
+    def snapshot(self) -> dict:
+        """The boats' telemetry and the operator's settings now, JSON types (positions ENU m,
+        headings ENU rad, battery %); ``t_s`` is mission time, None before start-up."""
+        boats = []
+        for sysid in self._sysids:
+            s = self.link.boat(sysid).state
+            boats.append({"sysid": sysid, "heard": s.heard, "lost": s.lost, "mode": s.mode, "armed": s.armed,
+                          "position_enu_m": None if s.position_enu_m is None else s.position_enu_m.tolist(),
+                          "heading_rad": s.heading_rad, "speed_mps": s.speed_mps,
+                          "battery_pct": s.battery_remaining_pct, "sent_home": sysid in self._sent_home})
+        return {"t_s": None if self.sampler is None else self.now_s(), "boats": boats,
+                "operator": {"paused": self._paused, "released": sorted(self._released),
+                             "overrides": self.overrides.as_dict()}}
+
+    async def control(self, action: str, sysid: int | None = None, value: float | None = None) -> str:
+        """Do an operator's command (one of :data:`OPERATOR_ACTIONS`) and return its
+        acknowledgement, which is also recorded in run.jsonl (an ``operator`` event; the
+        overrides are in every following sample line). Mode changes are confirmed by the boats'
+        heartbeats; a boat that refuses is named in the acknowledgement.
+
+        Raises
+        ------
+        OperatorError
+            Unknown action, boat or value, or the service has not started yet.
+        """
+        if self._runlog is None:
+            raise OperatorError("the service is still starting: try again once the boats are up")
+        if action not in OPERATOR_ACTIONS:
+            raise OperatorError(f"unknown action {action!r}: use one of {', '.join(OPERATOR_ACTIONS)}")
+        if action in ("alpha", "release", "take") and sysid not in self._sysids:
+            raise OperatorError(f"{action} needs the sysid of a boat of the fleet {self._sysids}, got {sysid!r}")
+        if action in ("scale", "alpha"):
+            try:
+                value = float(value)
+                if action == "scale":
+                    self.overrides = replace(self.overrides, scale=value)
+                else:
+                    alpha = list(self.overrides.alpha or self.config.alphas)
+                    alpha[self._sysids.index(sysid)] = value
+                    self.overrides = replace(self.overrides, alpha=tuple(alpha))
+            except (TypeError, ValueError, MpcTrackError) as exc:
+                raise OperatorError(f"{action}: bad value {value!r} ({exc})") from None
+            text = (f"operator: formation scale {value:g}" if action == "scale"
+                    else f"operator: boat {sysid} alpha {value:g} 1/s")
+        elif action == "pause":
+            self._paused = True
+            self._held_by_pause |= {s for s in self._sysids if self.link.boat(s).state.mode == "GUIDED"}
+            text = "operator: tracking paused, " + await self._set_modes(sorted(self._held_by_pause), "HOLD")
+        elif action == "resume":
+            self._paused = False
+            boats = sorted(self._held_by_pause - self._released)
+            self._held_by_pause.clear()
+            text = "operator: tracking resumed, " + await self._set_modes(boats, "GUIDED")
+        elif action == "release":
+            self._released.add(sysid)
+            text = f"operator: boat {sysid} released from the formation, " + await self._set_modes([sysid], "HOLD")
+        else:
+            self._released.discard(sysid)
+            back = [] if self._paused else [sysid]
+            text = f"operator: boat {sysid} back in the formation, " + await self._set_modes(back, "GUIDED")
+        self._record_event(self.now_s(), text, kind="operator", action=action, sysid=sysid, value=value)
+        return text
+
+    async def _set_modes(self, sysids: list[int], mode: str) -> str:
+        """Set ``mode`` on the boats at once (each confirmed by its heartbeat); says which did."""
+        async def one(sysid: int) -> str | None:
+            if self.link.boat(sysid).state.mode == mode:
+                return None
+            try:
+                await asyncio.wait_for(self.link.boat(sysid).set_mode(mode), _HOLD_TIMEOUT_WALL_S)
+            except (CommandError, LinkError, TimeoutError) as exc:
+                return f"boat {sysid} refused {mode} ({exc!r})"
+            return None
+
+        refusals = [r for r in await asyncio.gather(*(one(s) for s in sysids)) if r]
+        done = [s for s in sysids if self.link.boat(s).state.mode == mode]
+        return (f"{mode}: boats {done}" if done else f"{mode}: no boat changed") + "".join(f"; {r}" for r in refusals)
+
     # --- records -----------------------------------------------------------------------------------
     def _open_logs(self) -> None:
         facts = {"runtime": "serve", "mavlink": list(self.link.connection_names), "tbr": self.config.tbr,
                  "sysids": self._sysids, "origin": [self.link.origin.lat_deg, self.link.origin.lon_deg],
                  "epoch_unix_s": self.epoch_unix_s, "tlog": self._files["tlog"].name, "tbr_lines": self._files["tbr"].name}
         self._runlog = RunLogWriter(self._files["run"], self.tracker_config, facts)
+        self.run_facts = facts
         self._tbr_file = self._files["tbr"].open("a", encoding="utf-8")
 
     def _close_logs(self) -> None:
@@ -454,3 +570,13 @@ class TrackingService:
         return (f"t={sample.t_s:7.1f}s {sample.reason:6s} {len(sample.detections)} det  {where}  "
                 f"boats {int(fleet.alive.sum())}/{len(fleet.alive)} usable, {moving} moving  "
                 f"latency {latency_ms:5.1f} ms")
+
+
+def _planned_positions(commands: Commands, alive: np.ndarray) -> list | None:
+    """The plan's next position of every boat, (n, 2) m ENU with None rows for boats not planned."""
+    if commands.plan is None:
+        return None
+    planned: list = [None] * len(alive)
+    for k, position in zip(np.flatnonzero(alive), np.asarray(commands.plan.positions)):
+        planned[k] = position.tolist()
+    return planned

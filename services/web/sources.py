@@ -1,0 +1,190 @@
+"""What the display shows: the running service (:class:`LiveSource`) or a recorded run directory
+(:class:`RecordingSource`) — one page, one message format.
+
+Messages (JSON over the WebSocket)
+----------------------------------
+``hello``      ``mode`` ("live" | "recording"), ``header`` (the run log's ``tracker`` and ``run``),
+               ``samples`` and ``events`` (run.jsonl lines so far), ``truth`` (rows below),
+               ``battery_capacity_wh``, ``radius_m`` (the configured polygon radius, or None)
+``header``     the run log's header, once the live service has opened its log
+``sample``     ``record``: one run.jsonl sample line, at every sample
+``event``      ``record``: one run.jsonl event line (link events, the operator's commands)
+``telemetry``  :meth:`~mpc_track.services.service.TrackingService.snapshot` a few times a second,
+               with the truth rows written since the last one (``truth``)
+
+A truth row is ``{t_s, target_enu_m, boats_enu_m, headings_rad, modes, armed, battery_wh}`` on the mission clock
+and in the run's ENU frame (the simulated fleet keeps its own epoch and origin).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections import deque
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from mpc_track.models.vessel import DUCKLING
+from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.runlog import RunLogError, read_run_log
+from mpc_track.services.scoring import _reframe, read_truth_log
+from mpc_track.services.service import OperatorError, ServiceSummary, TrackingService
+from mpc_track.services.web.server import DisplayServer, HttpSettings
+
+__all__ = ["LiveSource", "RecordingSource", "run_with_display", "truth_rows", "view_run_directory"]
+
+TELEMETRY_PERIOD_S = 0.25  # wall seconds between telemetry pushes (4 Hz)
+_HISTORY_SAMPLES = 5000    # samples a page opened late still gets
+
+
+def truth_rows(run_facts: dict, truth_header: dict, states: list[dict]) -> list[dict]:
+    """The fleet's truth ``state`` rows on the mission clock and in the run's frame."""
+    shift = float(truth_header.get("epoch_unix_s", 0)) - float(run_facts.get("epoch_unix_s", 0))
+    if "origin" in truth_header and "origin" in run_facts:
+        into_run = _reframe(MissionOrigin(*truth_header["origin"][:2]), MissionOrigin(*run_facts["origin"][:2]))
+    else:
+        into_run = None
+    rows = []
+    for s in states:
+        target, boats = s["target_enu_m"], s["boats_enu_m"]
+        if into_run is not None:
+            target = into_run(np.asarray(target, float)).tolist()
+            boats = into_run(np.asarray(boats, float)).tolist()
+        rows.append({"t_s": s["t_s"] + shift, "target_enu_m": target, "boats_enu_m": boats,
+                     "headings_rad": s.get("headings_rad"), "modes": s.get("modes"), "armed": s.get("armed"), "battery_wh": s.get("battery_wh")})
+    return rows
+
+
+class LiveSource:
+    """The running :class:`~mpc_track.services.service.TrackingService`: its run log's lines as
+    they are written, its telemetry at :data:`TELEMETRY_PERIOD_S`, the simulated fleet's truth
+    log when there is one (``mpc-track run``), and its :meth:`control`."""
+
+    def __init__(self, service: TrackingService, truth_path: Path | None = None):
+        self.service = service
+        self.truth_path = None if truth_path is None else Path(truth_path)
+        self.server: DisplayServer | None = None
+        self._samples: deque = deque(maxlen=_HISTORY_SAMPLES)
+        self._events: list[dict] = []
+        self._truth: list[dict] = []
+        self._truth_offset = 0
+        self._truth_header: dict | None = None
+        self._header_sent = False
+        service.subscribe(self._on_record)
+
+    def _header(self) -> dict | None:
+        facts = self.service.run_facts
+        return None if facts is None else {"tracker": self.service.tracker_config.to_dict(), "run": facts}
+
+    def hello(self) -> dict:
+        config = self.service.config
+        return {"mode": "live", "header": self._header(), "samples": list(self._samples), "events": self._events,
+                "truth": self._truth, "battery_capacity_wh": DUCKLING.battery_energy_wh,
+                "radius_m": config.radius_m if config.formation == "polygon" else None}
+
+    async def control(self, action: str, sysid: int | None, value: float | None) -> str:
+        return await self.service.control(action, sysid, value)
+
+    def _on_record(self, record: dict) -> None:
+        kind = record["type"]
+        (self._samples.append if kind == "sample" else self._events.append)(record)
+        if self.server is not None:
+            self.server.broadcast({"type": kind, "record": record})
+
+    async def push_forever(self) -> None:
+        """Telemetry (and new truth rows) to every page, a few times a second (until cancelled)."""
+        while True:
+            await asyncio.sleep(TELEMETRY_PERIOD_S)
+            header = self._header()
+            if header is not None and not self._header_sent:
+                self.server.broadcast({"type": "header", "header": header})
+                self._header_sent = True
+            truth = await self._read_truth() if header is not None else []
+            self.server.broadcast({"type": "telemetry", **self.service.snapshot(), "truth": truth})
+
+    async def _read_truth(self) -> list[dict]:
+        """The truth rows appended since the last call (read in a worker thread)."""
+        if self.truth_path is None:
+            return []
+        lines, self._truth_offset = await asyncio.to_thread(_read_new_lines, self.truth_path, self._truth_offset)
+        records = [json.loads(line) for line in lines]
+        if self._truth_header is None:
+            headers = [r for r in records if r.get("type") == "header"]
+            if not headers:
+                return []
+            self._truth_header = headers[0]
+        rows = truth_rows(self.service.run_facts, self._truth_header, [r for r in records if r.get("type") == "state"])
+        self._truth += rows
+        return rows
+
+
+def _read_new_lines(path: Path, offset: int) -> tuple[list[str], int]:
+    """Complete lines of ``path`` after byte ``offset``, and the offset after the last of them."""
+    try:
+        with path.open("rb") as f:
+            f.seek(offset)
+            data = f.read()
+    except FileNotFoundError:
+        return [], offset
+    end = data.rfind(b"\n") + 1  # a line still being written waits for the next read
+    return data[:end].decode("utf-8").splitlines(), offset + end
+
+
+async def run_with_display(service: TrackingService, stop: asyncio.Event, duration_s: float | None,
+                           http: HttpSettings | None, truth_path: Path | None = None,
+                           announce: Callable[[str], None] = print) -> ServiceSummary:
+    """Run ``service`` with its display (none when ``http`` is None): the server listens
+    before the boats are up and closes after they are held."""
+    if http is None:
+        return await service.run(stop, duration_s)
+    source = LiveSource(service, truth_path)
+    async with DisplayServer(source, http, announce) as server:
+        source.server = server
+        async with asyncio.TaskGroup() as tasks:
+            pusher = tasks.create_task(source.push_forever(), name="display telemetry")
+            try:
+                return await service.run(stop, duration_s)
+            finally:
+                pusher.cancel()
+
+
+class RecordingSource:
+    """A recorded run directory: ``run.jsonl`` (or the given run log) and ``truth.jsonl`` beside
+    it when present; read once, sent whole in the hello (the page plays it back)."""
+
+    def __init__(self, path: str | Path):
+        path = Path(path)
+        run_log = path / "run.jsonl" if path.is_dir() else path
+        if not run_log.is_file():
+            raise RunLogError(f"{run_log}: missing (mpc-track view takes a run directory holding run.jsonl, "
+                              "or a run log)")
+        header, samples = read_run_log(run_log)
+        # read_run_log keeps the samples only; the event lines are picked out of the same text
+        events = [json.loads(line) for line in run_log.read_text(encoding="utf-8").splitlines()
+                  if line.startswith('{"type": "event"')]
+        truth_log = run_log.parent / "truth.jsonl"
+        truth = []
+        if truth_log.is_file():
+            truth_header, states = read_truth_log(truth_log)
+            truth = truth_rows(header.get("run", {}), truth_header, states)
+        self.path = run_log
+        self._hello = {"mode": "recording", "header": {"tracker": header["tracker"], "run": header.get("run", {})},
+                       "samples": samples, "events": events, "truth": truth,
+                       "battery_capacity_wh": DUCKLING.battery_energy_wh, "radius_m": None, "source": str(run_log)}
+
+    def hello(self) -> dict:
+        return self._hello
+
+    async def control(self, action: str, sysid: int | None, value: float | None) -> str:
+        raise OperatorError("this is a recording: there is nothing to steer")
+
+
+async def view_run_directory(path: str | Path, http: HttpSettings, stop: asyncio.Event,
+                             announce: Callable[[str], None] = print) -> None:
+    """Serve the page over a recorded run until ``stop`` is set."""
+    source = RecordingSource(path)
+    async with DisplayServer(source, http, announce):
+        announce(f"view: {source.path} ({len(source.hello()['samples'])} samples); stop with Ctrl-C")
+        await stop.wait()

@@ -1,0 +1,225 @@
+"""The situation display in a real browser (Debian's chromium driven by Playwright) against
+``mpc-track run`` at a speed-up, and ``mpc-track view`` over the run it recorded.
+
+Independent checks: the boats' motion and the radius change are read back from the simulated
+fleet's own truth log (what the boats really did), not only from the page; the refusals are a
+plain HTTP client's status codes; the run log is read with the project's reader.
+Screenshots are kept under the test's tmp directory.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from mpc_track.services.runlog import read_run_log
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+SPEEDUP, DURATION_S, RADIUS_M, NEW_RADIUS_M = 10.0, 450.0, 50.0, 80.0
+
+if not CHROMIUM.exists():
+    pytest.skip(f"{CHROMIUM} is missing (apt-get install chromium; .ci/run does)", allow_module_level=True)
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
+
+
+class Process:
+    """A ``mpc-track`` subcommand as a child process, its output collected by a thread."""
+
+    def __init__(self, *args: str, log: Path):
+        self.lines: list[str] = []
+        self.log = log
+        self.proc = subprocess.Popen([sys.executable, "-m", "mpc_track.services.cli", *args], stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"})
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        with self.log.open("w") as out:
+            for line in self.proc.stdout:
+                self.lines.append(line.rstrip("\n"))
+                out.write(line)
+                out.flush()
+
+    def url(self, timeout_s: float = 60.0) -> str:
+        """The ``http://…/?token=…`` line the server prints when it listens."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for line in self.lines:
+                if line.startswith("display: http://"):
+                    return line.split(" ", 1)[1]
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.1)
+        raise AssertionError("no display address printed:\n" + "\n".join(self.lines[-40:]))
+
+    def wait(self, timeout_s: float) -> int:
+        return self.proc.wait(timeout_s)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._reader.join(5)
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory):
+    out = tmp_path_factory.mktemp("web-run")
+    run = Process("run", "--boats", "3", "--duration", f"{DURATION_S:g}", "--speedup", f"{SPEEDUP:g}",
+                  "--target", "stationary", "--radius", f"{RADIUS_M:g}", "--out", str(out / "run"),
+                  "--http", "127.0.0.1:0", log=out / "run.log")
+    try:
+        run.url()
+        yield run, out
+    finally:
+        run.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_api.sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            yield chromium
+        finally:
+            chromium.close()
+
+
+def open_page(browser, url: str):
+    page = browser.new_page(viewport={"width": 1400, "height": 850})
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url)
+    return page, errors
+
+
+def truth_states(path: Path) -> list[dict]:
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # the line being written
+        if row.get("type") == "state":
+            rows.append(row)
+    return rows
+
+
+def edge_lengths(boats) -> list[float]:
+    return [math.dist(boats[i], boats[j]) for i, j in ((0, 1), (0, 2), (1, 2))]
+
+
+def post(url: str, body: dict, token: str | None) -> tuple[int, dict]:
+    headers = {"Content-Type": "application/json"} | ({"Authorization": f"token {token}"} if token is not None else {})
+    request = urllib.request.Request(url, data=json.dumps(body).encode(), headers=headers, method="POST")
+    try:
+        with urllib.request.urlopen(request, timeout=10) as answer:
+            return answer.status, json.load(answer)
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.load(exc)
+
+
+def test_page_loads_and_the_boats_move(browser, mission, tmp_path):
+    run, _ = mission
+    page, errors = open_page(browser, run.url())
+    page.wait_for_function("() => { const t = window.mpcTrack.state.telemetry;"
+                           " return t && t.boats.every(b => b.position_enu_m) }", timeout=30_000)
+    first = page.evaluate("window.mpcTrack.state.telemetry.boats.map(b => b.position_enu_m)")
+    page.screenshot(path=tmp_path / "live-1.png")
+    page.wait_for_function(f"() => window.mpcTrack.state.telemetry.boats.some((b, k) =>"
+                           f" Math.hypot(b.position_enu_m[0] - {first}[k][0], b.position_enu_m[1] - {first}[k][1]) > 5)",
+                           timeout=30_000)
+    page.screenshot(path=tmp_path / "live-2.png")
+    assert (tmp_path / "live-1.png").read_bytes() != (tmp_path / "live-2.png").read_bytes()
+    assert page.locator("#boats tbody tr").count() == 3
+    assert page.is_visible("#controls"), "the token in the address unlocks the controls"
+    assert errors == []
+    page.close()
+
+
+def test_a_radius_change_from_the_page_reaches_the_fleet(browser, mission, tmp_path):
+    run, out = mission
+    page, errors = open_page(browser, run.url())
+    page.wait_for_selector("#controls:not([hidden])")
+    page.fill("#radius", f"{NEW_RADIUS_M:g}")
+    page.click("#set-radius")
+    page.wait_for_function("() => document.getElementById('ack').textContent.startsWith('✓')", timeout=10_000)
+    assert "scale 1.6" in page.inner_text("#ack")
+    desired_m = NEW_RADIUS_M * math.sqrt(3)  # the triangle's side
+    # the page's own measured distances (the boats' telemetry) follow ...
+    page.wait_for_function(f"() => window.mpcTrack.edgeLengths().every(e => e.measured !== null"
+                           f" && Math.abs(e.measured - {desired_m}) < 0.06 * {desired_m})", timeout=60_000)
+    page.screenshot(path=tmp_path / "live-radius.png")
+    # ... and so do the true boats of the simulated fleet
+    final = truth_states(out / "run" / "truth.jsonl")[-1]
+    assert all(abs(d - desired_m) < 0.1 * desired_m for d in edge_lengths(final["boats_enu_m"])), final["boats_enu_m"]
+    # recorded: an operator event, and the override in the sample lines after it
+    lines = [json.loads(line) for line in (out / "run" / "run.jsonl").read_text().splitlines()[1:] if line.endswith("}")]
+    event = next(r for r in lines if r["type"] == "event" and r.get("action") == "scale")
+    assert event["kind"] == "operator" and event["value"] == pytest.approx(1.6)
+    _, samples = read_run_log(out / "run" / "run.jsonl")
+    after = [r for r in samples if r["t_s"] > event["t_s"]]
+    assert after and all(r["overrides"]["scale"] == pytest.approx(1.6) for r in after)
+    assert errors == []
+    page.close()
+
+
+def test_without_the_token_the_page_is_read_only_and_controls_are_refused(browser, mission):
+    run, _ = mission
+    url = run.url()
+    base, token = url.split("?token=")
+    page, errors = open_page(browser, base)
+    page.wait_for_function("() => window.mpcTrack.state.mode === 'live'", timeout=10_000)
+    assert not page.is_visible("#controls")
+    assert "read-only" in page.inner_text("#access")
+    assert post(base + "api/control", {"action": "pause"}, None)[0] == 401
+    assert post(base + "api/control", {"action": "pause"}, token + "x")[0] == 403
+    status, answer = post(base + "api/control", {"action": "fly"}, token)
+    assert status == 400 and "unknown action" in answer["error"]
+    assert errors == []
+    page.close()
+
+
+def test_view_plays_back_the_recorded_run(browser, mission, tmp_path):
+    run, out = mission
+    assert run.wait(DURATION_S / SPEEDUP + 90) == 0
+    view = Process("view", str(out / "run"), "--http", "127.0.0.1:0", log=tmp_path / "view.log")
+    try:
+        page, errors = open_page(browser, view.url())
+        page.wait_for_function("() => window.mpcTrack.state.mode === 'recording'", timeout=10_000)
+        assert page.is_visible("#playback") and not page.is_visible("#controls")
+        start = page.evaluate("window.mpcTrack.state.cursor")
+        boats_start = page.evaluate("window.mpcTrack.edgeLengths().map(e => e.measured)")
+        page.screenshot(path=tmp_path / "view-1.png")
+        page.select_option("#speed", "500")
+        page.click("#play")
+        page.wait_for_function(f"() => window.mpcTrack.state.cursor > {start} + 200", timeout=20_000)
+        page.click("#play")
+        page.screenshot(path=tmp_path / "view-2.png")
+        boats_later = page.evaluate("window.mpcTrack.edgeLengths().map(e => e.measured)")
+        assert boats_later != boats_start
+        assert int(page.inner_text("#clock").split("·")[1].split()[0]) > 1, "samples are played back"
+        assert post(view.url().split("?")[0] + "api/control", {"action": "pause"}, None)[0] == 401
+        assert errors == []
+        page.close()
+    finally:
+        view.stop()
