@@ -28,7 +28,7 @@ from mpc_track.services.runlog import read_run_log
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
-SPEEDUP, DURATION_S, RADIUS_M, NEW_RADIUS_M = 10.0, 450.0, 50.0, 80.0
+SPEEDUP, DURATION_S, RADIUS_M, NEW_RADIUS_M = 10.0, 600.0, 50.0, 80.0
 
 if not CHROMIUM.exists():
     pytest.skip(f"{CHROMIUM} is missing (apt-get install chromium; .ci/run does)", allow_module_level=True)
@@ -195,6 +195,54 @@ def test_without_the_token_the_page_is_read_only_and_controls_are_refused(browse
     assert post(base + "api/control", {"action": "pause"}, token + "x")[0] == 403
     status, answer = post(base + "api/control", {"action": "fly"}, token)
     assert status == 400 and "unknown action" in answer["error"]
+    assert errors == []
+    page.close()
+
+
+def wait_for_truth(path: Path, predicate, what: str, timeout_s: float = 20.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        rows = truth_states(path)
+        if rows and predicate(rows[-1]):
+            return rows[-1]
+        time.sleep(0.2)
+    raise AssertionError(f"the fleet's truth never showed {what}: last row {truth_states(path)[-1]}")
+
+
+def test_release_take_back_pause_resume_and_alpha_from_the_page(browser, mission):
+    run, out = mission
+    truth = out / "run" / "truth.jsonl"
+    page, errors = open_page(browser, run.url())
+    page.wait_for_selector("#controls:not([hidden])")
+    ack = "() => document.getElementById('ack').textContent.startsWith('✓')"
+
+    def do(click: str, text: str) -> None:
+        page.evaluate("document.getElementById('ack').textContent = ''")
+        page.click(click)
+        page.wait_for_function(ack, timeout=15_000)
+        assert text in page.inner_text("#ack"), page.inner_text("#ack")
+
+    do('#boats tr[data-sysid="3"] .release button', "boat 3 released")
+    wait_for_truth(truth, lambda r: r["modes"] == ["GUIDED", "GUIDED", "HOLD"], "boat 3 alone in HOLD")
+    page.wait_for_function("() => window.mpcTrack.state.samples.at(-1).fleet.alive.join() === 'true,true,false'",
+                           timeout=15_000)  # the service plans without it
+    do('#boats tr[data-sysid="3"] .release button', "boat 3 back in the formation")
+    wait_for_truth(truth, lambda r: r["modes"] == ["GUIDED"] * 3, "boat 3 back in GUIDED")
+    do("#pause", "tracking paused")
+    wait_for_truth(truth, lambda r: r["modes"] == ["HOLD"] * 3, "every boat in HOLD")
+    do("#resume", "tracking resumed")
+    wait_for_truth(truth, lambda r: r["modes"] == ["GUIDED"] * 3, "every boat in GUIDED again")
+    alpha = page.locator('#boats tr[data-sysid="2"] .alpha input')
+    page.evaluate("document.getElementById('ack').textContent = ''")
+    alpha.fill("0.5")
+    alpha.press("Enter")
+    page.wait_for_function(ack, timeout=15_000)
+    assert "boat 2 alpha 0.5" in page.inner_text("#ack")
+    page.wait_for_function("() => { const o = window.mpcTrack.state.samples.at(-1).overrides;"
+                           " return o && o.alpha[1] === 0.5 && o.alpha[0] === 0.05 }", timeout=15_000)
+    kinds = [json.loads(line).get("action") for line in (out / "run" / "run.jsonl").read_text().splitlines()
+             if line.startswith('{"type": "event"')]
+    assert [k for k in kinds if k] == ["scale", "release", "take", "pause", "resume", "alpha"]
     assert errors == []
     page.close()
 
