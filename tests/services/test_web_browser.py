@@ -239,7 +239,7 @@ def test_release_take_back_pause_resume_and_alpha_from_the_page(browser, mission
     page.wait_for_function(ack, timeout=15_000)
     assert "boat 2 alpha 0.5" in page.inner_text("#ack")
     page.wait_for_function("() => { const o = window.mpcTrack.state.samples.at(-1).overrides;"
-                           " return o && o.alpha[1] === 0.5 && o.alpha[0] === 0.05 }", timeout=15_000)
+                           " return o && o.alpha && o.alpha[1] === 0.5 && o.alpha[0] === 0.05 }", timeout=15_000)
     kinds = [json.loads(line).get("action") for line in (out / "run" / "run.jsonl").read_text().splitlines()
              if line.startswith('{"type": "event"')]
     assert [k for k in kinds if k] == ["scale", "release", "take", "pause", "resume", "alpha"]
