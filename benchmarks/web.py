@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from mpc_track.services.mission import MissionSettings, free_udp_port, start_fleet, stop_fleet
-from mpc_track.services.service import TrackingService
+from mpc_track.services.service import ServiceError, TrackingService
 from mpc_track.services.service_config import load_service_config
 from mpc_track.services.web import HttpSettings, run_with_display
 
@@ -118,7 +118,14 @@ def main(argv=None) -> int:
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for k, case in enumerate(("service", "+ display", "+ page")):
-            results.append(asyncio.run(measure(case, duration_s, Path(tmp, str(k)))))
+            for attempt in range(3):  # a loaded machine may fail the fleet's start-up, which is not measured here
+                try:
+                    results.append(asyncio.run(measure(case, duration_s, Path(tmp, f"{k}-{attempt}"))))
+                    break
+                except ServiceError as exc:
+                    print(f"{case}: start-up failed, again ({str(exc)[:120]}…)", file=sys.stderr)
+            else:
+                raise SystemExit(f"{case}: the fleet did not start three times")
     base = (results[0]["loop_lag_ms"] or {}).get("median") or float("nan")
     print(f"{BOATS} boats at 1x, 10 Hz positions, {duration_s:g} s per case")
     print(f"{'case':>10} {'samples':>7} {'loop lag med/p99 ms':>19} {'lag ratio':>9} {'frames':>6} {'frame med/p99 ms':>17}")
