@@ -1,0 +1,121 @@
+"""The plots of a finished campaign, drawn from its ``results.parquet``.
+
+- ``distributions.png``: histograms of the estimation error (RMSE, m), the fleet's energy (Wh)
+  and distance travelled (m) over the successful runs, one histogram per value of the
+  campaign's first varied parameter other than the seed (if any).
+- ``pareto.png``: energy against estimation error and against the final centroid error, every
+  run a dot coloured by its α, the median run of each α setting marked, and the Pareto front
+  (no other setting is better in both) drawn through those medians.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mpc_track.services.campaign.store import ResultStore
+
+DISTRIBUTIONS = (("estimation_error_m.rmse", "estimation error RMSE (m)"),
+                 ("energy_wh.total", "fleet energy (Wh)"),
+                 ("distance_m.total", "fleet distance travelled (m)"))
+PARETO_AXES = (("estimation_error_m.rmse", "estimation error RMSE (m)"),
+               ("formation.final_centroid_error_m", "final centroid error (m)"))
+_NOT_PARAMETERS = {"run_id", "status", "scenario", "seed", "error", "traceback", "wall_s", "worker"}
+
+
+def pareto_front(x, y) -> np.ndarray:
+    """Indices of the points (x_i, y_i) that no other point dominates (≤ in both, < in one),
+    both to be minimised, sorted by x. NaN points are never on the front."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    finite = np.flatnonzero(np.isfinite(x) & np.isfinite(y))
+    order = finite[np.lexsort((y[finite], x[finite]))]  # by x, ties by y
+    front, best_y = [], np.inf
+    for i in order:
+        if y[i] < best_y:  # strictly better in y than everything at smaller or equal x
+            front.append(i)
+            best_y = y[i]
+    return np.array(front, dtype=int)
+
+
+def varied_parameters(frame) -> list[str]:
+    """The run parameters (columns before the summary's) that take more than one value."""
+    params = [c for c in frame.columns if "." not in c and c not in _NOT_PARAMETERS]
+    return [c for c in params if frame[c].nunique(dropna=True) > 1]
+
+
+def _alpha_column(frame) -> str:
+    """The α that varies most directly: a varied alpha/alpha_K parameter, else the fleet mean."""
+    for column in varied_parameters(frame):
+        if column == "alpha" or column.startswith("alpha_"):
+            return column
+    alphas = [c for c in frame.columns if c.startswith("scenario.alpha.")]
+    frame["alpha (fleet mean)"] = frame[alphas].mean(axis=1)
+    return "alpha (fleet mean)"
+
+
+def plot_distributions(frame, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    varied = varied_parameters(frame)
+    group = varied[0] if varied else None
+    fig, axes = plt.subplots(1, len(DISTRIBUTIONS), figsize=(5 * len(DISTRIBUTIONS), 4), squeeze=False)
+    for ax, (column, label) in zip(axes[0], DISTRIBUTIONS):
+        values = frame[column].to_numpy(float)
+        bins = np.histogram_bin_edges(values[np.isfinite(values)], bins="auto") if np.isfinite(values).any() else 10
+        groups = frame.groupby(group, sort=True) if group else [(None, frame)]
+        for value, part in groups:
+            ax.hist(part[column].to_numpy(float), bins=bins, histtype="step", linewidth=1.5,
+                    label=None if group is None else f"{group} = {value} ({len(part)})")
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs")
+        if group:
+            ax.legend(fontsize="small")
+    fig.suptitle(f"{len(frame)} runs")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_pareto(frame, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    alpha = _alpha_column(frame)
+    energy = "energy_wh.total"
+    medians = frame.groupby(alpha)[[energy] + [c for c, _ in PARETO_AXES]].median()
+    fig, axes = plt.subplots(1, len(PARETO_AXES), figsize=(6 * len(PARETO_AXES), 4.5), squeeze=False)
+    for ax, (column, label) in zip(axes[0], PARETO_AXES):
+        dots = ax.scatter(frame[column], frame[energy], c=frame[alpha], s=12, alpha=0.5, cmap="viridis")
+        ax.scatter(medians[column], medians[energy], c=medians.index.to_numpy(float), cmap="viridis",
+                   s=70, edgecolors="k", label=f"median per {alpha}")
+        front = pareto_front(medians[column], medians[energy])
+        ax.plot(medians[column].to_numpy()[front], medians[energy].to_numpy()[front], "k--", label="Pareto front")
+        for a, x, y in zip(medians.index, medians[column], medians[energy]):
+            ax.annotate(f"{a:g}", (x, y), textcoords="offset points", xytext=(4, 4), fontsize="small")
+        ax.set_xlabel(label)
+        ax.set_ylabel("fleet energy (Wh)")
+        ax.legend(fontsize="small")
+        fig.colorbar(dots, ax=ax, label=alpha)
+    fig.suptitle("energy against tracking quality over α (lower left is better)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(out_dir) -> tuple[list[Path], str]:
+    """Draw the campaign's plots into ``out_dir``; returns their paths and a one-line summary."""
+    store = ResultStore(out_dir)
+    table = store.read_table()
+    ok = table[table["status"] == "ok"].copy()
+    failed = len(table) - len(ok)
+    if ok.empty:
+        return [], f"{len(table)} runs, none succeeded ({failed} failed): nothing to plot"
+    paths = [plot_distributions(ok, store.out_dir / "distributions.png"),
+             plot_pareto(ok, store.out_dir / "pareto.png")]
+    err, energy = ok["estimation_error_m.rmse"], ok["energy_wh.total"]
+    text = (f"{len(table)} runs, {len(ok)} ok, {failed} failed; estimation error RMSE median "
+            f"{err.median():.2f} m (5-95 %: {err.quantile(0.05):.2f}-{err.quantile(0.95):.2f} m); "
+            f"fleet energy median {energy.median():.1f} Wh")
+    return paths, text
