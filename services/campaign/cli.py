@@ -111,3 +111,11 @@ def main(args) -> int:
           f"{result.total - result.failed} ok, {result.failed} failed; wrote {result.table}")
     return EXIT_OK if result.failed == 0 else EXIT_FAILED_RUNS
 
+
+
+def parse_args(argv) -> argparse.Namespace:
+    """``argv`` parsed as ``mpc-track campaign`` would (for notebooks and scripts:
+    ``main(parse_args([...]))``)."""
+    parser = argparse.ArgumentParser(prog="mpc-track campaign")
+    add_arguments(parser)
+    return parser.parse_args(argv)

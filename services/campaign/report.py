@@ -84,10 +84,12 @@ def plot_pareto(frame, path: Path) -> Path:
     alpha = _alpha_column(frame)
     energy = "energy_wh.total"
     medians = frame.groupby(alpha)[[energy] + [c for c, _ in PARETO_AXES]].median()
+    # one colour scale for the runs and the medians, so a median has its runs' colour
+    norm = plt.Normalize(frame[alpha].min(), frame[alpha].max())
     fig, axes = plt.subplots(1, len(PARETO_AXES), figsize=(6 * len(PARETO_AXES), 4.5), squeeze=False)
     for ax, (column, label) in zip(axes[0], PARETO_AXES):
-        dots = ax.scatter(frame[column], frame[energy], c=frame[alpha], s=12, alpha=0.5, cmap="viridis")
-        ax.scatter(medians[column], medians[energy], c=medians.index.to_numpy(float), cmap="viridis",
+        dots = ax.scatter(frame[column], frame[energy], c=frame[alpha], s=12, alpha=0.5, cmap="viridis", norm=norm)
+        ax.scatter(medians[column], medians[energy], c=medians.index.to_numpy(float), cmap="viridis", norm=norm,
                    s=70, edgecolors="k", label=f"median per {alpha}")
         front = pareto_front(medians[column], medians[energy])
         ax.plot(medians[column].to_numpy()[front], medians[energy].to_numpy()[front], "k--", label="Pareto front")
