@@ -1,15 +1,17 @@
 # syntax=docker/dockerfile:1
-# mpc-track image: the `mpc-track` command, running the paper-r50 simulation by default.
+# mpc-track image: the `mpc-track` command (and Dask's `dask scheduler` / `dask worker` for
+# campaigns), running the paper-r50 simulation by default.
 #
 # Build from the repository root (the build context must hold pyproject.toml and the packages):
 #     docker build -f docker/Dockerfile -t mpc-track .
 # Run the simulation, writing summary.json and the PNG plots into ./out on the host:
 #     mkdir -p out && docker run --rm --user "$(id -u):$(id -g)" -v "$PWD/out:/data/out" mpc-track
 # Any other subcommand or option: docker run --rm mpc-track simulate --help
+# The fleet, the service and a Dask cluster for campaigns: docker/compose.yaml.
 #
-# Written without a Docker engine at hand (the development machines have none): it has not
-# been built here yet. Every dependency ships manylinux wheels except filterpy, a pure-Python
-# sdist, so no compiler is needed.
+# Written without a Docker engine at hand (the development machines have none): hadolint checks
+# it in the tests (tests/test_docker.py), but it has not been built here. Every dependency ships
+# manylinux wheels except filterpy, a pure-Python sdist, so no compiler is needed.
 
 ARG PYTHON_VERSION=3.11
 
@@ -18,7 +20,9 @@ FROM python:${PYTHON_VERSION}-slim AS build
 ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /src
-# Only what the package needs (.dockerignore keeps the rest out of the context as well).
+# Only what the package needs (.dockerignore keeps the rest out of the context as well). The
+# three folders install as mpc_track, mpc_track.models and mpc_track.services (setuptools'
+# package-dir mapping in pyproject.toml), so all three must be here.
 COPY pyproject.toml README.md ./
 COPY models/ models/
 COPY mpc_track/ mpc_track/
@@ -32,13 +36,20 @@ ENV PIP_NO_CACHE_DIR=1 \
     PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     MPLBACKEND=Agg
+# The project's own wheel by its path (its version is the one just built); its dependencies
+# from the same folder, never from an index.
 RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
-    pip install --no-index --find-links=/wheels mpc-track \
- && useradd --create-home --uid 1000 --shell /usr/sbin/nologin mpc \
+    pip install --no-index --find-links=/wheels /wheels/mpc_track-*.whl \
+ && useradd --create-home --uid 1000 --user-group --shell /usr/sbin/nologin mpc \
  && mkdir -p /data/out \
- && chown -R mpc:mpc /data
-USER mpc
+ && chown -R 1000:1000 /data
+USER 1000:1000
 WORKDIR /data
 VOLUME ["/data"]
+# The runtimes import with their dependencies (a broken or partial install fails here).
+HEALTHCHECK --interval=60s --timeout=20s --start-period=30s --retries=3 \
+    CMD ["python", "-c", "import mpc_track.services.simulation, mpc_track.services.campaign"]
 ENTRYPOINT ["mpc-track"]
-CMD ["simulate", "--scenario", "paper-r50", "--out", "/data/out"]
+# The main job on the simulated fleet. It becomes `run` (the tracking service against the
+# simulated fleet) once that subcommand exists; until then the in-process simulation.
+CMD ["simulate", "--scenario", "paper-r50", "--out", "/data/out", "--no-progress"]
