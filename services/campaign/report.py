@@ -1,10 +1,11 @@
 """The plots of a finished campaign, drawn from its ``results.parquet``.
 
-- ``distributions.png``: histograms of the estimation error (RMSE, m), the fleet's energy (Wh)
-  and distance travelled (m) over the successful runs, one histogram per value of the
-  campaign's first varied parameter other than the seed (if any).
+- ``distributions.png``: the estimation error (RMSE, m), the fleet's energy (Wh) and distance
+  travelled (m) over the successful runs: box plots per value of the campaign's first varied
+  parameter other than the seed, or histograms when only the seed varies.
 - ``pareto.png``: energy against estimation error and against the final centroid error, every
-  run a dot coloured by its α, the median run of each α setting marked, and the Pareto front
+  run a dot coloured by its α, the median of each α setting marked (of each of 10 α bins when α
+  was drawn at random), and the Pareto front
   (no other setting is better in both) drawn through those medians.
 """
 
@@ -19,9 +20,9 @@ from mpc_track.services.campaign.store import ResultStore
 DISTRIBUTIONS = (("estimation_error_m.rmse", "estimation error RMSE (m)"),
                  ("energy_wh.total", "fleet energy (Wh)"),
                  ("distance_m.total", "fleet distance travelled (m)"))
+MAX_ALPHA_SETTINGS = 10
 PARETO_AXES = (("estimation_error_m.rmse", "estimation error RMSE (m)"),
                ("formation.final_centroid_error_m", "final centroid error (m)"))
-_NOT_PARAMETERS = {"run_id", "status", "scenario", "seed", "error", "traceback", "wall_s", "worker"}
 
 
 def pareto_front(x, y) -> np.ndarray:
@@ -38,15 +39,17 @@ def pareto_front(x, y) -> np.ndarray:
     return np.array(front, dtype=int)
 
 
-def varied_parameters(frame) -> list[str]:
-    """The run parameters (columns before the summary's) that take more than one value."""
-    params = [c for c in frame.columns if "." not in c and c not in _NOT_PARAMETERS]
-    return [c for c in params if frame[c].nunique(dropna=True) > 1]
+def varied_parameters(frame, description: dict) -> list[str]:
+    """The parameters the campaign ``description`` varies (grid, then sample; not the seed) that
+    take more than one value among the rows of ``frame``."""
+    sample = description.get("sample", {})
+    keys = [*description.get("grid", {}), *sample.get("uniform", {}), *sample.get("choice", {})]
+    return [k for k in keys if k != "seed" and k in frame and frame[k].nunique(dropna=True) > 1]
 
 
-def _alpha_column(frame) -> str:
+def _alpha_column(frame, varied: list[str]) -> str:
     """The α that varies most directly: a varied alpha/alpha_K parameter, else the fleet mean."""
-    for column in varied_parameters(frame):
+    for column in varied:
         if column == "alpha" or column.startswith("alpha_"):
             return column
     alphas = [c for c in frame.columns if c.startswith("scenario.alpha.")]
@@ -54,23 +57,26 @@ def _alpha_column(frame) -> str:
     return "alpha (fleet mean)"
 
 
-def plot_distributions(frame, path: Path) -> Path:
+def plot_distributions(frame, varied: list[str], path: Path) -> Path:
     import matplotlib.pyplot as plt
 
-    varied = varied_parameters(frame)
     group = varied[0] if varied else None
     fig, axes = plt.subplots(1, len(DISTRIBUTIONS), figsize=(5 * len(DISTRIBUTIONS), 4), squeeze=False)
     for ax, (column, label) in zip(axes[0], DISTRIBUTIONS):
-        values = frame[column].to_numpy(float)
-        bins = np.histogram_bin_edges(values[np.isfinite(values)], bins="auto") if np.isfinite(values).any() else 10
-        groups = frame.groupby(group, sort=True) if group else [(None, frame)]
-        for value, part in groups:
-            ax.hist(part[column].to_numpy(float), bins=bins, histtype="step", linewidth=1.5,
-                    label=None if group is None else f"{group} = {value} ({len(part)})")
-        ax.set_xlabel(label)
-        ax.set_ylabel("runs")
-        if group:
-            ax.legend(fontsize="small")
+        if group is None:
+            ax.hist(frame[column].dropna().to_numpy(float), bins="auto")
+            ax.set_xlabel(label)
+            ax.set_ylabel("runs")
+            continue
+        # one box per setting (median, quartiles, 1.5 IQR whiskers), the runs as dots over it
+        parts = [(value, part[column].dropna().to_numpy(float)) for value, part in frame.groupby(group, sort=True)]
+        ax.boxplot([values for _, values in parts], widths=0.5, showfliers=False)
+        for k, (_, values) in enumerate(parts, start=1):
+            ax.plot(np.full(values.size, k) + np.linspace(-0.12, 0.12, values.size), values, ".", alpha=0.5)
+        ax.set_xticks(range(1, len(parts) + 1), [f"{value:g}" if isinstance(value, float) else str(value)
+                                                 for value, _ in parts])
+        ax.set_xlabel(group)
+        ax.set_ylabel(label)
     fig.suptitle(f"{len(frame)} runs")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -78,12 +84,16 @@ def plot_distributions(frame, path: Path) -> Path:
     return path
 
 
-def plot_pareto(frame, path: Path) -> Path:
+def plot_pareto(frame, varied: list[str], path: Path) -> Path:
     import matplotlib.pyplot as plt
+    import pandas as pd
 
-    alpha = _alpha_column(frame)
+    alpha = _alpha_column(frame, varied)
     energy = "energy_wh.total"
-    medians = frame.groupby(alpha)[[energy] + [c for c, _ in PARETO_AXES]].median()
+    setting = frame[alpha]
+    if setting.nunique() > MAX_ALPHA_SETTINGS:  # a random sample: α in bins, each at its bin's middle
+        setting = pd.cut(setting, MAX_ALPHA_SETTINGS).map(lambda interval: interval.mid).astype(float)
+    medians = frame.groupby(setting)[[energy] + [c for c, _ in PARETO_AXES]].median()
     # one colour scale for the runs and the medians, so a median has its runs' colour
     norm = plt.Normalize(frame[alpha].min(), frame[alpha].max())
     fig, axes = plt.subplots(1, len(PARETO_AXES), figsize=(6 * len(PARETO_AXES), 4.5), squeeze=False)
@@ -114,8 +124,9 @@ def write_report(out_dir) -> tuple[list[Path], str]:
     failed = len(table) - len(ok)
     if ok.empty:
         return [], f"{len(table)} runs, none succeeded ({failed} failed): nothing to plot"
-    paths = [plot_distributions(ok, store.out_dir / "distributions.png"),
-             plot_pareto(ok, store.out_dir / "pareto.png")]
+    varied = varied_parameters(ok, store.description())
+    paths = [plot_distributions(ok, varied, store.out_dir / "distributions.png"),
+             plot_pareto(ok, varied, store.out_dir / "pareto.png")]
     err, energy = ok["estimation_error_m.rmse"], ok["energy_wh.total"]
     text = (f"{len(table)} runs, {len(ok)} ok, {failed} failed; estimation error RMSE median "
             f"{err.median():.2f} m (5-95 %: {err.quantile(0.05):.2f}-{err.quantile(0.95):.2f} m); "

@@ -48,6 +48,10 @@ class ResultStore:
         self.runs_dir.mkdir(parents=True, exist_ok=True)
         self._write_atomically(self.out_dir / "campaign.json", description)
 
+    def description(self) -> dict:
+        """The campaign as last run into this directory (``campaign.json``)."""
+        return json.loads((self.out_dir / "campaign.json").read_text(encoding="utf-8"))
+
     def write(self, row: dict) -> Path:
         """Store one run's row as ``runs/<run_id>.json`` (atomically)."""
         return self._write_atomically(self.runs_dir / f"{row['run_id']}.json",

@@ -18,8 +18,9 @@ import pytest
 from mpc_track.services.campaign import CampaignSpec, main
 from mpc_track.services.campaign.cli import parse_args as parse
 from mpc_track.services.campaign.execute import run_campaign
-from mpc_track.services.campaign.report import pareto_front, write_report
+from mpc_track.services.campaign.report import pareto_front, varied_parameters, write_report
 from mpc_track.services.campaign.run import run_one
+from mpc_track.services.campaign.store import ResultStore
 
 SHORT = {"duration_s": 48.0, "solver": "sqp"}  # 6 samples: a real closed loop at ~0.05 s a run
 METRICS = ["estimation_error_m.rmse", "energy_wh.total", "distance_m.total", "formation.final_centroid_error_m"]
@@ -191,9 +192,22 @@ def test_run_directories_and_report(cluster, tmp_path):
         folder = out / "runs" / run.run_id
         assert json.loads((folder / "summary.json").read_text())["scenario"]["alpha"][0] == run.values["alpha_0"]
         assert (folder / "distances.png").stat().st_size > 0
+    assert varied_parameters(pd.read_parquet(out / "results.parquet"), json.loads((out / "campaign.json").read_text())) \
+        == ["alpha_0"]
     paths, text = write_report(out)
     assert [p.name for p in paths] == ["distributions.png", "pareto.png"]
     assert all(p.stat().st_size > 10_000 for p in paths) and text.startswith("4 runs, 4 ok, 0 failed")
+
+
+def test_report_of_a_random_alpha_sample(tmp_path):
+    out = tmp_path / "c"
+    spec = CampaignSpec("paper-r50", fixed={**SHORT, "estimator": "truth"}, points=12, uniform={"alpha": [0.0, 2.0]})
+    rows = [run_one(r) for r in spec.runs()]  # in-process: the report does not care where rows came from
+    store = ResultStore(out)
+    store.prepare(spec.to_dict())
+    store.write_table(rows)
+    paths, text = write_report(out)
+    assert len(paths) == 2 and text.startswith("12 runs, 12 ok")
 
 
 def test_pareto_front_is_the_set_of_non_dominated_points():
