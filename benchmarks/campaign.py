@@ -54,7 +54,7 @@ def main() -> None:
 
     warm("paper-r50", fixed)
     start = time.perf_counter()
-    serial = [run_one(r)["wall_s"] for r in runs]
+    serial_rows = [run_one(r) for r in runs]
     t_serial = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -68,7 +68,8 @@ def main() -> None:
             t_parallel = time.perf_counter() - start
             import pandas as pd
 
-            parallel = pd.read_parquet(result.table)["wall_s"].tolist()
+            table = pd.read_parquet(result.table)
+            parallel, parallel_cpu = table["wall_s"].tolist(), table["cpu_s"].tolist()
         with tempfile.TemporaryDirectory() as out:
             start = time.perf_counter()
             run_campaign(spec, out, scheduler=cluster.scheduler_address, progress=False, run=does_nothing,
@@ -78,6 +79,7 @@ def main() -> None:
         client.gather(client.map(does_nothing, runs, pure=False))
         t_noop_map = time.perf_counter() - start
 
+    serial, serial_cpu = [r["wall_s"] for r in serial_rows], [r["cpu_s"] for r in serial_rows]
     efficiency = t_serial / (args.workers * t_parallel)
     busy = sum(parallel) / (args.workers * t_parallel)
     n = len(runs)
@@ -88,10 +90,13 @@ def main() -> None:
     print(f"{'runs per minute':28s}{60 * n / t_serial:12.1f}{60 * n / t_parallel:12.1f}{t_serial / t_parallel:10.2f}x")
     ms, mp = statistics.median(serial), statistics.median(parallel)
     print(f"{'median run wall (s)':28s}{ms:12.3f}{mp:12.3f}{mp / ms:10.2f}x  (in-process time of one run)")
+    cs, cp = statistics.median(serial_cpu), statistics.median(parallel_cpu)
+    print(f"{'median run CPU (s)':28s}{cs:12.3f}{cp:12.3f}{cp / cs:10.2f}x")
     print(f"parallel efficiency T_serial / ({args.workers} * T_dask) = {100 * efficiency:.0f} %; goal >= "
-          f"{100 * GOAL_EFFICIENCY:.0f} %: {'PASS' if efficiency >= GOAL_EFFICIENCY else 'MISS'}; workers busy "
-          f"{100 * busy:.0f} % of the time (the rest: scheduling and idling), so the remaining loss is slower runs "
-          f"(CPU shared with the machine's other load)")
+          f"{100 * GOAL_EFFICIENCY:.0f} %: {'PASS' if efficiency >= GOAL_EFFICIENCY else 'MISS'}")
+    # efficiency ≈ busy fraction / run slowdown (Σ serial run times ≈ T_serial): which of the two lost it
+    print(f"workers busy {100 * busy:.0f} % of the campaign's wall time (the rest: scheduling, transfer, idling); "
+          f"a run took {mp / ms:.2f}x its serial wall time (CPU shared with whatever else runs on the machine)")
     print(f"overhead per run: {1e3 * t_noop_campaign / n:.2f} ms through run_campaign (scheduling, transfer, "
           f"one JSON), {1e3 * t_noop_map / n:.2f} ms through bare client.map; "
           f"{100 * (t_noop_campaign / n) / ms:.1f} % of a median run")
