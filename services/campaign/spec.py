@@ -124,6 +124,17 @@ def describe_parameters() -> str:
     return "\n".join(f"{key:22s} {allowed}" for key, allowed in rows)
 
 
+def _value_list(where: str, key: str, values) -> tuple:
+    """A grid's or a choice's values for ``key``: at least one, each checked, none repeated."""
+    values = tuple(values) if isinstance(values, (list, tuple)) else (values,)
+    if not values:
+        raise CampaignError(f"{where} {key}: give at least one value")
+    out = tuple(parameter(key).coerce(key, v) for v in values)
+    if len(set(out)) != len(out):
+        raise CampaignError(f"{where} {key}: a value is repeated in {list(out)}")
+    return out
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """One run: a scenario name and the parameter values that differ from its defaults."""
@@ -159,14 +170,7 @@ class CampaignSpec:
         if not isinstance(self.scenario, str) or not self.scenario:
             raise CampaignError("scenario: give a scenario name (mpc-track simulate --list names them)")
         object.__setattr__(self, "fixed", {k: parameter(k).coerce(k, v) for k, v in self.fixed.items()})
-        grid = {}
-        for key, values in self.grid.items():
-            values = tuple(values) if isinstance(values, (list, tuple)) else (values,)
-            if not values:
-                raise CampaignError(f"grid {key}: give at least one value")
-            grid[key] = tuple(parameter(key).coerce(key, v) for v in values)
-            if len(set(grid[key])) != len(grid[key]):
-                raise CampaignError(f"grid {key}: a value is repeated in {list(grid[key])}")
+        grid = {key: _value_list("grid", key, values) for key, values in self.grid.items()}
         object.__setattr__(self, "grid", grid)
         uniform = {}
         for key, bounds in self.uniform.items():
@@ -180,12 +184,7 @@ class CampaignSpec:
                 raise CampaignError(f"uniform {key}: lo must be <= hi, got {lo} > {hi}")
             uniform[key] = (lo, hi)
         object.__setattr__(self, "uniform", uniform)
-        choice = {}
-        for key, values in self.choice.items():
-            values = tuple(values) if isinstance(values, (list, tuple)) else (values,)
-            if not values:
-                raise CampaignError(f"choice {key}: give at least one value")
-            choice[key] = tuple(parameter(key).coerce(key, v) for v in values)
+        choice = {key: _value_list("choice", key, values) for key, values in self.choice.items()}
         object.__setattr__(self, "choice", choice)
         # with vary seed, a fixed seed is the first of the N seeds, so it may be given in both
         sources = [("grid", grid), ("uniform", uniform), ("choice", choice), ("set", self.fixed)]
