@@ -60,7 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     how.add_argument("--dashboard-address", default=":8787", metavar="[HOST]:PORT",
                      help="local cluster's dashboard (default :8787; 'none' for none)")
     how.add_argument("--retries", type=int, default=1, metavar="N", help="re-runs of a run that raised (default 1)")
-    how.add_argument("--run-dirs", action="store_true", help="also write each run's summary.json and plots to DIR/runs/ID/")
+    how.add_argument("--run-dirs", action="store_true",
+                     help="also write each run's summary.json and plots to DIR/runs/ID/ (by the worker: "
+                     "with --scheduler, DIR must be a path the workers share)")
     how.add_argument("--retry-failed", action="store_true", help="run again the runs recorded as failed")
     how.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     actions = parser.add_subparsers(dest="campaign_action", metavar="ACTION", parser_class=type(parser))
