@@ -90,36 +90,37 @@ def test_a_rerun_executes_only_the_missing_runs(cluster, tmp_path):
     assert len(pd.read_parquet(out / "results.parquet")) == 6
 
 
-def test_killed_half_way_a_rerun_finishes_only_the_rest(cluster, tmp_path):
+@pytest.mark.parametrize("runs", [12, pytest.param(40, marks=pytest.mark.slow)])  # 40: the command
+def test_killed_half_way_a_rerun_finishes_only_the_rest(cluster, tmp_path, runs):
     out = tmp_path / "c"
-    # 12 full-length missions (~0.4 s CPU each) on a local cluster of 2, killed (SIGKILL, client and
-    # workers) once 3 results are on disk
+    # full-length missions (~0.4 s CPU each) on a local cluster of 2, killed (SIGKILL, client and
+    # workers) once a third of the results are on disk
     code = ("import sys\nfrom mpc_track.services.campaign.cli import main, parse_args\n"
             "if __name__ == '__main__':  # the local cluster's worker processes re-import this file\n"
             "    sys.exit(main(parse_args(sys.argv[1:])))\n")
     script = tmp_path / "campaign_cli.py"
     script.write_text(code)
-    argv = ["--scenario", "paper-r50", "--vary", "seed", "--runs", "12", "--set", "solver=sqp", "--workers", "2",
+    argv = ["--scenario", "paper-r50", "--vary", "seed", "--runs", str(runs), "--set", "solver=sqp", "--workers", "2",
             "--dashboard-address", "none", "--no-progress", "--out", str(out)]
     process = subprocess.Popen([sys.executable, str(script), *argv], start_new_session=True,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120
-        while len(list((out / "runs").glob("*.json"))) < 3 and process.poll() is None and time.monotonic() < deadline:
+        while len(list((out / "runs").glob("*.json"))) < runs // 3 and process.poll() is None and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
         os.killpg(process.pid, signal.SIGKILL)
         process.wait(timeout=30)
     done = {p.stem for p in (out / "runs").glob("*.json")}
-    assert 3 <= len(done) < 12, "the campaign must be killed half-way for this test to mean anything"
+    assert runs // 3 <= len(done) < runs, "the campaign must be killed half-way for this test to mean anything"
     assert not (out / "results.parquet").exists()
-    spec = CampaignSpec("paper-r50", fixed={"solver": "sqp"}, seeds=12)
+    spec = CampaignSpec("paper-r50", fixed={"solver": "sqp"}, seeds=runs)
     rest = run_campaign(spec, out, scheduler=cluster.scheduler_address, progress=False,
                         run=counting(tmp_path / "n"), echo=lambda s: None)
-    assert rest.executed == 12 - len(done) and rest.failed == 0
+    assert rest.executed == runs - len(done) and rest.failed == 0
     assert set(executed(tmp_path / "n")) == {r.run_id for r in spec.runs()} - done
     table = pd.read_parquet(out / "results.parquet")
-    assert sorted(table["seed"]) == list(range(12)) and (table["status"] == "ok").all()
+    assert sorted(table["seed"]) == list(range(runs)) and (table["status"] == "ok").all()
 
 
 def test_a_failing_run_is_recorded_and_the_campaign_goes_on(cluster, tmp_path):
