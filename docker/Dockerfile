@@ -1,10 +1,11 @@
 # syntax=docker/dockerfile:1
 # mpc-track image: the `mpc-track` command (and Dask's `dask scheduler` / `dask worker` for
-# campaigns), running the paper-r50 simulation by default.
+# campaigns), running the main job by default: the simulated fleet and the tracking service
+# together over loopback MAVLink (`mpc-track run`).
 #
 # Build from the repository root (the build context must hold pyproject.toml and the packages):
 #     docker build -f docker/Dockerfile -t mpc-track .
-# Run the simulation, writing summary.json and the PNG plots into ./out on the host:
+# Run the main job, writing run.jsonl, summary.json and the PNG plots into ./out on the host:
 #     mkdir -p out && docker run --rm --user "$(id -u):$(id -g)" -v "$PWD/out:/data/out" mpc-track
 # Any other subcommand or option: docker run --rm mpc-track simulate --help
 # The fleet, the service and a Dask cluster for campaigns: docker/compose.yaml.
@@ -50,6 +51,5 @@ VOLUME ["/data"]
 HEALTHCHECK --interval=60s --timeout=20s --start-period=30s --retries=3 \
     CMD ["python", "-c", "import mpc_track.services.simulation, mpc_track.services.campaign"]
 ENTRYPOINT ["mpc-track"]
-# The main job on the simulated fleet. It becomes `run` (the tracking service against the
-# simulated fleet) once that subcommand exists; until then the in-process simulation.
-CMD ["simulate", "--scenario", "paper-r50", "--out", "/data/out", "--no-progress"]
+# The main job on the simulated fleet: a 700 s mission at 20x (about 35 s of wall time).
+CMD ["run", "--out", "/data/out"]

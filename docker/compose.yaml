@@ -2,17 +2,13 @@
 #
 #   mkdir -p out                                             # before anything: see below
 #   docker compose -f docker/compose.yaml build                  # the image, once
-#   docker compose -f docker/compose.yaml --profile simulate up  # the paper-r50 simulation into ./out
-#   docker compose -f docker/compose.yaml --profile fleet up     # simulated fleet + tracking service
-#   docker compose -f docker/compose.yaml --profile display up   # ... and the live display
+#   docker compose -f docker/compose.yaml --profile run up       # the main job (image default) into ./out
+#   docker compose -f docker/compose.yaml --profile fleet up     # fleet and service as separate containers
 #   docker compose -f docker/compose.yaml --profile campaign up  # Dask scheduler, 2 workers, a campaign
 #
 # Create ./out first, or Docker creates it owned by root and the unprivileged containers cannot
 # write there; MPC_UID / MPC_GID default to 1000, the image's own user. Every service shares the
 # one network `mpc-track`, where they find each other by service name.
-#
-# The fleet profile's `sitl` and `serve` subcommands and the display's `view` are being built
-# (issue 12 lists them): their options here follow their command lines as designed.
 
 x-mpc-track: &mpc-track
   image: mpc-track
@@ -25,33 +21,36 @@ x-mpc-track: &mpc-track
   networks: [mpc-track]
 
 services:
-  # the in-process paper-r50 mission (the image's own command); in a profile like the others, so
-  # that each profile starts exactly its own services
-  simulate:
+  # the image's own command, `mpc-track run`: fleet and service in one process over loopback; in a
+  # profile like the others, so that each profile starts exactly its own services
+  run:
     <<: *mpc-track
-    profiles: [simulate]
+    profiles: [run]
 
   # --- the simulated fleet and the tracking service, as on the water ------------------------
-  sitl:
-    <<: *mpc-track
-    profiles: [fleet, display]
-    # three simulated ArduPilot Rover boats: MAVLink to the service, their receivers' $TBR lines too
-    command: ["sitl", "--boats", "3", "--gcs", "udp:service:14550", "--tbr", "udp:service:5500",
-              "--listen", "0.0.0.0:14560", "--target", "fish", "--truth", "/data/out/fleet/truth.jsonl"]
-
   service:
     <<: *mpc-track
-    profiles: [fleet, display]
-    command: ["serve", "--mavlink", "udpin:0.0.0.0:14550", "--tbr", "udp:0.0.0.0:5500",
-              "--out", "/data/out/service"]
-    depends_on: [sitl]
+    profiles: [fleet]
+    # listens for the boats' MAVLink and the receivers' $TBR lines; sets GUIDED and arms the boats
+    command: ["serve", "--mavlink", "udpin:0.0.0.0:14550", "--tbr", "udpin:0.0.0.0:5005", "--sysids", "1,2,3",
+              "--arm", "--out", "/data/out/service"]
 
-  display:
+  sitl:
     <<: *mpc-track
-    profiles: [display]
-    command: ["view", "--connect", "service", "--host", "0.0.0.0", "--port", "8080"]
-    ports: ["127.0.0.1:8080:8080"]
+    profiles: [fleet]
+    # three simulated ArduPilot Rover boats in real time, sending to the service by its name; the
+    # truth log lands beside the service's run log, so `mpc-track report /data/out/service` scores it
+    command: ["sitl", "--boats", "3", "--gcs", "udp:service:14550", "--tbr", "udp:service:5005",
+              "--listen", "0.0.0.0:14560", "--target", "fish", "--truth", "/data/out/service/truth.jsonl"]
     depends_on: [service]
+
+  # The live display, once its subcommand exists (uncomment; then --profile display):
+  # display:
+  #   <<: *mpc-track
+  #   profiles: [display]
+  #   command: ["view", "--connect", "service", "--host", "0.0.0.0", "--port", "8080"]
+  #   ports: ["127.0.0.1:8080:8080"]
+  #   depends_on: [service]
 
   # --- a campaign on a Dask cluster: `dask scheduler`, `dask worker`s, and the campaign client --
   scheduler:

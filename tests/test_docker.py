@@ -92,7 +92,7 @@ def test_the_image_runs_unprivileged_with_the_cli_as_entry_point_and_a_healthche
 def test_the_default_command_is_a_valid_mpc_track_command_line():
     command = exec_form(dict(final_stage(DOCKERFILE.read_text()))["CMD"])
     args = build_parser().parse_args(command)
-    assert (args.command, args.scenario, args.out) == ("simulate", "paper-r50", "/data/out")
+    assert (args.command, args.out) == ("run", "/data/out")
 
 
 def compose() -> dict:
@@ -107,8 +107,12 @@ def test_compose_services_share_one_network_and_the_campaign_profile_is_a_dask_c
     assert services["scheduler"]["entrypoint"] == ["dask", "scheduler"]
     assert services["worker"]["entrypoint"] == ["dask", "worker"]
     for name in ("sitl", "service"):
-        assert "fleet" in services[name]["profiles"]
-    assert services["display"]["profiles"] == ["display"]
+        assert services[name]["profiles"] == ["fleet"]
+    # the fleet sends where the service listens
+    sitl, serve = services["sitl"]["command"], services["service"]["command"]
+    for sitl_option, serve_option in (("--gcs", "--mavlink"), ("--tbr", "--tbr")):
+        port = serve[serve.index(serve_option) + 1].rsplit(":", 1)[1]
+        assert sitl[sitl.index(sitl_option) + 1] == f"udp:service:{port}"
 
 
 def test_compose_commands_parse_with_the_project_command_line():
@@ -116,7 +120,7 @@ def test_compose_commands_parse_with_the_project_command_line():
     # the campaign client, through the campaign's own options
     args = parse_campaign(services["campaign"]["command"][1:])
     assert args.scheduler == "tcp://scheduler:8786" and args.runs == 40
-    # every other mpc-track service whose subcommand exists already (sitl, serve, view are coming)
+    # every other mpc-track service whose subcommand exists
     default = exec_form(dict(final_stage(DOCKERFILE.read_text()))["CMD"])
     checked = []
     for name, service in services.items():
@@ -130,7 +134,7 @@ def test_compose_commands_parse_with_the_project_command_line():
                 continue  # that subcommand is not in this build yet
             raise
         checked.append(name)
-    assert "simulate" in checked
+    assert sorted(checked) == ["run", "service", "sitl"]
 
 
 def test_compose_dask_commands_parse_with_dask_own_command_line():
@@ -157,7 +161,7 @@ def docker_compose_works() -> bool:
 
 @pytest.mark.skipif(not docker_compose_works(), reason="docker compose is not available here")
 def test_docker_compose_accepts_the_file():
-    for profile in ("simulate", "fleet", "display", "campaign"):
+    for profile in ("run", "fleet", "campaign"):
         result = subprocess.run(["docker", "compose", "-f", str(COMPOSE), "--profile", profile, "config", "--quiet"],
                                 capture_output=True, text=True, timeout=60)
         assert result.returncode == 0, shlex.join(result.args) + "\n" + result.stderr
