@@ -2,7 +2,6 @@
 processes (Dask's own command line) on loopback, reached with ``--scheduler``."""
 
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -13,6 +12,7 @@ import pytest
 
 from mpc_track.services.campaign import main
 from mpc_track.services.campaign.cli import parse_args
+from mpc_track.services.mission import stop_fleet as stop_process  # SIGTERM, then SIGKILL
 
 DASK = shutil.which("dask", path=str(Path(sys.executable).parent)) or shutil.which("dask")
 START_TIMEOUT_S = 90
@@ -27,13 +27,7 @@ def free_port() -> int:
 def stop(processes):
     """Workers first, then the scheduler: SIGTERM (dask shuts down cleanly), SIGKILL if stuck."""
     for p in reversed(processes):
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=10)
+        stop_process(p)
 
 
 @pytest.fixture
