@@ -9,6 +9,7 @@ Subcommands
 ``serve``     the tracking service for real boats (see :mod:`mpc_track.services.service`).
 ``sitl``      the simulated fleet alone, for any ground station (see :mod:`mpc_track.services.sitl`).
 ``report``    summary.json and plots of a run directory (see :mod:`mpc_track.services.scoring`).
+``campaign``  many simulations over scenario parameters on dask.distributed (see :mod:`mpc_track.services.campaign`).
 
 Importing this module is cheap (argparse only): each subcommand imports what it needs, so
 ``mpc-track --help`` answers at once. Every error the project raises on purpose (a subclass of
@@ -178,6 +179,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rpt.add_argument("dir", metavar="DIR", help="a run directory written by mpc-track run or simulate")
     rpt.set_defaults(handler=_report)
+
+    from mpc_track.services import campaign  # argparse only: Dask is imported when a campaign runs
+
+    camp = commands.add_parser("campaign", help="many simulations over scenario parameters on dask.distributed",
+                               description="A grid or random sample of simulations, one row per run in "
+                               "DIR/results.parquet; runs on a local Dask cluster or --scheduler; resumable.")
+    campaign.add_arguments(camp)
+    camp.set_defaults(handler=campaign.main)
     return parser
 
 
