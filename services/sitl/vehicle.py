@@ -357,7 +357,7 @@ class Vehicle:
             self.intervals_s[msgid] = 1.0 / hz if hz else None
         else:
             self.intervals_s[msgid] = interval_us * 1e-6
-            self._next_due_s[msgid] = snap.t_s
+            self._next_due_s[msgid] = snap.t_s + self.intervals_s[msgid]
         return M.MAV_RESULT_ACCEPTED, []
 
     def _cmd_get_interval(self, p, snap, is_int, frame):
@@ -450,7 +450,7 @@ class Vehicle:
         for msgid in ids:
             on = msg.start_stop and msg.req_message_rate > 0
             self.intervals_s[msgid] = 1.0 / msg.req_message_rate if on else None
-            self._next_due_s[msgid] = snap.t_s
+            self._next_due_s[msgid] = snap.t_s + (self.intervals_s[msgid] or 0.0)
         return []
 
     def _param_value(self, name: str):
