@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hashlib
+import json
 import os
 import random
 import shutil
@@ -111,6 +112,7 @@ def _mavlogdump() -> str:
 async def test_tlog_is_read_by_mavlogdump(tmp_path):
     tlog = tmp_path / "run" / "link.tlog"
     config = LinkConfig(tlog_path=str(tlog), ack_timeout_s=0.2)
+    wall0 = time.time()
     async with PeerFleet(sysids=(1, 2), speedup=5.0) as fleet:
         async with Link("udpin:127.0.0.1:0", ORIGIN, config) as link:
             await fleet.start(gcs=link.local_addresses[0])
@@ -118,22 +120,25 @@ async def test_tlog_is_read_by_mavlogdump(tmp_path):
             await link.boat(2).set_mode("GUIDED")
             await _until(lambda: link.counters.sent > 3)
         counters = link.counters
+    wall1 = time.time()
     # the real script, as a user would run it
-    out = subprocess.run([sys.executable, _mavlogdump(), "--show-source", str(tlog)],
-                         capture_output=True, text=True, timeout=60, check=True).stdout
-    lines = [line for line in out.splitlines() if line.strip()]
-    assert len(lines) == counters.received + counters.sent
-    assert sum("COMMAND_LONG" in line and "srcSystem=255" in line for line in lines) == 1
-    assert sum("COMMAND_ACK" in line and "srcSystem=2" in line for line in lines) == 1
-    gcs = [line for line in lines if "HEARTBEAT" in line and "srcSystem=255" in line]
-    assert len(gcs) >= 1 and all("MAV_TYPE_GCS" in line or "type : 6" in line or "type=6" in
-                                 line or "6" in line for line in gcs)
-    boats = {line.split("srcSystem=")[1].split()[0].rstrip(",") for line in lines
-             if "GLOBAL_POSITION_INT" in line}
-    assert boats == {"1", "2"}
-    # timestamps are wall-clock µs, increasing
-    stamps = [line.split(":")[0] for line in lines[:3]]
-    assert all(stamp[:4].isdigit() for stamp in stamps)
+    out = subprocess.run([sys.executable, _mavlogdump(), "--format", "json", "--show-source",
+                          str(tlog)], capture_output=True, text=True, timeout=60, check=True)
+    records = [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
+    assert len(records) == counters.received + counters.sent
+
+    def where(kind, src):
+        return [r for r in records if r["meta"]["type"] == kind and r["meta"]["srcSystem"] == src]
+    command, = where("COMMAND_LONG", 255)
+    assert command["data"]["command"] == mavlink.MAV_CMD_DO_SET_MODE
+    assert command["data"]["param2"] == 15
+    ack, = where("COMMAND_ACK", 2)
+    assert ack["data"]["result"] == mavlink.MAV_RESULT_ACCEPTED
+    gcs = where("HEARTBEAT", 255)
+    assert gcs and all(r["data"]["type"] == mavlink.MAV_TYPE_GCS for r in gcs)
+    assert where("GLOBAL_POSITION_INT", 1) and where("GLOBAL_POSITION_INT", 2)
+    stamps = [r["meta"]["timestamp"] for r in records]  # wall-clock µs stamps, in order
+    assert wall0 - 1 <= stamps[0] and stamps[-1] <= wall1 + 1 and stamps == sorted(stamps)
 
 
 # --- TCP and serial --------------------------------------------------------------------------
