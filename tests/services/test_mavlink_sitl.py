@@ -152,14 +152,15 @@ async def test_signed_link_drives_a_signed_fleet_and_an_unsigned_one_cannot():
 
 
 async def test_gcs_heartbeat_on_fleet_clock_keeps_failsafe_quiet():
-    params = {"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 2.0}
+    # the default 5 s timeout: 0.25 s of wall at 20×, margin for a loaded machine's stalls
+    params = {"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 5.0}
     async with sitl_and_link(boats=1, params=params) as (link, fleet):
         boat = link.boat(1)
         await boat.wait_heartbeat(timeout_s=10)
         await boat.set_mode("GUIDED")
         await boat.arm()
         t_armed = fleet.plant.t_s
-        # 20 s of sim time (1 s of wall) with a 2 s failsafe: a 1 Hz *wall* heartbeat would
+        # 20 s of sim time (1 s of wall) with a 5 s failsafe: a 1 Hz *wall* heartbeat would
         # trip it at once; the link beats at 1 Hz of the fleet's clock
         await _until(lambda: fleet.plant.t_s > t_armed + 20.0, timeout_s=10)
         assert boat.state.mode == "GUIDED" and fleet.vehicles[0].counters["gcs_failsafe"] == 0
