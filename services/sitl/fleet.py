@@ -226,12 +226,19 @@ class Fleet:
             self.counters["datagrams_lost_in"] += 1
             return
         signing = self._signing
-        rejected_before = signing.reject_count
+        rejected_before, badsig_before = signing.reject_count, signing.badsig_count
+        # pymavlink records a stream's timestamp before it checks the signature, so one forged
+        # message with a future timestamp would lock the real ground station out as "old":
+        # a datagram with a bad signature leaves the replay table as it found it.
+        streams_before = dict(signing.stream_timestamps) if signing.secret_key is not None else None
         try:
             messages = self._parser(addr).parse_buffer(data) or []
         except Exception:  # noqa: BLE001 — a datagram must never stop the fleet
             self.counters["parse_errors"] += 1
-            return
+            messages = []
+        if streams_before is not None and signing.badsig_count != badsig_before:
+            signing.stream_timestamps.clear()
+            signing.stream_timestamps.update(streams_before)
         self.counters["signature_rejected"] += signing.reject_count - rejected_before
         for msg in messages:
             if msg.get_type() == "BAD_DATA":

@@ -32,6 +32,9 @@ _CELL_V = np.array([3.27, 3.50, 3.65, 3.73, 3.82, 3.97, 4.20])
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS
             | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+# Health alone: there is no fence, so nothing is breached (what ArduPilot reports; MAVProxy
+# announces a "fence breach" otherwise).
+_HEALTH = _SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
 _UNKNOWN_CELL = 65535
 _UNKNOWN_TEMPERATURE = 32767
 
@@ -134,7 +137,7 @@ def _battery_numbers(s: FleetSnapshot, i: int) -> tuple[int, int, int]:
 
 def _sys_status(s: FleetSnapshot, i: int):
     mv, ca, pct = _battery_numbers(s, i)
-    return mavlink.MAVLink_sys_status_message(_SENSORS, _SENSORS, _SENSORS, 0, mv, ca, pct,
+    return mavlink.MAVLink_sys_status_message(_SENSORS, _SENSORS, _HEALTH, 0, mv, ca, pct,
                                               0, 0, 0, 0, 0, 0)
 
 

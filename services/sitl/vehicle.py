@@ -96,6 +96,11 @@ _FTP_PAYLOAD_BYTES = 251
 _GUIDED_LIKE = (Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.AUTO)
 
 
+def _whole(value: float) -> int:
+    """A float command parameter as an int, −1 if it is not a finite number."""
+    return int(value) if math.isfinite(value) else -1
+
+
 def _ack(command: int, result: int, msg) -> M.MAVLink_command_ack_message:
     return M.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
@@ -243,8 +248,8 @@ class Vehicle:
     def set_mode(self, number, position_enu) -> int:
         """Switch to custom mode ``number``; returns the MAV_RESULT (FAILED: unknown or AUTO)."""
         try:
-            mode = Mode(int(number))
-        except (ValueError, OverflowError):
+            mode = Mode(_whole(number))
+        except ValueError:
             return M.MAV_RESULT_FAILED
         if mode is Mode.AUTO:
             return M.MAV_RESULT_FAILED  # Rover refuses AUTO without a mission
@@ -301,7 +306,7 @@ class Vehicle:
         return [_ack(command, result, msg), *extra]
 
     def _cmd_set_mode(self, p, snap, is_int, frame):
-        if not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if not _whole(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return M.MAV_RESULT_UNSUPPORTED, []
         return self.set_mode(p[1], self._position(snap)), []
 
@@ -317,7 +322,7 @@ class Vehicle:
         return M.MAV_RESULT_DENIED, []
 
     def _cmd_reposition(self, p, snap, is_int, frame):
-        change_mode = int(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE if math.isfinite(p[1]) else 0
+        change_mode = _whole(p[1]) > 0 and _whole(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
         if self.mode is not Mode.GUIDED and not change_mode:
             return M.MAV_RESULT_DENIED, []
         if is_int and frame not in _GLOBAL_FRAMES:
@@ -347,7 +352,7 @@ class Vehicle:
         return self.set_mode(Mode.RTL, self._position(snap)), []
 
     def _cmd_set_interval(self, p, snap, is_int, frame):
-        msgid, interval_us = int(p[0]), p[1]
+        msgid, interval_us = _whole(p[0]), p[1]
         if msgid not in BUILDERS or not math.isfinite(interval_us):
             return M.MAV_RESULT_FAILED, []
         if interval_us < 0:
@@ -361,7 +366,7 @@ class Vehicle:
         return M.MAV_RESULT_ACCEPTED, []
 
     def _cmd_get_interval(self, p, snap, is_int, frame):
-        msgid = int(p[0])
+        msgid = _whole(p[0])
         if msgid not in BUILDERS:
             return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msgid, 0)]
         interval = self.intervals_s.get(msgid)
@@ -369,7 +374,7 @@ class Vehicle:
         return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msgid, us)]
 
     def _cmd_request_message(self, p, snap, is_int, frame):
-        message = self._message_by_id(int(p[0]) if math.isfinite(p[0]) else -1, snap)
+        message = self._message_by_id(_whole(p[0]), snap)
         return (M.MAV_RESULT_ACCEPTED, [message]) if message is not None else (M.MAV_RESULT_FAILED, [])
 
     def _cmd_capabilities(self, p, snap, is_int, frame):

@@ -8,6 +8,7 @@ blocking client as a real ground station does; every wait is bounded by a wall-c
 from __future__ import annotations
 
 import asyncio
+import os
 import socket
 import threading
 import time
@@ -112,13 +113,20 @@ class GroundStation:
     """pymavlink's ``mavutil`` UDP listener as a ground station (sysid 255, component 190)."""
 
     def __init__(self, port: int, *, key: bytes | None = None, sysid: int = 255):
+        # MAVLink 2 from the first message (pymavlink switches the whole process to it anyway
+        # on the first MAVLink 2 message it reads; signing needs it).
+        os.environ["MAVLINK20"] = "1"
+        mavutil.set_dialect("ardupilotmega")
         self.port = port
         self.conn = mavutil.mavlink_connection(f"udpin:{LOCALHOST}:{port}", source_system=sysid,
                                                source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER,
                                                dialect="ardupilotmega")
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True)
-        self.mav = self.conn.mav
+
+    @property
+    def mav(self):
+        return self.conn.mav
 
     def close(self):
         self.conn.close()
@@ -141,13 +149,21 @@ class GroundStation:
     def heartbeat(self):
         self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
+    def drain(self):
+        """Drop what waits in the socket: a socket left unread overflows (a few hundred
+        datagrams at 20x), and the answer to the next command would be lost with the rest."""
+        while self.conn.recv_match(blocking=False) is not None:
+            pass
+
     def command_long(self, sysid: int, command: int, *params, timeout_s: float = 10.0):
         p = list(params) + [0.0] * (7 - len(params))
+        self.drain()
         self.mav.command_long_send(sysid, 1, command, 0, *p)
         return self.ack(sysid, command, timeout_s)
 
     def command_int(self, sysid: int, command: int, frame: int, p1=0.0, p2=0.0, p3=0.0, p4=0.0,
                     x=0, y=0, z=0.0, timeout_s: float = 10.0):
+        self.drain()
         self.mav.command_int_send(sysid, 1, frame, command, 0, 0, p1, p2, p3, p4, x, y, z)
         return self.ack(sysid, command, timeout_s)
 
@@ -160,3 +176,61 @@ class GroundStation:
             return m.custom_mode == mode and (armed is None or is_armed == armed)
 
         return self.recv("HEARTBEAT", timeout_s, sysid=sysid, where=ok)
+
+
+class MavProxy:
+    """MAVProxy (``mavproxy.py``) listening for the fleet, commands written to its stdin (it
+    reads stdin unless ``--non-interactive``), its output collected by a reader thread."""
+
+    def __init__(self, port: int, workdir):
+        import os
+        import shutil
+        import subprocess
+
+        exe = shutil.which("mavproxy.py")
+        if exe is None:
+            import pytest
+
+            pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
+        env = dict(os.environ, HOME=str(workdir))  # no ~/.mavproxyrc, no saved signing keys
+        self.proc = subprocess.Popen([exe, f"--master=udpin:{LOCALHOST}:{port}", "--no-state"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, env=env, cwd=str(workdir))
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip())
+
+    def send(self, command: str):
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def wait_output(self, text: str, timeout_s: float = 20.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for line in list(self.lines):
+                if text in line:
+                    return line
+            time.sleep(0.05)
+        raise TimeoutError(f"MAVProxy did not print {text!r} within {timeout_s} s; it printed:\n"
+                           + "\n".join(self.lines[-30:]))
+
+    def close(self):
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except Exception:  # noqa: BLE001
+            self.proc.kill()
+            self.proc.wait(10)
+        self._reader.join(5)
+
+
+def wait_until(predicate, timeout_s: float = 20.0, what: str = "the condition"):
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{what} not reached within {timeout_s} s")
+        time.sleep(0.05)

@@ -1,0 +1,34 @@
+"""MAVProxy flies a simulated boat with its own commands on its stdin: GUIDED, arm, and
+``guided LAT LON 0``; the boat (the plant's truth) moves to the point."""
+
+import math
+
+from test_sitl_support import MavProxy, free_udp_port, running_fleet, wait_until
+
+
+def fly_with_mavproxy(mavproxy, fleet, north_m=60.0):
+    """GUIDED, arm, ``guided`` to ``north_m`` north of the boat; returns the goal (ENU m)."""
+    start = fleet.position(1)
+    mavproxy.wait_output("online system 1")
+    mavproxy.send("mode GUIDED")
+    wait_until(lambda: fleet.call(lambda: fleet.fleet.vehicles[0].mode.name) == "GUIDED", what="GUIDED")
+    mavproxy.wait_output("GUIDED>")  # MAVProxy saw the mode in the boat's HEARTBEAT
+    mavproxy.send("arm throttle")
+    wait_until(lambda: fleet.call(lambda: fleet.fleet.vehicles[0].armed), what="armed")
+    goal = (float(start[0]), float(start[1]) + north_m)
+    lat, lon = fleet.fleet.config.origin.to_geodetic(*goal)
+    mavproxy.send(f"guided {lat:.7f} {lon:.7f} 0")
+    return start, goal
+
+
+def test_mavproxy_sets_guided_arms_and_sends_the_boat_to_a_point(tmp_path):
+    port = free_udp_port()
+    with running_fleet(port, boats=1, speedup=20.0) as fleet:
+        mavproxy = MavProxy(port, tmp_path)
+        try:
+            start, goal = fly_with_mavproxy(mavproxy, fleet)
+            mavproxy.wait_output("DO_REPOSITION: ACCEPTED")
+            radius = fleet.fleet.vehicles[0].params["WP_RADIUS"]
+            wait_until(lambda: math.dist(fleet.position(1), goal) < radius + 1.0, timeout_s=30.0, what="the point")
+        finally:
+            mavproxy.close()
