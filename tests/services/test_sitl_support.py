@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import queue
 import socket
 import threading
 import time
@@ -110,7 +111,11 @@ def running_fleet(gcs_port: int, **settings):
 
 
 class GroundStation:
-    """pymavlink's ``mavutil`` UDP listener as a ground station (sysid 255, component 190)."""
+    """pymavlink's ``mavutil`` UDP listener as a ground station (sysid 255, component 190).
+
+    A reader thread empties the socket into a queue as it fills (an unread socket overflows
+    within a second at 20x), so nothing the boats send is lost while a test looks elsewhere.
+    """
 
     def __init__(self, port: int, *, key: bytes | None = None, sysid: int = 255):
         # MAVLink 2 from the first message (pymavlink switches the whole process to it anyway
@@ -123,13 +128,30 @@ class GroundStation:
                                                dialect="ardupilotmega")
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True)
+        self.inbox: queue.Queue = queue.Queue()
+        self._reading = True
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        while self._reading:
+            msg = self.conn.recv_match(blocking=True, timeout=0.1)
+            if msg is not None:
+                self.inbox.put(msg)
 
     @property
     def mav(self):
         return self.conn.mav
 
     def close(self):
+        self._reading = False
+        self._reader.join(5.0)
         self.conn.close()
+
+    def drain(self):
+        """Forget what has been received so far."""
+        while not self.inbox.empty():
+            self.inbox.get_nowait()
 
     def recv(self, kind: str, timeout_s: float = 10.0, *, sysid: int | None = None, where=None):
         """The next message of type ``kind`` (from ``sysid``, satisfying ``where``), or raise."""
@@ -138,22 +160,17 @@ class GroundStation:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise TimeoutError(f"no {kind} within {timeout_s} s")
-            msg = self.conn.recv_match(type=kind, blocking=True, timeout=min(left, 0.5))
-            if msg is None:
+            try:
+                msg = self.inbox.get(timeout=min(left, 0.5))
+            except queue.Empty:
                 continue
-            if sysid is not None and msg.get_srcSystem() != sysid:
+            if msg.get_type() != kind or (sysid is not None and msg.get_srcSystem() != sysid):
                 continue
             if where is None or where(msg):
                 return msg
 
     def heartbeat(self):
         self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-
-    def drain(self):
-        """Drop what waits in the socket: a socket left unread overflows (a few hundred
-        datagrams at 20x), and the answer to the next command would be lost with the rest."""
-        while self.conn.recv_match(blocking=False) is not None:
-            pass
 
     def command_long(self, sysid: int, command: int, *params, timeout_s: float = 10.0):
         p = list(params) + [0.0] * (7 - len(params))
