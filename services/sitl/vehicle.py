@@ -353,7 +353,8 @@ class Vehicle:
 
     def _cmd_set_interval(self, p, snap, is_int, frame):
         msgid, interval_us = _whole(p[0]), p[1]
-        if msgid not in BUILDERS or not math.isfinite(interval_us):
+        # MESSAGE_INTERVAL reports it as an int32 of µs: nothing longer can be set.
+        if msgid not in BUILDERS or not (math.isfinite(interval_us) and interval_us < 2**31):
             return M.MAV_RESULT_FAILED, []
         if interval_us < 0:
             self.intervals_s[msgid] = None
@@ -367,6 +368,8 @@ class Vehicle:
 
     def _cmd_get_interval(self, p, snap, is_int, frame):
         msgid = _whole(p[0])
+        if not 0 <= msgid <= 0xFFFF:
+            return M.MAV_RESULT_FAILED, []
         if msgid not in BUILDERS:
             return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msgid, 0)]
         interval = self.intervals_s.get(msgid)
