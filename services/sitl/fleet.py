@@ -348,8 +348,10 @@ class Fleet:
                           "params": dict(c.params), "frame": "ENU m around origin"})
 
     # --- running -----------------------------------------------------------------------------
-    async def run(self, stop: asyncio.Event | None = None) -> None:
-        """Run until ``duration_s`` of simulated time has passed or ``stop`` is set."""
+    async def run(self, stop: asyncio.Event | None = None, until_s: float | None = None) -> None:
+        """Run until simulated time ``until_s`` (default: the config's ``duration_s``) or until
+        ``stop`` is set; a later call goes on from where this one stopped."""
+        end_s = self.config.duration_s if until_s is None else float(until_s)
         loop = asyncio.get_running_loop()
         self._open_truth()
         transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self),
@@ -359,17 +361,18 @@ class Fleet:
         self.running.set()
         dt, speedup = self.plant.dt_s, self.config.speedup
         wall0, sim0 = loop.time(), self.plant.t_s
-        self._wall_started = time.perf_counter()
+        wall_started = time.perf_counter()
         try:
-            while self.plant.t_s < self.config.duration_s - 1e-9 and not (stop is not None and stop.is_set()):
+            while self.plant.t_s < end_s - 1e-9 and not (stop is not None and stop.is_set()):
                 budget_end = loop.time() + _STEP_BUDGET_S
                 while (self.plant.t_s + dt <= sim0 + (loop.time() - wall0) * speedup + 1e-9
-                       and loop.time() < budget_end and self.plant.t_s < self.config.duration_s - 1e-9):
+                       and loop.time() < budget_end and self.plant.t_s < end_s - 1e-9):
                     self.step()
                 wait = wall0 + (self.plant.t_s + dt - sim0) / speedup - loop.time()
                 await asyncio.sleep(max(0.0, wait))
         finally:
-            self._wall_elapsed = time.perf_counter() - self._wall_started
+            self._wall_elapsed = time.perf_counter() - wall_started
+            self._sim_elapsed = self.plant.t_s - sim0
             transport.close()
             self._transport = None
             self.running.clear()
@@ -379,4 +382,4 @@ class Fleet:
 
     def speedup_reached(self) -> float:
         """Simulated seconds per wall second over the last :meth:`run`."""
-        return self.plant.t_s / self._wall_elapsed
+        return self._sim_elapsed / self._wall_elapsed
