@@ -346,6 +346,8 @@ class Fleet:
                           "origin": [c.origin.lat_deg, c.origin.lon_deg, c.origin.alt_m], "seed": c.seed,
                           "target": c.target, "physics_dt_s": c.physics_dt_s, "epoch_unix_s": self.epoch_unix_s,
                           "params": dict(c.params), "frame": "ENU m around origin"})
+        self._write_truth()
+        self._next_truth_s = self.plant.t_s + c.truth_interval_s
 
     # --- running -----------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event | None = None, until_s: float | None = None) -> None:
