@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from mpc_track import Formation, FormationPlanner
+from mpc_track import Formation, FormationPlanner, PlannerConfig
 
 BACKENDS = ("ipopt", "sqp", "lm")
 MODES = ("cold", "warm")
@@ -56,7 +56,6 @@ QUICK_SIZES = (3, 12, 64)
 POLYGON_RADIUS_M = 50.0
 SUNFLOWER_SPACING_M = 20.0
 WARMUP = 5
-GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
 
 # The issue's goals, on the median solver time (ms).
 GOAL_N3_FASTEST_MS = 0.3
@@ -82,22 +81,11 @@ class Cell:
     failure_statuses: dict
 
 
-def sunflower(n: int, spacing: float = SUNFLOWER_SPACING_M) -> np.ndarray:
-    """Phyllotaxis disc layout, ``(n, 2)`` metres: point k at radius spacing·√(k + ½),
-    angle k times the golden angle π(3 − √5). Each point gets an area of π·spacing², so
-    neighbours are ~1.9·spacing apart (≈ 31–40 m for 20 m) all over the disc: a
-    well-shaped Delaunay triangulation (only the hull has a few long edges)."""
-    k = np.arange(n)
-    radius = spacing * np.sqrt(k + 0.5)
-    angle = k * GOLDEN_ANGLE
-    return np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
-
-
 def formation_for(n: int) -> Formation:
     """The benchmark formation of size n (see the module docstring)."""
     if n <= 6:
         return Formation.regular_polygon(n, POLYGON_RADIUS_M)
-    return Formation.triangulated(sunflower(n))
+    return Formation.sunflower(n, SUNFLOWER_SPACING_M)
 
 
 def input_sequence(formation: Formation, count: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -108,7 +96,7 @@ def input_sequence(formation: Formation, count: int, seed: int) -> list[tuple[np
     afterwards sit at the reference plan plus 0.5 m of noise.
     """
     rng = np.random.default_rng(seed)
-    reference = FormationPlanner(formation, solver="ipopt", warm_start=False)
+    reference = FormationPlanner(formation, PlannerConfig(solver="ipopt", warm_start=False))
     target = np.array([100.0, -40.0])  # off the origin, so the ENU offset is exercised
     heading = rng.uniform(0.0, 2.0 * math.pi)
     boats = target + formation.shape + 2.0 * rng.standard_normal(formation.shape.shape)
@@ -134,7 +122,8 @@ def run(sizes, repeats: int, seed: int, progress: bool = True) -> list[Cell]:
             sequence = input_sequence(formation, count, seed + n)
             for mode in MODES:
                 bar.set_postfix_str(f"n={n} {mode}")
-                planners = {b: FormationPlanner(formation, solver=b, warm_start=(mode == "warm")) for b in BACKENDS}
+                planners = {b: FormationPlanner(formation, PlannerConfig(solver=b, warm_start=(mode == "warm")))
+                            for b in BACKENDS}
                 records = {b: [] for b in BACKENDS}  # (solve s, wall s, iterations, success)
                 statuses = {b: {} for b in BACKENDS}  # status text -> count, failed solves only
                 gc.collect()

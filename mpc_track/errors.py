@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from mpc_track.models.errors import MpcTrackError  # the root lives in the bottom layer
 
-__all__ = ["EstimationError", "FormationError", "MpcTrackError", "ParameterError", "PlannerError",
-           "PositionError"]
+__all__ = ["ConfigError", "EstimationError", "FlowError", "FormationError", "MpcTrackError", "ParameterError",
+           "PlannerError", "PositionError"]
 
 
 class FormationError(MpcTrackError, ValueError):
@@ -31,3 +31,12 @@ class PlannerError(MpcTrackError, ValueError):
 
 class EstimationError(MpcTrackError, ValueError):
     """Target-estimation input (TOAs, receivers, depths, detections, settings) is unusable."""
+
+
+class ConfigError(MpcTrackError, ValueError):
+    """A configuration (tracker, run, service) has a missing, unknown or invalid key: the
+    message names the key and says what is allowed."""
+
+
+class FlowError(MpcTrackError):
+    """Integrating a flow failed (the ODE solver gave up); not bad input, so no ValueError."""

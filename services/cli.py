@@ -5,10 +5,16 @@ Subcommands
 ``demo``      closed-loop planner demo on an ideal fleet (see :mod:`mpc_track.services.demo`).
 ``simulate``  a paper scenario with boat physics and acoustics (see :mod:`mpc_track.services.simulation`).
 ``replay``    re-run the tracker on a run log (see :mod:`mpc_track.services.runlog`).
+``run``       the simulated fleet and the tracking service over loopback MAVLink (see :mod:`mpc_track.services.mission`).
+``serve``     the tracking service for real boats (see :mod:`mpc_track.services.service`).
+``sitl``      the simulated fleet alone, for any ground station (see :mod:`mpc_track.services.sitl`).
+``report``    summary.json and plots of a run directory (see :mod:`mpc_track.services.scoring`).
 
 Importing this module is cheap (argparse only): each subcommand imports what it needs, so
-``mpc-track --help`` answers at once. Bad input is reported as one line on stderr with exit
-code 2, never as a traceback.
+``mpc-track --help`` answers at once. Every error the project raises on purpose (a subclass of
+:class:`~mpc_track.models.errors.MpcTrackError`) is reported as one line on stderr with exit
+code 2; an OSError (a file or socket refused) as one line with exit code 1; anything else is
+a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -16,11 +22,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from mpc_track.models.errors import MpcTrackError  # light: no numpy, no CasADi
+
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 SOLVERS = ("ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
 
 
-class UsageError(Exception):
+class UsageError(MpcTrackError, ValueError):
     """The command line itself is malformed (raised instead of argparse's exit)."""
 
 
@@ -40,14 +48,14 @@ def parse_alpha(text: str) -> float | tuple[float, ...]:
 
     Raises
     ------
-    ValueError
+    UsageError
         ``text`` is not one number or a comma-separated list of numbers.
     """
     parts = [p.strip() for p in str(text).split(",")]
     try:
         values = tuple(float(p) for p in parts)
     except ValueError:
-        raise ValueError(f"--alpha must be a number or comma-separated numbers (1/s), got {text!r}") from None
+        raise UsageError(f"--alpha must be a number or comma-separated numbers (1/s), got {text!r}") from None
     return values[0] if len(values) == 1 else values
 
 
@@ -110,8 +118,66 @@ def build_parser() -> argparse.ArgumentParser:
         "flushed line per sample, so a crashed run keeps its log), feed it the logged fleet "
         "reports and detections, and report whether it answers the same.",
     )
-    rep.add_argument("log", metavar="RUN_JSONL", help="a run log written by mpc-track simulate")
+    rep.add_argument("log", metavar="RUN_JSONL", help="a run log (run.jsonl) of any mpc-track runtime")
     rep.set_defaults(handler=_replay)
+
+    run = commands.add_parser(
+        "run",
+        help="the main job: the simulated fleet and the tracking service over real loopback MAVLink",
+        description="Start the simulated fleet (its GCS failsafe on) and the tracking service together "
+        "over loopback UDP; the service arms the boats and tracks the tag, printing one line per sample. "
+        "At the end it scores the run against the fleet's truth: summary.json and the plots of simulate.",
+    )
+    run.add_argument("--boats", type=int, default=3, metavar="N", help="number of boats (default 3)")
+    run.add_argument("--duration", type=float, default=700.0, metavar="S", help="mission seconds (default 700)")
+    run.add_argument("--speedup", type=float, default=20.0, metavar="K",
+                     help="simulated seconds per wall second (default 20)")
+    run.add_argument("--seed", type=int, default=0, help="seed of the simulated fleet (default 0)")
+    run.add_argument("--radius", type=float, default=50.0, metavar="M", help="formation radius r, m (default 50)")
+    run.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
+    run.add_argument("--target", choices=("paper-path", "fish", "stationary"), default="paper-path",
+                     help="the tag's motion (default paper-path)")
+    run.add_argument("--out", default="out/run", metavar="DIR", help="run directory (default out/run)")
+    run.set_defaults(handler=_run)
+
+    serve = commands.add_parser(
+        "serve",
+        help="the tracking service: command real (or simulated) boats over MAVLink",
+        description="Listen to the boats (MAVLink) and the receivers ($TBR lines over UDP), estimate the "
+        "tag, and send each boat in GUIDED a waypoint and a speed every sample. Keys of the TOML --config "
+        "are overridden by the options given. Stops on SIGINT/SIGTERM with every commanded boat in HOLD.",
+    )
+    serve.add_argument("--config", metavar="FILE", help="TOML configuration (see the README)")
+    serve.add_argument("--mavlink", action="append", metavar="URL",
+                       help="MAVLink connection: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, serial:DEV:BAUD")
+    serve.add_argument("--sysids", metavar="1,2,3", help="the boats' system ids, in formation order")
+    serve.add_argument("--tbr", metavar="udpin:HOST:PORT", help="where the receivers' $TBR lines arrive")
+    serve.add_argument("--radius", type=float, metavar="M", help="formation radius r, m")
+    serve.add_argument("--solver", choices=SOLVERS, help="planner backend")
+    serve.add_argument("--arm", action="store_true", default=None, help="let the service set GUIDED and arm")
+    serve.add_argument("--out", metavar="DIR", help="run directory")
+    serve.add_argument("--duration", type=float, metavar="S", help="stop after S mission seconds (default: run until stopped)")
+    serve.set_defaults(handler=_serve)
+
+    from mpc_track.services.sitl.cli import add_arguments as sitl_arguments
+
+    sitl = commands.add_parser(
+        "sitl",
+        help="the simulated fleet: ArduPilot Rover-like boats that MAVSDK and MAVProxy can fly",
+        description="Simulated boats (the duckling's physics, autopilot and battery) behind MAVLink, and "
+        "their receivers sending $TBR lines of a simulated tag.",
+    )
+    sitl_arguments(sitl)
+    sitl.set_defaults(handler=_sitl)
+
+    rpt = commands.add_parser(
+        "report",
+        help="summary.json and plots of a run directory (run or simulate)",
+        description="Score a run directory's run.jsonl against its truth.jsonl and write summary.json "
+        "and the PNG plots beside them.",
+    )
+    rpt.add_argument("dir", metavar="DIR", help="a run directory written by mpc-track run or simulate")
+    rpt.set_defaults(handler=_report)
     return parser
 
 
@@ -143,15 +209,16 @@ def _simulate(args) -> int:
     from tqdm import tqdm
 
     from mpc_track.services import report, runlog, scenarios, simulation
+    from mpc_track.services.scoring import write_truth_log
 
     if args.list:
         for name, scenario in scenarios.SCENARIOS.items():
             print(f"{name:12s} {scenario.duration_s:5.0f} s  {scenario.description}")
         return EXIT_OK
     if not args.scenario:
-        raise ValueError("give --scenario NAME (or --list to see them)")
+        raise UsageError("give --scenario NAME (or --list to see them)")
     if args.duration is not None and args.duration <= 0:
-        raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
+        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
     scenario = scenarios.get_scenario(args.scenario).with_overrides(
         duration_s=args.duration, radius_m=args.radius,
         alpha=None if args.alpha is None else parse_alpha(args.alpha),
@@ -159,12 +226,14 @@ def _simulate(args) -> int:
     config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with runlog.RunLogWriter(out / "run.jsonl", runlog.config_header(scenario, config)) as log, \
+    with runlog.RunLogWriter(out / "run.jsonl", simulation.tracker_config(scenario, config),
+                             simulation.run_facts(scenario, config)) as log, \
             tqdm(total=scenario.duration_s, unit="s", disable=args.no_progress, desc=scenario.name) as bar:
         record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n), log=log)
     summary = simulation.summarize(scenario, config, record)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plots = report.write_plots(record, scenario, out)
+    write_truth_log(record, out / "truth.jsonl")
     err, form = summary["estimation_error_m"], summary["formation"]
     print(f"{scenario.name}: {scenario.duration_s:.0f} s simulated in {record.cpu_s:.2f} s CPU; "
           f"estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m "
@@ -172,7 +241,7 @@ def _simulate(args) -> int:
           f"{form['final_edge_error_max_m']:.2f} m, centroid error {form['final_centroid_error_m']:.1f} m, "
           f"closest approach {form['min_separation_m']:.1f} m; energy "
           + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
-    print(f"wrote {out / 'summary.json'}, {out / 'run.jsonl'} and " + ", ".join(p.name for p in plots))
+    print(f"wrote {out / 'summary.json'}, {out / 'run.jsonl'}, truth.jsonl and " + ", ".join(p.name for p in plots))
     return EXIT_OK
 
 
@@ -185,6 +254,71 @@ def _replay(args) -> int:
           f"{result.max_waypoint_difference_m:.3g} m, speed {result.max_speed_difference_mps:.3g} m/s, "
           f"{result.hold_mismatches} hold mismatches)")
     return EXIT_OK if result.identical else EXIT_FAILURE
+
+
+def _run(args) -> int:
+    import asyncio
+
+    from mpc_track.services.mission import MissionSettings, run_mission
+
+    settings = MissionSettings(boats=args.boats, duration_s=args.duration, speedup=args.speedup, seed=args.seed,
+                               radius_m=args.radius, solver=args.solver, target=args.target, out=args.out)
+    summary = asyncio.run(run_mission(settings))
+    print(_summary_line("run", summary))
+    print(f"wrote {args.out}/summary.json, run.jsonl, mavlink.tlog, tbr.jsonl, truth.jsonl and the plots")
+    return EXIT_OK
+
+
+def _serve(args) -> int:
+    import asyncio
+    import signal
+
+    from mpc_track.services.service import TrackingService
+    from mpc_track.services.service_config import load_service_config
+
+    sysids = None if args.sysids is None else [_int_list_item(v, "--sysids") for v in args.sysids.split(",")]
+    config = load_service_config(args.config, mavlink=args.mavlink, boats=sysids, tbr=args.tbr,
+                                 radius_m=args.radius, solver=args.solver, arm=args.arm, out=args.out)
+
+    async def serve() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        summary = await TrackingService(config).run(stop, duration_s=args.duration)
+        print(f"serve: {summary.samples} samples, {summary.commands_sent} commands sent, "
+              f"{summary.command_failures} failed; logs in {config.out}")
+
+    asyncio.run(serve())
+    return EXIT_OK
+
+
+def _int_list_item(text: str, flag: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise UsageError(f"{flag} takes comma-separated integers, got {text!r}") from None
+
+
+def _sitl(args) -> int:
+    from mpc_track.services.sitl.cli import main as sitl_main
+
+    return sitl_main(args)
+
+
+def _report(args) -> int:
+    from mpc_track.services.scoring import report_run_directory
+
+    summary = report_run_directory(args.dir)
+    print(_summary_line("report", summary))
+    return EXIT_OK
+
+
+def _summary_line(what: str, summary: dict) -> str:
+    err, form = summary["estimation_error_m"], summary["formation"]
+    return (f"{what}: estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m; final edge error "
+            f"{form['final_edge_error_max_m']:.2f} m, closest approach {form['min_separation_m']:.1f} m; energy "
+            + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
 
 
 def main(argv=None) -> int:
@@ -203,23 +337,16 @@ def main(argv=None) -> int:
             return EXIT_USAGE
         try:
             return args.handler(args)
-        except ValueError as exc:  # includes every mpc_track input error (MpcTrackError + ValueError)
+        except MpcTrackError as exc:  # every error the project raises on purpose
             print(f"mpc-track {args.command}: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
+        except OSError as exc:  # the file system or the network said no: not a bug either
+            print(f"mpc-track {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_FAILURE
+        # anything else is a bug and keeps its traceback
     except KeyboardInterrupt:
         print("mpc-track: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:
-        # an mpc_track error that is not a ValueError is still a known, explained failure
-        from mpc_track import MpcTrackError
-
-        if isinstance(exc, MpcTrackError):
-            print(f"mpc-track: error: {exc}", file=sys.stderr)
-            return EXIT_USAGE
-        if isinstance(exc, OSError):
-            print(f"mpc-track: error: {exc}", file=sys.stderr)
-            return EXIT_FAILURE
-        raise  # a bug: keep the traceback
 
 
 if __name__ == "__main__":

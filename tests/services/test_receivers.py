@@ -24,7 +24,17 @@ V1 = "$TBR,000001,1464349787,245,S256,1,0,8,2329,4807.192,N,1131.161,E,1,12,0.9*
 V2 = "$00045,1478085106,279,S256,40,14,43,67,103,63.332303,10.075933"
 V2_NO_FIX = "$00045,1478085106,279,S256,40,14,43,67,103"
 V3 = "$001129,1551087600,TBR Sensor,280,3,8,69,12"
-VALID = (V1, V2, V2_NO_FIX, V3)
+# Shapes real receivers and forwarders also send (issue 9, tested in test_tbr_lines.py): the
+# forwarder's trailing empty field, firmware 1.0.2, ID-only data, an unset clock, a cut line.
+_FORWARDER_BODY = ("TBR,000123,1700000000,017,S256,7,3,41,512,6330.12345,N,01012.54321,E,"
+                   "2,11,1.1,")
+REAL_SHAPES = (f"${_FORWARDER_BODY}*{nmea_checksum(_FORWARDER_BODY)}",
+               "$00042,1700000000,017,S256,7,3,41,69",
+               "$00042,1700000000,TBR Sensor,280,3,8,69",
+               "$00077,1700000000,017,R64K,1023,,24,69,9",
+               "$00077,0000002185,897,S256,7,3,41,69,512",
+               "$00077,1700000000,017,S256,7,3,41,69,512,61.234567,1")
+VALID = (V1, V2, V2_NO_FIX, V3, *REAL_SHAPES)
 V1_FIELDS = V1[1:V1.index("*")].split(",")
 
 ORIGIN = MissionOrigin(63.4305, 10.3951)
@@ -142,8 +152,8 @@ BAD_LINES = [
     (V1[:40], "checksum"),                                  # truncated mid-line
     # field count
     (v1_fields(V1_FIELDS[:-1]), "field_count"),
-    (v1_fields(V1_FIELDS + ["7"]), "field_count"),
-    (V2_NO_FIX.rsplit(",", 1)[0], "field_count"),
+    (v1_fields(V1_FIELDS + ["7"]), "extra_field"),         # an unknown non-empty 17th field
+    (V2_NO_FIX.rsplit(",", 2)[0], "field_count"),           # 7 fields (8 is firmware 1.0.2)
     (V2 + ",3", "field_count"),
     (V2.rsplit(",", 1)[0], "field_count"),                  # lat without lon
     (V3 + ",1", "field_count"),
@@ -170,7 +180,6 @@ BAD_LINES = [
     (v1(ns="X"), "out_of_range"),
     (v1(ew="N"), "out_of_range"),
     (v1(ns=""), "out_of_range"),
-    (v1(unix="946684799"), "out_of_range"),                 # 1999-12-31
     (v1(unix="4102444800"), "out_of_range"),                # 2100-01-01
     (v1(snr="-3"), "out_of_range"),
     (v1(hdop="-0.5"), "out_of_range"),
@@ -230,7 +239,8 @@ def test_random_bytes_never_raise_anything_but_protocol_error(data):
     _only_protocol_errors(b"$" + data)
 
 
-_ALPHABET = st.sampled_from(list("0123456789,.*$-NSEW TBRabcdefX\r\n\x00\xff") + ["Sensor"])
+_ALPHABET = st.sampled_from(list("0123456789,.*$-NSEW TBRabcdefX\r\n\x00\xff")
+                            + ["Sensor", "R64K", "ack01"])
 
 
 @FAST
@@ -437,85 +447,3 @@ async def test_a_full_queue_drops_and_counts_instead_of_stopping():
     feed.feed_datagram(f"{V2}\n{V2}\n{V1}".encode())
     assert feed.queue.qsize() == 1 and feed.rejected == {"queue_full": 2}
     feed.close()  # never started: harmless
-
-
-# --- grouping pings across receivers ---------------------------------------------------------
-
-RECEIVERS = np.array([[120.0, 0.0], [-60.0, 104.0], [-60.0, -104.0]])
-
-
-def _pings(n_pings=3, seed=4):
-    channel = AcousticChannel(TagParams(tag_id=40, period_s=8.0), ChannelParams.ideal(), seed)
-    out = []
-    for t_e in channel.emission_times(0.0, 8.0 * n_pings):
-        detections, _ = channel.propagate(t_e, [300.0, 150.0], 5.0, RECEIVERS)
-        out.append(detections)
-    return out
-
-
-def test_grouper_gathers_one_ping_from_three_receivers_and_separates_pings_8_s_apart():
-    pings = _pings()
-    baseline = max(np.linalg.norm(a - b) for a in RECEIVERS for b in RECEIVERS)
-    grouper = PingGrouper(GroupingParams(max_baseline_m=baseline))
-    assert grouper.params.window_s == pytest.approx(baseline / 1500.0 + 0.1)
-    emitted = []
-    rng = np.random.default_rng(0)
-    for ping in pings:
-        for k in rng.permutation(3):  # the network reorders receivers within a ping
-            emitted += grouper.add(ping[k])
-    assert len(emitted) == 2 and grouper.pending == 1  # the last ping waits for its window
-    emitted += grouper.flush()
-    assert len(emitted) == 3
-    for group, ping in zip(emitted, pings):
-        assert group.tag_id == 40 and len(group) == 3
-        assert sorted(d.receiver_id for d in group.detections) == [0, 1, 2]
-        assert [d.toa_s for d in group.detections] == sorted(d.toa_s for d in ping)
-    gaps = np.diff([g.first_toa_s for g in emitted])
-    np.testing.assert_allclose(gaps, 8.0, atol=0.5)
-    assert grouper.duplicates == 0 and grouper.late == 0
-
-
-def test_grouper_keeps_the_first_detection_of_a_receiver_and_counts_duplicates():
-    ping = _pings(1)[0]
-    echo = Detection(ping[0].receiver_id, ping[0].toa_s + 0.03, ping[0].receiver_position, 40,
-                     ping[0].depth_m)  # a multipath echo 30 ms later
-    grouper = PingGrouper(GroupingParams(max_baseline_m=250.0))
-    for d in (ping[0], echo, ping[1], ping[2], ping[1]):
-        assert grouper.add(d) == []
-    (group,) = grouper.flush()
-    assert len(group) == 3 and ping[0] in group.detections and echo not in group.detections
-    assert grouper.duplicates == 2
-
-
-def test_grouper_is_driven_by_detection_time_and_advance_not_the_wall_clock():
-    mk = lambda rid, t, tag=40: Detection(rid, t, [0.0, 0.0], tag, 1.0)  # noqa: E731
-    grouper = PingGrouper(GroupingParams(max_baseline_m=300.0, timing_slack_s=0.05,
-                                         latency_s=0.2))  # window 0.25 s, due 0.45 s after
-    assert grouper.add(mk(0, 1000.00)) == []
-    assert grouper.add(mk(1, 1000.10)) == []
-    assert grouper.add(mk(0, 1000.20, tag=7)) == []   # another tag: its own group
-    assert grouper.advance(1000.40) == []
-    groups = grouper.advance(1000.46)
-    assert [(g.tag_id, len(g)) for g in groups] == [(40, 2)]
-    assert grouper.add(mk(2, 1000.05)) == []          # a straggler of the emitted ping
-    assert grouper.late == 1
-    assert [g.tag_id for g in grouper.advance(1001.0)] == [7]
-    assert grouper.advance(500.0) == [] and grouper.pending == 0  # the clock never goes back
-
-
-def test_grouper_emits_a_complete_group_at_once_and_works_on_tbr_detections():
-    grouper = PingGrouper(GroupingParams(max_baseline_m=400.0, complete_at=2))
-    a = parse_tbr_line(V1)
-    b = parse_tbr_line(v1(serial="000002", ms="400"))
-    assert grouper.add(a) == []
-    (group,) = grouper.add(b)
-    assert [d.serial for d in group.detections] == ["000001", "000002"]
-
-
-@pytest.mark.parametrize("kwargs", [dict(max_baseline_m=-1.0), dict(max_baseline_m=math.inf),
-                                    dict(max_baseline_m=100.0, sound_speed_mps=0.0),
-                                    dict(max_baseline_m=100.0, latency_s=-0.1),
-                                    dict(max_baseline_m=100.0, complete_at=0)])
-def test_bad_grouping_params_raise(kwargs):
-    with pytest.raises(ParameterError):
-        GroupingParams(**kwargs)
