@@ -286,7 +286,7 @@ class Fleet:
         sigma = self.config.faults.gps_sigma_m
         positions = s.positions + (self._rng_gps.normal(0.0, sigma, s.positions.shape) if sigma else 0.0)
         velocity = s.velocity_mps + self.plant.current_mps
-        return FleetSnapshot(self.plant.t_s, positions, velocity, s.heading, s.yaw_rate, s.surge_mps,
+        return FleetSnapshot(self.plant.t_s, positions, velocity, s.heading, s.yaw_rate_rad_s, s.surge_mps,
                              s.battery_wh, s.energy_used_wh, s.power_w, self.config.vessel.battery_energy_wh,
                              self.config.vessel.max_speed_mps, self.config.origin, self.epoch_unix_s)
 
