@@ -156,6 +156,7 @@ class Boat:
         self._custom_mode: int | None = None
         self._armed: bool | None = None
         self._heartbeat_fleet_s: float | None = None
+        self._heartbeat_watch_s: float | None = None  # on the watch clock (FleetClock.watch_s)
         self._lat_e7: int | None = None
         self._lon_e7: int | None = None
         self._enu_cache: tuple[int, int, np.ndarray] | None = None
@@ -266,6 +267,7 @@ class Boat:
         self._custom_mode = msg.custom_mode
         self._armed = armed
         self._heartbeat_fleet_s = now
+        self._heartbeat_watch_s = link.clock.watch_s()
         event, self._heartbeat_event = self._heartbeat_event, asyncio.Event()
         event.set()
 
@@ -328,11 +330,13 @@ class Boat:
     def _shift_fleet_times(self, jump_s: float) -> None:
         if self._heartbeat_fleet_s is not None:
             self._heartbeat_fleet_s += jump_s
+            self._heartbeat_watch_s += jump_s
 
-    def _check_silence(self, now_s: float, lost_after_s: float) -> None:
-        if self._heard and not self._lost and now_s - self._heartbeat_fleet_s > lost_after_s:
+    def _check_silence(self, watch_s: float, lost_after_s: float) -> None:
+        """Lost once silent for over ``lost_after_s`` on the watch clock (``watch_s`` now)."""
+        if self._heard and not self._lost and watch_s - self._heartbeat_watch_s > lost_after_s:
             self._lost = True
-            self._link._publish("lost", self, f"silent for {now_s - self._heartbeat_fleet_s:.1f} s")
+            self._link._publish("lost", self, f"silent for {watch_s - self._heartbeat_watch_s:.1f} s")
 
     # --- waiting ---------------------------------------------------------------------------
 

@@ -9,6 +9,12 @@ Between reports the clock is extrapolated at the rate it was last seen running (
 per wall second, a slope over the last few wall seconds of reports): when every boat falls
 silent at once, time goes on at that rate — the wall-clock fallback. Before any boat has
 reported, the clock is the wall clock (unix seconds, rate 1).
+
+Silence is judged on :meth:`FleetClock.watch_s`: the latest report itself while reports keep
+arriving, the extrapolation only once none has come for ``stall_grace_s`` of wall. A stall of
+the link's own process (a loaded machine; a simulator in the same event loop that must catch
+up) would otherwise look like every boat's silence: the extrapolated clock runs on through
+the stall, the boats' messages have not been read (or not yet sent) when the watch looks.
 """
 
 from __future__ import annotations
@@ -38,14 +44,18 @@ class FleetClock:
         Wall seconds of reports over which the rate is the slope.
     same_scale_s : float
         Fleet seconds within which a new source is taken to share the fleet's scale.
+    stall_grace_s : float
+        Wall seconds without any report after which :meth:`watch_s` extrapolates.
     """
 
     def __init__(self, wall: Callable[[], float] = time.monotonic, rate_window_s: float = 5.0,
-                 same_scale_s: float = 10.0):
+                 same_scale_s: float = 10.0, stall_grace_s: float = 0.5):
         self._wall = wall
         self._window_s = rate_window_s
         self._same_scale_s = same_scale_s
+        self._stall_grace_s = stall_grace_s
         w = wall()
+        self._last_report_wall_s = -float("inf")
         self._anchor_fleet_s = time.time()  # before any report: unix seconds from the wall
         self._anchor_wall_s = w
         self._last_now_s = self._anchor_fleet_s
@@ -62,6 +72,13 @@ class FleetClock:
             self._last_now_s = f
         return self._last_now_s
 
+    def watch_s(self) -> float:
+        """The time silence is measured on, s: the latest report while reports arrive (one
+        within ``stall_grace_s`` of wall), else :meth:`now_s`."""
+        if self.synced and self._wall() - self._last_report_wall_s < self._stall_grace_s:
+            return self._anchor_fleet_s
+        return self.now_s()
+
     def wall_for(self, fleet_s: float, floor_s: float = 1e-3, ceiling_s: float = 1.0) -> float:
         """Wall seconds that ``fleet_s`` fleet seconds take at the current rate, clamped."""
         if self.rate <= 0:
@@ -75,6 +92,7 @@ class FleetClock:
         wall onto the boats' scale: whoever stores fleet times must shift them by it.
         """
         w = self._wall()
+        self._last_report_wall_s = w
         if not self.synced:
             jump = clock_s - self.now_s()
             self.synced = True

@@ -342,6 +342,7 @@ class Link:
             self._unknown += 1
             return
         self._received += 1
+        transport.heard_from(peer)
         if self._tlog is not None:
             self._tlog.record(msg.get_msgbuf())
         sysid = msg.get_srcSystem()
@@ -413,8 +414,9 @@ class Link:
                 self._next_heartbeat_s += config.gcs_heartbeat_period_s
                 if self._next_heartbeat_s <= now_s:  # after a stall: no burst of catch-up beats
                     self._next_heartbeat_s = now_s + config.gcs_heartbeat_period_s
+            watch_s = self.clock.watch_s()
             for boat in list(self.boats.values()):
-                boat._check_silence(now_s, config.lost_after_s)
+                boat._check_silence(watch_s, config.lost_after_s)
             if self._signing.sign_outgoing:
                 # keep our signing stamp near real time, so a boat that restarts (and forgets
                 # our stream) still takes it as a new stream less than a minute old

@@ -4,7 +4,7 @@ A transport moves bytes only; parsing is the link's (pymavlink). Connection stri
 MAVProxy spells them:
 
 ``udpin:HOST:PORT``
-    listen on HOST:PORT; reply to every address that has written to it.
+    listen on HOST:PORT; reply to every address that has sent it valid MAVLink.
 ``udpout:HOST:PORT``
     send to HOST:PORT (from an ephemeral port); take the replies.
 ``tcp:HOST:PORT``
@@ -21,6 +21,7 @@ datagrams (``datagram = True``), stream transports arbitrary slices of the byte 
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import queue
@@ -100,6 +101,9 @@ class Transport:
         """Send bytes to every far end this transport knows."""
         self.send(data)
 
+    def heard_from(self, peer) -> None:
+        """A valid message came from ``peer``: a far end to answer (UDP listen only)."""
+
     async def close(self) -> None:
         raise NotImplementedError
 
@@ -128,6 +132,18 @@ class _UdpTransport(Transport):
         super().__init__(spec, deliver)
         self._transport: asyncio.DatagramTransport | None = None
 
+    def _endpoint(self) -> dict:
+        raise NotImplementedError
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _DatagramProtocol(self), **self._endpoint())
+        except OSError as exc:
+            raise LinkError(f"cannot open {self.name}: {exc}; is the port free and the host "
+                            "name right?") from exc
+
     def _received(self, data: bytes, addr) -> None:
         self._deliver(data, self, addr)
 
@@ -144,23 +160,23 @@ class _UdpTransport(Transport):
 
 
 class UdpInTransport(_UdpTransport):
-    """Listen on a UDP port; answer every address that has sent to it."""
+    """Listen on a UDP port; answer the addresses that have sent it valid MAVLink (the latest
+    ``max_peers`` of them)."""
+
+    max_peers = 32  # a flood from many addresses must not grow the list without bound
 
     def __init__(self, spec, deliver):
         super().__init__(spec, deliver)
-        self.peers: dict[object, None] = {}  # insertion-ordered set of senders
+        self.peers: collections.OrderedDict[object, None] = collections.OrderedDict()
 
-    async def open(self) -> None:
-        loop = asyncio.get_running_loop()
-        try:
-            self._transport, _ = await loop.create_datagram_endpoint(
-                lambda: _DatagramProtocol(self), local_addr=(self.spec.host, self.spec.port))
-        except OSError as exc:
-            raise LinkError(f"cannot listen on {self.name}: {exc}; is the port in use?") from exc
+    def _endpoint(self) -> dict:
+        return {"local_addr": (self.spec.host, self.spec.port)}
 
-    def _received(self, data: bytes, addr) -> None:
-        self.peers.setdefault(addr)
-        super()._received(data, addr)
+    def heard_from(self, peer) -> None:
+        self.peers[peer] = None
+        self.peers.move_to_end(peer)
+        while len(self.peers) > self.max_peers:
+            self.peers.popitem(last=False)
 
     def send(self, data: bytes, peer=None) -> None:
         if self._transport is None:
@@ -180,13 +196,8 @@ class UdpInTransport(_UdpTransport):
 class UdpOutTransport(_UdpTransport):
     """Send to one UDP address; take its replies."""
 
-    async def open(self) -> None:
-        loop = asyncio.get_running_loop()
-        try:
-            self._transport, _ = await loop.create_datagram_endpoint(
-                lambda: _DatagramProtocol(self), remote_addr=(self.spec.host, self.spec.port))
-        except OSError as exc:
-            raise LinkError(f"cannot open {self.name}: {exc}; check the host name") from exc
+    def _endpoint(self) -> dict:
+        return {"remote_addr": (self.spec.host, self.spec.port)}
 
     def send(self, data: bytes, peer=None) -> None:
         if self._transport is not None:

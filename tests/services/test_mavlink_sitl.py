@@ -124,7 +124,9 @@ async def test_lost_within_timeout_and_found_again():
         last_heard_s = link.boat(2).state.heartbeat_fleet_s - EPOCH_UNIX_S
         assert t0_s - 1.5 <= last_heard_s <= t0_s  # its last heartbeat before the window
         silence_s = lost.fleet_time_s - (last_heard_s + EPOCH_UNIX_S)
-        assert 3.0 < silence_s < 3.0 + 1.0  # the default timeout, noticed promptly
+        # the default 3 s timeout, judged on the other boats' reports (1 Hz SYSTEM_TIME): noticed
+        # by the next report after it, plus a little jitter
+        assert 3.0 < silence_s < 3.0 + 1.0 + 0.5
         assert not link.boat(1).lost and not link.boat(3).lost
         await _until(lambda: not link.boat(2).lost, timeout_s=10)
         found = events[-1]

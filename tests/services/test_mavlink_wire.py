@@ -4,7 +4,6 @@ serial transports, the fleet clock, and 10⁵ fuzzed datagrams that leave the li
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import hashlib
 import json
 import os
@@ -224,6 +223,21 @@ def test_clock_follows_a_fast_fleet_and_extrapolates():
     assert clock.now_s() >= 1050.0
 
 
+def test_watch_clock_trusts_reports_over_extrapolation():
+    """A stall of the link's process must not look like the fleet's silence."""
+    wall = _Wall()
+    clock = FleetClock(wall, stall_grace_s=0.5)
+    for k in range(20):  # a 20× fleet reporting every 50 ms of wall
+        clock.observe(("a", "unix"), 1000.0 + k)
+        wall.t += 0.05
+    clock.observe(("a", "unix"), 1020.0)
+    wall.t += 0.3  # the process stalls 0.3 s: the extrapolation says 6 s have passed
+    assert clock.now_s() == pytest.approx(1026.0)
+    assert clock.watch_s() == 1020.0  # but the watch waits for the reports to say so
+    wall.t += 0.3  # no report for 0.6 s > grace: every boat silent, the extrapolation decides
+    assert clock.watch_s() == pytest.approx(1032.0)
+
+
 def test_clock_maps_boot_clocks_by_offset_and_rebooted_boats():
     wall = _Wall()
     clock = FleetClock(wall)
@@ -309,9 +323,12 @@ async def test_fuzzed_datagrams_leave_the_link_running():
             total = 100_000
             for k in range(total):
                 sock.sendto(_mutate(rng.choice(packets), rng), address)
-                if k % 200 == 199:  # let the link catch up, so they reach it, not the kernel's bin
-                    with contextlib.suppress(AssertionError):
-                        await _until(lambda: link.counters.chunks >= k + 1, timeout_s=1.0)
+                # a few in flight at a time: they reach the link, not the kernel's bin, and the
+                # loopback's backlog (shared with every other test on the machine) never fills
+                if k % 20 == 19:
+                    deadline = time.monotonic() + 1.0
+                    while link.counters.chunks <= k and time.monotonic() < deadline:
+                        await asyncio.sleep(0)
         await _until(lambda: link.counters.chunks >= 0.99 * total, timeout_s=2.0)
         counters = link.counters
         assert counters.parse_errors > 0.5 * total
