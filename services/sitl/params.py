@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.errors import ParameterError
+from mpc_track.models.checks import finite_float
 
 __all__ = ["ParamSpec", "PARAM_SPECS", "ParamTable", "FAILSAFE_ACTIONS", "parse_param_assignment"]
 
@@ -40,12 +41,7 @@ class ParamSpec:
 
     def check(self, value: float) -> float:
         """The value as stored (integers rounded), or :class:`ParameterError` saying why not."""
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise ParameterError(f"{self.name} must be a number, got {value!r}") from None
-        if not math.isfinite(v):
-            raise ParameterError(f"{self.name} must be finite, got {v}")
+        v = finite_float(value, self.name, ParameterError)
         if self.param_type != _REAL32:
             if v != round(v):
                 raise ParameterError(f"{self.name} is an integer parameter, got {v}")

@@ -1,13 +1,12 @@
 """MAVProxy flies a simulated boat with its own commands on its stdin: GUIDED, arm, and
 ``guided LAT LON 0``; the boat (the plant's truth) moves to the point."""
 
-import math
-
-from test_sitl_support import MavProxy, free_udp_port, running_fleet, wait_until
+from test_sitl_support import MavProxy, free_udp_port, running_fleet, wait_arrival, wait_until
 
 
 def fly_with_mavproxy(mavproxy, fleet, north_m=60.0):
-    """GUIDED, arm, ``guided`` to ``north_m`` north of the boat; returns the goal (ENU m)."""
+    """GUIDED, arm, ``guided`` to ``north_m`` north of the boat, each confirmed (the boat's
+    state, MAVProxy's report of the ACK); returns once the boat is there."""
     start = fleet.position(1)
     mavproxy.wait_output("online system 1")
     mavproxy.send("mode GUIDED")
@@ -18,7 +17,8 @@ def fly_with_mavproxy(mavproxy, fleet, north_m=60.0):
     goal = (float(start[0]), float(start[1]) + north_m)
     lat, lon = fleet.fleet.config.origin.to_geodetic(*goal)
     mavproxy.send(f"guided {lat:.7f} {lon:.7f} 0")
-    return start, goal
+    mavproxy.wait_output("DO_REPOSITION: ACCEPTED")
+    wait_arrival(fleet, goal)
 
 
 def test_mavproxy_sets_guided_arms_and_sends_the_boat_to_a_point(tmp_path):
@@ -26,9 +26,6 @@ def test_mavproxy_sets_guided_arms_and_sends_the_boat_to_a_point(tmp_path):
     with running_fleet(port, boats=1, speedup=20.0) as fleet:
         mavproxy = MavProxy(port, tmp_path)
         try:
-            start, goal = fly_with_mavproxy(mavproxy, fleet)
-            mavproxy.wait_output("DO_REPOSITION: ACCEPTED")
-            radius = fleet.fleet.vehicles[0].params["WP_RADIUS"]
-            wait_until(lambda: math.dist(fleet.position(1), goal) < radius + 1.0, timeout_s=30.0, what="the point")
+            fly_with_mavproxy(mavproxy, fleet)
         finally:
             mavproxy.close()

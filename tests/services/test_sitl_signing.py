@@ -10,7 +10,8 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from mpc_track.services.mavlink.signing import key_from_passphrase, signing_timestamp_now
 from test_sitl_mavproxy import fly_with_mavproxy
-from test_sitl_support import LOCALHOST, GroundStation, MavProxy, free_udp_port, running_fleet, wait_until
+from test_sitl_support import (LOCALHOST, GroundStation, MavProxy, free_udp_port, running_fleet, wait_arrival,
+                               wait_until)
 
 PASSPHRASE = "duckling-fleet"
 KEY = key_from_passphrase(PASSPHRASE)
@@ -51,8 +52,7 @@ def test_unsigned_and_wrongly_signed_repositions_are_ignored_a_signed_one_obeyed
             assert math.dist(fleet.position(1), start) < 1.0  # still holding where it was
             assert gcs.command_int(1, M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, 1.0, 0, 0, 0,
                                    int(lat * 1e7), int(lon * 1e7), 0) == M.MAV_RESULT_ACCEPTED
-            radius = fleet.fleet.vehicles[0].params["WP_RADIUS"]
-            wait_until(lambda: math.dist(fleet.position(1), goal) < radius + 1.0, timeout_s=30.0, what="the goal")
+            wait_arrival(fleet, goal)
         finally:
             gcs.close()
 
@@ -68,9 +68,6 @@ def test_a_mavproxy_without_the_key_is_ignored_a_signed_one_drives_the_boat(tmp_
             assert fleet.call(lambda: fleet.fleet.vehicles[0].mode.name) == "MANUAL"
             mavproxy.send(f"signing setup {PASSPHRASE}")
             mavproxy.wait_output("Sent secret_key")
-            start, goal = fly_with_mavproxy(mavproxy, fleet)
-            mavproxy.wait_output("DO_REPOSITION: ACCEPTED")
-            radius = fleet.fleet.vehicles[0].params["WP_RADIUS"]
-            wait_until(lambda: math.dist(fleet.position(1), goal) < radius + 1.0, timeout_s=30.0, what="the point")
+            fly_with_mavproxy(mavproxy, fleet)
         finally:
             mavproxy.close()

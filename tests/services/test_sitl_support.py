@@ -8,6 +8,7 @@ blocking client as a real ground station does; every wait is bounded by a wall-c
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import queue
 import socket
@@ -251,3 +252,9 @@ def wait_until(predicate, timeout_s: float = 20.0, what: str = "the condition"):
         if time.monotonic() > deadline:
             raise TimeoutError(f"{what} not reached within {timeout_s} s")
         time.sleep(0.05)
+
+
+def wait_arrival(runner: FleetThread, goal, sysid: int = 1, timeout_s: float = 30.0):
+    """Until boat ``sysid`` (the plant's truth) is within WP_RADIUS + 1 m of ``goal`` (ENU m)."""
+    radius = runner.call(lambda: runner.fleet.vehicles[sysid - 1].params["WP_RADIUS"])
+    wait_until(lambda: math.dist(runner.position(sysid), goal) < radius + 1.0, timeout_s, what=f"boat {sysid} at {goal}")
