@@ -327,6 +327,11 @@ class Boat:
         if future is not None and not future.done():
             future.set_result(msg)
 
+    def _fail_pending(self, error: Exception) -> None:
+        for future in self._pending_acks.values():
+            if not future.done():
+                future.set_exception(error)
+
     def _shift_fleet_times(self, jump_s: float) -> None:
         if self._heartbeat_fleet_s is not None:
             self._heartbeat_fleet_s += jump_s

@@ -161,6 +161,13 @@ def _discard_partial(parser: mavlink.MAVLink) -> None:
     parser.expected_length = mavlink.HEADER_LEN_V1 + 2
 
 
+def _log_failure(task: asyncio.Task) -> None:
+    # Said at once, not only when close() re-raises it: the heartbeat has stopped.
+    if not task.cancelled() and task.exception() is not None:
+        log.error("the link's background work failed; no GCS heartbeat or watch any more",
+                  exc_info=task.exception())
+
+
 class Link:
     """MAVLink to a fleet of boats over one or more connections.
 
@@ -227,6 +234,7 @@ class Link:
             raise
         self._next_heartbeat_s = self.clock.now_s()
         self._runner = asyncio.get_running_loop().create_task(self._run(), name="mavlink link")
+        self._runner.add_done_callback(_log_failure)
 
     async def close(self) -> None:
         """Stop the tasks, close the connections, write the rest of the tlog (idempotent)."""
@@ -241,6 +249,9 @@ class Link:
             except Exception as exc:  # a task of ours died: report it after cleaning up
                 failure = exc
         await self._close_io()
+        self._routes.clear()
+        for boat in self.boats.values():
+            boat._fail_pending(LinkError("the link was closed before the boat answered"))
         self._events.close()
         if failure is not None:
             raise LinkError(f"the link's background work failed: {failure!r}") from failure
@@ -384,6 +395,9 @@ class Link:
 
     def _send_to_boat(self, boat: Boat, msg) -> None:
         route = self._routes.get(boat.sysid)
+        if self._runner is None:
+            raise LinkError(f"the link is not running: start it (await link.start()) before "
+                            f"commanding boat {boat.sysid}")
         if route is None:
             raise LinkError(f"boat {boat.sysid} has not been heard on {self.connection_names}: "
                             "wait for its heartbeat (boat.wait_heartbeat()) before commanding it")

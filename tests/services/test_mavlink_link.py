@@ -157,6 +157,18 @@ async def test_no_ack_retries_then_raises():
         assert [m.confirmation for m in tries] == list(range(len(tries)))
 
 
+async def test_close_fails_waiting_commands_and_refuses_new_ones():
+    async with linked(sysids=(1,), config=LinkConfig(ack_timeout_s=5.0)) as (fleet, link):
+        fleet.boats[1].results[mavlink.MAV_CMD_COMPONENT_ARM_DISARM] = None  # never answers
+        arming = asyncio.ensure_future(link.boat(1).arm())
+        await _until(lambda: fleet.boats[1].commands)
+        await link.close()
+        with pytest.raises(LinkError, match="closed before the boat answered"):
+            await arming
+        with pytest.raises(LinkError, match="not running"):
+            await link.boat(1).set_mode("GUIDED")
+
+
 async def test_accepted_but_not_shown_raises():
     async with linked(sysids=(1,), speedup=10.0, config=LinkConfig(confirm_timeout_s=3.0, **QUICK)) as (fleet, link):
         fleet.boats[1].ignore_effect.add(mavlink.MAV_CMD_DO_SET_MODE)

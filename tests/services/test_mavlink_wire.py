@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.geodesy import MissionOrigin
@@ -86,6 +87,40 @@ async def test_signed_boat_accepted_unsigned_and_wrong_key_dropped():
         assert 7 not in link.boats and 8 not in link.boats
         assert link.counters.bad_signatures == 5
         assert link.counters.parse_errors == 0
+
+
+async def test_signing_interoperates_with_mavutil(monkeypatch):
+    """pymavlink's own connection class (what MAVProxy runs on), signed with the key MAVProxy's
+    ``signing setup`` makes from the passphrase, as the boat."""
+    key = hashlib.sha256(PASSPHRASE.encode()).digest()
+    monkeypatch.setenv("MAVLINK20", "1")  # mavutil speaks MAVLink 1 (no signing) without it
+    config = LinkConfig(signing_passphrase=PASSPHRASE, ack_timeout_s=0.3)
+    async with Link("udpin:127.0.0.1:0", ORIGIN, config) as link:
+        host, port = link.local_addresses[0]
+        boat = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=6,
+                                          source_component=1, dialect="ardupilotmega")
+        boat.setup_signing(key, sign_outgoing=True)  # checks incoming too: unsigned is dropped
+        try:
+            def beat():
+                boat.mav.heartbeat_send(mavlink.MAV_TYPE_SURFACE_BOAT,
+                                        mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4)
+            beat()
+            await link.boat(6).wait_heartbeat(timeout_s=5)
+            speed = asyncio.ensure_future(link.boat(6).set_speed(1.25))
+            command = None
+            deadline = time.monotonic() + 5
+            while command is None and time.monotonic() < deadline:
+                command = boat.recv_match(type="COMMAND_LONG", blocking=False)
+                await asyncio.sleep(0.01)
+            assert command is not None and command._signed  # mavutil verified the signature
+            assert command.param2 == 1.25
+            boat.mav.command_ack_send(command.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 255,
+                                      190)
+            assert (await speed).result == mavlink.MAV_RESULT_ACCEPTED
+            assert link.counters.dropped_unsigned == 0
+        finally:
+            boat.close()
 
 
 async def test_unsigned_link_ignores_signatures():
