@@ -183,8 +183,10 @@ def main() -> None:
     print(f"{'variant':32s} {'msg/s (wall)':>14s} {'msg/s (CPU)':>14s} {'CPU ratio':>10s} "
           f"{'CPU share':>10s}")
     for name, wall, cpu in rows:
-        share = "" if math.isnan(wall) else f"{wall / cpu:10.0%}"
-        print(f"{name:32s} {wall:14,.0f} {cpu:14,.0f} {cpu / bare:10.2f} {share:>10s}")
+        no_wall = math.isnan(wall)  # the bare parser runs without sockets: CPU time only
+        wall_text = "-" if no_wall else f"{wall:,.0f}"
+        share = "" if no_wall else f"{wall / cpu:.0%}"
+        print(f"{name:32s} {wall_text:>14s} {cpu:14,.0f} {cpu / bare:10.2f} {share:>10s}")
     print("(CPU share: the part of a core the link's process got; below 100 % the machine is "
           "loaded and the wall rate says more about the neighbours than about the link)")
     plain_cpu = rows[1][2]
