@@ -47,12 +47,12 @@ def measure(boats: int, position_hz: float | None, seconds: float, with_gcs: boo
     sink.bind(("127.0.0.1", 0))
     try:
         fleet = build(boats, position_hz, (sink.getsockname(),) if with_gcs else ())
-        cpu0, wall0 = time.process_time(), time.perf_counter()
+        cpu0 = time.process_time()
         asyncio.run(fleet.run(until_s=seconds))
-        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+        cpu = time.process_time() - cpu0
     finally:
         sink.close()
-    return {"speedup": fleet.plant.t_s / wall, "cpu_per_sim_s": cpu / fleet.plant.t_s,
+    return {"speedup": fleet.speedup_reached(), "cpu_per_sim_s": cpu / fleet.plant.t_s,
             "sent_per_sim_s": fleet.counters["datagrams_out"] / fleet.plant.t_s}
 
 
