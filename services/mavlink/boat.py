@@ -159,7 +159,7 @@ class Boat:
         self._heartbeat_watch_s: float | None = None  # on the watch clock (FleetClock.watch_s)
         self._lat_e7: int | None = None
         self._lon_e7: int | None = None
-        self._enu_cache: tuple[int, int, np.ndarray] | None = None
+        self._enu_cache: tuple[tuple, np.ndarray] | None = None
         self._velocity_enu_mps: np.ndarray | None = None
         self._heading_rad: float | None = None
         self._speed_mps: float | None = None
@@ -223,11 +223,12 @@ class Boat:
         # Converted on demand: telemetry arrives far more often than anyone reads it.
         if self._lat_e7 is None:
             return None
+        key = (self._lat_e7, self._lon_e7, self._link.origin)  # the origin may be set later
         cache = self._enu_cache
-        if cache is None or cache[0] != self._lat_e7 or cache[1] != self._lon_e7:
+        if cache is None or cache[0] != key:
             east, north = self._link.origin.to_enu(self._lat_e7 / 1e7, self._lon_e7 / 1e7)
-            cache = self._enu_cache = (self._lat_e7, self._lon_e7, _frozen((east, north)))
-        return cache[2]
+            cache = self._enu_cache = (key, _frozen((east, north)))
+        return cache[1]
 
     def _battery_remaining_wh(self) -> float | None:
         pct = self._battery_pct

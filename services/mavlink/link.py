@@ -23,7 +23,7 @@ from mpc_track.services.mavlink.clock import FleetClock
 from mpc_track.services.mavlink.errors import LinkError, LinkSpecError
 from mpc_track.services.mavlink.events import EventBus, LinkEvent
 from mpc_track.services.mavlink.signing import (key_from_passphrase, new_signing_state,
-                                                signing_timestamp_now)
+                                                replay_table_guard, signing_timestamp_now)
 from mpc_track.services.mavlink.tlog import TlogWriter
 from mpc_track.services.mavlink.transports import (ConnectionSpec, Transport, open_transport,
                                                    parse_connection)
@@ -196,8 +196,6 @@ class Link:
         self._specs: list[ConnectionSpec] = [parse_connection(c) for c in connections]
         if not self._specs:
             raise LinkSpecError("a link needs at least one connection")
-        if not isinstance(origin, MissionOrigin):
-            raise LinkSpecError(f"origin must be a MissionOrigin, got {origin!r}")
         self.origin = origin
         self.config = config if config is not None else LinkConfig()
         self._signing = new_signing_state(self.config.key, self.config.signing_link_id)
@@ -280,6 +278,18 @@ class Link:
     # --- what users read ---------------------------------------------------------------------
 
     @property
+    def origin(self) -> MissionOrigin:
+        """The ENU frame's origin; may be replaced while running (e.g. by the first boat's fix):
+        positions read afterwards and goals sent afterwards use the new one."""
+        return self._origin
+
+    @origin.setter
+    def origin(self, origin: MissionOrigin) -> None:
+        if not isinstance(origin, MissionOrigin):
+            raise LinkSpecError(f"origin must be a MissionOrigin, got {origin!r}")
+        self._origin = origin
+
+    @property
     def fleet_time_s(self) -> float:
         """The fleet's clock now, s (see :class:`~mpc_track.services.mavlink.clock.FleetClock`)."""
         return self.clock.now_s()
@@ -330,7 +340,8 @@ class Link:
             return  # closing
         self._chunks += 1
         try:
-            messages = parser.parse_buffer(data)
+            with replay_table_guard(self._signing):
+                messages = parser.parse_buffer(data)
         except Exception as exc:  # pymavlink raising on hostile bytes must not stop the link
             self._parse_errors += 1
             log.debug("%s: parser raised %r", transport.name, exc)

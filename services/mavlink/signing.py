@@ -7,6 +7,7 @@ link agree on the key.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import time
 
@@ -14,7 +15,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.mavlink.errors import LinkSpecError
 
-__all__ = ["ALLOWED_UNSIGNED", "key_from_passphrase", "new_signing_state", "signing_timestamp_now"]
+__all__ = ["ALLOWED_UNSIGNED", "key_from_passphrase", "new_signing_state", "replay_table_guard",
+           "signing_timestamp_now"]
 
 # SiK telemetry radios inject these unsigned (they hold no key); ArduPilot accepts them unsigned
 # too. Nothing that moves a boat is among them.
@@ -61,3 +63,24 @@ def new_signing_state(key: bytes | None, link_id: int = 0) -> mavlink.MAVLinkSig
     # Always a callback: without one pymavlink drops unsigned messages without counting them.
     state.allow_unsigned_callback = _accept_unsigned
     return state
+
+
+@contextlib.contextmanager
+def replay_table_guard(state: mavlink.MAVLinkSigning):
+    """Parse inside this block: a bad signature seen in it leaves the replay table as it was.
+
+    pymavlink records a stream's timestamp before it checks the signature, so one forged packet
+    with a far-future timestamp would lock the real sender out as "old" until the clock got
+    there. Wrap the parsing of each datagram or read: if the block saw a bad signature, the
+    table of (link id, sysid, compid) → last timestamp is put back.
+    """
+    if state.secret_key is None:
+        yield
+        return
+    before, bad_before = dict(state.stream_timestamps), state.badsig_count
+    try:
+        yield
+    finally:
+        if state.badsig_count != bad_before:
+            state.stream_timestamps.clear()
+            state.stream_timestamps.update(before)

@@ -109,6 +109,17 @@ async def test_state_in_project_frame():
         assert link.counters.received > 0 and link.counters.parse_errors == 0
 
 
+async def test_position_follows_a_new_origin():
+    async with linked(sysids=(1,)) as (fleet, link):
+        boat = link.boat(1)
+        await _until(lambda: boat.state.position_enu_m is not None)
+        here = MissionOrigin(boat.state.lat_deg, boat.state.lon_deg)
+        link.origin = here
+        np.testing.assert_allclose(boat.state.position_enu_m, [0.0, 0.0], atol=1e-6)
+        with pytest.raises(LinkSpecError, match="MissionOrigin"):
+            link.origin = (59.0, 18.0)
+
+
 # --- commands --------------------------------------------------------------------------------
 
 async def test_set_mode_arm_and_disarm_confirmed_by_heartbeat():

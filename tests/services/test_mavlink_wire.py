@@ -123,6 +123,22 @@ async def test_signing_interoperates_with_mavutil(monkeypatch):
             boat.close()
 
 
+async def test_forged_future_stamp_does_not_lock_the_boat_out():
+    """pymavlink notes a stream's stamp before checking its signature; the link undoes that."""
+    key = key_from_passphrase(PASSPHRASE)
+    async with Link("udpin:127.0.0.1:0", ORIGIN, LinkConfig(signing_passphrase=PASSPHRASE)) as link:
+        address = link.local_addresses[0]
+        forger = _boat_packer(1, hashlib.sha256(b"not the key").digest())
+        forger.signing.timestamp += 10**12  # about 4 months ahead
+        honest = _boat_packer(1, key)
+        import socket
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.sendto(_heartbeat(forger), address)
+            await _until(lambda: link.counters.bad_signatures == 1)
+            sock.sendto(_heartbeat(honest), address)
+            await link.boat(1).wait_heartbeat(timeout_s=5)
+
+
 async def test_unsigned_link_ignores_signatures():
     """Without a key the link takes signed and unsigned packets alike (pymavlink's rule)."""
     async with Link("udpin:127.0.0.1:0", ORIGIN) as link:
