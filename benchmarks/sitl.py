@@ -77,8 +77,10 @@ def main() -> None:
                   f"{r['sent_per_sim_s']:11.0f}")
     three = results[cases[0][0], True]
     hundred = results[cases[1][0], True]
-    print(f"\n3 boats reach {three['speedup']:.0f}x real time (goal >= {GOAL_SPEEDUP:.0f}x: "
-          f"{'PASS' if three['speedup'] >= GOAL_SPEEDUP else 'MISS'}); sockets cost "
+    print(f"\n3 boats reach {three['speedup']:.0f}x real time on the wall clock, {1 / three['cpu_per_sim_s']:.0f}x "
+          f"on a free core (goal >= {GOAL_SPEEDUP:.0f}x: {'PASS' if three['speedup'] >= GOAL_SPEEDUP else 'MISS'}"
+          f" / {'PASS' if 1 / three['cpu_per_sim_s'] >= GOAL_SPEEDUP else 'MISS'}; the wall figure drops when the "
+          "machine is loaded); sockets cost "
           f"{three['cpu_per_sim_s'] / results[cases[0][0], False]['cpu_per_sim_s']:.2f}x the CPU of no sends")
     print(f"100 boats at 10 Hz: {hundred['cpu_per_sim_s']:.3f} CPU s per simulated second "
           f"({1 / hundred['cpu_per_sim_s']:.1f}x real time on one core); "
