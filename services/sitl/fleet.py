@@ -34,7 +34,7 @@ from mpc_track.models.plant import Plant
 from mpc_track.models.target import CorrelatedRandomWalk, Stationary, TargetModel, paper_target_path
 from mpc_track.models.vessel import DUCKLING, VesselParams
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.mavlink.signing import new_signing_state
+from mpc_track.services.mavlink.signing import new_signing_state, replay_table_guard
 from mpc_track.services.sitl.faults import Faults
 from mpc_track.services.sitl.params import ParamTable
 from mpc_track.services.sitl.telemetry import FleetSnapshot
@@ -225,21 +225,16 @@ class Fleet:
         if loss and self._rng_loss.random() < loss:
             self.counters["datagrams_lost_in"] += 1
             return
-        signing = self._signing
-        rejected_before, badsig_before = signing.reject_count, signing.badsig_count
-        # pymavlink records a stream's timestamp before it checks the signature, so one forged
-        # message with a future timestamp would lock the real ground station out as "old":
-        # a datagram with a bad signature leaves the replay table as it found it.
-        streams_before = dict(signing.stream_timestamps) if signing.secret_key is not None else None
-        try:
-            messages = self._parser(addr).parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 — a datagram must never stop the fleet
-            self.counters["parse_errors"] += 1
-            messages = []
-        if streams_before is not None and signing.badsig_count != badsig_before:
-            signing.stream_timestamps.clear()
-            signing.stream_timestamps.update(streams_before)
-        self.counters["signature_rejected"] += signing.reject_count - rejected_before
+        rejected_before = self._signing.reject_count
+        # (pymavlink records a stream's timestamp before it checks the signature: the guard
+        # keeps a forged future stamp from locking the real ground station out.)
+        with replay_table_guard(self._signing):
+            try:
+                messages = self._parser(addr).parse_buffer(data) or []
+            except Exception:  # noqa: BLE001 — a datagram must never stop the fleet
+                self.counters["parse_errors"] += 1
+                messages = []
+        self.counters["signature_rejected"] += self._signing.reject_count - rejected_before
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
                 self.counters["bad_data"] += 1
