@@ -156,9 +156,10 @@ class Boat:
         self._custom_mode: int | None = None
         self._armed: bool | None = None
         self._heartbeat_fleet_s: float | None = None
+        self._heartbeat_watch_s: float | None = None  # on the watch clock (FleetClock.watch_s)
         self._lat_e7: int | None = None
         self._lon_e7: int | None = None
-        self._enu_cache: tuple[int, int, np.ndarray] | None = None
+        self._enu_cache: tuple[tuple, np.ndarray] | None = None
         self._velocity_enu_mps: np.ndarray | None = None
         self._heading_rad: float | None = None
         self._speed_mps: float | None = None
@@ -222,11 +223,12 @@ class Boat:
         # Converted on demand: telemetry arrives far more often than anyone reads it.
         if self._lat_e7 is None:
             return None
+        key = (self._lat_e7, self._lon_e7, self._link.origin)  # the origin may be set later
         cache = self._enu_cache
-        if cache is None or cache[0] != self._lat_e7 or cache[1] != self._lon_e7:
+        if cache is None or cache[0] != key:
             east, north = self._link.origin.to_enu(self._lat_e7 / 1e7, self._lon_e7 / 1e7)
-            cache = self._enu_cache = (self._lat_e7, self._lon_e7, _frozen((east, north)))
-        return cache[2]
+            cache = self._enu_cache = (key, _frozen((east, north)))
+        return cache[1]
 
     def _battery_remaining_wh(self) -> float | None:
         pct = self._battery_pct
@@ -266,6 +268,7 @@ class Boat:
         self._custom_mode = msg.custom_mode
         self._armed = armed
         self._heartbeat_fleet_s = now
+        self._heartbeat_watch_s = link.clock.watch_s()
         event, self._heartbeat_event = self._heartbeat_event, asyncio.Event()
         event.set()
 
@@ -325,14 +328,21 @@ class Boat:
         if future is not None and not future.done():
             future.set_result(msg)
 
+    def _fail_pending(self, error: Exception) -> None:
+        for future in self._pending_acks.values():
+            if not future.done():
+                future.set_exception(error)
+
     def _shift_fleet_times(self, jump_s: float) -> None:
         if self._heartbeat_fleet_s is not None:
             self._heartbeat_fleet_s += jump_s
+            self._heartbeat_watch_s += jump_s
 
-    def _check_silence(self, now_s: float, lost_after_s: float) -> None:
-        if self._heard and not self._lost and now_s - self._heartbeat_fleet_s > lost_after_s:
+    def _check_silence(self, watch_s: float, lost_after_s: float) -> None:
+        """Lost once silent for over ``lost_after_s`` on the watch clock (``watch_s`` now)."""
+        if self._heard and not self._lost and watch_s - self._heartbeat_watch_s > lost_after_s:
             self._lost = True
-            self._link._publish("lost", self, f"silent for {now_s - self._heartbeat_fleet_s:.1f} s")
+            self._link._publish("lost", self, f"silent for {watch_s - self._heartbeat_watch_s:.1f} s")
 
     # --- waiting ---------------------------------------------------------------------------
 

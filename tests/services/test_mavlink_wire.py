@@ -4,8 +4,8 @@ serial transports, the fleet clock, and 10⁵ fuzzed datagrams that leave the li
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import hashlib
+import json
 import os
 import random
 import shutil
@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.geodesy import MissionOrigin
@@ -88,6 +89,56 @@ async def test_signed_boat_accepted_unsigned_and_wrong_key_dropped():
         assert link.counters.parse_errors == 0
 
 
+async def test_signing_interoperates_with_mavutil(monkeypatch):
+    """pymavlink's own connection class (what MAVProxy runs on), signed with the key MAVProxy's
+    ``signing setup`` makes from the passphrase, as the boat."""
+    key = hashlib.sha256(PASSPHRASE.encode()).digest()
+    monkeypatch.setenv("MAVLINK20", "1")  # mavutil speaks MAVLink 1 (no signing) without it
+    config = LinkConfig(signing_passphrase=PASSPHRASE, ack_timeout_s=0.3)
+    async with Link("udpin:127.0.0.1:0", ORIGIN, config) as link:
+        host, port = link.local_addresses[0]
+        boat = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=6,
+                                          source_component=1, dialect="ardupilotmega")
+        boat.setup_signing(key, sign_outgoing=True)  # checks incoming too: unsigned is dropped
+        try:
+            def beat():
+                boat.mav.heartbeat_send(mavlink.MAV_TYPE_SURFACE_BOAT,
+                                        mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4)
+            beat()
+            await link.boat(6).wait_heartbeat(timeout_s=5)
+            speed = asyncio.ensure_future(link.boat(6).set_speed(1.25))
+            command = None
+            deadline = time.monotonic() + 5
+            while command is None and time.monotonic() < deadline:
+                command = boat.recv_match(type="COMMAND_LONG", blocking=False)
+                await asyncio.sleep(0.01)
+            assert command is not None and command._signed  # mavutil verified the signature
+            assert command.param2 == 1.25
+            boat.mav.command_ack_send(command.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 255,
+                                      190)
+            assert (await speed).result == mavlink.MAV_RESULT_ACCEPTED
+            assert link.counters.dropped_unsigned == 0
+        finally:
+            boat.close()
+
+
+async def test_forged_future_stamp_does_not_lock_the_boat_out():
+    """pymavlink notes a stream's stamp before checking its signature; the link undoes that."""
+    key = key_from_passphrase(PASSPHRASE)
+    async with Link("udpin:127.0.0.1:0", ORIGIN, LinkConfig(signing_passphrase=PASSPHRASE)) as link:
+        address = link.local_addresses[0]
+        forger = _boat_packer(1, hashlib.sha256(b"not the key").digest())
+        forger.signing.timestamp += 10**12  # about 4 months ahead
+        honest = _boat_packer(1, key)
+        import socket
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.sendto(_heartbeat(forger), address)
+            await _until(lambda: link.counters.bad_signatures == 1)
+            sock.sendto(_heartbeat(honest), address)
+            await link.boat(1).wait_heartbeat(timeout_s=5)
+
+
 async def test_unsigned_link_ignores_signatures():
     """Without a key the link takes signed and unsigned packets alike (pymavlink's rule)."""
     async with Link("udpin:127.0.0.1:0", ORIGIN) as link:
@@ -111,6 +162,7 @@ def _mavlogdump() -> str:
 async def test_tlog_is_read_by_mavlogdump(tmp_path):
     tlog = tmp_path / "run" / "link.tlog"
     config = LinkConfig(tlog_path=str(tlog), ack_timeout_s=0.2)
+    wall0 = time.time()
     async with PeerFleet(sysids=(1, 2), speedup=5.0) as fleet:
         async with Link("udpin:127.0.0.1:0", ORIGIN, config) as link:
             await fleet.start(gcs=link.local_addresses[0])
@@ -118,22 +170,25 @@ async def test_tlog_is_read_by_mavlogdump(tmp_path):
             await link.boat(2).set_mode("GUIDED")
             await _until(lambda: link.counters.sent > 3)
         counters = link.counters
+    wall1 = time.time()
     # the real script, as a user would run it
-    out = subprocess.run([sys.executable, _mavlogdump(), "--show-source", str(tlog)],
-                         capture_output=True, text=True, timeout=60, check=True).stdout
-    lines = [line for line in out.splitlines() if line.strip()]
-    assert len(lines) == counters.received + counters.sent
-    assert sum("COMMAND_LONG" in line and "srcSystem=255" in line for line in lines) == 1
-    assert sum("COMMAND_ACK" in line and "srcSystem=2" in line for line in lines) == 1
-    gcs = [line for line in lines if "HEARTBEAT" in line and "srcSystem=255" in line]
-    assert len(gcs) >= 1 and all("MAV_TYPE_GCS" in line or "type : 6" in line or "type=6" in
-                                 line or "6" in line for line in gcs)
-    boats = {line.split("srcSystem=")[1].split()[0].rstrip(",") for line in lines
-             if "GLOBAL_POSITION_INT" in line}
-    assert boats == {"1", "2"}
-    # timestamps are wall-clock µs, increasing
-    stamps = [line.split(":")[0] for line in lines[:3]]
-    assert all(stamp[:4].isdigit() for stamp in stamps)
+    out = subprocess.run([sys.executable, _mavlogdump(), "--format", "json", "--show-source",
+                          str(tlog)], capture_output=True, text=True, timeout=60, check=True)
+    records = [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
+    assert len(records) == counters.received + counters.sent
+
+    def where(kind, src):
+        return [r for r in records if r["meta"]["type"] == kind and r["meta"]["srcSystem"] == src]
+    command, = where("COMMAND_LONG", 255)
+    assert command["data"]["command"] == mavlink.MAV_CMD_DO_SET_MODE
+    assert command["data"]["param2"] == 15
+    ack, = where("COMMAND_ACK", 2)
+    assert ack["data"]["result"] == mavlink.MAV_RESULT_ACCEPTED
+    gcs = where("HEARTBEAT", 255)
+    assert gcs and all(r["data"]["type"] == mavlink.MAV_TYPE_GCS for r in gcs)
+    assert where("GLOBAL_POSITION_INT", 1) and where("GLOBAL_POSITION_INT", 2)
+    stamps = [r["meta"]["timestamp"] for r in records]  # wall-clock µs stamps, in order
+    assert wall0 - 1 <= stamps[0] and stamps[-1] <= wall1 + 1 and stamps == sorted(stamps)
 
 
 # --- TCP and serial --------------------------------------------------------------------------
@@ -217,6 +272,21 @@ def test_clock_follows_a_fast_fleet_and_extrapolates():
     # a late report behind the extrapolation never moves the clock back
     clock.observe(("a", "unix"), 1041.0)
     assert clock.now_s() >= 1050.0
+
+
+def test_watch_clock_trusts_reports_over_extrapolation():
+    """A stall of the link's process must not look like the fleet's silence."""
+    wall = _Wall()
+    clock = FleetClock(wall, stall_grace_s=0.5)
+    for k in range(20):  # a 20× fleet reporting every 50 ms of wall
+        clock.observe(("a", "unix"), 1000.0 + k)
+        wall.t += 0.05
+    clock.observe(("a", "unix"), 1020.0)
+    wall.t += 0.3  # the process stalls 0.3 s: the extrapolation says 6 s have passed
+    assert clock.now_s() == pytest.approx(1026.0)
+    assert clock.watch_s() == 1020.0  # but the watch waits for the reports to say so
+    wall.t += 0.3  # no report for 0.6 s > grace: every boat silent, the extrapolation decides
+    assert clock.watch_s() == pytest.approx(1032.0)
 
 
 def test_clock_maps_boot_clocks_by_offset_and_rebooted_boats():
@@ -304,9 +374,12 @@ async def test_fuzzed_datagrams_leave_the_link_running():
             total = 100_000
             for k in range(total):
                 sock.sendto(_mutate(rng.choice(packets), rng), address)
-                if k % 200 == 199:  # let the link catch up, so they reach it, not the kernel's bin
-                    with contextlib.suppress(AssertionError):
-                        await _until(lambda: link.counters.chunks >= k + 1, timeout_s=1.0)
+                # a few in flight at a time: they reach the link, not the kernel's bin, and the
+                # loopback's backlog (shared with every other test on the machine) never fills
+                if k % 20 == 19:
+                    deadline = time.monotonic() + 1.0
+                    while link.counters.chunks <= k and time.monotonic() < deadline:
+                        await asyncio.sleep(0)
         await _until(lambda: link.counters.chunks >= 0.99 * total, timeout_s=2.0)
         counters = link.counters
         assert counters.parse_errors > 0.5 * total
