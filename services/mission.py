@@ -1,8 +1,9 @@
 """``mpc-track run``: the simulated fleet and the tracking service together, over loopback UDP.
 
 The simulated fleet (``mpc-track sitl``) runs as a process of its own — real sockets, real
-MAVLink, its GCS failsafe enabled — and the service drives it exactly as it would drive boats
-on the water (it may arm them). At the end the service's run log is scored against the fleet's
+MAVLink, its GCS failsafe enabled, the boats starting on a ring of the formation's radius around
+the tag as in the paper's Fig. 12/13 runs — and the service drives it exactly as it would drive
+boats on the water (it may arm them). At the end the service's run log is scored against the fleet's
 truth log into the same ``summary.json`` and plots as ``mpc-track simulate``.
 """
 
@@ -71,7 +72,7 @@ def start_fleet(settings: MissionSettings, gcs_port: int, tbr_port: int, truth_p
                "--gcs", f"udp:127.0.0.1:{gcs_port}", "--tbr", f"udp:127.0.0.1:{tbr_port}",
                "--speedup", f"{settings.speedup:g}", "--seed", str(settings.seed), "--target", settings.target,
                "--duration", f"{settings.duration_s + 120.0:g}", "--truth", str(truth_path),
-               "--param", "FS_GCS_ENABLE=1", *extra_args]
+               "--start-ring", f"{settings.radius_m:g}", "--param", "FS_GCS_ENABLE=1", *extra_args]
     truth_path.parent.mkdir(parents=True, exist_ok=True)
     log = (truth_path.parent / "sitl.log").open("w", encoding="utf-8")
     return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})

@@ -266,9 +266,6 @@ class TrackingService:
             return
         if event.kind == "lost":
             self._was_lost.add(event.sysid)
-        elif event.kind == "found" and event.sysid in self._was_lost and self.config.arm:
-            self._was_lost.discard(event.sysid)
-            self._tasks.create_task(self._reengage(event.sysid), name=f"re-engage boat {event.sysid}")
         text = f"boat {event.sysid} {event.kind}" + (f" ({event.detail})" if event.detail else "")
         self._pending_events.append(text)
         if self._runlog is not None:
@@ -296,9 +293,12 @@ class TrackingService:
         events = self._pending_events
         self._pending_events = []
         events += await self._send_low_batteries_home()
+        self._reengage_returned_boats()
         fleet = self._fleet_state()
         self._suspended.clear()  # a failed boat sits out one sample, then is tried again
+        stepping = time.perf_counter()
         commands: Commands = await asyncio.to_thread(self.tracker.step, sample.t_s, fleet, sample.detections)
+        step_ms = 1e3 * (time.perf_counter() - stepping)
         events += commands.events
         events += await self._send(commands, fleet.alive)
         latency_ms = 1e3 * (time.perf_counter() - started)
@@ -308,7 +308,7 @@ class TrackingService:
         self.summary.events += [f"t={sample.t_s:.0f}s: {e}" for e in events]
         self._runlog.sample(sample.t_s, fleet, sample.detections, commands,
                             service={"reason": sample.reason, "pings": sample.pings, "events": events,
-                                     "latency_ms": latency_ms,
+                                     "latency_ms": latency_ms, "step_ms": step_ms,
                                      "loop_lag_ms": self._lag_since_sample_ms})
         self._lag_since_sample_ms = 0.0
         self._say(self._status_line(sample, fleet, commands, latency_ms))
@@ -366,23 +366,29 @@ class TrackingService:
             self.summary.command_failures += 1
             self._pending_events.append(f"boat {sysid}: command failed, out of the next plan ({exc})")
 
+    def _reengage_returned_boats(self) -> None:
+        """Boats back from a silence that left them in HOLD or RTL (their GCS failsafe) are put
+        back to work — only when the service may arm boats, and only after a silence: a mode an
+        operator sets while the boat is connected is never undone, nor MANUAL ever."""
+        for sysid in sorted(self._was_lost):
+            state = self.link.boat(sysid).state
+            if state.lost:
+                continue
+            self._was_lost.discard(sysid)
+            if self.config.arm and sysid not in self._sent_home and state.mode in ("HOLD", "RTL"):
+                self._tasks.create_task(self._reengage(sysid), name=f"re-engage boat {sysid}")
+
     async def _reengage(self, sysid: int) -> None:
-        """A boat back from a silence that left it out of GUIDED (its GCS failsafe: HOLD or RTL)
-        is put back to work — only when the service may arm boats, and only after a silence:
-        a mode an operator sets while the boat is connected is never undone."""
         boat = self.link.boat(sysid)
-        state = boat.state
-        if sysid in self._sent_home or (state.mode == "GUIDED" and state.armed):
-            return
+        mode = boat.state.mode
         try:
-            if state.mode != "GUIDED":
-                await boat.set_mode("GUIDED")
+            await boat.set_mode("GUIDED")
             if not boat.state.armed:
                 await boat.arm()
         except (CommandError, LinkError) as exc:
-            self._pending_events.append(f"boat {sysid}: back after a silence in {state.mode}, GUIDED refused ({exc})")
+            self._pending_events.append(f"boat {sysid}: back after a silence in {mode}, GUIDED refused ({exc})")
             return
-        self._pending_events.append(f"boat {sysid}: back after a silence in {state.mode}: GUIDED again")
+        self._pending_events.append(f"boat {sysid}: back after a silence in {mode} (its GCS failsafe): GUIDED again")
 
     async def _send_low_batteries_home(self) -> list[str]:
         events = []

@@ -85,6 +85,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulated seconds to run (default 86400)")
     parser.add_argument("--physics-dt", type=float, default=0.1, metavar="S",
                         help="physics step in simulated seconds; caps stream rates (default 0.1)")
+    parser.add_argument("--start-ring", type=float, default=None, metavar="R",
+                        help="start the boats on a circle of R metres around the target (default: on a line "
+                        "50 m south of it, 10 m apart)")
     parser.add_argument("--current", default="0,0", metavar="E,N", help="water current, m/s (default 0,0)")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="a boat parameter's start value, e.g. FS_GCS_ENABLE=1 (repeatable)")
@@ -144,7 +147,8 @@ def build_config(args: argparse.Namespace):
         seed=args.seed, target=args.target, duration_s=args.duration, physics_dt_s=args.physics_dt,
         current_mps=_pairs(args.current, "--current", 2)[:2], params=dict(parse_param_assignment(p) for p in args.param),
         faults=faults, signing_key=key, receiver_serials=dict(_serial(s) for s in args.receiver_serial),
-        truth_path=args.truth, truth_interval_s=args.truth_interval, epoch_unix_s=args.epoch_unix_s)
+        truth_path=args.truth, truth_interval_s=args.truth_interval, epoch_unix_s=args.epoch_unix_s,
+        ring_radius_m=args.start_ring)
 
 
 async def _serve(fleet) -> None:

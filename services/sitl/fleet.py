@@ -79,7 +79,12 @@ class FleetConfig:
     physics_dt_s : float
         Physics step, s; stream rates above 1/physics_dt_s are capped to it.
     spacing_m : float
-        Distance between neighbouring boats at the start, m.
+        Distance between neighbouring boats at the start, m (boats on a line 50 m south of the
+        target).
+    ring_radius_m : float or None
+        Instead of the line: the boats start evenly on a circle of this radius around the
+        target, boat 1 north of it (the paper's Fig. 12/13 runs began with the boats already
+        gathered roughly around the target), m.
     current_mps : (float, float)
         Water current (east, north), m/s.
     params : dict
@@ -109,6 +114,7 @@ class FleetConfig:
     duration_s: float = 86_400.0
     physics_dt_s: float = 0.1
     spacing_m: float = 10.0
+    ring_radius_m: float | None = None
     current_mps: tuple[float, float] = (0.0, 0.0)
     params: dict = field(default_factory=dict)
     faults: Faults = Faults()
@@ -130,8 +136,20 @@ class FleetConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ParameterError(f"{name} must be finite and > 0, got {value}")
+        if self.ring_radius_m is not None and not (math.isfinite(self.ring_radius_m) and self.ring_radius_m > 0):
+            raise ParameterError(f"ring_radius_m must be finite and > 0 m or None, got {self.ring_radius_m}")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ParameterError("signing_key must be 32 bytes (SHA-256 of the passphrase)")
+
+
+def _start_positions(config: FleetConfig) -> np.ndarray:
+    """The boats' (n, 2) start, m ENU: a line south of the target, or a ring around it."""
+    n, centre = config.boats, np.asarray(_TARGET_START_ENU, dtype=float)
+    if config.ring_radius_m is not None:
+        angle = math.pi / 2 + 2 * math.pi * np.arange(n) / n
+        return centre + config.ring_radius_m * np.column_stack([np.cos(angle), np.sin(angle)])
+    return np.column_stack([config.spacing_m * (np.arange(n) - (n - 1) / 2.0),
+                            np.full(n, centre[1] - _FLEET_SOUTH_OF_TARGET_M)])
 
 
 def _target(config: FleetConfig, rng: np.random.Generator) -> TargetModel:
@@ -174,8 +192,7 @@ class Fleet:
         streams = np.random.SeedSequence(config.seed).spawn(4)
         rng_target, rng_channel, self._rng_gps, self._rng_loss = (np.random.default_rng(s) for s in streams)
         n = config.boats
-        start = np.column_stack([config.spacing_m * (np.arange(n) - (n - 1) / 2.0),
-                                 np.full(n, _TARGET_START_ENU[1] - _FLEET_SOUTH_OF_TARGET_M)])
+        start = _start_positions(config)
         channel = AcousticChannel(TagParams(tag_id=1, period_s=_TAG_PERIOD_S),
                                   ChannelParams(receiver_position_sigma_m=config.faults.gps_sigma_m),
                                   rng_channel)
