@@ -211,3 +211,15 @@ async def test_a_refused_command_is_reported_and_keeps_the_boat_out_of_the_next_
         assert reporting["fleet"]["alive"] == [True, False, True]
     late = [r for r in records if r["t_s"] > end + 9.0]
     assert late and all(r["fleet"]["alive"] == [True, True, True] for r in late)
+
+
+async def test_a_silent_receiver_leaves_the_estimator_its_partial_updates(tmp_path):
+    quiet = (SilentWindow(3, 40.0, 100.0),)
+    async with fleet_and_service(tmp_path, fleet={"faults": Faults(receiver_silent=quiet)}) as (sim, service):
+        await asyncio.wait_for(service.run(duration_s=120.0), 60.0)
+        shift = sim.epoch_unix_s - service.epoch_unix_s
+    records = samples(tmp_path / "run.jsonl")
+    during = [r for r in records if 40.0 + shift + 2.0 < r["t_s"] < 100.0 + shift]
+    assert during and all({d["receiver_id"] for d in r["detections"]} <= {0, 1} for r in during)
+    assert all(r["service"]["reason"] == "ping" for r in during)  # two receivers still make a ping
+    assert all(r["estimate"]["valid"] for r in during)
