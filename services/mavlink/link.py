@@ -23,7 +23,7 @@ from mpc_track.services.mavlink.clock import FleetClock
 from mpc_track.services.mavlink.errors import LinkError, LinkSpecError
 from mpc_track.services.mavlink.events import EventBus, LinkEvent
 from mpc_track.services.mavlink.signing import (key_from_passphrase, new_signing_state,
-                                                signing_timestamp_now)
+                                                replay_table_guard, signing_timestamp_now)
 from mpc_track.services.mavlink.tlog import TlogWriter
 from mpc_track.services.mavlink.transports import (ConnectionSpec, Transport, open_transport,
                                                    parse_connection)
@@ -161,6 +161,13 @@ def _discard_partial(parser: mavlink.MAVLink) -> None:
     parser.expected_length = mavlink.HEADER_LEN_V1 + 2
 
 
+def _log_failure(task: asyncio.Task) -> None:
+    # Said at once, not only when close() re-raises it: the heartbeat has stopped.
+    if not task.cancelled() and task.exception() is not None:
+        log.error("the link's background work failed; no GCS heartbeat or watch any more",
+                  exc_info=task.exception())
+
+
 class Link:
     """MAVLink to a fleet of boats over one or more connections.
 
@@ -189,8 +196,6 @@ class Link:
         self._specs: list[ConnectionSpec] = [parse_connection(c) for c in connections]
         if not self._specs:
             raise LinkSpecError("a link needs at least one connection")
-        if not isinstance(origin, MissionOrigin):
-            raise LinkSpecError(f"origin must be a MissionOrigin, got {origin!r}")
         self.origin = origin
         self.config = config if config is not None else LinkConfig()
         self._signing = new_signing_state(self.config.key, self.config.signing_link_id)
@@ -227,6 +232,7 @@ class Link:
             raise
         self._next_heartbeat_s = self.clock.now_s()
         self._runner = asyncio.get_running_loop().create_task(self._run(), name="mavlink link")
+        self._runner.add_done_callback(_log_failure)
 
     async def close(self) -> None:
         """Stop the tasks, close the connections, write the rest of the tlog (idempotent)."""
@@ -241,6 +247,9 @@ class Link:
             except Exception as exc:  # a task of ours died: report it after cleaning up
                 failure = exc
         await self._close_io()
+        self._routes.clear()
+        for boat in self.boats.values():
+            boat._fail_pending(LinkError("the link was closed before the boat answered"))
         self._events.close()
         if failure is not None:
             raise LinkError(f"the link's background work failed: {failure!r}") from failure
@@ -267,6 +276,18 @@ class Link:
                 tasks.create_task(self._flush_forever(), name="mavlink tlog")
 
     # --- what users read ---------------------------------------------------------------------
+
+    @property
+    def origin(self) -> MissionOrigin:
+        """The ENU frame's origin; may be replaced while running (e.g. by the first boat's fix):
+        positions read afterwards and goals sent afterwards use the new one."""
+        return self._origin
+
+    @origin.setter
+    def origin(self, origin: MissionOrigin) -> None:
+        if not isinstance(origin, MissionOrigin):
+            raise LinkSpecError(f"origin must be a MissionOrigin, got {origin!r}")
+        self._origin = origin
 
     @property
     def fleet_time_s(self) -> float:
@@ -319,7 +340,8 @@ class Link:
             return  # closing
         self._chunks += 1
         try:
-            messages = parser.parse_buffer(data)
+            with replay_table_guard(self._signing):
+                messages = parser.parse_buffer(data)
         except Exception as exc:  # pymavlink raising on hostile bytes must not stop the link
             self._parse_errors += 1
             log.debug("%s: parser raised %r", transport.name, exc)
@@ -342,6 +364,7 @@ class Link:
             self._unknown += 1
             return
         self._received += 1
+        transport.heard_from(peer)
         if self._tlog is not None:
             self._tlog.record(msg.get_msgbuf())
         sysid = msg.get_srcSystem()
@@ -383,6 +406,9 @@ class Link:
 
     def _send_to_boat(self, boat: Boat, msg) -> None:
         route = self._routes.get(boat.sysid)
+        if self._runner is None:
+            raise LinkError(f"the link is not running: start it (await link.start()) before "
+                            f"commanding boat {boat.sysid}")
         if route is None:
             raise LinkError(f"boat {boat.sysid} has not been heard on {self.connection_names}: "
                             "wait for its heartbeat (boat.wait_heartbeat()) before commanding it")
@@ -413,8 +439,9 @@ class Link:
                 self._next_heartbeat_s += config.gcs_heartbeat_period_s
                 if self._next_heartbeat_s <= now_s:  # after a stall: no burst of catch-up beats
                     self._next_heartbeat_s = now_s + config.gcs_heartbeat_period_s
+            watch_s = self.clock.watch_s()
             for boat in list(self.boats.values()):
-                boat._check_silence(now_s, config.lost_after_s)
+                boat._check_silence(watch_s, config.lost_after_s)
             if self._signing.sign_outgoing:
                 # keep our signing stamp near real time, so a boat that restarts (and forgets
                 # our stream) still takes it as a new stream less than a minute old

@@ -34,7 +34,7 @@ from mpc_track.models.plant import Plant
 from mpc_track.models.target import CorrelatedRandomWalk, Stationary, TargetModel, paper_target_path
 from mpc_track.models.vessel import DUCKLING, VesselParams
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.mavlink.signing import new_signing_state
+from mpc_track.services.mavlink.signing import new_signing_state, replay_table_guard
 from mpc_track.services.sitl.faults import Faults
 from mpc_track.services.sitl.params import ParamTable
 from mpc_track.services.sitl.telemetry import FleetSnapshot
@@ -79,7 +79,12 @@ class FleetConfig:
     physics_dt_s : float
         Physics step, s; stream rates above 1/physics_dt_s are capped to it.
     spacing_m : float
-        Distance between neighbouring boats at the start, m.
+        Distance between neighbouring boats at the start, m (boats on a line 50 m south of the
+        target).
+    ring_radius_m : float or None
+        Instead of the line: the boats start evenly on a circle of this radius around the
+        target, boat 1 north of it (the paper's Fig. 12/13 runs began with the boats already
+        gathered roughly around the target), m.
     current_mps : (float, float)
         Water current (east, north), m/s.
     params : dict
@@ -109,6 +114,7 @@ class FleetConfig:
     duration_s: float = 86_400.0
     physics_dt_s: float = 0.1
     spacing_m: float = 10.0
+    ring_radius_m: float | None = None
     current_mps: tuple[float, float] = (0.0, 0.0)
     params: dict = field(default_factory=dict)
     faults: Faults = Faults()
@@ -130,8 +136,20 @@ class FleetConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ParameterError(f"{name} must be finite and > 0, got {value}")
+        if self.ring_radius_m is not None and not (math.isfinite(self.ring_radius_m) and self.ring_radius_m > 0):
+            raise ParameterError(f"ring_radius_m must be finite and > 0 m or None, got {self.ring_radius_m}")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ParameterError("signing_key must be 32 bytes (SHA-256 of the passphrase)")
+
+
+def _start_positions(config: FleetConfig) -> np.ndarray:
+    """The boats' (n, 2) start, m ENU: a line south of the target, or a ring around it."""
+    n, centre = config.boats, np.asarray(_TARGET_START_ENU, dtype=float)
+    if config.ring_radius_m is not None:
+        angle = math.pi / 2 + 2 * math.pi * np.arange(n) / n
+        return centre + config.ring_radius_m * np.column_stack([np.cos(angle), np.sin(angle)])
+    return np.column_stack([config.spacing_m * (np.arange(n) - (n - 1) / 2.0),
+                            np.full(n, centre[1] - _FLEET_SOUTH_OF_TARGET_M)])
 
 
 def _target(config: FleetConfig, rng: np.random.Generator) -> TargetModel:
@@ -174,8 +192,7 @@ class Fleet:
         streams = np.random.SeedSequence(config.seed).spawn(4)
         rng_target, rng_channel, self._rng_gps, self._rng_loss = (np.random.default_rng(s) for s in streams)
         n = config.boats
-        start = np.column_stack([config.spacing_m * (np.arange(n) - (n - 1) / 2.0),
-                                 np.full(n, _TARGET_START_ENU[1] - _FLEET_SOUTH_OF_TARGET_M)])
+        start = _start_positions(config)
         channel = AcousticChannel(TagParams(tag_id=1, period_s=_TAG_PERIOD_S),
                                   ChannelParams(receiver_position_sigma_m=config.faults.gps_sigma_m),
                                   rng_channel)
@@ -225,14 +242,16 @@ class Fleet:
         if loss and self._rng_loss.random() < loss:
             self.counters["datagrams_lost_in"] += 1
             return
-        signing = self._signing
-        rejected_before = signing.reject_count
-        try:
-            messages = self._parser(addr).parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 — a datagram must never stop the fleet
-            self.counters["parse_errors"] += 1
-            return
-        self.counters["signature_rejected"] += signing.reject_count - rejected_before
+        rejected_before = self._signing.reject_count
+        # (pymavlink records a stream's timestamp before it checks the signature: the guard
+        # keeps a forged future stamp from locking the real ground station out.)
+        with replay_table_guard(self._signing):
+            try:
+                messages = self._parser(addr).parse_buffer(data) or []
+            except Exception:  # noqa: BLE001 — a datagram must never stop the fleet
+                self.counters["parse_errors"] += 1
+                messages = []
+        self.counters["signature_rejected"] += self._signing.reject_count - rejected_before
         for msg in messages:
             if msg.get_type() == "BAD_DATA":
                 self.counters["bad_data"] += 1
@@ -339,10 +358,14 @@ class Fleet:
                           "origin": [c.origin.lat_deg, c.origin.lon_deg, c.origin.alt_m], "seed": c.seed,
                           "target": c.target, "physics_dt_s": c.physics_dt_s, "epoch_unix_s": self.epoch_unix_s,
                           "params": dict(c.params), "frame": "ENU m around origin"})
+        self._write_truth()
+        self._next_truth_s = self.plant.t_s + c.truth_interval_s
 
     # --- running -----------------------------------------------------------------------------
-    async def run(self, stop: asyncio.Event | None = None) -> None:
-        """Run until ``duration_s`` of simulated time has passed or ``stop`` is set."""
+    async def run(self, stop: asyncio.Event | None = None, until_s: float | None = None) -> None:
+        """Run until simulated time ``until_s`` (default: the config's ``duration_s``) or until
+        ``stop`` is set; a later call goes on from where this one stopped."""
+        end_s = self.config.duration_s if until_s is None else float(until_s)
         loop = asyncio.get_running_loop()
         self._open_truth()
         transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self),
@@ -352,17 +375,18 @@ class Fleet:
         self.running.set()
         dt, speedup = self.plant.dt_s, self.config.speedup
         wall0, sim0 = loop.time(), self.plant.t_s
-        self._wall_started = time.perf_counter()
+        wall_started = time.perf_counter()
         try:
-            while self.plant.t_s < self.config.duration_s - 1e-9 and not (stop is not None and stop.is_set()):
+            while self.plant.t_s < end_s - 1e-9 and not (stop is not None and stop.is_set()):
                 budget_end = loop.time() + _STEP_BUDGET_S
                 while (self.plant.t_s + dt <= sim0 + (loop.time() - wall0) * speedup + 1e-9
-                       and loop.time() < budget_end and self.plant.t_s < self.config.duration_s - 1e-9):
+                       and loop.time() < budget_end and self.plant.t_s < end_s - 1e-9):
                     self.step()
                 wait = wall0 + (self.plant.t_s + dt - sim0) / speedup - loop.time()
                 await asyncio.sleep(max(0.0, wait))
         finally:
-            self._wall_elapsed = time.perf_counter() - self._wall_started
+            self._wall_elapsed = time.perf_counter() - wall_started
+            self._sim_elapsed = self.plant.t_s - sim0
             transport.close()
             self._transport = None
             self.running.clear()
@@ -372,4 +396,4 @@ class Fleet:
 
     def speedup_reached(self) -> float:
         """Simulated seconds per wall second over the last :meth:`run`."""
-        return self.plant.t_s / self._wall_elapsed
+        return self._sim_elapsed / self._wall_elapsed
