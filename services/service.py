@@ -5,8 +5,9 @@ waypoint and a speed over MAVLink — around the same :class:`~mpc_track.tracker
 One asyncio program. The :class:`~mpc_track.services.mavlink.Link` owns the MAVLink connections,
 the ground-station heartbeat and the boats' heartbeat watch; the service's own
 :class:`asyncio.TaskGroup` owns the ``$TBR`` receiver socket's consumer, the sample loop, the
-event-loop lag watch and the link-event recorder. The planner runs in a worker thread, so
-telemetry keeps flowing while it solves.
+event-loop lag watch and the link-event recorder. For large fleets the tracker steps in a
+worker thread, so telemetry keeps flowing while it solves; for a few boats (a step of ~2 ms) it
+steps on the loop, where a thread hand-off would cost more than it frees.
 
 Time is the fleet's: the boats' SYSTEM_TIME (through the link's fleet clock) and the receivers'
 ``$TBR`` timestamps, both unix seconds, counted from the mission epoch (the fleet clock at start,
@@ -51,6 +52,9 @@ log = logging.getLogger(__name__)
 
 #: Rates asked of every boat at start (Hz of its clock); GLOBAL_POSITION_INT's is configurable.
 STREAM_RATES_HZ = {"SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
+#: Up to this many boats the tracker steps on the event loop (≈ 2 ms for three: IPOPT ≈ 1 ms,
+#: the cascade ≈ 1 ms); above it, in a worker thread (CasADi releases the GIL while it solves).
+INLINE_STEP_MAX_BOATS = 8
 _TICK_FLEET_S = 0.1  # the sample loop looks at the clock this often (fleet seconds)
 _LAG_PERIOD_WALL_S = 0.05
 _HOLD_TIMEOUT_WALL_S = 5.0
@@ -266,6 +270,10 @@ class TrackingService:
             return
         if event.kind == "lost":
             self._was_lost.add(event.sysid)
+        elif event.kind == "mode" and event.sysid in self._was_lost and not self.link.boat(event.sysid).state.lost:
+            # the first heartbeat after a silence shows the mode the boat's failsafe chose
+            self._was_lost.discard(event.sysid)
+            self._maybe_reengage(event.sysid, event.detail)
         text = f"boat {event.sysid} {event.kind}" + (f" ({event.detail})" if event.detail else "")
         self._pending_events.append(text)
         if self._runlog is not None:
@@ -297,7 +305,10 @@ class TrackingService:
         fleet = self._fleet_state()
         self._suspended.clear()  # a failed boat sits out one sample, then is tried again
         stepping = time.perf_counter()
-        commands: Commands = await asyncio.to_thread(self.tracker.step, sample.t_s, fleet, sample.detections)
+        if len(self._sysids) > INLINE_STEP_MAX_BOATS:  # a solve of many ms: keep the loop free
+            commands = await asyncio.to_thread(self.tracker.step, sample.t_s, fleet, sample.detections)
+        else:  # a millisecond or two: a thread hand-off would cost more than it frees
+            commands = self.tracker.step(sample.t_s, fleet, sample.detections)
         step_ms = 1e3 * (time.perf_counter() - stepping)
         events += commands.events
         events += await self._send(commands, fleet.alive)
@@ -367,16 +378,19 @@ class TrackingService:
             self._pending_events.append(f"boat {sysid}: command failed, out of the next plan ({exc})")
 
     def _reengage_returned_boats(self) -> None:
-        """Boats back from a silence that left them in HOLD or RTL (their GCS failsafe) are put
-        back to work — only when the service may arm boats, and only after a silence: a mode an
-        operator sets while the boat is connected is never undone, nor MANUAL ever."""
+        """Boats back from a silence, judged at the sample (their mode then is fresh)."""
         for sysid in sorted(self._was_lost):
             state = self.link.boat(sysid).state
-            if state.lost:
-                continue
-            self._was_lost.discard(sysid)
-            if self.config.arm and sysid not in self._sent_home and state.mode in ("HOLD", "RTL"):
-                self._tasks.create_task(self._reengage(sysid), name=f"re-engage boat {sysid}")
+            if not state.lost:
+                self._was_lost.discard(sysid)
+                self._maybe_reengage(sysid, state.mode)
+
+    def _maybe_reengage(self, sysid: int, mode: str | None) -> None:
+        """A boat back from a silence that left it in HOLD or RTL (its GCS failsafe) is put back
+        to work — only when the service may arm boats, and only after a silence: a mode an
+        operator sets while the boat is connected is never undone, nor MANUAL ever."""
+        if self.config.arm and sysid not in self._sent_home and mode in ("HOLD", "RTL") and self._tasks is not None:
+            self._tasks.create_task(self._reengage(sysid), name=f"re-engage boat {sysid}")
 
     async def _reengage(self, sysid: int) -> None:
         boat = self.link.boat(sysid)

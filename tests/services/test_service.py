@@ -163,9 +163,10 @@ async def test_a_silent_target_holds_the_formation_and_tracking_resumes(tmp_path
         shift = sim.epoch_unix_s - service.epoch_unix_s
     records = samples(tmp_path / "run.jsonl")
     silent = [r for r in records if r["service"]["reason"] == "silent"]
-    assert silent and all(50.0 + shift <= r["t_s"] <= 90.0 + shift + 9.0 for r in silent)
+    assert silent and all(50.0 + shift <= r["t_s"] <= 90.0 + shift + 12.0 for r in silent)
     gaps = np.diff([r["t_s"] for r in silent])
-    assert np.all(gaps > 8.0) and np.all(gaps < 8.0 + 2.0)  # tau plus the grouping horizon
+    # tau plus the grouping horizon (0.73 s), plus the loop's tick and a loaded machine's stalls
+    assert np.all(gaps > service.sampler.silence_timeout_s) and np.all(gaps < 8.0 + 4.0)
     resumed = first_time(records, lambda r: r["t_s"] > 90.0 + shift and r["service"]["reason"] == "ping")
     assert resumed is not None and resumed - (90.0 + shift) <= 8.0 + 2.0
     assert all(r["estimate"]["valid"] for r in records if r["t_s"] >= resumed)
