@@ -3,7 +3,8 @@
 Run ``python benchmarks/campaign.py [--runs 200] [--workers N] [--solver ipopt] [--duration S]``.
 Prints, side by side: wall time of the whole campaign, runs per minute, the median wall time of
 one run (inside its process), and the parallel efficiency T_serial / (workers · T_parallel)
-(goal ≥ 90 % on 2 cores, issue 12) and how busy the workers were. Then the cost of the campaign machinery itself: the same
+(goal ≥ 90 % on 2 cores, issue 12) and how busy the workers were. Then the cost of the campaign machinery
+itself: the same
 number of runs that do nothing, through ``run_campaign`` (scheduling, result transfer, one
 atomic JSON per run) and through bare ``client.map``, per run.
 
@@ -58,7 +59,8 @@ def main() -> None:
     t_serial = time.perf_counter() - start
 
     start = time.perf_counter()
-    with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+    with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, \
             Client(cluster) as client:
         t_startup = time.perf_counter() - start
         client.run(warm, "paper-r50", fixed)  # on every worker

@@ -175,7 +175,8 @@ def table(cells: list[Cell]) -> str:
             for b in BACKENDS:
                 c = _lookup(cells, n, mode, b)
                 ratio = lm.solve_ms_median / c.solve_ms_median if lm and c.solve_ms_median > 0 else float("nan")
-                row += f" {c.solve_ms_median:7.3f} {c.wall_ms_median:7.3f} {c.iterations_median:4.0f} {c.failures:4d} {ratio:4.1f} |"
+                row += (f" {c.solve_ms_median:7.3f} {c.wall_ms_median:7.3f} {c.iterations_median:4.0f}"
+                        f" {c.failures:4d} {ratio:4.1f} |")
                 edges = c.edges
             lines.append(f"{n:>4} {edges:>5} {mode:>4} |{row}")
     lines.append("solve = median Plan.solve_time_s (ms), wall = median time around plan() incl. Python (ms),")
@@ -200,7 +201,8 @@ def goals(cells: list[Cell]) -> list[dict]:
     f3, lm3, ip3 = fastest(3, "warm"), _lookup(cells, 3, "warm", "lm"), _lookup(cells, 3, "warm", "ipopt")
     if f3 and lm3 and ip3:
         out.append({"goal": f"n=3 warm: fastest backend median <= {GOAL_N3_FASTEST_MS} ms",
-                    "value": f"{f3.backend} {f3.solve_ms_median:.3f} ms", "pass": f3.solve_ms_median <= GOAL_N3_FASTEST_MS})
+                    "value": f"{f3.backend} {f3.solve_ms_median:.3f} ms",
+                    "pass": f3.solve_ms_median <= GOAL_N3_FASTEST_MS})
         speedup = lm3.solve_ms_median / f3.solve_ms_median
         out.append({"goal": f"n=3 warm: fastest >= {GOAL_N3_SPEEDUP_VS_LM:g}x faster than LM",
                     "value": f"{f3.backend} {speedup:.1f}x", "pass": speedup >= GOAL_N3_SPEEDUP_VS_LM})
@@ -210,7 +212,8 @@ def goals(cells: list[Cell]) -> list[dict]:
         f64 = fastest(64, mode)
         if f64:
             out.append({"goal": f"n=64 {mode}: fastest backend median <= {GOAL_N64_FASTEST_MS:g} ms",
-                        "value": f"{f64.backend} {f64.solve_ms_median:.3f} ms", "pass": f64.solve_ms_median <= GOAL_N64_FASTEST_MS})
+                        "value": f"{f64.backend} {f64.solve_ms_median:.3f} ms",
+                        "pass": f64.solve_ms_median <= GOAL_N64_FASTEST_MS})
     return out
 
 
@@ -226,8 +229,10 @@ def _sizes(text: str) -> tuple[int, ...]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sizes", type=_sizes, default=None, help=f"comma-separated n (default {','.join(map(str, DEFAULT_SIZES))})")
-    parser.add_argument("--repeats", type=int, default=None, help="timed samples per cell (default 500; 50 with --quick)")
+    parser.add_argument("--sizes", type=_sizes, default=None,
+                        help=f"comma-separated n (default {','.join(map(str, DEFAULT_SIZES))})")
+    parser.add_argument("--repeats", type=int, default=None,
+                        help="timed samples per cell (default 500; 50 with --quick)")
     parser.add_argument("--quick", action="store_true", help=f"sizes {','.join(map(str, QUICK_SIZES))} and 50 repeats")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the numbers as JSON")

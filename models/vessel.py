@@ -420,7 +420,7 @@ class VesselState:
 
     @classmethod
     def initial(cls, positions, heading=0.0, params: VesselParams = DUCKLING, *,
-                surge_mps=0.0, yaw_rate_rad_s=0.0, battery_wh=None) -> "VesselState":
+                surge_mps=0.0, yaw_rate_rad_s=0.0, battery_wh=None) -> VesselState:
         """A fleet at ``positions`` (n, 2) m with ``heading`` rad (scalar or (n,)), at rest
         unless ``surge_mps``/``yaw_rate_rad_s`` are given, nothing used, batteries full
         (``params.battery_energy_wh``) unless ``battery_wh`` (scalar or (n,), Wh) is given."""
@@ -433,7 +433,7 @@ class VesselState:
                    _vector(yaw_rate_rad_s, n, "yaw_rate_rad_s"), np.zeros(n), _vector(battery, n, "battery_wh"))
 
     @classmethod
-    def _trusted(cls, positions, heading, surge, yaw_rate, used, battery, power) -> "VesselState":
+    def _trusted(cls, positions, heading, surge, yaw_rate, used, battery, power) -> VesselState:
         # Fast path for step(): the arrays are fresh, of the right shape and finite.
         self = object.__new__(cls)
         self.__dict__.update(positions=positions, heading=heading, surge_mps=surge,

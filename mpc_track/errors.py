@@ -6,7 +6,6 @@ Each is a subclass of the built-in a caller would expect (``ValueError`` for bad
 
 from __future__ import annotations
 
-
 from mpc_track.models.errors import MpcTrackError  # the root lives in the bottom layer
 
 __all__ = ["ConfigError", "EstimationError", "FlowError", "FormationError", "MpcTrackError", "ParameterError",

@@ -305,7 +305,8 @@ class Formation:
             raise FormationError(f"edges refer to agents outside 0..{self._n - 1}")
         selfloops = e[:, 0] == e[:, 1]
         if np.any(selfloops):
-            raise FormationError(f"self edge ({e[selfloops][0, 0]}, {e[selfloops][0, 0]}): an agent has no distance to itself")
+            agent = e[selfloops][0, 0]
+            raise FormationError(f"self edge ({agent}, {agent}): an agent has no distance to itself")
         key = np.sort(e, axis=1)
         _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
         if np.any(counts > 1):

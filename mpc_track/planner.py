@@ -37,8 +37,15 @@ from mpc_track.errors import ParameterError, PlannerError
 from mpc_track.formation import Formation
 from mpc_track.models.checks import readonly
 from mpc_track.models.vessel import DUCKLING, VesselParams, propulsion_energy_wh
-from mpc_track.validation import (check_alpha, check_apart, check_count, check_per_agent, check_point,
-                                  check_positions, check_positive)
+from mpc_track.validation import (
+    check_alpha,
+    check_apart,
+    check_count,
+    check_per_agent,
+    check_point,
+    check_positions,
+    check_positive,
+)
 
 SOLVERS = ("ipopt", "sqp", "lm")
 DEFAULT_ALPHA = 0.05

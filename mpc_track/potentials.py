@@ -82,7 +82,8 @@ class Symbols:
         """Eq. (20), stacked (2n,), built from R and e, not from V_tot (so tests compare two paths)."""
         pts = ca.reshape(self.x, 2, self.n)
         centroid_error = ca.sum2(pts) / self.n - self.x_t
-        pull = ca.repmat(centroid_error, 1, self.n) + ca.repmat(self.alpha.T, 2, 1) * (pts - ca.reshape(self.x_n, 2, self.n))
+        moved = pts - ca.reshape(self.x_n, 2, self.n)
+        pull = ca.repmat(centroid_error, 1, self.n) + ca.repmat(self.alpha.T, 2, 1) * moved
         return self.formation_flow - ca.reshape(pull, 2 * self.n, 1)
 
     def total(self, cost: str) -> ca.SX:
@@ -206,7 +207,8 @@ def _function(n: int, edges_key: bytes, what: str, cost: str | None, order: int)
         expr = ca.gradient(expr, s.x)
     elif order == 2:
         expr = ca.hessian(expr, s.x)[0]
-    return ca.Function(f"{what}_{str(cost).replace('-', '_')}_{order}", [getattr(s, k) for k in _INPUTS], [expr], list(_INPUTS), ["out"])
+    name = f"{what}_{str(cost).replace('-', '_')}_{order}"
+    return ca.Function(name, [getattr(s, k) for k in _INPUTS], [expr], list(_INPUTS), ["out"])
 
 
 def _evaluate(what: str, x, formation: Formation, *, cost=None, order=0, x_t=None, x_n=None, alpha=None):
@@ -224,7 +226,8 @@ def _evaluate(what: str, x, formation: Formation, *, cost=None, order=0, x_t=Non
     if cost == "target-node":
         gaps = np.linalg.norm(xs - args["x_t"], axis=1)
         if np.any(gaps <= 1e-9 * float(formation.distances.max())):
-            raise PositionError(f"agent {int(np.argmin(gaps))} sits on the target: the target-node potential is infinite there")
+            raise PositionError(f"agent {int(np.argmin(gaps))} sits on the target: the target-node potential is "
+                                "infinite there")
     out = compiled(formation, what, cost, order)(*[args[k] for k in _INPUTS])
     return np.array(out.full())
 
@@ -328,7 +331,8 @@ def hessian(potential: Callable, x, formation: Formation, *args, **kwargs) -> np
 def _derivative(potential, order, x, formation, *args, **kwargs):
     what = _SYMBOLIC_NAME.get(potential)
     if what is None:
-        raise ParameterError(f"{getattr(potential, '__name__', potential)!r} is not one of {[f.__name__ for f in _SYMBOLIC_NAME]}")
+        known = [f.__name__ for f in _SYMBOLIC_NAME]
+        raise ParameterError(f"{getattr(potential, '__name__', potential)!r} is not one of {known}")
     if what != "total":
         if args or kwargs:
             raise ParameterError(f"{potential.__name__} takes only (x, formation)")

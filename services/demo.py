@@ -5,7 +5,8 @@ Boats are ideal single integrators (:class:`~mpc_track.models.plant.Plant` with
 from the boats' positions x_{·,N} and the target position x_{T,N}, and each boat then moves in
 a straight line at constant speed toward its planned point, covering at most v_max·τ
 (v_max = 1.5 m/s, the ducklings' top speed, Table I of the paper). Estimation is ideal: the
-planner sees the true target position; guidance commands every move (no arrival radius). The target drives a seeded waypoint path at
+planner sees the true target position; guidance commands every move (no arrival radius). The
+target drives a seeded waypoint path at
 0.5 m/s, like the hand-driven target boat of the paper's experiments, and the boats start
 nearly collinear with it, as in Fig. 9.
 
@@ -343,7 +344,8 @@ def plot(result: DemoResult, path: Path) -> None:
         ax_d.axhline(d, color="0.4", ls="--", lw=1)
         if few:
             name = "√3·r" if cfg.n == 3 else "d"
-            ax_d.annotate(f"{name} = {d:.3g} m", (t[-1], d), xytext=(-4, 3), textcoords="offset points", ha="right", fontsize=8)
+            ax_d.annotate(f"{name} = {d:.3g} m", (t[-1], d), xytext=(-4, 3), textcoords="offset points",
+                          ha="right", fontsize=8)
     ax_d.set_xlabel("time (s)")
     ax_d.set_ylabel("distance (m)")
     ax_d.set_title("boat–target (solid) and boat–boat (dotted) distances; desired dashed")
@@ -398,7 +400,8 @@ def format_summary(summary: dict) -> str:
     """A few human lines about a run's :func:`summarize` output."""
     p, fin, sep, pl = summary["parameters"], summary["final"], summary["min_separation"], summary["planner"]
     lines = [
-        f"demo: {p['n']} boats, r = {p['radius_m']:g} m, solver {p['solver']}, {p['samples']} samples x {p['tau_s']:g} s",
+        f"demo: {p['n']} boats, r = {p['radius_m']:g} m, solver {p['solver']}, "
+        f"{p['samples']} samples x {p['tau_s']:g} s",
         f"  final ({fin['time_s']:g} s): max edge error {fin['max_abs_edge_error_m']:.2f} m, "
         f"centroid-target {fin['centroid_error_m']:.2f} m",
         f"  closest approach {sep['distance_m']:.1f} m (boats {sep['boats'][0]} and {sep['boats'][1]} "

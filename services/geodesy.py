@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import pymap3d
 
-from mpc_track.models.checks import finite_float
 from mpc_track.errors import PositionError
+from mpc_track.models.checks import finite_float
 
 __all__ = ["MissionOrigin"]
 

@@ -11,13 +11,20 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 
-from mpc_track.models.acoustics import Detection
 from mpc_track.errors import ParameterError
+from mpc_track.models.acoustics import Detection
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.receivers import (DEFAULT_DEPTH_SCALING, DEFAULT_POSITION_LIMITS,
-                                          DepthScaling, PositionLimits, TagDepths,
-                                          check_receiver_map, match_receiver, receiver_key,
-                                          to_detection)
+from mpc_track.services.receivers import (
+    DEFAULT_DEPTH_SCALING,
+    DEFAULT_POSITION_LIMITS,
+    DepthScaling,
+    PositionLimits,
+    TagDepths,
+    check_receiver_map,
+    match_receiver,
+    receiver_key,
+    to_detection,
+)
 from mpc_track.services.tbr_lines import TbrDetection
 
 __all__ = ["BoatPositionLookup", "ReceiverRegistry"]

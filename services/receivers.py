@@ -17,13 +17,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpc_track.models.acoustics import Detection
 from mpc_track.errors import ParameterError
+from mpc_track.models.acoustics import Detection
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.tbr_lines import (ID_ONLY_PROTOCOLS, MAX_UNIX_S, MIN_UNIX_S, REASONS,
-                                          TAG_DATA_MAX, ProtocolError, TbrDetection,
-                                          TbrSensorReading, nmea_checksum, parse_tbr_line,
-                                          serial_numbers)
+from mpc_track.services.tbr_lines import (
+    ID_ONLY_PROTOCOLS,
+    MAX_UNIX_S,
+    MIN_UNIX_S,
+    REASONS,
+    TAG_DATA_MAX,
+    ProtocolError,
+    TbrDetection,
+    TbrSensorReading,
+    nmea_checksum,
+    parse_tbr_line,
+    serial_numbers,
+)
 
 __all__ = [
     # re-exported from tbr_lines: the parser

@@ -53,7 +53,8 @@ def record_from_run(run_log: str | Path, truth_log: str | Path) -> Record:
     target = np.array([s["target_enu_m"] for s in states], float)
     battery = np.array([s["battery_wh"] for s in states], float)
     if "origin" in truth_header and "origin" in header["run"]:
-        into_run_frame = _reframe(MissionOrigin(*truth_header["origin"][:2]), MissionOrigin(*header["run"]["origin"][:2]))
+        into_run_frame = _reframe(MissionOrigin(*truth_header["origin"][:2]),
+                                  MissionOrigin(*header["run"]["origin"][:2]))
         boats, target = into_run_frame(boats), into_run_frame(target)
     sample_t = np.array([r["t_s"] for r in samples], float)
     inside = (sample_t >= t[0]) & (sample_t <= t[-1])

@@ -203,7 +203,8 @@ class ServiceConfig:
             object.__setattr__(self, "origin", (lat, lon))
         if self.formation not in FORMATIONS:
             raise ConfigError(f"formation must be one of {FORMATIONS}, got {self.formation!r}")
-        for name in ("radius_m", "spacing_m", "tau_s", "max_speed_mps", "lost_after_s", "startup_timeout_s", "sound_speed_mps",
+        for name in ("radius_m", "spacing_m", "tau_s", "max_speed_mps", "lost_after_s", "startup_timeout_s",
+                     "sound_speed_mps",
                      "position_rate_hz"):
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
         for name in ("alpha", "min_speed_mps", "hold_radius_m", "toa_sigma_s", "receiver_position_sigma_m"):

@@ -18,12 +18,19 @@ from __future__ import annotations
 
 import math
 
-from mpc_track.models.acoustics import Detection
 from mpc_track.errors import ParameterError
+from mpc_track.models.acoustics import Detection
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.receivers import DEFAULT_DEPTH_SCALING, DepthScaling
-from mpc_track.services.tbr_lines import (MAX_UNIX_S, MIN_UNIX_S, ProtocolError, TbrDetection,
-                                          TbrSensorReading, nmea_checksum, parse_tbr_line)
+from mpc_track.services.tbr_lines import (
+    MAX_UNIX_S,
+    MIN_UNIX_S,
+    ProtocolError,
+    TbrDetection,
+    TbrSensorReading,
+    nmea_checksum,
+    parse_tbr_line,
+)
 
 __all__ = ["DEFAULT_EPOCH_UNIX_S", "format_tbr_line", "format_tbr_record",
            "format_sensor_line"]

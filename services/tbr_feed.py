@@ -22,8 +22,7 @@ from mpc_track.errors import MpcTrackError, ParameterError
 from mpc_track.services.receiver_registry import ReceiverRegistry
 from mpc_track.services.receivers import require_clock_set
 from mpc_track.services.tbr_framing import ControlLine, RecordFramer
-from mpc_track.services.tbr_lines import (ProtocolError, TbrDetection, TbrSensorReading,
-                                          parse_tbr_line)
+from mpc_track.services.tbr_lines import ProtocolError, TbrDetection, TbrSensorReading, parse_tbr_line
 
 __all__ = ["FeedCounters", "FeedStateError", "ReceiverCounters", "TbrFeed"]
 

@@ -64,8 +64,10 @@ def test_hadolint_does_find_problems(tmp_path):
 
 
 def test_the_build_copies_every_package_folder_and_the_context_keeps_them():
-    package_dirs = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"].values())
-    copied = {exec_args.split()[0].rstrip("/") for word, exec_args in instructions(DOCKERFILE.read_text()) if word == "COPY"}
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    package_dirs = set(setuptools["package-dir"].values())
+    copied = {exec_args.split()[0].rstrip("/") for word, exec_args in instructions(DOCKERFILE.read_text())
+              if word == "COPY"}
     copied = {c for c in copied if not c.startswith("--")}
     assert package_dirs <= copied
     assert {"pyproject.toml", "README.md"} <= {part for word, a in instructions(DOCKERFILE.read_text())

@@ -57,7 +57,8 @@ def test_nothing_imports_the_bare_folder_names():
     """``import models`` would pick up whatever ``models`` package comes first on sys.path."""
     files = [f for layer in LAYERS for f in python_files(layer)]
     files += sorted((ROOT / "tests").rglob("*.py")) + sorted((ROOT / "benchmarks").rglob("*.py"))
-    bare = {str(f.relative_to(ROOT)): sorted(m for m in imported_modules(f) if m.split(".")[0] in ("models", "services"))
+    bare = {str(f.relative_to(ROOT)): sorted(m for m in imported_modules(f)
+                                             if m.split(".")[0] in ("models", "services"))
             for f in files}
     assert {f: bad for f, bad in bare.items() if bad} == {}
 

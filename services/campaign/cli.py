@@ -55,7 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     what.add_argument("--list-parameters", action="store_true", help="list the parameters a run can vary and exit")
     how = parser.add_argument_group("where and how")
     how.add_argument("--out", metavar="DIR", help="campaign directory (results.parquet, runs/)")
-    how.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler (default: a local cluster)")
+    how.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                     help="an existing Dask scheduler (default: a local cluster)")
     how.add_argument("--workers", type=int, metavar="N", help="local cluster size (default: one per core)")
     how.add_argument("--dashboard-address", default=":8787", metavar="[HOST]:PORT",
                      help="local cluster's dashboard (default :8787; 'none' for none)")

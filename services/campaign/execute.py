@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import os
 import traceback as tb
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from mpc_track.services.campaign.run import build, run_one
 from mpc_track.services.campaign.spec import CampaignError, CampaignSpec, RunSpec

@@ -23,9 +23,10 @@ import json
 import math
 import re
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from mpc_track.models.errors import MpcTrackError
 
@@ -67,7 +68,8 @@ class Parameter:
             try:
                 value = self.kind(value) if self.kind is float else int(value, 10)
             except ValueError:
-                raise CampaignError(f"{key}: {value!r} is not a {self.kind.__name__}; allowed: {self.allowed}") from None
+                raise CampaignError(f"{key}: {value!r} is not a {self.kind.__name__}; "
+                                    f"allowed: {self.allowed}") from None
         if isinstance(value, bool) or not isinstance(value, (str, int, float)):
             raise CampaignError(f"{key}: {value!r} is not a {self.kind.__name__}; allowed: {self.allowed}")
         if self.kind is int and not float(value).is_integer():

@@ -9,7 +9,6 @@ to a tlog.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 from collections.abc import AsyncIterator, Callable, Sequence
@@ -22,11 +21,14 @@ from mpc_track.services.mavlink.boat import Boat
 from mpc_track.services.mavlink.clock import FleetClock
 from mpc_track.services.mavlink.errors import LinkError, LinkSpecError
 from mpc_track.services.mavlink.events import EventBus, LinkEvent
-from mpc_track.services.mavlink.signing import (key_from_passphrase, new_signing_state,
-                                                replay_table_guard, signing_timestamp_now)
+from mpc_track.services.mavlink.signing import (
+    key_from_passphrase,
+    new_signing_state,
+    replay_table_guard,
+    signing_timestamp_now,
+)
 from mpc_track.services.mavlink.tlog import TlogWriter
-from mpc_track.services.mavlink.transports import (ConnectionSpec, Transport, open_transport,
-                                                   parse_connection)
+from mpc_track.services.mavlink.transports import ConnectionSpec, Transport, open_transport, parse_connection
 
 __all__ = ["Link", "LinkConfig", "LinkCounters"]
 

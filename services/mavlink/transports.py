@@ -113,7 +113,7 @@ class Transport:
 
 
 class _DatagramProtocol(asyncio.DatagramProtocol):
-    def __init__(self, owner: "_UdpTransport"):
+    def __init__(self, owner: _UdpTransport):
         self._owner = owner
 
     def datagram_received(self, data: bytes, addr) -> None:

@@ -16,8 +16,8 @@ import math
 import signal
 import sys
 
-from mpc_track.models.errors import MpcTrackError
 from mpc_track.errors import ParameterError
+from mpc_track.models.errors import MpcTrackError
 
 __all__ = ["add_arguments", "main", "parse_udp_address"]
 
@@ -143,9 +143,11 @@ def build_config(args: argparse.Namespace):
                     packet_loss=args.packet_loss, gps_sigma_m=args.gps_noise)
     return FleetConfig(
         boats=args.boats, gcs=tuple(gcs), tbr=None if args.tbr is None else parse_udp_address(args.tbr),
-        listen=_listen(args.listen, gcs), speedup=args.speedup, origin=MissionOrigin(*_pairs(args.origin, "--origin", 2)),
+        listen=_listen(args.listen, gcs), speedup=args.speedup,
+        origin=MissionOrigin(*_pairs(args.origin, "--origin", 2)),
         seed=args.seed, target=args.target, duration_s=args.duration, physics_dt_s=args.physics_dt,
-        current_mps=_pairs(args.current, "--current", 2)[:2], params=dict(parse_param_assignment(p) for p in args.param),
+        current_mps=_pairs(args.current, "--current", 2)[:2],
+        params=dict(parse_param_assignment(p) for p in args.param),
         faults=faults, signing_key=key, receiver_serials=dict(_serial(s) for s in args.receiver_serial),
         truth_path=args.truth, truth_interval_s=args.truth_interval, epoch_unix_s=args.epoch_unix_s,
         ring_radius_m=args.start_ring)

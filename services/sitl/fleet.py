@@ -162,7 +162,7 @@ def _target(config: FleetConfig, rng: np.random.Generator) -> TargetModel:
 
 
 class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, fleet: "Fleet"):
+    def __init__(self, fleet: Fleet):
         self.fleet = fleet
 
     def datagram_received(self, data, addr):

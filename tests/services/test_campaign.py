@@ -106,7 +106,8 @@ def test_killed_half_way_a_rerun_finishes_only_the_rest(cluster, tmp_path, runs)
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120
-        while len(list((out / "runs").glob("*.json"))) < runs // 3 and process.poll() is None and time.monotonic() < deadline:
+        while (len(list((out / "runs").glob("*.json"))) < runs // 3 and process.poll() is None
+               and time.monotonic() < deadline):
             time.sleep(0.01)
     finally:
         os.killpg(process.pid, signal.SIGKILL)
@@ -193,8 +194,8 @@ def test_run_directories_and_report(cluster, tmp_path):
         folder = out / "runs" / run.run_id
         assert json.loads((folder / "summary.json").read_text())["scenario"]["alpha"][0] == run.values["alpha_0"]
         assert (folder / "distances.png").stat().st_size > 0
-    assert varied_parameters(pd.read_parquet(out / "results.parquet"), json.loads((out / "campaign.json").read_text())) \
-        == ["alpha_0"]
+    table = pd.read_parquet(out / "results.parquet")
+    assert varied_parameters(table, json.loads((out / "campaign.json").read_text())) == ["alpha_0"]
     paths, text = write_report(out)
     assert [p.name for p in paths] == ["distributions.png", "pareto.png"]
     assert all(p.stat().st_size > 10_000 for p in paths) and text.startswith("4 runs, 4 ok, 0 failed")

@@ -7,7 +7,8 @@ import pytest
 
 from mpc_track.models.errors import MpcTrackError
 from mpc_track.services.campaign import CampaignError, CampaignSpec, main
-from mpc_track.services.campaign.cli import parse_args as parse, spec_from_args
+from mpc_track.services.campaign.cli import parse_args as parse
+from mpc_track.services.campaign.cli import spec_from_args
 from mpc_track.services.campaign.run import build, flatten
 from mpc_track.services.campaign.spec import RunSpec, load_toml, merge_command_line, spec_from_dict
 
@@ -35,7 +36,8 @@ def test_a_bad_value_names_its_key_and_what_is_allowed(fixed, words):
 
 
 def test_grid_times_seeds_gives_every_combination_once():
-    spec = CampaignSpec("paper-r50", fixed={"duration_s": 80}, grid={"radius_m": [25, 50, 100], "solver": ["ipopt", "sqp"]},
+    spec = CampaignSpec("paper-r50", fixed={"duration_s": 80},
+                        grid={"radius_m": [25, 50, 100], "solver": ["ipopt", "sqp"]},
                         seeds=4)
     runs = spec.runs()
     combos = {(r.values["radius_m"], r.values["solver"], r.values["seed"]) for r in runs}

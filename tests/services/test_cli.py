@@ -57,7 +57,8 @@ def test_main_returns_codes_instead_of_exiting(capsys):
 
 
 def test_importing_the_cli_is_light():
-    code = "import sys, mpc_track.services.cli; print(sorted(m for m in ('numpy', 'casadi', 'matplotlib', 'scipy') if m in sys.modules))"
+    code = ("import sys, mpc_track.services.cli; "
+            "print(sorted(m for m in ('numpy', 'casadi', 'matplotlib', 'scipy') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"

@@ -12,12 +12,19 @@ import numpy as np
 import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from test_mavlink_peer import ORIGIN_LAT_DEG, ORIGIN_LON_DEG, PeerFleet
 
 from mpc_track.models.errors import MpcTrackError
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.mavlink import (CommandError, Link, LinkConfig, LinkError, LinkSpecError,
-                                        compass_deg_to_enu_rad, parse_connection)
-from test_mavlink_peer import ORIGIN_LAT_DEG, ORIGIN_LON_DEG, PeerFleet
+from mpc_track.services.mavlink import (
+    CommandError,
+    Link,
+    LinkConfig,
+    LinkError,
+    LinkSpecError,
+    compass_deg_to_enu_rad,
+    parse_connection,
+)
 
 ORIGIN = MissionOrigin(ORIGIN_LAT_DEG, ORIGIN_LON_DEG)
 QUICK = dict(ack_timeout_s=0.2, command_retries=2)

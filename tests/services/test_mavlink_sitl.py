@@ -16,8 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.errors import PositionError
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.mavlink import (CommandError, Link, LinkConfig, LinkSpecError,
-                                        key_from_passphrase)
+from mpc_track.services.mavlink import CommandError, Link, LinkConfig, LinkSpecError, key_from_passphrase
 from mpc_track.services.sitl.faults import Faults, SilentWindow
 from mpc_track.services.sitl.fleet import Fleet, FleetConfig
 

@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from test_mavlink_peer import ORIGIN_LAT_DEG, ORIGIN_LON_DEG, PeerFleet
 
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink import FleetClock, Link, LinkConfig, key_from_passphrase
-from test_mavlink_peer import ORIGIN_LAT_DEG, ORIGIN_LON_DEG, PeerFleet
 
 ORIGIN = MissionOrigin(ORIGIN_LAT_DEG, ORIGIN_LON_DEG)
 PASSPHRASE = "fish are friends"
@@ -75,8 +75,8 @@ async def test_signed_boat_accepted_unsigned_and_wrong_key_dropped():
         host, port = link.local_addresses[0]
         import socket
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            for sysid, packer in ((7, _boat_packer(7)),  # unsigned
-                                  (8, _boat_packer(8, hashlib.sha256(b"wrong").digest()))):
+            for packer in (_boat_packer(7),  # unsigned
+                           _boat_packer(8, hashlib.sha256(b"wrong").digest())):
                 for _ in range(5):
                     sock.sendto(_heartbeat(packer), (host, port))
             # RADIO_STATUS comes unsigned from SiK radios: let through, as ArduPilot does

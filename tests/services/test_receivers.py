@@ -10,15 +10,21 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 from mpc_track.errors import MpcTrackError, ParameterError
+from mpc_track.models.acoustics import Detection
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.receivers import (REASONS, DepthScaling, ProtocolError, TbrDetection,
-                                TbrSensorReading, nmea_checksum, parse_tbr_line, to_detection)
-from mpc_track.estimation.grouping import GroupingParams, PingGrouper
+from mpc_track.services.receivers import (
+    REASONS,
+    DepthScaling,
+    ProtocolError,
+    TbrDetection,
+    TbrSensorReading,
+    nmea_checksum,
+    parse_tbr_line,
+    to_detection,
+)
+from mpc_track.services.tbr_emitter import DEFAULT_EPOCH_UNIX_S, format_sensor_line, format_tbr_line, format_tbr_record
 from mpc_track.services.tbr_feed import TbrFeed
-from mpc_track.services.tbr_emitter import (DEFAULT_EPOCH_UNIX_S, format_sensor_line, format_tbr_line,
-                                  format_tbr_record)
 
 V1 = "$TBR,000001,1464349787,245,S256,1,0,8,2329,4807.192,N,1131.161,E,1,12,0.9*11"
 V2 = "$00045,1478085106,279,S256,40,14,43,67,103,63.332303,10.075933"

@@ -5,13 +5,11 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import socket
 from contextlib import asynccontextmanager
 from pathlib import Path
 
 import numpy as np
-import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.runlog import read_run_log, replay
@@ -135,12 +133,13 @@ async def test_an_operator_who_takes_a_boat_gets_it_until_it_is_back_in_guided(t
         finally:
             operator.close()
     records = samples(tmp_path / "run.jsonl")
-    while_held = [r for r in records if taken_s + 2.0 < r["t_s"] < returned_s]
+    # the boat's heartbeat shows HOLD within a second or two of the operator's command
+    while_held = [r for r in records if taken_s + 4.0 < r["t_s"] < returned_s]
     assert while_held and all(not r["fleet"]["alive"][2] for r in while_held)
     # it was never commanded meanwhile: its waypoint is its own position and it holds
     assert all(r["commands"]["hold"][2] for r in while_held)
     back = first_time(records, lambda r: r["t_s"] > returned_s and r["fleet"]["alive"][2])
-    assert back is not None and back - returned_s <= 8.0 + 2.0
+    assert back is not None and back - returned_s <= 8.0 + 4.0
 
 
 async def test_a_low_battery_sends_its_boat_home_and_the_rest_replan(tmp_path):

@@ -38,7 +38,8 @@ class Mission:
         self.fleet = subprocess.Popen(
             [sys.executable, "-m", "mpc_track.services.sitl", "--boats", "3", "--gcs", f"udp:127.0.0.1:{self.gcs}",
              "--tbr", f"udp:127.0.0.1:{self.tbr}", "--speedup", f"{SPEEDUP:g}", "--target", "stationary",
-             "--truth", str(self.truth), "--param", "FS_GCS_ENABLE=1", "--param", f"FS_GCS_TIMEOUT={FS_GCS_TIMEOUT_S:g}",
+             "--truth", str(self.truth), "--param", "FS_GCS_ENABLE=1",
+             "--param", f"FS_GCS_TIMEOUT={FS_GCS_TIMEOUT_S:g}",
              *extra], stdout=(tmp_path / "sitl.log").open("w"), stderr=subprocess.STDOUT)
 
     def serve(self, *extra: str) -> subprocess.Popen:

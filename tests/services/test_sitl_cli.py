@@ -9,10 +9,10 @@ import sys
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
+from test_sitl_support import LOCALHOST
 
 from mpc_track.services.receivers import parse_tbr_line
 from mpc_track.services.sitl.cli import add_arguments, build_config, parse_udp_address
-from test_sitl_support import LOCALHOST
 
 
 def sitl(*args, timeout_s=60.0):
@@ -32,7 +32,7 @@ def received(s):
     while True:
         try:
             out.append(s.recv(65535))
-        except (TimeoutError, socket.timeout):
+        except TimeoutError:
             return out
 
 
@@ -41,7 +41,8 @@ def test_a_short_run_sends_mavlink_tbr_lines_and_writes_the_truth(tmp_path):
     truth = tmp_path / "truth.jsonl"
     try:
         done = sitl("--boats", "2", "--speedup", "400", "--duration", "42", "--target", "paper-path",
-                    "--gcs", f"udp:{LOCALHOST}:{gcs.getsockname()[1]}", "--tbr", f"udp:{LOCALHOST}:{tbr.getsockname()[1]}",
+                    "--gcs", f"udp:{LOCALHOST}:{gcs.getsockname()[1]}",
+                    "--tbr", f"udp:{LOCALHOST}:{tbr.getsockname()[1]}",
                     "--truth", str(truth), "--param", "FS_GCS_ENABLE=1", "--seed", "3")
         assert done.returncode == 0, done.stderr
         datagrams, lines = received(gcs), received(tbr)
@@ -53,7 +54,8 @@ def test_a_short_run_sends_mavlink_tbr_lines_and_writes_the_truth(tmp_path):
     assert {m.get_srcSystem() for m in heartbeats} == {1, 2}
     assert all(m.type == M.MAV_TYPE_SURFACE_BOAT and m.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA for m in heartbeats)
     detections = [parse_tbr_line(line.decode("ascii")) for line in lines]
-    assert {d.serial_number for d in detections} == {1, 2} and len(detections) == 12  # 6 pings (t = 0, 8, ..., 40 s), 2 boats
+    # 6 pings (t = 0, 8, ..., 40 s), 2 boats
+    assert {d.serial_number for d in detections} == {1, 2} and len(detections) == 12
     rows = [json.loads(line) for line in truth.read_text().splitlines()]
     assert rows[0]["type"] == "header" and rows[0]["params"] == {"FS_GCS_ENABLE": 1.0}
     states = [r for r in rows if r["type"] == "state"]

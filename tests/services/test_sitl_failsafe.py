@@ -4,7 +4,6 @@ HOLD within FS_GCS_TIMEOUT + 1 s of simulated time, seen in the boat's own HEART
 import threading
 
 from pymavlink.dialects.v20 import ardupilotmega as M
-
 from test_sitl_support import GroundStation, free_udp_port, running_fleet, wait_until
 
 SPEEDUP = 10.0

@@ -7,7 +7,6 @@ import time
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
-
 from test_sitl_support import LOCALHOST, GroundStation, free_udp_port, running_fleet, wait_until
 
 DATAGRAMS = 100_000
@@ -33,7 +32,8 @@ def well_formed(rng: np.random.Generator):
     if kind == 2:
         return M.MAVLink_set_mode_message(target, int(rng.integers(256)), int(rng.integers(2**32)))
     if kind == 3:
-        name = rng.choice([b"WP_RADIUS", b"FS_GCS_ENABLE", b"SYSID_THISMAV", b"NOPE", bytes(rng.integers(0, 256, 16, dtype=np.uint8))])
+        garbage = bytes(rng.integers(0, 256, 16, dtype=np.uint8))
+        name = rng.choice([b"WP_RADIUS", b"FS_GCS_ENABLE", b"SYSID_THISMAV", b"NOPE", garbage])
         return M.MAVLink_param_set_message(target, 1, name, f(), int(rng.integers(256)))
     if kind == 4:
         return M.MAVLink_mission_item_int_message(target, 1, 0, int(rng.integers(256)), int(rng.integers(65536)),

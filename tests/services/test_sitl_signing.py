@@ -7,11 +7,10 @@ import socket
 import time
 
 from pymavlink.dialects.v20 import ardupilotmega as M
+from test_sitl_mavproxy import fly_with_mavproxy
+from test_sitl_support import LOCALHOST, GroundStation, MavProxy, free_udp_port, running_fleet, wait_arrival, wait_until
 
 from mpc_track.services.mavlink.signing import key_from_passphrase, signing_timestamp_now
-from test_sitl_mavproxy import fly_with_mavproxy
-from test_sitl_support import (LOCALHOST, GroundStation, MavProxy, free_udp_port, running_fleet, wait_arrival,
-                               wait_until)
 
 PASSPHRASE = "duckling-fleet"
 KEY = key_from_passphrase(PASSPHRASE)
@@ -45,8 +44,8 @@ def test_unsigned_and_wrongly_signed_repositions_are_ignored_a_signed_one_obeyed
                 for key in (None, key_from_passphrase("not-the-passphrase")):
                     before = fleet.call(lambda: fleet.fleet.counters["signature_rejected"])
                     raw.sendto(reposition_bytes(lat, lon, key), fleet.fleet.local_address)
-                    wait_until(lambda: fleet.call(lambda: fleet.fleet.counters["signature_rejected"]) > before,
-                               what="the rejection")
+                    wait_until(lambda before=before: fleet.call(lambda: fleet.fleet.counters["signature_rejected"])
+                               > before, what="the rejection")
             t0 = fleet.t_s()
             wait_until(lambda: fleet.t_s() > t0 + 20.0, what="20 s of simulated time")
             assert math.dist(fleet.position(1), start) < 1.0  # still holding where it was

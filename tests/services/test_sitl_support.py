@@ -54,7 +54,7 @@ class FleetThread:
         finally:
             self._loop.close()
 
-    def start(self, timeout_s: float = 10.0) -> "FleetThread":
+    def start(self, timeout_s: float = 10.0) -> FleetThread:
         self._thread.start()
         deadline = time.monotonic() + timeout_s
         while self.fleet.local_address is None:
@@ -257,4 +257,5 @@ def wait_until(predicate, timeout_s: float = 20.0, what: str = "the condition"):
 def wait_arrival(runner: FleetThread, goal, sysid: int = 1, timeout_s: float = 30.0):
     """Until boat ``sysid`` (the plant's truth) is within WP_RADIUS + 1 m of ``goal`` (ENU m)."""
     radius = runner.call(lambda: runner.fleet.vehicles[sysid - 1].params["WP_RADIUS"])
-    wait_until(lambda: math.dist(runner.position(sysid), goal) < radius + 1.0, timeout_s, what=f"boat {sysid} at {goal}")
+    wait_until(lambda: math.dist(runner.position(sysid), goal) < radius + 1.0, timeout_s,
+               what=f"boat {sysid} at {goal}")

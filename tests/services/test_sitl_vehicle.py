@@ -136,7 +136,8 @@ def test_position_target_and_change_speed():
     assert np.allclose(v.target_enu, (-30.0, 40.0), atol=0.02)
     assert ack_of(command(v, M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.7), M.MAV_CMD_DO_CHANGE_SPEED) == 0
     assert v.speed_mps == pytest.approx(0.7)
-    assert ack_of(command(v, M.MAV_CMD_DO_CHANGE_SPEED, 1, float("nan")), M.MAV_CMD_DO_CHANGE_SPEED) == M.MAV_RESULT_FAILED
+    reply = command(v, M.MAV_CMD_DO_CHANGE_SPEED, 1, float("nan"))
+    assert ack_of(reply, M.MAV_CMD_DO_CHANGE_SPEED) == M.MAV_RESULT_FAILED
 
 
 def test_mission_item_int_current_2_is_a_guided_target():
@@ -161,9 +162,11 @@ def test_parameters_list_read_set_and_refusal():
     assert {"WP_RADIUS", "WP_SPEED", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "SYSID_THISMAV"} <= set(names)
     assert [m.param_index for m in values] == list(range(len(values)))
     assert all(m.param_count == len(values) for m in values)
-    (value,) = v.handle(wire(M.MAVLink_param_set_message(1, 1, b"WP_RADIUS", 10.0, M.MAV_PARAM_TYPE_REAL32)), snapshot())
+    (value,) = v.handle(wire(M.MAVLink_param_set_message(1, 1, b"WP_RADIUS", 10.0, M.MAV_PARAM_TYPE_REAL32)),
+                        snapshot())
     assert (value.param_id, value.param_value) == ("WP_RADIUS", 10.0) and v.params["WP_RADIUS"] == 10.0
-    replies = v.handle(wire(M.MAVLink_param_set_message(1, 1, b"FS_GCS_ENABLE", 7.0, M.MAV_PARAM_TYPE_INT8)), snapshot())
+    replies = v.handle(wire(M.MAVLink_param_set_message(1, 1, b"FS_GCS_ENABLE", 7.0, M.MAV_PARAM_TYPE_INT8)),
+                       snapshot())
     assert replies[-1].param_value == 0.0 and replies[0].get_type() == "STATUSTEXT"
     (read,) = v.handle(wire(M.MAVLink_param_request_read_message(1, 1, b"", 0)), snapshot())
     assert (read.param_id, read.param_value) == ("SYSID_THISMAV", 1.0)
@@ -192,7 +195,8 @@ def test_default_streams_and_rates_set_by_message_interval_and_data_stream():
     assert "GLOBAL_POSITION_INT" not in run_streams(v, 5.0, 21.0)
     v.handle(wire(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_POSITION, 2, 1)), snapshot(26.0))
     assert run_streams(v, 10.0, 26.0)["GLOBAL_POSITION_INT"] == 20
-    assert ack_of(command(v, M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000), M.MAV_CMD_SET_MESSAGE_INTERVAL) == M.MAV_RESULT_FAILED
+    reply = command(v, M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000)
+    assert ack_of(reply, M.MAV_CMD_SET_MESSAGE_INTERVAL) == M.MAV_RESULT_FAILED
 
 
 def failsafe_run(v, until_s, gcs_sysid=255):
@@ -234,7 +238,8 @@ def test_requests_answered_and_unknown_commands_unsupported():
     assert ack_of(replies, M.MAV_CMD_REQUEST_MESSAGE) == 0
     version = wire(replies[1], src=1)
     assert version.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    assert ack_of(command(v, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1), M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES) == 0
+    reply = command(v, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
+    assert ack_of(reply, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES) == 0
     replies = command(v, M.MAV_CMD_GET_HOME_POSITION)
     home = wire(replies[1], src=1)
     e, n, _ = pymap3d.geodetic2enu(home.latitude / 1e7, home.longitude / 1e7, 0.0, ORIGIN.lat_deg, ORIGIN.lon_deg, 0.0)
