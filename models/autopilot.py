@@ -305,7 +305,7 @@ class Autopilot:
         to_waypoint = wp - state.positions
         bearings = np.arctan2(to_waypoint[:, 1], to_waypoint[:, 0]).tolist()
         ranges_m = np.hypot(to_waypoint[:, 0], to_waypoint[:, 1]).tolist()
-        headings, yaw_rates, surges = (state.heading.tolist(), state.yaw_rate_rad_s.tolist(),
+        headings, yaw_rates, surges = (state.headings_rad.tolist(), state.yaw_rate_rad_s.tolist(),
                                        state.surge_mps.tolist())
         first = self._prev_r is None
         prev_r = yaw_rates if first else self._prev_r

@@ -101,7 +101,7 @@ class Plant:
         self.vessel_params = vessel_params
         self.current_mps = current
         self.ideal = bool(ideal)
-        self._state = vessel.VesselState.initial(start_positions, heading=heading_rad, params=vessel_params)
+        self._state = vessel.VesselState.initial(start_positions, headings_rad=heading_rad, params=vessel_params)
         self.n = self._state.n
         self._autopilot = Autopilot(vessel_params, n=self.n)
         self._waypoints = self._state.positions.copy()
@@ -175,7 +175,7 @@ class Plant:
     def report(self) -> PlantReport:
         """The boats' true state now (copies)."""
         s = self._state
-        return PlantReport(self.t_s, s.positions.copy(), s.heading.copy(), s.surge_mps.copy(),
+        return PlantReport(self.t_s, s.positions.copy(), s.headings_rad.copy(), s.surge_mps.copy(),
                            s.battery_wh.copy(), s.energy_used_wh.copy(), self._distance.copy())
 
     def target_position(self, t_s: float | None = None) -> np.ndarray:
@@ -203,7 +203,7 @@ class Plant:
         travel = np.minimum(speed * dt, distance)
         unit = np.divide(to_go, distance[:, None], out=np.zeros_like(to_go), where=distance[:, None] > 0)
         moving = travel > 0
-        heading = np.where(moving, np.arctan2(unit[:, 1], unit[:, 0]), s.heading)
+        heading = np.where(moving, np.arctan2(unit[:, 1], unit[:, 0]), s.headings_rad)
         return vessel.VesselState(s.positions + travel[:, None] * unit, heading,
                                   np.where(moving, travel / dt, 0.0), np.zeros(self.n),
                                   s.energy_used_wh, s.battery_wh)

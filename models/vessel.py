@@ -376,7 +376,7 @@ class VesselState:
     ----------
     positions : numpy.ndarray, shape (n, 2)
         Position, m, local ENU (east, north).
-    heading : numpy.ndarray, shape (n,)
+    headings_rad : numpy.ndarray, shape (n,)
         Heading ψ, rad, ENU (0 = east, counter-clockwise), wrapped to (−π, π].
     surge_mps : numpy.ndarray, shape (n,)
         Surge speed through the water u, m/s (negative = astern).
@@ -393,7 +393,7 @@ class VesselState:
     """
 
     positions: np.ndarray
-    heading: np.ndarray
+    headings_rad: np.ndarray
     surge_mps: np.ndarray
     yaw_rate_rad_s: np.ndarray
     energy_used_wh: np.ndarray
@@ -408,20 +408,20 @@ class VesselState:
             raise ModelError("positions contain NaN or infinite values")
         n = pos.shape[0]
         object.__setattr__(self, "positions", pos)
-        for name in ("heading", "surge_mps", "yaw_rate_rad_s", "energy_used_wh", "battery_wh"):
+        for name in ("headings_rad", "surge_mps", "yaw_rate_rad_s", "energy_used_wh", "battery_wh"):
             object.__setattr__(self, name, _vector(getattr(self, name), n, name))
         power = 0.0 if self.power_w is None else self.power_w
         object.__setattr__(self, "power_w", _vector(power, n, "power_w"))
-        object.__setattr__(self, "heading", wrap_angle(self.heading))
+        object.__setattr__(self, "headings_rad", wrap_angle(self.headings_rad))
         if np.any(self.battery_wh < 0.0):
             raise ModelError("battery_wh must be >= 0 (0 means empty)")
         if np.any(self.energy_used_wh < 0.0):
             raise ModelError("energy_used_wh must be >= 0")
 
     @classmethod
-    def initial(cls, positions, heading=0.0, params: VesselParams = DUCKLING, *,
+    def initial(cls, positions, headings_rad=0.0, params: VesselParams = DUCKLING, *,
                 surge_mps=0.0, yaw_rate_rad_s=0.0, battery_wh=None) -> VesselState:
-        """A fleet at ``positions`` (n, 2) m with ``heading`` rad (scalar or (n,)), at rest
+        """A fleet at ``positions`` (n, 2) m with ``headings_rad`` (scalar or (n,), rad ENU), at rest
         unless ``surge_mps``/``yaw_rate_rad_s`` are given, nothing used, batteries full
         (``params.battery_energy_wh``) unless ``battery_wh`` (scalar or (n,), Wh) is given."""
         pos = np.array(positions, dtype=float)
@@ -429,14 +429,14 @@ class VesselState:
             raise ModelError(f"positions must have shape (n, 2) with n >= 1, got {pos.shape}")
         n = pos.shape[0]
         battery = params.battery_energy_wh if battery_wh is None else battery_wh
-        return cls(pos, _vector(heading, n, "heading"), _vector(surge_mps, n, "surge_mps"),
+        return cls(pos, _vector(headings_rad, n, "headings_rad"), _vector(surge_mps, n, "surge_mps"),
                    _vector(yaw_rate_rad_s, n, "yaw_rate_rad_s"), np.zeros(n), _vector(battery, n, "battery_wh"))
 
     @classmethod
     def _trusted(cls, positions, heading, surge, yaw_rate, used, battery, power) -> VesselState:
         # Fast path for step(): the arrays are fresh, of the right shape and finite.
         self = object.__new__(cls)
-        self.__dict__.update(positions=positions, heading=heading, surge_mps=surge,
+        self.__dict__.update(positions=positions, headings_rad=heading, surge_mps=surge,
                              yaw_rate_rad_s=yaw_rate, energy_used_wh=used, battery_wh=battery,
                              power_w=power)
         return self
@@ -455,8 +455,8 @@ class VesselState:
     def velocity_mps(self) -> np.ndarray:
         """(n, 2) velocity through the water u (cos ψ, sin ψ), m/s ENU (add the current for
         the velocity over ground)."""
-        return self.surge_mps[:, None] * np.column_stack([np.cos(self.heading),
-                                                          np.sin(self.heading)])
+        return self.surge_mps[:, None] * np.column_stack([np.cos(self.headings_rad),
+                                                          np.sin(self.headings_rad)])
 
 
 def wrap_angle(angle_rad):
@@ -549,7 +549,7 @@ def step(state: VesselState, thrust_left_n, thrust_right_n, dt_s: float,
 
     positions, headings, surges, yaw_rates, used, batteries, powers = [], [], [], [], [], [], []
     for (x, y), psi, u, r, spent, battery, tl, tr, (cx, cy) in zip(
-            state.positions.tolist(), state.heading.tolist(), state.surge_mps.tolist(),
+            state.positions.tolist(), state.headings_rad.tolist(), state.surge_mps.tolist(),
             state.yaw_rate_rad_s.tolist(), state.energy_used_wh.tolist(), state.battery_wh.tolist(),
             left, right, current):
         # Conditional expressions rather than min/max calls: the same clip, half the cost.

@@ -23,12 +23,12 @@ from mpc_track.validation import check_positions
 class FleetState:
     """What the tracker knows of the boats at a sample.
 
-    ``positions`` (n, 2) m ENU; ``headings`` (n,) rad ENU; ``speeds_mps`` (n,);
+    ``positions`` (n, 2) m ENU; ``headings_rad`` (n,) ENU; ``speeds_mps`` (n,);
     ``battery_wh`` (n,) remaining energy; ``alive`` (n,) bool — boats that report and obey.
     """
 
     positions: np.ndarray
-    headings: np.ndarray
+    headings_rad: np.ndarray
     speeds_mps: np.ndarray
     battery_wh: np.ndarray
     alive: np.ndarray
@@ -36,7 +36,7 @@ class FleetState:
     def __post_init__(self):
         n = len(np.asarray(self.positions))
         check_positions(self.positions, n, "fleet positions")
-        for name in ("headings", "speeds_mps", "battery_wh", "alive"):
+        for name in ("headings_rad", "speeds_mps", "battery_wh", "alive"):
             if np.shape(getattr(self, name)) != (n,):
                 raise ParameterError(f"fleet {name} must have shape ({n},), got {np.shape(getattr(self, name))}")
 

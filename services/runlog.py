@@ -30,7 +30,7 @@ from mpc_track.models.errors import MpcTrackError
 from mpc_track.tracker import NO_OVERRIDES, Commands, FleetState, Overrides
 
 LOG_VERSION = 2
-_FLEET_FIELDS = ("positions", "headings", "speeds_mps", "battery_wh", "alive")
+_FLEET_FIELDS = ("positions", "headings_rad", "speeds_mps", "battery_wh", "alive")
 
 
 class RunLogError(MpcTrackError, ValueError):

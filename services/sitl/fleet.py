@@ -298,7 +298,7 @@ class Fleet:
         sigma = self.config.faults.gps_sigma_m
         positions = s.positions + (self._rng_gps.normal(0.0, sigma, s.positions.shape) if sigma else 0.0)
         velocity = s.velocity_mps + self.plant.current_mps
-        return FleetSnapshot(self.plant.t_s, positions, velocity, s.heading, s.yaw_rate_rad_s, s.surge_mps,
+        return FleetSnapshot(self.plant.t_s, positions, velocity, s.headings_rad, s.yaw_rate_rad_s, s.surge_mps,
                              s.battery_wh, s.energy_used_wh, s.power_w, self.config.vessel.battery_energy_wh,
                              self.config.vessel.max_speed_mps, self.config.origin, self.epoch_unix_s)
 
@@ -344,7 +344,7 @@ class Fleet:
         self._truth_line({
             "type": "state", "t_s": t, "target_enu_m": self.plant.target_position(t).tolist(),
             "target_depth_m": float(self.plant.target.depth(t)),
-            "boats_enu_m": s.positions.tolist(), "headings_rad": s.heading.tolist(),
+            "boats_enu_m": s.positions.tolist(), "headings_rad": s.headings_rad.tolist(),
             "speeds_mps": s.surge_mps.tolist(), "battery_wh": s.battery_wh.tolist(),
             "modes": [v.mode.name for v in self.vehicles], "armed": [v.armed for v in self.vehicles],
         })

@@ -159,9 +159,9 @@ def test_anti_windup_no_speed_overshoot_after_a_half_turn():
 def test_command_never_mutates_inputs():
     state = VesselState.initial(np.zeros((2, 2)), [0.0, 1.0])
     waypoints, speeds = np.array([[10.0, 10.0], [-20.0, 5.0]]), np.array([1.0, 0.5])
-    copies = waypoints.copy(), speeds.copy(), state.positions.copy(), state.heading.copy()
+    copies = waypoints.copy(), speeds.copy(), state.positions.copy(), state.headings_rad.copy()
     Autopilot(P, n=2).command(state, waypoints, speeds, 0.1)
-    for a, b in zip((waypoints, speeds, state.positions, state.heading), copies):
+    for a, b in zip((waypoints, speeds, state.positions, state.headings_rad), copies):
         np.testing.assert_array_equal(a, b)
 
 
@@ -216,7 +216,7 @@ class ReferenceAutopilot:
     def command(self, state, waypoints, speeds, dt, active):
         g, p = self.gains, self.params
         gh, gr, gu = g.heading, g.yaw_rate, g.speed
-        psi, r, u = state.heading, state.yaw_rate_rad_s, state.surge_mps
+        psi, r, u = state.headings_rad, state.yaw_rate_rad_s, state.surge_mps
         dx = waypoints[:, 0] - state.positions[:, 0]
         dy = waypoints[:, 1] - state.positions[:, 1]
         on = (np.hypot(dx, dy) >= g.arrival_radius_m) & active
@@ -358,7 +358,7 @@ def test_linear_heading_step_matches_nonlinear_simulation(dt, cruise):
     state = VesselState.initial(np.zeros((1, 2)), 0.0, surge_mps=cruise)
     far = [[1e4 * math.cos(step_rad), 1e4 * math.sin(step_rad)]]    # bearing ≈ constant
     trace, _ = simulate(state, Autopilot(P, n=1), far, cruise, dt, 15.0)
-    psi = np.array([s.heading[0] for s in trace])
+    psi = np.array([s.headings_rad[0] for s in trace])
     t = dt * np.arange(len(trace))
     closed = heading_loop(sample_time_s=dt).closed_loop
     linear = control.step_response(closed, t).outputs * step_rad

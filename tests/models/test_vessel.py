@@ -137,12 +137,12 @@ def test_steady_yaw_rate_and_turning_circle():
     assert settled.surge_mps[0] == pytest.approx(u_exp, rel=1e-6)
     # in steady state the boat runs a circle of radius u/r counter-clockwise
     radius = u_exp / r_exp
-    centre = settled.positions[0] + radius * np.array([-math.sin(settled.heading[0]),
-                                                       math.cos(settled.heading[0])])
+    centre = settled.positions[0] + radius * np.array([-math.sin(settled.headings_rad[0]),
+                                                       math.cos(settled.headings_rad[0])])
     lap = run(settled, left, right, dt, int(2 * math.pi / r_exp / dt))
     dists = [np.linalg.norm(s.positions[0] - centre) for s in lap]
     np.testing.assert_allclose(dists, radius, rtol=1e-3)
-    assert np.all(np.abs(lap[-1].heading) <= math.pi)
+    assert np.all(np.abs(lap[-1].headings_rad) <= math.pi)
 
 
 def test_wrap_angle_interval():
@@ -324,7 +324,7 @@ def reference_step(s, thrust_left_n, thrust_right_n, dt, current, params=P):
 
 
 def as_reference(state):
-    return {"positions": state.positions, "heading": state.heading, "surge": state.surge_mps,
+    return {"positions": state.positions, "heading": state.headings_rad, "surge": state.surge_mps,
             "yaw_rate": state.yaw_rate_rad_s, "used": state.energy_used_wh, "battery": state.battery_wh}
 
 
@@ -347,7 +347,7 @@ def test_step_gives_the_trajectories_of_the_vectorised_reference(seed, n, dt):
         worst = max(worst, float(np.max(np.abs(state.positions - ref["positions"]))))
     assert worst <= 1e-9
     assert state.battery_wh[0] == 0.0 and ref["battery"][0] == 0.0     # the battery ran out
-    np.testing.assert_allclose(state.heading, ref["heading"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(state.headings_rad, ref["heading"], rtol=0, atol=1e-12)
     for name, field_name in (("surge", "surge_mps"), ("yaw_rate", "yaw_rate_rad_s"),
                              ("used", "energy_used_wh"), ("battery", "battery_wh")):
         np.testing.assert_allclose(getattr(state, field_name), ref[name], rtol=1e-12, atol=1e-12)
@@ -370,11 +370,11 @@ def test_step_never_mutates_inputs():
     state = VesselState.initial(positions, heading)
     left, right, current = np.array([60.0, -50.0]), np.array([10.0, 20.0]), np.array([0.1, 0.0])
     copies = [a.copy() for a in (positions, heading, left, right, current)]
-    before = [a.copy() for a in (state.positions, state.heading, state.surge_mps)]
+    before = [a.copy() for a in (state.positions, state.headings_rad, state.surge_mps)]
     step(state, left, right, 0.1, current)
     for a, b in zip((positions, heading, left, right, current), copies):
         np.testing.assert_array_equal(a, b)
-    for a, b in zip((state.positions, state.heading, state.surge_mps), before):
+    for a, b in zip((state.positions, state.headings_rad, state.surge_mps), before):
         np.testing.assert_array_equal(a, b)
     positions[0, 0] = 99.0                                    # the state owns a copy
     assert state.positions[0, 0] == 0.0
