@@ -16,9 +16,9 @@ of an invalid estimate) is written as null.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from mpc_track.models.errors import MpcTrackError
 from mpc_track.tracker import NO_OVERRIDES, Commands, FleetState, Overrides
 
 LOG_VERSION = 2
-_FLEET_FIELDS = ("positions", "headings", "speeds_mps", "battery_wh", "alive")
+_FLEET_FIELDS = ("positions", "headings_rad", "speeds_mps", "battery_wh", "alive")
 
 
 class RunLogError(MpcTrackError, ValueError):

@@ -130,7 +130,7 @@ class DisplayServer:
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.settings.host, self.settings.port)
         await site.start()
-        host, port = site._server.sockets[0].getsockname()[:2]
+        host, port = self._runner.addresses[0][:2]  # the bound address (port 0: the one picked)
         shown = f"[{host}]" if ":" in host else host
         self.url = f"http://{shown}:{port}/" + (f"?token={self.settings.token}" if self.settings.token else "")
         self._announce(f"display: {self.url}")

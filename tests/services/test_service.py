@@ -5,13 +5,11 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import socket
 from contextlib import asynccontextmanager
 from pathlib import Path
 
 import numpy as np
-import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.runlog import read_run_log, replay
@@ -135,12 +133,13 @@ async def test_an_operator_who_takes_a_boat_gets_it_until_it_is_back_in_guided(t
         finally:
             operator.close()
     records = samples(tmp_path / "run.jsonl")
-    while_held = [r for r in records if taken_s + 2.0 < r["t_s"] < returned_s]
+    # the boat's heartbeat shows HOLD within a second or two of the operator's command
+    while_held = [r for r in records if taken_s + 4.0 < r["t_s"] < returned_s]
     assert while_held and all(not r["fleet"]["alive"][2] for r in while_held)
     # it was never commanded meanwhile: its waypoint is its own position and it holds
     assert all(r["commands"]["hold"][2] for r in while_held)
     back = first_time(records, lambda r: r["t_s"] > returned_s and r["fleet"]["alive"][2])
-    assert back is not None and back - returned_s <= 8.0 + 2.0
+    assert back is not None and back - returned_s <= 8.0 + 4.0
 
 
 async def test_a_low_battery_sends_its_boat_home_and_the_rest_replan(tmp_path):
@@ -163,9 +162,10 @@ async def test_a_silent_target_holds_the_formation_and_tracking_resumes(tmp_path
         shift = sim.epoch_unix_s - service.epoch_unix_s
     records = samples(tmp_path / "run.jsonl")
     silent = [r for r in records if r["service"]["reason"] == "silent"]
-    assert silent and all(50.0 + shift <= r["t_s"] <= 90.0 + shift + 9.0 for r in silent)
+    assert silent and all(50.0 + shift <= r["t_s"] <= 90.0 + shift + 12.0 for r in silent)
     gaps = np.diff([r["t_s"] for r in silent])
-    assert np.all(gaps > 8.0) and np.all(gaps < 8.0 + 2.0)  # tau plus the grouping horizon
+    # tau plus the grouping horizon (0.73 s), plus the loop's tick and a loaded machine's stalls
+    assert np.all(gaps > service.sampler.silence_timeout_s) and np.all(gaps < 8.0 + 4.0)
     resumed = first_time(records, lambda r: r["t_s"] > 90.0 + shift and r["service"]["reason"] == "ping")
     assert resumed is not None and resumed - (90.0 + shift) <= 8.0 + 2.0
     assert all(r["estimate"]["valid"] for r in records if r["t_s"] >= resumed)

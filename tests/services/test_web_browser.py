@@ -84,7 +84,7 @@ class Process:
 def mission(tmp_path_factory):
     out = tmp_path_factory.mktemp("web-run")
     run = Process("run", "--boats", "3", "--duration", f"{DURATION_S:g}", "--speedup", f"{SPEEDUP:g}",
-                  "--target", "stationary", "--radius", f"{RADIUS_M:g}", "--out", str(out / "run"),
+                  "--target", "paper-path", "--radius", f"{RADIUS_M:g}", "--out", str(out / "run"),
                   "--http", "127.0.0.1:0", log=out / "run.log")
     try:
         run.url()
@@ -226,6 +226,7 @@ def test_release_take_back_pause_resume_and_alpha_from_the_page(browser, mission
     wait_for_truth(truth, lambda r: r["modes"] == ["GUIDED", "GUIDED", "HOLD"], "boat 3 alone in HOLD")
     page.wait_for_function("() => window.mpcTrack.state.samples.at(-1).fleet.alive.join() === 'true,true,false'",
                            timeout=15_000)  # the service plans without it
+    page.wait_for_selector('#boats tr[data-sysid="3"] .release button:text("take back")', timeout=10_000)
     do('#boats tr[data-sysid="3"] .release button', "boat 3 back in the formation")
     wait_for_truth(truth, lambda r: r["modes"] == ["GUIDED"] * 3, "boat 3 back in GUIDED")
     do("#pause", "tracking paused")
@@ -256,15 +257,15 @@ def test_view_plays_back_the_recorded_run(browser, mission, tmp_path):
         page.wait_for_function("() => window.mpcTrack.state.mode === 'recording'", timeout=10_000)
         assert page.is_visible("#playback") and not page.is_visible("#controls")
         start = page.evaluate("window.mpcTrack.state.cursor")
-        boats_start = page.evaluate("window.mpcTrack.edgeLengths().map(e => e.measured)")
+        boats_start = page.evaluate("window.mpcTrack.positions()")
         page.screenshot(path=tmp_path / "view-1.png")
         page.select_option("#speed", "500")
         page.click("#play")
         page.wait_for_function(f"() => window.mpcTrack.state.cursor > {start} + 200", timeout=20_000)
         page.click("#play")
         page.screenshot(path=tmp_path / "view-2.png")
-        boats_later = page.evaluate("window.mpcTrack.edgeLengths().map(e => e.measured)")
-        assert boats_later != boats_start
+        boats_later = page.evaluate("window.mpcTrack.positions()")
+        assert max(math.dist(p, q) for p, q in zip(boats_start, boats_later)) > 20.0, "the boats move in the replay"
         assert int(page.inner_text("#clock").split("·")[1].split()[0]) > 1, "samples are played back"
         assert post(view.url().split("?")[0] + "api/control", {"action": "pause"}, None)[0] == 401
         assert errors == []

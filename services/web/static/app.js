@@ -14,7 +14,8 @@ const S = {
   canControl: false, capacityWh: 1, radiusM: null, cursor: null, playing: false, speed: 20,
   view: { cx: 0, cy: 0, k: 1, auto: true }, dirty: true, frameMs: [], lastTableDraw: 0, shownEvents: -1,
 };
-window.mpcTrack = { state: S, frameMs: S.frameMs, edgeLengths: () => edgeRows(current()) };
+window.mpcTrack = { state: S, frameMs: S.frameMs, edgeLengths: () => edgeRows(current()),
+                   positions: () => current().boats.map((b) => b.position) };
 
 // --- the connection -----------------------------------------------------------------------------
 function connect() {
@@ -117,7 +118,7 @@ function current() {
                          trail: S.trails.get(sysid) || [] });
     } else {
       if (sample) {
-        b.position = sample.fleet.positions[k]; b.heading = sample.fleet.headings[k];
+        b.position = sample.fleet.positions[k]; b.heading = sample.fleet.headings_rad[k];
         b.batteryPct = 100 * sample.fleet.battery_wh[k] / S.capacityWh;
         b.link = sample.fleet.alive[k] ? "in plan" : "out";
       }
