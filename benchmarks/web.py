@@ -128,11 +128,13 @@ def main(argv=None) -> int:
                 raise SystemExit(f"{case}: the fleet did not start three times")
     base = (results[0]["loop_lag_ms"] or {}).get("median") or float("nan")
     print(f"{BOATS} boats at 1x, 10 Hz positions, {duration_s:g} s per case")
-    print(f"{'case':>10} {'samples':>7} {'loop lag med/p99 ms':>19} {'lag ratio':>9} {'frames':>6} {'frame med/p99 ms':>17}")
+    print(f"{'case':>10} {'samples':>7} {'loop lag med/p99 ms':>19} {'lag ratio':>9} {'frames':>6} "
+          f"{'frame med/p99 ms':>17}")
     for r in results:
         lag = r["loop_lag_ms"] or {}
         frames = (r["frames"] or {}).get("frame_ms", [])
-        print(f"{r['case']:>10} {r['samples']:7d} {lag.get('median', float('nan')):9.2f}/{lag.get('p99', float('nan')):<9.2f} "
+        print(f"{r['case']:>10} {r['samples']:7d} "
+              f"{lag.get('median', float('nan')):9.2f}/{lag.get('p99', float('nan')):<9.2f} "
               f"{lag.get('median', float('nan')) / base:9.2f} {len(frames):6d} {stats(frames)}")
     return 0
 

@@ -117,7 +117,8 @@ async def run_mission(settings: MissionSettings, status=print, http=None) -> dic
         else:
             from mpc_track.services.web import run_with_display  # aiohttp only with a display
 
-            session = await run_with_display(service, stop, settings.duration_s, http, truth_path=truth, announce=status)
+            session = await run_with_display(service, stop, settings.duration_s, http, truth_path=truth,
+                                             announce=status)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

@@ -28,9 +28,10 @@ import ipaddress
 import json
 import logging
 import secrets
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 from aiohttp import WSMsgType, web
 

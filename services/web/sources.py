@@ -21,8 +21,8 @@ from __future__ import annotations
 import asyncio
 import json
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -53,7 +53,7 @@ def truth_rows(run_facts: dict, truth_header: dict, states: list[dict]) -> list[
             target = into_run(np.asarray(target, float)).tolist()
             boats = into_run(np.asarray(boats, float)).tolist()
         rows.append({"t_s": s["t_s"] + shift, "target_enu_m": target, "boats_enu_m": boats,
-                     "headings_rad": s.get("headings_rad"), "modes": s.get("modes"), "armed": s.get("armed"), "battery_wh": s.get("battery_wh")})
+                     **{key: s.get(key) for key in ("headings_rad", "modes", "armed", "battery_wh")}})
     return rows
 
 

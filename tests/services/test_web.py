@@ -123,10 +123,10 @@ def test_truth_rows_move_onto_the_mission_clock_and_frame():
 
 
 def test_a_recording_gives_the_page_its_samples_events_and_truth(tmp_path: Path):
-    from mpc_track.services.simulation import SimulationConfig, run_facts, simulate, tracker_config
     from mpc_track.services.runlog import RunLogWriter
     from mpc_track.services.scenarios import get_scenario
     from mpc_track.services.scoring import write_truth_log
+    from mpc_track.services.simulation import SimulationConfig, run_facts, simulate, tracker_config
 
     scenario = get_scenario("paper-r50").with_overrides(duration_s=40.0)
     config = SimulationConfig(seed=0, estimator="truth")

@@ -145,8 +145,8 @@ def test_page_loads_and_the_boats_move(browser, mission, tmp_path):
                            " return t && t.boats.every(b => b.position_enu_m) }", timeout=30_000)
     first = page.evaluate("window.mpcTrack.state.telemetry.boats.map(b => b.position_enu_m)")
     page.screenshot(path=tmp_path / "live-1.png")
-    page.wait_for_function(f"() => window.mpcTrack.state.telemetry.boats.some((b, k) =>"
-                           f" Math.hypot(b.position_enu_m[0] - {first}[k][0], b.position_enu_m[1] - {first}[k][1]) > 5)",
+    page.wait_for_function(f"() => window.mpcTrack.state.telemetry.boats.some((b, k) => Math.hypot("
+                           f"b.position_enu_m[0] - {first}[k][0], b.position_enu_m[1] - {first}[k][1]) > 5)",
                            timeout=30_000)
     page.screenshot(path=tmp_path / "live-2.png")
     assert (tmp_path / "live-1.png").read_bytes() != (tmp_path / "live-2.png").read_bytes()
@@ -173,7 +173,8 @@ def test_a_radius_change_from_the_page_reaches_the_fleet(browser, mission, tmp_p
     final = truth_states(out / "run" / "truth.jsonl")[-1]
     assert all(abs(d - desired_m) < 0.1 * desired_m for d in edge_lengths(final["boats_enu_m"])), final["boats_enu_m"]
     # recorded: an operator event, and the override in the sample lines after it
-    lines = [json.loads(line) for line in (out / "run" / "run.jsonl").read_text().splitlines()[1:] if line.endswith("}")]
+    text = (out / "run" / "run.jsonl").read_text()
+    lines = [json.loads(line) for line in text.splitlines()[1:] if line.endswith("}")]
     event = next(r for r in lines if r["type"] == "event" and r.get("action") == "scale")
     assert event["kind"] == "operator" and event["value"] == pytest.approx(1.6)
     _, samples = read_run_log(out / "run" / "run.jsonl")
