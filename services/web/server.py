@@ -23,6 +23,7 @@ without a token.
 from __future__ import annotations
 
 import asyncio
+import errno
 import hmac
 import ipaddress
 import json
@@ -43,6 +44,7 @@ __all__ = ["DisplayServer", "HttpSettings", "parse_http_address"]
 log = logging.getLogger(__name__)
 
 STATIC_DIR = Path(__file__).parent / "static"
+PORT_RETRIES = 10  # further ports tried when the one asked for is taken
 _CLIENT_QUEUE = 512  # pushes a client may lag behind before it is dropped (it reconnects)
 
 
@@ -126,11 +128,22 @@ class DisplayServer:
         self._app = app
 
     async def start(self) -> str:
-        """Listen; returns (and announces) the page's address with its token."""
+        """Listen; returns (and announces) the page's address with its token. A port in use
+        is followed by the next ones (:data:`PORT_RETRIES`, as Jupyter does): the announced
+        line says which one answers."""
         self._runner = web.AppRunner(self._app, access_log=None, handle_signals=False)
         await self._runner.setup()
-        site = web.TCPSite(self._runner, self.settings.host, self.settings.port)
-        await site.start()
+        ports = [self.settings.port] if self.settings.port == 0 else \
+            range(self.settings.port, min(65536, self.settings.port + PORT_RETRIES + 1))
+        for port in ports:
+            try:
+                await web.TCPSite(self._runner, self.settings.host, port).start()
+                break
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE or port == ports[-1]:
+                    await self._runner.cleanup()
+                    raise
+                log.info("display: port %d in use, trying %d", port, port + 1)
         host, port = self._runner.addresses[0][:2]  # the bound address (port 0: the one picked)
         shown = f"[{host}]" if ":" in host else host
         self.url = f"http://{shown}:{port}/" + (f"?token={self.settings.token}" if self.settings.token else "")

@@ -108,6 +108,17 @@ async def test_routes_hello_pushes_and_control_refusals():
             assert source.commands == [("scale", None, 1.5), ("alpha", 2, 0.1)]
 
 
+async def test_a_port_in_use_is_followed_by_the_next_one():
+    async with DisplayServer(StubSource(), HttpSettings("127.0.0.1", 0, "t"), announce=lambda line: None) as first:
+        port = int(first.url.split(":")[2].split("/")[0])
+        lines = []
+        async with DisplayServer(StubSource(), HttpSettings("127.0.0.1", port, "t"), announce=lines.append) as second:
+            answer = int(second.url.split(":")[2].split("/")[0])
+            assert port < answer <= port + 10 and lines == [f"display: {second.url}"]
+            async with aiohttp.ClientSession() as http, http.get(f"http://127.0.0.1:{answer}/") as page:
+                assert page.status == 200
+
+
 def test_truth_rows_move_onto_the_mission_clock_and_frame():
     """A fleet 100 m north of the run's origin, started 7 s before the run's epoch: a boat at the
     fleet's origin is at (0, 100) m in the run's frame, and its row's time is shifted by -7 s."""
