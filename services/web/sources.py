@@ -142,12 +142,18 @@ async def run_with_display(service: TrackingService, stop: asyncio.Event, durati
     source = LiveSource(service, truth_path)
     async with DisplayServer(source, http, announce) as server:
         source.server = server
-        async with asyncio.TaskGroup() as tasks:
-            pusher = tasks.create_task(source.push_forever(), name="display telemetry")
+        # A task awaited here rather than a TaskGroup's, so that the service's own errors reach the
+        # caller as they are (not wrapped in an ExceptionGroup): the command line reports them in
+        # one line, as without a display.
+        pusher = asyncio.create_task(source.push_forever(), name="display telemetry")
+        try:
+            return await service.run(stop, duration_s)
+        finally:
+            pusher.cancel()
             try:
-                return await service.run(stop, duration_s)
-            finally:
-                pusher.cancel()
+                await pusher
+            except asyncio.CancelledError:
+                pass
 
 
 class RecordingSource:

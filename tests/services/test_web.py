@@ -4,6 +4,7 @@ refusals before anything starts; a recording read back as the page receives it."
 
 from __future__ import annotations
 
+import asyncio
 import json
 from pathlib import Path
 
@@ -46,6 +47,27 @@ def test_the_services_refuse_an_open_display_without_a_token(command, capsys, tm
     assert code == 2
     assert "without an access token" in capsys.readouterr().err
     assert not list(tmp_path.iterdir()), "nothing started, nothing written"
+
+
+async def test_a_service_that_cannot_start_fails_as_itself_with_the_display_on(tmp_path):
+    """No boat answers: the service's own LinkError comes out of run_with_display (not an
+    ExceptionGroup), and the display has closed (its port is free again)."""
+    from mpc_track.services.mavlink import LinkError
+    from mpc_track.services.mission import free_udp_port
+    from mpc_track.services.service import TrackingService
+    from mpc_track.services.service_config import load_service_config
+    from mpc_track.services.web import run_with_display
+
+    config = load_service_config(None, boats=[1, 2], mavlink=[f"udpin:127.0.0.1:{free_udp_port()}"],
+                                 tbr=f"udpin:127.0.0.1:{free_udp_port()}", out=str(tmp_path), startup_timeout_s=0.5)
+    lines = []
+    with pytest.raises(LinkError, match="no heartbeat from boat 1"):
+        await run_with_display(TrackingService(config, status=None), asyncio.Event(), 1.0,
+                               HttpSettings("127.0.0.1", 0, "t"), announce=lines.append)
+    port = int(lines[0].split(":")[3].split("/")[0])
+    async with aiohttp.ClientSession() as http:
+        with pytest.raises(aiohttp.ClientConnectionError):
+            await http.get(f"http://127.0.0.1:{port}/")
 
 
 def test_view_of_a_directory_without_a_run_log_is_one_clear_error(capsys, tmp_path):
