@@ -4,7 +4,8 @@
 Independent checks: the boats' motion and the radius change are read back from the simulated
 fleet's own truth log (what the boats really did), not only from the page; the refusals are a
 plain HTTP client's status codes; the run log is read with the project's reader.
-Screenshots are kept under the test's tmp directory.
+Screenshots are kept under the test's tmp directory. Each test holds on its own: under
+pytest-xdist the module's mission fixture may be built once per worker.
 """
 
 from __future__ import annotations
@@ -244,7 +245,8 @@ def test_release_take_back_pause_resume_and_alpha_from_the_page(browser, mission
                            " return o && o.alpha && o.alpha[1] === 0.5 && o.alpha[0] === 0.05 }", timeout=15_000)
     kinds = [json.loads(line).get("action") for line in (out / "run" / "run.jsonl").read_text().splitlines()
              if line.startswith('{"type": "event"')]
-    assert [k for k in kinds if k] == ["scale", "release", "take", "pause", "resume", "alpha"]
+    # (under pytest-xdist this module's tests may share a mission or not: only this test's own)
+    assert [k for k in kinds if k][-5:] == ["release", "take", "pause", "resume", "alpha"]
     assert errors == []
     page.close()
 
