@@ -9,6 +9,7 @@ line (so nothing is downloaded but the build backend) and gets mpc-track itself 
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sysconfig
 import venv
@@ -45,6 +46,15 @@ def run_simulation(python: Path, folder: Path) -> subprocess.CompletedProcess:
                            "--no-progress"], cwd=folder, env=env, capture_output=True, text=True, timeout=300)
 
 
+def source_copy(destination: Path) -> Path:
+    """What a wheel is built from, copied (setuptools leaves build/ in the tree it builds)."""
+    for part in ("mpc_track", "models", "services"):
+        shutil.copytree(ROOT / part, destination / part, ignore=shutil.ignore_patterns("__pycache__"))
+    for part in ("pyproject.toml", "README.md"):
+        shutil.copy2(ROOT / part, destination / part)
+    return destination
+
+
 def pip(python: Path, *args: str) -> None:
     done = subprocess.run([python, "-m", "pip", "--disable-pip-version-check", "-q", *args],
                           capture_output=True, text=True, timeout=600)
@@ -55,7 +65,7 @@ def pip(python: Path, *args: str) -> None:
 def test_installed_package_is_not_shadowed_by_a_users_models_folder(tmp_path, kind):
     python = fresh_venv(tmp_path / "venv")
     if kind == "wheel":
-        pip(python, "wheel", "--no-deps", "-w", str(tmp_path / "dist"), str(ROOT))
+        pip(python, "wheel", "--no-deps", "-w", str(tmp_path / "dist"), str(source_copy(tmp_path / "source")))
         (wheel,) = (tmp_path / "dist").glob("mpc_track-*.whl")
         pip(python, "install", "--no-deps", str(wheel))
     else:
