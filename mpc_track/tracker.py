@@ -6,8 +6,8 @@ simulated time, the asyncio service with the boats' own timestamps.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Sequence
 
 import numpy as np
 
@@ -107,6 +107,7 @@ class Tracker:
         self.estimator = estimator
         self.guidance = guidance
         self._planners: dict[tuple[int, ...], FormationPlanner] = {tuple(range(self.formation.n)): planner}
+        self._last_estimate: Estimate | None = None
 
     def planner_for(self, alive: Sequence[bool]) -> FormationPlanner:
         """The (cached) planner of the boats flagged ``alive``."""
@@ -120,12 +121,31 @@ class Tracker:
         """One sample: update the estimate with ``detections``, plan, and command the boats.
 
         ``overrides`` changes α and the formation's size for this sample (see :class:`Overrides`)."""
+        self._check(fleet, overrides)
+        self._last_estimate = self.estimator.update(t_s, detections)
+        return self._plan(t_s, fleet, self._last_estimate, overrides)
+
+    def replan(self, t_s: float, fleet: FleetState, overrides: Overrides = NO_OVERRIDES) -> Commands:
+        """Plan again between samples — a boat was lost, taken by an operator or sent home —
+        around the last estimate moved on at its estimated velocity to ``t_s``. The estimator is
+        not updated: no ping was heard, and a missed ping is the sampler's to declare."""
+        self._check(fleet, overrides)
+        last = self._last_estimate
+        if last is None:  # nothing estimated yet: an estimate that says so
+            last = Estimate(t_s, np.full(2, np.nan), np.zeros(2), np.full((4, 4), np.nan), valid=False,
+                            info={"stage": "none"})
+        moved = replace(last, t_s=t_s, position=last.position + last.velocity * (t_s - last.t_s))
+        return self._plan(t_s, fleet, moved, overrides)
+
+    def _check(self, fleet: FleetState, overrides: Overrides) -> None:
         n = self.formation.n
         if overrides.alpha is not None and len(overrides.alpha) != n:
             raise ParameterError(f"overrides.alpha needs one value per boat ({n}), got {len(overrides.alpha)}")
         if len(fleet.positions) != n:
             raise ParameterError(f"fleet has {len(fleet.positions)} boats, the formation {n}")
-        estimate = self.estimator.update(t_s, detections)
+
+    def _plan(self, t_s: float, fleet: FleetState, estimate: Estimate, overrides: Overrides) -> Commands:
+        n = self.formation.n
         here = np.asarray(fleet.positions, float)
         alive = np.asarray(fleet.alive, bool)
         hold_all = Commands(t_s, here.copy(), np.zeros(n), np.ones(n, bool), estimate, None)

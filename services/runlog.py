@@ -60,12 +60,14 @@ class RunLogWriter:
         self._write({"type": "header", "version": LOG_VERSION, "tracker": tracker.to_dict(), "run": run or {}})
 
     def sample(self, t_s: float, fleet: FleetState, detections, commands: Commands,
-               overrides: Overrides = NO_OVERRIDES, **extra) -> None:
-        """Log one tracker step: its inputs (``overrides`` too, when any), its answer, and the
+               overrides: Overrides = NO_OVERRIDES, *, replan: bool = False, **extra) -> None:
+        """Log one tracker step (``replan``: a :meth:`~mpc_track.tracker.Tracker.replan`
+        between samples): its inputs (``overrides`` too, when any), its answer, and the
         runtime's ``extra`` fields."""
         plan = commands.plan
         self._write({
             "type": "sample",
+            **({"kind": "replan"} if replan else {}),
             "t_s": t_s,
             "fleet": {name: np.asarray(getattr(fleet, name)).tolist() for name in _FLEET_FIELDS},
             "detections": [_detection_to_dict(d) for d in detections],
@@ -142,7 +144,8 @@ def replay(path: str | Path) -> ReplayReport:
         raise RunLogError(f"{path}:1: the header holds no tracker configuration") from None
     except ConfigError as exc:
         raise RunLogError(f"{path}:1: the header cannot rebuild the tracker ({exc})") from None
-    estimator = LoggedEstimator([r["estimate"] for r in samples]) if config.estimator == "external" else None
+    estimator = (LoggedEstimator([r["estimate"] for r in samples if r.get("kind") != "replan"])
+                 if config.estimator == "external" else None)
     tracker = build_tracker(config, estimator)
     worst_waypoint = worst_speed = 0.0
     mismatches = 0
@@ -151,7 +154,10 @@ def replay(path: str | Path) -> ReplayReport:
                              for k in _FLEET_FIELDS))
         detections = [_detection_from_dict(d) for d in record["detections"]]
         overrides = Overrides(**record["overrides"]) if "overrides" in record else NO_OVERRIDES
-        answer = tracker.step(record["t_s"], fleet, detections, overrides)
+        if record.get("kind") == "replan":
+            answer = tracker.replan(record["t_s"], fleet, overrides)
+        else:
+            answer = tracker.step(record["t_s"], fleet, detections, overrides)
         logged = record["commands"]
         worst_waypoint = max(worst_waypoint, float(np.abs(answer.waypoints - np.asarray(logged["waypoints"])).max()))
         worst_speed = max(worst_speed, float(np.abs(answer.speeds_mps - np.asarray(logged["speeds_mps"])).max()))

@@ -24,13 +24,14 @@ closed; if the service dies instead, the boats' own GCS failsafe holds them.
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -56,6 +57,8 @@ STREAM_RATES_HZ = {"SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
 #: the cascade ≈ 1 ms); above it, in a worker thread (CasADi releases the GIL while it solves).
 INLINE_STEP_MAX_BOATS = 8
 _TICK_FLEET_S = 0.1  # the sample loop looks at the clock this often (fleet seconds)
+#: Link events after which the usable boats may have changed: re-plan at once.
+REPLAN_EVENTS = ("lost", "found", "mode", "armed", "disarmed")
 _LAG_PERIOD_WALL_S = 0.05
 _HOLD_TIMEOUT_WALL_S = 5.0
 
@@ -82,6 +85,7 @@ class ServiceSummary:
     """What a service session did (wall times in ms)."""
 
     samples: int = 0
+    replans: int = 0
     silent_samples: int = 0
     commands_sent: int = 0
     command_failures: int = 0
@@ -99,7 +103,7 @@ class ServiceSummary:
             a = np.asarray(values)
             return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
-        return {"samples": self.samples, "silent_samples": self.silent_samples,
+        return {"samples": self.samples, "replans": self.replans, "silent_samples": self.silent_samples,
                 "commands_sent": self.commands_sent, "command_failures": self.command_failures,
                 "detections": self.detections, "receiver_feed": self.receiver_feed,
                 "latency_ms": stats(self.latency_ms), "loop_lag_ms": stats(self.loop_lag_ms),
@@ -158,6 +162,7 @@ class TrackingService:
         self._runlog: RunLogWriter | None = None
         self._tbr_file = None
         self._pending_events: list[str] = []
+        self._replan_for: list[str] = []  # link events since the last decision that change who is usable
 
     # --- the session ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event | None = None, duration_s: float | None = None) -> ServiceSummary:
@@ -275,7 +280,11 @@ class TrackingService:
             self._was_lost.discard(event.sysid)
             self._maybe_reengage(event.sysid, event.detail)
         text = f"boat {event.sysid} {event.kind}" + (f" ({event.detail})" if event.detail else "")
-        self._pending_events.append(text)
+        if self.sampler is not None and event.kind in REPLAN_EVENTS:
+            self._replan_for.append(text)
+            self._wake.set()
+        else:
+            self._pending_events.append(text)
         if self._runlog is not None:
             self._runlog.event(event.fleet_time_s - self.epoch_unix_s, text, kind=event.kind, sysid=event.sysid)
         self._say(text)
@@ -294,30 +303,40 @@ class TrackingService:
                 break
             sample = self.sampler.poll(now)
             if sample is not None:
-                await self._run_sample(sample)
+                self._replan_for.clear()  # the sample plans with the boats as they are now
+                await self._decide(sample)
+            elif self._replan_for:
+                await self._decide(Sample(now, (), "replan"))
 
-    async def _run_sample(self, sample: Sample) -> None:
+    async def _decide(self, sample: Sample) -> None:
+        """One tracker step and its commands: a sample, or (``sample.reason == "replan"``) a
+        re-plan between samples because a boat was lost, came back, or changed mode or arming —
+        so the others re-plan at once instead of at the next ping."""
         started = time.perf_counter()
-        events = self._pending_events
-        self._pending_events = []
+        replan = sample.reason == "replan"
+        events = [*self._replan_for, *self._pending_events] if replan else self._pending_events
+        self._pending_events, self._replan_for = [], []
         events += await self._send_low_batteries_home()
         self._reengage_returned_boats()
         fleet = self._fleet_state()
         self._suspended.clear()  # a failed boat sits out one sample, then is tried again
+        step = (functools.partial(self.tracker.replan, sample.t_s, fleet) if replan
+                else functools.partial(self.tracker.step, sample.t_s, fleet, sample.detections))
         stepping = time.perf_counter()
         if len(self._sysids) > INLINE_STEP_MAX_BOATS:  # a solve of many ms: keep the loop free
-            commands = await asyncio.to_thread(self.tracker.step, sample.t_s, fleet, sample.detections)
+            commands = await asyncio.to_thread(step)
         else:  # a millisecond or two: a thread hand-off would cost more than it frees
-            commands = self.tracker.step(sample.t_s, fleet, sample.detections)
+            commands = step()
         step_ms = 1e3 * (time.perf_counter() - stepping)
         events += commands.events
         events += await self._send(commands, fleet.alive)
         latency_ms = 1e3 * (time.perf_counter() - started)
-        self.summary.samples += 1
+        self.summary.samples += not replan
+        self.summary.replans += replan
         self.summary.silent_samples += sample.reason == "silent"
         self.summary.latency_ms.append(latency_ms)
         self.summary.events += [f"t={sample.t_s:.0f}s: {e}" for e in events]
-        self._runlog.sample(sample.t_s, fleet, sample.detections, commands,
+        self._runlog.sample(sample.t_s, fleet, sample.detections, commands, replan=replan,
                             service={"reason": sample.reason, "pings": sample.pings, "events": events,
                                      "latency_ms": latency_ms, "step_ms": step_ms,
                                      "loop_lag_ms": self._lag_since_sample_ms})
@@ -449,7 +468,8 @@ class TrackingService:
     def _open_logs(self) -> None:
         facts = {"runtime": "serve", "mavlink": list(self.link.connection_names), "tbr": self.config.tbr,
                  "sysids": self._sysids, "origin": [self.link.origin.lat_deg, self.link.origin.lon_deg],
-                 "epoch_unix_s": self.epoch_unix_s, "tlog": self._files["tlog"].name, "tbr_lines": self._files["tbr"].name}
+                 "epoch_unix_s": self.epoch_unix_s, "tlog": self._files["tlog"].name,
+                 "tbr_lines": self._files["tbr"].name}
         self._runlog = RunLogWriter(self._files["run"], self.tracker_config, facts)
         self._tbr_file = self._files["tbr"].open("a", encoding="utf-8")
 
