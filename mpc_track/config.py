@@ -21,14 +21,19 @@ from mpc_track.estimation import CascadeConfig, TargetEstimator, TdoaCascade
 from mpc_track.estimation.grouping import GroupingParams
 from mpc_track.formation import Formation
 from mpc_track.guidance import Guidance
+from mpc_track.mpc import MpcConfig, PredictivePlanner
 from mpc_track.planner import FormationPlanner, PlannerConfig
-from mpc_track.tracker import Tracker
+from mpc_track.tracker import BatteryAlpha, Tracker
 
-__all__ = ["ESTIMATORS", "TrackerConfig", "build_tracker", "dataclass_from_dict", "default_grouping"]
+__all__ = ["ESTIMATORS", "PLANNER_KINDS", "TrackerConfig", "build_tracker", "dataclass_from_dict",
+           "default_grouping"]
 
 #: "cascade": the TDOA cascade on the detections. "external": an estimator the runtime
 #: supplies (the simulator's truth + noise); a replay feeds it the logged estimates.
 ESTIMATORS = ("cascade", "external")
+#: "one-step": argmin V_tot (the paper, :class:`~mpc_track.planner.FormationPlanner`);
+#: "mpc": the receding horizon of :class:`~mpc_track.mpc.PredictivePlanner`.
+PLANNER_KINDS = ("one-step", "mpc")
 
 
 def default_grouping(formation: Formation, sound_speed_mps: float = 1500.0) -> GroupingParams:
@@ -58,6 +63,12 @@ class TrackerConfig:
     grouping : GroupingParams or None
         How the runtime's :class:`~mpc_track.sampling.Sampler` groups a ping's detections;
         None: :func:`default_grouping` of the formation and the cascade's sound speed.
+    planner_kind : {"one-step", "mpc"}
+        See :data:`PLANNER_KINDS`.
+    mpc : MpcConfig
+        The predictive planner's own settings (used when ``planner_kind == "mpc"``).
+    battery_alpha : BatteryAlpha or None
+        The battery-aware α rule of the tracker; None: α as configured or overridden.
     """
 
     formation: Formation
@@ -66,13 +77,21 @@ class TrackerConfig:
     estimator: str = "cascade"
     cascade: CascadeConfig = field(default_factory=CascadeConfig)
     grouping: GroupingParams | None = None
+    planner_kind: str = "one-step"
+    mpc: MpcConfig = field(default_factory=MpcConfig)
+    battery_alpha: BatteryAlpha | None = None
 
     def __post_init__(self):
         if not isinstance(self.formation, Formation):
             raise ConfigError(f"formation must be a Formation, got {type(self.formation).__name__}")
         if self.estimator not in ESTIMATORS:
             raise ConfigError(f"unknown estimator {self.estimator!r}; choose one of {ESTIMATORS}")
-        for name, kind in (("planner", PlannerConfig), ("guidance", Guidance), ("cascade", CascadeConfig)):
+        if self.planner_kind not in PLANNER_KINDS:
+            raise ConfigError(f"unknown planner_kind {self.planner_kind!r}; choose one of {PLANNER_KINDS}")
+        if self.battery_alpha is not None and not isinstance(self.battery_alpha, BatteryAlpha):
+            raise ConfigError(f"battery_alpha must be a BatteryAlpha or None, got {type(self.battery_alpha).__name__}")
+        for name, kind in (("planner", PlannerConfig), ("guidance", Guidance), ("cascade", CascadeConfig),
+                           ("mpc", MpcConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise ConfigError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         if self.planner.tau_s != self.guidance.tau_s:
@@ -121,7 +140,11 @@ def build_tracker(config: TrackerConfig, estimator: TargetEstimator | None = Non
                           f"(it is {config.estimator!r})")
     if estimator is None:
         estimator = TdoaCascade(config.cascade)
-    return Tracker(FormationPlanner(config.formation, config.planner), estimator, config.guidance)
+    if config.planner_kind == "mpc":
+        planner = PredictivePlanner(config.formation, config.planner, config.mpc)
+    else:
+        planner = FormationPlanner(config.formation, config.planner)
+    return Tracker(planner, estimator, config.guidance, config.battery_alpha)
 
 
 # --- serialisation of nested frozen dataclasses ----------------------------------------------

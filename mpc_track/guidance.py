@@ -1,9 +1,22 @@
 """Guidance: a plan becomes one waypoint and one cruise speed per boat.
 
-The paper sends each duckling the planned position x_i as a waypoint and the speed that gets
-it there by the next sample, ‖x_i − x_{i,N}‖/τ; the boat's low-level control (Fig. 5) does the
-rest. Boats whose move is shorter than the autopilot's arrival radius are told to hold, since
-the autopilot would not act on it anyway and holding saves energy.
+Two kinds (:data:`GUIDANCE_KINDS`):
+
+``"paper"`` (default)
+    The paper sends each duckling the planned position x_i as a waypoint and the speed that
+    gets it there by the next sample, ‖x_i − x_{i,N}‖/τ; the boat's low-level control (Fig. 5)
+    does the rest. Boats whose move is shorter than the autopilot's arrival radius are told to
+    hold, since the autopilot would not act on it anyway. Measured in the simulator, this is a
+    sprint-and-stop every sample: the autopilot switches its thrusters off once the boat is
+    within the arrival radius R of the waypoint, i.e. after ‖Δ‖ − R of the ‖Δ‖ it was paced for,
+    so the boat covers the short rest of the sample coasting and starts again from rest.
+``"cruise"``
+    The same speed ‖Δ‖/τ, but the waypoint is placed R + ``lead_margin_m`` *beyond* the plan
+    along the move, x_i + (R + m)·Δ/‖Δ‖, so the boat is still outside its arrival radius — still
+    cruising — when the next sample replaces the waypoint; and the plan is made about the
+    target's constant-velocity prediction one sample ahead, x̂_T + v̂_T·τ (:meth:`Guidance.aim`),
+    where the target will be when the boats arrive, instead of where it was (a lag of ≈ v_T·τ).
+    Moves shorter than ``deadband_m`` hold (noise, not motion).
 """
 
 from __future__ import annotations
@@ -13,7 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpc_track.errors import ParameterError
-from mpc_track.validation import check_non_negative, check_positions, check_positive
+from mpc_track.validation import check_non_negative, check_point, check_positions, check_positive
+
+#: See the module docstring.
+GUIDANCE_KINDS = ("paper", "cruise")
 
 
 @dataclass(frozen=True)
@@ -39,34 +55,70 @@ class Guidance:
     min_speed_mps : float
         Lowest cruise speed worth commanding (the autopilot cannot hold a slower one).
     hold_radius_m : float
-        Moves shorter than this are not commanded (the autopilot's 5 m arrival radius).
+        The autopilot's arrival radius R (5 m): "paper" does not command moves shorter than
+        it; "cruise" places its waypoints this far (plus ``lead_margin_m``) beyond the plan.
+    kind : {"paper", "cruise"}
+        See the module docstring. "paper" stays the default: it is the paper's protocol, and
+        the comparison of the two is ``benchmarks/energy.py``.
+    lead_margin_m : float
+        "cruise": extra distance beyond the arrival radius, m (room for a late sample).
+    deadband_m : float
+        "cruise": moves shorter than this hold, m (of the order of the GPS noise).
     """
 
     tau_s: float = 8.0
     max_speed_mps: float = 1.5
     min_speed_mps: float = 0.2
     hold_radius_m: float = 5.0
+    kind: str = "paper"
+    lead_margin_m: float = 2.0
+    deadband_m: float = 1.5
 
     def __post_init__(self):
         # stored as plain floats, so the object compares, hashes and serialises by value
         for name in ("tau_s", "max_speed_mps"):
             object.__setattr__(self, name, check_positive(getattr(self, name), f"Guidance.{name}"))
-        for name in ("min_speed_mps", "hold_radius_m"):
+        for name in ("min_speed_mps", "hold_radius_m", "lead_margin_m", "deadband_m"):
             object.__setattr__(self, name, check_non_negative(getattr(self, name), f"Guidance.{name}"))
         if self.min_speed_mps > self.max_speed_mps:
             raise ParameterError(
                 f"Guidance.min_speed_mps must lie in [0, max_speed_mps={self.max_speed_mps}], got {self.min_speed_mps}"
             )
+        if self.kind not in GUIDANCE_KINDS:
+            raise ParameterError(f"unknown Guidance.kind {self.kind!r}; choose one of {GUIDANCE_KINDS}")
+
+    def aim(self, position, velocity_mps) -> np.ndarray:
+        """The point the one-step planner should centre the formation on, (2,) m ENU.
+
+        "paper": the estimate x̂_T itself (eq. (20)). "cruise": its constant-velocity
+        prediction one sample ahead, x̂_T + v̂_T·τ, where the target will be when the boats
+        reach their plan.
+        """
+        x_t = check_point(position, "target position")
+        if self.kind == "paper":
+            return x_t
+        return x_t + self.tau_s * check_point(velocity_mps, "target velocity")
 
     def command(self, positions, planned) -> GuidanceCommand:
-        """Waypoint = plan; speed = ‖plan − position‖/τ clipped to [min, max] speed (silently:
-        a move longer than max_speed·τ simply takes more than one sample); hold inside the
-        hold radius (speed 0, waypoint = current position)."""
+        """Waypoints, speeds and holds for moving the boats to ``planned`` by the next sample.
+
+        Speed = ‖plan − position‖/τ clipped to [min, max] speed (silently: a move longer than
+        max_speed·τ simply takes more than one sample). "paper": waypoint = plan, hold inside
+        the hold radius. "cruise": waypoint = plan + (R + lead margin)·unit(plan − position),
+        hold inside the dead band. A holding boat gets speed 0 and its own position.
+        """
         here = check_positions(positions, len(np.asarray(positions)), "boat positions")
         there = check_positions(planned, len(here), "planned positions")
-        distance = np.linalg.norm(there - here, axis=1)
-        hold = distance < self.hold_radius_m
+        move = there - here
+        distance = np.linalg.norm(move, axis=1)
         speeds = np.clip(distance / self.tau_s, self.min_speed_mps, self.max_speed_mps)
+        if self.kind == "paper":
+            hold = distance < self.hold_radius_m
+            waypoints = there
+        else:
+            hold = distance < max(self.deadband_m, 1e-9)
+            unit = move / np.where(hold, 1.0, distance)[:, None]
+            waypoints = there + (self.hold_radius_m + self.lead_margin_m) * unit
         speeds[hold] = 0.0
-        waypoints = np.where(hold[:, None], here, there)
+        waypoints = np.where(hold[:, None], here, waypoints)
         return GuidanceCommand(waypoints=waypoints, speeds_mps=speeds, hold=hold)

@@ -15,8 +15,9 @@ from mpc_track.errors import ParameterError
 from mpc_track.estimation import Estimate, TargetEstimator
 from mpc_track.formation import Formation
 from mpc_track.guidance import Guidance
+from mpc_track.mpc import PredictivePlanner
 from mpc_track.planner import FormationPlanner, Plan
-from mpc_track.validation import check_positions
+from mpc_track.validation import check_alpha, check_non_negative, check_positions, check_positive
 
 
 @dataclass(frozen=True)
@@ -69,12 +70,86 @@ NO_OVERRIDES = Overrides()
 
 
 @dataclass(frozen=True)
+class BatteryAlpha:
+    """Battery-aware α: boat i's movement weight rises as its usable energy falls relative to
+    the fleet's (the paper sets α by hand, Fig. 11).
+
+    With u_i = max(b_i − b_res, 0) the energy boat i may still use above its reserve
+    b_res = ``reserve_fraction``·``capacity_wh`` (b_i from :attr:`FleetState.battery_wh`, Wh)
+    and ū the mean of u over the alive boats::
+
+        α_i = α_i⁰ · clip((ū / u_i)^p, 1/max_factor, max_factor)       (ū > 0)
+        α_i = α_i⁰                                                       (ū = 0: nobody is better off)
+
+    α⁰ is the configured (or operator-overridden) α. Why this rule: the fleet's mission ends
+    when its first boat reaches its reserve, so the best use of unequal batteries is to make
+    every boat reach its reserve together, i.e. spend at a rate ∝ u_i. In V_tot a boat's share
+    of a common correction is ∝ 1/α_i, so α_i ∝ (ū/u_i)^p moves the corrections to the boats
+    that can afford them; p = 1 (default) is the proportional choice. The clip keeps α within
+    ``max_factor`` of its base both ways: a boat at its reserve (u_i = 0) is capped, not made
+    immovable (the formation must still track), and a full boat is not made weightless
+    (α = 0 frees the formation's rotation, see :class:`~mpc_track.planner.PlannerConfig`).
+    Equal batteries give α⁰ exactly. Dead boats are left out of ū.
+
+    Parameters
+    ----------
+    capacity_wh : float
+        The pack's nominal energy, Wh (16 Ah × 22.2 V = 355.2 Wh for the duckling).
+    reserve_fraction : float
+        The reserve, a fraction of ``capacity_wh`` in [0, 1) (20 %).
+    exponent : float
+        p ≥ 0 (0 switches the rule off).
+    max_factor : float
+        ≥ 1: the largest factor on α, both ways.
+    """
+
+    capacity_wh: float = 355.2
+    reserve_fraction: float = 0.2
+    exponent: float = 1.0
+    max_factor: float = 20.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "capacity_wh", check_positive(self.capacity_wh, "BatteryAlpha.capacity_wh (Wh)"))
+        object.__setattr__(self, "exponent", check_non_negative(self.exponent, "BatteryAlpha.exponent"))
+        fraction = check_non_negative(self.reserve_fraction, "BatteryAlpha.reserve_fraction")
+        if fraction >= 1.0:
+            raise ParameterError(f"BatteryAlpha.reserve_fraction must lie in [0, 1), got {fraction}")
+        object.__setattr__(self, "reserve_fraction", fraction)
+        factor = check_positive(self.max_factor, "BatteryAlpha.max_factor")
+        if factor < 1.0:
+            raise ParameterError(f"BatteryAlpha.max_factor must be >= 1, got {factor}")
+        object.__setattr__(self, "max_factor", factor)
+
+    @property
+    def reserve_wh(self) -> float:
+        """b_res, Wh."""
+        return self.reserve_fraction * self.capacity_wh
+
+    def factors(self, battery_wh, alive) -> np.ndarray:
+        """The factors α_i/α_i⁰ (n,) of the rule for batteries ``battery_wh`` (n,) Wh and the
+        ``alive`` (n,) mask (dead boats get 1)."""
+        b = np.asarray(battery_wh, float)
+        alive = np.asarray(alive, bool)
+        if b.shape != alive.shape or not np.all(np.isfinite(b)):
+            raise ParameterError(f"battery_wh must be finite, one per boat ({alive.shape}), got {b.shape}")
+        usable = np.maximum(b - self.reserve_wh, 0.0)
+        mean = float(usable[alive].mean()) if alive.any() else 0.0
+        out = np.ones(len(b))
+        if mean <= 0.0:
+            return out
+        ratio = np.divide(mean, usable, out=np.full(len(b), np.inf), where=usable > 0)
+        out[alive] = np.clip(ratio[alive] ** self.exponent, 1.0 / self.max_factor, self.max_factor)
+        return out
+
+
+@dataclass(frozen=True)
 class Commands:
     """What to send to the boats, and what the recorder keeps.
 
     ``waypoints`` (n, 2) m ENU, ``speeds_mps`` (n,), ``hold`` (n,) bool (dead boats hold);
     ``estimate`` the target estimate used; ``plan`` the planner's result for the alive boats
-    (None when nothing was planned); ``events`` what went wrong, in words.
+    (None when nothing was planned); ``events`` what went wrong, in words; ``alpha`` (n,) the
+    α the planner was given (after overrides and the battery rule; None when nothing was planned).
     """
 
     t_s: float
@@ -84,6 +159,7 @@ class Commands:
     estimate: Estimate
     plan: Plan | None
     events: list[str] = field(default_factory=list)
+    alpha: np.ndarray | None = None
 
 
 class Tracker:
@@ -91,24 +167,41 @@ class Tracker:
 
     Parameters
     ----------
-    planner : FormationPlanner
+    planner : FormationPlanner or PredictivePlanner
         Planner for the whole fleet. When boats drop out, a planner of the same settings is
         built once for the subset of survivors (on the sub-shape of the formation, complete
-        graph) and cached.
+        graph) and cached. The one-step planner is given the guidance's aim point
+        (:meth:`Guidance.aim`); the predictive one the estimate and its velocity.
     estimator : TargetEstimator
         Anything with ``update(t_s, detections) -> Estimate``.
     guidance : Guidance
+    battery_alpha : BatteryAlpha, optional
+        The battery-aware α rule, applied on top of the configured or overridden α.
     """
 
-    def __init__(self, planner: FormationPlanner, estimator: TargetEstimator, guidance: Guidance):
+    def __init__(self, planner: FormationPlanner | PredictivePlanner, estimator: TargetEstimator,
+                 guidance: Guidance, battery_alpha: BatteryAlpha | None = None):
         if not isinstance(estimator, TargetEstimator):
             raise ParameterError(f"estimator must have update(t_s, detections), got {type(estimator).__name__}")
+        if battery_alpha is not None and not isinstance(battery_alpha, BatteryAlpha):
+            raise ParameterError(f"battery_alpha must be a BatteryAlpha or None, got {type(battery_alpha).__name__}")
         self.formation: Formation = planner.formation
         self.estimator = estimator
         self.guidance = guidance
-        self._planners: dict[tuple[int, ...], FormationPlanner] = {tuple(range(self.formation.n)): planner}
+        self.battery_alpha = battery_alpha
+        self._base_alpha = check_alpha(planner.config.alpha, self.formation.n)
+        self._planners: dict[tuple[int, ...], FormationPlanner | PredictivePlanner] = {
+            tuple(range(self.formation.n)): planner}
 
-    def planner_for(self, alive: Sequence[bool]) -> FormationPlanner:
+    def alpha_for(self, fleet: FleetState, overrides: Overrides = NO_OVERRIDES) -> np.ndarray:
+        """α (n,) for this sample: the overrides' or the configured α, times the battery rule's
+        factors when one is configured."""
+        alpha = self._base_alpha if overrides.alpha is None else np.asarray(overrides.alpha, float)
+        if self.battery_alpha is None:
+            return alpha.copy()
+        return alpha * self.battery_alpha.factors(fleet.battery_wh, fleet.alive)
+
+    def planner_for(self, alive: Sequence[bool]) -> FormationPlanner | PredictivePlanner:
         """The (cached) planner of the boats flagged ``alive``."""
         key = tuple(int(i) for i in np.flatnonzero(alive))
         if key not in self._planners:
@@ -135,12 +228,18 @@ class Tracker:
             return replace(hold_all, events=[f"only {int(alive.sum())} boat(s) alive: holding"])
         events = [] if alive.all() else [f"planning for boats {np.flatnonzero(alive).tolist()} only"]
         planner = self.planner_for(alive)
-        alpha = None if overrides.alpha is None else np.asarray(overrides.alpha)[alive]
+        alpha = self.alpha_for(fleet, overrides)
         distances = None if overrides.scale == 1.0 else overrides.scale * planner.formation.distances
-        plan = planner.plan(here[alive], estimate.position, alpha=alpha, distances=distances)
+        if isinstance(planner, PredictivePlanner):
+            plan = planner.plan(here[alive], estimate.position, target_velocity_mps=estimate.velocity,
+                                alpha=alpha[alive], distances=distances)
+        else:
+            plan = planner.plan(here[alive], self.guidance.aim(estimate.position, estimate.velocity),
+                                alpha=alpha[alive], distances=distances)
         if not plan.success:
-            return replace(hold_all, plan=plan, events=events + [f"planner failed ({plan.status}): holding"])
+            return replace(hold_all, plan=plan, alpha=alpha,
+                           events=events + [f"planner failed ({plan.status}): holding"])
         command = self.guidance.command(here[alive], plan.positions)
         waypoints, speeds, hold = here.copy(), np.zeros(n), np.ones(n, bool)
         waypoints[alive], speeds[alive], hold[alive] = command.waypoints, command.speeds_mps, command.hold
-        return Commands(t_s, waypoints, speeds, hold, estimate, plan, events)
+        return Commands(t_s, waypoints, speeds, hold, estimate, plan, events, alpha)

@@ -26,7 +26,7 @@ def test_bad_settings_name_the_field(field, value, match):
 
 def test_settings_are_frozen_plain_floats():
     g = Guidance(tau_s=np.float32(6.0), max_speed_mps=2, min_speed_mps=np.int64(0), hold_radius_m=3)
-    assert all(type(v) is float for v in asdict(g).values())
+    assert all(type(v) is float for k, v in asdict(g).items() if k != "kind")
     assert Guidance(**json.loads(json.dumps(asdict(g)))) == g
     with pytest.raises(FrozenInstanceError):
         g.tau_s = 1.0

@@ -1,0 +1,258 @@
+"""Beyond the paper: the predictive, energy-aware planner (receding horizon over the target's
+constant-velocity prediction).
+
+The one-step planner (:mod:`mpc_track.planner`) places the formation about where the target is
+now; the boats get there one sample later, when the target has moved on by v_T·τ. This planner
+plans H samples ahead, k = 1..H, about the estimator's constant-velocity prediction
+x_{T,k} = x̂_T + k·τ·v̂_T (:func:`predict_target`), and prices each boat's move by the vessel's
+own electrical energy. With the stacked positions X_k of stage k (X_0 = x_{·,N}, the boats now):
+
+    J = Σ_{k=1..H} [ V_tot(X_k; X_{k−1}, x_{T,k}, α, d)  +  Σ_i W_i · E_i(‖X_{i,k} − X_{i,k−1}‖) ]
+    s.t. ‖X_{i,k} − X_{i,k−1}‖ ≤ v_max·τ               (speed bound, when ``max_step_m`` is set)
+
+V_tot is the planner's own potential (:meth:`mpc_track.potentials.Symbols.total`: the centroid
+or target-node term, ½ the collision potential (5), and the paper's α term with X_{k−1} as the
+sample position), so the formation and collision terms act at every stage; E is the energy of
+covering a move in τ at constant speed, propulsion c·s³/τ² plus the hotel load P_h·τ
+(:func:`mpc_track.models.vessel.energy_cost_wh`; the hotel part is a constant of a fixed τ and
+so does not move the optimum, but keeps J in the vessel's units). W_i = ``energy_weight``·α_i/α₀
+(α₀ = :data:`mpc_track.planner.DEFAULT_ALPHA`): α keeps its meaning, the weight of a boat's
+movement and now also of its energy, so raising α_i (by hand or by the battery rule of the
+tracker) makes boat i both move less and spend less. With H = 1 and ``energy_weight`` = 0 the
+problem is exactly the one-step V_tot about x̂_T + τ·v̂_T (a test proves it).
+
+Since Σ s³ over a fixed total distance is least for equal steps, the cube law makes the boats
+spread a manoeuvre evenly over the horizon instead of sprinting once. The first stage is sent
+(:class:`Plan` ``positions``); the whole trajectory is kept for the next sample's warm start,
+shifted by one stage (the last stage extrapolated with the target's velocity).
+
+The NLP is built once per formation and settings (CasADi SX, IPOPT, exact Hessian), with the
+positions, the predicted targets, α, the distances and the energy weights as parameters; as in
+the one-step planner it is solved in target-centred coordinates scaled by the largest distance.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from mpc_track import potentials
+from mpc_track.errors import ParameterError, PlannerError
+from mpc_track.formation import Formation
+from mpc_track.models.vessel import energy_cost_wh, propulsion_energy_wh
+from mpc_track.planner import _ENERGY_SMOOTHING, _IPOPT_OK, DEFAULT_ALPHA, FormationPlanner, Plan, PlannerConfig
+from mpc_track.validation import check_alpha, check_apart, check_count, check_non_negative, check_per_agent, \
+    check_point, check_positions, check_positive
+
+__all__ = ["MPC_SOLVERS", "MpcConfig", "MpcPlan", "PredictivePlanner", "predict_target"]
+
+MPC_SOLVERS = ("ipopt",)
+
+
+def predict_target(position, velocity_mps, tau_s: float, horizon: int) -> np.ndarray:
+    """The constant-velocity prediction x_{T,k} = x̂_T + k·τ·v̂_T, k = 1..H, shape (H, 2), m ENU.
+
+    The mean of the estimator's own motion model (:func:`mpc_track.estimation.constant_velocity_model`,
+    F = [[I, Δt·I], [0, I]]) over k samples: exact for a target at constant velocity.
+    """
+    x = check_point(position, "target position")
+    v = check_point(velocity_mps, "target velocity")
+    steps = np.arange(1, check_count(horizon, "horizon") + 1, dtype=float)
+    return x + np.outer(steps * check_positive(tau_s, "tau_s (s)"), v)
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Settings of the predictive planner that the one-step :class:`PlannerConfig` does not have.
+
+    Parameters
+    ----------
+    horizon : int
+        H, samples planned ahead (≥ 1); 5 (40 s at τ = 8 s) covers a target's turn.
+    energy_weight : float
+        W₀ in m²/Wh: boat i's energy costs W₀·α_i/α₀ m² of V_tot per Wh. 0 is the paper's
+        objective (the α term only). 20 prices a 1 m/s move over τ = 8 s (0.51 Wh of
+        propulsion) at ~10 m² at the default α, comparable to a few metres of formation error.
+    solver : {"ipopt"}
+        Backend. fatrop (available in casadi 3.8) needs the OCP written with explicit dynamics
+        equalities and its structure detected; on this 30-variable problem IPOPT's dense
+        solve is already well inside the budget, so it is not offered (see benchmarks/energy.py).
+    tol : float
+        IPOPT's tolerance on the scaled problem.
+    max_iter : int
+        IPOPT's iteration limit.
+    """
+
+    horizon: int = 5
+    energy_weight: float = 20.0
+    solver: str = "ipopt"
+    tol: float = 1e-8
+    max_iter: int = 100
+
+    def __post_init__(self):
+        object.__setattr__(self, "horizon", check_count(self.horizon, "MpcConfig.horizon"))
+        object.__setattr__(self, "energy_weight", check_non_negative(self.energy_weight,
+                                                                     "MpcConfig.energy_weight (m²/Wh)"))
+        if self.solver not in MPC_SOLVERS:
+            raise PlannerError(f"unknown MpcConfig.solver {self.solver!r}; choose one of {MPC_SOLVERS}")
+        object.__setattr__(self, "tol", check_positive(self.tol, "MpcConfig.tol"))
+        object.__setattr__(self, "max_iter", check_count(self.max_iter, "MpcConfig.max_iter"))
+
+
+@dataclass(frozen=True)
+class MpcPlan(Plan):
+    """A :class:`Plan` (``positions`` = the first stage) with the whole planned ``trajectory``
+    (H, n, 2) m ENU and the predicted ``targets`` (H, 2) it was planned about."""
+
+    trajectory: np.ndarray = field(default=None)
+    targets: np.ndarray = field(default=None)
+
+
+class PredictivePlanner:
+    """Receding-horizon formation planner (see the module docstring).
+
+    Parameters
+    ----------
+    formation : Formation
+    config : PlannerConfig
+        α, cost form, τ, vessel and the step bound ``max_step_m`` (v_max·τ) are used; the
+        one-step backend choice is not (``solver`` must not be "lm", whose model cannot carry
+        the energy term; its ``energy_weight`` must be 0: the MPC has its own).
+    mpc : MpcConfig
+    """
+
+    predictive = True
+
+    def __init__(self, formation: Formation, config: PlannerConfig = PlannerConfig(), mpc: MpcConfig = MpcConfig()):
+        if not isinstance(formation, Formation):
+            raise PlannerError(f"formation must be a Formation, got {type(formation).__name__}")
+        if not isinstance(config, PlannerConfig) or not isinstance(mpc, MpcConfig):
+            raise PlannerError("config must be a PlannerConfig and mpc an MpcConfig")
+        if config.min_separation_m is not None:
+            raise PlannerError("the predictive planner has no min_separation_m bound: the collision "
+                               "term of V_tot keeps neighbours apart at every stage; set it to None")
+        if np.any(np.asarray(config.energy_weight) > 0):
+            raise PlannerError("set the predictive planner's energy price in MpcConfig.energy_weight, "
+                               "not PlannerConfig.energy_weight")
+        self._formation, self._config, self._mpc = formation, config, mpc
+        self._alpha = check_alpha(config.alpha, formation.n)
+        # c with E_prop = c·s³/τ² (Wh), read off the vessel model at s = 1 m, τ = 1 s
+        self._energy_k = float(propulsion_energy_wh(1.0, 1.0, config.vessel))
+        self._hotel_wh = float(energy_cost_wh(0.0, config.tau_s, config.vessel))  # P_h·τ
+        self._last: np.ndarray | None = None  # (H, n, 2) last trajectory, m ENU
+        self._build()
+
+    @property
+    def formation(self) -> Formation:
+        return self._formation
+
+    @property
+    def config(self) -> PlannerConfig:
+        return self._config
+
+    @property
+    def mpc(self) -> MpcConfig:
+        return self._mpc
+
+    def _build(self) -> None:
+        s = potentials.symbols(self._formation)
+        n, H = s.n, self._mpc.horizon
+        stage_vtot = ca.Function("stage_vtot", [s.x, s.x_n, s.x_t, s.alpha, s.d, s.c], [s.total(self._config.cost)])
+        stage_move2 = ca.Function("stage_move2", [s.x, s.x_n], [s.movement_squared])
+        y = ca.SX.sym("y", 2 * n, H)
+        y_n, targets = ca.SX.sym("y_n", 2 * n), ca.SX.sym("targets", 2, H)
+        alpha, d, c = ca.SX.sym("alpha", n), ca.SX.sym("d", s.m), ca.SX.sym("c", n)
+        energy = ca.SX.sym("energy", n)  # per-boat coefficient of the scaled cube term
+        objective, steps = 0, []
+        for k in range(H):
+            before = y_n if k == 0 else y[:, k - 1]
+            objective += stage_vtot(y[:, k], before, targets[:, k], alpha, d, c)
+            move2 = stage_move2(y[:, k], before)
+            # ‖Δ‖³ smoothed at 0 as in the one-step planner: C² where ‖Δ‖³ is not
+            objective += ca.dot(energy, (move2 + _ENERGY_SMOOTHING**2) ** 1.5 - _ENERGY_SMOOTHING**3)
+            steps.append(move2)
+        p = ca.vertcat(y_n, ca.vec(targets), alpha, d, c, energy)
+        x = ca.vec(y)
+        g = ca.vertcat(*steps) if self._config.max_step_m is not None else ca.SX(0, 1)
+        self._objective = ca.Function("mpc_objective", [x, p], [objective])
+        opts = {"print_time": False, "record_time": True,
+                "ipopt": {"print_level": 0, "sb": "yes", "tol": self._mpc.tol, "max_iter": self._mpc.max_iter,
+                          "mu_strategy": "adaptive", "bound_relax_factor": 0.0, "constr_viol_tol": self._mpc.tol}}
+        self._nlp = ca.nlpsol("mpc_ipopt", "ipopt", {"x": x, "p": p, "f": objective, "g": g}, opts)
+        self._n_g = int(g.numel())
+
+    def for_agents(self, agents) -> PredictivePlanner:
+        """The predictive planner of a subset of the boats, as :meth:`FormationPlanner.for_agents`."""
+        sub = FormationPlanner(self._formation, self._config).for_agents(agents)
+        return PredictivePlanner(sub.formation, sub.config, self._mpc)
+
+    def reset(self) -> None:
+        """Forget the warm start."""
+        self._last = None
+
+    def plan(self, x_n, x_t, *, target_velocity_mps=(0.0, 0.0), alpha=None, distances=None,
+             energy_weight=None) -> MpcPlan:
+        """Plan H samples ahead and return the first stage.
+
+        Parameters
+        ----------
+        x_n : array_like (n, 2)
+            Boat positions now, m ENU.
+        x_t : array_like (2,)
+            Estimated target position x̂_T now, m ENU.
+        target_velocity_mps : array_like (2,)
+            Estimated target velocity v̂_T, m/s.
+        alpha : float or array_like (n,), optional
+            α for this call, 1/s (default: the config's).
+        distances : array_like (m,), optional
+            Desired distances for this call, m.
+        energy_weight : float, optional
+            W₀ for this call, m²/Wh (default: ``MpcConfig.energy_weight``).
+
+        Returns
+        -------
+        MpcPlan
+        """
+        f, H, tau = self._formation, self._mpc.horizon, self._config.tau_s
+        xs = check_positions(x_n, f.n, "boat positions x_n")
+        check_apart(xs, f)
+        x_hat = check_point(x_t)
+        predicted = predict_target(x_hat, target_velocity_mps, tau, H)
+        a = self._alpha if alpha is None else check_alpha(alpha, f.n)
+        w0 = self._mpc.energy_weight if energy_weight is None else check_non_negative(energy_weight, "energy_weight")
+        w = check_per_agent(w0 * a / DEFAULT_ALPHA, f.n, "energy weight", "m²/Wh")
+        shape_f = f if distances is None else f.with_distances(distances)
+        scale = float(shape_f.distances.max())
+        # W·c·s³/τ² (m²) with s = L·‖Δy‖, over L² like V_tot; the hotel constant W·P_h·τ is added back below
+        energy = w * self._energy_k * scale / tau**2
+        params = np.concatenate([((xs - x_hat) / scale).ravel(), ((predicted - x_hat) / scale).ravel(), a,
+                                 shape_f.distances / scale, shape_f.centre_distances / scale, energy])
+        args = {"x0": ((self._initial_guess(xs, x_hat, predicted) - x_hat) / scale).ravel(), "p": params}
+        if self._n_g:
+            args["lbg"], args["ubg"] = -np.inf, (self._config.max_step_m / scale) ** 2
+        start = time.perf_counter()
+        sol = self._nlp(**args)
+        elapsed = time.perf_counter() - start
+        stats = self._nlp.stats()
+        status = str(stats.get("return_status", "unknown"))
+        y = np.array(sol["x"]).ravel()
+        success = status in _IPOPT_OK and bool(np.all(np.isfinite(y)))
+        if not np.all(np.isfinite(y)):
+            y, status = np.tile(((xs - x_hat) / scale).ravel(), H), f"{status}; non-finite iterate, holding x_n"
+        trajectory = x_hat + scale * y.reshape(H, f.n, 2)
+        self._last = trajectory if success else None
+        objective = scale**2 * float(self._objective(y, params)) + H * float(np.sum(w)) * self._hotel_wh
+        return MpcPlan(positions=trajectory[0], objective=objective, iterations=int(stats.get("iter_count", 0)),
+                       solve_time_s=elapsed, status=status, success=success, solver="mpc-ipopt",
+                       trajectory=trajectory, targets=predicted)
+
+    def _initial_guess(self, xs: np.ndarray, x_hat: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+        """The last trajectory shifted by one stage, its last stage moved on with the target
+        (warm start); without one, the boats now carried along with the prediction."""
+        if self._last is None:
+            return xs[None] + (predicted - x_hat)[:, None]
+        step = predicted[-1] - (predicted[-2] if len(predicted) > 1 else x_hat)
+        return np.concatenate([self._last[1:], self._last[-1:] + step])
