@@ -85,7 +85,7 @@ class Plant:
 
     def __init__(self, start_positions, target: TargetModel, channel: AcousticChannel | None, *,
                  vessel_params: vessel.VesselParams = vessel.DUCKLING, current_mps=(0.0, 0.0),
-                 dt_s: float = 0.25, heading_rad=math.pi / 2, ideal: bool = False):
+                 dt_s: float = 0.25, heading_rad=math.pi / 2, ideal: bool = False, battery_wh=None):
         if not isinstance(target, TargetModel):
             raise ModelError(f"target must be a TargetModel, got {type(target).__name__}")
         if channel is not None and not isinstance(channel, AcousticChannel):
@@ -101,7 +101,8 @@ class Plant:
         self.vessel_params = vessel_params
         self.current_mps = current
         self.ideal = bool(ideal)
-        self._state = vessel.VesselState.initial(start_positions, heading=heading_rad, params=vessel_params)
+        self._state = vessel.VesselState.initial(start_positions, heading=heading_rad, params=vessel_params,
+                                                 battery_wh=battery_wh)
         self.n = self._state.n
         self._autopilot = Autopilot(vessel_params, n=self.n)
         self._waypoints = self._state.positions.copy()

@@ -135,7 +135,7 @@ class BatteryAlpha:
         usable = np.maximum(b - self.reserve_wh, 0.0)
         mean = float(usable[alive].mean()) if alive.any() else 0.0
         out = np.ones(len(b))
-        if mean <= 0.0:
+        if mean <= 0.0 or np.ptp(usable[alive]) == 0.0:  # equal: exactly α⁰, whatever the rounding of the mean
             return out
         ratio = np.divide(mean, usable, out=np.full(len(b), np.inf), where=usable > 0)
         out[alive] = np.clip(ratio[alive] ** self.exponent, 1.0 / self.max_factor, self.max_factor)

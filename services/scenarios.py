@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 
 from mpc_track.models.errors import MpcTrackError
-from mpc_track.models.target import Stationary, TargetModel, paper_target_path
+from mpc_track.models.target import CorrelatedRandomWalk, Stationary, TargetModel, paper_target_path
 
 
 class ScenarioError(MpcTrackError, ValueError):
@@ -26,7 +26,8 @@ class Scenario:
 
     ``alpha`` has one weight per boat (1/s); ``start`` builds the initial boat positions
     (n, 2) from a numpy Generator; ``target`` builds the target model from a seed and the
-    duration.
+    duration; ``battery_fraction`` (one per boat, in (0, 1]) is the charge of each battery at
+    the start, a fraction of the pack (None: full).
     """
 
     name: str
@@ -38,6 +39,15 @@ class Scenario:
     tau_s: float = 8.0
     start: Callable[[np.random.Generator, float], np.ndarray] = field(repr=False, default=None)
     target: Callable[[int, float], TargetModel] = field(repr=False, default=None)
+    battery_fraction: tuple[float, ...] | None = None
+
+    def __post_init__(self):
+        if self.battery_fraction is not None:
+            fractions = tuple(float(f) for f in self.battery_fraction)
+            if len(fractions) != self.n or not all(0.0 < f <= 1.0 for f in fractions):
+                raise ScenarioError(f"battery_fraction needs one charge in (0, 1] per boat ({self.n}), "
+                                    f"got {self.battery_fraction!r}")
+            object.__setattr__(self, "battery_fraction", fractions)
 
     def with_overrides(self, *, duration_s=None, alpha=None, radius_m=None) -> Scenario:
         """A copy with the CLI's overrides applied and checked."""
@@ -78,6 +88,15 @@ def _paper_path(seed: int, duration_s: float) -> TargetModel:
     return paper_target_path(origin=(0.0, 0.0), heading_rad=np.deg2rad(20.0), seed=seed)
 
 
+def _fish(seed: int, duration_s: float) -> TargetModel:
+    """A tagged fish cruising at ≈ 0.4 m/s (σ 0.15 m/s), turning with a 2-minute correlation time."""
+    return CorrelatedRandomWalk(seed, (0.0, 0.0), duration_s=duration_s, mean_speed_mps=0.4, speed_sigma_mps=0.15,
+                                speed_correlation_time_s=60.0, heading_correlation_time_s=120.0, depth_m=5.0)
+
+
+#: The unequal batteries of the battery-aware α study: 100 %, 70 % and 50 % of a 16 Ah pack.
+UNEQUAL_BATTERIES = (1.0, 0.7, 0.5)
+
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in [
@@ -104,6 +123,21 @@ SCENARIOS: dict[str, Scenario] = {
             alpha=(1.0, 0.05, 0.05),
             start=_around(_ROUGH_TRIANGLE, 3.0),
             target=_paper_path,
+        ),
+        Scenario(
+            "fish-r50",
+            "beyond the paper: a fish swimming a correlated random walk at ≈ 0.4 m/s for 30 min; r = 50 m",
+            duration_s=1800.0,
+            start=_around(_ROUGH_TRIANGLE, 3.0),
+            target=_fish,
+        ),
+        Scenario(
+            "fish-unequal",
+            "beyond the paper: the fish of fish-r50 for 90 min with batteries at 100/70/50 % of a 16 Ah pack",
+            duration_s=5400.0,
+            start=_around(_ROUGH_TRIANGLE, 3.0),
+            target=_fish,
+            battery_fraction=UNEQUAL_BATTERIES,
         ),
     ]
 }

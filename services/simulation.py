@@ -20,18 +20,19 @@ from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import CascadeConfig, Estimate
 from mpc_track.formation import Formation
-from mpc_track.guidance import Guidance
+from mpc_track.guidance import GUIDANCE_KINDS, Guidance
 from mpc_track.models import vessel
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.models.plant import Plant
 from mpc_track.models.target import TargetModel
+from mpc_track.mpc import MpcConfig
 from mpc_track.planner import PlannerConfig
 from mpc_track.sampling import Sampler
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.receivers import parse_tbr_line, to_detection
 from mpc_track.services.scenarios import Scenario
 from mpc_track.services.tbr_emitter import format_tbr_line
-from mpc_track.tracker import Commands, FleetState
+from mpc_track.tracker import BatteryAlpha, Commands, FleetState
 
 ESTIMATORS = ("cascade", "truth")
 # Lännerstasundet, Stockholm, where the paper's experiments ran (§VI)
@@ -69,6 +70,11 @@ class SimulationConfig:
     target plus ``estimator_sigma_m`` noise, for comparisons). With ``wire`` every detection
     travels as a ``$TBR`` line (emitted, parsed, converted back), as from real receivers.
     ``ideal_boats`` replaces the duckling by single integrators (:class:`Plant` ``ideal``).
+    ``guidance`` is the guidance kind ("paper" or "cruise", :mod:`mpc_track.guidance`),
+    ``planner_kind`` "one-step" or "mpc" (then ``mpc`` holds its settings), ``battery_alpha``
+    switches on the tracker's battery-aware α rule (reserve ``reserve_fraction`` of the pack,
+    also the reserve the summary's time to first reserve counts to), ``battery_fraction`` the
+    charge of each battery at the start (one fraction of the pack per boat; None: the scenario's).
     """
 
     seed: int = 0
@@ -83,28 +89,57 @@ class SimulationConfig:
     vessel: vessel.VesselParams = field(default_factory=lambda: vessel.DUCKLING)
     channel: ChannelParams = field(default_factory=ChannelParams)
     ideal_boats: bool = False
+    guidance: str = "paper"
+    planner_kind: str = "one-step"
+    mpc: MpcConfig = field(default_factory=MpcConfig)
+    battery_alpha: bool = False
+    reserve_fraction: float = 0.2
+    battery_fraction: tuple[float, ...] | None = None
 
     def __post_init__(self):
         if self.estimator not in ESTIMATORS:
             raise ConfigError(f"unknown estimator {self.estimator!r}; choose one of {ESTIMATORS}")
+        if self.guidance not in GUIDANCE_KINDS:
+            raise ConfigError(f"unknown guidance {self.guidance!r}; choose one of {GUIDANCE_KINDS}")
+        if not 0.0 <= self.reserve_fraction < 1.0:
+            raise ConfigError(f"reserve_fraction must lie in [0, 1), got {self.reserve_fraction}")
+        if self.battery_fraction is not None and not all(0.0 < f <= 1.0 for f in self.battery_fraction):
+            raise ConfigError(f"battery_fraction must be charges in (0, 1], got {self.battery_fraction!r}")
         if not (self.physics_dt_s > 0 and self.record_dt_s > 0):
             raise ConfigError("physics_dt_s and record_dt_s must be > 0 s")
 
 
 def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfig:
     """The tracker configuration of a simulated run: the scenario's formation and α, the
-    config's solver, the cascade tuned to the simulated channel."""
+    config's solver, guidance, planner kind and battery rule, the cascade tuned to the
+    simulated channel."""
     ch = config.channel
     max_speed = config.vessel.max_speed_mps
+    battery_alpha = (BatteryAlpha(capacity_wh=config.vessel.battery_energy_wh, reserve_fraction=config.reserve_fraction)
+                     if config.battery_alpha else None)
     return TrackerConfig(
         formation=Formation.regular_polygon(scenario.n, scenario.radius_m),
         planner=PlannerConfig(alpha=tuple(scenario.alpha), solver=config.solver,
                               max_step_m=max_speed * scenario.tau_s, tau_s=scenario.tau_s, vessel=config.vessel),
-        guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed),
+        guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed, kind=config.guidance),
         estimator="cascade" if config.estimator == "cascade" else "external",
         cascade=CascadeConfig(sound_speed_mps=ch.sound_speed_mps, receiver_depth_m=ch.receiver_depth_m,
                               toa_sigma_s=ch.toa_sigma_s, receiver_position_sigma_m=ch.receiver_position_sigma_m),
+        planner_kind=config.planner_kind,
+        mpc=config.mpc,
+        battery_alpha=battery_alpha,
     )
+
+
+def initial_battery_wh(scenario: Scenario, config: SimulationConfig) -> np.ndarray | None:
+    """Each battery's energy at t = 0, Wh (None: full): the config's ``battery_fraction``, else
+    the scenario's, times the pack's nominal energy."""
+    fraction = config.battery_fraction if config.battery_fraction is not None else scenario.battery_fraction
+    if fraction is None:
+        return None
+    if len(fraction) != scenario.n:
+        raise ConfigError(f"battery_fraction needs one charge per boat ({scenario.n}), got {len(fraction)}")
+    return np.asarray(fraction, float) * config.vessel.battery_energy_wh
 
 
 def run_facts(scenario: Scenario, config: SimulationConfig) -> dict:
@@ -171,7 +206,8 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     tag = TagParams(tag_id=1, period_s=scenario.tau_s, phase_s=_FIRST_PING_S)
     plant = Plant(scenario.start(rng_start, scenario.radius_m), target,
                   AcousticChannel(tag, config.channel, rng_channel), vessel_params=config.vessel,
-                  current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats)
+                  current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats,
+                  battery_wh=initial_battery_wh(scenario, config))
     sampler = Sampler(scenario.tau_s, settings.grouping)
     steps = int(np.floor(scenario.duration_s / config.physics_dt_s + 1e-9))
     record_every = max(1, int(round(config.record_dt_s / config.physics_dt_s)))
@@ -222,6 +258,44 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     )
 
 
+def tracking_energy_summary(scenario: Scenario, config: SimulationConfig, record: Record) -> dict:
+    """What the energy-aware tracking is judged by, for ``summary.json``.
+
+    - ``centroid_error_m`` {rmse, max}: ‖mean of the boats − true target‖ at every recorded
+      instant of the tracked period (from the first valid estimate on), m;
+    - ``energy_bound_wh`` (n,): the energy of following the target's own path at its mean
+      speed over the run, hotel load included (:func:`mpc_track.models.vessel.energy_cost_wh`
+      of the target's path length and the run's duration), the same for every boat, Wh;
+    - ``reserve``: the time the first boat's battery reached ``reserve_fraction`` of the pack
+      (``first_s``, None if none did) and, from each boat's mean power over the run, when it
+      would (``projected_first_s``, with the ``boat``), s.
+    """
+    duration_s = float(record.t_s[-1])
+    valid_t = record.sample_t_s[np.all(np.isfinite(record.estimates), axis=1)]
+    tracked = record.t_s >= (valid_t[0] if valid_t.size else np.inf)
+    gap = np.linalg.norm(record.boats[tracked].mean(axis=1) - record.target[tracked], axis=1)
+    path_m = float(np.sum(np.linalg.norm(np.diff(record.target, axis=0), axis=1)))
+    bound = float(vessel.energy_cost_wh(path_m, duration_s, config.vessel)) if duration_s > 0 else 0.0
+    reserve_wh = config.reserve_fraction * config.vessel.battery_energy_wh
+    battery = record.battery_wh
+    reached = np.flatnonzero(np.any(battery <= reserve_wh, axis=1))
+    used_wh = battery[0] - battery[-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        projected = np.where(used_wh > 0, (battery[0] - reserve_wh) * duration_s / used_wh, np.inf)
+    projected = np.where(battery[0] <= reserve_wh, 0.0, projected)
+    first = int(np.argmin(projected))
+    return {
+        "centroid_error_m": {"rmse": float(np.sqrt(np.mean(gap**2))) if gap.size else None,
+                             "max": float(gap.max()) if gap.size else None},
+        "energy_bound_wh": [bound] * scenario.n,
+        "target_path_m": path_m,
+        "reserve": {"fraction": config.reserve_fraction, "wh": reserve_wh,
+                    "first_s": float(record.t_s[reached[0]]) if reached.size else None,
+                    "projected_first_s": float(projected[first]) if np.isfinite(projected[first]) else None,
+                    "boat": first},
+    }
+
+
 def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> dict:
     """The run's ``summary.json`` content; errors against the true target and boats."""
     error = np.linalg.norm(record.estimates - record.target_at_sample, axis=1)
@@ -235,6 +309,7 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> d
     i, j = np.triu_indices(scenario.n, 1)
     separation = np.linalg.norm(record.boats[:, i] - record.boats[:, j], axis=2)
     solve = record.solve_ms if len(record.solve_ms) else np.array([np.nan])
+    tracking = tracking_energy_summary(scenario, config, record)
     return {
         "scenario": {
             "name": scenario.name, "n": scenario.n, "radius_m": scenario.radius_m,
@@ -243,6 +318,7 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> d
             "estimator": config.estimator, "estimator_sigma_m": config.estimator_sigma_m, "wire": config.wire,
             "gps_sigma_m": config.gps_sigma_m,
             "current_mps": list(config.current_mps),
+            "guidance": config.guidance, "planner_kind": config.planner_kind, "battery_alpha": config.battery_alpha,
         },
         "estimation_error_m": {
             "max": float(error.max()), "rmse": float(np.sqrt(np.mean(error**2))),
@@ -255,8 +331,12 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> d
             "final_edge_error_max_m": float(edge_error.max()),
             "final_centroid_error_m": float(np.linalg.norm(final.mean(axis=0) - record.target[-1])),
             "min_separation_m": float(separation.min()),
+            "centroid_error_m": tracking["centroid_error_m"],
         },
         "energy_wh": record.energy_wh.tolist(),
+        "energy_bound_wh": tracking["energy_bound_wh"],
+        "target_path_m": tracking["target_path_m"],
+        "reserve": tracking["reserve"],
         "distance_m": record.distance_m.tolist(),
         "solver": {
             "median_ms": float(np.median(solve)), "max_ms": float(np.max(solve)),

@@ -73,3 +73,21 @@ def test_an_external_estimator_must_be_given_exactly_when_configured():
         build_tracker(replace(config(), estimator="external"))
     with pytest.raises(ConfigError, match="exactly when"):
         build_tracker(config(), estimator=object())
+
+
+def test_the_predictive_planner_and_the_battery_rule_round_trip_and_build():
+    from mpc_track.mpc import MpcConfig, PredictivePlanner
+    from mpc_track.tracker import BatteryAlpha
+
+    original = replace(config(), planner=replace(config().planner, solver="ipopt"), planner_kind="mpc",
+                       mpc=MpcConfig(horizon=3, energy_weight=50.0),
+                       guidance=replace(config().guidance, kind="cruise"),
+                       battery_alpha=BatteryAlpha(capacity_wh=710.4, exponent=2.0))
+    again = TrackerConfig.from_dict(json.loads(json.dumps(original.to_dict(), allow_nan=False)))
+    assert (again.planner_kind, again.mpc, again.battery_alpha, again.guidance) == \
+        (original.planner_kind, original.mpc, original.battery_alpha, original.guidance)
+    tracker = build_tracker(again)
+    assert isinstance(tracker.planner_for(np.ones(4, bool)), PredictivePlanner)
+    assert tracker.battery_alpha == original.battery_alpha
+    with pytest.raises(ConfigError, match="unknown planner_kind"):
+        replace(original, planner_kind="lookahead")

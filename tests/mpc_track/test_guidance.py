@@ -35,3 +35,39 @@ def test_settings_are_frozen_plain_floats():
 def test_command_refuses_mismatched_plans():
     with pytest.raises(PositionError, match=r"planned positions must have shape \(2, 2\)"):
         Guidance().command(np.zeros((2, 2)), np.zeros((3, 2)))
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_coords = st.floats(-300.0, 300.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(kind=st.sampled_from(["paper", "cruise"]),
+       points=st.lists(st.tuples(_coords, _coords, _coords, _coords), min_size=1, max_size=6))
+def test_guidance_never_commands_beyond_its_limits(kind, points):
+    g = Guidance(kind=kind, tau_s=8.0, max_speed_mps=1.5, min_speed_mps=0.2, hold_radius_m=5.0)
+    here = np.array([p[:2] for p in points])
+    planned = np.array([p[2:] for p in points])
+    c = g.command(here, planned)
+    moving = ~c.hold
+    assert np.all(c.speeds_mps[c.hold] == 0.0)
+    assert np.all((c.speeds_mps[moving] >= 0.2) & (c.speeds_mps[moving] <= 1.5))
+    np.testing.assert_array_equal(c.waypoints[c.hold], here[c.hold])
+    distance = np.linalg.norm(planned - here, axis=1)
+    if kind == "cruise":
+        # on the ray from the boat through its plan, the arrival radius and margin beyond the plan
+        beyond = np.linalg.norm(c.waypoints - here, axis=1)
+        np.testing.assert_allclose(beyond[moving], distance[moving] + 7.0, rtol=1e-9)
+        np.testing.assert_allclose(np.linalg.norm(c.waypoints - planned, axis=1)[moving], 7.0, rtol=1e-9, atol=1e-9)
+        assert np.all(c.hold == (distance < g.deadband_m))
+    else:
+        assert np.all(c.hold == (distance < 5.0))
+
+
+def test_cruise_aims_one_sample_ahead_and_paper_at_the_estimate():
+    x, v = np.array([10.0, 20.0]), np.array([0.5, -0.25])
+    np.testing.assert_array_equal(Guidance().aim(x, v), x)
+    np.testing.assert_allclose(Guidance(kind="cruise", tau_s=8.0).aim(x, v), [14.0, 18.0])
+    with pytest.raises(ParameterError, match="Guidance.kind"):
+        Guidance(kind="sprint")

@@ -42,7 +42,8 @@ def test_summary_has_the_promised_fields(r50):
     _, _, summary = r50
     for key in ("max", "rmse", "p95"):
         assert summary["estimation_error_m"][key] >= 0
-    assert set(summary["formation"]) == {"final_edge_error_max_m", "final_centroid_error_m", "min_separation_m"}
+    assert set(summary["formation"]) == {"final_edge_error_max_m", "final_centroid_error_m", "min_separation_m",
+                                         "centroid_error_m"}
     assert len(summary["energy_wh"]) == len(summary["distance_m"]) == 3
     assert {"median_ms", "max_ms", "failures"} <= set(summary["solver"])
     assert summary["scenario"]["name"] == "paper-r50"
