@@ -1,0 +1,156 @@
+"""Tracking a moving target without sprinting (issue 10): energy, centroid error, estimation
+error, battery-aware α and the predictive planner's solve time, side by side in one run.
+
+Run ``python benchmarks/energy.py [--seeds 5] [--workers 2]``. For each scenario (paper-r50,
+fish-r50) and each way of commanding the boats it prints medians over the seeds of
+
+- **E/boat** — electrical energy per boat over the run (mean of the boats), Wh;
+- **bound** — following the target's own path at its mean speed, hotel load included
+  (``summary.json``'s ``energy_bound_wh``), Wh, and **E/bound** their ratio (goal ≤ 1.5);
+- **follow** — following the target's path at its *own* (varying) speed, Wh: the energy of a
+  boat glued to the target, a floor the bound itself can lie below (P ∝ u³ is convex);
+- **centroid** — RMS distance of the boats' centroid from the true target over the tracked
+  period, m (goal ≤ 3 m); **est** — the estimation RMSE, m, and its ratio to the paper
+  guidance's (goal within 10 %).
+
+Variants: ``paper`` (the paper's guidance, one-step V_tot), ``cruise`` (cruise guidance,
+one-step V_tot), ``mpc`` and ``mpc-W100`` (cruise guidance, the predictive planner with the
+default energy price W₀ = 20 m²/Wh and with W₀ = 100).
+
+Then, on fish-unequal (batteries at 100/70/50 %): the time until the first boat reaches its
+20 % reserve (the time it did, or when its mean power would take it there), fixed α vs the
+battery-aware α rule (goal ≥ 1.3×, estimation RMSE within 10 %), for cruise + V_tot and for
+the MPC. Last, the MPC's solve time for n = 3, H = 5 on a moving target, warm-started (goal:
+median ≤ 20 ms), and fatrop's on the same problem if casadi has it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import statistics
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from mpc_track.formation import Formation
+from mpc_track.models import vessel
+from mpc_track.mpc import MpcConfig, PredictivePlanner
+from mpc_track.planner import PlannerConfig
+from mpc_track.services.scenarios import get_scenario
+from mpc_track.services.simulation import SimulationConfig, simulate, summarize
+
+SCENARIOS = ("paper-r50", "fish-r50")
+VARIANTS = {
+    "paper": SimulationConfig(),
+    "cruise": SimulationConfig(guidance="cruise"),
+    "mpc": SimulationConfig(guidance="cruise", planner_kind="mpc"),
+    "mpc-W100": SimulationConfig(guidance="cruise", planner_kind="mpc", mpc=MpcConfig(energy_weight=100.0)),
+}
+BATTERY_VARIANTS = {
+    "cruise fixed α": SimulationConfig(guidance="cruise"),
+    "cruise battery α": SimulationConfig(guidance="cruise", battery_alpha=True),
+    "mpc fixed α": SimulationConfig(guidance="cruise", planner_kind="mpc"),
+    "mpc battery α": SimulationConfig(guidance="cruise", planner_kind="mpc", battery_alpha=True),
+}
+GOAL_RATIO, GOAL_CENTROID_M, GOAL_EST, GOAL_RESERVE, GOAL_SOLVE_MS = 1.5, 3.0, 1.10, 1.30, 20.0
+
+
+def follow_wh(scenario, seed: int) -> float:
+    """Energy of following the target's path at its own speed, second by second, Wh."""
+    target = scenario.target(seed, scenario.duration_s)
+    points = target.position(np.arange(0.0, scenario.duration_s + 0.5, 1.0))
+    step_m = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    return float(np.sum(vessel.energy_cost_wh(step_m, 1.0)))
+
+
+def one_run(job) -> dict:
+    scenario_name, variant, config, seed = job
+    scenario = get_scenario(scenario_name)
+    config = replace(config, seed=seed)
+    summary = summarize(scenario, config, simulate(scenario, config))
+    reserve = summary["reserve"]
+    return {"scenario": scenario_name, "variant": variant, "seed": seed,
+            "energy_wh": float(np.mean(summary["energy_wh"])), "bound_wh": summary["energy_bound_wh"][0],
+            "follow_wh": follow_wh(scenario, seed), "centroid_m": summary["formation"]["centroid_error_m"]["rmse"],
+            "est_m": summary["estimation_error_m"]["rmse"],
+            "reserve_s": reserve["first_s"] if reserve["first_s"] is not None else reserve["projected_first_s"],
+            "reserve_reached": reserve["first_s"] is not None, "solve_ms": summary["solver"]["median_ms"]}
+
+
+def median(rows, key):
+    return statistics.median(r[key] for r in rows)
+
+
+def verdict(ok: bool) -> str:
+    return "PASS" if ok else "MISS"
+
+
+def tracking_table(results) -> None:
+    print(f"{'scenario':10} {'variant':9} {'E/boat':>7} {'bound':>6} {'E/bound':>8} {'follow':>7} "
+          f"{'centroid':>9} {'est':>6} {'est/paper':>9}   energy  centroid  est")
+    for name in SCENARIOS:
+        paper_est = median([r for r in results if r["scenario"] == name and r["variant"] == "paper"], "est_m")
+        for variant in VARIANTS:
+            rows = [r for r in results if r["scenario"] == name and r["variant"] == variant]
+            ratio = statistics.median(r["energy_wh"] / r["bound_wh"] for r in rows)
+            centroid, est = median(rows, "centroid_m"), median(rows, "est_m")
+            print(f"{name:10} {variant:9} {median(rows, 'energy_wh'):7.1f} {median(rows, 'bound_wh'):6.1f} "
+                  f"{ratio:8.2f} {median(rows, 'follow_wh'):7.1f} {centroid:8.2f}m {est:5.2f}m {est / paper_est:9.2f}"
+                  f"   {verdict(ratio <= GOAL_RATIO)}    {verdict(centroid <= GOAL_CENTROID_M)}      "
+                  f"{verdict(est <= GOAL_EST * paper_est)}")
+
+
+def battery_table(results) -> None:
+    print(f"\nfish-unequal (100/70/50 %), time to the first boat's 20 % reserve (r: reached, p: projected)")
+    print(f"{'variant':18} {'reserve':>9} {'ratio':>6} {'est':>6} {'est ratio':>9}   reserve  est")
+    for kind in ("cruise", "mpc"):
+        fixed = [r for r in results if r["variant"] == f"{kind} fixed α"]
+        for variant in (f"{kind} fixed α", f"{kind} battery α"):
+            rows = [r for r in results if r["variant"] == variant]
+            ratio = statistics.median(r["reserve_s"] / f["reserve_s"] for r, f in zip(rows, fixed))
+            est_ratio = median(rows, "est_m") / median(fixed, "est_m")
+            how = "".join("r" if r["reserve_reached"] else "p" for r in rows)
+            print(f"{variant:18} {median(rows, 'reserve_s'):8.0f}s {ratio:6.2f} {median(rows, 'est_m'):5.2f}m "
+                  f"{est_ratio:9.2f}   {verdict(ratio >= GOAL_RESERVE) if 'battery' in variant else '    '}     "
+                  f"{verdict(est_ratio <= GOAL_EST) if 'battery' in variant else ''}  ({how})")
+
+
+def solve_times_ms(repeats: int = 200) -> list[float]:
+    """Warm-started MPC solves (n = 3, H = 5) on a target moving at 0.6 m/s with noisy boats."""
+    rng = np.random.default_rng(0)
+    formation = Formation.regular_polygon(3, 50.0)
+    planner = PredictivePlanner(formation, PlannerConfig(max_step_m=12.0), MpcConfig(horizon=5))
+    boats, velocity, out = formation.shape.copy(), np.array([0.5, 0.33]), []
+    for k in range(repeats):
+        plan = planner.plan(boats, k * 8.0 * velocity + rng.normal(0, 1.5, 2), target_velocity_mps=velocity)
+        boats = plan.positions + rng.normal(0, 1.0, boats.shape)
+        out.append(1e3 * plan.solve_time_s)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    seeds = range(args.seeds)
+    jobs = [(s, v, c, seed) for s in SCENARIOS for v, c in VARIANTS.items() for seed in seeds]
+    jobs += [("fish-unequal", v, c, seed) for v, c in BATTERY_VARIANTS.items() for seed in seeds]
+    start = time.perf_counter()
+    with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+        results = pool.map(one_run, jobs, chunksize=1)
+    print(f"{len(jobs)} missions, {args.seeds} seeds, {time.perf_counter() - start:.0f} s wall "
+          f"(load average {' '.join(f'{x:.1f}' for x in __import__('os').getloadavg())})\n")
+    tracking_table([r for r in results if r["scenario"] in SCENARIOS])
+    battery_table([r for r in results if r["scenario"] == "fish-unequal"])
+    times = solve_times_ms()
+    mission_ms = [r["solve_ms"] for r in results if r["variant"].startswith("mpc")]
+    print(f"\nMPC solve n = 3, H = 5 (IPOPT, warm-started): median {statistics.median(times):.2f} ms, "
+          f"p95 {np.percentile(times, 95):.2f} ms over {len(times)} solves; median of the missions' medians "
+          f"{statistics.median(mission_ms):.2f} ms   {verdict(statistics.median(times) <= GOAL_SOLVE_MS)}")
+
+
+if __name__ == "__main__":
+    main()
