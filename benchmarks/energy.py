@@ -14,8 +14,9 @@ fish-r50) and each way of commanding the boats it prints medians over the seeds 
   guidance's (goal within 10 %).
 
 Variants: ``paper`` (the paper's guidance, one-step V_tot), ``cruise`` (cruise guidance,
-one-step V_tot), ``mpc`` and ``mpc-W100`` (cruise guidance, the predictive planner with the
-default energy price W₀ = 20 m²/Wh and with W₀ = 100).
+one-step V_tot), ``mpc``, ``mpc-W100`` and ``mpc-λ2`` (cruise guidance, the predictive planner
+with the default energy price W₀ = 20 m²/Wh, with W₀ = 100, and with W₀ = 20 and the price
+λ = 2 on changes of velocity).
 
 Then, on fish-unequal (batteries at 100/70/50 %): the time until the first boat reaches its
 20 % reserve (the time it did, or when its mean power would take it there), fixed α vs the
@@ -47,6 +48,7 @@ VARIANTS = {
     "cruise": SimulationConfig(guidance="cruise"),
     "mpc": SimulationConfig(guidance="cruise", planner_kind="mpc"),
     "mpc-W100": SimulationConfig(guidance="cruise", planner_kind="mpc", mpc=MpcConfig(energy_weight=100.0)),
+    "mpc-λ2": SimulationConfig(guidance="cruise", planner_kind="mpc", mpc=MpcConfig(smoothness_weight=2.0)),
 }
 BATTERY_VARIANTS = {
     "cruise fixed α": SimulationConfig(guidance="cruise"),

@@ -80,6 +80,12 @@ class MpcConfig:
         Backend. fatrop (available in casadi 3.8) needs the OCP written with explicit dynamics
         equalities and its structure detected; on this 30-variable problem IPOPT's dense
         solve is already well inside the budget, so it is not offered (see benchmarks/energy.py).
+    smoothness_weight : float
+        λ ≥ 0, 1/s like α: adds Σ_k Σ_i (λ/2)‖Δ_{i,k} − Δ_{i,k−1}‖² (Δ_{i,k} = X_{i,k} − X_{i,k−1},
+        Δ_{i,0} = boat i's velocity now × τ): a price on changes of speed and course, which
+        the boats pay in the water (re-accelerating, turning with reduced thrust) and which
+        the cube law does not see for small corrections. It low-passes the plan's answer to
+        the estimate's sample-to-sample noise. 0 (default) leaves J as above.
     tol : float
         IPOPT's tolerance on the scaled problem.
     max_iter : int
@@ -88,6 +94,7 @@ class MpcConfig:
 
     horizon: int = 5
     energy_weight: float = 20.0
+    smoothness_weight: float = 0.0
     solver: str = "ipopt"
     tol: float = 1e-8
     max_iter: int = 100
@@ -96,6 +103,8 @@ class MpcConfig:
         object.__setattr__(self, "horizon", check_count(self.horizon, "MpcConfig.horizon"))
         object.__setattr__(self, "energy_weight", check_non_negative(self.energy_weight,
                                                                      "MpcConfig.energy_weight (m²/Wh)"))
+        object.__setattr__(self, "smoothness_weight", check_non_negative(self.smoothness_weight,
+                                                                         "MpcConfig.smoothness_weight (1/s)"))
         if self.solver not in MPC_SOLVERS:
             raise PlannerError(f"unknown MpcConfig.solver {self.solver!r}; choose one of {MPC_SOLVERS}")
         object.__setattr__(self, "tol", check_positive(self.tol, "MpcConfig.tol"))
@@ -166,15 +175,19 @@ class PredictivePlanner:
         y_n, targets = ca.SX.sym("y_n", 2 * n), ca.SX.sym("targets", 2, H)
         alpha, d, c = ca.SX.sym("alpha", n), ca.SX.sym("d", s.m), ca.SX.sym("c", n)
         energy = ca.SX.sym("energy", n)  # per-boat coefficient of the scaled cube term
+        velocity0 = ca.SX.sym("step0", 2 * n)  # the boats' current velocity × τ, scaled
+        smooth = ca.SX.sym("smooth", 2)  # (λ on the first stage's change from it, λ on the later ones)
         objective, steps = 0, []
         for k in range(H):
             before = y_n if k == 0 else y[:, k - 1]
             objective += stage_vtot(y[:, k], before, targets[:, k], alpha, d, c)
+            previous_step = velocity0 if k == 0 else before - (y_n if k == 1 else y[:, k - 2])
+            objective += 0.5 * smooth[min(k, 1)] * ca.sumsqr(y[:, k] - before - previous_step)
             move2 = stage_move2(y[:, k], before)
             # ‖Δ‖³ smoothed at 0 as in the one-step planner: C² where ‖Δ‖³ is not
             objective += ca.dot(energy, (move2 + _ENERGY_SMOOTHING**2) ** 1.5 - _ENERGY_SMOOTHING**3)
             steps.append(move2)
-        p = ca.vertcat(y_n, ca.vec(targets), alpha, d, c, energy)
+        p = ca.vertcat(y_n, ca.vec(targets), alpha, d, c, energy, velocity0, smooth)
         x = ca.vec(y)
         g = ca.vertcat(*steps) if self._config.max_step_m is not None else ca.SX(0, 1)
         self._objective = ca.Function("mpc_objective", [x, p], [objective])
@@ -194,7 +207,7 @@ class PredictivePlanner:
         self._last = None
 
     def plan(self, x_n, x_t, *, target_velocity_mps=(0.0, 0.0), alpha=None, distances=None,
-             energy_weight=None) -> MpcPlan:
+             energy_weight=None, boat_velocities_mps=None) -> MpcPlan:
         """Plan H samples ahead and return the first stage.
 
         Parameters
@@ -211,6 +224,9 @@ class PredictivePlanner:
             Desired distances for this call, m.
         energy_weight : float, optional
             W₀ for this call, m²/Wh (default: ``MpcConfig.energy_weight``).
+        boat_velocities_mps : array_like (n, 2), optional
+            The boats' velocities now, m/s ENU: the first stage's change of velocity from them
+            is priced by ``MpcConfig.smoothness_weight`` (None: only the later stages' are).
 
         Returns
         -------
@@ -228,8 +244,14 @@ class PredictivePlanner:
         scale = float(shape_f.distances.max())
         # W·c·s³/τ² (m²) with s = L·‖Δy‖, over L² like V_tot; the hotel constant W·P_h·τ is added back below
         energy = w * self._energy_k * scale / tau**2
+        lam = self._mpc.smoothness_weight
+        if boat_velocities_mps is None:
+            step0, smooth = np.zeros(2 * f.n), [0.0, lam]
+        else:
+            step0 = (check_positions(boat_velocities_mps, f.n, "boat velocities") * tau / scale).ravel()
+            smooth = [lam, lam]
         params = np.concatenate([((xs - x_hat) / scale).ravel(), ((predicted - x_hat) / scale).ravel(), a,
-                                 shape_f.distances / scale, shape_f.centre_distances / scale, energy])
+                                 shape_f.distances / scale, shape_f.centre_distances / scale, energy, step0, smooth])
         args = {"x0": ((self._initial_guess(xs, x_hat, predicted) - x_hat) / scale).ravel(), "p": params}
         if self._n_g:
             args["lbg"], args["ubg"] = -np.inf, (self._config.max_step_m / scale) ** 2

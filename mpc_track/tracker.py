@@ -231,8 +231,10 @@ class Tracker:
         alpha = self.alpha_for(fleet, overrides)
         distances = None if overrides.scale == 1.0 else overrides.scale * planner.formation.distances
         if isinstance(planner, PredictivePlanner):
+            velocities = np.asarray(fleet.speeds_mps, float)[:, None] * np.column_stack(
+                [np.cos(fleet.headings), np.sin(fleet.headings)])
             plan = planner.plan(here[alive], estimate.position, target_velocity_mps=estimate.velocity,
-                                alpha=alpha[alive], distances=distances)
+                                alpha=alpha[alive], distances=distances, boat_velocities_mps=velocities[alive])
         else:
             plan = planner.plan(here[alive], self.guidance.aim(estimate.position, estimate.velocity),
                                 alpha=alpha[alive], distances=distances)

@@ -120,3 +120,16 @@ def test_settings_it_cannot_honour_are_refused(kwargs, error, match):
 def test_bad_mpc_settings_name_the_field(field, value, match):
     with pytest.raises((ParameterError, PlannerError), match=match):
         MpcConfig(**{field: value})
+
+
+def test_the_smoothness_price_on_one_stage_is_the_one_step_vtot_with_a_shifted_proximal_point():
+    # α/2‖X − X₀‖² + λ/2‖X − X₀ − vτ‖² = (α + λ)/2‖X − (X₀ + λvτ/(α + λ))‖² + const
+    alpha, lam, tau = 0.05, 0.4, 8.0
+    velocities = np.array([[0.3, 0.1], [0.5, -0.2], [0.0, 0.4]])
+    config = PlannerConfig(alpha=alpha, tol=1e-12)
+    mpc = PredictivePlanner(FORMATION, config, MpcConfig(horizon=1, energy_weight=0.0, smoothness_weight=lam,
+                                                         tol=1e-12))
+    plan = mpc.plan(BOATS, TARGET, target_velocity_mps=VELOCITY, boat_velocities_mps=velocities)
+    shifted = BOATS + lam * tau * velocities / (alpha + lam)
+    one_step = FormationPlanner(FORMATION, config).plan(shifted, TARGET + tau * VELOCITY, alpha=alpha + lam)
+    np.testing.assert_allclose(plan.positions, one_step.positions, atol=1e-6)
