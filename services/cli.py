@@ -107,6 +107,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="target estimator: the TDOA cascade (default) or truth + 2 m noise")
     sim.add_argument("--wire", action="store_true",
                      help="pass every detection through a $TBR line (emit, parse, convert back)")
+    sim.add_argument("--guidance", choices=("paper", "cruise"), default="paper",
+                     help="paper: waypoint = plan (default); cruise: waypoint beyond the arrival radius, target velocity fed forward")
+    sim.add_argument("--planner", choices=("one-step", "mpc"), default="one-step",
+                     help="one-step argmin V_tot (default) or the predictive, energy-aware MPC")
+    sim.add_argument("--battery-alpha", action="store_true", help="raise alpha of boats low on battery (tracker rule)")
     sim.add_argument("--out", default="out/simulate", metavar="DIR", help="output directory (default out/simulate)")
     sim.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sim.set_defaults(handler=_simulate)
@@ -223,7 +228,9 @@ def _simulate(args) -> int:
         duration_s=args.duration, radius_m=args.radius,
         alpha=None if args.alpha is None else parse_alpha(args.alpha),
     )
-    config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire)
+    config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire,
+                                         guidance=args.guidance, planner_kind=args.planner,
+                                         battery_alpha=args.battery_alpha)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with runlog.RunLogWriter(out / "run.jsonl", simulation.tracker_config(scenario, config),
@@ -232,7 +239,7 @@ def _simulate(args) -> int:
         record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n), log=log)
     summary = simulation.summarize(scenario, config, record)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plots = report.write_plots(record, scenario, out)
+    plots = report.write_plots(record, scenario, out, summary)
     write_truth_log(record, out / "truth.jsonl")
     err, form = summary["estimation_error_m"], summary["formation"]
     print(f"{scenario.name}: {scenario.duration_s:.0f} s simulated in {record.cpu_s:.2f} s CPU; "

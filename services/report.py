@@ -88,13 +88,42 @@ def plot_trajectories(record: Record, scenario: Scenario, path: Path) -> Path:
     return _save(fig, path)
 
 
-def write_plots(record: Record, scenario: Scenario, out_dir: Path) -> list[Path]:
-    """All plots of a run into ``out_dir``; returns their paths."""
+def plot_energy(record: Record, scenario: Scenario, path: Path, summary: dict | None = None) -> Path:
+    """The centroid's distance from the true target, and each boat's energy used against the
+    bound (following the target's path at its mean speed, accrued evenly) with the reserve,
+    from ``summary`` (``summary.json``'s ``energy_bound_wh`` and ``reserve``) when given."""
+    fig = _figure((8, 6), bottom=0.09, top=0.92)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    gap = np.linalg.norm(record.boats.mean(axis=1) - record.target, axis=1)
+    top.plot(record.t_s, gap, color="tab:red", label="centroid − target")
+    if summary is not None and summary["formation"]["centroid_error_m"]["rmse"] is not None:
+        top.axhline(summary["formation"]["centroid_error_m"]["rmse"], color="k", ls="--", label="RMS (tracked)")
+    top.set_ylabel("centroid error (m)")
+    top.legend(loc="upper right", fontsize=8)
+    used = record.battery_wh[0] - record.battery_wh
+    for i in range(used.shape[1]):
+        bottom.plot(record.t_s, used[:, i], color=_COLOURS[i % 6], label=f"boat {i}")
+    if summary is not None:
+        duration = max(float(record.t_s[-1]), 1e-9)
+        bottom.plot(record.t_s, summary["energy_bound_wh"][0] * record.t_s / duration, "k--", label="bound")
+        for i, start in enumerate(record.battery_wh[0]):  # the energy boat i may use before its reserve
+            bottom.axhline(start - summary["reserve"]["wh"], color=_COLOURS[i % 6], ls=":", lw=0.8)
+    bottom.set_ylabel("energy used (Wh)")
+    bottom.set_xlabel("time (s)")
+    bottom.legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"{scenario.name}: tracking error and energy (dotted: to the reserve)")
+    return _save(fig, path)
+
+
+def write_plots(record: Record, scenario: Scenario, out_dir: Path, summary: dict | None = None) -> list[Path]:
+    """All plots of a run into ``out_dir``; returns their paths. ``summary`` (the run's
+    ``summary.json`` content) adds the energy bound and reserve to ``energy.png``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     return [
         plot_distances(record, scenario, out_dir / "distances.png"),
         plot_estimation(record, scenario, out_dir / "estimation.png"),
         plot_trajectories(record, scenario, out_dir / "trajectories.png"),
+        plot_energy(record, scenario, out_dir / "energy.png", summary),
     ]
 
 
