@@ -119,11 +119,11 @@ def battery_table(results) -> None:
                   f"{verdict(est_ratio <= GOAL_EST) if 'battery' in variant else ''}  ({how})")
 
 
-def solve_times_ms(repeats: int = 200) -> list[float]:
+def solve_times_ms(solver: str, repeats: int = 200) -> list[float]:
     """Warm-started MPC solves (n = 3, H = 5) on a target moving at 0.6 m/s with noisy boats."""
     rng = np.random.default_rng(0)
     formation = Formation.regular_polygon(3, 50.0)
-    planner = PredictivePlanner(formation, PlannerConfig(max_step_m=12.0), MpcConfig(horizon=5))
+    planner = PredictivePlanner(formation, PlannerConfig(max_step_m=12.0), MpcConfig(horizon=5, solver=solver))
     boats, velocity, out = formation.shape.copy(), np.array([0.5, 0.33]), []
     for k in range(repeats):
         plan = planner.plan(boats, k * 8.0 * velocity + rng.normal(0, 1.5, 2), target_velocity_mps=velocity)
@@ -147,11 +147,16 @@ def main() -> None:
           f"(load average {' '.join(f'{x:.1f}' for x in __import__('os').getloadavg())})\n")
     tracking_table([r for r in results if r["scenario"] in SCENARIOS])
     battery_table([r for r in results if r["scenario"] == "fish-unequal"])
-    times = solve_times_ms()
     mission_ms = [r["solve_ms"] for r in results if r["variant"].startswith("mpc")]
-    print(f"\nMPC solve n = 3, H = 5 (IPOPT, warm-started): median {statistics.median(times):.2f} ms, "
-          f"p95 {np.percentile(times, 95):.2f} ms over {len(times)} solves; median of the missions' medians "
-          f"{statistics.median(mission_ms):.2f} ms   {verdict(statistics.median(times) <= GOAL_SOLVE_MS)}")
+    print(f"\nMPC solve n = 3, H = 5, warm-started, 200 solves (in the missions above, IPOPT: median of the "
+          f"medians {statistics.median(mission_ms):.2f} ms)")
+    medians = {}
+    for solver in ("ipopt", "fatrop"):
+        times = solve_times_ms(solver)
+        medians[solver] = statistics.median(times)
+        print(f"  {solver:7} median {medians[solver]:6.2f} ms  p95 {np.percentile(times, 95):6.2f} ms  max "
+              f"{max(times):6.2f} ms   {verdict(medians[solver] <= GOAL_SOLVE_MS)}")
+    print(f"  fatrop / ipopt: {medians['fatrop'] / medians['ipopt']:.2f}")
 
 
 if __name__ == "__main__":

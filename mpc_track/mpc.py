@@ -26,7 +26,7 @@ spread a manoeuvre evenly over the horizon instead of sprinting once. The first 
 (:class:`Plan` ``positions``); the whole trajectory is kept for the next sample's warm start,
 shifted by one stage (the last stage extrapolated with the target's velocity).
 
-The NLP is built once per formation and settings (CasADi SX, IPOPT, exact Hessian), with the
+The NLP is built once per formation and settings (CasADi SX, exact Hessian, fatrop or IPOPT), with the
 positions, the predicted targets, α, the distances and the energy weights as parameters; as in
 the one-step planner it is solved in target-centred coordinates scaled by the largest distance.
 """
@@ -49,7 +49,7 @@ from mpc_track.validation import check_alpha, check_apart, check_count, check_no
 
 __all__ = ["MPC_SOLVERS", "MpcConfig", "MpcPlan", "PredictivePlanner", "predict_target"]
 
-MPC_SOLVERS = ("ipopt",)
+MPC_SOLVERS = ("ipopt", "fatrop")
 
 
 def predict_target(position, velocity_mps, tau_s: float, horizon: int) -> np.ndarray:
@@ -76,10 +76,13 @@ class MpcConfig:
         W₀ in m²/Wh: boat i's energy costs W₀·α_i/α₀ m² of V_tot per Wh. 0 is the paper's
         objective (the α term only). 20 prices a 1 m/s move over τ = 8 s (0.51 Wh of
         propulsion) at ~10 m² at the default α, comparable to a few metres of formation error.
-    solver : {"ipopt"}
-        Backend. fatrop (available in casadi 3.8) needs the OCP written with explicit dynamics
-        equalities and its structure detected; on this 30-variable problem IPOPT's dense
-        solve is already well inside the budget, so it is not offered (see benchmarks/energy.py).
+    solver : {"ipopt", "fatrop"}
+        Backend. "ipopt": the stages' positions as the only variables (2n·H). "fatrop": the
+        structure-exploiting interior-point solver shipped with casadi, on the same problem
+        written as an optimal-control problem (state = positions and last move, control = the
+        move, explicit dynamics equalities, stage-ordered for its structure detection); the
+        same optimum (a test), about 3× faster per solve (0.57 ms against 1.84 ms median at
+        n = 3, H = 5, benchmarks/energy.py), hence the default.
     smoothness_weight : float
         λ ≥ 0, 1/s like α: adds Σ_k Σ_i (λ/2)‖Δ_{i,k} − Δ_{i,k−1}‖² (Δ_{i,k} = X_{i,k} − X_{i,k−1},
         Δ_{i,0} = boat i's velocity now × τ): a price on changes of speed and course, which
@@ -95,7 +98,7 @@ class MpcConfig:
     horizon: int = 5
     energy_weight: float = 20.0
     smoothness_weight: float = 0.0
-    solver: str = "ipopt"
+    solver: str = "fatrop"
     tol: float = 1e-8
     max_iter: int = 100
 
@@ -107,6 +110,9 @@ class MpcConfig:
                                                                          "MpcConfig.smoothness_weight (1/s)"))
         if self.solver not in MPC_SOLVERS:
             raise PlannerError(f"unknown MpcConfig.solver {self.solver!r}; choose one of {MPC_SOLVERS}")
+        if not ca.has_nlpsol(self.solver):
+            raise PlannerError(f"this casadi ({ca.__version__}) has no {self.solver!r} plugin: upgrade casadi "
+                               "(fatrop ships with casadi >= 3.6.5) or set MpcConfig.solver='ipopt'")
         object.__setattr__(self, "tol", check_positive(self.tol, "MpcConfig.tol"))
         object.__setattr__(self, "max_iter", check_count(self.max_iter, "MpcConfig.max_iter"))
 
@@ -171,31 +177,80 @@ class PredictivePlanner:
         n, H = s.n, self._mpc.horizon
         stage_vtot = ca.Function("stage_vtot", [s.x, s.x_n, s.x_t, s.alpha, s.d, s.c], [s.total(self._config.cost)])
         stage_move2 = ca.Function("stage_move2", [s.x, s.x_n], [s.movement_squared])
-        y = ca.SX.sym("y", 2 * n, H)
         y_n, targets = ca.SX.sym("y_n", 2 * n), ca.SX.sym("targets", 2, H)
         alpha, d, c = ca.SX.sym("alpha", n), ca.SX.sym("d", s.m), ca.SX.sym("c", n)
         energy = ca.SX.sym("energy", n)  # per-boat coefficient of the scaled cube term
-        velocity0 = ca.SX.sym("step0", 2 * n)  # the boats' current velocity × τ, scaled
+        step0 = ca.SX.sym("step0", 2 * n)  # the boats' current velocity × τ, scaled
         smooth = ca.SX.sym("smooth", 2)  # (λ on the first stage's change from it, λ on the later ones)
-        objective, steps = 0, []
-        for k in range(H):
-            before = y_n if k == 0 else y[:, k - 1]
-            objective += stage_vtot(y[:, k], before, targets[:, k], alpha, d, c)
-            previous_step = velocity0 if k == 0 else before - (y_n if k == 1 else y[:, k - 2])
-            objective += 0.5 * smooth[min(k, 1)] * ca.sumsqr(y[:, k] - before - previous_step)
-            move2 = stage_move2(y[:, k], before)
+        p = ca.vertcat(y_n, ca.vec(targets), alpha, d, c, energy, step0, smooth)
+
+        def stage(k, after, before, previous_step):
+            """Stage k's cost and squared moves (n,): V_tot, the smoothness and the energy term."""
+            move2 = stage_move2(after, before)
+            cost = stage_vtot(after, before, targets[:, k], alpha, d, c)
+            cost += 0.5 * smooth[min(k, 1)] * ca.sumsqr(after - before - previous_step)
             # ‖Δ‖³ smoothed at 0 as in the one-step planner: C² where ‖Δ‖³ is not
-            objective += ca.dot(energy, (move2 + _ENERGY_SMOOTHING**2) ** 1.5 - _ENERGY_SMOOTHING**3)
-            steps.append(move2)
-        p = ca.vertcat(y_n, ca.vec(targets), alpha, d, c, energy, velocity0, smooth)
-        x = ca.vec(y)
-        g = ca.vertcat(*steps) if self._config.max_step_m is not None else ca.SX(0, 1)
-        self._objective = ca.Function("mpc_objective", [x, p], [objective])
-        opts = {"print_time": False, "record_time": True,
-                "ipopt": {"print_level": 0, "sb": "yes", "tol": self._mpc.tol, "max_iter": self._mpc.max_iter,
-                          "mu_strategy": "adaptive", "bound_relax_factor": 0.0, "constr_viol_tol": self._mpc.tol}}
-        self._nlp = ca.nlpsol("mpc_ipopt", "ipopt", {"x": x, "p": p, "f": objective, "g": g}, opts)
-        self._n_g = int(g.numel())
+            return cost + ca.dot(energy, (move2 + _ENERGY_SMOOTHING**2) ** 1.5 - _ENERGY_SMOOTHING**3), move2
+
+        bounded = self._config.max_step_m is not None
+        if self._mpc.solver == "ipopt":
+            # decision: the stages' positions only, y = col(X_1, …, X_H)
+            y = ca.SX.sym("y", 2 * n, H)
+            objective, g, is_equality = 0, [], []
+            for k in range(H):
+                before = y_n if k == 0 else y[:, k - 1]
+                previous_step = step0 if k == 0 else before - (y_n if k == 1 else y[:, k - 2])
+                cost, move2 = stage(k, y[:, k], before, previous_step)
+                objective += cost
+                if bounded:
+                    g.append(move2)
+                    is_equality.append(np.zeros(n, bool))
+            w = ca.vec(y)
+            trajectory = w
+            opts = {"ipopt": {"print_level": 0, "sb": "yes", "tol": self._mpc.tol, "max_iter": self._mpc.max_iter,
+                              "mu_strategy": "adaptive", "bound_relax_factor": 0.0,
+                              "constr_viol_tol": self._mpc.tol}}
+        else:
+            # fatrop's optimal-control form: state z_k = (X_k, Δ_k) (positions, last move), control
+            # u_k = the move, dynamics z_{k+1} = (X_k + u_k, u_k); variables and constraints in
+            # stage order (z_0, u_0, z_1, …, z_H), as its structure detection needs
+            z = [ca.SX.sym(f"z{k}", 4 * n) for k in range(H + 1)]
+            u = [ca.SX.sym(f"u{k}", 2 * n) for k in range(H)]
+            objective, g, is_equality = 0, [], []
+            for k in range(H):
+                position, last = z[k][: 2 * n], z[k][2 * n :]
+                g.append(z[k + 1] - ca.vertcat(position + u[k], u[k]))
+                is_equality.append(np.ones(4 * n, bool))
+                if k == 0:
+                    g.append(z[0] - ca.vertcat(y_n, step0))
+                    is_equality.append(np.ones(4 * n, bool))
+                cost, move2 = stage(k, position + u[k], position, last)
+                objective += cost
+                if bounded:
+                    g.append(move2)
+                    is_equality.append(np.zeros(n, bool))
+            w = ca.vertcat(*[v for k in range(H) for v in (z[k], u[k])], z[H])
+            trajectory = ca.vertcat(*[zk[: 2 * n] for zk in z[1:]])
+            opts = {"structure_detection": "auto", "expand": True,
+                    "fatrop": {"print_level": 0, "tol": self._mpc.tol, "max_iter": self._mpc.max_iter}}
+        g = ca.vertcat(*g) if g else ca.SX(0, 1)
+        self._is_equality = np.concatenate(is_equality) if is_equality else np.zeros(0, bool)
+        if self._mpc.solver == "fatrop":
+            opts["equality"] = self._is_equality.tolist()
+        self._objective = ca.Function("mpc_objective", [w, p], [objective])
+        self._trajectory = ca.Function("mpc_trajectory", [w], [trajectory])
+        self._nlp = ca.nlpsol(f"mpc_{self._mpc.solver}", self._mpc.solver, {"x": w, "p": p, "f": objective, "g": g},
+                              {"print_time": False, "record_time": True, **opts})
+
+    def _decision(self, guess: np.ndarray, y_n: np.ndarray, step0: np.ndarray) -> np.ndarray:
+        """The solver's decision vector for a guess of the stages' scaled positions (H, 2n)."""
+        if self._mpc.solver == "ipopt":
+            return guess.ravel()
+        states = np.vstack([y_n, guess])
+        moves = np.diff(states, axis=0)
+        lasts = np.vstack([step0, moves])
+        z = np.hstack([states, lasts])
+        return np.concatenate([v for k in range(len(moves)) for v in (z[k], moves[k])] + [z[-1]])
 
     def for_agents(self, agents) -> PredictivePlanner:
         """The predictive planner of a subset of the boats, as :meth:`FormationPlanner.for_agents`."""
@@ -252,23 +307,28 @@ class PredictivePlanner:
             smooth = [lam, lam]
         params = np.concatenate([((xs - x_hat) / scale).ravel(), ((predicted - x_hat) / scale).ravel(), a,
                                  shape_f.distances / scale, shape_f.centre_distances / scale, energy, step0, smooth])
-        args = {"x0": ((self._initial_guess(xs, x_hat, predicted) - x_hat) / scale).ravel(), "p": params}
-        if self._n_g:
-            args["lbg"], args["ubg"] = -np.inf, (self._config.max_step_m / scale) ** 2
+        guess = ((self._initial_guess(xs, x_hat, predicted) - x_hat) / scale).reshape(H, 2 * f.n)
+        args = {"x0": self._decision(guess, ((xs - x_hat) / scale).ravel(), step0), "p": params}
+        if self._is_equality.size:
+            ub = (self._config.max_step_m or 0.0) / scale
+            args["lbg"] = np.where(self._is_equality, 0.0, -np.inf)
+            args["ubg"] = np.where(self._is_equality, 0.0, ub**2)
         start = time.perf_counter()
         sol = self._nlp(**args)
         elapsed = time.perf_counter() - start
         stats = self._nlp.stats()
         status = str(stats.get("return_status", "unknown"))
-        y = np.array(sol["x"]).ravel()
-        success = status in _IPOPT_OK and bool(np.all(np.isfinite(y)))
+        decision = np.array(sol["x"]).ravel()
+        y = np.array(self._trajectory(decision)).ravel()
+        converged = status in _IPOPT_OK if self._mpc.solver == "ipopt" else bool(stats.get("success", False))
+        success = converged and bool(np.all(np.isfinite(y)))
         if not np.all(np.isfinite(y)):
             y, status = np.tile(((xs - x_hat) / scale).ravel(), H), f"{status}; non-finite iterate, holding x_n"
         trajectory = x_hat + scale * y.reshape(H, f.n, 2)
         self._last = trajectory if success else None
-        objective = scale**2 * float(self._objective(y, params)) + H * float(np.sum(w)) * self._hotel_wh
+        objective = scale**2 * float(self._objective(decision, params)) + H * float(np.sum(w)) * self._hotel_wh
         return MpcPlan(positions=trajectory[0], objective=objective, iterations=int(stats.get("iter_count", 0)),
-                       solve_time_s=elapsed, status=status, success=success, solver="mpc-ipopt",
+                       solve_time_s=elapsed, status=status, success=success, solver=f"mpc-{self._mpc.solver}",
                        trajectory=trajectory, targets=predicted)
 
     def _initial_guess(self, xs: np.ndarray, x_hat: np.ndarray, predicted: np.ndarray) -> np.ndarray:

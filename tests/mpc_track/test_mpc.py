@@ -4,6 +4,7 @@ solver on an independent numpy objective agrees, and the speed bound holds at ev
 import numpy as np
 import pytest
 from scipy.optimize import minimize
+from dataclasses import replace
 
 from mpc_track import potentials
 from mpc_track.errors import ParameterError, PlannerError
@@ -18,15 +19,20 @@ BOATS = np.array([[0.0, 55.0], [-40.0, -20.0], [45.0, -30.0]])
 TARGET, VELOCITY = np.array([3.0, 4.0]), np.array([0.5, -0.2])
 
 
+SOLVERS = ["ipopt", "fatrop"]
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("max_step_m", [None, 12.0, 3.0])  # 3 m: the bound is active
 @pytest.mark.parametrize("alpha", [0.05, (0.05, 1.0, 0.2)])
-def test_one_stage_without_energy_is_the_one_step_vtot_about_the_predicted_target(max_step_m, alpha):
+def test_one_stage_without_energy_is_the_one_step_vtot_about_the_predicted_target(max_step_m, alpha, solver):
     config = PlannerConfig(alpha=alpha, max_step_m=max_step_m, tol=1e-12)
-    mpc = PredictivePlanner(FORMATION, config, MpcConfig(horizon=1, energy_weight=0.0, tol=1e-12))
+    mpc = PredictivePlanner(FORMATION, config, MpcConfig(horizon=1, energy_weight=0.0, tol=1e-12, solver=solver))
     plan = mpc.plan(BOATS, TARGET, target_velocity_mps=VELOCITY)
     one_step = FormationPlanner(FORMATION, config).plan(BOATS, TARGET + config.tau_s * VELOCITY)
     assert plan.success and one_step.success
-    np.testing.assert_allclose(plan.positions, one_step.positions, atol=1e-6)
+    # fatrop stops within 1e-5 m of the optimum when the bound is active (its own stopping test)
+    np.testing.assert_allclose(plan.positions, one_step.positions, atol=1e-6 if solver == "ipopt" else 1e-4)
     np.testing.assert_allclose(plan.trajectory[0], plan.positions)
 
 
@@ -60,10 +66,11 @@ def numpy_objective(flat, horizon, alpha, weight_m2_per_wh, tau_s):
     return total
 
 
-def test_a_second_solver_on_an_independent_objective_agrees():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_second_solver_on_an_independent_objective_agrees(solver):
     alpha, weight, horizon = (0.05, 0.3, 0.05), 50.0, 3
     mpc = PredictivePlanner(FORMATION, PlannerConfig(alpha=alpha), MpcConfig(horizon=horizon, energy_weight=weight,
-                                                                            tol=1e-12))
+                                                                            tol=1e-12, solver=solver))
     plan = mpc.plan(BOATS, TARGET, target_velocity_mps=VELOCITY)
     assert plan.success
     found = plan.trajectory.ravel()
@@ -73,10 +80,16 @@ def test_a_second_solver_on_an_independent_objective_agrees():
     assert numpy_objective(found, horizon, alpha, weight, 8.0) <= again.fun + 1e-7
 
 
-def test_the_energy_term_spreads_a_long_move_and_the_speed_bound_holds_at_every_stage():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_the_speed_bound_holds_at_every_stage_and_both_backends_agree(solver):
     far = np.array([120.0, 0.0])
     config = PlannerConfig(max_step_m=12.0)
-    plan = PredictivePlanner(FORMATION, config, MpcConfig(horizon=5, energy_weight=20.0)).plan(BOATS, far)
+    settings = MpcConfig(horizon=5, energy_weight=20.0, smoothness_weight=0.5, tol=1e-8)
+    velocities = np.array([[0.3, 0.1], [0.5, -0.2], [0.0, 0.4]])
+    plan = PredictivePlanner(FORMATION, config, replace(settings, solver=solver)).plan(
+        BOATS, far, boat_velocities_mps=velocities)
+    reference = PredictivePlanner(FORMATION, config, settings).plan(BOATS, far, boat_velocities_mps=velocities)
+    np.testing.assert_allclose(plan.trajectory, reference.trajectory, atol=1e-4)
     assert plan.success
     steps = np.linalg.norm(np.diff(np.concatenate([BOATS[None], plan.trajectory]), axis=0), axis=2)
     assert steps.max() <= 12.0 * (1 + 1e-6)
@@ -115,7 +128,7 @@ def test_settings_it_cannot_honour_are_refused(kwargs, error, match):
 
 @pytest.mark.parametrize("field, value, match", [
     ("horizon", 0, "MpcConfig.horizon"), ("energy_weight", -1.0, "energy_weight"),
-    ("solver", "fatrop", "MpcConfig.solver"), ("tol", 0.0, "MpcConfig.tol"),
+    ("solver", "qpoases", "MpcConfig.solver"), ("tol", 0.0, "MpcConfig.tol"),
 ])
 def test_bad_mpc_settings_name_the_field(field, value, match):
     with pytest.raises((ParameterError, PlannerError), match=match):
