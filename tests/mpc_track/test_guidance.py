@@ -5,6 +5,7 @@ from dataclasses import FrozenInstanceError, asdict
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from mpc_track.errors import ParameterError, PositionError
 from mpc_track.guidance import Guidance
@@ -36,8 +37,6 @@ def test_command_refuses_mismatched_plans():
     with pytest.raises(PositionError, match=r"planned positions must have shape \(2, 2\)"):
         Guidance().command(np.zeros((2, 2)), np.zeros((3, 2)))
 
-
-from hypothesis import given, settings, strategies as st  # noqa: E402
 
 _coords = st.floats(-300.0, 300.0, allow_nan=False)
 

@@ -1,10 +1,11 @@
 """The predictive planner: H = 1 is the one-step V_tot, the CV prediction is exact, a second
 solver on an independent numpy objective agrees, and the speed bound holds at every stage."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.optimize import minimize
-from dataclasses import replace
 
 from mpc_track import potentials
 from mpc_track.errors import ParameterError, PlannerError
