@@ -148,7 +148,7 @@ def main() -> None:
     tracking_table([r for r in results if r["scenario"] in SCENARIOS])
     battery_table([r for r in results if r["scenario"] == "fish-unequal"])
     mission_ms = [r["solve_ms"] for r in results if r["variant"].startswith("mpc")]
-    print(f"\nMPC solve n = 3, H = 5, warm-started, 200 solves (in the missions above, IPOPT: median of the "
+    print(f"\nMPC solve n = 3, H = 5, warm-started, 200 solves (in the missions above, fatrop: median of the "
           f"medians {statistics.median(mission_ms):.2f} ms)")
     medians = {}
     for solver in ("ipopt", "fatrop"):
