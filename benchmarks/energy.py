@@ -105,7 +105,7 @@ def tracking_table(results) -> None:
 
 
 def battery_table(results) -> None:
-    print(f"\nfish-unequal (100/70/50 %), time to the first boat's 20 % reserve (r: reached, p: projected)")
+    print("\nfish-unequal (100/70/50 %), time to the first boat's 20 % reserve (r: reached, p: projected)")
     print(f"{'variant':18} {'reserve':>9} {'ratio':>6} {'est':>6} {'est ratio':>9}   reserve  est")
     for kind in ("cruise", "mpc"):
         fixed = [r for r in results if r["variant"] == f"{kind} fixed α"]

@@ -55,12 +55,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
-from mpc_track.models.target import CorrelatedRandomWalk, paper_target_path
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import CascadeConfig, TdoaCascade, group_pings, posterior_crlb, tdoa_fix_candidates
 from mpc_track.estimation.crlb import fisher_information, invert_information
 from mpc_track.estimation.state import constant_velocity_model
+from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
+from mpc_track.models.target import CorrelatedRandomWalk, paper_target_path
 
 SCENARIOS = ("cv", "cv+mp", "paper", "fish")
 TAU_S = 8.0

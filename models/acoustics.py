@@ -24,13 +24,14 @@ scoring) is a separate :class:`PingTruth`. All randomness comes from the
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
+from mpc_track.models.checks import finite_float as _finite
+from mpc_track.models.checks import readonly as _readonly
 from mpc_track.models.errors import ModelError
-from mpc_track.models.checks import finite_float as _finite, readonly as _readonly
 
 __all__ = [
     "TagParams",

@@ -30,8 +30,9 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from mpc_track.models.checks import finite_float as _finite_float
+from mpc_track.models.checks import readonly as _readonly
 from mpc_track.models.errors import ModelError
-from mpc_track.models.checks import finite_float as _finite_float, readonly as _readonly
 
 __all__ = [
     "TargetModel",

@@ -18,12 +18,14 @@ _EXPORTS = {
     "Formation": "mpc_track.formation",
     "FormationError": "mpc_track.errors",
     "FormationPlanner": "mpc_track.planner",
+    "MpcConfig": "mpc_track.mpc",
     "MpcTrackError": "mpc_track.errors",
     "ParameterError": "mpc_track.errors",
     "Plan": "mpc_track.planner",
     "PlannerConfig": "mpc_track.planner",
     "PlannerError": "mpc_track.errors",
     "PositionError": "mpc_track.errors",
+    "PredictivePlanner": "mpc_track.mpc",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -44,8 +44,16 @@ from mpc_track.errors import PlannerError
 from mpc_track.formation import Formation
 from mpc_track.models.vessel import energy_cost_wh, propulsion_energy_wh
 from mpc_track.planner import _ENERGY_SMOOTHING, _IPOPT_OK, DEFAULT_ALPHA, FormationPlanner, Plan, PlannerConfig
-from mpc_track.validation import (check_alpha, check_apart, check_count, check_non_negative, check_per_agent,
-                                  check_point, check_positions, check_positive)
+from mpc_track.validation import (
+    check_alpha,
+    check_apart,
+    check_count,
+    check_non_negative,
+    check_per_agent,
+    check_point,
+    check_positions,
+    check_positive,
+)
 
 __all__ = ["MPC_SOLVERS", "MpcConfig", "MpcPlan", "PredictivePlanner", "predict_target"]
 

@@ -141,6 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0, help="seed of the simulated fleet (default 0)")
     run.add_argument("--radius", type=float, default=50.0, metavar="M", help="formation radius r, m (default 50)")
     run.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
+    run.add_argument("--guidance", choices=("paper", "cruise"), default="paper",
+                     help="paper: waypoint = plan; cruise: no sprint-and-stop (default paper)")
+    run.add_argument("--planner", choices=("one-step", "mpc"), default="one-step",
+                     help="one-step argmin V_tot (the paper's) or the predictive energy-aware planner")
     run.add_argument("--target", choices=("paper-path", "fish", "stationary"), default="paper-path",
                      help="the tag's motion (default paper-path)")
     run.add_argument("--out", default="out/run", metavar="DIR", help="run directory (default out/run)")
@@ -278,7 +282,8 @@ def _run(args) -> int:
     from mpc_track.services.mission import MissionSettings, run_mission
 
     settings = MissionSettings(boats=args.boats, duration_s=args.duration, speedup=args.speedup, seed=args.seed,
-                               radius_m=args.radius, solver=args.solver, target=args.target, out=args.out)
+                               radius_m=args.radius, solver=args.solver, guidance=args.guidance,
+                               planner=args.planner, target=args.target, out=args.out)
     summary = asyncio.run(run_mission(settings))
     print(_summary_line("run", summary))
     print(f"wrote {args.out}/summary.json, run.jsonl, mavlink.tlog, tbr.jsonl, truth.jsonl and the plots")

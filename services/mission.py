@@ -35,8 +35,9 @@ _FLEET_START_TIMEOUT_S = 30.0
 @dataclass(frozen=True)
 class MissionSettings:
     """A simulated mission: ``boats`` (≥ 2), ``duration_s`` and ``speedup`` (simulated seconds
-    per wall second), ``seed``, formation ``radius_m``, planner ``solver``, the fleet's target
-    model (``fish``, ``paper-path`` or ``stationary``) and the run directory ``out``."""
+    per wall second), ``seed``, formation ``radius_m``, planner ``solver``, ``guidance`` and
+    ``planner`` kinds (see :class:`~mpc_track.services.service_config.ServiceConfig`), the
+    fleet's target model (``fish``, ``paper-path`` or ``stationary``) and the run directory ``out``."""
 
     boats: int = 3
     duration_s: float = 700.0
@@ -44,6 +45,8 @@ class MissionSettings:
     seed: int = 0
     radius_m: float = 50.0
     solver: str = "ipopt"
+    guidance: str = "paper"
+    planner: str = "one-step"
     target: str = "paper-path"
     out: str = "out/run"
 
@@ -93,7 +96,8 @@ def mission_service_config(settings: MissionSettings, gcs_port: int, tbr_port: i
     """The service's configuration for a simulated mission (it may arm the boats)."""
     return load_service_config(None, boats=list(range(1, settings.boats + 1)),
                                mavlink=[f"udpin:127.0.0.1:{gcs_port}"], tbr=f"udpin:127.0.0.1:{tbr_port}",
-                               radius_m=settings.radius_m, solver=settings.solver, arm=True, out=settings.out,
+                               radius_m=settings.radius_m, solver=settings.solver, guidance=settings.guidance,
+                               planner=settings.planner, arm=True, out=settings.out,
                                startup_timeout_s=_FLEET_START_TIMEOUT_S)
 
 
@@ -134,5 +138,5 @@ def write_mission_summary(settings: MissionSettings, run_log: Path, truth_log: P
     summary["service"] = session
     out = run_log.parent
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    report.write_plots(record, scenario, out)
+    report.write_plots(record, scenario, out, summary)
     return summary

@@ -7,8 +7,8 @@ seconds, positions in metres ENU around the mission origin.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
 import numpy as np
 

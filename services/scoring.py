@@ -131,5 +131,5 @@ def report_run_directory(directory: str | Path) -> dict:
     summary = summarize(scenario, SimulationConfig(seed=int(facts.get("seed", 0)), solver=planner["solver"]), record)
     summary["scenario"]["runtime"] = facts.get("runtime")
     (directory / "summary.json").write_text(json.dumps(summary, indent=2))
-    report.write_plots(record, scenario, directory)
+    report.write_plots(record, scenario, directory, summary)
     return summary

@@ -37,12 +37,14 @@ import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
-from mpc_track.config import TrackerConfig, dataclass_from_dict
+from mpc_track.config import PLANNER_KINDS, TrackerConfig, dataclass_from_dict
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import CascadeConfig
 from mpc_track.formation import Formation
-from mpc_track.guidance import Guidance
+from mpc_track.guidance import GUIDANCE_KINDS, Guidance
+from mpc_track.models.vessel import DUCKLING
 from mpc_track.planner import SOLVERS, PlannerConfig
+from mpc_track.tracker import BatteryAlpha
 
 __all__ = ["COMMAND_FORMS", "FORMATIONS", "BoatSpec", "ServiceConfig", "load_service_config"]
 
@@ -120,6 +122,15 @@ class ServiceConfig:
         Default movement weight α, 1/s.
     solver : str
         Planner backend: "ipopt", "sqp" or "lm".
+    guidance : str
+        "paper" (waypoint = plan, speed = distance/τ) or "cruise" (the waypoint beyond the plan
+        by the arrival radius, the target's velocity fed forward: no sprint-and-stop).
+    planner : str
+        "one-step" (argmin V_tot, the paper's) or "mpc" (a receding horizon over the estimator's
+        prediction with the vessel's energy).
+    battery_alpha : bool
+        Raise α of boats low on battery relative to the fleet (:class:`~mpc_track.tracker.BatteryAlpha`,
+        reserve = ``battery_reserve_pct``).
     tau_s : float
         Sample period τ, s (the tag's ping period).
     max_speed_mps, min_speed_mps : float
@@ -156,6 +167,9 @@ class ServiceConfig:
     spacing_m: float = 20.0
     alpha: float = 0.05
     solver: str = "ipopt"
+    guidance: str = "paper"
+    planner: str = "one-step"
+    battery_alpha: bool = False
     tau_s: float = 8.0
     max_speed_mps: float = 1.5
     min_speed_mps: float = 0.2
@@ -213,6 +227,12 @@ class ServiceConfig:
             raise ConfigError(f"battery_reserve_pct must be in [0, 100), got {self.battery_reserve_pct!r}")
         if self.solver not in SOLVERS:
             raise ConfigError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.guidance not in GUIDANCE_KINDS:
+            raise ConfigError(f"guidance must be one of {GUIDANCE_KINDS}, got {self.guidance!r}")
+        if self.planner not in PLANNER_KINDS:
+            raise ConfigError(f"planner must be one of {PLANNER_KINDS}, got {self.planner!r}")
+        if not isinstance(self.battery_alpha, bool):
+            raise ConfigError(f"battery_alpha must be true or false, got {self.battery_alpha!r}")
         if self.command not in COMMAND_FORMS:
             raise ConfigError(f"command must be one of {COMMAND_FORMS}, got {self.command!r}")
         if not isinstance(self.arm, bool):
@@ -248,7 +268,11 @@ class ServiceConfig:
             planner=PlannerConfig(alpha=self.alphas, solver=self.solver, max_step_m=self.max_speed_mps * self.tau_s,
                                   tau_s=self.tau_s),
             guidance=Guidance(tau_s=self.tau_s, max_speed_mps=self.max_speed_mps, min_speed_mps=self.min_speed_mps,
-                              hold_radius_m=self.hold_radius_m),
+                              hold_radius_m=self.hold_radius_m, kind=self.guidance),
+            planner_kind=self.planner,
+            battery_alpha=(BatteryAlpha(capacity_wh=DUCKLING.battery_energy_wh,
+                                        reserve_fraction=self.battery_reserve_pct / 100.0)
+                           if self.battery_alpha else None),
             cascade=CascadeConfig(sound_speed_mps=self.sound_speed_mps, toa_sigma_s=self.toa_sigma_s,
                                   receiver_position_sigma_m=self.receiver_position_sigma_m),
         )

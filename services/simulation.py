@@ -11,8 +11,8 @@ deterministic for its seed: every random draw comes from generators spawned from
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 

@@ -18,7 +18,13 @@ from mpc_track.estimation.estimate import Estimate, TargetEstimator
 from mpc_track.estimation.grouping import GroupingParams, Ping, PingGroup, PingGrouper, group_pings
 from mpc_track.estimation.state import CvState, constant_velocity_model
 from mpc_track.estimation.tdoa import (
-    FixCandidate, impossible_pair, slant_ranges, tdoa_covariance, tdoa_fix, tdoa_fix_candidates, tdoa_jacobian,
+    FixCandidate,
+    impossible_pair,
+    slant_ranges,
+    tdoa_covariance,
+    tdoa_fix,
+    tdoa_fix_candidates,
+    tdoa_jacobian,
     tdoa_residuals,
 )
 

@@ -42,8 +42,12 @@ from mpc_track.estimation.checks import as_depth, as_non_negative, as_position, 
 from mpc_track.estimation.spd import spd_factor, spd_solve
 from mpc_track.estimation.state import CvState, constant_velocity_model
 from mpc_track.estimation.tdoa import (
-    DEFAULT_RECEIVER_DEPTH_M, DEFAULT_RECEIVER_POSITION_SIGMA_M, DEFAULT_SOUND_SPEED_MPS,
-    DEFAULT_TOA_SIGMA_S, covariance_from_units, model,
+    DEFAULT_RECEIVER_DEPTH_M,
+    DEFAULT_RECEIVER_POSITION_SIGMA_M,
+    DEFAULT_SOUND_SPEED_MPS,
+    DEFAULT_TOA_SIGMA_S,
+    covariance_from_units,
+    model,
 )
 
 __all__ = [

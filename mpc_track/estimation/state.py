@@ -91,7 +91,7 @@ class Update:
         log det(2πS) (inf likewise): −½(χ² + this) is the log density of z.
     """
 
-    state: "CvState"
+    state: CvState
     chi2: float
     log_det_2pi_s: float
 
@@ -110,7 +110,7 @@ class CvState:
     t_s: float
 
     @classmethod
-    def from_fix(cls, position, covariance, t_s: float, velocity_sigma_mps: float) -> "CvState":
+    def from_fix(cls, position, covariance, t_s: float, velocity_sigma_mps: float) -> CvState:
         """A state at rest at ``position`` (2,) with its (2, 2) ``covariance`` and each velocity
         component N(0, ``velocity_sigma_mps``²)."""
         x = np.array([position[0], position[1], 0.0, 0.0])
@@ -132,17 +132,17 @@ class CvState:
         """√trace of the position covariance, m."""
         return math.sqrt(max(float(self.P[0, 0] + self.P[1, 1]), 0.0))
 
-    def at(self, t_s: float) -> "CvState":
+    def at(self, t_s: float) -> CvState:
         """The same mean and covariance, stamped ``t_s``."""
         return CvState(self.x, self.P, t_s)
 
-    def predict(self, t_s: float, process_noise_psd: float) -> "CvState":
+    def predict(self, t_s: float, process_noise_psd: float) -> CvState:
         """x⁻ = F x, P⁻ = F P Fᵀ + Q over t_s − self.t_s (:func:`constant_velocity_model`)."""
         F, Q = constant_velocity_model(t_s - self.t_s, process_noise_psd)
         x, P = kalman_predict(self.x, self.P, F, Q)
         return CvState(x, P, t_s)
 
-    def inflate(self, extra_covariance: np.ndarray) -> "CvState":
+    def inflate(self, extra_covariance: np.ndarray) -> CvState:
         """P + ``extra_covariance`` (4, 4): a prior widened by a hypothesis (a manoeuvre)."""
         return CvState(self.x, self.P + extra_covariance, self.t_s)
 

@@ -51,7 +51,14 @@ from scipy.optimize import brentq
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.checks import (
-    as_depth, as_non_negative, as_position, as_receivers, as_reference, as_sound_speed, as_toas, check_distinct,
+    as_depth,
+    as_non_negative,
+    as_position,
+    as_receivers,
+    as_reference,
+    as_sound_speed,
+    as_toas,
+    check_distinct,
     collinear,
 )
 from mpc_track.estimation.spd import spd_factor, spd_solve

@@ -36,7 +36,7 @@ class Stages:
     xkf: CvState
 
     @classmethod
-    def both(cls, state: CvState) -> "Stages":
+    def both(cls, state: CvState) -> Stages:
         """Both stages at ``state`` (a start or a restart)."""
         return cls(state, state)
 
@@ -44,12 +44,12 @@ class Stages:
     def t_s(self) -> float:
         return self.xkf.t_s
 
-    def predict(self, t_s: float, process_noise_psd: float) -> "Stages":
+    def predict(self, t_s: float, process_noise_psd: float) -> Stages:
         if self.t_s == -np.inf:  # a prior whose time is that of the first ping
             return Stages(self.exogenous.at(t_s), self.xkf.at(t_s))
         return Stages(self.exogenous.predict(t_s, process_noise_psd), self.xkf.predict(t_s, process_noise_psd))
 
-    def inflate(self, extra_covariance: np.ndarray) -> "Stages":
+    def inflate(self, extra_covariance: np.ndarray) -> Stages:
         return Stages(self.exogenous.inflate(extra_covariance), self.xkf.inflate(extra_covariance))
 
 

@@ -7,15 +7,21 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import (
-    CascadeConfig, Estimate, TargetEstimator, TdoaCascade, crlb_rmse, steady_state_crlb, tdoa_covariance,
+    CascadeConfig,
+    Estimate,
+    TargetEstimator,
+    TdoaCascade,
+    crlb_rmse,
+    steady_state_crlb,
+    tdoa_covariance,
     tdoa_jacobian,
 )
 from mpc_track.estimation.crlb import fisher_information
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import predicted_range_differences
+from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 
 TAU_S, DEPTH_M, SPEED_MPS = 8.0, 5.0, 0.5
 

@@ -5,7 +5,8 @@ from dataclasses import FrozenInstanceError, asdict
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mpc_track.errors import ParameterError, PositionError
 from mpc_track.guidance import Guidance

@@ -7,8 +7,16 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from mpc_track import (Formation, FormationError, FormationPlanner, ParameterError, PlannerConfig, PlannerError,
-                       PositionError, potentials)
+from mpc_track import (
+    Formation,
+    FormationError,
+    FormationPlanner,
+    ParameterError,
+    PlannerConfig,
+    PlannerError,
+    PositionError,
+    potentials,
+)
 from mpc_track.models.vessel import VesselParams
 
 SOLVERS = ("ipopt", "sqp", "lm")

@@ -3,15 +3,24 @@ Carlo of the noise and a second solver (scipy least_squares)."""
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import least_squares
 
 from mpc_track.errors import EstimationError, MpcTrackError
 from mpc_track.estimation import (
-    slant_ranges, tdoa_covariance, tdoa_fix, tdoa_fix_candidates, tdoa_jacobian, tdoa_residuals,
+    slant_ranges,
+    tdoa_covariance,
+    tdoa_fix,
+    tdoa_fix_candidates,
+    tdoa_jacobian,
+    tdoa_residuals,
 )
 from mpc_track.estimation.tdoa import (
-    earliest_reference, impossible_pair, predicted_range_differences, range_differences,
+    earliest_reference,
+    impossible_pair,
+    predicted_range_differences,
+    range_differences,
 )
 
 C = 1500.0

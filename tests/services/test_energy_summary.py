@@ -6,8 +6,15 @@ import pytest
 from mpc_track.errors import ConfigError
 from mpc_track.models import vessel
 from mpc_track.services.scenarios import SCENARIOS, UNEQUAL_BATTERIES, ScenarioError, get_scenario
-from mpc_track.services.simulation import (Record, SimulationConfig, initial_battery_wh, simulate, summarize,
-                                           tracker_config, tracking_energy_summary)
+from mpc_track.services.simulation import (
+    Record,
+    SimulationConfig,
+    initial_battery_wh,
+    simulate,
+    summarize,
+    tracker_config,
+    tracking_energy_summary,
+)
 
 
 def straight_run(duration_s=600.0, speed_mps=0.5, offset_m=(3.0, 4.0), drain_w=(20.0, 40.0, 80.0)):
