@@ -174,7 +174,8 @@ def dataclass_from_dict(cls, data: dict, where: str):
     for name, raw in data.items():
         kind, many = _dataclass_in(hints[name])
         if kind is not None and many and isinstance(raw, (list, tuple)):
-            values[name] = tuple(item if isinstance(item, kind) else dataclass_from_dict(kind, item, f"{where}.{name}[{i}]")
+            values[name] = tuple(item if isinstance(item, kind)
+                                 else dataclass_from_dict(kind, item, f"{where}.{name}[{i}]")
                                  for i, item in enumerate(raw))
         elif kind is not None and isinstance(raw, dict):
             values[name] = dataclass_from_dict(kind, raw, f"{where}.{name}")

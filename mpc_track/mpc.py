@@ -134,6 +134,9 @@ class MpcPlan(Plan):
     targets: np.ndarray = field(default=None)
 
 
+_DEFAULT_PLANNER, _DEFAULT_MPC = PlannerConfig(), MpcConfig()
+
+
 class PredictivePlanner:
     """Receding-horizon formation planner (see the module docstring).
 
@@ -149,7 +152,7 @@ class PredictivePlanner:
 
     predictive = True
 
-    def __init__(self, formation: Formation, config: PlannerConfig = PlannerConfig(), mpc: MpcConfig = MpcConfig()):
+    def __init__(self, formation: Formation, config: PlannerConfig = _DEFAULT_PLANNER, mpc: MpcConfig = _DEFAULT_MPC):
         if not isinstance(formation, Formation):
             raise PlannerError(f"formation must be a Formation, got {type(formation).__name__}")
         if not isinstance(config, PlannerConfig) or not isinstance(mpc, MpcConfig):

@@ -109,7 +109,8 @@ def test_target_node_cost_holds_each_boat_at_its_centre_distance(solver):
     # with α > 0 it is the equilibrium of its own gradient flow, and the backends agree
     a = 0.3
     flow = solve_ivp(
-        lambda _, y: -potentials.gradient(potentials.total_potential, y.reshape(-1, 2), f, x_t, x_n, a, cost="target-node").ravel(),
+        lambda _, y: -potentials.gradient(potentials.total_potential, y.reshape(-1, 2), f, x_t, x_n, a,
+                                          cost="target-node").ravel(),
         (0, 300), x_n.ravel(), method="LSODA", rtol=1e-12, atol=1e-10,
     ).y[:, -1].reshape(-1, 2)
     plan = FormationPlanner(f, PlannerConfig(alpha=a, solver=solver, cost="target-node")).plan(x_n, x_t)
@@ -117,9 +118,8 @@ def test_target_node_cost_holds_each_boat_at_its_centre_distance(solver):
 
 
 def test_large_sparse_formation_backends_agree():
-    k = np.arange(24)
-    pts = 20 * np.sqrt(k + 0.5)[:, None] * np.column_stack([np.cos(k * np.pi * (3 - 5**0.5)), np.sin(k * np.pi * (3 - 5**0.5))])
-    f = Formation.triangulated(pts)
+    f = Formation.sunflower(24, 20.0)
+    pts = np.asarray(f.shape)
     rng = np.random.default_rng(2)
     x_n, x_t = pts + rng.normal(0, 3, pts.shape), np.array([4.0, -2.0])
     plans = [FormationPlanner(f, PlannerConfig(alpha=0.2, solver=s)).plan(x_n, x_t) for s in SOLVERS]
@@ -130,7 +130,8 @@ def test_large_sparse_formation_backends_agree():
 
 def test_warm_start_changes_speed_not_the_answer():
     f, x_n, x_t = scenario(3, seed=8)
-    warm, cold = FormationPlanner(f, PlannerConfig(alpha=0.3)), FormationPlanner(f, PlannerConfig(alpha=0.3, warm_start=False))
+    warm = FormationPlanner(f, PlannerConfig(alpha=0.3))
+    cold = FormationPlanner(f, PlannerConfig(alpha=0.3, warm_start=False))
     rng = np.random.default_rng(0)
     for _ in range(10):
         x_t = x_t + rng.normal(0, 1.0, 2)
@@ -149,9 +150,11 @@ def test_parameters_change_without_rebuilding(solver):
     plan = planner.plan(x_n, x_t, distances=wider)
     assert planner._nlp is nlp and plan.success
     e = f.edges
-    np.testing.assert_allclose(np.linalg.norm(plan.positions[e[:, 0]] - plan.positions[e[:, 1]], axis=1), wider, rtol=1e-6)
+    edges = np.linalg.norm(plan.positions[e[:, 0]] - plan.positions[e[:, 1]], axis=1)
+    np.testing.assert_allclose(edges, wider, rtol=1e-6)
     per_call = planner.plan(x_n, x_t, alpha=[5.0, 0.0, 0.0])
-    assert per_call.success and np.linalg.norm(per_call.positions[0] - x_n[0]) < np.linalg.norm(per_call.positions[1] - x_n[1])
+    moves = np.linalg.norm(per_call.positions - x_n, axis=1)
+    assert per_call.success and moves[0] < moves[1]
 
 
 @pytest.mark.parametrize("solver", ["ipopt", "sqp"])
@@ -162,11 +165,12 @@ def test_constrained_plans_respect_max_step_and_min_separation(solver):
     closest = np.linalg.norm(x_n[i] - x_n[j], axis=1).min()
     step, separation = 12.0, closest + 15.0  # feasible: two 12 m moves can open a pair by 24 m
     assert np.linalg.norm(free.positions - x_n, axis=1).max() > step  # the bound binds
-    bounded = FormationPlanner(f, PlannerConfig(alpha=0.1, solver=solver, max_step_m=step, min_separation_m=separation)).plan(x_n, x_t)
+    bounds = {"max_step_m": step, "min_separation_m": separation}
+    bounded = FormationPlanner(f, PlannerConfig(alpha=0.1, solver=solver, **bounds)).plan(x_n, x_t)
     assert bounded.success, bounded.status
     assert np.linalg.norm(bounded.positions - x_n, axis=1).max() <= step * (1 + 1e-8)
     assert np.linalg.norm(bounded.positions[i] - bounded.positions[j], axis=1).min() >= separation * (1 - 1e-8)
-    other = FormationPlanner(f, PlannerConfig(alpha=0.1, solver="ipopt" if solver == "sqp" else "sqp", max_step_m=step, min_separation_m=separation))
+    other = FormationPlanner(f, PlannerConfig(alpha=0.1, solver="ipopt" if solver == "sqp" else "sqp", **bounds))
     assert relative_gap(other.plan(x_n, x_t).positions, bounded.positions, x_t, f) < 1e-6
 
 
@@ -260,7 +264,8 @@ def test_energy_term_is_the_vessel_models_energy_and_is_minimised(solver):
         step[k] = h
         grad[k] = (planned_energy_objective(plan.positions + step.reshape(3, 2), f, x_n, x_t, 0.05, weight)
                    - planned_energy_objective(plan.positions - step.reshape(3, 2), f, x_n, x_t, 0.05, weight)) / (2 * h)
-    assert np.abs(grad).max() < 1e-5 * np.abs(potentials.gradient(potentials.total_potential, x_n, f, x_t, x_n, 0.05)).max()
+    at_start = potentials.gradient(potentials.total_potential, x_n, f, x_t, x_n, 0.05)
+    assert np.abs(grad).max() < 1e-5 * np.abs(at_start).max()
 
 
 def test_energy_weight_shortens_the_expensive_boats_move_and_changes_per_call():
@@ -313,7 +318,8 @@ def test_for_agents_refuses_bad_indices(agents):
 
 
 def test_config_is_frozen_hashable_and_round_trips_through_json():
-    config = PlannerConfig(alpha=np.array([0.1, 0.2, 0.3]), energy_weight=[1, 0, 2], max_step_m=12, max_iter=np.int64(50))
+    config = PlannerConfig(alpha=np.array([0.1, 0.2, 0.3]), energy_weight=[1, 0, 2], max_step_m=12,
+                           max_iter=np.int64(50))
     assert config.alpha == (0.1, 0.2, 0.3) and config.energy_weight == (1.0, 0.0, 2.0)
     assert type(config.alpha[0]) is float and type(config.max_step_m) is float and type(config.max_iter) is int
     with pytest.raises(FrozenInstanceError):

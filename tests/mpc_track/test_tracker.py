@@ -51,7 +51,8 @@ def test_tracker_commands_the_plan():
     assert out.plan.success and not out.events
     moving = ~out.hold
     np.testing.assert_allclose(out.waypoints[moving], expected.positions[moving], atol=1e-9)
-    np.testing.assert_allclose(out.speeds_mps[moving], np.clip(np.linalg.norm(expected.positions - start, axis=1) / 8.0, 0.2, 1.5)[moving])
+    speeds = np.clip(np.linalg.norm(expected.positions - start, axis=1) / 8.0, 0.2, 1.5)
+    np.testing.assert_allclose(out.speeds_mps[moving], speeds[moving])
 
 
 def test_tracker_holds_without_an_estimate_and_plans_for_survivors():
@@ -69,7 +70,8 @@ def test_tracker_holds_without_an_estimate_and_plans_for_survivors():
     assert tracker.planner_for(alive) is sub  # built once
     # the survivors keep their part of the original shape
     e = sub.formation.edges
-    np.testing.assert_allclose(sub.formation.distances, np.linalg.norm(f.shape[[0, 1, 3]][e[:, 0]] - f.shape[[0, 1, 3]][e[:, 1]], axis=1))
+    shape = f.shape[[0, 1, 3]]
+    np.testing.assert_allclose(sub.formation.distances, np.linalg.norm(shape[e[:, 0]] - shape[e[:, 1]], axis=1))
 
 
 def test_tracker_holds_when_the_planner_fails():

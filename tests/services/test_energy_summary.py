@@ -37,7 +37,8 @@ def straight_run(duration_s=600.0, speed_mps=0.5, offset_m=(3.0, 4.0), drain_w=(
 def test_centroid_error_bound_and_reserve_follow_their_closed_forms():
     scenario, config = get_scenario("paper-r50"), SimulationConfig(reserve_fraction=0.9)
     out = tracking_energy_summary(scenario, config, straight_run())
-    assert out["centroid_error_m"]["rmse"] == pytest.approx(5.0) and out["centroid_error_m"]["max"] == pytest.approx(5.0)
+    assert out["centroid_error_m"]["rmse"] == pytest.approx(5.0)
+    assert out["centroid_error_m"]["max"] == pytest.approx(5.0)
     assert out["target_path_m"] == pytest.approx(300.0)
     bound = (vessel.propulsion_power_w(0.5) + vessel.DUCKLING.hotel_load_w) * 600.0 / 3600.0
     assert out["energy_bound_wh"] == pytest.approx([bound] * 3)
