@@ -11,13 +11,20 @@ receiver i (horizontal position x_i(t), depth z_R) at
     t_i = t_e + ρ_i / c,   ρ_i = √(‖x_T − x_i(t_i)‖² + (z_T − z_R)²)       (slant range)
 
 and is detected with probability :func:`detection_probability` (ρ_i). A detected ping is
-stamped ``toa_s = t_i + δ_i + ε_i`` with ε_i ~ N(0, σ_t²) the timestamp error and δ_i a
-multipath delay (0, or with probability p_mp uniform in [10, 50] ms: the late arrival replaces
-the direct one). The receiver reports position x_i(t_i) + e_i with e_i ~ N(0, σ_x² I₂).
+stamped ``toa_s = t_i + δ_i + ε_i + o_i + d_i·t_i`` with ε_i ~ N(0, σ_t²) the timestamp
+error, δ_i a multipath delay (0, or with probability p_mp uniform in [10, 50] ms — or
+low + exponential — the late arrival replaces the direct one) and o_i, d_i the constant offset
+and drift of receiver i's clock. The receiver reports position x_i(t_i) + e_i + b_i(t_i) with
+e_i ~ N(0, σ_x² I₂) white and b_i a first-order Gauss–Markov error per receiver and axis
+(stationary σ_b, correlation time T_b): b(t + Δt) = a·b(t) + √(1 − a²)·σ_b·ξ, a = e^(−Δt/T_b).
+Besides the range loss, each receiver hears a ping only with probability p_rx (its
+availability: noise, a boat's wake, a busy decoder).
 
 What a receiver reports is a :class:`Detection`; what really happened (for the simulator's
 scoring) is a separate :class:`PingTruth`. All randomness comes from the
-``numpy.random.Generator`` given to :class:`AcousticChannel`. Bad input raises
+``numpy.random.Generator`` given to :class:`AcousticChannel`; what the options beyond the
+paper's channel draw (the Gauss–Markov error, exponential delays) comes from a stream spawned
+from it, so the default channel draws exactly what it always did. Bad input raises
 :class:`mpc_track.models.errors.ModelError`.
 """
 
@@ -39,7 +46,10 @@ __all__ = [
     "PingTruth",
     "AcousticChannel",
     "detection_probability",
+    "MULTIPATH_DELAY_DISTRIBUTIONS",
 ]
+
+MULTIPATH_DELAY_DISTRIBUTIONS = ("uniform", "exponential")
 
 # Ping indices are offset by this before seeding their jitter (entropy must be >= 0).
 _PING_INDEX_OFFSET = 2**62
@@ -164,6 +174,20 @@ class ChannelParams:
     source_snr_db : float
         SNR at 1 m used for the illustrative :attr:`Detection.snr_db` = source_snr_db −
         20·log10(max(ρ, 1 m)) (spherical spreading only; it does not drive detection).
+    gps_bias_sigma_m : float
+        Stationary σ_b per axis of the time-correlated (Gauss–Markov) receiver position error,
+        m, ≥ 0, added to the white one; 0 (default): none.
+    gps_bias_correlation_s : float
+        Its correlation time T_b, s, > 0.
+    multipath_delay_distribution : str
+        "uniform" (in ``multipath_delay_s``) or "exponential" (low + an exponential of mean
+        (high − low)/2: mostly short delays, a tail beyond ``high``).
+    receiver_detection_probability : float
+        p_rx in [0, 1], multiplying the range-loss probability (default 1: range loss only).
+    clock_offset_s : tuple of float
+        Constant clock offset o_i of receiver i (indexed by receiver id; missing ids: 0), s.
+    clock_drift_s_per_s : tuple of float
+        Clock drift d_i of receiver i (s per s of mission time; missing ids: 0).
     """
 
     sound_speed_mps: float = 1500.0
@@ -175,6 +199,12 @@ class ChannelParams:
     multipath_delay_s: tuple[float, float] = (0.010, 0.050)
     receiver_depth_m: float = 0.5
     source_snr_db: float = 70.0
+    gps_bias_sigma_m: float = 0.0
+    gps_bias_correlation_s: float = 60.0
+    multipath_delay_distribution: str = "uniform"
+    receiver_detection_probability: float = 1.0
+    clock_offset_s: tuple[float, ...] = ()
+    clock_drift_s_per_s: tuple[float, ...] = ()
 
     def __post_init__(self):
         c = _finite(self.sound_speed_mps, "sound_speed_mps")
@@ -199,6 +229,30 @@ class ChannelParams:
         object.__setattr__(self, "multipath_delay_s", (lo, hi))
         _nonneg(self.receiver_depth_m, "receiver_depth_m")
         _finite(self.source_snr_db, "source_snr_db")
+        _nonneg(self.gps_bias_sigma_m, "gps_bias_sigma_m")
+        if not _finite(self.gps_bias_correlation_s, "gps_bias_correlation_s") > 0:
+            raise ModelError(f"gps_bias_correlation_s must be > 0 s, got {self.gps_bias_correlation_s}")
+        if self.multipath_delay_distribution not in MULTIPATH_DELAY_DISTRIBUTIONS:
+            raise ModelError(f"multipath_delay_distribution must be one of "
+                             f"{MULTIPATH_DELAY_DISTRIBUTIONS}, got {self.multipath_delay_distribution!r}")
+        p_rx = _finite(self.receiver_detection_probability, "receiver_detection_probability")
+        if not 0 <= p_rx <= 1:
+            raise ModelError(f"receiver_detection_probability must be in [0, 1], got {p_rx}")
+        for name in ("clock_offset_s", "clock_drift_s_per_s"):
+            try:
+                values = tuple(_finite(v, name) for v in getattr(self, name))
+            except TypeError as exc:
+                raise ModelError(f"{name} must be a sequence of numbers (one per receiver id), got "
+                                 f"{getattr(self, name)!r}") from exc
+            object.__setattr__(self, name, values)
+
+    def clock_error_s(self, receiver_ids: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+        """o_i + d_i·t of receivers ``receiver_ids`` (n,) at times ``t_s`` (n,), s."""
+        def per_id(values):
+            return np.array([values[i] if i < len(values) else 0.0 for i in receiver_ids.tolist()])
+        if not (self.clock_offset_s or self.clock_drift_s_per_s):
+            return np.zeros(len(receiver_ids))
+        return per_id(self.clock_offset_s) + per_id(self.clock_drift_s_per_s) * t_s
 
     def detection_probability(self, range_m):
         """:func:`detection_probability` with this channel's ρ₅₀ and w (range in m)."""
@@ -304,9 +358,9 @@ class PingTruth:
     multipath_delay_s : numpy.ndarray, shape (n,)
         δ_i, s (0 where no multipath).
     toa_error_s : numpy.ndarray, shape (n,)
-        Timestamp error ε_i, s.
+        Timestamp error ε_i plus the clock error o_i + d_i·t_i, s.
     position_error_m : numpy.ndarray, shape (n, 2)
-        Reported minus true receiver position, m.
+        Reported minus true receiver position (white plus Gauss–Markov), m.
     """
 
     emit_time_s: float
@@ -361,6 +415,9 @@ class AcousticChannel:
         self.channel = channel
         self._rng = np.random.default_rng(rng)
         self._jitter_key = int(self._rng.integers(0, 2**63))
+        # the options beyond the paper's channel draw from here (the main stream is untouched)
+        self._rng_extra = np.random.default_rng(self._rng.bit_generator.seed_seq.spawn(1)[0])
+        self._gps_bias: dict[int, tuple[float, np.ndarray]] = {}  # id -> (t_s, b (2,))
 
     # --- schedule --------------------------------------------------------------------------
     def emission_times(self, t0_s: float, t1_s: float) -> np.ndarray:
@@ -475,7 +532,14 @@ class AcousticChannel:
         eps = ch.toa_sigma_s * rng.standard_normal(n)
         gps = ch.receiver_position_sigma_m * rng.standard_normal((n, 2))
 
-        p = np.atleast_1d(ch.detection_probability(rho))
+        if ch.multipath_delay_distribution == "exponential":
+            lo, hi = ch.multipath_delay_s
+            delay = lo + self._rng_extra.exponential((hi - lo) / 2.0, size=n)
+        if ch.gps_bias_sigma_m > 0:
+            gps = gps + self._gauss_markov(ids, arrival)
+        eps = eps + ch.clock_error_s(ids, arrival)
+
+        p = np.atleast_1d(ch.detection_probability(rho)) * ch.receiver_detection_probability
         detected = u_detect < p
         multipath = u_multipath < ch.multipath_probability
         delay = np.where(multipath, delay, 0.0)
@@ -498,6 +562,24 @@ class AcousticChannel:
             toa_error_s=_readonly(eps), position_error_m=_readonly(gps),
         )
         return detections, truth
+
+    def _gauss_markov(self, ids: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+        """The Gauss–Markov position error b_i(t_i) (n, 2) of receivers ``ids`` at ``t_s``, m
+        (see the module notes), advanced from each receiver's last value; a receiver's first
+        value is drawn from the stationary N(0, σ_b² I₂)."""
+        ch = self.channel
+        out = np.empty((len(ids), 2))
+        for i, (rid, t) in enumerate(zip(ids.tolist(), t_s.tolist())):
+            xi = self._rng_extra.standard_normal(2)
+            last = self._gps_bias.get(rid)
+            if last is None:
+                b = ch.gps_bias_sigma_m * xi
+            else:
+                a = math.exp(-abs(t - last[0]) / ch.gps_bias_correlation_s)
+                b = a * last[1] + math.sqrt(1.0 - a * a) * ch.gps_bias_sigma_m * xi
+            self._gps_bias[rid] = (t, b)
+            out[i] = b
+        return out
 
     def listen(self, target, t0_s: float, t1_s: float, receiver_positions: ReceiverPositions,
                receiver_ids=None) -> list[tuple[list[Detection], PingTruth]]:

@@ -18,7 +18,9 @@ Three models:
   stops); :func:`paper_target_path` builds one shaped like the path of Fig. 12;
 - :class:`CorrelatedRandomWalk` — a fish: a persistent (correlated) random walk whose heading
   diffuses with a configured correlation time and whose speed is a log-normal process around
-  a mean, pre-generated on a fixed time grid at construction (deterministic for a seed).
+  a mean, pre-generated on a fixed time grid at construction (deterministic for a seed);
+- :class:`ErraticFish` — a fast, erratic fish: a slow random walk broken by bursts (to
+  1.5 m/s) that start with a sharp turn (45–135°), pre-generated likewise.
 
 Bad input raises :class:`mpc_track.models.errors.ModelError`.
 """
@@ -38,6 +40,7 @@ __all__ = [
     "Stationary",
     "WaypointPath",
     "CorrelatedRandomWalk",
+    "ErraticFish",
     "paper_target_path",
 ]
 
@@ -423,7 +426,57 @@ def paper_target_path(origin=(0.0, 0.0), heading_rad: float = 0.0, *, leg_length
 
 
 # --- fish ------------------------------------------------------------------------------------
-class CorrelatedRandomWalk(TargetModel):
+class _GridPath(TargetModel):
+    """A path pre-generated on the grid t_k = t_0 + k·dt, linear in between: velocity
+    (piecewise constant, right-continuous) is exactly the derivative of position."""
+
+    def _set_grid(self, t0: float, dt: float, pos: np.ndarray, depth: np.ndarray,
+                  duration: float) -> None:
+        self._t = _readonly(t0 + dt * np.arange(len(pos)))
+        self._p = _readonly(pos)
+        self._v = _readonly(np.diff(pos, axis=0) / dt)
+        self._d = _readonly(depth)
+        self._dt = dt
+        self._grid_lists = (self._t.tolist(), self._p.tolist(), self._v.tolist())
+        self.start_time_s = t0
+        self.end_time_s = t0 + duration
+
+    @property
+    def grid_times_s(self) -> np.ndarray:
+        """The pre-generated grid times, shape (K + 1,), s (read-only)."""
+        return self._t
+
+    @property
+    def grid_positions(self) -> np.ndarray:
+        """The pre-generated positions on the grid, shape (K + 1, 2), m (read-only)."""
+        return self._p
+
+    def _index(self, t):
+        k = np.floor((t - self._t[0]) / self._dt).astype(int)
+        return np.clip(k, 0, len(self._v) - 1)
+
+    def _position(self, t):
+        k = self._index(t)
+        return self._p[k] + self._v[k] * (t - self._t[k])[:, None]
+
+    def _position_at(self, t_s):
+        times, positions, velocities = self._grid_lists
+        k = min(max(math.floor((t_s - times[0]) / self._dt), 0), len(velocities) - 1)
+        (x, y), (vx, vy), since_s = positions[k], velocities[k], t_s - times[k]
+        return x + vx * since_s, y + vy * since_s
+
+    def _velocity(self, t):
+        return self._v[self._index(t)].copy()
+
+    def _depth(self, t):
+        return np.interp(t, self._t, self._d)
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(t = {self.start_time_s}...{self.end_time_s} s, "
+                f"dt_s={self._dt}, {len(self._v)} steps)")
+
+
+class CorrelatedRandomWalk(_GridPath):
     """A swimming fish: a persistent random walk with log-normal speed, pre-generated.
 
     On the grid t_k = start + k·dt (k = 0..K, K = ⌈duration/dt⌉) the model draws
@@ -544,14 +597,7 @@ class CorrelatedRandomWalk(TargetModel):
             pos = box[0] + width - np.abs(y - width)  # mirror folding = specular reflection
         depth = np.abs(d_mean + sd * self._ar1(w, math.exp(-dt / td)))
 
-        self._t = _readonly(t0 + dt * np.arange(steps + 1))
-        self._p = _readonly(pos)
-        self._v = _readonly(np.diff(pos, axis=0) / dt)
-        self._d = _readonly(depth)
-        self._dt = dt
-        self._grid_lists = (self._t.tolist(), self._p.tolist(), self._v.tolist())
-        self.start_time_s = t0
-        self.end_time_s = t0 + duration
+        self._set_grid(t0, dt, pos, depth, duration)
 
     @staticmethod
     def _time_constant(value, what: str) -> float:
@@ -573,36 +619,101 @@ class CorrelatedRandomWalk(TargetModel):
             z[k] = a * z[k - 1] + b * noise[k]
         return z
 
-    @property
-    def grid_times_s(self) -> np.ndarray:
-        """The pre-generated grid times, shape (K + 1,), s (read-only)."""
-        return self._t
 
-    @property
-    def grid_positions(self) -> np.ndarray:
-        """The pre-generated positions on the grid, shape (K + 1, 2), m (read-only)."""
-        return self._p
+class ErraticFish(_GridPath):
+    """A fast, erratic fish: a slow persistent walk broken by bursts that start with a turn.
 
-    def _index(self, t):
-        k = np.floor((t - self._t[0]) / self._dt).astype(int)
-        return np.clip(k, 0, len(self._v) - 1)
+    On the grid t_k = start + k·dt the fish cruises at ``cruise_speed_mps`` with its heading
+    diffusing (θ_{k+1} = θ_k + √(2·dt/T_θ)·ξ_k, as :class:`CorrelatedRandomWalk`). A burst
+    starts at a step with probability ``burst_rate_per_s``·dt (a Poisson process while not
+    bursting): the heading jumps by ±U(``turn_deg``) (sign and angle uniform) and the speed is
+    ``burst_speed_mps`` for U(``burst_duration_s``) seconds, then the fish cruises again.
+    Every draw is made up front in a fixed number, so a seed gives one path.
 
-    def _position(self, t):
-        k = self._index(t)
-        return self._p[k] + self._v[k] * (t - self._t[k])[:, None]
+    Parameters
+    ----------
+    seed : int or numpy.random.Generator
+    start : array_like, shape (2,)
+        Position at ``start_time_s``, m.
+    duration_s : float
+        Horizon, s, > 0.
+    start_time_s : float
+    cruise_speed_mps, burst_speed_mps : float
+        Speeds, m/s, 0 ≤ cruise ≤ burst.
+    burst_rate_per_s : float
+        Burst onsets per second while cruising, ≥ 0 (default one a minute).
+    burst_duration_s : (float, float)
+        Range of a burst's length, s, 0 < low ≤ high.
+    turn_deg : (float, float)
+        Range of the turn at a burst's onset, degrees, 0 ≤ low ≤ high ≤ 180.
+    heading_correlation_time_s : float
+        T_θ while cruising, s, > 0.
+    dt_s : float
+        Grid step, s, > 0.
+    depth_m : float
+        Constant depth, m positive down.
+    """
 
-    def _position_at(self, t_s):
-        times, positions, velocities = self._grid_lists
-        k = min(max(math.floor((t_s - times[0]) / self._dt), 0), len(velocities) - 1)
-        (x, y), (vx, vy), since_s = positions[k], velocities[k], t_s - times[k]
-        return x + vx * since_s, y + vy * since_s
+    def __init__(self, seed, start, *, duration_s: float, start_time_s: float = 0.0,
+                 cruise_speed_mps: float = 0.3, burst_speed_mps: float = 1.5,
+                 burst_rate_per_s: float = 1.0 / 60.0, burst_duration_s=(4.0, 12.0),
+                 turn_deg=(45.0, 135.0), heading_correlation_time_s: float = 60.0,
+                 dt_s: float = 1.0, depth_m: float = FISH_DEPTH_M):
+        if seed is None:
+            raise ModelError("pass an int seed or a numpy.random.Generator: the path must be "
+                             "reproducible")
+        rng = np.random.default_rng(seed)
+        p0 = _point(start, "start")
+        t0 = _finite_float(start_time_s, "start_time_s")
+        duration, dt = _finite_float(duration_s, "duration_s"), _finite_float(dt_s, "dt_s")
+        if duration <= 0 or dt <= 0:
+            raise ModelError(f"duration_s and dt_s must be > 0, got {duration}, {dt}")
+        cruise = _finite_float(cruise_speed_mps, "cruise_speed_mps")
+        burst = _finite_float(burst_speed_mps, "burst_speed_mps")
+        if not 0 <= cruise <= burst:
+            raise ModelError(f"need 0 <= cruise_speed_mps <= burst_speed_mps, got {cruise}, {burst}")
+        rate = _finite_float(burst_rate_per_s, "burst_rate_per_s")
+        if rate < 0:
+            raise ModelError(f"burst_rate_per_s must be >= 0, got {rate}")
+        d_lo, d_hi = self._range(burst_duration_s, "burst_duration_s")
+        if d_lo <= 0:
+            raise ModelError(f"burst_duration_s must be > 0 s, got {(d_lo, d_hi)}")
+        turn_lo, turn_hi = self._range(turn_deg, "turn_deg")
+        if turn_hi > 180:
+            raise ModelError(f"turn_deg must lie in [0, 180], got {(turn_lo, turn_hi)}")
+        th = CorrelatedRandomWalk._time_constant(heading_correlation_time_s,
+                                                 "heading_correlation_time_s")
+        depth = _depth(depth_m)
 
-    def _velocity(self, t):
-        return self._v[self._index(t)].copy()
+        steps = max(1, math.ceil(duration / dt - 1e-9))
+        theta0 = rng.uniform(-np.pi, np.pi)
+        xi = rng.standard_normal(steps)
+        onset_u = rng.random(steps)
+        turn = np.deg2rad(rng.uniform(turn_lo, turn_hi, steps)) * rng.choice((-1.0, 1.0), steps)
+        length_s = rng.uniform(d_lo, d_hi, steps)
 
-    def _depth(self, t):
-        return np.interp(t, self._t, self._d)
+        theta, speed = np.empty(steps), np.empty(steps)
+        heading, burst_left_s = theta0, 0.0
+        p_onset = 1.0 - math.exp(-rate * dt)
+        diffusion = math.sqrt(2 * dt / th)
+        for k in range(steps):
+            if burst_left_s <= 0 and onset_u[k] < p_onset:
+                heading += turn[k]
+                burst_left_s = length_s[k]
+            theta[k] = heading
+            speed[k] = burst if burst_left_s > 0 else cruise
+            burst_left_s -= dt
+            heading += diffusion * xi[k]
+        step = (speed * dt)[:, None] * np.column_stack([np.cos(theta), np.sin(theta)])
+        pos = p0 + np.concatenate([np.zeros((1, 2)), np.cumsum(step, axis=0)])
+        self._set_grid(t0, dt, pos, np.full(steps + 1, depth), duration)
 
-    def __repr__(self) -> str:
-        return (f"CorrelatedRandomWalk(t = {self.start_time_s}...{self.end_time_s} s, "
-                f"dt_s={self._dt}, {len(self._v)} steps)")
+    @staticmethod
+    def _range(value, what: str) -> tuple[float, float]:
+        try:
+            lo, hi = (_finite_float(v, what) for v in value)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"{what} must be a pair (low, high), got {value!r}") from exc
+        if not 0 <= lo <= hi:
+            raise ModelError(f"{what} must satisfy 0 <= low <= high, got {(lo, hi)}")
+        return lo, hi

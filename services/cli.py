@@ -109,6 +109,19 @@ def build_parser() -> argparse.ArgumentParser:
                      help="pass every detection through a $TBR line (emit, parse, convert back)")
     sim.add_argument("--out", default="out/simulate", metavar="DIR", help="output directory (default out/simulate)")
     sim.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    water = sim.add_argument_group("the water (defaults: the scenario's channel)")
+    water.add_argument("--target", metavar="NAME", help="target model: paper-path, fish or erratic-fish")
+    water.add_argument("--sound-speed", type=float, metavar="C", help="true speed of sound, m/s")
+    water.add_argument("--assumed-sound-speed", type=float, metavar="C",
+                       help="speed of sound the estimator assumes, m/s (default: the true one)")
+    water.add_argument("--gps-bias", metavar="SIGMA,TAU", help="Gauss-Markov receiver GPS error: sigma m, correlation s")
+    water.add_argument("--multipath", type=float, metavar="P", help="probability of a late arrival, 0..1")
+    water.add_argument("--multipath-delay", metavar="LO,HI", help="multipath delay range, seconds")
+    water.add_argument("--multipath-distribution", choices=("uniform", "exponential"),
+                       help="multipath delay distribution (exponential: LO + Exp(mean (HI-LO)/2))")
+    water.add_argument("--detection", type=float, metavar="P", help="per-receiver detection probability, 0..1")
+    water.add_argument("--clock-offset", metavar="S0,S1,...", help="constant clock offset per receiver id, s")
+    water.add_argument("--clock-drift", metavar="D0,D1,...", help="clock drift per receiver id, s/s")
     sim.set_defaults(handler=_simulate)
 
     rep = commands.add_parser(
@@ -222,6 +235,7 @@ def _simulate(args) -> int:
     scenario = scenarios.get_scenario(args.scenario).with_overrides(
         duration_s=args.duration, radius_m=args.radius,
         alpha=None if args.alpha is None else parse_alpha(args.alpha),
+        target=args.target, channel=_channel_overrides(args), assumed_sound_speed_mps=args.assumed_sound_speed,
     )
     config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire)
     out = Path(args.out)
@@ -243,6 +257,38 @@ def _simulate(args) -> int:
           + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
     print(f"wrote {out / 'summary.json'}, {out / 'run.jsonl'}, truth.jsonl and " + ", ".join(p.name for p in plots))
     return EXIT_OK
+
+
+def _numbers(text: str, option: str, count: int | None = None) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"{option} takes comma-separated numbers, got {text!r}") from None
+    if count is not None and len(values) != count:
+        raise UsageError(f"{option} takes {count} comma-separated numbers, got {text!r}")
+    return values
+
+
+def _channel_overrides(args) -> dict:
+    """The :class:`ChannelParams` fields the simulate options change."""
+    out = {}
+    if args.sound_speed is not None:
+        out["sound_speed_mps"] = args.sound_speed
+    if args.gps_bias is not None:
+        out["gps_bias_sigma_m"], out["gps_bias_correlation_s"] = _numbers(args.gps_bias, "--gps-bias", 2)
+    if args.multipath is not None:
+        out["multipath_probability"] = args.multipath
+    if args.multipath_delay is not None:
+        out["multipath_delay_s"] = _numbers(args.multipath_delay, "--multipath-delay", 2)
+    if args.multipath_distribution is not None:
+        out["multipath_delay_distribution"] = args.multipath_distribution
+    if args.detection is not None:
+        out["receiver_detection_probability"] = args.detection
+    if args.clock_offset is not None:
+        out["clock_offset_s"] = _numbers(args.clock_offset, "--clock-offset")
+    if args.clock_drift is not None:
+        out["clock_drift_s_per_s"] = _numbers(args.clock_drift, "--clock-drift")
+    return out
 
 
 def _replay(args) -> int:

@@ -12,8 +12,9 @@ from typing import Callable
 
 import numpy as np
 
+from mpc_track.models.acoustics import ChannelParams
 from mpc_track.models.errors import MpcTrackError
-from mpc_track.models.target import Stationary, TargetModel, paper_target_path
+from mpc_track.models.target import CorrelatedRandomWalk, ErraticFish, Stationary, TargetModel, paper_target_path
 
 
 class ScenarioError(MpcTrackError, ValueError):
@@ -26,7 +27,8 @@ class Scenario:
 
     ``alpha`` has one weight per boat (1/s); ``start`` builds the initial boat positions
     (n, 2) from a numpy Generator; ``target`` builds the target model from a seed and the
-    duration.
+    duration. ``channel`` is the water as it is (true sound speed, noise, multipath, ...);
+    ``assumed_sound_speed_mps`` what the estimator is told c is (None: the true one).
     """
 
     name: str
@@ -38,10 +40,28 @@ class Scenario:
     tau_s: float = 8.0
     start: Callable[[np.random.Generator, float], np.ndarray] = field(repr=False, default=None)
     target: Callable[[int, float], TargetModel] = field(repr=False, default=None)
+    channel: ChannelParams = field(default_factory=ChannelParams)
+    assumed_sound_speed_mps: float | None = None
 
-    def with_overrides(self, *, duration_s=None, alpha=None, radius_m=None) -> Scenario:
-        """A copy with the CLI's overrides applied and checked."""
+    def with_overrides(self, *, duration_s=None, alpha=None, radius_m=None, target=None,
+                       channel=None, assumed_sound_speed_mps=None) -> Scenario:
+        """A copy with the CLI's overrides applied and checked: ``target`` a name of
+        :data:`TARGETS`, ``channel`` a dict of :class:`ChannelParams` fields changed from the
+        scenario's, ``assumed_sound_speed_mps`` the estimator's c (m/s)."""
         out = self
+        if target is not None:
+            if target not in TARGETS:
+                raise ScenarioError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")
+            out = replace(out, target=TARGETS[target])
+        if channel:
+            try:
+                out = replace(out, channel=replace(out.channel, **channel))
+            except TypeError as exc:
+                raise ScenarioError(f"unknown channel setting in {sorted(channel)}: {exc}") from None
+        if assumed_sound_speed_mps is not None:
+            if not (np.isfinite(assumed_sound_speed_mps) and assumed_sound_speed_mps > 0):
+                raise ScenarioError(f"the assumed sound speed must be > 0 m/s, got {assumed_sound_speed_mps}")
+            out = replace(out, assumed_sound_speed_mps=float(assumed_sound_speed_mps))
         if duration_s is not None:
             if not (np.isfinite(duration_s) and duration_s > 0):
                 raise ScenarioError(f"duration must be a positive number of seconds, got {duration_s}")
@@ -78,6 +98,26 @@ def _paper_path(seed: int, duration_s: float) -> TargetModel:
     return paper_target_path(origin=(0.0, 0.0), heading_rad=np.deg2rad(20.0), seed=seed)
 
 
+def _fish(seed: int, duration_s: float) -> TargetModel:
+    return CorrelatedRandomWalk(seed, (0.0, 0.0), duration_s=duration_s + 60.0)
+
+
+def _erratic_fish(seed: int, duration_s: float) -> TargetModel:
+    return ErraticFish(seed, (0.0, 0.0), duration_s=duration_s + 60.0)
+
+
+# The target models a scenario can be given by name (``simulate --target``).
+TARGETS: dict[str, Callable[[int, float], TargetModel]] = {
+    "paper-path": _paper_path,
+    "fish": _fish,
+    "erratic-fish": _erratic_fish,
+}
+
+# The harsh water of issue 11: Gauss–Markov receiver GPS error (1.5 m, 60 s), c = 1485 m/s
+# while the estimator assumes 1500, 10 % multipath, each receiver hearing 70 % of the pings.
+HARSH_CHANNEL = ChannelParams(sound_speed_mps=1485.0, gps_bias_sigma_m=1.5, gps_bias_correlation_s=60.0,
+                              multipath_probability=0.10, receiver_detection_probability=0.7)
+
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in [
@@ -98,6 +138,14 @@ SCENARIOS: dict[str, Scenario] = {
             )
             for r in (25, 50, 100)
         ],
+        Scenario(
+            "paper-r50-harsh",
+            "paper-r50 in harsh water: GM GPS 1.5 m/60 s, c 1485 (1500 assumed), 10 % multipath, detection 0.7",
+            start=_around(_ROUGH_TRIANGLE, 3.0),
+            target=_paper_path,
+            channel=HARSH_CHANNEL,
+            assumed_sound_speed_mps=1500.0,
+        ),
         Scenario(
             "paper-fig11",
             "Fig. 11: α raised on boat 0 (the paper's blue agent) to save its energy; r = 50 m",

@@ -69,6 +69,9 @@ class SimulationConfig:
     target plus ``estimator_sigma_m`` noise, for comparisons). With ``wire`` every detection
     travels as a ``$TBR`` line (emitted, parsed, converted back), as from real receivers.
     ``ideal_boats`` replaces the duckling by single integrators (:class:`Plant` ``ideal``).
+    ``channel`` (None: the scenario's) is the water as it is; the estimator is tuned to it
+    except for c, which it takes from ``assumed_sound_speed_mps`` (None: the scenario's
+    assumption, else the true c).
     """
 
     seed: int = 0
@@ -81,7 +84,8 @@ class SimulationConfig:
     gps_sigma_m: float = 1.0  # per axis, on the positions the boats report to the tracker
     current_mps: tuple[float, float] = (0.0, 0.0)
     vessel: vessel.VesselParams = field(default_factory=lambda: vessel.DUCKLING)
-    channel: ChannelParams = field(default_factory=ChannelParams)
+    channel: ChannelParams | None = None
+    assumed_sound_speed_mps: float | None = None
     ideal_boats: bool = False
 
     def __post_init__(self):
@@ -91,10 +95,23 @@ class SimulationConfig:
             raise ConfigError("physics_dt_s and record_dt_s must be > 0 s")
 
 
+def channel_of(scenario: Scenario, config: SimulationConfig) -> ChannelParams:
+    """The true channel of a run: the config's, else the scenario's."""
+    return scenario.channel if config.channel is None else config.channel
+
+
+def assumed_sound_speed_mps(scenario: Scenario, config: SimulationConfig) -> float:
+    """The c the estimator is told, m/s: the config's, the scenario's, else the true one."""
+    for c in (config.assumed_sound_speed_mps, scenario.assumed_sound_speed_mps):
+        if c is not None:
+            return float(c)
+    return channel_of(scenario, config).sound_speed_mps
+
+
 def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfig:
     """The tracker configuration of a simulated run: the scenario's formation and α, the
-    config's solver, the cascade tuned to the simulated channel."""
-    ch = config.channel
+    config's solver, the cascade tuned to the simulated channel (c as assumed)."""
+    ch = channel_of(scenario, config)
     max_speed = config.vessel.max_speed_mps
     return TrackerConfig(
         formation=Formation.regular_polygon(scenario.n, scenario.radius_m),
@@ -102,7 +119,7 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
                               max_step_m=max_speed * scenario.tau_s, tau_s=scenario.tau_s, vessel=config.vessel),
         guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed),
         estimator="cascade" if config.estimator == "cascade" else "external",
-        cascade=CascadeConfig(sound_speed_mps=ch.sound_speed_mps, receiver_depth_m=ch.receiver_depth_m,
+        cascade=CascadeConfig(sound_speed_mps=assumed_sound_speed_mps(scenario, config), receiver_depth_m=ch.receiver_depth_m,
                               toa_sigma_s=ch.toa_sigma_s, receiver_position_sigma_m=ch.receiver_position_sigma_m),
     )
 
@@ -147,6 +164,8 @@ class Record:
     events: list[str]
     crlb_m: np.ndarray  # (s,) √trace of the CRLB of the geometry at each sample (NaN: none)
     estimator: dict  # the estimator's counters (pings, gated, partial, reinit, ...)
+    estimate_velocity: np.ndarray | None = None  # (s, 2) m/s at each sample (NaN: no valid estimate)
+    estimate_covariance: np.ndarray | None = None  # (s, 2, 2) position covariance, m² (NaN: none)
 
 
 def _random_streams(seed: int) -> list[np.random.Generator]:
@@ -170,7 +189,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     tracker = build_tracker(settings, estimator)
     tag = TagParams(tag_id=1, period_s=scenario.tau_s, phase_s=_FIRST_PING_S)
     plant = Plant(scenario.start(rng_start, scenario.radius_m), target,
-                  AcousticChannel(tag, config.channel, rng_channel), vessel_params=config.vessel,
+                  AcousticChannel(tag, channel_of(scenario, config), rng_channel), vessel_params=config.vessel,
                   current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats)
     sampler = Sampler(scenario.tau_s, settings.grouping)
     steps = int(np.floor(scenario.duration_s / config.physics_dt_s + 1e-9))
@@ -179,6 +198,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     times, boats, truth = [0.0], [plant.state.positions.copy()], [target.position(0.0)]
     battery = [plant.state.battery_wh.copy()]
     sample_t, estimates, truth_at_sample, solve_ms, events, crlb = [], [], [], [], [], []
+    velocities, covariances = [], []
     failures = heard = 0
     for k in range(1, steps + 1):
         for detection in plant.step():
@@ -196,7 +216,10 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
                 log.sample(t, fleet, sample.detections, commands)
             plant.command(commands.waypoints, commands.speeds_mps, commands.hold)
             sample_t.append(t)
-            estimates.append(commands.estimate.position if commands.estimate.valid else np.full(2, np.nan))
+            valid = commands.estimate.valid
+            estimates.append(commands.estimate.position if valid else np.full(2, np.nan))
+            velocities.append(commands.estimate.velocity if valid else np.full(2, np.nan))
+            covariances.append(np.asarray(commands.estimate.covariance)[:2, :2] if valid else np.full((2, 2), np.nan))
             crlb.append(commands.estimate.info.get("crlb_m", np.nan))
             truth_at_sample.append(target.position(t))
             if commands.plan is not None:
@@ -219,14 +242,72 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
         failures=failures, energy_wh=report.energy_used_wh, distance_m=report.distance_m,
         detections=heard, pings=plant.pings_emitted, cpu_s=time.process_time() - start_cpu, events=events,
         crlb_m=np.array(crlb, float), estimator=getattr(tracker.estimator, "counters", {}),
+        estimate_velocity=np.array(velocities, float).reshape(-1, 2),
+        estimate_covariance=np.array(covariances, float).reshape(-1, 2, 2),
     )
+
+
+# χ²(2) quantile of the 3σ probability 0.9973: a 2-D error beyond it is "outside 3σ"
+_CHI2_2DOF_3SIGMA = float(-2.0 * np.log(1.0 - 0.9973002039367398))
+
+
+def estimate_in_use(record: Record) -> np.ndarray:
+    """(s, 2) the target position the run acted on at each sample, m: the valid estimate, or
+    else the last valid one propagated with its velocity (NaN before the first valid one)."""
+    t, est = record.sample_t_s, record.estimates
+    vel = record.estimate_velocity if record.estimate_velocity is not None else np.zeros_like(est)
+    out = np.full_like(est, np.nan)
+    last = None
+    for k in range(len(t)):
+        if np.all(np.isfinite(est[k])):
+            last = k
+            out[k] = est[k]
+        elif last is not None:
+            v = vel[last] if np.all(np.isfinite(vel[last])) else np.zeros(2)
+            out[k] = est[last] + v * (t[k] - t[last])
+    return out
+
+
+def estimation_scores(record: Record) -> tuple[dict, dict]:
+    """The ``estimation_error_m`` and ``estimator_consistency`` blocks of the summary.
+
+    Errors are scored at every sample from the first valid estimate on, with the estimate in
+    use (:func:`estimate_in_use`) where none is valid, so that losing the target costs what it
+    costs. ``time_without_estimate_s`` sums the sample intervals ending without a valid
+    estimate after the first lock. Consistency: NEES = eᵀP⁻¹e of each valid estimate (error e,
+    position covariance P, 2 dof: mean 2 when consistent) and the fraction of valid estimates
+    with NEES above the χ²(2) quantile of 3σ (0.27 % when consistent).
+    """
+    valid = np.all(np.isfinite(record.estimates), axis=1)
+    in_use = estimate_in_use(record)
+    error_all = np.linalg.norm(in_use - record.target_at_sample, axis=1)
+    scored = np.isfinite(error_all)
+    error = error_all[scored] if scored.any() else np.array([np.nan])
+    first = int(np.argmax(valid)) if valid.any() else len(valid)
+    gaps = np.diff(record.sample_t_s)[~valid[1:]]
+    gaps = gaps[np.arange(1, len(valid))[~valid[1:]] > first]
+    valid_error = error_all[valid]
+    errors = {
+        "max": float(error.max()), "rmse": float(np.sqrt(np.mean(error**2))),
+        "p95": float(np.percentile(error, 95)),
+        "rmse_valid_only": float(np.sqrt(np.mean(valid_error**2))) if valid_error.size else float("nan"),
+        "samples_without_estimate": int((~valid).sum()),
+        "samples_before_first_lock": first,
+        "time_without_estimate_s": float(gaps.sum()),
+    }
+    consistency = {"nees_mean": None, "nees_median": None, "outside_3sigma_fraction": None}
+    if record.estimate_covariance is not None and valid.any():
+        e = (record.estimates - record.target_at_sample)[valid]
+        P = record.estimate_covariance[valid]
+        nees = np.einsum("ki,ki->k", e, np.linalg.solve(P, e[..., None])[..., 0])
+        consistency = {"nees_mean": float(nees.mean()), "nees_median": float(np.median(nees)),
+                       "outside_3sigma_fraction": float(np.mean(nees > _CHI2_2DOF_3SIGMA))}
+    return errors, consistency
 
 
 def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> dict:
     """The run's ``summary.json`` content; errors against the true target and boats."""
-    error = np.linalg.norm(record.estimates - record.target_at_sample, axis=1)
-    valid = np.isfinite(error)
-    error = error[valid] if valid.any() else np.array([np.nan])
+    errors, consistency = estimation_scores(record)
     crlb = record.crlb_m[np.isfinite(record.crlb_m)]
     final = record.boats[-1]
     formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
@@ -244,11 +325,8 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> d
             "gps_sigma_m": config.gps_sigma_m,
             "current_mps": list(config.current_mps),
         },
-        "estimation_error_m": {
-            "max": float(error.max()), "rmse": float(np.sqrt(np.mean(error**2))),
-            "p95": float(np.percentile(error, 95)),
-            "samples_without_estimate": int((~valid).sum()),
-        },
+        "estimation_error_m": errors,
+        "estimator_consistency": consistency,
         "crlb_m": {"median": float(np.median(crlb)) if crlb.size else None},
         "estimator": record.estimator,
         "formation": {
