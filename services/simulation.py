@@ -71,7 +71,8 @@ class SimulationConfig:
     ``ideal_boats`` replaces the duckling by single integrators (:class:`Plant` ``ideal``).
     ``channel`` (None: the scenario's) is the water as it is; the estimator is tuned to it
     except for c, which it takes from ``assumed_sound_speed_mps`` (None: the scenario's
-    assumption, else the true c).
+    assumption, else the true c). ``cascade_options`` are :class:`CascadeConfig` fields set
+    beyond the channel's (name, value) pairs, e.g. to switch a robustness feature off.
     """
 
     seed: int = 0
@@ -86,6 +87,7 @@ class SimulationConfig:
     vessel: vessel.VesselParams = field(default_factory=lambda: vessel.DUCKLING)
     channel: ChannelParams | None = None
     assumed_sound_speed_mps: float | None = None
+    cascade_options: tuple[tuple[str, object], ...] = ()
     ideal_boats: bool = False
 
     def __post_init__(self):
@@ -119,8 +121,10 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
                               max_step_m=max_speed * scenario.tau_s, tau_s=scenario.tau_s, vessel=config.vessel),
         guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed),
         estimator="cascade" if config.estimator == "cascade" else "external",
-        cascade=CascadeConfig(sound_speed_mps=assumed_sound_speed_mps(scenario, config), receiver_depth_m=ch.receiver_depth_m,
-                              toa_sigma_s=ch.toa_sigma_s, receiver_position_sigma_m=ch.receiver_position_sigma_m),
+        cascade=CascadeConfig(**{
+            "sound_speed_mps": assumed_sound_speed_mps(scenario, config), "receiver_depth_m": ch.receiver_depth_m,
+            "toa_sigma_s": ch.toa_sigma_s, "receiver_position_sigma_m": ch.receiver_position_sigma_m,
+            **dict(config.cascade_options)}),
     )
 
 

@@ -1,0 +1,149 @@
+"""Robustness benchmark (issue 11): the closed loop in harsh water, many seeds per condition.
+
+Run from the repository root::
+
+    python benchmarks/robustness.py                 # 20 seeds per condition
+    python benchmarks/robustness.py --seeds 4       # a quick look
+    python benchmarks/robustness.py --json out/robustness.json
+
+Every run is ``mpc_track.services.simulation.simulate`` of ``paper-r50`` (700 s, the planner
+and boats as in any simulation) in one of the conditions below, scored by
+:func:`~mpc_track.services.simulation.estimation_scores`: every sample from the first valid
+estimate on, with the estimate in use (the last valid one, propagated) where none is valid.
+Per condition the table gives the seeds whose error exceeds 25 m at any scored sample, the
+worst max error, the median RMSE, the fraction of valid estimates outside 3σ (pooled over
+the seeds), the median time without a valid estimate after the first lock, and the
+re-acquisition: the most pings, over all losses, from the first sample at which the target
+is inside the boats' triangle again to a valid estimate.
+
+*before* is the cascade with the robustness features of issue 11 switched off
+(:data:`BEFORE`), *after* the defaults; both on the same seeds, side by side, with the
+ratio of median RMSEs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from mpc_track.models.acoustics import ChannelParams
+from mpc_track.services import scenarios
+from mpc_track.services.simulation import SimulationConfig, estimation_scores, simulate
+
+PLAIN = ChannelParams()
+# (name, scenario overrides, simulation channel) — the rows of issue 11's table and two more
+CONDITIONS = [
+    ("default channel", {}, PLAIN),
+    ("GM GPS 1.5 m / 60 s", {}, replace(PLAIN, gps_bias_sigma_m=1.5, gps_bias_correlation_s=60.0)),
+    ("multipath 10 %", {}, replace(PLAIN, multipath_probability=0.10)),
+    ("multipath 20 %", {}, replace(PLAIN, multipath_probability=0.20)),
+    ("detection 0.7", {}, replace(PLAIN, receiver_detection_probability=0.7)),
+    ("erratic fish", {"target": "erratic-fish"}, PLAIN),
+    ("c 1485 (1500 assumed)", {"assumed_sound_speed_mps": 1500.0}, replace(PLAIN, sound_speed_mps=1485.0)),
+    ("clock +2 ms on receiver 1", {}, replace(PLAIN, clock_offset_s=(0.0, 0.002))),
+    ("paper-r50-harsh", {"name": "paper-r50-harsh"}, None),
+]
+# the cascade options that switch issue 11's robustness features off (the estimator before)
+BEFORE: tuple[tuple[str, object], ...] = ()
+LIMIT_M = 25.0
+
+
+def reacquisition_pings(record, tau_s: float) -> int:
+    """The most samples, over every loss after the first lock, from the first sample at which
+    the target is inside the boats' triangle to the next valid estimate (0: no loss)."""
+    valid = np.all(np.isfinite(record.estimates), axis=1)
+    if not valid.any():
+        return -1
+    boats = np.stack([np.column_stack([np.interp(record.sample_t_s, record.t_s, record.boats[:, i, k])
+                                       for k in range(2)]) for i in range(record.boats.shape[1])], axis=1)
+    inside = np.array([_inside(b, p) for b, p in zip(boats, record.target_at_sample)])
+    worst, waiting = 0, None
+    for k in range(int(np.argmax(valid)), len(valid)):
+        if valid[k]:
+            if waiting is not None:
+                worst = max(worst, k - waiting)
+            waiting = None
+        elif inside[k] and waiting is None:
+            waiting = k
+    if waiting is not None:  # never re-acquired
+        worst = max(worst, len(valid) - waiting)
+    return worst
+
+
+def _inside(polygon: np.ndarray, point: np.ndarray) -> bool:
+    """Whether ``point`` lies in the convex polygon of the (n, 2) vertices (any order)."""
+    centre = polygon.mean(axis=0)
+    order = np.argsort(np.arctan2(*(polygon - centre).T[::-1]))
+    p = polygon[order]
+    edges = np.roll(p, -1, axis=0) - p
+    rel = point - p
+    return bool(np.all(edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0] >= 0))
+
+
+def run(condition, seed: int, options) -> dict:
+    name, overrides, channel = condition
+    overrides = dict(overrides)
+    scenario = scenarios.get_scenario(overrides.pop("name", "paper-r50")).with_overrides(**overrides)
+    config = SimulationConfig(seed=seed, channel=channel, cascade_options=options)
+    record = simulate(scenario, config)
+    errors, consistency = estimation_scores(record)
+    valid = np.all(np.isfinite(record.estimates), axis=1)
+    return {"max": errors["max"], "rmse": errors["rmse"], "gap_s": errors["time_without_estimate_s"],
+            "outside": consistency["outside_3sigma_fraction"] or 0.0, "valid": int(valid.sum()),
+            "reacquire": reacquisition_pings(record, scenario.tau_s), "cpu_s": record.cpu_s}
+
+
+def table(results: dict) -> dict:
+    rows = {}
+    for name, runs in results.items():
+        maxes = np.array([r["max"] for r in runs])
+        rows[name] = {
+            "above_25m": int(np.sum(~(maxes <= LIMIT_M))), "seeds": len(runs), "worst_max_m": float(np.nanmax(maxes)),
+            "median_rmse_m": float(np.nanmedian([r["rmse"] for r in runs])),
+            "outside_3sigma": float(sum(r["outside"] * r["valid"] for r in runs) / max(1, sum(r["valid"] for r in runs))),
+            "median_gap_s": float(np.median([r["gap_s"] for r in runs])),
+            "worst_reacquire_pings": int(max(r["reacquire"] for r in runs)),
+        }
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seeds", type=int, default=20, help="seeds per condition (default 20)")
+    parser.add_argument("--only", metavar="TEXT", help="run only the conditions whose name contains TEXT")
+    parser.add_argument("--json", metavar="FILE", help="also write the tables as JSON")
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error("--seeds must be >= 1")
+    conditions = [c for c in CONDITIONS if args.only is None or args.only in c[0]]
+    start = time.perf_counter()
+    tables = {}
+    for label, options in (("before", BEFORE), ("after", ())):
+        results = {c[0]: [run(c, seed, options) for seed in range(args.seeds)] for c in conditions}
+        tables[label] = table(results)
+    print(f"{args.seeds} seeds per condition, paper-r50 700 s; {time.perf_counter() - start:.0f} s wall "
+          "(shared machine)\n")
+    print(f"| condition | before: > 25 m | after: > 25 m | worst max m (b → a) | median RMSE m (b → a) | ratio "
+          f"| outside 3σ % (b → a) | median gap s (b → a) | worst re-acquire pings (b → a) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name in tables["after"]:
+        b, a = tables["before"][name], tables["after"][name]
+        print(f"| {name} | {b['above_25m']}/{b['seeds']} | {a['above_25m']}/{a['seeds']} "
+              f"| {b['worst_max_m']:.1f} → {a['worst_max_m']:.1f} | {b['median_rmse_m']:.2f} → {a['median_rmse_m']:.2f} "
+              f"| {a['median_rmse_m'] / b['median_rmse_m']:.2f} | {100 * b['outside_3sigma']:.1f} → {100 * a['outside_3sigma']:.1f} "
+              f"| {b['median_gap_s']:.0f} → {a['median_gap_s']:.0f} "
+              f"| {b['worst_reacquire_pings']} → {a['worst_reacquire_pings']} |")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(tables, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
