@@ -50,7 +50,9 @@ CONDITIONS = [
     ("paper-r50-harsh", {"name": "paper-r50-harsh"}, None),
 ]
 # the cascade options that switch issue 11's robustness features off (the estimator before)
-BEFORE: tuple[tuple[str, object], ...] = ()
+BEFORE: tuple[tuple[str, object], ...] = (
+    ("repeat_gating_is_miss", False), ("partial_maneuvers", True), ("receiver_position_bias_sigma_m", 0.0),
+)
 LIMIT_M = 25.0
 
 

@@ -66,6 +66,8 @@ class Overrides:
 
 
 NO_OVERRIDES = Overrides()
+# √trace of the position covariance, m, up to which a lost track's coarse estimate steers
+RECOVERY_SIGMA_M = 100.0
 
 
 @dataclass(frozen=True)
@@ -107,6 +109,7 @@ class Tracker:
         self.estimator = estimator
         self.guidance = guidance
         self._planners: dict[tuple[int, ...], FormationPlanner] = {tuple(range(self.formation.n)): planner}
+        self._last_valid: Estimate | None = None  # the last valid estimate, for a lost track
 
     def planner_for(self, alive: Sequence[bool]) -> FormationPlanner:
         """The (cached) planner of the boats flagged ``alive``."""
@@ -114,6 +117,24 @@ class Tracker:
         if key not in self._planners:
             self._planners[key] = self._planners[tuple(range(self.formation.n))].for_agents(key)
         return self._planners[key]
+
+    def _target(self, estimate: Estimate) -> tuple[np.ndarray | None, list[str]]:
+        """Where to put the formation, and what to say about it. A valid estimate is used as
+        is. Once the track has been held and lost, the boats do not just hold (the target would
+        walk out of the triangle and the fixes grow too poor to re-confirm it): they move the
+        formation to the coarse estimate while its √trace P ≤ ``RECOVERY_SIGMA_M``, else to
+        the last valid position, until the track is confirmed again. None: hold (no lock yet)."""
+        if estimate.valid:
+            self._last_valid = estimate
+            return estimate.position, []
+        if self._last_valid is None:
+            return None, []
+        coarse = np.asarray(estimate.position, float)
+        sigma = float(np.sqrt(np.trace(np.asarray(estimate.covariance)[:2, :2])))
+        if np.all(np.isfinite(coarse)) and sigma <= RECOVERY_SIGMA_M:
+            return coarse, [f"track lost: moving the formation to the coarse estimate ({sigma:.0f} m)"]
+        return (np.asarray(self._last_valid.position, float),
+                [f"track lost: moving the formation to the last valid position (t={self._last_valid.t_s:.0f}s)"])
 
     def step(self, t_s: float, fleet: FleetState, detections: Sequence = (),
              overrides: Overrides = NO_OVERRIDES) -> Commands:
@@ -129,15 +150,16 @@ class Tracker:
         here = np.asarray(fleet.positions, float)
         alive = np.asarray(fleet.alive, bool)
         hold_all = Commands(t_s, here.copy(), np.zeros(n), np.ones(n, bool), estimate, None)
-        if not estimate.valid:
+        target, events = self._target(estimate)
+        if target is None:
             return replace(hold_all, events=["no target estimate yet: holding"])
         if alive.sum() < 2:
             return replace(hold_all, events=[f"only {int(alive.sum())} boat(s) alive: holding"])
-        events = [] if alive.all() else [f"planning for boats {np.flatnonzero(alive).tolist()} only"]
+        events += [] if alive.all() else [f"planning for boats {np.flatnonzero(alive).tolist()} only"]
         planner = self.planner_for(alive)
         alpha = None if overrides.alpha is None else np.asarray(overrides.alpha)[alive]
         distances = None if overrides.scale == 1.0 else overrides.scale * planner.formation.distances
-        plan = planner.plan(here[alive], estimate.position, alpha=alpha, distances=distances)
+        plan = planner.plan(here[alive], target, alpha=alpha, distances=distances)
         if not plan.success:
             return replace(hold_all, plan=plan, events=events + [f"planner failed ({plan.status}): holding"])
         command = self.guidance.command(here[alive], plan.positions)

@@ -124,6 +124,7 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
         cascade=CascadeConfig(**{
             "sound_speed_mps": assumed_sound_speed_mps(scenario, config), "receiver_depth_m": ch.receiver_depth_m,
             "toa_sigma_s": ch.toa_sigma_s, "receiver_position_sigma_m": ch.receiver_position_sigma_m,
+            "receiver_position_bias_sigma_m": ch.gps_bias_sigma_m,
             **dict(config.cascade_options)}),
     )
 

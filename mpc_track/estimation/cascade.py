@@ -116,7 +116,7 @@ __all__ = ["TdoaCascade"]
 _H_POSITION = np.hstack([np.eye(2), np.zeros((2, 2))])
 STAGES = ("none", "fix", "xkf", "partial")  # the values of Estimate.info["stage"]
 COUNTERS = ("pings", "fixes", "rejected_fixes", "partial", "gated", "retracted", "maneuvers", "reinit",
-            "skipped", "stale", "other_tags", "impossible")
+            "skipped", "stale", "other_tags", "impossible", "repeat_gated")
 
 
 @dataclass
@@ -168,6 +168,9 @@ class TdoaCascade:
         other tags.
     impossible : int
         Pings (of ≥ 2 receivers) with a range difference longer than its baseline.
+    repeat_gated : int
+        Pings whose single gated receiver was also gated alone at the previous ping
+        (``repeat_gating_is_miss``: counted as misses).
     state : Stages or None
         Stages 2 and 3 at the time of the last ping processed (None before the first fix).
     """
@@ -195,6 +198,8 @@ class TdoaCascade:
             setattr(self, name, 0)
         self._maneuver_dq = np.zeros((4, 4))
         self._last_gating: GatingRecord | None = None  # the last ping, if explained by multipath
+        self._last_gated: int | None = None  # the receiver gated alone at the last ping
+        self._consider = np.zeros((2, 2))  # the unaveraged biases' covariance (see _consider_covariance)
         if prior_position is not None:
             p = np.array(prior_position, dtype=float)
             if p.shape != (2,) or not np.all(np.isfinite(p)):
@@ -271,6 +276,7 @@ class TdoaCascade:
         self._misses = 0
         self._suspects.clear()
         self._last_gating = None
+        self._last_gated = None
 
     def _from_fix(self, fix: FixCandidate, t_s: float) -> CvState:
         return CvState.from_fix(fix.position, fix.covariance, t_s, self.config.initial_velocity_sigma_mps)
@@ -355,6 +361,10 @@ class TdoaCascade:
         out.gated = [int(ping.receiver_ids[i]) for i in gated]
         self.gated += len(gated)
         self._last_gating = why.record
+        # the same receiver late on consecutive pings: more likely the track is off (config)
+        repeat = cfg.repeat_gating_is_miss and len(out.gated) == 1 and out.gated[0] == self._last_gated
+        self._last_gated = out.gated[0] if len(out.gated) == 1 else None
+        self.repeat_gated += repeat
         fix_rejected, fix_all = False, None
         if len(inliers) >= 3:
             status, found = self._stage2(ping, inliers, h, out)
@@ -365,7 +375,7 @@ class TdoaCascade:
             self._stage3(ping, inliers, h)
             out.stage = "xkf" if len(inliers) >= 3 else "partial"
             self.partial += len(inliers) == 2
-        if out.stage == "none" or fix_rejected:  # a miss: see rule (a)
+        if out.stage == "none" or fix_rejected or repeat:  # a miss: see rule (a)
             self._misses += 1
             if m >= 3:
                 if fix_all is None:
@@ -532,10 +542,27 @@ class TdoaCascade:
         now = xkf.predict(t_s, self.config.process_noise_psd) if math.isfinite(xkf.t_s) else xkf
         x, P = now.x, 0.5 * (now.P + now.P.T)
         info["crlb_m"] = self._crlb(x[:2])
+        P[:2, :2] += self._consider_covariance(x[:2])
         info["tentative"] = self._tentative
         valid = (not self._tentative and now.position_sigma_m <= self.config.max_position_sigma_m
                  and now.speed_mps <= self.config.max_speed_mps)
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=valid, info=info)
+
+    def _consider_covariance(self, position: np.ndarray) -> np.ndarray:
+        """(2, 2) m²: what the biases no filter averages (``receiver_position_bias_sigma_m``,
+        ``clock_offset_sigma_s``) do to one fix of the last geometry of ≥ 3 receivers —
+        (HᵀR_b⁻¹H)⁻¹ with R_b of the bias variances alone (eq. (5) of :mod:`.crlb`)."""
+        cfg = self.config
+        var_pos = cfg.receiver_position_bias_sigma_m**2
+        var_range = (cfg.sound_speed_mps * cfg.clock_offset_sigma_s) ** 2
+        if (var_pos == 0 and var_range == 0) or self._geometry is None or len(self._geometry[0]) < 3:
+            return self._consider
+        s, depth = self._geometry
+        J = fisher_kernel(position, s, depth - cfg.receiver_depth_m, var_range, var_pos)
+        C = invert_information(0.5 * (J + J.T))
+        if np.all(np.isfinite(C)):
+            self._consider = C
+        return self._consider
 
     def _crlb(self, position: np.ndarray) -> float:
         if self._geometry is None:

@@ -66,6 +66,21 @@ class CascadeConfig:
         covers timing noise and a multipath delay (≤ 50 ms).
     tag_id : int or None
         Tag to track; None tracks the first tag heard (other tags are ignored and counted).
+    receiver_position_bias_sigma_m : float
+        σ_b per axis of the slowly varying part of the receiver GPS error (Gauss–Markov, tens
+        of seconds), m, ≥ 0. Filtering cannot average it away, so the reported covariance adds
+        its effect on one fix (a *consider* term; see the observability notes of
+        :mod:`~mpc_track.estimation.cascade`); 0: none.
+    clock_offset_sigma_s : float
+        σ of an unknown constant clock offset per receiver, s, ≥ 0: added likewise.
+    repeat_gating_is_miss : bool
+        The same receiver gated as multipath on consecutive pings counts, from the second
+        ping on, as a miss (rule (a)): a late arrival is rarely late twice in a row, a track
+        that is off makes one receiver look late every time.
+    partial_maneuvers : bool
+        Whether a two-receiver ping (one range difference) that fails the gate may be read as
+        a manoeuvre. One range difference cannot tell a manoeuvre from a late arrival, and
+        with per-receiver dropouts the latter is the likelier: off by default.
     """
 
     sound_speed_mps: float = 1500.0
@@ -88,6 +103,10 @@ class CascadeConfig:
     restart_sigma_m: float = 10.0
     timing_slack_s: float = 0.06
     tag_id: int | None = None
+    receiver_position_bias_sigma_m: float = 0.0
+    clock_offset_sigma_s: float = 0.0
+    repeat_gating_is_miss: bool = True
+    partial_maneuvers: bool = False
 
     def __post_init__(self):
         def number(name, low=None, low_open=False, high=None, high_open=False):
@@ -134,6 +153,11 @@ class CascadeConfig:
         number("max_speed_mps", 0, True)
         number("restart_sigma_m", 0, True)
         number("timing_slack_s", 0)
+        number("receiver_position_bias_sigma_m", 0)
+        number("clock_offset_sigma_s", 0)
+        for name in ("repeat_gating_is_miss", "partial_maneuvers"):
+            if not isinstance(getattr(self, name), bool):
+                raise EstimationError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if isinstance(self.max_misses, bool) or not isinstance(self.max_misses, (int, np.integer)) \
                 or self.max_misses < 1:
             raise EstimationError(f"max_misses must be an integer >= 1, got {self.max_misses!r}")

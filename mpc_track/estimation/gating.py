@@ -144,7 +144,8 @@ def explain_failed_ping(ping: Ping, h_m: float, score: float, prior: Stages, man
     while score > 1.0:
         options = [] if undo is None or gated else [(undo[0], -2, 0.0)]
         whole = rd.update(ping, idx, h_m, prior, maneuver_dq)
-        if whole.chi2 <= gates.threshold(len(idx) - 1):
+        # one range difference cannot tell a manoeuvre from a late arrival (config notes)
+        if (len(idx) >= 3 or config.partial_maneuvers) and whole.chi2 <= gates.threshold(len(idx) - 1):
             options.append((-0.5 * (whole.chi2 + whole.log_det_2pi_s) + log_maneuver, -1, whole.chi2))
         if len(idx) >= 3:
             for k in range(len(idx)):
