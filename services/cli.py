@@ -134,6 +134,16 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("log", metavar="RUN_JSONL", help="a run log (run.jsonl) of any mpc-track runtime")
     rep.set_defaults(handler=_replay)
 
+    smo = commands.add_parser(
+        "reprocess",
+        help="smooth a recorded run's fish track (RTS smoother) and compare it with the online estimate",
+        description="Run the run's TDOA cascade over every recorded detection and an RTS smoother "
+        "back over it; write DIR/smoothed.jsonl (track with covariance) and DIR/reprocess.json "
+        "(RMSEs against DIR/truth.jsonl when present).",
+    )
+    smo.add_argument("dir", metavar="RUN_DIR", help="a run directory with run.jsonl (simulate or run)")
+    smo.set_defaults(handler=_reprocess)
+
     run = commands.add_parser(
         "run",
         help="the main job: the simulated fleet and the tracking service over real loopback MAVLink",
@@ -300,6 +310,19 @@ def _replay(args) -> int:
           f"{result.max_waypoint_difference_m:.3g} m, speed {result.max_speed_difference_mps:.3g} m/s, "
           f"{result.hold_mismatches} hold mismatches)")
     return EXIT_OK if result.identical else EXIT_FAILURE
+
+
+def _reprocess(args) -> int:
+    from mpc_track.services.reprocess import reprocess_directory
+
+    result = reprocess_directory(args.dir)
+    line = (f"{args.dir}: {result['smoothed_samples']} of {result['samples']} samples smoothed "
+            f"(mean sigma {result['smoothed_sigma_m_mean'] or float('nan'):.2f} m)")
+    if result.get("rmse_online_m") is not None:
+        line += (f"; RMSE online {result['rmse_online_m']:.2f} m, smoothed {result['rmse_smoothed_m']:.2f} m "
+                 f"(x{result['smoothed_over_online']:.2f})")
+    print(line + f"; wrote {args.dir}/smoothed.jsonl and reprocess.json")
+    return EXIT_OK
 
 
 def _run(args) -> int:
