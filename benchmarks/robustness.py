@@ -18,7 +18,9 @@ is inside the boats' triangle again to a valid estimate.
 
 *before* is the cascade with the robustness features of issue 11 switched off
 (:data:`BEFORE`), *after* the defaults; both on the same seeds, side by side, with the
-ratio of median RMSEs.
+ratio of median RMSEs. For *after*, every run is also recorded (run.jsonl, truth.jsonl in a
+temporary directory) and reprocessed by :mod:`mpc_track.services.reprocess`: the last column
+is the median over the seeds of smoothed RMSE / online RMSE (goal ≤ 0.8).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -34,7 +37,10 @@ import numpy as np
 
 from mpc_track.models.acoustics import ChannelParams
 from mpc_track.services import scenarios
-from mpc_track.services.simulation import SimulationConfig, estimation_scores, simulate
+from mpc_track.services.reprocess import reprocess_directory
+from mpc_track.services.runlog import RunLogWriter
+from mpc_track.services.scoring import write_truth_log
+from mpc_track.services.simulation import SimulationConfig, estimation_scores, run_facts, simulate, tracker_config
 
 PLAIN = ChannelParams()
 # (name, scenario overrides, simulation channel) — the rows of issue 11's table and two more
@@ -52,6 +58,7 @@ CONDITIONS = [
 # the cascade options that switch issue 11's robustness features off (the estimator before)
 BEFORE: tuple[tuple[str, object], ...] = (
     ("repeat_gating_is_miss", False), ("partial_maneuvers", True), ("receiver_position_bias_sigma_m", 0.0),
+
 )
 LIMIT_M = 25.0
 
@@ -88,17 +95,26 @@ def _inside(polygon: np.ndarray, point: np.ndarray) -> bool:
     return bool(np.all(edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0] >= 0))
 
 
-def run(condition, seed: int, options) -> dict:
+def run(condition, seed: int, options, smooth: bool) -> dict:
     name, overrides, channel = condition
     overrides = dict(overrides)
     scenario = scenarios.get_scenario(overrides.pop("name", "paper-r50")).with_overrides(**overrides)
     config = SimulationConfig(seed=seed, channel=channel, cascade_options=options)
-    record = simulate(scenario, config)
+    with tempfile.TemporaryDirectory() as directory:
+        if smooth:
+            with RunLogWriter(Path(directory) / "run.jsonl", tracker_config(scenario, config),
+                              run_facts(scenario, config)) as log:
+                record = simulate(scenario, config, log=log)
+            write_truth_log(record, Path(directory) / "truth.jsonl")
+            smoothed = reprocess_directory(directory).get("smoothed_over_online")
+        else:
+            record, smoothed = simulate(scenario, config), None
     errors, consistency = estimation_scores(record)
     valid = np.all(np.isfinite(record.estimates), axis=1)
     return {"max": errors["max"], "rmse": errors["rmse"], "gap_s": errors["time_without_estimate_s"],
             "outside": consistency["outside_3sigma_fraction"] or 0.0, "valid": int(valid.sum()),
-            "reacquire": reacquisition_pings(record, scenario.tau_s), "cpu_s": record.cpu_s}
+            "reacquire": reacquisition_pings(record, scenario.tau_s), "cpu_s": record.cpu_s,
+            "smoothed_over_online": smoothed}
 
 
 def table(results: dict) -> dict:
@@ -111,6 +127,8 @@ def table(results: dict) -> dict:
             "outside_3sigma": float(sum(r["outside"] * r["valid"] for r in runs) / max(1, sum(r["valid"] for r in runs))),
             "median_gap_s": float(np.median([r["gap_s"] for r in runs])),
             "worst_reacquire_pings": int(max(r["reacquire"] for r in runs)),
+            "smoothed_over_online": (float(np.median([r["smoothed_over_online"] for r in runs]))
+                                     if all(r["smoothed_over_online"] for r in runs) else None),
         }
     return rows
 
@@ -127,20 +145,22 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     tables = {}
     for label, options in (("before", BEFORE), ("after", ())):
-        results = {c[0]: [run(c, seed, options) for seed in range(args.seeds)] for c in conditions}
+        results = {c[0]: [run(c, seed, options, label == "after") for seed in range(args.seeds)]
+                   for c in conditions}
         tables[label] = table(results)
     print(f"{args.seeds} seeds per condition, paper-r50 700 s; {time.perf_counter() - start:.0f} s wall "
           "(shared machine)\n")
     print(f"| condition | before: > 25 m | after: > 25 m | worst max m (b → a) | median RMSE m (b → a) | ratio "
-          f"| outside 3σ % (b → a) | median gap s (b → a) | worst re-acquire pings (b → a) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          f"| outside 3σ % (b → a) | median gap s (b → a) | worst re-acquire pings (b → a) | smoothed/online |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name in tables["after"]:
         b, a = tables["before"][name], tables["after"][name]
         print(f"| {name} | {b['above_25m']}/{b['seeds']} | {a['above_25m']}/{a['seeds']} "
               f"| {b['worst_max_m']:.1f} → {a['worst_max_m']:.1f} | {b['median_rmse_m']:.2f} → {a['median_rmse_m']:.2f} "
               f"| {a['median_rmse_m'] / b['median_rmse_m']:.2f} | {100 * b['outside_3sigma']:.1f} → {100 * a['outside_3sigma']:.1f} "
               f"| {b['median_gap_s']:.0f} → {a['median_gap_s']:.0f} "
-              f"| {b['worst_reacquire_pings']} → {a['worst_reacquire_pings']} |")
+              f"| {b['worst_reacquire_pings']} → {a['worst_reacquire_pings']} "
+              f"| {a['smoothed_over_online'] or float('nan'):.2f} |")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(tables, indent=2))

@@ -37,7 +37,7 @@ receivers a ping has no redundancy, so a multipath arrival in the first one (a f
 off) cannot be seen, and the broad velocity prior (``initial_velocity_sigma_mps`` × 8 s)
 would let the next ping set a velocity of ~2 m/s against which the good pings look like
 multipath. While tentative, every complete ping's fix joins the recent ones (up to
-``CONFIRM_FIXES`` + 2); when ``CONFIRM_FIXES`` = 3 of them fit a constant-velocity track
+``confirm_fixes`` + 2); when ``confirm_fixes`` (default 3) of them fit a constant-velocity track
 (the test of rule (a), :mod:`~mpc_track.estimation.confirmation`) both stages restart from
 it, *confirmed*. Otherwise a fix that passes
 the stage-2 gate updates both stages with the whole ping (no per-receiver gating: a
@@ -101,7 +101,7 @@ import numpy as np
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.checks import as_finite, coincident_pair, collinear
 from mpc_track.estimation.config import CascadeConfig
-from mpc_track.estimation.confirmation import CONFIRM_FIXES, best_track
+from mpc_track.estimation.confirmation import best_track
 from mpc_track.estimation.crlb import fisher_kernel, invert_information
 from mpc_track.estimation.estimate import Estimate
 from mpc_track.estimation.gating import ChiSquareGates, GatingRecord, explain_failed_ping
@@ -185,14 +185,14 @@ class TdoaCascade:
         self._gates = ChiSquareGates(config)
         self.state: Stages | None = None
         self._tag: int | None = config.tag_id
-        self._tentative = True  # not yet confirmed by CONFIRM_FIXES fixes (see the module notes)
+        self._tentative = True  # not yet confirmed by confirm_fixes fixes (see the module notes)
         self._t_last_call = -math.inf
         self._misses = 0
         # the predicted states before each of the last (≤ 2) consecutive suspect pings
         self._suspects: deque[Stages] = deque(maxlen=2)
         # (t, fix candidates) of the recent pings the track has not explained: every complete
         # ping while tentative, the misses while confirmed; two spare slots skip outliers
-        self._streak: deque = deque(maxlen=max(config.max_misses, CONFIRM_FIXES) + 2)
+        self._streak: deque = deque(maxlen=max(config.max_misses, config.confirm_fixes) + 2)
         self._geometry: tuple[np.ndarray, float] | None = None
         for name in COUNTERS:
             setattr(self, name, 0)
@@ -394,7 +394,7 @@ class TdoaCascade:
 
     def _process_tentative(self, ping: Ping, h: float, t_ping: float, out: _Outcome) -> None:
         """A ping for a tentative track (see the module notes): its fix joins the recent ones,
-        which confirm the track if CONFIRM_FIXES of them fit one; else the fix updates the
+        which confirm the track if ``confirm_fixes`` of them fit one; else the fix updates the
         track if it passes the stage-2 gate, or restarts the track if it does not. No
         per-receiver gating: the prediction of a tentative track cannot tell a late receiver."""
         m = len(ping.toa_s)
@@ -402,7 +402,7 @@ class TdoaCascade:
         status, found = self._stage2(ping, everyone, h, out) if m >= 3 else (None, ())
         if found:
             self._streak.append((t_ping, found))
-            if self._restart_from_streak(ping, h, t_ping, out, CONFIRM_FIXES):
+            if self._restart_from_streak(ping, h, t_ping, out, self.config.confirm_fixes):
                 return
         if status is False:
             self._restart_from_fix(ping, h, t_ping, out, near=self.state.exogenous.position, found=found)

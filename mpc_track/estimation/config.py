@@ -77,6 +77,13 @@ class CascadeConfig:
         The same receiver gated as multipath on consecutive pings counts, from the second
         ping on, as a miss (rule (a)): a late arrival is rarely late twice in a row, a track
         that is off makes one receiver look late every time.
+    confirm_fixes : int
+        Fixes on one constant-velocity track that confirm a tentative one, ≥ 3
+        (:mod:`~mpc_track.estimation.confirmation`). Three are the fewest with redundancy, but
+        a late arrival in one of them bends the track into a velocity error of ~1 m/s that
+        three fixes cannot tell from a walk; four decide over more pings (8 s more holding at
+        the start) but, in benchmarks/robustness.py, lost more than they saved when pings drop
+        out (a confirmation then waits for four complete pings): 3 by default.
     partial_maneuvers : bool
         Whether a two-receiver ping (one range difference) that fails the gate may be read as
         a manoeuvre. One range difference cannot tell a manoeuvre from a late arrival, and
@@ -106,6 +113,7 @@ class CascadeConfig:
     receiver_position_bias_sigma_m: float = 0.0
     clock_offset_sigma_s: float = 0.0
     repeat_gating_is_miss: bool = True
+    confirm_fixes: int = 3
     partial_maneuvers: bool = False
 
     def __post_init__(self):
@@ -161,6 +169,9 @@ class CascadeConfig:
         if isinstance(self.max_misses, bool) or not isinstance(self.max_misses, (int, np.integer)) \
                 or self.max_misses < 1:
             raise EstimationError(f"max_misses must be an integer >= 1, got {self.max_misses!r}")
+        if isinstance(self.confirm_fixes, bool) or not isinstance(self.confirm_fixes, (int, np.integer)) \
+                or self.confirm_fixes < 3:
+            raise EstimationError(f"confirm_fixes must be an integer >= 3, got {self.confirm_fixes!r}")
         if self.tag_id is not None and (isinstance(self.tag_id, bool)
                                         or not isinstance(self.tag_id, (int, np.integer)) or self.tag_id < 0):
             raise EstimationError(f"tag_id must be None or an integer >= 0, got {self.tag_id!r}")
