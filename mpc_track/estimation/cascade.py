@@ -81,6 +81,26 @@ receivers (no position explains it: a clock error, a wrong receiver position, a 
 gives no fix; such pings are counted in :attr:`TdoaCascade.impossible` (the XKF and the
 gates may still use the rest of the ping).
 
+Biases and observability. What the filters cannot average — a receiver's slowly varying GPS
+error (Gauss–Markov, tens of seconds), a constant clock offset, a wrong c — is carried as a
+*consider* covariance added to the reported one (``receiver_position_bias_sigma_m``,
+``clock_offset_sigma_s``: the single-ping bound of the bias alone), not as states, because:
+
+- with **three receivers** a ping gives two range differences for two position unknowns:
+  no redundancy. A clock offset of one receiver shifts its range differences by c·o, which the
+  position absorbs exactly (a 2 ms offset: ≈ 2 m of bias nothing flags); a receiver's GPS bias
+  moves the fix likewise; an error in c scales the range differences, which the position
+  absorbs up to second order. None of these is observable from the pings alone; only the
+  formation's motion over minutes makes them weakly so, confounded with the target's motion;
+- a **fourth receiver** gives one redundant range difference per ping: a constant clock
+  offset (one per receiver, less a common one) becomes observable through the χ² of the
+  pings, and the component of a GPS bias along the direction to the tag as the geometry
+  turns; c stays weakly observable (it scales all range differences alike);
+- a **reference tag** at a known position (moored, or on a boat with RTK) measures every
+  receiver's clock offset, its GPS-bias projection and c directly at each of its pings.
+  With either of the last two, bias states belong in the filter; with three receivers they
+  would only be their priors.
+
 State. Both stages are :class:`~mpc_track.estimation.state.CvState` objects (x (4,), P (4, 4),
 t) held together as :class:`~mpc_track.estimation.xkf.Stages`; the prediction and the Kalman
 update are those of :mod:`~mpc_track.estimation.state` (filterpy's).
