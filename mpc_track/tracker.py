@@ -67,6 +67,8 @@ class Overrides:
 
 
 NO_OVERRIDES = Overrides()
+# √trace of the position covariance, m, up to which a lost track's coarse estimate steers
+RECOVERY_SIGMA_M = 100.0
 
 
 @dataclass(frozen=True)
@@ -192,7 +194,8 @@ class Tracker:
         self._base_alpha = check_alpha(planner.config.alpha, self.formation.n)
         self._planners: dict[tuple[int, ...], FormationPlanner | PredictivePlanner] = {
             tuple(range(self.formation.n)): planner}
-        self._last_estimate: Estimate | None = None
+        self._last_estimate: Estimate | None = None  # what the last step estimated, for a re-plan
+        self._last_valid: Estimate | None = None  # the last valid estimate, for a lost track
 
     def alpha_for(self, fleet: FleetState, overrides: Overrides = NO_OVERRIDES) -> np.ndarray:
         """α (n,) for this sample: the overrides' or the configured α, times the battery rule's
@@ -208,6 +211,24 @@ class Tracker:
         if key not in self._planners:
             self._planners[key] = self._planners[tuple(range(self.formation.n))].for_agents(key)
         return self._planners[key]
+
+    def _target(self, estimate: Estimate) -> tuple[np.ndarray | None, list[str]]:
+        """Where to put the formation, and what to say about it. A valid estimate is used as
+        is. Once the track has been held and lost, the boats do not just hold (the target would
+        walk out of the triangle and the fixes grow too poor to re-confirm it): they move the
+        formation to the coarse estimate while its √trace P ≤ ``RECOVERY_SIGMA_M``, else to
+        the last valid position, until the track is confirmed again. None: hold (no lock yet)."""
+        if estimate.valid:
+            self._last_valid = estimate
+            return estimate.position, []
+        if self._last_valid is None:
+            return None, []
+        coarse = np.asarray(estimate.position, float)
+        sigma = float(np.sqrt(np.trace(np.asarray(estimate.covariance)[:2, :2])))
+        if np.all(np.isfinite(coarse)) and sigma <= RECOVERY_SIGMA_M:
+            return coarse, [f"track lost: moving the formation to the coarse estimate ({sigma:.0f} m)"]
+        return (np.asarray(self._last_valid.position, float),
+                [f"track lost: moving the formation to the last valid position (t={self._last_valid.t_s:.0f}s)"])
 
     def step(self, t_s: float, fleet: FleetState, detections: Sequence = (),
              overrides: Overrides = NO_OVERRIDES) -> Commands:
@@ -242,21 +263,24 @@ class Tracker:
         here = np.asarray(fleet.positions, float)
         alive = np.asarray(fleet.alive, bool)
         hold_all = Commands(t_s, here.copy(), np.zeros(n), np.ones(n, bool), estimate, None)
-        if not estimate.valid:
+        target, events = self._target(estimate)
+        if target is None:
             return replace(hold_all, events=["no target estimate yet: holding"])
         if alive.sum() < 2:
             return replace(hold_all, events=[f"only {int(alive.sum())} boat(s) alive: holding"])
-        events = [] if alive.all() else [f"planning for boats {np.flatnonzero(alive).tolist()} only"]
+        events += [] if alive.all() else [f"planning for boats {np.flatnonzero(alive).tolist()} only"]
         planner = self.planner_for(alive)
         alpha = self.alpha_for(fleet, overrides)
         distances = None if overrides.scale == 1.0 else overrides.scale * planner.formation.distances
+        # a lost track's recovery point does not move: no velocity to feed forward
+        velocity = estimate.velocity if estimate.valid else np.zeros(2)
         if isinstance(planner, PredictivePlanner):
             velocities = np.asarray(fleet.speeds_mps, float)[:, None] * np.column_stack(
                 [np.cos(fleet.headings_rad), np.sin(fleet.headings_rad)])
-            plan = planner.plan(here[alive], estimate.position, target_velocity_mps=estimate.velocity,
+            plan = planner.plan(here[alive], target, target_velocity_mps=velocity,
                                 alpha=alpha[alive], distances=distances, boat_velocities_mps=velocities[alive])
         else:
-            plan = planner.plan(here[alive], self.guidance.aim(estimate.position, estimate.velocity),
+            plan = planner.plan(here[alive], self.guidance.aim(target, velocity),
                                 alpha=alpha[alive], distances=distances)
         if not plan.success:
             return replace(hold_all, plan=plan, alpha=alpha,

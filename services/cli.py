@@ -115,6 +115,19 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--battery-alpha", action="store_true", help="raise alpha of boats low on battery (tracker rule)")
     sim.add_argument("--out", default="out/simulate", metavar="DIR", help="output directory (default out/simulate)")
     sim.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    water = sim.add_argument_group("the water (defaults: the scenario's channel)")
+    water.add_argument("--target", metavar="NAME", help="target model: paper-path, fish or erratic-fish")
+    water.add_argument("--sound-speed", type=float, metavar="C", help="true speed of sound, m/s")
+    water.add_argument("--assumed-sound-speed", type=float, metavar="C",
+                       help="speed of sound the estimator assumes, m/s (default: the true one)")
+    water.add_argument("--gps-bias", metavar="SIGMA,TAU", help="Gauss-Markov receiver GPS error: sigma m, correlation s")
+    water.add_argument("--multipath", type=float, metavar="P", help="probability of a late arrival, 0..1")
+    water.add_argument("--multipath-delay", metavar="LO,HI", help="multipath delay range, seconds")
+    water.add_argument("--multipath-distribution", choices=("uniform", "exponential"),
+                       help="multipath delay distribution (exponential: LO + Exp(mean (HI-LO)/2))")
+    water.add_argument("--detection", type=float, metavar="P", help="per-receiver detection probability, 0..1")
+    water.add_argument("--clock-offset", metavar="S0,S1,...", help="constant clock offset per receiver id, s")
+    water.add_argument("--clock-drift", metavar="D0,D1,...", help="clock drift per receiver id, s/s")
     sim.set_defaults(handler=_simulate)
 
     rep = commands.add_parser(
@@ -126,6 +139,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("log", metavar="RUN_JSONL", help="a run log (run.jsonl) of any mpc-track runtime")
     rep.set_defaults(handler=_replay)
+
+    smo = commands.add_parser(
+        "reprocess",
+        help="smooth a recorded run's fish track (RTS smoother) and compare it with the online estimate",
+        description="Run the run's TDOA cascade over every recorded detection and an RTS smoother "
+        "back over it; write DIR/smoothed.jsonl (track with covariance) and DIR/reprocess.json "
+        "(RMSEs against DIR/truth.jsonl when present).",
+    )
+    smo.add_argument("dir", metavar="RUN_DIR", help="a run directory with run.jsonl (simulate or run)")
+    smo.set_defaults(handler=_reprocess)
 
     run = commands.add_parser(
         "run",
@@ -240,6 +263,7 @@ def _simulate(args) -> int:
     scenario = scenarios.get_scenario(args.scenario).with_overrides(
         duration_s=args.duration, radius_m=args.radius,
         alpha=None if args.alpha is None else parse_alpha(args.alpha),
+        target=args.target, channel=_channel_overrides(args), assumed_sound_speed_mps=args.assumed_sound_speed,
     )
     config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire,
                                          guidance=args.guidance, planner_kind=args.planner,
@@ -265,6 +289,38 @@ def _simulate(args) -> int:
     return EXIT_OK
 
 
+def _numbers(text: str, option: str, count: int | None = None) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"{option} takes comma-separated numbers, got {text!r}") from None
+    if count is not None and len(values) != count:
+        raise UsageError(f"{option} takes {count} comma-separated numbers, got {text!r}")
+    return values
+
+
+def _channel_overrides(args) -> dict:
+    """The :class:`ChannelParams` fields the simulate options change."""
+    out = {}
+    if args.sound_speed is not None:
+        out["sound_speed_mps"] = args.sound_speed
+    if args.gps_bias is not None:
+        out["gps_bias_sigma_m"], out["gps_bias_correlation_s"] = _numbers(args.gps_bias, "--gps-bias", 2)
+    if args.multipath is not None:
+        out["multipath_probability"] = args.multipath
+    if args.multipath_delay is not None:
+        out["multipath_delay_s"] = _numbers(args.multipath_delay, "--multipath-delay", 2)
+    if args.multipath_distribution is not None:
+        out["multipath_delay_distribution"] = args.multipath_distribution
+    if args.detection is not None:
+        out["receiver_detection_probability"] = args.detection
+    if args.clock_offset is not None:
+        out["clock_offset_s"] = _numbers(args.clock_offset, "--clock-offset")
+    if args.clock_drift is not None:
+        out["clock_drift_s_per_s"] = _numbers(args.clock_drift, "--clock-drift")
+    return out
+
+
 def _replay(args) -> int:
     from mpc_track.services import runlog
 
@@ -274,6 +330,19 @@ def _replay(args) -> int:
           f"{result.max_waypoint_difference_m:.3g} m, speed {result.max_speed_difference_mps:.3g} m/s, "
           f"{result.hold_mismatches} hold mismatches)")
     return EXIT_OK if result.identical else EXIT_FAILURE
+
+
+def _reprocess(args) -> int:
+    from mpc_track.services.reprocess import reprocess_directory
+
+    result = reprocess_directory(args.dir)
+    line = (f"{args.dir}: {result['smoothed_samples']} of {result['samples']} samples smoothed "
+            f"(mean sigma {result['smoothed_sigma_m_mean'] or float('nan'):.2f} m)")
+    if result.get("rmse_online_m") is not None:
+        line += (f"; RMSE online {result['rmse_online_m']:.2f} m, smoothed {result['rmse_smoothed_m']:.2f} m "
+                 f"(x{result['smoothed_over_online']:.2f})")
+    print(line + f"; wrote {args.dir}/smoothed.jsonl and reprocess.json")
+    return EXIT_OK
 
 
 def _run(args) -> int:

@@ -75,6 +75,10 @@ class SimulationConfig:
     switches on the tracker's battery-aware α rule (reserve ``reserve_fraction`` of the pack,
     also the reserve the summary's time to first reserve counts to), ``battery_fraction`` the
     charge of each battery at the start (one fraction of the pack per boat; None: the scenario's).
+    ``channel`` (None: the scenario's) is the water as it is; the estimator is tuned to it
+    except for c, which it takes from ``assumed_sound_speed_mps`` (None: the scenario's
+    assumption, else the true c). ``cascade_options`` are :class:`CascadeConfig` fields set
+    beyond the channel's (name, value) pairs, e.g. to switch a robustness feature off.
     """
 
     seed: int = 0
@@ -87,7 +91,9 @@ class SimulationConfig:
     gps_sigma_m: float = 1.0  # per axis, on the positions the boats report to the tracker
     current_mps: tuple[float, float] = (0.0, 0.0)
     vessel: vessel.VesselParams = field(default_factory=lambda: vessel.DUCKLING)
-    channel: ChannelParams = field(default_factory=ChannelParams)
+    channel: ChannelParams | None = None
+    assumed_sound_speed_mps: float | None = None
+    cascade_options: tuple[tuple[str, object], ...] = ()
     ideal_boats: bool = False
     guidance: str = "paper"
     planner_kind: str = "one-step"
@@ -109,11 +115,24 @@ class SimulationConfig:
             raise ConfigError("physics_dt_s and record_dt_s must be > 0 s")
 
 
+def channel_of(scenario: Scenario, config: SimulationConfig) -> ChannelParams:
+    """The true channel of a run: the config's, else the scenario's."""
+    return scenario.channel if config.channel is None else config.channel
+
+
+def assumed_sound_speed_mps(scenario: Scenario, config: SimulationConfig) -> float:
+    """The c the estimator is told, m/s: the config's, the scenario's, else the true one."""
+    for c in (config.assumed_sound_speed_mps, scenario.assumed_sound_speed_mps):
+        if c is not None:
+            return float(c)
+    return channel_of(scenario, config).sound_speed_mps
+
+
 def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfig:
     """The tracker configuration of a simulated run: the scenario's formation and α, the
     config's solver, guidance, planner kind and battery rule, the cascade tuned to the
-    simulated channel."""
-    ch = config.channel
+    simulated channel (c as assumed)."""
+    ch = channel_of(scenario, config)
     max_speed = config.vessel.max_speed_mps
     battery_alpha = (BatteryAlpha(capacity_wh=config.vessel.battery_energy_wh, reserve_fraction=config.reserve_fraction)
                      if config.battery_alpha else None)
@@ -123,8 +142,11 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
                               max_step_m=max_speed * scenario.tau_s, tau_s=scenario.tau_s, vessel=config.vessel),
         guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed, kind=config.guidance),
         estimator="cascade" if config.estimator == "cascade" else "external",
-        cascade=CascadeConfig(sound_speed_mps=ch.sound_speed_mps, receiver_depth_m=ch.receiver_depth_m,
-                              toa_sigma_s=ch.toa_sigma_s, receiver_position_sigma_m=ch.receiver_position_sigma_m),
+        cascade=CascadeConfig(**{
+            "sound_speed_mps": assumed_sound_speed_mps(scenario, config), "receiver_depth_m": ch.receiver_depth_m,
+            "toa_sigma_s": ch.toa_sigma_s, "receiver_position_sigma_m": ch.receiver_position_sigma_m,
+            "receiver_position_bias_sigma_m": ch.gps_bias_sigma_m,
+            **dict(config.cascade_options)}),
         planner_kind=config.planner_kind,
         mpc=config.mpc,
         battery_alpha=battery_alpha,
@@ -182,6 +204,8 @@ class Record:
     events: list[str]
     crlb_m: np.ndarray  # (s,) √trace of the CRLB of the geometry at each sample (NaN: none)
     estimator: dict  # the estimator's counters (pings, gated, partial, reinit, ...)
+    estimate_velocity: np.ndarray | None = None  # (s, 2) m/s at each sample (NaN: no valid estimate)
+    estimate_covariance: np.ndarray | None = None  # (s, 2, 2) position covariance, m² (NaN: none)
 
 
 def _random_streams(seed: int) -> list[np.random.Generator]:
@@ -205,7 +229,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     tracker = build_tracker(settings, estimator)
     tag = TagParams(tag_id=1, period_s=scenario.tau_s, phase_s=_FIRST_PING_S)
     plant = Plant(scenario.start(rng_start, scenario.radius_m), target,
-                  AcousticChannel(tag, config.channel, rng_channel), vessel_params=config.vessel,
+                  AcousticChannel(tag, channel_of(scenario, config), rng_channel), vessel_params=config.vessel,
                   current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats,
                   battery_wh=initial_battery_wh(scenario, config))
     sampler = Sampler(scenario.tau_s, settings.grouping)
@@ -215,6 +239,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     times, boats, truth = [0.0], [plant.state.positions.copy()], [target.position(0.0)]
     battery = [plant.state.battery_wh.copy()]
     sample_t, estimates, truth_at_sample, solve_ms, events, crlb = [], [], [], [], [], []
+    velocities, covariances = [], []
     failures = heard = 0
     for k in range(1, steps + 1):
         for detection in plant.step():
@@ -232,7 +257,10 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
                 log.sample(t, fleet, sample.detections, commands)
             plant.command(commands.waypoints, commands.speeds_mps, commands.hold)
             sample_t.append(t)
-            estimates.append(commands.estimate.position if commands.estimate.valid else np.full(2, np.nan))
+            valid = commands.estimate.valid
+            estimates.append(commands.estimate.position if valid else np.full(2, np.nan))
+            velocities.append(commands.estimate.velocity if valid else np.full(2, np.nan))
+            covariances.append(np.asarray(commands.estimate.covariance)[:2, :2] if valid else np.full((2, 2), np.nan))
             crlb.append(commands.estimate.info.get("crlb_m", np.nan))
             truth_at_sample.append(target.position(t))
             if commands.plan is not None:
@@ -255,6 +283,8 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
         failures=failures, energy_wh=report.energy_used_wh, distance_m=report.distance_m,
         detections=heard, pings=plant.pings_emitted, cpu_s=time.process_time() - start_cpu, events=events,
         crlb_m=np.array(crlb, float), estimator=getattr(tracker.estimator, "counters", {}),
+        estimate_velocity=np.array(velocities, float).reshape(-1, 2),
+        estimate_covariance=np.array(covariances, float).reshape(-1, 2, 2),
     )
 
 
@@ -296,11 +326,67 @@ def tracking_energy_summary(scenario: Scenario, config: SimulationConfig, record
     }
 
 
+# χ²(2) quantile of the 3σ probability 0.9973: a 2-D error beyond it is "outside 3σ"
+_CHI2_2DOF_3SIGMA = float(-2.0 * np.log(1.0 - 0.9973002039367398))
+
+
+def estimate_in_use(record: Record) -> np.ndarray:
+    """(s, 2) the target position the run acted on at each sample, m: the valid estimate, or
+    else the last valid one propagated with its velocity (NaN before the first valid one)."""
+    t, est = record.sample_t_s, record.estimates
+    vel = record.estimate_velocity if record.estimate_velocity is not None else np.zeros_like(est)
+    out = np.full_like(est, np.nan)
+    last = None
+    for k in range(len(t)):
+        if np.all(np.isfinite(est[k])):
+            last = k
+            out[k] = est[k]
+        elif last is not None:
+            v = vel[last] if np.all(np.isfinite(vel[last])) else np.zeros(2)
+            out[k] = est[last] + v * (t[k] - t[last])
+    return out
+
+
+def estimation_scores(record: Record) -> tuple[dict, dict]:
+    """The ``estimation_error_m`` and ``estimator_consistency`` blocks of the summary.
+
+    Errors are scored at every sample from the first valid estimate on, with the estimate in
+    use (:func:`estimate_in_use`) where none is valid, so that losing the target costs what it
+    costs. ``time_without_estimate_s`` sums the sample intervals ending without a valid
+    estimate after the first lock. Consistency: NEES = eᵀP⁻¹e of each valid estimate (error e,
+    position covariance P, 2 dof: mean 2 when consistent) and the fraction of valid estimates
+    with NEES above the χ²(2) quantile of 3σ (0.27 % when consistent).
+    """
+    valid = np.all(np.isfinite(record.estimates), axis=1)
+    in_use = estimate_in_use(record)
+    error_all = np.linalg.norm(in_use - record.target_at_sample, axis=1)
+    scored = np.isfinite(error_all)
+    error = error_all[scored] if scored.any() else np.array([np.nan])
+    first = int(np.argmax(valid)) if valid.any() else len(valid)
+    gaps = np.diff(record.sample_t_s)[~valid[1:]]
+    gaps = gaps[np.arange(1, len(valid))[~valid[1:]] > first]
+    valid_error = error_all[valid]
+    errors = {
+        "max": float(error.max()), "rmse": float(np.sqrt(np.mean(error**2))),
+        "p95": float(np.percentile(error, 95)),
+        "rmse_valid_only": float(np.sqrt(np.mean(valid_error**2))) if valid_error.size else float("nan"),
+        "samples_without_estimate": int((~valid).sum()),
+        "samples_before_first_lock": first,
+        "time_without_estimate_s": float(gaps.sum()),
+    }
+    consistency = {"nees_mean": None, "nees_median": None, "outside_3sigma_fraction": None}
+    if record.estimate_covariance is not None and valid.any():
+        e = (record.estimates - record.target_at_sample)[valid]
+        P = record.estimate_covariance[valid]
+        nees = np.einsum("ki,ki->k", e, np.linalg.solve(P, e[..., None])[..., 0])
+        consistency = {"nees_mean": float(nees.mean()), "nees_median": float(np.median(nees)),
+                       "outside_3sigma_fraction": float(np.mean(nees > _CHI2_2DOF_3SIGMA))}
+    return errors, consistency
+
+
 def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> dict:
     """The run's ``summary.json`` content; errors against the true target and boats."""
-    error = np.linalg.norm(record.estimates - record.target_at_sample, axis=1)
-    valid = np.isfinite(error)
-    error = error[valid] if valid.any() else np.array([np.nan])
+    errors, consistency = estimation_scores(record)
     crlb = record.crlb_m[np.isfinite(record.crlb_m)]
     final = record.boats[-1]
     formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
@@ -320,11 +406,8 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> d
             "current_mps": list(config.current_mps),
             "guidance": config.guidance, "planner_kind": config.planner_kind, "battery_alpha": config.battery_alpha,
         },
-        "estimation_error_m": {
-            "max": float(error.max()), "rmse": float(np.sqrt(np.mean(error**2))),
-            "p95": float(np.percentile(error, 95)),
-            "samples_without_estimate": int((~valid).sum()),
-        },
+        "estimation_error_m": errors,
+        "estimator_consistency": consistency,
         "crlb_m": {"median": float(np.median(crlb)) if crlb.size else None},
         "estimator": record.estimator,
         "formation": {
