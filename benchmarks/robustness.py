@@ -124,7 +124,8 @@ def table(results: dict) -> dict:
         rows[name] = {
             "above_25m": int(np.sum(~(maxes <= LIMIT_M))), "seeds": len(runs), "worst_max_m": float(np.nanmax(maxes)),
             "median_rmse_m": float(np.nanmedian([r["rmse"] for r in runs])),
-            "outside_3sigma": float(sum(r["outside"] * r["valid"] for r in runs) / max(1, sum(r["valid"] for r in runs))),
+            "outside_3sigma": float(sum(r["outside"] * r["valid"] for r in runs)
+                                    / max(1, sum(r["valid"] for r in runs))),
             "median_gap_s": float(np.median([r["gap_s"] for r in runs])),
             "worst_reacquire_pings": int(max(r["reacquire"] for r in runs)),
             "smoothed_over_online": (float(np.median([r["smoothed_over_online"] for r in runs]))
@@ -150,14 +151,16 @@ def main(argv=None) -> int:
         tables[label] = table(results)
     print(f"{args.seeds} seeds per condition, paper-r50 700 s; {time.perf_counter() - start:.0f} s wall "
           "(shared machine)\n")
-    print(f"| condition | before: > 25 m | after: > 25 m | worst max m (b → a) | median RMSE m (b → a) | ratio "
-          f"| outside 3σ % (b → a) | median gap s (b → a) | worst re-acquire pings (b → a) | smoothed/online |")
+    print("| condition | before: > 25 m | after: > 25 m | worst max m (b → a) | median RMSE m (b → a) | ratio "
+          "| outside 3σ % (b → a) | median gap s (b → a) | worst re-acquire pings (b → a) | smoothed/online |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name in tables["after"]:
         b, a = tables["before"][name], tables["after"][name]
         print(f"| {name} | {b['above_25m']}/{b['seeds']} | {a['above_25m']}/{a['seeds']} "
-              f"| {b['worst_max_m']:.1f} → {a['worst_max_m']:.1f} | {b['median_rmse_m']:.2f} → {a['median_rmse_m']:.2f} "
-              f"| {a['median_rmse_m'] / b['median_rmse_m']:.2f} | {100 * b['outside_3sigma']:.1f} → {100 * a['outside_3sigma']:.1f} "
+              f"| {b['worst_max_m']:.1f} → {a['worst_max_m']:.1f} "
+              f"| {b['median_rmse_m']:.2f} → {a['median_rmse_m']:.2f} "
+              f"| {a['median_rmse_m'] / b['median_rmse_m']:.2f} "
+              f"| {100 * b['outside_3sigma']:.1f} → {100 * a['outside_3sigma']:.1f} "
               f"| {b['median_gap_s']:.0f} → {a['median_gap_s']:.0f} "
               f"| {b['worst_reacquire_pings']} → {a['worst_reacquire_pings']} "
               f"| {a['smoothed_over_online'] or float('nan'):.2f} |")

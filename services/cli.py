@@ -5,7 +5,8 @@ Subcommands
 ``demo``      closed-loop planner demo on an ideal fleet (see :mod:`mpc_track.services.demo`).
 ``simulate``  a paper scenario with boat physics and acoustics (see :mod:`mpc_track.services.simulation`).
 ``replay``    re-run the tracker on a run log (see :mod:`mpc_track.services.runlog`).
-``run``       the simulated fleet and the tracking service over loopback MAVLink (see :mod:`mpc_track.services.mission`).
+``run``       the simulated fleet and the tracking service over loopback MAVLink
+              (see :mod:`mpc_track.services.mission`).
 ``serve``     the tracking service for real boats (see :mod:`mpc_track.services.service`).
 ``sitl``      the simulated fleet alone, for any ground station (see :mod:`mpc_track.services.sitl`).
 ``report``    summary.json and plots of a run directory (see :mod:`mpc_track.services.scoring`).
@@ -109,7 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--wire", action="store_true",
                      help="pass every detection through a $TBR line (emit, parse, convert back)")
     sim.add_argument("--guidance", choices=("paper", "cruise"), default="paper",
-                     help="paper: waypoint = plan (default); cruise: waypoint beyond the arrival radius, target velocity fed forward")
+                     help="paper: waypoint = plan (default); cruise: waypoint beyond the arrival radius, "
+                     "target velocity fed forward")
     sim.add_argument("--planner", choices=("one-step", "mpc"), default="one-step",
                      help="one-step argmin V_tot (default) or the predictive, energy-aware MPC")
     sim.add_argument("--battery-alpha", action="store_true", help="raise alpha of boats low on battery (tracker rule)")
@@ -120,7 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
     water.add_argument("--sound-speed", type=float, metavar="C", help="true speed of sound, m/s")
     water.add_argument("--assumed-sound-speed", type=float, metavar="C",
                        help="speed of sound the estimator assumes, m/s (default: the true one)")
-    water.add_argument("--gps-bias", metavar="SIGMA,TAU", help="Gauss-Markov receiver GPS error: sigma m, correlation s")
+    water.add_argument("--gps-bias", metavar="SIGMA,TAU",
+                       help="Gauss-Markov receiver GPS error: sigma m, correlation s")
     water.add_argument("--multipath", type=float, metavar="P", help="probability of a late arrival, 0..1")
     water.add_argument("--multipath-delay", metavar="LO,HI", help="multipath delay range, seconds")
     water.add_argument("--multipath-distribution", choices=("uniform", "exponential"),
@@ -189,7 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--solver", choices=SOLVERS, help="planner backend")
     serve.add_argument("--arm", action="store_true", default=None, help="let the service set GUIDED and arm")
     serve.add_argument("--out", metavar="DIR", help="run directory")
-    serve.add_argument("--duration", type=float, metavar="S", help="stop after S mission seconds (default: run until stopped)")
+    serve.add_argument("--duration", type=float, metavar="S",
+                       help="stop after S mission seconds (default: run until stopped)")
     serve.set_defaults(handler=_serve)
 
     from mpc_track.services.sitl.cli import add_arguments as sitl_arguments

@@ -114,7 +114,8 @@ def reprocess_directory(directory: str | Path) -> dict:
     sigma = np.sqrt(np.trace(track.covariance[smoothed], axis1=1, axis2=2))
     result = {"samples": len(track.t_s), "smoothed_samples": int(smoothed.sum()), "online_samples": int(online.sum()),
               "smoothed_sigma_m_mean": float(sigma.mean()) if sigma.size else None,
-              "online_vs_smoothed_rms_m": _rmse(np.linalg.norm(track.position - track.online, axis=1)[smoothed & online])}
+              "online_vs_smoothed_rms_m": _rmse(
+                  np.linalg.norm(track.position - track.online, axis=1)[smoothed & online])}
     truth_log = directory / "truth.jsonl"
     if truth_log.is_file():
         truth = record_from_run(run_log, truth_log)

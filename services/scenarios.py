@@ -111,8 +111,9 @@ def _paper_path(seed: int, duration_s: float) -> TargetModel:
 
 def _fish(seed: int, duration_s: float) -> TargetModel:
     """A tagged fish cruising at ≈ 0.4 m/s (σ 0.15 m/s), turning with a 2-minute correlation time."""
-    return CorrelatedRandomWalk(seed, (0.0, 0.0), duration_s=duration_s + 60.0, mean_speed_mps=0.4, speed_sigma_mps=0.15,
-                                speed_correlation_time_s=60.0, heading_correlation_time_s=120.0, depth_m=5.0)
+    return CorrelatedRandomWalk(seed, (0.0, 0.0), duration_s=duration_s + 60.0, mean_speed_mps=0.4,
+                                speed_sigma_mps=0.15, speed_correlation_time_s=60.0,
+                                heading_correlation_time_s=120.0, depth_m=5.0)
 
 
 def _erratic_fish(seed: int, duration_s: float) -> TargetModel:

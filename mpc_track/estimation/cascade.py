@@ -149,6 +149,9 @@ class _Outcome:
     candidates: int = 0
 
 
+_DEFAULT_CONFIG = CascadeConfig()
+
+
 class TdoaCascade:
     """Target estimator from TDOAs: fix → linear KF → XKF (see the module notes).
 
@@ -195,7 +198,7 @@ class TdoaCascade:
         Stages 2 and 3 at the time of the last ping processed (None before the first fix).
     """
 
-    def __init__(self, config: CascadeConfig = CascadeConfig(), *, prior_position=None,
+    def __init__(self, config: CascadeConfig = _DEFAULT_CONFIG, *, prior_position=None,
                  prior_sigma_m: float = 100.0):
         if not isinstance(config, CascadeConfig):
             raise EstimationError(f"config must be a CascadeConfig, got {type(config).__name__}")

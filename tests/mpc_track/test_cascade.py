@@ -114,8 +114,9 @@ def plain_ekf(prior, prior_sigma, pings):
         z = 1500.0 * (np.delete(toa, ref) - toa[ref])
         ekf.F, ekf.Q = constant_velocity_model(TAU_S if k else 0.0, 0.002)
         ekf.predict()
-        ekf.update(z, lambda x: np.hstack([tdoa_jacobian(x[:2], s, DEPTH_M, reference=ref), np.zeros((2, 2))]),
-                   lambda x: predicted_range_differences(x[:2], s, DEPTH_M, reference=ref),
+        ekf.update(z, lambda x, s=s, ref=ref: np.hstack([tdoa_jacobian(x[:2], s, DEPTH_M, reference=ref),
+                                                         np.zeros((2, 2))]),
+                   lambda x, s=s, ref=ref: predicted_range_differences(x[:2], s, DEPTH_M, reference=ref),
                    R=tdoa_covariance(ekf.x[:2], s, DEPTH_M, reference=ref))
         out.append(ekf.x[:2].copy())
     return np.array(out)

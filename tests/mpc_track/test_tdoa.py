@@ -195,7 +195,7 @@ def test_refined_fix_agrees_with_scipy_least_squares(m):
         cand = tdoa_fix_candidates(s, t, z_t)[0]
         ref = int(np.argmin(t))
 
-        def whitened(p):
+        def whitened(p, t=t, ref=ref):
             L = np.linalg.cholesky(tdoa_covariance(p, s, z_t, reference=ref))
             return np.linalg.solve(L, tdoa_residuals(p, s, t, z_t, reference=ref))
 

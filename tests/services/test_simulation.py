@@ -63,7 +63,8 @@ def test_raising_alpha_on_one_boat_shortens_its_path_and_saves_energy(r50):
 
 def test_one_seed_gives_identical_summaries():
     scenario = get_scenario("paper-fig9").with_overrides(duration_s=120.0)
-    runs = [summarize(scenario, SimulationConfig(seed=5), simulate(scenario, SimulationConfig(seed=5))) for _ in range(2)]
+    config = SimulationConfig(seed=5)
+    runs = [summarize(scenario, config, simulate(scenario, config)) for _ in range(2)]
     for summary in runs:  # wall-clock measurements differ by nature
         summary.pop("cpu_s")
         for key in ("median_ms", "max_ms"):
@@ -89,7 +90,8 @@ def test_overrides_are_checked():
 def test_cli_simulate_writes_summary_and_plots(tmp_path, capsys):
     assert main(["simulate", "--list"]) == 0
     assert set(SCENARIOS) <= set(capsys.readouterr().out.split())
-    code = main(["simulate", "--scenario", "paper-fig9", "--duration", "64", "--seed", "2", "--out", str(tmp_path), "--no-progress"])
+    code = main(["simulate", "--scenario", "paper-fig9", "--duration", "64", "--seed", "2", "--out", str(tmp_path),
+                 "--no-progress"])
     assert code == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["scenario"]["duration_s"] == 64.0 and summary["scenario"]["seed"] == 2
