@@ -28,7 +28,7 @@ from filterpy.kalman import rts_smoother
 from mpc_track.config import TrackerConfig
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import TdoaCascade, constant_velocity_model
-from mpc_track.services.runlog import RunLogError, _detection_from_dict, read_run_log
+from mpc_track.services.runlog import RunLogError, detection_from_dict, read_run_log
 from mpc_track.services.scoring import record_from_run
 
 __all__ = ["SmoothedTrack", "smooth_run", "reprocess_directory"]
@@ -60,7 +60,7 @@ def smooth_run(run_log: str | Path) -> SmoothedTrack:
     # per ping: (sample index, x (4,), P (4, 4), t_s, starts a segment, manoeuvre)
     pings, last_t = [], None
     for k, record in enumerate(samples):
-        estimate = cascade.update(record["t_s"], [_detection_from_dict(d) for d in record["detections"]])
+        estimate = cascade.update(record["t_s"], [detection_from_dict(d) for d in record["detections"]])
         state = cascade.state
         if state is None or state.t_s == last_t or not math.isfinite(state.t_s):
             continue

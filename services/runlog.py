@@ -152,7 +152,7 @@ def replay(path: str | Path) -> ReplayReport:
     for record in samples:
         fleet = FleetState(*(np.asarray(record["fleet"][k], dtype=bool if k == "alive" else float)
                              for k in _FLEET_FIELDS))
-        detections = [_detection_from_dict(d) for d in record["detections"]]
+        detections = [detection_from_dict(d) for d in record["detections"]]
         overrides = Overrides(**record["overrides"]) if "overrides" in record else NO_OVERRIDES
         if record.get("kind") == "replan":
             answer = tracker.replan(record["t_s"], fleet, overrides)
@@ -206,5 +206,5 @@ def _detection_to_dict(d: Detection) -> dict:
             "depth_m": float(d.depth_m)}
 
 
-def _detection_from_dict(d: dict) -> Detection:
+def detection_from_dict(d: dict) -> Detection:
     return Detection(d["receiver_id"], d["toa_s"], np.asarray(d["receiver_position"], float), d["tag_id"], d["depth_m"])

@@ -65,6 +65,13 @@ def record_from_run(run_log: str | Path, truth_log: str | Path) -> Record:
                           for r in samples], float).reshape(-1, 2)
     target_at_sample = np.column_stack([np.interp(sample_t, t, target[:, k]) for k in range(2)])
     plans = [r["plan"] for r in samples if r["plan"] is not None]
+    nan2, nan22 = [np.nan, np.nan], [[np.nan, np.nan], [np.nan, np.nan]]
+    valid = [r["estimate"]["valid"] for r in samples]
+    velocities = np.array([r["estimate"]["velocity"] if ok and r["estimate"]["velocity"] is not None else nan2
+                           for r, ok in zip(samples, valid)], float).reshape(-1, 2)
+    covariances = np.array([np.asarray(r["estimate"]["covariance"])[:2, :2]
+                            if ok and r["estimate"]["covariance"] is not None else nan22
+                            for r, ok in zip(samples, valid)], float).reshape(-1, 2, 2)
     moved = np.linalg.norm(np.diff(boats[span], axis=0), axis=2).sum(axis=0)
     events = [f"t={r['t_s']:.0f}s: {e}" for r in samples for e in r.get("service", {}).get("events", r["events"])]
     return Record(
@@ -78,7 +85,7 @@ def record_from_run(run_log: str | Path, truth_log: str | Path) -> Record:
         pings=sum(r.get("service", {}).get("pings", 0) for r in samples), cpu_s=0.0, events=events,
         crlb_m=np.array([np.nan if r["estimate"].get("crlb_m") is None else r["estimate"]["crlb_m"]
                          for r in samples], float),
-        estimator={},
+        estimator={}, estimate_velocity=velocities, estimate_covariance=covariances,
     )
 
 
