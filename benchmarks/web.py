@@ -53,10 +53,9 @@ async def measure(case: str, duration_s: float, out: Path) -> dict:
                                  formation="sunflower", position_rate_hz=10.0)
     service = TrackingService(config, status=None)
     page: asyncio.subprocess.Process | None = None
-    page_seconds = max(5.0, duration_s - 6.0)
+    page_seconds = max(5.0, duration_s - 8.0)
 
     def announce(line: str) -> None:
-        nonlocal page
         if case == "+ page" and line.startswith("display: "):
             launch.set_result(line.split(" ", 1)[1])
 
@@ -68,6 +67,8 @@ async def measure(case: str, duration_s: float, out: Path) -> dict:
         task = asyncio.ensure_future(run)
         if case == "+ page":
             url = await launch
+            while service.run_facts is None and not task.done():  # the browser's start-up after the fleet's
+                await asyncio.sleep(0.2)
             page = await asyncio.create_subprocess_exec(sys.executable, __file__, "--page", url, str(page_seconds),
                                                         stdout=asyncio.subprocess.PIPE)
         summary = (await task).as_dict()

@@ -6,8 +6,8 @@ simulated time, the asyncio service with the boats' own timestamps.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Sequence
 
 import numpy as np
 
@@ -15,8 +15,9 @@ from mpc_track.errors import ParameterError
 from mpc_track.estimation import Estimate, TargetEstimator
 from mpc_track.formation import Formation
 from mpc_track.guidance import Guidance
+from mpc_track.mpc import PredictivePlanner
 from mpc_track.planner import FormationPlanner, Plan
-from mpc_track.validation import check_positions
+from mpc_track.validation import check_alpha, check_non_negative, check_positions, check_positive
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,81 @@ class Overrides:
 
 
 NO_OVERRIDES = Overrides()
+# √trace of the position covariance, m, up to which a lost track's coarse estimate steers
+RECOVERY_SIGMA_M = 100.0
+
+
+@dataclass(frozen=True)
+class BatteryAlpha:
+    """Battery-aware α: boat i's movement weight rises as its usable energy falls relative to
+    the fleet's (the paper sets α by hand, Fig. 11).
+
+    With u_i = max(b_i − b_res, 0) the energy boat i may still use above its reserve
+    b_res = ``reserve_fraction``·``capacity_wh`` (b_i from :attr:`FleetState.battery_wh`, Wh)
+    and ū the mean of u over the alive boats::
+
+        α_i = α_i⁰ · clip((ū / u_i)^p, 1/max_factor, max_factor)       (ū > 0)
+        α_i = α_i⁰                                                       (ū = 0: nobody is better off)
+
+    α⁰ is the configured (or operator-overridden) α. Why this rule: the fleet's mission ends
+    when its first boat reaches its reserve, so the best use of unequal batteries is to make
+    every boat reach its reserve together, i.e. spend at a rate ∝ u_i. In V_tot a boat's share
+    of a common correction is ∝ 1/α_i, so α_i ∝ (ū/u_i)^p moves the corrections to the boats
+    that can afford them; p = 1 (default) is the proportional choice. The clip keeps α within
+    ``max_factor`` of its base both ways: a boat at its reserve (u_i = 0) is capped, not made
+    immovable (the formation must still track), and a full boat is not made weightless
+    (α = 0 frees the formation's rotation, see :class:`~mpc_track.planner.PlannerConfig`).
+    Equal batteries give α⁰ exactly. Dead boats are left out of ū.
+
+    Parameters
+    ----------
+    capacity_wh : float
+        The pack's nominal energy, Wh (16 Ah × 22.2 V = 355.2 Wh for the duckling).
+    reserve_fraction : float
+        The reserve, a fraction of ``capacity_wh`` in [0, 1) (20 %).
+    exponent : float
+        p ≥ 0 (0 switches the rule off).
+    max_factor : float
+        ≥ 1: the largest factor on α, both ways.
+    """
+
+    capacity_wh: float = 355.2
+    reserve_fraction: float = 0.2
+    exponent: float = 1.0
+    max_factor: float = 20.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "capacity_wh", check_positive(self.capacity_wh, "BatteryAlpha.capacity_wh (Wh)"))
+        object.__setattr__(self, "exponent", check_non_negative(self.exponent, "BatteryAlpha.exponent"))
+        fraction = check_non_negative(self.reserve_fraction, "BatteryAlpha.reserve_fraction")
+        if fraction >= 1.0:
+            raise ParameterError(f"BatteryAlpha.reserve_fraction must lie in [0, 1), got {fraction}")
+        object.__setattr__(self, "reserve_fraction", fraction)
+        factor = check_positive(self.max_factor, "BatteryAlpha.max_factor")
+        if factor < 1.0:
+            raise ParameterError(f"BatteryAlpha.max_factor must be >= 1, got {factor}")
+        object.__setattr__(self, "max_factor", factor)
+
+    @property
+    def reserve_wh(self) -> float:
+        """b_res, Wh."""
+        return self.reserve_fraction * self.capacity_wh
+
+    def factors(self, battery_wh, alive) -> np.ndarray:
+        """The factors α_i/α_i⁰ (n,) of the rule for batteries ``battery_wh`` (n,) Wh and the
+        ``alive`` (n,) mask (dead boats get 1)."""
+        b = np.asarray(battery_wh, float)
+        alive = np.asarray(alive, bool)
+        if b.shape != alive.shape or not np.all(np.isfinite(b)):
+            raise ParameterError(f"battery_wh must be finite, one per boat ({alive.shape}), got {b.shape}")
+        usable = np.maximum(b - self.reserve_wh, 0.0)
+        mean = float(usable[alive].mean()) if alive.any() else 0.0
+        out = np.ones(len(b))
+        if mean <= 0.0 or np.ptp(usable[alive]) == 0.0:  # equal: exactly α⁰, whatever the rounding of the mean
+            return out
+        ratio = np.divide(mean, usable, out=np.full(len(b), np.inf), where=usable > 0)
+        out[alive] = np.clip(ratio[alive] ** self.exponent, 1.0 / self.max_factor, self.max_factor)
+        return out
 
 
 @dataclass(frozen=True)
@@ -74,7 +150,8 @@ class Commands:
 
     ``waypoints`` (n, 2) m ENU, ``speeds_mps`` (n,), ``hold`` (n,) bool (dead boats hold);
     ``estimate`` the target estimate used; ``plan`` the planner's result for the alive boats
-    (None when nothing was planned); ``events`` what went wrong, in words.
+    (None when nothing was planned); ``events`` what went wrong, in words; ``alpha`` (n,) the
+    α the planner was given (after overrides and the battery rule; None when nothing was planned).
     """
 
     t_s: float
@@ -84,6 +161,7 @@ class Commands:
     estimate: Estimate
     plan: Plan | None
     events: list[str] = field(default_factory=list)
+    alpha: np.ndarray | None = None
 
 
 class Tracker:
@@ -91,56 +169,123 @@ class Tracker:
 
     Parameters
     ----------
-    planner : FormationPlanner
+    planner : FormationPlanner or PredictivePlanner
         Planner for the whole fleet. When boats drop out, a planner of the same settings is
         built once for the subset of survivors (on the sub-shape of the formation, complete
-        graph) and cached.
+        graph) and cached. The one-step planner is given the guidance's aim point
+        (:meth:`Guidance.aim`); the predictive one the estimate and its velocity.
     estimator : TargetEstimator
         Anything with ``update(t_s, detections) -> Estimate``.
     guidance : Guidance
+    battery_alpha : BatteryAlpha, optional
+        The battery-aware α rule, applied on top of the configured or overridden α.
     """
 
-    def __init__(self, planner: FormationPlanner, estimator: TargetEstimator, guidance: Guidance):
+    def __init__(self, planner: FormationPlanner | PredictivePlanner, estimator: TargetEstimator,
+                 guidance: Guidance, battery_alpha: BatteryAlpha | None = None):
         if not isinstance(estimator, TargetEstimator):
             raise ParameterError(f"estimator must have update(t_s, detections), got {type(estimator).__name__}")
+        if battery_alpha is not None and not isinstance(battery_alpha, BatteryAlpha):
+            raise ParameterError(f"battery_alpha must be a BatteryAlpha or None, got {type(battery_alpha).__name__}")
         self.formation: Formation = planner.formation
         self.estimator = estimator
         self.guidance = guidance
-        self._planners: dict[tuple[int, ...], FormationPlanner] = {tuple(range(self.formation.n)): planner}
+        self.battery_alpha = battery_alpha
+        self._base_alpha = check_alpha(planner.config.alpha, self.formation.n)
+        self._planners: dict[tuple[int, ...], FormationPlanner | PredictivePlanner] = {
+            tuple(range(self.formation.n)): planner}
+        self._last_estimate: Estimate | None = None  # what the last step estimated, for a re-plan
+        self._last_valid: Estimate | None = None  # the last valid estimate, for a lost track
 
-    def planner_for(self, alive: Sequence[bool]) -> FormationPlanner:
+    def alpha_for(self, fleet: FleetState, overrides: Overrides = NO_OVERRIDES) -> np.ndarray:
+        """α (n,) for this sample: the overrides' or the configured α, times the battery rule's
+        factors when one is configured."""
+        alpha = self._base_alpha if overrides.alpha is None else np.asarray(overrides.alpha, float)
+        if self.battery_alpha is None:
+            return alpha.copy()
+        return alpha * self.battery_alpha.factors(fleet.battery_wh, fleet.alive)
+
+    def planner_for(self, alive: Sequence[bool]) -> FormationPlanner | PredictivePlanner:
         """The (cached) planner of the boats flagged ``alive``."""
         key = tuple(int(i) for i in np.flatnonzero(alive))
         if key not in self._planners:
             self._planners[key] = self._planners[tuple(range(self.formation.n))].for_agents(key)
         return self._planners[key]
 
+    def _target(self, estimate: Estimate) -> tuple[np.ndarray | None, list[str]]:
+        """Where to put the formation, and what to say about it. A valid estimate is used as
+        is. Once the track has been held and lost, the boats do not just hold (the target would
+        walk out of the triangle and the fixes grow too poor to re-confirm it): they move the
+        formation to the coarse estimate while its √trace P ≤ ``RECOVERY_SIGMA_M``, else to
+        the last valid position, until the track is confirmed again. None: hold (no lock yet)."""
+        if estimate.valid:
+            self._last_valid = estimate
+            return estimate.position, []
+        if self._last_valid is None:
+            return None, []
+        coarse = np.asarray(estimate.position, float)
+        sigma = float(np.sqrt(np.trace(np.asarray(estimate.covariance)[:2, :2])))
+        if np.all(np.isfinite(coarse)) and sigma <= RECOVERY_SIGMA_M:
+            return coarse, [f"track lost: moving the formation to the coarse estimate ({sigma:.0f} m)"]
+        return (np.asarray(self._last_valid.position, float),
+                [f"track lost: moving the formation to the last valid position (t={self._last_valid.t_s:.0f}s)"])
+
     def step(self, t_s: float, fleet: FleetState, detections: Sequence = (),
              overrides: Overrides = NO_OVERRIDES) -> Commands:
         """One sample: update the estimate with ``detections``, plan, and command the boats.
 
         ``overrides`` changes α and the formation's size for this sample (see :class:`Overrides`)."""
+        self._check(fleet, overrides)
+        self._last_estimate = self.estimator.update(t_s, detections)
+        return self._plan(t_s, fleet, self._last_estimate, overrides)
+
+    def replan(self, t_s: float, fleet: FleetState, overrides: Overrides = NO_OVERRIDES) -> Commands:
+        """Plan again between samples — a boat was lost, taken by an operator or sent home —
+        around the last estimate moved on at its estimated velocity to ``t_s``. The estimator is
+        not updated: no ping was heard, and a missed ping is the sampler's to declare."""
+        self._check(fleet, overrides)
+        last = self._last_estimate
+        if last is None:  # nothing estimated yet: an estimate that says so
+            last = Estimate(t_s, np.full(2, np.nan), np.zeros(2), np.full((4, 4), np.nan), valid=False,
+                            info={"stage": "none"})
+        moved = replace(last, t_s=t_s, position=last.position + last.velocity * (t_s - last.t_s))
+        return self._plan(t_s, fleet, moved, overrides)
+
+    def _check(self, fleet: FleetState, overrides: Overrides) -> None:
         n = self.formation.n
         if overrides.alpha is not None and len(overrides.alpha) != n:
             raise ParameterError(f"overrides.alpha needs one value per boat ({n}), got {len(overrides.alpha)}")
         if len(fleet.positions) != n:
             raise ParameterError(f"fleet has {len(fleet.positions)} boats, the formation {n}")
-        estimate = self.estimator.update(t_s, detections)
+
+    def _plan(self, t_s: float, fleet: FleetState, estimate: Estimate, overrides: Overrides) -> Commands:
+        n = self.formation.n
         here = np.asarray(fleet.positions, float)
         alive = np.asarray(fleet.alive, bool)
         hold_all = Commands(t_s, here.copy(), np.zeros(n), np.ones(n, bool), estimate, None)
-        if not estimate.valid:
+        target, events = self._target(estimate)
+        if target is None:
             return replace(hold_all, events=["no target estimate yet: holding"])
         if alive.sum() < 2:
             return replace(hold_all, events=[f"only {int(alive.sum())} boat(s) alive: holding"])
-        events = [] if alive.all() else [f"planning for boats {np.flatnonzero(alive).tolist()} only"]
+        events += [] if alive.all() else [f"planning for boats {np.flatnonzero(alive).tolist()} only"]
         planner = self.planner_for(alive)
-        alpha = None if overrides.alpha is None else np.asarray(overrides.alpha)[alive]
+        alpha = self.alpha_for(fleet, overrides)
         distances = None if overrides.scale == 1.0 else overrides.scale * planner.formation.distances
-        plan = planner.plan(here[alive], estimate.position, alpha=alpha, distances=distances)
+        # a lost track's recovery point does not move: no velocity to feed forward
+        velocity = estimate.velocity if estimate.valid else np.zeros(2)
+        if isinstance(planner, PredictivePlanner):
+            velocities = np.asarray(fleet.speeds_mps, float)[:, None] * np.column_stack(
+                [np.cos(fleet.headings_rad), np.sin(fleet.headings_rad)])
+            plan = planner.plan(here[alive], target, target_velocity_mps=velocity,
+                                alpha=alpha[alive], distances=distances, boat_velocities_mps=velocities[alive])
+        else:
+            plan = planner.plan(here[alive], self.guidance.aim(target, velocity),
+                                alpha=alpha[alive], distances=distances)
         if not plan.success:
-            return replace(hold_all, plan=plan, events=events + [f"planner failed ({plan.status}): holding"])
+            return replace(hold_all, plan=plan, alpha=alpha,
+                           events=events + [f"planner failed ({plan.status}): holding"])
         command = self.guidance.command(here[alive], plan.positions)
         waypoints, speeds, hold = here.copy(), np.zeros(n), np.ones(n, bool)
         waypoints[alive], speeds[alive], hold[alive] = command.waypoints, command.speeds_mps, command.hold
-        return Commands(t_s, waypoints, speeds, hold, estimate, plan, events)
+        return Commands(t_s, waypoints, speeds, hold, estimate, plan, events, alpha)

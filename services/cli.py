@@ -5,7 +5,8 @@ Subcommands
 ``demo``      closed-loop planner demo on an ideal fleet (see :mod:`mpc_track.services.demo`).
 ``simulate``  a paper scenario with boat physics and acoustics (see :mod:`mpc_track.services.simulation`).
 ``replay``    re-run the tracker on a run log (see :mod:`mpc_track.services.runlog`).
-``run``       the simulated fleet and the tracking service over loopback MAVLink (see :mod:`mpc_track.services.mission`).
+``run``       the simulated fleet and the tracking service over loopback MAVLink
+              (see :mod:`mpc_track.services.mission`).
 ``serve``     the tracking service for real boats (see :mod:`mpc_track.services.service`).
 ``sitl``      the simulated fleet alone, for any ground station (see :mod:`mpc_track.services.sitl`).
 ``report``    summary.json and plots of a run directory (see :mod:`mpc_track.services.scoring`).
@@ -109,8 +110,28 @@ def build_parser() -> argparse.ArgumentParser:
                      help="target estimator: the TDOA cascade (default) or truth + 2 m noise")
     sim.add_argument("--wire", action="store_true",
                      help="pass every detection through a $TBR line (emit, parse, convert back)")
+    sim.add_argument("--guidance", choices=("paper", "cruise"), default="paper",
+                     help="paper: waypoint = plan (default); cruise: waypoint beyond the arrival radius, "
+                     "target velocity fed forward")
+    sim.add_argument("--planner", choices=("one-step", "mpc"), default="one-step",
+                     help="one-step argmin V_tot (default) or the predictive, energy-aware MPC")
+    sim.add_argument("--battery-alpha", action="store_true", help="raise alpha of boats low on battery (tracker rule)")
     sim.add_argument("--out", default="out/simulate", metavar="DIR", help="output directory (default out/simulate)")
     sim.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    water = sim.add_argument_group("the water (defaults: the scenario's channel)")
+    water.add_argument("--target", metavar="NAME", help="target model: paper-path, fish or erratic-fish")
+    water.add_argument("--sound-speed", type=float, metavar="C", help="true speed of sound, m/s")
+    water.add_argument("--assumed-sound-speed", type=float, metavar="C",
+                       help="speed of sound the estimator assumes, m/s (default: the true one)")
+    water.add_argument("--gps-bias", metavar="SIGMA,TAU",
+                       help="Gauss-Markov receiver GPS error: sigma m, correlation s")
+    water.add_argument("--multipath", type=float, metavar="P", help="probability of a late arrival, 0..1")
+    water.add_argument("--multipath-delay", metavar="LO,HI", help="multipath delay range, seconds")
+    water.add_argument("--multipath-distribution", choices=("uniform", "exponential"),
+                       help="multipath delay distribution (exponential: LO + Exp(mean (HI-LO)/2))")
+    water.add_argument("--detection", type=float, metavar="P", help="per-receiver detection probability, 0..1")
+    water.add_argument("--clock-offset", metavar="S0,S1,...", help="constant clock offset per receiver id, s")
+    water.add_argument("--clock-drift", metavar="D0,D1,...", help="clock drift per receiver id, s/s")
     sim.set_defaults(handler=_simulate)
 
     rep = commands.add_parser(
@@ -122,6 +143,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("log", metavar="RUN_JSONL", help="a run log (run.jsonl) of any mpc-track runtime")
     rep.set_defaults(handler=_replay)
+
+    smo = commands.add_parser(
+        "reprocess",
+        help="smooth a recorded run's fish track (RTS smoother) and compare it with the online estimate",
+        description="Run the run's TDOA cascade over every recorded detection and an RTS smoother "
+        "back over it; write DIR/smoothed.jsonl (track with covariance) and DIR/reprocess.json "
+        "(RMSEs against DIR/truth.jsonl when present).",
+    )
+    smo.add_argument("dir", metavar="RUN_DIR", help="a run directory with run.jsonl (simulate or run)")
+    smo.set_defaults(handler=_reprocess)
 
     run = commands.add_parser(
         "run",
@@ -137,6 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0, help="seed of the simulated fleet (default 0)")
     run.add_argument("--radius", type=float, default=50.0, metavar="M", help="formation radius r, m (default 50)")
     run.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
+    run.add_argument("--guidance", choices=("paper", "cruise"), default="paper",
+                     help="paper: waypoint = plan; cruise: no sprint-and-stop (default paper)")
+    run.add_argument("--planner", choices=("one-step", "mpc"), default="one-step",
+                     help="one-step argmin V_tot (the paper's) or the predictive energy-aware planner")
     run.add_argument("--target", choices=("paper-path", "fish", "stationary"), default="paper-path",
                      help="the tag's motion (default paper-path)")
     run.add_argument("--out", default="out/run", metavar="DIR", help="run directory (default out/run)")
@@ -159,7 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--solver", choices=SOLVERS, help="planner backend")
     serve.add_argument("--arm", action="store_true", default=None, help="let the service set GUIDED and arm")
     serve.add_argument("--out", metavar="DIR", help="run directory")
-    serve.add_argument("--duration", type=float, metavar="S", help="stop after S mission seconds (default: run until stopped)")
+    serve.add_argument("--duration", type=float, metavar="S",
+                       help="stop after S mission seconds (default: run until stopped)")
     _http_arguments(serve)
     serve.set_defaults(handler=_serve)
 
@@ -264,8 +300,11 @@ def _simulate(args) -> int:
     scenario = scenarios.get_scenario(args.scenario).with_overrides(
         duration_s=args.duration, radius_m=args.radius,
         alpha=None if args.alpha is None else parse_alpha(args.alpha),
+        target=args.target, channel=_channel_overrides(args), assumed_sound_speed_mps=args.assumed_sound_speed,
     )
-    config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire)
+    config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire,
+                                         guidance=args.guidance, planner_kind=args.planner,
+                                         battery_alpha=args.battery_alpha)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with runlog.RunLogWriter(out / "run.jsonl", simulation.tracker_config(scenario, config),
@@ -274,7 +313,7 @@ def _simulate(args) -> int:
         record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n), log=log)
     summary = simulation.summarize(scenario, config, record)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plots = report.write_plots(record, scenario, out)
+    plots = report.write_plots(record, scenario, out, summary)
     write_truth_log(record, out / "truth.jsonl")
     err, form = summary["estimation_error_m"], summary["formation"]
     print(f"{scenario.name}: {scenario.duration_s:.0f} s simulated in {record.cpu_s:.2f} s CPU; "
@@ -285,6 +324,38 @@ def _simulate(args) -> int:
           + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
     print(f"wrote {out / 'summary.json'}, {out / 'run.jsonl'}, truth.jsonl and " + ", ".join(p.name for p in plots))
     return EXIT_OK
+
+
+def _numbers(text: str, option: str, count: int | None = None) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"{option} takes comma-separated numbers, got {text!r}") from None
+    if count is not None and len(values) != count:
+        raise UsageError(f"{option} takes {count} comma-separated numbers, got {text!r}")
+    return values
+
+
+def _channel_overrides(args) -> dict:
+    """The :class:`ChannelParams` fields the simulate options change."""
+    out = {}
+    if args.sound_speed is not None:
+        out["sound_speed_mps"] = args.sound_speed
+    if args.gps_bias is not None:
+        out["gps_bias_sigma_m"], out["gps_bias_correlation_s"] = _numbers(args.gps_bias, "--gps-bias", 2)
+    if args.multipath is not None:
+        out["multipath_probability"] = args.multipath
+    if args.multipath_delay is not None:
+        out["multipath_delay_s"] = _numbers(args.multipath_delay, "--multipath-delay", 2)
+    if args.multipath_distribution is not None:
+        out["multipath_delay_distribution"] = args.multipath_distribution
+    if args.detection is not None:
+        out["receiver_detection_probability"] = args.detection
+    if args.clock_offset is not None:
+        out["clock_offset_s"] = _numbers(args.clock_offset, "--clock-offset")
+    if args.clock_drift is not None:
+        out["clock_drift_s_per_s"] = _numbers(args.clock_drift, "--clock-drift")
+    return out
 
 
 def _replay(args) -> int:
@@ -298,13 +369,27 @@ def _replay(args) -> int:
     return EXIT_OK if result.identical else EXIT_FAILURE
 
 
+def _reprocess(args) -> int:
+    from mpc_track.services.reprocess import reprocess_directory
+
+    result = reprocess_directory(args.dir)
+    line = (f"{args.dir}: {result['smoothed_samples']} of {result['samples']} samples smoothed "
+            f"(mean sigma {result['smoothed_sigma_m_mean'] or float('nan'):.2f} m)")
+    if result.get("rmse_online_m") is not None:
+        line += (f"; RMSE online {result['rmse_online_m']:.2f} m, smoothed {result['rmse_smoothed_m']:.2f} m "
+                 f"(x{result['smoothed_over_online']:.2f})")
+    print(line + f"; wrote {args.dir}/smoothed.jsonl and reprocess.json")
+    return EXIT_OK
+
+
 def _run(args) -> int:
     import asyncio
 
     from mpc_track.services.mission import MissionSettings, run_mission
 
     settings = MissionSettings(boats=args.boats, duration_s=args.duration, speedup=args.speedup, seed=args.seed,
-                               radius_m=args.radius, solver=args.solver, target=args.target, out=args.out)
+                               radius_m=args.radius, solver=args.solver, guidance=args.guidance,
+                               planner=args.planner, target=args.target, out=args.out)
     summary = asyncio.run(run_mission(settings, http=_http_settings(args)))
     print(_summary_line("run", summary))
     print(f"wrote {args.out}/summary.json, run.jsonl, mavlink.tlog, tbr.jsonl, truth.jsonl and the plots")

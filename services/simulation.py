@@ -11,8 +11,8 @@ deterministic for its seed: every random draw comes from generators spawned from
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -20,18 +20,19 @@ from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import CascadeConfig, Estimate
 from mpc_track.formation import Formation
-from mpc_track.guidance import Guidance
+from mpc_track.guidance import GUIDANCE_KINDS, Guidance
 from mpc_track.models import vessel
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.models.plant import Plant
 from mpc_track.models.target import TargetModel
+from mpc_track.mpc import MpcConfig
 from mpc_track.planner import PlannerConfig
 from mpc_track.sampling import Sampler
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.receivers import parse_tbr_line, to_detection
 from mpc_track.services.scenarios import Scenario
 from mpc_track.services.tbr_emitter import format_tbr_line
-from mpc_track.tracker import Commands, FleetState
+from mpc_track.tracker import BatteryAlpha, Commands, FleetState
 
 ESTIMATORS = ("cascade", "truth")
 # Lännerstasundet, Stockholm, where the paper's experiments ran (§VI)
@@ -69,6 +70,15 @@ class SimulationConfig:
     target plus ``estimator_sigma_m`` noise, for comparisons). With ``wire`` every detection
     travels as a ``$TBR`` line (emitted, parsed, converted back), as from real receivers.
     ``ideal_boats`` replaces the duckling by single integrators (:class:`Plant` ``ideal``).
+    ``guidance`` is the guidance kind ("paper" or "cruise", :mod:`mpc_track.guidance`),
+    ``planner_kind`` "one-step" or "mpc" (then ``mpc`` holds its settings), ``battery_alpha``
+    switches on the tracker's battery-aware α rule (reserve ``reserve_fraction`` of the pack,
+    also the reserve the summary's time to first reserve counts to), ``battery_fraction`` the
+    charge of each battery at the start (one fraction of the pack per boat; None: the scenario's).
+    ``channel`` (None: the scenario's) is the water as it is; the estimator is tuned to it
+    except for c, which it takes from ``assumed_sound_speed_mps`` (None: the scenario's
+    assumption, else the true c). ``cascade_options`` are :class:`CascadeConfig` fields set
+    beyond the channel's (name, value) pairs, e.g. to switch a robustness feature off.
     """
 
     seed: int = 0
@@ -81,30 +91,77 @@ class SimulationConfig:
     gps_sigma_m: float = 1.0  # per axis, on the positions the boats report to the tracker
     current_mps: tuple[float, float] = (0.0, 0.0)
     vessel: vessel.VesselParams = field(default_factory=lambda: vessel.DUCKLING)
-    channel: ChannelParams = field(default_factory=ChannelParams)
+    channel: ChannelParams | None = None
+    assumed_sound_speed_mps: float | None = None
+    cascade_options: tuple[tuple[str, object], ...] = ()
     ideal_boats: bool = False
+    guidance: str = "paper"
+    planner_kind: str = "one-step"
+    mpc: MpcConfig = field(default_factory=MpcConfig)
+    battery_alpha: bool = False
+    reserve_fraction: float = 0.2
+    battery_fraction: tuple[float, ...] | None = None
 
     def __post_init__(self):
         if self.estimator not in ESTIMATORS:
             raise ConfigError(f"unknown estimator {self.estimator!r}; choose one of {ESTIMATORS}")
+        if self.guidance not in GUIDANCE_KINDS:
+            raise ConfigError(f"unknown guidance {self.guidance!r}; choose one of {GUIDANCE_KINDS}")
+        if not 0.0 <= self.reserve_fraction < 1.0:
+            raise ConfigError(f"reserve_fraction must lie in [0, 1), got {self.reserve_fraction}")
+        if self.battery_fraction is not None and not all(0.0 < f <= 1.0 for f in self.battery_fraction):
+            raise ConfigError(f"battery_fraction must be charges in (0, 1], got {self.battery_fraction!r}")
         if not (self.physics_dt_s > 0 and self.record_dt_s > 0):
             raise ConfigError("physics_dt_s and record_dt_s must be > 0 s")
 
 
+def channel_of(scenario: Scenario, config: SimulationConfig) -> ChannelParams:
+    """The true channel of a run: the config's, else the scenario's."""
+    return scenario.channel if config.channel is None else config.channel
+
+
+def assumed_sound_speed_mps(scenario: Scenario, config: SimulationConfig) -> float:
+    """The c the estimator is told, m/s: the config's, the scenario's, else the true one."""
+    for c in (config.assumed_sound_speed_mps, scenario.assumed_sound_speed_mps):
+        if c is not None:
+            return float(c)
+    return channel_of(scenario, config).sound_speed_mps
+
+
 def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfig:
     """The tracker configuration of a simulated run: the scenario's formation and α, the
-    config's solver, the cascade tuned to the simulated channel."""
-    ch = config.channel
+    config's solver, guidance, planner kind and battery rule, the cascade tuned to the
+    simulated channel (c as assumed)."""
+    ch = channel_of(scenario, config)
     max_speed = config.vessel.max_speed_mps
+    battery_alpha = (BatteryAlpha(capacity_wh=config.vessel.battery_energy_wh, reserve_fraction=config.reserve_fraction)
+                     if config.battery_alpha else None)
     return TrackerConfig(
         formation=Formation.regular_polygon(scenario.n, scenario.radius_m),
         planner=PlannerConfig(alpha=tuple(scenario.alpha), solver=config.solver,
                               max_step_m=max_speed * scenario.tau_s, tau_s=scenario.tau_s, vessel=config.vessel),
-        guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed),
+        guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed, kind=config.guidance),
         estimator="cascade" if config.estimator == "cascade" else "external",
-        cascade=CascadeConfig(sound_speed_mps=ch.sound_speed_mps, receiver_depth_m=ch.receiver_depth_m,
-                              toa_sigma_s=ch.toa_sigma_s, receiver_position_sigma_m=ch.receiver_position_sigma_m),
+        cascade=CascadeConfig(**{
+            "sound_speed_mps": assumed_sound_speed_mps(scenario, config), "receiver_depth_m": ch.receiver_depth_m,
+            "toa_sigma_s": ch.toa_sigma_s, "receiver_position_sigma_m": ch.receiver_position_sigma_m,
+            "receiver_position_bias_sigma_m": ch.gps_bias_sigma_m,
+            **dict(config.cascade_options)}),
+        planner_kind=config.planner_kind,
+        mpc=config.mpc,
+        battery_alpha=battery_alpha,
     )
+
+
+def initial_battery_wh(scenario: Scenario, config: SimulationConfig) -> np.ndarray | None:
+    """Each battery's energy at t = 0, Wh (None: full): the config's ``battery_fraction``, else
+    the scenario's, times the pack's nominal energy."""
+    fraction = config.battery_fraction if config.battery_fraction is not None else scenario.battery_fraction
+    if fraction is None:
+        return None
+    if len(fraction) != scenario.n:
+        raise ConfigError(f"battery_fraction needs one charge per boat ({scenario.n}), got {len(fraction)}")
+    return np.asarray(fraction, float) * config.vessel.battery_energy_wh
 
 
 def run_facts(scenario: Scenario, config: SimulationConfig) -> dict:
@@ -147,6 +204,8 @@ class Record:
     events: list[str]
     crlb_m: np.ndarray  # (s,) √trace of the CRLB of the geometry at each sample (NaN: none)
     estimator: dict  # the estimator's counters (pings, gated, partial, reinit, ...)
+    estimate_velocity: np.ndarray | None = None  # (s, 2) m/s at each sample (NaN: no valid estimate)
+    estimate_covariance: np.ndarray | None = None  # (s, 2, 2) position covariance, m² (NaN: none)
 
 
 def _random_streams(seed: int) -> list[np.random.Generator]:
@@ -170,8 +229,9 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     tracker = build_tracker(settings, estimator)
     tag = TagParams(tag_id=1, period_s=scenario.tau_s, phase_s=_FIRST_PING_S)
     plant = Plant(scenario.start(rng_start, scenario.radius_m), target,
-                  AcousticChannel(tag, config.channel, rng_channel), vessel_params=config.vessel,
-                  current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats)
+                  AcousticChannel(tag, channel_of(scenario, config), rng_channel), vessel_params=config.vessel,
+                  current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats,
+                  battery_wh=initial_battery_wh(scenario, config))
     sampler = Sampler(scenario.tau_s, settings.grouping)
     steps = int(np.floor(scenario.duration_s / config.physics_dt_s + 1e-9))
     record_every = max(1, int(round(config.record_dt_s / config.physics_dt_s)))
@@ -179,6 +239,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     times, boats, truth = [0.0], [plant.state.positions.copy()], [target.position(0.0)]
     battery = [plant.state.battery_wh.copy()]
     sample_t, estimates, truth_at_sample, solve_ms, events, crlb = [], [], [], [], [], []
+    velocities, covariances = [], []
     failures = heard = 0
     for k in range(1, steps + 1):
         for detection in plant.step():
@@ -196,7 +257,10 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
                 log.sample(t, fleet, sample.detections, commands)
             plant.command(commands.waypoints, commands.speeds_mps, commands.hold)
             sample_t.append(t)
-            estimates.append(commands.estimate.position if commands.estimate.valid else np.full(2, np.nan))
+            valid = commands.estimate.valid
+            estimates.append(commands.estimate.position if valid else np.full(2, np.nan))
+            velocities.append(commands.estimate.velocity if valid else np.full(2, np.nan))
+            covariances.append(np.asarray(commands.estimate.covariance)[:2, :2] if valid else np.full((2, 2), np.nan))
             crlb.append(commands.estimate.info.get("crlb_m", np.nan))
             truth_at_sample.append(target.position(t))
             if commands.plan is not None:
@@ -219,14 +283,110 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
         failures=failures, energy_wh=report.energy_used_wh, distance_m=report.distance_m,
         detections=heard, pings=plant.pings_emitted, cpu_s=time.process_time() - start_cpu, events=events,
         crlb_m=np.array(crlb, float), estimator=getattr(tracker.estimator, "counters", {}),
+        estimate_velocity=np.array(velocities, float).reshape(-1, 2),
+        estimate_covariance=np.array(covariances, float).reshape(-1, 2, 2),
     )
+
+
+def tracking_energy_summary(scenario: Scenario, config: SimulationConfig, record: Record) -> dict:
+    """What the energy-aware tracking is judged by, for ``summary.json``.
+
+    - ``centroid_error_m`` {rmse, max}: ‖mean of the boats − true target‖ at every recorded
+      instant of the tracked period (from the first valid estimate on), m;
+    - ``energy_bound_wh`` (n,): the energy of following the target's own path at its mean
+      speed over the run, hotel load included (:func:`mpc_track.models.vessel.energy_cost_wh`
+      of the target's path length and the run's duration), the same for every boat, Wh;
+    - ``reserve``: the time the first boat's battery reached ``reserve_fraction`` of the pack
+      (``first_s``, None if none did) and, from each boat's mean power over the run, when it
+      would (``projected_first_s``, with the ``boat``), s.
+    """
+    duration_s = float(record.t_s[-1])
+    valid_t = record.sample_t_s[np.all(np.isfinite(record.estimates), axis=1)]
+    tracked = record.t_s >= (valid_t[0] if valid_t.size else np.inf)
+    gap = np.linalg.norm(record.boats[tracked].mean(axis=1) - record.target[tracked], axis=1)
+    path_m = float(np.sum(np.linalg.norm(np.diff(record.target, axis=0), axis=1)))
+    bound = float(vessel.energy_cost_wh(path_m, duration_s, config.vessel)) if duration_s > 0 else 0.0
+    reserve_wh = config.reserve_fraction * config.vessel.battery_energy_wh
+    battery = record.battery_wh
+    reached = np.flatnonzero(np.any(battery <= reserve_wh, axis=1))
+    used_wh = battery[0] - battery[-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        projected = np.where(used_wh > 0, (battery[0] - reserve_wh) * duration_s / used_wh, np.inf)
+    projected = np.where(battery[0] <= reserve_wh, 0.0, projected)
+    first = int(np.argmin(projected))
+    return {
+        "centroid_error_m": {"rmse": float(np.sqrt(np.mean(gap**2))) if gap.size else None,
+                             "max": float(gap.max()) if gap.size else None},
+        "energy_bound_wh": [bound] * scenario.n,
+        "target_path_m": path_m,
+        "reserve": {"fraction": config.reserve_fraction, "wh": reserve_wh,
+                    "first_s": float(record.t_s[reached[0]]) if reached.size else None,
+                    "projected_first_s": float(projected[first]) if np.isfinite(projected[first]) else None,
+                    "boat": first},
+    }
+
+
+# χ²(2) quantile of the 3σ probability 0.9973: a 2-D error beyond it is "outside 3σ"
+_CHI2_2DOF_3SIGMA = float(-2.0 * np.log(1.0 - 0.9973002039367398))
+
+
+def estimate_in_use(record: Record) -> np.ndarray:
+    """(s, 2) the target position the run acted on at each sample, m: the valid estimate, or
+    else the last valid one propagated with its velocity (NaN before the first valid one)."""
+    t, est = record.sample_t_s, record.estimates
+    vel = record.estimate_velocity if record.estimate_velocity is not None else np.zeros_like(est)
+    out = np.full_like(est, np.nan)
+    last = None
+    for k in range(len(t)):
+        if np.all(np.isfinite(est[k])):
+            last = k
+            out[k] = est[k]
+        elif last is not None:
+            v = vel[last] if np.all(np.isfinite(vel[last])) else np.zeros(2)
+            out[k] = est[last] + v * (t[k] - t[last])
+    return out
+
+
+def estimation_scores(record: Record) -> tuple[dict, dict]:
+    """The ``estimation_error_m`` and ``estimator_consistency`` blocks of the summary.
+
+    Errors are scored at every sample from the first valid estimate on, with the estimate in
+    use (:func:`estimate_in_use`) where none is valid, so that losing the target costs what it
+    costs. ``time_without_estimate_s`` sums the sample intervals ending without a valid
+    estimate after the first lock. Consistency: NEES = eᵀP⁻¹e of each valid estimate (error e,
+    position covariance P, 2 dof: mean 2 when consistent) and the fraction of valid estimates
+    with NEES above the χ²(2) quantile of 3σ (0.27 % when consistent).
+    """
+    valid = np.all(np.isfinite(record.estimates), axis=1)
+    in_use = estimate_in_use(record)
+    error_all = np.linalg.norm(in_use - record.target_at_sample, axis=1)
+    scored = np.isfinite(error_all)
+    error = error_all[scored] if scored.any() else np.array([np.nan])
+    first = int(np.argmax(valid)) if valid.any() else len(valid)
+    gaps = np.diff(record.sample_t_s)[~valid[1:]]
+    gaps = gaps[np.arange(1, len(valid))[~valid[1:]] > first]
+    valid_error = error_all[valid]
+    errors = {
+        "max": float(error.max()), "rmse": float(np.sqrt(np.mean(error**2))),
+        "p95": float(np.percentile(error, 95)),
+        "rmse_valid_only": float(np.sqrt(np.mean(valid_error**2))) if valid_error.size else float("nan"),
+        "samples_without_estimate": int((~valid).sum()),
+        "samples_before_first_lock": first,
+        "time_without_estimate_s": float(gaps.sum()),
+    }
+    consistency = {"nees_mean": None, "nees_median": None, "outside_3sigma_fraction": None}
+    if record.estimate_covariance is not None and valid.any():
+        e = (record.estimates - record.target_at_sample)[valid]
+        P = record.estimate_covariance[valid]
+        nees = np.einsum("ki,ki->k", e, np.linalg.solve(P, e[..., None])[..., 0])
+        consistency = {"nees_mean": float(nees.mean()), "nees_median": float(np.median(nees)),
+                       "outside_3sigma_fraction": float(np.mean(nees > _CHI2_2DOF_3SIGMA))}
+    return errors, consistency
 
 
 def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> dict:
     """The run's ``summary.json`` content; errors against the true target and boats."""
-    error = np.linalg.norm(record.estimates - record.target_at_sample, axis=1)
-    valid = np.isfinite(error)
-    error = error[valid] if valid.any() else np.array([np.nan])
+    errors, consistency = estimation_scores(record)
     crlb = record.crlb_m[np.isfinite(record.crlb_m)]
     final = record.boats[-1]
     formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
@@ -235,6 +395,7 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> d
     i, j = np.triu_indices(scenario.n, 1)
     separation = np.linalg.norm(record.boats[:, i] - record.boats[:, j], axis=2)
     solve = record.solve_ms if len(record.solve_ms) else np.array([np.nan])
+    tracking = tracking_energy_summary(scenario, config, record)
     return {
         "scenario": {
             "name": scenario.name, "n": scenario.n, "radius_m": scenario.radius_m,
@@ -243,20 +404,22 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> d
             "estimator": config.estimator, "estimator_sigma_m": config.estimator_sigma_m, "wire": config.wire,
             "gps_sigma_m": config.gps_sigma_m,
             "current_mps": list(config.current_mps),
+            "guidance": config.guidance, "planner_kind": config.planner_kind, "battery_alpha": config.battery_alpha,
         },
-        "estimation_error_m": {
-            "max": float(error.max()), "rmse": float(np.sqrt(np.mean(error**2))),
-            "p95": float(np.percentile(error, 95)),
-            "samples_without_estimate": int((~valid).sum()),
-        },
+        "estimation_error_m": errors,
+        "estimator_consistency": consistency,
         "crlb_m": {"median": float(np.median(crlb)) if crlb.size else None},
         "estimator": record.estimator,
         "formation": {
             "final_edge_error_max_m": float(edge_error.max()),
             "final_centroid_error_m": float(np.linalg.norm(final.mean(axis=0) - record.target[-1])),
             "min_separation_m": float(separation.min()),
+            "centroid_error_m": tracking["centroid_error_m"],
         },
         "energy_wh": record.energy_wh.tolist(),
+        "energy_bound_wh": tracking["energy_bound_wh"],
+        "target_path_m": tracking["target_path_m"],
+        "reserve": tracking["reserve"],
         "distance_m": record.distance_m.tolist(),
         "solver": {
             "median_ms": float(np.median(solve)), "max_ms": float(np.max(solve)),

@@ -37,7 +37,7 @@ receivers a ping has no redundancy, so a multipath arrival in the first one (a f
 off) cannot be seen, and the broad velocity prior (``initial_velocity_sigma_mps`` × 8 s)
 would let the next ping set a velocity of ~2 m/s against which the good pings look like
 multipath. While tentative, every complete ping's fix joins the recent ones (up to
-``CONFIRM_FIXES`` + 2); when ``CONFIRM_FIXES`` = 3 of them fit a constant-velocity track
+``confirm_fixes`` + 2); when ``confirm_fixes`` (default 3) of them fit a constant-velocity track
 (the test of rule (a), :mod:`~mpc_track.estimation.confirmation`) both stages restart from
 it, *confirmed*. Otherwise a fix that passes
 the stage-2 gate updates both stages with the whole ping (no per-receiver gating: a
@@ -81,6 +81,26 @@ receivers (no position explains it: a clock error, a wrong receiver position, a 
 gives no fix; such pings are counted in :attr:`TdoaCascade.impossible` (the XKF and the
 gates may still use the rest of the ping).
 
+Biases and observability. What the filters cannot average — a receiver's slowly varying GPS
+error (Gauss–Markov, tens of seconds), a constant clock offset, a wrong c — is carried as a
+*consider* covariance added to the reported one (``receiver_position_bias_sigma_m``,
+``clock_offset_sigma_s``: the single-ping bound of the bias alone), not as states, because:
+
+- with **three receivers** a ping gives two range differences for two position unknowns:
+  no redundancy. A clock offset of one receiver shifts its range differences by c·o, which the
+  position absorbs exactly (a 2 ms offset: ≈ 2 m of bias nothing flags); a receiver's GPS bias
+  moves the fix likewise; an error in c scales the range differences, which the position
+  absorbs up to second order. None of these is observable from the pings alone; only the
+  formation's motion over minutes makes them weakly so, confounded with the target's motion;
+- a **fourth receiver** gives one redundant range difference per ping: a constant clock
+  offset (one per receiver, less a common one) becomes observable through the χ² of the
+  pings, and the component of a GPS bias along the direction to the tag as the geometry
+  turns; c stays weakly observable (it scales all range differences alike);
+- a **reference tag** at a known position (moored, or on a boat with RTK) measures every
+  receiver's clock offset, its GPS-bias projection and c directly at each of its pings.
+  With either of the last two, bias states belong in the filter; with three receivers they
+  would only be their priors.
+
 State. Both stages are :class:`~mpc_track.estimation.state.CvState` objects (x (4,), P (4, 4),
 t) held together as :class:`~mpc_track.estimation.xkf.Stages`; the prediction and the Kalman
 update are those of :mod:`~mpc_track.estimation.state` (filterpy's).
@@ -93,15 +113,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.checks import as_finite, coincident_pair, collinear
 from mpc_track.estimation.config import CascadeConfig
-from mpc_track.estimation.confirmation import CONFIRM_FIXES, best_track
+from mpc_track.estimation.confirmation import best_track
 from mpc_track.estimation.crlb import fisher_kernel, invert_information
 from mpc_track.estimation.estimate import Estimate
 from mpc_track.estimation.gating import ChiSquareGates, GatingRecord, explain_failed_ping
@@ -116,7 +136,7 @@ __all__ = ["TdoaCascade"]
 _H_POSITION = np.hstack([np.eye(2), np.zeros((2, 2))])
 STAGES = ("none", "fix", "xkf", "partial")  # the values of Estimate.info["stage"]
 COUNTERS = ("pings", "fixes", "rejected_fixes", "partial", "gated", "retracted", "maneuvers", "reinit",
-            "skipped", "stale", "other_tags", "impossible")
+            "skipped", "stale", "other_tags", "impossible", "repeat_gated")
 
 
 @dataclass
@@ -127,6 +147,9 @@ class _Outcome:
     retracted: bool = False
     maneuver: bool = False
     candidates: int = 0
+
+
+_DEFAULT_CONFIG = CascadeConfig()
 
 
 class TdoaCascade:
@@ -168,11 +191,14 @@ class TdoaCascade:
         other tags.
     impossible : int
         Pings (of ≥ 2 receivers) with a range difference longer than its baseline.
+    repeat_gated : int
+        Pings whose single gated receiver was also gated alone at the previous ping
+        (``repeat_gating_is_miss``: counted as misses).
     state : Stages or None
         Stages 2 and 3 at the time of the last ping processed (None before the first fix).
     """
 
-    def __init__(self, config: CascadeConfig = CascadeConfig(), *, prior_position=None,
+    def __init__(self, config: CascadeConfig = _DEFAULT_CONFIG, *, prior_position=None,
                  prior_sigma_m: float = 100.0):
         if not isinstance(config, CascadeConfig):
             raise EstimationError(f"config must be a CascadeConfig, got {type(config).__name__}")
@@ -182,19 +208,21 @@ class TdoaCascade:
         self._gates = ChiSquareGates(config)
         self.state: Stages | None = None
         self._tag: int | None = config.tag_id
-        self._tentative = True  # not yet confirmed by CONFIRM_FIXES fixes (see the module notes)
+        self._tentative = True  # not yet confirmed by confirm_fixes fixes (see the module notes)
         self._t_last_call = -math.inf
         self._misses = 0
         # the predicted states before each of the last (≤ 2) consecutive suspect pings
         self._suspects: deque[Stages] = deque(maxlen=2)
         # (t, fix candidates) of the recent pings the track has not explained: every complete
         # ping while tentative, the misses while confirmed; two spare slots skip outliers
-        self._streak: deque = deque(maxlen=max(config.max_misses, CONFIRM_FIXES) + 2)
+        self._streak: deque = deque(maxlen=max(config.max_misses, config.confirm_fixes) + 2)
         self._geometry: tuple[np.ndarray, float] | None = None
         for name in COUNTERS:
             setattr(self, name, 0)
         self._maneuver_dq = np.zeros((4, 4))
         self._last_gating: GatingRecord | None = None  # the last ping, if explained by multipath
+        self._last_gated: int | None = None  # the receiver gated alone at the last ping
+        self._consider = np.zeros((2, 2))  # the unaveraged biases' covariance (see _consider_covariance)
         if prior_position is not None:
             p = np.array(prior_position, dtype=float)
             if p.shape != (2,) or not np.all(np.isfinite(p)):
@@ -271,6 +299,7 @@ class TdoaCascade:
         self._misses = 0
         self._suspects.clear()
         self._last_gating = None
+        self._last_gated = None
 
     def _from_fix(self, fix: FixCandidate, t_s: float) -> CvState:
         return CvState.from_fix(fix.position, fix.covariance, t_s, self.config.initial_velocity_sigma_mps)
@@ -355,6 +384,10 @@ class TdoaCascade:
         out.gated = [int(ping.receiver_ids[i]) for i in gated]
         self.gated += len(gated)
         self._last_gating = why.record
+        # the same receiver late on consecutive pings: more likely the track is off (config)
+        repeat = cfg.repeat_gating_is_miss and len(out.gated) == 1 and out.gated[0] == self._last_gated
+        self._last_gated = out.gated[0] if len(out.gated) == 1 else None
+        self.repeat_gated += repeat
         fix_rejected, fix_all = False, None
         if len(inliers) >= 3:
             status, found = self._stage2(ping, inliers, h, out)
@@ -365,7 +398,7 @@ class TdoaCascade:
             self._stage3(ping, inliers, h)
             out.stage = "xkf" if len(inliers) >= 3 else "partial"
             self.partial += len(inliers) == 2
-        if out.stage == "none" or fix_rejected:  # a miss: see rule (a)
+        if out.stage == "none" or fix_rejected or repeat:  # a miss: see rule (a)
             self._misses += 1
             if m >= 3:
                 if fix_all is None:
@@ -384,7 +417,7 @@ class TdoaCascade:
 
     def _process_tentative(self, ping: Ping, h: float, t_ping: float, out: _Outcome) -> None:
         """A ping for a tentative track (see the module notes): its fix joins the recent ones,
-        which confirm the track if CONFIRM_FIXES of them fit one; else the fix updates the
+        which confirm the track if ``confirm_fixes`` of them fit one; else the fix updates the
         track if it passes the stage-2 gate, or restarts the track if it does not. No
         per-receiver gating: the prediction of a tentative track cannot tell a late receiver."""
         m = len(ping.toa_s)
@@ -392,7 +425,7 @@ class TdoaCascade:
         status, found = self._stage2(ping, everyone, h, out) if m >= 3 else (None, ())
         if found:
             self._streak.append((t_ping, found))
-            if self._restart_from_streak(ping, h, t_ping, out, CONFIRM_FIXES):
+            if self._restart_from_streak(ping, h, t_ping, out, self.config.confirm_fixes):
                 return
         if status is False:
             self._restart_from_fix(ping, h, t_ping, out, near=self.state.exogenous.position, found=found)
@@ -532,10 +565,27 @@ class TdoaCascade:
         now = xkf.predict(t_s, self.config.process_noise_psd) if math.isfinite(xkf.t_s) else xkf
         x, P = now.x, 0.5 * (now.P + now.P.T)
         info["crlb_m"] = self._crlb(x[:2])
+        P[:2, :2] += self._consider_covariance(x[:2])
         info["tentative"] = self._tentative
         valid = (not self._tentative and now.position_sigma_m <= self.config.max_position_sigma_m
                  and now.speed_mps <= self.config.max_speed_mps)
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=valid, info=info)
+
+    def _consider_covariance(self, position: np.ndarray) -> np.ndarray:
+        """(2, 2) m²: what the biases no filter averages (``receiver_position_bias_sigma_m``,
+        ``clock_offset_sigma_s``) do to one fix of the last geometry of ≥ 3 receivers —
+        (HᵀR_b⁻¹H)⁻¹ with R_b of the bias variances alone (eq. (5) of :mod:`.crlb`)."""
+        cfg = self.config
+        var_pos = cfg.receiver_position_bias_sigma_m**2
+        var_range = (cfg.sound_speed_mps * cfg.clock_offset_sigma_s) ** 2
+        if (var_pos == 0 and var_range == 0) or self._geometry is None or len(self._geometry[0]) < 3:
+            return self._consider
+        s, depth = self._geometry
+        J = fisher_kernel(position, s, depth - cfg.receiver_depth_m, var_range, var_pos)
+        C = invert_information(0.5 * (J + J.T))
+        if np.all(np.isfinite(C)):
+            self._consider = C
+        return self._consider
 
     def _crlb(self, position: np.ndarray) -> float:
         if self._geometry is None:

@@ -7,15 +7,21 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import (
-    CascadeConfig, Estimate, TargetEstimator, TdoaCascade, crlb_rmse, steady_state_crlb, tdoa_covariance,
+    CascadeConfig,
+    Estimate,
+    TargetEstimator,
+    TdoaCascade,
+    crlb_rmse,
+    steady_state_crlb,
+    tdoa_covariance,
     tdoa_jacobian,
 )
 from mpc_track.estimation.crlb import fisher_information
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import predicted_range_differences
+from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 
 TAU_S, DEPTH_M, SPEED_MPS = 8.0, 5.0, 0.5
 
@@ -108,8 +114,9 @@ def plain_ekf(prior, prior_sigma, pings):
         z = 1500.0 * (np.delete(toa, ref) - toa[ref])
         ekf.F, ekf.Q = constant_velocity_model(TAU_S if k else 0.0, 0.002)
         ekf.predict()
-        ekf.update(z, lambda x: np.hstack([tdoa_jacobian(x[:2], s, DEPTH_M, reference=ref), np.zeros((2, 2))]),
-                   lambda x: predicted_range_differences(x[:2], s, DEPTH_M, reference=ref),
+        ekf.update(z, lambda x, s=s, ref=ref: np.hstack([tdoa_jacobian(x[:2], s, DEPTH_M, reference=ref),
+                                                         np.zeros((2, 2))]),
+                   lambda x, s=s, ref=ref: predicted_range_differences(x[:2], s, DEPTH_M, reference=ref),
                    R=tdoa_covariance(ekf.x[:2], s, DEPTH_M, reference=ref))
         out.append(ekf.x[:2].copy())
     return np.array(out)

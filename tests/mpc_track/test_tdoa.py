@@ -3,15 +3,24 @@ Carlo of the noise and a second solver (scipy least_squares)."""
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import least_squares
 
 from mpc_track.errors import EstimationError, MpcTrackError
 from mpc_track.estimation import (
-    slant_ranges, tdoa_covariance, tdoa_fix, tdoa_fix_candidates, tdoa_jacobian, tdoa_residuals,
+    slant_ranges,
+    tdoa_covariance,
+    tdoa_fix,
+    tdoa_fix_candidates,
+    tdoa_jacobian,
+    tdoa_residuals,
 )
 from mpc_track.estimation.tdoa import (
-    earliest_reference, impossible_pair, predicted_range_differences, range_differences,
+    earliest_reference,
+    impossible_pair,
+    predicted_range_differences,
+    range_differences,
 )
 
 C = 1500.0
@@ -186,7 +195,7 @@ def test_refined_fix_agrees_with_scipy_least_squares(m):
         cand = tdoa_fix_candidates(s, t, z_t)[0]
         ref = int(np.argmin(t))
 
-        def whitened(p):
+        def whitened(p, t=t, ref=ref):
             L = np.linalg.cholesky(tdoa_covariance(p, s, z_t, reference=ref))
             return np.linalg.solve(L, tdoa_residuals(p, s, t, z_t, reference=ref))
 
