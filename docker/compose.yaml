@@ -31,9 +31,12 @@ services:
   service:
     <<: *mpc-track
     profiles: [fleet]
-    # listens for the boats' MAVLink and the receivers' $TBR lines; sets GUIDED and arms the boats
+    # listens for the boats' MAVLink and the receivers' $TBR lines; sets GUIDED and arms the boats;
+    # its display on the host's loopback only (the page's address with its token is in the log:
+    # `docker compose logs service | grep display:`)
     command: ["serve", "--mavlink", "udpin:0.0.0.0:14550", "--tbr", "udpin:0.0.0.0:5005", "--sysids", "1,2,3",
-              "--arm", "--out", "/data/out/service"]
+              "--arm", "--out", "/data/out/service", "--http", "0.0.0.0:8765"]
+    ports: ["127.0.0.1:8765:8765"]
 
   sitl:
     <<: *mpc-track
@@ -44,13 +47,12 @@ services:
               "--listen", "0.0.0.0:14560", "--target", "fish", "--truth", "/data/out/service/truth.jsonl"]
     depends_on: [service]
 
-  # The live display, once its subcommand exists (uncomment; then --profile display):
-  # display:
-  #   <<: *mpc-track
-  #   profiles: [display]
-  #   command: ["view", "--connect", "service", "--host", "0.0.0.0", "--port", "8080"]
-  #   ports: ["127.0.0.1:8080:8080"]
-  #   depends_on: [service]
+  # a recorded run replayed in the display (`--profile view`; the token is in its log)
+  view:
+    <<: *mpc-track
+    profiles: [view]
+    command: ["view", "/data/out/service", "--http", "0.0.0.0:8766"]
+    ports: ["127.0.0.1:8766:8766"]
 
   # --- a campaign on a Dask cluster: `dask scheduler`, `dask worker`s, and the campaign client --
   scheduler:

@@ -22,7 +22,7 @@ from pathlib import Path
 from mpc_track.errors import ConfigError
 from mpc_track.services import report
 from mpc_track.services.scenarios import Scenario
-from mpc_track.services.scoring import record_from_run
+from mpc_track.services.scoring import final_scale, record_from_run
 from mpc_track.services.service import TrackingService
 from mpc_track.services.service_config import ServiceConfig, load_service_config
 from mpc_track.services.simulation import SimulationConfig, summarize
@@ -137,7 +137,7 @@ def write_mission_summary(settings: MissionSettings, run_log: Path, truth_log: P
     record = record_from_run(run_log, truth_log)
     record.estimator = getattr(estimator, "counters", {})
     scenario = Scenario("run", f"{settings.boats} simulated boats over MAVLink", n=settings.boats,
-                        radius_m=settings.radius_m, duration_s=settings.duration_s,
+                        radius_m=settings.radius_m * final_scale(run_log), duration_s=settings.duration_s,
                         alpha=(0.05,) * settings.boats)
     summary = summarize(scenario, SimulationConfig(seed=settings.seed, solver=settings.solver, physics_dt_s=0.1),
                         record)

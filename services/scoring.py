@@ -20,7 +20,7 @@ from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.runlog import RunLogError, read_run_log
 from mpc_track.services.simulation import Record
 
-__all__ = ["read_truth_log", "record_from_run", "report_run_directory", "write_truth_log"]
+__all__ = ["final_scale", "read_truth_log", "record_from_run", "reframe", "report_run_directory", "write_truth_log"]
 
 
 def read_truth_log(path: str | Path) -> tuple[dict, list[dict]]:
@@ -53,7 +53,7 @@ def record_from_run(run_log: str | Path, truth_log: str | Path) -> Record:
     target = np.array([s["target_enu_m"] for s in states], float)
     battery = np.array([s["battery_wh"] for s in states], float)
     if "origin" in truth_header and "origin" in header["run"]:
-        into_run_frame = _reframe(MissionOrigin(*truth_header["origin"][:2]),
+        into_run_frame = reframe(MissionOrigin(*truth_header["origin"][:2]),
                                   MissionOrigin(*header["run"]["origin"][:2]))
         boats, target = into_run_frame(boats), into_run_frame(target)
     sample_t = np.array([r["t_s"] for r in samples], float)
@@ -89,7 +89,14 @@ def record_from_run(run_log: str | Path, truth_log: str | Path) -> Record:
     )
 
 
-def _reframe(source: MissionOrigin, destination: MissionOrigin):
+def final_scale(run_log: str | Path) -> float:
+    """The formation scale the run ended with (an operator's radius change, ``Overrides.scale``;
+    1 when none): the summary's formation errors are taken against the formation as it ended."""
+    _, samples = read_run_log(run_log)
+    return float(samples[-1].get("overrides", {}).get("scale", 1.0)) if samples else 1.0
+
+
+def reframe(source: MissionOrigin, destination: MissionOrigin):
     """(…, 2) ENU metres around ``source`` → the same points around ``destination``."""
     def convert(points: np.ndarray) -> np.ndarray:
         if source == destination:
@@ -131,7 +138,8 @@ def report_run_directory(directory: str | Path) -> dict:
     tracker, facts = header["tracker"], header["run"]
     planner = tracker["planner"]
     n = int(tracker["formation"]["n"])
-    radius = float(np.mean(np.asarray(tracker["formation"]["distances"]))) / (2 * np.sin(np.pi / n))
+    side_m = float(np.mean(np.asarray(tracker["formation"]["distances"])))
+    radius = final_scale(run_log) * side_m / (2 * np.sin(np.pi / n))
     alpha = planner["alpha"] if isinstance(planner["alpha"], list) else [planner["alpha"]] * n
     scenario = Scenario(facts.get("scenario", facts.get("runtime", "run")), "a recorded run", n=n, radius_m=radius,
                         duration_s=float(record.t_s[-1]), alpha=tuple(alpha), tau_s=float(planner["tau_s"]))

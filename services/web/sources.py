@@ -29,7 +29,7 @@ import numpy as np
 from mpc_track.models.vessel import DUCKLING
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.runlog import RunLogError, read_run_log
-from mpc_track.services.scoring import _reframe, read_truth_log
+from mpc_track.services.scoring import read_truth_log, reframe
 from mpc_track.services.service import OperatorError, ServiceSummary, TrackingService
 from mpc_track.services.web.server import DisplayServer, HttpSettings
 
@@ -43,7 +43,7 @@ def truth_rows(run_facts: dict, truth_header: dict, states: list[dict]) -> list[
     """The fleet's truth ``state`` rows on the mission clock and in the run's frame."""
     shift = float(truth_header.get("epoch_unix_s", 0)) - float(run_facts.get("epoch_unix_s", 0))
     if "origin" in truth_header and "origin" in run_facts:
-        into_run = _reframe(MissionOrigin(*truth_header["origin"][:2]), MissionOrigin(*run_facts["origin"][:2]))
+        into_run = reframe(MissionOrigin(*truth_header["origin"][:2]), MissionOrigin(*run_facts["origin"][:2]))
     else:
         into_run = None
     rows = []
