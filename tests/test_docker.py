@@ -136,7 +136,7 @@ def test_compose_commands_parse_with_the_project_command_line():
                 continue  # that subcommand is not in this build yet
             raise
         checked.append(name)
-    assert sorted(checked) == ["run", "service", "sitl"]
+    assert sorted(checked) == ["run", "service", "sitl", "view"]
 
 
 def test_compose_dask_commands_parse_with_dask_own_command_line():
