@@ -2,7 +2,7 @@
 
 Two cases, side by side in one run, the fleet (``mpc-track sitl``) a process of its own:
 
-* **3 boats** at 20× real time: latency from a sample's start (a ping's detections complete, or
+* **3 boats** at 20× real time, with IPOPT and with the GN-SQP planner: latency from a sample's start (a ping's detections complete, or
   the silence timer) to the last command on the wire, median and p99 (goal: p99 ≤ 5 ms), and
   the event loop's lag (how late a 50 ms sleeper wakes).
 * **100 boats** streaming GLOBAL_POSITION_INT at 10 Hz at 1× (a sunflower formation; its planner
@@ -34,17 +34,18 @@ from mpc_track.services.mission import MissionSettings, free_udp_port, start_fle
 from mpc_track.services.service import TrackingService
 from mpc_track.services.service_config import load_service_config
 
-GOALS = {"latency_p99_ms_3_boats": 5.0, "loop_lag_p99_ms_100_boats": 10.0, "dropped_100_boats": 0}
+GOALS = {"latency_p99_ms_3_boats": 5.0, "latency_p99_ms_3_boats_sqp": 5.0, "loop_lag_p99_ms_100_boats": 10.0, "dropped_100_boats": 0}
 
 
-async def measure(boats: int, duration_s: float, speedup: float, position_rate_hz: float, out: Path) -> dict:
+async def measure(boats: int, duration_s: float, speedup: float, position_rate_hz: float, out: Path,
+                  solver: str = "ipopt") -> dict:
     gcs, tbr = free_udp_port(), free_udp_port()
     settings = MissionSettings(boats=boats, duration_s=duration_s, speedup=speedup, target="paper-path", out=str(out))
     fleet = start_fleet(settings, gcs, tbr, out / "truth.jsonl")
     config = load_service_config(None, boats=list(range(1, boats + 1)), mavlink=[f"udpin:127.0.0.1:{gcs}"],
                                  tbr=f"udpin:127.0.0.1:{tbr}", arm=True, out=str(out), startup_timeout_s=60.0,
                                  formation="polygon" if boats <= 12 else "sunflower",
-                                 position_rate_hz=position_rate_hz)
+                                 position_rate_hz=position_rate_hz, solver=solver)
     service = TrackingService(config, status=None)
     started = time.perf_counter()
     try:
@@ -54,7 +55,7 @@ async def measure(boats: int, duration_s: float, speedup: float, position_rate_h
         received = service.link.counters.received
     finally:
         await asyncio.to_thread(stop_fleet, fleet)
-    return {"boats": boats, "speedup": speedup, "mission_s": duration_s, "wall_s": time.perf_counter() - started,
+    return {"boats": boats, "solver": solver, "speedup": speedup, "mission_s": duration_s, "wall_s": time.perf_counter() - started,
             "samples": summary["samples"], "latency_ms": summary["latency_ms"], "loop_lag_ms": summary["loop_lag_ms"],
             "telemetry_received": received, "dropped": dropped}
 
@@ -74,18 +75,20 @@ def main(argv=None) -> int:
     small_s, large_s = (120.0, 15.0) if args.quick else (300.0, 40.0)
     with tempfile.TemporaryDirectory() as tmp:
         results = [asyncio.run(measure(3, small_s, 20.0, 5.0, Path(tmp, "three"))),
+                   asyncio.run(measure(3, small_s, 20.0, 5.0, Path(tmp, "three-sqp"), solver="sqp")),
                    asyncio.run(measure(100, large_s, 1.0, 10.0, Path(tmp, "hundred")))]
-    print(f"{'boats':>5} {'speedup':>7} {'samples':>7} {'latency med/p99 ms':>19} {'loop lag med/p99 ms':>20} "
+    print(f"{'boats':>5} {'solver':>6} {'speedup':>7} {'samples':>7} {'latency med/p99 ms':>19} {'loop lag med/p99 ms':>20} "
           f"{'messages':>9} {'dropped':>8}")
     for r in results:
         lat, lag = r["latency_ms"] or {}, r["loop_lag_ms"] or {}
-        print(f"{r['boats']:5d} {r['speedup']:7g} {r['samples']:7d} "
+        print(f"{r['boats']:5d} {r['solver']:>6} {r['speedup']:7g} {r['samples']:7d} "
               f"{lat.get('median', float('nan')):9.2f}/{lat.get('p99', float('nan')):<9.2f} "
               f"{lag.get('median', float('nan')):10.2f}/{lag.get('p99', float('nan')):<9.2f} "
               f"{r['telemetry_received']:>9} {r['dropped']:>8}")
-    three, hundred = results
+    three, three_sqp, hundred = results
     checks = {
         "latency_p99_ms_3_boats": (three["latency_ms"] or {}).get("p99", float("inf")),
+        "latency_p99_ms_3_boats_sqp": (three_sqp["latency_ms"] or {}).get("p99", float("inf")),
         "loop_lag_p99_ms_100_boats": (hundred["loop_lag_ms"] or {}).get("p99", float("inf")),
         "dropped_100_boats": hundred["dropped"],
     }

@@ -24,7 +24,7 @@ from mpc_track.models.checks import finite_float
 
 __all__ = ["MissionOrigin"]
 
-_INVERSE_STEPS = 3
+_INVERSE_STEPS = 2
 
 
 def _float_array(value, what: str) -> np.ndarray:
@@ -109,8 +109,8 @@ class MissionOrigin:
         east, north = np.broadcast_arrays(east, north)
         h = np.full(east.shape, self.alt_m)
         # Start from the tangent-plane point (up = 0), then correct (east, north) by what
-        # to_enu gives back: a fixed point converging like (d/R)² per step, so three steps
-        # reach float precision at tens of km.
+        # to_enu gives back: a fixed point converging like (d/R)² per step — from 0.6 m at
+        # 30 km, two steps leave 3e-10 m.
         e_aim, n_aim = east.copy(), north.copy()
         for _ in range(_INVERSE_STEPS):
             lat, lon, _h = pymap3d.enu2geodetic(e_aim, n_aim, np.zeros(east.shape),

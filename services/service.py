@@ -397,7 +397,8 @@ class TrackingService:
         if not finite:  # never a NaN on the wire
             return ["non-finite command withheld: holding"]
         events = []
-        for k in movers:
+        lat_deg, lon_deg = (np.atleast_1d(v) for v in self.link.origin.to_geodetic(*commands.waypoints[movers].T))
+        for k, lat, lon in zip(movers, lat_deg, lon_deg):  # one conversion for the whole fleet
             sysid = self._sysids[k]
             previous = self._inflight.pop(sysid, None)
             if previous is not None and not previous.done():
@@ -405,19 +406,21 @@ class TrackingService:
                 events.append(f"boat {sysid}: previous command still unanswered, superseded")
             east, north = (float(v) for v in commands.waypoints[k])
             self._inflight[sysid] = self._tasks.create_task(
-                self._command(sysid, east, north, float(commands.speeds_mps[k])), name=f"command boat {sysid}")
+                self._command(sysid, east, north, float(commands.speeds_mps[k]), (float(lat), float(lon))),
+                name=f"command boat {sysid}")
         await asyncio.sleep(0)  # let every command task put its message on the wire
         return events
 
-    async def _command(self, sysid: int, east_m: float, north_m: float, speed_mps: float) -> None:
+    async def _command(self, sysid: int, east_m: float, north_m: float, speed_mps: float,
+                       lat_lon_deg: tuple[float, float]) -> None:
         boat = self.link.boat(sysid)
         self._commanded.add(sysid)
         self.summary.commands_sent += 1
         try:
             if self.config.command == "reposition":
-                await boat.goto(east_m, north_m, speed_mps)
+                await boat.goto(east_m, north_m, speed_mps, lat_lon_deg=lat_lon_deg)
             else:
-                await boat.goto_position_target(east_m, north_m, speed_mps)
+                await boat.goto_position_target(east_m, north_m, speed_mps, lat_lon_deg=lat_lon_deg)
         except (CommandError, LinkError) as exc:
             self._suspended.add(sysid)
             self.summary.command_failures += 1

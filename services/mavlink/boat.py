@@ -468,25 +468,30 @@ class Boat:
                                   "armed" if armed else "disarmed")
         return ack
 
-    def _target(self, east_m: float, north_m: float, speed_mps: float) -> tuple[int, int, float]:
+    def _target(self, east_m: float, north_m: float, speed_mps: float,
+                lat_lon_deg: tuple[float, float] | None) -> tuple[int, int, float]:
         speed = _positive_finite(speed_mps, "speed_mps")
-        lat_deg, lon_deg = self._link.origin.to_geodetic(east_m, north_m)
+        lat_deg, lon_deg = self._link.origin.to_geodetic(east_m, north_m) if lat_lon_deg is None else lat_lon_deg
         return round(lat_deg * 1e7), round(lon_deg * 1e7), speed
 
-    async def goto(self, east_m: float, north_m: float, speed_mps: float):
+    async def goto(self, east_m: float, north_m: float, speed_mps: float, *,
+                   lat_lon_deg: tuple[float, float] | None = None):
         """Drive to (east, north) m of the mission origin at ``speed_mps``: MAV_CMD_DO_REPOSITION
         as COMMAND_INT (lat/lon ×1e7, param1 = speed). The boat must be in GUIDED (ArduPilot
-        refuses otherwise: the mode-change flag is not set). Returns the COMMAND_ACK."""
-        lat_e7, lon_e7, speed = self._target(east_m, north_m, speed_mps)
+        refuses otherwise: the mode-change flag is not set). ``lat_lon_deg``: the same point
+        already in degrees (a caller commanding a fleet converts every waypoint in one call).
+        Returns the COMMAND_ACK."""
+        lat_e7, lon_e7, speed = self._target(east_m, north_m, speed_mps, lat_lon_deg)
         return await self.command_int(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL,
                                       (speed, 0.0, 0.0, math.nan), lat_e7, lon_e7,
                                       self._link.origin.alt_m)
 
-    async def goto_position_target(self, east_m: float, north_m: float, speed_mps: float):
+    async def goto_position_target(self, east_m: float, north_m: float, speed_mps: float, *,
+                                   lat_lon_deg: tuple[float, float] | None = None):
         """The alternative to :meth:`goto`: SET_POSITION_TARGET_GLOBAL_INT (type_mask 3580,
         position only) followed by MAV_CMD_DO_CHANGE_SPEED. The target has no ACK of its own;
         it is resent with every retry of the speed command, whose ACK is returned."""
-        lat_e7, lon_e7, speed = self._target(east_m, north_m, speed_mps)
+        lat_e7, lon_e7, speed = self._target(east_m, north_m, speed_mps, lat_lon_deg)
         mav = self._link.mav
         def build(attempt: int):
             target = mav.set_position_target_global_int_encode(

@@ -25,6 +25,7 @@ import collections
 import contextlib
 import logging
 import queue
+import socket
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -112,6 +113,18 @@ class Transport:
         return None
 
 
+#: A fleet's telemetry arrives in bursts (100 boats' streams fall due in the same tick): a
+#: receive buffer of the default 208 KiB overflows between two reads of a busy loop. The kernel
+#: caps the request at net.core.rmem_max.
+UDP_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
+
+
+def _enlarge_receive_buffer(sock) -> None:
+    if sock is not None:
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
+
+
 class _DatagramProtocol(asyncio.DatagramProtocol):
     def __init__(self, owner: _UdpTransport):
         self._owner = owner
@@ -143,6 +156,7 @@ class _UdpTransport(Transport):
         except OSError as exc:
             raise LinkError(f"cannot open {self.name}: {exc}; is the port free and the host "
                             "name right?") from exc
+        _enlarge_receive_buffer(self._transport.get_extra_info("socket"))
 
     def _received(self, data: bytes, addr) -> None:
         self._deliver(data, self, addr)
