@@ -2,8 +2,8 @@
 
 Two cases, side by side in one run, the fleet (``mpc-track sitl``) a process of its own:
 
-* **3 boats** at 20× real time, with IPOPT and with the GN-SQP planner: latency from a sample's start (a ping's detections complete, or
-  the silence timer) to the last command on the wire, median and p99 (goal: p99 ≤ 5 ms), and
+* **3 boats** at 20× real time, with IPOPT and with the GN-SQP planner: latency from a
+  sample's start (a ping's detections complete, or the silence timer) to the last command on the wire, median and p99 (goal: p99 ≤ 5 ms), and
   the event loop's lag (how late a 50 ms sleeper wakes).
 * **100 boats** streaming GLOBAL_POSITION_INT at 10 Hz at 1× (a sunflower formation; its planner
   runs in the worker thread): the loop lag (goal: p99 ≤ 10 ms) and the telemetry the service
@@ -34,7 +34,8 @@ from mpc_track.services.mission import MissionSettings, free_udp_port, start_fle
 from mpc_track.services.service import TrackingService
 from mpc_track.services.service_config import load_service_config
 
-GOALS = {"latency_p99_ms_3_boats": 5.0, "latency_p99_ms_3_boats_sqp": 5.0, "loop_lag_p99_ms_100_boats": 10.0, "dropped_100_boats": 0}
+GOALS = {"latency_p99_ms_3_boats": 5.0, "latency_p99_ms_3_boats_sqp": 5.0, "loop_lag_p99_ms_100_boats": 10.0,
+         "dropped_100_boats": 0}
 
 
 async def measure(boats: int, duration_s: float, speedup: float, position_rate_hz: float, out: Path,
@@ -55,7 +56,8 @@ async def measure(boats: int, duration_s: float, speedup: float, position_rate_h
         received = service.link.counters.received
     finally:
         await asyncio.to_thread(stop_fleet, fleet)
-    return {"boats": boats, "solver": solver, "speedup": speedup, "mission_s": duration_s, "wall_s": time.perf_counter() - started,
+    return {"boats": boats, "solver": solver, "speedup": speedup, "mission_s": duration_s,
+            "wall_s": time.perf_counter() - started,
             "samples": summary["samples"], "latency_ms": summary["latency_ms"], "loop_lag_ms": summary["loop_lag_ms"],
             "telemetry_received": received, "dropped": dropped}
 
@@ -77,8 +79,8 @@ def main(argv=None) -> int:
         results = [asyncio.run(measure(3, small_s, 20.0, 5.0, Path(tmp, "three"))),
                    asyncio.run(measure(3, small_s, 20.0, 5.0, Path(tmp, "three-sqp"), solver="sqp")),
                    asyncio.run(measure(100, large_s, 1.0, 10.0, Path(tmp, "hundred")))]
-    print(f"{'boats':>5} {'solver':>6} {'speedup':>7} {'samples':>7} {'latency med/p99 ms':>19} {'loop lag med/p99 ms':>20} "
-          f"{'messages':>9} {'dropped':>8}")
+    print(f"{'boats':>5} {'solver':>6} {'speedup':>7} {'samples':>7} {'latency med/p99 ms':>19} "
+          f"{'loop lag med/p99 ms':>20} {'messages':>9} {'dropped':>8}")
     for r in results:
         lat, lag = r["latency_ms"] or {}, r["loop_lag_ms"] or {}
         print(f"{r['boats']:5d} {r['solver']:>6} {r['speedup']:7g} {r['samples']:7d} "
