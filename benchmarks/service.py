@@ -3,8 +3,9 @@
 Two cases, side by side in one run, the fleet (``mpc-track sitl``) a process of its own:
 
 * **3 boats** at 20× real time, with IPOPT and with the GN-SQP planner: latency from a
-  sample's start (a ping's detections complete, or the silence timer) to the last command on the wire, median and p99 (goal: p99 ≤ 5 ms), and
-  the event loop's lag (how late a 50 ms sleeper wakes).
+  sample's start (a ping's detections complete, or the silence timer) to the last command on
+  the wire, median and p99 (goal: p99 ≤ 5 ms), and the event loop's lag (how late a 50 ms
+  sleeper wakes).
 * **100 boats** streaming GLOBAL_POSITION_INT at 10 Hz at 1× (a sunflower formation; its planner
   runs in the worker thread): the loop lag (goal: p99 ≤ 10 ms) and the telemetry the service
   dropped — datagrams the kernel threw away because a receive buffer was full, the UDP
