@@ -58,6 +58,8 @@ STREAM_RATES_HZ = {"SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
 #: the cascade ≈ 1 ms); above it, in a worker thread (CasADi releases the GIL while it solves).
 INLINE_STEP_MAX_BOATS = 8
 _TICK_FLEET_S = 0.1  # the sample loop looks at the clock this often (fleet seconds)
+#: How long after a boat is found its heartbeats have certainly shown its current mode (fleet s).
+_MODE_SETTLES_FLEET_S = 2.5
 #: Link events after which the usable boats may have changed: re-plan at once.
 REPLAN_EVENTS = ("lost", "found", "mode", "armed", "disarmed")
 _LAG_PERIOD_WALL_S = 0.05
@@ -167,7 +169,9 @@ class TrackingService:
         self._suspended: set[int] = set()  # a command failed: out of the next sample's plan
         self._commanded: set[int] = set()
         self._inflight: dict[int, asyncio.Task] = {}
-        self._was_lost: set[int] = set()
+        # boats back from a silence whose failsafe mode is still to be seen: sysid → the fleet
+        # time it was found (None while it is still lost)
+        self._was_lost: dict[int, float | None] = {}
         self._tasks: asyncio.TaskGroup | None = None
         self._lag_since_sample_ms = 0.0
         self._runlog: RunLogWriter | None = None
@@ -292,10 +296,12 @@ class TrackingService:
         if event.sysid not in self._sysids:
             return
         if event.kind == "lost":
-            self._was_lost.add(event.sysid)
+            self._was_lost[event.sysid] = None
+        elif event.kind == "found" and event.sysid in self._was_lost:
+            self._was_lost[event.sysid] = event.fleet_time_s
         elif event.kind == "mode" and event.sysid in self._was_lost and not self.link.boat(event.sysid).state.lost:
-            # the first heartbeat after a silence shows the mode the boat's failsafe chose
-            self._was_lost.discard(event.sysid)
+            # the first heartbeats after a silence show the mode the boat's failsafe chose
+            del self._was_lost[event.sysid]
             self._maybe_reengage(event.sysid, event.detail)
         text = f"boat {event.sysid} {event.kind}" + (f" ({event.detail})" if event.detail else "")
         self._record_event(event.fleet_time_s - self.epoch_unix_s, text, replan=event.kind in REPLAN_EVENTS,
@@ -427,12 +433,14 @@ class TrackingService:
             self._pending_events.append(f"boat {sysid}: command failed, out of the next plan ({exc})")
 
     def _reengage_returned_boats(self) -> None:
-        """Boats back from a silence, judged at the sample (their mode then is fresh)."""
-        for sysid in sorted(self._was_lost):
-            state = self.link.boat(sysid).state
-            if not state.lost:
-                self._was_lost.discard(sysid)
-                self._maybe_reengage(sysid, state.mode)
+        """Boats back from a silence for a few heartbeats without a mode change: their failsafe
+        mode (if any) is what they report now. Earlier, the mode they report may predate the
+        silence, and the "mode" event of the heartbeat after "found" decides instead."""
+        now = self.link.fleet_time_s
+        for sysid, found_s in sorted(self._was_lost.items()):
+            if found_s is not None and now - found_s >= _MODE_SETTLES_FLEET_S and not self.link.boat(sysid).state.lost:
+                del self._was_lost[sysid]
+                self._maybe_reengage(sysid, self.link.boat(sysid).state.mode)
 
     def _maybe_reengage(self, sysid: int, mode: str | None) -> None:
         """A boat back from a silence that left it in HOLD or RTL (its GCS failsafe) is put back

@@ -12,7 +12,7 @@ import numpy as np
 def test_mpc_track_run_tracks_the_target_over_real_sockets(tmp_path):
     out = tmp_path / "run"
     done = subprocess.run([sys.executable, "-m", "mpc_track.services.cli", "run", "--duration", "400",
-                           "--speedup", "20", "--seed", "2", "--out", str(out)],
+                           "--speedup", "10", "--seed", "2", "--out", str(out)],
                           capture_output=True, text=True, timeout=240, env={**os.environ, "MPLBACKEND": "Agg"})
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     assert "latency" in done.stdout  # one status line per sample

@@ -223,3 +223,19 @@ async def test_a_silent_receiver_leaves_the_estimator_its_partial_updates(tmp_pa
     assert during and all({d["receiver_id"] for d in r["detections"]} <= {0, 1} for r in during)
     assert all(r["service"]["reason"] == "ping" for r in during)  # two receivers still make a ping
     assert all(r["estimate"]["valid"] for r in during)
+
+
+async def test_a_fleet_wide_silence_long_enough_for_every_failsafe_is_recovered(tmp_path):
+    """Every boat silent for 12 s (a radio outage, or a stall of the service's machine): each
+    boat's GCS failsafe holds it; when they report again the service puts them back to work."""
+    quiet = tuple(SilentWindow(s, 40.0, 52.0) for s in (1, 2, 3))
+    async with fleet_and_service(tmp_path, fleet={"faults": Faults(link_silent=quiet)}) as (sim, service):
+        await asyncio.wait_for(service.run(duration_s=100.0), 60.0)
+        shift = sim.epoch_unix_s - service.epoch_unix_s
+        modes = [v.mode.name for v in sim.vehicles]
+    records = samples(tmp_path / "run.jsonl")
+    held = [e for r in records for e in r["service"]["events"] if "GUIDED again" in e]
+    assert len(held) == 3, held
+    back = first_time(records, lambda r: r["t_s"] > 52.0 + shift and all(r["fleet"]["alive"]))
+    assert back is not None and back - (52.0 + shift) <= 8.0 + 4.0
+    assert modes == ["HOLD"] * 3  # the service's own stop, at the end

@@ -5,7 +5,6 @@ service with their passphrase."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -16,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from mpc_track.services.runlog import read_run_log, replay
+from mpc_track.services.runlog import RunLogError, read_run_log, replay
+from mpc_track.services.scoring import read_truth_log
 
 SPEEDUP = 10.0
 FS_GCS_TIMEOUT_S = 5.0
@@ -50,20 +50,15 @@ class Mission:
              *extra], stdout=out.open("a"), stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
     def states(self) -> list[dict]:
-        rows = []
-        for line in self.truth.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # the line being written
-            if row.get("type") == "state":
-                rows.append(row)
-        return rows
+        try:
+            return read_truth_log(self.truth)[1]  # its last line may be the one being written
+        except (FileNotFoundError, RunLogError):  # not started yet
+            return []
 
     def wait_for(self, predicate, timeout_s: float, what: str):
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            rows = self.states() if self.truth.exists() else []
+            rows = self.states()
             found = next((r for r in rows if predicate(r)), None)
             if found is not None:
                 return found

@@ -24,7 +24,8 @@ from pathlib import Path
 
 import pytest
 
-from mpc_track.services.runlog import read_run_log
+from mpc_track.services.runlog import RunLogError, read_run_log
+from mpc_track.services.scoring import read_truth_log
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -114,15 +115,10 @@ def open_page(browser, url: str):
 
 
 def truth_states(path: Path) -> list[dict]:
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # the line being written
-        if row.get("type") == "state":
-            rows.append(row)
-    return rows
+    try:
+        return read_truth_log(path)[1]  # its last line may be the one being written
+    except (FileNotFoundError, RunLogError):  # not started yet
+        return []
 
 
 def edge_lengths(boats) -> list[float]:
