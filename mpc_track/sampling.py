@@ -12,11 +12,12 @@ service. It holds no clock of its own.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from mpc_track.errors import ParameterError
 from mpc_track.estimation.grouping import GroupingParams, PingGroup, PingGrouper
+from mpc_track.models.checks import finite_float
+from mpc_track.validation import check_positive
 
 __all__ = ["Sample", "Sampler"]
 
@@ -61,13 +62,10 @@ class Sampler:
     """
 
     def __init__(self, tau_s: float, grouping: GroupingParams, start_s: float = 0.0):
-        if not (isinstance(tau_s, (int, float)) and math.isfinite(tau_s) and tau_s > 0):
-            raise ParameterError(f"tau_s must be a positive number of seconds, got {tau_s!r}")
+        self.tau_s = check_positive(tau_s, "tau_s (s)")
         if not isinstance(grouping, GroupingParams):
             raise ParameterError(f"grouping must be a GroupingParams, got {type(grouping).__name__}")
-        if not (isinstance(start_s, (int, float)) and math.isfinite(start_s)):
-            raise ParameterError(f"start_s must be a finite time in seconds, got {start_s!r}")
-        self.tau_s = float(tau_s)
+        start_s = finite_float(start_s, "start_s (s)", ParameterError)
         self.grouping = grouping
         self._grouper = PingGrouper(grouping)
         self._ready: list[PingGroup] = []
@@ -91,8 +89,7 @@ class Sampler:
 
     def poll(self, now_s: float) -> Sample | None:
         """The sample due at ``now_s`` (s, never going back), or None."""
-        if not (isinstance(now_s, (int, float)) and math.isfinite(now_s)):
-            raise ParameterError(f"now_s must be a finite time in seconds, got {now_s!r}")
+        now_s = finite_float(now_s, "now_s (s)", ParameterError)
         self._ready += self._grouper.advance(now_s)
         if self._ready:
             groups, self._ready = self._ready, []

@@ -101,12 +101,10 @@ class RunLogWriter:
         return record
 
 
-def read_run_log(path: str | Path) -> tuple[dict, list[dict]]:
-    """The header and the sample records. A last line cut short by a crash is ignored; any
-    other unreadable line raises :class:`RunLogError`."""
+def read_json_lines(path: str | Path) -> list[dict]:
+    """Every record of a JSON-lines log (a run log, the simulated fleet's truth log). A last line
+    cut short by a crash is ignored; any other unreadable line raises :class:`RunLogError`."""
     lines = Path(path).read_text(encoding="utf-8").splitlines()
-    if not lines:
-        raise RunLogError(f"{path}: empty run log")
     records = []
     for number, line in enumerate(lines, start=1):
         try:
@@ -115,10 +113,24 @@ def read_run_log(path: str | Path) -> tuple[dict, list[dict]]:
             if number == len(lines):
                 break  # the run died mid-line
             raise RunLogError(f"{path}:{number}: not JSON ({exc.msg})") from None
+    return records
+
+
+def read_run_records(path: str | Path) -> tuple[dict, list[dict]]:
+    """The header and every later record of a run log (samples and events, in order)."""
+    records = read_json_lines(path)
+    if not records:
+        raise RunLogError(f"{path}: empty run log")
     header = records[0]
     if header.get("type") != "header" or header.get("version") != LOG_VERSION:
         raise RunLogError(f"{path}:1: not an mpc-track run log of version {LOG_VERSION}")
-    return header, [r for r in records[1:] if r.get("type") == "sample"]
+    return header, records[1:]
+
+
+def read_run_log(path: str | Path) -> tuple[dict, list[dict]]:
+    """The header and the sample records (see :func:`read_run_records`)."""
+    header, records = read_run_records(path)
+    return header, [r for r in records if r.get("type") == "sample"]
 
 
 @dataclass(frozen=True)

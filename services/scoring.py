@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.runlog import RunLogError, read_run_log
+from mpc_track.services.runlog import RunLogError, read_json_lines, read_run_log
 from mpc_track.services.simulation import Record
 
 __all__ = ["final_scale", "read_truth_log", "record_from_run", "reframe", "report_run_directory", "write_truth_log"]
@@ -26,15 +26,7 @@ __all__ = ["final_scale", "read_truth_log", "record_from_run", "reframe", "repor
 def read_truth_log(path: str | Path) -> tuple[dict, list[dict]]:
     """The simulated fleet's truth log: its header and its ``state`` rows (a last line cut short
     by a crash is ignored)."""
-    lines = Path(path).read_text(encoding="utf-8").splitlines()
-    rows = []
-    for number, line in enumerate(lines, start=1):
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            if number == len(lines):
-                break
-            raise RunLogError(f"{path}:{number}: not JSON") from None
+    rows = read_json_lines(path)
     if not rows or rows[0].get("type") != "header":
         raise RunLogError(f"{path}:1: not a truth log of the simulated fleet (no header)")
     return rows[0], [r for r in rows[1:] if r.get("type") == "state"]

@@ -28,7 +28,7 @@ import numpy as np
 
 from mpc_track.models.vessel import DUCKLING
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.runlog import RunLogError, read_run_log
+from mpc_track.services.runlog import RunLogError, read_run_records
 from mpc_track.services.scoring import read_truth_log, reframe
 from mpc_track.services.service import OperatorError, ServiceSummary, TrackingService
 from mpc_track.services.web.server import DisplayServer, HttpSettings
@@ -166,10 +166,9 @@ class RecordingSource:
         if not run_log.is_file():
             raise RunLogError(f"{run_log}: missing (mpc-track view takes a run directory holding run.jsonl, "
                               "or a run log)")
-        header, samples = read_run_log(run_log)
-        # read_run_log keeps the samples only; the event lines are picked out of the same text
-        events = [json.loads(line) for line in run_log.read_text(encoding="utf-8").splitlines()
-                  if line.startswith('{"type": "event"')]
+        header, records = read_run_records(run_log)
+        samples = [r for r in records if r.get("type") == "sample"]
+        events = [r for r in records if r.get("type") == "event"]
         truth_log = run_log.parent / "truth.jsonl"
         truth = []
         if truth_log.is_file():

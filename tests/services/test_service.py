@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mpc_track.services.mission import free_udp_port
 from mpc_track.services.runlog import read_run_log, replay
 from mpc_track.services.service import TrackingService
 from mpc_track.services.service_config import load_service_config
@@ -22,16 +23,10 @@ SPEEDUP = 10.0
 GUIDED, HOLD, RTL = 15, 4, 11
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @asynccontextmanager
 async def fleet_and_service(tmp_path: Path, fleet: dict | None = None, service: dict | None = None):
     """A simulated fleet and a service wired to it on 127.0.0.1; yields (fleet, service)."""
-    gcs_port, tbr_port = free_port(), free_port()
+    gcs_port, tbr_port = free_udp_port(), free_udp_port()
     fleet_config = FleetConfig(**{"boats": 3, "gcs": (("127.0.0.1", gcs_port),), "tbr": ("127.0.0.1", tbr_port),
                                   "speedup": SPEEDUP, "target": "stationary", "seed": 3,
                                   "params": {"FS_GCS_ENABLE": 1.0}, "truth_path": str(tmp_path / "truth.jsonl"),

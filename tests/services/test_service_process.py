@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from mpc_track.services.mission import free_udp_port
 from mpc_track.services.runlog import RunLogError, read_run_log, replay
 from mpc_track.services.scoring import read_truth_log
 
@@ -22,18 +22,12 @@ SPEEDUP = 10.0
 FS_GCS_TIMEOUT_S = 5.0
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class Mission:
     """A simulated fleet process and the ports a service must use."""
 
     def __init__(self, tmp_path: Path, *extra: str):
         self.dir = tmp_path
-        self.gcs, self.tbr = free_port(), free_port()
+        self.gcs, self.tbr = free_udp_port(), free_udp_port()
         self.truth = tmp_path / "truth.jsonl"
         self.fleet = subprocess.Popen(
             [sys.executable, "-m", "mpc_track.services.sitl", "--boats", "3", "--gcs", f"udp:127.0.0.1:{self.gcs}",

@@ -4,7 +4,9 @@ HOLD within FS_GCS_TIMEOUT + 1 s of simulated time, seen in the boat's own HEART
 import threading
 
 from pymavlink.dialects.v20 import ardupilotmega as M
-from test_sitl_support import GroundStation, free_udp_port, running_fleet, wait_until
+from test_sitl_support import GroundStation, running_fleet, wait_until
+
+from mpc_track.services.mission import free_udp_port
 
 SPEEDUP = 10.0
 TIMEOUT_S = 5.0

@@ -9,9 +9,10 @@ import math
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
-from test_sitl_support import GroundStation, free_udp_port, running_fleet, wait_until
+from test_sitl_support import GroundStation, running_fleet, wait_until
 
 from mpc_track.models.vessel import DUCKLING, propulsion_power_w
+from mpc_track.services.mission import free_udp_port
 from mpc_track.services.receivers import parse_tbr_line
 from mpc_track.services.sitl.faults import Faults, SilentWindow, parse_window
 from mpc_track.services.sitl.fleet import Fleet, FleetConfig

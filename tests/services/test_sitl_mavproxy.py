@@ -1,7 +1,9 @@
 """MAVProxy flies a simulated boat with its own commands on its stdin: GUIDED, arm, and
 ``guided LAT LON 0``; the boat (the plant's truth) moves to the point."""
 
-from test_sitl_support import MavProxy, free_udp_port, running_fleet, wait_arrival, wait_until
+from test_sitl_support import MavProxy, running_fleet, wait_arrival, wait_until
+
+from mpc_track.services.mission import free_udp_port
 
 
 def fly_with_mavproxy(mavproxy, fleet, north_m=60.0):

@@ -14,7 +14,9 @@ from mavsdk import ComponentType  # noqa: E402
 from mavsdk.asyncio import Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
-from test_sitl_support import free_udp_port, running_fleet  # noqa: E402
+from test_sitl_support import running_fleet  # noqa: E402
+
+from mpc_track.services.mission import free_udp_port  # noqa: E402
 
 WALL_TIMEOUT_S = 30.0
 

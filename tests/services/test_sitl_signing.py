@@ -8,9 +8,10 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 from test_sitl_mavproxy import fly_with_mavproxy
-from test_sitl_support import LOCALHOST, GroundStation, MavProxy, free_udp_port, running_fleet, wait_arrival, wait_until
+from test_sitl_support import LOCALHOST, GroundStation, MavProxy, running_fleet, wait_arrival, wait_until
 
 from mpc_track.services.mavlink.signing import key_from_passphrase, signing_timestamp_now
+from mpc_track.services.mission import free_udp_port
 
 PASSPHRASE = "duckling-fleet"
 KEY = key_from_passphrase(PASSPHRASE)

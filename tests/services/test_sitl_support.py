@@ -11,7 +11,6 @@ import asyncio
 import math
 import os
 import queue
-import socket
 import threading
 import time
 from contextlib import contextmanager
@@ -22,12 +21,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mpc_track.services.sitl.fleet import Fleet, FleetConfig
 
 LOCALHOST = "127.0.0.1"
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((LOCALHOST, 0))
-        return s.getsockname()[1]
 
 
 class FleetThread:
