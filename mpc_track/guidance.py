@@ -17,6 +17,22 @@ Two kinds (:data:`GUIDANCE_KINDS`):
     target's constant-velocity prediction one sample ahead, x̂_T + v̂_T·τ (:meth:`Guidance.aim`),
     where the target will be when the boats arrive, instead of where it was (a lag of ≈ v_T·τ).
     Moves shorter than ``deadband_m`` hold (noise, not motion).
+
+    With ``correction_time_s`` T_c and ``integral_time_s`` T_i the cruise speed is that of a
+    velocity command with feed-forward and a PI correction::
+
+        e_i = x_i^plan − x_i − v̂_T·τ                (where the plan wants boat i beyond just
+                                                      moving on with the formation)
+        I_i ← clip(I_i + e_i·τ/T_i, ±integral_limit_m)           (:meth:`Guidance.integrate`)
+        v_i = v̂_T + (e_i + I_i)/T_c,   move = v_i·τ
+
+    T_c = τ without an integral is the plain cruise above (move = x_i^plan − x_i). A longer
+    T_c spreads a correction over several samples, so the boats answer less to the estimate's
+    sample-to-sample noise (propulsion power ∝ speed³ makes every jolt dear) at the price of a
+    slower formation; the integral removes the steady lag such a slow correction leaves when
+    the boats make a little less than their commanded speed over ground (heading changes with
+    the autopilot's yaw priority, :mod:`mpc_track.models.autopilot`). The trade-off is
+    measured in ``benchmarks/energy.py``.
 """
 
 from __future__ import annotations
@@ -64,6 +80,12 @@ class Guidance:
         "cruise": extra distance beyond the arrival radius, m (room for a late sample).
     deadband_m : float
         "cruise": moves shorter than this hold, m (of the order of the GPS noise).
+    correction_time_s : float or None
+        "cruise": T_c, s (None: τ, the plain cruise).
+    integral_time_s : float or None
+        "cruise": T_i of the integral correction, s (None: no integral).
+    integral_limit_m : float
+        "cruise": bound on each component of the integral I_i, m (anti-windup).
     """
 
     tau_s: float = 8.0
@@ -73,12 +95,18 @@ class Guidance:
     kind: str = "paper"
     lead_margin_m: float = 2.0
     deadband_m: float = 1.5
+    correction_time_s: float | None = None
+    integral_time_s: float | None = None
+    integral_limit_m: float = 8.0
 
     def __post_init__(self):
         # stored as plain floats, so the object compares, hashes and serialises by value
         for name in ("tau_s", "max_speed_mps"):
             object.__setattr__(self, name, check_positive(getattr(self, name), f"Guidance.{name}"))
-        for name in ("min_speed_mps", "hold_radius_m", "lead_margin_m", "deadband_m"):
+        for name in ("correction_time_s", "integral_time_s"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, check_positive(getattr(self, name), f"Guidance.{name} (s)"))
+        for name in ("min_speed_mps", "hold_radius_m", "lead_margin_m", "deadband_m", "integral_limit_m"):
             object.__setattr__(self, name, check_non_negative(getattr(self, name), f"Guidance.{name}"))
         if self.min_speed_mps > self.max_speed_mps:
             raise ParameterError(
@@ -99,26 +127,54 @@ class Guidance:
             return x_t
         return x_t + self.tau_s * check_point(velocity_mps, "target velocity")
 
-    def command(self, positions, planned) -> GuidanceCommand:
+    @property
+    def has_integral(self) -> bool:
+        """Whether :meth:`command` takes an integral (cruise with ``integral_time_s``)."""
+        return self.kind == "cruise" and self.integral_time_s is not None
+
+    def formation_error(self, positions, planned, formation_velocity_mps) -> np.ndarray:
+        """e_i = x_i^plan − x_i − v̂_T·τ (n, 2), m (module docstring)."""
+        here = check_positions(positions, len(np.asarray(positions)), "boat positions")
+        there = check_positions(planned, len(here), "planned positions")
+        return there - here - self.tau_s * check_point(formation_velocity_mps, "formation velocity")
+
+    def integrate(self, integral_m, error_m) -> np.ndarray:
+        """I + e·τ/T_i, each component clipped to ±``integral_limit_m`` (n, 2), m; ``integral_m``
+        unchanged without an integral."""
+        integral = np.asarray(integral_m, float)
+        if not self.has_integral:
+            return integral.copy()
+        grown = integral + np.asarray(error_m, float) * self.tau_s / self.integral_time_s
+        return np.clip(grown, -self.integral_limit_m, self.integral_limit_m)
+
+    def command(self, positions, planned, formation_velocity_mps=None, integral_m=None) -> GuidanceCommand:
         """Waypoints, speeds and holds for moving the boats to ``planned`` by the next sample.
 
-        Speed = ‖plan − position‖/τ clipped to [min, max] speed (silently: a move longer than
-        max_speed·τ simply takes more than one sample). "paper": waypoint = plan, hold inside
-        the hold radius. "cruise": waypoint = plan + (R + lead margin)·unit(plan − position),
-        hold inside the dead band. A holding boat gets speed 0 and its own position.
+        "paper": speed = ‖plan − position‖/τ, waypoint = plan, hold inside the hold radius.
+        "cruise": move = v_i·τ with v_i of the module docstring (``formation_velocity_mps``
+        v̂_T (2,) m/s, default 0; ``integral_m`` I (n, 2) m, default 0), speed = ‖move‖/τ,
+        waypoint = position + move + (R + lead margin)·unit(move), hold inside the dead band.
+        Speeds are clipped to [min, max] speed (silently: a move longer than max_speed·τ
+        simply takes more than one sample). A holding boat gets speed 0 and its own position.
         """
         here = check_positions(positions, len(np.asarray(positions)), "boat positions")
         there = check_positions(planned, len(here), "planned positions")
-        move = there - here
-        distance = np.linalg.norm(move, axis=1)
-        speeds = np.clip(distance / self.tau_s, self.min_speed_mps, self.max_speed_mps)
         if self.kind == "paper":
+            distance = np.linalg.norm(there - here, axis=1)
+            speeds = np.clip(distance / self.tau_s, self.min_speed_mps, self.max_speed_mps)
             hold = distance < self.hold_radius_m
             waypoints = there
         else:
+            ff = np.zeros(2) if formation_velocity_mps is None else formation_velocity_mps
+            correction = self.formation_error(here, there, ff)
+            if integral_m is not None:
+                correction = correction + check_positions(integral_m, len(here), "integral (m)")
+            move = self.tau_s * (np.asarray(ff, float) + correction / (self.correction_time_s or self.tau_s))
+            distance = np.linalg.norm(move, axis=1)
+            speeds = np.clip(distance / self.tau_s, self.min_speed_mps, self.max_speed_mps)
             hold = distance < max(self.deadband_m, 1e-9)
             unit = move / np.where(hold, 1.0, distance)[:, None]
-            waypoints = there + (self.hold_radius_m + self.lead_margin_m) * unit
+            waypoints = here + move + (self.hold_radius_m + self.lead_margin_m) * unit
         speeds[hold] = 0.0
         waypoints = np.where(hold[:, None], here, waypoints)
         return GuidanceCommand(waypoints=waypoints, speeds_mps=speeds, hold=hold)

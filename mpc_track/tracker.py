@@ -196,6 +196,7 @@ class Tracker:
             tuple(range(self.formation.n)): planner}
         self._last_estimate: Estimate | None = None  # what the last step estimated, for a re-plan
         self._last_valid: Estimate | None = None  # the last valid estimate, for a lost track
+        self._integral = np.zeros((self.formation.n, 2))  # the cruise guidance's I_i, m (per boat)
 
     def alpha_for(self, fleet: FleetState, overrides: Overrides = NO_OVERRIDES) -> np.ndarray:
         """α (n,) for this sample: the overrides' or the configured α, times the battery rule's
@@ -251,6 +252,21 @@ class Tracker:
         moved = replace(last, t_s=t_s, position=last.position + last.velocity * (t_s - last.t_s))
         return self._plan(t_s, fleet, moved, overrides)
 
+    def _integrate(self, estimate: Estimate, alive: np.ndarray, plan: Plan, here: np.ndarray,
+                   velocity: np.ndarray) -> np.ndarray | None:
+        """The cruise guidance's integral of the alive boats (None without one), grown by this
+        plan's formation error; it restarts from 0 for a boat that was not planned for and
+        for all while the track is lost (the error then is the recovery's, not a lag)."""
+        if not self.guidance.has_integral:
+            return None
+        self._integral[~alive] = 0.0
+        if not estimate.valid:
+            self._integral[:] = 0.0
+            return self._integral[alive]
+        error = self.guidance.formation_error(here[alive], plan.positions, velocity)
+        self._integral[alive] = self.guidance.integrate(self._integral[alive], error)
+        return self._integral[alive]
+
     def _check(self, fleet: FleetState, overrides: Overrides) -> None:
         n = self.formation.n
         if overrides.alpha is not None and len(overrides.alpha) != n:
@@ -285,7 +301,8 @@ class Tracker:
         if not plan.success:
             return replace(hold_all, plan=plan, alpha=alpha,
                            events=events + [f"planner failed ({plan.status}): holding"])
-        command = self.guidance.command(here[alive], plan.positions)
+        command = self.guidance.command(here[alive], plan.positions, velocity, self._integrate(estimate, alive, plan,
+                                                                                             here, velocity))
         waypoints, speeds, hold = here.copy(), np.zeros(n), np.ones(n, bool)
         waypoints[alive], speeds[alive], hold[alive] = command.waypoints, command.speeds_mps, command.hold
         return Commands(t_s, waypoints, speeds, hold, estimate, plan, events, alpha)

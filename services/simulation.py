@@ -78,7 +78,9 @@ class SimulationConfig:
     ``channel`` (None: the scenario's) is the water as it is; the estimator is tuned to it
     except for c, which it takes from ``assumed_sound_speed_mps`` (None: the scenario's
     assumption, else the true c). ``cascade_options`` are :class:`CascadeConfig` fields set
-    beyond the channel's (name, value) pairs, e.g. to switch a robustness feature off.
+    beyond the channel's (name, value) pairs, e.g. to switch a robustness feature off;
+    ``guidance_options`` likewise :class:`~mpc_track.guidance.Guidance` fields (e.g. the cruise
+    guidance's ``correction_time_s``).
     """
 
     seed: int = 0
@@ -94,6 +96,7 @@ class SimulationConfig:
     channel: ChannelParams | None = None
     assumed_sound_speed_mps: float | None = None
     cascade_options: tuple[tuple[str, object], ...] = ()
+    guidance_options: tuple[tuple[str, object], ...] = ()
     ideal_boats: bool = False
     guidance: str = "paper"
     planner_kind: str = "one-step"
@@ -140,7 +143,8 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
         formation=Formation.regular_polygon(scenario.n, scenario.radius_m),
         planner=PlannerConfig(alpha=tuple(scenario.alpha), solver=config.solver,
                               max_step_m=max_speed * scenario.tau_s, tau_s=scenario.tau_s, vessel=config.vessel),
-        guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed, kind=config.guidance),
+        guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed, kind=config.guidance,
+                          **dict(config.guidance_options)),
         estimator="cascade" if config.estimator == "cascade" else "external",
         cascade=CascadeConfig(**{
             "sound_speed_mps": assumed_sound_speed_mps(scenario, config), "receiver_depth_m": ch.receiver_depth_m,

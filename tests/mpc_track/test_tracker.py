@@ -110,3 +110,22 @@ def test_overrides_change_alpha_and_the_formations_size_for_one_sample():
         tracker.step(16.0, fleet, (), Overrides(alpha=(1.0, 1.0)))
     with pytest.raises(ParameterError, match="scale"):
         Overrides(scale=0.0)
+
+
+def test_cruise_integral_sums_the_formation_error_and_restarts_for_a_lost_track_or_boat():
+    f = Formation.regular_polygon(3, 50)
+    guidance = Guidance(kind="cruise", correction_time_s=24.0, integral_time_s=40.0)
+    estimator = FixedEstimator([0.0, 0.0])
+    tracker = Tracker(FormationPlanner(f), estimator, guidance)
+    start = f.shape + np.array([[3.0, 0.0], [0.0, -2.0], [1.0, 1.0]])
+    out = tracker.step(8.0, fleet(start), [])
+    first = guidance.integrate(np.zeros((3, 2)), guidance.formation_error(start, out.plan.positions, np.zeros(2)))
+    np.testing.assert_allclose(tracker._integral, first)
+    expected = guidance.command(start, out.plan.positions, np.zeros(2), first)
+    np.testing.assert_allclose(out.waypoints, expected.waypoints)
+    tracker.step(16.0, fleet(start, alive=[True, False, True]), [])
+    np.testing.assert_array_equal(tracker._integral[1], [0.0, 0.0])
+    assert np.all(tracker._integral[[0, 2]] != 0.0)
+    estimator.valid = False  # lost after a lock: the recovery moves the boats, the integral restarts
+    tracker.step(24.0, fleet(start), [])
+    np.testing.assert_array_equal(tracker._integral, np.zeros((3, 2)))
