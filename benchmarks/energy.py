@@ -22,7 +22,8 @@ fish-r50) and each way of commanding the boats it prints medians over the seeds 
   target does about this well (the centroid error counts every second, the prediction
   error the sample instants), and one that saves energy by answering the estimate slowly
   does worse (measured: smoothing the estimates before predicting only raises it);
-  **est** — the estimation RMSE, m, and its ratio to the paper guidance's (goal within 10 %).
+  **est** — the estimation RMSE, m, and its ratio to the paper guidance's, seed by seed (the
+  median of the paired ratios, :func:`paired_ratio`; goal within 10 %).
 
 Variants: ``paper`` (the paper's guidance, one-step V_tot), ``cruise`` (cruise guidance,
 one-step V_tot), ``mpc``, ``mpc-W100`` and ``mpc-λ2`` (cruise guidance, the predictive planner
@@ -120,6 +121,14 @@ def median(rows, key):
     return statistics.median(r[key] for r in rows)
 
 
+def paired_ratio(rows, reference, key) -> float:
+    """Median over the seeds of ``key``'s ratio to the reference run of the same seed: the
+    same water and the same fish, so the spread between seeds (RMSE 1.8–4.6 m on fish-unequal)
+    does not decide which median happens to be picked."""
+    by_seed = {r["seed"]: r[key] for r in reference}
+    return statistics.median(r[key] / by_seed[r["seed"]] for r in rows)
+
+
 def verdict(ok: bool) -> str:
     return "PASS" if ok else "MISS"
 
@@ -128,17 +137,18 @@ def tracking_table(results) -> None:
     print(f"{'scenario':10} {'variant':9} {'E/boat':>7} {'bound':>6} {'E/bound':>8} {'follow':>7} {'floor':>6} "
           f"{'E/floor':>7} {'centroid':>9} {'pred':>6} {'est':>6} {'est/paper':>9}   energy  centroid  est")
     for name in SCENARIOS:
-        paper_est = median([r for r in results if r["scenario"] == name and r["variant"] == "paper"], "est_m")
+        paper = [r for r in results if r["scenario"] == name and r["variant"] == "paper"]
         for variant in VARIANTS:
             rows = [r for r in results if r["scenario"] == name and r["variant"] == variant]
             ratio = statistics.median(r["energy_wh"] / r["bound_wh"] for r in rows)
             over_floor = statistics.median(r["energy_wh"] / r["floor_wh"] for r in rows)
             centroid, est = median(rows, "centroid_m"), median(rows, "est_m")
+            est_ratio = paired_ratio(rows, paper, "est_m")
             print(f"{name:10} {variant:9} {median(rows, 'energy_wh'):7.1f} {median(rows, 'bound_wh'):6.1f} "
                   f"{ratio:8.2f} {median(rows, 'follow_wh'):7.1f} {median(rows, 'floor_wh'):6.1f} {over_floor:7.2f} "
-                  f"{centroid:8.2f}m {median(rows, 'prediction_m'):5.2f}m {est:5.2f}m {est / paper_est:9.2f}"
+                  f"{centroid:8.2f}m {median(rows, 'prediction_m'):5.2f}m {est:5.2f}m {est_ratio:9.2f}"
                   f"   {verdict(ratio <= GOAL_RATIO)}    {verdict(centroid <= GOAL_CENTROID_M)}      "
-                  f"{verdict(est <= GOAL_EST * paper_est)}")
+                  f"{verdict(est_ratio <= GOAL_EST)}")
 
 
 def battery_table(results) -> None:
@@ -148,8 +158,8 @@ def battery_table(results) -> None:
         fixed = [r for r in results if r["variant"] == f"{kind} fixed α"]
         for variant in (f"{kind} fixed α", f"{kind} battery α"):
             rows = [r for r in results if r["variant"] == variant]
-            ratio = statistics.median(r["reserve_s"] / f["reserve_s"] for r, f in zip(rows, fixed))
-            est_ratio = median(rows, "est_m") / median(fixed, "est_m")
+            ratio = paired_ratio(rows, fixed, "reserve_s")
+            est_ratio = paired_ratio(rows, fixed, "est_m")
             how = "".join("r" if r["reserve_reached"] else "p" for r in rows)
             print(f"{variant:18} {median(rows, 'reserve_s'):8.0f}s {ratio:6.2f} {median(rows, 'est_m'):5.2f}m "
                   f"{est_ratio:9.2f}   {verdict(ratio >= GOAL_RESERVE) if 'battery' in variant else '    '}     "

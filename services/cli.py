@@ -113,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--guidance", choices=("paper", "cruise"), default="paper",
                      help="paper: waypoint = plan (default); cruise: waypoint beyond the arrival radius, "
                      "target velocity fed forward")
+    sim.add_argument("--correction-time", type=float, metavar="S",
+                     help="cruise: spread each correction over S seconds (default tau: the plain cruise)")
+    sim.add_argument("--integral-time", type=float, metavar="S",
+                     help="cruise: integral time of the correction, s (default: no integral)")
     sim.add_argument("--planner", choices=("one-step", "mpc"), default="one-step",
                      help="one-step argmin V_tot (default) or the predictive, energy-aware MPC")
     sim.add_argument("--battery-alpha", action="store_true", help="raise alpha of boats low on battery (tracker rule)")
@@ -304,7 +308,8 @@ def _simulate(args) -> int:
     )
     config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire,
                                          guidance=args.guidance, planner_kind=args.planner,
-                                         battery_alpha=args.battery_alpha)
+                                         battery_alpha=args.battery_alpha,
+                                         guidance_options=_guidance_options(args))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with runlog.RunLogWriter(out / "run.jsonl", simulation.tracker_config(scenario, config),
@@ -380,6 +385,15 @@ def _reprocess(args) -> int:
                  f"(x{result['smoothed_over_online']:.2f})")
     print(line + f"; wrote {args.dir}/smoothed.jsonl and reprocess.json")
     return EXIT_OK
+
+
+def _guidance_options(args) -> tuple[tuple[str, float], ...]:
+    """The cruise guidance's correction settings given on the command line."""
+    options = (("correction_time_s", args.correction_time), ("integral_time_s", args.integral_time))
+    given = tuple((name, value) for name, value in options if value is not None)
+    if given and args.guidance != "cruise":
+        raise UsageError("--correction-time and --integral-time shape the cruise guidance: add --guidance cruise")
+    return given
 
 
 def _run(args) -> int:

@@ -125,6 +125,9 @@ class ServiceConfig:
     guidance : str
         "paper" (waypoint = plan, speed = distance/τ) or "cruise" (the waypoint beyond the plan
         by the arrival radius, the target's velocity fed forward: no sprint-and-stop).
+    correction_time_s, integral_time_s : float or None
+        The cruise guidance's PI correction, s (:class:`~mpc_track.guidance.Guidance`; None: τ
+        and no integral, the plain cruise).
     planner : str
         "one-step" (argmin V_tot, the paper's) or "mpc" (a receding horizon over the estimator's
         prediction with the vessel's energy).
@@ -168,6 +171,8 @@ class ServiceConfig:
     alpha: float = 0.05
     solver: str = "ipopt"
     guidance: str = "paper"
+    correction_time_s: float | None = None
+    integral_time_s: float | None = None
     planner: str = "one-step"
     battery_alpha: bool = False
     tau_s: float = 8.0
@@ -268,7 +273,8 @@ class ServiceConfig:
             planner=PlannerConfig(alpha=self.alphas, solver=self.solver, max_step_m=self.max_speed_mps * self.tau_s,
                                   tau_s=self.tau_s),
             guidance=Guidance(tau_s=self.tau_s, max_speed_mps=self.max_speed_mps, min_speed_mps=self.min_speed_mps,
-                              hold_radius_m=self.hold_radius_m, kind=self.guidance),
+                              hold_radius_m=self.hold_radius_m, kind=self.guidance,
+                              correction_time_s=self.correction_time_s, integral_time_s=self.integral_time_s),
             planner_kind=self.planner,
             battery_alpha=(BatteryAlpha(capacity_wh=DUCKLING.battery_energy_wh,
                                         reserve_fraction=self.battery_reserve_pct / 100.0)

@@ -105,6 +105,8 @@ def test_cli_simulate_writes_summary_and_plots(tmp_path, capsys):
     (["--scenario", "paper-r50", "--alpha", "a,b"], "--alpha"),
     (["--scenario", "paper-r50", "--alpha", "1,2"], "one per boat"),
     ([], "--scenario"),
+    (["--scenario", "paper-r50", "--correction-time", "24"], "add --guidance cruise"),
+    (["--scenario", "paper-r50", "--guidance", "cruise", "--correction-time", "0"], "correction_time_s"),
 ])
 def test_cli_simulate_bad_input_is_one_clear_line(argv, message, capsys, tmp_path):
     assert main(["simulate", *argv, "--out", str(tmp_path), "--no-progress"]) == 2
@@ -145,3 +147,18 @@ def test_truth_estimator_remains_for_comparisons():
     assert summary["crlb_m"]["median"] is None
     with pytest.raises(ValueError, match="unknown estimator"):
         SimulationConfig(estimator="oracle")
+
+
+def test_cli_cruise_correction_reaches_the_run_log_and_the_service_config(tmp_path):
+    from mpc_track.config import TrackerConfig
+    from mpc_track.services.runlog import read_run_log
+    from mpc_track.services.service_config import load_service_config
+
+    assert main(["simulate", "--scenario", "paper-r50", "--duration", "40", "--guidance", "cruise",
+                 "--correction-time", "24", "--integral-time", "60", "--out", str(tmp_path), "--no-progress"]) == 0
+    guidance = TrackerConfig.from_dict(read_run_log(tmp_path / "run.jsonl")[0]["tracker"]).guidance
+    assert (guidance.kind, guidance.correction_time_s, guidance.integral_time_s) == ("cruise", 24.0, 60.0)
+    toml = tmp_path / "service.toml"
+    toml.write_text('boats = [1, 2, 3]\nguidance = "cruise"\ncorrection_time_s = 24\nintegral_time_s = 60\n')
+    guidance = load_service_config(toml).tracker_config().guidance
+    assert (guidance.correction_time_s, guidance.integral_time_s) == (24.0, 60.0)
