@@ -16,11 +16,14 @@ the seeds), the median time without a valid estimate after the first lock, and t
 re-acquisition: the most pings, over all losses, from the first sample at which the target
 is inside the boats' triangle again to a valid estimate.
 
-*before* is the cascade with the robustness features of issue 11 switched off
-(:data:`BEFORE`), *after* the defaults; both on the same seeds, side by side, with the
-ratio of median RMSEs. For *after*, every run is also recorded (run.jsonl, truth.jsonl in a
-temporary directory) and reprocessed by :mod:`mpc_track.services.reprocess`: the last column
-is the median over the seeds of smoothed RMSE / online RMSE (goal ≤ 0.8).
+Estimators, side by side on the same seeds (``--variants``, default ``cascade,window``):
+*cascade* is :class:`~mpc_track.estimation.cascade.TdoaCascade` at its defaults, *window* the
+sliding-window robust least squares (:mod:`mpc_track.estimation.window`), *before* the
+cascade with the robustness features of issue 11 switched off (:data:`BEFORE`); the ratio
+column is the median RMSE of the last variant over the first's. With ``--smooth`` every run
+of the last variant is also recorded (run.jsonl, truth.jsonl in a temporary directory) and
+reprocessed by :mod:`mpc_track.services.reprocess`: the last column is the median over the
+seeds of smoothed RMSE / online RMSE (goal ≤ 0.8).
 """
 
 from __future__ import annotations
@@ -60,6 +63,8 @@ BEFORE: tuple[tuple[str, object], ...] = (
     ("repeat_gating_is_miss", False), ("partial_maneuvers", True), ("receiver_position_bias_sigma_m", 0.0),
 
 )
+#: variant → (SimulationConfig.estimator, cascade_options)
+VARIANTS = {"before": ("cascade", BEFORE), "cascade": ("cascade", ()), "window": ("window", ())}
 LIMIT_M = 25.0
 
 
@@ -95,11 +100,12 @@ def _inside(polygon: np.ndarray, point: np.ndarray) -> bool:
     return bool(np.all(edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0] >= 0))
 
 
-def run(condition, seed: int, options, smooth: bool) -> dict:
+def run(condition, seed: int, variant: str, smooth: bool) -> dict:
     name, overrides, channel = condition
     overrides = dict(overrides)
     scenario = scenarios.get_scenario(overrides.pop("name", "paper-r50")).with_overrides(**overrides)
-    config = SimulationConfig(seed=seed, channel=channel, cascade_options=options)
+    estimator, options = VARIANTS[variant]
+    config = SimulationConfig(seed=seed, channel=channel, estimator=estimator, cascade_options=options)
     with tempfile.TemporaryDirectory() as directory:
         if smooth:
             with RunLogWriter(Path(directory) / "run.jsonl", tracker_config(scenario, config),
@@ -114,6 +120,7 @@ def run(condition, seed: int, options, smooth: bool) -> dict:
     return {"max": errors["max"], "rmse": errors["rmse"], "gap_s": errors["time_without_estimate_s"],
             "outside": consistency["outside_3sigma_fraction"] or 0.0, "valid": int(valid.sum()),
             "reacquire": reacquisition_pings(record, scenario.tau_s), "cpu_s": record.cpu_s,
+            "samples": len(record.sample_t_s),
             "smoothed_over_online": smoothed}
 
 
@@ -128,6 +135,7 @@ def table(results: dict) -> dict:
                                     / max(1, sum(r["valid"] for r in runs))),
             "median_gap_s": float(np.median([r["gap_s"] for r in runs])),
             "worst_reacquire_pings": int(max(r["reacquire"] for r in runs)),
+            "cpu_ms": float(np.mean([r["cpu_s"] for r in runs])) * 1e3 / max(1, np.mean([r["samples"] for r in runs])),
             "smoothed_over_online": (float(np.median([r["smoothed_over_online"] for r in runs]))
                                      if all(r["smoothed_over_online"] for r in runs) else None),
         }
@@ -139,31 +147,42 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=20, help="seeds per condition (default 20)")
     parser.add_argument("--only", metavar="TEXT", help="run only the conditions whose name contains TEXT")
     parser.add_argument("--json", metavar="FILE", help="also write the tables as JSON")
+    parser.add_argument("--variants", default="cascade,window",
+                        help=f"comma-separated estimators to compare, of {sorted(VARIANTS)} (default cascade,window)")
+    parser.add_argument("--smooth", action="store_true", help="reprocess the last variant's runs with the smoother")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be >= 1")
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    if not variants or any(v not in VARIANTS for v in variants):
+        parser.error(f"--variants must name some of {sorted(VARIANTS)}, got {args.variants!r}")
     conditions = [c for c in CONDITIONS if args.only is None or args.only in c[0]]
     start = time.perf_counter()
     tables = {}
-    for label, options in (("before", BEFORE), ("after", ())):
-        results = {c[0]: [run(c, seed, options, label == "after") for seed in range(args.seeds)]
-                   for c in conditions}
+    for label in variants:
+        smooth = args.smooth and label == variants[-1]
+        results = {c[0]: [run(c, seed, label, smooth) for seed in range(args.seeds)] for c in conditions}
         tables[label] = table(results)
     print(f"{args.seeds} seeds per condition, paper-r50 700 s; {time.perf_counter() - start:.0f} s wall "
           "(shared machine)\n")
-    print("| condition | before: > 25 m | after: > 25 m | worst max m (b → a) | median RMSE m (b → a) | ratio "
-          "| outside 3σ % (b → a) | median gap s (b → a) | worst re-acquire pings (b → a) | smoothed/online |")
+    first, last = variants[0], variants[-1]
+    arrow = " → ".join(variants)
+    print(f"| condition ({arrow}) | > 25 m | worst max m | median RMSE m | RMSE ratio {last}/{first} "
+          "| outside 3σ % | median gap s | worst re-acquire pings | mean CPU ms/sample | smoothed/online |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for name in tables["after"]:
-        b, a = tables["before"][name], tables["after"][name]
-        print(f"| {name} | {b['above_25m']}/{b['seeds']} | {a['above_25m']}/{a['seeds']} "
-              f"| {b['worst_max_m']:.1f} → {a['worst_max_m']:.1f} "
-              f"| {b['median_rmse_m']:.2f} → {a['median_rmse_m']:.2f} "
-              f"| {a['median_rmse_m'] / b['median_rmse_m']:.2f} "
-              f"| {100 * b['outside_3sigma']:.1f} → {100 * a['outside_3sigma']:.1f} "
-              f"| {b['median_gap_s']:.0f} → {a['median_gap_s']:.0f} "
-              f"| {b['worst_reacquire_pings']} → {a['worst_reacquire_pings']} "
-              f"| {a['smoothed_over_online'] or float('nan'):.2f} |")
+    for name in tables[last]:
+        rows = [tables[v][name] for v in variants]
+
+        def cells(key, fmt, rows=rows):
+            return " → ".join(fmt.format(r[key]) for r in rows)
+
+        above = " → ".join(f"{r['above_25m']}/{r['seeds']}" for r in rows)
+        outside = " → ".join(f"{100 * r['outside_3sigma']:.1f}" for r in rows)
+        smoothed = tables[last][name]["smoothed_over_online"]
+        print(f"| {name} | {above} | {cells('worst_max_m', '{:.1f}')} | {cells('median_rmse_m', '{:.2f}')} "
+              f"| {rows[-1]['median_rmse_m'] / rows[0]['median_rmse_m']:.2f} | {outside} "
+              f"| {cells('median_gap_s', '{:.0f}')} | {cells('worst_reacquire_pings', '{}')} "
+              f"| {cells('cpu_ms', '{:.1f}')} | {smoothed if smoothed is None else f'{smoothed:.2f}'} |")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(tables, indent=2))

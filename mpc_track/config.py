@@ -19,6 +19,7 @@ import numpy as np
 from mpc_track.errors import ConfigError, MpcTrackError
 from mpc_track.estimation import CascadeConfig, TargetEstimator, TdoaCascade
 from mpc_track.estimation.grouping import GroupingParams
+from mpc_track.estimation.window import WindowConfig, WindowEstimator
 from mpc_track.formation import Formation
 from mpc_track.guidance import Guidance
 from mpc_track.mpc import MpcConfig, PredictivePlanner
@@ -28,9 +29,13 @@ from mpc_track.tracker import BatteryAlpha, Tracker
 __all__ = ["ESTIMATORS", "PLANNER_KINDS", "TrackerConfig", "build_tracker", "dataclass_from_dict",
            "default_grouping"]
 
-#: "cascade": the TDOA cascade on the detections. "external": an estimator the runtime
+#: "cascade": the TDOA cascade on the detections. "window": the sliding-window robust least
+#: squares on them (:mod:`mpc_track.estimation.window`). "external": an estimator the runtime
 #: supplies (the simulator's truth + noise); a replay feeds it the logged estimates.
-ESTIMATORS = ("cascade", "external")
+ESTIMATORS = ("cascade", "window", "external")
+#: the estimators :func:`build_tracker` builds itself
+_BUILT = {"cascade": lambda config: TdoaCascade(config.cascade),
+          "window": lambda config: WindowEstimator(config.window)}
 #: "one-step": argmin V_tot (the paper, :class:`~mpc_track.planner.FormationPlanner`);
 #: "mpc": the receding horizon of :class:`~mpc_track.mpc.PredictivePlanner`.
 PLANNER_KINDS = ("one-step", "mpc")
@@ -56,13 +61,15 @@ class TrackerConfig:
         The planner's settings (α, solver, bounds, energy term, τ).
     guidance : Guidance
         Plan → waypoint and speed.
-    estimator : {"cascade", "external"}
+    estimator : {"cascade", "window", "external"}
         See :data:`ESTIMATORS`.
     cascade : CascadeConfig
         The TDOA cascade's settings (used when ``estimator == "cascade"``).
+    window : WindowConfig
+        The sliding-window estimator's settings (used when ``estimator == "window"``).
     grouping : GroupingParams or None
         How the runtime's :class:`~mpc_track.sampling.Sampler` groups a ping's detections;
-        None: :func:`default_grouping` of the formation and the cascade's sound speed.
+        None: :func:`default_grouping` of the formation and the estimator's sound speed.
     planner_kind : {"one-step", "mpc"}
         See :data:`PLANNER_KINDS`.
     mpc : MpcConfig
@@ -76,6 +83,7 @@ class TrackerConfig:
     guidance: Guidance = field(default_factory=Guidance)
     estimator: str = "cascade"
     cascade: CascadeConfig = field(default_factory=CascadeConfig)
+    window: WindowConfig = field(default_factory=WindowConfig)
     grouping: GroupingParams | None = None
     planner_kind: str = "one-step"
     mpc: MpcConfig = field(default_factory=MpcConfig)
@@ -91,14 +99,15 @@ class TrackerConfig:
         if self.battery_alpha is not None and not isinstance(self.battery_alpha, BatteryAlpha):
             raise ConfigError(f"battery_alpha must be a BatteryAlpha or None, got {type(self.battery_alpha).__name__}")
         for name, kind in (("planner", PlannerConfig), ("guidance", Guidance), ("cascade", CascadeConfig),
-                           ("mpc", MpcConfig)):
+                           ("window", WindowConfig), ("mpc", MpcConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise ConfigError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         if self.planner.tau_s != self.guidance.tau_s:
             raise ConfigError(f"the planner's tau_s ({self.planner.tau_s} s) and the guidance's "
                               f"({self.guidance.tau_s} s) must agree: both are the sample period")
         if self.grouping is None:
-            object.__setattr__(self, "grouping", default_grouping(self.formation, self.cascade.sound_speed_mps))
+            c = self.window.sound_speed_mps if self.estimator == "window" else self.cascade.sound_speed_mps
+            object.__setattr__(self, "grouping", default_grouping(self.formation, c))
         elif not isinstance(self.grouping, GroupingParams):
             raise ConfigError(f"grouping must be a GroupingParams or None, got {type(self.grouping).__name__}")
 
@@ -132,14 +141,14 @@ class TrackerConfig:
 
 def build_tracker(config: TrackerConfig, estimator: TargetEstimator | None = None) -> Tracker:
     """The tracker of ``config``. ``estimator`` is required when ``config.estimator`` is
-    "external" and refused otherwise."""
+    "external" and refused otherwise (the cascade and the window estimator are built here)."""
     if not isinstance(config, TrackerConfig):
         raise ConfigError(f"config must be a TrackerConfig, got {type(config).__name__}")
-    if (estimator is None) != (config.estimator == "cascade"):
+    if (estimator is None) != (config.estimator in _BUILT):
         raise ConfigError("pass an estimator exactly when config.estimator is 'external' "
                           f"(it is {config.estimator!r})")
     if estimator is None:
-        estimator = TdoaCascade(config.cascade)
+        estimator = _BUILT[config.estimator](config)
     if config.planner_kind == "mpc":
         planner = PredictivePlanner(config.formation, config.planner, config.mpc)
     else:

@@ -19,6 +19,7 @@ import numpy as np
 from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import CascadeConfig, Estimate
+from mpc_track.estimation.window import WindowConfig
 from mpc_track.formation import Formation
 from mpc_track.guidance import GUIDANCE_KINDS, Guidance
 from mpc_track.models import vessel
@@ -34,7 +35,7 @@ from mpc_track.services.scenarios import Scenario
 from mpc_track.services.tbr_emitter import format_tbr_line
 from mpc_track.tracker import BatteryAlpha, Commands, FleetState
 
-ESTIMATORS = ("cascade", "truth")
+ESTIMATORS = ("cascade", "window", "truth")
 # Lännerstasundet, Stockholm, where the paper's experiments ran (§VI)
 MISSION_ORIGIN = MissionOrigin(59.32, 18.25)
 _WIRE_EPOCH_UNIX_S = 1_780_000_000  # simulated t = 0 on the receivers' clocks
@@ -66,8 +67,9 @@ class NoisyTruthEstimator:
 class SimulationConfig:
     """Settings of one run beyond the scenario. ``physics_dt_s`` is the fixed physics step,
     ``record_dt_s`` the spacing of recorded boat/target positions (both seconds).
-    ``estimator`` is "cascade" (the TDOA cascade on the simulated pings) or "truth" (the true
-    target plus ``estimator_sigma_m`` noise, for comparisons). With ``wire`` every detection
+    ``estimator`` is "cascade" (the TDOA cascade on the simulated pings), "window" (the
+    sliding-window robust least squares on them) or "truth" (the true target plus
+    ``estimator_sigma_m`` noise, for comparisons). With ``wire`` every detection
     travels as a ``$TBR`` line (emitted, parsed, converted back), as from real receivers.
     ``ideal_boats`` replaces the duckling by single integrators (:class:`Plant` ``ideal``).
     ``guidance`` is the guidance kind ("paper" or "cruise", :mod:`mpc_track.guidance`),
@@ -78,7 +80,8 @@ class SimulationConfig:
     ``channel`` (None: the scenario's) is the water as it is; the estimator is tuned to it
     except for c, which it takes from ``assumed_sound_speed_mps`` (None: the scenario's
     assumption, else the true c). ``cascade_options`` are :class:`CascadeConfig` fields set
-    beyond the channel's (name, value) pairs, e.g. to switch a robustness feature off.
+    beyond the channel's (name, value) pairs, e.g. to switch a robustness feature off;
+    ``window_options`` likewise for :class:`WindowConfig`.
     """
 
     seed: int = 0
@@ -94,6 +97,7 @@ class SimulationConfig:
     channel: ChannelParams | None = None
     assumed_sound_speed_mps: float | None = None
     cascade_options: tuple[tuple[str, object], ...] = ()
+    window_options: tuple[tuple[str, object], ...] = ()
     ideal_boats: bool = False
     guidance: str = "paper"
     planner_kind: str = "one-step"
@@ -130,9 +134,13 @@ def assumed_sound_speed_mps(scenario: Scenario, config: SimulationConfig) -> flo
 
 def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfig:
     """The tracker configuration of a simulated run: the scenario's formation and α, the
-    config's solver, guidance, planner kind and battery rule, the cascade tuned to the
+    config's solver, guidance, planner kind and battery rule, the estimators tuned to the
     simulated channel (c as assumed)."""
     ch = channel_of(scenario, config)
+    channel_settings = {  # what both TDOA estimators are told of the water
+        "sound_speed_mps": assumed_sound_speed_mps(scenario, config), "receiver_depth_m": ch.receiver_depth_m,
+        "toa_sigma_s": ch.toa_sigma_s, "receiver_position_sigma_m": ch.receiver_position_sigma_m,
+        "receiver_position_bias_sigma_m": ch.gps_bias_sigma_m}
     max_speed = config.vessel.max_speed_mps
     battery_alpha = (BatteryAlpha(capacity_wh=config.vessel.battery_energy_wh, reserve_fraction=config.reserve_fraction)
                      if config.battery_alpha else None)
@@ -141,12 +149,9 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
         planner=PlannerConfig(alpha=tuple(scenario.alpha), solver=config.solver,
                               max_step_m=max_speed * scenario.tau_s, tau_s=scenario.tau_s, vessel=config.vessel),
         guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed, kind=config.guidance),
-        estimator="cascade" if config.estimator == "cascade" else "external",
-        cascade=CascadeConfig(**{
-            "sound_speed_mps": assumed_sound_speed_mps(scenario, config), "receiver_depth_m": ch.receiver_depth_m,
-            "toa_sigma_s": ch.toa_sigma_s, "receiver_position_sigma_m": ch.receiver_position_sigma_m,
-            "receiver_position_bias_sigma_m": ch.gps_bias_sigma_m,
-            **dict(config.cascade_options)}),
+        estimator="external" if config.estimator == "truth" else config.estimator,
+        cascade=CascadeConfig(**{**channel_settings, **dict(config.cascade_options)}),
+        window=WindowConfig(**{**channel_settings, **dict(config.window_options)}),
         planner_kind=config.planner_kind,
         mpc=config.mpc,
         battery_alpha=battery_alpha,

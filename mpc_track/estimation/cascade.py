@@ -122,7 +122,7 @@ from mpc_track.errors import EstimationError
 from mpc_track.estimation.checks import as_finite, coincident_pair, collinear
 from mpc_track.estimation.config import CascadeConfig
 from mpc_track.estimation.confirmation import best_track
-from mpc_track.estimation.crlb import fisher_kernel, invert_information
+from mpc_track.estimation.crlb import single_ping_covariance
 from mpc_track.estimation.estimate import Estimate
 from mpc_track.estimation.gating import ChiSquareGates, GatingRecord, explain_failed_ping
 from mpc_track.estimation.grouping import Ping, group_pings
@@ -581,8 +581,7 @@ class TdoaCascade:
         if (var_pos == 0 and var_range == 0) or self._geometry is None or len(self._geometry[0]) < 3:
             return self._consider
         s, depth = self._geometry
-        J = fisher_kernel(position, s, depth - cfg.receiver_depth_m, var_range, var_pos)
-        C = invert_information(0.5 * (J + J.T))
+        C = single_ping_covariance(position, s, depth - cfg.receiver_depth_m, var_range, var_pos)
         if np.all(np.isfinite(C)):
             self._consider = C
         return self._consider
@@ -591,6 +590,6 @@ class TdoaCascade:
         if self._geometry is None:
             return math.nan
         s, depth = self._geometry
-        J = fisher_kernel(position, s, depth - self.config.receiver_depth_m, self._rd.var_range_m2,
-                          self._rd.var_pos_m2)
-        return float(np.sqrt(np.trace(invert_information(0.5 * (J + J.T)))))
+        C = single_ping_covariance(position, s, depth - self.config.receiver_depth_m, self._rd.var_range_m2,
+                                   self._rd.var_pos_m2)
+        return float(np.sqrt(np.trace(C)))

@@ -28,6 +28,7 @@ __all__ = [
     "as_reference",
     "as_sound_speed",
     "as_toas",
+    "set_number",
 ]
 
 # Receivers closer than this are "coincident": their TDOA carries no position information.
@@ -144,3 +145,20 @@ def collinear(s: np.ndarray) -> bool:
     root = math.sqrt(max(half_trace * half_trace - det, 0.0))
     big, small = half_trace + root, half_trace - root
     return big <= 0 or small <= _COLLINEAR_SIN**2 * big
+
+
+def set_number(config, name: str, low=None, low_open=False, high=None, high_open=False) -> None:
+    """Check the field ``name`` of a frozen settings dataclass ``config`` is a finite number in
+    the given bounds (open where ``*_open``) and store it as a float; else raise
+    :class:`~mpc_track.errors.EstimationError` naming the field."""
+    value = getattr(config, name)
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise EstimationError(f"{name} must be a number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise EstimationError(f"{name} must be finite, got {x}")
+    if low is not None and (x < low or (low_open and x == low)):
+        raise EstimationError(f"{name} must be {'>' if low_open else '>='} {low}, got {x}")
+    if high is not None and (x > high or (high_open and x == high)):
+        raise EstimationError(f"{name} must be {'<' if high_open else '<='} {high}, got {x}")
+    object.__setattr__(config, name, x)

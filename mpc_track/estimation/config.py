@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpc_track.errors import EstimationError
+from mpc_track.estimation.checks import set_number
 
 __all__ = ["CascadeConfig"]
 
@@ -118,17 +119,7 @@ class CascadeConfig:
 
     def __post_init__(self):
         def number(name, low=None, low_open=False, high=None, high_open=False):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise EstimationError(f"{name} must be a number, got {value!r}")
-            x = float(value)
-            if not math.isfinite(x):
-                raise EstimationError(f"{name} must be finite, got {x}")
-            if low is not None and (x < low or (low_open and x == low)):
-                raise EstimationError(f"{name} must be {'>' if low_open else '>='} {low}, got {x}")
-            if high is not None and (x > high or (high_open and x == high)):
-                raise EstimationError(f"{name} must be {'<' if high_open else '<='} {high}, got {x}")
-            object.__setattr__(self, name, x)
+            set_number(self, name, low, low_open, high, high_open)
 
         number("sound_speed_mps", 0, True)
         number("receiver_depth_m", 0)

@@ -71,6 +71,15 @@ def fisher_kernel(x, s, h, var_range, var_pos) -> np.ndarray:
     return H.T @ spd_solve(factor, H)
 
 
+def single_ping_covariance(x, s, h, var_range, var_pos) -> np.ndarray:
+    """Unchecked (HᵀR⁻¹H)⁻¹ (2, 2), m², of one ping at ``x`` (2,) from receivers ``s`` (m, 2),
+    h = z_T − z_R, with range and receiver-position variances (m²); all ``inf`` where singular.
+    With the noise variances it is the single-ping bound; with a bias's variances alone, what
+    that bias does to one fix (a *consider* covariance)."""
+    J = fisher_kernel(x, s, h, var_range, var_pos)
+    return invert_information(0.5 * (J + J.T))
+
+
 def fisher_information(position, receivers, tag_depth_m, *, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M,
                        sound_speed_mps=DEFAULT_SOUND_SPEED_MPS, toa_sigma_s=DEFAULT_TOA_SIGMA_S,
                        receiver_position_sigma_m=DEFAULT_RECEIVER_POSITION_SIGMA_M) -> np.ndarray:

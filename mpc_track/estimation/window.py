@@ -1,0 +1,790 @@
+"""A sliding-window robust least-squares estimator of the tag from its times of arrival
+(issue 11; in the spirit of YAPS, Baktoft et al. 2017, but online over the last K pings).
+
+Why a window. With three receivers one ping gives two range differences for two position
+unknowns: no redundancy, so a late (multipath) arrival cannot be seen in its own ping. It
+can be seen from the pings around it, through the target's motion. The estimator therefore
+re-solves, at every ping, one robust least-squares problem over the last K pings, so that
+whether an arrival was late is decided again as later pings come in — not once, ping by
+ping, as the cascade's gates do (:mod:`~mpc_track.estimation.cascade`).
+
+Unknowns. Per kept ping k = 0 … K−1 (oldest first): position x_k (2,) m, velocity v_k (2,)
+m/s and the emission time as a range, e_k = c (t_k − τ_k) m, where τ_k is the ping's
+earliest time of arrival (so e_k ≈ −ρ of the nearest receiver, a small number). Stacked:
+z = (x_0, v_0, e_0, …, x_{K−1}, v_{K−1}, e_{K−1}), shape (5K,).
+
+Residuals (all dimensionless, r ~ N(0, 1) under the model):
+
+* arrival j of ping k at receiver s_kj (2,) with tag depth h_k = z_T − z_R::
+
+      a_kj = (c (toa_kj − τ_k) − e_k − ρ(x_k, s_kj, h_k)) / σ,
+      ρ = √(|x_k − s_kj|² + h_k²),  σ² = (c σ_t)² + σ_p²   (m²)
+
+  positive: the arrival is later than the direct path. Multipath is **late only**, so its
+  cost is the negative log-likelihood of a late-only mixture: a direct arrival N(0, 1) with
+  probability 1 − p, a late one uniform over [0, w] with w = c·``multipath_max_delay_s``/σ
+  with probability p::
+
+      ρ_M(a) = a²                                   (a ≤ 0: nothing arrives early)
+      ρ_M(a) = 2 ln((1 + ε) / (exp(−a²/2) + ε))     (a > 0),   ε = p √(2π) / ((1 − p) w)
+
+  ρ_M is C¹ at 0, ≈ a² for small a and saturates at 2 ln((1 + ε)/ε) for a late one: its
+  gradient ρ_M'(a) = 2a·π(a), π(a) = exp(−a²/2)/(exp(−a²/2) + ε) the posterior probability
+  that the arrival is direct, vanishes — a late arrival loses all pull (the estimate does
+  not move), and it is *flagged* where π(a) < ½, i.e. a > √(2 ln(1/ε)) (≈ 3.5 σ). Because e_k
+  is free, the asymmetry is what tells "one receiver late" (one large positive residual,
+  cheap) from "the others early" (large negative ones, quadratic);
+* the motion between consecutive pings, the white-acceleration constant-velocity model of
+  :func:`~mpc_track.estimation.state.constant_velocity_model` (F, Q over Δt_k = t_{k+1} − t_k,
+  q = ``process_noise_psd`` m²/s³)::
+
+      m_k = L_k⁻¹ ((x_{k+1}, v_{k+1}) − F_k (x_k, v_k)),   Q_k = L_k L_kᵀ   (4,)
+
+  each component through Huber's ρ_H(u) = u² (|u| ≤ κ), 2κ|u| − κ² beyond
+  (κ = ``maneuver_huber``): a burst or a turn of the fish is a large motion residual paid
+  linearly, not a set of arrivals thrown away;
+* a speed limit, per ping: (|v_k| − v_max)⁺ / σ_v (v_max = ``max_speed_mps``,
+  σ_v = ``speed_limit_sigma_mps``), so multipath cannot bend the track into an impossible speed;
+* the arrival cost of the oldest state, R_0 ((x_0, v_0) − μ_0) (4,): what the pings already
+  dropped from the window said about it (below); at the start a broad prior around the first
+  fix (``initial_position_sigma_m``, ``initial_velocity_sigma_mps``).
+
+Every residual enters through a transform ψ with ψ² = ρ (ψ(a) = sign(a)√ρ(a)), so the sum of
+squares of the transformed residuals is the robust cost and
+:func:`scipy.optimize.least_squares` (Levenberg–Marquardt, MINPACK) minimises it with the
+analytic Jacobian ∂ψ/∂z = ψ'(a) ∂a/∂z, ψ' = ρ'/(2ψ).
+
+Each ping. The new ping joins the window (one received out of order is inserted in time
+order, one older than the window is *stale*; the arrivals of a ping split over two calls are
+merged into it); its state is predicted by the motion model from its predecessor and its
+e_k is −ρ to its earliest receiver; the others start at the last solution (a warm start).
+When the window is full the oldest ping leaves it: its information is kept as the arrival
+cost of the new oldest state — the problem restricted to the rows that involve the dropped
+state (its prior, its arrivals, its speed row, the motion row to its successor),
+linearised at the last solution, with the dropped state (5,) eliminated by a Schur
+complement: Λ = H_bb − H_ba H_aa⁻¹ H_ab (4, 4), μ_0 = z_b − Λ⁻¹ (g_b − H_ba H_aa⁻¹ g_a),
+R_0 = chol(Λ)ᵀ (H = J_sᵀJ_s, g = J_sᵀψ_s of those rows). The information of the pings still
+in the window is not counted twice.
+
+Restart. The window can settle in a wrong basin (a velocity bent by late arrivals against
+which the direct ones look late). When the newest ping has a flagged arrival, or the track
+is not yet valid, the window is also solved cold — every state from the fixes of its pings
+(:func:`~mpc_track.estimation.tdoa.solve_fix`, of two roots the one nearest the receivers'
+centroid: the formation surrounds the target), the velocity from a Theil–Sen line through
+them, the broad prior in place of the arrival cost — and the cold solution replaces the warm
+one when, its cost being compared with the warm one's without the arrival cost, it is lower
+by more than the χ²(4) quantile ``restart_probability``: a likelihood-ratio test that the
+arrival cost (4 dof) contradicts the data in the window. Such a restart is
+``info["reinitialised"]`` and counted in ``reinit``.
+
+Estimate. The newest state with the covariance of the Gauss–Newton information JᵀJ at the
+solution (robust weights included: a flagged arrival contributes ψ'² ≈ 0) marginalised on
+it — (JᵀJ)⁻¹'s block — predicted to ``t_s`` with F and Q; plus, on the position, the
+*consider* covariance of the biases no filter averages (``receiver_position_bias_sigma_m``,
+``clock_offset_sigma_s``: one fix's error from them, as the cascade adds it; with three
+receivers they are not observable — see the cascade's notes — so they are not states).
+``valid`` once the window holds ``min_pings`` pings, the solver converged, √trace of the
+position covariance ≤ ``max_position_sigma_m``, the speed ≤ ``max_speed_mps`` and at most
+``max_late_fraction`` of the window's arrivals are flagged. Until the first ping heard by
+three receivers there is no estimate (nan, inf covariance); afterwards an invalid estimate
+still carries the window's position and its covariance, which the tracker uses to move the
+formation while the track is re-confirmed.
+
+Shapes: positions (2,), states (4,) (east, north, v_east, v_north), covariances (4, 4).
+Units: metres ENU, seconds, m/s. Bad input raises :class:`~mpc_track.errors.EstimationError`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve, solve_triangular
+from scipy.optimize import least_squares
+from scipy.stats import chi2
+
+from mpc_track.errors import EstimationError
+from mpc_track.estimation.checks import as_finite, coincident_pair, collinear, set_number
+from mpc_track.estimation.crlb import single_ping_covariance
+from mpc_track.estimation.estimate import Estimate
+from mpc_track.estimation.grouping import Ping, group_pings
+from mpc_track.estimation.state import constant_velocity_model
+from mpc_track.estimation.tdoa import solve_fix
+
+__all__ = ["WindowConfig", "WindowEstimator", "late_mixture", "huber"]
+
+COUNTERS = ("pings", "skipped", "stale", "merged", "other_tags", "late", "reinit", "cold_solves",
+            "not_converged", "no_fix")
+_STATE = 5  # unknowns per ping: x (2), v (2), e (1)
+_MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are one ping (pings are ~8 s apart)
+_RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """Settings of :class:`WindowEstimator` (validated on construction).
+
+    Parameters
+    ----------
+    sound_speed_mps : float
+        c, m/s, > 0.
+    receiver_depth_m : float
+        Hydrophone depth z_R, m positive down, ≥ 0.
+    toa_sigma_s : float
+        Timestamp error σ_t, s, ≥ 0.
+    receiver_position_sigma_m : float
+        Receiver GPS error σ_p per axis, m, ≥ 0 (with σ_t not both 0).
+    window_pings : int
+        K, pings kept in the window, ≥ 3. Eight pings (≈ 64 s) see a late arrival from four
+        pings on either side of it once it is in the middle of the window.
+    min_pings : int
+        Pings in the window before the estimate is valid, 2 ≤ ``min_pings`` ≤ K.
+    process_noise_psd : float
+        q of the constant-velocity model, m²/s³, > 0.
+    maneuver_huber : float
+        κ of the Huber loss on the whitened motion residuals, > 0 (σ units).
+    multipath_probability : float
+        p, prior probability that an arrival is late, in (0, 1).
+    multipath_max_delay_s : float
+        Longest multipath delay, s, > 0: the width of the late component.
+    initial_position_sigma_m, initial_velocity_sigma_mps : float
+        The broad prior of the first state (and of a cold solve) around the fix: m, m/s.
+    max_speed_mps : float
+        Fastest plausible target, m/s (the speed limit and the validity test).
+    speed_limit_sigma_mps : float
+        σ_v of the speed-limit residual, m/s, > 0.
+    max_position_sigma_m : float
+        √trace of the position covariance beyond which the estimate is invalid, m.
+    max_late_fraction : float
+        Largest fraction of flagged arrivals in the window of a valid estimate, in (0, 1].
+    max_range_m : float
+        Largest plausible slant range from a receiver to a fix, m (a farther root is not used).
+    restart_probability : float
+        χ²(4) quantile of the restart test, in (0, 1).
+    max_evaluations : int
+        Residual evaluations allowed per solve, ≥ 5.
+    recheck_pings : int
+        When an arrival of the newest ``recheck_pings`` pings is flagged, the window is also
+        solved from the plain least-squares solution (module notes), ≥ 1.
+    timing_slack_s : float
+        Added to the receivers' spread over c to group a ping's arrivals, s.
+    tag_id : int or None
+        Tag to track; None tracks the first tag heard.
+    receiver_position_bias_sigma_m, clock_offset_sigma_s : float
+        σ of the unaveraged biases added as a consider covariance, m and s, ≥ 0.
+    """
+
+    sound_speed_mps: float = 1500.0
+    receiver_depth_m: float = 0.5
+    toa_sigma_s: float = 1e-3
+    receiver_position_sigma_m: float = 1.0
+    window_pings: int = 8
+    min_pings: int = 4
+    process_noise_psd: float = 0.002
+    maneuver_huber: float = 2.0
+    multipath_probability: float = 0.05
+    multipath_max_delay_s: float = 0.08
+    initial_position_sigma_m: float = 50.0
+    initial_velocity_sigma_mps: float = 1.0
+    max_speed_mps: float = 2.0
+    speed_limit_sigma_mps: float = 0.05
+    max_position_sigma_m: float = 50.0
+    max_late_fraction: float = 0.5
+    max_range_m: float = 1500.0
+    restart_probability: float = 0.999
+    max_evaluations: int = 30
+    recheck_pings: int = 3
+    timing_slack_s: float = 0.06
+    tag_id: int | None = None
+    receiver_position_bias_sigma_m: float = 0.0
+    clock_offset_sigma_s: float = 0.0
+
+    def __post_init__(self):
+        set_number(self, "sound_speed_mps", 0, True)
+        for name in ("receiver_depth_m", "toa_sigma_s", "receiver_position_sigma_m", "timing_slack_s",
+                     "receiver_position_bias_sigma_m", "clock_offset_sigma_s"):
+            set_number(self, name, 0)
+        if self.toa_sigma_s == 0 and self.receiver_position_sigma_m == 0:
+            raise EstimationError("toa_sigma_s and receiver_position_sigma_m cannot both be 0")
+        for name in ("process_noise_psd", "maneuver_huber", "multipath_max_delay_s", "initial_position_sigma_m",
+                     "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps",
+                     "max_position_sigma_m", "max_range_m"):
+            set_number(self, name, 0, True)
+        for name in ("multipath_probability", "restart_probability"):
+            set_number(self, name, 0, True, 1, True)
+        set_number(self, "max_late_fraction", 0, True, 1)
+        for name, low in (("window_pings", 3), ("min_pings", 2), ("max_evaluations", 5), ("recheck_pings", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise EstimationError(f"{name} must be an integer >= {low}, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        if self.min_pings > self.window_pings:
+            raise EstimationError(f"min_pings ({self.min_pings}) must not exceed window_pings ({self.window_pings})")
+        if self.tag_id is not None and (isinstance(self.tag_id, bool)
+                                        or not isinstance(self.tag_id, (int, np.integer)) or self.tag_id < 0):
+            raise EstimationError(f"tag_id must be None or an integer >= 0, got {self.tag_id!r}")
+
+    @property
+    def range_sigma_m(self) -> float:
+        """σ of one arrival as a range, √((c σ_t)² + σ_p²), m."""
+        return math.hypot(self.sound_speed_mps * self.toa_sigma_s, self.receiver_position_sigma_m)
+
+    @property
+    def late_epsilon(self) -> float:
+        """ε of the late-only mixture (module notes): p √(2π) / ((1 − p) w)."""
+        p = self.multipath_probability
+        width = self.sound_speed_mps * self.multipath_max_delay_s / self.range_sigma_m
+        return p * math.sqrt(2.0 * math.pi) / ((1.0 - p) * width)
+
+
+# --- the robust transforms: ψ with ψ² = ρ, and ψ' -------------------------------------------
+def late_mixture(a: np.ndarray, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+    """ψ_M(a) and ψ_M'(a) of the late-only mixture (module notes), elementwise.
+
+    Parameters
+    ----------
+    a : ndarray
+        Standardised arrival residuals (positive: late).
+    epsilon : float
+        ε > 0 of the mixture.
+
+    Returns
+    -------
+    (psi, dpsi) : ndarray, ndarray
+        Same shape as ``a``; ψ² = ρ_M.
+    """
+    a = np.asarray(a, float)
+    psi, dpsi = a.copy(), np.ones_like(a)
+    late = a > 0
+    if np.any(late):
+        r = a[late]
+        g = np.exp(-0.5 * r * r)
+        rho = 2.0 * (math.log1p(epsilon) - np.log(g + epsilon))
+        root = np.sqrt(np.maximum(rho, 0.0))
+        # ψ' = ρ'/(2ψ) = r g / ((g + ε) ψ); its limit at 0⁺ is 1/√(1 + ε)
+        tiny = root < 1e-6
+        d = np.where(tiny, 1.0 / math.sqrt(1.0 + epsilon), r * g / ((g + epsilon) * np.where(tiny, 1.0, root)))
+        psi[late], dpsi[late] = root, d
+    return psi, dpsi
+
+
+def huber(u: np.ndarray, kappa: float) -> tuple[np.ndarray, np.ndarray]:
+    """ψ_H(u) and ψ_H'(u) of Huber's loss ρ_H (u² for |u| ≤ κ, 2κ|u| − κ² beyond), elementwise."""
+    u = np.asarray(u, float)
+    big = np.abs(u) > kappa
+    if not np.any(big):
+        return u, np.ones_like(u)
+    root = np.sqrt(np.where(big, 2.0 * kappa * np.abs(u) - kappa * kappa, 1.0))
+    return np.where(big, np.sign(u) * root, u), np.where(big, kappa / root, 1.0)
+
+
+# --- one ping in the window --------------------------------------------------------------------
+@dataclass(eq=False)
+class _Kept:
+    """A ping in the window: arrivals as ranges from its earliest one."""
+
+    first_toa_s: float  # τ_k, s
+    receivers: np.ndarray  # (m, 2) m
+    ranges_m: np.ndarray  # (m,) c (toa − τ_k), m
+    receiver_ids: np.ndarray  # (m,)
+    h_m: float  # z_T − z_R, m
+    ping: Ping
+    fixes: tuple | None = None  # the fix candidates, computed when a cold solve needs them
+
+    def emission_s(self, e_m: float, c: float) -> float:
+        return self.first_toa_s + e_m / c
+
+
+def _kept(ping: Ping, config: WindowConfig) -> _Kept:
+    first = float(np.min(ping.toa_s))
+    return _Kept(first, ping.receiver_positions, config.sound_speed_mps * (ping.toa_s - first), ping.receiver_ids,
+                 ping.depth_m - config.receiver_depth_m, ping)
+
+
+def _merge(old: _Kept, ping: Ping, config: WindowConfig) -> bool:
+    """Add to ``old`` the arrivals of ``ping`` from receivers it lacks; whether any were added."""
+    new = ~np.isin(ping.receiver_ids, old.receiver_ids)
+    if not np.any(new):
+        return False
+    toa = np.concatenate([old.first_toa_s + old.ranges_m / config.sound_speed_mps, ping.toa_s[new]])
+    merged = Ping(np.vstack([old.receivers, ping.receiver_positions[new]]), toa,
+                  np.concatenate([old.receiver_ids, ping.receiver_ids[new]]), ping.tag_id, old.ping.depth_m)
+    fresh = _kept(merged, config)
+    old.first_toa_s, old.receivers, old.ranges_m = fresh.first_toa_s, fresh.receivers, fresh.ranges_m
+    old.receiver_ids, old.ping, old.fixes = fresh.receiver_ids, merged, None
+    return True
+
+
+# --- the least-squares problem of one window -------------------------------------------------
+class _Problem:
+    """The transformed residuals ψ(z) and their Jacobian for the pings ``kept`` (module notes).
+
+    Δt_k are fixed at construction (from the starting point ``z0``): the emission times move
+    by the travel time of a few metres, which changes the motion model by nothing measurable.
+    """
+
+    def __init__(self, kept: list[_Kept], z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
+                 config: WindowConfig, robust: bool = True):
+        self.config = config
+        self.robust = robust
+        self.K = K = len(kept)
+        self.n = _STATE * K
+        c, sigma = config.sound_speed_mps, config.range_sigma_m
+        counts = np.array([len(k.ranges_m) for k in kept])
+        self.ping_of = np.repeat(np.arange(K), counts)  # (n_a,)
+        self.s = np.vstack([k.receivers for k in kept])  # (n_a, 2)
+        self.y = np.concatenate([k.ranges_m for k in kept])  # (n_a,)
+        self.h2 = np.repeat([k.h_m**2 for k in kept], counts)
+        self.inv_sigma = 1.0 / sigma
+        self.n_a = len(self.y)
+        self.epsilon = config.late_epsilon
+        t = np.array([k.emission_s(z0[_STATE * i + 4], c) for i, k in enumerate(kept)])
+        self.t_s = t
+        self.W = np.empty((max(K - 1, 0), 4, 4))  # L_k⁻¹
+        self.WF = np.empty_like(self.W)  # L_k⁻¹ F_k
+        for i in range(K - 1):
+            F, Q = constant_velocity_model(max(t[i + 1] - t[i], 1e-3), config.process_noise_psd)
+            L = np.linalg.cholesky(Q)
+            self.W[i] = solve_triangular(L, np.eye(4), lower=True)
+            self.WF[i] = self.W[i] @ F
+        self.prior_mean, self.prior_root = prior_mean, prior_root
+        # row layout: arrivals, motion (4 per step), speed (1 per ping), prior (4)
+        self.row_motion = self.n_a
+        self.row_speed = self.n_a + 4 * (K - 1)
+        self.row_prior = self.row_speed + K
+        self.m = self.row_prior + 4
+        self._z = None
+
+    def _evaluate(self, z: np.ndarray):
+        if self._z is not None and np.array_equal(z, self._z):
+            return
+        cfg, K = self.config, self.K
+        Z = z.reshape(K, _STATE)
+        x, v, e = Z[:, :2], Z[:, 2:4], Z[:, 4]
+        d = x[self.ping_of] - self.s  # (n_a, 2)
+        rho = np.sqrt(np.sum(d * d, axis=1) + self.h2)
+        a = (self.y - e[self.ping_of] - rho) * self.inv_sigma
+        self.a = a
+        self.psi_a, self.dpsi_a = late_mixture(a, self.epsilon) if self.robust else (a, np.ones_like(a))
+        self.da_dx = -d / rho[:, None] * self.inv_sigma  # (n_a, 2)
+        X = Z[:, :4]
+        u = np.einsum("kij,kj->ki", self.W, X[1:]) - np.einsum("kij,kj->ki", self.WF, X[:-1])  # (K−1, 4)
+        self.u = u
+        self.psi_u, self.dpsi_u = huber(u, cfg.maneuver_huber)
+        speed = np.hypot(v[:, 0], v[:, 1])
+        over = np.maximum(speed - cfg.max_speed_mps, 0.0)
+        self.psi_v = over / cfg.speed_limit_sigma_mps
+        self.dv = np.where((over > 0)[:, None], v / np.maximum(speed, 1e-12)[:, None], 0.0) / cfg.speed_limit_sigma_mps
+        self.psi_p = self.prior_root @ (X[0] - self.prior_mean)
+        self._z = z.copy()
+
+    def residuals(self, z: np.ndarray) -> np.ndarray:
+        self._evaluate(z)
+        return np.concatenate([self.psi_a, self.psi_u.ravel(), self.psi_v, self.psi_p])
+
+    def jacobian(self, z: np.ndarray) -> np.ndarray:
+        self._evaluate(z)
+        J = np.zeros((self.m, self.n))
+        rows = np.arange(self.n_a)
+        col = _STATE * self.ping_of
+        J[rows, col] = self.dpsi_a * self.da_dx[:, 0]
+        J[rows, col + 1] = self.dpsi_a * self.da_dx[:, 1]
+        J[rows, col + 4] = -self.dpsi_a * self.inv_sigma
+        for k in range(self.K - 1):
+            r0 = self.row_motion + 4 * k
+            D = self.dpsi_u[k][:, None]
+            J[r0:r0 + 4, _STATE * k:_STATE * k + 4] = -D * self.WF[k]
+            J[r0:r0 + 4, _STATE * (k + 1):_STATE * (k + 1) + 4] = D * self.W[k]
+        speed_rows = self.row_speed + np.arange(self.K)
+        J[speed_rows, _STATE * np.arange(self.K) + 2] = self.dv[:, 0]
+        J[speed_rows, _STATE * np.arange(self.K) + 3] = self.dv[:, 1]
+        J[self.row_prior:, :4] = self.prior_root
+        return J
+
+    def data_cost(self, z: np.ndarray) -> float:
+        """Σψ² without the arrival-cost rows."""
+        r = self.residuals(z)
+        return float(r[:self.row_prior] @ r[:self.row_prior])
+
+    def flagged(self, z: np.ndarray) -> np.ndarray:
+        """(n_a,) bool: arrivals more likely late than direct (π(a) < ½: exp(−a²/2) < ε)."""
+        self._evaluate(z)
+        return self.a > math.sqrt(2.0 * math.log(1.0 / self.epsilon))
+
+    def arrival_cost(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(μ, R) of the prior on state 1 once state 0 leaves (module notes), from the rows
+        that involve state 0, linearised at ``z``."""
+        r, J = self.residuals(z), self.jacobian(z)
+        rows = np.concatenate([np.flatnonzero(self.ping_of == 0), self.row_motion + np.arange(4),
+                               [self.row_speed], self.row_prior + np.arange(4)])
+        Js, rs = J[rows][:, :_STATE + 4], r[rows]
+        H, g = Js.T @ Js, Js.T @ rs
+        a, b = slice(0, _STATE), slice(_STATE, _STATE + 4)
+        Haa = H[a, a] + _RIDGE * np.eye(_STATE)
+        factor = cho_factor(Haa)
+        Lam = H[b, b] - H[b, a] @ cho_solve(factor, H[a, b])
+        grad = g[b] - H[b, a] @ cho_solve(factor, g[a])
+        Lam = 0.5 * (Lam + Lam.T) + _RIDGE * np.eye(4)
+        mean = z[_STATE:_STATE + 4] - np.linalg.solve(Lam, grad)
+        return mean, np.linalg.cholesky(Lam).T
+
+
+@dataclass
+class _Solution:
+    z: np.ndarray
+    problem: _Problem
+    converged: bool
+    cost: float
+
+
+class WindowEstimator:
+    """Sliding-window robust least-squares TDOA estimator (see the module notes).
+
+    Implements :class:`~mpc_track.estimation.estimate.TargetEstimator`, as
+    :class:`~mpc_track.estimation.cascade.TdoaCascade` does.
+
+    Parameters
+    ----------
+    config : WindowConfig
+
+    Attributes
+    ----------
+    pings : int
+        Pings used (≥ 2 receivers, once the window has started).
+    skipped : int
+        Pings heard by one receiver, or before the first ping with a fix.
+    stale : int
+        Pings older than the window.
+    merged : int
+        Pings merged into one already in the window (its arrivals split over two calls).
+    other_tags : int
+        Detections of other tags.
+    late : int
+        Arrivals flagged late when their ping left the window (the final decision).
+    reinit : int
+        Restarts from a cold solve (module notes).
+    cold_solves : int
+        Cold solves tried.
+    not_converged : int
+        Solves that stopped at the evaluation limit.
+    no_fix : int
+        Pings of ≥ 3 receivers without an admissible fix (only matters for a cold solve).
+    """
+
+    def __init__(self, config: WindowConfig | None = None):
+        config = WindowConfig() if config is None else config
+        if not isinstance(config, WindowConfig):
+            raise EstimationError(f"config must be a WindowConfig, got {type(config).__name__}")
+        self.config = config
+        self._tag = config.tag_id
+        self._kept: list[_Kept] = []
+        self._solution: _Solution | None = None
+        self._prior_mean = np.zeros(4)
+        self._prior_root = np.zeros((4, 4))
+        self._geometry: tuple[np.ndarray, float] | None = None
+        self._consider = np.zeros((2, 2))
+        self._t_last_call = -math.inf
+        for name in COUNTERS:
+            setattr(self, name, 0)
+        cfg = config
+        self._broad_root = np.diag([1 / cfg.initial_position_sigma_m] * 2 + [1 / cfg.initial_velocity_sigma_mps] * 2)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """The counters as a dict (for the simulator's summary)."""
+        return {n: int(getattr(self, n)) for n in COUNTERS}
+
+    # --- public --------------------------------------------------------------------------------
+    def update(self, t_s: float, detections: Sequence) -> Estimate:
+        """Process the pings in ``detections`` and return the estimate at ``t_s``.
+
+        Parameters
+        ----------
+        t_s : float
+            Time of the estimate, s; not earlier than the previous call's.
+        detections : sequence
+            Objects with ``receiver_id``, ``toa_s`` (s), ``receiver_position`` ((2,) m),
+            ``tag_id`` and ``depth_m`` (m), e.g. :class:`mpc_track.models.acoustics.Detection`.
+
+        Returns
+        -------
+        Estimate
+            The newest window state predicted to ``t_s`` (module notes); ``info`` with
+            ``stage`` ("none" before the first fix, "fix" while the window is shorter than
+            ``min_pings``, "window"), ``pings``, ``detections``, ``gated_receivers`` (ids of the
+            arrivals of this call's pings flagged late), ``late_in_window``, ``reinitialised``,
+            ``maneuver`` (a motion residual beyond κ at the newest step), ``tentative`` (fewer
+            than ``min_pings`` pings), ``misses`` (pings since the last one without a flagged
+            arrival), ``crlb_m``, ``converged`` and ``counters``.
+        """
+        t = as_finite(t_s, "t_s (s)")
+        if t < self._t_last_call:
+            raise EstimationError(f"t_s went backwards: {t} after {self._t_last_call}")
+        cfg = self.config
+        pings = group_pings(detections, cfg.sound_speed_mps, cfg.timing_slack_s)
+        count = sum(len(p.toa_s) for p in pings)
+        if pings and self._tag is None:
+            self._tag = pings[0].tag_id
+        self.other_tags += sum(len(p.toa_s) for p in pings if p.tag_id != self._tag)
+        new: list[_Kept] = []
+        reinitialised = False
+        for ping in (p for p in pings if p.tag_id == self._tag):
+            kept = self._add(ping)
+            if kept is None:
+                continue
+            new.append(kept)
+            reinitialised |= self._solve()
+        self._t_last_call = t
+        info = {"pings": len(new), "detections": count, "reinitialised": reinitialised, "gated_receivers": []}
+        return self._estimate(t, new, info)
+
+    # --- the window ----------------------------------------------------------------------------
+    def _add(self, ping: Ping) -> _Kept | None:
+        """Put ``ping`` into the window (dropping the oldest if full); the kept ping, or None
+        if it was skipped, stale or merged."""
+        cfg = self.config
+        if len(ping.toa_s) < 2:
+            self.skipped += 1
+            return None
+        kept = _kept(ping, cfg)
+        if self._solution is None:
+            return self._start(kept)
+        z = self._solution.z
+        times = np.array([k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps) for i, k in enumerate(self._kept)])
+        e_new, t_new = self._emission(kept, self._predict_position(times, z, kept.first_toa_s))
+        near = np.flatnonzero(np.abs(times - t_new) < _MERGE_S)
+        if near.size:  # the rest of a ping already kept (its arrivals split over two calls)
+            if _merge(self._kept[near[0]], ping, cfg):
+                self.merged += 1
+                return self._kept[near[0]]
+            self.stale += 1
+            return None
+        if t_new < times[0]:
+            self.stale += 1
+            return None
+        self.pings += 1
+        if len(ping.toa_s) >= 3:
+            self._geometry = (ping.receiver_positions, kept.h_m)
+        slot = int(np.searchsorted(times, t_new))
+        state = self._predicted_state(times, z, slot, t_new, e_new)
+        if len(self._kept) == cfg.window_pings:
+            self._drop_oldest()
+            slot -= 1
+            z = self._solution.z
+            if slot < 0:  # inserted before the (new) oldest: cannot be, it was newer than the old oldest
+                slot = 0
+        self._kept.insert(slot, kept)
+        self._solution.z = np.insert(z, _STATE * slot, state)
+        return kept
+
+    def _start(self, kept: _Kept) -> _Kept | None:
+        """The first ping with a fix starts the window with the broad prior around it."""
+        fix = self._fix(kept)
+        if fix is None:
+            self.skipped += 1
+            return None
+        self.pings += 1
+        self._geometry = (kept.receivers, kept.h_m)
+        e, _ = self._emission(kept, fix)
+        self._kept = [kept]
+        self._prior_mean = np.array([fix[0], fix[1], 0.0, 0.0])
+        self._prior_root = self._broad_root
+        z = np.array([fix[0], fix[1], 0.0, 0.0, e])
+        self._solution = _Solution(z, None, True, 0.0)
+        return kept
+
+    def _drop_oldest(self) -> None:
+        sol = self._solution
+        problem = _Problem(self._kept, sol.z, self._prior_mean, self._prior_root, self.config)
+        self._prior_mean, self._prior_root = problem.arrival_cost(sol.z)
+        self.late += int(np.sum(problem.flagged(sol.z)[problem.ping_of == 0]))
+        self._kept.pop(0)
+        sol.z = sol.z[_STATE:]
+
+    def _emission(self, kept: _Kept, position: np.ndarray) -> tuple[float, float]:
+        """(e_k m, t_k s) of a ping from a guess of the position: its earliest receiver's range."""
+        first = int(np.argmin(kept.ranges_m))
+        rho = math.sqrt(float(np.sum((position - kept.receivers[first]) ** 2)) + kept.h_m**2)
+        e = kept.ranges_m[first] - rho
+        return e, kept.emission_s(e, self.config.sound_speed_mps)
+
+    def _predict_position(self, times: np.ndarray, z: np.ndarray, t_s: float) -> np.ndarray:
+        Z = z.reshape(-1, _STATE)
+        k = int(np.clip(np.searchsorted(times, t_s) - 1, 0, len(times) - 1))
+        return Z[k, :2] + Z[k, 2:4] * (t_s - times[k])
+
+    def _predicted_state(self, times, z, slot, t_new, e_new) -> np.ndarray:
+        Z = z.reshape(-1, _STATE)
+        k = max(slot - 1, 0)
+        x = Z[k, :2] + Z[k, 2:4] * (t_new - times[k])
+        return np.array([x[0], x[1], Z[k, 2], Z[k, 3], e_new])
+
+    def _fix(self, kept: _Kept) -> np.ndarray | None:
+        """The ping's fix (2,) — of two roots the one nearest its receivers' centroid — or None."""
+        if kept.fixes is None:
+            kept.fixes = ()
+            s = kept.receivers
+            if len(s) >= 3 and coincident_pair(s) is None and not collinear(s):
+                cfg = self.config
+                toa = kept.first_toa_s + kept.ranges_m / cfg.sound_speed_mps
+                try:
+                    found = solve_fix(s, toa, kept.h_m, cfg.sound_speed_mps, (cfg.sound_speed_mps * cfg.toa_sigma_s)**2,
+                                      cfg.receiver_position_sigma_m**2)
+                except EstimationError:
+                    found = ()
+                kept.fixes = tuple(f.position for f in found
+                                   if np.all(np.sqrt(np.sum((f.position - s) ** 2, axis=1) + kept.h_m**2)
+                                             <= cfg.max_range_m))
+                self.no_fix += not kept.fixes
+        if not kept.fixes:
+            return None
+        centroid = kept.receivers.mean(axis=0)
+        return min(kept.fixes, key=lambda p: float(np.sum((p - centroid) ** 2)))
+
+    # --- solving -------------------------------------------------------------------------------
+    def _run(self, z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray, robust: bool = True) -> _Solution:
+        problem = _Problem(self._kept, z0, prior_mean, prior_root, self.config, robust)
+        result = least_squares(problem.residuals, z0, jac=problem.jacobian, method="lm",
+                               max_nfev=self.config.max_evaluations, xtol=1e-6, ftol=1e-6)
+        self.not_converged += result.status == 0
+        return _Solution(result.x, problem, bool(result.status > 0), float(2.0 * result.cost))
+
+    def _solve(self) -> bool:
+        """Re-solve the window (module notes): warm; when an arrival of the newest pings is
+        flagged, also from the plain least-squares solution (every arrival Gaussian), keeping
+        the lower robust cost; and cold when in doubt. Whether the cold solution replaced the
+        warm one."""
+        warm = self._run(self._solution.z, self._prior_mean, self._prior_root)
+        problem = warm.problem
+        recent = problem.ping_of >= problem.K - self.config.recheck_pings
+        if np.any(problem.flagged(warm.z)[recent]):
+            plain = self._run(warm.z, self._prior_mean, self._prior_root, robust=False)
+            other = self._run(plain.z, self._prior_mean, self._prior_root)
+            if other.cost < warm.cost:
+                warm = other
+        self._solution = warm
+        newest = warm.problem.ping_of == warm.problem.K - 1
+        doubt = bool(np.any(warm.problem.flagged(warm.z)[newest])) or not self._valid_window(warm)
+        if not doubt or len(self._kept) < 2:
+            return False
+        z_cold = self._cold_start()
+        if z_cold is None:
+            return False
+        self.cold_solves += 1
+        cold = self._run(z_cold, self._prior_mean_cold(z_cold), self._broad_root)
+        threshold = float(chi2.ppf(self.config.restart_probability, 4))
+        if cold.converged and cold.problem.data_cost(cold.z) < warm.problem.data_cost(warm.z) - threshold:
+            self._solution = cold
+            self._prior_mean, self._prior_root = self._prior_mean_cold(z_cold), self._broad_root
+            self.reinit += 1
+            return True
+        return False
+
+    def _prior_mean_cold(self, z_cold: np.ndarray) -> np.ndarray:
+        return z_cold[:4].copy()
+
+    def _cold_start(self) -> np.ndarray | None:
+        """States from the pings' fixes and a Theil–Sen line through them; None with < 2 fixes."""
+        cfg = self.config
+        times, fixes = [], []
+        z = self._solution.z
+        for i, k in enumerate(self._kept):
+            f = self._fix(k)
+            if f is not None:
+                times.append(k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps))
+                fixes.append(f)
+        if len(fixes) < 2:
+            return None
+        t, p = np.array(times), np.array(fixes)
+        i, j = np.triu_indices(len(t), 1)
+        dt = t[j] - t[i]
+        ok = dt > _MERGE_S
+        if not np.any(ok):
+            return None
+        v = np.median((p[j] - p[i])[ok] / dt[ok, None], axis=0)
+        speed = float(np.hypot(*v))
+        if speed > cfg.max_speed_mps:
+            v *= cfg.max_speed_mps / speed
+        t0 = float(np.median(t))
+        x0 = np.median(p - v * (t - t0)[:, None], axis=0)
+        out = []
+        for i, k in enumerate(self._kept):
+            tk = k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps)
+            x = x0 + v * (tk - t0)
+            e, _ = self._emission(k, x)
+            out.append([x[0], x[1], v[0], v[1], e])
+        return np.array(out).ravel()
+
+    def _valid_window(self, sol: _Solution) -> bool:
+        return (sol.converged and len(self._kept) >= self.config.min_pings
+                and float(np.mean(sol.problem.flagged(sol.z))) <= self.config.max_late_fraction)
+
+    # --- output --------------------------------------------------------------------------------
+    def _estimate(self, t_s: float, new: list[_Kept], info: dict) -> Estimate:
+        cfg = self.config
+        sol = self._solution
+        info.update({"stage": "none", "tentative": True, "crlb_m": math.nan, "late_in_window": 0, "misses": 0,
+                     "maneuver": False, "converged": False, "counters": self.counters})
+        if sol is None:
+            nan2 = np.full(2, math.nan)
+            return Estimate(t_s, nan2, nan2.copy(), np.diag(np.full(4, math.inf)), valid=False, info=info)
+        if True:
+            problem = sol.problem
+            J = problem.jacobian(sol.z)
+            H = J.T @ J + _RIDGE * np.eye(problem.n)
+            last = slice(problem.n - _STATE, problem.n - 1)
+            try:
+                P = cho_solve(cho_factor(H), np.eye(problem.n))[last, last]
+            except np.linalg.LinAlgError:
+                P = np.diag(np.full(4, math.inf))
+            x = sol.z[last].copy()
+            t_last = float(problem.t_s[-1])
+            flagged = problem.flagged(sol.z)
+            newest_ids = {id(k) for k in new}
+            gated = [int(k.receiver_ids[j]) for i, k in enumerate(self._kept) if id(k) in newest_ids
+                     for j in np.flatnonzero(flagged[problem.ping_of == i])]
+            info["gated_receivers"] = sorted(set(gated))
+            info["late_in_window"] = int(flagged.sum())
+            info["maneuver"] = bool(problem.K > 1 and np.any(np.abs(problem.u[-1]) > cfg.maneuver_huber))
+            info["misses"] = self._misses(problem, flagged)
+        info["converged"] = sol.converged
+        F, Q = constant_velocity_model(max(t_s - t_last, 0.0), cfg.process_noise_psd)
+        x, P = F @ x, F @ P @ F.T + Q
+        P = 0.5 * (P + P.T)
+        if self._geometry is not None:
+            s, h = self._geometry
+            info["crlb_m"] = float(np.sqrt(np.trace(single_ping_covariance(
+                x[:2], s, h, (cfg.sound_speed_mps * cfg.toa_sigma_s) ** 2, cfg.receiver_position_sigma_m**2))))
+            P[:2, :2] += self._consider_covariance(x[:2])
+        tentative = len(self._kept) < cfg.min_pings
+        info["tentative"] = tentative
+        info["stage"] = "fix" if tentative else "window"
+        sigma = math.sqrt(max(float(np.trace(P[:2, :2])), 0.0))
+        valid = (sol.problem is not None and self._valid_window(sol) and sigma <= cfg.max_position_sigma_m
+                 and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
+        return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
+
+    def _misses(self, problem: _Problem, flagged: np.ndarray) -> int:
+        """Consecutive newest pings with a flagged arrival."""
+        misses = 0
+        for k in range(problem.K - 1, -1, -1):
+            if not np.any(flagged[problem.ping_of == k]):
+                break
+            misses += 1
+        return misses
+
+    def _consider_covariance(self, position: np.ndarray) -> np.ndarray:
+        """(2, 2) m²: one fix's error from the unaveraged biases at the last geometry of ≥ 3
+        receivers (as :meth:`TdoaCascade._consider_covariance`)."""
+        cfg = self.config
+        var_pos = cfg.receiver_position_bias_sigma_m**2
+        var_range = (cfg.sound_speed_mps * cfg.clock_offset_sigma_s) ** 2
+        if var_pos == 0 and var_range == 0:
+            return self._consider
+        s, h = self._geometry
+        C = single_ping_covariance(position, s, h, var_range, var_pos)
+        if np.all(np.isfinite(C)):
+            self._consider = C
+        return self._consider
