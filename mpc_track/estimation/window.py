@@ -120,6 +120,8 @@ COUNTERS = ("pings", "skipped", "stale", "merged", "other_tags", "late", "reinit
 _STATE = 5  # unknowns per ping: x (2), v (2), e (1)
 _MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are one ping (pings are ~8 s apart)
 _RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
+# ε of the tolerant start: arrivals up to 6 σ late count as direct (exp(−6²/2))
+_TOLERANT_EPSILON = math.exp(-18.0)
 
 
 @dataclass(frozen=True)
@@ -326,7 +328,7 @@ class _Problem:
     """
 
     def __init__(self, kept: list[_Kept], z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
-                 config: WindowConfig, robust: bool = True):
+                 config: WindowConfig, robust: bool = True, epsilon: float | None = None):
         self.config = config
         self.robust = robust
         self.K = K = len(kept)
@@ -339,7 +341,7 @@ class _Problem:
         self.h2 = np.repeat([k.h_m**2 for k in kept], counts)
         self.inv_sigma = 1.0 / sigma
         self.n_a = len(self.y)
-        self.epsilon = config.late_epsilon
+        self.epsilon = config.late_epsilon if epsilon is None else epsilon
         t = np.array([k.emission_s(z0[_STATE * i + 4], c) for i, k in enumerate(kept)])
         self.t_s = t
         self.W = np.empty((max(K - 1, 0), 4, 4))  # L_k⁻¹
@@ -644,8 +646,9 @@ class WindowEstimator:
         return min(kept.fixes, key=lambda p: float(np.sum((p - centroid) ** 2)))
 
     # --- solving -------------------------------------------------------------------------------
-    def _run(self, z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray, robust: bool = True) -> _Solution:
-        problem = _Problem(self._kept, z0, prior_mean, prior_root, self.config, robust)
+    def _run(self, z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray, robust: bool = True,
+             epsilon: float | None = None) -> _Solution:
+        problem = _Problem(self._kept, z0, prior_mean, prior_root, self.config, robust, epsilon)
         result = least_squares(problem.residuals, z0, jac=problem.jacobian, method="lm",
                                max_nfev=self.config.max_evaluations, xtol=1e-6, ftol=1e-6)
         self.not_converged += result.status == 0
@@ -659,13 +662,18 @@ class WindowEstimator:
         warm = self._run(self._solution.z, self._prior_mean, self._prior_root)
         problem = warm.problem
         recent = problem.ping_of >= problem.K - self.config.recheck_pings
+        newest = problem.ping_of == problem.K - 1
         if np.any(problem.flagged(warm.z)[recent]):
             plain = self._run(warm.z, self._prior_mean, self._prior_root, robust=False)
-            other = self._run(plain.z, self._prior_mean, self._prior_root)
-            if other.cost < warm.cost:
-                warm = other
+            tolerant = self._run(warm.z, self._prior_mean, self._prior_root, epsilon=_TOLERANT_EPSILON)
+            starts = [plain.z, tolerant.z]
+            if np.any(problem.flagged(warm.z)[newest]):
+                starts += self._manoeuvre_starts(warm.z)
+            for z0 in starts:
+                other = self._run(z0, self._prior_mean, self._prior_root)
+                if other.cost < warm.cost:
+                    warm = other
         self._solution = warm
-        newest = warm.problem.ping_of == warm.problem.K - 1
         doubt = bool(np.any(warm.problem.flagged(warm.z)[newest])) or not self._valid_window(warm)
         if not doubt or len(self._kept) < 2:
             return False
@@ -674,6 +682,10 @@ class WindowEstimator:
             return False
         self.cold_solves += 1
         cold = self._run(z_cold, self._prior_mean_cold(z_cold), self._broad_root)
+        # the cold solution as a start of the warm problem (same objective: the lower cost wins)
+        rewarmed = self._run(cold.z, self._prior_mean, self._prior_root)
+        if rewarmed.cost < warm.cost:
+            self._solution = warm = rewarmed
         threshold = float(chi2.ppf(self.config.restart_probability, 4))
         if cold.converged and cold.problem.data_cost(cold.z) < warm.problem.data_cost(warm.z) - threshold:
             self._solution = cold
@@ -681,6 +693,28 @@ class WindowEstimator:
             self.reinit += 1
             return True
         return False
+
+    def _manoeuvre_starts(self, z: np.ndarray) -> list[np.ndarray]:
+        """Starts in which the newest ping is taken at its fix (each root), reached from the
+        state before it in a straight line: the target turned or sped up rather than the
+        arrivals flagged late (the window decides which costs less)."""
+        kept = self._kept[-1]
+        if len(self._kept) < 2 or self._fix(kept) is None:
+            return []
+        cfg = self.config
+        Z = z.reshape(-1, _STATE)
+        t_prev = self._kept[-2].emission_s(Z[-2, 4], cfg.sound_speed_mps)
+        starts = []
+        for fix in kept.fixes:
+            e, t = self._emission(kept, fix)
+            v = (fix - Z[-2, :2]) / max(t - t_prev, 1e-3)
+            speed = float(np.hypot(*v))
+            if speed > cfg.max_speed_mps:
+                continue
+            start = z.copy()
+            start[-_STATE:] = [fix[0], fix[1], v[0], v[1], e]
+            starts.append(start)
+        return starts
 
     def _prior_mean_cold(self, z_cold: np.ndarray) -> np.ndarray:
         return z_cold[:4].copy()
@@ -730,25 +764,24 @@ class WindowEstimator:
         if sol is None:
             nan2 = np.full(2, math.nan)
             return Estimate(t_s, nan2, nan2.copy(), np.diag(np.full(4, math.inf)), valid=False, info=info)
-        if True:
-            problem = sol.problem
-            J = problem.jacobian(sol.z)
-            H = J.T @ J + _RIDGE * np.eye(problem.n)
-            last = slice(problem.n - _STATE, problem.n - 1)
-            try:
-                P = cho_solve(cho_factor(H), np.eye(problem.n))[last, last]
-            except np.linalg.LinAlgError:
-                P = np.diag(np.full(4, math.inf))
-            x = sol.z[last].copy()
-            t_last = float(problem.t_s[-1])
-            flagged = problem.flagged(sol.z)
-            newest_ids = {id(k) for k in new}
-            gated = [int(k.receiver_ids[j]) for i, k in enumerate(self._kept) if id(k) in newest_ids
-                     for j in np.flatnonzero(flagged[problem.ping_of == i])]
-            info["gated_receivers"] = sorted(set(gated))
-            info["late_in_window"] = int(flagged.sum())
-            info["maneuver"] = bool(problem.K > 1 and np.any(np.abs(problem.u[-1]) > cfg.maneuver_huber))
-            info["misses"] = self._misses(problem, flagged)
+        problem = sol.problem
+        J = problem.jacobian(sol.z)
+        H = J.T @ J + _RIDGE * np.eye(problem.n)
+        last = slice(problem.n - _STATE, problem.n - 1)
+        try:
+            P = cho_solve(cho_factor(H), np.eye(problem.n))[last, last]
+        except np.linalg.LinAlgError:
+            P = np.diag(np.full(4, math.inf))
+        x = sol.z[last].copy()
+        t_last = float(problem.t_s[-1])
+        flagged = problem.flagged(sol.z)
+        newest_ids = {id(k) for k in new}
+        gated = [int(k.receiver_ids[j]) for i, k in enumerate(self._kept) if id(k) in newest_ids
+                 for j in np.flatnonzero(flagged[problem.ping_of == i])]
+        info["gated_receivers"] = sorted(set(gated))
+        info["late_in_window"] = int(flagged.sum())
+        info["maneuver"] = bool(problem.K > 1 and np.any(np.abs(problem.u[-1]) > cfg.maneuver_huber))
+        info["misses"] = self._misses(problem, flagged)
         info["converged"] = sol.converged
         F, Q = constant_velocity_model(max(t_s - t_last, 0.0), cfg.process_noise_psd)
         x, P = F @ x, F @ P @ F.T + Q
