@@ -101,7 +101,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve, solve_triangular
+from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
@@ -282,6 +282,28 @@ def huber(u: np.ndarray, kappa: float) -> tuple[np.ndarray, np.ndarray]:
     return np.where(big, np.sign(u) * root, u), np.where(big, kappa / root, 1.0)
 
 
+def whitened_motion(dt_s: np.ndarray, process_noise_psd: float) -> tuple[np.ndarray, np.ndarray]:
+    """L⁻¹ and L⁻¹F (each (n, 4, 4)) of the constant-velocity model over the steps ``dt_s`` (n,)
+    (F, Q of :func:`~mpc_track.estimation.state.constant_velocity_model`, Q = L Lᵀ), in closed
+    form: per axis Q₁ = q [[Δt³/3, Δt²/2], [Δt²/2, Δt]] has the Cholesky factor
+    [[√(qΔt³/3), 0], [√(3qΔt)/2, √(qΔt)/2]]. (A LAPACK call per 4 × 4 block costs more than
+    the whole solve on a loaded machine.)"""
+    dt = np.asarray(dt_s, float)
+    n = len(dt)
+    a = np.sqrt(process_noise_psd * dt**3 / 3.0)
+    b = np.sqrt(3.0 * process_noise_psd * dt) / 2.0
+    c = np.sqrt(process_noise_psd * dt) / 2.0
+    W = np.zeros((n, 4, 4))
+    for axis in (0, 1):  # state (e, n, v_e, v_n): the axis's position and velocity
+        p, v = axis, axis + 2
+        W[:, p, p] = 1.0 / a
+        W[:, v, p] = -b / (a * c)
+        W[:, v, v] = 1.0 / c
+    F = np.tile(np.eye(4), (n, 1, 1))
+    F[:, 0, 2] = F[:, 1, 3] = dt
+    return W, W @ F
+
+
 # --- one ping in the window --------------------------------------------------------------------
 @dataclass(eq=False)
 class _Kept:
@@ -344,19 +366,17 @@ class _Problem:
         self.epsilon = config.late_epsilon if epsilon is None else epsilon
         t = np.array([k.emission_s(z0[_STATE * i + 4], c) for i, k in enumerate(kept)])
         self.t_s = t
-        self.W = np.empty((max(K - 1, 0), 4, 4))  # L_k⁻¹
-        self.WF = np.empty_like(self.W)  # L_k⁻¹ F_k
-        for i in range(K - 1):
-            F, Q = constant_velocity_model(max(t[i + 1] - t[i], 1e-3), config.process_noise_psd)
-            L = np.linalg.cholesky(Q)
-            self.W[i] = solve_triangular(L, np.eye(4), lower=True)
-            self.WF[i] = self.W[i] @ F
+        self.W, self.WF = whitened_motion(np.maximum(np.diff(t), 1e-3), config.process_noise_psd)
         self.prior_mean, self.prior_root = prior_mean, prior_root
         # row layout: arrivals, motion (4 per step), speed (1 per ping), prior (4)
         self.row_motion = self.n_a
         self.row_speed = self.n_a + 4 * (K - 1)
         self.row_prior = self.row_speed + K
         self.m = self.row_prior + 4
+        # (K−1, 4, 4) rows and columns of the motion blocks of state k (those of k + 1: + 5)
+        k = np.arange(K - 1)[:, None, None]
+        self._motion_index = (self.row_motion + 4 * k + np.arange(4)[None, :, None],
+                              _STATE * k + np.arange(4)[None, None, :])
         self._z = None
 
     def _evaluate(self, z: np.ndarray):
@@ -394,11 +414,11 @@ class _Problem:
         J[rows, col] = self.dpsi_a * self.da_dx[:, 0]
         J[rows, col + 1] = self.dpsi_a * self.da_dx[:, 1]
         J[rows, col + 4] = -self.dpsi_a * self.inv_sigma
-        for k in range(self.K - 1):
-            r0 = self.row_motion + 4 * k
-            D = self.dpsi_u[k][:, None]
-            J[r0:r0 + 4, _STATE * k:_STATE * k + 4] = -D * self.WF[k]
-            J[r0:r0 + 4, _STATE * (k + 1):_STATE * (k + 1) + 4] = D * self.W[k]
+        if self.K > 1:
+            rows, cols = self._motion_index
+            D = self.dpsi_u[:, :, None]
+            J[rows, cols] = -D * self.WF
+            J[rows, cols + _STATE] = D * self.W
         speed_rows = self.row_speed + np.arange(self.K)
         J[speed_rows, _STATE * np.arange(self.K) + 2] = self.dv[:, 0]
         J[speed_rows, _STATE * np.arange(self.K) + 3] = self.dv[:, 1]
@@ -491,6 +511,7 @@ class WindowEstimator:
         for name in COUNTERS:
             setattr(self, name, 0)
         cfg = config
+        self._restart_threshold = float(chi2.ppf(cfg.restart_probability, 4))
         self._broad_root = np.diag([1 / cfg.initial_position_sigma_m] * 2 + [1 / cfg.initial_velocity_sigma_mps] * 2)
 
     @property
@@ -599,7 +620,7 @@ class WindowEstimator:
 
     def _drop_oldest(self) -> None:
         sol = self._solution
-        problem = _Problem(self._kept, sol.z, self._prior_mean, self._prior_root, self.config)
+        problem = sol.problem  # the last solve's, on the pings still kept
         self._prior_mean, self._prior_root = problem.arrival_cost(sol.z)
         self.late += int(np.sum(problem.flagged(sol.z)[problem.ping_of == 0]))
         self._kept.pop(0)
@@ -650,7 +671,7 @@ class WindowEstimator:
              epsilon: float | None = None) -> _Solution:
         problem = _Problem(self._kept, z0, prior_mean, prior_root, self.config, robust, epsilon)
         result = least_squares(problem.residuals, z0, jac=problem.jacobian, method="lm",
-                               max_nfev=self.config.max_evaluations, xtol=1e-6, ftol=1e-6)
+                               max_nfev=self.config.max_evaluations, xtol=1e-4, ftol=1e-4)
         self.not_converged += result.status == 0
         return _Solution(result.x, problem, bool(result.status > 0), float(2.0 * result.cost))
 
@@ -686,7 +707,7 @@ class WindowEstimator:
         rewarmed = self._run(cold.z, self._prior_mean, self._prior_root)
         if rewarmed.cost < warm.cost:
             self._solution = warm = rewarmed
-        threshold = float(chi2.ppf(self.config.restart_probability, 4))
+        threshold = self._restart_threshold
         if cold.converged and cold.problem.data_cost(cold.z) < warm.problem.data_cost(warm.z) - threshold:
             self._solution = cold
             self._prior_mean, self._prior_root = self._prior_mean_cold(z_cold), self._broad_root
@@ -769,7 +790,7 @@ class WindowEstimator:
         H = J.T @ J + _RIDGE * np.eye(problem.n)
         last = slice(problem.n - _STATE, problem.n - 1)
         try:
-            P = cho_solve(cho_factor(H), np.eye(problem.n))[last, last]
+            P = cho_solve(cho_factor(H), np.eye(problem.n)[:, last])[last]
         except np.linalg.LinAlgError:
             P = np.diag(np.full(4, math.inf))
         x = sol.z[last].copy()
