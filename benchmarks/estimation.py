@@ -1,5 +1,5 @@
-"""Estimation benchmark: the TDOA cascade's steady-state error against the Cramér–Rao bounds,
-and its time per ping.
+"""Estimation benchmark: the TDOA estimators' steady-state error against the Cramér–Rao bounds,
+and their time per ping — the cascade and the sliding-window estimator side by side.
 
 Run from the repository root::
 
@@ -35,10 +35,14 @@ truth; the first 15 pings of a run (the start-up) are left out. Per scenario the
   targets q is not their motion and the number is only indicative);
 * max error, invalid estimates, and the cascade's counters.
 
-Time: the wall time of ``TdoaCascade.update`` for each three-receiver ping (input checks,
-grouping, all three stages and the output included); **goal: median ≤ 1 ms**. Beside it, on
-the same pings, the medians of its parts: ``group_pings`` alone and the stage-1 fix alone
-(``tdoa_fix_candidates``), with the update's ratio to each.
+Estimators (``--estimators``, default both): ``cascade`` (:class:`TdoaCascade`) and ``window``
+(:class:`~mpc_track.estimation.window.WindowEstimator`), each at its defaults, on the same
+seeds (so the same paths and noise).
+
+Time: the wall time of ``update`` for each three-receiver ping (input checks, grouping, the
+whole estimator and the output included); **goal: median ≤ 1 ms**. Beside it, on the same
+pings, the medians of ``group_pings`` alone and of the closed-form fix alone
+(``tdoa_fix_candidates``), with each update's ratio to them and the window's to the cascade's.
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ from mpc_track.errors import EstimationError
 from mpc_track.estimation import CascadeConfig, TdoaCascade, group_pings, posterior_crlb, tdoa_fix_candidates
 from mpc_track.estimation.crlb import fisher_information, invert_information
 from mpc_track.estimation.state import constant_velocity_model
+from mpc_track.estimation.window import WindowConfig, WindowEstimator
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.models.target import CorrelatedRandomWalk, paper_target_path
 
@@ -70,12 +75,14 @@ BOAT_LAG_S = 8.0
 GOAL_RATIO = 1.1
 GOAL_MS = 1.0
 MAX_CV_SPEED_MPS = 1.2
+ESTIMATORS = {"cascade": lambda: TdoaCascade(CascadeConfig()), "window": lambda: WindowEstimator(WindowConfig())}
 
 
 @dataclass
 class Row:
     scenario: str
     runs: int
+    estimator: str = "cascade"
     samples: int = 0
     rmse_m: float = math.nan
     single_ping_bound_m: float = math.nan
@@ -146,7 +153,7 @@ def _time(function, *args) -> float:
     return time.perf_counter() - start
 
 
-def run_one(kind: str, seed: int, pings: int, config: CascadeConfig):
+def run_one(kind: str, seed: int, pings: int, config: CascadeConfig, estimator: str = "cascade"):
     """One run: squared errors, bounds and 3-receiver update times (s) after the warm-up."""
     rng = np.random.default_rng(seed)
     q = config.process_noise_psd
@@ -161,7 +168,7 @@ def run_one(kind: str, seed: int, pings: int, config: CascadeConfig):
     multipath = 0.0 if kind == "cv" else 0.02
     channel = AcousticChannel(TagParams(tag_id=1, period_s=TAU_S), ChannelParams(multipath_probability=multipath),
                               rng)
-    est = TdoaCascade(config)
+    est = ESTIMATORS[estimator]()
     sq, single, fishers, times_s, invalid, maxerr = [], [], [], [], 0, 0.0
     update_s: dict[str, list[float]] = {"update": [], "grouping": [], "fix": []}
     for k in range(pings):
@@ -201,66 +208,82 @@ def run_one(kind: str, seed: int, pings: int, config: CascadeConfig):
     return sq, single, filtered, update_s, invalid, maxerr, est.counters
 
 
-def run(kinds, runs: int, pings: int, seed: int, progress: bool = True):
+def run(kinds, runs: int, pings: int, seed: int, progress: bool = True, estimators=("cascade",)):
+    """Rows per (estimator, scenario) and, per estimator, the 3-receiver ping times (s)."""
     config = CascadeConfig()
-    rows, all_times = [], {"update": [], "grouping": [], "fix": []}
-    for kind in kinds:
-        row = Row(kind, runs)
-        sq, single, filtered, counters = [], [], [], {}
-        for r in tqdm(range(runs), desc=f"{kind:<6}", disable=not progress, leave=False):
-            s, b, f, t, inv, mx, c = run_one(kind, seed + 1000 * r, pings, config)
-            sq += s
-            single += b
-            filtered += f
-            for part, values in t.items():
-                all_times[part] += values
-            row.invalid += inv
-            row.max_error_m = mx if math.isnan(row.max_error_m) else max(row.max_error_m, mx)
-            for name, value in c.items():
-                counters[name] = counters.get(name, 0) + value
-        row.samples = len(sq)
-        row.rmse_m = math.sqrt(np.mean(sq))
-        row.single_ping_bound_m = math.sqrt(np.mean(single))
-        row.filtered_bound_m = math.sqrt(np.mean(filtered))
-        row.counters = counters
-        rows.append(row)
-    return rows, {part: np.array(values) for part, values in all_times.items()}
+    rows, all_times = [], {}
+    for name in estimators:
+        times = all_times.setdefault(name, {"update": [], "grouping": [], "fix": []})
+        for kind in kinds:
+            row = Row(kind, runs, name)
+            sq, single, filtered, counters = [], [], [], {}
+            for r in tqdm(range(runs), desc=f"{name} {kind:<6}", disable=not progress, leave=False):
+                s, b, f, t, inv, mx, c = run_one(kind, seed + 1000 * r, pings, config, name)
+                sq += s
+                single += b
+                filtered += f
+                for part, values in t.items():
+                    times[part] += values
+                row.invalid += inv
+                row.max_error_m = mx if math.isnan(row.max_error_m) else max(row.max_error_m, mx)
+                for counter, value in c.items():
+                    counters[counter] = counters.get(counter, 0) + value
+            row.samples = len(sq)
+            row.rmse_m = math.sqrt(np.mean(sq)) if sq else math.nan
+            row.single_ping_bound_m = math.sqrt(np.mean(single))
+            row.filtered_bound_m = math.sqrt(np.mean(filtered))
+            row.counters = counters
+            rows.append(row)
+    return rows, {name: {part: np.array(v) for part, v in parts.items()} for name, parts in all_times.items()}
+
+
+def _counters(row: Row) -> str:
+    c = row.counters
+    if row.estimator == "cascade":
+        return f"gated/partial/retracted/manoeuvres/reinit {c['gated']}/{c['partial']}/{c['retracted']}/" \
+               f"{c['maneuvers']}/{c['reinit']}"
+    return f"late/reinit/cold solves {c['late']}/{c['reinit']}/{c['cold_solves']}"
 
 
 def table(rows) -> str:
-    head = (f"{'scenario':<8} {'samples':>7} {'RMSE m':>7} {'1-ping':>7} {'ratio':>6} {'filtered':>8} "
-            f"{'ratio':>6} {'max m':>6} {'invalid':>7}  gated/partial/retracted/manoeuvres/reinit")
+    head = (f"{'estimator':<9} {'scenario':<8} {'samples':>7} {'RMSE m':>7} {'1-ping':>7} {'ratio':>6} "
+            f"{'filtered':>8} {'ratio':>6} {'max m':>6} {'invalid':>7}  counters")
     lines = [head, "-" * len(head)]
     for r in rows:
-        c = r.counters
-        lines.append(f"{r.scenario:<8} {r.samples:>7} {r.rmse_m:>7.2f} {r.single_ping_bound_m:>7.2f} "
+        lines.append(f"{r.estimator:<9} {r.scenario:<8} {r.samples:>7} {r.rmse_m:>7.2f} {r.single_ping_bound_m:>7.2f} "
                      f"{r.ratio:>6.3f} {r.filtered_bound_m:>8.2f} {r.filtered_ratio:>6.3f} "
-                     f"{r.max_error_m:>6.1f} {r.invalid:>7}  {c['gated']}/{c['partial']}/{c['retracted']}/"
-                     f"{c['maneuvers']}/{c['reinit']}")
+                     f"{r.max_error_m:>6.1f} {r.invalid:>7}  {_counters(r)}")
     return "\n".join(lines)
 
 
 def timing_table(times_s) -> str:
-    """Medians per three-receiver ping, side by side, with the update's ratio to each part."""
-    update = float(np.median(times_s["update"]))
-    lines = [f"{'per 3-receiver ping':<22} {'median ms':>9} {'p95 ms':>7} {'update / this':>13}"]
-    for part, label in (("update", "TdoaCascade.update"), ("grouping", "group_pings"),
-                        ("fix", "tdoa_fix_candidates")):
-        median = float(np.median(times_s[part]))
-        lines.append(f"{label:<22} {1e3 * median:>9.3f} {1e3 * np.percentile(times_s[part], 95):>7.3f} "
-                     f"{update / median:>13.2f}")
+    """Medians per three-receiver ping, side by side: each estimator's update, its ratio to
+    the first estimator's and to the parts (grouping alone, the fix alone)."""
+    first = float(np.median(next(iter(times_s.values()))["update"]))
+    lines = [f"{'per 3-receiver ping':<26} {'median ms':>9} {'p95 ms':>7} {'/ first':>8} {'/ grouping':>10} "
+             f"{'/ fix':>7}"]
+    for name, parts in times_s.items():
+        median = float(np.median(parts["update"]))
+        lines.append(f"{name + '.update':<26} {1e3 * median:>9.3f} {1e3 * np.percentile(parts['update'], 95):>7.3f} "
+                     f"{median / first:>8.2f} {median / np.median(parts['grouping']):>10.2f} "
+                     f"{median / np.median(parts['fix']):>7.2f}")
+    parts = next(iter(times_s.values()))
+    for part, label in (("grouping", "group_pings"), ("fix", "tdoa_fix_candidates")):
+        lines.append(f"{label:<26} {1e3 * float(np.median(parts[part])):>9.3f} "
+                     f"{1e3 * np.percentile(parts[part], 95):>7.3f}")
     return "\n".join(lines)
 
 
 def goals(rows, times):
-    out = [{"goal": f"{r.scenario}: RMSE <= {GOAL_RATIO} x single-ping CRLB", "value": f"{r.ratio:.3f}",
+    out = [{"goal": f"{r.estimator} {r.scenario}: RMSE <= {GOAL_RATIO} x single-ping CRLB", "value": f"{r.ratio:.3f}",
             "pass": bool(r.ratio <= GOAL_RATIO)} for r in rows]
-    times_s = times["update"]
-    median_ms = 1e3 * float(np.median(times_s))
-    out.append({"goal": f"median update per 3-receiver ping <= {GOAL_MS} ms",
-                "value": f"{median_ms:.3f} ms (p95 {1e3 * np.percentile(times_s, 95):.3f} ms, "
-                         f"{len(times_s)} pings)",
-                "pass": bool(median_ms <= GOAL_MS)})
+    for name, parts in times.items():
+        times_s = parts["update"]
+        median_ms = 1e3 * float(np.median(times_s))
+        out.append({"goal": f"{name}: median update per 3-receiver ping <= {GOAL_MS} ms",
+                    "value": f"{median_ms:.3f} ms (p95 {1e3 * np.percentile(times_s, 95):.3f} ms, "
+                             f"{len(times_s)} pings)",
+                    "pass": bool(median_ms <= GOAL_MS)})
     return out
 
 
@@ -271,17 +294,21 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"comma-separated of {SCENARIOS}")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--estimators", default="cascade,window", help=f"comma-separated of {sorted(ESTIMATORS)}")
     parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the numbers as JSON")
     parser.add_argument("--no-progress", action="store_true", help="hide the tqdm bars")
     args = parser.parse_args(argv)
     runs = args.runs if args.runs is not None else (10 if args.quick else 40)
     pings = args.pings if args.pings is not None else (60 if args.quick else 90)
     kinds = [k.strip() for k in args.scenarios.split(",") if k.strip()]
-    if runs < 1 or pings <= WARMUP_PINGS or any(k not in SCENARIOS for k in kinds):
-        parser.error(f"need --runs >= 1, --pings > {WARMUP_PINGS} and scenarios among {SCENARIOS}")
+    estimators = [e.strip() for e in args.estimators.split(",") if e.strip()]
+    if runs < 1 or pings <= WARMUP_PINGS or any(k not in SCENARIOS for k in kinds) \
+            or not estimators or any(e not in ESTIMATORS for e in estimators):
+        parser.error(f"need --runs >= 1, --pings > {WARMUP_PINGS}, scenarios among {SCENARIOS} and "
+                     f"estimators among {sorted(ESTIMATORS)}")
 
     started = time.perf_counter()
-    rows, times_s = run(kinds, runs, pings, args.seed, progress=not args.no_progress)
+    rows, times_s = run(kinds, runs, pings, args.seed, progress=not args.no_progress, estimators=estimators)
     elapsed = time.perf_counter() - started
     results = goals(rows, times_s)
     print(table(rows))
@@ -299,7 +326,9 @@ def main(argv=None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         payload = {"runs": runs, "pings": pings, "seed": args.seed, "elapsed_s": elapsed, "environment": env,
                    "rows": [asdict(r) | {"ratio": r.ratio, "filtered_ratio": r.filtered_ratio} for r in rows],
-                   "median_ms_per_3_receiver_ping": {part: 1e3 * float(np.median(v)) for part, v in times_s.items()},
+                   "median_ms_per_3_receiver_ping": {
+                       name: {part: 1e3 * float(np.median(v)) for part, v in parts.items()}
+                       for name, parts in times_s.items()},
                    "goals": results}
         args.json.write_text(json.dumps(payload, indent=2))
     return 0 if all(g["pass"] for g in results) else 1
