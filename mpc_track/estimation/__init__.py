@@ -7,7 +7,8 @@ Modules, one idea each: :mod:`.estimate` (the protocol), :mod:`.checks` (input c
 Kalman update), :mod:`.tdoa` (model and fix), :mod:`.crlb` (bounds), :mod:`.grouping`
 (detections → pings), :mod:`.xkf` (stage 3's measurement), :mod:`.gating` (the hypotheses
 of a ping that fails the gate), :mod:`.confirmation` (a track from recent fixes),
-:mod:`.config` and :mod:`.cascade`. This file only re-exports; no module of the package
+:mod:`.config` and :mod:`.cascade`; and the sliding-window robust estimator :mod:`.window`.
+This file only re-exports; no module of the package
 imports it.
 """
 
@@ -27,6 +28,7 @@ from mpc_track.estimation.tdoa import (
     tdoa_jacobian,
     tdoa_residuals,
 )
+from mpc_track.estimation.window import WindowConfig, WindowEstimator
 
 __all__ = [
     "CascadeConfig",
@@ -52,4 +54,6 @@ __all__ = [
     "tdoa_fix_candidates",
     "tdoa_jacobian",
     "tdoa_residuals",
+    "WindowConfig",
+    "WindowEstimator",
 ]

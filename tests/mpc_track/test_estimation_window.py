@@ -1,0 +1,202 @@
+"""The sliding-window robust estimator (mpc_track.estimation.window): exact recovery of a
+constant-velocity target from exact TOAs (a known geometry), late arrivals identified without
+moving the estimate, the analytic Jacobian against finite differences, the covariance against
+Monte Carlo spread (NEES), the wiring into TrackerConfig, and the closed loop."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mpc_track.config import TrackerConfig, build_tracker
+from mpc_track.errors import ConfigError, EstimationError
+from mpc_track.estimation.grouping import Ping
+from mpc_track.estimation.state import constant_velocity_model
+from mpc_track.estimation.window import (
+    WindowConfig,
+    WindowEstimator,
+    _kept,
+    _Problem,
+    huber,
+    late_mixture,
+    whitened_motion,
+)
+from mpc_track.formation import Formation
+from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
+
+C_MPS = 1500.0
+RECEIVERS = np.array([[-40.0, -25.0], [45.0, -20.0], [0.0, 50.0]])
+DEPTH_M = 2.0
+RECEIVER_DEPTH_M = 0.5
+X0, V0 = np.array([3.0, 4.0]), np.array([0.4, -0.25])
+# a broad prior that does not pull: with exact TOAs the window's cost can be exactly zero
+FLAT = {"initial_position_sigma_m": 1e6, "initial_velocity_sigma_mps": 1e6}
+
+
+def _truth(t_s):
+    return X0 + V0 * t_s
+
+
+def _exact_detections(k, late_s=None):
+    """Ping k (emitted at 8 k + 0.3 s) heard by the three receivers with exact TOAs; ``late_s``
+    {receiver id: delay s} makes arrivals late."""
+    t_e = 8.0 * k + 0.3
+    x = _truth(t_e)
+    rho = np.sqrt(np.sum((RECEIVERS - x) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
+    late_s = late_s or {}
+    return [Detection(i, t_e + rho[i] / C_MPS + late_s.get(i, 0.0), RECEIVERS[i].copy(), 7, DEPTH_M)
+            for i in range(3)]
+
+
+def _run(estimator, n, late=lambda k: None):
+    return [estimator.update(8.0 * k + 1.0, _exact_detections(k, late(k))) for k in range(n)]
+
+
+def test_exact_toas_recover_a_constant_velocity_target_exactly():
+    estimates = _run(WindowEstimator(WindowConfig(window_pings=6, **FLAT)), 14)  # the window slid 8 times
+    last = estimates[-1]
+    assert last.valid and last.info["stage"] == "window" and last.info["late_in_window"] == 0
+    np.testing.assert_allclose(last.position, _truth(last.t_s), atol=1e-6)
+    np.testing.assert_allclose(last.velocity, V0, atol=1e-7)
+    assert not estimates[0].valid and estimates[0].info["tentative"]
+
+
+def test_one_late_receiver_is_identified_and_leaves_the_estimate_unchanged():
+    config = WindowConfig(window_pings=8, **FLAT)
+    clean = _run(WindowEstimator(config), 14)
+    late = _run(WindowEstimator(config), 14, late=lambda k: {1: 0.030} if k == 9 else None)
+    assert late[9].info["gated_receivers"] == [1]
+    assert all(e.info["gated_receivers"] == [] for k, e in enumerate(late) if k != 9)
+    for a, b in zip(clean[9:], late[9:]):
+        assert np.linalg.norm(a.position - b.position) < 0.01  # cm
+    np.testing.assert_allclose(late[-1].position, _truth(late[-1].t_s), atol=1e-4)
+
+
+def test_the_same_late_receiver_on_three_consecutive_pings_is_still_identified():
+    late = _run(WindowEstimator(WindowConfig(window_pings=6, **FLAT)), 14,
+                late=lambda k: {2: 0.030} if k in (8, 9, 10) else None)
+    assert [late[k].info["gated_receivers"] for k in (8, 9, 10)] == [[2], [2], [2]]
+    assert all(np.linalg.norm(e.position - _truth(e.t_s)) < 0.01 for e in late[8:])
+
+
+def test_robust_transforms_square_to_their_losses_and_have_their_derivatives():
+    eps = 0.002
+    a = np.linspace(-6.0, 40.0, 461)
+    psi, dpsi = late_mixture(a, eps)
+    rho = np.where(a <= 0, a**2, 2.0 * np.log((1 + eps) / (np.exp(-0.5 * a**2) + eps)))
+    np.testing.assert_allclose(psi**2, rho, rtol=1e-12, atol=1e-12)
+    assert np.all(np.sign(psi) == np.sign(a))
+    h = 1e-6
+    away = np.abs(a) > 1e-3  # ψ' jumps from 1 to 1/√(1 + ε) at 0
+    fd = (late_mixture(a + h, eps)[0] - late_mixture(a - h, eps)[0]) / (2 * h)
+    np.testing.assert_allclose(dpsi[away], fd[away], rtol=1e-5, atol=1e-8)
+    u = np.linspace(-9.0, 9.0, 181) + 0.013
+    psi_h, dpsi_h = huber(u, 2.0)
+    np.testing.assert_allclose(psi_h**2, np.where(np.abs(u) <= 2, u**2, 4 * np.abs(u) - 4), rtol=1e-12)
+    fd = (huber(u + h, 2.0)[0] - huber(u - h, 2.0)[0]) / (2 * h)
+    np.testing.assert_allclose(dpsi_h, fd, rtol=1e-5)
+
+
+def test_whitened_motion_whitens_the_constant_velocity_process_noise():
+    dt = np.array([8.0, 0.7, 13.0])
+    W, WF = whitened_motion(dt, 0.003)
+    for k, step in enumerate(dt):
+        F, Q = constant_velocity_model(step, 0.003)
+        np.testing.assert_allclose(W[k] @ Q @ W[k].T, np.eye(4), atol=1e-12)
+        np.testing.assert_allclose(WF[k], W[k] @ F, atol=1e-12)
+
+
+def test_the_analytic_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(3)
+    config = WindowConfig()
+    kept = []
+    for k in range(5):
+        toa = np.array([d.toa_s for d in _exact_detections(k)]) + rng.normal(0, 2e-3, 3)
+        toa[k % 3] += 0.02 * (k % 2)  # some late arrivals
+        kept.append(_kept(Ping(RECEIVERS, toa, np.arange(3), 7, DEPTH_M), config))
+    z = []
+    for k, p in enumerate(kept):
+        x = _truth(8.0 * k) + rng.normal(0, 3.0, 2)
+        v = V0 + rng.normal(0, 0.4, 2)
+        e = p.ranges_m[0] - math.hypot(*(x - p.receivers[0]), DEPTH_M - RECEIVER_DEPTH_M) + rng.normal(0, 2.0)
+        z.append([*x, *v, e])
+    z = np.array(z).ravel()
+    z[7:9] = [2.1, 1.0]  # over the speed limit at ping 1
+    prior_root = np.linalg.cholesky(np.linalg.inv(np.diag([4.0, 4.0, 0.1, 0.1]) + 0.01)).T
+    problem = _Problem(kept, z, z[:4] + 0.5, prior_root, config)
+    r = problem.residuals(z)
+    assert np.any(problem.flagged(z)) and np.any(np.abs(problem.u) > config.maneuver_huber)
+    assert np.any(problem.psi_v > 0)
+    J = problem.jacobian(z)
+    h = 1e-6
+    fd = np.column_stack([(problem.residuals(z + h * np.eye(len(z))[i]) - problem.residuals(z - h * np.eye(len(z))[i]))
+                          / (2 * h) for i in range(len(z))])
+    assert J.shape == (len(r), len(z))
+    np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-6)
+
+
+def test_the_reported_covariance_matches_the_monte_carlo_spread():
+    # white noise only (1 ms stamps, 1 m GPS on the reported receiver positions), no multipath;
+    # NEES of the position (2 dof) averages 2 when the covariance is right
+    nees = []
+    for seed in range(40):
+        channel = AcousticChannel(TagParams(tag_id=7), ChannelParams(multipath_probability=0.0), seed)
+        est = WindowEstimator()
+        for k in range(12):
+            t_e = 8.0 * k + 0.3
+            detections, _ = channel.propagate(t_e, _truth(t_e), DEPTH_M, RECEIVERS)
+            e = est.update(t_e + 0.7, detections)
+        assert e.valid
+        err = e.position - _truth(e.t_s)
+        nees.append(float(err @ np.linalg.solve(e.covariance[:2, :2], err)))
+    assert 1.3 < np.mean(nees) < 2.9, np.mean(nees)
+
+
+def test_window_config_validates_and_names_the_field():
+    with pytest.raises(EstimationError, match="window_pings"):
+        WindowConfig(window_pings=2)
+    with pytest.raises(EstimationError, match="min_pings"):
+        WindowConfig(window_pings=4, min_pings=5)
+    with pytest.raises(EstimationError, match="multipath_probability"):
+        WindowConfig(multipath_probability=1.0)
+    with pytest.raises(EstimationError, match="t_s went backwards"):
+        est = WindowEstimator()
+        est.update(5.0, [])
+        est.update(4.0, [])
+
+
+def test_tracker_config_selects_and_serialises_the_window_estimator():
+    config = TrackerConfig(formation=Formation.regular_polygon(3, 50.0), estimator="window",
+                           window=WindowConfig(window_pings=6, process_noise_psd=0.003))
+    again = TrackerConfig.from_dict(config.to_dict())
+    assert again == config and again.window.window_pings == 6
+    assert isinstance(build_tracker(again).estimator, WindowEstimator)
+    with pytest.raises(ConfigError, match="window"):
+        TrackerConfig(formation=Formation.regular_polygon(3, 50.0), window="eight pings")
+
+
+def _scenario_run(estimator, seed=0, duration_s=None, channel=None):
+    from mpc_track.services import scenarios
+    from mpc_track.services.simulation import SimulationConfig, estimation_scores, simulate
+
+    scenario = scenarios.get_scenario("paper-r50")
+    if duration_s is not None:
+        scenario = scenario.with_overrides(duration_s=duration_s)
+    record = simulate(scenario, SimulationConfig(seed=seed, estimator=estimator, channel=channel))
+    return record, estimation_scores(record)[0]
+
+
+def test_closed_loop_with_the_window_estimator():
+    record, errors = _scenario_run("window", duration_s=160.0)
+    assert np.all(np.isfinite(record.estimates[-5:]))  # valid at the end
+    assert errors["max"] < 15.0 and errors["rmse"] < 5.0
+    assert record.estimator["pings"] >= 15
+
+
+@pytest.mark.slow
+def test_multipath_20_percent_the_window_beats_the_cascade():
+    channel = ChannelParams(multipath_probability=0.20)
+    window = [_scenario_run("window", seed, channel=channel)[1] for seed in range(3)]
+    cascade = [_scenario_run("cascade", seed, channel=channel)[1] for seed in range(3)]
+    assert np.median([e["rmse"] for e in window]) < np.median([e["rmse"] for e in cascade])
+    assert max(e["max"] for e in window) < 60.0
