@@ -40,9 +40,12 @@ Residuals (all dimensionless, r ~ N(0, 1) under the model):
 
       m_k = L_k⁻¹ ((x_{k+1}, v_{k+1}) − F_k (x_k, v_k)),   Q_k = L_k L_kᵀ   (4,)
 
-  each component through Huber's ρ_H(u) = u² (|u| ≤ κ), 2κ|u| − κ² beyond
-  (κ = ``maneuver_huber``): a burst or a turn of the fish is a large motion residual paid
-  linearly, not a set of arrivals thrown away;
+  through the negative log-likelihood of a two-q mixture (:func:`manoeuvre_mixture`): the
+  step is quiet, N(0, I), with probability 1 − p_m, or a manoeuvre, N(0, λI), λ = q_m/q
+  (``maneuver_psd``/``process_noise_psd``), with probability p_m (an interacting-multiple-model
+  prior decided over the window): a burst or a turn of the fish is a motion residual paid at
+  the manoeuvre's price, not a set of arrivals thrown away (or, ``motion_loss="huber"``,
+  Huber's loss on each component);
 * a speed limit, per ping: (|v_k| − v_max)⁺ / σ_v (v_max = ``max_speed_mps``,
   σ_v = ``speed_limit_sigma_mps``), so multipath cannot bend the track into an impossible speed;
 * the arrival cost of the oldest state, R_0 ((x_0, v_0) − μ_0) (4,): what the pings already
@@ -66,16 +69,24 @@ complement: Λ = H_bb − H_ba H_aa⁻¹ H_ab (4, 4), μ_0 = z_b − Λ⁻¹ (g_
 R_0 = chol(Λ)ᵀ (H = J_sᵀJ_s, g = J_sᵀψ_s of those rows). The information of the pings still
 in the window is not counted twice.
 
-Restart. The window can settle in a wrong basin (a velocity bent by late arrivals against
-which the direct ones look late). When the newest ping has a flagged arrival, or the track
-is not yet valid, the window is also solved cold — every state from the fixes of its pings
+Starts. The robust cost is not convex: the window can settle in a wrong basin (a velocity
+bent by late arrivals, against which the direct ones look late; a turn read as late
+arrivals). When an arrival of the newest ``recheck_pings`` pings is flagged, the same problem
+is also solved from other starts and the lowest cost wins — the same objective, so the
+comparison needs no threshold: the plain least-squares solution (every arrival Gaussian:
+pulled by all of them), a tolerant one (ε of e^{−6²/2}: arrivals up to 6 σ late count as
+direct), a loose one (every step at the manoeuvre's q), and for each of those pings j with
+a fix, the track turning at j (the states from j on on the straight line from state j − 1
+through each root of j's fix). When the newest ping has a flagged arrival, or the track is
+not yet valid, the window is also solved cold — every state from the fixes of its pings
 (:func:`~mpc_track.estimation.tdoa.solve_fix`, of two roots the one nearest the receivers'
 centroid: the formation surrounds the target), the velocity from a Theil–Sen line through
-them, the broad prior in place of the arrival cost — and the cold solution replaces the warm
-one when, its cost being compared with the warm one's without the arrival cost, it is lower
-by more than the χ²(4) quantile ``restart_probability``: a likelihood-ratio test that the
-arrival cost (4 dof) contradicts the data in the window. Such a restart is
-``info["reinitialised"]`` and counted in ``reinit``.
+them, the broad prior in place of the arrival cost. The cold solution is tried as a start of
+the warm problem, and replaces the warm solution outright (the arrival cost dropped) when
+its cost without the arrival cost is lower than the warm one's by more than the χ²(4)
+quantile ``restart_probability``: a likelihood-ratio test that the arrival cost (4 dof)
+contradicts the data in the window. Such a restart is ``info["reinitialised"]`` and counted
+in ``reinit``.
 
 Estimate. The newest state with the covariance of the Gauss–Newton information JᵀJ at the
 solution (robust weights included: a flagged arrival contributes ψ'² ≈ 0) marginalised on
@@ -98,7 +109,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
@@ -113,7 +124,8 @@ from mpc_track.estimation.grouping import Ping, group_pings
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
 
-__all__ = ["WindowConfig", "WindowEstimator", "late_mixture", "huber"]
+__all__ = ["WindowConfig", "WindowEstimator", "huber", "late_mixture", "manoeuvre_mixture"]
+MOTION_LOSSES = ("mixture", "huber")
 
 COUNTERS = ("pings", "skipped", "stale", "merged", "other_tags", "late", "reinit", "cold_solves",
             "not_converged", "no_fix")
@@ -145,8 +157,19 @@ class WindowConfig:
         Pings in the window before the estimate is valid, 2 ≤ ``min_pings`` ≤ K.
     process_noise_psd : float
         q of the constant-velocity model, m²/s³, > 0.
+    motion_loss : {"mixture", "huber"}
+        The loss of the whitened motion residual u (4,) of a step: "mixture", the negative
+        log-likelihood of "quiet (q) or manoeuvring (``maneuver_psd``)" (module notes); "huber",
+        Huber's loss with κ = ``maneuver_huber`` on each component.
     maneuver_huber : float
-        κ of the Huber loss on the whitened motion residuals, > 0 (σ units).
+        κ of the Huber loss, > 0 (σ units).
+    maneuver_psd : float
+        q_m of the manoeuvre component, m²/s³, > ``process_noise_psd`` (the cascade's 0.05:
+        a velocity change of √(0.05 · 8) ≈ 0.6 m/s (1σ) between pings).
+    maneuver_probability : float
+        p_m, prior probability that a step is a manoeuvre, in (0, 1). 0.02 (one step in 50):
+        the paper's path stops or turns every minute or two; 0.1 made a late arrival in a
+        two-receiver ping too cheap to read as a turn (benchmarks/robustness.py).
     multipath_probability : float
         p, prior probability that an arrival is late, in (0, 1).
     multipath_max_delay_s : float
@@ -167,9 +190,13 @@ class WindowConfig:
         χ²(4) quantile of the restart test, in (0, 1).
     max_evaluations : int
         Residual evaluations allowed per solve, ≥ 5.
+    variance_factor : bool
+        Scale the reported covariance by max(1, σ̂₀²), the a-posteriori variance factor of the
+        window's fit (see ``_variance_factor``).
     recheck_pings : int
         When an arrival of the newest ``recheck_pings`` pings is flagged, the window is also
-        solved from the plain least-squares solution (module notes), ≥ 1.
+        solved from other starts (module notes), a turn being tried at each of those pings
+        with a fix, ≥ 1 (default: the whole window).
     timing_slack_s : float
         Added to the receivers' spread over c to group a ping's arrivals, s.
     tag_id : int or None
@@ -185,7 +212,10 @@ class WindowConfig:
     window_pings: int = 8
     min_pings: int = 4
     process_noise_psd: float = 0.002
+    motion_loss: str = "mixture"
     maneuver_huber: float = 2.0
+    maneuver_psd: float = 0.05
+    maneuver_probability: float = 0.02
     multipath_probability: float = 0.05
     multipath_max_delay_s: float = 0.08
     initial_position_sigma_m: float = 50.0
@@ -197,7 +227,8 @@ class WindowConfig:
     max_range_m: float = 1500.0
     restart_probability: float = 0.999
     max_evaluations: int = 30
-    recheck_pings: int = 3
+    variance_factor: bool = True
+    recheck_pings: int = 8
     timing_slack_s: float = 0.06
     tag_id: int | None = None
     receiver_position_bias_sigma_m: float = 0.0
@@ -210,11 +241,11 @@ class WindowConfig:
             set_number(self, name, 0)
         if self.toa_sigma_s == 0 and self.receiver_position_sigma_m == 0:
             raise EstimationError("toa_sigma_s and receiver_position_sigma_m cannot both be 0")
-        for name in ("process_noise_psd", "maneuver_huber", "multipath_max_delay_s", "initial_position_sigma_m",
-                     "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps",
+        for name in ("process_noise_psd", "maneuver_huber", "maneuver_psd", "multipath_max_delay_s",
+                     "initial_position_sigma_m", "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps",
                      "max_position_sigma_m", "max_range_m"):
             set_number(self, name, 0, True)
-        for name in ("multipath_probability", "restart_probability"):
+        for name in ("multipath_probability", "restart_probability", "maneuver_probability"):
             set_number(self, name, 0, True, 1, True)
         set_number(self, "max_late_fraction", 0, True, 1)
         for name, low in (("window_pings", 3), ("min_pings", 2), ("max_evaluations", 5), ("recheck_pings", 1)):
@@ -222,6 +253,13 @@ class WindowConfig:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise EstimationError(f"{name} must be an integer >= {low}, got {value!r}")
             object.__setattr__(self, name, int(value))
+        if self.motion_loss not in MOTION_LOSSES:
+            raise EstimationError(f"motion_loss must be one of {MOTION_LOSSES}, got {self.motion_loss!r}")
+        if self.maneuver_psd <= self.process_noise_psd:
+            raise EstimationError(f"maneuver_psd ({self.maneuver_psd}) must exceed process_noise_psd "
+                                  f"({self.process_noise_psd})")
+        if not isinstance(self.variance_factor, bool):
+            raise EstimationError(f"variance_factor must be True or False, got {self.variance_factor!r}")
         if self.min_pings > self.window_pings:
             raise EstimationError(f"min_pings ({self.min_pings}) must not exceed window_pings ({self.window_pings})")
         if self.tag_id is not None and (isinstance(self.tag_id, bool)
@@ -302,6 +340,52 @@ def whitened_motion(dt_s: np.ndarray, process_noise_psd: float) -> tuple[np.ndar
     F = np.tile(np.eye(4), (n, 1, 1))
     F[:, 0, 2] = F[:, 1, 3] = dt
     return W, W @ F
+
+
+def manoeuvre_mixture(u: np.ndarray, ratio: float, probability: float):
+    """ψ, ∂ψ/∂u and the manoeuvre verdict of the two-q motion loss, per step.
+
+    A step's whitened motion residual u (4,) (whitened with the quiet Q) is N(0, I) with
+    probability 1 − p and N(0, λI) with probability p (λ = q_m/q: the same model with the
+    manoeuvre's process noise). With s = |u|², A = (1 − p) e^{−s/2}, B = p λ⁻² e^{−s/(2λ)}::
+
+        ρ(s) = −2 ln(A + B) + 2 ln(1 − p + p λ⁻²)     (ρ(0) = 0)
+        ρ'(s) = (A + B/λ) / (A + B)                    (1 when quiet, 1/λ in a manoeuvre)
+
+    and ψ(u) = g(s) u with g = √(ρ/s), so |ψ|² = ρ; ∂ψ/∂u = g I + 2 g'(s) u uᵀ,
+    g' = (ρ' s − ρ) / (2 s² g).
+
+    Parameters
+    ----------
+    u : ndarray (n, 4)
+    ratio : float
+        λ = q_m / q > 1.
+    probability : float
+        p in (0, 1).
+
+    Returns
+    -------
+    psi : ndarray (n, 4)
+    jacobian : ndarray (n, 4, 4)
+    maneuvering : ndarray (n,) of bool
+        Whether the manoeuvre component is the likelier (B > A).
+    """
+    u = np.asarray(u, float)
+    lam, p = float(ratio), float(probability)
+    s = np.sum(u * u, axis=1)
+    log_a = math.log1p(-p) - 0.5 * s
+    log_b = math.log(p) - 2.0 * math.log(lam) - 0.5 * s / lam
+    lse = np.logaddexp(log_a, log_b)
+    rho = np.maximum(-2.0 * lse + 2.0 * math.log((1.0 - p) + p / lam**2), 0.0)
+    quiet = np.exp(log_a - lse)  # posterior probability of the quiet component
+    d_rho = quiet + (1.0 - quiet) / lam
+    tiny = s < 1e-12
+    s_safe = np.where(tiny, 1.0, s)
+    g = np.where(tiny, np.sqrt(d_rho), np.sqrt(rho / s_safe))
+    g_safe = np.where(g > 0, g, 1.0)
+    dg = np.where(tiny, 0.0, (d_rho * s_safe - rho) / (2.0 * s_safe**2 * g_safe))
+    jac = g[:, None, None] * np.eye(4) + 2.0 * dg[:, None, None] * u[:, :, None] * u[:, None, :]
+    return g[:, None] * u, jac, log_b > log_a
 
 
 # --- one ping in the window --------------------------------------------------------------------
@@ -394,7 +478,13 @@ class _Problem:
         X = Z[:, :4]
         u = np.einsum("kij,kj->ki", self.W, X[1:]) - np.einsum("kij,kj->ki", self.WF, X[:-1])  # (K−1, 4)
         self.u = u
-        self.psi_u, self.dpsi_u = huber(u, cfg.maneuver_huber)
+        if cfg.motion_loss == "huber":
+            self.psi_u, d = huber(u, cfg.maneuver_huber)
+            self.D_u = d[:, :, None] * np.eye(4)
+            self.maneuvering = np.any(np.abs(u) > cfg.maneuver_huber, axis=1)
+        else:
+            self.psi_u, self.D_u, self.maneuvering = manoeuvre_mixture(
+                u, cfg.maneuver_psd / cfg.process_noise_psd, cfg.maneuver_probability)
         speed = np.hypot(v[:, 0], v[:, 1])
         over = np.maximum(speed - cfg.max_speed_mps, 0.0)
         self.psi_v = over / cfg.speed_limit_sigma_mps
@@ -416,9 +506,8 @@ class _Problem:
         J[rows, col + 4] = -self.dpsi_a * self.inv_sigma
         if self.K > 1:
             rows, cols = self._motion_index
-            D = self.dpsi_u[:, :, None]
-            J[rows, cols] = -D * self.WF
-            J[rows, cols + _STATE] = D * self.W
+            J[rows, cols] = -self.D_u @ self.WF
+            J[rows, cols + _STATE] = self.D_u @ self.W
         speed_rows = self.row_speed + np.arange(self.K)
         J[speed_rows, _STATE * np.arange(self.K) + 2] = self.dv[:, 0]
         J[speed_rows, _STATE * np.arange(self.K) + 3] = self.dv[:, 1]
@@ -512,6 +601,9 @@ class WindowEstimator:
             setattr(self, name, 0)
         cfg = config
         self._restart_threshold = float(chi2.ppf(cfg.restart_probability, 4))
+        # the loose start's model: every step as free as a manoeuvre
+        self._loose = replace(cfg, process_noise_psd=cfg.maneuver_psd,
+                              maneuver_psd=cfg.maneuver_psd * cfg.maneuver_psd / cfg.process_noise_psd)
         self._broad_root = np.diag([1 / cfg.initial_position_sigma_m] * 2 + [1 / cfg.initial_velocity_sigma_mps] * 2)
 
     @property
@@ -668,8 +760,8 @@ class WindowEstimator:
 
     # --- solving -------------------------------------------------------------------------------
     def _run(self, z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray, robust: bool = True,
-             epsilon: float | None = None) -> _Solution:
-        problem = _Problem(self._kept, z0, prior_mean, prior_root, self.config, robust, epsilon)
+             epsilon: float | None = None, config: WindowConfig | None = None) -> _Solution:
+        problem = _Problem(self._kept, z0, prior_mean, prior_root, config or self.config, robust, epsilon)
         result = least_squares(problem.residuals, z0, jac=problem.jacobian, method="lm",
                                max_nfev=self.config.max_evaluations, xtol=1e-4, ftol=1e-4)
         self.not_converged += result.status == 0
@@ -687,9 +779,8 @@ class WindowEstimator:
         if np.any(problem.flagged(warm.z)[recent]):
             plain = self._run(warm.z, self._prior_mean, self._prior_root, robust=False)
             tolerant = self._run(warm.z, self._prior_mean, self._prior_root, epsilon=_TOLERANT_EPSILON)
-            starts = [plain.z, tolerant.z]
-            if np.any(problem.flagged(warm.z)[newest]):
-                starts += self._manoeuvre_starts(warm.z)
+            loose = self._run(warm.z, self._prior_mean, self._prior_root, config=self._loose)
+            starts = [plain.z, tolerant.z, loose.z] + self._manoeuvre_starts(warm.z)
             for z0 in starts:
                 other = self._run(z0, self._prior_mean, self._prior_root)
                 if other.cost < warm.cost:
@@ -716,25 +807,27 @@ class WindowEstimator:
         return False
 
     def _manoeuvre_starts(self, z: np.ndarray) -> list[np.ndarray]:
-        """Starts in which the newest ping is taken at its fix (each root), reached from the
-        state before it in a straight line: the target turned or sped up rather than the
-        arrivals flagged late (the window decides which costs less)."""
-        kept = self._kept[-1]
-        if len(self._kept) < 2 or self._fix(kept) is None:
-            return []
+        """Starts in which the target turned or changed speed at one of the newest
+        ``recheck_pings`` pings j rather than their arrivals being late: the states from j on
+        lie on the straight line from state j − 1 through ping j's fix (each root), at the
+        speed that takes it there (if plausible). The window then decides which costs less."""
         cfg = self.config
         Z = z.reshape(-1, _STATE)
-        t_prev = self._kept[-2].emission_s(Z[-2, 4], cfg.sound_speed_mps)
+        K = len(self._kept)
+        times = np.array([k.emission_s(Z[i, 4], cfg.sound_speed_mps) for i, k in enumerate(self._kept)])
         starts = []
-        for fix in kept.fixes:
-            e, t = self._emission(kept, fix)
-            v = (fix - Z[-2, :2]) / max(t - t_prev, 1e-3)
-            speed = float(np.hypot(*v))
-            if speed > cfg.max_speed_mps:
+        for j in range(max(1, K - cfg.recheck_pings), K):
+            if self._fix(self._kept[j]) is None:
                 continue
-            start = z.copy()
-            start[-_STATE:] = [fix[0], fix[1], v[0], v[1], e]
-            starts.append(start)
+            for fix in self._kept[j].fixes:
+                v = (fix - Z[j - 1, :2]) / max(times[j] - times[j - 1], 1e-3)
+                if float(np.hypot(*v)) > cfg.max_speed_mps:
+                    continue
+                start = Z.copy()
+                for i in range(j, K):
+                    x = fix + v * (times[i] - times[j])
+                    start[i] = [x[0], x[1], v[0], v[1], self._emission(self._kept[i], x)[0]]
+                starts.append(start.ravel())
         return starts
 
     def _prior_mean_cold(self, z_cold: np.ndarray) -> np.ndarray:
@@ -796,12 +889,14 @@ class WindowEstimator:
         x = sol.z[last].copy()
         t_last = float(problem.t_s[-1])
         flagged = problem.flagged(sol.z)
+        if cfg.variance_factor:
+            P = P * self._variance_factor(problem, sol.z, flagged)
         newest_ids = {id(k) for k in new}
         gated = [int(k.receiver_ids[j]) for i, k in enumerate(self._kept) if id(k) in newest_ids
                  for j in np.flatnonzero(flagged[problem.ping_of == i])]
         info["gated_receivers"] = sorted(set(gated))
         info["late_in_window"] = int(flagged.sum())
-        info["maneuver"] = bool(problem.K > 1 and np.any(np.abs(problem.u[-1]) > cfg.maneuver_huber))
+        info["maneuver"] = bool(problem.K > 1 and problem.maneuvering[-1])
         info["misses"] = self._misses(problem, flagged)
         info["converged"] = sol.converged
         F, Q = constant_velocity_model(max(t_s - t_last, 0.0), cfg.process_noise_psd)
@@ -819,6 +914,19 @@ class WindowEstimator:
         valid = (sol.problem is not None and self._valid_window(sol) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
+
+    def _variance_factor(self, problem: _Problem, z: np.ndarray, flagged: np.ndarray) -> float:
+        """max(1, σ̂₀²): the a-posteriori variance factor of the fit, Σψ² of the rows not flagged
+        late over their redundancy (rows − unknowns), when it says the residuals are larger
+        than the model's σ (a turn beyond q, biases) — the least-squares textbook's answer to a
+        misspecified noise level, applied only to inflate."""
+        r = problem.residuals(z)
+        keep = np.ones(len(r), bool)
+        keep[:problem.n_a] = ~flagged
+        dof = int(keep.sum()) - problem.n
+        if dof < 1:
+            return 1.0
+        return max(1.0, float(r[keep] @ r[keep]) / dof)
 
     def _misses(self, problem: _Problem, flagged: np.ndarray) -> int:
         """Consecutive newest pings with a flagged arrival."""
