@@ -122,10 +122,10 @@ from mpc_track.errors import EstimationError
 from mpc_track.estimation.checks import as_finite, coincident_pair, collinear
 from mpc_track.estimation.config import CascadeConfig
 from mpc_track.estimation.confirmation import best_track
-from mpc_track.estimation.crlb import single_ping_covariance
+from mpc_track.estimation.crlb import BiasConsider, single_ping_covariance
 from mpc_track.estimation.estimate import Estimate
 from mpc_track.estimation.gating import ChiSquareGates, GatingRecord, explain_failed_ping
-from mpc_track.estimation.grouping import Ping, group_pings
+from mpc_track.estimation.grouping import Ping, pings_of_tag
 from mpc_track.estimation.spd import mahalanobis2
 from mpc_track.estimation.state import CvState, constant_velocity_model
 from mpc_track.estimation.tdoa import FixCandidate, impossible_pair, solve_fix
@@ -222,7 +222,8 @@ class TdoaCascade:
         self._maneuver_dq = np.zeros((4, 4))
         self._last_gating: GatingRecord | None = None  # the last ping, if explained by multipath
         self._last_gated: int | None = None  # the receiver gated alone at the last ping
-        self._consider = np.zeros((2, 2))  # the unaveraged biases' covariance (see _consider_covariance)
+        # the unaveraged biases' covariance (receiver_position_bias_sigma_m, clock_offset_sigma_s)
+        self._consider = BiasConsider(config.receiver_position_bias_sigma_m, config.clock_offset_sigma_s, c)
         if prior_position is not None:
             p = np.array(prior_position, dtype=float)
             if p.shape != (2,) or not np.all(np.isfinite(p)):
@@ -268,12 +269,9 @@ class TdoaCascade:
         t = as_finite(t_s, "t_s (s)")
         if t < self._t_last_call:
             raise EstimationError(f"t_s went backwards: {t} after {self._t_last_call}")
-        pings = group_pings(detections, self.config.sound_speed_mps, self.config.timing_slack_s)
-        count = sum(len(p.toa_s) for p in pings)
-        if pings and self._tag is None:
-            self._tag = pings[0].tag_id
-        self.other_tags += sum(len(p.toa_s) for p in pings if p.tag_id != self._tag)
-        pings = [p for p in pings if p.tag_id == self._tag]
+        pings, self._tag, count, other = pings_of_tag(detections, self._tag, self.config.sound_speed_mps,
+                                                      self.config.timing_slack_s)
+        self.other_tags += other
         outcomes = [self._process(p) for p in pings]
         self._t_last_call = t
         processed = [o for o in outcomes if o is not None]
@@ -565,26 +563,12 @@ class TdoaCascade:
         now = xkf.predict(t_s, self.config.process_noise_psd) if math.isfinite(xkf.t_s) else xkf
         x, P = now.x, 0.5 * (now.P + now.P.T)
         info["crlb_m"] = self._crlb(x[:2])
-        P[:2, :2] += self._consider_covariance(x[:2])
+        s, depth = self._geometry if self._geometry is not None else (None, 0.0)
+        P[:2, :2] += self._consider(x[:2], s, depth - self.config.receiver_depth_m)
         info["tentative"] = self._tentative
         valid = (not self._tentative and now.position_sigma_m <= self.config.max_position_sigma_m
                  and now.speed_mps <= self.config.max_speed_mps)
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=valid, info=info)
-
-    def _consider_covariance(self, position: np.ndarray) -> np.ndarray:
-        """(2, 2) m²: what the biases no filter averages (``receiver_position_bias_sigma_m``,
-        ``clock_offset_sigma_s``) do to one fix of the last geometry of ≥ 3 receivers —
-        (HᵀR_b⁻¹H)⁻¹ with R_b of the bias variances alone (eq. (5) of :mod:`.crlb`)."""
-        cfg = self.config
-        var_pos = cfg.receiver_position_bias_sigma_m**2
-        var_range = (cfg.sound_speed_mps * cfg.clock_offset_sigma_s) ** 2
-        if (var_pos == 0 and var_range == 0) or self._geometry is None or len(self._geometry[0]) < 3:
-            return self._consider
-        s, depth = self._geometry
-        C = single_ping_covariance(position, s, depth - cfg.receiver_depth_m, var_range, var_pos)
-        if np.all(np.isfinite(C)):
-            self._consider = C
-        return self._consider
 
     def _crlb(self, position: np.ndarray) -> float:
         if self._geometry is None:

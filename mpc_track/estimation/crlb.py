@@ -80,6 +80,34 @@ def single_ping_covariance(x, s, h, var_range, var_pos) -> np.ndarray:
     return invert_information(0.5 * (J + J.T))
 
 
+class BiasConsider:
+    """The *consider* covariance of the biases no filter averages: what a receiver's slowly
+    varying GPS error (σ_b per axis, m) and an unknown constant clock offset (σ_o, s) do to
+    one fix of a geometry, (HᵀR_b⁻¹H)⁻¹ with R_b of the bias variances alone (eq. (5)); the
+    last finite one is kept for pings whose geometry gives none.
+
+    Parameters
+    ----------
+    bias_sigma_m, clock_sigma_s, sound_speed_mps : float
+        σ_b (m), σ_o (s) and c (m/s); both σ 0: no consider covariance.
+    """
+
+    def __init__(self, bias_sigma_m: float, clock_sigma_s: float, sound_speed_mps: float):
+        self.var_pos_m2 = float(bias_sigma_m) ** 2
+        self.var_range_m2 = (float(sound_speed_mps) * float(clock_sigma_s)) ** 2
+        self.last = np.zeros((2, 2))
+
+    def __call__(self, position, receivers, h) -> np.ndarray:
+        """(2, 2) m² at ``position`` (2,) for receivers (m, 2) (m ≥ 3, else the last one),
+        h = z_T − z_R m."""
+        if (self.var_pos_m2 == 0 and self.var_range_m2 == 0) or receivers is None or len(receivers) < 3:
+            return self.last
+        C = single_ping_covariance(position, receivers, h, self.var_range_m2, self.var_pos_m2)
+        if np.all(np.isfinite(C)):
+            self.last = C
+        return self.last
+
+
 def fisher_information(position, receivers, tag_depth_m, *, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M,
                        sound_speed_mps=DEFAULT_SOUND_SPEED_MPS, toa_sigma_s=DEFAULT_TOA_SIGMA_S,
                        receiver_position_sigma_m=DEFAULT_RECEIVER_POSITION_SIGMA_M) -> np.ndarray:

@@ -18,7 +18,7 @@ from mpc_track.errors import EstimationError, ParameterError
 from mpc_track.estimation.checks import as_non_negative, as_sound_speed
 from mpc_track.models.checks import finite_float
 
-__all__ = ["GroupingParams", "Ping", "PingGroup", "PingGrouper", "group_pings"]
+__all__ = ["GroupingParams", "Ping", "PingGroup", "PingGrouper", "group_pings", "pings_of_tag"]
 
 log = logging.getLogger(__name__)
 
@@ -325,3 +325,20 @@ def group_pings(detections, sound_speed_mps: float = 1500.0, timing_slack_s: flo
                                          latency_s=0.0))
     groups = [g for a in arrivals for g in grouper.add(a)] + grouper.flush()
     return [_ping(g) for g in groups]
+
+
+def pings_of_tag(detections, tag_id: int | None, sound_speed_mps: float, timing_slack_s: float):
+    """The pings (:func:`group_pings`) of one tag in a batch, for an estimator.
+
+    Returns
+    -------
+    (pings, tag_id, detections, other_tags) : (list of Ping, int or None, int, int)
+        The tag's pings in time order; the tag (``tag_id``, or, if None, the first one heard);
+        the number of detections in the batch and of those of other tags.
+    """
+    pings = group_pings(detections, sound_speed_mps, timing_slack_s)
+    if pings and tag_id is None:
+        tag_id = pings[0].tag_id
+    count = sum(len(p.toa_s) for p in pings)
+    other = sum(len(p.toa_s) for p in pings if p.tag_id != tag_id)
+    return [p for p in pings if p.tag_id == tag_id], tag_id, count, other

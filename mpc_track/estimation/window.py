@@ -112,15 +112,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.checks import as_finite, coincident_pair, collinear, set_number
-from mpc_track.estimation.crlb import single_ping_covariance
+from mpc_track.estimation.crlb import BiasConsider, single_ping_covariance
 from mpc_track.estimation.estimate import Estimate
-from mpc_track.estimation.grouping import Ping, group_pings
+from mpc_track.estimation.grouping import Ping, pings_of_tag
+from mpc_track.estimation.spd import spd_factor, spd_solve
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
 
@@ -534,12 +534,17 @@ class _Problem:
         H, g = Js.T @ Js, Js.T @ rs
         a, b = slice(0, _STATE), slice(_STATE, _STATE + 4)
         Haa = H[a, a] + _RIDGE * np.eye(_STATE)
-        factor = cho_factor(Haa)
-        Lam = H[b, b] - H[b, a] @ cho_solve(factor, H[a, b])
-        grad = g[b] - H[b, a] @ cho_solve(factor, g[a])
+        factor = spd_factor(Haa)
+        if factor is None:  # cannot be with the ridge unless the Jacobian is not finite
+            raise EstimationError("the arrival cost's information is not positive definite (a non-finite residual?)")
+        Lam = H[b, b] - H[b, a] @ spd_solve(factor, H[a, b])
+        grad = g[b] - H[b, a] @ spd_solve(factor, g[a])
         Lam = 0.5 * (Lam + Lam.T) + _RIDGE * np.eye(4)
-        mean = z[_STATE:_STATE + 4] - np.linalg.solve(Lam, grad)
-        return mean, np.linalg.cholesky(Lam).T
+        lam_factor = spd_factor(Lam)
+        if lam_factor is None:
+            raise EstimationError("the arrival cost's information is not positive definite (a non-finite residual?)")
+        mean = z[_STATE:_STATE + 4] - spd_solve(lam_factor, grad)
+        return mean, np.tril(lam_factor[0]).T
 
 
 @dataclass
@@ -595,7 +600,8 @@ class WindowEstimator:
         self._prior_mean = np.zeros(4)
         self._prior_root = np.zeros((4, 4))
         self._geometry: tuple[np.ndarray, float] | None = None
-        self._consider = np.zeros((2, 2))
+        self._consider = BiasConsider(config.receiver_position_bias_sigma_m, config.clock_offset_sigma_s,
+                                      config.sound_speed_mps)
         self._t_last_call = -math.inf
         for name in COUNTERS:
             setattr(self, name, 0)
@@ -638,14 +644,11 @@ class WindowEstimator:
         if t < self._t_last_call:
             raise EstimationError(f"t_s went backwards: {t} after {self._t_last_call}")
         cfg = self.config
-        pings = group_pings(detections, cfg.sound_speed_mps, cfg.timing_slack_s)
-        count = sum(len(p.toa_s) for p in pings)
-        if pings and self._tag is None:
-            self._tag = pings[0].tag_id
-        self.other_tags += sum(len(p.toa_s) for p in pings if p.tag_id != self._tag)
+        pings, self._tag, count, other = pings_of_tag(detections, self._tag, cfg.sound_speed_mps, cfg.timing_slack_s)
+        self.other_tags += other
         new: list[_Kept] = []
         reinitialised = False
-        for ping in (p for p in pings if p.tag_id == self._tag):
+        for ping in pings:
             kept = self._add(ping)
             if kept is None:
                 continue
@@ -882,10 +885,8 @@ class WindowEstimator:
         J = problem.jacobian(sol.z)
         H = J.T @ J + _RIDGE * np.eye(problem.n)
         last = slice(problem.n - _STATE, problem.n - 1)
-        try:
-            P = cho_solve(cho_factor(H), np.eye(problem.n)[:, last])[last]
-        except np.linalg.LinAlgError:
-            P = np.diag(np.full(4, math.inf))
+        factor = spd_factor(H)
+        P = np.diag(np.full(4, math.inf)) if factor is None else spd_solve(factor, np.eye(problem.n)[:, last])[last]
         x = sol.z[last].copy()
         t_last = float(problem.t_s[-1])
         flagged = problem.flagged(sol.z)
@@ -906,7 +907,7 @@ class WindowEstimator:
             s, h = self._geometry
             info["crlb_m"] = float(np.sqrt(np.trace(single_ping_covariance(
                 x[:2], s, h, (cfg.sound_speed_mps * cfg.toa_sigma_s) ** 2, cfg.receiver_position_sigma_m**2))))
-            P[:2, :2] += self._consider_covariance(x[:2])
+            P[:2, :2] += self._consider(x[:2], s, h)
         tentative = len(self._kept) < cfg.min_pings
         info["tentative"] = tentative
         info["stage"] = "fix" if tentative else "window"
@@ -936,17 +937,3 @@ class WindowEstimator:
                 break
             misses += 1
         return misses
-
-    def _consider_covariance(self, position: np.ndarray) -> np.ndarray:
-        """(2, 2) m²: one fix's error from the unaveraged biases at the last geometry of ≥ 3
-        receivers (as :meth:`TdoaCascade._consider_covariance`)."""
-        cfg = self.config
-        var_pos = cfg.receiver_position_bias_sigma_m**2
-        var_range = (cfg.sound_speed_mps * cfg.clock_offset_sigma_s) ** 2
-        if var_pos == 0 and var_range == 0:
-            return self._consider
-        s, h = self._geometry
-        C = single_ping_covariance(position, s, h, var_range, var_pos)
-        if np.all(np.isfinite(C)):
-            self._consider = C
-        return self._consider
