@@ -88,7 +88,7 @@ class SimulationConfig:
     solver: str = "ipopt"
     physics_dt_s: float = 0.25
     record_dt_s: float = 1.0
-    estimator: str = "cascade"
+    estimator: str = "window"
     wire: bool = False
     estimator_sigma_m: float = 2.0
     gps_sigma_m: float = 1.0  # per axis, on the positions the boats report to the tracker

@@ -13,8 +13,9 @@ from mpc_track.services.simulation import SimulationConfig, simulate, summarize
 @pytest.fixture(scope="module")
 def r50():
     scenario = get_scenario("paper-r50")
-    record = simulate(scenario, SimulationConfig(seed=3))
-    return scenario, record, summarize(scenario, SimulationConfig(seed=3), record)
+    config = SimulationConfig(seed=3, estimator="cascade")  # the numbers below are the cascade's
+    record = simulate(scenario, config)
+    return scenario, record, summarize(scenario, config, record)
 
 
 def test_paper_r50_converges_to_r_and_sqrt3_r_with_the_centroid_on_the_target(r50):
@@ -130,11 +131,21 @@ def test_detections_survive_the_wire_within_its_resolution():
 def test_the_cascade_tracks_through_the_wire_as_well_as_in_process():
     scenario = get_scenario("paper-r50").with_overrides(duration_s=300.0)
     direct, wired = (summarize(scenario, cfg, simulate(scenario, cfg))
-                     for cfg in (SimulationConfig(seed=9), SimulationConfig(seed=9, wire=True)))
+                     for cfg in (SimulationConfig(seed=9, estimator="cascade"),
+                                 SimulationConfig(seed=9, estimator="cascade", wire=True)))
     assert direct["scenario"]["estimator"] == "cascade" and wired["scenario"]["wire"]
     assert wired["estimator"]["pings"] == direct["estimator"]["pings"] > 30
     assert wired["estimation_error_m"]["rmse"] < 1.3 * direct["estimation_error_m"]["rmse"] + 0.5
     assert direct["crlb_m"]["median"] > 0
+
+
+def test_the_window_estimator_is_the_default_and_tracks_through_the_wire_too():
+    scenario = get_scenario("paper-r50").with_overrides(duration_s=300.0)
+    direct, wired = (summarize(scenario, cfg, simulate(scenario, cfg))
+                     for cfg in (SimulationConfig(seed=9), SimulationConfig(seed=9, wire=True)))
+    assert direct["scenario"]["estimator"] == "window" and "late" in direct["estimator"]
+    assert wired["estimator"]["pings"] == direct["estimator"]["pings"] > 30
+    assert wired["estimation_error_m"]["rmse"] < 1.3 * direct["estimation_error_m"]["rmse"] + 0.5
 
 
 def test_truth_estimator_remains_for_comparisons():
