@@ -142,14 +142,9 @@ class WindowConfig:
 
     Parameters
     ----------
-    sound_speed_mps : float
-        c, m/s, > 0.
-    receiver_depth_m : float
-        Hydrophone depth z_R, m positive down, ≥ 0.
-    toa_sigma_s : float
-        Timestamp error σ_t, s, ≥ 0.
-    receiver_position_sigma_m : float
-        Receiver GPS error σ_p per axis, m, ≥ 0 (with σ_t not both 0).
+    sound_speed_mps, receiver_depth_m, toa_sigma_s, receiver_position_sigma_m : float
+        The channel as :class:`~mpc_track.estimation.config.CascadeConfig` takes it: c (m/s),
+        z_R (m), σ_t (s), σ_p per axis (m).
     window_pings : int
         K, pings kept in the window, ≥ 3. Eight pings (≈ 64 s) see a late arrival from four
         pings on either side of it once it is in the middle of the window.
