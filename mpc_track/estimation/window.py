@@ -631,7 +631,7 @@ class WindowEstimator:
             ``stage`` ("none" before the first fix, "fix" while the window is shorter than
             ``min_pings``, "window"), ``pings``, ``detections``, ``gated_receivers`` (ids of the
             arrivals of this call's pings flagged late), ``late_in_window``, ``reinitialised``,
-            ``maneuver`` (a motion residual beyond κ at the newest step), ``tentative`` (fewer
+            ``maneuver`` (the newest step is likelier a manoeuvre), ``tentative`` (fewer
             than ``min_pings`` pings), ``misses`` (pings since the last one without a flagged
             arrival), ``crlb_m``, ``converged`` and ``counters``.
         """
@@ -685,9 +685,7 @@ class WindowEstimator:
         if len(self._kept) == cfg.window_pings:
             self._drop_oldest()
             slot -= 1
-            z = self._solution.z
-            if slot < 0:  # inserted before the (new) oldest: cannot be, it was newer than the old oldest
-                slot = 0
+            z = self._solution.z  # slot ≥ 1 before the drop: the ping is newer than the oldest
         self._kept.insert(slot, kept)
         self._solution.z = np.insert(z, _STATE * slot, state)
         return kept

@@ -79,6 +79,15 @@ def test_the_same_late_receiver_on_three_consecutive_pings_is_still_identified()
     assert all(np.linalg.norm(e.position - _truth(e.t_s)) < 0.01 for e in late[8:])
 
 
+def test_a_ping_out_of_order_is_inserted_and_one_older_than_the_window_is_stale():
+    est = WindowEstimator(WindowConfig(window_pings=6, **FLAT))
+    order = [0, 1, 2, 3, 4, 6, 5, 7, 8, 9, 10, 1, 11]  # ping 5 a sample late; ping 1 again, long gone
+    for n, k in enumerate(order):
+        e = est.update(8.0 * n + 1.0, _exact_detections(k))
+    assert est.pings == 12 and est.stale == 1
+    np.testing.assert_allclose(e.position, _truth(e.t_s), atol=1e-6)
+
+
 def test_robust_transforms_square_to_their_losses_and_have_their_derivatives():
     eps = 0.002
     a = np.linspace(-6.0, 40.0, 461)
