@@ -106,9 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
     sim.add_argument("--alpha", type=str, metavar="A[,A2,...]", help="movement weight(s) alpha >= 0, 1/s")
     sim.add_argument("--radius", type=float, metavar="M", help="formation radius r, metres")
-    sim.add_argument("--estimator", choices=("cascade", "window", "truth"), default="cascade",
-                     help="target estimator: the TDOA cascade (default), the sliding-window robust least "
-                     "squares (window) or truth + 2 m noise")
+    sim.add_argument("--estimator", choices=("cascade", "window", "truth"), default="window",
+                     help="target estimator: the sliding-window robust least squares (window, default), "
+                     "the TDOA cascade or truth + 2 m noise")
     sim.add_argument("--wire", action="store_true",
                      help="pass every detection through a $TBR line (emit, parse, convert back)")
     sim.add_argument("--guidance", choices=("paper", "cruise"), default="paper",
