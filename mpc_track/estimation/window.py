@@ -171,6 +171,9 @@ class WindowConfig:
         Longest multipath delay, s, > 0: the width of the late component.
     initial_position_sigma_m, initial_velocity_sigma_mps : float
         The broad prior of the first state (and of a cold solve) around the fix: m, m/s.
+        0.5 m/s per component: a fish cruises at 0.3–0.8 m/s; with 1 m/s a late arrival in
+        the second ping could start the track at 1–2 m/s (benchmarks/robustness.py: slightly
+        fewer runs above 25 m with multipath).
     max_speed_mps : float
         Fastest plausible target, m/s (the speed limit and the validity test).
     speed_limit_sigma_mps : float
@@ -214,7 +217,7 @@ class WindowConfig:
     multipath_probability: float = 0.05
     multipath_max_delay_s: float = 0.08
     initial_position_sigma_m: float = 50.0
-    initial_velocity_sigma_mps: float = 1.0
+    initial_velocity_sigma_mps: float = 0.5
     max_speed_mps: float = 2.0
     speed_limit_sigma_mps: float = 0.05
     max_position_sigma_m: float = 50.0
