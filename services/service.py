@@ -54,8 +54,10 @@ log = logging.getLogger(__name__)
 
 #: Rates asked of every boat at start (Hz of its clock); GLOBAL_POSITION_INT's is configurable.
 STREAM_RATES_HZ = {"SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
-#: Up to this many boats the tracker steps on the event loop (≈ 2 ms for three: IPOPT ≈ 1 ms,
-#: the cascade ≈ 1 ms); above it, in a worker thread (CasADi releases the GIL while it solves).
+#: Up to this many boats a tracker with the cascade steps on the event loop (≈ 2 ms for three:
+#: IPOPT ≈ 1 ms, the cascade ≈ 1 ms); above it, or with the window estimator (median 1.5 ms a
+#: ping but tens of ms when it tries its other starts), in a worker thread (CasADi and LAPACK
+#: release the GIL while they solve).
 INLINE_STEP_MAX_BOATS = 8
 _TICK_FLEET_S = 0.1  # the sample loop looks at the clock this often (fleet seconds)
 #: How long after a boat is found its heartbeats have certainly shown its current mode (fleet s).
@@ -150,6 +152,7 @@ class TrackingService:
         self.config = config
         self.tracker_config = config.tracker_config()
         self.tracker = build_tracker(self.tracker_config)
+        self._slow_estimator = self.tracker_config.estimator == "window"
         self.sampler: Sampler | None = None
         self.summary = ServiceSummary()
         self._status = status or (lambda line: None)
@@ -354,7 +357,7 @@ class TrackingService:
         step = (functools.partial(self.tracker.replan, sample.t_s, fleet, overrides) if replan
                 else functools.partial(self.tracker.step, sample.t_s, fleet, sample.detections, overrides))
         stepping = time.perf_counter()
-        if len(self._sysids) > INLINE_STEP_MAX_BOATS:  # a solve of many ms: keep the loop free
+        if len(self._sysids) > INLINE_STEP_MAX_BOATS or self._slow_estimator:  # many ms: keep the loop free
             commands = await asyncio.to_thread(step)
         else:  # a millisecond or two: a thread hand-off would cost more than it frees
             commands = step()

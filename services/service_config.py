@@ -39,12 +39,15 @@ from pathlib import Path
 
 from mpc_track.config import PLANNER_KINDS, TrackerConfig, dataclass_from_dict
 from mpc_track.errors import ConfigError
-from mpc_track.estimation import CascadeConfig
+from mpc_track.estimation import CascadeConfig, WindowConfig
 from mpc_track.formation import Formation
 from mpc_track.guidance import GUIDANCE_KINDS, Guidance
 from mpc_track.models.vessel import DUCKLING
 from mpc_track.planner import SOLVERS, PlannerConfig
 from mpc_track.tracker import BatteryAlpha
+
+#: The estimators a service can run on the boats' receivers (no "external" one in the field).
+TDOA_ESTIMATORS = ("window", "cascade")
 
 __all__ = ["COMMAND_FORMS", "FORMATIONS", "BoatSpec", "ServiceConfig", "load_service_config"]
 
@@ -157,6 +160,9 @@ class ServiceConfig:
         Wall seconds to wait for every boat's heartbeat and position at start.
     position_rate_hz : float
         GLOBAL_POSITION_INT rate asked of every boat (SET_MESSAGE_INTERVAL), Hz of its clock.
+    estimator : str
+        The TDOA estimator: "window" (the sliding-window robust least squares,
+        :mod:`mpc_track.estimation.window`; default) or "cascade" (fix → KF → XKF).
     sound_speed_mps, toa_sigma_s, receiver_position_sigma_m : float
         The acoustic channel as the estimator assumes it.
     """
@@ -187,6 +193,7 @@ class ServiceConfig:
     out: str = "out/serve"
     startup_timeout_s: float = 60.0
     position_rate_hz: float = 5.0
+    estimator: str = "window"
     sound_speed_mps: float = 1500.0
     toa_sigma_s: float = 1e-3
     receiver_position_sigma_m: float = 1.0
@@ -234,6 +241,8 @@ class ServiceConfig:
             raise ConfigError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.guidance not in GUIDANCE_KINDS:
             raise ConfigError(f"guidance must be one of {GUIDANCE_KINDS}, got {self.guidance!r}")
+        if self.estimator not in TDOA_ESTIMATORS:
+            raise ConfigError(f"estimator must be one of {TDOA_ESTIMATORS}, got {self.estimator!r}")
         if self.planner not in PLANNER_KINDS:
             raise ConfigError(f"planner must be one of {PLANNER_KINDS}, got {self.planner!r}")
         if not isinstance(self.battery_alpha, bool):
@@ -279,9 +288,16 @@ class ServiceConfig:
             battery_alpha=(BatteryAlpha(capacity_wh=DUCKLING.battery_energy_wh,
                                         reserve_fraction=self.battery_reserve_pct / 100.0)
                            if self.battery_alpha else None),
-            cascade=CascadeConfig(sound_speed_mps=self.sound_speed_mps, toa_sigma_s=self.toa_sigma_s,
-                                  receiver_position_sigma_m=self.receiver_position_sigma_m),
+            estimator=self.estimator,
+            cascade=CascadeConfig(**self._channel),
+            window=WindowConfig(**self._channel),
         )
+
+    @property
+    def _channel(self) -> dict:
+        """What both TDOA estimators are told of the water."""
+        return {"sound_speed_mps": self.sound_speed_mps, "toa_sigma_s": self.toa_sigma_s,
+                "receiver_position_sigma_m": self.receiver_position_sigma_m}
 
     def with_overrides(self, **overrides) -> ServiceConfig:
         """A copy with the given keys replaced (None values are ignored: "not on the command line")."""
