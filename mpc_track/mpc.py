@@ -34,7 +34,7 @@ the one-step planner it is solved in target-centred coordinates scaled by the la
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
@@ -169,6 +169,7 @@ class PredictivePlanner:
         self._energy_k = float(propulsion_energy_wh(1.0, 1.0, config.vessel))
         self._hotel_wh = float(energy_cost_wh(0.0, config.tau_s, config.vessel))  # P_h·τ
         self._last: np.ndarray | None = None  # (H, n, 2) last trajectory, m ENU
+        self._fallback: PredictivePlanner | None = None  # IPOPT, when fatrop fails (_ipopt_instead)
         self._build()
 
     @property
@@ -336,11 +337,28 @@ class PredictivePlanner:
         if not np.all(np.isfinite(y)):
             y, status = np.tile(((xs - x_hat) / scale).ravel(), H), f"{status}; non-finite iterate, holding x_n"
         trajectory = x_hat + scale * y.reshape(H, f.n, 2)
+        if not success and self._mpc.solver == "fatrop":
+            return self._ipopt_instead(status, elapsed, x_n, x_t, target_velocity_mps=target_velocity_mps,
+                                       alpha=alpha, distances=distances, energy_weight=energy_weight,
+                                       boat_velocities_mps=boat_velocities_mps)
         self._last = trajectory if success else None
         objective = scale**2 * float(self._objective(decision, params)) + H * float(np.sum(w)) * self._hotel_wh
         return MpcPlan(positions=trajectory[0], objective=objective, iterations=int(stats.get("iter_count", 0)),
                        solve_time_s=elapsed, status=status, success=success, solver=f"mpc-{self._mpc.solver}",
                        trajectory=trajectory, targets=predicted)
+
+    def _ipopt_instead(self, fatrop_status: str, fatrop_s: float, x_n, x_t, **kwargs) -> MpcPlan:
+        """The same problem solved by IPOPT, when fatrop fails on it. fatrop's filter line search
+        gives up (status 1) on some far starts — measured: a track first locked 25 m from the
+        formation's centre with the target at 0.8 m/s — which IPOPT, from the same guess, solves;
+        holding the boats instead would let the target walk away. Built at the first failure."""
+        if self._fallback is None:
+            self._fallback = PredictivePlanner(self._formation, self._config, replace(self._mpc, solver="ipopt"))
+        self._fallback._last = self._last
+        plan = self._fallback.plan(x_n, x_t, **kwargs)
+        self._last = self._fallback._last
+        return replace(plan, solve_time_s=fatrop_s + plan.solve_time_s, solver="mpc-ipopt",
+                       status=f"{plan.status} (fatrop: {fatrop_status})")
 
     def _initial_guess(self, xs: np.ndarray, x_hat: np.ndarray, predicted: np.ndarray) -> np.ndarray:
         """The last trajectory shifted by one stage, its last stage moved on with the target

@@ -147,3 +147,19 @@ def test_the_smoothness_price_on_one_stage_is_the_one_step_vtot_with_a_shifted_p
     shifted = BOATS + lam * tau * velocities / (alpha + lam)
     one_step = FormationPlanner(FORMATION, config).plan(shifted, TARGET + tau * VELOCITY, alpha=alpha + lam)
     np.testing.assert_allclose(plan.positions, one_step.positions, atol=1e-6)
+
+
+def test_a_start_fatrop_gives_up_on_is_solved_by_ipopt_to_the_same_plan():
+    """A track first locked 25 m off the formation's centre, the target at 0.8 m/s (paper-r50
+    with the window estimator): fatrop's line search gives up (casadi 3.6/3.7); the planner
+    answers with IPOPT's solution of the same problem instead of holding."""
+    formation = Formation.regular_polygon(3, 50.0)
+    boats = np.array([[4.1, 53.2], [-37.9, -20.6], [47.4, -32.6]])
+    kwargs = {"target_velocity_mps": [0.78, 0.234], "boat_velocities_mps": np.zeros((3, 2))}
+    config = PlannerConfig(max_step_m=12.0)
+    plan = PredictivePlanner(formation, config, MpcConfig(solver="fatrop")).plan(boats, [23.6, 8.7], **kwargs)
+    reference = PredictivePlanner(formation, config, MpcConfig(solver="ipopt")).plan(boats, [23.6, 8.7], **kwargs)
+    assert plan.success and reference.success
+    np.testing.assert_allclose(plan.trajectory, reference.trajectory, atol=1e-5)
+    if plan.solver == "mpc-ipopt":
+        assert "fatrop:" in plan.status
