@@ -1,17 +1,25 @@
-"""The fish track after the mission: a Rauch–Tung–Striebel smoother over a recorded run.
+"""The fish track after the mission: a smoother over a recorded run.
 
 ``mpc-track reprocess RUN_DIR`` reads ``RUN_DIR/run.jsonl`` (every detection of every
-sample), runs the run's own TDOA cascade (:class:`~mpc_track.estimation.TdoaCascade`, the
-header's settings) forward over the detections, keeps stage 3's posterior at every ping,
-and runs filterpy's RTS smoother backwards over it, segment by segment (a restart of the
-filters starts a new segment: the smoother must not pull one track into another). The
-smoothed state at each ping is carried to its sample's time (the constant-velocity
-prediction), so it compares, sample by sample, with the estimate the run acted on and, when
-``RUN_DIR/truth.jsonl`` is there, with the truth.
+sample) and runs the run's own estimator (the header's settings) forward over the
+detections again, smoothing as it goes:
 
-The smoother's prior between pings is the cascade's constant-velocity model with its
-process noise q, and its manoeuvre noise at the pings the cascade read as manoeuvres.
-Writes ``smoothed.jsonl`` (one line per sample with a track: time s, position m ENU,
+- **window** (:class:`~mpc_track.estimation.WindowEstimator`): a fixed-lag smoother. Each
+  ping's state is re-solved, robustly, at every ping while it stays in the window; the one
+  kept is the last, smoothed by the ``window_pings`` − 1 pings after it
+  (:meth:`~mpc_track.estimation.WindowEstimator.window_states`), with the covariance of
+  that solve. A late arrival is judged with the pings on both sides of it — the YAPS idea,
+  over a sliding window instead of the whole track.
+- **cascade** (:class:`~mpc_track.estimation.TdoaCascade`): stage 3's posterior at every ping,
+  and filterpy's Rauch–Tung–Striebel smoother backwards over it, segment by segment (a
+  restart of the filters starts a new segment: the smoother must not pull one track into
+  another). Its prior between pings is the cascade's constant-velocity model with its
+  process noise q, and its manoeuvre noise at the pings the cascade read as manoeuvres.
+
+The smoothed state of the last ping of each sample is carried to the sample's time (the
+constant-velocity prediction), so it compares, sample by sample, with the estimate the run
+acted on and, when ``RUN_DIR/truth.jsonl`` is there, with the truth. Writes
+``smoothed.jsonl`` (one line per sample with a track: time s, position m ENU,
 velocity m/s, position covariance m², the online estimate) and ``reprocess.json`` (RMSEs).
 """
 
@@ -27,7 +35,7 @@ from filterpy.kalman import rts_smoother
 
 from mpc_track.config import TrackerConfig
 from mpc_track.errors import ConfigError
-from mpc_track.estimation import TdoaCascade, constant_velocity_model
+from mpc_track.estimation import TdoaCascade, WindowEstimator, constant_velocity_model
 from mpc_track.services.runlog import RunLogError, detection_from_dict, read_run_log
 from mpc_track.services.scoring import record_from_run
 
@@ -50,17 +58,57 @@ class SmoothedTrack:
 
 
 def smooth_run(run_log: str | Path) -> SmoothedTrack:
-    """Forward cascade + backward RTS smoother over the detections of ``run_log``."""
+    """The run's estimator, smoothing, over the detections of ``run_log`` (module notes)."""
     header, samples = read_run_log(run_log)
     try:
-        cfg = TrackerConfig.from_dict(header["tracker"]).cascade
+        config = TrackerConfig.from_dict(header["tracker"])
     except (KeyError, ConfigError) as exc:
-        raise RunLogError(f"{run_log}:1: the header cannot rebuild the cascade ({exc})") from None
+        raise RunLogError(f"{run_log}:1: the header cannot rebuild the estimator ({exc})") from None
+    t = np.array([r["t_s"] for r in samples], float)
+    smooth = _smooth_window if config.estimator == "window" else _smooth_cascade
+    out_x, out_P = smooth(config, samples, t)
+    online = np.array([r["estimate"]["position"] if r["estimate"]["position"] is not None else [np.nan] * 2
+                       for r in samples], float).reshape(-1, 2)
+    return SmoothedTrack(t, out_x[:, :2], out_x[:, 2:], out_P, online)
+
+
+def _detections(record: dict) -> list:
+    return [detection_from_dict(d) for d in record["detections"]]
+
+
+def _carried(t_s: float, t_ping: float, x: np.ndarray, P: np.ndarray, psd: float) -> tuple[np.ndarray, np.ndarray]:
+    """A ping's state (4,) and covariance carried to ``t_s`` by the CV model: x, P[:2, :2]."""
+    F, Q = constant_velocity_model(t_s - t_ping, psd)
+    return F @ x, (F @ P @ F.T + Q)[:2, :2]
+
+
+def _smooth_window(config: TrackerConfig, samples: list[dict], t: np.ndarray):
+    """Fixed-lag smoothing by the window estimator: the last state each ping had in the window."""
+    estimator = WindowEstimator(config.window)
+    final: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
+    last_of_sample: dict[int, int] = {}  # sample index → serial of the newest ping it brought
+    for k, record in enumerate(samples):
+        newest = max(final, default=-1)
+        estimator.update(record["t_s"], _detections(record))
+        for serial, t_ping, x, P in estimator.window_states():
+            final[serial] = (t_ping, x, P)
+        if max(final, default=-1) > newest:
+            last_of_sample[k] = max(final)
+    out_x, out_P = np.full((len(t), 4), np.nan), np.full((len(t), 2, 2), np.nan)
+    for k, serial in last_of_sample.items():
+        t_ping, x, P = final[serial]
+        out_x[k], out_P[k] = _carried(t[k], t_ping, x, P, config.window.process_noise_psd)
+    return out_x, out_P
+
+
+def _smooth_cascade(config: TrackerConfig, samples: list[dict], t: np.ndarray):
+    """Forward cascade + backward RTS smoother."""
+    cfg = config.cascade
     cascade = TdoaCascade(cfg)
     # per ping: (sample index, x (4,), P (4, 4), t_s, starts a segment, manoeuvre)
     pings, last_t = [], None
     for k, record in enumerate(samples):
-        estimate = cascade.update(record["t_s"], [detection_from_dict(d) for d in record["detections"]])
+        estimate = cascade.update(record["t_s"], _detections(record))
         state = cascade.state
         if state is None or state.t_s == last_t or not math.isfinite(state.t_s):
             continue
@@ -68,9 +116,7 @@ def smooth_run(run_log: str | Path) -> SmoothedTrack:
         xkf = state.xkf
         pings.append((k, xkf.x.copy(), xkf.P.copy(), xkf.t_s,
                       not pings or bool(estimate.info.get("reinitialised")), bool(estimate.info.get("maneuver"))))
-    n = len(samples)
-    t = np.array([r["t_s"] for r in samples], float)
-    out_x, out_P = np.full((n, 4), np.nan), np.full((n, 2, 2), np.nan)
+    out_x, out_P = np.full((len(t), 4), np.nan), np.full((len(t), 2, 2), np.nan)
     starts = [i for i, p in enumerate(pings) if p[4]] + [len(pings)]
     for a, b in zip(starts[:-1], starts[1:]):
         segment = pings[a:b]
@@ -83,11 +129,8 @@ def smooth_run(run_log: str | Path) -> SmoothedTrack:
             Qs.append(Q)
         xs, ps = (Xs, Ps) if len(segment) < 2 else rts_smoother(Xs, Ps, Fs, Qs)[:2]
         for (k, _, _, t_ping, _, _), x, P in zip(segment, xs, ps):
-            F, Q = constant_velocity_model(t[k] - t_ping, cfg.process_noise_psd)
-            out_x[k], out_P[k] = F @ x, (F @ P @ F.T + Q)[:2, :2]
-    online = np.array([r["estimate"]["position"] if r["estimate"]["position"] is not None else [np.nan] * 2
-                       for r in samples], float).reshape(-1, 2)
-    return SmoothedTrack(t, out_x[:, :2], out_x[:, 2:], out_P, online)
+            out_x[k], out_P[k] = _carried(t[k], t_ping, x, P, cfg.process_noise_psd)
+    return out_x, out_P
 
 
 def _rmse(error: np.ndarray) -> float | None:

@@ -398,6 +398,7 @@ class _Kept:
     h_m: float  # z_T − z_R, m
     ping: Ping
     fixes: tuple | None = None  # the fix candidates, computed when a cold solve needs them
+    serial: int = -1  # the order in which the ping joined the window (window_states)
 
     def emission_s(self, e_m: float, c: float) -> float:
         return self.first_toa_s + e_m / c
@@ -680,6 +681,7 @@ class WindowEstimator:
         if t_new < times[0]:
             self.stale += 1
             return None
+        kept.serial = self.pings
         self.pings += 1
         if len(ping.toa_s) >= 3:
             self._geometry = (ping.receiver_positions, kept.h_m)
@@ -699,6 +701,7 @@ class WindowEstimator:
         if fix is None:
             self.skipped += 1
             return None
+        kept.serial = self.pings
         self.pings += 1
         self._geometry = (kept.receivers, kept.h_m)
         e, _ = self._emission(kept, fix)
@@ -878,16 +881,10 @@ class WindowEstimator:
             nan2 = np.full(2, math.nan)
             return Estimate(t_s, nan2, nan2.copy(), np.diag(np.full(4, math.inf)), valid=False, info=info)
         problem = sol.problem
-        J = problem.jacobian(sol.z)
-        H = J.T @ J + _RIDGE * np.eye(problem.n)
-        last = slice(problem.n - _STATE, problem.n - 1)
-        factor = spd_factor(H)
-        P = np.diag(np.full(4, math.inf)) if factor is None else spd_solve(factor, np.eye(problem.n)[:, last])[last]
-        x = sol.z[last].copy()
+        P = self._marginals(sol, [problem.K - 1])[0]
+        x = sol.z[problem.n - _STATE:problem.n - 1].copy()
         t_last = float(problem.t_s[-1])
         flagged = problem.flagged(sol.z)
-        if cfg.variance_factor:
-            P = P * self._variance_factor(problem, sol.z, flagged)
         newest_ids = {id(k) for k in new}
         gated = [int(k.receiver_ids[j]) for i, k in enumerate(self._kept) if id(k) in newest_ids
                  for j in np.flatnonzero(flagged[problem.ping_of == i])]
@@ -911,6 +908,37 @@ class WindowEstimator:
         valid = (sol.problem is not None and self._valid_window(sol) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
+
+    def _marginals(self, sol: _Solution, slots) -> np.ndarray:
+        """The covariances (len(slots), 4, 4) of the states (x, v) of the window's pings
+        ``slots``: their blocks of the Gauss–Newton (JᵀJ)⁻¹ at the solution (robust weights
+        included), times the variance factor when configured; inf where JᵀJ is singular."""
+        problem = sol.problem
+        J = problem.jacobian(sol.z)
+        factor = spd_factor(J.T @ J + _RIDGE * np.eye(problem.n))
+        columns = np.concatenate([_STATE * k + np.arange(4) for k in slots])
+        if factor is None:
+            return np.tile(np.diag(np.full(4, math.inf)), (len(slots), 1, 1))
+        inverse = spd_solve(factor, np.eye(problem.n)[:, columns])
+        blocks = np.array([inverse[_STATE * k + np.arange(4)][:, 4 * i:4 * i + 4] for i, k in enumerate(slots)])
+        if self.config.variance_factor:
+            blocks = blocks * self._variance_factor(problem, sol.z, problem.flagged(sol.z))
+        return blocks
+
+    def window_states(self) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
+        """Every ping of the window as the last solve sees it, oldest first: (serial, emission
+        time s, state (4,) (e, n, v_e, v_n) m and m/s, covariance (4, 4)). ``serial`` numbers
+        the pings in the order they joined the window (it does not change while a ping stays
+        in it). A ping's state is smoothed by the pings after it in the window: the last one
+        reported for a serial is a fixed-lag smoother's (lag up to ``window_pings`` − 1
+        pings) — what :mod:`mpc_track.services.reprocess` keeps. Empty before a solve."""
+        sol = self._solution
+        if sol is None or sol.problem is None or sol.problem.K != len(self._kept):
+            return []
+        Z = sol.z.reshape(-1, _STATE)
+        covariances = self._marginals(sol, range(len(self._kept)))
+        return [(k.serial, float(t), Z[i, :4].copy(), covariances[i])
+                for i, (k, t) in enumerate(zip(self._kept, sol.problem.t_s))]
 
     def _variance_factor(self, problem: _Problem, z: np.ndarray, flagged: np.ndarray) -> float:
         """max(1, σ̂₀²): the a-posteriori variance factor of the fit, Σψ² of the rows not flagged

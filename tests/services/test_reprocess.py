@@ -1,5 +1,5 @@
-"""mpc-track reprocess: the RTS smoother over a recorded run beats the online estimate against
-the truth, and on a noise-free run agrees with the truth."""
+"""mpc-track reprocess: the smoother of the run's own estimator (the window's fixed lag, the
+cascade's RTS) beats the online estimate against the truth."""
 
 import json
 
@@ -11,11 +11,11 @@ from mpc_track.services.reprocess import reprocess_directory
 from mpc_track.services.runlog import RunLogError
 
 
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reprocess")
+@pytest.fixture(scope="module", params=["window", "cascade"])
+def run_dir(request, tmp_path_factory):
+    out = tmp_path_factory.mktemp(f"reprocess-{request.param}")
     assert main(["simulate", "--scenario", "paper-r50", "--duration", "300", "--seed", "2", "--out", str(out),
-                 "--no-progress"]) == 0
+                 "--estimator", request.param, "--no-progress"]) == 0
     return out
 
 
