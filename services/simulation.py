@@ -142,7 +142,9 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
     channel_settings = {  # what both TDOA estimators are told of the water
         "sound_speed_mps": assumed_sound_speed_mps(scenario, config), "receiver_depth_m": ch.receiver_depth_m,
         "toa_sigma_s": ch.toa_sigma_s, "receiver_position_sigma_m": ch.receiver_position_sigma_m,
-        "receiver_position_bias_sigma_m": ch.gps_bias_sigma_m}
+        "receiver_position_bias_sigma_m": ch.gps_bias_sigma_m,
+        # a receiver clock's constant offset as the GPS bias is told: its size, not its value
+        "clock_offset_sigma_s": float(np.sqrt(np.mean(np.square(ch.clock_offset_s)))) if ch.clock_offset_s else 0.0}
     max_speed = config.vessel.max_speed_mps
     battery_alpha = (BatteryAlpha(capacity_wh=config.vessel.battery_energy_wh, reserve_fraction=config.reserve_fraction)
                      if config.battery_alpha else None)

@@ -21,6 +21,15 @@ def test_the_harsh_scenario_has_harsh_water_and_a_wrong_sound_speed():
     assert cascade.sound_speed_mps == 1500.0 and cascade.receiver_position_bias_sigma_m == 1.5
 
 
+def test_both_estimators_are_told_the_size_of_the_receiver_clock_offsets():
+    scenario = get_scenario("paper-r50").with_overrides(channel={"clock_offset_s": (0.0, 0.002)})
+    settings = tracker_config(scenario, SimulationConfig())
+    rms = (0.002**2 / 2) ** 0.5
+    assert settings.cascade.clock_offset_sigma_s == pytest.approx(rms)
+    assert settings.window.clock_offset_sigma_s == pytest.approx(rms)
+    assert tracker_config(get_scenario("paper-r50"), SimulationConfig()).window.clock_offset_sigma_s == 0.0
+
+
 def test_simulate_options_set_the_water(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["simulate", "--scenario", "paper-r50", "--duration", "40", "--target", "erratic-fish",
