@@ -301,8 +301,8 @@ class Tracker:
         if not plan.success:
             return replace(hold_all, plan=plan, alpha=alpha,
                            events=events + [f"planner failed ({plan.status}): holding"])
-        command = self.guidance.command(here[alive], plan.positions, velocity, self._integrate(estimate, alive, plan,
-                                                                                             here, velocity))
+        integral = self._integrate(estimate, alive, plan, here, velocity)
+        command = self.guidance.command(here[alive], plan.positions, velocity, integral)
         waypoints, speeds, hold = here.copy(), np.zeros(n), np.ones(n, bool)
         waypoints[alive], speeds[alive], hold[alive] = command.waypoints, command.speeds_mps, command.hold
         return Commands(t_s, waypoints, speeds, hold, estimate, plan, events, alpha)
