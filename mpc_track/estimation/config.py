@@ -6,10 +6,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from mpc_track.errors import EstimationError
-from mpc_track.estimation.checks import set_number
+from mpc_track.estimation.checks import set_channel, set_integer, set_number
 
 __all__ = ["CascadeConfig"]
 
@@ -121,12 +119,7 @@ class CascadeConfig:
         def number(name, low=None, low_open=False, high=None, high_open=False):
             set_number(self, name, low, low_open, high, high_open)
 
-        number("sound_speed_mps", 0, True)
-        number("receiver_depth_m", 0)
-        number("toa_sigma_s", 0)
-        number("receiver_position_sigma_m", 0)
-        if self.toa_sigma_s == 0 and self.receiver_position_sigma_m == 0:
-            raise EstimationError("toa_sigma_s and receiver_position_sigma_m cannot both be 0")
+        set_channel(self)
         number("process_noise_psd", 0, True)
         number("gate_probability", 0, True, 1, True)
         number("divergence_probability", 0, True, 1, True)
@@ -151,18 +144,8 @@ class CascadeConfig:
         number("max_position_sigma_m", 0, True)
         number("max_speed_mps", 0, True)
         number("restart_sigma_m", 0, True)
-        number("timing_slack_s", 0)
-        number("receiver_position_bias_sigma_m", 0)
-        number("clock_offset_sigma_s", 0)
         for name in ("repeat_gating_is_miss", "partial_maneuvers"):
             if not isinstance(getattr(self, name), bool):
                 raise EstimationError(f"{name} must be True or False, got {getattr(self, name)!r}")
-        if isinstance(self.max_misses, bool) or not isinstance(self.max_misses, (int, np.integer)) \
-                or self.max_misses < 1:
-            raise EstimationError(f"max_misses must be an integer >= 1, got {self.max_misses!r}")
-        if isinstance(self.confirm_fixes, bool) or not isinstance(self.confirm_fixes, (int, np.integer)) \
-                or self.confirm_fixes < 3:
-            raise EstimationError(f"confirm_fixes must be an integer >= 3, got {self.confirm_fixes!r}")
-        if self.tag_id is not None and (isinstance(self.tag_id, bool)
-                                        or not isinstance(self.tag_id, (int, np.integer)) or self.tag_id < 0):
-            raise EstimationError(f"tag_id must be None or an integer >= 0, got {self.tag_id!r}")
+        set_integer(self, "max_misses", 1)
+        set_integer(self, "confirm_fixes", 3)

@@ -116,7 +116,7 @@ from scipy.optimize import least_squares
 from scipy.stats import chi2
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation.checks import as_finite, coincident_pair, collinear, set_number
+from mpc_track.estimation.checks import as_finite, coincident_pair, collinear, set_channel, set_integer, set_number
 from mpc_track.estimation.crlb import BiasConsider, single_ping_covariance
 from mpc_track.estimation.estimate import Estimate
 from mpc_track.estimation.grouping import Ping, pings_of_tag
@@ -233,12 +233,7 @@ class WindowConfig:
     clock_offset_sigma_s: float = 0.0
 
     def __post_init__(self):
-        set_number(self, "sound_speed_mps", 0, True)
-        for name in ("receiver_depth_m", "toa_sigma_s", "receiver_position_sigma_m", "timing_slack_s",
-                     "receiver_position_bias_sigma_m", "clock_offset_sigma_s"):
-            set_number(self, name, 0)
-        if self.toa_sigma_s == 0 and self.receiver_position_sigma_m == 0:
-            raise EstimationError("toa_sigma_s and receiver_position_sigma_m cannot both be 0")
+        set_channel(self)
         for name in ("process_noise_psd", "maneuver_huber", "maneuver_psd", "multipath_max_delay_s",
                      "initial_position_sigma_m", "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps",
                      "max_position_sigma_m", "max_range_m"):
@@ -247,10 +242,7 @@ class WindowConfig:
             set_number(self, name, 0, True, 1, True)
         set_number(self, "max_late_fraction", 0, True, 1)
         for name, low in (("window_pings", 3), ("min_pings", 2), ("max_evaluations", 5), ("recheck_pings", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-                raise EstimationError(f"{name} must be an integer >= {low}, got {value!r}")
-            object.__setattr__(self, name, int(value))
+            set_integer(self, name, low)
         if self.motion_loss not in MOTION_LOSSES:
             raise EstimationError(f"motion_loss must be one of {MOTION_LOSSES}, got {self.motion_loss!r}")
         if self.maneuver_psd <= self.process_noise_psd:
@@ -260,9 +252,6 @@ class WindowConfig:
             raise EstimationError(f"variance_factor must be True or False, got {self.variance_factor!r}")
         if self.min_pings > self.window_pings:
             raise EstimationError(f"min_pings ({self.min_pings}) must not exceed window_pings ({self.window_pings})")
-        if self.tag_id is not None and (isinstance(self.tag_id, bool)
-                                        or not isinstance(self.tag_id, (int, np.integer)) or self.tag_id < 0):
-            raise EstimationError(f"tag_id must be None or an integer >= 0, got {self.tag_id!r}")
 
     @property
     def range_sigma_m(self) -> float:
