@@ -777,7 +777,8 @@ class WindowEstimator:
                 if other.cost < warm.cost:
                     warm = other
         self._solution = warm
-        doubt = bool(np.any(warm.problem.flagged(warm.z)[newest])) or not self._valid_window(warm)
+        flagged = warm.problem.flagged(warm.z)
+        doubt = bool(np.any(flagged[newest])) or not self._valid_window(warm, flagged)
         if not doubt or len(self._kept) < 2:
             return False
         z_cold = self._cold_start()
@@ -856,9 +857,11 @@ class WindowEstimator:
             out.append([x[0], x[1], v[0], v[1], e])
         return np.array(out).ravel()
 
-    def _valid_window(self, sol: _Solution) -> bool:
+    def _valid_window(self, sol: _Solution, flagged: np.ndarray) -> bool:
+        """Converged, long enough, and with at most ``max_late_fraction`` of its arrivals
+        ``flagged`` (the solution's)."""
         return (sol.converged and len(self._kept) >= self.config.min_pings
-                and float(np.mean(sol.problem.flagged(sol.z))) <= self.config.max_late_fraction)
+                and float(np.mean(flagged)) <= self.config.max_late_fraction)
 
     # --- output --------------------------------------------------------------------------------
     def _estimate(self, t_s: float, new: list[_Kept], info: dict) -> Estimate:
@@ -870,10 +873,10 @@ class WindowEstimator:
             nan2 = np.full(2, math.nan)
             return Estimate(t_s, nan2, nan2.copy(), np.diag(np.full(4, math.inf)), valid=False, info=info)
         problem = sol.problem
-        P = self._marginals(sol, [problem.K - 1])[0]
+        flagged = problem.flagged(sol.z)
+        P = self._marginals(sol, [problem.K - 1], flagged)[0]
         x = sol.z[problem.n - _STATE:problem.n - 1].copy()
         t_last = float(problem.t_s[-1])
-        flagged = problem.flagged(sol.z)
         newest_ids = {id(k) for k in new}
         gated = [int(k.receiver_ids[j]) for i, k in enumerate(self._kept) if id(k) in newest_ids
                  for j in np.flatnonzero(flagged[problem.ping_of == i])]
@@ -894,14 +897,15 @@ class WindowEstimator:
         info["tentative"] = tentative
         info["stage"] = "fix" if tentative else "window"
         sigma = math.sqrt(max(float(np.trace(P[:2, :2])), 0.0))
-        valid = (sol.problem is not None and self._valid_window(sol) and sigma <= cfg.max_position_sigma_m
+        valid = (sol.problem is not None and self._valid_window(sol, flagged) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
 
-    def _marginals(self, sol: _Solution, slots) -> np.ndarray:
+    def _marginals(self, sol: _Solution, slots, flagged: np.ndarray) -> np.ndarray:
         """The covariances (len(slots), 4, 4) of the states (x, v) of the window's pings
         ``slots``: their blocks of the Gauss–Newton (JᵀJ)⁻¹ at the solution (robust weights
-        included), times the variance factor when configured; inf where JᵀJ is singular."""
+        included), times the variance factor (of the arrivals not ``flagged`` late) when
+        configured; inf where JᵀJ is singular."""
         problem = sol.problem
         J = problem.jacobian(sol.z)
         factor = spd_factor(J.T @ J + _RIDGE * np.eye(problem.n))
@@ -911,7 +915,7 @@ class WindowEstimator:
         inverse = spd_solve(factor, np.eye(problem.n)[:, columns])
         blocks = np.array([inverse[_STATE * k + np.arange(4)][:, 4 * i:4 * i + 4] for i, k in enumerate(slots)])
         if self.config.variance_factor:
-            blocks = blocks * self._variance_factor(problem, sol.z, problem.flagged(sol.z))
+            blocks = blocks * self._variance_factor(problem, sol.z, flagged)
         return blocks
 
     def window_states(self) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
@@ -925,7 +929,7 @@ class WindowEstimator:
         if sol is None or sol.problem is None or sol.problem.K != len(self._kept):
             return []
         Z = sol.z.reshape(-1, _STATE)
-        covariances = self._marginals(sol, range(len(self._kept)))
+        covariances = self._marginals(sol, range(len(self._kept)), sol.problem.flagged(sol.z))
         return [(k.serial, float(t), Z[i, :4].copy(), covariances[i])
                 for i, (k, t) in enumerate(zip(self._kept, sol.problem.t_s))]
 
