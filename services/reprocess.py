@@ -87,13 +87,13 @@ def _smooth_window(config: TrackerConfig, samples: list[dict], t: np.ndarray):
     estimator = WindowEstimator(config.window)
     final: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
     last_of_sample: dict[int, int] = {}  # sample index → serial of the newest ping it brought
+    newest = -1
     for k, record in enumerate(samples):
-        newest = max(final, default=-1)
         estimator.update(record["t_s"], _detections(record))
         for serial, t_ping, x, P in estimator.window_states():
             final[serial] = (t_ping, x, P)
-        if max(final, default=-1) > newest:
-            last_of_sample[k] = max(final)
+            if serial > newest:  # serials grow as pings join the window (in any time order)
+                newest = last_of_sample[k] = serial
     out_x, out_P = np.full((len(t), 4), np.nan), np.full((len(t), 2, 2), np.nan)
     for k, serial in last_of_sample.items():
         t_ping, x, P = final[serial]
