@@ -5,7 +5,12 @@ complete when every receiver has reported it or when the longest baseline's trav
 margin has passed since its first arrival (:class:`~mpc_track.estimation.grouping.PingGrouper`)
 — or, if the target is silent, a period τ plus that same grouping horizon after the last
 sample (the horizon is the longest a ping's group can take to close, so a ping that is on time
-always wins over the silence timer). Both runtimes call this one :class:`Sampler` with their own
+always wins over the silence timer). After a ping sample the timer runs from the time its newest
+ping's group would have closed had a receiver missed it (first arrival + horizon), not from the
+moment it did close: a complete ping closes at its last arrival, and timing the next ping from
+there left that ping, if a receiver missed it, ahead of the silence timer by only the spread of
+the complete ping's arrivals (≈ 0.07 s) — a detection delayed that long on the wire became a
+silent sample. Both runtimes call this one :class:`Sampler` with their own
 clock: simulated time in the in-process simulator, the fleet's and receivers' timestamps in the
 service. It holds no clock of its own.
 """
@@ -91,14 +96,18 @@ class Sampler:
         """The sample due at ``now_s`` (s, never going back), or None."""
         now_s = finite_float(now_s, "now_s (s)", ParameterError)
         self._ready += self._grouper.advance(now_s)
+        anchor_s = now_s
         if self._ready:
             groups, self._ready = self._ready, []
             sample = Sample(float(now_s), tuple(d for g in groups for d in g.detections), "ping", len(groups))
+            horizon_s = self.grouping.window_s + self.grouping.latency_s
+            # never further ahead than one horizon, whatever a receiver's clock says
+            anchor_s = max(now_s, min(max(g.first_toa_s for g in groups), now_s) + horizon_s)
         elif now_s - self._last_s >= self.silence_timeout_s:
             sample = Sample(float(now_s), (), "silent")
             self.silent_samples += 1
         else:
             return None
-        self._last_s = float(now_s)
+        self._last_s = float(anchor_s)
         self.samples += 1
         return sample

@@ -54,6 +54,33 @@ def test_a_silent_target_gets_a_sample_tau_plus_the_horizon_after_the_last():
     assert sampler.silent_samples == 2 and sampler.samples == 2
 
 
+def test_after_a_complete_ping_the_next_ping_missed_by_one_receiver_beats_the_silence_timer():
+    """The silence timer runs from where a ping's group would close had a receiver missed it
+    (first arrival + horizon), so the next ping, one τ later and heard by two receivers only,
+    closes a whole horizon before the timer — not just the complete ping's spread (0.15 s) before it."""
+    sampler = Sampler(8.0, GROUPING)
+    horizon = GROUPING.window_s + GROUPING.latency_s
+    for receiver, toa in ((0, 7.05), (2, 7.12), (1, 7.20)):
+        sampler.add(Arrival(receiver, toa))
+    assert sampler.poll(7.20).reason == "ping"
+    silent_at = 7.05 + horizon + sampler.silence_timeout_s
+    sampler.add(Arrival(0, 15.05))
+    sampler.add(Arrival(1, 15.11))
+    assert sampler.poll(15.05 + horizon + 1e-6).reason == "ping"
+    assert silent_at - (15.05 + horizon) == pytest.approx(horizon)
+    assert sampler.poll(silent_at - 1e-6) is None
+    assert sampler.poll(15.05 + horizon + 1e-6 + sampler.silence_timeout_s).reason == "silent"
+
+
+def test_a_receiver_clock_ahead_does_not_hold_off_the_silence_timer_for_more_than_a_horizon():
+    sampler = Sampler(8.0, GROUPING)
+    for receiver in range(3):
+        sampler.add(Arrival(receiver, 1000.0 + 0.01 * receiver))  # an hour-wrong clock
+    assert sampler.poll(7.0).reason == "ping"
+    horizon = GROUPING.window_s + GROUPING.latency_s
+    assert sampler.poll(7.0 + horizon + sampler.silence_timeout_s + 1e-6).reason == "silent"
+
+
 def test_pings_of_two_tags_share_one_sample():
     sampler = Sampler(8.0, GROUPING)
     for tag in (1, 2):
