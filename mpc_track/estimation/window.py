@@ -54,8 +54,11 @@ Residuals (all dimensionless, r ~ N(0, 1) under the model):
 
 Every residual enters through a transform ψ with ψ² = ρ (ψ(a) = sign(a)√ρ(a)), so the sum of
 squares of the transformed residuals is the robust cost and
-:func:`scipy.optimize.least_squares` (Levenberg–Marquardt, MINPACK) minimises it with the
-analytic Jacobian ∂ψ/∂z = ψ'(a) ∂a/∂z, ψ' = ρ'/(2ψ).
+:func:`scipy.optimize.leastsq` (Levenberg–Marquardt, MINPACK's lmder) minimises it with the
+exact Jacobian ∂ψ/∂z = ψ'(a) ∂a/∂z, ψ' = ρ'/(2ψ). Both come from one CasADi function per
+window shape (:mod:`~mpc_track.estimation.window_residuals`; the numpy :func:`late_mixture`,
+:func:`manoeuvre_mixture` and :func:`huber` state the same transforms and are what the tests
+hold it to).
 
 Each ping. The new ping joins the window (one received out of order is inserted in time
 order, one older than the window is *stale*; the arrivals of a ping split over two calls are
@@ -112,7 +115,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import leastsq
 from scipy.stats import chi2
 
 from mpc_track.errors import EstimationError
@@ -123,6 +126,7 @@ from mpc_track.estimation.grouping import Ping, pings_of_tag
 from mpc_track.estimation.spd import spd_factor, spd_solve
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
+from mpc_track.estimation.window_residuals import ResidualEvaluator, pack_parameters
 
 __all__ = ["WindowConfig", "WindowEstimator", "huber", "late_mixture", "manoeuvre_mixture"]
 MOTION_LOSSES = ("mixture", "huber")
@@ -283,18 +287,15 @@ def late_mixture(a: np.ndarray, epsilon: float) -> tuple[np.ndarray, np.ndarray]
         Same shape as ``a``; ψ² = ρ_M.
     """
     a = np.asarray(a, float)
-    psi, dpsi = a.copy(), np.ones_like(a)
     late = a > 0
-    if np.any(late):
-        r = a[late]
-        g = np.exp(-0.5 * r * r)
-        rho = 2.0 * (math.log1p(epsilon) - np.log(g + epsilon))
-        root = np.sqrt(np.maximum(rho, 0.0))
-        # ψ' = ρ'/(2ψ) = r g / ((g + ε) ψ); its limit at 0⁺ is 1/√(1 + ε)
-        tiny = root < 1e-6
-        d = np.where(tiny, 1.0 / math.sqrt(1.0 + epsilon), r * g / ((g + epsilon) * np.where(tiny, 1.0, root)))
-        psi[late], dpsi[late] = root, d
-    return psi, dpsi
+    r = np.where(late, a, 0.0)
+    g = np.exp(-0.5 * r * r)
+    root = np.sqrt(np.maximum(2.0 * (math.log1p(epsilon) - np.log(g + epsilon)), 0.0))
+    psi = np.where(late, root, a)
+    # ψ' = ρ'/(2ψ) = r g / ((g + ε) ψ); its limit at 0⁺ is 1/√(1 + ε)
+    tiny = root < 1e-6
+    d = np.where(tiny, 1.0 / math.sqrt(1.0 + epsilon), r * g / ((g + epsilon) * np.where(tiny, 1.0, root)))
+    return psi, np.where(late, d, 1.0)
 
 
 def huber(u: np.ndarray, kappa: float) -> tuple[np.ndarray, np.ndarray]:
@@ -415,7 +416,9 @@ def _merge(old: _Kept, ping: Ping, config: WindowConfig) -> bool:
 
 # --- the least-squares problem of one window -------------------------------------------------
 class _Problem:
-    """The transformed residuals ψ(z) and their Jacobian for the pings ``kept`` (module notes).
+    """The transformed residuals ψ(z) and their Jacobian for the pings ``kept`` (module notes),
+    evaluated by :mod:`~mpc_track.estimation.window_residuals` (one CasADi function per window
+    shape gives both).
 
     Δt_k are fixed at construction (from the starting point ``z0``): the emission times move
     by the travel time of a few metres, which changes the motion model by nothing measurable.
@@ -430,77 +433,66 @@ class _Problem:
         c, sigma = config.sound_speed_mps, config.range_sigma_m
         counts = np.array([len(k.ranges_m) for k in kept])
         self.ping_of = np.repeat(np.arange(K), counts)  # (n_a,)
-        self.s = np.vstack([k.receivers for k in kept])  # (n_a, 2)
-        self.y = np.concatenate([k.ranges_m for k in kept])  # (n_a,)
-        self.h2 = np.repeat([k.h_m**2 for k in kept], counts)
-        self.inv_sigma = 1.0 / sigma
-        self.n_a = len(self.y)
+        self.n_a = n_a = len(self.ping_of)
         self.epsilon = config.late_epsilon if epsilon is None else epsilon
         t = np.array([k.emission_s(z0[_STATE * i + 4], c) for i, k in enumerate(kept)])
         self.t_s = t
-        self.W, self.WF = whitened_motion(np.maximum(np.diff(t), 1e-3), config.process_noise_psd)
+        W, WF = whitened_motion(np.maximum(np.diff(t), 1e-3), config.process_noise_psd)
         self.prior_mean, self.prior_root = prior_mean, prior_root
         # row layout: arrivals, motion (4 per step), speed (1 per ping), prior (4)
-        self.row_motion = self.n_a
-        self.row_speed = self.n_a + 4 * (K - 1)
+        self.row_motion = n_a
+        self.row_speed = n_a + 4 * (K - 1)
         self.row_prior = self.row_speed + K
         self.m = self.row_prior + 4
-        # (K−1, 4, 4) rows and columns of the motion blocks of state k (those of k + 1: + 5)
-        k = np.arange(K - 1)[:, None, None]
-        self._motion_index = (self.row_motion + 4 * k + np.arange(4)[None, :, None],
-                              _STATE * k + np.arange(4)[None, None, :])
+        # the function's arrivals are padded to R per ping; `rows` picks ours out of its rows
+        R = int(counts.max())
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        slot = R * self.ping_of + np.arange(n_a) - first[self.ping_of]
+        mask = np.zeros(R * K)
+        mask[slot] = 1.0
+        self._slot = slot
+        self._rows = np.concatenate([slot, R * K + np.arange(self.m - n_a)])
+        s = np.vstack([k.receivers for k in kept])
+        h2 = np.repeat([k.h_m**2 for k in kept], counts)
+        y = np.concatenate([k.ranges_m for k in kept])
+        scalars = {"inv_sigma": 1.0 / sigma, "epsilon": self.epsilon, "robust": float(robust),
+                   "ratio": config.maneuver_psd / config.process_noise_psd, "probability": config.maneuver_probability,
+                   "kappa": config.maneuver_huber, "max_speed": config.max_speed_mps,
+                   "speed_sigma": config.speed_limit_sigma_mps}
+        self._evaluator = ResidualEvaluator(K, R, config.motion_loss, pack_parameters(
+            K, R, slot, mask, y, s, h2, W, WF, prior_mean, prior_root, scalars))
         self._z = None
 
     def _evaluate(self, z: np.ndarray):
+        """ψ, ∂ψ/∂z, a and u at ``z`` (cached: MINPACK asks for the same point more than once)."""
         if self._z is not None and np.array_equal(z, self._z):
             return
-        cfg, K = self.config, self.K
-        Z = z.reshape(K, _STATE)
-        x, v, e = Z[:, :2], Z[:, 2:4], Z[:, 4]
-        d = x[self.ping_of] - self.s  # (n_a, 2)
-        rho = np.sqrt(np.sum(d * d, axis=1) + self.h2)
-        a = (self.y - e[self.ping_of] - rho) * self.inv_sigma
-        self.a = a
-        self.psi_a, self.dpsi_a = late_mixture(a, self.epsilon) if self.robust else (a, np.ones_like(a))
-        self.da_dx = -d / rho[:, None] * self.inv_sigma  # (n_a, 2)
-        X = Z[:, :4]
-        u = np.einsum("kij,kj->ki", self.W, X[1:]) - np.einsum("kij,kj->ki", self.WF, X[:-1])  # (K−1, 4)
-        self.u = u
+        psi, jac, a, u = self._evaluator.evaluate(z)
+        self._r, self._J = psi[self._rows], jac[self._rows]  # copies: the buffers are shared
+        self._r.flags.writeable = self._J.flags.writeable = False
+        self.a, self.u = a[self._slot], u.copy()
+        self._z = np.array(z, float)
+
+    @property
+    def maneuvering(self) -> np.ndarray:
+        """(K−1,) bool at the last point evaluated: steps likelier a manoeuvre than quiet
+        (the two-q mixture's B > A, :func:`manoeuvre_mixture`), or beyond κ (Huber)."""
+        cfg = self.config
         if cfg.motion_loss == "huber":
-            self.psi_u, d = huber(u, cfg.maneuver_huber)
-            self.D_u = d[:, :, None] * np.eye(4)
-            self.maneuvering = np.any(np.abs(u) > cfg.maneuver_huber, axis=1)
-        else:
-            self.psi_u, self.D_u, self.maneuvering = manoeuvre_mixture(
-                u, cfg.maneuver_psd / cfg.process_noise_psd, cfg.maneuver_probability)
-        speed = np.hypot(v[:, 0], v[:, 1])
-        over = np.maximum(speed - cfg.max_speed_mps, 0.0)
-        self.psi_v = over / cfg.speed_limit_sigma_mps
-        self.dv = np.where((over > 0)[:, None], v / np.maximum(speed, 1e-12)[:, None], 0.0) / cfg.speed_limit_sigma_mps
-        self.psi_p = self.prior_root @ (X[0] - self.prior_mean)
-        self._z = z.copy()
+            return np.any(np.abs(self.u) > cfg.maneuver_huber, axis=1)
+        ratio, p = cfg.maneuver_psd / cfg.process_noise_psd, cfg.maneuver_probability
+        s = np.sum(self.u * self.u, axis=1)
+        return math.log(p) - 2.0 * math.log(ratio) - 0.5 * s / ratio > math.log1p(-p) - 0.5 * s
 
     def residuals(self, z: np.ndarray) -> np.ndarray:
+        """ψ (m,) at ``z`` (read-only)."""
         self._evaluate(z)
-        return np.concatenate([self.psi_a, self.psi_u.ravel(), self.psi_v, self.psi_p])
+        return self._r
 
     def jacobian(self, z: np.ndarray) -> np.ndarray:
+        """∂ψ/∂z (m, n) at ``z`` (read-only)."""
         self._evaluate(z)
-        J = np.zeros((self.m, self.n))
-        rows = np.arange(self.n_a)
-        col = _STATE * self.ping_of
-        J[rows, col] = self.dpsi_a * self.da_dx[:, 0]
-        J[rows, col + 1] = self.dpsi_a * self.da_dx[:, 1]
-        J[rows, col + 4] = -self.dpsi_a * self.inv_sigma
-        if self.K > 1:
-            rows, cols = self._motion_index
-            J[rows, cols] = -self.D_u @ self.WF
-            J[rows, cols + _STATE] = self.D_u @ self.W
-        speed_rows = self.row_speed + np.arange(self.K)
-        J[speed_rows, _STATE * np.arange(self.K) + 2] = self.dv[:, 0]
-        J[speed_rows, _STATE * np.arange(self.K) + 3] = self.dv[:, 1]
-        J[self.row_prior:, :4] = self.prior_root
-        return J
+        return self._J
 
     def data_cost(self, z: np.ndarray) -> float:
         """Σψ² without the arrival-cost rows."""
@@ -753,10 +745,14 @@ class WindowEstimator:
     def _run(self, z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray, robust: bool = True,
              epsilon: float | None = None, config: WindowConfig | None = None) -> _Solution:
         problem = _Problem(self._kept, z0, prior_mean, prior_root, config or self.config, robust, epsilon)
-        result = least_squares(problem.residuals, z0, jac=problem.jacobian, method="lm",
-                               max_nfev=self.config.max_evaluations, xtol=1e-4, ftol=1e-4)
-        self.not_converged += result.status == 0
-        return _Solution(result.x, problem, bool(result.status > 0), float(2.0 * result.cost))
+        # leastsq: the same MINPACK lmder least_squares(method="lm") calls (the same scaling
+        # by the Jacobian's columns), without its per-call wrappers — half of a clean ping's time
+        z, _, info, _, status = leastsq(problem.residuals, z0, Dfun=problem.jacobian, full_output=True,
+                                        maxfev=self.config.max_evaluations, xtol=1e-4, ftol=1e-4, gtol=1e-8)
+        converged = status in (1, 2, 3, 4)
+        self.not_converged += not converged
+        fvec = info["fvec"]
+        return _Solution(z, problem, converged, float(fvec @ fvec))
 
     def _solve(self) -> bool:
         """Re-solve the window (module notes): warm; when an arrival of the newest pings is

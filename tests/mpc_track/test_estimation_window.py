@@ -1,6 +1,7 @@
 """The sliding-window robust estimator (mpc_track.estimation.window): exact recovery of a
 constant-velocity target from exact TOAs (a known geometry), late arrivals identified without
-moving the estimate, the analytic Jacobian against finite differences, the covariance against
+moving the estimate, the compiled residuals against the module's numpy transforms and their
+Jacobian against finite differences, the covariance against
 Monte Carlo spread (NEES), the wiring into TrackerConfig, and the closed loop."""
 
 import math
@@ -19,6 +20,7 @@ from mpc_track.estimation.window import (
     _Problem,
     huber,
     late_mixture,
+    manoeuvre_mixture,
     whitened_motion,
 )
 from mpc_track.formation import Formation
@@ -115,14 +117,16 @@ def test_whitened_motion_whitens_the_constant_velocity_process_noise():
         np.testing.assert_allclose(WF[k], W[k] @ F, atol=1e-12)
 
 
-def test_the_analytic_jacobian_matches_finite_differences():
-    rng = np.random.default_rng(3)
-    config = WindowConfig()
+def _window_problem(config, robust=True, seed=3):
+    """Five pings (the third heard by two receivers only), some arrivals late, at a point z
+    off the solution with ping 1 over the speed limit."""
+    rng = np.random.default_rng(seed)
     kept = []
     for k in range(5):
         toa = np.array([d.toa_s for d in _exact_detections(k)]) + rng.normal(0, 2e-3, 3)
         toa[k % 3] += 0.02 * (k % 2)  # some late arrivals
-        kept.append(_kept(Ping(RECEIVERS, toa, np.arange(3), 7, DEPTH_M), config))
+        heard = [0, 2] if k == 2 else [0, 1, 2]
+        kept.append(_kept(Ping(RECEIVERS[heard], toa[heard], np.array(heard), 7, DEPTH_M), config))
     z = []
     for k, p in enumerate(kept):
         x = _truth(8.0 * k) + rng.normal(0, 3.0, 2)
@@ -132,16 +136,60 @@ def test_the_analytic_jacobian_matches_finite_differences():
     z = np.array(z).ravel()
     z[7:9] = [2.1, 1.0]  # over the speed limit at ping 1
     prior_root = np.linalg.cholesky(np.linalg.inv(np.diag([4.0, 4.0, 0.1, 0.1]) + 0.01)).T
-    problem = _Problem(kept, z, z[:4] + 0.5, prior_root, config)
+    return kept, z, _Problem(kept, z, z[:4] + 0.5, prior_root, config, robust=robust)
+
+
+@pytest.mark.parametrize("motion_loss", ["mixture", "huber"])
+@pytest.mark.parametrize("robust", [True, False])
+def test_the_compiled_residuals_are_the_module_notes_rows(motion_loss, robust):
+    """ψ from the CasADi function against the rows written out here with the numpy transforms."""
+    config = WindowConfig(motion_loss=motion_loss)
+    kept, z, problem = _window_problem(config, robust)
+    Z = z.reshape(-1, 5)
+    sigma = config.range_sigma_m
+    a = np.concatenate([(k.ranges_m - Z[i, 4] - np.sqrt(np.sum((Z[i, :2] - k.receivers) ** 2, axis=1) + k.h_m**2))
+                        / sigma for i, k in enumerate(kept)])
+    psi_a = late_mixture(a, config.late_epsilon)[0] if robust else a
+    W, WF = whitened_motion(np.diff(problem.t_s), config.process_noise_psd)
+    u = np.einsum("kij,kj->ki", W, Z[1:, :4]) - np.einsum("kij,kj->ki", WF, Z[:-1, :4])
+    if motion_loss == "huber":
+        psi_u = huber(u, config.maneuver_huber)[0]
+    else:
+        psi_u = manoeuvre_mixture(u, config.maneuver_psd / config.process_noise_psd, config.maneuver_probability)[0]
+    psi_v = np.maximum(np.hypot(Z[:, 2], Z[:, 3]) - config.max_speed_mps, 0.0) / config.speed_limit_sigma_mps
+    psi_p = problem.prior_root @ (Z[0, :4] - problem.prior_mean)
+    expected = np.concatenate([psi_a, psi_u.ravel(), psi_v, psi_p])
+    assert problem.n_a == 14 and np.any(psi_v > 0) and np.any(problem.flagged(z))
+    np.testing.assert_allclose(problem.residuals(z), expected, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(problem.a, a, rtol=1e-12, atol=1e-10)
+
+
+@pytest.mark.parametrize("motion_loss", ["mixture", "huber"])
+def test_the_jacobian_matches_finite_differences(motion_loss):
+    config = WindowConfig(motion_loss=motion_loss)
+    kept, z, problem = _window_problem(config)
     r = problem.residuals(z)
     assert np.any(problem.flagged(z)) and np.any(np.abs(problem.u) > config.maneuver_huber)
-    assert np.any(problem.psi_v > 0)
-    J = problem.jacobian(z)
+    assert np.any(r[problem.row_speed:problem.row_prior] > 0)
+    J = problem.jacobian(z).copy()
     h = 1e-6
     fd = np.column_stack([(problem.residuals(z + h * np.eye(len(z))[i]) - problem.residuals(z - h * np.eye(len(z))[i]))
                           / (2 * h) for i in range(len(z))])
     assert J.shape == (len(r), len(z))
     np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-6)
+
+
+def test_a_step_that_starts_at_rest_has_a_finite_jacobian():
+    """Every new ping's state starts on its predecessor's line (u = 0), often at v = 0: the
+    places where |u| and |v| are not differentiable."""
+    config = WindowConfig()
+    kept, z, _ = _window_problem(config)
+    Z = z.reshape(-1, 5)
+    Z[:, 2:4] = 0.0
+    Z[1:, :2] = Z[0, :2]
+    problem = _Problem(kept, Z.ravel(), Z[0, :4], np.eye(4), config)
+    J = problem.jacobian(Z.ravel())
+    assert np.all(np.isfinite(J)) and np.all(problem.residuals(Z.ravel())[problem.row_motion:problem.row_speed] == 0)
 
 
 def test_the_reported_covariance_matches_the_monte_carlo_spread():

@@ -1,0 +1,183 @@
+"""The window estimator's transformed residuals ψ(z) and their Jacobian, as one CasADi function.
+
+:class:`~mpc_track.estimation.window.WindowEstimator` re-solves a small robust least-squares
+problem at every ping (the rows of its module notes: arrivals through the late-only mixture,
+motion steps through the two-q mixture or Huber's loss, a speed limit per ping, the arrival
+cost). Levenberg–Marquardt asks for ψ and ∂ψ/∂z a handful of times per solve; written in numpy
+each evaluation is some hundred array operations on arrays of a few dozen numbers, and their
+per-call overhead, not arithmetic, was most of a ping's time. Here the same expressions are
+built once per window shape as a CasADi SX function, differentiated by CasADi (no hand-written
+Jacobian to keep in step with the residuals) and evaluated through a
+:meth:`casadi.Function.buffer` (no conversions): one call gives ψ and the dense Jacobian.
+
+Shapes. A window of K pings with at most R arrivals each is padded to R arrivals per ping; a
+missing arrival has mask 0 and its rows are zero (the caller drops them). The function is
+``f(z, p) -> (psi, jac, a, u)`` with z (5K,) as in the window's module notes, p the packed
+parameters of :func:`pack_parameters`, psi (R K + 4 (K − 1) + K + 4,), jac (same rows, 5K)
+column-major, a (R K,) the standardised arrival residuals and u (4 (K − 1),) the whitened
+motion residuals (row-major by step).
+
+The numpy functions :func:`~mpc_track.estimation.window.late_mixture`,
+:func:`~mpc_track.estimation.window.manoeuvre_mixture` and
+:func:`~mpc_track.estimation.window.huber` state the same transforms and are the reference the
+tests hold these expressions to.
+"""
+
+from __future__ import annotations
+
+import threading
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["ResidualEvaluator", "pack_parameters", "residual_function"]
+
+_STATE = 5
+_LINEAR_BELOW = 1e-4  # ψ_M(a) = a/√(1 + ε) + O(a³) for 0 < a below this (the log form cancels there)
+_SPEED_FLOOR = 1e-30  # |v| = √(v·v + this): differentiable at v = 0 (the start of every new ping's step)
+# scalars at the end of p
+_SCALARS = ("inv_sigma", "epsilon", "robust", "ratio", "probability", "kappa", "max_speed", "speed_sigma")
+
+
+def _sizes(K: int, R: int) -> dict[str, int]:
+    return {"y": R * K, "mask": R * K, "sx": R * K, "sy": R * K, "h2": R * K, "W": 16 * (K - 1),
+            "WF": 16 * (K - 1), "prior_mean": 4, "prior_root": 16, "scalars": len(_SCALARS)}
+
+
+def _late_only(a, epsilon):
+    """ψ_M(a) of the late-only mixture (window module notes), for SX ``a``."""
+    r = ca.fmax(a, _LINEAR_BELOW)
+    root = ca.sqrt(2.0 * (ca.log1p(epsilon) - ca.log(ca.exp(-0.5 * r * r) + epsilon)))
+    late = ca.if_else(a > _LINEAR_BELOW, root, a / ca.sqrt(1.0 + epsilon))
+    return ca.if_else(a > 0, late, a)
+
+
+def _two_q(u, ratio, probability):
+    """ψ(u) = g(|u|²) u of the two-q motion mixture (window module notes), for SX ``u`` (4,)."""
+    s = ca.sumsqr(u)
+    log_a = ca.log1p(-probability) - 0.5 * s
+    log_b = ca.log(probability) - 2.0 * ca.log(ratio) - 0.5 * s / ratio
+    lse = ca.fmax(log_a, log_b) + ca.log1p(ca.exp(-ca.fabs(log_a - log_b)))
+    rho = ca.fmax(-2.0 * lse + 2.0 * ca.log((1.0 - probability) + probability / ratio**2), 0.0)
+    quiet = ca.exp(log_a - lse)
+    at_zero = ca.sqrt(quiet + (1.0 - quiet) / ratio)  # lim g as s → 0: √ρ'(0)
+    g = ca.if_else(s < 1e-12, at_zero, ca.sqrt(ca.fmax(rho / ca.fmax(s, 1e-12), 1e-30)))
+    return g * u
+
+
+def _huber(u, kappa):
+    """ψ_H(u) of Huber's loss, elementwise, for SX ``u``."""
+    big = ca.sign(u) * ca.sqrt(ca.fmax(2.0 * kappa * ca.fabs(u) - kappa * kappa, 1e-6 * kappa * kappa))
+    return ca.if_else(ca.fabs(u) > kappa, big, u)
+
+
+@lru_cache(maxsize=128)
+def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
+    """The CasADi function ``(z, p) -> (psi, jac, a, u)`` of a window of ``K`` pings padded to
+    ``R`` arrivals each, with the motion loss ``motion_loss`` ("mixture" or "huber")."""
+    if K < 1 or R < 1 or motion_loss not in ("mixture", "huber"):
+        raise ValueError(f"no residual function for K={K}, R={R}, motion_loss={motion_loss!r}")
+    sizes = _sizes(K, R)
+    z = ca.SX.sym("z", _STATE * K)
+    p = ca.SX.sym("p", sum(sizes.values()))
+    part, at = {}, 0
+    for name, size in sizes.items():
+        part[name], at = p[at:at + size], at + size
+    inv_sigma, epsilon, robust, ratio, probability, kappa, max_speed, speed_sigma = (
+        part["scalars"][i] for i in range(len(_SCALARS)))
+    Z = ca.reshape(z, _STATE, K)  # column k: (x, y, v_x, v_y, e) of ping k
+    arrivals = []
+    for j in range(R * K):
+        k = j // R
+        dx, dy = Z[0, k] - part["sx"][j], Z[1, k] - part["sy"][j]
+        rho = ca.sqrt(dx * dx + dy * dy + part["h2"][j])
+        arrivals.append((part["y"][j] - Z[4, k] - rho) * inv_sigma)
+    a = ca.vertcat(*arrivals)
+    psi_a = part["mask"] * ca.if_else(robust > 0.5, _late_only(a, epsilon), a)
+    steps = []
+    for k in range(K - 1):
+        W = ca.reshape(part["W"][16 * k:16 * k + 16], 4, 4).T  # packed row-major
+        WF = ca.reshape(part["WF"][16 * k:16 * k + 16], 4, 4).T
+        steps.append(W @ Z[:4, k + 1] - WF @ Z[:4, k])
+    u = ca.vertcat(*steps) if steps else ca.SX(0, 1)
+    if motion_loss == "huber":
+        psi_u = _huber(u, kappa)
+    else:
+        psi_u = ca.vertcat(*[_two_q(step, ratio, probability) for step in steps]) if steps else ca.SX(0, 1)
+    speed = ca.sqrt(Z[2, :] ** 2 + Z[3, :] ** 2 + _SPEED_FLOOR).T
+    psi_v = ca.fmax(speed - max_speed, 0.0) / speed_sigma
+    psi_p = ca.reshape(part["prior_root"], 4, 4).T @ (Z[:4, 0] - part["prior_mean"])
+    psi = ca.vertcat(psi_a, psi_u, psi_v, psi_p)
+    return ca.Function(f"window_residuals_{K}x{R}_{motion_loss}", [z, p],
+                       [psi, ca.densify(ca.jacobian(psi, z)), a, u], ["z", "p"], ["psi", "jac", "a", "u"])
+
+
+def pack_parameters(K: int, R: int, slot: np.ndarray, mask: np.ndarray, y: np.ndarray, s: np.ndarray,
+                    h2: np.ndarray, W: np.ndarray, WF: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
+                    scalars: dict[str, float]) -> np.ndarray:
+    """The parameter vector p of :func:`residual_function`.
+
+    ``slot`` (n_a,) places each of the n_a arrivals (ranges ``y`` (n_a,) m, receivers ``s``
+    (n_a, 2) m, squared depth differences ``h2`` (n_a,) m²) in the padded R K layout; ``mask``
+    (R K,) is 1 where an arrival sits. ``W``, ``WF`` (K − 1, 4, 4) are the whitened motion
+    model, ``prior_mean`` (4,) and ``prior_root`` (4, 4) the arrival cost, ``scalars`` the
+    names of ``_SCALARS``.
+    """
+    n = R * K
+    padded = np.zeros((5, n))
+    padded[4] = 1.0  # h2 of a missing arrival: keeps its (dropped) range finite
+    padded[0, slot], padded[2, slot], padded[3, slot], padded[4, slot] = y, s[:, 0], s[:, 1], h2
+    padded[1] = mask
+    return np.concatenate([padded.ravel(), W.reshape(-1), WF.reshape(-1), prior_mean, prior_root.reshape(-1),
+                           [float(scalars[name]) for name in _SCALARS]])
+
+
+_buffers = threading.local()
+
+
+class ResidualEvaluator:
+    """ψ, ∂ψ/∂z, a and u of one window problem at a point, through a CasADi buffer.
+
+    Parameters
+    ----------
+    K, R : int
+        Pings in the window and arrivals per ping after padding.
+    motion_loss : str
+    parameters : ndarray
+        p of :func:`pack_parameters`.
+
+    The buffers are per thread and per function (the service steps its tracker in a worker
+    thread): :meth:`evaluate` writes into arrays shared by the problems of one thread, so read
+    its results before the next call, or copy them.
+    """
+
+    def __init__(self, K: int, R: int, motion_loss: str, parameters: np.ndarray):
+        key = (K, R, motion_loss)
+        cache = getattr(_buffers, "cache", None)
+        if cache is None:
+            cache = _buffers.cache = {}
+        if key not in cache:
+            function = residual_function(K, R, motion_loss)
+            buffer, trigger = function.buffer()
+            rows = function.size1_out(0)
+            arrays = (np.zeros(_STATE * K), np.zeros(function.size1_in(1)), np.zeros(rows),
+                      np.zeros((_STATE * K, rows)), np.zeros(R * K), np.zeros(4 * (K - 1)))
+            for i, array in enumerate(arrays[:2]):
+                buffer.set_arg(i, memoryview(array))
+            for i, array in enumerate(arrays[2:]):
+                buffer.set_res(i, memoryview(array))
+            cache[key] = (buffer, trigger, arrays)
+        self._buffer, self._trigger, (self._z, self._p, self._psi, self._jac_t, self._a, self._u) = cache[key]
+        self._parameters = np.ascontiguousarray(parameters, float)
+        if self._parameters.shape != self._p.shape:
+            raise ValueError(f"parameters have shape {self._parameters.shape}, the function takes {self._p.shape}")
+
+    def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(ψ (rows,), ∂ψ/∂z (rows, 5K), a (R K,), u (K − 1, 4)) at ``z`` (5K,), as views of
+        this thread's buffers."""
+        self._z[:] = z
+        self._p[:] = self._parameters
+        self._trigger()
+        return self._psi, self._jac_t.T, self._a, self._u.reshape(-1, 4)
+
