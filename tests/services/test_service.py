@@ -209,12 +209,12 @@ async def test_a_refused_command_is_reported_and_keeps_the_boat_out_of_the_next_
 
 
 async def test_a_silent_receiver_leaves_the_estimator_its_partial_updates(tmp_path):
-    """Two-receiver pings still make ping samples and a valid estimate. At half the usual
-    speed-up: the window estimator's solves of these pings (15–60 ms of a worker thread that
-    holds the GIL) starve this in-process fleet's task, and at 10× 73 ms of starvation is the
-    0.73 s by which a complete two-receiver ping beats the silence timer."""
+    """Two-receiver pings still make ping samples and a valid estimate — the first one after
+    a complete ping included, which beats the silence timer by the grouping horizon (once by
+    only the complete ping's spread, 0.07 fleet-s: a datagram delayed 7 ms at 10× made it a
+    silent sample on busy machines)."""
     quiet = (SilentWindow(3, 40.0, 100.0),)
-    fleet = {"faults": Faults(receiver_silent=quiet), "speedup": SPEEDUP / 2}
+    fleet = {"faults": Faults(receiver_silent=quiet)}
     async with fleet_and_service(tmp_path, fleet=fleet) as (sim, service):
         await asyncio.wait_for(service.run(duration_s=120.0), 60.0)
         shift = sim.epoch_unix_s - service.epoch_unix_s
