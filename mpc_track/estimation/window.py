@@ -124,11 +124,11 @@ from mpc_track.estimation.spd import spd_factor, spd_solve
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
 
-__all__ = ["WindowConfig", "WindowEstimator", "huber", "late_mixture", "manoeuvre_mixture"]
+__all__ = ["WindowConfig", "WindowEstimator", "huber", "late_mixture", "manoeuvre_mixture", "mixture_moments"]
 MOTION_LOSSES = ("mixture", "huber")
 
 COUNTERS = ("pings", "skipped", "stale", "merged", "other_tags", "late", "reinit", "cold_solves",
-            "not_converged", "no_fix")
+            "not_converged", "no_fix", "switches")
 _STATE = 5  # unknowns per ping: x (2), v (2), e (1)
 _MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are one ping (pings are ~8 s apart)
 _RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
@@ -191,6 +191,15 @@ class WindowConfig:
     variance_factor : bool
         Scale the reported covariance by max(1, σ̂₀²), the a-posteriori variance factor of the
         window's fit (see ``_variance_factor``).
+    hypotheses : int
+        Alternative solutions of the window kept beside the chosen one and propagated with
+        every ping (module notes), ≥ 0 (0: none).
+    hypothesis_cost_margin : float
+        An alternative is kept while its cost exceeds the chosen one's by at most this (a
+        weight e^{−Δ/2} ≥ 1 % at the default 9.2), > 0.
+    hypothesis_separation_m : float
+        An alternative whose newest position is within this of a better one is the same
+        solution (not kept), m, > 0.
     recheck_pings : int
         When an arrival of the newest ``recheck_pings`` pings is flagged, the window is also
         solved from other starts (module notes), a turn being tried at each of those pings
@@ -226,6 +235,9 @@ class WindowConfig:
     restart_probability: float = 0.999
     max_evaluations: int = 30
     variance_factor: bool = True
+    hypotheses: int = 2
+    hypothesis_cost_margin: float = 9.2
+    hypothesis_separation_m: float = 3.0
     recheck_pings: int = 8
     timing_slack_s: float = 0.06
     tag_id: int | None = None
@@ -236,12 +248,13 @@ class WindowConfig:
         set_channel(self)
         for name in ("process_noise_psd", "maneuver_huber", "maneuver_psd", "multipath_max_delay_s",
                      "initial_position_sigma_m", "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps",
-                     "max_position_sigma_m", "max_range_m"):
+                     "max_position_sigma_m", "max_range_m", "hypothesis_cost_margin", "hypothesis_separation_m"):
             set_number(self, name, 0, True)
         for name in ("multipath_probability", "restart_probability", "maneuver_probability"):
             set_number(self, name, 0, True, 1, True)
         set_number(self, "max_late_fraction", 0, True, 1)
-        for name, low in (("window_pings", 3), ("min_pings", 2), ("max_evaluations", 5), ("recheck_pings", 1)):
+        for name, low in (("window_pings", 3), ("min_pings", 2), ("max_evaluations", 5), ("recheck_pings", 1),
+                          ("hypotheses", 0)):
             set_integer(self, name, low)
         if self.motion_loss not in MOTION_LOSSES:
             raise EstimationError(f"motion_loss must be one of {MOTION_LOSSES}, got {self.motion_loss!r}")
@@ -512,9 +525,10 @@ class _Problem:
         self._evaluate(z)
         return self.a > math.sqrt(2.0 * math.log(1.0 / self.epsilon))
 
-    def arrival_cost(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(μ, R) of the prior on state 1 once state 0 leaves (module notes), from the rows
-        that involve state 0, linearised at ``z``."""
+    def arrival_cost(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """(μ, R, c) of the prior on state 1 once state 0 leaves (module notes), from the rows
+        that involve state 0, linearised at ``z``: the rows' cost is ≈ |R (x_1 − μ)|² + c,
+        c their least cost (what the dropped ping adds to the track's total cost)."""
         r, J = self.residuals(z), self.jacobian(z)
         rows = np.concatenate([np.flatnonzero(self.ping_of == 0), self.row_motion + np.arange(4),
                                [self.row_speed], self.row_prior + np.arange(4)])
@@ -531,8 +545,11 @@ class _Problem:
         lam_factor = spd_factor(Lam)
         if lam_factor is None:
             raise EstimationError("the arrival cost's information is not positive definite (a non-finite residual?)")
-        mean = z[_STATE:_STATE + 4] - spd_solve(lam_factor, grad)
-        return mean, np.tril(lam_factor[0]).T
+        step = spd_solve(lam_factor, grad)
+        mean = z[_STATE:_STATE + 4] - step
+        # the rows' least cost once both states are free (linearised): |r|² − g_aᵀH_aa⁻¹g_a − g̃ᵀΛ⁻¹g̃
+        constant = float(rs @ rs - g[a] @ spd_solve(factor, g[a]) - grad @ step)
+        return mean, np.tril(lam_factor[0]).T, constant
 
 
 @dataclass
@@ -541,6 +558,50 @@ class _Solution:
     problem: _Problem
     converged: bool
     cost: float
+
+
+@dataclass
+class _Hypothesis:
+    """A solution of the window with its own arrival cost (μ, R) and ``offset``: the least cost
+    of the pings it has dropped (``_Problem.arrival_cost``), so that solution.cost + offset is
+    its whole track's cost and two hypotheses compare."""
+
+    solution: _Solution
+    prior_mean: np.ndarray
+    prior_root: np.ndarray
+    offset: float = 0.0
+
+    @property
+    def total(self) -> float:
+        return self.solution.cost + self.offset
+
+
+def _newest_position(z: np.ndarray) -> np.ndarray:
+    return z[len(z) - _STATE:len(z) - _STATE + 2]
+
+
+def mixture_moments(weights: np.ndarray, means: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (d,) and covariance (d, d) of a Gaussian mixture (moment matching).
+
+    Parameters
+    ----------
+    weights : ndarray (n,)
+        Non-negative component weights (normalised here).
+    means : ndarray (n, d)
+    covariances : ndarray (n, d, d)
+
+    Returns
+    -------
+    (mean, covariance)
+        μ = Σ w_i μ_i and P = Σ w_i (P_i + (μ_i − μ)(μ_i − μ)ᵀ): the moments of the mixture.
+    """
+    w = np.asarray(weights, float)
+    w = w / w.sum()
+    means = np.asarray(means, float)
+    mean = w @ means
+    d = means - mean
+    P = np.einsum("i,ijk->jk", w, covariances) + np.einsum("i,ij,ik->jk", w, d, d)
+    return mean, 0.5 * (P + P.T)
 
 
 class WindowEstimator:
@@ -575,6 +636,8 @@ class WindowEstimator:
         Solves that stopped at the evaluation limit.
     no_fix : int
         Pings of ≥ 3 receivers without an admissible fix (only matters for a cold solve).
+    switches : int
+        Pings at which an alternative hypothesis became the chosen solution.
     """
 
     def __init__(self, config: WindowConfig | None = None):
@@ -585,6 +648,8 @@ class WindowEstimator:
         self._tag = config.tag_id
         self._kept: list[_Kept] = []
         self._solution: _Solution | None = None
+        self._hypotheses: list[_Hypothesis] = []  # the alternatives, best first (module notes)
+        self._offset = 0.0  # the chosen solution's cost of the pings dropped (_Hypothesis.offset)
         self._prior_mean = np.zeros(4)
         self._prior_root = np.zeros((4, 4))
         self._geometry: tuple[np.ndarray, float] | None = None
@@ -658,7 +723,7 @@ class WindowEstimator:
         if self._solution is None:
             return self._start(kept)
         z = self._solution.z
-        times = np.array([k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps) for i, k in enumerate(self._kept)])
+        times = self._times(z)
         e_new, t_new = self._emission(kept, self._predict_position(times, z, kept.first_toa_s))
         near = np.flatnonzero(np.abs(times - t_new) < _MERGE_S)
         if near.size:  # the rest of a ping already kept (its arrivals split over two calls)
@@ -676,7 +741,9 @@ class WindowEstimator:
             self._geometry = (ping.receiver_positions, kept.h_m)
         slot = int(np.searchsorted(times, t_new))
         state = self._predicted_state(times, z, slot, t_new, e_new)
-        if len(self._kept) == cfg.window_pings:
+        full = len(self._kept) == cfg.window_pings
+        self._carry(slot, t_new, e_new, full)
+        if full:
             self._drop_oldest()
             slot -= 1
             z = self._solution.z  # slot ≥ 1 before the drop: the ping is newer than the oldest
@@ -704,10 +771,38 @@ class WindowEstimator:
     def _drop_oldest(self) -> None:
         sol = self._solution
         problem = sol.problem  # the last solve's, on the pings still kept
-        self._prior_mean, self._prior_root = problem.arrival_cost(sol.z)
+        self._prior_mean, self._prior_root, constant = problem.arrival_cost(sol.z)
+        self._offset += constant
         self.late += int(np.sum(problem.flagged(sol.z)[problem.ping_of == 0]))
         self._kept.pop(0)
         sol.z = sol.z[_STATE:]
+
+    def _carry(self, slot: int, t_new: float, e_new: float, drop: bool) -> None:
+        """Give every hypothesis the new ping before the main window takes it (module notes):
+        its state predicted from the hypothesis's own predecessor, the oldest ping (when
+        ``drop``) folded into the hypothesis's own arrival cost and its least cost into its
+        offset. A hypothesis not solved on the current window is dropped."""
+        carried = []
+        for h in self._hypotheses:
+            sol = h.solution
+            if sol.problem is None or sol.problem.K != len(self._kept):
+                continue
+            z = sol.z
+            state = self._predicted_state(self._times(z), z, slot, t_new, e_new)
+            at = slot
+            if drop:
+                h.prior_mean, h.prior_root, constant = sol.problem.arrival_cost(z)
+                h.offset += constant
+                z, at = z[_STATE:], slot - 1
+            sol.z = np.insert(z, _STATE * at, state)
+            sol.problem = None  # solved again on the new window in _arbitrate
+            carried.append(h)
+        self._hypotheses = carried
+
+    def _times(self, z: np.ndarray) -> np.ndarray:
+        """(K,) emission times of the kept pings, s, from the e_k of ``z``."""
+        c = self.config.sound_speed_mps
+        return np.array([k.emission_s(z[_STATE * i + 4], c) for i, k in enumerate(self._kept)])
 
     def _emission(self, kept: _Kept, position: np.ndarray) -> tuple[float, float]:
         """(e_k m, t_k s) of a ping from a guess of the position: its earliest receiver's range."""
@@ -759,10 +854,21 @@ class WindowEstimator:
         return _Solution(result.x, problem, bool(result.status > 0), float(2.0 * result.cost))
 
     def _solve(self) -> bool:
-        """Re-solve the window (module notes): warm; when an arrival of the newest pings is
-        flagged, also from the plain least-squares solution (every arrival Gaussian), keeping
-        the lower robust cost; and cold when in doubt. Whether the cold solution replaced the
-        warm one."""
+        """Re-solve the window (module notes): search it from several starts (``_search``),
+        then weigh the local minima found against the hypotheses carried from the last ping
+        (``_arbitrate``). Whether the cold solution replaced the warm one."""
+        minima: list[_Hypothesis] = []
+        reinitialised = self._search(minima)
+        self._arbitrate(minima, reinitialised)
+        return reinitialised
+
+    def _search(self, minima: list[_Hypothesis]) -> bool:
+        """Solve the window warm; when an arrival of the newest pings is flagged, also from the
+        plain least-squares solution (every arrival Gaussian) and other starts, keeping the
+        lower robust cost; and cold when in doubt. The solutions not kept are appended to
+        ``minima`` with their priors (after a restart: the other cold solutions). Whether the
+        cold solution replaced the warm one."""
+        ours = self._prior_mean, self._prior_root
         warm = self._run(self._solution.z, self._prior_mean, self._prior_root)
         problem = warm.problem
         recent = problem.ping_of >= problem.K - self.config.recheck_pings
@@ -771,32 +877,72 @@ class WindowEstimator:
             plain = self._run(warm.z, self._prior_mean, self._prior_root, robust=False)
             tolerant = self._run(warm.z, self._prior_mean, self._prior_root, epsilon=_TOLERANT_EPSILON)
             loose = self._run(warm.z, self._prior_mean, self._prior_root, config=self._loose)
-            starts = [plain.z, tolerant.z, loose.z] + self._manoeuvre_starts(warm.z)
+            starts = [plain.z, tolerant.z, loose.z] + self._manoeuvre_starts(warm.z) + self._segment_starts(warm.z)
             for z0 in starts:
                 other = self._run(z0, self._prior_mean, self._prior_root)
                 if other.cost < warm.cost:
-                    warm = other
+                    warm, other = other, warm
+                minima.append(_Hypothesis(other, *ours))
         self._solution = warm
         flagged = warm.problem.flagged(warm.z)
         doubt = bool(np.any(flagged[newest])) or not self._valid_window(warm, flagged)
         if not doubt or len(self._kept) < 2:
             return False
-        z_cold = self._cold_start()
-        if z_cold is None:
+        colds = []
+        for z_cold in self._cold_starts():
+            self.cold_solves += 1
+            cold = self._run(z_cold, self._prior_mean_cold(z_cold), self._broad_root)
+            # the cold solution as a start of the warm problem (same objective: the lower cost wins)
+            rewarmed = self._run(cold.z, *ours)
+            if rewarmed.cost < warm.cost:
+                warm, rewarmed = rewarmed, warm
+            minima.append(_Hypothesis(rewarmed, *ours))
+            if cold.converged:
+                colds.append(_Hypothesis(cold, self._prior_mean_cold(z_cold), self._broad_root))
+        self._solution = warm
+        if not colds:
             return False
-        self.cold_solves += 1
-        cold = self._run(z_cold, self._prior_mean_cold(z_cold), self._broad_root)
-        # the cold solution as a start of the warm problem (same objective: the lower cost wins)
-        rewarmed = self._run(cold.z, self._prior_mean, self._prior_root)
-        if rewarmed.cost < warm.cost:
-            self._solution = warm = rewarmed
-        threshold = self._restart_threshold
-        if cold.converged and cold.problem.data_cost(cold.z) < warm.problem.data_cost(warm.z) - threshold:
+        colds.sort(key=lambda h: h.solution.cost)
+        cold = colds[0].solution
+        if cold.problem.data_cost(cold.z) < warm.problem.data_cost(warm.z) - self._restart_threshold:
+            minima[:] = colds[1:]
             self._solution = cold
-            self._prior_mean, self._prior_root = self._prior_mean_cold(z_cold), self._broad_root
+            self._prior_mean, self._prior_root = colds[0].prior_mean, colds[0].prior_root
             self.reinit += 1
             return True
         return False
+
+    def _arbitrate(self, minima: list[_Hypothesis], reinitialised: bool) -> None:
+        """Weigh the chosen solution, the other local minima of this ping's search (``minima``)
+        and the hypotheses carried from the last ping (each solved once more, warm, on its own
+        arrival cost) by their whole track's cost; keep the cheapest as the solution and up to
+        ``hypotheses`` others within ``hypothesis_cost_margin`` of it, each at least
+        ``hypothesis_separation_m`` from every better one at the newest ping. A restart forgets
+        the carried hypotheses (its test said their arrival costs contradict the data)."""
+        cfg = self.config
+        if reinitialised:
+            self._offset, self._hypotheses = 0.0, []
+        main = _Hypothesis(self._solution, self._prior_mean, self._prior_root, self._offset)
+        if cfg.hypotheses == 0:
+            return
+        pool = [main] + [replace(h, offset=self._offset) for h in minima]
+        for h in self._hypotheses:
+            h.solution = self._run(h.solution.z, h.prior_mean, h.prior_root)
+            pool.append(h)
+        pool.sort(key=lambda h: h.total)
+        chosen: list[_Hypothesis] = []
+        for h in pool:
+            if h.total > pool[0].total + cfg.hypothesis_cost_margin or len(chosen) > cfg.hypotheses:
+                break
+            x = _newest_position(h.solution.z)
+            if all(np.hypot(*(x - _newest_position(c.solution.z))) > cfg.hypothesis_separation_m for c in chosen):
+                chosen.append(h)
+        best = chosen[0]
+        if best.solution is not main.solution:
+            self.switches += 1
+            self._solution, self._prior_mean, self._prior_root = best.solution, best.prior_mean, best.prior_root
+            self._offset = best.offset
+        self._hypotheses = chosen[1:]
 
     def _manoeuvre_starts(self, z: np.ndarray) -> list[np.ndarray]:
         """Starts in which the target turned or changed speed at one of the newest
@@ -822,19 +968,9 @@ class WindowEstimator:
                 starts.append(start.ravel())
         return starts
 
-    def _prior_mean_cold(self, z_cold: np.ndarray) -> np.ndarray:
-        return z_cold[:4].copy()
-
-    def _cold_start(self) -> np.ndarray | None:
-        """States from the pings' fixes and a Theil–Sen line through them; None with < 2 fixes."""
-        cfg = self.config
-        times, fixes = [], []
-        z = self._solution.z
-        for i, k in enumerate(self._kept):
-            f = self._fix(k)
-            if f is not None:
-                times.append(k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps))
-                fixes.append(f)
+    def _line(self, times, fixes) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """The Theil–Sen line (x0 (2,) m, v (2,) m/s, t0 s) through ``fixes`` at ``times``, its
+        speed clipped to ``max_speed_mps``; None with < 2 fixes apart in time."""
         if len(fixes) < 2:
             return None
         t, p = np.array(times), np.array(fixes)
@@ -845,10 +981,72 @@ class WindowEstimator:
             return None
         v = np.median((p[j] - p[i])[ok] / dt[ok, None], axis=0)
         speed = float(np.hypot(*v))
-        if speed > cfg.max_speed_mps:
-            v *= cfg.max_speed_mps / speed
+        if speed > self.config.max_speed_mps:
+            v *= self.config.max_speed_mps / speed
         t0 = float(np.median(t))
-        x0 = np.median(p - v * (t - t0)[:, None], axis=0)
+        return np.median(p - v * (t - t0)[:, None], axis=0), v, t0
+
+    def _segment_starts(self, z: np.ndarray) -> list[np.ndarray]:
+        """Starts in which the target changed course (or stopped) at one of the newest
+        ``recheck_pings`` pings j: the states before j as in ``z``, those from j on on the
+        Theil–Sen line through the fixes of the pings from j on (≥ 2 of them) — a course
+        change seen only by two-receiver pings at its onset, which a turn at one ping's fix
+        (``_manoeuvre_starts``) cannot start."""
+        Z = z.reshape(-1, _STATE)
+        K = len(self._kept)
+        times = self._times(z)
+        fixes = [self._fix(k) for k in self._kept]
+        starts, previous = [], None
+        for j in range(max(1, K - self.config.recheck_pings), K - 1):
+            ok = [i for i in range(j, K) if fixes[i] is not None]
+            if ok == previous:
+                continue  # the same line as the start at an earlier ping
+            previous = ok
+            line = self._line(times[ok], [fixes[i] for i in ok])
+            if line is None:
+                continue
+            x0, v, t0 = line
+            start = Z.copy()
+            for i in range(j, K):
+                x = x0 + v * (times[i] - t0)
+                start[i] = [x[0], x[1], v[0], v[1], self._emission(self._kept[i], x)[0]]
+            starts.append(start.ravel())
+        return starts
+
+    def _prior_mean_cold(self, z_cold: np.ndarray) -> np.ndarray:
+        return z_cold[:4].copy()
+
+    def _cold_starts(self) -> list[np.ndarray]:
+        """The cold starts (module notes): from the roots of the pings' fixes nearest their
+        receivers' centroid, and, when some ping has two roots, from the others (the mirror
+        track, which the first may hide at start-up)."""
+        starts = [self._cold_start(self._fix)]
+        if any(self._fix(k) is not None and len(k.fixes) > 1 for k in self._kept):
+            starts.append(self._cold_start(self._other_fix))
+        return [z for z in starts if z is not None]
+
+    def _other_fix(self, kept: _Kept) -> np.ndarray | None:
+        """The ping's fix root farthest from its receivers' centroid (the only one if one), or None."""
+        if self._fix(kept) is None:
+            return None
+        centroid = kept.receivers.mean(axis=0)
+        return max(kept.fixes, key=lambda p: float(np.sum((p - centroid) ** 2)))
+
+    def _cold_start(self, pick) -> np.ndarray | None:
+        """States from the pings' fixes (the root ``pick(kept)`` of each) and a Theil–Sen line
+        through them; None with < 2 fixes."""
+        cfg = self.config
+        times, fixes = [], []
+        z = self._solution.z
+        for i, k in enumerate(self._kept):
+            f = pick(k)
+            if f is not None:
+                times.append(k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps))
+                fixes.append(f)
+        line = self._line(times, fixes)
+        if line is None:
+            return None
+        x0, v, t0 = line
         out = []
         for i, k in enumerate(self._kept):
             tk = k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps)
@@ -885,6 +1083,9 @@ class WindowEstimator:
         info["maneuver"] = bool(problem.K > 1 and problem.maneuvering[-1])
         info["misses"] = self._misses(problem, flagged)
         info["converged"] = sol.converged
+        info["hypotheses"] = len(self._hypotheses)
+        if self._hypotheses:
+            x, P = self._mixture(x, P)
         F, Q = constant_velocity_model(max(t_s - t_last, 0.0), cfg.process_noise_psd)
         x, P = F @ x, F @ P @ F.T + Q
         P = 0.5 * (P + P.T)
@@ -900,6 +1101,23 @@ class WindowEstimator:
         valid = (sol.problem is not None and self._valid_window(sol, flagged) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
+
+    def _mixture(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The newest state (4,) and covariance (4, 4) of the mixture of the chosen solution
+        (state ``x``, covariance ``P``) and the hypotheses, weighted by e^{−Δ/2} (Δ: a
+        hypothesis's whole-track cost above the chosen one's), by moment matching
+        (:func:`mixture_moments`): a covariance that covers the competitive alternatives."""
+        base = self._solution.cost + self._offset
+        weights, means, covariances = [1.0], [x], [P]
+        for h in self._hypotheses:
+            sol = h.solution
+            flagged = sol.problem.flagged(sol.z)
+            weights.append(math.exp(-0.5 * max(h.total - base, 0.0)))
+            means.append(sol.z[sol.problem.n - _STATE:sol.problem.n - 1])
+            covariances.append(self._marginals(sol, [sol.problem.K - 1], flagged)[0])
+        if not np.all(np.isfinite(covariances)):
+            return x, P
+        return mixture_moments(np.array(weights), np.array(means), np.array(covariances))
 
     def _marginals(self, sol: _Solution, slots, flagged: np.ndarray) -> np.ndarray:
         """The covariances (len(slots), 4, 4) of the states (x, v) of the window's pings
