@@ -236,7 +236,7 @@ class WindowConfig:
     max_evaluations: int = 30
     variance_factor: bool = True
     hypotheses: int = 2
-    hypothesis_cost_margin: float = 9.2
+    hypothesis_cost_margin: float = 16.0
     hypothesis_separation_m: float = 3.0
     recheck_pings: int = 8
     timing_slack_s: float = 0.06
@@ -650,6 +650,7 @@ class WindowEstimator:
         self._solution: _Solution | None = None
         self._hypotheses: list[_Hypothesis] = []  # the alternatives, best first (module notes)
         self._offset = 0.0  # the chosen solution's cost of the pings dropped (_Hypothesis.offset)
+        self._confirmed = False  # a valid estimate since the start or the last restart
         self._prior_mean = np.zeros(4)
         self._prior_root = np.zeros((4, 4))
         self._geometry: tuple[np.ndarray, float] | None = None
@@ -904,8 +905,12 @@ class WindowEstimator:
             return False
         colds.sort(key=lambda h: h.solution.cost)
         cold = colds[0].solution
-        if cold.problem.data_cost(cold.z) < warm.problem.data_cost(warm.z) - self._restart_threshold:
-            minima[:] = colds[1:]
+        margin = warm.problem.data_cost(warm.z) - self._restart_threshold - cold.problem.data_cost(cold.z)
+        if margin > 0:
+            # the warm solution stays a rival, its whole-track cost above the cold one's by the
+            # test's margin: should the restart be wrong, the pings that follow undo it
+            rival = _Hypothesis(warm, *ours, offset=cold.cost + margin - warm.cost)
+            minima[:] = colds[1:] + [rival]
             self._solution = cold
             self._prior_mean, self._prior_root = colds[0].prior_mean, colds[0].prior_root
             self.reinit += 1
@@ -925,7 +930,9 @@ class WindowEstimator:
         main = _Hypothesis(self._solution, self._prior_mean, self._prior_root, self._offset)
         if cfg.hypotheses == 0:
             return
-        pool = [main] + [replace(h, offset=self._offset) for h in minima]
+        # the minima share the chosen solution's objective (its offset); after a restart the
+        # other cold solutions (offset 0) and the warm rival (its own offset)
+        pool = [main] + [h if reinitialised else replace(h, offset=self._offset) for h in minima]
         for h in self._hypotheses:
             h.solution = self._run(h.solution.z, h.prior_mean, h.prior_root)
             pool.append(h)
@@ -1100,6 +1107,8 @@ class WindowEstimator:
         sigma = math.sqrt(max(float(np.trace(P[:2, :2])), 0.0))
         valid = (sol.problem is not None and self._valid_window(sol, flagged) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
+        if valid and not self._confirmed:  # a new track: confirmed once no alternative competes
+            valid = self._confirmed = not self._hypotheses
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
 
     def _mixture(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
