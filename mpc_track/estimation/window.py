@@ -1030,7 +1030,53 @@ class WindowEstimator:
         starts = [self._cold_start(self._fix)]
         if any(self._fix(k) is not None and len(k.fixes) > 1 for k in self._kept):
             starts.append(self._cold_start(self._other_fix))
-        return [z for z in starts if z is not None]
+        return [z for z in starts if z is not None] + self._sampled_lines()
+
+    def _sampled_lines(self, count: int = 2) -> list[np.ndarray]:
+        """Cold starts on the ``count`` best of the lines through two fix roots of two pings
+        (every root, every pair; speed ≤ ``max_speed_mps``), RANSAC-like: each line is scored,
+        without solving, by the late-only arrival cost of every ping of the window at its
+        point of the line (``_line_costs``). With many late arrivals the fixes of half the
+        pings are wrong, and a Theil–Sen line through them all can miss the track."""
+        cfg = self.config
+        times = self._times(self._solution.z)
+        roots = [(i, f) for i, k in enumerate(self._kept) if self._fix(k) is not None for f in k.fixes]
+        if len(roots) < 2:
+            return []
+        ping = np.array([i for i, _ in roots])
+        p = np.array([f for _, f in roots])
+        a, b = np.triu_indices(len(roots), 1)
+        a, b = a[ping[a] != ping[b]], b[ping[a] != ping[b]]
+        v = (p[b] - p[a]) / np.maximum(times[ping[b]] - times[ping[a]], 1e-3)[:, None]
+        ok = np.hypot(v[:, 0], v[:, 1]) <= cfg.max_speed_mps
+        a, v = a[ok], v[ok]
+        if not len(a):
+            return []
+        x = p[a][:, None, :] + v[:, None, :] * (times[None, :] - times[ping[a]][:, None])[..., None]  # (L, K, 2)
+        order = np.argsort(self._line_costs(x))
+        starts, chosen = [], []
+        for line in order:
+            if len(starts) == count:
+                break
+            if any(np.max(np.hypot(*(x[line] - x[c]).T)) < cfg.hypothesis_separation_m for c in chosen):
+                continue
+            chosen.append(line)
+            state = [[*x[line, i], *v[line], self._emission(k, x[line, i])[0]] for i, k in enumerate(self._kept)]
+            starts.append(np.array(state).ravel())
+        return starts
+
+    def _line_costs(self, x: np.ndarray) -> np.ndarray:
+        """(L,) the late-only arrival cost of the window's pings at the positions ``x`` (L, K, 2)
+        of L candidate tracks, each ping's e_k the best of its arrivals taken as direct."""
+        cfg = self.config
+        total = np.zeros(len(x))
+        for i, k in enumerate(self._kept):
+            d = x[:, i, None, :] - k.receivers[None]  # (L, m, 2)
+            lag = k.ranges_m - np.sqrt(np.sum(d * d, axis=2) + k.h_m**2)  # (L, m): e_k + the lateness
+            a = (lag[:, None, :] - lag[:, :, None]) / cfg.range_sigma_m  # (L, reference, m)
+            psi, _ = late_mixture(a, cfg.late_epsilon)
+            total += np.min(np.sum(psi * psi, axis=2), axis=1)
+        return total
 
     def _other_fix(self, kept: _Kept) -> np.ndarray | None:
         """The ping's fix root farthest from its receivers' centroid (the only one if one), or None."""
@@ -1108,7 +1154,7 @@ class WindowEstimator:
         valid = (sol.problem is not None and self._valid_window(sol, flagged) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
         if valid and not self._confirmed:  # a new track: confirmed once no alternative competes
-            valid = self._confirmed = not self._hypotheses
+            valid = self._confirmed = not self._hypotheses or len(self._kept) == cfg.window_pings
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
 
     def _mixture(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
