@@ -12,6 +12,7 @@ from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError, EstimationError
 from mpc_track.estimation.grouping import Ping
 from mpc_track.estimation.state import constant_velocity_model
+from mpc_track.estimation.tdoa import solve_fix
 from mpc_track.estimation.window import (
     WindowConfig,
     WindowEstimator,
@@ -19,6 +20,7 @@ from mpc_track.estimation.window import (
     _Problem,
     huber,
     late_mixture,
+    mixture_moments,
     whitened_motion,
 )
 from mpc_track.formation import Formation
@@ -159,6 +161,74 @@ def test_the_reported_covariance_matches_the_monte_carlo_spread():
         err = e.position - _truth(e.t_s)
         nees.append(float(err @ np.linalg.solve(e.covariance[:2, :2], err)))
     assert 1.3 < np.mean(nees) < 2.9, np.mean(nees)
+
+
+def test_mixture_moments_match_samples_of_the_mixture():
+    rng = np.random.default_rng(5)
+    weights = np.array([0.7, 0.3])
+    means = np.array([[0.0, 0.0], [30.0, -10.0]])
+    covariances = np.array([[[4.0, 1.0], [1.0, 2.0]], [[1.0, 0.0], [0.0, 9.0]]])
+    n = 400_000
+    which = rng.random(n) < weights[1]
+    draws = np.where(which[:, None], rng.multivariate_normal(means[1], covariances[1], n),
+                     rng.multivariate_normal(means[0], covariances[0], n))
+    mean, P = mixture_moments(weights * 5.0, means, covariances)  # weights need not be normalised
+    np.testing.assert_allclose(mean, draws.mean(axis=0), atol=0.05)
+    np.testing.assert_allclose(P, np.cov(draws.T), rtol=0.01, atol=0.1)
+
+
+def test_the_arrival_cost_and_its_constant_are_the_dropped_rows_least_cost():
+    # linearised at a point off the optimum, the dropped rows' cost minimised over the dropped
+    # state (5,) for a given next state is |R (x_1 − μ)|² + c (the Schur complement), which
+    # an independent least-squares solve over the dropped state must reproduce
+    rng = np.random.default_rng(8)
+    config = WindowConfig()
+    kept = [_kept(Ping(RECEIVERS, np.array([d.toa_s for d in _exact_detections(k)]) + rng.normal(0, 1e-3, 3),
+                       np.arange(3), 7, DEPTH_M), config) for k in range(4)]
+    h = DEPTH_M - RECEIVER_DEPTH_M
+    z = np.concatenate([[*(_truth(8.0 * k) + rng.normal(0, 2.0, 2)), *(V0 + rng.normal(0, 0.1, 2)),
+                         kept[k].ranges_m[0] - math.hypot(*(_truth(8.0 * k) - RECEIVERS[0]), h)] for k in range(4)])
+    prior_root = np.diag([0.1, 0.1, 2.0, 2.0])
+    problem = _Problem(kept, z, z[:4] + 1.0, prior_root, config)
+    mean, root, constant = problem.arrival_cost(z)
+    r, J = problem.residuals(z), problem.jacobian(z)
+    rows = np.concatenate([np.flatnonzero(problem.ping_of == 0), problem.row_motion + np.arange(4),
+                           [problem.row_speed], problem.row_prior + np.arange(4)])
+    Ja, Jb, rs = J[rows][:, :5], J[rows][:, 5:9], r[rows]
+    for step in (np.zeros(4), np.array([1.5, -0.7, 0.05, 0.02])):
+        rhs = rs + Jb @ step
+        da = np.linalg.lstsq(Ja, -rhs, rcond=None)[0]
+        least = float(np.sum((rhs + Ja @ da) ** 2))
+        x1 = z[5:9] + step
+        assert float(np.sum((root @ (x1 - mean)) ** 2)) + constant == pytest.approx(least, rel=1e-6, abs=1e-8)
+
+
+def _mirror_detections(k):
+    """A target 150 m outside the receivers' triangle, moving north: each ping's fix has two
+    roots and the one nearest the receivers' centroid is the mirror, ~115 m off."""
+    t_e = 8.0 * k + 0.3
+    x = np.array([-150.0, -120.0]) + np.array([0.0, 0.6]) * t_e
+    rho = np.sqrt(np.sum((RECEIVERS - x) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
+    return x, [Detection(i, t_e + rho[i] / C_MPS, RECEIVERS[i].copy(), 7, DEPTH_M) for i in range(3)]
+
+
+def test_a_mirror_root_track_loses_to_the_true_one_and_the_covariance_covers_both_meanwhile():
+    est = WindowEstimator(WindowConfig(**FLAT))
+    covered = []
+    for k in range(8):
+        x, detections = _mirror_detections(k)
+        e = est.update(8.0 * k + 1.0, detections)
+        truth = x + np.array([0.0, 0.6]) * 0.7
+        roots = [f.position for f in solve_fix(RECEIVERS, np.array([d.toa_s for d in detections]),
+                                               DEPTH_M - RECEIVER_DEPTH_M, C_MPS, 1.0, 1.0)]
+        mirror = min(roots, key=lambda f: float(np.sum((f - RECEIVERS.mean(axis=0)) ** 2)))
+        assert np.linalg.norm(mirror - x) > 100.0  # the root nearest the centroid is the mirror
+        if e.info["hypotheses"]:  # two tracks compete: the reported covariance covers both
+            P = e.covariance[:2, :2]
+            covered.append([float(d @ np.linalg.solve(P, d)) for d in (truth - e.position, mirror - e.position)])
+    assert covered and np.max(covered) < 11.8  # inside the 3σ ellipse (χ²(2) 0.9973)
+    np.testing.assert_allclose(e.position, truth, atol=1e-3)  # the true track, not the mirror's
+    assert not e.info["hypotheses"]  # the mirror no longer competes
 
 
 def test_window_config_validates_and_names_the_field():
