@@ -134,6 +134,8 @@ _MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are 
 _RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
 # ε of the tolerant start: arrivals up to 6 σ late count as direct (exp(−6²/2))
 _TOLERANT_EPSILON = math.exp(-18.0)
+_PRIOR_ARRIVALS = 100.0  # weight of the configured multipath probability, in arrivals (_adapted_epsilon)
+_MAX_MULTIPATH = 0.3  # the largest multipath probability the estimator adapts to
 
 
 @dataclass(frozen=True)
@@ -651,6 +653,8 @@ class WindowEstimator:
         self._hypotheses: list[_Hypothesis] = []  # the alternatives, best first (module notes)
         self._offset = 0.0  # the chosen solution's cost of the pings dropped (_Hypothesis.offset)
         self._confirmed = False  # a valid estimate since the start or the last restart
+        self._arrivals_left = 0  # arrivals of the pings that left the window
+        self._epsilon = config.late_epsilon  # ε at the multipath probability seen (_adapted_epsilon)
         self._prior_mean = np.zeros(4)
         self._prior_root = np.zeros((4, 4))
         self._geometry: tuple[np.ndarray, float] | None = None
@@ -775,8 +779,22 @@ class WindowEstimator:
         self._prior_mean, self._prior_root, constant = problem.arrival_cost(sol.z)
         self._offset += constant
         self.late += int(np.sum(problem.flagged(sol.z)[problem.ping_of == 0]))
+        self._arrivals_left += int(np.sum(problem.ping_of == 0))
+        self._epsilon = self._adapted_epsilon()
         self._kept.pop(0)
         sol.z = sol.z[_STATE:]
+
+    def _adapted_epsilon(self) -> float:
+        """ε of the late-only mixture at the multipath probability the run has shown: the
+        posterior mean of p under a Beta prior worth ``_PRIOR_ARRIVALS`` arrivals at
+        ``multipath_probability``, given the arrivals flagged late of those that left the
+        window — never below the configured p (the clean path is unchanged) nor above
+        ``_MAX_MULTIPATH``."""
+        cfg = self.config
+        p0 = cfg.multipath_probability
+        p = (self.late + p0 * _PRIOR_ARRIVALS) / (self._arrivals_left + _PRIOR_ARRIVALS)
+        p = min(max(p, p0), _MAX_MULTIPATH)
+        return cfg.late_epsilon * (p / (1.0 - p)) / (p0 / (1.0 - p0))
 
     def _carry(self, slot: int, t_new: float, e_new: float, drop: bool) -> None:
         """Give every hypothesis the new ping before the main window takes it (module notes):
@@ -870,17 +888,17 @@ class WindowEstimator:
         ``minima`` with their priors (after a restart: the other cold solutions). Whether the
         cold solution replaced the warm one."""
         ours = self._prior_mean, self._prior_root
-        warm = self._run(self._solution.z, self._prior_mean, self._prior_root)
+        warm = self._run(self._solution.z, self._prior_mean, self._prior_root, epsilon=self._epsilon)
         problem = warm.problem
         recent = problem.ping_of >= problem.K - self.config.recheck_pings
         newest = problem.ping_of == problem.K - 1
         if np.any(problem.flagged(warm.z)[recent]):
             plain = self._run(warm.z, self._prior_mean, self._prior_root, robust=False)
             tolerant = self._run(warm.z, self._prior_mean, self._prior_root, epsilon=_TOLERANT_EPSILON)
-            loose = self._run(warm.z, self._prior_mean, self._prior_root, config=self._loose)
+            loose = self._run(warm.z, self._prior_mean, self._prior_root, epsilon=self._epsilon, config=self._loose)
             starts = [plain.z, tolerant.z, loose.z] + self._manoeuvre_starts(warm.z) + self._segment_starts(warm.z)
             for z0 in starts:
-                other = self._run(z0, self._prior_mean, self._prior_root)
+                other = self._run(z0, self._prior_mean, self._prior_root, epsilon=self._epsilon)
                 if other.cost < warm.cost:
                     warm, other = other, warm
                 minima.append(_Hypothesis(other, *ours))
@@ -892,9 +910,9 @@ class WindowEstimator:
         colds = []
         for z_cold in self._cold_starts():
             self.cold_solves += 1
-            cold = self._run(z_cold, self._prior_mean_cold(z_cold), self._broad_root)
+            cold = self._run(z_cold, self._prior_mean_cold(z_cold), self._broad_root, epsilon=self._epsilon)
             # the cold solution as a start of the warm problem (same objective: the lower cost wins)
-            rewarmed = self._run(cold.z, *ours)
+            rewarmed = self._run(cold.z, *ours, epsilon=self._epsilon)
             if rewarmed.cost < warm.cost:
                 warm, rewarmed = rewarmed, warm
             minima.append(_Hypothesis(rewarmed, *ours))
@@ -934,7 +952,7 @@ class WindowEstimator:
         # other cold solutions (offset 0) and the warm rival (its own offset)
         pool = [main] + [h if reinitialised else replace(h, offset=self._offset) for h in minima]
         for h in self._hypotheses:
-            h.solution = self._run(h.solution.z, h.prior_mean, h.prior_root)
+            h.solution = self._run(h.solution.z, h.prior_mean, h.prior_root, epsilon=self._epsilon)
             pool.append(h)
         pool.sort(key=lambda h: h.total)
         chosen: list[_Hypothesis] = []
@@ -1074,7 +1092,7 @@ class WindowEstimator:
             d = x[:, i, None, :] - k.receivers[None]  # (L, m, 2)
             lag = k.ranges_m - np.sqrt(np.sum(d * d, axis=2) + k.h_m**2)  # (L, m): e_k + the lateness
             a = (lag[:, None, :] - lag[:, :, None]) / cfg.range_sigma_m  # (L, reference, m)
-            psi, _ = late_mixture(a, cfg.late_epsilon)
+            psi, _ = late_mixture(a, self._epsilon)
             total += np.min(np.sum(psi * psi, axis=2), axis=1)
         return total
 
