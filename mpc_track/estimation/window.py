@@ -134,7 +134,7 @@ _MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are 
 _RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
 # ε of the tolerant start: arrivals up to 6 σ late count as direct (exp(−6²/2))
 _TOLERANT_EPSILON = math.exp(-18.0)
-_PRIOR_ARRIVALS = 100.0  # weight of the configured multipath probability, in arrivals (_adapted_epsilon)
+_PRIOR_ARRIVALS = 30.0  # weight of the configured multipath probability, in arrivals (_adapted_epsilon)
 _MAX_MULTIPATH = 0.3  # the largest multipath probability the estimator adapts to
 
 
