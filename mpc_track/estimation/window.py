@@ -31,7 +31,10 @@ Residuals (all dimensionless, r ~ N(0, 1) under the model):
   ρ_M is C¹ at 0, ≈ a² for small a and saturates at 2 ln((1 + ε)/ε) for a late one: its
   gradient ρ_M'(a) = 2a·π(a), π(a) = exp(−a²/2)/(exp(−a²/2) + ε) the posterior probability
   that the arrival is direct, vanishes — a late arrival loses all pull (the estimate does
-  not move), and it is *flagged* where π(a) < ½, i.e. a > √(2 ln(1/ε)) (≈ 3.5 σ). Because e_k
+  not move), and it is *flagged* where π(a) < ½, i.e. a > √(2 ln(1/ε)) (≈ 3.5 σ). p is the
+  configured ``multipath_probability`` until the run shows more: then the posterior mean of
+  a Beta prior worth 30 arrivals at it, given the arrivals flagged late when their ping left
+  the window (at most 0.3, never below the configured p). Because e_k
   is free, the asymmetry is what tells "one receiver late" (one large positive residual,
   cheap) from "the others early" (large negative ones, quadratic);
 * the motion between consecutive pings, the white-acceleration constant-velocity model of
@@ -77,27 +80,52 @@ comparison needs no threshold: the plain least-squares solution (every arrival G
 pulled by all of them), a tolerant one (ε of e^{−6²/2}: arrivals up to 6 σ late count as
 direct), a loose one (every step at the manoeuvre's q), and for each of those pings j with
 a fix, the track turning at j (the states from j on on the straight line from state j − 1
-through each root of j's fix). When the newest ping has a flagged arrival, or the track is
-not yet valid, the window is also solved cold — every state from the fixes of its pings
+through each root of j's fix), and for each of those pings j, the track changing course at
+j (the states from j on on the Theil–Sen line through the fixes of the pings from j on: a
+stop or a turn whose onset only two-receiver pings saw). When the newest ping has a flagged
+arrival, or the track is not yet valid, the window is also solved cold, from several
+starts, each with the broad prior (at rest, around the start's oldest position) in place of
+the arrival cost: every state from the fixes of its pings
 (:func:`~mpc_track.estimation.tdoa.solve_fix`, of two roots the one nearest the receivers'
-centroid: the formation surrounds the target), the velocity from a Theil–Sen line through
-them, the broad prior in place of the arrival cost. The cold solution is tried as a start of
-the warm problem, and replaces the warm solution outright (the arrival cost dropped) when
-its cost without the arrival cost is lower than the warm one's by more than the χ²(4)
-quantile ``restart_probability``: a likelihood-ratio test that the arrival cost (4 dof)
-contradicts the data in the window. Such a restart is ``info["reinitialised"]`` and counted
-in ``reinit``.
+centroid: the formation surrounds the target) with the velocity from a Theil–Sen line
+through them; the same from the other roots (the mirror track, which under multipath can fit
+every arrival at start-up); and the two best of the lines through two roots of two pings
+(RANSAC-like: each line scored, without a solve, by the late-only cost of every ping's
+arrivals at its point of the line — with many late arrivals half the fixes are wrong). Each
+cold solution is tried as a start of the warm problem, and the cheapest replaces the warm
+solution outright (the arrival cost dropped) when its cost without the arrival cost is
+lower than the warm one's by more than the χ²(4) quantile ``restart_probability``: a
+likelihood-ratio test that the arrival cost (4 dof) contradicts the data in the window.
+Such a restart is ``info["reinitialised"]`` and counted in ``reinit``; the warm solution
+stays a hypothesis (below), its cost above the cold one's by the test's margin.
+
+Hypotheses. A search's other local minima are not thrown away: up to ``hypotheses`` of them
+(and of those carried from the last ping), each with its own arrival cost (μ, R) and
+*offset* — the least cost of the pings it has dropped (``_Problem.arrival_cost``'s
+constant), so that cost + offset is its whole track's cost — are kept while that total is
+within ``hypothesis_cost_margin`` of the chosen solution's and their newest positions at
+least ``hypothesis_separation_m`` apart. Each takes every new ping (its state predicted
+from its own, its oldest dropped into its own arrival cost) and is solved once more, warm;
+the cheapest total becomes the solution (counted in ``switches``). So the alternative a
+ping's search found — the other root, a turn against late arrivals — is still there when
+the pings after it decide, and not only if a later search finds it again.
 
 Estimate. The newest state with the covariance of the Gauss–Newton information JᵀJ at the
 solution (robust weights included: a flagged arrival contributes ψ'² ≈ 0) marginalised on
-it — (JᵀJ)⁻¹'s block — predicted to ``t_s`` with F and Q; plus, on the position, the
+it — (JᵀJ)⁻¹'s block; with hypotheses, the moments of the mixture of the solution and the
+hypotheses (each its newest state and block), weighted e^{−Δ/2} by their totals' excess Δ
+over the solution's (:func:`mixture_moments`), so the covariance covers the competitive
+alternatives; predicted to ``t_s`` with F and Q; plus, on the position, the
 *consider* covariance of the biases no filter averages (``receiver_position_bias_sigma_m``,
 ``clock_offset_sigma_s``: one fix's error from them, as the cascade adds it; with three
 receivers they are not observable — see the cascade's notes — so they are not states).
 ``valid`` once the window holds ``min_pings`` pings, the solver converged, √trace of the
 position covariance ≤ ``max_position_sigma_m``, the speed ≤ ``max_speed_mps`` and at most
-``max_late_fraction`` of the window's arrivals are flagged. Until the first ping heard by
-three receivers there is no estimate (nan, inf covariance); afterwards an invalid estimate
+``max_late_fraction`` of the window's arrivals are flagged — and, for a new track (until its
+first valid estimate), once no hypothesis competes or the window is full: at start-up a
+mirror track must not be confirmed while the true one is still in play. Until the first
+ping heard by three receivers there is no estimate (nan, inf covariance); afterwards an
+invalid estimate
 still carries the window's position and its covariance, which the tracker uses to move the
 formation while the track is re-confirmed.
 
@@ -197,8 +225,8 @@ class WindowConfig:
         Alternative solutions of the window kept beside the chosen one and propagated with
         every ping (module notes), ≥ 0 (0: none).
     hypothesis_cost_margin : float
-        An alternative is kept while its cost exceeds the chosen one's by at most this (a
-        weight e^{−Δ/2} ≥ 1 % at the default 9.2), > 0.
+        An alternative is kept while its whole track's cost exceeds the chosen one's by at
+        most this, > 0 (16: down to a weight e^{−Δ/2} of 0.03 %).
     hypothesis_separation_m : float
         An alternative whose newest position is within this of a better one is the same
         solution (not kept), m, > 0.
@@ -696,7 +724,8 @@ class WindowEstimator:
             arrivals of this call's pings flagged late), ``late_in_window``, ``reinitialised``,
             ``maneuver`` (the newest step is likelier a manoeuvre), ``tentative`` (fewer
             than ``min_pings`` pings), ``misses`` (pings since the last one without a flagged
-            arrival), ``crlb_m``, ``converged`` and ``counters``.
+            arrival), ``crlb_m``, ``converged``, ``hypotheses`` (alternatives kept, whose
+            mixture the estimate is) and ``counters``.
         """
         t = as_finite(t_s, "t_s (s)")
         if t < self._t_last_call:
@@ -1137,7 +1166,8 @@ class WindowEstimator:
         cfg = self.config
         sol = self._solution
         info.update({"stage": "none", "tentative": True, "crlb_m": math.nan, "late_in_window": 0, "misses": 0,
-                     "maneuver": False, "converged": False, "counters": self.counters})
+                     "maneuver": False, "converged": False, "hypotheses": 0,
+                     "counters": self.counters})
         if sol is None:
             nan2 = np.full(2, math.nan)
             return Estimate(t_s, nan2, nan2.copy(), np.diag(np.full(4, math.inf)), valid=False, info=info)
