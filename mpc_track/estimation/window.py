@@ -262,7 +262,7 @@ class WindowConfig:
     max_position_sigma_m: float = 50.0
     max_late_fraction: float = 0.5
     max_range_m: float = 1500.0
-    restart_probability: float = 0.999
+    restart_probability: float = 0.9999
     max_evaluations: int = 30
     variance_factor: bool = True
     hypotheses: int = 2
