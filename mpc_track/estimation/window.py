@@ -31,7 +31,10 @@ Residuals (all dimensionless, r ~ N(0, 1) under the model):
   ρ_M is C¹ at 0, ≈ a² for small a and saturates at 2 ln((1 + ε)/ε) for a late one: its
   gradient ρ_M'(a) = 2a·π(a), π(a) = exp(−a²/2)/(exp(−a²/2) + ε) the posterior probability
   that the arrival is direct, vanishes — a late arrival loses all pull (the estimate does
-  not move), and it is *flagged* where π(a) < ½, i.e. a > √(2 ln(1/ε)) (≈ 3.5 σ). Because e_k
+  not move), and it is *flagged* where π(a) < ½, i.e. a > √(2 ln(1/ε)) (≈ 3.5 σ). p is the
+  configured ``multipath_probability`` until the run shows more: then the posterior mean of
+  a Beta prior worth 30 arrivals at it, given the arrivals flagged late when their ping left
+  the window (at most 0.3, never below the configured p). Because e_k
   is free, the asymmetry is what tells "one receiver late" (one large positive residual,
   cheap) from "the others early" (large negative ones, quadratic);
 * the motion between consecutive pings, the white-acceleration constant-velocity model of
@@ -80,27 +83,52 @@ comparison needs no threshold: the plain least-squares solution (every arrival G
 pulled by all of them), a tolerant one (ε of e^{−6²/2}: arrivals up to 6 σ late count as
 direct), a loose one (every step at the manoeuvre's q), and for each of those pings j with
 a fix, the track turning at j (the states from j on on the straight line from state j − 1
-through each root of j's fix). When the newest ping has a flagged arrival, or the track is
-not yet valid, the window is also solved cold — every state from the fixes of its pings
+through each root of j's fix), and for each of those pings j, the track changing course at
+j (the states from j on on the Theil–Sen line through the fixes of the pings from j on: a
+stop or a turn whose onset only two-receiver pings saw). When the newest ping has a flagged
+arrival, or the track is not yet valid, the window is also solved cold, from several
+starts, each with the broad prior (at rest, around the start's oldest position) in place of
+the arrival cost: every state from the fixes of its pings
 (:func:`~mpc_track.estimation.tdoa.solve_fix`, of two roots the one nearest the receivers'
-centroid: the formation surrounds the target), the velocity from a Theil–Sen line through
-them, the broad prior in place of the arrival cost. The cold solution is tried as a start of
-the warm problem, and replaces the warm solution outright (the arrival cost dropped) when
-its cost without the arrival cost is lower than the warm one's by more than the χ²(4)
-quantile ``restart_probability``: a likelihood-ratio test that the arrival cost (4 dof)
-contradicts the data in the window. Such a restart is ``info["reinitialised"]`` and counted
-in ``reinit``.
+centroid: the formation surrounds the target) with the velocity from a Theil–Sen line
+through them; the same from the other roots (the mirror track, which under multipath can fit
+every arrival at start-up); and the two best of the lines through two roots of two pings
+(RANSAC-like: each line scored, without a solve, by the late-only cost of every ping's
+arrivals at its point of the line — with many late arrivals half the fixes are wrong). Each
+cold solution is tried as a start of the warm problem, and the cheapest replaces the warm
+solution outright (the arrival cost dropped) when its cost without the arrival cost is
+lower than the warm one's by more than the χ²(4) quantile ``restart_probability``: a
+likelihood-ratio test that the arrival cost (4 dof) contradicts the data in the window.
+Such a restart is ``info["reinitialised"]`` and counted in ``reinit``; the warm solution
+stays a hypothesis (below), its cost above the cold one's by the test's margin.
+
+Hypotheses. A search's other local minima are not thrown away: up to ``hypotheses`` of them
+(and of those carried from the last ping), each with its own arrival cost (μ, R) and
+*offset* — the least cost of the pings it has dropped (``_Problem.arrival_cost``'s
+constant), so that cost + offset is its whole track's cost — are kept while that total is
+within ``hypothesis_cost_margin`` of the chosen solution's and their newest positions at
+least ``hypothesis_separation_m`` apart. Each takes every new ping (its state predicted
+from its own, its oldest dropped into its own arrival cost) and is solved once more, warm;
+the cheapest total becomes the solution (counted in ``switches``). So the alternative a
+ping's search found — the other root, a turn against late arrivals — is still there when
+the pings after it decide, and not only if a later search finds it again.
 
 Estimate. The newest state with the covariance of the Gauss–Newton information JᵀJ at the
 solution (robust weights included: a flagged arrival contributes ψ'² ≈ 0) marginalised on
-it — (JᵀJ)⁻¹'s block — predicted to ``t_s`` with F and Q; plus, on the position, the
+it — (JᵀJ)⁻¹'s block; with hypotheses, the moments of the mixture of the solution and the
+hypotheses (each its newest state and block), weighted e^{−Δ/2} by their totals' excess Δ
+over the solution's (:func:`mixture_moments`), so the covariance covers the competitive
+alternatives; predicted to ``t_s`` with F and Q; plus, on the position, the
 *consider* covariance of the biases no filter averages (``receiver_position_bias_sigma_m``,
 ``clock_offset_sigma_s``: one fix's error from them, as the cascade adds it; with three
 receivers they are not observable — see the cascade's notes — so they are not states).
 ``valid`` once the window holds ``min_pings`` pings, the solver converged, √trace of the
 position covariance ≤ ``max_position_sigma_m``, the speed ≤ ``max_speed_mps`` and at most
-``max_late_fraction`` of the window's arrivals are flagged. Until the first ping heard by
-three receivers there is no estimate (nan, inf covariance); afterwards an invalid estimate
+``max_late_fraction`` of the window's arrivals are flagged — and, for a new track (until its
+first valid estimate), once no hypothesis competes or the window is full: at start-up a
+mirror track must not be confirmed while the true one is still in play. Until the first
+ping heard by three receivers there is no estimate (nan, inf covariance); afterwards an
+invalid estimate
 still carries the window's position and its covariance, which the tracker uses to move the
 formation while the track is re-confirmed.
 
@@ -128,16 +156,18 @@ from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
 from mpc_track.estimation.window_residuals import ResidualEvaluator, pack_parameters
 
-__all__ = ["WindowConfig", "WindowEstimator", "huber", "late_mixture", "manoeuvre_mixture"]
+__all__ = ["WindowConfig", "WindowEstimator", "huber", "late_mixture", "manoeuvre_mixture", "mixture_moments"]
 MOTION_LOSSES = ("mixture", "huber")
 
 COUNTERS = ("pings", "skipped", "stale", "merged", "other_tags", "late", "reinit", "cold_solves",
-            "not_converged", "no_fix")
+            "not_converged", "no_fix", "switches")
 _STATE = 5  # unknowns per ping: x (2), v (2), e (1)
 _MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are one ping (pings are ~8 s apart)
 _RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
 # ε of the tolerant start: arrivals up to 6 σ late count as direct (exp(−6²/2))
 _TOLERANT_EPSILON = math.exp(-18.0)
+_PRIOR_ARRIVALS = 30.0  # weight of the configured multipath probability, in arrivals (_adapted_epsilon)
+_MAX_MULTIPATH = 0.3  # the largest multipath probability the estimator adapts to
 
 
 @dataclass(frozen=True)
@@ -195,6 +225,15 @@ class WindowConfig:
     variance_factor : bool
         Scale the reported covariance by max(1, σ̂₀²), the a-posteriori variance factor of the
         window's fit (see ``_variance_factor``).
+    hypotheses : int
+        Alternative solutions of the window kept beside the chosen one and propagated with
+        every ping (module notes), ≥ 0 (0: none).
+    hypothesis_cost_margin : float
+        An alternative is kept while its whole track's cost exceeds the chosen one's by at
+        most this, > 0 (16: down to a weight e^{−Δ/2} of 0.03 %).
+    hypothesis_separation_m : float
+        An alternative whose newest position is within this of a better one is the same
+        solution (not kept), m, > 0.
     recheck_pings : int
         When an arrival of the newest ``recheck_pings`` pings is flagged, the window is also
         solved from other starts (module notes), a turn being tried at each of those pings
@@ -227,9 +266,12 @@ class WindowConfig:
     max_position_sigma_m: float = 50.0
     max_late_fraction: float = 0.5
     max_range_m: float = 1500.0
-    restart_probability: float = 0.999
+    restart_probability: float = 0.9999
     max_evaluations: int = 30
     variance_factor: bool = True
+    hypotheses: int = 2
+    hypothesis_cost_margin: float = 16.0
+    hypothesis_separation_m: float = 3.0
     recheck_pings: int = 8
     timing_slack_s: float = 0.06
     tag_id: int | None = None
@@ -240,12 +282,13 @@ class WindowConfig:
         set_channel(self)
         for name in ("process_noise_psd", "maneuver_huber", "maneuver_psd", "multipath_max_delay_s",
                      "initial_position_sigma_m", "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps",
-                     "max_position_sigma_m", "max_range_m"):
+                     "max_position_sigma_m", "max_range_m", "hypothesis_cost_margin", "hypothesis_separation_m"):
             set_number(self, name, 0, True)
         for name in ("multipath_probability", "restart_probability", "maneuver_probability"):
             set_number(self, name, 0, True, 1, True)
         set_number(self, "max_late_fraction", 0, True, 1)
-        for name, low in (("window_pings", 3), ("min_pings", 2), ("max_evaluations", 5), ("recheck_pings", 1)):
+        for name, low in (("window_pings", 3), ("min_pings", 2), ("max_evaluations", 5), ("recheck_pings", 1),
+                          ("hypotheses", 0)):
             set_integer(self, name, low)
         if self.motion_loss not in MOTION_LOSSES:
             raise EstimationError(f"motion_loss must be one of {MOTION_LOSSES}, got {self.motion_loss!r}")
@@ -504,9 +547,10 @@ class _Problem:
         self._evaluate(z)
         return self.a > math.sqrt(2.0 * math.log(1.0 / self.epsilon))
 
-    def arrival_cost(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(μ, R) of the prior on state 1 once state 0 leaves (module notes), from the rows
-        that involve state 0, linearised at ``z``."""
+    def arrival_cost(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """(μ, R, c) of the prior on state 1 once state 0 leaves (module notes), from the rows
+        that involve state 0, linearised at ``z``: the rows' cost is ≈ |R (x_1 − μ)|² + c,
+        c their least cost (what the dropped ping adds to the track's total cost)."""
         r, J = self.residuals(z), self.jacobian(z)
         rows = np.concatenate([np.flatnonzero(self.ping_of == 0), self.row_motion + np.arange(4),
                                [self.row_speed], self.row_prior + np.arange(4)])
@@ -523,8 +567,11 @@ class _Problem:
         lam_factor = spd_factor(Lam)
         if lam_factor is None:
             raise EstimationError("the arrival cost's information is not positive definite (a non-finite residual?)")
-        mean = z[_STATE:_STATE + 4] - spd_solve(lam_factor, grad)
-        return mean, np.tril(lam_factor[0]).T
+        step = spd_solve(lam_factor, grad)
+        mean = z[_STATE:_STATE + 4] - step
+        # the rows' least cost once both states are free (linearised): |r|² − g_aᵀH_aa⁻¹g_a − g̃ᵀΛ⁻¹g̃
+        constant = float(rs @ rs - g[a] @ spd_solve(factor, g[a]) - grad @ step)
+        return mean, np.tril(lam_factor[0]).T, constant
 
 
 @dataclass
@@ -533,6 +580,50 @@ class _Solution:
     problem: _Problem
     converged: bool
     cost: float
+
+
+@dataclass
+class _Hypothesis:
+    """A solution of the window with its own arrival cost (μ, R) and ``offset``: the least cost
+    of the pings it has dropped (``_Problem.arrival_cost``), so that solution.cost + offset is
+    its whole track's cost and two hypotheses compare."""
+
+    solution: _Solution
+    prior_mean: np.ndarray
+    prior_root: np.ndarray
+    offset: float = 0.0
+
+    @property
+    def total(self) -> float:
+        return self.solution.cost + self.offset
+
+
+def _newest_position(z: np.ndarray) -> np.ndarray:
+    return z[len(z) - _STATE:len(z) - _STATE + 2]
+
+
+def mixture_moments(weights: np.ndarray, means: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (d,) and covariance (d, d) of a Gaussian mixture (moment matching).
+
+    Parameters
+    ----------
+    weights : ndarray (n,)
+        Non-negative component weights (normalised here).
+    means : ndarray (n, d)
+    covariances : ndarray (n, d, d)
+
+    Returns
+    -------
+    (mean, covariance)
+        μ = Σ w_i μ_i and P = Σ w_i (P_i + (μ_i − μ)(μ_i − μ)ᵀ): the moments of the mixture.
+    """
+    w = np.asarray(weights, float)
+    w = w / w.sum()
+    means = np.asarray(means, float)
+    mean = w @ means
+    d = means - mean
+    P = np.einsum("i,ijk->jk", w, covariances) + np.einsum("i,ij,ik->jk", w, d, d)
+    return mean, 0.5 * (P + P.T)
 
 
 class WindowEstimator:
@@ -567,6 +658,8 @@ class WindowEstimator:
         Solves that stopped at the evaluation limit.
     no_fix : int
         Pings of ≥ 3 receivers without an admissible fix (only matters for a cold solve).
+    switches : int
+        Pings at which an alternative hypothesis became the chosen solution.
     """
 
     def __init__(self, config: WindowConfig | None = None):
@@ -577,6 +670,11 @@ class WindowEstimator:
         self._tag = config.tag_id
         self._kept: list[_Kept] = []
         self._solution: _Solution | None = None
+        self._hypotheses: list[_Hypothesis] = []  # the alternatives, best first (module notes)
+        self._offset = 0.0  # the chosen solution's cost of the pings dropped (_Hypothesis.offset)
+        self._confirmed = False  # a valid estimate since the start or the last restart
+        self._arrivals_left = 0  # arrivals of the pings that left the window
+        self._epsilon = config.late_epsilon  # ε at the multipath probability seen (_adapted_epsilon)
         self._prior_mean = np.zeros(4)
         self._prior_root = np.zeros((4, 4))
         self._geometry: tuple[np.ndarray, float] | None = None
@@ -618,7 +716,8 @@ class WindowEstimator:
             arrivals of this call's pings flagged late), ``late_in_window``, ``reinitialised``,
             ``maneuver`` (the newest step is likelier a manoeuvre), ``tentative`` (fewer
             than ``min_pings`` pings), ``misses`` (pings since the last one without a flagged
-            arrival), ``crlb_m``, ``converged`` and ``counters``.
+            arrival), ``crlb_m``, ``converged``, ``hypotheses`` (alternatives kept, whose
+            mixture the estimate is) and ``counters``.
         """
         t = as_finite(t_s, "t_s (s)")
         if t < self._t_last_call:
@@ -650,7 +749,7 @@ class WindowEstimator:
         if self._solution is None:
             return self._start(kept)
         z = self._solution.z
-        times = np.array([k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps) for i, k in enumerate(self._kept)])
+        times = self._times(z)
         e_new, t_new = self._emission(kept, self._predict_position(times, z, kept.first_toa_s))
         near = np.flatnonzero(np.abs(times - t_new) < _MERGE_S)
         if near.size:  # the rest of a ping already kept (its arrivals split over two calls)
@@ -668,7 +767,9 @@ class WindowEstimator:
             self._geometry = (ping.receiver_positions, kept.h_m)
         slot = int(np.searchsorted(times, t_new))
         state = self._predicted_state(times, z, slot, t_new, e_new)
-        if len(self._kept) == cfg.window_pings:
+        full = len(self._kept) == cfg.window_pings
+        self._carry(slot, t_new, e_new, full)
+        if full:
             self._drop_oldest()
             slot -= 1
             z = self._solution.z  # slot ≥ 1 before the drop: the ping is newer than the oldest
@@ -696,10 +797,52 @@ class WindowEstimator:
     def _drop_oldest(self) -> None:
         sol = self._solution
         problem = sol.problem  # the last solve's, on the pings still kept
-        self._prior_mean, self._prior_root = problem.arrival_cost(sol.z)
+        self._prior_mean, self._prior_root, constant = problem.arrival_cost(sol.z)
+        self._offset += constant
         self.late += int(np.sum(problem.flagged(sol.z)[problem.ping_of == 0]))
+        self._arrivals_left += int(np.sum(problem.ping_of == 0))
+        self._epsilon = self._adapted_epsilon()
         self._kept.pop(0)
         sol.z = sol.z[_STATE:]
+
+    def _adapted_epsilon(self) -> float:
+        """ε of the late-only mixture at the multipath probability the run has shown: the
+        posterior mean of p under a Beta prior worth ``_PRIOR_ARRIVALS`` arrivals at
+        ``multipath_probability``, given the arrivals flagged late of those that left the
+        window — never below the configured p (the clean path is unchanged) nor above
+        ``_MAX_MULTIPATH``."""
+        cfg = self.config
+        p0 = cfg.multipath_probability
+        p = (self.late + p0 * _PRIOR_ARRIVALS) / (self._arrivals_left + _PRIOR_ARRIVALS)
+        p = min(max(p, p0), _MAX_MULTIPATH)
+        return cfg.late_epsilon * (p / (1.0 - p)) / (p0 / (1.0 - p0))
+
+    def _carry(self, slot: int, t_new: float, e_new: float, drop: bool) -> None:
+        """Give every hypothesis the new ping before the main window takes it (module notes):
+        its state predicted from the hypothesis's own predecessor, the oldest ping (when
+        ``drop``) folded into the hypothesis's own arrival cost and its least cost into its
+        offset. A hypothesis not solved on the current window is dropped."""
+        carried = []
+        for h in self._hypotheses:
+            sol = h.solution
+            if sol.problem is None or sol.problem.K != len(self._kept):
+                continue
+            z = sol.z
+            state = self._predicted_state(self._times(z), z, slot, t_new, e_new)
+            at = slot
+            if drop:
+                h.prior_mean, h.prior_root, constant = sol.problem.arrival_cost(z)
+                h.offset += constant
+                z, at = z[_STATE:], slot - 1
+            sol.z = np.insert(z, _STATE * at, state)
+            sol.problem = None  # solved again on the new window in _arbitrate
+            carried.append(h)
+        self._hypotheses = carried
+
+    def _times(self, z: np.ndarray) -> np.ndarray:
+        """(K,) emission times of the kept pings, s, from the e_k of ``z``."""
+        c = self.config.sound_speed_mps
+        return np.array([k.emission_s(z[_STATE * i + 4], c) for i, k in enumerate(self._kept)])
 
     def _emission(self, kept: _Kept, position: np.ndarray) -> tuple[float, float]:
         """(e_k m, t_k s) of a ping from a guess of the position: its earliest receiver's range."""
@@ -755,44 +898,101 @@ class WindowEstimator:
         return _Solution(z, problem, converged, float(fvec @ fvec))
 
     def _solve(self) -> bool:
-        """Re-solve the window (module notes): warm; when an arrival of the newest pings is
-        flagged, also from the plain least-squares solution (every arrival Gaussian), keeping
-        the lower robust cost; and cold when in doubt. Whether the cold solution replaced the
-        warm one."""
-        warm = self._run(self._solution.z, self._prior_mean, self._prior_root)
+        """Re-solve the window (module notes): search it from several starts (``_search``),
+        then weigh the local minima found against the hypotheses carried from the last ping
+        (``_arbitrate``). Whether the cold solution replaced the warm one."""
+        minima: list[_Hypothesis] = []
+        reinitialised = self._search(minima)
+        self._arbitrate(minima, reinitialised)
+        return reinitialised
+
+    def _search(self, minima: list[_Hypothesis]) -> bool:
+        """Solve the window warm; when an arrival of the newest pings is flagged, also from the
+        plain least-squares solution (every arrival Gaussian) and other starts, keeping the
+        lower robust cost; and cold when in doubt. The solutions not kept are appended to
+        ``minima`` with their priors (after a restart: the other cold solutions). Whether the
+        cold solution replaced the warm one."""
+        ours = self._prior_mean, self._prior_root
+        warm = self._run(self._solution.z, self._prior_mean, self._prior_root, epsilon=self._epsilon)
         problem = warm.problem
         recent = problem.ping_of >= problem.K - self.config.recheck_pings
         newest = problem.ping_of == problem.K - 1
         if np.any(problem.flagged(warm.z)[recent]):
             plain = self._run(warm.z, self._prior_mean, self._prior_root, robust=False)
             tolerant = self._run(warm.z, self._prior_mean, self._prior_root, epsilon=_TOLERANT_EPSILON)
-            loose = self._run(warm.z, self._prior_mean, self._prior_root, config=self._loose)
-            starts = [plain.z, tolerant.z, loose.z] + self._manoeuvre_starts(warm.z)
+            loose = self._run(warm.z, self._prior_mean, self._prior_root, epsilon=self._epsilon, config=self._loose)
+            starts = [plain.z, tolerant.z, loose.z] + self._manoeuvre_starts(warm.z) + self._segment_starts(warm.z)
             for z0 in starts:
-                other = self._run(z0, self._prior_mean, self._prior_root)
+                other = self._run(z0, self._prior_mean, self._prior_root, epsilon=self._epsilon)
                 if other.cost < warm.cost:
-                    warm = other
+                    warm, other = other, warm
+                minima.append(_Hypothesis(other, *ours))
         self._solution = warm
         flagged = warm.problem.flagged(warm.z)
         doubt = bool(np.any(flagged[newest])) or not self._valid_window(warm, flagged)
         if not doubt or len(self._kept) < 2:
             return False
-        z_cold = self._cold_start()
-        if z_cold is None:
+        colds = []
+        for z_cold in self._cold_starts():
+            self.cold_solves += 1
+            cold = self._run(z_cold, self._prior_mean_cold(z_cold), self._broad_root, epsilon=self._epsilon)
+            # the cold solution as a start of the warm problem (same objective: the lower cost wins)
+            rewarmed = self._run(cold.z, *ours, epsilon=self._epsilon)
+            if rewarmed.cost < warm.cost:
+                warm, rewarmed = rewarmed, warm
+            minima.append(_Hypothesis(rewarmed, *ours))
+            if cold.converged:
+                colds.append(_Hypothesis(cold, self._prior_mean_cold(z_cold), self._broad_root))
+        self._solution = warm
+        if not colds:
             return False
-        self.cold_solves += 1
-        cold = self._run(z_cold, self._prior_mean_cold(z_cold), self._broad_root)
-        # the cold solution as a start of the warm problem (same objective: the lower cost wins)
-        rewarmed = self._run(cold.z, self._prior_mean, self._prior_root)
-        if rewarmed.cost < warm.cost:
-            self._solution = warm = rewarmed
-        threshold = self._restart_threshold
-        if cold.converged and cold.problem.data_cost(cold.z) < warm.problem.data_cost(warm.z) - threshold:
+        colds.sort(key=lambda h: h.solution.cost)
+        cold = colds[0].solution
+        margin = warm.problem.data_cost(warm.z) - self._restart_threshold - cold.problem.data_cost(cold.z)
+        if margin > 0:
+            # the warm solution stays a rival, its whole-track cost above the cold one's by the
+            # test's margin: should the restart be wrong, the pings that follow undo it
+            rival = _Hypothesis(warm, *ours, offset=cold.cost + margin - warm.cost)
+            minima[:] = colds[1:] + [rival]
             self._solution = cold
-            self._prior_mean, self._prior_root = self._prior_mean_cold(z_cold), self._broad_root
+            self._prior_mean, self._prior_root = colds[0].prior_mean, colds[0].prior_root
             self.reinit += 1
             return True
         return False
+
+    def _arbitrate(self, minima: list[_Hypothesis], reinitialised: bool) -> None:
+        """Weigh the chosen solution, the other local minima of this ping's search (``minima``)
+        and the hypotheses carried from the last ping (each solved once more, warm, on its own
+        arrival cost) by their whole track's cost; keep the cheapest as the solution and up to
+        ``hypotheses`` others within ``hypothesis_cost_margin`` of it, each at least
+        ``hypothesis_separation_m`` from every better one at the newest ping. A restart forgets
+        the carried hypotheses (its test said their arrival costs contradict the data)."""
+        cfg = self.config
+        if reinitialised:
+            self._offset, self._hypotheses = 0.0, []
+        main = _Hypothesis(self._solution, self._prior_mean, self._prior_root, self._offset)
+        if cfg.hypotheses == 0:
+            return
+        # the minima share the chosen solution's objective (its offset); after a restart the
+        # other cold solutions (offset 0) and the warm rival (its own offset)
+        pool = [main] + [h if reinitialised else replace(h, offset=self._offset) for h in minima]
+        for h in self._hypotheses:
+            h.solution = self._run(h.solution.z, h.prior_mean, h.prior_root, epsilon=self._epsilon)
+            pool.append(h)
+        pool.sort(key=lambda h: h.total)
+        chosen: list[_Hypothesis] = []
+        for h in pool:
+            if h.total > pool[0].total + cfg.hypothesis_cost_margin or len(chosen) > cfg.hypotheses:
+                break
+            x = _newest_position(h.solution.z)
+            if all(np.hypot(*(x - _newest_position(c.solution.z))) > cfg.hypothesis_separation_m for c in chosen):
+                chosen.append(h)
+        best = chosen[0]
+        if best.solution is not main.solution:
+            self.switches += 1
+            self._solution, self._prior_mean, self._prior_root = best.solution, best.prior_mean, best.prior_root
+            self._offset = best.offset
+        self._hypotheses = chosen[1:]
 
     def _manoeuvre_starts(self, z: np.ndarray) -> list[np.ndarray]:
         """Starts in which the target turned or changed speed at one of the newest
@@ -818,19 +1018,9 @@ class WindowEstimator:
                 starts.append(start.ravel())
         return starts
 
-    def _prior_mean_cold(self, z_cold: np.ndarray) -> np.ndarray:
-        return z_cold[:4].copy()
-
-    def _cold_start(self) -> np.ndarray | None:
-        """States from the pings' fixes and a Theil–Sen line through them; None with < 2 fixes."""
-        cfg = self.config
-        times, fixes = [], []
-        z = self._solution.z
-        for i, k in enumerate(self._kept):
-            f = self._fix(k)
-            if f is not None:
-                times.append(k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps))
-                fixes.append(f)
+    def _line(self, times, fixes) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """The Theil–Sen line (x0 (2,) m, v (2,) m/s, t0 s) through ``fixes`` at ``times``, its
+        speed clipped to ``max_speed_mps``; None with < 2 fixes apart in time."""
         if len(fixes) < 2:
             return None
         t, p = np.array(times), np.array(fixes)
@@ -841,10 +1031,118 @@ class WindowEstimator:
             return None
         v = np.median((p[j] - p[i])[ok] / dt[ok, None], axis=0)
         speed = float(np.hypot(*v))
-        if speed > cfg.max_speed_mps:
-            v *= cfg.max_speed_mps / speed
+        if speed > self.config.max_speed_mps:
+            v *= self.config.max_speed_mps / speed
         t0 = float(np.median(t))
-        x0 = np.median(p - v * (t - t0)[:, None], axis=0)
+        return np.median(p - v * (t - t0)[:, None], axis=0), v, t0
+
+    def _segment_starts(self, z: np.ndarray) -> list[np.ndarray]:
+        """Starts in which the target changed course (or stopped) at one of the newest
+        ``recheck_pings`` pings j: the states before j as in ``z``, those from j on on the
+        Theil–Sen line through the fixes of the pings from j on (≥ 2 of them) — a course
+        change seen only by two-receiver pings at its onset, which a turn at one ping's fix
+        (``_manoeuvre_starts``) cannot start."""
+        Z = z.reshape(-1, _STATE)
+        K = len(self._kept)
+        times = self._times(z)
+        fixes = [self._fix(k) for k in self._kept]
+        starts, previous = [], None
+        for j in range(max(1, K - self.config.recheck_pings), K - 1):
+            ok = [i for i in range(j, K) if fixes[i] is not None]
+            if ok == previous:
+                continue  # the same line as the start at an earlier ping
+            previous = ok
+            line = self._line(times[ok], [fixes[i] for i in ok])
+            if line is None:
+                continue
+            x0, v, t0 = line
+            start = Z.copy()
+            for i in range(j, K):
+                x = x0 + v * (times[i] - t0)
+                start[i] = [x[0], x[1], v[0], v[1], self._emission(self._kept[i], x)[0]]
+            starts.append(start.ravel())
+        return starts
+
+    def _prior_mean_cold(self, z_cold: np.ndarray) -> np.ndarray:
+        return z_cold[:4].copy()
+
+    def _cold_starts(self) -> list[np.ndarray]:
+        """The cold starts (module notes): from the roots of the pings' fixes nearest their
+        receivers' centroid, and, when some ping has two roots, from the others (the mirror
+        track, which the first may hide at start-up)."""
+        starts = [self._cold_start(self._fix)]
+        if any(self._fix(k) is not None and len(k.fixes) > 1 for k in self._kept):
+            starts.append(self._cold_start(self._other_fix))
+        return [z for z in starts if z is not None] + self._sampled_lines()
+
+    def _sampled_lines(self, count: int = 2) -> list[np.ndarray]:
+        """Cold starts on the ``count`` best of the lines through two fix roots of two pings
+        (every root, every pair; speed ≤ ``max_speed_mps``), RANSAC-like: each line is scored,
+        without solving, by the late-only arrival cost of every ping of the window at its
+        point of the line (``_line_costs``). With many late arrivals the fixes of half the
+        pings are wrong, and a Theil–Sen line through them all can miss the track."""
+        cfg = self.config
+        times = self._times(self._solution.z)
+        roots = [(i, f) for i, k in enumerate(self._kept) if self._fix(k) is not None for f in k.fixes]
+        if len(roots) < 2:
+            return []
+        ping = np.array([i for i, _ in roots])
+        p = np.array([f for _, f in roots])
+        a, b = np.triu_indices(len(roots), 1)
+        a, b = a[ping[a] != ping[b]], b[ping[a] != ping[b]]
+        v = (p[b] - p[a]) / np.maximum(times[ping[b]] - times[ping[a]], 1e-3)[:, None]
+        ok = np.hypot(v[:, 0], v[:, 1]) <= cfg.max_speed_mps
+        a, v = a[ok], v[ok]
+        if not len(a):
+            return []
+        x = p[a][:, None, :] + v[:, None, :] * (times[None, :] - times[ping[a]][:, None])[..., None]  # (L, K, 2)
+        order = np.argsort(self._line_costs(x))
+        starts, chosen = [], []
+        for line in order:
+            if len(starts) == count:
+                break
+            if any(np.max(np.hypot(*(x[line] - x[c]).T)) < cfg.hypothesis_separation_m for c in chosen):
+                continue
+            chosen.append(line)
+            state = [[*x[line, i], *v[line], self._emission(k, x[line, i])[0]] for i, k in enumerate(self._kept)]
+            starts.append(np.array(state).ravel())
+        return starts
+
+    def _line_costs(self, x: np.ndarray) -> np.ndarray:
+        """(L,) the late-only arrival cost of the window's pings at the positions ``x`` (L, K, 2)
+        of L candidate tracks, each ping's e_k the best of its arrivals taken as direct."""
+        cfg = self.config
+        total = np.zeros(len(x))
+        for i, k in enumerate(self._kept):
+            d = x[:, i, None, :] - k.receivers[None]  # (L, m, 2)
+            lag = k.ranges_m - np.sqrt(np.sum(d * d, axis=2) + k.h_m**2)  # (L, m): e_k + the lateness
+            a = (lag[:, None, :] - lag[:, :, None]) / cfg.range_sigma_m  # (L, reference, m)
+            psi, _ = late_mixture(a, self._epsilon)
+            total += np.min(np.sum(psi * psi, axis=2), axis=1)
+        return total
+
+    def _other_fix(self, kept: _Kept) -> np.ndarray | None:
+        """The ping's fix root farthest from its receivers' centroid (the only one if one), or None."""
+        if self._fix(kept) is None:
+            return None
+        centroid = kept.receivers.mean(axis=0)
+        return max(kept.fixes, key=lambda p: float(np.sum((p - centroid) ** 2)))
+
+    def _cold_start(self, pick) -> np.ndarray | None:
+        """States from the pings' fixes (the root ``pick(kept)`` of each) and a Theil–Sen line
+        through them; None with < 2 fixes."""
+        cfg = self.config
+        times, fixes = [], []
+        z = self._solution.z
+        for i, k in enumerate(self._kept):
+            f = pick(k)
+            if f is not None:
+                times.append(k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps))
+                fixes.append(f)
+        line = self._line(times, fixes)
+        if line is None:
+            return None
+        x0, v, t0 = line
         out = []
         for i, k in enumerate(self._kept):
             tk = k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps)
@@ -864,7 +1162,8 @@ class WindowEstimator:
         cfg = self.config
         sol = self._solution
         info.update({"stage": "none", "tentative": True, "crlb_m": math.nan, "late_in_window": 0, "misses": 0,
-                     "maneuver": False, "converged": False, "counters": self.counters})
+                     "maneuver": False, "converged": False, "hypotheses": 0,
+                     "counters": self.counters})
         if sol is None:
             nan2 = np.full(2, math.nan)
             return Estimate(t_s, nan2, nan2.copy(), np.diag(np.full(4, math.inf)), valid=False, info=info)
@@ -881,6 +1180,9 @@ class WindowEstimator:
         info["maneuver"] = bool(problem.K > 1 and problem.maneuvering[-1])
         info["misses"] = self._misses(problem, flagged)
         info["converged"] = sol.converged
+        info["hypotheses"] = len(self._hypotheses)
+        if self._hypotheses:
+            x, P = self._mixture(x, P)
         F, Q = constant_velocity_model(max(t_s - t_last, 0.0), cfg.process_noise_psd)
         x, P = F @ x, F @ P @ F.T + Q
         P = 0.5 * (P + P.T)
@@ -895,7 +1197,26 @@ class WindowEstimator:
         sigma = math.sqrt(max(float(np.trace(P[:2, :2])), 0.0))
         valid = (sol.problem is not None and self._valid_window(sol, flagged) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
+        if valid and not self._confirmed:  # a new track: confirmed once no alternative competes
+            valid = self._confirmed = not self._hypotheses or len(self._kept) == cfg.window_pings
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
+
+    def _mixture(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The newest state (4,) and covariance (4, 4) of the mixture of the chosen solution
+        (state ``x``, covariance ``P``) and the hypotheses, weighted by e^{−Δ/2} (Δ: a
+        hypothesis's whole-track cost above the chosen one's), by moment matching
+        (:func:`mixture_moments`): a covariance that covers the competitive alternatives."""
+        base = self._solution.cost + self._offset
+        weights, means, covariances = [1.0], [x], [P]
+        for h in self._hypotheses:
+            sol = h.solution
+            flagged = sol.problem.flagged(sol.z)
+            weights.append(math.exp(-0.5 * max(h.total - base, 0.0)))
+            means.append(sol.z[sol.problem.n - _STATE:sol.problem.n - 1])
+            covariances.append(self._marginals(sol, [sol.problem.K - 1], flagged)[0])
+        if not np.all(np.isfinite(covariances)):
+            return x, P
+        return mixture_moments(np.array(weights), np.array(means), np.array(covariances))
 
     def _marginals(self, sol: _Solution, slots, flagged: np.ndarray) -> np.ndarray:
         """The covariances (len(slots), 4, 4) of the states (x, v) of the window's pings
