@@ -30,7 +30,12 @@ from mpc_track.services.scoring import read_truth_log
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
-SPEEDUP, DURATION_S, RADIUS_M, NEW_RADIUS_M = 10.0, 600.0, 50.0, 80.0
+# 5×, not 10×: the mission's fleet runs in the same process as the service, so on a busy CI
+# machine (two test workers, chromium) a stall of its event loop of 0.5 s wall — a few of the
+# window estimator's harder pings — was 5 s of fleet time without the service's heartbeat:
+# every boat's GCS failsafe (FS_GCS_TIMEOUT 5 s) put it in HOLD, which the service respects as
+# the operator's, and the page's radius change never reached the boats.
+SPEEDUP, DURATION_S, RADIUS_M, NEW_RADIUS_M = 5.0, 450.0, 50.0, 80.0
 
 if not CHROMIUM.exists():
     pytest.skip(f"{CHROMIUM} is missing (apt-get install chromium; .ci/run does)", allow_module_level=True)
