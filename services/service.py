@@ -544,10 +544,10 @@ class TrackingService:
         OperatorError
             Unknown action, boat or value, or the service has not started yet.
         """
+        if action not in OPERATOR_ACTIONS:  # a malformed request is refused in any state
+            raise OperatorError(f"unknown action {action!r}: use one of {', '.join(OPERATOR_ACTIONS)}")
         if self._runlog is None:
             raise OperatorError("the service is still starting: try again once the boats are up")
-        if action not in OPERATOR_ACTIONS:
-            raise OperatorError(f"unknown action {action!r}: use one of {', '.join(OPERATOR_ACTIONS)}")
         if action in ("alpha", "release", "take") and sysid not in self._sysids:
             raise OperatorError(f"{action} needs the sysid of a boat of the fleet {self._sysids}, got {sysid!r}")
         if action in ("scale", "alpha"):

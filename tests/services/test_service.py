@@ -10,11 +10,12 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.mission import free_udp_port
 from mpc_track.services.runlog import read_run_log, replay
-from mpc_track.services.service import TrackingService
+from mpc_track.services.service import OperatorError, TrackingService
 from mpc_track.services.service_config import load_service_config
 from mpc_track.services.sitl.faults import Faults, SilentWindow
 from mpc_track.services.sitl.fleet import Fleet, FleetConfig
@@ -53,6 +54,15 @@ def samples(path: Path) -> list[dict]:
 
 def first_time(records, predicate) -> float | None:
     return next((r["t_s"] for r in records if predicate(r)), None)
+
+
+async def test_before_the_boats_are_up_an_unknown_action_is_refused_as_unknown(tmp_path):
+    config = load_service_config(None, boats=[1, 2, 3], mavlink=["udpin:127.0.0.1:14550"], out=str(tmp_path))
+    service = TrackingService(config, status=None)
+    with pytest.raises(OperatorError, match="unknown action 'fly'"):
+        await service.control("fly")
+    with pytest.raises(OperatorError, match="still starting"):
+        await service.control("pause")
 
 
 async def test_the_service_tracks_and_its_run_replays_bit_for_bit(tmp_path):
