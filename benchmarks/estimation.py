@@ -35,9 +35,10 @@ truth; the first 15 pings of a run (the start-up) are left out. Per scenario the
   targets q is not their motion and the number is only indicative);
 * max error, invalid estimates, and the cascade's counters.
 
-Estimators (``--estimators``, default both): ``cascade`` (:class:`TdoaCascade`) and ``window``
-(:class:`~mpc_track.estimation.window.WindowEstimator`), each at its defaults, on the same
-seeds (so the same paths and noise).
+Estimators (``--estimators``, default all three): ``cascade`` (:class:`TdoaCascade`) and ``window``
+(:class:`~mpc_track.estimation.window.WindowEstimator`), each at its defaults, and
+``window-stable``, the window told that the tag pings every τ exactly (``burst_interval_s``, as
+the simulated tag does), on the same seeds (so the same paths and noise).
 
 Time: the wall time of ``update`` for each three-receiver ping (input checks, grouping, the
 whole estimator and the output included); **goal: median ≤ 1 ms**. Beside it, on the same
@@ -75,7 +76,8 @@ BOAT_LAG_S = 8.0
 GOAL_RATIO = 1.1
 GOAL_MS = 1.0
 MAX_CV_SPEED_MPS = 1.2
-ESTIMATORS = {"cascade": lambda: TdoaCascade(CascadeConfig()), "window": lambda: WindowEstimator(WindowConfig())}
+ESTIMATORS = {"cascade": lambda: TdoaCascade(CascadeConfig()), "window": lambda: WindowEstimator(WindowConfig()),
+              "window-stable": lambda: WindowEstimator(WindowConfig(burst_interval_s=TAU_S))}
 
 
 @dataclass
@@ -294,7 +296,7 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"comma-separated of {SCENARIOS}")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--estimators", default="cascade,window", help=f"comma-separated of {sorted(ESTIMATORS)}")
+    parser.add_argument("--estimators", default=",".join(ESTIMATORS), help=f"comma-separated of {sorted(ESTIMATORS)}")
     parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the numbers as JSON")
     parser.add_argument("--no-progress", action="store_true", help="hide the tqdm bars")
     args = parser.parse_args(argv)

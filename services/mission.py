@@ -98,6 +98,7 @@ def mission_service_config(settings: MissionSettings, gcs_port: int, tbr_port: i
                                mavlink=[f"udpin:127.0.0.1:{gcs_port}"], tbr=f"udpin:127.0.0.1:{tbr_port}",
                                radius_m=settings.radius_m, solver=settings.solver, guidance=settings.guidance,
                                planner=settings.planner, arm=True, out=settings.out,
+                               tag_interval="stable",  # the simulated fleet's tag pings every 8 s
                                startup_timeout_s=_FLEET_START_TIMEOUT_S)
 
 

@@ -46,6 +46,8 @@ from mpc_track.models.vessel import DUCKLING
 from mpc_track.planner import SOLVERS, PlannerConfig
 from mpc_track.tracker import BatteryAlpha
 
+#: How the tag spaces its pings: every τ exactly, or at random intervals.
+TAG_INTERVALS = ("stable", "random")
 #: The estimators a service can run on the boats' receivers (no "external" one in the field).
 TDOA_ESTIMATORS = ("window", "cascade")
 
@@ -165,6 +167,11 @@ class ServiceConfig:
         :mod:`mpc_track.estimation.window`; default) or "cascade" (fix → KF → XKF).
     sound_speed_mps, toa_sigma_s, receiver_position_sigma_m : float
         The acoustic channel as the estimator assumes it.
+    tag_interval : str
+        "stable": the tag pings every ``tau_s`` exactly (a fixed burst interval; its period
+        need not be exact), which ties the pings' emission times together in the window
+        estimator (:mod:`mpc_track.estimation.window`, "Burst interval"); "random" (default):
+        a tag with random intervals, each ping's emission time free.
     """
 
     mavlink: tuple[str, ...] = ("udpin:0.0.0.0:14550",)
@@ -197,6 +204,7 @@ class ServiceConfig:
     sound_speed_mps: float = 1500.0
     toa_sigma_s: float = 1e-3
     receiver_position_sigma_m: float = 1.0
+    tag_interval: str = "random"
 
     def __post_init__(self):
         if not self.boats:
@@ -243,6 +251,8 @@ class ServiceConfig:
             raise ConfigError(f"guidance must be one of {GUIDANCE_KINDS}, got {self.guidance!r}")
         if self.estimator not in TDOA_ESTIMATORS:
             raise ConfigError(f"estimator must be one of {TDOA_ESTIMATORS}, got {self.estimator!r}")
+        if self.tag_interval not in TAG_INTERVALS:
+            raise ConfigError(f"tag_interval must be one of {TAG_INTERVALS}, got {self.tag_interval!r}")
         if self.planner not in PLANNER_KINDS:
             raise ConfigError(f"planner must be one of {PLANNER_KINDS}, got {self.planner!r}")
         if not isinstance(self.battery_alpha, bool):
@@ -290,7 +300,8 @@ class ServiceConfig:
                            if self.battery_alpha else None),
             estimator=self.estimator,
             cascade=CascadeConfig(**self._channel),
-            window=WindowConfig(**self._channel),
+            window=WindowConfig(**self._channel,
+                                burst_interval_s=self.tau_s if self.tag_interval == "stable" else None),
         )
 
     @property

@@ -156,7 +156,8 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
                           **dict(config.guidance_options)),
         estimator="external" if config.estimator == "truth" else config.estimator,
         cascade=CascadeConfig(**{**channel_settings, **dict(config.cascade_options)}),
-        window=WindowConfig(**{**channel_settings, **dict(config.window_options)}),
+        # the simulated tag pings every τ exactly (a stable burst interval, as the paper's tag)
+        window=WindowConfig(**{**channel_settings, "burst_interval_s": scenario.tau_s, **dict(config.window_options)}),
         planner_kind=config.planner_kind,
         mpc=config.mpc,
         battery_alpha=battery_alpha,

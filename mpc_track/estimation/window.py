@@ -55,6 +55,27 @@ Residuals (all dimensionless, r ~ N(0, 1) under the model):
   dropped from the window said about it (below); at the start a broad prior around the first
   fix (``initial_position_sigma_m``, ``initial_velocity_sigma_mps``).
 
+Burst interval. With ``burst_interval_s`` set (a tag that pings every T seconds exactly,
+whatever T is to a few ppm) the emission times t_k = τ_k + e_k/c are no longer free: for
+each pair of consecutive steps (n_k = round((τ_{k+1} − τ_k)/T) whole intervals, a ping that
+no receiver heard counting as one) a row::
+
+      b_k = (D_{k+1}/n_{k+1} − D_k/n_k) / (c σ_b √(1/n_k + 1/n_{k+1})),  D_k = c (t_{k+1} − t_k)
+
+(σ_b = ``burst_sigma_s``; the consecutive rows' correlation is not modelled) says the mean
+interval does not change: the period itself is not a parameter, so a tag crystal off by some
+ppm costs nothing. Then every arrival in the window is a range from an emission time known
+to within the window's one offset and period, not only a difference within its ping: a
+two-receiver ping's late arrival, invisible in its own range difference, contradicts the
+other pings' (the tests: a 30 ms late arrival bends the free track 27 m, and is flagged at
+no error with the interval). In ``paper-r50-harsh`` (detection 0.7: most pings heard by two
+receivers; 10 % multipath) it took the closed loop from 10 to 3 of 20 seeds above 25 m
+(benchmarks/robustness.py). A step off a whole number of periods by more than
+``_INTERVAL_TOLERANCE_S`` (the tag is not what we were told, or another tag's ping) has no
+row. The rows are not in the arrival cost (they involve the next two pings' e_k, which it
+does not carry): an interval to a dropped ping is forgotten — conservative, not counted
+twice.
+
 Every residual enters through a transform ψ with ψ² = ρ (ψ(a) = sign(a)√ρ(a)), so the sum of
 squares of the transformed residuals is the robust cost and
 :func:`scipy.optimize.leastsq` (Levenberg–Marquardt, MINPACK's lmder) minimises it with the
@@ -168,6 +189,9 @@ _RIDGE = 1e-9  # added to the information before inverting: an arrival flagged l
 _TOLERANT_EPSILON = math.exp(-18.0)
 _PRIOR_ARRIVALS = 30.0  # weight of the configured multipath probability, in arrivals (_adapted_epsilon)
 _MAX_MULTIPATH = 0.3  # the largest multipath probability the estimator adapts to
+# two pings' first arrivals are spaced as their emissions to within this (their receivers'
+# travel times differ by less with receivers within ~700 m); a farther gap breaks the interval
+_INTERVAL_TOLERANCE_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -244,6 +268,16 @@ class WindowConfig:
         Tag to track; None tracks the first tag heard.
     receiver_position_bias_sigma_m, clock_offset_sigma_s : float
         σ of the unaveraged biases added as a consider covariance, m and s, ≥ 0.
+    burst_interval_s : float or None
+        The tag's nominal interval between pings, s, > 0, for a tag with a *stable* burst
+        interval (the pings leave every T seconds; the default of many positioning tags, and of
+        the simulator's): the emission times are then tied from ping to ping (module notes,
+        "Burst interval"). None (the default): a tag with random intervals, the emission times
+        free.
+    burst_sigma_s : float
+        σ of one interval about the tag's period, s, > 0 (its jitter and its clock's wander
+        over an interval), for ``burst_interval_s``. The period itself need not be known
+        exactly: it only counts the whole intervals between two pings.
     """
 
     sound_speed_mps: float = 1500.0
@@ -277,13 +311,18 @@ class WindowConfig:
     tag_id: int | None = None
     receiver_position_bias_sigma_m: float = 0.0
     clock_offset_sigma_s: float = 0.0
+    burst_interval_s: float | None = None
+    burst_sigma_s: float = 1e-4
 
     def __post_init__(self):
         set_channel(self)
         for name in ("process_noise_psd", "maneuver_huber", "maneuver_psd", "multipath_max_delay_s",
                      "initial_position_sigma_m", "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps",
-                     "max_position_sigma_m", "max_range_m", "hypothesis_cost_margin", "hypothesis_separation_m"):
+                     "max_position_sigma_m", "max_range_m", "hypothesis_cost_margin", "hypothesis_separation_m",
+                     "burst_sigma_s"):
             set_number(self, name, 0, True)
+        if self.burst_interval_s is not None:
+            set_number(self, "burst_interval_s", 0, True)
         for name in ("multipath_probability", "restart_probability", "maneuver_probability"):
             set_number(self, name, 0, True, 1, True)
         set_number(self, "max_late_fraction", 0, True, 1)
@@ -458,6 +497,31 @@ def _merge(old: _Kept, ping: Ping, config: WindowConfig) -> bool:
 
 
 # --- the least-squares problem of one window -------------------------------------------------
+def _burst_rows(kept: list[_Kept], c: float, sigma_s: float, period_s: float | None) -> np.ndarray:
+    """(K − 2, 4): the burst-interval rows q_0 + q_1 e_k + q_2 e_{k+1} + q_3 e_{k+2} (module notes,
+    "Burst interval"): the mean interval of one step less that of the next, over its σ,
+
+        (D_{k+1}/n_{k+1} − D_k/n_k) / (c σ_b √(1/n_k + 1/n_{k+1})),  D_k = c (t_{k+1} − t_k) m,
+
+    with t_k = τ_k + e_k/c and n_k = round((τ_{k+1} − τ_k) / T) whole intervals: zero for a tag
+    whose period is constant, whatever the period. A row over a step off a whole number of
+    periods by more than ``_INTERVAL_TOLERANCE_S`` (not the tag we were told of), and every row
+    when ``period_s`` is None, is all zero."""
+    K = len(kept)
+    rows = np.zeros((max(K - 2, 0), 4))
+    if period_s is None or K < 3:
+        return rows
+    tau = np.array([k.first_toa_s for k in kept])
+    dtau = np.diff(tau)
+    n = np.rint(dtau / period_s)
+    whole = (n >= 1) & (np.abs(dtau - n * period_s) < _INTERVAL_TOLERANCE_S)
+    for k in np.flatnonzero(whole[:-1] & whole[1:]):
+        a, b = 1.0 / n[k], 1.0 / n[k + 1]
+        w = 1.0 / (c * sigma_s * math.sqrt(a + b))
+        rows[k] = w * np.array([c * (dtau[k + 1] * b - dtau[k] * a), a, -a - b, b])
+    return rows
+
+
 class _Problem:
     """The transformed residuals ψ(z) and their Jacobian for the pings ``kept`` (module notes),
     evaluated by :mod:`~mpc_track.estimation.window_residuals` (one CasADi function per window
@@ -468,7 +532,8 @@ class _Problem:
     """
 
     def __init__(self, kept: list[_Kept], z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
-                 config: WindowConfig, robust: bool = True, epsilon: float | None = None):
+                 config: WindowConfig, robust: bool = True, epsilon: float | None = None,
+                 period_s: float | None = None):
         self.config = config
         self.robust = robust
         self.K = K = len(kept)
@@ -482,10 +547,14 @@ class _Problem:
         self.t_s = t
         W, WF = whitened_motion(np.maximum(np.diff(t), 1e-3), config.process_noise_psd)
         self.prior_mean, self.prior_root = prior_mean, prior_root
-        # row layout: arrivals, motion (4 per step), speed (1 per ping), prior (4)
+        interval = _burst_rows(kept, c, config.burst_sigma_s, period_s)
+        intervals = np.flatnonzero(np.any(interval != 0, axis=1))
+        # row layout: arrivals, motion (4 per step), speed (1 per ping), burst intervals (1 per
+        # pair of steps whose intervals are known), prior (4)
         self.row_motion = n_a
         self.row_speed = n_a + 4 * (K - 1)
-        self.row_prior = self.row_speed + K
+        self.row_interval = self.row_speed + K
+        self.row_prior = self.row_interval + len(intervals)
         self.m = self.row_prior + 4
         # the function's arrivals are padded to R per ping; `rows` picks ours out of its rows
         R = int(counts.max())
@@ -494,7 +563,9 @@ class _Problem:
         mask = np.zeros(R * K)
         mask[slot] = 1.0
         self._slot = slot
-        self._rows = np.concatenate([slot, R * K + np.arange(self.m - n_a)])
+        base = R * K + 4 * (K - 1) + K  # the function's first interval row
+        self._rows = np.concatenate([slot, R * K + np.arange(4 * (K - 1) + K), base + intervals,
+                                     base + len(interval) + np.arange(4)])
         s = np.vstack([k.receivers for k in kept])
         h2 = np.repeat([k.h_m**2 for k in kept], counts)
         y = np.concatenate([k.ranges_m for k in kept])
@@ -503,7 +574,7 @@ class _Problem:
                    "kappa": config.maneuver_huber, "max_speed": config.max_speed_mps,
                    "speed_sigma": config.speed_limit_sigma_mps}
         self._evaluator = ResidualEvaluator(K, R, config.motion_loss, pack_parameters(
-            K, R, slot, mask, y, s, h2, W, WF, prior_mean, prior_root, scalars))
+            K, R, slot, mask, y, s, h2, W, WF, interval, prior_mean, prior_root, scalars))
         self._z = None
 
     def _evaluate(self, z: np.ndarray):
@@ -887,7 +958,8 @@ class WindowEstimator:
     # --- solving -------------------------------------------------------------------------------
     def _run(self, z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray, robust: bool = True,
              epsilon: float | None = None, config: WindowConfig | None = None) -> _Solution:
-        problem = _Problem(self._kept, z0, prior_mean, prior_root, config or self.config, robust, epsilon)
+        problem = _Problem(self._kept, z0, prior_mean, prior_root, config or self.config, robust, epsilon,
+                           self.config.burst_interval_s)
         # leastsq: the same MINPACK lmder least_squares(method="lm") calls (the same scaling
         # by the Jacobian's columns), without its per-call wrappers — half of a clean ping's time
         z, _, info, _, status = leastsq(problem.residuals, z0, Dfun=problem.jacobian, full_output=True,

@@ -13,7 +13,8 @@ Jacobian to keep in step with the residuals) and evaluated through a
 Shapes. A window of K pings with at most R arrivals each is padded to R arrivals per ping; a
 missing arrival has mask 0 and its rows are zero (the caller drops them). The function is
 ``f(z, p) -> (psi, jac, a, u)`` with z (5K,) as in the window's module notes, p the packed
-parameters of :func:`pack_parameters`, psi (R K + 4 (K − 1) + K + 4,), jac (same rows, 5K)
+parameters of :func:`pack_parameters`, psi (R K + 4 (K − 1) + K + (K − 2) + 4,): arrivals,
+motion, speed, burst interval and arrival-cost rows; jac (same rows, 5K)
 column-major, a (R K,) the standardised arrival residuals and u (4 (K − 1),) the whitened
 motion residuals (row-major by step).
 
@@ -42,7 +43,8 @@ _SCALARS = ("inv_sigma", "epsilon", "robust", "ratio", "probability", "kappa", "
 
 def _sizes(K: int, R: int) -> dict[str, int]:
     return {"y": R * K, "mask": R * K, "sx": R * K, "sy": R * K, "h2": R * K, "W": 16 * (K - 1),
-            "WF": 16 * (K - 1), "prior_mean": 4, "prior_root": 16, "scalars": len(_SCALARS)}
+            "WF": 16 * (K - 1), "interval": 4 * max(K - 2, 0), "prior_mean": 4, "prior_root": 16,
+            "scalars": len(_SCALARS)}
 
 
 def _late_only(a, epsilon):
@@ -107,29 +109,34 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
         psi_u = ca.vertcat(*[_two_q(step, ratio, probability) for step in steps]) if steps else ca.SX(0, 1)
     speed = ca.sqrt(Z[2, :] ** 2 + Z[3, :] ** 2 + _SPEED_FLOOR).T
     psi_v = ca.fmax(speed - max_speed, 0.0) / speed_sigma
+    # the tag's stable burst interval: rows linear in three consecutive e_k (pack_parameters)
+    q = ca.reshape(part["interval"], 4, max(K - 2, 0))
+    psi_i = (q[0, :] + q[1, :] * Z[4, :-2] + q[2, :] * Z[4, 1:-1] + q[3, :] * Z[4, 2:]).T if K > 2 else ca.SX(0, 1)
     psi_p = ca.reshape(part["prior_root"], 4, 4).T @ (Z[:4, 0] - part["prior_mean"])
-    psi = ca.vertcat(psi_a, psi_u, psi_v, psi_p)
+    psi = ca.vertcat(psi_a, psi_u, psi_v, psi_i, psi_p)
     return ca.Function(f"window_residuals_{K}x{R}_{motion_loss}", [z, p],
                        [psi, ca.densify(ca.jacobian(psi, z)), a, u], ["z", "p"], ["psi", "jac", "a", "u"])
 
 
 def pack_parameters(K: int, R: int, slot: np.ndarray, mask: np.ndarray, y: np.ndarray, s: np.ndarray,
-                    h2: np.ndarray, W: np.ndarray, WF: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
-                    scalars: dict[str, float]) -> np.ndarray:
+                    h2: np.ndarray, W: np.ndarray, WF: np.ndarray, interval: np.ndarray, prior_mean: np.ndarray,
+                    prior_root: np.ndarray, scalars: dict[str, float]) -> np.ndarray:
     """The parameter vector p of :func:`residual_function`.
 
     ``slot`` (n_a,) places each of the n_a arrivals (ranges ``y`` (n_a,) m, receivers ``s``
     (n_a, 2) m, squared depth differences ``h2`` (n_a,) m²) in the padded R K layout; ``mask``
     (R K,) is 1 where an arrival sits. ``W``, ``WF`` (K − 1, 4, 4) are the whitened motion
-    model, ``prior_mean`` (4,) and ``prior_root`` (4, 4) the arrival cost, ``scalars`` the
-    names of ``_SCALARS``.
+    model; ``interval`` (K − 2, 4) the burst-interval rows q_0 + q_1 e_k + q_2 e_{k+1} + q_3 e_{k+2}
+    (all 0: no interval known); ``prior_mean`` (4,) and ``prior_root`` (4, 4) the arrival cost,
+    ``scalars`` the names of ``_SCALARS``.
     """
     n = R * K
     padded = np.zeros((5, n))
     padded[4] = 1.0  # h2 of a missing arrival: keeps its (dropped) range finite
     padded[0, slot], padded[2, slot], padded[3, slot], padded[4, slot] = y, s[:, 0], s[:, 1], h2
     padded[1] = mask
-    return np.concatenate([padded.ravel(), W.reshape(-1), WF.reshape(-1), prior_mean, prior_root.reshape(-1),
+    return np.concatenate([padded.ravel(), W.reshape(-1), WF.reshape(-1), interval.reshape(-1), prior_mean,
+                           prior_root.reshape(-1),
                            [float(scalars[name]) for name in _SCALARS]])
 
 

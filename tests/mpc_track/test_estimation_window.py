@@ -119,9 +119,9 @@ def test_whitened_motion_whitens_the_constant_velocity_process_noise():
         np.testing.assert_allclose(WF[k], W[k] @ F, atol=1e-12)
 
 
-def _window_problem(config, robust=True, seed=3):
+def _window_problem(config, robust=True, seed=3, period_s=None):
     """Five pings (the third heard by two receivers only), some arrivals late, at a point z
-    off the solution with ping 1 over the speed limit."""
+    off the solution with ping 1 over the speed limit; ``period_s``: the tag's burst interval."""
     rng = np.random.default_rng(seed)
     kept = []
     for k in range(5):
@@ -138,15 +138,16 @@ def _window_problem(config, robust=True, seed=3):
     z = np.array(z).ravel()
     z[7:9] = [2.1, 1.0]  # over the speed limit at ping 1
     prior_root = np.linalg.cholesky(np.linalg.inv(np.diag([4.0, 4.0, 0.1, 0.1]) + 0.01)).T
-    return kept, z, _Problem(kept, z, z[:4] + 0.5, prior_root, config, robust=robust)
+    return kept, z, _Problem(kept, z, z[:4] + 0.5, prior_root, config, robust=robust, period_s=period_s)
 
 
 @pytest.mark.parametrize("motion_loss", ["mixture", "huber"])
 @pytest.mark.parametrize("robust", [True, False])
-def test_the_compiled_residuals_are_the_module_notes_rows(motion_loss, robust):
+@pytest.mark.parametrize("period_s", [None, 8.0])
+def test_the_compiled_residuals_are_the_module_notes_rows(motion_loss, robust, period_s):
     """ψ from the CasADi function against the rows written out here with the numpy transforms."""
     config = WindowConfig(motion_loss=motion_loss)
-    kept, z, problem = _window_problem(config, robust)
+    kept, z, problem = _window_problem(config, robust, period_s=period_s)
     Z = z.reshape(-1, 5)
     sigma = config.range_sigma_m
     a = np.concatenate([(k.ranges_m - Z[i, 4] - np.sqrt(np.sum((Z[i, :2] - k.receivers) ** 2, axis=1) + k.h_m**2))
@@ -160,16 +161,24 @@ def test_the_compiled_residuals_are_the_module_notes_rows(motion_loss, robust):
         psi_u = manoeuvre_mixture(u, config.maneuver_psd / config.process_noise_psd, config.maneuver_probability)[0]
     psi_v = np.maximum(np.hypot(Z[:, 2], Z[:, 3]) - config.max_speed_mps, 0.0) / config.speed_limit_sigma_mps
     psi_p = problem.prior_root @ (Z[0, :4] - problem.prior_mean)
-    expected = np.concatenate([psi_a, psi_u.ravel(), psi_v, psi_p])
+    psi_i = np.zeros(0)
+    if period_s is not None:  # (Δt_{k+1}/n_{k+1} − Δt_k/n_k) / (σ_b √(1/n_k + 1/n_{k+1})), t_k = τ_k + e_k/c
+        t = np.array([k.first_toa_s for k in kept]) + Z[:, 4] / config.sound_speed_mps
+        n = np.rint(np.diff([k.first_toa_s for k in kept]) / period_s)
+        mean_interval = np.diff(t) / n
+        psi_i = np.diff(mean_interval) / (config.burst_sigma_s * np.sqrt(1 / n[:-1] + 1 / n[1:]))
+        assert np.all(n == 1) and np.all(np.abs(psi_i) > 1)  # z's e_k are off: the rows pull
+    expected = np.concatenate([psi_a, psi_u.ravel(), psi_v, psi_i, psi_p])
     assert problem.n_a == 14 and np.any(psi_v > 0) and np.any(problem.flagged(z))
     np.testing.assert_allclose(problem.residuals(z), expected, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(problem.a, a, rtol=1e-12, atol=1e-10)
 
 
 @pytest.mark.parametrize("motion_loss", ["mixture", "huber"])
-def test_the_jacobian_matches_finite_differences(motion_loss):
+@pytest.mark.parametrize("period_s", [None, 8.0])
+def test_the_jacobian_matches_finite_differences(motion_loss, period_s):
     config = WindowConfig(motion_loss=motion_loss)
-    kept, z, problem = _window_problem(config)
+    kept, z, problem = _window_problem(config, period_s=period_s)
     r = problem.residuals(z)
     assert np.any(problem.flagged(z)) and np.any(np.abs(problem.u) > config.maneuver_huber)
     assert np.any(r[problem.row_speed:problem.row_prior] > 0)
@@ -279,6 +288,59 @@ def test_a_mirror_root_track_loses_to_the_true_one_and_the_covariance_covers_bot
     assert not e.info["hypotheses"]  # the mirror no longer competes
 
 
+def _two_receiver_ping_late(config, delay_s=0.030):
+    """Pings 0–13 with exact TOAs; ping 9 heard by receivers 0 and 1 only, receiver 1's arrival
+    ``delay_s`` late: one range difference for two unknowns, so the ping alone cannot tell."""
+    estimator = WindowEstimator(config)
+    estimates = []
+    for k in range(14):
+        detections = _exact_detections(k, {1: delay_s} if k == 9 else None)
+        estimates.append(estimator.update(8.0 * k + 1.0, detections[:2] if k == 9 else detections))
+    return estimates
+
+
+def test_a_stable_burst_interval_identifies_a_late_arrival_of_a_two_receiver_ping():
+    free = _two_receiver_ping_late(WindowConfig(window_pings=8, **FLAT))
+    tied = _two_receiver_ping_late(WindowConfig(window_pings=8, burst_interval_s=8.0, **FLAT))
+    # emission times free: the late range difference is explained by a 27 m bend of the track
+    assert free[9].info["gated_receivers"] == []
+    assert max(np.linalg.norm(e.position - _truth(e.t_s)) for e in free[9:]) > 10.0
+    # emission times every 8 s: the late arrival contradicts the others' and is flagged
+    assert tied[9].info["gated_receivers"] == [1]
+    for e in tied[9:]:
+        np.testing.assert_allclose(e.position, _truth(e.t_s), atol=1e-3)
+
+
+def _detections_of_a_tag(k, period_s):
+    t_e = period_s * k + 0.3
+    rho = np.sqrt(np.sum((RECEIVERS - _truth(t_e)) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
+    return [Detection(i, t_e + rho[i] / C_MPS, RECEIVERS[i].copy(), 7, DEPTH_M) for i in range(3)]
+
+
+def test_the_burst_interval_needs_a_stable_period_not_an_exact_one():
+    """A tag 100 ppm slow (0.8 ms per interval, 1.2 m of range) told as 8 s: the rows compare
+    consecutive intervals, so exact TOAs still give the exact track; a ping missed by every
+    receiver (two intervals) counts as two."""
+    period_s = 8.0008
+    estimator = WindowEstimator(WindowConfig(window_pings=8, burst_interval_s=8.0, **FLAT))
+    for k in [k for k in range(30) if k != 17]:
+        e = estimator.update(period_s * k + 1.0, _detections_of_a_tag(k, period_s))
+        if k >= 3:
+            np.testing.assert_allclose(e.position, _truth(e.t_s), atol=1e-5)
+
+
+def test_burst_interval_rows_are_dropped_where_the_pings_are_not_whole_periods_apart():
+    config = WindowConfig(burst_interval_s=8.0)
+    kept = [_kept(Ping(RECEIVERS, np.array([d.toa_s for d in _exact_detections(k)]) + shift, np.arange(3), 7,
+                       DEPTH_M), config) for k, shift in enumerate([0.0, 0.0, 0.0, 2.0, 2.0])]
+    z = np.zeros(25)
+    rows = _Problem(kept, z, np.zeros(4), np.eye(4), config, period_s=8.0)
+    free = _Problem(kept, z, np.zeros(4), np.eye(4), config)
+    # steps 0–1 and 1–2 are whole periods (one row); 2–3 is 2 s off (its two rows go); 3–4 is whole
+    assert rows.row_prior - rows.row_interval == 1 and free.row_prior == free.row_interval
+    assert rows.m == free.m + 1
+
+
 def test_window_config_validates_and_names_the_field():
     with pytest.raises(EstimationError, match="window_pings"):
         WindowConfig(window_pings=2)
@@ -286,6 +348,10 @@ def test_window_config_validates_and_names_the_field():
         WindowConfig(window_pings=4, min_pings=5)
     with pytest.raises(EstimationError, match="multipath_probability"):
         WindowConfig(multipath_probability=1.0)
+    with pytest.raises(EstimationError, match="burst_interval_s"):
+        WindowConfig(burst_interval_s=0.0)
+    with pytest.raises(EstimationError, match="burst_sigma_s"):
+        WindowConfig(burst_sigma_s=-1e-4)
     with pytest.raises(EstimationError, match="t_s went backwards"):
         est = WindowEstimator()
         est.update(5.0, [])

@@ -173,3 +173,17 @@ def test_cli_cruise_correction_reaches_the_run_log_and_the_service_config(tmp_pa
     toml.write_text('boats = [1, 2, 3]\nguidance = "cruise"\ncorrection_time_s = 24\nintegral_time_s = 60\n')
     guidance = load_service_config(toml).tracker_config().guidance
     assert (guidance.correction_time_s, guidance.integral_time_s) == (24.0, 60.0)
+
+
+def test_the_tag_interval_reaches_the_window_estimator_and_is_validated(tmp_path):
+    from mpc_track.errors import ConfigError
+    from mpc_track.services.service_config import load_service_config
+
+    toml = tmp_path / "service.toml"
+    toml.write_text('boats = [1, 2, 3]\ntau_s = 10\ntag_interval = "stable"\n')
+    assert load_service_config(toml).tracker_config().window.burst_interval_s == 10.0
+    toml.write_text("boats = [1, 2, 3]\n")
+    assert load_service_config(toml).tracker_config().window.burst_interval_s is None
+    toml.write_text('boats = [1, 2, 3]\ntag_interval = "fixed"\n')
+    with pytest.raises(ConfigError, match="tag_interval must be one of"):
+        load_service_config(toml)
