@@ -302,6 +302,10 @@ class TrackingService:
             self._was_lost[event.sysid] = None
         elif event.kind == "found" and event.sysid in self._was_lost:
             self._was_lost[event.sysid] = event.fleet_time_s
+        elif event.kind == "failsafe":
+            # the boat stopped hearing us though we hear it (a one-way fade, a stall of this
+            # machine): as after a silence, the mode its failsafe chose is put back to work
+            self._was_lost[event.sysid] = event.fleet_time_s
         elif event.kind == "mode" and event.sysid in self._was_lost and not self.link.boat(event.sysid).state.lost:
             # the first heartbeats after a silence show the mode the boat's failsafe chose
             del self._was_lost[event.sysid]

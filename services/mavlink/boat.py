@@ -181,6 +181,7 @@ class Boat:
             "SYS_STATUS": self._on_sys_status,
             "SYSTEM_TIME": self._on_system_time,
             "COMMAND_ACK": self._on_command_ack,
+            "STATUSTEXT": self._on_statustext,
         }
 
     def __repr__(self) -> str:
@@ -320,6 +321,14 @@ class Boat:
         else:
             self._time_s = self._time_boot_s
             self._link._observe_clock((self.sysid, "boot"), self._time_s)
+
+    def _on_statustext(self, msg) -> None:
+        # ArduPilot Rover announces its GCS failsafe as "GCS Failsafe" (+ its action) and the
+        # end of it as "... Cleared"; "Continuing Auto Mode" (FS_GCS_ENABLE 2) changes nothing
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
+        lowered = text.lower()
+        if "gcs failsafe" in lowered and "cleared" not in lowered and "continuing" not in lowered:
+            self._link._publish("failsafe", self, text.strip("\x00 "))
 
     def _on_command_ack(self, msg) -> None:
         if msg.target_system not in (0, self._link.config.gcs_sysid):

@@ -16,7 +16,7 @@ __all__ = ["EventBus", "LinkEvent"]
 
 log = logging.getLogger(__name__)
 
-EVENT_KINDS = ("new", "lost", "found", "mode", "armed", "disarmed")
+EVENT_KINDS = ("new", "lost", "found", "mode", "armed", "disarmed", "failsafe")
 
 
 @dataclass(frozen=True)
@@ -27,13 +27,14 @@ class LinkEvent:
     ----------
     kind : str
         ``"new"`` (first heartbeat), ``"lost"`` (silent past the timeout), ``"found"`` (heard
-        again), ``"mode"`` (the heartbeat's mode changed), ``"armed"``, ``"disarmed"``.
+        again), ``"mode"`` (the heartbeat's mode changed), ``"armed"``, ``"disarmed"``,
+        ``"failsafe"`` (its STATUSTEXT says its GCS failsafe fired: it did not hear us).
     sysid : int
         The boat's MAVLink system id.
     fleet_time_s : float
         The fleet clock when the link noticed, s.
     detail : str
-        Human-readable particulars (the new mode's name, the silence in s).
+        Human-readable particulars (the new mode's name, the silence in s, the failsafe's text).
     """
 
     kind: str

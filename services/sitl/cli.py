@@ -101,6 +101,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     faults = parser.add_argument_group("faults")
     faults.add_argument("--link-silent", action="append", default=[], metavar="SYSID[:T0:T1]",
                         help="the boat's MAVLink link is silent (both ways) in [T0, T1) sim s, or always")
+    faults.add_argument("--uplink-silent", action="append", default=[], metavar="SYSID[:T0:T1]",
+                        help="the boat hears nothing from the ground station in [T0, T1) sim s (it keeps sending)")
     faults.add_argument("--receiver-silent", action="append", default=[], metavar="SYSID[:T0:T1]",
                         help="the boat's receiver sends no $TBR lines in [T0, T1) sim s, or always")
     faults.add_argument("--packet-loss", type=float, default=0.0, metavar="P",
@@ -139,6 +141,7 @@ def build_config(args: argparse.Namespace):
             raise ParameterError(f"cannot read --signing-passphrase-file: {exc}") from None
         key = key_from_passphrase(passphrase)
     faults = Faults(link_silent=tuple(parse_window(w) for w in args.link_silent),
+                    uplink_silent=tuple(parse_window(w) for w in args.uplink_silent),
                     receiver_silent=tuple(parse_window(w) for w in args.receiver_silent),
                     packet_loss=args.packet_loss, gps_sigma_m=args.gps_noise)
     return FleetConfig(

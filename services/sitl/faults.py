@@ -50,6 +50,10 @@ class Faults:
     ----------
     link_silent : tuple of SilentWindow
         The boat's MAVLink link sends and receives nothing in the window.
+    uplink_silent : tuple of SilentWindow
+        The boat hears nothing from the ground station in the window but keeps sending (a
+        one-way radio fade, or a ground station too busy to send): its GCS failsafe fires
+        while the ground station still hears it.
     receiver_silent : tuple of SilentWindow
         The boat's acoustic receiver sends no ``$TBR`` lines in the window.
     packet_loss : float
@@ -59,6 +63,7 @@ class Faults:
     """
 
     link_silent: tuple[SilentWindow, ...] = ()
+    uplink_silent: tuple[SilentWindow, ...] = ()
     receiver_silent: tuple[SilentWindow, ...] = ()
     packet_loss: float = 0.0
     gps_sigma_m: float = 1.0
@@ -71,6 +76,10 @@ class Faults:
 
     def link_up(self, sysid: int, t_s: float) -> bool:
         return not any(w.covers(sysid, t_s) for w in self.link_silent)
+
+    def uplink_up(self, sysid: int, t_s: float) -> bool:
+        """Whether the boat hears the ground station at ``t_s``."""
+        return self.link_up(sysid, t_s) and not any(w.covers(sysid, t_s) for w in self.uplink_silent)
 
     def receiver_up(self, sysid: int, t_s: float) -> bool:
         return not any(w.covers(sysid, t_s) for w in self.receiver_silent)

@@ -271,7 +271,7 @@ class Fleet:
             recipients = self.vehicles[target - 1:target] if 1 <= target <= len(self.vehicles) else []
         t = self.plant.t_s
         for vehicle in recipients:
-            if not self.config.faults.link_up(vehicle.sysid, t):
+            if not self.config.faults.uplink_up(vehicle.sysid, t):
                 self.counters["link_silent_in"] += 1
                 continue
             for reply in vehicle.handle(msg, self._snapshot):

@@ -330,6 +330,22 @@ async def test_mode_and_arming_events():
         assert ("disarmed", "") not in [(e.kind, e.detail) for e in events]
 
 
+async def test_a_gcs_failsafe_statustext_is_an_event_and_its_end_is_not():
+    async with linked(sysids=(1,)) as (fleet, link):
+        events = []
+        link.subscribe(events.append)
+        for severity, text in ((mavlink.MAV_SEVERITY_CRITICAL, b"GCS Failsafe: HOLD"),  # the SITL's
+                               (mavlink.MAV_SEVERITY_WARNING, b"GCS Failsafe"),  # Rover 4.x
+                               (mavlink.MAV_SEVERITY_INFO, b"GCS Failsafe Cleared"),
+                               (mavlink.MAV_SEVERITY_WARNING, b"GCS Failsafe - Continuing Auto Mode"),
+                               (mavlink.MAV_SEVERITY_INFO, b"Throttle armed")):
+            fleet.send(1, mavlink.MAVLink_statustext_message(severity, text, 0, 0))
+        await _until(lambda: len(events) >= 2)
+        await asyncio.sleep(0.2)  # the three after them, had they been events
+        assert [(e.kind, e.detail) for e in events] == [("failsafe", "GCS Failsafe: HOLD"),
+                                                       ("failsafe", "GCS Failsafe")]
+
+
 # --- connections -----------------------------------------------------------------------------
 
 async def test_boats_share_one_connection_and_commands_reach_the_right_one():

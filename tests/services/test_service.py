@@ -250,3 +250,21 @@ async def test_a_fleet_wide_silence_long_enough_for_every_failsafe_is_recovered(
     back = first_time(records, lambda r: r["t_s"] > 52.0 + shift and all(r["fleet"]["alive"]))
     assert back is not None and back - (52.0 + shift) <= 8.0 + 4.0
     assert modes == ["HOLD"] * 3  # the service's own stop, at the end
+
+
+async def test_a_failsafe_from_a_one_way_fade_is_recovered_though_the_boats_were_never_silent(tmp_path):
+    """The boats stop hearing the service for 10 s (their uplink fades; they keep reporting):
+    each GCS failsafe holds its boat and says so; the service, which never lost them, puts them
+    back to work — without the failsafe's STATUSTEXT it would read HOLD as an operator's."""
+    fade = tuple(SilentWindow(s, 40.0, 50.0) for s in (1, 2, 3))
+    async with fleet_and_service(tmp_path, fleet={"faults": Faults(uplink_silent=fade)}) as (sim, service):
+        await asyncio.wait_for(service.run(duration_s=90.0), 60.0)
+        shift = sim.epoch_unix_s - service.epoch_unix_s
+        failsafes = sum(v.counters["gcs_failsafe"] for v in sim.vehicles)
+    records = samples(tmp_path / "run.jsonl")
+    events = [e for r in records for e in r["service"]["events"]]
+    assert failsafes == 3 and not any("lost" in e for e in events), events
+    assert sum("failsafe (GCS Failsafe: HOLD)" in e for e in events) == 3, events
+    assert sum("GUIDED again" in e for e in events) == 3, events
+    back = first_time(records, lambda r: r["t_s"] > 50.0 + shift and all(r["fleet"]["alive"]))
+    assert back is not None and back - (50.0 + shift) <= 8.0 + 4.0
