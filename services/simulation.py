@@ -156,7 +156,7 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
                           **dict(config.guidance_options)),
         estimator="external" if config.estimator == "truth" else config.estimator,
         cascade=CascadeConfig(**{**channel_settings, **dict(config.cascade_options)}),
-        # the simulated tag pings every τ exactly (a stable burst interval, as the paper's tag)
+        # the simulated tag pings every τ exactly: a stable burst interval
         window=WindowConfig(**{**channel_settings, "burst_interval_s": scenario.tau_s, **dict(config.window_options)}),
         planner_kind=config.planner_kind,
         mpc=config.mpc,

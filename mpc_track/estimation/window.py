@@ -270,10 +270,9 @@ class WindowConfig:
         σ of the unaveraged biases added as a consider covariance, m and s, ≥ 0.
     burst_interval_s : float or None
         The tag's nominal interval between pings, s, > 0, for a tag with a *stable* burst
-        interval (the pings leave every T seconds; the default of many positioning tags, and of
-        the simulator's): the emission times are then tied from ping to ping (module notes,
-        "Burst interval"). None (the default): a tag with random intervals, the emission times
-        free.
+        interval (the pings leave every T seconds, as the simulator's tag does): the emission
+        times are then tied from ping to ping (module notes, "Burst interval"). None (the
+        default): a tag with random intervals, the emission times free.
     burst_sigma_s : float
         σ of one interval about the tag's period, s, > 0 (its jitter and its clock's wander
         over an interval), for ``burst_interval_s``. The period itself need not be known
