@@ -5,6 +5,7 @@ Run from the repository root::
     python benchmarks/robustness.py                 # 20 seeds per condition
     python benchmarks/robustness.py --seeds 4       # a quick look
     python benchmarks/robustness.py --json out/robustness.json
+    python benchmarks/robustness.py --workers 2     # seeds in two processes
 
 Every run is ``mpc_track.services.simulation.simulate`` of ``paper-r50`` (700 s, the planner
 and boats as in any simulation) in one of the conditions below, scored by
@@ -33,10 +34,12 @@ import json
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from mpc_track.models.acoustics import ChannelParams
 from mpc_track.services import scenarios
@@ -124,6 +127,20 @@ def run(condition, seed: int, variant: str, smooth: bool) -> dict:
             "smoothed_over_online": smoothed}
 
 
+def _run_task(task) -> dict:
+    return run(*task)
+
+
+def run_all(tasks: list, workers: int, progress: bool, label: str) -> list[dict]:
+    """``run(*task)`` for every task, in order, in ``workers`` processes (1: this one), with a
+    progress bar."""
+    bar = dict(total=len(tasks), desc=label, disable=not progress, leave=False)
+    if workers == 1:
+        return [run(*task) for task in tqdm(tasks, **bar)]
+    with ProcessPoolExecutor(workers) as pool:
+        return list(tqdm(pool.map(_run_task, tasks), **bar))
+
+
 def table(results: dict) -> dict:
     rows = {}
     for name, runs in results.items():
@@ -150,9 +167,13 @@ def main(argv=None) -> int:
     parser.add_argument("--variants", default="cascade,window",
                         help=f"comma-separated estimators to compare, of {sorted(VARIANTS)} (default cascade,window)")
     parser.add_argument("--smooth", action="store_true", help="reprocess the last variant's runs with the smoother")
+    parser.add_argument("--workers", type=int, default=1, help="processes running the seeds (default 1)")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be >= 1")
+    if args.workers < 1:
+        parser.error("--workers must be >= 1")
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     if not variants or any(v not in VARIANTS for v in variants):
         parser.error(f"--variants must name some of {sorted(VARIANTS)}, got {args.variants!r}")
@@ -161,8 +182,9 @@ def main(argv=None) -> int:
     tables = {}
     for label in variants:
         smooth = args.smooth and label == variants[-1]
-        results = {c[0]: [run(c, seed, label, smooth) for seed in range(args.seeds)] for c in conditions}
-        tables[label] = table(results)
+        tasks = [(c, seed, label, smooth) for c in conditions for seed in range(args.seeds)]
+        runs = run_all(tasks, args.workers, not args.no_progress, label)
+        tables[label] = table({c[0]: runs[i * args.seeds:(i + 1) * args.seeds] for i, c in enumerate(conditions)})
     print(f"{args.seeds} seeds per condition, paper-r50 700 s; {time.perf_counter() - start:.0f} s wall "
           "(shared machine)\n")
     first, last = variants[0], variants[-1]
