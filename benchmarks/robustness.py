@@ -8,7 +8,8 @@ Run from the repository root::
     python benchmarks/robustness.py --workers 2     # seeds in two processes
 
 Every run is ``mpc_track.services.simulation.simulate`` of ``paper-r50`` (700 s, the planner
-and boats as in any simulation) in one of the conditions below, scored by
+and boats as in any simulation; the tag pings every 8 s exactly, which the window estimator is
+told, except in the last condition) in one of the conditions below, scored by
 :func:`~mpc_track.services.simulation.estimation_scores`: every sample from the first valid
 estimate on, with the estimate in use (the last valid one, propagated) where none is valid.
 Per condition the table gives the seeds whose error exceeds 25 m at any scored sample, the
@@ -60,6 +61,8 @@ CONDITIONS = [
     ("c 1485 (1500 assumed)", {"assumed_sound_speed_mps": 1500.0}, replace(PLAIN, sound_speed_mps=1485.0)),
     ("clock +2 ms on receiver 1", {}, replace(PLAIN, clock_offset_s=(0.0, 0.002))),
     ("paper-r50-harsh", {"name": "paper-r50-harsh"}, None),
+    # the tag's intervals random (as the service assumes by default): the window's emission times free
+    ("harsh, random tag intervals ±2 s", {"name": "paper-r50-harsh", "tag_jitter_s": 2.0}, None),
 ]
 # the cascade options that switch issue 11's robustness features off (the estimator before)
 BEFORE: tuple[tuple[str, object], ...] = (
@@ -106,9 +109,12 @@ def _inside(polygon: np.ndarray, point: np.ndarray) -> bool:
 def run(condition, seed: int, variant: str, smooth: bool) -> dict:
     name, overrides, channel = condition
     overrides = dict(overrides)
-    scenario = scenarios.get_scenario(overrides.pop("name", "paper-r50")).with_overrides(**overrides)
+    scenario = scenarios.get_scenario(overrides.pop("name", "paper-r50"))
+    jitter_s = overrides.pop("tag_jitter_s", 0.0)
+    scenario = scenario.with_overrides(**overrides)
     estimator, options = VARIANTS[variant]
-    config = SimulationConfig(seed=seed, channel=channel, estimator=estimator, cascade_options=options)
+    config = SimulationConfig(seed=seed, channel=channel, estimator=estimator, cascade_options=options,
+                              tag_jitter_s=jitter_s)
     with tempfile.TemporaryDirectory() as directory:
         if smooth:
             with RunLogWriter(Path(directory) / "run.jsonl", tracker_config(scenario, config),

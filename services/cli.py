@@ -137,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     water.add_argument("--detection", type=float, metavar="P", help="per-receiver detection probability, 0..1")
     water.add_argument("--clock-offset", metavar="S0,S1,...", help="constant clock offset per receiver id, s")
     water.add_argument("--clock-drift", metavar="D0,D1,...", help="clock drift per receiver id, s/s")
+    water.add_argument("--tag-jitter", type=float, default=0.0, metavar="S",
+                       help="random tag intervals: each ping up to S s off its slot (default 0: every tau "
+                            "exactly, which the window estimator is told)")
     sim.set_defaults(handler=_simulate)
 
     rep = commands.add_parser(
@@ -309,7 +312,7 @@ def _simulate(args) -> int:
     )
     config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire,
                                          guidance=args.guidance, planner_kind=args.planner,
-                                         battery_alpha=args.battery_alpha,
+                                         battery_alpha=args.battery_alpha, tag_jitter_s=args.tag_jitter,
                                          guidance_options=_guidance_options(args))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

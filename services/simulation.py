@@ -40,6 +40,7 @@ ESTIMATORS = ("cascade", "window", "truth")
 MISSION_ORIGIN = MissionOrigin(59.32, 18.25)
 _WIRE_EPOCH_UNIX_S = 1_780_000_000  # simulated t = 0 on the receivers' clocks
 _FIRST_PING_S = 7.0  # the tag's first ping after the start (its schedule is its own)
+_MAX_TAG_JITTER_S = 3.0  # below half the shortest scenario's τ (8 s): pings stay in order
 
 
 class NoisyTruthEstimator:
@@ -83,6 +84,9 @@ class SimulationConfig:
     beyond the channel's (name, value) pairs, e.g. to switch a robustness feature off;
     ``window_options`` likewise for :class:`WindowConfig`, and ``guidance_options`` for
     :class:`~mpc_track.guidance.Guidance` (e.g. the cruise guidance's ``correction_time_s``).
+    ``tag_jitter_s`` makes the tag's intervals random: each ping leaves up to that many seconds
+    either side of its slot (:class:`TagParams` ``jitter_s``); at 0 (default) the tag pings
+    every τ exactly, and the window estimator is told so (``burst_interval_s``).
     """
 
     seed: int = 0
@@ -107,6 +111,7 @@ class SimulationConfig:
     battery_alpha: bool = False
     reserve_fraction: float = 0.2
     battery_fraction: tuple[float, ...] | None = None
+    tag_jitter_s: float = 0.0
 
     def __post_init__(self):
         if self.estimator not in ESTIMATORS:
@@ -117,6 +122,8 @@ class SimulationConfig:
             raise ConfigError(f"reserve_fraction must lie in [0, 1), got {self.reserve_fraction}")
         if self.battery_fraction is not None and not all(0.0 < f <= 1.0 for f in self.battery_fraction):
             raise ConfigError(f"battery_fraction must be charges in (0, 1], got {self.battery_fraction!r}")
+        if not 0.0 <= self.tag_jitter_s < _MAX_TAG_JITTER_S:
+            raise ConfigError(f"tag_jitter_s must lie in [0, {_MAX_TAG_JITTER_S}) s, got {self.tag_jitter_s}")
         if not (self.physics_dt_s > 0 and self.record_dt_s > 0):
             raise ConfigError("physics_dt_s and record_dt_s must be > 0 s")
 
@@ -156,8 +163,9 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
                           **dict(config.guidance_options)),
         estimator="external" if config.estimator == "truth" else config.estimator,
         cascade=CascadeConfig(**{**channel_settings, **dict(config.cascade_options)}),
-        # the simulated tag pings every τ exactly: a stable burst interval
-        window=WindowConfig(**{**channel_settings, "burst_interval_s": scenario.tau_s, **dict(config.window_options)}),
+        # a tag without jitter pings every τ exactly: a stable burst interval
+        window=WindowConfig(**{**channel_settings, "burst_interval_s": None if config.tag_jitter_s else scenario.tau_s,
+                               **dict(config.window_options)}),
         planner_kind=config.planner_kind,
         mpc=config.mpc,
         battery_alpha=battery_alpha,
@@ -179,7 +187,7 @@ def run_facts(scenario: Scenario, config: SimulationConfig) -> dict:
     """What the run log's header says about a simulated run besides the tracker's settings."""
     return {"runtime": "simulate", "scenario": scenario.name, "duration_s": scenario.duration_s,
             "seed": config.seed, "estimator": config.estimator, "wire": config.wire,
-            "ideal_boats": config.ideal_boats}
+            "ideal_boats": config.ideal_boats, "tag_jitter_s": config.tag_jitter_s}
 
 
 def through_the_wire(detection, origin: MissionOrigin = MISSION_ORIGIN):
@@ -238,7 +246,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     estimator = (NoisyTruthEstimator(target, config.estimator_sigma_m, rng_estimator)
                  if config.estimator == "truth" else None)
     tracker = build_tracker(settings, estimator)
-    tag = TagParams(tag_id=1, period_s=scenario.tau_s, phase_s=_FIRST_PING_S)
+    tag = TagParams(tag_id=1, period_s=scenario.tau_s, jitter_s=config.tag_jitter_s, phase_s=_FIRST_PING_S)
     plant = Plant(scenario.start(rng_start, scenario.radius_m), target,
                   AcousticChannel(tag, channel_of(scenario, config), rng_channel), vessel_params=config.vessel,
                   current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats,

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from mpc_track.errors import ConfigError
 from mpc_track.services.cli import main
 from mpc_track.services.scenarios import SCENARIOS, ScenarioError, get_scenario
 from mpc_track.services.simulation import SimulationConfig, simulate, summarize
@@ -176,7 +177,6 @@ def test_cli_cruise_correction_reaches_the_run_log_and_the_service_config(tmp_pa
 
 
 def test_the_tag_interval_reaches_the_window_estimator_and_is_validated(tmp_path):
-    from mpc_track.errors import ConfigError
     from mpc_track.services.service_config import load_service_config
 
     toml = tmp_path / "service.toml"
@@ -187,3 +187,18 @@ def test_the_tag_interval_reaches_the_window_estimator_and_is_validated(tmp_path
     toml.write_text('boats = [1, 2, 3]\ntag_interval = "fixed"\n')
     with pytest.raises(ConfigError, match="tag_interval must be one of"):
         load_service_config(toml)
+
+
+def test_a_jittered_tag_pings_off_its_grid_and_the_window_is_not_told_of_an_interval():
+    from mpc_track.services.simulation import tracker_config
+
+    scenario = get_scenario("paper-r50").with_overrides(duration_s=120.0)
+    assert tracker_config(scenario, SimulationConfig()).window.burst_interval_s == 8.0
+    config = SimulationConfig(seed=2, tag_jitter_s=2.0)
+    assert tracker_config(scenario, config).window.burst_interval_s is None
+    record = simulate(scenario, config)
+    offsets = (record.sample_t_s - 7.0) % 8.0  # samples follow pings: off the 8 s grid by the jitter
+    assert np.ptp(np.minimum(offsets, 8.0 - offsets)) > 1.0
+    assert np.all(np.isfinite(record.estimates[-3:]))
+    with pytest.raises(ConfigError, match="tag_jitter_s"):
+        SimulationConfig(tag_jitter_s=4.0)
