@@ -115,7 +115,11 @@ centroid: the formation surrounds the target) with the velocity from a Theil–S
 through them; the same from the other roots (the mirror track, which under multipath can fit
 every arrival at start-up); and the two best of the lines through two roots of two pings
 (RANSAC-like: each line scored, without a solve, by the late-only cost of every ping's
-arrivals at its point of the line — with many late arrivals half the fixes are wrong). Each
+arrivals at its point of the line — with many late arrivals half the fixes are wrong); and,
+with a stable burst interval, for each root of each fix, every ping placed by that root's
+emission time carried to it by whole periods (a two-receiver ping at the crossing of its two
+range circles), on the Theil–Sen line through them all — where most pings are heard by two
+receivers the lines through the fixes alone rest on two or three pings. Each
 cold solution is tried as a start of the warm problem, and the cheapest replaces the warm
 solution outright (the arrival cost dropped) when its cost without the arrival cost is
 lower than the warm one's by more than the χ²(4) quantile ``restart_probability``: a
@@ -519,6 +523,28 @@ def _burst_rows(kept: list[_Kept], c: float, sigma_s: float, period_s: float | N
         w = 1.0 / (c * sigma_s * math.sqrt(a + b))
         rows[k] = w * np.array([c * (dtau[k + 1] * b - dtau[k] * a), a, -a - b, b])
     return rows
+
+
+def _nearest_crossing(kept: _Kept, e_m: float, near: np.ndarray) -> np.ndarray | None:
+    """Where the ping's first two receivers' range circles (ranges y − e, the tag h below)
+    cross, the crossing nearest ``near`` (2,); where they miss, the point on their baseline
+    where they come closest; None if a range is negative."""
+    s0, s1 = kept.receivers[0], kept.receivers[1]
+    rho = kept.ranges_m[:2] - e_m
+    if np.any(rho < 0):
+        return None
+    r0, r1 = np.sqrt(np.maximum(rho**2 - kept.h_m**2, 0.0))
+    d = float(np.hypot(*(s1 - s0)))
+    if d < 1e-6:
+        return None
+    u = (s1 - s0) / d
+    a = (d * d + r0 * r0 - r1 * r1) / (2 * d)  # along the baseline from s0
+    h2 = r0 * r0 - a * a
+    if h2 <= 0:
+        return s0 + u * float(np.clip(a, 0.0, d) if r0 + r1 < d else a)
+    n = np.array([-u[1], u[0]])
+    crossings = [s0 + u * a + n * math.sqrt(h2), s0 + u * a - n * math.sqrt(h2)]
+    return min(crossings, key=lambda x: float(np.sum((x - near) ** 2)))
 
 
 class _Problem:
@@ -1144,7 +1170,42 @@ class WindowEstimator:
         starts = [self._cold_start(self._fix)]
         if any(self._fix(k) is not None and len(k.fixes) > 1 for k in self._kept):
             starts.append(self._cold_start(self._other_fix))
-        return [z for z in starts if z is not None] + self._sampled_lines()
+        return [z for z in starts if z is not None] + self._sampled_lines() + self._tied_starts()
+
+    def _tied_starts(self) -> list[np.ndarray]:
+        """With a stable burst interval: for each root of each fix, that ping's emission time
+        carried to every other ping by whole periods, so that a two-receiver ping's arrivals
+        are two ranges and place it (the circles' crossing nearest the root); states on the
+        Theil–Sen line through every ping so placed. Where most pings are heard by two
+        receivers, the lines through the fixes alone rest on two or three of them."""
+        cfg = self.config
+        if cfg.burst_interval_s is None:
+            return []
+        c, T = cfg.sound_speed_mps, cfg.burst_interval_s
+        starts = []
+        for ref in self._kept:
+            if self._fix(ref) is None:
+                continue
+            for root in ref.fixes:
+                t_ref = self._emission(ref, root)[1]
+                times, places = [], []
+                for k in self._kept:
+                    t_k = t_ref + round((k.first_toa_s - t_ref) / T) * T
+                    place = _nearest_crossing(k, c * (t_k - k.first_toa_s), root)
+                    if place is not None:
+                        times.append(t_k)
+                        places.append(place)
+                line = self._line(times, places)
+                if line is None:
+                    continue
+                x0, v, t0 = line
+                state = []
+                for k in self._kept:
+                    t_k = t_ref + round((k.first_toa_s - t_ref) / T) * T
+                    x = x0 + v * (t_k - t0)
+                    state.append([x[0], x[1], v[0], v[1], self._emission(k, x)[0]])
+                starts.append(np.array(state).ravel())
+        return starts
 
     def _sampled_lines(self, count: int = 2) -> list[np.ndarray]:
         """Cold starts on the ``count`` best of the lines through two fix roots of two pings

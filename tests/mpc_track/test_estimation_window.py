@@ -18,6 +18,7 @@ from mpc_track.estimation.window import (
     WindowConfig,
     WindowEstimator,
     _kept,
+    _nearest_crossing,
     _Problem,
     huber,
     late_mixture,
@@ -327,6 +328,34 @@ def test_the_burst_interval_needs_a_stable_period_not_an_exact_one():
         e = estimator.update(period_s * k + 1.0, _detections_of_a_tag(k, period_s))
         if k >= 3:
             np.testing.assert_allclose(e.position, _truth(e.t_s), atol=1e-5)
+
+
+def test_two_ranges_place_the_tag_at_the_crossing_nearest_the_guess():
+    x = np.array([10.0, 20.0])
+    h = DEPTH_M - RECEIVER_DEPTH_M
+    rho = np.sqrt(np.sum((RECEIVERS[:2] - x) ** 2, axis=1) + h**2)
+    kept = _kept(Ping(RECEIVERS[:2], 0.3 + rho / C_MPS, np.arange(2), 7, DEPTH_M), WindowConfig())
+    e_m = kept.ranges_m[0] - rho[0]  # the emission as a range: ranges y − e are the true ρ
+    np.testing.assert_allclose(_nearest_crossing(kept, e_m, x + 3.0), x, atol=1e-9)
+    mirror = _nearest_crossing(kept, e_m, np.array([0.0, -80.0]))  # the other crossing
+    assert np.linalg.norm(mirror - x) > 10.0
+    np.testing.assert_allclose(np.hypot(*(mirror - RECEIVERS[0])), np.hypot(*(x - RECEIVERS[0])), atol=1e-9)
+    assert _nearest_crossing(kept, e_m + 1e6, x) is None  # a negative range
+
+
+def test_tied_starts_place_two_receiver_pings_on_the_track():
+    """Pings 0 and 3 heard by three receivers, the rest by two: the starts from the fixes rest on
+    two pings; the tied ones place every ping from the interval, exactly for exact TOAs."""
+    estimator = WindowEstimator(WindowConfig(window_pings=8, burst_interval_s=8.0, **FLAT))
+    for k in range(8):
+        detections = _exact_detections(k)
+        estimator.update(8.0 * k + 1.0, detections if k in (0, 3) else detections[:2])
+    starts = [z.reshape(-1, 5) for z in estimator._tied_starts()]
+    assert starts
+    times = 8.0 * np.arange(8) + 0.3
+    errors = [max(np.hypot(*(Z[i, :2] - _truth(t))) for i, t in enumerate(times)) for Z in starts]
+    assert min(errors) < 1e-6
+    assert WindowEstimator(WindowConfig())._tied_starts() == []  # no interval known: none
 
 
 def test_burst_interval_rows_are_dropped_where_the_pings_are_not_whole_periods_apart():
