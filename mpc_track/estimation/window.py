@@ -1152,11 +1152,8 @@ class WindowEstimator:
             line = self._line(times[ok], [fixes[i] for i in ok])
             if line is None:
                 continue
-            x0, v, t0 = line
             start = Z.copy()
-            for i in range(j, K):
-                x = x0 + v * (times[i] - t0)
-                start[i] = [x[0], x[1], v[0], v[1], self._emission(self._kept[i], x)[0]]
+            start[j:] = self._line_states(line, times)[j:]
             starts.append(start.ravel())
         return starts
 
@@ -1188,23 +1185,12 @@ class WindowEstimator:
                 continue
             for root in ref.fixes:
                 t_ref = self._emission(ref, root)[1]
-                times, places = [], []
-                for k in self._kept:
-                    t_k = t_ref + round((k.first_toa_s - t_ref) / T) * T
-                    place = _nearest_crossing(k, c * (t_k - k.first_toa_s), root)
-                    if place is not None:
-                        times.append(t_k)
-                        places.append(place)
-                line = self._line(times, places)
-                if line is None:
-                    continue
-                x0, v, t0 = line
-                state = []
-                for k in self._kept:
-                    t_k = t_ref + round((k.first_toa_s - t_ref) / T) * T
-                    x = x0 + v * (t_k - t0)
-                    state.append([x[0], x[1], v[0], v[1], self._emission(k, x)[0]])
-                starts.append(np.array(state).ravel())
+                times = np.array([t_ref + round((k.first_toa_s - t_ref) / T) * T for k in self._kept])
+                placed = [(t, _nearest_crossing(k, c * (t - k.first_toa_s), root)) for t, k in zip(times, self._kept)]
+                placed = [(t, x) for t, x in placed if x is not None]
+                line = self._line([t for t, _ in placed], [x for _, x in placed])
+                if line is not None:
+                    starts.append(self._line_states(line, times).ravel())
         return starts
 
     def _sampled_lines(self, count: int = 2) -> list[np.ndarray]:
@@ -1263,25 +1249,20 @@ class WindowEstimator:
     def _cold_start(self, pick) -> np.ndarray | None:
         """States from the pings' fixes (the root ``pick(kept)`` of each) and a Theil–Sen line
         through them; None with < 2 fixes."""
-        cfg = self.config
-        times, fixes = [], []
-        z = self._solution.z
-        for i, k in enumerate(self._kept):
-            f = pick(k)
-            if f is not None:
-                times.append(k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps))
-                fixes.append(f)
-        line = self._line(times, fixes)
-        if line is None:
-            return None
+        times = self._times(self._solution.z)
+        picked = [(t, f) for t, f in zip(times, map(pick, self._kept)) if f is not None]
+        line = self._line([t for t, _ in picked], [f for _, f in picked])
+        return None if line is None else self._line_states(line, times).ravel()
+
+    def _line_states(self, line: tuple[np.ndarray, np.ndarray, float], times: np.ndarray) -> np.ndarray:
+        """(K, 5): every kept ping's state on ``line`` (x0, v, t0 of ``_line``) at its time in
+        ``times`` (K,), its e_k from that position."""
         x0, v, t0 = line
-        out = []
+        states = np.empty((len(self._kept), _STATE))
         for i, k in enumerate(self._kept):
-            tk = k.emission_s(z[_STATE * i + 4], cfg.sound_speed_mps)
-            x = x0 + v * (tk - t0)
-            e, _ = self._emission(k, x)
-            out.append([x[0], x[1], v[0], v[1], e])
-        return np.array(out).ravel()
+            x = x0 + v * (times[i] - t0)
+            states[i] = [x[0], x[1], v[0], v[1], self._emission(k, x)[0]]
+        return states
 
     def _valid_window(self, sol: _Solution, flagged: np.ndarray) -> bool:
         """Converged, long enough, and with at most ``max_late_fraction`` of its arrivals
