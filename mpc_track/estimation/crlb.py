@@ -34,6 +34,8 @@ Units: metres, seconds; covariances m² (position) and (m/s)² (velocity); the s
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
@@ -59,6 +61,7 @@ __all__ = [
     "tdoa_crlb",
 ]
 
+_MAX_CONDITION = 1e14  # beyond it the bound means nothing
 _H_POSITION = np.hstack([np.eye(2), np.zeros((2, 2))])
 
 
@@ -144,12 +147,25 @@ def fisher_information(position, receivers, tag_depth_m, *, receiver_depth_m=DEF
 
 def invert_information(J: np.ndarray) -> np.ndarray:
     """J⁻¹ of a symmetric Fisher information (n, n) by Cholesky; all ``inf`` where J is
-    singular or so ill-conditioned (cond > 1e14) that the bound means nothing."""
+    singular or so ill-conditioned (cond > 1e14) that the bound means nothing. A 2 × 2 J (a
+    position's, every ping) is inverted in closed form, its condition number from its
+    eigenvalues: a tenth of the general path's time."""
+    if J.shape == (2, 2):
+        return _invert_2x2(float(J[0, 0]), float(J[0, 1]), float(J[1, 1]))
     factor = spd_factor(J)
-    if factor is None or np.linalg.cond(J) > 1e14:
+    if factor is None or np.linalg.cond(J) > _MAX_CONDITION:
         return np.full(J.shape, np.inf)
     inverse = spd_solve(factor, np.eye(len(J)))
     return inverse if np.all(np.isfinite(inverse)) else np.full(J.shape, np.inf)
+
+
+def _invert_2x2(a: float, b: float, d: float) -> np.ndarray:
+    """[[a, b], [b, d]]⁻¹, all ``inf`` unless positive definite with cond ≤ 1e14."""
+    largest = 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)
+    det = a * d - b * b
+    if not (math.isfinite(largest) and largest > 0 and det > 0) or largest / (det / largest) > _MAX_CONDITION:
+        return np.full((2, 2), np.inf)
+    return np.array([[d, -b], [-b, a]]) / det
 
 
 def tdoa_crlb(position, receivers, tag_depth_m, *, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M,

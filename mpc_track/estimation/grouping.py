@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+import statistics
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -261,7 +262,7 @@ def _read_detection(k: int, det) -> _Arrival:
             raise EstimationError(f"detection {k}: {name} must be an integer >= 0, got {value!r}")
     if not (math.isfinite(toa) and math.isfinite(depth)) or depth < 0:
         raise EstimationError(f"detection {k}: toa_s and depth_m must be finite, depth >= 0; got {toa}, {depth}")
-    if pos.shape != (2,) or not np.all(np.isfinite(pos)):
+    if pos.shape != (2,) or not (math.isfinite(pos[0]) and math.isfinite(pos[1])):
         raise EstimationError(f"detection {k}: receiver_position must be a finite (2,) array, "
                               f"got {det.receiver_position!r}")
     return _Arrival(toa, int(rid), pos, depth, int(tag))
@@ -271,7 +272,7 @@ def _ping(group: PingGroup) -> Ping:
     arrivals = group.detections
     return Ping(np.array([a.receiver_position for a in arrivals]), np.array([a.toa_s for a in arrivals]),
                 np.array([a.receiver_id for a in arrivals]), group.tag_id,
-                float(np.median([a.depth_m for a in arrivals])))
+                float(statistics.median(a.depth_m for a in arrivals)))  # np.median: 20× the time for 3
 
 
 def group_pings(detections, sound_speed_mps: float = 1500.0, timing_slack_s: float = 0.06) -> list[Ping]:

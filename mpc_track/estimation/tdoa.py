@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -102,8 +103,12 @@ IMPOSSIBLE_SIGMAS = 6.0
 # --- the model (unchecked kernels, also used by the cascade) ----------------------------------
 
 
+@lru_cache(maxsize=64)
 def _others(m: int, ref: int) -> np.ndarray:
-    return np.array([i for i in range(m) if i != ref], dtype=int)
+    """The indices 0 … m−1 but ``ref`` (read-only: shared between calls)."""
+    others = np.array([i for i in range(m) if i != ref], dtype=int)
+    others.flags.writeable = False
+    return others
 
 
 def model(x: np.ndarray, s: np.ndarray, h: float, ref: int):
@@ -114,8 +119,7 @@ def model(x: np.ndarray, s: np.ndarray, h: float, ref: int):
     diff = x - s
     rho = np.sqrt(np.einsum("ij,ij->i", diff, diff) + h * h)
     u = diff / np.maximum(rho, _TINY_RANGE_M)[:, None]  # u_i = (x − s_i)/ρ_i (0 at ρ = 0)
-    keep = np.ones(len(s), dtype=bool)
-    keep[ref] = False
+    keep = _others(len(s), ref)
     return rho, u, rho[keep] - rho[ref], u[keep] - u[ref]
 
 
@@ -125,9 +129,7 @@ def covariance_from_units(u: np.ndarray, ref: int, var_range_m2: float, var_pos_
     ``var_range_m2`` = c²σ_t², ``var_pos_m2`` = σ_p² (per axis).
     """
     v = var_range_m2 + var_pos_m2 * np.einsum("ij,ij->i", u, u)  # v_i = c²σ_t² + σ_p²‖u_i‖²
-    keep = np.ones(len(u), dtype=bool)
-    keep[ref] = False
-    return np.diag(v[keep]) + v[ref]
+    return np.diag(v[_others(len(u), ref)]) + v[ref]
 
 
 def _spd_factor(matrix: np.ndarray, what: str):

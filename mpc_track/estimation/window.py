@@ -164,6 +164,7 @@ Units: metres ENU, seconds, m/s. Bad input raises :class:`~mpc_track.errors.Esti
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -397,22 +398,20 @@ def whitened_motion(dt_s: np.ndarray, process_noise_psd: float) -> tuple[np.ndar
     """L⁻¹ and L⁻¹F (each (n, 4, 4)) of the constant-velocity model over the steps ``dt_s`` (n,)
     (F, Q of :func:`~mpc_track.estimation.state.constant_velocity_model`, Q = L Lᵀ), in closed
     form: per axis Q₁ = q [[Δt³/3, Δt²/2], [Δt²/2, Δt]] has the Cholesky factor
-    [[√(qΔt³/3), 0], [√(3qΔt)/2, √(qΔt)/2]]. (A LAPACK call per 4 × 4 block costs more than
-    the whole solve on a loaded machine.)"""
-    dt = np.asarray(dt_s, float)
-    n = len(dt)
+    [[√(qΔt³/3), 0], [√(3qΔt)/2, √(qΔt)/2]]. The residual function
+    (:mod:`~mpc_track.estimation.window_residuals`) computes the same rows from Δt itself; this
+    is their numpy statement, the reference its tests hold it to."""
+    dt = np.asarray(dt_s, float)[:, None]
     a = np.sqrt(process_noise_psd * dt**3 / 3.0)
-    b = np.sqrt(3.0 * process_noise_psd * dt) / 2.0
-    c = np.sqrt(process_noise_psd * dt) / 2.0
-    W = np.zeros((n, 4, 4))
-    for axis in (0, 1):  # state (e, n, v_e, v_n): the axis's position and velocity
-        p, v = axis, axis + 2
-        W[:, p, p] = 1.0 / a
-        W[:, v, p] = -b / (a * c)
-        W[:, v, v] = 1.0 / c
-    F = np.tile(np.eye(4), (n, 1, 1))
-    F[:, 0, 2] = F[:, 1, 3] = dt
-    return W, W @ F
+    position, cross, velocity = 1.0 / a, -math.sqrt(3.0) / a, 2.0 / np.sqrt(process_noise_psd * dt)  # b/c = √3
+    p, v = [0, 1], [2, 3]  # state (e, n, v_e, v_n): both axes' positions and velocities
+    W, WF = np.zeros((2, len(dt), 4, 4))
+    W[:, p, p] = WF[:, p, p] = position
+    W[:, v, p] = WF[:, v, p] = cross
+    W[:, v, v] = velocity
+    WF[:, p, v] = position * dt  # WF = W F, F = [[I, Δt I], [0, I]]
+    WF[:, v, v] = cross * dt + velocity
+    return W, WF
 
 
 def manoeuvre_mixture(u: np.ndarray, ratio: float, probability: float):
@@ -474,9 +473,17 @@ class _Kept:
     ping: Ping
     fixes: tuple | None = None  # the fix candidates, computed when a cold solve needs them
     serial: int = -1  # the order in which the ping joined the window (window_states)
+    block: np.ndarray | None = None  # (5, m) its arrivals as the residual function takes them
 
     def emission_s(self, e_m: float, c: float) -> float:
         return self.first_toa_s + e_m / c
+
+    def arrivals(self) -> np.ndarray:
+        """(5, m): ranges y m, mask 1, receiver east, north m, h² m² (pack_parameters)."""
+        if self.block is None:
+            m = len(self.ranges_m)
+            self.block = np.vstack([self.ranges_m, np.ones(m), self.receivers.T, np.full(m, self.h_m**2)])
+        return self.block
 
 
 def _kept(ping: Ping, config: WindowConfig) -> _Kept:
@@ -495,34 +502,22 @@ def _merge(old: _Kept, ping: Ping, config: WindowConfig) -> bool:
                   np.concatenate([old.receiver_ids, ping.receiver_ids[new]]), ping.tag_id, old.ping.depth_m)
     fresh = _kept(merged, config)
     old.first_toa_s, old.receivers, old.ranges_m = fresh.first_toa_s, fresh.receivers, fresh.ranges_m
-    old.receiver_ids, old.ping, old.fixes = fresh.receiver_ids, merged, None
+    old.receiver_ids, old.ping, old.fixes, old.block = fresh.receiver_ids, merged, None, None
     return True
 
 
 # --- the least-squares problem of one window -------------------------------------------------
-def _burst_rows(kept: list[_Kept], c: float, sigma_s: float, period_s: float | None) -> np.ndarray:
-    """(K − 2, 4): the burst-interval rows q_0 + q_1 e_k + q_2 e_{k+1} + q_3 e_{k+2} (module notes,
-    "Burst interval"): the mean interval of one step less that of the next, over its σ,
-
-        (D_{k+1}/n_{k+1} − D_k/n_k) / (c σ_b √(1/n_k + 1/n_{k+1})),  D_k = c (t_{k+1} − t_k) m,
-
-    with t_k = τ_k + e_k/c and n_k = round((τ_{k+1} − τ_k) / T) whole intervals: zero for a tag
-    whose period is constant, whatever the period. A row over a step off a whole number of
-    periods by more than ``_INTERVAL_TOLERANCE_S`` (not the tag we were told of), and every row
-    when ``period_s`` is None, is all zero."""
-    K = len(kept)
-    rows = np.zeros((max(K - 2, 0), 4))
-    if period_s is None or K < 3:
-        return rows
-    tau = np.array([k.first_toa_s for k in kept])
-    dtau = np.diff(tau)
+def _whole_intervals(dtau: np.ndarray, period_s: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """The burst intervals between consecutive pings (module notes, "Burst interval"):
+    n_k = round(dτ_k / T) (K − 1,), at least 1, for the gaps ``dtau`` (K − 1,) s between their
+    first arrivals, and (K − 2,) 1.0 where both steps of a pair are whole numbers of periods to
+    within ``_INTERVAL_TOLERANCE_S`` (the pair has a row), else 0.0 — every pair when
+    ``period_s`` is None (no interval known)."""
+    if period_s is None or len(dtau) < 2:
+        return np.ones(len(dtau)), np.zeros(max(len(dtau) - 1, 0))
     n = np.rint(dtau / period_s)
     whole = (n >= 1) & (np.abs(dtau - n * period_s) < _INTERVAL_TOLERANCE_S)
-    for k in np.flatnonzero(whole[:-1] & whole[1:]):
-        a, b = 1.0 / n[k], 1.0 / n[k + 1]
-        w = 1.0 / (c * sigma_s * math.sqrt(a + b))
-        rows[k] = w * np.array([c * (dtau[k + 1] * b - dtau[k] * a), a, -a - b, b])
-    return rows
+    return np.maximum(n, 1.0), (whole[:-1] & whole[1:]).astype(float)
 
 
 def _nearest_crossing(kept: _Kept, e_m: float, near: np.ndarray) -> np.ndarray | None:
@@ -563,17 +558,25 @@ class _Problem:
         self.robust = robust
         self.K = K = len(kept)
         self.n = _STATE * K
-        c, sigma = config.sound_speed_mps, config.range_sigma_m
-        counts = np.array([len(k.ranges_m) for k in kept])
-        self.ping_of = np.repeat(np.arange(K), counts)  # (n_a,)
-        self.n_a = n_a = len(self.ping_of)
+        c = config.sound_speed_mps
+        counts = [len(k.ranges_m) for k in kept]
+        R = max(counts)
+        # the function's arrivals are padded to R per ping; `_slot` picks ours out of its rows
+        arrivals = np.zeros((5, K, R))
+        arrivals[4] = 1.0
+        for i, k in enumerate(kept):
+            arrivals[:, i, :counts[i]] = k.arrivals()
+        arrivals = arrivals.reshape(5, R * K)
+        self._slot = slot = np.flatnonzero(arrivals[1])
+        self.ping_of = slot // R  # (n_a,)
+        self.n_a = n_a = len(slot)
         self.epsilon = config.late_epsilon if epsilon is None else epsilon
-        t = np.array([k.emission_s(z0[_STATE * i + 4], c) for i, k in enumerate(kept)])
-        self.t_s = t
-        W, WF = whitened_motion(np.maximum(np.diff(t), 1e-3), config.process_noise_psd)
+        tau = np.array([k.first_toa_s for k in kept])
+        self.t_s = t = tau + z0[4::_STATE] / c
         self.prior_mean, self.prior_root = prior_mean, prior_root
-        interval = _burst_rows(kept, c, config.burst_sigma_s, period_s)
-        intervals = np.flatnonzero(np.any(interval != 0, axis=1))
+        dtau = tau[1:] - tau[:-1]
+        whole, interval = _whole_intervals(dtau, period_s)
+        intervals = np.flatnonzero(interval)
         # row layout: arrivals, motion (4 per step), speed (1 per ping), burst intervals (1 per
         # pair of steps whose intervals are known), prior (4)
         self.row_motion = n_a
@@ -581,36 +584,27 @@ class _Problem:
         self.row_interval = self.row_speed + K
         self.row_prior = self.row_interval + len(intervals)
         self.m = self.row_prior + 4
-        # the function's arrivals are padded to R per ping; `rows` picks ours out of its rows
-        R = int(counts.max())
-        first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        slot = R * self.ping_of + np.arange(n_a) - first[self.ping_of]
-        mask = np.zeros(R * K)
-        mask[slot] = 1.0
-        self._slot = slot
         base = R * K + 4 * (K - 1) + K  # the function's first interval row
-        self._rows = np.concatenate([slot, R * K + np.arange(4 * (K - 1) + K), base + intervals,
-                                     base + len(interval) + np.arange(4)])
-        s = np.vstack([k.receivers for k in kept])
-        h2 = np.repeat([k.h_m**2 for k in kept], counts)
-        y = np.concatenate([k.ranges_m for k in kept])
-        scalars = {"inv_sigma": 1.0 / sigma, "epsilon": self.epsilon, "robust": float(robust),
-                   "ratio": config.maneuver_psd / config.process_noise_psd, "probability": config.maneuver_probability,
-                   "kappa": config.maneuver_huber, "max_speed": config.max_speed_mps,
-                   "speed_sigma": config.speed_limit_sigma_mps}
+        self._rows = np.concatenate([slot, np.arange(R * K, base), base + intervals,
+                                     base + max(K - 2, 0) + np.arange(4)])
+        scalars = np.array([1.0 / config.range_sigma_m, self.epsilon, float(robust),
+                            config.maneuver_psd / config.process_noise_psd, config.maneuver_probability,
+                            config.maneuver_huber, config.max_speed_mps, config.speed_limit_sigma_mps,
+                            config.process_noise_psd, c, config.burst_sigma_s])
         self._evaluator = ResidualEvaluator(K, R, config.motion_loss, pack_parameters(
-            K, R, slot, mask, y, s, h2, W, WF, interval, prior_mean, prior_root, scalars))
+            K, R, arrivals, np.maximum(t[1:] - t[:-1], 1e-3), dtau, whole, interval, prior_mean, prior_root, scalars))
         self._z = None
 
     def _evaluate(self, z: np.ndarray):
         """ψ, ∂ψ/∂z, a and u at ``z`` (cached: MINPACK asks for the same point more than once)."""
-        if self._z is not None and np.array_equal(z, self._z):
+        key = np.asarray(z, float).tobytes()  # a bytes compare: a tenth of np.array_equal's time
+        if key == self._z:
             return
         psi, jac, a, u = self._evaluator.evaluate(z)
         self._r, self._J = psi[self._rows], jac[self._rows]  # copies: the buffers are shared
         self._r.flags.writeable = self._J.flags.writeable = False
         self.a, self.u = a[self._slot], u.copy()
-        self._z = np.array(z, float)
+        self._z = key
 
     @property
     def maneuvering(self) -> np.ndarray:
@@ -986,12 +980,16 @@ class WindowEstimator:
         problem = _Problem(self._kept, z0, prior_mean, prior_root, config or self.config, robust, epsilon,
                            self.config.burst_interval_s)
         # leastsq: the same MINPACK lmder least_squares(method="lm") calls (the same scaling
-        # by the Jacobian's columns), without its per-call wrappers — half of a clean ping's time
-        z, _, info, _, status = leastsq(problem.residuals, z0, Dfun=problem.jacobian, full_output=True,
-                                        maxfev=self.config.max_evaluations, xtol=1e-4, ftol=1e-4, gtol=1e-8)
+        # by the Jacobian's columns), without its per-call wrappers — half of a clean ping's time.
+        # Without full_output, which would also invert the normal matrix for a covariance we do
+        # not use (a quarter of the call); its warning on a failure is the counter's to report.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            z, status = leastsq(problem.residuals, z0, Dfun=problem.jacobian, maxfev=self.config.max_evaluations,
+                                xtol=1e-4, ftol=1e-4, gtol=1e-8)
         converged = status in (1, 2, 3, 4)
         self.not_converged += not converged
-        fvec = info["fvec"]
+        fvec = problem.residuals(z)  # MINPACK's last evaluation, unless its last step was refused
         return _Solution(z, problem, converged, float(fvec @ fvec))
 
     def _solve(self) -> bool:
@@ -1338,11 +1336,15 @@ class WindowEstimator:
         configured; inf where JᵀJ is singular."""
         problem = sol.problem
         J = problem.jacobian(sol.z)
-        factor = spd_factor(J.T @ J + _RIDGE * np.eye(problem.n))
-        columns = np.concatenate([_STATE * k + np.arange(4) for k in slots])
+        information = J.T @ J
+        information.flat[::problem.n + 1] += _RIDGE
+        factor = spd_factor(information)
         if factor is None:
             return np.tile(np.diag(np.full(4, math.inf)), (len(slots), 1, 1))
-        inverse = spd_solve(factor, np.eye(problem.n)[:, columns])
+        columns = np.zeros((problem.n, 4 * len(slots)))
+        for i, k in enumerate(slots):
+            columns[_STATE * k + np.arange(4), 4 * i + np.arange(4)] = 1.0
+        inverse = spd_solve(factor, columns)
         blocks = np.array([inverse[_STATE * k + np.arange(4)][:, 4 * i:4 * i + 4] for i, k in enumerate(slots)])
         if self.config.variance_factor:
             blocks = blocks * self._variance_factor(problem, sol.z, flagged)

@@ -32,19 +32,34 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-__all__ = ["ResidualEvaluator", "pack_parameters", "residual_function"]
+__all__ = ["SCALARS", "ResidualEvaluator", "pack_parameters", "residual_function"]
 
 _STATE = 5
 _LINEAR_BELOW = 1e-4  # ψ_M(a) = a/√(1 + ε) + O(a³) for 0 < a below this (the log form cancels there)
 _SPEED_FLOOR = 1e-30  # |v| = √(v·v + this): differentiable at v = 0 (the start of every new ping's step)
 # scalars at the end of p
-_SCALARS = ("inv_sigma", "epsilon", "robust", "ratio", "probability", "kappa", "max_speed", "speed_sigma")
+SCALARS = ("inv_sigma", "epsilon", "robust", "ratio", "probability", "kappa", "max_speed", "speed_sigma",
+           "process_noise_psd", "sound_speed", "burst_sigma")
 
 
 def _sizes(K: int, R: int) -> dict[str, int]:
-    return {"y": R * K, "mask": R * K, "sx": R * K, "sy": R * K, "h2": R * K, "W": 16 * (K - 1),
-            "WF": 16 * (K - 1), "interval": 4 * max(K - 2, 0), "prior_mean": 4, "prior_root": 16,
-            "scalars": len(_SCALARS)}
+    return {"y": R * K, "mask": R * K, "sx": R * K, "sy": R * K, "h2": R * K, "dt": K - 1, "dtau": K - 1,
+            "n": K - 1, "interval": max(K - 2, 0), "prior_mean": 4, "prior_root": 16, "scalars": len(SCALARS)}
+
+
+def _whitened_step(x0, x1, dt, q):
+    """L⁻¹(x₁ − F x₀) (4,) of the constant-velocity model over ``dt`` (the rows of
+    :func:`~mpc_track.estimation.window.whitened_motion`, written out: per axis L⁻¹ =
+    [[1/a, 0], [−√3/a, 2/√(qΔt)]], a = √(qΔt³/3))."""
+    a = ca.sqrt(q * dt**3 / 3.0)
+    position, cross, velocity = 1.0 / a, -np.sqrt(3.0) / a, 2.0 / ca.sqrt(q * dt)
+    u = []
+    for p in (0, 1):
+        moved = x1[p] - x0[p]
+        u.append(position * (moved - dt * x0[p + 2]))
+    for p in (0, 1):
+        u.append(cross * (x1[p] - x0[p]) + velocity * x1[p + 2] - (cross * dt + velocity) * x0[p + 2])
+    return ca.vertcat(*u)
 
 
 def _late_only(a, epsilon):
@@ -86,8 +101,8 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
     part, at = {}, 0
     for name, size in sizes.items():
         part[name], at = p[at:at + size], at + size
-    inv_sigma, epsilon, robust, ratio, probability, kappa, max_speed, speed_sigma = (
-        part["scalars"][i] for i in range(len(_SCALARS)))
+    inv_sigma, epsilon, robust, ratio, probability, kappa, max_speed, speed_sigma, q, c, burst_sigma = (
+        part["scalars"][i] for i in range(len(SCALARS)))
     Z = ca.reshape(z, _STATE, K)  # column k: (x, y, v_x, v_y, e) of ping k
     arrivals = []
     for j in range(R * K):
@@ -97,11 +112,7 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
         arrivals.append((part["y"][j] - Z[4, k] - rho) * inv_sigma)
     a = ca.vertcat(*arrivals)
     psi_a = part["mask"] * ca.if_else(robust > 0.5, _late_only(a, epsilon), a)
-    steps = []
-    for k in range(K - 1):
-        W = ca.reshape(part["W"][16 * k:16 * k + 16], 4, 4).T  # packed row-major
-        WF = ca.reshape(part["WF"][16 * k:16 * k + 16], 4, 4).T
-        steps.append(W @ Z[:4, k + 1] - WF @ Z[:4, k])
+    steps = [_whitened_step(Z[:4, k], Z[:4, k + 1], part["dt"][k], q) for k in range(K - 1)]
     u = ca.vertcat(*steps) if steps else ca.SX(0, 1)
     if motion_loss == "huber":
         psi_u = _huber(u, kappa)
@@ -109,35 +120,36 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
         psi_u = ca.vertcat(*[_two_q(step, ratio, probability) for step in steps]) if steps else ca.SX(0, 1)
     speed = ca.sqrt(Z[2, :] ** 2 + Z[3, :] ** 2 + _SPEED_FLOOR).T
     psi_v = ca.fmax(speed - max_speed, 0.0) / speed_sigma
-    # the tag's stable burst interval: rows linear in three consecutive e_k (pack_parameters)
-    q = ca.reshape(part["interval"], 4, max(K - 2, 0))
-    psi_i = (q[0, :] + q[1, :] * Z[4, :-2] + q[2, :] * Z[4, 1:-1] + q[3, :] * Z[4, 2:]).T if K > 2 else ca.SX(0, 1)
+    # the tag's stable burst interval (window module notes): the mean interval of a step less
+    # that of the next, D_k = dτ_k + (e_{k+1} − e_k)/c over n_k whole intervals, in rows 0 where
+    # the interval is not known
+    rows = []
+    for k in range(K - 2):
+        per_0, per_1 = 1.0 / part["n"][k], 1.0 / part["n"][k + 1]
+        mean_0 = (part["dtau"][k] + (Z[4, k + 1] - Z[4, k]) / c) * per_0
+        mean_1 = (part["dtau"][k + 1] + (Z[4, k + 2] - Z[4, k + 1]) / c) * per_1
+        rows.append(part["interval"][k] * (mean_1 - mean_0) / (burst_sigma * ca.sqrt(per_0 + per_1)))
+    psi_i = ca.vertcat(*rows) if rows else ca.SX(0, 1)
     psi_p = ca.reshape(part["prior_root"], 4, 4).T @ (Z[:4, 0] - part["prior_mean"])
     psi = ca.vertcat(psi_a, psi_u, psi_v, psi_i, psi_p)
     return ca.Function(f"window_residuals_{K}x{R}_{motion_loss}", [z, p],
                        [psi, ca.densify(ca.jacobian(psi, z)), a, u], ["z", "p"], ["psi", "jac", "a", "u"])
 
 
-def pack_parameters(K: int, R: int, slot: np.ndarray, mask: np.ndarray, y: np.ndarray, s: np.ndarray,
-                    h2: np.ndarray, W: np.ndarray, WF: np.ndarray, interval: np.ndarray, prior_mean: np.ndarray,
-                    prior_root: np.ndarray, scalars: dict[str, float]) -> np.ndarray:
+def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: np.ndarray, n: np.ndarray,
+                    interval: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
+                    scalars: np.ndarray) -> np.ndarray:
     """The parameter vector p of :func:`residual_function`.
 
-    ``slot`` (n_a,) places each of the n_a arrivals (ranges ``y`` (n_a,) m, receivers ``s``
-    (n_a, 2) m, squared depth differences ``h2`` (n_a,) m²) in the padded R K layout; ``mask``
-    (R K,) is 1 where an arrival sits. ``W``, ``WF`` (K − 1, 4, 4) are the whitened motion
-    model; ``interval`` (K − 2, 4) the burst-interval rows q_0 + q_1 e_k + q_2 e_{k+1} + q_3 e_{k+2}
-    (all 0: no interval known); ``prior_mean`` (4,) and ``prior_root`` (4, 4) the arrival cost,
-    ``scalars`` the names of ``_SCALARS``.
+    ``arrivals`` (5, R K): per padded arrival slot (R per ping) its range y m, mask (1 where an
+    arrival sits, else 0), receiver east and north m and squared depth difference h² m² (1
+    where no arrival: keeps the dropped range finite); ``dt`` (K − 1,) s the steps of the motion
+    model; ``dtau`` (K − 1,) s the gaps between the pings' first arrivals, ``n`` (K − 1,) the
+    whole burst intervals in them (≥ 1) and ``interval`` (K − 2,) 1 where a pair of steps has a
+    burst-interval row, else 0; ``prior_mean`` (4,) and ``prior_root`` (4, 4) the arrival cost;
+    ``scalars`` (len(SCALARS),) in the order of ``SCALARS``.
     """
-    n = R * K
-    padded = np.zeros((5, n))
-    padded[4] = 1.0  # h2 of a missing arrival: keeps its (dropped) range finite
-    padded[0, slot], padded[2, slot], padded[3, slot], padded[4, slot] = y, s[:, 0], s[:, 1], h2
-    padded[1] = mask
-    return np.concatenate([padded.ravel(), W.reshape(-1), WF.reshape(-1), interval.reshape(-1), prior_mean,
-                           prior_root.reshape(-1),
-                           [float(scalars[name]) for name in _SCALARS]])
+    return np.concatenate([arrivals.ravel(), dt, dtau, n, interval, prior_mean, prior_root.ravel(), scalars])
 
 
 _buffers = threading.local()
