@@ -67,7 +67,7 @@ class Overrides:
 
 
 NO_OVERRIDES = Overrides()
-# √trace of the position covariance, m, up to which a lost track's coarse estimate steers
+# √trace of the position covariance, m, up to which a coarse estimate (no track yet, or lost) steers
 RECOVERY_SIGMA_M = 100.0
 
 
@@ -215,19 +215,23 @@ class Tracker:
 
     def _target(self, estimate: Estimate) -> tuple[np.ndarray | None, list[str]]:
         """Where to put the formation, and what to say about it. A valid estimate is used as
-        is. Once the track has been held and lost, the boats do not just hold (the target would
-        walk out of the triangle and the fixes grow too poor to re-confirm it): they move the
-        formation to the coarse estimate while its √trace P ≤ ``RECOVERY_SIGMA_M``, else to
-        the last valid position, until the track is confirmed again. None: hold (no lock yet)."""
+        is. Without one the boats do not just hold (the target would walk out of the triangle
+        and the fixes grow too poor to confirm a track): they move the formation to the coarse
+        estimate while its √trace P ≤ ``RECOVERY_SIGMA_M`` — before the first lock too — else,
+        once a track has been held and lost, to its last valid position, until the track is
+        confirmed (again). None: hold (no estimate at all, or none usable before the first
+        lock). At start-up, holding had let the fish walk 25–80 m from the formation's centre
+        in paper-r50-harsh while the first lock took 4–13 pings."""
         if estimate.valid:
             self._last_valid = estimate
             return estimate.position, []
-        if self._last_valid is None:
-            return None, []
         coarse = np.asarray(estimate.position, float)
         sigma = float(np.sqrt(np.trace(np.asarray(estimate.covariance)[:2, :2])))
         if np.all(np.isfinite(coarse)) and sigma <= RECOVERY_SIGMA_M:
-            return coarse, [f"track lost: moving the formation to the coarse estimate ({sigma:.0f} m)"]
+            state = "no track yet" if self._last_valid is None else "track lost"
+            return coarse, [f"{state}: moving the formation to the coarse estimate ({sigma:.0f} m)"]
+        if self._last_valid is None:
+            return None, []
         return (np.asarray(self._last_valid.position, float),
                 [f"track lost: moving the formation to the last valid position (t={self._last_valid.t_s:.0f}s)"])
 

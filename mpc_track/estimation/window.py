@@ -150,8 +150,13 @@ receivers they are not observable — see the cascade's notes — so they are no
 ``valid`` once the window holds ``min_pings`` pings, the solver converged, √trace of the
 position covariance ≤ ``max_position_sigma_m``, the speed ≤ ``max_speed_mps`` and at most
 ``max_late_fraction`` of the window's arrivals are flagged — and, for a new track (until its
-first valid estimate), once no hypothesis competes or the window is full: at start-up a
-mirror track must not be confirmed while the true one is still in play. Until the first
+first valid estimate), once no hypothesis competes or the window is full (at start-up a
+mirror track must not be confirmed while the true one is still in play), √trace of the
+position covariance is at most ``confirm_sigma_m``, and the last ping's solution passed
+these tests too and agrees with this one (its newest state carried to this ping within the
+χ²(2) 0.99 gate of the two covariances summed): a start-up solution that jumps from one ping
+to the next is not confirmed (multipath 20 %: a first lock 39 m off at σ 2 m, one ping
+before a lock 0.5 m off). Until the first
 ping heard by three receivers there is no estimate (nan, inf covariance); afterwards an
 invalid estimate
 still carries the window's position and its covariance, which the tracker uses to move the
@@ -197,6 +202,9 @@ _MAX_MULTIPATH = 0.3  # the largest multipath probability the estimator adapts t
 # two pings' first arrivals are spaced as their emissions to within this (their receivers'
 # travel times differ by less with receivers within ~700 m); a farther gap breaks the interval
 _INTERVAL_TOLERANCE_S = 0.5
+# a new track's newest position agrees with the last ping's, carried to it, within this χ²(2)
+# quantile (0.99) of their summed covariances (conservative: the two solves share pings)
+_CONFIRM_GATE = float(chi2.ppf(0.99, 2))
 
 
 @dataclass(frozen=True)
@@ -243,6 +251,12 @@ class WindowConfig:
         σ_v of the speed-limit residual, m/s, > 0.
     max_position_sigma_m : float
         √trace of the position covariance beyond which the estimate is invalid, m.
+    confirm_sigma_m : float
+        √trace of the position covariance up to which a new track may be confirmed, m, > 0:
+        a first lock from a poor geometry (the target at the formation's edge, two-receiver
+        pings) is not taken; the tracker steers the formation to the coarse estimate meanwhile
+        (:class:`~mpc_track.tracker.Tracker`). With 10 m, paper-r50-harsh's seed whose first
+        lock came 26 m off at σ 13 m waited two pings and locked 1.6 m off.
     max_late_fraction : float
         Largest fraction of flagged arrivals in the window of a valid estimate, in (0, 1].
     max_range_m : float
@@ -302,6 +316,7 @@ class WindowConfig:
     max_speed_mps: float = 2.0
     speed_limit_sigma_mps: float = 0.05
     max_position_sigma_m: float = 50.0
+    confirm_sigma_m: float = 10.0
     max_late_fraction: float = 0.5
     max_range_m: float = 1500.0
     restart_probability: float = 0.9999
@@ -322,8 +337,8 @@ class WindowConfig:
         set_channel(self)
         for name in ("process_noise_psd", "maneuver_huber", "maneuver_psd", "multipath_max_delay_s",
                      "initial_position_sigma_m", "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps",
-                     "max_position_sigma_m", "max_range_m", "hypothesis_cost_margin", "hypothesis_separation_m",
-                     "burst_sigma_s"):
+                     "max_position_sigma_m", "confirm_sigma_m", "max_range_m", "hypothesis_cost_margin",
+                     "hypothesis_separation_m", "burst_sigma_s"):
             set_number(self, name, 0, True)
         if self.burst_interval_s is not None:
             set_number(self, "burst_interval_s", 0, True)
@@ -762,7 +777,8 @@ class WindowEstimator:
         self._solution: _Solution | None = None
         self._hypotheses: list[_Hypothesis] = []  # the alternatives, best first (module notes)
         self._offset = 0.0  # the chosen solution's cost of the pings dropped (_Hypothesis.offset)
-        self._confirmed = False  # a valid estimate since the start or the last restart
+        self._confirmed = False  # a valid estimate since the start
+        self._candidate: tuple[float, np.ndarray, np.ndarray] | None = None  # (_confirm)
         self._arrivals_left = 0  # arrivals of the pings that left the window
         self._epsilon = config.late_epsilon  # ε at the multipath probability seen (_adapted_epsilon)
         self._prior_mean = np.zeros(4)
@@ -1308,9 +1324,29 @@ class WindowEstimator:
         sigma = math.sqrt(max(float(np.trace(P[:2, :2])), 0.0))
         valid = (sol.problem is not None and self._valid_window(sol, flagged) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
-        if valid and not self._confirmed:  # a new track: confirmed once no alternative competes
-            valid = self._confirmed = not self._hypotheses or len(self._kept) == cfg.window_pings
+        if not self._confirmed:  # a new track (module notes, "Estimate")
+            ready = valid and sigma <= cfg.confirm_sigma_m and (not self._hypotheses
+                                                                 or len(self._kept) == cfg.window_pings)
+            valid = self._confirm(ready, t_s, x, P, bool(new))
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
+
+    def _confirm(self, ready: bool, t_s: float, x: np.ndarray, P: np.ndarray, fresh: bool) -> bool:
+        """Whether a new track is confirmed now: it is ``ready`` (valid, √trace P ≤
+        ``confirm_sigma_m``, no competing hypothesis or a full window) and so was the last
+        ping's solution, whose newest state (4,) carried to ``t_s`` agrees with ``x`` (4,)
+        within ``_CONFIRM_GATE`` of the summed position covariances. ``fresh``: this call
+        brought a ping (its solution becomes the candidate the next ping is held to)."""
+        agrees = False
+        if ready and self._candidate is not None:
+            t_last, x_last, P_last = self._candidate
+            F, Q = constant_velocity_model(max(t_s - t_last, 0.0), self.config.process_noise_psd)
+            offset = x[:2] - (F @ x_last)[:2]
+            factor = spd_factor(P[:2, :2] + (F @ P_last @ F.T + Q)[:2, :2])
+            agrees = factor is not None and float(offset @ spd_solve(factor, offset)) <= _CONFIRM_GATE
+        if fresh:
+            self._candidate = (t_s, x.copy(), P.copy()) if ready else None
+        self._confirmed = agrees
+        return agrees
 
     def _mixture(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The newest state (4,) and covariance (4, 4) of the mixture of the chosen solution

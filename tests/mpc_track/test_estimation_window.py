@@ -289,6 +289,47 @@ def test_a_mirror_root_track_loses_to_the_true_one_and_the_covariance_covers_bot
     assert not e.info["hypotheses"]  # the mirror no longer competes
 
 
+def test_a_new_track_is_confirmed_one_ping_after_it_is_ready_and_not_on_a_jump():
+    """Clean pings: ready at ``min_pings``, confirmed at the next ping, whose solution agrees
+    with the last one's; a start-up solution 5σ from the last one's is not confirmed, 1σ is
+    (the χ²(2) 0.99 gate is 9.21 on the summed covariance)."""
+    estimates = _run(WindowEstimator(WindowConfig(min_pings=4, **FLAT)), 6)
+    assert [e.valid for e in estimates] == [False, False, False, False, True, True]
+    assert estimates[3].info["stage"] == "window"  # ready, held to the next ping
+    P = np.diag([2.0, 2.0, 0.01, 0.01])  # 1 m² per axis in each solve: 2 m² summed
+    for shift_sigmas, confirmed in ((5.0, False), (1.0, True)):
+        est = WindowEstimator(WindowConfig())
+        x = np.array([10.0, 20.0, 0.0, 0.0])
+        assert not est._confirm(True, 8.0, x, P / 2, True)
+        moved = x + np.array([shift_sigmas * math.sqrt(2.0), 0.0, 0.0, 0.0])
+        assert est._confirm(True, 8.0, moved, P / 2, True) is confirmed
+
+
+def _approaching_detections(k):
+    """A target coming in from 150 m outside the receivers' triangle at 0.75 m/s: its fixes'
+    mirror roots compete, and the mixture's covariance covers them, for some 17 pings."""
+    t_e = 8.0 * k + 0.3
+    x = np.array([-120.0, -90.0]) + np.array([0.6, 0.45]) * t_e
+    rho = np.sqrt(np.sum((RECEIVERS - x) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
+    return [Detection(i, t_e + rho[i] / C_MPS, RECEIVERS[i].copy(), 7, DEPTH_M) for i in range(3)]
+
+
+def test_a_new_track_is_not_confirmed_beyond_confirm_sigma():
+    """With confirm_sigma_m 50 m the track locks once the window is full, √trace P still ~40 m
+    (the mirror hypothesis); the default 10 m waits until the mirror is gone."""
+    def first_valid(config):
+        est = WindowEstimator(config)
+        for k in range(30):
+            e = est.update(8.0 * k + 1.0, _approaching_detections(k))
+            if e.valid:
+                return k, math.sqrt(np.trace(e.covariance[:2, :2])), e
+        raise AssertionError("never confirmed")
+    loose, sigma_loose, _ = first_valid(WindowConfig(confirm_sigma_m=50.0, **FLAT))
+    strict, sigma_strict, e = first_valid(WindowConfig(**FLAT))
+    assert sigma_loose > 10.0 and strict > loose + 5 and sigma_strict <= 10.0
+    np.testing.assert_allclose(e.position, np.array([-120.0, -90.0]) + np.array([0.6, 0.45]) * e.t_s, atol=1e-3)
+
+
 def _two_receiver_ping_late(config, delay_s=0.030):
     """Pings 0–13 with exact TOAs; ping 9 heard by receivers 0 and 1 only, receiver 1's arrival
     ``delay_s`` late: one range difference for two unknowns, so the ping alone cannot tell."""
@@ -381,6 +422,8 @@ def test_window_config_validates_and_names_the_field():
         WindowConfig(burst_interval_s=0.0)
     with pytest.raises(EstimationError, match="burst_sigma_s"):
         WindowConfig(burst_sigma_s=-1e-4)
+    with pytest.raises(EstimationError, match="confirm_sigma_m"):
+        WindowConfig(confirm_sigma_m=0.0)
     with pytest.raises(EstimationError, match="t_s went backwards"):
         est = WindowEstimator()
         est.update(5.0, [])

@@ -58,7 +58,8 @@ def test_tracker_commands_the_plan():
 def test_tracker_holds_without_an_estimate_and_plans_for_survivors():
     f = Formation.regular_polygon(4, 50)
     start = f.shape + np.array([[20.0, 0.0], [0.0, 15.0], [-10.0, 0.0], [0.0, -5.0]])
-    held = Tracker(FormationPlanner(f), FixedEstimator([0.0, 0.0], valid=False), Guidance()).step(0.0, fleet(start))
+    nothing = FixedEstimator([np.nan, np.nan], valid=False)
+    held = Tracker(FormationPlanner(f), nothing, Guidance()).step(0.0, fleet(start))
     assert held.hold.all() and held.plan is None and "no target estimate" in held.events[0]
 
     tracker = Tracker(FormationPlanner(f), FixedEstimator([0.0, 0.0]), Guidance())

@@ -1,5 +1,6 @@
-"""No deadlock (issue 11): a lost track steers the formation to the coarse estimate, or to the
-last valid position, until the track is valid again — and says so; before any lock it holds."""
+"""No deadlock (issue 11): without a valid estimate the formation is steered to the coarse
+estimate — before the first lock too — or, once a track was lost, to its last valid position,
+until the track is valid again, and says so; with nothing usable before any lock it holds."""
 
 import numpy as np
 
@@ -26,19 +27,24 @@ def _fleet(positions):
     return FleetState(np.asarray(positions, float), np.zeros(n), np.zeros(n), np.full(n, 300.0), np.ones(n, bool))
 
 
-def test_a_lost_track_moves_the_formation_then_holds_only_before_the_first_lock():
+def test_the_formation_follows_the_coarse_estimate_and_holds_only_with_nothing_before_a_lock():
     f = Formation.regular_polygon(3, 50)
     boats = f.shape.copy()
-    script = [([0.0, 0.0], 5.0, False),                     # tentative, never valid yet: hold
+    script = [([np.nan, np.nan], 10 * RECOVERY_SIGMA_M, False),  # nothing heard yet: hold
+              ([30.0, 0.0], 5.0, False),                    # tentative, never valid yet: steer to it
               ([0.0, 0.0], 2.0, True),                      # locked at the formation's centre
               ([120.0, 0.0], 20.0, False),                  # lost; coarse estimate 120 m east
               ([np.nan, np.nan], 10 * RECOVERY_SIGMA_M, False)]  # lost, nothing usable
     tracker = Tracker(FormationPlanner(f), ScriptedEstimator(script), Guidance())
     first = tracker.step(0.0, _fleet(boats))
     assert first.hold.all() and first.events == ["no target estimate yet: holding"]
+    tentative = tracker.step(4.0, _fleet(boats))
+    assert tentative.events == ["no track yet: moving the formation to the coarse estimate (5 m)"]
+    np.testing.assert_allclose(tentative.plan.positions, FormationPlanner(f).plan(boats, [30.0, 0.0]).positions,
+                               atol=1e-6)
     tracker.step(8.0, _fleet(boats))
     coarse = tracker.step(16.0, _fleet(boats))
-    assert any("coarse estimate" in e for e in coarse.events)
+    assert coarse.events == ["track lost: moving the formation to the coarse estimate (20 m)"]
     expected = FormationPlanner(f).plan(boats, [120.0, 0.0])
     np.testing.assert_allclose(coarse.plan.positions, expected.positions, atol=1e-6)
     assert np.all(coarse.waypoints[:, 0] > boats[:, 0])  # every boat heads east, none holds
