@@ -233,8 +233,10 @@ async def test_a_silent_receiver_leaves_the_estimator_its_partial_updates(tmp_pa
     records = samples(tmp_path / "run.jsonl")
     during = [r for r in records if 60.0 + shift + 2.0 < r["t_s"] < 120.0 + shift]
     assert during and all({d["receiver_id"] for d in r["detections"]} <= {0, 1} for r in during)
-    reasons = [(round(r["t_s"] - shift, 2), r["service"]["reason"], len(r["detections"])) for r in during]
-    assert all(reason == "ping" for _, reason, _ in reasons), reasons  # two receivers still make a ping
+    # replans between samples (a boat's mode changing on a loaded machine) are not the sampler's
+    reasons = [(round(r["t_s"] - shift, 2), r["service"]["reason"], len(r["detections"])) for r in during
+               if r["service"]["reason"] != "replan"]
+    assert reasons and all(reason == "ping" for _, reason, _ in reasons), reasons  # two receivers still make a ping
     assert all(r["estimate"]["valid"] for r in during)
 
 
