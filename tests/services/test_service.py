@@ -162,19 +162,19 @@ async def test_a_low_battery_sends_its_boat_home_and_the_rest_replan(tmp_path):
 
 
 async def test_a_silent_target_holds_the_formation_and_tracking_resumes(tmp_path):
-    # the track is confirmed by ~47 s (five pings, the fifth agreeing with the fourth): silent from 60 s
-    quiet = tuple(SilentWindow(s, 60.0, 100.0) for s in (1, 2, 3))
+    # the boats start in a line (no geometry): the track is confirmed at 39–72 s, so silent from 90 s
+    quiet = tuple(SilentWindow(s, 90.0, 130.0) for s in (1, 2, 3))
     async with fleet_and_service(tmp_path, fleet={"faults": Faults(receiver_silent=quiet)}) as (sim, service):
-        await asyncio.wait_for(service.run(duration_s=140.0), 60.0)
+        await asyncio.wait_for(service.run(duration_s=170.0), 60.0)
         shift = sim.epoch_unix_s - service.epoch_unix_s
     records = samples(tmp_path / "run.jsonl")
     silent = [r for r in records if r["service"]["reason"] == "silent"]
-    assert silent and all(60.0 + shift <= r["t_s"] <= 100.0 + shift + 12.0 for r in silent)
+    assert silent and all(90.0 + shift <= r["t_s"] <= 130.0 + shift + 12.0 for r in silent)
     gaps = np.diff([r["t_s"] for r in silent])
     # tau plus the grouping horizon (0.73 s), plus the loop's tick and a loaded machine's stalls
     assert np.all(gaps > service.sampler.silence_timeout_s) and np.all(gaps < 8.0 + 4.0)
-    resumed = first_time(records, lambda r: r["t_s"] > 100.0 + shift and r["service"]["reason"] == "ping")
-    assert resumed is not None and resumed - (100.0 + shift) <= 8.0 + 2.0
+    resumed = first_time(records, lambda r: r["t_s"] > 130.0 + shift and r["service"]["reason"] == "ping")
+    assert resumed is not None and resumed - (130.0 + shift) <= 8.0 + 2.0
     assert all(r["estimate"]["valid"] for r in records if r["t_s"] >= resumed)
 
 
@@ -225,13 +225,14 @@ async def test_a_silent_receiver_leaves_the_estimator_its_partial_updates(tmp_pa
     a complete ping included, which beats the silence timer by the grouping horizon (once by
     only the complete ping's spread, 0.07 fleet-s: a datagram delayed 7 ms at 10× made it a
     silent sample on busy machines)."""
-    quiet = (SilentWindow(3, 60.0, 120.0),)  # from after the track's confirmation (~47 s)
+    # from after the track's confirmation (39–72 s: the boats start in a line)
+    quiet = (SilentWindow(3, 90.0, 150.0),)
     fleet = {"faults": Faults(receiver_silent=quiet)}
     async with fleet_and_service(tmp_path, fleet=fleet) as (sim, service):
-        await asyncio.wait_for(service.run(duration_s=140.0), 60.0)
+        await asyncio.wait_for(service.run(duration_s=170.0), 60.0)
         shift = sim.epoch_unix_s - service.epoch_unix_s
     records = samples(tmp_path / "run.jsonl")
-    during = [r for r in records if 60.0 + shift + 2.0 < r["t_s"] < 120.0 + shift]
+    during = [r for r in records if 90.0 + shift + 2.0 < r["t_s"] < 150.0 + shift]
     assert during and all({d["receiver_id"] for d in r["detections"]} <= {0, 1} for r in during)
     # replans between samples (a boat's mode changing on a loaded machine) are not the sampler's
     reasons = [(round(r["t_s"] - shift, 2), r["service"]["reason"], len(r["detections"])) for r in during
