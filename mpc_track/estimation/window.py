@@ -1331,11 +1331,14 @@ class WindowEstimator:
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
 
     def _confirm(self, ready: bool, t_s: float, x: np.ndarray, P: np.ndarray, fresh: bool) -> bool:
-        """Whether a new track is confirmed now: it is ``ready`` (valid, √trace P ≤
-        ``confirm_sigma_m``, no competing hypothesis or a full window) and so was the last
-        ping's solution, whose newest state (4,) carried to ``t_s`` agrees with ``x`` (4,)
-        within ``_CONFIRM_GATE`` of the summed position covariances. ``fresh``: this call
-        brought a ping (its solution becomes the candidate the next ping is held to)."""
+        """Whether a new track is confirmed now: this call brought a ping (``fresh``: a call
+        without one re-reports the same solution, which cannot confirm itself), it is ``ready``
+        (valid, √trace P ≤ ``confirm_sigma_m``, no competing hypothesis or a full window) and
+        so was the last ping's solution, whose newest state (4,) carried to ``t_s`` agrees with
+        ``x`` (4,) within ``_CONFIRM_GATE`` of the summed position covariances. A fresh call's
+        solution becomes the candidate the next ping is held to."""
+        if not fresh:
+            return False
         agrees = False
         if ready and self._candidate is not None:
             t_last, x_last, P_last = self._candidate
@@ -1343,8 +1346,7 @@ class WindowEstimator:
             offset = x[:2] - (F @ x_last)[:2]
             factor = spd_factor(P[:2, :2] + (F @ P_last @ F.T + Q)[:2, :2])
             agrees = factor is not None and float(offset @ spd_solve(factor, offset)) <= _CONFIRM_GATE
-        if fresh:
-            self._candidate = (t_s, x.copy(), P.copy()) if ready else None
+        self._candidate = (t_s, x.copy(), P.copy()) if ready else None
         self._confirmed = agrees
         return agrees
 

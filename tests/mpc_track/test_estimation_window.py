@@ -291,8 +291,9 @@ def test_a_mirror_root_track_loses_to_the_true_one_and_the_covariance_covers_bot
 
 def test_a_new_track_is_confirmed_one_ping_after_it_is_ready_and_not_on_a_jump():
     """Clean pings: ready at ``min_pings``, confirmed at the next ping, whose solution agrees
-    with the last one's; a start-up solution 5σ from the last one's is not confirmed, 1σ is
-    (the χ²(2) 0.99 gate is 9.21 on the summed covariance)."""
+    with the last one's; a call without a ping does not confirm; a start-up solution 5σ from
+    the last one's is not confirmed, 1σ is (the χ²(2) 0.99 gate is 9.21 on the summed
+    covariance)."""
     estimates = _run(WindowEstimator(WindowConfig(min_pings=4, **FLAT)), 6)
     assert [e.valid for e in estimates] == [False, False, False, False, True, True]
     assert estimates[3].info["stage"] == "window"  # ready, held to the next ping
@@ -301,6 +302,7 @@ def test_a_new_track_is_confirmed_one_ping_after_it_is_ready_and_not_on_a_jump()
         est = WindowEstimator(WindowConfig())
         x = np.array([10.0, 20.0, 0.0, 0.0])
         assert not est._confirm(True, 8.0, x, P / 2, True)
+        assert not est._confirm(True, 9.0, x, P / 2, False)  # no ping: the same solution cannot confirm itself
         moved = x + np.array([shift_sigmas * math.sqrt(2.0), 0.0, 0.0, 0.0])
         assert est._confirm(True, 8.0, moved, P / 2, True) is confirmed
 
