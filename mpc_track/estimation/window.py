@@ -140,10 +140,11 @@ the pings after it decide, and not only if a later search finds it again.
 
 Estimate. The newest state with the covariance of the Gauss–Newton information JᵀJ at the
 solution (robust weights included: a flagged arrival contributes ψ'² ≈ 0) marginalised on
-it — (JᵀJ)⁻¹'s block; with hypotheses, the moments of the mixture of the solution and the
-hypotheses (each its newest state and block), weighted e^{−Δ/2} by their totals' excess Δ
-over the solution's (:func:`mixture_moments`), so the covariance covers the competitive
-alternatives; predicted to ``t_s`` with F and Q; plus, on the position, the
+it — (JᵀJ)⁻¹'s block — times the variance factor: the window's, or, when the newest ping's own
+rows misfit significantly (a burst the motion model resists), theirs; with hypotheses, the
+moments of the mixture of the solution and the hypotheses (each its newest state and block),
+weighted e^{−Δ/2} by their totals' excess Δ over the solution's (:func:`mixture_moments`), so
+the covariance covers the competitive alternatives; predicted to ``t_s`` with F and Q; plus, on the position, the
 *consider* covariance of the biases no filter averages (``receiver_position_bias_sigma_m``,
 ``clock_offset_sigma_s``: one fix's error from them, as the cascade adds it; with three
 receivers they are not observable — see the cascade's notes — so they are not states).
@@ -205,6 +206,10 @@ _INTERVAL_TOLERANCE_S = 0.5
 # a new track's newest position agrees with the last ping's, carried to it, within this χ²(2)
 # quantile (0.99) of their summed covariances (conservative: the two solves share pings)
 _CONFIRM_GATE = float(chi2.ppf(0.99, 2))
+# the newest ping's local variance factor (_local_variance_factor): applied above this, about
+# the 95th percentile of χ²(2)/2 under the model, and only with this much redundancy
+_LOCAL_SIGNIFICANT = 3.0
+_LOCAL_MIN_REDUNDANCY = 0.5
 
 
 @dataclass(frozen=True)
@@ -267,7 +272,8 @@ class WindowConfig:
         Residual evaluations allowed per solve, ≥ 5.
     variance_factor : bool
         Scale the reported covariance by max(1, σ̂₀²), the a-posteriori variance factor of the
-        window's fit (see ``_variance_factor``).
+        window's fit (see ``_variance_factor``), and the newest state's by its own rows' when
+        they misfit significantly (``_local_variance_factor``).
     hypotheses : int
         Alternative solutions of the window kept beside the chosen one and propagated with
         every ping (module notes), ≥ 0 (0: none).
@@ -1296,7 +1302,7 @@ class WindowEstimator:
             return Estimate(t_s, nan2, nan2.copy(), np.diag(np.full(4, math.inf)), valid=False, info=info)
         problem = sol.problem
         flagged = problem.flagged(sol.z)
-        P = self._marginals(sol, [problem.K - 1], flagged)[0]
+        P = self._marginals(sol, [problem.K - 1], flagged, newest=True)[0]
         x = sol.z[problem.n - _STATE:problem.n - 1].copy()
         t_last = float(problem.t_s[-1])
         newest_ids = {id(k) for k in new}
@@ -1362,16 +1368,17 @@ class WindowEstimator:
             flagged = sol.problem.flagged(sol.z)
             weights.append(math.exp(-0.5 * max(h.total - base, 0.0)))
             means.append(sol.z[sol.problem.n - _STATE:sol.problem.n - 1])
-            covariances.append(self._marginals(sol, [sol.problem.K - 1], flagged)[0])
+            covariances.append(self._marginals(sol, [sol.problem.K - 1], flagged, newest=True)[0])
         if not np.all(np.isfinite(covariances)):
             return x, P
         return mixture_moments(np.array(weights), np.array(means), np.array(covariances))
 
-    def _marginals(self, sol: _Solution, slots, flagged: np.ndarray) -> np.ndarray:
+    def _marginals(self, sol: _Solution, slots, flagged: np.ndarray, newest: bool = False) -> np.ndarray:
         """The covariances (len(slots), 4, 4) of the states (x, v) of the window's pings
         ``slots``: their blocks of the Gauss–Newton (JᵀJ)⁻¹ at the solution (robust weights
         included), times the variance factor (of the arrivals not ``flagged`` late) when
-        configured; inf where JᵀJ is singular."""
+        configured — for the ``newest`` ping's state alone (``slots`` [K − 1]) the larger of the
+        window's and its own rows' (``_local_variance_factor``); inf where JᵀJ is singular."""
         problem = sol.problem
         J = problem.jacobian(sol.z)
         information = J.T @ J
@@ -1385,7 +1392,10 @@ class WindowEstimator:
         inverse = spd_solve(factor, columns)
         blocks = np.array([inverse[_STATE * k + np.arange(4)][:, 4 * i:4 * i + 4] for i, k in enumerate(slots)])
         if self.config.variance_factor:
-            blocks = blocks * self._variance_factor(problem, sol.z, flagged)
+            scale = self._variance_factor(problem, sol.z, flagged)
+            if newest:
+                scale = max(scale, self._local_variance_factor(problem, sol.z, flagged, factor))
+            blocks = blocks * scale
         return blocks
 
     def window_states(self) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
@@ -1415,6 +1425,26 @@ class WindowEstimator:
         if dof < 1:
             return 1.0
         return max(1.0, float(r[keep] @ r[keep]) / dof)
+
+    def _local_variance_factor(self, problem: _Problem, z: np.ndarray, flagged: np.ndarray, factor) -> float:
+        """σ̂² of the newest ping's rows — its arrivals not ``flagged`` late and its motion step —
+        when significant, else 1: Σψ² of those rows over their redundancy Σ(1 − h_ii), h_ii the
+        leverages (the diagonal of J (JᵀJ)⁻¹ Jᵀ, ``factor`` the Cholesky factor of JᵀJ), so
+        that σ̂² ≈ 1 under the model; applied above ``_LOCAL_SIGNIFICANT``. The whole window's
+        factor dilutes a burst's misfit over some 30 rows that fit; the newest state is the one
+        it moves (erratic fish: 1.4 → 0.8 % of valid estimates outside 3σ)."""
+        K = problem.K
+        if K < 2:
+            return 1.0
+        arrivals = np.flatnonzero((problem.ping_of == K - 1) & ~flagged)
+        rows = np.concatenate([arrivals, problem.row_motion + 4 * (K - 2) + np.arange(4)])
+        r, J = problem.residuals(z)[rows], problem.jacobian(z)[rows]
+        leverage = np.sum(J * spd_solve(factor, J.T).T, axis=1)
+        redundancy = float(np.sum(1.0 - leverage))
+        if redundancy < _LOCAL_MIN_REDUNDANCY:
+            return 1.0
+        local = float(r @ r) / redundancy
+        return local if local > _LOCAL_SIGNIFICANT else 1.0
 
     def _misses(self, problem: _Problem, flagged: np.ndarray) -> int:
         """Consecutive newest pings with a flagged arrival."""

@@ -12,6 +12,7 @@ import pytest
 from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError, EstimationError
 from mpc_track.estimation.grouping import Ping
+from mpc_track.estimation.spd import spd_factor
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
 from mpc_track.estimation.window import (
@@ -330,6 +331,50 @@ def test_a_new_track_is_not_confirmed_beyond_confirm_sigma():
     strict, sigma_strict, e = first_valid(WindowConfig(**FLAT))
     assert sigma_loose > 10.0 and strict > loose + 5 and sigma_strict <= 10.0
     np.testing.assert_allclose(e.position, np.array([-120.0, -90.0]) + np.array([0.6, 0.45]) * e.t_s, atol=1e-3)
+
+
+def _burst_detections(k, offset_m):
+    """Ping k of ``_exact_detections`` with the target ``offset_m`` (2,) off its track."""
+    t_e = 8.0 * k + 0.3
+    x = _truth(t_e) + np.asarray(offset_m, float)
+    rho = np.sqrt(np.sum((RECEIVERS - x) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
+    return [Detection(i, t_e + rho[i] / C_MPS, RECEIVERS[i].copy(), 7, DEPTH_M) for i in range(3)]
+
+
+def _local_factor_by_hat_matrix(problem, z, flagged):
+    """Σψ²/Σ(1 − h_ii) over the newest ping's arrivals (not flagged) and its motion step, the
+    leverages from numpy's pseudo-inverse (not the estimator's Cholesky path)."""
+    K = problem.K
+    rows = np.concatenate([np.flatnonzero((problem.ping_of == K - 1) & ~flagged),
+                           problem.row_motion + 4 * (K - 2) + np.arange(4)])
+    J, r = problem.jacobian(z), problem.residuals(z)
+    hat = J @ np.linalg.pinv(J)
+    return float(r[rows] @ r[rows]) / float(np.sum(1.0 - np.diag(hat)[rows]))
+
+
+def test_a_burst_in_the_newest_ping_inflates_its_covariance_by_its_own_rows_misfit():
+    """The newest ping 10 m off the constant-velocity track (exact TOAs): its rows' Σψ² over
+    their redundancy is the factor, above 3, and scales the newest covariance (beyond the
+    window's factor); on a clean window it is not applied."""
+    def factors(offset_m):
+        est = WindowEstimator(WindowConfig(**FLAT))
+        for k in range(8):
+            est.update(8.0 * k + 1.0, _exact_detections(k) if k < 7 else _burst_detections(k, offset_m))
+        sol = est._solution
+        problem, flagged = sol.problem, sol.problem.flagged(sol.z)
+        J = problem.jacobian(sol.z)
+        factor = spd_factor(J.T @ J + 1e-9 * np.eye(problem.n))
+        local = est._local_variance_factor(problem, sol.z, flagged, factor)
+        window = est._variance_factor(problem, sol.z, flagged)
+        plain = est._marginals(sol, [problem.K - 1], flagged)[0]  # the window's factor only
+        newest = est._marginals(sol, [problem.K - 1], flagged, newest=True)[0]
+        return local, _local_factor_by_hat_matrix(problem, sol.z, flagged), window, plain, newest
+    local, by_hat, window, plain, newest = factors([10.0, 0.0])
+    assert by_hat > 3.0 and local == pytest.approx(by_hat, rel=1e-6) and local > window
+    np.testing.assert_allclose(newest, plain * local / window, rtol=1e-9)
+    local, by_hat, window, plain, newest = factors([0.0, 0.0])
+    assert by_hat < 3.0 and local == 1.0
+    np.testing.assert_allclose(newest, plain, rtol=1e-12)
 
 
 def _two_receiver_ping_late(config, delay_s=0.030):
