@@ -262,7 +262,10 @@ async def test_a_failsafe_from_a_one_way_fade_is_recovered_though_the_boats_were
     each GCS failsafe holds its boat and says so; the service, which never lost them, puts them
     back to work — without the failsafe's STATUSTEXT it would read HOLD as an operator's."""
     fade = tuple(SilentWindow(s, 40.0, 50.0) for s in (1, 2, 3))
-    async with fleet_and_service(tmp_path, fleet={"faults": Faults(uplink_silent=fade)}) as (sim, service):
+    # the boats never fall silent: lost_after_s 6 fleet-s (0.6 s wall at 10×) keeps a stall of
+    # a loaded machine (3 s is 0.3 s wall: a CI run lost a boat so) from reading as a silence
+    async with fleet_and_service(tmp_path, fleet={"faults": Faults(uplink_silent=fade)},
+                                 service={"lost_after_s": 6.0}) as (sim, service):
         await asyncio.wait_for(service.run(duration_s=90.0), 60.0)
         shift = sim.epoch_unix_s - service.epoch_unix_s
         failsafes = sum(v.counters["gcs_failsafe"] for v in sim.vehicles)
