@@ -144,10 +144,11 @@ it — (JᵀJ)⁻¹'s block — times the variance factor: the window's, or, whe
 rows misfit significantly (a burst the motion model resists), theirs; with hypotheses, the
 moments of the mixture of the solution and the hypotheses (each its newest state and block),
 weighted e^{−Δ/2} by their totals' excess Δ over the solution's (:func:`mixture_moments`), so
-the covariance covers the competitive alternatives; predicted to ``t_s`` with F and Q; plus, on the position, the
-*consider* covariance of the biases no filter averages (``receiver_position_bias_sigma_m``,
-``clock_offset_sigma_s``: one fix's error from them, as the cascade adds it; with three
-receivers they are not observable — see the cascade's notes — so they are not states).
+the covariance covers the competitive alternatives; predicted to ``t_s`` with F and Q; plus,
+on the position, the *consider* covariance of the biases no filter averages
+(``receiver_position_bias_sigma_m``, ``clock_offset_sigma_s``: one fix's error from them, as the
+cascade adds it; with three receivers they are not observable — see the cascade's notes — so
+they are not states).
 ``valid`` once the window holds ``min_pings`` pings, the solver converged, √trace of the
 position covariance ≤ ``max_position_sigma_m``, the speed ≤ ``max_speed_mps`` and at most
 ``max_late_fraction`` of the window's arrivals are flagged — and, for a new track (until its
@@ -596,8 +597,8 @@ class _Problem:
         self.t_s = t = tau + z0[4::_STATE] / c
         self.prior_mean, self.prior_root = prior_mean, prior_root
         dtau = tau[1:] - tau[:-1]
-        whole, interval = _whole_intervals(dtau, period_s)
-        intervals = np.flatnonzero(interval)
+        whole, paired = _whole_intervals(dtau, period_s)
+        intervals = np.flatnonzero(paired)
         # row layout: arrivals, motion (4 per step), speed (1 per ping), burst intervals (1 per
         # pair of steps whose intervals are known), prior (4)
         self.row_motion = n_a
@@ -608,12 +609,13 @@ class _Problem:
         base = R * K + 4 * (K - 1) + K  # the function's first interval row
         self._rows = np.concatenate([slot, np.arange(R * K, base), base + intervals,
                                      base + max(K - 2, 0) + np.arange(4)])
+        # in the order of the residual function's scalars (window_residuals._SCALARS)
         scalars = np.array([1.0 / config.range_sigma_m, self.epsilon, float(robust),
                             config.maneuver_psd / config.process_noise_psd, config.maneuver_probability,
                             config.maneuver_huber, config.max_speed_mps, config.speed_limit_sigma_mps,
                             config.process_noise_psd, c, config.burst_sigma_s])
         self._evaluator = ResidualEvaluator(K, R, config.motion_loss, pack_parameters(
-            K, R, arrivals, np.maximum(t[1:] - t[:-1], 1e-3), dtau, whole, interval, prior_mean, prior_root, scalars))
+            K, R, arrivals, np.maximum(t[1:] - t[:-1], 1e-3), dtau, whole, paired, prior_mean, prior_root, scalars))
         self._z = None
 
     def _evaluate(self, z: np.ndarray):

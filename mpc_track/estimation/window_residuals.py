@@ -32,19 +32,19 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-__all__ = ["SCALARS", "ResidualEvaluator", "pack_parameters", "residual_function"]
+__all__ = ["ResidualEvaluator", "pack_parameters", "residual_function"]
 
 _STATE = 5
 _LINEAR_BELOW = 1e-4  # ψ_M(a) = a/√(1 + ε) + O(a³) for 0 < a below this (the log form cancels there)
 _SPEED_FLOOR = 1e-30  # |v| = √(v·v + this): differentiable at v = 0 (the start of every new ping's step)
 # scalars at the end of p
-SCALARS = ("inv_sigma", "epsilon", "robust", "ratio", "probability", "kappa", "max_speed", "speed_sigma",
-           "process_noise_psd", "sound_speed", "burst_sigma")
+_SCALARS = ("inv_sigma", "epsilon", "robust", "ratio", "probability", "kappa", "max_speed", "speed_sigma",
+            "process_noise_psd", "sound_speed", "burst_sigma")
 
 
 def _sizes(K: int, R: int) -> dict[str, int]:
     return {"y": R * K, "mask": R * K, "sx": R * K, "sy": R * K, "h2": R * K, "dt": K - 1, "dtau": K - 1,
-            "n": K - 1, "interval": max(K - 2, 0), "prior_mean": 4, "prior_root": 16, "scalars": len(SCALARS)}
+            "n": K - 1, "interval": max(K - 2, 0), "prior_mean": 4, "prior_root": 16, "scalars": len(_SCALARS)}
 
 
 def _whitened_step(x0, x1, dt, q):
@@ -53,13 +53,10 @@ def _whitened_step(x0, x1, dt, q):
     [[1/a, 0], [−√3/a, 2/√(qΔt)]], a = √(qΔt³/3))."""
     a = ca.sqrt(q * dt**3 / 3.0)
     position, cross, velocity = 1.0 / a, -np.sqrt(3.0) / a, 2.0 / ca.sqrt(q * dt)
-    u = []
-    for p in (0, 1):
-        moved = x1[p] - x0[p]
-        u.append(position * (moved - dt * x0[p + 2]))
-    for p in (0, 1):
-        u.append(cross * (x1[p] - x0[p]) + velocity * x1[p + 2] - (cross * dt + velocity) * x0[p + 2])
-    return ca.vertcat(*u)
+    moved = [x1[p] - x0[p] for p in (0, 1)]  # per axis; the state is (e, n, v_e, v_n)
+    positions = [position * (moved[p] - dt * x0[p + 2]) for p in (0, 1)]
+    velocities = [cross * moved[p] + velocity * x1[p + 2] - (cross * dt + velocity) * x0[p + 2] for p in (0, 1)]
+    return ca.vertcat(*positions, *velocities)
 
 
 def _late_only(a, epsilon):
@@ -102,7 +99,7 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
     for name, size in sizes.items():
         part[name], at = p[at:at + size], at + size
     inv_sigma, epsilon, robust, ratio, probability, kappa, max_speed, speed_sigma, q, c, burst_sigma = (
-        part["scalars"][i] for i in range(len(SCALARS)))
+        part["scalars"][i] for i in range(len(_SCALARS)))
     Z = ca.reshape(z, _STATE, K)  # column k: (x, y, v_x, v_y, e) of ping k
     arrivals = []
     for j in range(R * K):
@@ -147,7 +144,7 @@ def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: 
     model; ``dtau`` (K − 1,) s the gaps between the pings' first arrivals, ``n`` (K − 1,) the
     whole burst intervals in them (≥ 1) and ``interval`` (K − 2,) 1 where a pair of steps has a
     burst-interval row, else 0; ``prior_mean`` (4,) and ``prior_root`` (4, 4) the arrival cost;
-    ``scalars`` (len(SCALARS),) in the order of ``SCALARS``.
+    ``scalars`` (len(_SCALARS),) in the order of ``_SCALARS``.
     """
     return np.concatenate([arrivals.ravel(), dt, dtau, n, interval, prior_mean, prior_root.ravel(), scalars])
 
