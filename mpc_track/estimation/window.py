@@ -148,7 +148,15 @@ the covariance covers the competitive alternatives; predicted to ``t_s`` with F 
 on the position, the *consider* covariance of the biases no filter averages
 (``receiver_position_bias_sigma_m``, ``clock_offset_sigma_s``: one fix's error from them, as the
 cascade adds it; with three receivers they are not observable — see the cascade's notes — so
-they are not states).
+they are not states). The stable interval does not change that: it gives each three-receiver
+ping one redundant range, but a receiver's constant range bias (its clock offset, its GPS
+error along the line to the tag) is still explained exactly by one emission offset common to
+the pings and a shifted position, for as long as the geometry stays — and keeping the tag in
+the middle of the boats is the formation's job. A 2 ms offset on one receiver of the test
+triangle leaves a track 2.0 m off with no misfit at all; a fourth receiver leaves 0.6 σ² of
+misfit per ping (the tests). In the simulator's runs with that offset (benchmarks/robustness.py)
+the per-receiver means of the final arrival residuals are 0.004, 0.006 and −0.003 m (± 0.15)
+against the 3 m of range it adds, so no smoother over the run can remove it either.
 ``valid`` once the window holds ``min_pings`` pings, the solver converged, √trace of the
 position covariance ≤ ``max_position_sigma_m``, the speed ≤ ``max_speed_mps`` and at most
 ``max_late_fraction`` of the window's arrivals are flagged — and, for a new track (until its

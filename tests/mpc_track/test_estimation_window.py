@@ -512,3 +512,54 @@ def test_multipath_20_percent_the_window_beats_the_cascade():
     cascade = [_scenario_run("cascade", seed, channel=channel)[1] for seed in range(3)]
     assert np.median([e["rmse"] for e in window]) < np.median([e["rmse"] for e in cascade])
     assert max(e["max"] for e in window) < 60.0
+
+
+def _at_rest_detections(k, receivers, offsets_s):
+    """Ping k of a tag at rest at X0 (emitted at 8 k + 0.3 s), exact TOAs read by receiver
+    clocks ``offsets_s`` (s) fast."""
+    rho = np.sqrt(np.sum((receivers - X0) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
+    return [Detection(i, 8.0 * k + 0.3 + rho[i] / C_MPS + offsets_s[i], receivers[i].copy(), 7, DEPTH_M)
+            for i in range(len(receivers))]
+
+
+def _absorbed_position(receivers, offsets_s):
+    """Where three ranges from a common emission offset δ put the tag when receiver i's clock is
+    off by o_i: ρ_i(x') + δ = ρ_i(X0) + c o_i, solved by scipy's fsolve (3 equations, x' and δ)."""
+    from scipy.optimize import fsolve
+
+    h2 = (DEPTH_M - RECEIVER_DEPTH_M) ** 2
+
+    def ranges(x):
+        return np.sqrt(np.sum((receivers - x) ** 2, axis=1) + h2)
+
+    target = ranges(X0) + C_MPS * np.asarray(offsets_s)
+    solution = fsolve(lambda u: ranges(u[:2]) + u[2] - target, np.r_[X0, 0.0], xtol=1e-13)
+    return solution[:2]
+
+
+def test_a_clock_offset_is_absorbed_with_three_receivers_and_shows_with_a_fourth():
+    """A constant 2 ms offset on receiver 1 (3 m of range), the tag at rest (the formation keeps
+    the tag where it is among the boats: the geometry does not change). With the stable
+    interval every three-receiver ping has one redundant range, yet a constant emission
+    offset and a shifted position explain it exactly: the window sits at that closed-form
+    point (a second solver's) with no misfit and nothing flagged, 2.0 m off: not observable
+    (the reason it is a consider covariance, not a state). A fourth receiver leaves a misfit
+    (0.6 σ² per ping here) that no position and emission time remove."""
+    offsets = [0.0, 0.002, 0.0]
+    config = WindowConfig(window_pings=8, burst_interval_s=8.0, **FLAT)
+    estimator = WindowEstimator(config)
+    for k in range(12):
+        e = estimator.update(8.0 * k + 1.0, _at_rest_detections(k, RECEIVERS, offsets))
+    absorbed = _absorbed_position(RECEIVERS, offsets)
+    bias = absorbed - X0
+    assert 1.5 < np.hypot(*bias) < 3.0
+    np.testing.assert_allclose(e.position, absorbed, atol=1e-4)
+    problem = estimator._solution.problem
+    assert float(problem.a @ problem.a) < 1e-8 and e.info["late_in_window"] == 0
+
+    four = np.vstack([RECEIVERS, [[5.0, -70.0]]])
+    estimator = WindowEstimator(config)
+    for k in range(12):
+        e = estimator.update(8.0 * k + 1.0, _at_rest_detections(k, four, offsets + [0.0]))
+    problem = estimator._solution.problem
+    assert float(problem.a @ problem.a) / problem.K > 0.2  # per ping, in units of σ²
