@@ -143,20 +143,13 @@ solution (robust weights included: a flagged arrival contributes ψ'² ≈ 0) ma
 it — (JᵀJ)⁻¹'s block — times the variance factor: the window's, or, when the newest ping's own
 rows misfit significantly (a burst the motion model resists), theirs; with hypotheses, the
 moments of the mixture of the solution and the hypotheses (each its newest state and block),
-weighted e^{−Δ/2} by their totals' excess Δ over the solution's (:func:`mixture_moments`), so
-the covariance covers the competitive alternatives; predicted to ``t_s`` with F and Q; plus,
+the mean weighted e^{−Δ/2} by their totals' excess Δ over the solution's, the covariance about
+it e^{−Δ/(2T)} with T = 4 (``_HYPOTHESIS_TEMPERATURE``; :func:`mixture_moments`), so the
+covariance covers the competitive alternatives; predicted to ``t_s`` with F and Q; plus,
 on the position, the *consider* covariance of the biases no filter averages
 (``receiver_position_bias_sigma_m``, ``clock_offset_sigma_s``: one fix's error from them, as the
 cascade adds it; with three receivers they are not observable — see the cascade's notes — so
-they are not states). The stable interval does not change that: it gives each three-receiver
-ping one redundant range, but a receiver's constant range bias (its clock offset, its GPS
-error along the line to the tag) is still explained exactly by one emission offset common to
-the pings and a shifted position, for as long as the geometry stays — and keeping the tag in
-the middle of the boats is the formation's job. A 2 ms offset on one receiver of the test
-triangle leaves a track 2.0 m off with no misfit at all; a fourth receiver leaves 0.6 σ² of
-misfit per ping (the tests). In the simulator's runs with that offset (benchmarks/robustness.py)
-the per-receiver means of the final arrival residuals are 0.004, 0.006 and −0.003 m (± 0.15)
-against the 3 m of range it adds, so no smoother over the run can remove it either.
+they are not states).
 ``valid`` once the window holds ``min_pings`` pings, the solver converged, √trace of the
 position covariance ≤ ``max_position_sigma_m``, the speed ≤ ``max_speed_mps`` and at most
 ``max_late_fraction`` of the window's arrivals are flagged — and, for a new track (until its
@@ -171,6 +164,27 @@ ping heard by three receivers there is no estimate (nan, inf covariance); afterw
 invalid estimate
 still carries the window's position and its covariance, which the tracker uses to move the
 formation while the track is re-confirmed.
+
+Clock offsets with the interval. The stable burst interval does not make them observable: it
+gives each three-receiver ping one redundant range, but a receiver's constant range bias (its clock offset, its GPS
+error along the line to the tag) is still explained exactly by one emission offset common to
+the pings and a shifted position, for as long as the geometry stays — and keeping the tag in
+the middle of the boats is the formation's job. A 2 ms offset on one receiver of the test
+triangle leaves a track 2.0 m off with no misfit at all; a fourth receiver leaves 0.6 σ² of
+misfit per ping (the tests). In the simulator's runs with that offset (benchmarks/robustness.py)
+the per-receiver means of the final arrival residuals are 0.004, 0.006 and −0.003 m (± 0.15)
+against the 3 m of range it adds, so no smoother over the run can remove it either.
+
+The hypotheses' temperature. Δ compares two explanations of the same arrivals (a turn against late
+arrivals, one root against the other) through priors that are themselves guesses (the
+multipath rate, the manoeuvre rate), so as an exact log-likelihood ratio it makes the mixture
+too sure. With e^{−Δ/2} for the covariance too, harsh water with random tag intervals had
+4.3 % of valid estimates outside 3σ; with T = 2, 4, 8 and ∞ (equal weights) 2.8, 2.0, 1.5
+and 1.45 % (20 seeds). The erratic fish 0.79 → 0.42 %, paper-r50-harsh 0.57 → 0.38 %,
+multipath 20 % 0.49 → 0.37 %, with their estimates unchanged seed by seed (maxima and RMSEs),
+as the mean keeps its weights; with random intervals the closed loop moves one seed of 20
+(max 61 → 65 m). Tempering the mean too cost RMSE: harsh 4.12 → 4.18 m, multipath 20 %
+2.33 → 2.44 m.
 
 Shapes: positions (2,), states (4,) (east, north, v_east, v_north), covariances (4, 4).
 Units: metres ENU, seconds, m/s. Bad input raises :class:`~mpc_track.errors.EstimationError`.
@@ -219,6 +233,8 @@ _CONFIRM_GATE = float(chi2.ppf(0.99, 2))
 # the 95th percentile of χ²(2)/2 under the model, and only with this much redundancy
 _LOCAL_SIGNIFICANT = 3.0
 _LOCAL_MIN_REDUNDANCY = 0.5
+# the hypotheses' cost excess read as less decisive for the covariance (module notes, "Estimate")
+_HYPOTHESIS_TEMPERATURE = 4.0
 
 
 @dataclass(frozen=True)
@@ -723,7 +739,8 @@ def _newest_position(z: np.ndarray) -> np.ndarray:
     return z[len(z) - _STATE:len(z) - _STATE + 2]
 
 
-def mixture_moments(weights: np.ndarray, means: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def mixture_moments(weights: np.ndarray, means: np.ndarray, covariances: np.ndarray,
+                    spread_weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Mean (d,) and covariance (d, d) of a Gaussian mixture (moment matching).
 
     Parameters
@@ -732,18 +749,23 @@ def mixture_moments(weights: np.ndarray, means: np.ndarray, covariances: np.ndar
         Non-negative component weights (normalised here).
     means : ndarray (n, d)
     covariances : ndarray (n, d, d)
+    spread_weights : ndarray (n,), optional
+        Weights v for the covariance (normalised here); default ``weights``.
 
     Returns
     -------
     (mean, covariance)
-        μ = Σ w_i μ_i and P = Σ w_i (P_i + (μ_i − μ)(μ_i − μ)ᵀ): the moments of the mixture.
+        μ = Σ w_i μ_i and P = Σ v_i (P_i + (μ_i − μ)(μ_i − μ)ᵀ): with v = w the moments of the
+        mixture; with flatter v, a covariance about the same mean that gives the less likely
+        components more room.
     """
     w = np.asarray(weights, float)
     w = w / w.sum()
+    v = w if spread_weights is None else np.asarray(spread_weights, float) / np.sum(spread_weights)
     means = np.asarray(means, float)
     mean = w @ means
     d = means - mean
-    P = np.einsum("i,ijk->jk", w, covariances) + np.einsum("i,ij,ik->jk", w, d, d)
+    P = np.einsum("i,ijk->jk", v, covariances) + np.einsum("i,ij,ik->jk", v, d, d)
     return mean, 0.5 * (P + P.T)
 
 
@@ -1368,20 +1390,23 @@ class WindowEstimator:
 
     def _mixture(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The newest state (4,) and covariance (4, 4) of the mixture of the chosen solution
-        (state ``x``, covariance ``P``) and the hypotheses, weighted by e^{−Δ/2} (Δ: a
-        hypothesis's whole-track cost above the chosen one's), by moment matching
-        (:func:`mixture_moments`): a covariance that covers the competitive alternatives."""
+        (state ``x``, covariance ``P``) and the hypotheses (:func:`mixture_moments`): the mean
+        weighted by e^{−Δ/2} (Δ: a hypothesis's whole-track cost above the chosen one's), the
+        covariance about it by e^{−Δ/(2T)}, T = ``_HYPOTHESIS_TEMPERATURE`` (module notes,
+        "Estimate"): a covariance that covers the competitive alternatives."""
         base = self._solution.cost + self._offset
-        weights, means, covariances = [1.0], [x], [P]
+        excess, means, covariances = [0.0], [x], [P]
         for h in self._hypotheses:
             sol = h.solution
             flagged = sol.problem.flagged(sol.z)
-            weights.append(math.exp(-0.5 * max(h.total - base, 0.0)))
+            excess.append(max(h.total - base, 0.0))
             means.append(sol.z[sol.problem.n - _STATE:sol.problem.n - 1])
             covariances.append(self._marginals(sol, [sol.problem.K - 1], flagged, newest=True)[0])
         if not np.all(np.isfinite(covariances)):
             return x, P
-        return mixture_moments(np.array(weights), np.array(means), np.array(covariances))
+        excess = np.array(excess)
+        return mixture_moments(np.exp(-0.5 * excess), np.array(means), np.array(covariances),
+                               spread_weights=np.exp(-0.5 * excess / _HYPOTHESIS_TEMPERATURE))
 
     def _marginals(self, sol: _Solution, slots, flagged: np.ndarray, newest: bool = False) -> np.ndarray:
         """The covariances (len(slots), 4, 4) of the states (x, v) of the window's pings

@@ -236,6 +236,25 @@ def test_mixture_moments_match_samples_of_the_mixture():
     np.testing.assert_allclose(P, np.cov(draws.T), rtol=0.01, atol=0.1)
 
 
+def test_spread_weights_widen_the_covariance_about_the_same_mean():
+    """Flatter weights v for the covariance (the hypotheses' temperature): the mean is still the
+    w-mixture's, the covariance the v-mixture's second moment about it (samples of the v-mixture)."""
+    rng = np.random.default_rng(6)
+    excess = np.array([0.0, 8.0])  # a hypothesis 8 above the solution: w ∝ e^(−Δ/2), v ∝ e^(−Δ/8)
+    weights, spread = np.exp(-0.5 * excess), np.exp(-0.125 * excess)
+    means = np.array([[0.0, 0.0], [30.0, -10.0]])
+    covariances = np.array([[[4.0, 1.0], [1.0, 2.0]], [[1.0, 0.0], [0.0, 9.0]]])
+    n = 400_000
+    which = rng.random(n) < spread[1] / spread.sum()
+    draws = np.where(which[:, None], rng.multivariate_normal(means[1], covariances[1], n),
+                     rng.multivariate_normal(means[0], covariances[0], n))
+    mean, P = mixture_moments(weights, means, covariances, spread_weights=spread)
+    np.testing.assert_allclose(mean, mixture_moments(weights, means, covariances)[0])
+    d = draws - mean
+    np.testing.assert_allclose(P, d.T @ d / n, rtol=0.02, atol=0.1)
+    assert np.trace(P) > 10 * np.trace(mixture_moments(weights, means, covariances)[1])
+
+
 def test_the_arrival_cost_and_its_constant_are_the_dropped_rows_least_cost():
     # linearised at a point off the optimum, the dropped rows' cost minimised over the dropped
     # state (5,) for a given next state is |R (x_1 − μ)|² + c (the Schur complement), which
