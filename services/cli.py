@@ -154,10 +154,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     smo = commands.add_parser(
         "reprocess",
-        help="smooth a recorded run's fish track (RTS smoother) and compare it with the online estimate",
-        description="Run the run's TDOA cascade over every recorded detection and an RTS smoother "
-        "back over it; write DIR/smoothed.jsonl (track with covariance) and DIR/reprocess.json "
-        "(RMSEs against DIR/truth.jsonl when present).",
+        help="smooth a recorded run's fish track and compare it with the online estimate",
+        description="Run the run's own estimator over every recorded detection as a smoother (the "
+        "window as a fixed-lag smoother, its process noise chosen by how well each candidate "
+        "predicts the fixes; the cascade with an RTS smoother back over it); write "
+        "DIR/smoothed.jsonl (track with covariance) and DIR/reprocess.json (the smoother's q, and "
+        "RMSEs against DIR/truth.jsonl when present).",
     )
     smo.add_argument("dir", metavar="RUN_DIR", help="a run directory with run.jsonl (simulate or run)")
     smo.set_defaults(handler=_reprocess)

@@ -1,13 +1,20 @@
 """mpc-track reprocess: the smoother of the run's own estimator (the window's fixed lag, the
-cascade's RTS) beats the online estimate against the truth."""
+cascade's RTS) beats the online estimate against the truth; the window smoother's choice of q
+by the predictive likelihood of the fixes (a Gaussian's density, scipy's)."""
 
 import json
 
 import numpy as np
 import pytest
+from scipy.stats import multivariate_normal
 
+from mpc_track.estimation import constant_velocity_model
+from mpc_track.estimation.crlb import tdoa_crlb
+from mpc_track.estimation.grouping import Ping
+from mpc_track.estimation.window import WindowConfig
+from mpc_track.services import reprocess
 from mpc_track.services.cli import main
-from mpc_track.services.reprocess import reprocess_directory
+from mpc_track.services.reprocess import predictive_cost, reprocess_directory
 from mpc_track.services.runlog import RunLogError
 
 
@@ -33,3 +40,47 @@ def test_the_smoothed_track_is_closer_to_the_truth_than_the_online_one(run_dir, 
 def test_a_directory_without_a_run_log_is_refused(tmp_path):
     with pytest.raises(RunLogError, match="no run.jsonl"):
         reprocess_directory(tmp_path)
+
+
+def test_the_default_fish_keeps_the_runs_process_noise(run_dir):
+    result = reprocess_directory(run_dir)
+    header = json.loads((run_dir / "run.jsonl").read_text().splitlines()[0])
+    q = header["tracker"][header["tracker"]["estimator"]]["process_noise_psd"]
+    assert result["smoother_process_noise_psd"] == pytest.approx(q)
+
+
+def test_an_erratic_fish_gets_a_larger_process_noise_that_smooths_better(tmp_path, monkeypatch):
+    """The erratic fish's bursts were not what the online q was sized for: the predictive cost
+    picks 3 × q, and its smoothed track is closer to the truth than the run's q gives."""
+    assert main(["simulate", "--scenario", "paper-r50", "--duration", "700", "--seed", "4", "--target", "erratic-fish",
+                 "--out", str(tmp_path), "--no-progress"]) == 0
+    chosen = reprocess_directory(tmp_path)
+    assert chosen["smoother_process_noise_psd"] == pytest.approx(0.006)
+    costs = chosen["predictive_costs"]
+    assert costs["0.006"] == min(costs.values()) and set(costs) == {"0.002", "0.006", "0.02"}
+    monkeypatch.setattr(reprocess, "SMOOTHER_Q_FACTORS", (1.0,))
+    fixed = reprocess_directory(tmp_path)
+    assert fixed["smoother_process_noise_psd"] == pytest.approx(0.002)
+    assert chosen["rmse_smoothed_m"] < 0.95 * fixed["rmse_smoothed_m"]  # 2.16 against 2.43 m
+
+
+def test_the_predictive_cost_is_the_fixs_gaussian_density_with_a_cap():
+    """½ dᵀS⁻¹d + ½ ln det S = −ln N(fix; prediction, S) − ln 2π, S the CV prediction's
+    covariance plus the single-ping bound at the fix (exact TOAs: the fix is the truth)."""
+    receivers = np.array([[-40.0, -25.0], [45.0, -20.0], [0.0, 50.0]])
+    truth, depth, config = np.array([3.0, 4.0]), 2.0, WindowConfig()
+    c = config.sound_speed_mps
+    rho = np.sqrt(np.sum((receivers - truth) ** 2, axis=1) + (depth - config.receiver_depth_m) ** 2)
+    ping = Ping(receivers, 100.0 + rho / c, np.arange(3), 7, depth)
+    x0, P0 = np.array([-1.0, 2.0, 0.3, 0.1]), np.diag([2.0, 3.0, 0.04, 0.05])
+    t0 = 90.0
+    F, Q = constant_velocity_model(float(np.min(ping.toa_s)) - t0, config.process_noise_psd)
+    S = (F @ P0 @ F.T + Q)[:2, :2] + tdoa_crlb(truth, receivers, depth, receiver_depth_m=config.receiver_depth_m,
+                                               sound_speed_mps=c, toa_sigma_s=config.toa_sigma_s,
+                                               receiver_position_sigma_m=config.receiver_position_sigma_m)
+    expected = -multivariate_normal((F @ x0)[:2], S).logpdf(truth) - np.log(2 * np.pi)
+    assert predictive_cost(ping, (t0, x0, P0), config) == pytest.approx(expected, rel=1e-6)
+    far = np.array([300.0, 0.0, 0.0, 0.0])  # > 4σ off: the cap, not the distance
+    capped = predictive_cost(ping, (t0, far, P0), config)
+    assert capped == pytest.approx(8.0 + 0.5 * np.log(np.linalg.det(S)), rel=1e-3)
+    assert predictive_cost(Ping(receivers[:2], ping.toa_s[:2], np.arange(2), 7, depth), (t0, x0, P0), config) is None
