@@ -18,8 +18,9 @@ detections again, smoothing as it goes:
   so a fix bent by multipath counts as an outlier, not as evidence for a larger q). A fish
   sized to q keeps q (the default channel, 5 of 5 seeds); an erratic one, whose bursts the
   online q was not sized for, picks 3 × (4 of 5) or 10 × (1 of 5), which took its smoothed
-  RMSE from 0.86 to 0.75 × the online one (10 seeds). The passes cost the reprocessing 3 × the
-  time; the online run is not changed (its q stays the one it was configured with).
+  RMSE from 0.84 to 0.72 × the online one (benchmarks/robustness.py --smooth, 20 seeds; the
+  other conditions kept their ratios). The passes cost the reprocessing 3 × the time; the
+  online run is not changed (its q stays the one it was configured with).
 - **cascade** (:class:`~mpc_track.estimation.TdoaCascade`): stage 3's posterior at every ping,
   and filterpy's Rauch–Tung–Striebel smoother backwards over it, segment by segment (a
   restart of the filters starts a new segment: the smoother must not pull one track into
