@@ -47,6 +47,7 @@ from filterpy.kalman import rts_smoother
 from mpc_track.config import TrackerConfig
 from mpc_track.errors import ConfigError, EstimationError
 from mpc_track.estimation import TdoaCascade, WindowEstimator, constant_velocity_model
+from mpc_track.estimation.crlb import BiasConsider
 from mpc_track.estimation.grouping import Ping, pings_of_tag
 from mpc_track.estimation.tdoa import solve_fix
 from mpc_track.estimation.window import WindowConfig
@@ -59,6 +60,7 @@ __all__ = ["SMOOTHER_Q_FACTORS", "SmoothedTrack", "predictive_cost", "reprocess_
 #: the window smoother's candidate process noises, as multiples of the run's q (module notes)
 SMOOTHER_Q_FACTORS = (1.0, 3.0, 10.0)
 _PREDICTIVE_CAP = 16.0  # a fix more than 4σ off its prediction counts as this
+_CHI2_2_3SIGMA = 11.829  # χ²(2) at the 3σ probability 0.9973
 
 
 @dataclass(frozen=True)
@@ -93,6 +95,7 @@ def smooth_run(run_log: str | Path) -> SmoothedTrack:
         out_x, out_P, q, costs = _smooth_window(config, samples, t)
     else:
         (out_x, out_P), q, costs = _smooth_cascade(config, samples, t), config.cascade.process_noise_psd, {}
+    _add_consider(out_x, out_P, samples, config.window if config.estimator == "window" else config.cascade)
     online = np.array([r["estimate"]["position"] if r["estimate"]["position"] is not None else [np.nan] * 2
                        for r in samples], float).reshape(-1, 2)
     return SmoothedTrack(t, out_x[:, :2], out_x[:, 2:], out_P, online, q, costs)
@@ -100,6 +103,24 @@ def smooth_run(run_log: str | Path) -> SmoothedTrack:
 
 def _detections(record: dict) -> list:
     return [detection_from_dict(d) for d in record["detections"]]
+
+
+def _add_consider(out_x: np.ndarray, out_P: np.ndarray, samples: list[dict], estimator_config) -> None:
+    """Add to each smoothed position covariance the *consider* covariance of the biases the
+    run's estimator adds to its estimate (``receiver_position_bias_sigma_m``,
+    ``clock_offset_sigma_s``: what they do to one fix of the sample's receivers, the last
+    three-receiver geometry for a sample with fewer): smoothing averages no bias either
+    (a receiver's 2 ms clock offset left 22 % of the smoothed samples outside 3σ without it)."""
+    consider = BiasConsider(estimator_config.receiver_position_bias_sigma_m, estimator_config.clock_offset_sigma_s,
+                            estimator_config.sound_speed_mps)
+    h = 0.0
+    for k, record in enumerate(samples):
+        heard = {d["receiver_id"]: d for d in record["detections"]}
+        receivers = np.array([d["receiver_position"] for d in heard.values()], float).reshape(-1, 2)
+        if heard:
+            h = float(next(iter(heard.values()))["depth_m"]) - estimator_config.receiver_depth_m
+        if np.all(np.isfinite(out_x[k])):
+            out_P[k] += consider(out_x[k, :2], receivers if len(receivers) >= 3 else None, h)
 
 
 def _carried(t_s: float, t_ping: float, x: np.ndarray, P: np.ndarray, psd: float) -> tuple[np.ndarray, np.ndarray]:
@@ -217,7 +238,8 @@ def reprocess_directory(directory: str | Path) -> dict:
     and return the comparison: samples with a smoothed / an online estimate, the mean
     √trace of the smoothed covariance, the smoother's q (m²/s³) and each candidate's
     predictive cost (window), and with ``truth.jsonl`` the RMSEs of both on the samples where
-    the run had a valid estimate (and the smoother's on all of its own)."""
+    the run had a valid estimate (and the smoother's on all of its own) and the fraction of
+    smoothed samples more than 3σ off the truth (χ²(2) > 11.83)."""
     directory = Path(directory)
     run_log = directory / "run.jsonl"
     if not run_log.is_file():
@@ -251,5 +273,9 @@ def reprocess_directory(directory: str | Path) -> dict:
         })
         if result["rmse_online_m"]:
             result["smoothed_over_online"] = result["rmse_smoothed_m"] / result["rmse_online_m"]
+        scored = np.flatnonzero(smoothed & keep)
+        errors = track.position[scored] - target[scored]
+        nees = np.einsum("ki,ki->k", errors, np.linalg.solve(track.covariance[scored], errors[:, :, None])[:, :, 0])
+        result["smoothed_outside_3sigma_fraction"] = float(np.mean(nees > _CHI2_2_3SIGMA)) if scored.size else None
     (directory / "reprocess.json").write_text(json.dumps(result, indent=2))
     return result

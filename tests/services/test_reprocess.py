@@ -84,3 +84,35 @@ def test_the_predictive_cost_is_the_fixs_gaussian_density_with_a_cap():
     capped = predictive_cost(ping, (t0, far, P0), config)
     assert capped == pytest.approx(8.0 + 0.5 * np.log(np.linalg.det(S)), rel=1e-3)
     assert predictive_cost(Ping(receivers[:2], ping.toa_s[:2], np.arange(2), 7, depth), (t0, x0, P0), config) is None
+
+
+def test_the_smoothed_covariance_carries_the_biases_consider_term(tmp_path, monkeypatch):
+    """A receiver's 2 ms clock offset is a bias no smoother removes (three boats): the smoothed
+    covariance adds what it does to one fix of the sample's receivers (BiasConsider), as the
+    online estimate does; without that term the smoothed track is overconfident."""
+    from mpc_track.estimation.crlb import BiasConsider
+
+    assert main(["simulate", "--scenario", "paper-r50", "--duration", "300", "--seed", "3", "--clock-offset", "0,0.002",
+                 "--out", str(tmp_path), "--no-progress"]) == 0
+    honest = reprocess_directory(tmp_path)
+    with_bias = [json.loads(line) for line in (tmp_path / "smoothed.jsonl").read_text().splitlines()]
+    monkeypatch.setattr(reprocess, "_add_consider", lambda *args: None)
+    bare = reprocess_directory(tmp_path)
+    without = [json.loads(line) for line in (tmp_path / "smoothed.jsonl").read_text().splitlines()]
+    assert honest["smoothed_outside_3sigma_fraction"] <= 0.03 < 0.1 < bare["smoothed_outside_3sigma_fraction"]
+    header, *records = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()]
+    sigma_s = header["tracker"]["window"]["clock_offset_sigma_s"]
+    assert sigma_s == pytest.approx(0.002 / np.sqrt(2))  # the rms of the offsets, as simulate tells it
+    consider = BiasConsider(0.0, sigma_s, 1500.0)
+    by_time = {r["t_s"]: r for r in records if r.get("type") == "sample"}
+    checked = 0
+    for a, b in zip(with_bias, without):
+        detections = {d["receiver_id"]: d for d in by_time[a["t_s"]]["detections"]}
+        if len(detections) < 3:
+            continue
+        receivers = np.array([d["receiver_position"] for d in detections.values()])
+        h = next(iter(detections.values()))["depth_m"] - header["tracker"]["window"]["receiver_depth_m"]
+        expected = consider(np.array(a["position"]), receivers, h)
+        np.testing.assert_allclose(np.array(a["covariance"]) - np.array(b["covariance"]), expected, rtol=1e-9)
+        checked += 1
+    assert checked > 10
