@@ -385,7 +385,8 @@ def _reprocess(args) -> int:
 
     result = reprocess_directory(args.dir)
     line = (f"{args.dir}: {result['smoothed_samples']} of {result['samples']} samples smoothed "
-            f"(mean sigma {result['smoothed_sigma_m_mean'] or float('nan'):.2f} m)")
+            f"(mean sigma {result['smoothed_sigma_m_mean'] or float('nan'):.2f} m, "
+            f"process noise {result['smoother_process_noise_psd']:g} m^2/s^3)")
     if result.get("rmse_online_m") is not None:
         line += (f"; RMSE online {result['rmse_online_m']:.2f} m, smoothed {result['rmse_smoothed_m']:.2f} m "
                  f"(x{result['smoothed_over_online']:.2f})")

@@ -28,8 +28,9 @@ def run_dir(request, tmp_path_factory):
 
 def test_the_smoothed_track_is_closer_to_the_truth_than_the_online_one(run_dir, capsys):
     assert main(["reprocess", str(run_dir)]) == 0
-    assert "smoothed" in capsys.readouterr().out
+    out = capsys.readouterr().out
     result = json.loads((run_dir / "reprocess.json").read_text())
+    assert "smoothed" in out and f"process noise {result['smoother_process_noise_psd']:g} m^2/s^3" in out
     assert result["rmse_smoothed_m"] <= 0.8 * result["rmse_online_m"]
     rows = [json.loads(line) for line in (run_dir / "smoothed.jsonl").read_text().splitlines()]
     assert len(rows) == result["smoothed_samples"] > 0.9 * result["samples"]
