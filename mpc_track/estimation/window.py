@@ -166,25 +166,25 @@ still carries the window's position and its covariance, which the tracker uses t
 formation while the track is re-confirmed.
 
 Clock offsets with the interval. The stable burst interval does not make them observable: it
-gives each three-receiver ping one redundant range, but a receiver's constant range bias (its clock offset, its GPS
-error along the line to the tag) is still explained exactly by one emission offset common to
-the pings and a shifted position, for as long as the geometry stays — and keeping the tag in
-the middle of the boats is the formation's job. A 2 ms offset on one receiver of the test
-triangle leaves a track 2.0 m off with no misfit at all; a fourth receiver leaves 0.6 σ² of
-misfit per ping (the tests). In the simulator's runs with that offset (benchmarks/robustness.py)
-the per-receiver means of the final arrival residuals are 0.004, 0.006 and −0.003 m (± 0.15)
-against the 3 m of range it adds, so no smoother over the run can remove it either.
+gives each three-receiver ping one redundant range, but a receiver's constant range bias (its
+clock offset, its GPS error along the line to the tag) is still explained exactly by one
+emission offset common to the pings and a shifted position, for as long as the geometry stays —
+and keeping the tag in the middle of the boats is the formation's job. A 2 ms offset on one
+receiver of the test triangle leaves a track 2.0 m off with no misfit at all; a fourth receiver
+leaves 0.6 σ² of misfit per ping (the tests). In the simulator's runs with that offset
+(benchmarks/robustness.py) the per-receiver means of the final arrival residuals are 0.004,
+0.006 and −0.003 m (± 0.15) against the 3 m of range it adds, so no smoother over the run can
+remove it either.
 
-The hypotheses' temperature. Δ compares two explanations of the same arrivals (a turn against late
-arrivals, one root against the other) through priors that are themselves guesses (the
+The hypotheses' temperature. Δ compares two explanations of the same arrivals (a turn against
+late arrivals, one root against the other) through priors that are themselves guesses (the
 multipath rate, the manoeuvre rate), so as an exact log-likelihood ratio it makes the mixture
-too sure. With e^{−Δ/2} for the covariance too, harsh water with random tag intervals had
-4.3 % of valid estimates outside 3σ; with T = 2, 4, 8 and ∞ (equal weights) 2.8, 2.0, 1.5
-and 1.45 % (20 seeds). The erratic fish 0.79 → 0.42 %, paper-r50-harsh 0.57 → 0.38 %,
-multipath 20 % 0.49 → 0.37 %, with their estimates unchanged seed by seed (maxima and RMSEs),
-as the mean keeps its weights; with random intervals the closed loop moves one seed of 20
-(max 61 → 65 m). Tempering the mean too cost RMSE: harsh 4.12 → 4.18 m, multipath 20 %
-2.33 → 2.44 m.
+too sure. With e^{−Δ/2} for the covariance too, harsh water with random tag intervals had 4.3 %
+of valid estimates outside 3σ; with T = 2, 4, 8 and ∞ (equal weights) 2.8, 2.0, 1.5 and 1.45 %
+(20 seeds). The erratic fish 0.79 → 0.42 %, paper-r50-harsh 0.57 → 0.38 %, multipath 20 % 0.49
+→ 0.37 %, with their estimates unchanged seed by seed (maxima and RMSEs), as the mean keeps its
+weights; with random intervals the closed loop moves one seed of 20 (max 61 → 65 m). Tempering
+the mean too cost RMSE: harsh 4.12 → 4.18 m, multipath 20 % 2.33 → 2.44 m.
 
 Shapes: positions (2,), states (4,) (east, north, v_east, v_north), covariances (4, 4).
 Units: metres ENU, seconds, m/s. Bad input raises :class:`~mpc_track.errors.EstimationError`.
@@ -233,7 +233,7 @@ _CONFIRM_GATE = float(chi2.ppf(0.99, 2))
 # the 95th percentile of χ²(2)/2 under the model, and only with this much redundancy
 _LOCAL_SIGNIFICANT = 3.0
 _LOCAL_MIN_REDUNDANCY = 0.5
-# the hypotheses' cost excess read as less decisive for the covariance (module notes, "Estimate")
+# the hypotheses' cost excess read as less decisive for the covariance (module notes)
 _HYPOTHESIS_TEMPERATURE = 4.0
 
 
@@ -1392,8 +1392,8 @@ class WindowEstimator:
         """The newest state (4,) and covariance (4, 4) of the mixture of the chosen solution
         (state ``x``, covariance ``P``) and the hypotheses (:func:`mixture_moments`): the mean
         weighted by e^{−Δ/2} (Δ: a hypothesis's whole-track cost above the chosen one's), the
-        covariance about it by e^{−Δ/(2T)}, T = ``_HYPOTHESIS_TEMPERATURE`` (module notes,
-        "Estimate"): a covariance that covers the competitive alternatives."""
+        covariance about it by e^{−Δ/(2T)}, T = ``_HYPOTHESIS_TEMPERATURE`` (module notes, "The
+        hypotheses' temperature"): a covariance that covers the competitive alternatives."""
         base = self._solution.cost + self._offset
         excess, means, covariances = [0.0], [x], [P]
         for h in self._hypotheses:
