@@ -53,6 +53,7 @@ from mpc_track.estimation.tdoa import solve_fix
 from mpc_track.estimation.window import WindowConfig
 from mpc_track.services.runlog import RunLogError, detection_from_dict, read_run_log
 from mpc_track.services.scoring import record_from_run
+from mpc_track.services.simulation import CHI2_2DOF_3SIGMA, nees
 
 __all__ = ["SMOOTHER_Q_FACTORS", "SmoothedTrack", "predictive_cost", "reprocess_directory", "smooth_run"]
 
@@ -60,7 +61,6 @@ __all__ = ["SMOOTHER_Q_FACTORS", "SmoothedTrack", "predictive_cost", "reprocess_
 #: the window smoother's candidate process noises, as multiples of the run's q (module notes)
 SMOOTHER_Q_FACTORS = (1.0, 3.0, 10.0)
 _PREDICTIVE_CAP = 16.0  # a fix more than 4σ off its prediction counts as this
-_CHI2_2_3SIGMA = 11.829  # χ²(2) at the 3σ probability 0.9973
 
 
 @dataclass(frozen=True)
@@ -93,9 +93,11 @@ def smooth_run(run_log: str | Path) -> SmoothedTrack:
     t = np.array([r["t_s"] for r in samples], float)
     if config.estimator == "window":
         out_x, out_P, q, costs = _smooth_window(config, samples, t)
+        estimator_config = config.window
     else:
         (out_x, out_P), q, costs = _smooth_cascade(config, samples, t), config.cascade.process_noise_psd, {}
-    _add_consider(out_x, out_P, samples, config.window if config.estimator == "window" else config.cascade)
+        estimator_config = config.cascade
+    _add_consider(out_x, out_P, samples, estimator_config)
     online = np.array([r["estimate"]["position"] if r["estimate"]["position"] is not None else [np.nan] * 2
                        for r in samples], float).reshape(-1, 2)
     return SmoothedTrack(t, out_x[:, :2], out_x[:, 2:], out_P, online, q, costs)
@@ -239,7 +241,7 @@ def reprocess_directory(directory: str | Path) -> dict:
     √trace of the smoothed covariance, the smoother's q (m²/s³) and each candidate's
     predictive cost (window), and with ``truth.jsonl`` the RMSEs of both on the samples where
     the run had a valid estimate (and the smoother's on all of its own) and the fraction of
-    smoothed samples more than 3σ off the truth (χ²(2) > 11.83)."""
+    smoothed samples more than 3σ off the truth (χ²(2) > 11.83, as the simulator scores)."""
     directory = Path(directory)
     run_log = directory / "run.jsonl"
     if not run_log.is_file():
@@ -273,9 +275,8 @@ def reprocess_directory(directory: str | Path) -> dict:
         })
         if result["rmse_online_m"]:
             result["smoothed_over_online"] = result["rmse_smoothed_m"] / result["rmse_online_m"]
-        scored = np.flatnonzero(smoothed & keep)
-        errors = track.position[scored] - target[scored]
-        nees = np.einsum("ki,ki->k", errors, np.linalg.solve(track.covariance[scored], errors[:, :, None])[:, :, 0])
-        result["smoothed_outside_3sigma_fraction"] = float(np.mean(nees > _CHI2_2_3SIGMA)) if scored.size else None
+        scored = smoothed & keep
+        m2 = nees(track.position[scored] - target[scored], track.covariance[scored])
+        result["smoothed_outside_3sigma_fraction"] = float(np.mean(m2 > CHI2_2DOF_3SIGMA)) if m2.size else None
     (directory / "reprocess.json").write_text(json.dumps(result, indent=2))
     return result

@@ -346,7 +346,12 @@ def tracking_energy_summary(scenario: Scenario, config: SimulationConfig, record
 
 
 # χ²(2) quantile of the 3σ probability 0.9973: a 2-D error beyond it is "outside 3σ"
-_CHI2_2DOF_3SIGMA = float(-2.0 * np.log(1.0 - 0.9973002039367398))
+CHI2_2DOF_3SIGMA = float(-2.0 * np.log(1.0 - 0.9973002039367398))
+
+
+def nees(errors: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+    """eᵀP⁻¹e (k,) of errors (k, 2) m under covariances (k, 2, 2) m²: χ²(2) if they are honest."""
+    return np.einsum("ki,ki->k", errors, np.linalg.solve(covariances, errors[..., None])[..., 0])
 
 
 def estimate_in_use(record: Record) -> np.ndarray:
@@ -395,11 +400,9 @@ def estimation_scores(record: Record) -> tuple[dict, dict]:
     }
     consistency = {"nees_mean": None, "nees_median": None, "outside_3sigma_fraction": None}
     if record.estimate_covariance is not None and valid.any():
-        e = (record.estimates - record.target_at_sample)[valid]
-        P = record.estimate_covariance[valid]
-        nees = np.einsum("ki,ki->k", e, np.linalg.solve(P, e[..., None])[..., 0])
-        consistency = {"nees_mean": float(nees.mean()), "nees_median": float(np.median(nees)),
-                       "outside_3sigma_fraction": float(np.mean(nees > _CHI2_2DOF_3SIGMA))}
+        m2 = nees((record.estimates - record.target_at_sample)[valid], record.estimate_covariance[valid])
+        consistency = {"nees_mean": float(m2.mean()), "nees_median": float(np.median(m2)),
+                       "outside_3sigma_fraction": float(np.mean(m2 > CHI2_2DOF_3SIGMA))}
     return errors, consistency
 
 
