@@ -43,15 +43,22 @@ def _truth(t_s):
     return X0 + V0 * t_s
 
 
+def _heard(x, t_e, receivers=RECEIVERS, delays_s=()):
+    """Exact detections of a tag at ``x`` (2,) m emitting at ``t_e`` s, by every receiver, each
+    arrival ``delays_s[i]`` s later where given (multipath, a clock offset)."""
+    rho = np.sqrt(np.sum((receivers - x) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
+    delays = np.zeros(len(receivers))
+    delays[:len(delays_s)] = delays_s
+    return [Detection(i, t_e + rho[i] / C_MPS + delays[i], receivers[i].copy(), 7, DEPTH_M)
+            for i in range(len(receivers))]
+
+
 def _exact_detections(k, late_s=None):
     """Ping k (emitted at 8 k + 0.3 s) heard by the three receivers with exact TOAs; ``late_s``
     {receiver id: delay s} makes arrivals late."""
     t_e = 8.0 * k + 0.3
-    x = _truth(t_e)
-    rho = np.sqrt(np.sum((RECEIVERS - x) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
     late_s = late_s or {}
-    return [Detection(i, t_e + rho[i] / C_MPS + late_s.get(i, 0.0), RECEIVERS[i].copy(), 7, DEPTH_M)
-            for i in range(3)]
+    return _heard(_truth(t_e), t_e, delays_s=[late_s.get(i, 0.0) for i in range(3)])
 
 
 def _run(estimator, n, late=lambda k: None):
@@ -286,8 +293,7 @@ def _mirror_detections(k):
     roots and the one nearest the receivers' centroid is the mirror, ~115 m off."""
     t_e = 8.0 * k + 0.3
     x = np.array([-150.0, -120.0]) + np.array([0.0, 0.6]) * t_e
-    rho = np.sqrt(np.sum((RECEIVERS - x) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
-    return x, [Detection(i, t_e + rho[i] / C_MPS, RECEIVERS[i].copy(), 7, DEPTH_M) for i in range(3)]
+    return x, _heard(x, t_e)
 
 
 def test_a_mirror_root_track_loses_to_the_true_one_and_the_covariance_covers_both_meanwhile():
@@ -331,9 +337,7 @@ def _approaching_detections(k):
     """A target coming in from 150 m outside the receivers' triangle at 0.75 m/s: its fixes'
     mirror roots compete, and the mixture's covariance covers them, for some 17 pings."""
     t_e = 8.0 * k + 0.3
-    x = np.array([-120.0, -90.0]) + np.array([0.6, 0.45]) * t_e
-    rho = np.sqrt(np.sum((RECEIVERS - x) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
-    return [Detection(i, t_e + rho[i] / C_MPS, RECEIVERS[i].copy(), 7, DEPTH_M) for i in range(3)]
+    return _heard(np.array([-120.0, -90.0]) + np.array([0.6, 0.45]) * t_e, t_e)
 
 
 def test_a_new_track_is_not_confirmed_beyond_confirm_sigma():
@@ -355,9 +359,7 @@ def test_a_new_track_is_not_confirmed_beyond_confirm_sigma():
 def _burst_detections(k, offset_m):
     """Ping k of ``_exact_detections`` with the target ``offset_m`` (2,) off its track."""
     t_e = 8.0 * k + 0.3
-    x = _truth(t_e) + np.asarray(offset_m, float)
-    rho = np.sqrt(np.sum((RECEIVERS - x) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
-    return [Detection(i, t_e + rho[i] / C_MPS, RECEIVERS[i].copy(), 7, DEPTH_M) for i in range(3)]
+    return _heard(_truth(t_e) + np.asarray(offset_m, float), t_e)
 
 
 def _local_factor_by_hat_matrix(problem, z, flagged):
@@ -421,8 +423,7 @@ def test_a_stable_burst_interval_identifies_a_late_arrival_of_a_two_receiver_pin
 
 def _detections_of_a_tag(k, period_s):
     t_e = period_s * k + 0.3
-    rho = np.sqrt(np.sum((RECEIVERS - _truth(t_e)) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
-    return [Detection(i, t_e + rho[i] / C_MPS, RECEIVERS[i].copy(), 7, DEPTH_M) for i in range(3)]
+    return _heard(_truth(t_e), t_e)
 
 
 def test_the_burst_interval_needs_a_stable_period_not_an_exact_one():
@@ -536,9 +537,7 @@ def test_multipath_20_percent_the_window_beats_the_cascade():
 def _at_rest_detections(k, receivers, offsets_s):
     """Ping k of a tag at rest at X0 (emitted at 8 k + 0.3 s), exact TOAs read by receiver
     clocks ``offsets_s`` (s) fast."""
-    rho = np.sqrt(np.sum((receivers - X0) ** 2, axis=1) + (DEPTH_M - RECEIVER_DEPTH_M) ** 2)
-    return [Detection(i, 8.0 * k + 0.3 + rho[i] / C_MPS + offsets_s[i], receivers[i].copy(), 7, DEPTH_M)
-            for i in range(len(receivers))]
+    return _heard(X0, 8.0 * k + 0.3, receivers, offsets_s)
 
 
 def _absorbed_position(receivers, offsets_s):
