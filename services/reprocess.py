@@ -140,6 +140,12 @@ def predictive_cost(ping: Ping, state: tuple[float, np.ndarray, np.ndarray], con
     predicted position covariance plus the fix's. None for a ping of fewer than three
     receivers or without a fix.
     """
+    fixes = _ping_fixes(ping, config)
+    return None if fixes is None else _predictive_term(*fixes, state, config.process_noise_psd)
+
+
+def _ping_fixes(ping: Ping, config: WindowConfig):
+    """(first arrival s, fix candidates) of a ping heard by three receivers or more; else None."""
     if len(ping.toa_s) < 3:
         return None
     c = config.sound_speed_mps
@@ -148,8 +154,13 @@ def predictive_cost(ping: Ping, state: tuple[float, np.ndarray, np.ndarray], con
                           (c * config.toa_sigma_s) ** 2, config.receiver_position_sigma_m**2)
     except EstimationError:
         return None
+    return float(np.min(ping.toa_s)), fixes
+
+
+def _predictive_term(t_s: float, fixes, state: tuple[float, np.ndarray, np.ndarray], psd: float) -> float | None:
+    """:func:`predictive_cost` of the fix candidates ``fixes`` of a ping first heard at ``t_s``."""
     t0, x0, P0 = state
-    F, Q = constant_velocity_model(float(np.min(ping.toa_s)) - t0, config.process_noise_psd)
+    F, Q = constant_velocity_model(t_s - t0, psd)
     predicted = (F @ x0)[:2]
     fix = min(fixes, key=lambda f: float(np.sum((f.position - predicted) ** 2)), default=None)
     if fix is None:
@@ -162,19 +173,30 @@ def predictive_cost(ping: Ping, state: tuple[float, np.ndarray, np.ndarray], con
     return 0.5 * min(float(d @ np.linalg.solve(S, d)), _PREDICTIVE_CAP) + 0.5 * float(log_det)
 
 
-def _window_pass(config: WindowConfig, samples: list[dict]):
-    """The window over the run: the last state of each ping (serial → (t, x, P)), the samples
-    that brought a new ping (sample index → serial) and the summed :func:`predictive_cost`."""
+def _sample_fixes(detections: list[list], config: WindowConfig) -> list[list]:
+    """Per sample, the (first arrival, fix candidates) of each of its pings of the tracked tag
+    (:func:`_ping_fixes`): the same for every candidate q, so computed once."""
+    tag, out = config.tag_id, []
+    for batch in detections:
+        pings, tag, _, _ = pings_of_tag(batch, tag, config.sound_speed_mps, config.timing_slack_s)
+        out.append([fixes for ping in pings if (fixes := _ping_fixes(ping, config)) is not None])
+    return out
+
+
+def _window_pass(config: WindowConfig, samples: list[dict], detections: list[list], fixes: list[list]):
+    """The window over the run (``detections`` and ``fixes`` per sample): the last state of
+    each ping (serial → (t, x, P)), the samples that brought a new ping (sample index →
+    serial) and the summed :func:`predictive_cost`."""
     estimator = WindowEstimator(config)
     final: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
     last_of_sample: dict[int, int] = {}
-    newest, newest_state, cost, tag = -1, None, 0.0, config.tag_id
+    newest, newest_state, cost = -1, None, 0.0
     for k, record in enumerate(samples):
-        detections = _detections(record)
         if newest_state is not None:
-            pings, tag, _, _ = pings_of_tag(detections, tag, config.sound_speed_mps, config.timing_slack_s)
-            cost += sum(term for ping in pings if (term := predictive_cost(ping, newest_state, config)) is not None)
-        estimator.update(record["t_s"], detections)
+            terms = (_predictive_term(t_s, candidates, newest_state, config.process_noise_psd)
+                     for t_s, candidates in fixes[k])
+            cost += sum(term for term in terms if term is not None)
+        estimator.update(record["t_s"], detections[k])
         for serial, t_ping, x, P in estimator.window_states():
             final[serial] = (t_ping, x, P)
             if serial > newest:  # serials grow as pings join the window (in any time order)
@@ -189,7 +211,9 @@ def _smooth_window(config: TrackerConfig, samples: list[dict], t: np.ndarray):
     window = config.window
     psds = [window.process_noise_psd * f for f in SMOOTHER_Q_FACTORS
             if f == 1.0 or window.process_noise_psd * f < window.maneuver_psd]
-    passes = {q: _window_pass(replace(window, process_noise_psd=q), samples) for q in psds}
+    detections = [_detections(record) for record in samples]
+    fixes = _sample_fixes(detections, window)
+    passes = {q: _window_pass(replace(window, process_noise_psd=q), samples, detections, fixes) for q in psds}
     q = min(passes, key=lambda psd: passes[psd][2])
     final, last_of_sample, _ = passes[q]
     out_x, out_P = np.full((len(t), 4), np.nan), np.full((len(t), 2, 2), np.nan)
