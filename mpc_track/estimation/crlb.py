@@ -10,7 +10,8 @@ of the horizontal position and the bound are
 
 for any unbiased estimator from that ping alone. The same J follows from the arrival times
 with the emission time as a nuisance parameter (the Schur complement of the TOA
-information); it does not depend on the reference receiver. With three receivers at the
+information); it does not depend on the reference receiver, and :func:`fisher_kernel`
+computes it in that form (no reference, no (m−1)-square R to factor). With three receivers at the
 vertices of an equilateral triangle and the tag below its centre (horizontal range r,
 slant range ρ) J = 3r² / (2vρ²) I with v = c²σ_t² + σ_p² r²/ρ²: at the paper's r = 50 m,
 σ_t = 1 ms, σ_p = 1 m, h ≈ 0 the bound is 2.08 m (√trace).
@@ -44,12 +45,11 @@ from mpc_track.estimation.checks import as_depth, as_non_negative, as_position, 
 from mpc_track.estimation.spd import spd_factor, spd_solve
 from mpc_track.estimation.state import CvState, constant_velocity_model
 from mpc_track.estimation.tdoa import (
+    _TINY_RANGE_M,
     DEFAULT_RECEIVER_DEPTH_M,
     DEFAULT_RECEIVER_POSITION_SIGMA_M,
     DEFAULT_SOUND_SPEED_MPS,
     DEFAULT_TOA_SIGMA_S,
-    covariance_from_units,
-    model,
 )
 
 __all__ = [
@@ -66,12 +66,19 @@ _H_POSITION = np.hstack([np.eye(2), np.zeros((2, 2))])
 
 
 def fisher_kernel(x, s, h, var_range, var_pos) -> np.ndarray:
-    """Unchecked J = HᵀR⁻¹H (2, 2) of eq. (5), reference receiver 0."""
-    _, u, _, H = model(x, s, h, 0)
-    factor = spd_factor(covariance_from_units(u, 0, var_range, var_pos))
-    if factor is None:
+    """Unchecked J (2, 2) of eq. (5), in its TOA form: the Schur complement of the (x, c t_e)
+    information of independent pseudo-ranges of variance v_i = c²σ_t² + σ_p²‖u_i‖², which
+    equals HᵀR⁻¹H of the range differences for any reference (module notes) at half the
+    operations — it is evaluated every ping."""
+    diff = x - s
+    rho = np.sqrt(np.einsum("ij,ij->i", diff, diff) + h * h)
+    u = diff / np.maximum(rho, _TINY_RANGE_M)[:, None]
+    v = var_range + var_pos * np.einsum("ij,ij->i", u, u)
+    if not np.all(v > 0):
         raise EstimationError("the range-difference covariance is not positive definite (σ_t = 0 and σ_p = 0?)")
-    return H.T @ spd_solve(factor, H)
+    uw = u / v[:, None]
+    pull = uw.sum(axis=0)
+    return u.T @ uw - np.outer(pull, pull) / float(np.sum(1.0 / v))
 
 
 def single_ping_covariance(x, s, h, var_range, var_pos) -> np.ndarray:

@@ -206,7 +206,7 @@ from mpc_track.estimation.checks import as_finite, coincident_pair, collinear, s
 from mpc_track.estimation.crlb import BiasConsider, single_ping_covariance
 from mpc_track.estimation.estimate import Estimate
 from mpc_track.estimation.grouping import Ping, pings_of_tag
-from mpc_track.estimation.spd import spd_factor, spd_solve
+from mpc_track.estimation.spd import lower_solve, spd_factor, spd_solve
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
 from mpc_track.estimation.window_residuals import ResidualEvaluator, pack_parameters
@@ -608,10 +608,13 @@ class _Problem:
         counts = [len(k.ranges_m) for k in kept]
         R = max(counts)
         # the function's arrivals are padded to R per ping; `_slot` picks ours out of its rows
-        arrivals = np.zeros((5, K, R))
-        arrivals[4] = 1.0
-        for i, k in enumerate(kept):
-            arrivals[:, i, :counts[i]] = k.arrivals()
+        if min(counts) == R:  # no padding (the usual case): one copy
+            arrivals = np.stack([k.arrivals() for k in kept], axis=1)
+        else:
+            arrivals = np.zeros((5, K, R))
+            arrivals[4] = 1.0
+            for i, k in enumerate(kept):
+                arrivals[:, i, :counts[i]] = k.arrivals()
         arrivals = arrivals.reshape(5, R * K)
         self._slot = slot = np.flatnonzero(arrivals[1])
         self.ping_of = slot // R  # (n_a,)
@@ -631,7 +634,7 @@ class _Problem:
         self.row_prior = self.row_interval + len(intervals)
         self.m = self.row_prior + 4
         base = R * K + 4 * (K - 1) + K  # the function's first interval row
-        self._rows = np.concatenate([slot, np.arange(R * K, base), base + intervals,
+        rows = np.concatenate([slot, np.arange(R * K, base), base + intervals,
                                      base + max(K - 2, 0) + np.arange(4)])
         # in the order of the residual function's scalars (window_residuals._SCALARS)
         scalars = np.array([1.0 / config.range_sigma_m, self.epsilon, float(robust),
@@ -639,7 +642,8 @@ class _Problem:
                             config.maneuver_huber, config.max_speed_mps, config.speed_limit_sigma_mps,
                             config.process_noise_psd, c, config.burst_sigma_s])
         self._evaluator = ResidualEvaluator(K, R, config.motion_loss, pack_parameters(
-            K, R, arrivals, np.maximum(t[1:] - t[:-1], 1e-3), dtau, whole, paired, prior_mean, prior_root, scalars))
+            K, R, arrivals, np.maximum(t[1:] - t[:-1], 1e-3), dtau, whole, paired, prior_mean, prior_root, scalars),
+            rows)
         self._z = None
 
     def _evaluate(self, z: np.ndarray):
@@ -647,8 +651,7 @@ class _Problem:
         key = np.asarray(z, float).tobytes()  # a bytes compare: a tenth of np.array_equal's time
         if key == self._z:
             return
-        psi, jac, a, u = self._evaluator.evaluate(z)
-        self._r, self._J = psi[self._rows], jac[self._rows]  # copies: the buffers are shared
+        self._r, self._J, a, u = self._evaluator.evaluate(z)
         self._r.flags.writeable = self._J.flags.writeable = False
         self.a, self.u = a[self._slot], u.copy()
         self._z = key
@@ -692,23 +695,19 @@ class _Problem:
         rows = np.concatenate([np.flatnonzero(self.ping_of == 0), self.row_motion + np.arange(4),
                                [self.row_speed], self.row_prior + np.arange(4)])
         Js, rs = J[rows][:, :_STATE + 4], r[rows]
-        H, g = Js.T @ Js, Js.T @ rs
-        a, b = slice(0, _STATE), slice(_STATE, _STATE + 4)
-        Haa = H[a, a] + _RIDGE * np.eye(_STATE)
-        factor = spd_factor(Haa)
+        # one Cholesky L Lᵀ of the two states' information H (ridge included): its lower-right
+        # block L_bb is the root of the Schur complement Λ = H_bb − H_ba H_aa⁻¹ H_ab (state 0
+        # eliminated), and with y = L⁻¹ Jᵀr the step to state 1's minimiser is L_bb⁻ᵀ y_b and the
+        # rows' least cost |r|² − |y|²
+        H = Js.T @ Js
+        H.flat[::_STATE + 5] += _RIDGE
+        factor = spd_factor(H)
         if factor is None:  # cannot be with the ridge unless the Jacobian is not finite
             raise EstimationError("the arrival cost's information is not positive definite (a non-finite residual?)")
-        Lam = H[b, b] - H[b, a] @ spd_solve(factor, H[a, b])
-        grad = g[b] - H[b, a] @ spd_solve(factor, g[a])
-        Lam = 0.5 * (Lam + Lam.T) + _RIDGE * np.eye(4)
-        lam_factor = spd_factor(Lam)
-        if lam_factor is None:
-            raise EstimationError("the arrival cost's information is not positive definite (a non-finite residual?)")
-        step = spd_solve(lam_factor, grad)
-        mean = z[_STATE:_STATE + 4] - step
-        # the rows' least cost once both states are free (linearised): |r|² − g_aᵀH_aa⁻¹g_a − g̃ᵀΛ⁻¹g̃
-        constant = float(rs @ rs - g[a] @ spd_solve(factor, g[a]) - grad @ step)
-        return mean, np.tril(lam_factor[0]).T, constant
+        y = lower_solve(factor[0], Js.T @ rs)
+        L_bb = factor[0][_STATE:, _STATE:]
+        mean = z[_STATE:_STATE + 4] - lower_solve(L_bb, y[_STATE:], transpose=True)
+        return mean, np.tril(L_bb).T, float(rs @ rs - y @ y)
 
 
 @dataclass
@@ -1320,7 +1319,7 @@ class WindowEstimator:
         """Converged, long enough, and with at most ``max_late_fraction`` of its arrivals
         ``flagged`` (the solution's)."""
         return (sol.converged and len(self._kept) >= self.config.min_pings
-                and float(np.mean(flagged)) <= self.config.max_late_fraction)
+                and np.count_nonzero(flagged) <= self.config.max_late_fraction * len(flagged))
 
     # --- output --------------------------------------------------------------------------------
     def _estimate(self, t_s: float, new: list[_Kept], info: dict) -> Estimate:

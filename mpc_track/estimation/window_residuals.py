@@ -7,16 +7,18 @@ cost). Levenberg–Marquardt asks for ψ and ∂ψ/∂z a handful of times per s
 each evaluation is some hundred array operations on arrays of a few dozen numbers, and their
 per-call overhead, not arithmetic, was most of a ping's time. Here the same expressions are
 built once per window shape as a CasADi SX function, differentiated by CasADi (no hand-written
-Jacobian to keep in step with the residuals) and evaluated through a
-:meth:`casadi.Function.buffer` (no conversions): one call gives ψ and the dense Jacobian.
+Jacobian to keep in step with the residuals; common subexpressions merged) and evaluated
+through a :meth:`casadi.Function.buffer` (no conversions): one call gives ψ and the Jacobian's
+structural nonzeros, which :class:`ResidualEvaluator` scatters into the rows the caller keeps
+(some 350 of a 70 × 40 window's 2800 entries: writing the zeros too cost a third of the call).
 
 Shapes. A window of K pings with at most R arrivals each is padded to R arrivals per ping; a
 missing arrival has mask 0 and its rows are zero (the caller drops them). The function is
 ``f(z, p) -> (psi, jac, a, u)`` with z (5K,) as in the window's module notes, p the packed
 parameters of :func:`pack_parameters`, psi (R K + 4 (K − 1) + K + (K − 2) + 4,): arrivals,
-motion, speed, burst interval and arrival-cost rows; jac (same rows, 5K)
-column-major, a (R K,) the standardised arrival residuals and u (4 (K − 1),) the whitened
-motion residuals (row-major by step).
+motion, speed, burst interval and arrival-cost rows; jac the nonzeros of ∂ψ/∂z (same rows,
+5K) in the order of its sparsity pattern (column-major), a (R K,) the standardised arrival
+residuals and u (4 (K − 1),) the whitened motion residuals (row-major by step).
 
 The numpy functions :func:`~mpc_track.estimation.window.late_mixture`,
 :func:`~mpc_track.estimation.window.manoeuvre_mixture` and
@@ -129,8 +131,8 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
     psi_i = ca.vertcat(*rows) if rows else ca.SX(0, 1)
     psi_p = ca.reshape(part["prior_root"], 4, 4).T @ (Z[:4, 0] - part["prior_mean"])
     psi = ca.vertcat(psi_a, psi_u, psi_v, psi_i, psi_p)
-    return ca.Function(f"window_residuals_{K}x{R}_{motion_loss}", [z, p],
-                       [psi, ca.densify(ca.jacobian(psi, z)), a, u], ["z", "p"], ["psi", "jac", "a", "u"])
+    return ca.Function(f"window_residuals_{K}x{R}_{motion_loss}", [z, p], [psi, ca.jacobian(psi, z), a, u],
+                       ["z", "p"], ["psi", "jac", "a", "u"], {"cse": True})
 
 
 def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: np.ndarray, n: np.ndarray,
@@ -150,6 +152,7 @@ def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: 
 
 
 _buffers = threading.local()
+_SCATTERS_KEPT = 64  # per window shape: the row patterns (paddings, interval rows) seen lately
 
 
 class ResidualEvaluator:
@@ -162,13 +165,15 @@ class ResidualEvaluator:
     motion_loss : str
     parameters : ndarray
         p of :func:`pack_parameters`.
+    rows : ndarray of int
+        The function's rows to keep (the padding's are zero), in the order wanted.
 
     The buffers are per thread and per function (the service steps its tracker in a worker
-    thread): :meth:`evaluate` writes into arrays shared by the problems of one thread, so read
-    its results before the next call, or copy them.
+    thread): a and u from :meth:`evaluate` are views of arrays shared by the problems of one
+    thread, so read them before the next call, or copy them.
     """
 
-    def __init__(self, K: int, R: int, motion_loss: str, parameters: np.ndarray):
+    def __init__(self, K: int, R: int, motion_loss: str, parameters: np.ndarray, rows: np.ndarray):
         key = (K, R, motion_loss)
         cache = getattr(_buffers, "cache", None)
         if cache is None:
@@ -176,24 +181,43 @@ class ResidualEvaluator:
         if key not in cache:
             function = residual_function(K, R, motion_loss)
             buffer, trigger = function.buffer()
-            rows = function.size1_out(0)
-            arrays = (np.zeros(_STATE * K), np.zeros(function.size1_in(1)), np.zeros(rows),
-                      np.zeros((_STATE * K, rows)), np.zeros(R * K), np.zeros(4 * (K - 1)))
+            pattern_rows, pattern_columns = (np.array(i, dtype=np.intp) for i in function.sparsity_out(1).get_triplet())
+            arrays = (np.zeros(_STATE * K), np.zeros(function.size1_in(1)), np.zeros(function.size1_out(0)),
+                      np.zeros(function.nnz_out(1)), np.zeros(R * K), np.zeros(4 * (K - 1)))
             for i, array in enumerate(arrays[:2]):
                 buffer.set_arg(i, memoryview(array))
             for i, array in enumerate(arrays[2:]):
                 buffer.set_res(i, memoryview(array))
-            cache[key] = (buffer, trigger, arrays)
-        self._buffer, self._trigger, (self._z, self._p, self._psi, self._jac_t, self._a, self._u) = cache[key]
+            # [buffer, trigger, arrays, (row, column) of each nonzero, the evaluator whose p is
+            # loaded, {kept rows: where their nonzeros go}]
+            cache[key] = [buffer, trigger, arrays, (pattern_rows, pattern_columns), None, {}]
+        self._entry = entry = cache[key]
+        self._z, self._p, self._psi, self._nonzeros, self._a, self._u = entry[2]
         self._parameters = np.ascontiguousarray(parameters, float)
         if self._parameters.shape != self._p.shape:
             raise ValueError(f"parameters have shape {self._parameters.shape}, the function takes {self._p.shape}")
+        self._rows = np.asarray(rows, dtype=np.intp)
+        self._shape = (len(self._rows), _STATE * K)
+        scatter = entry[5].get(self._rows.tobytes())  # a window's shape has few paddings: cached
+        if scatter is None:
+            position = np.full(len(self._psi), -1, dtype=np.intp)
+            position[self._rows] = np.arange(len(self._rows))
+            pattern_rows, pattern_columns = entry[3]
+            kept = position[pattern_rows]
+            source = np.flatnonzero(kept >= 0)
+            if len(entry[5]) >= _SCATTERS_KEPT:  # bounded for a service that runs for days
+                entry[5].clear()
+            scatter = entry[5][self._rows.tobytes()] = (source, kept[source] * (_STATE * K) + pattern_columns[source])
+        self._source, self._target = scatter
 
     def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(ψ (rows,), ∂ψ/∂z (rows, 5K), a (R K,), u (K − 1, 4)) at ``z`` (5K,), as views of
-        this thread's buffers."""
+        """(ψ (rows,), ∂ψ/∂z (rows, 5K), a (R K,), u (K − 1, 4)) at ``z`` (5K,): ψ and ∂ψ/∂z
+        of the kept rows as new arrays, a and u as views of this thread's buffers."""
         self._z[:] = z
-        self._p[:] = self._parameters
-        self._trigger()
-        return self._psi, self._jac_t.T, self._a, self._u.reshape(-1, 4)
-
+        if self._entry[4] is not self:  # another problem of this shape was evaluated since
+            self._p[:] = self._parameters
+            self._entry[4] = self
+        self._entry[1]()
+        jacobian = np.zeros(self._shape)
+        jacobian.flat[self._target] = self._nonzeros[self._source]
+        return self._psi[self._rows], jacobian, self._a, self._u.reshape(-1, 4)

@@ -9,6 +9,7 @@ from mpc_track.errors import EstimationError
 from mpc_track.estimation import crlb_rmse, posterior_crlb, steady_state_crlb, tdoa_crlb, tdoa_fix
 from mpc_track.estimation.crlb import fisher_information
 from mpc_track.estimation.state import constant_velocity_model
+from mpc_track.estimation.tdoa import covariance_from_units, model
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 
 C, SIGMA_T, SIGMA_P = 1500.0, 1e-3, 1.0
@@ -32,19 +33,16 @@ def test_equilateral_triangle_by_hand(r, z_t):
         assert crlb_rmse([0.0, 0.0], triangle(r), z_t) == pytest.approx(np.sqrt(13.0 / 3.0), rel=1e-12)
 
 
-def test_equals_the_toa_information_with_the_emission_time_as_nuisance():
-    """Schur complement of the (x, c·t_e) information of independent pseudo-ranges."""
+def test_equals_the_range_difference_information_for_every_reference():
+    """J (computed in its TOA form, the emission time a nuisance) = HᵀR⁻¹H of eq. (5): the
+    range differences to each reference receiver, R of eq. (2) from the estimator's model."""
     rng = np.random.default_rng(1)
     for m in (3, 4, 6):
         s, x, z_t = rng.uniform(-80, 80, (m, 2)), rng.uniform(-50, 50, 2), rng.uniform(0, 20)
-        diff = x - s
-        rho = np.sqrt(np.sum(diff**2, axis=1) + (z_t - 0.5) ** 2)
-        U = diff / rho[:, None]
-        v = (C * SIGMA_T) ** 2 + SIGMA_P**2 * np.sum(U**2, axis=1)
-        G = np.column_stack([U, np.ones(m)])  # ∂(ρ_i + c t_e)/∂(x, c t_e)
-        full = G.T @ (G / v[:, None])
-        schur = full[:2, :2] - np.outer(full[:2, 2], full[2, :2]) / full[2, 2]
-        np.testing.assert_allclose(fisher_information(x, s, z_t), schur, rtol=1e-10)
+        for ref in range(m):
+            _, u, _, H = model(x, s, z_t - 0.5, ref)
+            R = covariance_from_units(u, ref, (C * SIGMA_T) ** 2, SIGMA_P**2)
+            np.testing.assert_allclose(fisher_information(x, s, z_t), H.T @ np.linalg.solve(R, H), rtol=1e-10)
 
 
 def test_scales_with_timing_variance():
