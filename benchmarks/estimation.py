@@ -41,7 +41,9 @@ Estimators (``--estimators``, default all three): ``cascade`` (:class:`TdoaCasca
 the simulated tag does), on the same seeds (so the same paths and noise).
 
 Time: the wall time of ``update`` for each three-receiver ping (input checks, grouping, the
-whole estimator and the output included); **goal: median ≤ 1 ms**. Beside it, on the same
+whole estimator and the output included); **goal: median ≤ 1 ms**. The estimators are fed each
+ping in turn, the order rotating, so the ratios between them hold even when the machine's speed
+drifts during a run (on the 2-core CI machine it drifts by ±30 % between runs minutes apart). Beside it, on the same
 pings, the medians of ``group_pings`` alone and of the closed-form fix alone
 (``tdoa_fix_candidates``), with each update's ratio to them and the window's to the cascade's.
 """
@@ -155,8 +157,21 @@ def _time(function, *args) -> float:
     return time.perf_counter() - start
 
 
-def run_one(kind: str, seed: int, pings: int, config: CascadeConfig, estimator: str = "cascade"):
-    """One run: squared errors, bounds and 3-receiver update times (s) after the warm-up."""
+@dataclass
+class _Track:
+    """One estimator's tally over a run."""
+    estimator: object
+    sq: list = field(default_factory=list)
+    invalid: int = 0
+    max_error_m: float = 0.0
+    update_s: list = field(default_factory=list)
+
+
+def run_one(kind: str, seed: int, pings: int, config: CascadeConfig, estimators=("cascade",)):
+    """One run, every estimator fed the same pings and stepped in turn on each (the order
+    rotating ping by ping, so that the machine's drift touches all alike): per estimator its
+    squared errors, invalid count, max error, 3-receiver update times (s) and counters after
+    the warm-up; and the run's bounds and grouping / fix times (s)."""
     rng = np.random.default_rng(seed)
     q = config.process_noise_psd
     target = _target(kind, rng, seed, TAU_S * pings + 10.0, q)
@@ -170,73 +185,85 @@ def run_one(kind: str, seed: int, pings: int, config: CascadeConfig, estimator: 
     multipath = 0.0 if kind == "cv" else 0.02
     channel = AcousticChannel(TagParams(tag_id=1, period_s=TAU_S), ChannelParams(multipath_probability=multipath),
                               rng)
-    est = ESTIMATORS[estimator]()
-    sq, single, fishers, times_s, invalid, maxerr = [], [], [], [], 0, 0.0
-    update_s: dict[str, list[float]] = {"update": [], "grouping": [], "fix": []}
+    tracks = {name: _Track(ESTIMATORS[name]()) for name in estimators}
+    single, fishers, times_s = [], [], []
+    parts_s: dict[str, list[float]] = {"grouping": [], "fix": []}
     for k in range(pings):
         t_e = TAU_S * k
         x_e = target.position(t_e)
         detections, truth = channel.propagate(t_e, x_e, target.depth(t_e), boats)
         t_s = t_e + SAMPLE_DELAY_S
-        start = time.perf_counter()
-        e = est.update(t_s, detections)
-        elapsed = time.perf_counter() - start
+        names = list(tracks)
+        estimates = {}
+        for name in names[k % len(names):] + names[:k % len(names)]:
+            start = time.perf_counter()
+            estimates[name] = tracks[name].estimator.update(t_s, detections)
+            elapsed = time.perf_counter() - start
+            if len(detections) == 3:
+                tracks[name].update_s.append(elapsed)
         J = fisher_information(x_e, truth.receiver_positions[truth.detected], target.depth(t_e)) \
             if truth.detected.sum() >= 2 else np.zeros((2, 2))
         fishers.append(J)
         times_s.append(t_e)
         if len(detections) == 3:
-            update_s["update"].append(elapsed)
-            update_s["grouping"].append(_time(group_pings, detections, config.sound_speed_mps,
-                                              config.timing_slack_s))
+            parts_s["grouping"].append(_time(group_pings, detections, config.sound_speed_mps, config.timing_slack_s))
             receivers = np.array([d.receiver_position for d in detections])
             toa = np.array([d.toa_s for d in detections])
-            update_s["fix"].append(_time(tdoa_fix_candidates, receivers, toa, detections[0].depth_m,
-                                         config.receiver_depth_m, config.sound_speed_mps))
+            parts_s["fix"].append(_time(tdoa_fix_candidates, receivers, toa, detections[0].depth_m,
+                                        config.receiver_depth_m, config.sound_speed_mps))
         if k < WARMUP_PINGS:
             continue
         single.append(float(np.trace(invert_information(fisher_information(
             x_e, truth.receiver_positions, target.depth(t_e))))))
-        if not e.valid:
-            invalid += 1
-            continue
-        err2 = float(np.sum((e.position - target.position(t_s)) ** 2))
-        sq.append(err2)
-        maxerr = max(maxerr, math.sqrt(err2))
+        for name, e in estimates.items():
+            track = tracks[name]
+            if not e.valid:
+                track.invalid += 1
+                continue
+            err2 = float(np.sum((e.position - target.position(t_s)) ** 2))
+            track.sq.append(err2)
+            track.max_error_m = max(track.max_error_m, math.sqrt(err2))
     prior = np.diag([1e4, 1e4, 1.0, 1.0])  # the start-up is excluded: any broad prior will do
     pcrlb = posterior_crlb(np.array(fishers), np.array(times_s), q, prior)
     F, Q = constant_velocity_model(SAMPLE_DELAY_S, q)
     filtered = [float(np.trace((F @ P @ F.T + Q)[:2, :2])) for P in pcrlb[WARMUP_PINGS:]]
-    return sq, single, filtered, update_s, invalid, maxerr, est.counters
+    return tracks, single, filtered, parts_s
 
 
 def run(kinds, runs: int, pings: int, seed: int, progress: bool = True, estimators=("cascade",)):
-    """Rows per (estimator, scenario) and, per estimator, the 3-receiver ping times (s)."""
+    """Rows per (estimator, scenario) and, per estimator, the 3-receiver ping times (s) with
+    the grouping and fix times of the same pings."""
     config = CascadeConfig()
-    rows, all_times = [], {}
-    for name in estimators:
-        times = all_times.setdefault(name, {"update": [], "grouping": [], "fix": []})
-        for kind in kinds:
-            row = Row(kind, runs, name)
-            sq, single, filtered, counters = [], [], [], {}
-            for r in tqdm(range(runs), desc=f"{name} {kind:<6}", disable=not progress, leave=False):
-                s, b, f, t, inv, mx, c = run_one(kind, seed + 1000 * r, pings, config, name)
-                sq += s
-                single += b
-                filtered += f
-                for part, values in t.items():
-                    times[part] += values
-                row.invalid += inv
-                row.max_error_m = mx if math.isnan(row.max_error_m) else max(row.max_error_m, mx)
-                for counter, value in c.items():
-                    counters[counter] = counters.get(counter, 0) + value
-            row.samples = len(sq)
-            row.rmse_m = math.sqrt(np.mean(sq)) if sq else math.nan
+    rows = {(name, kind): Row(kind, runs, name) for name in estimators for kind in kinds}
+    all_times = {name: {"update": [], "grouping": [], "fix": []} for name in estimators}
+    for kind in kinds:
+        sq = {name: [] for name in estimators}
+        counters = {name: {} for name in estimators}
+        single, filtered = [], []
+        for r in tqdm(range(runs), desc=f"{kind:<6}", disable=not progress, leave=False):
+            tracks, b, f, parts = run_one(kind, seed + 1000 * r, pings, config, estimators)
+            single += b
+            filtered += f
+            for name, track in tracks.items():
+                row = rows[name, kind]
+                sq[name] += track.sq
+                row.invalid += track.invalid
+                row.max_error_m = track.max_error_m if math.isnan(row.max_error_m) else max(row.max_error_m,
+                                                                                              track.max_error_m)
+                for counter, value in track.estimator.counters.items():
+                    counters[name][counter] = counters[name].get(counter, 0) + value
+                all_times[name]["update"] += track.update_s
+                for part, values in parts.items():
+                    all_times[name][part] += values
+        for name in estimators:
+            row = rows[name, kind]
+            row.samples = len(sq[name])
+            row.rmse_m = math.sqrt(np.mean(sq[name])) if sq[name] else math.nan
             row.single_ping_bound_m = math.sqrt(np.mean(single))
             row.filtered_bound_m = math.sqrt(np.mean(filtered))
-            row.counters = counters
-            rows.append(row)
-    return rows, {name: {part: np.array(v) for part, v in parts.items()} for name, parts in all_times.items()}
+            row.counters = counters[name]
+    ordered = [rows[name, kind] for name in estimators for kind in kinds]
+    return ordered, {name: {part: np.array(v) for part, v in parts.items()} for name, parts in all_times.items()}
 
 
 def _counters(row: Row) -> str:
