@@ -247,8 +247,13 @@ class WindowConfig:
         The channel as :class:`~mpc_track.estimation.config.CascadeConfig` takes it: c (m/s),
         z_R (m), σ_t (s), σ_p per axis (m).
     window_pings : int
-        K, pings kept in the window, ≥ 3. Eight pings (≈ 64 s) see a late arrival from four
-        pings on either side of it once it is in the middle of the window.
+        K, pings kept in the window, ≥ 3. Ten pings (≈ 80 s) see a late arrival from five pings
+        on either side of it once it is in the middle of the window, and bridge a receiver's
+        dropout of several pings. Against eight, paper-r50-harsh's median RMSE went 4.12 →
+        3.88 m (nine: 3.97; twelve: 3.88), detection 0.7 2.97 → 2.88 m, random tag intervals
+        in harsh water 7.12 → 6.87 m, and no condition of benchmarks/robustness.py got worse
+        (20 seeds each); a ping's update costs 8 % more at the median, 40 % more at the 95th
+        percentile (benchmarks/estimation.py, interleaved).
     min_pings : int
         Pings in the window before the estimate is valid, 2 ≤ ``min_pings`` ≤ K.
     process_noise_psd : float
@@ -311,7 +316,8 @@ class WindowConfig:
     recheck_pings : int
         When an arrival of the newest ``recheck_pings`` pings is flagged, the window is also
         solved from other starts (module notes), a turn being tried at each of those pings
-        with a fix, ≥ 1 (default: the whole window).
+        with a fix, ≥ 1 (default 8: all but the two oldest pings of the default window, the
+        setting its numbers were measured with).
     timing_slack_s : float
         Added to the receivers' spread over c to group a ping's arrivals, s.
     tag_id : int or None
@@ -333,7 +339,7 @@ class WindowConfig:
     receiver_depth_m: float = 0.5
     toa_sigma_s: float = 1e-3
     receiver_position_sigma_m: float = 1.0
-    window_pings: int = 8
+    window_pings: int = 10
     min_pings: int = 4
     process_noise_psd: float = 0.002
     motion_loss: str = "mixture"
