@@ -11,8 +11,8 @@ of the horizontal position and the bound are
 for any unbiased estimator from that ping alone. The same J follows from the arrival times
 with the emission time as a nuisance parameter (the Schur complement of the TOA
 information); it does not depend on the reference receiver, and :func:`fisher_kernel`
-computes it in that form (no reference, no (m−1)-square R to factor). With three receivers at the
-vertices of an equilateral triangle and the tag below its centre (horizontal range r,
+computes it in that form (no reference, no (m−1)-square R to factor). With three receivers
+at the vertices of an equilateral triangle and the tag below its centre (horizontal range r,
 slant range ρ) J = 3r² / (2vρ²) I with v = c²σ_t² + σ_p² r²/ρ²: at the paper's r = 50 m,
 σ_t = 1 ms, σ_p = 1 m, h ≈ 0 the bound is 2.08 m (√trace).
 

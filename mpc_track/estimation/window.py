@@ -640,8 +640,7 @@ class _Problem:
         self.row_prior = self.row_interval + len(intervals)
         self.m = self.row_prior + 4
         base = R * K + 4 * (K - 1) + K  # the function's first interval row
-        rows = np.concatenate([slot, np.arange(R * K, base), base + intervals,
-                                     base + max(K - 2, 0) + np.arange(4)])
+        rows = np.concatenate([slot, np.arange(R * K, base), base + intervals, base + max(K - 2, 0) + np.arange(4)])
         # in the order of the residual function's scalars (window_residuals._SCALARS)
         scalars = np.array([1.0 / config.range_sigma_m, self.epsilon, float(robust),
                             config.maneuver_psd / config.process_noise_psd, config.maneuver_probability,
