@@ -41,10 +41,10 @@ Estimators (``--estimators``, default all three): ``cascade`` (:class:`TdoaCasca
 the simulated tag does), on the same seeds (so the same paths and noise).
 
 Time: the wall time of ``update`` for each three-receiver ping (input checks, grouping, the
-whole estimator and the output included); **goal: median ≤ 1 ms**. The estimators are fed each
-ping in turn, the order rotating, so the ratios between them hold even when the machine's speed
-drifts during a run (on the 2-core CI machine it drifts by ±30 % between runs minutes apart). Beside it, on the same
-pings, the medians of ``group_pings`` alone and of the closed-form fix alone
+whole estimator and the output included); **goal: median ≤ 1 ms**. The estimators are fed
+each ping in turn, the order rotating, so the ratios between them hold even when the
+machine's speed drifts during a run (on the 2-core CI machine it drifts by ±30 % between runs
+minutes apart). Beside it, on the same pings, the medians of ``group_pings`` alone and of the closed-form fix alone
 (``tdoa_fix_candidates``), with each update's ratio to them and the window's to the cascade's.
 """
 
