@@ -252,8 +252,10 @@ class WindowConfig:
         dropout of several pings. Against eight, paper-r50-harsh's median RMSE went 4.12 →
         3.88 m (nine: 3.97; twelve: 3.88), detection 0.7 2.97 → 2.88 m, random tag intervals
         in harsh water 7.12 → 6.87 m, and no condition of benchmarks/robustness.py got worse
-        (20 seeds each); a ping's update costs 8 % more at the median, 40 % more at the 95th
-        percentile (benchmarks/estimation.py, interleaved).
+        in RMSE, seeds above 25 m or estimates outside 3σ (20 seeds each) — but random-interval
+        harsh water's worst re-acquisition went 5 → 8 samples (one seed; the fish outside the
+        boats for six of them); a ping's update costs 8 % more at the median, 40 % more at the
+        95th percentile (benchmarks/estimation.py, interleaved).
     min_pings : int
         Pings in the window before the estimate is valid, 2 ≤ ``min_pings`` ≤ K.
     process_noise_psd : float
