@@ -210,6 +210,9 @@ class TrackingService:
                         for worker in [*workers, *self._inflight.values()]:
                             worker.cancel()
                 finally:
+                    # a stopped service starts nothing: a finished group refuses tasks (the
+                    # coroutine then never runs), and its own HOLD below is not a failsafe to undo
+                    self._tasks = None
                     transport.close()
                     await self._hold_all()
             finally:

@@ -255,6 +255,10 @@ async def test_a_fleet_wide_silence_long_enough_for_every_failsafe_is_recovered(
     back = first_time(records, lambda r: r["t_s"] > 52.0 + shift and all(r["fleet"]["alive"]))
     assert back is not None and back - (52.0 + shift) <= 8.0 + 4.0
     assert modes == ["HOLD"] * 3  # the service's own stop, at the end
+    # a boat's HOLD reported after the stop (its heartbeat after the service's own HOLD) starts
+    # no re-engagement: the task group is gone (it used to raise and leave a coroutine unawaited)
+    service._maybe_reengage(1, "HOLD")
+    assert service._tasks is None
 
 
 async def test_a_failsafe_from_a_one_way_fade_is_recovered_though_the_boats_were_never_silent(tmp_path):
