@@ -49,6 +49,7 @@ from mpc_track.errors import ConfigError, EstimationError
 from mpc_track.estimation import TdoaCascade, WindowEstimator, constant_velocity_model
 from mpc_track.estimation.crlb import BiasConsider
 from mpc_track.estimation.grouping import Ping, pings_of_tag
+from mpc_track.estimation.spd import log_det, spd_factor, spd_solve
 from mpc_track.estimation.tdoa import solve_fix
 from mpc_track.estimation.window import WindowConfig
 from mpc_track.services.runlog import RunLogError, detection_from_dict, read_run_log
@@ -165,12 +166,11 @@ def _predictive_term(t_s: float, fixes, state: tuple[float, np.ndarray, np.ndarr
     fix = min(fixes, key=lambda f: float(np.sum((f.position - predicted) ** 2)), default=None)
     if fix is None:
         return None
-    S = (F @ P0 @ F.T + Q)[:2, :2] + fix.covariance
-    d = fix.position - predicted
-    sign, log_det = np.linalg.slogdet(S)
-    if sign <= 0 or not np.all(np.isfinite(S)):
+    factor = spd_factor((F @ P0 @ F.T + Q)[:2, :2] + fix.covariance)
+    if factor is None:
         return None
-    return 0.5 * min(float(d @ np.linalg.solve(S, d)), _PREDICTIVE_CAP) + 0.5 * float(log_det)
+    d = fix.position - predicted
+    return 0.5 * min(float(d @ spd_solve(factor, d)), _PREDICTIVE_CAP) + 0.5 * log_det(factor)
 
 
 def _sample_fixes(detections: list[list], config: WindowConfig) -> list[list]:

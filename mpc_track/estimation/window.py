@@ -707,7 +707,7 @@ class _Problem:
         # eliminated), and with y = L⁻¹ Jᵀr the step to state 1's minimiser is L_bb⁻ᵀ y_b and the
         # rows' least cost |r|² − |y|²
         H = Js.T @ Js
-        H.flat[::_STATE + 5] += _RIDGE
+        H.flat[::len(H) + 1] += _RIDGE
         factor = spd_factor(H)
         if factor is None:  # cannot be with the ridge unless the Jacobian is not finite
             raise EstimationError("the arrival cost's information is not positive definite (a non-finite residual?)")

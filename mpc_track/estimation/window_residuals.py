@@ -155,6 +155,42 @@ _buffers = threading.local()
 _SCATTERS_KEPT = 64  # per window shape: the row patterns (paddings, interval rows) seen lately
 
 
+class _ShapeBuffers:
+    """One thread's CasADi buffer of one window shape: the function's argument and result
+    arrays (z, p, ψ, the Jacobian's nonzeros, a, u), the row and column of each nonzero, the
+    evaluator whose parameters p holds, and where the nonzeros go for each pattern of kept rows."""
+
+    def __init__(self, K: int, R: int, motion_loss: str):
+        function = residual_function(K, R, motion_loss)
+        self._buffer, self.trigger = function.buffer()  # the buffer owns the memory views below
+        self.arrays = (np.zeros(_STATE * K), np.zeros(function.size1_in(1)), np.zeros(function.size1_out(0)),
+                       np.zeros(function.nnz_out(1)), np.zeros(R * K), np.zeros(4 * (K - 1)))
+        for i, array in enumerate(self.arrays[:2]):
+            self._buffer.set_arg(i, memoryview(array))
+        for i, array in enumerate(self.arrays[2:]):
+            self._buffer.set_res(i, memoryview(array))
+        self._columns = _STATE * K
+        self._pattern = tuple(np.array(i, dtype=np.intp) for i in function.sparsity_out(1).get_triplet())
+        self.loaded = None
+        self._scatters: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def scatter(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(source, target): the nonzeros in ``rows`` and their flat indices in the (len(rows),
+        5K) Jacobian of those rows (cached: a window's shape has few paddings)."""
+        key = rows.tobytes()
+        scatter = self._scatters.get(key)
+        if scatter is None:
+            position = np.full(len(self.arrays[2]), -1, dtype=np.intp)
+            position[rows] = np.arange(len(rows))
+            pattern_rows, pattern_columns = self._pattern
+            kept = position[pattern_rows]
+            source = np.flatnonzero(kept >= 0)
+            if len(self._scatters) >= _SCATTERS_KEPT:  # bounded for a service that runs for days
+                self._scatters.clear()
+            scatter = self._scatters[key] = (source, kept[source] * self._columns + pattern_columns[source])
+        return scatter
+
+
 class ResidualEvaluator:
     """ψ, ∂ψ/∂z, a and u of one window problem at a point, through a CasADi buffer.
 
@@ -174,50 +210,29 @@ class ResidualEvaluator:
     """
 
     def __init__(self, K: int, R: int, motion_loss: str, parameters: np.ndarray, rows: np.ndarray):
-        key = (K, R, motion_loss)
         cache = getattr(_buffers, "cache", None)
         if cache is None:
             cache = _buffers.cache = {}
+        key = (K, R, motion_loss)
         if key not in cache:
-            function = residual_function(K, R, motion_loss)
-            buffer, trigger = function.buffer()
-            pattern_rows, pattern_columns = (np.array(i, dtype=np.intp) for i in function.sparsity_out(1).get_triplet())
-            arrays = (np.zeros(_STATE * K), np.zeros(function.size1_in(1)), np.zeros(function.size1_out(0)),
-                      np.zeros(function.nnz_out(1)), np.zeros(R * K), np.zeros(4 * (K - 1)))
-            for i, array in enumerate(arrays[:2]):
-                buffer.set_arg(i, memoryview(array))
-            for i, array in enumerate(arrays[2:]):
-                buffer.set_res(i, memoryview(array))
-            # [buffer, trigger, arrays, (row, column) of each nonzero, the evaluator whose p is
-            # loaded, {kept rows: where their nonzeros go}]
-            cache[key] = [buffer, trigger, arrays, (pattern_rows, pattern_columns), None, {}]
-        self._entry = entry = cache[key]
-        self._z, self._p, self._psi, self._nonzeros, self._a, self._u = entry[2]
+            cache[key] = _ShapeBuffers(K, R, motion_loss)
+        self._shared = shared = cache[key]
+        self._z, self._p, self._psi, self._nonzeros, self._a, self._u = shared.arrays
         self._parameters = np.ascontiguousarray(parameters, float)
         if self._parameters.shape != self._p.shape:
             raise ValueError(f"parameters have shape {self._parameters.shape}, the function takes {self._p.shape}")
         self._rows = np.asarray(rows, dtype=np.intp)
         self._shape = (len(self._rows), _STATE * K)
-        scatter = entry[5].get(self._rows.tobytes())  # a window's shape has few paddings: cached
-        if scatter is None:
-            position = np.full(len(self._psi), -1, dtype=np.intp)
-            position[self._rows] = np.arange(len(self._rows))
-            pattern_rows, pattern_columns = entry[3]
-            kept = position[pattern_rows]
-            source = np.flatnonzero(kept >= 0)
-            if len(entry[5]) >= _SCATTERS_KEPT:  # bounded for a service that runs for days
-                entry[5].clear()
-            scatter = entry[5][self._rows.tobytes()] = (source, kept[source] * (_STATE * K) + pattern_columns[source])
-        self._source, self._target = scatter
+        self._source, self._target = shared.scatter(self._rows)
 
     def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(ψ (rows,), ∂ψ/∂z (rows, 5K), a (R K,), u (K − 1, 4)) at ``z`` (5K,): ψ and ∂ψ/∂z
         of the kept rows as new arrays, a and u as views of this thread's buffers."""
         self._z[:] = z
-        if self._entry[4] is not self:  # another problem of this shape was evaluated since
+        if self._shared.loaded is not self:  # another problem of this shape was evaluated since
             self._p[:] = self._parameters
-            self._entry[4] = self
-        self._entry[1]()
+            self._shared.loaded = self
+        self._shared.trigger()
         jacobian = np.zeros(self._shape)
         jacobian.flat[self._target] = self._nonzeros[self._source]
         return self._psi[self._rows], jacobian, self._a, self._u.reshape(-1, 4)
