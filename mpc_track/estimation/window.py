@@ -77,10 +77,12 @@ does not carry): an interval to a dropped ping is forgotten — conservative, no
 twice.
 
 Every residual enters through a transform ψ with ψ² = ρ (ψ(a) = sign(a)√ρ(a)), so the sum of
-squares of the transformed residuals is the robust cost and
-:func:`scipy.optimize.leastsq` (Levenberg–Marquardt, MINPACK's lmder) minimises it with the
-exact Jacobian ∂ψ/∂z = ψ'(a) ∂a/∂z, ψ' = ρ'/(2ψ). Both come from one CasADi function per
-window shape (:mod:`~mpc_track.estimation.window_residuals`; the numpy :func:`late_mixture`,
+squares of the transformed residuals is the robust cost and Levenberg–Marquardt minimises it
+with the exact Jacobian ∂ψ/∂z = ψ'(a) ∂a/∂z, ψ' = ρ'/(2ψ): the warm solve of each ping (and
+of each hypothesis) by a loop whose step CasADi compiles (:mod:`~mpc_track.estimation.levenberg`),
+the searches from other starts by :func:`scipy.optimize.leastsq` (MINPACK's lmder, whose trust
+region suits starts far off). ψ and its Jacobian come from one CasADi function per window shape
+(:mod:`~mpc_track.estimation.window_residuals`; the numpy :func:`late_mixture`,
 :func:`manoeuvre_mixture` and :func:`huber` state the same transforms and are what the tests
 hold it to).
 
@@ -206,6 +208,7 @@ from mpc_track.estimation.checks import as_finite, coincident_pair, collinear, s
 from mpc_track.estimation.crlb import BiasConsider, single_ping_covariance
 from mpc_track.estimation.estimate import Estimate
 from mpc_track.estimation.grouping import Ping, pings_of_tag
+from mpc_track.estimation.levenberg import levenberg_marquardt
 from mpc_track.estimation.spd import lower_solve, spd_factor, spd_solve
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
@@ -218,6 +221,7 @@ COUNTERS = ("pings", "skipped", "stale", "merged", "other_tags", "late", "reinit
             "not_converged", "no_fix", "switches")
 _STATE = 5  # unknowns per ping: x (2), v (2), e (1)
 _MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are one ping (pings are ~8 s apart)
+_XTOL = _FTOL = 1e-4  # the solvers' tolerances on the scaled step and on the relative reduction of the cost
 _RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
 # ε of the tolerant start: arrivals up to 6 σ late count as direct (exp(−6²/2))
 _TOLERANT_EPSILON = math.exp(-18.0)
@@ -663,6 +667,10 @@ class _Problem:
         self.a, self.u = a[self._slot], u.copy()
         self._z = key
 
+    def step(self, z: np.ndarray, damping: float, scale: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
+        """The compiled Levenberg–Marquardt step at ``z`` (:meth:`ResidualEvaluator.step`)."""
+        return self._evaluator.step(z, damping, scale)
+
     @property
     def maneuvering(self) -> np.ndarray:
         """(K−1,) bool at the last point evaluated: steps likelier a manoeuvre than quiet
@@ -1036,20 +1044,27 @@ class WindowEstimator:
 
     # --- solving -------------------------------------------------------------------------------
     def _run(self, z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray, robust: bool = True,
-             epsilon: float | None = None, config: WindowConfig | None = None) -> _Solution:
+             epsilon: float | None = None, config: WindowConfig | None = None, warm: bool = False) -> _Solution:
+        """Solve the window from ``z0``: ``warm`` (z0 the last solution with the new ping) by the
+        compiled Levenberg–Marquardt loop, else by MINPACK's, whose trust region suits starts
+        far from the solution (:mod:`~mpc_track.estimation.levenberg`'s notes)."""
         problem = _Problem(self._kept, z0, prior_mean, prior_root, config or self.config, robust, epsilon,
                            self.config.burst_interval_s)
-        # leastsq: the same MINPACK lmder least_squares(method="lm") calls (the same scaling
-        # by the Jacobian's columns), without its per-call wrappers — half of a clean ping's time.
-        # Without full_output, which would also invert the normal matrix for a covariance we do
-        # not use (a quarter of the call); its warning on a failure is the counter's to report.
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            z, status = leastsq(problem.residuals, z0, Dfun=problem.jacobian, maxfev=self.config.max_evaluations,
-                                xtol=1e-4, ftol=1e-4, gtol=1e-8)
-        converged = status in (1, 2, 3, 4)
+        if warm:
+            result = levenberg_marquardt(problem.step, z0, self.config.max_evaluations, xtol=_XTOL, ftol=_FTOL)
+            z, converged = result.z, result.converged
+        else:
+            # leastsq: the same MINPACK lmder least_squares(method="lm") calls (the same scaling
+            # by the Jacobian's columns), without its per-call wrappers. Without full_output,
+            # which would also invert the normal matrix for a covariance we do not use; its
+            # warning on a failure is the counter's to report.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                z, status = leastsq(problem.residuals, z0, Dfun=problem.jacobian,
+                                    maxfev=self.config.max_evaluations, xtol=_XTOL, ftol=_FTOL, gtol=1e-8)
+            converged = status in (1, 2, 3, 4)
         self.not_converged += not converged
-        fvec = problem.residuals(z)  # MINPACK's last evaluation, unless its last step was refused
+        fvec = problem.residuals(z)  # the solver's last evaluation, unless its last step was refused
         return _Solution(z, problem, converged, float(fvec @ fvec))
 
     def _solve(self) -> bool:
@@ -1068,7 +1083,7 @@ class WindowEstimator:
         ``minima`` with their priors (after a restart: the other cold solutions). Whether the
         cold solution replaced the warm one."""
         ours = self._prior_mean, self._prior_root
-        warm = self._run(self._solution.z, self._prior_mean, self._prior_root, epsilon=self._epsilon)
+        warm = self._run(self._solution.z, self._prior_mean, self._prior_root, epsilon=self._epsilon, warm=True)
         problem = warm.problem
         recent = problem.ping_of >= problem.K - self.config.recheck_pings
         newest = problem.ping_of == problem.K - 1
@@ -1132,7 +1147,7 @@ class WindowEstimator:
         # other cold solutions (offset 0) and the warm rival (its own offset)
         pool = [main] + [h if reinitialised else replace(h, offset=self._offset) for h in minima]
         for h in self._hypotheses:
-            h.solution = self._run(h.solution.z, h.prior_mean, h.prior_root, epsilon=self._epsilon)
+            h.solution = self._run(h.solution.z, h.prior_mean, h.prior_root, epsilon=self._epsilon, warm=True)
             pool.append(h)
         pool.sort(key=lambda h: h.total)
         chosen: list[_Hypothesis] = []

@@ -34,7 +34,9 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-__all__ = ["ResidualEvaluator", "pack_parameters", "residual_function"]
+from mpc_track.estimation.levenberg import compiled_step
+
+__all__ = ["ResidualEvaluator", "pack_parameters", "residual_function", "step_function"]
 
 _STATE = 5
 _LINEAR_BELOW = 1e-4  # ψ_M(a) = a/√(1 + ε) + O(a³) for 0 < a below this (the log form cancels there)
@@ -135,6 +137,14 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
                        ["z", "p"], ["psi", "jac", "a", "u"], {"cse": True})
 
 
+@lru_cache(maxsize=128)
+def step_function(K: int, R: int, motion_loss: str) -> ca.Function:
+    """:func:`residual_function`'s Levenberg–Marquardt step
+    (:func:`~mpc_track.estimation.levenberg.compiled_step`): ``(z, p, damping, scale) -> (psi,
+    jac, a, u, cost, step, predicted, new_scale)``."""
+    return compiled_step(residual_function(K, R, motion_loss))
+
+
 def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: np.ndarray, n: np.ndarray,
                     interval: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
                     scalars: np.ndarray) -> np.ndarray:
@@ -152,26 +162,43 @@ def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: 
 
 
 _buffers = threading.local()
+
+
+def _bind(function: ca.Function, arguments, results):
+    """``function``'s buffer and trigger with its arguments and results in the arrays given."""
+    buffer, trigger = function.buffer()
+    for i, array in enumerate(arguments):
+        buffer.set_arg(i, memoryview(array))
+    for i, array in enumerate(results):
+        buffer.set_res(i, memoryview(array))
+    return buffer, trigger
+
+
 _SCATTERS_KEPT = 64  # per window shape: the row patterns (paddings, interval rows) seen lately
 
 
 class _ShapeBuffers:
-    """One thread's CasADi buffer of one window shape: the function's argument and result
-    arrays (z, p, ψ, the Jacobian's nonzeros, a, u), the row and column of each nonzero, the
-    evaluator whose parameters p holds, and where the nonzeros go for each pattern of kept rows."""
+    """One thread's CasADi buffers of one window shape: the residual function's and its
+    Levenberg–Marquardt step's (:func:`~mpc_track.estimation.levenberg.compiled_step`), which
+    share their argument and result arrays (z, p, ψ, the Jacobian's nonzeros, a, u; then the
+    step's damping, scale, cost, step, predicted reduction and new scale); the row and column of
+    each nonzero; the evaluator whose parameters p holds and the point the results are at; and
+    where the nonzeros go for each pattern of kept rows."""
 
     def __init__(self, K: int, R: int, motion_loss: str):
         function = residual_function(K, R, motion_loss)
-        self._buffer, self.trigger = function.buffer()  # the buffer owns the memory views below
-        self.arrays = (np.zeros(_STATE * K), np.zeros(function.size1_in(1)), np.zeros(function.size1_out(0)),
+        n = _STATE * K
+        self.arrays = (np.zeros(n), np.zeros(function.size1_in(1)), np.zeros(function.size1_out(0)),
                        np.zeros(function.nnz_out(1)), np.zeros(R * K), np.zeros(4 * (K - 1)))
-        for i, array in enumerate(self.arrays[:2]):
-            self._buffer.set_arg(i, memoryview(array))
-        for i, array in enumerate(self.arrays[2:]):
-            self._buffer.set_res(i, memoryview(array))
-        self._columns = _STATE * K
+        self.step_arrays = (np.zeros(1), np.zeros(n), np.zeros(1), np.zeros(n), np.zeros(1), np.zeros(n))
+        arguments, results = self.arrays[:2], self.arrays[2:]
+        self._buffer, self.trigger = _bind(function, arguments, results)  # the buffers own the views
+        self._step_buffer, self.step_trigger = _bind(step_function(K, R, motion_loss), arguments + self.step_arrays[:2],
+                                                     results + self.step_arrays[2:])
+        self._columns = n
         self._pattern = tuple(np.array(i, dtype=np.intp) for i in function.sparsity_out(1).get_triplet())
         self.loaded = None
+        self.at: bytes | None = None  # the point of the results (None: unknown)
         self._scatters: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
     def scatter(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -225,14 +252,35 @@ class ResidualEvaluator:
         self._shape = (len(self._rows), _STATE * K)
         self._source, self._target = shared.scatter(self._rows)
 
+    def _load(self, z: np.ndarray) -> bool:
+        """Put ``z`` and our parameters in the buffers; whether the results are already at z."""
+        shared = self._shared
+        if shared.loaded is not self:  # another problem of this shape was evaluated since
+            self._p[:] = self._parameters
+            shared.loaded, shared.at = self, None
+        key = z.tobytes()
+        if shared.at == key:
+            return True
+        self._z[:] = z
+        shared.at = key
+        return False
+
     def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(ψ (rows,), ∂ψ/∂z (rows, 5K), a (R K,), u (K − 1, 4)) at ``z`` (5K,): ψ and ∂ψ/∂z
         of the kept rows as new arrays, a and u as views of this thread's buffers."""
-        self._z[:] = z
-        if self._shared.loaded is not self:  # another problem of this shape was evaluated since
-            self._p[:] = self._parameters
-            self._shared.loaded = self
-        self._shared.trigger()
+        if not self._load(np.ascontiguousarray(z, dtype=float)):
+            self._shared.trigger()
         jacobian = np.zeros(self._shape)
         jacobian.flat[self._target] = self._nonzeros[self._source]
         return self._psi[self._rows], jacobian, self._a, self._u.reshape(-1, 4)
+
+    def step(self, z: np.ndarray, damping: float, scale: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
+        """:func:`~mpc_track.estimation.levenberg.levenberg_marquardt`'s step at ``z``: (F, δ,
+        predicted reduction, new scale), δ and the scale as new arrays; :meth:`evaluate` at the
+        same z then reads the results without another call."""
+        damping_in, scale_in, cost, delta, predicted, new_scale = self._shared.step_arrays
+        self._load(np.ascontiguousarray(z, dtype=float))
+        damping_in[0] = damping
+        scale_in[:] = scale
+        self._shared.step_trigger()
+        return float(cost[0]), delta.copy(), float(predicted[0]), new_scale.copy()

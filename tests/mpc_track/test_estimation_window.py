@@ -199,6 +199,39 @@ def test_the_jacobian_matches_finite_differences(motion_loss, period_s):
     np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-6)
 
 
+def test_the_compiled_step_is_the_damped_gauss_newton_step_of_the_rows():
+    """The warm solves' step (levenberg.compiled_step over the window's function, its padding
+    rows zero) against the normal equations of the kept rows; the point's rows are then read
+    without another evaluation."""
+    config = WindowConfig()
+    kept, z, problem = _window_problem(config)
+    cost, delta, predicted, scale = problem.step(z, 0.01, np.zeros(len(z)))
+    r, J = problem.residuals(z).copy(), problem.jacobian(z).copy()
+    information = J.T @ J
+    np.testing.assert_allclose(scale, np.diag(information), rtol=1e-12)
+    np.testing.assert_allclose(delta, -np.linalg.solve(information + 0.01 * np.diag(scale), J.T @ r), rtol=1e-8)
+    assert cost == pytest.approx(r @ r, rel=1e-12)
+    assert predicted == pytest.approx(r @ r - np.sum((r + J @ delta) ** 2), rel=1e-8)
+
+
+def test_a_warm_solve_reaches_minpacks_minimum():
+    """From near a minimum — the warm start of every ping — the compiled loop and MINPACK's
+    lmder end at the same point (levenberg's module notes)."""
+    config = WindowConfig()
+    kept, z, problem = _window_problem(config)
+    estimator = WindowEstimator(config)
+    estimator._kept = kept
+    prior = (problem.prior_mean, problem.prior_root)
+    minimum = estimator._run(z, *prior).z
+    start = minimum + np.random.default_rng(5).normal(0.0, 0.3, len(z))
+    warm, reference = estimator._run(start, *prior, warm=True), estimator._run(start, *prior)
+    assert warm.converged and reference.converged
+    # both stop within their tolerance of the minimum (ftol, xtol 1e-4: here a centimetre)
+    np.testing.assert_allclose(warm.z, reference.z, atol=0.02)
+    assert warm.cost == pytest.approx(reference.cost, rel=1e-6)
+    np.testing.assert_allclose(warm.problem.jacobian(warm.z), reference.problem.jacobian(warm.z), atol=1e-9)
+
+
 def test_a_step_that_starts_at_rest_has_a_finite_jacobian():
     """Every new ping's state starts on its predecessor's line (u = 0), often at v = 0: the
     places where |u| and |v| are not differentiable."""
