@@ -69,16 +69,26 @@ def fisher_kernel(x, s, h, var_range, var_pos) -> np.ndarray:
     """Unchecked J (2, 2) of eq. (5), in its TOA form: the Schur complement of the (x, c t_e)
     information of independent pseudo-ranges of variance v_i = c²σ_t² + σ_p²‖u_i‖², which
     equals HᵀR⁻¹H of the range differences for any reference (module notes) at half the
-    operations — it is evaluated every ping."""
-    diff = x - s
-    rho = np.sqrt(np.einsum("ij,ij->i", diff, diff) + h * h)
-    u = diff / np.maximum(rho, _TINY_RANGE_M)[:, None]
-    v = var_range + var_pos * np.einsum("ij,ij->i", u, u)
-    if not np.all(v > 0):
-        raise EstimationError("the range-difference covariance is not positive definite (σ_t = 0 and σ_p = 0?)")
-    uw = u / v[:, None]
-    pull = uw.sum(axis=0)
-    return u.T @ uw - np.outer(pull, pull) / float(np.sum(1.0 / v))
+    operations — it is evaluated every ping, so in floats: a ping has a handful of receivers,
+    and numpy's per-call overhead on (m,) arrays was most of its 60 µs."""
+    x0, x1, hh = float(x[0]), float(x[1]), float(h) * float(h)
+    total = pull_e = pull_n = ee = en = nn = 0.0
+    for s_e, s_n in s.tolist():
+        d_e, d_n = x0 - s_e, x1 - s_n
+        rho = max(math.sqrt(d_e * d_e + d_n * d_n + hh), _TINY_RANGE_M)
+        u_e, u_n = d_e / rho, d_n / rho
+        v = var_range + var_pos * (u_e * u_e + u_n * u_n)
+        if not v > 0:
+            raise EstimationError("the range-difference covariance is not positive definite (σ_t = 0 and σ_p = 0?)")
+        w = 1.0 / v
+        total += w
+        pull_e += w * u_e
+        pull_n += w * u_n
+        ee += w * u_e * u_e
+        en += w * u_e * u_n
+        nn += w * u_n * u_n
+    cross = en - pull_e * pull_n / total  # symmetric by construction
+    return np.array([[ee - pull_e * pull_e / total, cross], [cross, nn - pull_n * pull_n / total]])
 
 
 def single_ping_covariance(x, s, h, var_range, var_pos) -> np.ndarray:
@@ -86,8 +96,7 @@ def single_ping_covariance(x, s, h, var_range, var_pos) -> np.ndarray:
     h = z_T − z_R, with range and receiver-position variances (m²); all ``inf`` where singular.
     With the noise variances it is the single-ping bound; with a bias's variances alone, what
     that bias does to one fix (a *consider* covariance)."""
-    J = fisher_kernel(x, s, h, var_range, var_pos)
-    return invert_information(0.5 * (J + J.T))
+    return invert_information(fisher_kernel(x, s, h, var_range, var_pos))
 
 
 class BiasConsider:
@@ -148,8 +157,7 @@ def fisher_information(position, receivers, tag_depth_m, *, receiver_depth_m=DEF
     var_pos = as_non_negative(receiver_position_sigma_m, "receiver_position_sigma_m") ** 2
     if var_range == 0 and var_pos == 0:
         raise EstimationError("toa_sigma_s and receiver_position_sigma_m are both 0: the bound is 0")
-    J = fisher_kernel(x, s, h, var_range, var_pos)
-    return 0.5 * (J + J.T)
+    return fisher_kernel(x, s, h, var_range, var_pos)
 
 
 def invert_information(J: np.ndarray) -> np.ndarray:

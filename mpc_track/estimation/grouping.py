@@ -321,7 +321,12 @@ def group_pings(detections, sound_speed_mps: float = 1500.0, timing_slack_s: flo
     arrivals = sorted((_read_detection(k, d) for k, d in enumerate(items)), key=lambda a: a.toa_s)
     if not arrivals:
         return []
-    spread_m = float(np.hypot(*np.ptp(np.array([a.receiver_position for a in arrivals]), axis=0)))
+    east, north = zip(*(a.receiver_position for a in arrivals))
+    spread_m = math.hypot(max(east) - min(east), max(north) - min(north))
+    if (arrivals[-1].toa_s - arrivals[0].toa_s <= spread_m / c + slack and len({a.tag_id for a in arrivals}) == 1
+            and len({a.receiver_id for a in arrivals}) == len(arrivals)):
+        # one ping, each receiver once (the usual batch): what the grouper would make of it
+        return [_ping(PingGroup(arrivals[0].tag_id, tuple(arrivals)))]
     grouper = PingGrouper(GroupingParams(max_baseline_m=spread_m, sound_speed_mps=c, timing_slack_s=slack,
                                          latency_s=0.0))
     groups = [g for a in arrivals for g in grouper.add(a)] + grouper.flush()

@@ -221,6 +221,8 @@ COUNTERS = ("pings", "skipped", "stale", "merged", "other_tags", "late", "reinit
             "not_converged", "no_fix", "switches")
 _STATE = 5  # unknowns per ping: x (2), v (2), e (1)
 _MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are one ping (pings are ~8 s apart)
+_LOWER = np.tri(4)  # the lower triangle of a (4, 4) factor
+_EYE_STATE = np.eye(_STATE)
 _XTOL = _FTOL = 1e-4  # the solvers' tolerances on the scaled step and on the relative reduction of the cost
 _RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
 # ε of the tolerant start: arrivals up to 6 σ late count as direct (exp(−6²/2))
@@ -545,7 +547,7 @@ class _Kept:
 
 
 def _kept(ping: Ping, config: WindowConfig) -> _Kept:
-    first = float(np.min(ping.toa_s))
+    first = float(ping.toa_s.min())
     return _Kept(first, ping.receiver_positions, config.sound_speed_mps * (ping.toa_s - first), ping.receiver_ids,
                  ping.depth_m - config.receiver_depth_m, ping)
 
@@ -573,9 +575,9 @@ def _whole_intervals(dtau: np.ndarray, period_s: float | None) -> tuple[np.ndarr
     ``period_s`` is None (no interval known)."""
     if period_s is None or len(dtau) < 2:
         return np.ones(len(dtau)), np.zeros(max(len(dtau) - 1, 0))
-    n = np.rint(dtau / period_s)
-    whole = (n >= 1) & (np.abs(dtau - n * period_s) < _INTERVAL_TOLERANCE_S)
-    return np.maximum(n, 1.0), (whole[:-1] & whole[1:]).astype(float)
+    n = [round(gap / period_s) for gap in dtau.tolist()]  # floats: a window's few gaps
+    whole = [k >= 1 and abs(gap - k * period_s) < _INTERVAL_TOLERANCE_S for k, gap in zip(n, dtau.tolist())]
+    return np.maximum(n, 1.0), np.array([a and b for a, b in zip(whole[:-1], whole[1:])], dtype=float)
 
 
 def _nearest_crossing(kept: _Kept, e_m: float, near: np.ndarray) -> np.ndarray | None:
@@ -620,14 +622,14 @@ class _Problem:
         counts = [len(k.ranges_m) for k in kept]
         R = max(counts)
         # the function's arrivals are padded to R per ping; `_slot` picks ours out of its rows
-        if min(counts) == R:  # no padding (the usual case): one copy
-            arrivals = np.stack([k.arrivals() for k in kept], axis=1)
+        if min(counts) == R:  # no padding (the usual case): one copy, ping after ping
+            arrivals = np.concatenate([k.arrivals() for k in kept], axis=1)
         else:
             arrivals = np.zeros((5, K, R))
             arrivals[4] = 1.0
             for i, k in enumerate(kept):
                 arrivals[:, i, :counts[i]] = k.arrivals()
-        arrivals = arrivals.reshape(5, R * K)
+            arrivals = arrivals.reshape(5, R * K)
         self._slot = slot = np.flatnonzero(arrivals[1])
         self.ping_of = slot // R  # (n_a,)
         self.n_a = n_a = len(slot)
@@ -709,7 +711,7 @@ class _Problem:
         r, J = self.residuals(z), self.jacobian(z)
         rows = np.concatenate([np.flatnonzero(self.ping_of == 0), self.row_motion + np.arange(4),
                                [self.row_speed], self.row_prior + np.arange(4)])
-        Js, rs = J[rows][:, :_STATE + 4], r[rows]
+        Js, rs = J[rows, :_STATE + 4], r[rows]
         # one Cholesky L Lᵀ of the two states' information H (ridge included): its lower-right
         # block L_bb is the root of the Schur complement Λ = H_bb − H_ba H_aa⁻¹ H_ab (state 0
         # eliminated), and with y = L⁻¹ Jᵀr the step to state 1's minimiser is L_bb⁻ᵀ y_b and the
@@ -722,7 +724,7 @@ class _Problem:
         y = lower_solve(factor[0], Js.T @ rs)
         L_bb = factor[0][_STATE:, _STATE:]
         mean = z[_STATE:_STATE + 4] - lower_solve(L_bb, y[_STATE:], transpose=True)
-        return mean, np.tril(L_bb).T, float(rs @ rs - y @ y)
+        return mean, (L_bb * _LOWER).T, float(rs @ rs - y @ y)  # potrf leaves H's upper triangle in place
 
 
 @dataclass
@@ -932,7 +934,7 @@ class WindowEstimator:
             slot -= 1
             z = self._solution.z  # slot ≥ 1 before the drop: the ping is newer than the oldest
         self._kept.insert(slot, kept)
-        self._solution.z = np.insert(z, _STATE * slot, state)
+        self._solution.z = np.concatenate([z[:_STATE * slot], state, z[_STATE * slot:]])
         return kept
 
     def _start(self, kept: _Kept) -> _Kept | None:
@@ -992,7 +994,7 @@ class WindowEstimator:
                 h.prior_mean, h.prior_root, constant = sol.problem.arrival_cost(z)
                 h.offset += constant
                 z, at = z[_STATE:], slot - 1
-            sol.z = np.insert(z, _STATE * at, state)
+            sol.z = np.concatenate([z[:_STATE * at], state, z[_STATE * at:]])
             sol.problem = None  # solved again on the new window in _arbitrate
             carried.append(h)
         self._hypotheses = carried
@@ -1004,14 +1006,14 @@ class WindowEstimator:
 
     def _emission(self, kept: _Kept, position: np.ndarray) -> tuple[float, float]:
         """(e_k m, t_k s) of a ping from a guess of the position: its earliest receiver's range."""
-        first = int(np.argmin(kept.ranges_m))
-        rho = math.sqrt(float(np.sum((position - kept.receivers[first]) ** 2)) + kept.h_m**2)
+        first = int(kept.ranges_m.argmin())
+        rho = math.hypot(*(position - kept.receivers[first]), kept.h_m)
         e = kept.ranges_m[first] - rho
         return e, kept.emission_s(e, self.config.sound_speed_mps)
 
     def _predict_position(self, times: np.ndarray, z: np.ndarray, t_s: float) -> np.ndarray:
         Z = z.reshape(-1, _STATE)
-        k = int(np.clip(np.searchsorted(times, t_s) - 1, 0, len(times) - 1))
+        k = min(max(int(np.searchsorted(times, t_s)) - 1, 0), len(times) - 1)
         return Z[k, :2] + Z[k, 2:4] * (t_s - times[k])
 
     def _predicted_state(self, times, z, slot, t_new, e_new) -> np.ndarray:
@@ -1442,11 +1444,16 @@ class WindowEstimator:
         factor = spd_factor(information)
         if factor is None:
             return np.tile(np.diag(np.full(4, math.inf)), (len(slots), 1, 1))
-        columns = np.zeros((problem.n, 4 * len(slots)))
-        for i, k in enumerate(slots):
-            columns[_STATE * k + np.arange(4), 4 * i + np.arange(4)] = 1.0
-        inverse = spd_solve(factor, columns)
-        blocks = np.array([inverse[_STATE * k + np.arange(4)][:, 4 * i:4 * i + 4] for i, k in enumerate(slots)])
+        if list(slots) == [problem.K - 1]:
+            # the trailing block of (L Lᵀ)⁻¹ is (L_bb L_bbᵀ)⁻¹, L_bb the factor's trailing block
+            root = lower_solve(factor[0][-_STATE:, -_STATE:], _EYE_STATE)
+            blocks = (root.T @ root)[None, :4, :4]
+        else:
+            columns = np.zeros((problem.n, 4 * len(slots)))
+            for i, k in enumerate(slots):
+                columns[_STATE * k + np.arange(4), 4 * i + np.arange(4)] = 1.0
+            inverse = spd_solve(factor, columns)
+            blocks = np.array([inverse[_STATE * k + np.arange(4)][:, 4 * i:4 * i + 4] for i, k in enumerate(slots)])
         if self.config.variance_factor:
             scale = self._variance_factor(problem, sol.z, flagged)
             if newest:
@@ -1495,7 +1502,7 @@ class WindowEstimator:
         arrivals = np.flatnonzero((problem.ping_of == K - 1) & ~flagged)
         rows = np.concatenate([arrivals, problem.row_motion + 4 * (K - 2) + np.arange(4)])
         r, J = problem.residuals(z)[rows], problem.jacobian(z)[rows]
-        leverage = np.sum(J * spd_solve(factor, J.T).T, axis=1)
+        leverage = np.sum(lower_solve(factor[0], J.T) ** 2, axis=0)  # h_ii = |L⁻¹ J_iᵀ|², JᵀJ = L Lᵀ
         redundancy = float(np.sum(1.0 - leverage))
         if redundancy < _LOCAL_MIN_REDUNDANCY:
             return 1.0
