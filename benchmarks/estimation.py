@@ -165,6 +165,7 @@ class _Track:
     invalid: int = 0
     max_error_m: float = 0.0
     update_s: list = field(default_factory=list)
+    cpu_s: list = field(default_factory=list)  # the process's CPU time in the same updates (all threads)
 
 
 def run_one(kind: str, seed: int, pings: int, config: CascadeConfig, estimators=("cascade",)):
@@ -196,11 +197,12 @@ def run_one(kind: str, seed: int, pings: int, config: CascadeConfig, estimators=
         names = list(tracks)
         estimates = {}
         for name in names[k % len(names):] + names[:k % len(names)]:
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             estimates[name] = tracks[name].estimator.update(t_s, detections)
-            elapsed = time.perf_counter() - start
+            elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
             if len(detections) == 3:
                 tracks[name].update_s.append(elapsed)
+                tracks[name].cpu_s.append(cpu)
         J = fisher_information(x_e, truth.receiver_positions[truth.detected], target.depth(t_e)) \
             if truth.detected.sum() >= 2 else np.zeros((2, 2))
         fishers.append(J)
@@ -235,7 +237,7 @@ def run(kinds, runs: int, pings: int, seed: int, progress: bool = True, estimato
     the grouping and fix times of the same pings."""
     config = CascadeConfig()
     rows = {(name, kind): Row(kind, runs, name) for name in estimators for kind in kinds}
-    all_times = {name: {"update": [], "grouping": [], "fix": []} for name in estimators}
+    all_times = {name: {"update": [], "cpu": [], "grouping": [], "fix": []} for name in estimators}
     for kind in kinds:
         sq = {name: [] for name in estimators}
         counters = {name: {} for name in estimators}
@@ -253,6 +255,7 @@ def run(kinds, runs: int, pings: int, seed: int, progress: bool = True, estimato
                 for counter, value in track.estimator.counters.items():
                     counters[name][counter] = counters[name].get(counter, 0) + value
                 all_times[name]["update"] += track.update_s
+                all_times[name]["cpu"] += track.cpu_s
                 for part, values in parts.items():
                     all_times[name][part] += values
         for name in estimators:
@@ -287,15 +290,17 @@ def table(rows) -> str:
 
 def timing_table(times_s) -> str:
     """Medians per three-receiver ping, side by side: each estimator's update, its ratio to
-    the first estimator's and to the parts (grouping alone, the fix alone)."""
+    the first estimator's and to the parts (grouping alone, the fix alone); and the CPU time
+    of the process over the wall time of its updates (1: one core; above 1, threads, such as a
+    BLAS's, spin beside it)."""
     first = float(np.median(next(iter(times_s.values()))["update"]))
     lines = [f"{'per 3-receiver ping':<26} {'median ms':>9} {'p95 ms':>7} {'/ first':>8} {'/ grouping':>10} "
-             f"{'/ fix':>7}"]
+             f"{'/ fix':>7} {'cpu/wall':>8}"]
     for name, parts in times_s.items():
         median = float(np.median(parts["update"]))
         lines.append(f"{name + '.update':<26} {1e3 * median:>9.3f} {1e3 * np.percentile(parts['update'], 95):>7.3f} "
                      f"{median / first:>8.2f} {median / np.median(parts['grouping']):>10.2f} "
-                     f"{median / np.median(parts['fix']):>7.2f}")
+                     f"{median / np.median(parts['fix']):>7.2f} {np.sum(parts['cpu']) / np.sum(parts['update']):>8.2f}")
     parts = next(iter(times_s.values()))
     for part, label in (("grouping", "group_pings"), ("fix", "tdoa_fix_candidates")):
         lines.append(f"{label:<26} {1e3 * float(np.median(parts[part])):>9.3f} "

@@ -48,7 +48,13 @@ def spd_solve(factor: SpdFactor, b: np.ndarray) -> np.ndarray:
 
 def lower_solve(lower: np.ndarray, b: np.ndarray, transpose: bool = False) -> np.ndarray:
     """L⁻¹b, or L⁻ᵀb with ``transpose``, for a lower-triangular L (only its lower triangle is
-    read: a factor's ``c`` will do, or a trailing block of it); ``b`` (n,) or (n, k)."""
+    read: a factor's ``c`` will do, or a trailing block of it); ``b`` (n,).
+
+    A vector only: with a matrix b, trtrs calls the BLAS's trsm, which scipy's OpenBLAS runs
+    on every core whatever the size — twice the CPU time of the call on two cores, for a 5 × 5
+    (potrs with many columns does not)."""
+    if np.ndim(b) != 1:
+        raise EstimationError(f"lower_solve takes a vector b (n,), got shape {np.shape(b)}: solve column by column")
     x, info = _TRTRS(lower, b, lower=1, trans=int(transpose))
     if info != 0:  # < 0 a malformed argument, > 0 a zero on the diagonal: neither from a factor
         raise EstimationError(f"LAPACK trtrs refused its arguments (info {info}): shapes {np.shape(lower)}, "

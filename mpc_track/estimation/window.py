@@ -1382,7 +1382,7 @@ class WindowEstimator:
         tentative = len(self._kept) < cfg.min_pings
         info["tentative"] = tentative
         info["stage"] = "fix" if tentative else "window"
-        sigma = math.sqrt(max(float(np.trace(P[:2, :2])), 0.0))
+        sigma = math.sqrt(max(float(P[0, 0] + P[1, 1]), 0.0))
         valid = (sol.problem is not None and self._valid_window(sol, flagged) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
         if not self._confirmed:  # a new track (module notes, "Estimate")
@@ -1446,8 +1446,7 @@ class WindowEstimator:
             return np.tile(np.diag(np.full(4, math.inf)), (len(slots), 1, 1))
         if list(slots) == [problem.K - 1]:
             # the trailing block of (L Lᵀ)⁻¹ is (L_bb L_bbᵀ)⁻¹, L_bb the factor's trailing block
-            root = lower_solve(factor[0][-_STATE:, -_STATE:], _EYE_STATE)
-            blocks = (root.T @ root)[None, :4, :4]
+            blocks = spd_solve((factor[0][-_STATE:, -_STATE:], True), _EYE_STATE)[None, :4, :4]
         else:
             columns = np.zeros((problem.n, 4 * len(slots)))
             for i, k in enumerate(slots):
@@ -1482,12 +1481,11 @@ class WindowEstimator:
         than the model's σ (a turn beyond q, biases) — the least-squares textbook's answer to a
         misspecified noise level, applied only to inflate."""
         r = problem.residuals(z)
-        keep = np.ones(len(r), bool)
-        keep[:problem.n_a] = ~flagged
-        dof = int(keep.sum()) - problem.n
+        late = r[:problem.n_a][flagged]
+        dof = len(r) - len(late) - problem.n
         if dof < 1:
             return 1.0
-        return max(1.0, float(r[keep] @ r[keep]) / dof)
+        return max(1.0, float(r @ r - late @ late) / dof)
 
     def _local_variance_factor(self, problem: _Problem, z: np.ndarray, flagged: np.ndarray, factor) -> float:
         """σ̂² of the newest ping's rows — its arrivals not ``flagged`` late and its motion step —
@@ -1502,7 +1500,7 @@ class WindowEstimator:
         arrivals = np.flatnonzero((problem.ping_of == K - 1) & ~flagged)
         rows = np.concatenate([arrivals, problem.row_motion + 4 * (K - 2) + np.arange(4)])
         r, J = problem.residuals(z)[rows], problem.jacobian(z)[rows]
-        leverage = np.sum(lower_solve(factor[0], J.T) ** 2, axis=0)  # h_ii = |L⁻¹ J_iᵀ|², JᵀJ = L Lᵀ
+        leverage = np.sum(J * spd_solve(factor, J.T).T, axis=1)
         redundancy = float(np.sum(1.0 - leverage))
         if redundancy < _LOCAL_MIN_REDUNDANCY:
             return 1.0
@@ -1511,9 +1509,7 @@ class WindowEstimator:
 
     def _misses(self, problem: _Problem, flagged: np.ndarray) -> int:
         """Consecutive newest pings with a flagged arrival."""
-        misses = 0
-        for k in range(problem.K - 1, -1, -1):
-            if not np.any(flagged[problem.ping_of == k]):
-                break
-            misses += 1
-        return misses
+        late = np.zeros(problem.K, bool)
+        late[problem.ping_of[flagged]] = True
+        clean = np.flatnonzero(~late)
+        return int(problem.K - 1 - clean[-1]) if clean.size else problem.K

@@ -83,8 +83,11 @@ def test_the_spd_helper_agrees_with_a_dense_solve_and_refuses_what_is_not_positi
     assert log_det(factor) == pytest.approx(np.linalg.slogdet(A)[1], rel=1e-12)
     assert mahalanobis2(b[:, 0], A) == pytest.approx(b[:, 0] @ np.linalg.solve(A, b[:, 0]), rel=1e-12)
     L = np.linalg.cholesky(A)  # the factor's upper triangle is scratch: only its lower one counts
-    np.testing.assert_allclose(lower_solve(factor[0], b), np.linalg.solve(L, b), rtol=1e-12)
-    np.testing.assert_allclose(lower_solve(factor[0], b, transpose=True), np.linalg.solve(L.T, b), rtol=1e-12)
+    np.testing.assert_allclose(lower_solve(factor[0], b[:, 1]), np.linalg.solve(L, b[:, 1]), rtol=1e-12)
+    np.testing.assert_allclose(lower_solve(factor[0], b[:, 1], transpose=True), np.linalg.solve(L.T, b[:, 1]),
+                               rtol=1e-12)
+    with pytest.raises(EstimationError, match="vector"):  # a matrix would run OpenBLAS's trsm on every core
+        lower_solve(factor[0], b)
     np.testing.assert_allclose(lower_solve(factor[0][1:, 1:], b[1:, 0]), np.linalg.solve(L[1:, 1:], b[1:, 0]),
                                rtol=1e-12)
     for bad in (np.diag([1.0, -1.0, 2.0]), np.full((3, 3), np.nan), np.zeros((3, 3))):
