@@ -45,7 +45,9 @@ whole estimator and the output included); **goal: median ≤ 1 ms**. The estimat
 each ping in turn, the order rotating, so the ratios between them hold even when the
 machine's speed drifts during a run (on the 2-core CI machine it drifts by ±30 % between runs
 minutes apart). Beside it, on the same pings, the medians of ``group_pings`` alone and of the closed-form fix alone
-(``tdoa_fix_candidates``), with each update's ratio to them and the window's to the cascade's.
+(``tdoa_fix_candidates``), with each update's ratio to them and the window's to the cascade's,
+and the process's CPU time over the wall time of the updates: 1 when an update runs on one
+core (a BLAS that runs small solves threaded doubles it, at the same wall time).
 """
 
 from __future__ import annotations

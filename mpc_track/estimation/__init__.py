@@ -7,7 +7,9 @@ Modules, one idea each: :mod:`.estimate` (the protocol), :mod:`.checks` (input c
 Kalman update), :mod:`.tdoa` (model and fix), :mod:`.crlb` (bounds), :mod:`.grouping`
 (detections → pings), :mod:`.xkf` (stage 3's measurement), :mod:`.gating` (the hypotheses
 of a ping that fails the gate), :mod:`.confirmation` (a track from recent fixes),
-:mod:`.config` and :mod:`.cascade`; and the sliding-window robust estimator :mod:`.window`.
+:mod:`.config` and :mod:`.cascade`; and the sliding-window robust estimator :mod:`.window`
+(its residuals :mod:`.window_residuals`, its warm solves' compiled Levenberg–Marquardt
+:mod:`.levenberg`).
 This file only re-exports; no module of the package
 imports it.
 """

@@ -14,13 +14,13 @@ Algorithm. Marquardt's scaled damping: the step δ solves (JᵀJ + λ diag d) δ
 running maximum of diag JᵀJ (MINPACK's column scaling, Moré 1978, so the damping does not
 depend on the units of z). The gain ratio ρ = (F(z) − F(z + δ)) / (F(z) − |ψ + Jδ|²) of the
 actual to the predicted reduction of F = |ψ|² decides: accepted (ρ > 10⁻⁴), λ ← λ max(⅓,
-1 − (2ρ − 1)³) and ν ← 2; refused, λ ← max(λν, 10⁻⁴) and ν ← 2ν (Nielsen 1999; Madsen, Nielsen &
-Tingleff, *Methods for non-linear least squares problems*, 2004, Alg. 3.16; the floor because
-λ starts near 0, at Gauss–Newton's step). The step at an
-accepted trial point comes with its evaluation, computed with the λ before the update: the
-update takes effect one step later, which saves an evaluation per iteration. It stops as
-MINPACK does with ``xtol`` and ``ftol``: both the actual and the predicted relative reduction
-at most ``ftol`` (with ρ ≤ 2), or the scaled step |√d δ| at most ``xtol`` (|√d z| + ``xtol``).
+1 − (2ρ − 1)³) and ν ← 2; refused, λ ← max(λν, 10⁻⁴) and ν ← 2ν (Nielsen 1999; Madsen,
+Nielsen & Tingleff, *Methods for non-linear least squares problems*, 2004, Alg. 3.16; the
+floor because λ starts near 0, at Gauss–Newton's step). The step at an accepted trial point
+comes with its evaluation, computed with the λ before the update: the update takes effect one
+step later, which saves an evaluation per iteration. It stops as MINPACK does with ``xtol``
+and ``ftol``: both the actual and the predicted relative reduction at most ``ftol`` (with
+ρ ≤ 2), or the scaled step |√d δ| at most ``xtol`` (|√d z| + ``xtol``).
 
 Where not to use it. From a start far from the solution (the window's searches: other roots,
 turns, cold starts) the first Gauss–Newton steps can jump into another basin, where MINPACK's
@@ -64,8 +64,7 @@ def compiled_step(residuals: ca.Function) -> ca.Function:
         ``(z, p, damping, scale) -> (psi, jac, ..., cost, step, predicted, scale)``: the
         outputs of ``residuals`` at z, F = |ψ|², the step δ solving (JᵀJ + λ diag d) δ = −Jᵀψ
         with λ = ``damping`` and d = max(``scale``, diag JᵀJ) (the new scale, returned; 1 where
-        that is 0),
-        and the predicted reduction |ψ|² − |ψ + Jδ|².
+        that is 0), and the predicted reduction |ψ|² − |ψ + Jδ|².
     """
     if residuals.n_in() != 2 or residuals.n_out() < 2:
         raise ValueError(f"{residuals.name()}: a residual function (z, p) -> (psi, jac, ...) is needed")
