@@ -119,15 +119,17 @@ def as_reference(reference, m: int) -> int:
 
 
 def coincident_pair(receivers: np.ndarray) -> tuple[int, int] | None:
-    """The first pair (i, j), i < j, of receivers ((m, 2) m) closer than ``COINCIDENT_M``, or None."""
-    diff = receivers[:, None, :] - receivers[None, :, :]
-    dist2 = np.einsum("ijk,ijk->ij", diff, diff)
-    iu = np.triu_indices(len(receivers), 1)
-    close = dist2[iu] < COINCIDENT_M**2
-    if not np.any(close):
-        return None
-    k = int(np.flatnonzero(close)[0])
-    return int(iu[0][k]), int(iu[1][k])
+    """The first pair (i, j), i < j (row by row), of receivers ((m, 2) m) closer than
+    ``COINCIDENT_M``, or None. In floats: a ping has a handful of receivers, and numpy's
+    per-call overhead on arrays that small was a quarter of a fix's time."""
+    points = np.asarray(receivers, dtype=float).tolist()
+    limit = COINCIDENT_M**2
+    for i, (east, north) in enumerate(points):
+        for j in range(i + 1, len(points)):
+            d_e, d_n = points[j][0] - east, points[j][1] - north
+            if d_e * d_e + d_n * d_n < limit:
+                return i, j
+    return None
 
 
 def check_distinct(receivers: np.ndarray) -> None:

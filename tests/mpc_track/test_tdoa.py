@@ -16,6 +16,7 @@ from mpc_track.estimation import (
     tdoa_jacobian,
     tdoa_residuals,
 )
+from mpc_track.estimation.checks import COINCIDENT_M, coincident_pair
 from mpc_track.estimation.tdoa import (
     earliest_reference,
     impossible_pair,
@@ -298,3 +299,15 @@ def test_an_endfire_ping_past_its_baseline_by_noise_still_gives_its_fix():
     assert impossible_pair(s, t, C) is not None
     fix = tdoa_fix(s, t, 5.0)[0]
     assert np.linalg.norm(fix - x) < 10.0
+
+
+@settings(max_examples=200, derandomize=True, deadline=None)
+@given(st.lists(st.tuples(st.integers(-3, 3), st.integers(-3, 3), st.floats(0.0, 2e-3)), min_size=1, max_size=7))
+def test_coincident_pair_is_the_first_close_pair_row_by_row(rows):
+    """Against its definition with every distance computed at once: on a coarse grid with
+    sub-millimetre jitter, so some pairs fall within COINCIDENT_M and others just outside."""
+    receivers = np.array([[0.5e-3 * i + jitter, 0.5e-3 * j] for i, j, jitter in rows])
+    distance = np.linalg.norm(receivers[:, None, :] - receivers[None, :, :], axis=2)
+    close = [(i, j) for i in range(len(receivers)) for j in range(i + 1, len(receivers))
+             if distance[i, j] < COINCIDENT_M]
+    assert coincident_pair(receivers) == (close[0] if close else None)
