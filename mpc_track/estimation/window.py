@@ -222,7 +222,6 @@ COUNTERS = ("pings", "skipped", "stale", "merged", "other_tags", "late", "reinit
 _STATE = 5  # unknowns per ping: x (2), v (2), e (1)
 _MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are one ping (pings are ~8 s apart)
 _LOWER = np.tri(4)  # the lower triangle of a (4, 4) factor
-_EYE_STATE = np.eye(_STATE)
 _XTOL = _FTOL = 1e-4  # the solvers' tolerances on the scaled step and on the relative reduction of the cost
 _RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
 # ε of the tolerant start: arrivals up to 6 σ late count as direct (exp(−6²/2))
@@ -1357,7 +1356,7 @@ class WindowEstimator:
             return Estimate(t_s, nan2, nan2.copy(), np.diag(np.full(4, math.inf)), valid=False, info=info)
         problem = sol.problem
         flagged = problem.flagged(sol.z)
-        P = self._marginals(sol, [problem.K - 1], flagged, newest=True)[0]
+        P = self._newest_covariance(sol, flagged)
         x = sol.z[problem.n - _STATE:problem.n - 1].copy()
         t_last = float(problem.t_s[-1])
         newest_ids = {id(k) for k in new}
@@ -1424,40 +1423,55 @@ class WindowEstimator:
             flagged = sol.problem.flagged(sol.z)
             excess.append(max(h.total - base, 0.0))
             means.append(sol.z[sol.problem.n - _STATE:sol.problem.n - 1])
-            covariances.append(self._marginals(sol, [sol.problem.K - 1], flagged, newest=True)[0])
+            covariances.append(self._newest_covariance(sol, flagged))
         if not np.all(np.isfinite(covariances)):
             return x, P
         excess = np.array(excess)
         return mixture_moments(np.exp(-0.5 * excess), np.array(means), np.array(covariances),
                                spread_weights=np.exp(-0.5 * excess / _HYPOTHESIS_TEMPERATURE))
 
-    def _marginals(self, sol: _Solution, slots, flagged: np.ndarray, newest: bool = False) -> np.ndarray:
-        """The covariances (len(slots), 4, 4) of the states (x, v) of the window's pings
-        ``slots``: their blocks of the Gauss–Newton (JᵀJ)⁻¹ at the solution (robust weights
-        included), times the variance factor (of the arrivals not ``flagged`` late) when
-        configured — for the ``newest`` ping's state alone (``slots`` [K − 1]) the larger of the
-        window's and its own rows' (``_local_variance_factor``); inf where JᵀJ is singular."""
-        problem = sol.problem
-        J = problem.jacobian(sol.z)
+    def _information_factor(self, problem: _Problem, z: np.ndarray):
+        """The Cholesky factor of the Gauss–Newton information JᵀJ (ridge included) at ``z``, or
+        None where it is singular."""
+        J = problem.jacobian(z)
         information = J.T @ J
         information.flat[::problem.n + 1] += _RIDGE
-        factor = spd_factor(information)
+        return spd_factor(information)
+
+    def _newest_covariance(self, sol: _Solution, flagged: np.ndarray) -> np.ndarray:
+        """The covariance (4, 4) of the newest state (x, v): its block of the Gauss–Newton
+        (JᵀJ)⁻¹ at the solution (robust weights included), times, when configured, the larger
+        of the window's variance factor (of the arrivals not ``flagged`` late) and the newest
+        rows' own (``_local_variance_factor``); inf where JᵀJ is singular."""
+        problem = sol.problem
+        factor = self._information_factor(problem, sol.z)
+        if factor is None:
+            return np.diag(np.full(4, math.inf))
+        # the trailing block of (L Lᵀ)⁻¹ is (L_bb L_bbᵀ)⁻¹, L_bb the factor's trailing block: here
+        # the last two states', all the newest rows touch
+        tail = min(2 * _STATE, problem.n)
+        tail_covariance = spd_solve((factor[0][-tail:, -tail:], True), np.eye(tail))
+        P = tail_covariance[tail - _STATE:tail - 1, tail - _STATE:tail - 1]
+        if self.config.variance_factor:
+            P = P * max(self._variance_factor(problem, sol.z, flagged),
+                        self._local_variance_factor(problem, sol.z, flagged, tail_covariance))
+        return P
+
+    def _marginals(self, sol: _Solution, slots, flagged: np.ndarray) -> np.ndarray:
+        """The covariances (len(slots), 4, 4) of the states (x, v) of the window's pings
+        ``slots``: their blocks of the Gauss–Newton (JᵀJ)⁻¹ at the solution, times the window's
+        variance factor when configured; inf where JᵀJ is singular."""
+        problem = sol.problem
+        factor = self._information_factor(problem, sol.z)
         if factor is None:
             return np.tile(np.diag(np.full(4, math.inf)), (len(slots), 1, 1))
-        if list(slots) == [problem.K - 1]:
-            # the trailing block of (L Lᵀ)⁻¹ is (L_bb L_bbᵀ)⁻¹, L_bb the factor's trailing block
-            blocks = spd_solve((factor[0][-_STATE:, -_STATE:], True), _EYE_STATE)[None, :4, :4]
-        else:
-            columns = np.zeros((problem.n, 4 * len(slots)))
-            for i, k in enumerate(slots):
-                columns[_STATE * k + np.arange(4), 4 * i + np.arange(4)] = 1.0
-            inverse = spd_solve(factor, columns)
-            blocks = np.array([inverse[_STATE * k + np.arange(4)][:, 4 * i:4 * i + 4] for i, k in enumerate(slots)])
+        columns = np.zeros((problem.n, 4 * len(slots)))
+        for i, k in enumerate(slots):
+            columns[_STATE * k + np.arange(4), 4 * i + np.arange(4)] = 1.0
+        inverse = spd_solve(factor, columns)
+        blocks = np.array([inverse[_STATE * k + np.arange(4)][:, 4 * i:4 * i + 4] for i, k in enumerate(slots)])
         if self.config.variance_factor:
-            scale = self._variance_factor(problem, sol.z, flagged)
-            if newest:
-                scale = max(scale, self._local_variance_factor(problem, sol.z, flagged, factor))
-            blocks = blocks * scale
+            blocks = blocks * self._variance_factor(problem, sol.z, flagged)
         return blocks
 
     def window_states(self) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
@@ -1487,21 +1501,27 @@ class WindowEstimator:
             return 1.0
         return max(1.0, float(r @ r - late @ late) / dof)
 
-    def _local_variance_factor(self, problem: _Problem, z: np.ndarray, flagged: np.ndarray, factor) -> float:
+    def _local_variance_factor(self, problem: _Problem, z: np.ndarray, flagged: np.ndarray,
+                               tail_covariance: np.ndarray) -> float:
         """σ̂² of the newest ping's rows — its arrivals not ``flagged`` late and its motion step —
         when significant, else 1: Σψ² of those rows over their redundancy Σ(1 − h_ii), h_ii the
-        leverages (the diagonal of J (JᵀJ)⁻¹ Jᵀ, ``factor`` the Cholesky factor of JᵀJ), so
-        that σ̂² ≈ 1 under the model; applied above ``_LOCAL_SIGNIFICANT``. The whole window's
-        factor dilutes a burst's misfit over some 30 rows that fit; the newest state is the one
-        it moves (erratic fish: 1.4 → 0.8 % of valid estimates outside 3σ)."""
+        leverages (the diagonal of J (JᵀJ)⁻¹ Jᵀ: these rows touch the last two states only, whose
+        block of (JᵀJ)⁻¹ is ``tail_covariance``), so that σ̂² ≈ 1 under the model; applied above
+        ``_LOCAL_SIGNIFICANT``. The whole window's factor dilutes a burst's misfit over some 30
+        rows that fit; the newest state is the one it moves (erratic fish: 1.4 → 0.8 % of valid
+        estimates outside 3σ)."""
         K = problem.K
         if K < 2:
             return 1.0
-        arrivals = np.flatnonzero((problem.ping_of == K - 1) & ~flagged)
-        rows = np.concatenate([arrivals, problem.row_motion + 4 * (K - 2) + np.arange(4)])
-        r, J = problem.residuals(z)[rows], problem.jacobian(z)[rows]
-        leverage = np.sum(J * spd_solve(factor, J.T).T, axis=1)
-        redundancy = float(np.sum(1.0 - leverage))
+        first = int(np.searchsorted(problem.ping_of, K - 1))  # the newest ping's arrivals: the last rows
+        direct = ~flagged[first:]
+        motion = slice(problem.row_motion + 4 * (K - 2), problem.row_motion + 4 * (K - 1))
+        r_all, J_all = problem.residuals(z), problem.jacobian(z)
+        tail = len(tail_covariance)
+        r = np.concatenate([r_all[first:problem.n_a][direct], r_all[motion]])
+        J = np.vstack([J_all[first:problem.n_a, -tail:][direct], J_all[motion, -tail:]])
+        leverage = np.sum((J @ tail_covariance) * J, axis=1)
+        redundancy = float(len(r) - leverage.sum())
         if redundancy < _LOCAL_MIN_REDUNDANCY:
             return 1.0
         local = float(r @ r) / redundancy

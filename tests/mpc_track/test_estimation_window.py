@@ -12,7 +12,6 @@ import pytest
 from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError, EstimationError
 from mpc_track.estimation.grouping import Ping
-from mpc_track.estimation.spd import spd_factor
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
 from mpc_track.estimation.window import (
@@ -417,11 +416,11 @@ def test_a_burst_in_the_newest_ping_inflates_its_covariance_by_its_own_rows_misf
         sol = est._solution
         problem, flagged = sol.problem, sol.problem.flagged(sol.z)
         J = problem.jacobian(sol.z)
-        factor = spd_factor(J.T @ J + 1e-9 * np.eye(problem.n))
-        local = est._local_variance_factor(problem, sol.z, flagged, factor)
+        tail_covariance = np.linalg.inv(J.T @ J + 1e-9 * np.eye(problem.n))[-10:, -10:]  # the last two states
+        local = est._local_variance_factor(problem, sol.z, flagged, tail_covariance)
         window = est._variance_factor(problem, sol.z, flagged)
         plain = est._marginals(sol, [problem.K - 1], flagged)[0]  # the window's factor only
-        newest = est._marginals(sol, [problem.K - 1], flagged, newest=True)[0]
+        newest = est._newest_covariance(sol, flagged)
         return local, _local_factor_by_hat_matrix(problem, sol.z, flagged), window, plain, newest
     local, by_hat, window, plain, newest = factors([10.0, 0.0])
     assert by_hat > 3.0 and local == pytest.approx(by_hat, rel=1e-6) and local > window
