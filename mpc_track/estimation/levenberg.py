@@ -101,7 +101,8 @@ Step = Callable[[np.ndarray, float, np.ndarray], tuple[float, np.ndarray, float,
 
 
 def levenberg_marquardt(step: Step, z0: np.ndarray, max_evaluations: int, xtol: float = 1e-4,
-                        ftol: float = 1e-4, damping: float = 1e-9) -> LmResult:
+                        ftol: float = 1e-4, damping: float = 1e-9,
+                        cost: Callable[[np.ndarray], float] | None = None) -> LmResult:
     """Minimise F(z) = |ψ(z)|² from ``z0`` (module notes).
 
     Parameters
@@ -119,38 +120,46 @@ def levenberg_marquardt(step: Step, z0: np.ndarray, max_evaluations: int, xtol: 
         λ at the start, relative to the scale. Small: Gauss–Newton steps until one is refused (a
         larger λ also damps the well-determined but ill-conditioned directions of a window, such
         as a ping's position against its emission time, and a warm solve stops short in them).
+    cost : callable, optional
+        ``cost(z) -> F(z)``, cheaper than a step: evaluates the trial of a step that already
+        passes the xtol test, after which the loop stops whatever the trial gives (its own step
+        would not be taken). The same points are visited with it or without.
     """
     if max_evaluations < 2 or not (xtol > 0 and ftol > 0 and damping > 0):
         raise ValueError(f"levenberg_marquardt needs max_evaluations >= 2 and positive tolerances and damping "
                          f"(got {max_evaluations}, {xtol}, {ftol}, {damping})")
+    cost_of = cost
     z = np.array(z0, dtype=float)
-    cost, delta, predicted, scale = step(z, damping, np.zeros_like(z))
-    if not math.isfinite(cost):
+    current, delta, predicted, scale = step(z, damping, np.zeros_like(z))
+    if not math.isfinite(current):
         raise ValueError("levenberg_marquardt: the cost at the start is not finite")
     evaluations, growth = 1, 2.0
     while evaluations < max_evaluations:
-        if cost == 0.0:
-            return LmResult(z, cost, True, evaluations)
+        if current == 0.0:
+            return LmResult(z, current, True, evaluations)
         trial = z + delta
-        trial_cost, trial_delta, trial_predicted, trial_scale = step(trial, damping, scale)
+        root = np.sqrt(scale)
+        small_step = np.linalg.norm(root * delta) <= xtol * (np.linalg.norm(root * z) + xtol)
+        if small_step and cost_of is not None:
+            trial_cost, trial_delta, trial_predicted, trial_scale = cost_of(trial), None, None, None
+        else:
+            trial_cost, trial_delta, trial_predicted, trial_scale = step(trial, damping, scale)
         evaluations += 1
-        actual = cost - trial_cost
+        actual = current - trial_cost
         ratio = actual / predicted if predicted > 0.0 and math.isfinite(trial_cost) else -1.0
         # MINPACK's tests, on a refused step too (at the noise floor a step can neither gain nor
         # be accepted): the point returned is the last accepted one
-        root = np.sqrt(scale)
-        converged = (np.linalg.norm(root * delta) <= xtol * (np.linalg.norm(root * z) + xtol)
-                     or (abs(actual) <= ftol * cost and predicted <= ftol * cost and ratio <= 2.0))
+        converged = small_step or (abs(actual) <= ftol * current and predicted <= ftol * current and ratio <= 2.0)
         accepted = ratio > _ACCEPT
         if accepted:
-            z, cost, delta, predicted, scale = trial, trial_cost, trial_delta, trial_predicted, trial_scale
+            z, current, delta, predicted, scale = trial, trial_cost, trial_delta, trial_predicted, trial_scale
             damping *= max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)
             growth = 2.0
         if converged:
-            return LmResult(z, cost, True, evaluations)
+            return LmResult(z, current, True, evaluations)
         if not accepted and evaluations < max_evaluations:
             damping = max(damping * growth, _REFUSED_DAMPING)
             growth *= 2.0
-            cost, delta, predicted, scale = step(z, damping, scale)
+            current, delta, predicted, scale = step(z, damping, scale)
             evaluations += 1
-    return LmResult(z, cost, False, evaluations)
+    return LmResult(z, current, False, evaluations)

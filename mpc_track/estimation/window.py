@@ -672,6 +672,10 @@ class _Problem:
         """The compiled Levenberg–Marquardt step at ``z`` (:meth:`ResidualEvaluator.step`)."""
         return self._evaluator.step(z, damping, scale)
 
+    def cost(self, z: np.ndarray) -> float:
+        """Σψ² at ``z``, all rows (:meth:`ResidualEvaluator.cost`)."""
+        return self._evaluator.cost(z)
+
     @property
     def maneuvering(self) -> np.ndarray:
         """(K−1,) bool at the last point evaluated: steps likelier a manoeuvre than quiet
@@ -1052,7 +1056,8 @@ class WindowEstimator:
         problem = _Problem(self._kept, z0, prior_mean, prior_root, config or self.config, robust, epsilon,
                            self.config.burst_interval_s)
         if warm:
-            result = levenberg_marquardt(problem.step, z0, self.config.max_evaluations, xtol=_XTOL, ftol=_FTOL)
+            result = levenberg_marquardt(problem.step, z0, self.config.max_evaluations, xtol=_XTOL, ftol=_FTOL,
+                                         cost=problem.cost)
             z, converged = result.z, result.converged
         else:
             # leastsq: the same MINPACK lmder least_squares(method="lm") calls (the same scaling

@@ -274,6 +274,13 @@ class ResidualEvaluator:
         jacobian.flat[self._target] = self._nonzeros[self._source]
         return self._psi[self._rows], jacobian, self._a, self._u.reshape(-1, 4)
 
+    def cost(self, z: np.ndarray) -> float:
+        """|ψ|² at ``z`` by the residual function alone (no step): :meth:`evaluate` at the same z
+        then reads its results without another call."""
+        if not self._load(np.ascontiguousarray(z, dtype=float)):
+            self._shared.trigger()
+        return float(self._psi @ self._psi)  # the padding's rows are zero
+
     def step(self, z: np.ndarray, damping: float, scale: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
         """:func:`~mpc_track.estimation.levenberg.levenberg_marquardt`'s step at ``z``: (F, δ,
         predicted reduction, new scale), δ and the scale as new arrays; :meth:`evaluate` at the

@@ -113,3 +113,28 @@ def test_bad_input_says_what_was_wrong():
     with pytest.raises(ValueError, match="residual function"):
         z = ca.SX.sym("z")
         compiled_step(ca.Function("one_output", [z], [z**2]))
+
+
+def test_a_cheap_cost_for_the_last_trial_visits_the_same_points():
+    """With ``cost`` the trial of a step that already passes the xtol test is evaluated
+    without its own step; the points, the result and the evaluations are those without it."""
+    p = np.array([0.4])
+    stepper = _stepper(DECAY, p)
+    visited = {"step": [], "cost": []}
+
+    def step(z, damping, scale):
+        visited["step"].append(z.copy())
+        return stepper(z, damping, scale)
+
+    def cost(z):
+        visited["cost"].append(z.copy())
+        return float(np.sum(np.array(DECAY(z, p)[0]) ** 2))
+    start = np.array([1.0, 0.3, 0.0])
+    plain = levenberg_marquardt(step, start, 100, xtol=1e-6, ftol=1e-15)  # it stops on xtol
+    points = visited["step"][:]
+    visited["step"].clear()
+    cheap = levenberg_marquardt(step, start, 100, xtol=1e-6, ftol=1e-15, cost=cost)
+    assert plain.converged and cheap.converged and len(visited["cost"]) == 1
+    np.testing.assert_array_equal(np.array(visited["step"] + visited["cost"]), np.array(points))
+    np.testing.assert_array_equal(cheap.z, plain.z)
+    assert cheap.evaluations == plain.evaluations and cheap.cost == pytest.approx(plain.cost, rel=1e-12)
