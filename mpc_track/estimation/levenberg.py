@@ -113,7 +113,7 @@ def levenberg_marquardt(step: Step, z0: np.ndarray, max_evaluations: int, xtol: 
         four outputs).
     z0 : ndarray (n,)
     max_evaluations : int
-        Calls of ``step`` allowed (≥ 2).
+        Calls of ``step`` (and ``cost``) allowed (≥ 2).
     xtol, ftol : float
         MINPACK's tolerances on the scaled step and on the relative reduction.
     damping : float
@@ -128,7 +128,6 @@ def levenberg_marquardt(step: Step, z0: np.ndarray, max_evaluations: int, xtol: 
     if max_evaluations < 2 or not (xtol > 0 and ftol > 0 and damping > 0):
         raise ValueError(f"levenberg_marquardt needs max_evaluations >= 2 and positive tolerances and damping "
                          f"(got {max_evaluations}, {xtol}, {ftol}, {damping})")
-    cost_of = cost
     z = np.array(z0, dtype=float)
     current, delta, predicted, scale = step(z, damping, np.zeros_like(z))
     if not math.isfinite(current):
@@ -140,8 +139,8 @@ def levenberg_marquardt(step: Step, z0: np.ndarray, max_evaluations: int, xtol: 
         trial = z + delta
         root = np.sqrt(scale)
         small_step = np.linalg.norm(root * delta) <= xtol * (np.linalg.norm(root * z) + xtol)
-        if small_step and cost_of is not None:
-            trial_cost, trial_delta, trial_predicted, trial_scale = cost_of(trial), None, None, None
+        if small_step and cost is not None:
+            trial_cost, trial_delta, trial_predicted, trial_scale = cost(trial), None, None, None
         else:
             trial_cost, trial_delta, trial_predicted, trial_scale = step(trial, damping, scale)
         evaluations += 1
