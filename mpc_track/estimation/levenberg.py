@@ -8,7 +8,8 @@ in its basin, where Gauss–Newton steps converge in two or three evaluations. T
 has some 440 nonzeros: 0.5 ms of a 1.3 ms ping went to the solve. Here one CasADi function
 (:func:`compiled_step`) gives, at a point, the residuals, the Jacobian, the cost and the
 damped step, the normal equations solved by CasADi's sparse LDLᵀ; the loop
-(:func:`levenberg_marquardt`) calls it once per iteration.
+(:func:`levenberg_marquardt`) calls it once per iteration, and for the last trial, whose own
+step would not be taken, the residual function alone (its ``cost``).
 
 Algorithm. Marquardt's scaled damping: the step δ solves (JᵀJ + λ diag d) δ = −Jᵀψ, d the
 running maximum of diag JᵀJ (MINPACK's column scaling, Moré 1978, so the damping does not
