@@ -316,11 +316,7 @@ class WindowConfig:
         every ping (module notes), ≥ 0 (0: none).
     hypothesis_cost_margin : float
         An alternative is kept while its whole track's cost exceeds the chosen one's by at
-        most this, > 0 (36: down to a weight e^{−Δ/2} of 1.5e-8). With 16, harsh water with
-        random tag intervals lost the right alternative too soon: the mixture's covariance
-        collapsed onto the wrong solution (seed 13: σ 31 → 3.5 m at 33 m off), 1.95 % of its
-        valid estimates were outside 3σ against 1.33 % with 36 (25: 1.61 %, 64: 1.27 %; 20
-        seeds).
+        most this, > 0 (16: down to a weight e^{−Δ/2} of 0.03 %).
     hypothesis_separation_m : float
         An alternative whose newest position is within this of a better one is the same
         solution (not kept), m, > 0.
@@ -371,7 +367,7 @@ class WindowConfig:
     max_evaluations: int = 30
     variance_factor: bool = True
     hypotheses: int = 2
-    hypothesis_cost_margin: float = 36.0
+    hypothesis_cost_margin: float = 16.0
     hypothesis_separation_m: float = 3.0
     recheck_pings: int = 8
     timing_slack_s: float = 0.06
