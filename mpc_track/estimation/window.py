@@ -155,8 +155,10 @@ they are not states).
 ``valid`` once the window holds ``min_pings`` pings, the solver converged, √trace of the
 position covariance ≤ ``max_position_sigma_m``, the speed ≤ ``max_speed_mps`` and at most
 ``max_late_fraction`` of the window's arrivals are flagged — and, for a new track (until its
-first valid estimate), once no hypothesis competes or the window is full (at start-up a
-mirror track must not be confirmed while the true one is still in play), √trace of the
+first valid estimate), once no hypothesis competes (its total within ``_COMPETING_EXCESS`` =
+16 of the solution's) or the window is full (at start-up a mirror track must not be confirmed
+while the true one is still in play; the alternatives kept up to the margin of 36 would hold
+off a short run's first lock to the end), √trace of the
 position covariance is at most ``confirm_sigma_m``, and the last ping's solution passed
 these tests too and agrees with this one (its newest state carried to this ping within the
 χ²(2) 0.99 gate of the two covariances summed): a start-up solution that jumps from one ping
@@ -240,6 +242,9 @@ _LOCAL_SIGNIFICANT = 3.0
 _LOCAL_MIN_REDUNDANCY = 0.5
 # the hypotheses' cost excess read as less decisive for the covariance (module notes)
 _HYPOTHESIS_TEMPERATURE = 4.0
+# a hypothesis competes with the solution for a new track's confirmation while its cost excess
+# is at most this (module notes, "Estimate")
+_COMPETING_EXCESS = 16.0
 
 
 @dataclass(frozen=True)
@@ -316,7 +321,11 @@ class WindowConfig:
         every ping (module notes), ≥ 0 (0: none).
     hypothesis_cost_margin : float
         An alternative is kept while its whole track's cost exceeds the chosen one's by at
-        most this, > 0 (16: down to a weight e^{−Δ/2} of 0.03 %).
+        most this, > 0 (36: down to a weight e^{−Δ/2} of 1.5·10⁻⁸, but the covariance's
+        tempered weight e^{−Δ/8} is 1 %: in harsh water with random tag intervals the right
+        alternative, dropped at 16, left the mixture's covariance collapsed onto a wrong
+        solution, 2.0 % of valid estimates outside 3σ against 1.3 %). Only those within 16
+        hold a new track's confirmation (module notes, "Estimate").
     hypothesis_separation_m : float
         An alternative whose newest position is within this of a better one is the same
         solution (not kept), m, > 0.
@@ -367,7 +376,7 @@ class WindowConfig:
     max_evaluations: int = 30
     variance_factor: bool = True
     hypotheses: int = 2
-    hypothesis_cost_margin: float = 16.0
+    hypothesis_cost_margin: float = 36.0
     hypothesis_separation_m: float = 3.0
     recheck_pings: int = 8
     timing_slack_s: float = 0.06
@@ -1390,10 +1399,15 @@ class WindowEstimator:
         valid = (sol.problem is not None and self._valid_window(sol, flagged) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
         if not self._confirmed:  # a new track (module notes, "Estimate")
-            ready = valid and sigma <= cfg.confirm_sigma_m and (not self._hypotheses
+            ready = valid and sigma <= cfg.confirm_sigma_m and (not self._competing()
                                                                  or len(self._kept) == cfg.window_pings)
             valid = self._confirm(ready, t_s, x, P, bool(new))
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
+
+    def _competing(self) -> bool:
+        """Whether a hypothesis's whole-track cost is within ``_COMPETING_EXCESS`` of the solution's."""
+        base = self._solution.cost + self._offset
+        return any(h.total - base <= _COMPETING_EXCESS for h in self._hypotheses)
 
     def _confirm(self, ready: bool, t_s: float, x: np.ndarray, P: np.ndarray, fresh: bool) -> bool:
         """Whether a new track is confirmed now: this call brought a ping (``fresh``: a call

@@ -17,6 +17,7 @@ from mpc_track.estimation.tdoa import solve_fix
 from mpc_track.estimation.window import (
     WindowConfig,
     WindowEstimator,
+    _Hypothesis,
     _kept,
     _nearest_crossing,
     _Problem,
@@ -363,6 +364,19 @@ def test_a_new_track_is_confirmed_one_ping_after_it_is_ready_and_not_on_a_jump()
         assert not est._confirm(True, 9.0, x, P / 2, False)  # no ping: the same solution cannot confirm itself
         moved = x + np.array([shift_sigmas * math.sqrt(2.0), 0.0, 0.0, 0.0])
         assert est._confirm(True, 8.0, moved, P / 2, True) is confirmed
+
+
+def test_only_alternatives_within_16_of_the_solution_hold_a_new_track():
+    """Alternatives are kept up to a cost excess of 36 (in the mixture) but a new track waits
+    only for those within 16: one 20 above does not compete, one 10 above does."""
+    est = WindowEstimator(WindowConfig(**FLAT))
+    _run(est, 5)
+    base = est._solution.cost + est._offset
+    assert WindowConfig().hypothesis_cost_margin == 36.0
+    for excess, competes in ((20.0, False), (10.0, True), (16.0, True)):
+        est._hypotheses = [_Hypothesis(est._solution, est._prior_mean, est._prior_root, est._offset + excess)]
+        assert est._hypotheses[0].total == pytest.approx(base + excess)
+        assert est._competing() is competes
 
 
 def _approaching_detections(k):
