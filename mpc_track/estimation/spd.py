@@ -6,7 +6,9 @@ matrices here are 2×2 to 4×4 and a ping needs dozens of solves, so the helper 
 LAPACK routines behind ``cho_factor`` / ``cho_solve`` (``potrf`` / ``potrs``, from
 ``scipy.linalg.get_lapack_funcs``) directly: the same arithmetic without their per-call input
 checks, which cost ~25 µs a call — more than the factorisation. The factor is checked for
-finiteness once instead.
+finiteness once instead. (Not trtrs with a matrix right-hand side: it calls the BLAS's trsm,
+which scipy's OpenBLAS runs on every core whatever the size, twice a 5 × 5 solve's CPU time on
+two cores; potrs with many columns does not.)
 
 A matrix that is not positive definite (or not finite) gives ``None`` from :func:`spd_factor`
 and callers decide what that means (an infinite χ², a rejected fix); :func:`spd_inverse` raises.
@@ -21,11 +23,11 @@ from scipy.linalg import get_lapack_funcs
 
 from mpc_track.errors import EstimationError
 
-__all__ = ["SpdFactor", "log_det", "lower_solve", "mahalanobis2", "spd_factor", "spd_inverse", "spd_solve"]
+__all__ = ["SpdFactor", "log_det", "mahalanobis2", "spd_factor", "spd_inverse", "spd_solve"]
 
 SpdFactor = tuple  # (c, lower) as returned by scipy.linalg.cho_factor
 
-_POTRF, _POTRS, _TRTRS = get_lapack_funcs(("potrf", "potrs", "trtrs"), (np.zeros((2, 2)),))  # float64
+_POTRF, _POTRS = get_lapack_funcs(("potrf", "potrs"), (np.zeros((2, 2)),))  # float64
 
 
 def spd_factor(matrix: np.ndarray) -> SpdFactor | None:
@@ -42,22 +44,6 @@ def spd_solve(factor: SpdFactor, b: np.ndarray) -> np.ndarray:
     x, info = _POTRS(factor[0], b, lower=1)
     if info != 0:  # only for malformed arguments (a shape mismatch): a bug of the caller
         raise EstimationError(f"LAPACK potrs refused its arguments (info {info}): shapes {factor[0].shape}, "
-                              f"{np.shape(b)}")
-    return x
-
-
-def lower_solve(lower: np.ndarray, b: np.ndarray, transpose: bool = False) -> np.ndarray:
-    """L⁻¹b, or L⁻ᵀb with ``transpose``, for a lower-triangular L (only its lower triangle is
-    read: a factor's ``c`` will do, or a trailing block of it); ``b`` (n,).
-
-    A vector only: with a matrix b, trtrs calls the BLAS's trsm, which scipy's OpenBLAS runs
-    on every core whatever the size — twice the CPU time of the call on two cores, for a 5 × 5
-    (potrs with many columns does not)."""
-    if np.ndim(b) != 1:
-        raise EstimationError(f"lower_solve takes a vector b (n,), got shape {np.shape(b)}: solve column by column")
-    x, info = _TRTRS(lower, b, lower=1, trans=int(transpose))
-    if info != 0:  # < 0 a malformed argument, > 0 a zero on the diagonal: neither from a factor
-        raise EstimationError(f"LAPACK trtrs refused its arguments (info {info}): shapes {np.shape(lower)}, "
                               f"{np.shape(b)}")
     return x
 

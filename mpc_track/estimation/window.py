@@ -211,10 +211,10 @@ from mpc_track.estimation.crlb import BiasConsider, single_ping_covariance
 from mpc_track.estimation.estimate import Estimate
 from mpc_track.estimation.grouping import Ping, pings_of_tag
 from mpc_track.estimation.levenberg import levenberg_marquardt
-from mpc_track.estimation.spd import lower_solve, spd_factor, spd_solve
+from mpc_track.estimation.spd import spd_factor, spd_solve
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
-from mpc_track.estimation.window_residuals import ResidualEvaluator, pack_parameters
+from mpc_track.estimation.window_residuals import RIDGE, Posterior, ResidualEvaluator, pack_parameters
 
 __all__ = ["WindowConfig", "WindowEstimator", "huber", "late_mixture", "manoeuvre_mixture", "mixture_moments"]
 MOTION_LOSSES = ("mixture", "huber")
@@ -225,7 +225,6 @@ _STATE = 5  # unknowns per ping: x (2), v (2), e (1)
 _MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are one ping (pings are ~8 s apart)
 _LOWER = np.tri(4)  # the lower triangle of a (4, 4) factor
 _XTOL = _FTOL = 1e-4  # the solvers' tolerances on the scaled step and on the relative reduction of the cost
-_RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
 # ε of the tolerant start: arrivals up to 6 σ late count as direct (exp(−6²/2))
 _TOLERANT_EPSILON = math.exp(-18.0)
 _PRIOR_ARRIVALS = 30.0  # weight of the configured multipath probability, in arrivals (_adapted_epsilon)
@@ -629,7 +628,7 @@ class _Problem:
         c = config.sound_speed_mps
         counts = [len(k.ranges_m) for k in kept]
         R = max(counts)
-        # the function's arrivals are padded to R per ping; `_slot` picks ours out of its rows
+        # the function's arrivals are padded to R per ping; `slots` picks ours out of its rows
         if min(counts) == R:  # no padding (the usual case): one copy, ping after ping
             arrivals = np.concatenate([k.arrivals() for k in kept], axis=1)
         else:
@@ -638,7 +637,7 @@ class _Problem:
             for i, k in enumerate(kept):
                 arrivals[:, i, :counts[i]] = k.arrivals()
             arrivals = arrivals.reshape(5, R * K)
-        self._slot = slot = np.flatnonzero(arrivals[1])
+        self.slots = slot = np.flatnonzero(arrivals[1])  # (n_a,) the kept arrivals' padded slots
         self.ping_of = slot // R  # (n_a,)
         self.n_a = n_a = len(slot)
         self.epsilon = config.late_epsilon if epsilon is None else epsilon
@@ -665,35 +664,49 @@ class _Problem:
         self._evaluator = ResidualEvaluator(K, R, config.motion_loss, pack_parameters(
             K, R, arrivals, np.maximum(t[1:] - t[:-1], 1e-3), dtau, whole, paired, prior_mean, prior_root, scalars),
             rows)
-        self._z = None
+        self._z = self._J = self._posterior = None
 
     def _evaluate(self, z: np.ndarray):
-        """ψ, ∂ψ/∂z, a and u at ``z`` (cached: MINPACK asks for the same point more than once)."""
+        """ψ, a and u at ``z`` (cached: MINPACK asks for the same point more than once)."""
         key = np.asarray(z, float).tobytes()  # a bytes compare: a tenth of np.array_equal's time
         if key == self._z:
             return
-        self._r, self._J, a, u = self._evaluator.evaluate(z)
-        self._r.flags.writeable = self._J.flags.writeable = False
-        self.a, self.u = a[self._slot], u.copy()
-        self._z = key
+        if self._posterior is not None and self._posterior[0] == key:
+            posterior = self._posterior[1]
+            self._r, a, self.u = posterior.psi, posterior.a, posterior.u
+        else:
+            self._r, a, u = self._evaluator.evaluate(z)
+            self.u = u.copy()
+        self._r.flags.writeable = False
+        self.a = a[self.slots]
+        self._z, self._J = key, None
+
+    def posterior(self, z: np.ndarray) -> Posterior:
+        """What the estimate and the arrival cost need at ``z``
+        (:func:`~mpc_track.estimation.window_residuals.posterior_function`; cached)."""
+        key = np.asarray(z, float).tobytes()
+        if self._posterior is None or self._posterior[0] != key:
+            self._posterior = (key, self._evaluator.posterior(z))
+        return self._posterior[1]
 
     def step(self, z: np.ndarray, damping: float, scale: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
         """The compiled Levenberg–Marquardt step at ``z`` (:meth:`ResidualEvaluator.step`)."""
         return self._evaluator.step(z, damping, scale)
 
     def cost(self, z: np.ndarray) -> float:
-        """Σψ² at ``z``, all rows (:meth:`ResidualEvaluator.cost`)."""
-        return self._evaluator.cost(z)
+        """Σψ² at ``z``, all rows, by the posterior's call: the last trial of a warm solve is
+        its solution more often than not, where the estimate needs the posterior anyway."""
+        return self.posterior(z).cost
 
-    @property
-    def maneuvering(self) -> np.ndarray:
-        """(K−1,) bool at the last point evaluated: steps likelier a manoeuvre than quiet
-        (the two-q mixture's B > A, :func:`manoeuvre_mixture`), or beyond κ (Huber)."""
+    def newest_maneuvering(self) -> bool:
+        """Whether the newest step (K ≥ 2) is likelier a manoeuvre than quiet at the last point
+        evaluated (the two-q mixture's B > A, :func:`manoeuvre_mixture`), or beyond κ (Huber)."""
         cfg = self.config
+        u = self.u[-1]
         if cfg.motion_loss == "huber":
-            return np.any(np.abs(self.u) > cfg.maneuver_huber, axis=1)
+            return bool(np.max(np.abs(u)) > cfg.maneuver_huber)
         ratio, p = cfg.maneuver_psd / cfg.process_noise_psd, cfg.maneuver_probability
-        s = np.sum(self.u * self.u, axis=1)
+        s = float(u @ u)
         return math.log(p) - 2.0 * math.log(ratio) - 0.5 * s / ratio > math.log1p(-p) - 0.5 * s
 
     def residuals(self, z: np.ndarray) -> np.ndarray:
@@ -704,6 +717,9 @@ class _Problem:
     def jacobian(self, z: np.ndarray) -> np.ndarray:
         """∂ψ/∂z (m, n) at ``z`` (read-only)."""
         self._evaluate(z)
+        if self._J is None:
+            self._J = self._evaluator.jacobian(z)
+            self._J.flags.writeable = False
         return self._J
 
     def data_cost(self, z: np.ndarray) -> float:
@@ -719,24 +735,14 @@ class _Problem:
     def arrival_cost(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """(μ, R, c) of the prior on state 1 once state 0 leaves (module notes), from the rows
         that involve state 0, linearised at ``z``: the rows' cost is ≈ |R (x_1 − μ)|² + c,
-        c their least cost (what the dropped ping adds to the track's total cost)."""
-        r, J = self.residuals(z), self.jacobian(z)
-        rows = np.concatenate([np.flatnonzero(self.ping_of == 0), self.row_motion + np.arange(4),
-                               [self.row_speed], self.row_prior + np.arange(4)])
-        Js, rs = J[rows, :_STATE + 4], r[rows]
-        # one Cholesky L Lᵀ of the two states' information H (ridge included): its lower-right
-        # block L_bb is the root of the Schur complement Λ = H_bb − H_ba H_aa⁻¹ H_ab (state 0
-        # eliminated), and with y = L⁻¹ Jᵀr the step to state 1's minimiser is L_bb⁻ᵀ y_b and the
-        # rows' least cost |r|² − |y|²
-        H = Js.T @ Js
-        H.flat[::len(H) + 1] += _RIDGE
-        factor = spd_factor(H)
+        c their least cost (what the dropped ping adds to the track's total cost), R the
+        upper-triangular root of the Schur complement Λ the posterior gives."""
+        posterior = self.posterior(z)
+        factor = spd_factor(posterior.arrival_information)
         if factor is None:  # cannot be with the ridge unless the Jacobian is not finite
             raise EstimationError("the arrival cost's information is not positive definite (a non-finite residual?)")
-        y = lower_solve(factor[0], Js.T @ rs)
-        L_bb = factor[0][_STATE:, _STATE:]
-        mean = z[_STATE:_STATE + 4] - lower_solve(L_bb, y[_STATE:], transpose=True)
-        return mean, (L_bb * _LOWER).T, float(rs @ rs - y @ y)  # potrf leaves H's upper triangle in place
+        mean = z[_STATE:_STATE + 4] + posterior.arrival_step
+        return mean, (factor[0] * _LOWER).T, posterior.arrival_constant  # potrf leaves Λ's upper triangle
 
 
 @dataclass
@@ -1373,13 +1379,15 @@ class WindowEstimator:
         P = self._newest_covariance(sol, flagged)
         x = sol.z[problem.n - _STATE:problem.n - 1].copy()
         t_last = float(problem.t_s[-1])
-        newest_ids = {id(k) for k in new}
-        gated = [int(k.receiver_ids[j]) for i, k in enumerate(self._kept) if id(k) in newest_ids
-                 for j in np.flatnonzero(flagged[problem.ping_of == i])]
-        info["gated_receivers"] = sorted(set(gated))
-        info["late_in_window"] = int(flagged.sum())
-        info["maneuver"] = bool(problem.K > 1 and problem.maneuvering[-1])
-        info["misses"] = self._misses(problem, flagged)
+        late = int(np.count_nonzero(flagged))
+        if late:
+            newest_ids = {id(k) for k in new}
+            gated = {int(k.receiver_ids[j]) for i, k in enumerate(self._kept) if id(k) in newest_ids
+                     for j in np.flatnonzero(flagged[problem.ping_of == i])}
+            info["gated_receivers"] = sorted(gated)
+        info["late_in_window"] = late
+        info["maneuver"] = problem.K > 1 and problem.newest_maneuvering()
+        info["misses"] = self._misses(problem, flagged) if late else 0
         info["converged"] = sol.converged
         info["hypotheses"] = len(self._hypotheses)
         if self._hypotheses:
@@ -1454,26 +1462,24 @@ class WindowEstimator:
         None where it is singular."""
         J = problem.jacobian(z)
         information = J.T @ J
-        information.flat[::problem.n + 1] += _RIDGE
+        information.flat[::problem.n + 1] += RIDGE
         return spd_factor(information)
 
     def _newest_covariance(self, sol: _Solution, flagged: np.ndarray) -> np.ndarray:
         """The covariance (4, 4) of the newest state (x, v): its block of the Gauss–Newton
-        (JᵀJ)⁻¹ at the solution (robust weights included), times, when configured, the larger
-        of the window's variance factor (of the arrivals not ``flagged`` late) and the newest
-        rows' own (``_local_variance_factor``); inf where JᵀJ is singular."""
+        (JᵀJ)⁻¹ at the solution (robust weights included; the posterior's ``tail_covariance``),
+        times, when configured, the larger of the window's variance factor (of the arrivals not
+        ``flagged`` late) and the newest rows' own (``_local_variance_factor``); inf where JᵀJ
+        is singular."""
         problem = sol.problem
-        factor = self._information_factor(problem, sol.z)
-        if factor is None:
+        posterior = problem.posterior(sol.z)
+        tail = posterior.tail_covariance
+        if not np.isfinite(tail).all():
             return np.diag(np.full(4, math.inf))
-        # the trailing block of (L Lᵀ)⁻¹ is (L_bb L_bbᵀ)⁻¹, L_bb the factor's trailing block: here
-        # the last two states', all the newest rows touch
-        tail = min(2 * _STATE, problem.n)
-        tail_covariance = spd_solve((factor[0][-tail:, -tail:], True), np.eye(tail))
-        P = tail_covariance[tail - _STATE:tail - 1, tail - _STATE:tail - 1]
+        P = tail[-_STATE:-1, -_STATE:-1]
         if self.config.variance_factor:
             P = P * max(self._variance_factor(problem, sol.z, flagged),
-                        self._local_variance_factor(problem, sol.z, flagged, tail_covariance))
+                        self._local_variance_factor(problem, flagged, posterior))
         return P
 
     def _marginals(self, sol: _Solution, slots, flagged: np.ndarray) -> np.ndarray:
@@ -1520,30 +1526,26 @@ class WindowEstimator:
             return 1.0
         return max(1.0, float(r @ r - late @ late) / dof)
 
-    def _local_variance_factor(self, problem: _Problem, z: np.ndarray, flagged: np.ndarray,
-                               tail_covariance: np.ndarray) -> float:
+    def _local_variance_factor(self, problem: _Problem, flagged: np.ndarray, posterior: Posterior) -> float:
         """σ̂² of the newest ping's rows — its arrivals not ``flagged`` late and its motion step —
         when significant, else 1: Σψ² of those rows over their redundancy Σ(1 − h_ii), h_ii the
-        leverages (the diagonal of J (JᵀJ)⁻¹ Jᵀ: these rows touch the last two states only, whose
-        block of (JᵀJ)⁻¹ is ``tail_covariance``), so that σ̂² ≈ 1 under the model; applied above
-        ``_LOCAL_SIGNIFICANT``. The whole window's factor dilutes a burst's misfit over some 30
-        rows that fit; the newest state is the one it moves (erratic fish: 1.4 → 0.8 % of valid
-        estimates outside 3σ)."""
+        leverages (the diagonal of J (JᵀJ)⁻¹ Jᵀ, the ``posterior``'s), so that σ̂² ≈ 1 under the
+        model; applied above ``_LOCAL_SIGNIFICANT``. The whole window's factor dilutes a burst's
+        misfit over some 30 rows that fit; the newest state is the one it moves (erratic fish:
+        1.4 → 0.8 % of valid estimates outside 3σ)."""
         K = problem.K
         if K < 2:
             return 1.0
         first = int(np.searchsorted(problem.ping_of, K - 1))  # the newest ping's arrivals: the last rows
         direct = ~flagged[first:]
-        motion = slice(problem.row_motion + 4 * (K - 2), problem.row_motion + 4 * (K - 1))
-        r_all, J_all = problem.residuals(z), problem.jacobian(z)
-        tail = len(tail_covariance)
-        r = np.concatenate([r_all[first:problem.n_a][direct], r_all[motion]])
-        J = np.vstack([J_all[first:problem.n_a, -tail:][direct], J_all[motion, -tail:]])
-        leverage = np.sum((J @ tail_covariance) * J, axis=1)
-        redundancy = float(len(r) - leverage.sum())
+        R = len(posterior.leverage) - 4
+        arrivals = posterior.psi[first:problem.n_a][direct]
+        motion = posterior.psi[problem.row_motion + 4 * (K - 2):problem.row_motion + 4 * (K - 1)]
+        leverage = posterior.leverage[problem.slots[first:] - R * (K - 1)][direct].sum() + posterior.leverage[R:].sum()
+        redundancy = len(arrivals) + 4 - float(leverage)
         if redundancy < _LOCAL_MIN_REDUNDANCY:
             return 1.0
-        local = float(r @ r) / redundancy
+        local = float(arrivals @ arrivals + motion @ motion) / redundancy
         return local if local > _LOCAL_SIGNIFICANT else 1.0
 
     def _misses(self, problem: _Problem, flagged: np.ndarray) -> int:

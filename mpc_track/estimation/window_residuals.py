@@ -20,6 +20,13 @@ motion, speed, burst interval and arrival-cost rows; jac the nonzeros of ∂ψ/�
 5K) in the order of its sparsity pattern (column-major), a (R K,) the standardised arrival
 residuals and u (4 (K − 1),) the whitened motion residuals (row-major by step).
 
+At a solution, :func:`posterior_function` gives in one call what the estimate and the next
+ping's arrival cost need beside ψ: the newest states' block of (JᵀJ)⁻¹, the newest rows'
+leverages and the Schur complement of the rows a dropped ping leaves, all from the sparse
+JᵀJ and CasADi's LDLᵀ (in numpy: a dense 90 × 50 product, a Cholesky and a dozen small
+solves, 0.2 ms a ping). A warm solve's last trial is evaluated by it (most often it is the
+solution).
+
 The numpy functions :func:`~mpc_track.estimation.window.late_mixture`,
 :func:`~mpc_track.estimation.window.manoeuvre_mixture` and
 :func:`~mpc_track.estimation.window.huber` state the same transforms and are the reference the
@@ -29,6 +36,7 @@ tests hold these expressions to.
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 from functools import lru_cache
 
 import casadi as ca
@@ -36,9 +44,11 @@ import numpy as np
 
 from mpc_track.estimation.levenberg import compiled_step
 
-__all__ = ["ResidualEvaluator", "pack_parameters", "residual_function", "step_function"]
+__all__ = ["RIDGE", "Posterior", "ResidualEvaluator", "pack_parameters", "posterior_function", "residual_function",
+           "step_function"]
 
 _STATE = 5
+RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
 _LINEAR_BELOW = 1e-4  # ψ_M(a) = a/√(1 + ε) + O(a³) for 0 < a below this (the log form cancels there)
 _SPEED_FLOOR = 1e-30  # |v| = √(v·v + this): differentiable at v = 0 (the start of every new ping's step)
 # scalars at the end of p
@@ -145,6 +155,61 @@ def step_function(K: int, R: int, motion_loss: str) -> ca.Function:
     return compiled_step(residual_function(K, R, motion_loss))
 
 
+@lru_cache(maxsize=128)
+def posterior_function(K: int, R: int, motion_loss: str) -> ca.Function:
+    """What the window needs at a solution, beside :func:`residual_function`'s outputs, in one call:
+    ``(z, p) -> (psi, jac, a, u, tail_covariance, leverage, arrival_information, arrival_step,
+    arrival_constant)``.
+
+    With H = JᵀJ + ``RIDGE`` I, the Gauss–Newton information at z (the padding's rows are zero,
+    so all the function's rows may enter):
+
+    * ``tail_covariance`` (t, t), t = min(10, 5K): the trailing block of H⁻¹, the last two
+      states' covariance (the newest ping's rows touch no other);
+    * ``leverage`` (R + 4,) (R when K = 1): the leverages h_ii = J_i H⁻¹ J_iᵀ of the newest
+      ping's R arrival rows and of the last motion step's 4 rows (their Jacobian's last t
+      columns with ``tail_covariance``);
+    * the arrival cost of state 1 once state 0 leaves, from the rows that involve state 0 (its
+      arrivals, the first motion step, its speed row, the prior), linearised at z: with H₀ =
+      J₀ᵀJ₀ + ``RIDGE`` I over state 0 and state 1's (x, v) (9 columns), g₀ = J₀ᵀψ₀ and
+      δ = −H₀⁻¹g₀, ``arrival_information`` (4, 4) the Schur complement Λ = H_bb − H_ba H_aa⁻¹ H_ab
+      (state 0 eliminated), ``arrival_step`` (4,) δ_b (state 1's minimiser less z) and
+      ``arrival_constant`` the rows' least cost |ψ₀|² + g₀ᵀδ; zeros when K = 1.
+    """
+    residuals = residual_function(K, R, motion_loss)
+    n = _STATE * K
+    z, p = ca.MX.sym("z", n), ca.MX.sym("p", residuals.size1_in(1))
+    outputs = residuals(z, p)
+    psi, jac = outputs[0], outputs[1]
+    information = ca.mtimes(jac.T, jac) + RIDGE * ca.MX.eye(n)
+    t = min(2 * _STATE, n)
+    selector = ca.DM(ca.Sparsity.triplet(n, t, list(range(n - t, n)), list(range(t))), 1.0)
+    tail_covariance = ca.solve(information, selector, "ldl")[n - t:, :]
+    newest = list(range(R * (K - 1), R * K))
+    if K > 1:
+        newest += list(range(R * K + 4 * (K - 2), R * K + 4 * (K - 1)))
+    rows = jac[newest, n - t:]
+    leverage = ca.sum2(ca.mtimes(rows, tail_covariance) * rows)
+    if K > 1:
+        first = list(range(R)) + list(range(R * K, R * K + 4)) + [R * K + 4 * (K - 1)] + list(
+            range(residuals.size1_out(0) - 4, residuals.size1_out(0)))
+        J0, psi0 = jac[first, :_STATE + 4], psi[first]
+        H0 = ca.mtimes(J0.T, J0) + RIDGE * ca.MX.eye(_STATE + 4)
+        g0 = ca.mtimes(J0.T, psi0)
+        H_aa, H_ab, H_bb = H0[:_STATE, :_STATE], H0[:_STATE, _STATE:], H0[_STATE:, _STATE:]
+        arrival_information = H_bb - ca.mtimes(H_ab.T, ca.solve(H_aa, H_ab, "ldl"))
+        delta = -ca.solve(H0, g0, "ldl")
+        arrival_step, arrival_constant = delta[_STATE:], ca.sumsqr(psi0) + ca.dot(g0, delta)
+    else:
+        arrival_information, arrival_step, arrival_constant = ca.MX.zeros(4, 4), ca.MX.zeros(4), ca.MX(0.0)
+    names = [residuals.name_out(i) for i in range(residuals.n_out())]
+    return ca.Function(f"{residuals.name()}_posterior", [z, p],
+                       [*outputs, tail_covariance, leverage, ca.densify(arrival_information),
+                        ca.densify(arrival_step), arrival_constant],
+                       ["z", "p"], [*names, "tail_covariance", "leverage", "arrival_information", "arrival_step",
+                                    "arrival_constant"])
+
+
 def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: np.ndarray, n: np.ndarray,
                     interval: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
                     scalars: np.ndarray) -> np.ndarray:
@@ -159,6 +224,24 @@ def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: 
     ``scalars`` (len(_SCALARS),) in the order of ``_SCALARS``.
     """
     return np.concatenate([arrivals.ravel(), dt, dtau, n, interval, prior_mean, prior_root.ravel(), scalars])
+
+
+@dataclass(frozen=True)
+class Posterior:
+    """:func:`posterior_function`'s results at a point, for the rows a problem keeps: ψ (rows,),
+    a (arrivals,), u (K − 1, 4), the cost |ψ|², ``tail_covariance`` (t, t), ``leverage`` (R + 4,)
+    (the newest ping's padded arrival slots, then the last motion step's rows) and the arrival
+    cost's Λ (4, 4), step (4,) and constant."""
+
+    psi: np.ndarray
+    a: np.ndarray
+    u: np.ndarray
+    cost: float
+    tail_covariance: np.ndarray
+    leverage: np.ndarray
+    arrival_information: np.ndarray
+    arrival_step: np.ndarray
+    arrival_constant: float
 
 
 _buffers = threading.local()
@@ -195,6 +278,10 @@ class _ShapeBuffers:
         self._buffer, self.trigger = _bind(function, arguments, results)  # the buffers own the views
         self._step_buffer, self.step_trigger = _bind(step_function(K, R, motion_loss), arguments + self.step_arrays[:2],
                                                      results + self.step_arrays[2:])
+        posterior = posterior_function(K, R, motion_loss)
+        self.posterior_arrays = tuple(np.zeros(posterior.nnz_out(i)) for i in range(len(results), posterior.n_out()))
+        self.posterior_shapes = tuple(posterior.sparsity_out(i).shape for i in range(len(results), posterior.n_out()))
+        self._posterior_buffer, self.posterior_trigger = _bind(posterior, arguments, results + self.posterior_arrays)
         self._columns = n
         self._pattern = tuple(np.array(i, dtype=np.intp) for i in function.sparsity_out(1).get_triplet())
         self.loaded = None
@@ -265,21 +352,32 @@ class ResidualEvaluator:
         shared.at = key
         return False
 
-    def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(ψ (rows,), ∂ψ/∂z (rows, 5K), a (R K,), u (K − 1, 4)) at ``z`` (5K,): ψ and ∂ψ/∂z
-        of the kept rows as new arrays, a and u as views of this thread's buffers."""
+    def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ψ (rows,), a (R K,), u (K − 1, 4)) at ``z`` (5K,): ψ of the kept rows as a new array,
+        a and u as views of this thread's buffers."""
+        if not self._load(np.ascontiguousarray(z, dtype=float)):
+            self._shared.trigger()
+        return self._psi[self._rows], self._a, self._u.reshape(-1, 4)
+
+    def jacobian(self, z: np.ndarray) -> np.ndarray:
+        """∂ψ/∂z (rows, 5K) of the kept rows at ``z``, a new array."""
         if not self._load(np.ascontiguousarray(z, dtype=float)):
             self._shared.trigger()
         jacobian = np.zeros(self._shape)
         jacobian.flat[self._target] = self._nonzeros[self._source]
-        return self._psi[self._rows], jacobian, self._a, self._u.reshape(-1, 4)
+        return jacobian
 
-    def cost(self, z: np.ndarray) -> float:
-        """|ψ|² at ``z`` by the residual function alone (no step): :meth:`evaluate` at the same z
-        then reads its results without another call."""
-        if not self._load(np.ascontiguousarray(z, dtype=float)):
-            self._shared.trigger()
-        return float(self._psi @ self._psi)  # the padding's rows are zero
+    def posterior(self, z: np.ndarray) -> Posterior:
+        """:func:`posterior_function` at ``z`` (new arrays); :meth:`evaluate` at the same z then
+        reads the results without another call."""
+        self._load(np.ascontiguousarray(z, dtype=float))
+        self._shared.posterior_trigger()
+        tail, leverage, information, step, constant = self._shared.posterior_arrays
+        t = self._shared.posterior_shapes[0][0]
+        return Posterior(self._psi[self._rows], self._a.copy(), self._u.reshape(-1, 4).copy(),
+                         float(self._psi @ self._psi), tail.reshape(t, t, order="F").copy(), leverage.copy(),
+                         information.reshape(4, 4, order="F").copy(),
+                         step.copy(), float(constant[0]))
 
     def step(self, z: np.ndarray, damping: float, scale: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
         """:func:`~mpc_track.estimation.levenberg.levenberg_marquardt`'s step at ``z``: (F, δ,

@@ -14,7 +14,7 @@ from scipy.stats import multivariate_normal
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import CvState, FixCandidate, constant_velocity_model
 from mpc_track.estimation.confirmation import best_track, fit_track
-from mpc_track.estimation.spd import log_det, lower_solve, mahalanobis2, spd_factor, spd_inverse, spd_solve
+from mpc_track.estimation.spd import log_det, mahalanobis2, spd_factor, spd_inverse, spd_solve
 
 H_POS = np.hstack([np.eye(2), np.zeros((2, 2))])
 
@@ -82,14 +82,6 @@ def test_the_spd_helper_agrees_with_a_dense_solve_and_refuses_what_is_not_positi
     np.testing.assert_allclose(spd_inverse(A) @ A, np.eye(3), atol=1e-12)
     assert log_det(factor) == pytest.approx(np.linalg.slogdet(A)[1], rel=1e-12)
     assert mahalanobis2(b[:, 0], A) == pytest.approx(b[:, 0] @ np.linalg.solve(A, b[:, 0]), rel=1e-12)
-    L = np.linalg.cholesky(A)  # the factor's upper triangle is scratch: only its lower one counts
-    np.testing.assert_allclose(lower_solve(factor[0], b[:, 1]), np.linalg.solve(L, b[:, 1]), rtol=1e-12)
-    np.testing.assert_allclose(lower_solve(factor[0], b[:, 1], transpose=True), np.linalg.solve(L.T, b[:, 1]),
-                               rtol=1e-12)
-    with pytest.raises(EstimationError, match="vector"):  # a matrix would run OpenBLAS's trsm on every core
-        lower_solve(factor[0], b)
-    np.testing.assert_allclose(lower_solve(factor[0][1:, 1:], b[1:, 0]), np.linalg.solve(L[1:, 1:], b[1:, 0]),
-                               rtol=1e-12)
     for bad in (np.diag([1.0, -1.0, 2.0]), np.full((3, 3), np.nan), np.zeros((3, 3))):
         assert spd_factor(bad) is None and mahalanobis2(np.ones(3), bad) == np.inf
         with pytest.raises(EstimationError, match="S is not positive definite"):

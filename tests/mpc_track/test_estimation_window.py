@@ -27,6 +27,7 @@ from mpc_track.estimation.window import (
     mixture_moments,
     whitened_motion,
 )
+from mpc_track.estimation.window_residuals import RIDGE
 from mpc_track.formation import Formation
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 
@@ -128,15 +129,16 @@ def test_whitened_motion_whitens_the_constant_velocity_process_noise():
         np.testing.assert_allclose(WF[k], W[k] @ F, atol=1e-12)
 
 
-def _window_problem(config, robust=True, seed=3, period_s=None):
-    """Five pings (the third heard by two receivers only), some arrivals late, at a point z
-    off the solution with ping 1 over the speed limit; ``period_s``: the tag's burst interval."""
+def _window_problem(config, robust=True, seed=3, period_s=None, two_receivers=2):
+    """Five pings (ping ``two_receivers`` heard by two receivers only), some arrivals late, at a
+    point z off the solution with ping 1 over the speed limit; ``period_s``: the tag's burst
+    interval."""
     rng = np.random.default_rng(seed)
     kept = []
     for k in range(5):
         toa = np.array([d.toa_s for d in _exact_detections(k)]) + rng.normal(0, 2e-3, 3)
         toa[k % 3] += 0.02 * (k % 2)  # some late arrivals
-        heard = [0, 2] if k == 2 else [0, 1, 2]
+        heard = [0, 2] if k == two_receivers else [0, 1, 2]
         kept.append(_kept(Ping(RECEIVERS[heard], toa[heard], np.array(heard), 7, DEPTH_M), config))
     z = []
     for k, p in enumerate(kept):
@@ -181,6 +183,29 @@ def test_the_compiled_residuals_are_the_module_notes_rows(motion_loss, robust, p
     assert problem.n_a == 14 and np.any(psi_v > 0) and np.any(problem.flagged(z))
     np.testing.assert_allclose(problem.residuals(z), expected, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(problem.a, a, rtol=1e-12, atol=1e-10)
+
+
+@pytest.mark.parametrize("two_receivers", [2, 4])
+def test_the_posterior_is_the_inverse_information_and_the_hat_matrix_of_the_rows(two_receivers):
+    """The compiled posterior against numpy on the kept rows, with a padded ping in the middle
+    or at the newest: the trailing (10, 10) block of (JᵀJ + ridge)⁻¹, and the leverages of the
+    newest ping's arrivals and last motion step from the hat matrix J (JᵀJ + ridge)⁻¹ Jᵀ."""
+    config = WindowConfig()
+    kept, z, problem = _window_problem(config, period_s=8.0, two_receivers=two_receivers)
+    J, r = problem.jacobian(z), problem.residuals(z)
+    inverse = np.linalg.inv(J.T @ J + RIDGE * np.eye(problem.n))
+    posterior = problem.posterior(z)
+    np.testing.assert_allclose(posterior.tail_covariance, inverse[-10:, -10:], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(posterior.psi, r, rtol=1e-12, atol=1e-12)
+    assert posterior.cost == pytest.approx(float(r @ r), rel=1e-12)
+    hat = np.einsum("ij,jk,ik->i", J, inverse, J)
+    K, R = problem.K, 3
+    newest = np.flatnonzero(problem.ping_of == K - 1)
+    padded = np.zeros(R)
+    padded[problem.slots[newest] - R * (K - 1)] = hat[newest]
+    motion = problem.row_motion + 4 * (K - 2) + np.arange(4)
+    np.testing.assert_allclose(posterior.leverage, np.concatenate([padded, hat[motion]]), rtol=1e-8, atol=1e-12)
+    assert len(newest) == (2 if two_receivers == K - 1 else 3)
 
 
 @pytest.mark.parametrize("motion_loss", ["mixture", "huber"])
@@ -429,9 +454,7 @@ def test_a_burst_in_the_newest_ping_inflates_its_covariance_by_its_own_rows_misf
             est.update(8.0 * k + 1.0, _exact_detections(k) if k < 7 else _burst_detections(k, offset_m))
         sol = est._solution
         problem, flagged = sol.problem, sol.problem.flagged(sol.z)
-        J = problem.jacobian(sol.z)
-        tail_covariance = np.linalg.inv(J.T @ J + 1e-9 * np.eye(problem.n))[-10:, -10:]  # the last two states
-        local = est._local_variance_factor(problem, sol.z, flagged, tail_covariance)
+        local = est._local_variance_factor(problem, flagged, problem.posterior(sol.z))
         window = est._variance_factor(problem, sol.z, flagged)
         plain = est._marginals(sol, [problem.K - 1], flagged)[0]  # the window's factor only
         newest = est._newest_covariance(sol, flagged)
