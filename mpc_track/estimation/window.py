@@ -977,8 +977,9 @@ class WindowEstimator:
         problem = sol.problem  # the last solve's, on the pings still kept
         self._prior_mean, self._prior_root, constant = problem.arrival_cost(sol.z)
         self._offset += constant
-        self.late += int(np.sum(problem.flagged(sol.z)[problem.ping_of == 0]))
-        self._arrivals_left += int(np.sum(problem.ping_of == 0))
+        leaving = int(np.searchsorted(problem.ping_of, 1))  # ping 0's arrivals: the first rows
+        self.late += int(np.count_nonzero(problem.flagged(sol.z)[:leaving]))
+        self._arrivals_left += leaving
         self._epsilon = self._adapted_epsilon()
         self._kept.pop(0)
         sol.z = sol.z[_STATE:]

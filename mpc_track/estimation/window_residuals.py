@@ -27,6 +27,12 @@ JᵀJ and CasADi's LDLᵀ (in numpy: a dense 90 × 50 product, a Cholesky and a 
 solves, 0.2 ms a ping). A warm solve's last trial is evaluated by it (most often it is the
 solution).
 
+Native code. Each shape's buffers start in CasADi's virtual machine and move to the residual
+function's native code once :mod:`~mpc_track.estimation.native` has it (compiled in the
+background, or loaded from its disk cache; :func:`prepare_native` does it at once): the step
+and the posterior are rebuilt around it, with the same results to the bit. The residual call
+goes 42 → 4.4 µs, the step 57 → 23 µs.
+
 The numpy functions :func:`~mpc_track.estimation.window.late_mixture`,
 :func:`~mpc_track.estimation.window.manoeuvre_mixture` and
 :func:`~mpc_track.estimation.window.huber` state the same transforms and are the reference the
@@ -43,9 +49,10 @@ import casadi as ca
 import numpy as np
 
 from mpc_track.estimation.levenberg import compiled_step
+from mpc_track.estimation.native import native_cache
 
-__all__ = ["RIDGE", "Posterior", "ResidualEvaluator", "pack_parameters", "posterior_function", "residual_function",
-           "step_function"]
+__all__ = ["RIDGE", "Posterior", "ResidualEvaluator", "pack_parameters", "posterior_function", "prepare_native",
+           "residual_function", "step_function"]
 
 _STATE = 5
 RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
@@ -157,9 +164,15 @@ def step_function(K: int, R: int, motion_loss: str) -> ca.Function:
 
 @lru_cache(maxsize=128)
 def posterior_function(K: int, R: int, motion_loss: str) -> ca.Function:
-    """What the window needs at a solution, beside :func:`residual_function`'s outputs, in one call:
-    ``(z, p) -> (psi, jac, a, u, tail_covariance, leverage, arrival_information, arrival_step,
-    arrival_constant)``.
+    """:func:`posterior`'s function of :func:`residual_function`."""
+    return posterior(residual_function(K, R, motion_loss), K, R)
+
+
+def posterior(residuals: ca.Function, K: int, R: int) -> ca.Function:
+    """What the window needs at a solution, beside the outputs of ``residuals`` (a
+    :func:`residual_function` of ``K`` pings padded to ``R`` arrivals, or its native code), in
+    one call: ``(z, p) -> (psi, jac, a, u, tail_covariance, leverage, arrival_information,
+    arrival_step, arrival_constant)``.
 
     With H = JᵀJ + ``RIDGE`` I, the Gauss–Newton information at z (the padding's rows are zero,
     so all the function's rows may enter):
@@ -176,7 +189,6 @@ def posterior_function(K: int, R: int, motion_loss: str) -> ca.Function:
       (state 0 eliminated), ``arrival_step`` (4,) δ_b (state 1's minimiser less z) and
       ``arrival_constant`` the rows' least cost |ψ₀|² + g₀ᵀδ; zeros when K = 1.
     """
-    residuals = residual_function(K, R, motion_loss)
     n = _STATE * K
     z, p = ca.MX.sym("z", n), ca.MX.sym("p", residuals.size1_in(1))
     outputs = residuals(z, p)
@@ -208,6 +220,16 @@ def posterior_function(K: int, R: int, motion_loss: str) -> ca.Function:
                         ca.densify(arrival_step), arrival_constant],
                        ["z", "p"], [*names, "tail_covariance", "leverage", "arrival_information", "arrival_step",
                                     "arrival_constant"])
+
+
+def prepare_native(window_pings: int, receivers: tuple[int, ...], motion_loss: str) -> int:
+    """Load or compile now (not in the background) the native code of the residual functions of
+    every window of 1 to ``window_pings`` pings padded to R of ``receivers`` arrivals, for
+    ``motion_loss``: what a benchmark does before it times, a deployment before its mission.
+    The number of functions ready (0 where native code is off: :mod:`~mpc_track.estimation.native`)."""
+    cache = native_cache()
+    return sum(cache.get(residual_function(K, R, motion_loss), wait=True) is not None
+               for K in range(1, window_pings + 1) for R in receivers)
 
 
 def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: np.ndarray, n: np.ndarray,
@@ -274,19 +296,35 @@ class _ShapeBuffers:
         self.arrays = (np.zeros(n), np.zeros(function.size1_in(1)), np.zeros(function.size1_out(0)),
                        np.zeros(function.nnz_out(1)), np.zeros(R * K), np.zeros(4 * (K - 1)))
         self.step_arrays = (np.zeros(1), np.zeros(n), np.zeros(1), np.zeros(n), np.zeros(1), np.zeros(n))
-        arguments, results = self.arrays[:2], self.arrays[2:]
-        self._buffer, self.trigger = _bind(function, arguments, results)  # the buffers own the views
-        self._step_buffer, self.step_trigger = _bind(step_function(K, R, motion_loss), arguments + self.step_arrays[:2],
-                                                     results + self.step_arrays[2:])
-        posterior = posterior_function(K, R, motion_loss)
-        self.posterior_arrays = tuple(np.zeros(posterior.nnz_out(i)) for i in range(len(results), posterior.n_out()))
-        self.posterior_shapes = tuple(posterior.sparsity_out(i).shape for i in range(len(results), posterior.n_out()))
-        self._posterior_buffer, self.posterior_trigger = _bind(posterior, arguments, results + self.posterior_arrays)
+        results = self.arrays[2:]
+        post = posterior_function(K, R, motion_loss)
+        self.posterior_arrays = tuple(np.zeros(post.nnz_out(i)) for i in range(len(results), post.n_out()))
+        self.posterior_shapes = tuple(post.sparsity_out(i).shape for i in range(len(results), post.n_out()))
+        self.shape = (K, R)
+        self.native = False
+        self._bind_all(function, step_function(K, R, motion_loss), post)
         self._columns = n
         self._pattern = tuple(np.array(i, dtype=np.intp) for i in function.sparsity_out(1).get_triplet())
         self.loaded = None
         self.at: bytes | None = None  # the point of the results (None: unknown)
         self._scatters: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _bind_all(self, residuals: ca.Function, step: ca.Function, post: ca.Function) -> None:
+        arguments, results = self.arrays[:2], self.arrays[2:]
+        self._buffer, self.trigger = _bind(residuals, arguments, results)  # the buffers own the views
+        self._step_buffer, self.step_trigger = _bind(step, arguments + self.step_arrays[:2],
+                                                     results + self.step_arrays[2:])
+        self._posterior_buffer, self.posterior_trigger = _bind(post, arguments, results + self.posterior_arrays)
+
+    def upgrade(self, function: ca.Function) -> None:
+        """Evaluate by the native code of the residual ``function`` once it is ready
+        (:mod:`~mpc_track.estimation.native`; the same results to the bit, ten times faster)."""
+        native = native_cache().get(function)
+        if native is None:
+            return
+        K, R = self.shape
+        self._bind_all(native, compiled_step(native), posterior(native, K, R))
+        self.native, self.at = True, None
 
     def scatter(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(source, target): the nonzeros in ``rows`` and their flat indices in the (len(rows),
@@ -331,6 +369,8 @@ class ResidualEvaluator:
         if key not in cache:
             cache[key] = _ShapeBuffers(K, R, motion_loss)
         self._shared = shared = cache[key]
+        if not shared.native:
+            shared.upgrade(residual_function(K, R, motion_loss))
         self._z, self._p, self._psi, self._nonzeros, self._a, self._u = shared.arrays
         self._parameters = np.ascontiguousarray(parameters, float)
         if self._parameters.shape != self._p.shape:
