@@ -139,7 +139,8 @@ def levenberg_marquardt(step: Step, z0: np.ndarray, max_evaluations: int, xtol: 
             return LmResult(z, current, True, evaluations)
         trial = z + delta
         root = np.sqrt(scale)
-        small_step = np.linalg.norm(root * delta) <= xtol * (np.linalg.norm(root * z) + xtol)
+        scaled_step, scaled_point = root * delta, root * z  # |·| as np.linalg.norm takes it, without its overhead
+        small_step = math.sqrt(scaled_step @ scaled_step) <= xtol * (math.sqrt(scaled_point @ scaled_point) + xtol)
         if small_step and cost is not None:
             trial_cost, trial_delta, trial_predicted, trial_scale = cost(trial), None, None, None
         else:
