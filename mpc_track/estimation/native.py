@@ -17,7 +17,8 @@ caller's time:
   name and renamed, so processes that compile the same function at once (Dask workers) do not
   see each other's half-written files;
 * the compiler runs at the lowest priority (``nice -n 19``), one function at a time, so on a
-  two-core machine it takes the time the mission leaves idle;
+  two-core machine it takes the time the mission leaves idle; a forked child (a process
+  pool's worker) starts its own thread, the parent's not being there;
 * ``MPC_TRACK_NATIVE=0`` turns it off, as does the lack of a C compiler (``CC``, else ``cc``
   or ``gcc`` on the PATH) or of a writable cache; a failed compilation is logged once and
   that function stays in the virtual machine.
@@ -83,8 +84,13 @@ class NativeCache:
         self.compiled = 0  # libraries this instance built
         self._ready: dict[str, ca.Function] = {}
         self._failed: set[str] = set()
-        self._queued: set[str] = set()
+        self._reset_queue()
+        # a forked child (a process pool's worker) has no thread behind the parent's queue
+        os.register_at_fork(after_in_child=self._reset_queue)
+
+    def _reset_queue(self) -> None:
         self._lock = threading.Lock()
+        self._queued: set[str] = set()
         self._jobs: queue.Queue = queue.Queue()
         self._worker: threading.Thread | None = None
 

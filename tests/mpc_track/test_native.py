@@ -2,6 +2,7 @@
 machine, a disk cache that is reused, and a clean fall-back when it cannot be built."""
 
 import logging
+import multiprocessing
 import sys
 import time
 from pathlib import Path
@@ -65,6 +66,26 @@ def test_in_the_background_the_caller_keeps_the_virtual_machine_until_the_librar
         assert time.monotonic() < deadline, "the background compilation did not finish in 120 s"
         time.sleep(0.1)
     assert compiled.name() == vm.name() and cache.compiled == 1
+
+
+def _background_build_in_a_child(cache, connection):
+    vm = residual_function(2, 3, "huber")
+    deadline = time.monotonic() + 120.0
+    while cache.get(vm) is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    connection.send(cache.get(vm) is not None)
+
+
+def test_a_forked_child_builds_in_its_own_background_thread(tmp_path):
+    """A process pool's worker forked after the parent queued builds still gets native code."""
+    cache = NativeCache(tmp_path, enabled=True)
+    assert cache.get(residual_function(2, 2, "huber")) is None  # the parent's thread is running
+    context = multiprocessing.get_context("fork")
+    parent, child = context.Pipe()
+    process = context.Process(target=_background_build_in_a_child, args=(cache, child))
+    process.start()
+    assert parent.poll(150.0) and parent.recv() is True
+    process.join(10.0)
 
 
 def test_a_failing_compiler_or_the_switch_leaves_the_virtual_machine(tmp_path, monkeypatch, caplog):
