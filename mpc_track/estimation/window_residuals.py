@@ -283,10 +283,11 @@ _SCATTERS_KEPT = 64  # per window shape: the row patterns (paddings, interval ro
 
 
 class _ShapeBuffers:
-    """One thread's CasADi buffers of one window shape: the residual function's and its
-    Levenberg–Marquardt step's (:func:`~mpc_track.estimation.levenberg.compiled_step`), which
-    share their argument and result arrays (z, p, ψ, the Jacobian's nonzeros, a, u; then the
-    step's damping, scale, cost, step, predicted reduction and new scale); the row and column of
+    """One thread's CasADi buffers of one window shape: the residual function's, its
+    Levenberg–Marquardt step's (:func:`~mpc_track.estimation.levenberg.compiled_step`) and its
+    posterior's, which share their argument and result arrays (z, p, ψ, the Jacobian's nonzeros,
+    a, u; then the step's damping, scale, cost, step, predicted reduction and new scale, and the
+    posterior's own), in the virtual machine until ``upgrade`` finds native code; the row and column of
     each nonzero; the evaluator whose parameters p holds and the point the results are at; and
     where the nonzeros go for each pattern of kept rows."""
 
@@ -318,7 +319,8 @@ class _ShapeBuffers:
 
     def upgrade(self, function: ca.Function) -> None:
         """Evaluate by the native code of the residual ``function`` once it is ready
-        (:mod:`~mpc_track.estimation.native`; the same results to the bit, ten times faster)."""
+        (:mod:`~mpc_track.estimation.native`; the same results to the bit, the residual function
+        ten times faster, the step two and a half)."""
         native = native_cache().get(function)
         if native is None:
             return
