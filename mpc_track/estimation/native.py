@@ -166,10 +166,11 @@ class NativeCache:
     def _load(self, name: str, path: Path) -> ca.Function | None:
         try:
             function = ca.external(name, str(path))
-        except RuntimeError as error:  # a truncated or foreign library: rebuilt by the next process
+        except RuntimeError as error:  # a truncated or foreign library: removed, so the next process rebuilds it
             with self._lock:
                 self._failed.add(name)
-            _log.warning("native code for %s not loaded from %s (%s)", name, path, error)
+            path.unlink(missing_ok=True)
+            _log.warning("native code for %s not loaded from %s (%s); removed", name, path, error)
             return None
         with self._lock:
             self._ready[name] = function

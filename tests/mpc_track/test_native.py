@@ -57,6 +57,19 @@ def test_a_second_process_loads_the_cached_library_without_compiling(tmp_path):
     assert len(list(tmp_path.glob("*.so"))) == 1  # no temporary file left
 
 
+def test_a_corrupt_library_in_the_cache_is_removed_and_rebuilt_by_the_next_process(tmp_path, caplog):
+    vm = residual_function(2, 3, "mixture")
+    second = NativeCache(tmp_path, enabled=True)
+    # where a build would put it (not built here: this process must not have the path loaded)
+    library = second._library(vm.name(), second._source(vm))
+    library.write_bytes(b"not a shared library")
+    with caplog.at_level(logging.WARNING, logger="mpc_track.estimation.native"):
+        assert second.get(vm, wait=True) is None  # the virtual machine for this process
+    assert "removed" in caplog.text and not library.exists()
+    third = NativeCache(tmp_path, enabled=True)
+    assert third.get(vm, wait=True) is not None and third.compiled == 1
+
+
 def test_in_the_background_the_caller_keeps_the_virtual_machine_until_the_library_is_ready(tmp_path):
     cache = NativeCache(tmp_path, enabled=True)
     vm = residual_function(2, 2, "mixture")
