@@ -300,8 +300,8 @@ class _ShapeBuffers:
         results = self.arrays[2:]
         post = posterior_function(K, R, motion_loss)
         self.posterior_arrays = tuple(np.zeros(post.nnz_out(i)) for i in range(len(results), post.n_out()))
-        self.posterior_shapes = tuple(post.sparsity_out(i).shape for i in range(len(results), post.n_out()))
-        self.shape = (K, R)
+        self.tail = post.size1_out(len(results))  # tail_covariance's side
+        self._function, self.shape = function, (K, R)
         self.native = False
         self._bind_all(function, step_function(K, R, motion_loss), post)
         self._columns = n
@@ -317,11 +317,11 @@ class _ShapeBuffers:
                                                      results + self.step_arrays[2:])
         self._posterior_buffer, self.posterior_trigger = _bind(post, arguments, results + self.posterior_arrays)
 
-    def upgrade(self, function: ca.Function) -> None:
-        """Evaluate by the native code of the residual ``function`` once it is ready
+    def upgrade(self) -> None:
+        """Evaluate by the native code of the residual function once it is ready
         (:mod:`~mpc_track.estimation.native`; the same results to the bit, the residual function
         ten times faster, the step two and a half)."""
-        native = native_cache().get(function)
+        native = native_cache().get(self._function)
         if native is None:
             return
         K, R = self.shape
@@ -372,7 +372,7 @@ class ResidualEvaluator:
             cache[key] = _ShapeBuffers(K, R, motion_loss)
         self._shared = shared = cache[key]
         if not shared.native:
-            shared.upgrade(residual_function(K, R, motion_loss))
+            shared.upgrade()
         self._z, self._p, self._psi, self._nonzeros, self._a, self._u = shared.arrays
         self._parameters = np.ascontiguousarray(parameters, float)
         if self._parameters.shape != self._p.shape:
@@ -415,7 +415,7 @@ class ResidualEvaluator:
         self._load(np.ascontiguousarray(z, dtype=float))
         self._shared.posterior_trigger()
         tail, leverage, information, step, constant = self._shared.posterior_arrays
-        t = self._shared.posterior_shapes[0][0]
+        t = self._shared.tail
         return Posterior(self._psi[self._rows], self._a.copy(), self._u.reshape(-1, 4).copy(),
                          float(self._psi @ self._psi), tail.reshape(t, t, order="F").copy(), leverage.copy(),
                          information.reshape(4, 4, order="F").copy(),
