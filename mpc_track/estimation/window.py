@@ -1388,7 +1388,7 @@ class WindowEstimator:
             info["gated_receivers"] = sorted(gated)
         info["late_in_window"] = late
         info["maneuver"] = problem.K > 1 and problem.newest_maneuvering()
-        info["misses"] = self._misses(problem, flagged) if late else 0
+        info["misses"] = self._misses(problem, flagged)
         info["converged"] = sol.converged
         info["hypotheses"] = len(self._hypotheses)
         if self._hypotheses:
@@ -1551,6 +1551,8 @@ class WindowEstimator:
 
     def _misses(self, problem: _Problem, flagged: np.ndarray) -> int:
         """Consecutive newest pings with a flagged arrival."""
+        if not flagged.any():  # the usual ping
+            return 0
         late = np.zeros(problem.K, bool)
         late[problem.ping_of[flagged]] = True
         clean = np.flatnonzero(~late)
