@@ -89,7 +89,9 @@ hold it to).
 Each ping. The new ping joins the window (one received out of order is inserted in time
 order, one older than the window is *stale*; the arrivals of a ping split over two calls are
 merged into it); its state is predicted by the motion model from its predecessor and its
-e_k is −ρ to its earliest receiver; the others start at the last solution (a warm start).
+e_k is −ρ to its earliest receiver — with a stable burst interval, the newest emission
+carried by whole intervals, as the earliest arrival may itself be late; the others start at
+the last solution (a warm start).
 When the window is full the oldest ping leaves it: its information is kept as the arrival
 cost of the new oldest state — the problem restricted to the rows that involve the dropped
 state (its prior, its arrivals, its speed row, the motion row to its successor),
@@ -929,6 +931,10 @@ class WindowEstimator:
         z = self._solution.z
         times = self._times(z)
         e_new, t_new = self._emission(kept, self._predict_position(times, z, kept.first_toa_s))
+        tied = self._tied_emission(times, t_new)
+        if tied is not None:
+            t_new = tied
+            e_new = cfg.sound_speed_mps * (t_new - kept.first_toa_s)
         near = np.flatnonzero(np.abs(times - t_new) < _MERGE_S)
         if near.size:  # the rest of a ping already kept (its arrivals split over two calls)
             if _merge(self._kept[near[0]], ping, cfg):
@@ -1017,6 +1023,25 @@ class WindowEstimator:
             sol.problem = None  # solved again on the new window in _arbitrate
             carried.append(h)
         self._hypotheses = carried
+
+    def _tied_emission(self, times: np.ndarray, t_new: float) -> float | None:
+        """With a stable burst interval, the emission time of a ping newer than the window
+        (s): the newest kept emission ``times[-1]`` carried by whole mean intervals of the
+        window, if that lies within ``_INTERVAL_TOLERANCE_S`` of ``t_new`` (its earliest
+        arrival's) — else None. The earliest arrival may be late: a warm start that took it
+        as direct made the ping's other arrivals look early, and three two-receiver pings
+        whose nearer receiver was 20–30 ms late bent the track 30–46 m (the tests)."""
+        period = self.config.burst_interval_s
+        if period is None or len(times) < 2 or t_new <= times[-1]:
+            return None
+        span = times[-1] - times[0]
+        n = round(span / period)
+        if n < 1 or abs(span - n * period) > _INTERVAL_TOLERANCE_S:
+            return None
+        mean = span / n
+        m = round((t_new - times[-1]) / mean)
+        t = times[-1] + m * mean
+        return t if m >= 1 and abs(t - t_new) < _INTERVAL_TOLERANCE_S else None
 
     def _times(self, z: np.ndarray) -> np.ndarray:
         """(K,) emission times of the kept pings, s, from the e_k of ``z``."""

@@ -490,6 +490,22 @@ def test_a_stable_burst_interval_identifies_a_late_arrival_of_a_two_receiver_pin
         np.testing.assert_allclose(e.position, _truth(e.t_s), atol=1e-3)
 
 
+@pytest.mark.parametrize("delay_s", [0.02, 0.03])
+def test_a_new_pings_emission_is_carried_by_the_interval_not_taken_from_its_earliest_arrival(delay_s):
+    """Pings 9–11 heard by receivers 0 and 1, receiver 1 (the nearer: its arrival is still the
+    earliest) late each time. A warm start that took the earliest arrival as direct bent the
+    track 30–46 m and flagged nothing at ping 11; from the interval every late one is flagged."""
+    estimator = WindowEstimator(WindowConfig(window_pings=8, burst_interval_s=8.0, **FLAT))
+    for k in range(14):
+        detections = _exact_detections(k, {1: delay_s} if k in (9, 10, 11) else None)
+        estimate = estimator.update(8.0 * k + 1.0, detections[:2] if k in (9, 10, 11) else detections)
+        if k in (9, 10, 11):
+            assert detections[1].toa_s < detections[0].toa_s  # the late arrival is the earliest
+            assert estimate.info["gated_receivers"] == [1]
+        if k >= 8:
+            np.testing.assert_allclose(estimate.position, _truth(estimate.t_s), atol=0.05)
+
+
 def _detections_of_a_tag(k, period_s):
     t_e = period_s * k + 0.3
     return _heard(_truth(t_e), t_e)
