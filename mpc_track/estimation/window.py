@@ -134,20 +134,37 @@ stays a hypothesis (below), its cost above the cold one's by the test's margin.
 Hypotheses. A search's other local minima are not thrown away: up to ``hypotheses`` of them
 (and of those carried from the last ping), each with its own arrival cost (μ, R) and
 *offset* — the least cost of the pings it has dropped (``_Problem.arrival_cost``'s
-constant), so that cost + offset is its whole track's cost — are kept while that total is
-within ``hypothesis_cost_margin`` of the chosen solution's and their newest positions at
-least ``hypothesis_separation_m`` apart. Each takes every new ping (its state predicted
-from its own, its oldest dropped into its own arrival cost) and is solved once more, warm;
-the cheapest total becomes the solution (counted in ``switches``). So the alternative a
-ping's search found — the other root, a turn against late arrivals — is still there when
-the pings after it decide, and not only if a later search finds it again.
+constant), so that cost + offset is its whole track's cost — are kept while their
+*evidence* is within ``hypothesis_cost_margin`` of the chosen solution's and their newest
+positions at least ``hypothesis_separation_m`` apart. Each takes every new ping (its state
+predicted from its own, its oldest dropped into its own arrival cost) and is solved once
+more, warm; the lowest evidence becomes the solution (counted in ``switches``). So the
+alternative a ping's search found — the other root, a turn against late arrivals — is still
+there when the pings after it decide, and not only if a later search finds it again.
+
+The evidence is −2 ln of a hypothesis's posterior mass in Laplace's approximation, up to a
+constant common to all: exp(−cost/2) about a minimum is a Gaussian of information JᵀJ, whose
+mass is exp(−cost_min/2) det(JᵀJ)^{−1/2}, so evidence = whole-track cost + ln det JᵀJ (ridge
+included; ``_Hypothesis.evidence``). Comparing minima by their cost alone, as before, ranks
+their peaks, not their mass: an explanation that fits every arrival exactly — a turn that
+makes two late arrivals direct — is sharp (the arrivals it uses pin it), one that calls them
+late is broad (a flagged arrival has no information), and the peak favours the sharp one.
+In paper-r50-harsh's seed 7 two two-receiver pings, each with the second boat 14 and 23 ms
+late, were read as a gradual turn at 2.4 less cost than two late arrivals; the turn's ln det
+was 3.6 higher, so by mass the late arrivals won, as they were (max error 42 → 29 m; the
+mixture's mean still leans to the turn). Over 20 seeds, random tag intervals in harsh water
+went from 1.3 to 0.8 % of valid estimates outside 3σ and from 12 to 10 seeds above 25 m
+(seeds 20–39: 1.9 → 0.7 %, 13 → 11; paper-r50-harsh there 4 → 3 seeds above 25 m), the
+other conditions unchanged within a run's noise (benchmarks/robustness.py). Within one basin
+(newest positions within ``hypothesis_separation_m``) the cheapest copy stands for it: the
+others are the same minimum less converged, and their determinants differ by noise.
 
 Estimate. The newest state with the covariance of the Gauss–Newton information JᵀJ at the
 solution (robust weights included: a flagged arrival contributes ψ'² ≈ 0) marginalised on
 it — (JᵀJ)⁻¹'s block — times the variance factor: the window's, or, when the newest ping's own
 rows misfit significantly (a burst the motion model resists), theirs; with hypotheses, the
 moments of the mixture of the solution and the hypotheses (each its newest state and block),
-the mean weighted e^{−Δ/2} by their totals' excess Δ over the solution's, the covariance about
+the mean weighted e^{−Δ/2} by their evidence's excess Δ over the solution's, the covariance about
 it e^{−Δ/(2T)} with T = 4 (``_HYPOTHESIS_TEMPERATURE``; :func:`mixture_moments`), so the
 covariance covers the competitive alternatives; predicted to ``t_s`` with F and Q; plus,
 on the position, the *consider* covariance of the biases no filter averages
@@ -157,7 +174,7 @@ they are not states).
 ``valid`` once the window holds ``min_pings`` pings, the solver converged, √trace of the
 position covariance ≤ ``max_position_sigma_m``, the speed ≤ ``max_speed_mps`` and at most
 ``max_late_fraction`` of the window's arrivals are flagged — and, for a new track (until its
-first valid estimate), once no hypothesis competes (its total within ``_COMPETING_EXCESS`` =
+first valid estimate), once no hypothesis competes (its evidence within ``_COMPETING_EXCESS`` =
 16 of the solution's) or the window is full (at start-up a mirror track must not be confirmed
 while the true one is still in play; the alternatives kept up to the margin of 36 would hold
 off a short run's first lock to the end), √trace of the
@@ -201,7 +218,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import leastsq
@@ -213,7 +230,7 @@ from mpc_track.estimation.crlb import BiasConsider, single_ping_covariance
 from mpc_track.estimation.estimate import Estimate
 from mpc_track.estimation.grouping import Ping, pings_of_tag
 from mpc_track.estimation.levenberg import levenberg_marquardt
-from mpc_track.estimation.spd import spd_factor, spd_solve
+from mpc_track.estimation.spd import SpdFactor, log_det, spd_factor, spd_solve
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
 from mpc_track.estimation.window_residuals import RIDGE, Posterior, ResidualEvaluator, pack_parameters
@@ -241,9 +258,9 @@ _CONFIRM_GATE = float(chi2.ppf(0.99, 2))
 # the 95th percentile of χ²(2)/2 under the model, and only with this much redundancy
 _LOCAL_SIGNIFICANT = 3.0
 _LOCAL_MIN_REDUNDANCY = 0.5
-# the hypotheses' cost excess read as less decisive for the covariance (module notes)
+# the hypotheses' evidence excess read as less decisive for the covariance (module notes)
 _HYPOTHESIS_TEMPERATURE = 4.0
-# a hypothesis competes with the solution for a new track's confirmation while its cost excess
+# a hypothesis competes with the solution for a new track's confirmation while its evidence excess
 # is at most this (module notes, "Estimate")
 _COMPETING_EXCESS = 16.0
 
@@ -321,8 +338,9 @@ class WindowConfig:
         Alternative solutions of the window kept beside the chosen one and propagated with
         every ping (module notes), ≥ 0 (0: none).
     hypothesis_cost_margin : float
-        An alternative is kept while its whole track's cost exceeds the chosen one's by at
-        most this, > 0 (36: down to a weight e^{−Δ/2} of 1.5·10⁻⁸, but the covariance's
+        An alternative is kept while its evidence (module notes, "Hypotheses") exceeds the
+        chosen one's by at most this, > 0 (measured when they were weighed by cost alone; 36:
+        down to a weight e^{−Δ/2} of 1.5·10⁻⁸, but the covariance's
         tempered weight e^{−Δ/8} is 1 %: in harsh water with random tag intervals the right
         alternative, dropped at 16, left the mixture's covariance collapsed onto a wrong
         solution, 2.0 % of valid estimates outside 3σ against 1.3 %). Only those within 16
@@ -724,6 +742,20 @@ class _Problem:
             self._J.flags.writeable = False
         return self._J
 
+    def information_factor(self, z: np.ndarray) -> SpdFactor | None:
+        """The Cholesky factor of the Gauss–Newton information JᵀJ (ridge included) at ``z``, or
+        None where it is singular."""
+        J = self.jacobian(z)
+        information = J.T @ J
+        information.flat[::self.n + 1] += RIDGE
+        return spd_factor(information)
+
+    def log_information(self, z: np.ndarray) -> float:
+        """ln det of the Gauss–Newton information JᵀJ (ridge included) at ``z``; inf where it is
+        singular."""
+        factor = self.information_factor(z)
+        return math.inf if factor is None else log_det(factor)
+
     def data_cost(self, z: np.ndarray) -> float:
         """Σψ² without the arrival-cost rows."""
         r = self.residuals(z)
@@ -753,6 +785,14 @@ class _Solution:
     problem: _Problem
     converged: bool
     cost: float
+    _log_information: tuple | None = field(default=None, repr=False)  # (z, value) (log_information)
+
+    def log_information(self) -> float:
+        """ln det of the Gauss–Newton information at ``z`` (``_Problem.log_information``; kept
+        for this ``z``)."""
+        if self._log_information is None or self._log_information[0] is not self.z:
+            self._log_information = (self.z, self.problem.log_information(self.z))
+        return self._log_information[1]
 
 
 @dataclass
@@ -769,6 +809,12 @@ class _Hypothesis:
     @property
     def total(self) -> float:
         return self.solution.cost + self.offset
+
+    @property
+    def evidence(self) -> float:
+        """−2 ln of the hypothesis's posterior mass in Laplace's approximation, up to a
+        constant common to all: total + ln det JᵀJ (module notes, "Hypotheses")."""
+        return self.total + self.solution.log_information()
 
 
 def _newest_position(z: np.ndarray) -> np.ndarray:
@@ -1180,14 +1226,14 @@ class WindowEstimator:
     def _arbitrate(self, minima: list[_Hypothesis], reinitialised: bool) -> None:
         """Weigh the chosen solution, the other local minima of this ping's search (``minima``)
         and the hypotheses carried from the last ping (each solved once more, warm, on its own
-        arrival cost) by their whole track's cost; keep the cheapest as the solution and up to
+        arrival cost) by their evidence (module notes); keep the lowest as the solution and up to
         ``hypotheses`` others within ``hypothesis_cost_margin`` of it, each at least
         ``hypothesis_separation_m`` from every better one at the newest ping. A restart forgets
         the carried hypotheses (its test said their arrival costs contradict the data)."""
         cfg = self.config
         if reinitialised:
             self._offset, self._hypotheses = 0.0, []
-        main = _Hypothesis(self._solution, self._prior_mean, self._prior_root, self._offset)
+        main = self._main()
         if cfg.hypotheses == 0:
             return
         # the minima share the chosen solution's objective (its offset); after a restart the
@@ -1196,14 +1242,19 @@ class WindowEstimator:
         for h in self._hypotheses:
             h.solution = self._run(h.solution.z, h.prior_mean, h.prior_root, epsilon=self._epsilon, warm=True)
             pool.append(h)
+        # one per basin, its cheapest (the others are the same minimum less converged, whose
+        # determinants differ by noise); then the basins by their evidence
         pool.sort(key=lambda h: h.total)
-        chosen: list[_Hypothesis] = []
+        basins: list[_Hypothesis] = []
         for h in pool:
-            if h.total > pool[0].total + cfg.hypothesis_cost_margin or len(chosen) > cfg.hypotheses:
-                break
             x = _newest_position(h.solution.z)
-            if all(np.hypot(*(x - _newest_position(c.solution.z))) > cfg.hypothesis_separation_m for c in chosen):
-                chosen.append(h)
+            if all(np.hypot(*(x - _newest_position(b.solution.z))) > cfg.hypothesis_separation_m for b in basins):
+                basins.append(h)
+        if len(basins) > 1:
+            basins.sort(key=lambda h: h.evidence)
+            least = basins[0].evidence
+            basins = [h for h in basins if h.evidence <= least + cfg.hypothesis_cost_margin]
+        chosen = basins[:cfg.hypotheses + 1]
         best = chosen[0]
         if best.solution is not main.solution:
             self.switches += 1
@@ -1439,9 +1490,15 @@ class WindowEstimator:
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
 
     def _competing(self) -> bool:
-        """Whether a hypothesis's whole-track cost is within ``_COMPETING_EXCESS`` of the solution's."""
-        base = self._solution.cost + self._offset
-        return any(h.total - base <= _COMPETING_EXCESS for h in self._hypotheses)
+        """Whether a hypothesis's evidence is within ``_COMPETING_EXCESS`` of the solution's."""
+        if not self._hypotheses:
+            return False
+        base = self._main().evidence
+        return any(h.evidence - base <= _COMPETING_EXCESS for h in self._hypotheses)
+
+    def _main(self) -> _Hypothesis:
+        """The chosen solution as a hypothesis (its arrival cost and offset)."""
+        return _Hypothesis(self._solution, self._prior_mean, self._prior_root, self._offset)
 
     def _confirm(self, ready: bool, t_s: float, x: np.ndarray, P: np.ndarray, fresh: bool) -> bool:
         """Whether a new track is confirmed now: this call brought a ping (``fresh``: a call
@@ -1466,15 +1523,15 @@ class WindowEstimator:
     def _mixture(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The newest state (4,) and covariance (4, 4) of the mixture of the chosen solution
         (state ``x``, covariance ``P``) and the hypotheses (:func:`mixture_moments`): the mean
-        weighted by e^{−Δ/2} (Δ: a hypothesis's whole-track cost above the chosen one's), the
+        weighted by e^{−Δ/2} (Δ: a hypothesis's evidence above the chosen one's), the
         covariance about it by e^{−Δ/(2T)}, T = ``_HYPOTHESIS_TEMPERATURE`` (module notes, "The
         hypotheses' temperature"): a covariance that covers the competitive alternatives."""
-        base = self._solution.cost + self._offset
+        base = self._main().evidence
         excess, means, covariances = [0.0], [x], [P]
         for h in self._hypotheses:
             sol = h.solution
             flagged = sol.problem.flagged(sol.z)
-            excess.append(max(h.total - base, 0.0))
+            excess.append(max(h.evidence - base, 0.0))
             means.append(sol.z[sol.problem.n - _STATE:sol.problem.n - 1])
             covariances.append(self._newest_covariance(sol, flagged))
         if not np.all(np.isfinite(covariances)):
@@ -1482,14 +1539,6 @@ class WindowEstimator:
         excess = np.array(excess)
         return mixture_moments(np.exp(-0.5 * excess), np.array(means), np.array(covariances),
                                spread_weights=np.exp(-0.5 * excess / _HYPOTHESIS_TEMPERATURE))
-
-    def _information_factor(self, problem: _Problem, z: np.ndarray):
-        """The Cholesky factor of the Gauss–Newton information JᵀJ (ridge included) at ``z``, or
-        None where it is singular."""
-        J = problem.jacobian(z)
-        information = J.T @ J
-        information.flat[::problem.n + 1] += RIDGE
-        return spd_factor(information)
 
     def _newest_covariance(self, sol: _Solution, flagged: np.ndarray) -> np.ndarray:
         """The covariance (4, 4) of the newest state (x, v): its block of the Gauss–Newton
@@ -1513,7 +1562,7 @@ class WindowEstimator:
         ``slots``: their blocks of the Gauss–Newton (JᵀJ)⁻¹ at the solution, times the window's
         variance factor when configured; inf where JᵀJ is singular."""
         problem = sol.problem
-        factor = self._information_factor(problem, sol.z)
+        factor = problem.information_factor(sol.z)
         if factor is None:
             return np.tile(np.diag(np.full(4, math.inf)), (len(slots), 1, 1))
         columns = np.zeros((problem.n, 4 * len(slots)))

@@ -21,6 +21,7 @@ from mpc_track.estimation.window import (
     _kept,
     _nearest_crossing,
     _Problem,
+    _Solution,
     huber,
     late_mixture,
     manoeuvre_mixture,
@@ -222,6 +223,24 @@ def test_the_jacobian_matches_finite_differences(motion_loss, period_s):
                           / (2 * h) for i in range(len(z))])
     assert J.shape == (len(r), len(z))
     np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-6)
+
+
+def test_a_hypothesis_evidence_is_its_cost_plus_the_log_determinant_of_its_information():
+    """Laplace's −2 ln mass (module notes, "Hypotheses"): whole-track cost + ln det(JᵀJ + ridge),
+    here with J by finite differences; recomputed when the solution's z changes."""
+    kept, z, problem = _window_problem(WindowConfig(), period_s=8.0)
+    r = problem.residuals(z)
+    h = 1e-6
+    fd = np.column_stack([(problem.residuals(z + h * np.eye(len(z))[i]) - problem.residuals(z - h * np.eye(len(z))[i]))
+                          / (2 * h) for i in range(len(z))])
+    sign, log_det = np.linalg.slogdet(fd.T @ fd + RIDGE * np.eye(len(z)))
+    assert sign > 0
+    hypothesis = _Hypothesis(_Solution(z, problem, True, float(r @ r)), z[:4], np.eye(4), offset=1.5)
+    assert hypothesis.evidence == pytest.approx(float(r @ r) + 1.5 + log_det, rel=1e-8)
+    moved = z + 0.3
+    hypothesis.solution.z, hypothesis.solution.cost = moved, 0.0
+    assert hypothesis.evidence == pytest.approx(1.5 + np.linalg.slogdet(
+        problem.jacobian(moved).T @ problem.jacobian(moved) + RIDGE * np.eye(len(z)))[1], rel=1e-8)
 
 
 def test_the_compiled_step_is_the_damped_gauss_newton_step_of_the_rows():
