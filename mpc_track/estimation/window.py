@@ -76,6 +76,19 @@ row. The rows are not in the arrival cost (they involve the next two pings' e_k,
 does not carry): an interval to a dropped ping is forgotten — conservative, not counted
 twice.
 
+One arrival. With the interval a ping heard by one receiver is still a range from a known
+emission, so once the track is confirmed such pings join the window too (without it, or
+before, they are skipped: their e_k would be free, or, at start-up, their weak constraints
+let the window lock early — paper-r50-harsh's seed 3 locked 19 m off). With detection 0.7 a
+fifth of the pings are heard by one receiver. Six of them in a row, while the tag turned,
+kept the track within 6.2 m, where skipping them let it drift 50 m (the tests). Over 40 seeds
+of paper-r50-harsh (benchmarks/robustness.py, hypotheses weighed by evidence either way):
+seeds above 25 m 4 → 3, the worst 42.7 → 31.4 m, median RMSE 3.90 → 3.79 m (seeds 0–19) and
+4.19 → 3.65 m (20–39); detection 0.7 2.89 → 2.80 m, worst 19.6 → 14.4 m. A late arrival of
+such a ping can only be told from the interval and the motion: of seeds 0–19 the worst error
+grew in three (seed 6: 8 → 23 m, where one receiver alone heard a ping 27 ms late) and shrank
+in seven.
+
 Every residual enters through a transform ψ with ψ² = ρ (ψ(a) = sign(a)√ρ(a)), so the sum of
 squares of the transformed residuals is the robust cost and Levenberg–Marquardt minimises it
 with the exact Jacobian ∂ψ/∂z = ψ'(a) ∂a/∂z, ψ' = ρ'/(2ψ): the warm solve of each ping (and
@@ -610,7 +623,9 @@ def _whole_intervals(dtau: np.ndarray, period_s: float | None) -> tuple[np.ndarr
 def _nearest_crossing(kept: _Kept, e_m: float, near: np.ndarray) -> np.ndarray | None:
     """Where the ping's first two receivers' range circles (ranges y − e, the tag h below)
     cross, the crossing nearest ``near`` (2,); where they miss, the point on their baseline
-    where they come closest; None if a range is negative."""
+    where they come closest; None if a range is negative or the ping has one arrival."""
+    if len(kept.receivers) < 2:
+        return None
     s0, s1 = kept.receivers[0], kept.receivers[1]
     rho = kept.ranges_m[:2] - e_m
     if np.any(rho < 0):
@@ -866,7 +881,8 @@ class WindowEstimator:
     pings : int
         Pings used (≥ 2 receivers, once the window has started).
     skipped : int
-        Pings heard by one receiver, or before the first ping with a fix.
+        Pings heard by one receiver (but with a stable burst interval once the track is
+        confirmed), or before the first ping with a fix.
     stale : int
         Pings older than the window.
     merged : int
@@ -968,7 +984,7 @@ class WindowEstimator:
         """Put ``ping`` into the window (dropping the oldest if full); the kept ping, or None
         if it was skipped, stale or merged."""
         cfg = self.config
-        if len(ping.toa_s) < 2:
+        if len(ping.toa_s) < self._fewest_arrivals():
             self.skipped += 1
             return None
         kept = _kept(ping, cfg)
@@ -1006,6 +1022,11 @@ class WindowEstimator:
         self._kept.insert(slot, kept)
         self._solution.z = np.concatenate([z[:_STATE * slot], state, z[_STATE * slot:]])
         return kept
+
+    def _fewest_arrivals(self) -> int:
+        """The fewest arrivals of a ping the window takes: two; one with a stable burst
+        interval once the track is confirmed (module notes, "Burst interval")."""
+        return 1 if self.config.burst_interval_s is not None and self._confirmed else 2
 
     def _start(self, kept: _Kept) -> _Kept | None:
         """The first ping with a fix starts the window with the broad prior around it."""

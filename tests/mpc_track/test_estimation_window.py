@@ -525,6 +525,30 @@ def test_a_new_pings_emission_is_carried_by_the_interval_not_taken_from_its_earl
             np.testing.assert_allclose(estimate.position, _truth(estimate.t_s), atol=0.05)
 
 
+@pytest.mark.parametrize("period_s", [8.0, None])
+def test_with_the_interval_one_receiver_pings_keep_a_turning_track(period_s):
+    """Exact TOAs; the tag turns after ping 9, and pings 10–15 are heard by one receiver each
+    (in turn). With the stable interval each is a range from a known emission: the track
+    follows the turn (within 6.2 m here). Without it they are skipped (their emission would be
+    free) and the track runs on straight, 50 m off by ping 15."""
+    turn_s, v_after = 8.0 * 9 + 0.3, np.array([-0.3, 0.5])
+
+    def truth(t_s):
+        return _truth(min(t_s, turn_s)) + v_after * max(t_s - turn_s, 0.0)
+
+    estimator = WindowEstimator(WindowConfig(burst_interval_s=period_s))
+    errors = []
+    for k in range(18):
+        t_e = 8.0 * k + 0.3
+        detections = _heard(truth(t_e), t_e)
+        estimate = estimator.update(8.0 * k + 1.0, [detections[k % 3]] if 10 <= k < 16 else detections)
+        errors.append(np.linalg.norm(estimate.position - truth(estimate.t_s)))
+    if period_s is None:
+        assert estimator.skipped == 6 and max(errors[10:16]) > 40.0
+    else:
+        assert estimator.skipped == 0 and max(errors[10:16]) < 8.0 and errors[17] < 0.5
+
+
 def _detections_of_a_tag(k, period_s):
     t_e = period_s * k + 0.3
     return _heard(_truth(t_e), t_e)
