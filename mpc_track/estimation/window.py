@@ -879,7 +879,8 @@ class WindowEstimator:
     Attributes
     ----------
     pings : int
-        Pings used (≥ 2 receivers, once the window has started).
+        Pings used (≥ 2 receivers, or 1 as ``_fewest_arrivals`` allows, once the window has
+        started).
     skipped : int
         Pings heard by one receiver (but with a stable burst interval once the track is
         confirmed), or before the first ping with a fix.
@@ -1025,7 +1026,7 @@ class WindowEstimator:
 
     def _fewest_arrivals(self) -> int:
         """The fewest arrivals of a ping the window takes: two; one with a stable burst
-        interval once the track is confirmed (module notes, "Burst interval")."""
+        interval once the track is confirmed (module notes, "One arrival")."""
         return 1 if self.config.burst_interval_s is not None and self._confirmed else 2
 
     def _start(self, kept: _Kept) -> _Kept | None:
@@ -1247,9 +1248,9 @@ class WindowEstimator:
     def _arbitrate(self, minima: list[_Hypothesis], reinitialised: bool) -> None:
         """Weigh the chosen solution, the other local minima of this ping's search (``minima``)
         and the hypotheses carried from the last ping (each solved once more, warm, on its own
-        arrival cost) by their evidence (module notes); keep the lowest as the solution and up to
-        ``hypotheses`` others within ``hypothesis_cost_margin`` of it, each at least
-        ``hypothesis_separation_m`` from every better one at the newest ping. A restart forgets
+        arrival cost) by their evidence (module notes), one per basin (the cheapest of those
+        whose newest positions are within ``hypothesis_separation_m``); keep the lowest as the
+        solution and up to ``hypotheses`` others within ``hypothesis_cost_margin`` of it. A restart forgets
         the carried hypotheses (its test said their arrival costs contradict the data)."""
         cfg = self.config
         if reinitialised:
