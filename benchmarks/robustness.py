@@ -6,6 +6,7 @@ Run from the repository root::
     python benchmarks/robustness.py --seeds 4       # a quick look
     python benchmarks/robustness.py --json out/robustness.json
     python benchmarks/robustness.py --workers 2     # seeds in two processes
+    python benchmarks/robustness.py --only harsh --first-seed 20 --per-seed   # seeds 20-39, one by one
 
 Every run is ``mpc_track.services.simulation.simulate`` of ``paper-r50`` (700 s, the planner
 and boats as in any simulation; the tag pings every 8 s exactly, which the window estimator is
@@ -168,6 +169,10 @@ def table(results: dict) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=20, help="seeds per condition (default 20)")
+    parser.add_argument("--first-seed", type=int, default=0,
+                        help="the first seed: seeds FIRST .. FIRST + SEEDS - 1 (default 0)")
+    parser.add_argument("--per-seed", action="store_true",
+                        help="also list the last variant's runs seed by seed (max, RMSE, outside 3σ)")
     parser.add_argument("--only", metavar="TEXT", help="run only the conditions whose name contains TEXT")
     parser.add_argument("--json", metavar="FILE", help="also write the tables as JSON")
     parser.add_argument("--variants", default="cascade,window",
@@ -180,19 +185,23 @@ def main(argv=None) -> int:
         parser.error("--seeds must be >= 1")
     if args.workers < 1:
         parser.error("--workers must be >= 1")
+    if args.first_seed < 0:
+        parser.error("--first-seed must be >= 0")
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     if not variants or any(v not in VARIANTS for v in variants):
         parser.error(f"--variants must name some of {sorted(VARIANTS)}, got {args.variants!r}")
     conditions = [c for c in CONDITIONS if args.only is None or args.only in c[0]]
     start = time.perf_counter()
     tables = {}
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
     for label in variants:
         smooth = args.smooth and label == variants[-1]
-        tasks = [(c, seed, label, smooth) for c in conditions for seed in range(args.seeds)]
+        tasks = [(c, seed, label, smooth) for c in conditions for seed in seeds]
         runs = run_all(tasks, args.workers, not args.no_progress, label)
-        tables[label] = table({c[0]: runs[i * args.seeds:(i + 1) * args.seeds] for i, c in enumerate(conditions)})
-    print(f"{args.seeds} seeds per condition, paper-r50 700 s; {time.perf_counter() - start:.0f} s wall "
-          "(shared machine)\n")
+        by_condition = {c[0]: runs[i * args.seeds:(i + 1) * args.seeds] for i, c in enumerate(conditions)}
+        tables[label] = table(by_condition)
+    print(f"seeds {seeds.start}–{seeds.stop - 1} per condition, paper-r50 700 s; "
+          f"{time.perf_counter() - start:.0f} s wall (shared machine)\n")
     first, last = variants[0], variants[-1]
     arrow = " → ".join(variants)
     print(f"| condition ({arrow}) | > 25 m | worst max m | median RMSE m | RMSE ratio {last}/{first} "
@@ -211,6 +220,11 @@ def main(argv=None) -> int:
               f"| {rows[-1]['median_rmse_m'] / rows[0]['median_rmse_m']:.2f} | {outside} "
               f"| {cells('median_gap_s', '{:.0f}')} | {cells('worst_reacquire_pings', '{}')} "
               f"| {cells('cpu_ms', '{:.1f}')} | {smoothed if smoothed is None else f'{smoothed:.2f}'} |")
+    if args.per_seed:
+        print(f"\n| condition ({last}) | seed | max m | RMSE m | outside 3σ % |\n|---|---|---|---|---|")
+        for name, runs in by_condition.items():
+            for seed, r in zip(seeds, runs):
+                print(f"| {name} | {seed} | {r['max']:.1f} | {r['rmse']:.2f} | {100 * r['outside']:.1f} |")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(tables, indent=2))
