@@ -153,6 +153,12 @@ def _window_problem(config, robust=True, seed=3, period_s=None, two_receivers=2)
     return kept, z, _Problem(kept, z, z[:4] + 0.5, prior_root, config, robust=robust, period_s=period_s)
 
 
+def _finite_difference_jacobian(problem, z, h=1e-6):
+    """∂ψ/∂z (m, n) of ``problem`` at ``z`` by central differences."""
+    steps = h * np.eye(len(z))
+    return np.column_stack([(problem.residuals(z + step) - problem.residuals(z - step)) / (2 * h) for step in steps])
+
+
 @pytest.mark.parametrize("motion_loss", ["mixture", "huber"])
 @pytest.mark.parametrize("robust", [True, False])
 @pytest.mark.parametrize("period_s", [None, 8.0])
@@ -218,9 +224,7 @@ def test_the_jacobian_matches_finite_differences(motion_loss, period_s):
     assert np.any(problem.flagged(z)) and np.any(np.abs(problem.u) > config.maneuver_huber)
     assert np.any(r[problem.row_speed:problem.row_prior] > 0)
     J = problem.jacobian(z).copy()
-    h = 1e-6
-    fd = np.column_stack([(problem.residuals(z + h * np.eye(len(z))[i]) - problem.residuals(z - h * np.eye(len(z))[i]))
-                          / (2 * h) for i in range(len(z))])
+    fd = _finite_difference_jacobian(problem, z)
     assert J.shape == (len(r), len(z))
     np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-6)
 
@@ -230,9 +234,7 @@ def test_a_hypothesis_evidence_is_its_cost_plus_the_log_determinant_of_its_infor
     here with J by finite differences; recomputed when the solution's z changes."""
     kept, z, problem = _window_problem(WindowConfig(), period_s=8.0)
     r = problem.residuals(z)
-    h = 1e-6
-    fd = np.column_stack([(problem.residuals(z + h * np.eye(len(z))[i]) - problem.residuals(z - h * np.eye(len(z))[i]))
-                          / (2 * h) for i in range(len(z))])
+    fd = _finite_difference_jacobian(problem, z)
     sign, log_det = np.linalg.slogdet(fd.T @ fd + RIDGE * np.eye(len(z)))
     assert sign > 0
     hypothesis = _Hypothesis(_Solution(z, problem, True, float(r @ r)), z[:4], np.eye(4), offset=1.5)
