@@ -47,6 +47,9 @@ _ACCEPT = 1e-4  # the least gain ratio of an accepted step
 # the least λ after a refused step: from a Gauss–Newton start (λ 1e-9) doubling alone would
 # take six refusals, twelve evaluations, to damp at all
 _REFUSED_DAMPING = 1e-4
+# a column's diag JᵀJ below this fraction of the largest is numerically zero: the LDLᵀ solve
+# keeps some 16 digits, and such a direction would keep fewer than 4
+_NEGLIGIBLE_SCALE = 1e-12
 
 
 def compiled_step(residuals: ca.Function) -> ca.Function:
@@ -65,7 +68,7 @@ def compiled_step(residuals: ca.Function) -> ca.Function:
         ``(z, p, damping, scale) -> (psi, jac, ..., cost, step, predicted, scale)``: the
         outputs of ``residuals`` at z, F = |ψ|², the step δ solving (JᵀJ + λ diag d) δ = −Jᵀψ
         with λ = ``damping`` and d = max(``scale``, diag JᵀJ) (the new scale, returned; 1 where
-        that is 0), and the predicted reduction |ψ|² − |ψ + Jδ|².
+        that is below ``_NEGLIGIBLE_SCALE`` of its largest), and the predicted reduction |ψ|² − |ψ + Jδ|².
     """
     if residuals.n_in() != 2 or residuals.n_out() < 2:
         raise ValueError(f"{residuals.name()}: a residual function (z, p) -> (psi, jac, ...) is needed")
@@ -76,9 +79,11 @@ def compiled_step(residuals: ca.Function) -> ca.Function:
     # the products as MX nodes: sparse products in compiled code (as SX expressions, JᵀJ alone
     # doubled the residual function's instructions, and its time)
     gradient, information = ca.mtimes(jac.T, psi), ca.mtimes(jac.T, jac)
-    # a column of zeros (a state no row sees) is scaled by 1, as MINPACK does: damped, it stays
+    # a column of zeros (a state no row sees) is scaled by 1, as MINPACK does: damped, it stays.
+    # So is one numerically zero (a ping whose arrivals all sit in a flat robust tail): scaled
+    # by itself, its damping vanished and the solve of the singular system stepped to 1e158
     new_scale = ca.fmax(scale, ca.diag(information))
-    new_scale = ca.if_else(new_scale > 0.0, new_scale, 1.0)
+    new_scale = ca.if_else(new_scale > _NEGLIGIBLE_SCALE * ca.mmax(new_scale), new_scale, 1.0)
     step = -ca.solve(information + damping * ca.diag(new_scale), gradient, "ldl")
     predicted = -(2.0 * ca.dot(gradient, step) + ca.bilin(information, step, step))
     names = [residuals.name_out(i) for i in range(residuals.n_out())]

@@ -391,7 +391,9 @@ def test_a_mirror_root_track_loses_to_the_true_one_and_the_covariance_covers_bot
             covered.append([float(d @ np.linalg.solve(P, d)) for d in (truth - e.position, mirror - e.position)])
     assert covered and np.max(covered) < 11.8  # inside the 3σ ellipse (χ²(2) 0.9973)
     np.testing.assert_allclose(e.position, truth, atol=1e-3)  # the true track, not the mirror's
-    assert not e.info["hypotheses"]  # the mirror no longer competes
+    # the mirror fits the exact TOAs within ~1 of the truth's cost and stays among the
+    # hypotheses, but its sharper fit has 20+ less evidence: it no longer holds the track
+    assert not est._competing()
 
 
 def test_a_new_track_is_confirmed_one_ping_after_it_is_ready_and_not_on_a_jump():
@@ -446,6 +448,29 @@ def test_a_new_track_is_not_confirmed_beyond_confirm_sigma():
     strict, sigma_strict, e = first_valid(WindowConfig(**FLAT))
     assert sigma_loose > 10.0 and strict > loose + 5 and sigma_strict <= 10.0
     np.testing.assert_allclose(e.position, np.array([-120.0, -90.0]) + np.array([0.6, 0.45]) * e.t_s, atol=1e-3)
+
+
+def test_a_carried_hypothesis_times_the_new_ping_from_its_own_position():
+    """A hypothesis's new ping is emitted when its earliest arrival left the hypothesis's own
+    predicted position. With the main track's emission instead (the mirror tens of metres
+    away), every arrival of the ping looked late, into the flat late tail."""
+    est = WindowEstimator(WindowConfig(**FLAT))
+    carried = []
+    carry = est._carry
+
+    def recording_carry(kept, slot, t_new, tied_e, drop):
+        carry(kept, slot, t_new, tied_e, drop)
+        main = est._solution.z.reshape(-1, 5)[slot - 1 - drop, :2]
+        carried.extend((kept, h.solution.z.reshape(-1, 5)[slot - drop], main) for h in est._hypotheses)
+    est._carry = recording_carry
+    for k in range(20):
+        est.update(8.0 * k + 1.0, _approaching_detections(k))
+    assert len(carried) >= 3
+    assert max(np.hypot(*(state[:2] - main)) for _, state, main in carried) > 20.0  # a mirror, not a copy
+    for kept, state, _ in carried:
+        first = int(kept.ranges_m.argmin())
+        rho = math.hypot(*(state[:2] - kept.receivers[first]), kept.h_m)
+        assert state[4] == pytest.approx(kept.ranges_m[first] - rho, abs=1e-9)
 
 
 def _burst_detections(k, offset_m):

@@ -59,6 +59,17 @@ def test_a_column_no_row_sees_is_scaled_by_one_and_left_alone():
     assert result.z[0] == pytest.approx(1.1, abs=1e-6)  # (2·1 + 9·1)/(1 + 9)
 
 
+def test_a_column_seen_only_below_rounding_is_left_alone_as_an_unseen_one():
+    # z[1] enters at 1e-160 (diag JᵀJ 1e-320, a denormal): as a ping whose arrivals all sit in
+    # a robust loss's flat tail. Scaled by itself, its damping vanished and the step was -3e160
+    faint = _function("faint", lambda z, p: ca.vertcat(z[0] - 2.0, 3.0 * (z[0] - 1.0) + 1e-160 * z[1]), 2)
+    cost, delta, predicted, scale = _stepper(faint, np.zeros(1))(np.array([0.0, 5.0]), 1e-9, np.zeros(2))
+    assert scale[1] == 1.0 and abs(delta[1]) < 1e-100 and delta[0] == pytest.approx(1.1, rel=1e-6)
+    result = levenberg_marquardt(_stepper(faint, np.zeros(1)), np.array([0.0, 5.0]), 10)
+    assert result.converged and result.z[1] == pytest.approx(5.0, abs=1e-100)
+    assert result.z[0] == pytest.approx(1.1, abs=1e-6)
+
+
 @pytest.mark.parametrize("function, start, minimum, cost", [
     (ROSENBROCK, [-1.2, 1.0], [1.0, 1.0], 0.0),
     (FREUDENSTEIN_ROTH, [0.5, -2.0], [11.41277899, -0.8968052550], 48.98425368),  # its local minimum
