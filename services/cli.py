@@ -377,6 +377,9 @@ def _replay(args) -> int:
     print(f"{args.log}: {result.samples} samples replayed, answers {verdict} (max waypoint difference "
           f"{result.max_waypoint_difference_m:.3g} m, speed {result.max_speed_difference_mps:.3g} m/s, "
           f"{result.hold_mismatches} hold mismatches)")
+    if result.failure is not None:
+        again = result.replayed_failure or "nothing: it no longer fails"
+        print(f"the run's failed step: logged {result.failure}; replayed, it raised {again}")
     return EXIT_OK if result.identical else EXIT_FAILURE
 
 

@@ -5,8 +5,9 @@ A run log starts with a header that holds the run's :class:`~mpc_track.config.Tr
 seed of a simulation, the connections of the service). Then one line per sample: everything
 the :class:`~mpc_track.tracker.Tracker` was given (the fleet's reports and the detections) and
 everything it answered (waypoints, speeds, hold, the estimate, the plan's status, events),
-plus whatever the runtime adds (the service's events and loop lag). If a run dies, the log up
-to the last sample survives; :func:`replay` rebuilds the tracker from the header alone, feeds
+plus whatever the runtime adds (the service's events and loop lag). A step that raised is
+logged as a ``"failure"`` line: its inputs and the error. If a run dies, the log up to the
+last sample survives; :func:`replay` rebuilds the tracker from the header alone, feeds
 it the logged inputs and reports whether it answers the same — so a run of any runtime
 replays without knowing where it came from. Floats are written with Python's shortest
 round-trip repr, so a replay sees the exact inputs; a value that is not finite (the position
@@ -16,6 +17,7 @@ of an invalid estimate) is written as null.
 from __future__ import annotations
 
 import json
+import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,12 +68,7 @@ class RunLogWriter:
         runtime's ``extra`` fields. Returns the record written (a live display shows the same)."""
         plan = commands.plan
         return self._write({
-            "type": "sample",
-            **({"kind": "replan"} if replan else {}),
-            "t_s": t_s,
-            "fleet": {name: np.asarray(getattr(fleet, name)).tolist() for name in _FLEET_FIELDS},
-            "detections": [_detection_to_dict(d) for d in detections],
-            **({} if overrides == NO_OVERRIDES else {"overrides": overrides.as_dict()}),
+            **_inputs("sample", t_s, fleet, detections, overrides, replan),
             "commands": {"waypoints": commands.waypoints.tolist(), "speeds_mps": commands.speeds_mps.tolist(),
                          "hold": commands.hold.tolist()},
             "estimate": _estimate_to_dict(commands.estimate),
@@ -79,6 +76,16 @@ class RunLogWriter:
                                                "iterations": plan.iterations, "solve_time_s": plan.solve_time_s},
             "events": commands.events,
             **extra,
+        })
+
+    def failure(self, t_s: float, fleet: FleetState, detections, error: BaseException,
+                overrides: Overrides = NO_OVERRIDES, *, replan: bool = False) -> dict:
+        """Log a tracker step that raised ``error``: its inputs, as :meth:`sample` logs them,
+        and the error, so that :func:`replay` can run the step again."""
+        return self._write({
+            **_inputs("failure", t_s, fleet, detections, overrides, replan),
+            "error": f"{type(error).__name__}: {error}",
+            "traceback": "".join(traceback.format_exception(error)),
         })
 
     def event(self, t_s: float, text: str, **fields) -> dict:
@@ -99,6 +106,19 @@ class RunLogWriter:
         self._file.write(json.dumps(record, allow_nan=False) + "\n")
         self._file.flush()
         return record
+
+
+def _inputs(record_type: str, t_s: float, fleet: FleetState, detections, overrides: Overrides,
+            replan: bool) -> dict:
+    """A tracker step's inputs as a record's fields (what :func:`replay` feeds back)."""
+    return {
+        "type": record_type,
+        **({"kind": "replan"} if replan else {}),
+        "t_s": t_s,
+        "fleet": {name: np.asarray(getattr(fleet, name)).tolist() for name in _FLEET_FIELDS},
+        "detections": [_detection_to_dict(d) for d in detections],
+        **({} if overrides == NO_OVERRIDES else {"overrides": overrides.as_dict()}),
+    }
 
 
 def read_json_lines(path: str | Path) -> list[dict]:
@@ -141,17 +161,25 @@ class ReplayReport:
     max_waypoint_difference_m: float
     max_speed_difference_mps: float
     hold_mismatches: int
+    failure: str | None = None  # the logged error of the run's failed step, if it had one
+    replayed_failure: str | None = None  # what the replayed step raised (None: it did not)
 
     @property
     def identical(self) -> bool:
-        return self.max_waypoint_difference_m == 0 and self.max_speed_difference_mps == 0 and not self.hold_mismatches
+        """Every answer the same, and a failed step fails again with the same error."""
+        return (self.max_waypoint_difference_m == 0 and self.max_speed_difference_mps == 0
+                and not self.hold_mismatches and self.failure == self.replayed_failure)
 
 
 def replay(path: str | Path) -> ReplayReport:
     """Rebuild the logged run's tracker from the header, feed it the logged inputs, compare
-    its answers. A run whose estimator was the runtime's own ("external", e.g. the
-    simulator's truth + noise) gets the logged estimates back as its estimator's answers."""
-    header, samples = read_run_log(path)
+    its answers; a step logged as failed (:meth:`RunLogWriter.failure`) is run again last
+    and what it raises is compared with the logged error. A run whose estimator was the
+    runtime's own ("external", e.g. the simulator's truth + noise) gets the logged estimates
+    back as its estimator's answers."""
+    header, records = read_run_records(path)
+    samples = [r for r in records if r.get("type") == "sample"]
+    failed = next((r for r in records if r.get("type") == "failure"), None)
     try:
         config = TrackerConfig.from_dict(header["tracker"])
     except KeyError:
@@ -164,19 +192,29 @@ def replay(path: str | Path) -> ReplayReport:
     worst_waypoint = worst_speed = 0.0
     mismatches = 0
     for record in samples:
-        fleet = FleetState(*(np.asarray(record["fleet"][k], dtype=bool if k == "alive" else float)
-                             for k in _FLEET_FIELDS))
-        detections = [detection_from_dict(d) for d in record["detections"]]
-        overrides = Overrides(**record["overrides"]) if "overrides" in record else NO_OVERRIDES
-        if record.get("kind") == "replan":
-            answer = tracker.replan(record["t_s"], fleet, overrides)
-        else:
-            answer = tracker.step(record["t_s"], fleet, detections, overrides)
+        answer = _step_again(tracker, record)
         logged = record["commands"]
         worst_waypoint = max(worst_waypoint, float(np.abs(answer.waypoints - np.asarray(logged["waypoints"])).max()))
         worst_speed = max(worst_speed, float(np.abs(answer.speeds_mps - np.asarray(logged["speeds_mps"])).max()))
         mismatches += int(np.sum(answer.hold != np.asarray(logged["hold"])))
-    return ReplayReport(len(samples), worst_waypoint, worst_speed, mismatches)
+    replayed_failure = None
+    if failed is not None:
+        try:
+            _step_again(tracker, failed)
+        except Exception as exc:  # the bug being reproduced: any error, reported as logged
+            replayed_failure = f"{type(exc).__name__}: {exc}"
+    return ReplayReport(len(samples), worst_waypoint, worst_speed, mismatches,
+                        None if failed is None else failed["error"], replayed_failure)
+
+
+def _step_again(tracker, record: dict) -> Commands:
+    """The tracker's answer to a logged step's inputs."""
+    fleet = FleetState(*(np.asarray(record["fleet"][k], dtype=bool if k == "alive" else float)
+                         for k in _FLEET_FIELDS))
+    overrides = Overrides(**record["overrides"]) if "overrides" in record else NO_OVERRIDES
+    if record.get("kind") == "replan":
+        return tracker.replan(record["t_s"], fleet, overrides)
+    return tracker.step(record["t_s"], fleet, [detection_from_dict(d) for d in record["detections"]], overrides)
 
 
 class LoggedEstimator:

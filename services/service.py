@@ -364,10 +364,17 @@ class TrackingService:
         step = (functools.partial(self.tracker.replan, sample.t_s, fleet, overrides) if replan
                 else functools.partial(self.tracker.step, sample.t_s, fleet, sample.detections, overrides))
         stepping = time.perf_counter()
-        if len(self._sysids) > INLINE_STEP_MAX_BOATS or self._slow_estimator:  # many ms: keep the loop free
-            commands = await asyncio.to_thread(step)
-        else:  # a millisecond or two: a thread hand-off would cost more than it frees
-            commands = step()
+        try:
+            if len(self._sysids) > INLINE_STEP_MAX_BOATS or self._slow_estimator:  # many ms: keep the loop free
+                commands = await asyncio.to_thread(step)
+            else:  # a millisecond or two: a thread hand-off would cost more than it frees
+                commands = step()
+        except Exception as exc:
+            # the inputs go to the run log first: `mpc-track replay` runs the step again
+            self._runlog.failure(sample.t_s, fleet, sample.detections, exc, overrides, replan=replan)
+            self._say(f"t={sample.t_s:.1f}s: the tracker failed ({type(exc).__name__}: {exc}); its inputs are "
+                      f"in {self._runlog.path}, `mpc-track replay` runs it again; holding the boats")
+            raise
         step_ms = 1e3 * (time.perf_counter() - stepping)
         events += commands.events
         events += await self._send(commands, fleet.alive)

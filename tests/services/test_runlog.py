@@ -2,12 +2,25 @@
 
 import json
 
+import numpy as np
 import pytest
 
+from mpc_track.config import TrackerConfig, build_tracker
+from mpc_track.errors import EstimationError
 from mpc_track.services.cli import main
-from mpc_track.services.runlog import RunLogError, RunLogWriter, read_run_log, replay
+from mpc_track.services.runlog import (
+    _FLEET_FIELDS,
+    RunLogError,
+    RunLogWriter,
+    _step_again,
+    detection_from_dict,
+    read_run_log,
+    read_run_records,
+    replay,
+)
 from mpc_track.services.scenarios import get_scenario
 from mpc_track.services.simulation import SimulationConfig, run_facts, simulate, tracker_config
+from mpc_track.tracker import FleetState
 
 
 def run_with_log(path, estimator="cascade", seconds=96.0):
@@ -71,6 +84,39 @@ def test_a_tampered_log_is_reported_different(tmp_path, capsys):
     assert not replay(path).identical
     assert main(["replay", str(path)]) == 1
     assert "DIFFERENT" in capsys.readouterr().out
+
+
+def test_a_failed_step_is_logged_and_its_replay_fails_the_same_way(tmp_path, capsys):
+    path = tmp_path / "run.jsonl"
+    scenario = get_scenario("paper-r50").with_overrides(duration_s=40.0)
+    config = SimulationConfig(seed=4)
+    with RunLogWriter(path, tracker_config(scenario, config), run_facts(scenario, config)) as log:
+        simulate(scenario, config, log=log)
+        # a copy of the run's tracker, fed the logged inputs, then a clock that stepped back
+        header, samples = read_run_log(path)
+        tracker = build_tracker(TrackerConfig.from_dict(header["tracker"]))
+        for record in samples:
+            _step_again(tracker, record)
+        last = samples[-1]
+        fleet = FleetState(*(np.asarray(last["fleet"][k]) for k in _FLEET_FIELDS))
+        detections = [detection_from_dict(d) for d in last["detections"]]
+        with pytest.raises(EstimationError, match="went backwards") as raised:
+            tracker.step(last["t_s"] - 30.0, fleet, detections)
+        log.failure(last["t_s"] - 30.0, fleet, detections, raised.value)
+    failure = read_run_records(path)[1][-1]
+    assert failure["type"] == "failure" and len(failure["detections"]) == len(detections)
+    assert "Traceback" in failure["traceback"] and "went backwards" in failure["traceback"]
+    report = replay(path)
+    assert report.identical and report.samples == len(samples)
+    assert report.failure == report.replayed_failure == f"EstimationError: {raised.value}"
+    assert main(["replay", str(path)]) == 0
+    assert f"replayed, it raised EstimationError: {raised.value}" in capsys.readouterr().out
+    # the same inputs at the time they should have had: no error, which is not what was logged
+    lines = path.read_text().splitlines()
+    failure["t_s"] = last["t_s"] + 8.0
+    path.write_text("\n".join([*lines[:-1], json.dumps(failure)]) + "\n")
+    report = replay(path)
+    assert report.replayed_failure is None and not report.identical
 
 
 def test_the_writer_flushes_each_sample(tmp_path):

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mpc_track.errors import EstimationError
 from mpc_track.services.mission import free_udp_port
-from mpc_track.services.runlog import read_run_log, replay
+from mpc_track.services.runlog import read_run_log, read_run_records, replay
 from mpc_track.services.service import OperatorError, TrackingService
 from mpc_track.services.service_config import load_service_config
 from mpc_track.services.sitl.faults import Faults, SilentWindow
@@ -159,6 +160,32 @@ async def test_a_low_battery_sends_its_boat_home_and_the_rest_replan(tmp_path):
     assert "RTL" in modes
     last = records[-1]
     assert not all(last["fleet"]["alive"])
+
+
+async def test_a_failing_tracker_step_is_logged_with_its_inputs_and_the_boats_hold(tmp_path):
+    async with fleet_and_service(tmp_path) as (sim, service):
+        calls = 0
+
+        def step_with_a_clock_that_steps_back(t_s, fleet, detections, overrides):
+            nonlocal calls
+            calls += 1
+            return real_step(t_s - 100.0 * (calls == 4), fleet, detections, overrides)  # the estimator refuses it
+        run = asyncio.create_task(service.run(duration_s=100.0))
+        while service.tracker is None or service.sampler is None:
+            await asyncio.sleep(0.01)
+        real_step, service.tracker.step = service.tracker.step, step_with_a_clock_that_steps_back
+        with pytest.raises(ExceptionGroup) as raised:
+            await asyncio.wait_for(run, 60.0)
+        modes = [v.mode.name for v in sim.vehicles]
+    assert raised.group_contains(EstimationError, match="went backwards")
+    records = read_run_records(tmp_path / "run.jsonl")[1]
+    (failure,) = [r for r in records if r["type"] == "failure"]
+    before = [r for r in records if r["type"] == "sample"]
+    assert len(before) == 3 and records.index(failure) > records.index(before[-1])
+    assert failure["t_s"] > before[-1]["t_s"] and "EstimationError: t_s went backwards" in failure["error"]
+    assert failure["fleet"]["positions"] and failure["detections"]  # a ping's sample: its arrivals are kept
+    assert any("the tracker failed (EstimationError" in line for line in service.status_lines)
+    assert modes == ["HOLD"] * 3
 
 
 async def test_a_silent_target_holds_the_formation_and_tracking_resumes(tmp_path):
