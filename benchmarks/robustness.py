@@ -62,6 +62,10 @@ CONDITIONS = [
     ("c 1485 (1500 assumed)", {"assumed_sound_speed_mps": 1500.0}, replace(PLAIN, sound_speed_mps=1485.0)),
     ("clock +2 ms on receiver 1", {}, replace(PLAIN, clock_offset_s=(0.0, 0.002))),
     ("paper-r50-harsh", {"name": "paper-r50-harsh"}, None),
+    # its delays with a tail beyond 50 ms (10 ms + an exponential of mean 20 ms): the window
+    # learns the late delays' width, and must not have learned the uniform 10–50 ms only
+    ("harsh, exponential delays", {"name": "paper-r50-harsh"},
+     replace(scenarios.HARSH_CHANNEL, multipath_delay_distribution="exponential")),
     # the tag's intervals random (as the service assumes by default): the window's emission times free
     ("harsh, random tag intervals ±2 s", {"name": "paper-r50-harsh", "tag_jitter_s": 2.0}, None),
 ]

@@ -34,7 +34,8 @@ Residuals (all dimensionless, r ~ N(0, 1) under the model):
   not move), and it is *flagged* where π(a) < ½, i.e. a > √(2 ln(1/ε)) (≈ 3.5 σ). p is the
   configured ``multipath_probability`` until the run shows more: then the posterior mean of
   a Beta prior worth 30 arrivals at it, given the arrivals flagged late when their ping left
-  the window (at most 0.3, never below the configured p). Because e_k
+  the window (at most 0.3, never below the configured p). And w is learned from the delays
+  of those arrivals (below, "Late delays"). Because e_k
   is free, the asymmetry is what tells "one receiver late" (one large positive residual,
   cheap) from "the others early" (large negative ones, quadratic);
 * the motion between consecutive pings, the white-acceleration constant-velocity model of
@@ -98,6 +99,20 @@ region suits starts far off). ψ and its Jacobian come from one CasADi function 
 (:mod:`~mpc_track.estimation.window_residuals`; the numpy :func:`late_mixture`,
 :func:`manoeuvre_mixture` and :func:`huber` state the same transforms and are what the tests
 hold it to).
+
+Late delays. ``multipath_max_delay_s`` is a bound, not a measurement: how late multipath
+arrives depends on the water (bottom and shore, the receivers' depth). So the width W of the
+late component is learned as the rate is: with a Pareto prior on W (scale W_m, shape k = 1)
+and n flagged delays of which the longest is d, a new late arrival's density is the posterior
+predictive E[1/W] = (k + n) / ((k + n + 1) max(W_m, d)), ε ∝ 1/W_eff. W_m is half the
+configured bound, so W_eff is that bound until the first late arrival leaves the window; it
+can narrow to W_m (ε at most doubled) and widen without limit. A delay is the flagged
+arrival's residual as a time, at the solution its ping left with. In ``paper-r50-harsh``
+(delays uniform in 10–50 ms; 80 ms assumed) W_eff comes to about 50 ms and a late arrival
+costs 0.9 less: seed 7, where two late arrivals and a slow false turn were within 1 in
+evidence, stays within 22 m (it was 28 m off); 20 seeds above 25 m 1 → 0, seeds 20–39
+2 → 1 (benchmarks/robustness.py). Against delays drawn from 10–120 ms or 5–25 ms or an
+exponential tail, the same as a fixed 80 ms within a seed's noise.
 
 Each ping. The new ping joins the window (one received out of order is inserted in time
 order, one older than the window is *stale*; the arrivals of a ping split over two calls are
@@ -261,6 +276,10 @@ _XTOL = _FTOL = 1e-4  # the solvers' tolerances on the scaled step and on the re
 _TOLERANT_EPSILON = math.exp(-18.0)
 _PRIOR_ARRIVALS = 30.0  # weight of the configured multipath probability, in arrivals (_adapted_epsilon)
 _MAX_MULTIPATH = 0.3  # the largest multipath probability the estimator adapts to
+# the late delays' Pareto prior, in late arrivals (_late_width_s): with 1, the width before
+# any late arrival is the configured multipath_max_delay_s, and a late arrival's delay weighs
+# as much as the whole prior
+_DELAY_PRIOR_WEIGHT = 1.0
 # two pings' first arrivals are spaced as their emissions to within this (their receivers'
 # travel times differ by less with receivers within ~700 m); a farther gap breaks the interval
 _INTERVAL_TOLERANCE_S = 0.5
@@ -317,7 +336,8 @@ class WindowConfig:
     multipath_probability : float
         p, prior probability that an arrival is late, in (0, 1).
     multipath_max_delay_s : float
-        Longest multipath delay, s, > 0: the width of the late component.
+        Longest multipath delay, s, > 0: the width of the late component until the run
+        shows its own delays (module notes, "Late delays").
     initial_position_sigma_m, initial_velocity_sigma_mps : float
         The broad prior of the first state (and of a cold solve) around the fix: m, m/s.
         0.5 m/s per component: a fish cruises at 0.3–0.8 m/s; with 1 m/s a late arrival in
@@ -918,6 +938,7 @@ class WindowEstimator:
         self._candidate: tuple[float, np.ndarray, np.ndarray] | None = None  # (_confirm)
         self._arrivals_left = 0  # arrivals of the pings that left the window
         self._epsilon = config.late_epsilon  # ε at the multipath probability seen (_adapted_epsilon)
+        self._longest_late_s = 0.0  # the longest delay of the arrivals flagged late that left the window
         self._prior_mean = np.zeros(4)
         self._prior_root = np.zeros((4, 4))
         self._geometry: tuple[np.ndarray, float] | None = None
@@ -1052,23 +1073,37 @@ class WindowEstimator:
         self._prior_mean, self._prior_root, constant = problem.arrival_cost(sol.z)
         self._offset += constant
         leaving = int(np.searchsorted(problem.ping_of, 1))  # ping 0's arrivals: the first rows
-        self.late += int(np.count_nonzero(problem.flagged(sol.z)[:leaving]))
+        late = problem.flagged(sol.z)[:leaving]
+        if np.any(late):
+            delays_s = problem.a[:leaving][late] * self.config.range_sigma_m / self.config.sound_speed_mps
+            self._longest_late_s = max(self._longest_late_s, float(delays_s.max()))
+        self.late += int(np.count_nonzero(late))
         self._arrivals_left += leaving
         self._epsilon = self._adapted_epsilon()
         self._kept.pop(0)
         sol.z = sol.z[_STATE:]
 
     def _adapted_epsilon(self) -> float:
-        """ε of the late-only mixture at the multipath probability the run has shown: the
-        posterior mean of p under a Beta prior worth ``_PRIOR_ARRIVALS`` arrivals at
+        """ε of the late-only mixture at the multipath probability and delays the run has
+        shown: p the posterior mean under a Beta prior worth ``_PRIOR_ARRIVALS`` arrivals at
         ``multipath_probability``, given the arrivals flagged late of those that left the
         window — never below the configured p (the clean path is unchanged) nor above
-        ``_MAX_MULTIPATH``."""
+        ``_MAX_MULTIPATH``; the late component's width :meth:`_late_width_s`."""
         cfg = self.config
         p0 = cfg.multipath_probability
         p = (self.late + p0 * _PRIOR_ARRIVALS) / (self._arrivals_left + _PRIOR_ARRIVALS)
         p = min(max(p, p0), _MAX_MULTIPATH)
-        return cfg.late_epsilon * (p / (1.0 - p)) / (p0 / (1.0 - p0))
+        return cfg.late_epsilon * (p / (1.0 - p)) / (p0 / (1.0 - p0)) * cfg.multipath_max_delay_s / self._late_width_s()
+
+    def _late_width_s(self) -> float:
+        """The width W of the late component, s, learned from the delays flagged late (module
+        notes, "Late delays"): the posterior predictive of a uniform [0, W] under a Pareto
+        prior (scale W_m, shape k = ``_DELAY_PRIOR_WEIGHT``) given n late delays, the
+        longest d: 1/W_eff = (k + n) / ((k + n + 1) max(W_m, d)), W_m set so that W_eff
+        is ``multipath_max_delay_s`` before any."""
+        k, n = _DELAY_PRIOR_WEIGHT, self.late
+        scale_s = self.config.multipath_max_delay_s * k / (k + 1.0)
+        return max(scale_s, self._longest_late_s) * (k + n + 1.0) / (k + n)
 
     def _carry(self, kept: _Kept, slot: int, t_new: float, tied_e: float | None, drop: bool) -> None:
         """Give every hypothesis the new ping before the main window takes it (module notes):

@@ -8,9 +8,11 @@ import math
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError, EstimationError
+from mpc_track.estimation import window
 from mpc_track.estimation.grouping import Ping
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.tdoa import solve_fix
@@ -365,6 +367,29 @@ def test_the_arrival_cost_and_its_constant_are_the_dropped_rows_least_cost():
         least = float(np.sum((rhs + Ja @ da) ** 2))
         x1 = z[5:9] + step
         assert float(np.sum((root @ (x1 - mean)) ** 2)) + constant == pytest.approx(least, rel=1e-6, abs=1e-8)
+
+
+def test_the_late_components_width_is_the_pareto_posterior_predictive_of_the_delays_flagged():
+    """The width W_eff against scipy's Pareto posterior (E[1/W] = 1/W_eff); then in a run,
+    exact TOAs with receiver 1 late on three pings of a confirmed track: once they leave the window their
+    delays are known to the microsecond, 45 ms narrows the late component below the
+    configured 80 ms and 150 ms widens it, and ε moves inversely."""
+    config = WindowConfig(window_pings=6, **FLAT)
+    est = WindowEstimator(config)
+    assert est._late_width_s() == pytest.approx(config.multipath_max_delay_s)  # before any late arrival
+    for n, longest_s in ((1, 0.010), (3, 0.045), (12, 0.150)):
+        est.late, est._longest_late_s = n, longest_s
+        k = window._DELAY_PRIOR_WEIGHT
+        posterior = stats.pareto(b=k + n, scale=max(config.multipath_max_delay_s * k / (k + 1), longest_s))
+        assert 1.0 / est._late_width_s() == pytest.approx(posterior.expect(lambda w: 1.0 / w), rel=1e-6)
+    for delay_s, width_s in ((0.045, 0.045 * 5 / 4), (0.150, 0.150 * 5 / 4)):
+        est = WindowEstimator(config)
+        _run(est, 18, late=lambda k, d=delay_s: {1: d} if k in (5, 8, 11) else None)
+        assert est.late == 3 and est._longest_late_s == pytest.approx(delay_s, abs=1e-6)
+        assert est._late_width_s() == pytest.approx(width_s, rel=1e-4)
+        p0, p = config.multipath_probability, (3 + 30 * config.multipath_probability) / (est._arrivals_left + 30)
+        odds = (p / (1 - p)) / (p0 / (1 - p0))
+        assert est._epsilon == pytest.approx(config.late_epsilon * odds * 0.08 / width_s, rel=1e-4)
 
 
 def _mirror_detections(k):
