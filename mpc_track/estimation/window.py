@@ -1036,7 +1036,7 @@ class WindowEstimator:
         slot = int(np.searchsorted(times, t_new))
         state = self._predicted_state(times, z, slot, t_new, e_new)
         full = len(self._kept) == cfg.window_pings
-        self._carry(kept, slot, t_new, None if tied is None else e_new, full)
+        self._carry(kept, slot, t_new, full)
         if full:
             self._drop_oldest()
             slot -= 1
@@ -1105,12 +1105,13 @@ class WindowEstimator:
         scale_s = self.config.multipath_max_delay_s * k / (k + 1.0)
         return max(scale_s, self._longest_late_s) * (k + n + 1.0) / (k + n)
 
-    def _carry(self, kept: _Kept, slot: int, t_new: float, tied_e: float | None, drop: bool) -> None:
+    def _carry(self, kept: _Kept, slot: int, t_new: float, drop: bool) -> None:
         """Give every hypothesis the new ping before the main window takes it (module notes):
-        its state predicted from the hypothesis's own predecessor, its emission the interval's
-        (``tied_e``) or else its earliest receiver's range from that position, the oldest ping
-        (when ``drop``) folded into the hypothesis's own arrival cost and its least cost into
-        its offset. A hypothesis not solved on the current window is dropped.
+        its state predicted from the hypothesis's own predecessor, its emission carried by the
+        interval from the hypothesis's own emissions (:meth:`_tied_emission`) or else its
+        earliest receiver's range from that position, the oldest ping (when ``drop``) folded
+        into the hypothesis's own arrival cost and its least cost into its offset. A
+        hypothesis not solved on the current window is dropped.
 
         The emission is the hypothesis's own: the main track's, from a position tens of metres
         away, made every arrival of the ping look late, into the late tail where the cost is
@@ -1121,8 +1122,11 @@ class WindowEstimator:
             if sol.problem is None or sol.problem.K != len(self._kept):
                 continue
             z = sol.z
-            state = self._predicted_state(self._times(z), z, slot, t_new, math.nan)
-            state[4] = self._emission(kept, state[:2])[0] if tied_e is None else tied_e
+            times = self._times(z)
+            state = self._predicted_state(times, z, slot, t_new, math.nan)
+            tied = self._tied_emission(times, t_new)
+            state[4] = (self._emission(kept, state[:2])[0] if tied is None
+                        else self.config.sound_speed_mps * (tied - kept.first_toa_s))
             at = slot
             if drop:
                 h.prior_mean, h.prior_root, constant = sol.problem.arrival_cost(z)

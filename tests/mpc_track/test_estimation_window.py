@@ -475,27 +475,36 @@ def test_a_new_track_is_not_confirmed_beyond_confirm_sigma():
     np.testing.assert_allclose(e.position, np.array([-120.0, -90.0]) + np.array([0.6, 0.45]) * e.t_s, atol=1e-3)
 
 
-def test_a_carried_hypothesis_times_the_new_ping_from_its_own_position():
+@pytest.mark.parametrize("interval_s", [None, 8.0])
+def test_a_carried_hypothesis_times_the_new_ping_from_its_own_position(interval_s):
     """A hypothesis's new ping is emitted when its earliest arrival left the hypothesis's own
-    predicted position. With the main track's emission instead (the mirror tens of metres
-    away), every arrival of the ping looked late, into the flat late tail."""
-    est = WindowEstimator(WindowConfig(**FLAT))
+    predicted position, or, with the tag's stable interval, a whole number of the hypothesis's
+    own mean intervals after its newest emission. With the main track's emission instead (the
+    mirror tens of metres away), every arrival of the ping looked late, into the flat late tail."""
+    est = WindowEstimator(WindowConfig(burst_interval_s=interval_s, **FLAT))
     carried = []
     carry = est._carry
 
-    def recording_carry(kept, slot, t_new, tied_e, drop):
-        carry(kept, slot, t_new, tied_e, drop)
+    def recording_carry(kept, slot, t_new, drop):
+        before = [est._times(h.solution.z) for h in est._hypotheses]
+        carry(kept, slot, t_new, drop)
         main = est._solution.z.reshape(-1, 5)[slot - 1 - drop, :2]
-        carried.extend((kept, h.solution.z.reshape(-1, 5)[slot - drop], main) for h in est._hypotheses)
+        carried.extend((kept, h.solution.z.reshape(-1, 5)[slot - drop], main, times)
+                       for h, times in zip(est._hypotheses, before))
     est._carry = recording_carry
     for k in range(20):
         est.update(8.0 * k + 1.0, _approaching_detections(k))
     assert len(carried) >= 3
-    assert max(np.hypot(*(state[:2] - main)) for _, state, main in carried) > 20.0  # a mirror, not a copy
-    for kept, state, _ in carried:
-        first = int(kept.ranges_m.argmin())
-        rho = math.hypot(*(state[:2] - kept.receivers[first]), kept.h_m)
-        assert state[4] == pytest.approx(kept.ranges_m[first] - rho, abs=1e-9)
+    assert max(np.hypot(*(state[:2] - main)) for _, state, main, _ in carried) > 20.0  # a mirror, not a copy
+    for kept, state, _, times in carried:
+        if interval_s is None:
+            first = int(kept.ranges_m.argmin())
+            rho = math.hypot(*(state[:2] - kept.receivers[first]), kept.h_m)
+            assert state[4] == pytest.approx(kept.ranges_m[first] - rho, abs=1e-9)
+        else:
+            mean_s = (times[-1] - times[0]) / round((times[-1] - times[0]) / interval_s)
+            emitted_s = kept.emission_s(state[4], C_MPS)
+            assert (emitted_s - times[-1]) / mean_s == pytest.approx(round((emitted_s - times[-1]) / mean_s), abs=1e-9)
 
 
 def _burst_detections(k, offset_m):
