@@ -209,12 +209,18 @@ def replay(path: str | Path) -> ReplayReport:
 
 def _step_again(tracker, record: dict) -> Commands:
     """The tracker's answer to a logged step's inputs."""
+    fleet, detections, overrides = _logged_inputs(record)
+    if record.get("kind") == "replan":
+        return tracker.replan(record["t_s"], fleet, overrides)
+    return tracker.step(record["t_s"], fleet, detections, overrides)
+
+
+def _logged_inputs(record: dict) -> tuple[FleetState, list[Detection], Overrides]:
+    """A logged step's fleet, detections and overrides (the inverse of :func:`_inputs`)."""
     fleet = FleetState(*(np.asarray(record["fleet"][k], dtype=bool if k == "alive" else float)
                          for k in _FLEET_FIELDS))
     overrides = Overrides(**record["overrides"]) if "overrides" in record else NO_OVERRIDES
-    if record.get("kind") == "replan":
-        return tracker.replan(record["t_s"], fleet, overrides)
-    return tracker.step(record["t_s"], fleet, [detection_from_dict(d) for d in record["detections"]], overrides)
+    return fleet, [detection_from_dict(d) for d in record["detections"]], overrides
 
 
 class LoggedEstimator:

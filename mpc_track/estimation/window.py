@@ -1014,11 +1014,7 @@ class WindowEstimator:
             return self._start(kept)
         z = self._solution.z
         times = self._times(z)
-        e_new, t_new = self._emission(kept, self._predict_position(times, z, kept.first_toa_s))
-        tied = self._tied_emission(times, t_new)
-        if tied is not None:
-            t_new = tied
-            e_new = cfg.sound_speed_mps * (t_new - kept.first_toa_s)
+        e_new, t_new = self._new_emission(kept, times, self._predict_position(times, z, kept.first_toa_s))
         near = np.flatnonzero(np.abs(times - t_new) < _MERGE_S)
         if near.size:  # the rest of a ping already kept (its arrivals split over two calls)
             if _merge(self._kept[near[0]], ping, cfg):
@@ -1107,9 +1103,8 @@ class WindowEstimator:
 
     def _carry(self, kept: _Kept, slot: int, t_new: float, drop: bool) -> None:
         """Give every hypothesis the new ping before the main window takes it (module notes):
-        its state predicted from the hypothesis's own predecessor, its emission carried by the
-        interval from the hypothesis's own emissions (:meth:`_tied_emission`) or else its
-        earliest receiver's range from that position, the oldest ping (when ``drop``) folded
+        its state predicted from the hypothesis's own predecessor, its emission from its own
+        emissions and position (:meth:`_new_emission`), the oldest ping (when ``drop``) folded
         into the hypothesis's own arrival cost and its least cost into its offset. A
         hypothesis not solved on the current window is dropped.
 
@@ -1124,9 +1119,7 @@ class WindowEstimator:
             z = sol.z
             times = self._times(z)
             state = self._predicted_state(times, z, slot, t_new, math.nan)
-            tied = self._tied_emission(times, t_new)
-            state[4] = (self._emission(kept, state[:2])[0] if tied is None
-                        else self.config.sound_speed_mps * (tied - kept.first_toa_s))
+            state[4] = self._new_emission(kept, times, state[:2])[0]
             at = slot
             if drop:
                 h.prior_mean, h.prior_root, constant = sol.problem.arrival_cost(z)
@@ -1136,6 +1129,14 @@ class WindowEstimator:
             sol.problem = None  # solved again on the new window in _arbitrate
             carried.append(h)
         self._hypotheses = carried
+
+    def _new_emission(self, kept: _Kept, times: np.ndarray, position: np.ndarray) -> tuple[float, float]:
+        """(e_k m, t_k s) of a new ping for a track whose kept emissions are ``times`` (K,) and
+        that puts the tag at ``position`` (2,): carried by the stable interval
+        (:meth:`_tied_emission`), else from its earliest receiver's range (:meth:`_emission`)."""
+        e, t = self._emission(kept, position)
+        tied = self._tied_emission(times, t)
+        return (e, t) if tied is None else (self.config.sound_speed_mps * (tied - kept.first_toa_s), tied)
 
     def _tied_emission(self, times: np.ndarray, t_new: float) -> float | None:
         """With a stable burst interval, the emission time of a ping newer than the window

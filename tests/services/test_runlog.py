@@ -2,25 +2,22 @@
 
 import json
 
-import numpy as np
 import pytest
 
 from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import EstimationError
 from mpc_track.services.cli import main
 from mpc_track.services.runlog import (
-    _FLEET_FIELDS,
     RunLogError,
     RunLogWriter,
+    _logged_inputs,
     _step_again,
-    detection_from_dict,
     read_run_log,
     read_run_records,
     replay,
 )
 from mpc_track.services.scenarios import get_scenario
 from mpc_track.services.simulation import SimulationConfig, run_facts, simulate, tracker_config
-from mpc_track.tracker import FleetState
 
 
 def run_with_log(path, estimator="cascade", seconds=96.0):
@@ -98,8 +95,7 @@ def test_a_failed_step_is_logged_and_its_replay_fails_the_same_way(tmp_path, cap
         for record in samples:
             _step_again(tracker, record)
         last = samples[-1]
-        fleet = FleetState(*(np.asarray(last["fleet"][k]) for k in _FLEET_FIELDS))
-        detections = [detection_from_dict(d) for d in last["detections"]]
+        fleet, detections, _ = _logged_inputs(last)
         with pytest.raises(EstimationError, match="went backwards") as raised:
             tracker.step(last["t_s"] - 30.0, fleet, detections)
         log.failure(last["t_s"] - 30.0, fleet, detections, raised.value)
