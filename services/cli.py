@@ -9,6 +9,7 @@ Subcommands
               (see :mod:`mpc_track.services.mission`).
 ``serve``     the tracking service for real boats (see :mod:`mpc_track.services.service`).
 ``sitl``      the simulated fleet alone, for any ground station (see :mod:`mpc_track.services.sitl`).
+``tag-sim``   the simulated tag and receivers beside any MAVLink fleet (see :mod:`mpc_track.services.tagsim`).
 ``report``    summary.json and plots of a run directory (see :mod:`mpc_track.services.scoring`).
 ``campaign``  many simulations over scenario parameters on dask.distributed (see :mod:`mpc_track.services.campaign`).
 ``view``      the situation display over a recorded run (see :mod:`mpc_track.services.web`).
@@ -185,6 +186,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--target", choices=("paper-path", "fish", "stationary"), default="paper-path",
                      help="the tag's motion (default paper-path)")
     run.add_argument("--out", default="out/run", metavar="DIR", help="run directory (default out/run)")
+    fleet = run.add_argument_group("the fleet")
+    fleet.add_argument("--fleet", choices=("sim", "ardupilot"), default="sim",
+                       help="sim: the project's simulated fleet (default); ardupilot: ArduPilot Rover's own "
+                       "SITL motorboats, with mpc-track tag-sim beside them")
+    fleet.add_argument("--ardupilot", metavar="PATH", default=None,
+                       help="--fleet ardupilot: the ardurover SITL binary (default: $MPC_TRACK_ARDUROVER, "
+                       "else ardurover on PATH)")
+    fleet.add_argument("--home", metavar="LAT,LON", default="59.3293,18.0686",
+                       help="--fleet ardupilot: the tag's start, degrees; the boats start on a ring around it")
     _http_arguments(run)
     run.set_defaults(handler=_run)
 
@@ -219,6 +229,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sitl_arguments(sitl)
     sitl.set_defaults(handler=_sitl)
+
+    from mpc_track.services.tagsim.cli import add_arguments as tag_sim_arguments  # argparse only
+
+    tag_sim = commands.add_parser(
+        "tag-sim",
+        help="the simulated tag and the boats' $TBR receivers, beside any MAVLink fleet (ArduPilot SITL)",
+        description="Read each boat's true position on a MAVLink connection of its own (SIMSTATE, else "
+        "GLOBAL_POSITION_INT), ping a simulated tag to receivers on the boats on the fleet's clock "
+        "(SYSTEM_TIME), send $TBR datagrams and write DIR/truth.jsonl for scoring.",
+    )
+    tag_sim_arguments(tag_sim)
+    tag_sim.set_defaults(handler=_tag_sim)
 
     rpt = commands.add_parser(
         "report",
@@ -413,9 +435,16 @@ def _run(args) -> int:
 
     settings = MissionSettings(boats=args.boats, duration_s=args.duration, speedup=args.speedup, seed=args.seed,
                                radius_m=args.radius, solver=args.solver, guidance=args.guidance,
-                               planner=args.planner, target=args.target, out=args.out)
+                               planner=args.planner, target=args.target, out=args.out, fleet=args.fleet,
+                               ardupilot=args.ardupilot, home=_numbers(args.home, "--home", 2))
     summary = asyncio.run(run_mission(settings, http=_http_settings(args)))
     print(_summary_line("run", summary))
+    if "ardupilot" in summary:
+        answers, speed = summary["ardupilot"]["movement_commands"], summary["ardupilot"]["speed_tracking"]
+        achieved = "n/a" if speed["median_abs_error_mps"] is None else f"{speed['median_abs_error_mps']:.3f} m/s"
+        print(f"ardupilot: {answers['refused']} of {answers['movement_answers']} movement commands refused after "
+              f"start-up; |achieved - planned speed| median {achieved} over {speed['driving_samples']} VFR_HUD "
+              "reports while driving")
     print(f"wrote {args.out}/summary.json, run.jsonl, mavlink.tlog, tbr.jsonl, truth.jsonl and the plots")
     return EXIT_OK
 
@@ -481,6 +510,12 @@ def _sitl(args) -> int:
     from mpc_track.services.sitl.cli import main as sitl_main
 
     return sitl_main(args)
+
+
+def _tag_sim(args) -> int:
+    from mpc_track.services.tagsim.cli import main as tag_sim_main
+
+    return tag_sim_main(args)
 
 
 def _report(args) -> int:

@@ -27,7 +27,9 @@ from mpc_track.services.service import TrackingService
 from mpc_track.services.service_config import ServiceConfig, load_service_config
 from mpc_track.services.simulation import SimulationConfig, summarize
 
-__all__ = ["MissionSettings", "free_udp_port", "run_mission", "start_fleet"]
+__all__ = ["FLEETS", "MissionSettings", "free_udp_port", "run_mission", "start_fleet"]
+
+FLEETS = ("sim", "ardupilot")
 
 _FLEET_START_TIMEOUT_S = 30.0
 
@@ -37,7 +39,10 @@ class MissionSettings:
     """A simulated mission: ``boats`` (≥ 2), ``duration_s`` and ``speedup`` (simulated seconds
     per wall second), ``seed``, formation ``radius_m``, planner ``solver``, ``guidance`` and
     ``planner`` kinds (see :class:`~mpc_track.services.service_config.ServiceConfig`), the
-    fleet's target model (``fish``, ``paper-path`` or ``stationary``) and the run directory ``out``."""
+    fleet's target model (``fish``, ``paper-path`` or ``stationary``) and the run directory ``out``.
+    ``fleet``: ``sim`` (the project's stand-in, ``mpc-track sitl``) or ``ardupilot`` (ArduPilot
+    Rover's own SITL firmware at ``ardupilot``, else ``$MPC_TRACK_ARDUROVER``), with the tag's
+    start at ``home`` (lat, lon degrees)."""
 
     boats: int = 3
     duration_s: float = 700.0
@@ -49,6 +54,9 @@ class MissionSettings:
     planner: str = "one-step"
     target: str = "paper-path"
     out: str = "out/run"
+    fleet: str = "sim"
+    ardupilot: str | None = None
+    home: tuple[float, float] = (59.3293, 18.0686)
 
     def __post_init__(self):
         if isinstance(self.boats, bool) or not isinstance(self.boats, int) or self.boats < 2:
@@ -59,6 +67,11 @@ class MissionSettings:
                 raise ConfigError(f"--{name.split('_')[0]} must be a positive number, got {value!r}")
         if self.target not in ("fish", "paper-path", "stationary"):
             raise ConfigError(f"--target must be fish, paper-path or stationary, got {self.target!r}")
+        if self.fleet not in FLEETS:
+            raise ConfigError(f"--fleet must be one of {', '.join(FLEETS)}, got {self.fleet!r}")
+        lat, lon = self.home
+        if not (-90 < lat < 90 and -180 <= lon <= 180):
+            raise ConfigError(f"--home must be LAT,LON in degrees, got {self.home!r}")
 
 
 def free_udp_port() -> int:
@@ -92,19 +105,24 @@ def stop_fleet(fleet: subprocess.Popen) -> None:
             fleet.wait()
 
 
-def mission_service_config(settings: MissionSettings, gcs_port: int, tbr_port: int) -> ServiceConfig:
-    """The service's configuration for a simulated mission (it may arm the boats)."""
-    return load_service_config(None, boats=list(range(1, settings.boats + 1)),
-                               mavlink=[f"udpin:127.0.0.1:{gcs_port}"], tbr=f"udpin:127.0.0.1:{tbr_port}",
-                               radius_m=settings.radius_m, solver=settings.solver, guidance=settings.guidance,
-                               planner=settings.planner, arm=True, out=settings.out,
-                               tag_interval="stable",  # the simulated fleet's tag pings every 8 s
-                               startup_timeout_s=_FLEET_START_TIMEOUT_S)
+def mission_service_config(settings: MissionSettings, gcs_port: int, tbr_port: int, **overrides) -> ServiceConfig:
+    """The service's configuration for a simulated mission (it may arm the boats); ``overrides``
+    replace keys (another fleet's ``mavlink`` connections, its ``origin``…)."""
+    keys = dict(boats=list(range(1, settings.boats + 1)), mavlink=[f"udpin:127.0.0.1:{gcs_port}"],
+                tbr=f"udpin:127.0.0.1:{tbr_port}", radius_m=settings.radius_m, solver=settings.solver,
+                guidance=settings.guidance, planner=settings.planner, arm=True, out=settings.out,
+                tag_interval="stable",  # the simulated tag pings every 8 s
+                startup_timeout_s=_FLEET_START_TIMEOUT_S)
+    return load_service_config(None, **{**keys, **overrides})
 
 
 async def run_mission(settings: MissionSettings, status=print, http=None) -> dict:
     """Run the mission; returns the summary (also written to ``out/summary.json``). ``http``:
     the live display's :class:`~mpc_track.services.web.HttpSettings` (None: no display)."""
+    if settings.fleet == "ardupilot":
+        from mpc_track.services.ardupilot.mission import run_ardupilot_mission
+
+        return await run_ardupilot_mission(settings, status, http)
     out = Path(settings.out)
     out.mkdir(parents=True, exist_ok=True)
     gcs_port, tbr_port = free_udp_port(), free_udp_port()
@@ -142,7 +160,8 @@ def write_mission_summary(settings: MissionSettings, run_log: Path, truth_log: P
                         alpha=(0.05,) * settings.boats)
     summary = summarize(scenario, SimulationConfig(seed=settings.seed, solver=settings.solver, physics_dt_s=0.1),
                         record)
-    summary["scenario"].update({"runtime": "run", "speedup": settings.speedup, "target": settings.target})
+    summary["scenario"].update({"runtime": "run", "speedup": settings.speedup, "target": settings.target,
+                                "fleet": settings.fleet})
     summary["service"] = session
     out = run_log.parent
     (out / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -254,18 +254,41 @@ class TrackingService:
             self._say("waiting for the operator: boats are commanded only while in GUIDED and armed")
 
     async def _prepare(self, sysid: int) -> None:
-        """Ask one boat for the stream rates and, when allowed, set GUIDED and arm it."""
+        """Ask one boat for the stream rates and, when allowed, set GUIDED and arm it.
+
+        Each step waits for what the boat reports, never for a time: a heartbeat past
+        INITIALISING before any command (ArduPilot Rover crashes on an arming command while it
+        initialises), GUIDED in its heartbeat, then its own pre-arm checks passing in GUIDED
+        (SYS_STATUS; ArduPilot's EKF needs a GPS position, ~43 s after boot), then armed in its
+        heartbeat. A mode switched away from GUIDED before the boat is armed (ArduPilot SITL's
+        RC mode switch, read once at boot) is asked for again.
+        """
         boat = self.link.boat(sysid)
+        timeout = self.config.startup_timeout_s
+        await boat.wait_booted(timeout_s=timeout)
         rates = {"GLOBAL_POSITION_INT": self.config.position_rate_hz, **STREAM_RATES_HZ}
         for message, rate_hz in rates.items():
             try:
                 await boat.set_message_interval(message, rate_hz)
             except CommandError as exc:  # a boat that keeps its own rates is still usable
                 self._say(f"boat {sysid}: stream rate of {message} not set ({exc})")
-        if self.config.arm:
-            await boat.set_mode("GUIDED")
-            await boat.arm()
-            self._say(f"boat {sysid}: GUIDED and armed")
+        if not self.config.arm:
+            return
+        deadline = time.monotonic() + timeout
+        while True:
+            if boat.state.mode != "GUIDED":
+                await boat.set_mode("GUIDED")
+            await boat.wait_until(lambda: boat.state.mode != "GUIDED" or boat.state.ready_to_arm is not False,
+                                  max(0.0, deadline - time.monotonic()), "pre-arm checks passing in GUIDED")
+            if boat.state.mode == "GUIDED" and not boat.state.armed:
+                await boat.arm()
+            if boat.state.mode == "GUIDED":
+                break
+            if time.monotonic() > deadline:
+                raise ServiceError(f"boat {sysid} keeps leaving GUIDED during start-up (now {boat.state.mode})")
+            self._say(f"boat {sysid}: switched to {boat.state.mode} during start-up; GUIDED again")
+        self._commanded.add(sysid)  # armed by this session: HOLD when it stops
+        self._say(f"boat {sysid}: GUIDED and armed")
 
     def _boat_position(self, receiver_id: int, toa_s: float):
         """The receiver's boat's latest telemetry position (a fix-less line's receiver position,
@@ -479,6 +502,7 @@ class TrackingService:
         except (CommandError, LinkError) as exc:
             self._pending_events.append(f"boat {sysid}: back after a silence in {mode}, GUIDED refused ({exc})")
             return
+        self._commanded.add(sysid)
         self._pending_events.append(f"boat {sysid}: back after a silence in {mode} (its GCS failsafe): GUIDED again")
 
     async def _send_low_batteries_home(self) -> list[str]:

@@ -98,6 +98,10 @@ class BoatState:
         Time since the boat's boot at its last SYSTEM_TIME, s.
     heartbeat_fleet_s : float or None
         The fleet clock when its last heartbeat arrived, s.
+    ready_to_arm : bool or None
+        SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health bit: the autopilot's own pre-arm checks
+        pass in its current mode (ArduPilot: in GUIDED only once its EKF has a position). None:
+        the autopilot does not report it.
     """
 
     sysid: int
@@ -120,6 +124,7 @@ class BoatState:
     time_s: float | None
     time_boot_s: float | None
     heartbeat_fleet_s: float | None
+    ready_to_arm: bool | None = None
 
 
 def _mode_name(custom_mode: int) -> str:
@@ -169,6 +174,7 @@ class Boat:
         self._battery_current_a: float | None = None
         self._time_s: float | None = None
         self._time_boot_s: float | None = None
+        self._ready_to_arm: bool | None = None
         self._heartbeat_event = asyncio.Event()
         self._pending_acks: dict[int, asyncio.Future] = {}
         self._command_locks: dict[int, asyncio.Lock] = {}
@@ -218,7 +224,7 @@ class Boat:
             battery_consumed_wh=self._battery_consumed_wh,
             battery_voltage_v=self._battery_voltage_v, battery_current_a=self._battery_current_a,
             time_s=self._time_s, time_boot_s=self._time_boot_s,
-            heartbeat_fleet_s=self._heartbeat_fleet_s)
+            heartbeat_fleet_s=self._heartbeat_fleet_s, ready_to_arm=self._ready_to_arm)
 
     def _position_enu_m(self) -> np.ndarray | None:
         # Converted on demand: telemetry arrives far more often than anyone reads it.
@@ -306,6 +312,9 @@ class Boat:
             self._battery_current_a = msg.current_battery / 100.0
 
     def _on_sys_status(self, msg) -> None:
+        prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        if msg.onboard_control_sensors_present & prearm:  # ArduPilot: its pre-arm checks pass
+            self._ready_to_arm = bool(msg.onboard_control_sensors_health & prearm)
         if 0 <= msg.battery_remaining <= 100:
             self._battery_pct = float(msg.battery_remaining)
         if msg.voltage_battery != _UINT16_UNKNOWN:
@@ -320,7 +329,7 @@ class Boat:
             self._link._observe_clock((self.sysid, "unix"), self._time_s)
         else:
             self._time_s = self._time_boot_s
-            self._link._observe_clock((self.sysid, "boot"), self._time_s)
+            self._link._observe_clock((self.sysid, "boot"), self._time_s, absolute=False)
 
     def _on_statustext(self, msg) -> None:
         # ArduPilot Rover announces its GCS failsafe as "GCS Failsafe" (+ its action) and the
@@ -360,14 +369,28 @@ class Boat:
 
         ``timeout_s`` (wall seconds, None: forever) raises :class:`LinkError` when exceeded.
         """
-        async def heard():
-            while not self._heard or self._lost:
+        return await self.wait_until(lambda: True, timeout_s, "heartbeat")
+
+    async def wait_booted(self, timeout_s: float | None = None) -> BoatState:
+        """Wait for a heartbeat whose mode is not INITIALISING: ArduPilot Rover 4.6 crashes on
+        an arming command that arrives while it still initialises (its first ~1.3 s)."""
+        return await self.wait_until(lambda: self.mode != "INITIALISING", timeout_s,
+                                     "heartbeat past INITIALISING")
+
+    async def wait_until(self, predicate: Callable[[], bool], timeout_s: float | None,
+                         what: str) -> BoatState:
+        """Wait until the boat is heard, not lost and ``predicate()`` holds, looked at on every
+        heartbeat; ``timeout_s`` wall seconds (None: forever), then :class:`LinkError`."""
+        async def reached():
+            while not self._heard or self._lost or not predicate():
                 await self._heartbeat_event.wait()
         try:
-            await asyncio.wait_for(heard(), timeout_s)
+            await asyncio.wait_for(reached(), timeout_s)
         except TimeoutError:
-            raise LinkError(f"no heartbeat from boat {self.sysid} within {timeout_s} s: is it "
-                            f"on one of {self._link.connection_names}?") from None
+            heard = (f"its last heartbeat shows mode {self.mode}, armed={self._armed}, "
+                     f"ready_to_arm={self._ready_to_arm}" if self._heard else
+                     f"it was never heard: is it on one of {self._link.connection_names}?")
+            raise LinkError(f"no {what} from boat {self.sysid} within {timeout_s} s: {heard}") from None
         return self.state
 
     async def _wait_reported(self, predicate: Callable[[], bool], command: str,
@@ -485,15 +508,22 @@ class Boat:
 
     async def goto(self, east_m: float, north_m: float, speed_mps: float, *,
                    lat_lon_deg: tuple[float, float] | None = None):
-        """Drive to (east, north) m of the mission origin at ``speed_mps``: MAV_CMD_DO_REPOSITION
-        as COMMAND_INT (lat/lon ×1e7, param1 = speed). The boat must be in GUIDED (ArduPilot
-        refuses otherwise: the mode-change flag is not set). ``lat_lon_deg``: the same point
-        already in degrees (a caller commanding a fleet converts every waypoint in one call).
-        Returns the COMMAND_ACK."""
+        """Drive to (east, north) m of the mission origin at ``speed_mps``, in two acknowledged
+        steps: MAV_CMD_DO_REPOSITION as COMMAND_INT (lat/lon ×1e7, param1 = −1: no speed), then
+        MAV_CMD_DO_CHANGE_SPEED. Returns the speed's COMMAND_ACK.
+
+        Why two: ArduPilot Rover (4.6) applies DO_REPOSITION's speed *before* its target, and a
+        boat in GUIDED's loiter submode — just switched to GUIDED, or arrived at its last target
+        — refuses any speed (MAV_RESULT_FAILED, target not set). The target alone always puts it
+        in the waypoint submode, where the speed is accepted; it holds until GUIDED is entered
+        again. The boat must be in GUIDED (it answers DENIED otherwise: the mode-change flag is
+        not set). ``lat_lon_deg``: the same point already in degrees (a caller commanding a
+        fleet converts every waypoint in one call).
+        """
         lat_e7, lon_e7, speed = self._target(east_m, north_m, speed_mps, lat_lon_deg)
-        return await self.command_int(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL,
-                                      (speed, 0.0, 0.0, math.nan), lat_e7, lon_e7,
-                                      self._link.origin.alt_m)
+        await self.command_int(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL,
+                               (-1.0, 0.0, 0.0, math.nan), lat_e7, lon_e7, self._link.origin.alt_m)
+        return await self.set_speed(speed)
 
     async def goto_position_target(self, east_m: float, north_m: float, speed_mps: float, *,
                                    lat_lon_deg: tuple[float, float] | None = None):

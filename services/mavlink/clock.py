@@ -61,6 +61,7 @@ class FleetClock:
         self._last_now_s = self._anchor_fleet_s
         self.rate = 1.0
         self.synced = False
+        self._absolute = False  # the fleet scale is unix time (else a boot time, or the wall)
         self._offsets: dict[Hashable, float] = {}
         self._last_report: dict[Hashable, float] = {}
         self._samples: collections.deque[tuple[float, float]] = collections.deque()
@@ -85,21 +86,27 @@ class FleetClock:
             return ceiling_s
         return min(ceiling_s, max(floor_s, fleet_s / self.rate))
 
-    def observe(self, source: Hashable, clock_s: float) -> float:
+    def observe(self, source: Hashable, clock_s: float, absolute: bool = True) -> float:
         """Take one clock report of ``source``; returns the jump of the fleet scale, s.
 
-        The jump is nonzero only on the first report ever, when the fleet clock moves from the
-        wall onto the boats' scale: whoever stores fleet times must shift them by it.
+        ``absolute``: the source reads unix time (a GPS-synchronised boat), not time since its
+        boot. The jump is nonzero when the fleet clock moves onto a new scale: from the wall
+        onto the boats' at the first report ever, and from a boat's boot time onto unix time
+        when the first absolute report arrives (an ArduPilot boat reports its boot time until
+        its GPS has a fix). Whoever stores fleet times must shift them by it.
         """
         w = self._wall()
         self._last_report_wall_s = w
-        if not self.synced:
+        if not self.synced or (absolute and not self._absolute):
             jump = clock_s - self.now_s()
-            self.synced = True
+            for relative in self._offsets:  # boot clocks keep their place on the new scale
+                self._offsets[relative] += jump
+            self.synced, self._absolute = True, absolute
             self._offsets[source] = 0.0
             self._last_report[source] = clock_s
             self._anchor_fleet_s = self._last_now_s = clock_s
             self._anchor_wall_s = w
+            self._samples.clear()
             self._samples.append((w, clock_s))
             return jump
         previous = self._last_report.get(source)

@@ -386,8 +386,8 @@ class Link:
             self._handler_errors += 1
             log.exception("handling %s from boat %d failed", msg_type, sysid)
 
-    def _observe_clock(self, source, clock_s: float) -> None:
-        jump_s = self.clock.observe(source, clock_s)
+    def _observe_clock(self, source, clock_s: float, absolute: bool = True) -> None:
+        jump_s = self.clock.observe(source, clock_s, absolute)
         if jump_s:  # the fleet clock moved from the wall onto the boats' scale
             for boat in self.boats.values():
                 boat._shift_fleet_times(jump_s)

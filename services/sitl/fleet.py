@@ -305,7 +305,7 @@ class Fleet:
     def step(self) -> None:
         """One physics step and everything it causes (telemetry, ``$TBR``, truth)."""
         positions = self.plant.state.positions
-        commands = [v.guidance(positions[v.index]) for v in self.vehicles]
+        commands = [v.guidance(positions[v.index], self.plant.t_s) for v in self.vehicles]
         self.plant.command(np.array([c[0] for c in commands]), np.array([c[1] for c in commands]),
                            np.array([c[2] for c in commands]))
         detections = self.plant.step()

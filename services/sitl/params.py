@@ -65,6 +65,8 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("WP_SPEED", _REAL32, 1.0, 0.0, 1.5),
     ParamSpec("FS_GCS_ENABLE", _INT8, 0.0, allowed=(0.0, 1.0, 2.0)),
     ParamSpec("FS_GCS_TIMEOUT", _REAL32, 5.0, 2.0, 120.0),
+    # Rover's failsafe delay: a failsafe raised acts after this many more seconds.
+    ParamSpec("FS_TIMEOUT", _REAL32, 1.5, 1.0, 100.0),
     ParamSpec("FS_ACTION", _INT8, 2.0, allowed=tuple(float(k) for k in FAILSAFE_ACTIONS)),
     ParamSpec("BATT_CAPACITY", _INT32, 16000.0, 0, 1e6, writable=False),
 )

@@ -11,23 +11,42 @@ What it does (ArduPilot Rover's conventions; where it differs, said here):
 - Modes (custom modes of HEARTBEAT): MANUAL 0 (the boot mode; no RC, so thrusters off),
   HOLD 4 (thrusters off: the boat drifts with the current), LOITER 5 (keeps station where it
   was entered), AUTO 10 (refused: the simulator holds no mission), RTL 11 (goes home and
-  keeps station there), GUIDED 15 (drives to its target at the commanded speed, keeps station
-  inside WP_RADIUS). A disarmed boat's thrusters are off in every mode.
-- Commands (COMMAND_LONG and COMMAND_INT alike), each answered by a COMMAND_ACK saying what
-  happened: DO_SET_MODE, COMPONENT_ARM_DISARM, DO_REPOSITION (param1 speed, ≤ 0 or NaN keeps
-  the speed; refused unless GUIDED or the change-mode flag is set, and refused while
-  disarmed), DO_CHANGE_SPEED, NAV_RETURN_TO_LAUNCH, SET_MESSAGE_INTERVAL,
+  keeps station there), GUIDED 15. A request for the mode the boat is already in changes
+  nothing (as ArduPilot's); an unknown mode is FAILED. A disarmed boat's thrusters are off in
+  every mode.
+- GUIDED has ArduPilot's submodes for a boat: entering GUIDED starts in *loiter* (keeps station
+  where it was entered) and resets the speed to WP_SPEED; a target (DO_REPOSITION,
+  SET_POSITION_TARGET_GLOBAL_INT, MISSION_ITEM current = 2) switches to *waypoint*, driving to
+  it at the current speed; inside WP_RADIUS of it the boat sends MISSION_ITEM_REACHED seq 0 and
+  loiters again. A speed can be set only in waypoint (and RTL): while loitering, and in MANUAL,
+  HOLD and LOITER, a speed change is FAILED (Rover's loiter has no speed to set).
+- Commands, each answered by a COMMAND_ACK saying what happened (COMMAND_LONG and COMMAND_INT
+  alike unless said): DO_SET_MODE, COMPONENT_ARM_DISARM, DO_REPOSITION (COMMAND_INT only: by
+  COMMAND_LONG it is UNSUPPORTED, as ArduPilot has no frame for it there; not in GUIDED
+  without the change-mode flag, a frame that is not global, or no position (NaN, out of range
+  or 0,0): DENIED; refused while disarmed (DENIED, before any mode change); the flag switches
+  to GUIDED; param1 > 0 sets the speed first — FAILED, and no target set, while loitering;
+  param1 ≤ 0 keeps the speed), DO_CHANGE_SPEED (param2 m/s, ≥ 0.05: ACCEPTED only while
+  driving to a target or in RTL; the speed holds for later targets until GUIDED is entered
+  again; NaN is FAILED), NAV_RETURN_TO_LAUNCH, SET_MESSAGE_INTERVAL,
   GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION;
-  anything else is UNSUPPORTED. Also the SET_MODE message (acknowledged as ArduPilot does,
-  with command = 11), SET_POSITION_TARGET_GLOBAL_INT (position only; ignored unless GUIDED and
-  armed — the message has no acknowledgement), MISSION_ITEM_INT / MISSION_ITEM with
+  anything else is UNSUPPORTED. Speeds above the boat's maximum are clipped to it. Also the
+  SET_MODE message (acknowledged as ArduPilot does, with command = 11),
+  SET_POSITION_TARGET_GLOBAL_INT (position only; ignored unless GUIDED and armed — the message
+  has no acknowledgement), MISSION_ITEM_INT / MISSION_ITEM with
   current = 2 (a guided target, answered by MISSION_ACK), REQUEST_DATA_STREAM,
   PARAM_REQUEST_LIST / READ / SET, MISSION_REQUEST_LIST (an empty mission), TIMESYNC and
   FILE_TRANSFER_PROTOCOL (a NAK: no files here).
 - GCS failsafe: with FS_GCS_ENABLE ≠ 0, once a heartbeat from SYSID_MYGCS has been seen, no
-  such heartbeat for FS_GCS_TIMEOUT s while armed in a mode other than HOLD and RTL switches
-  to FS_ACTION's mode (HOLD by default) and says so in a STATUSTEXT (FS_GCS_ENABLE = 2 lets
-  AUTO continue). ArduPilot's extra FS_TIMEOUT delay is not modelled.
+  such heartbeat for FS_GCS_TIMEOUT s raises the failsafe; FS_TIMEOUT s later, in a mode other
+  than HOLD and RTL (armed or not, as ArduPilot), it says "GCS Failsafe" (STATUSTEXT, warning)
+  and switches to FS_ACTION's mode (HOLD by default; FS_GCS_ENABLE = 2 lets AUTO continue,
+  "Failsafe - Continuing Auto Mode"). The next such heartbeat clears it: "GCS Failsafe
+  Cleared" (info), and the boat stays in the mode the failsafe chose.
+- Position: the boat knows where it is from boot (no EKF start-up, no GPS fix delay), so
+  arming is never refused for want of a position and SYSTEM_TIME carries the time from t = 0;
+  ArduPilot's SITL needs ~43 s of simulated time before it can arm in GUIDED and sends
+  time_unix_usec = 0 until its GPS has a fix (docs/conformance.md).
 """
 
 from __future__ import annotations
@@ -94,6 +113,8 @@ _POSITION_IGNORED = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYP
 _FTP_NAK, _FTP_FILE_NOT_FOUND = 129, 10
 _FTP_PAYLOAD_BYTES = 251
 _GUIDED_LIKE = (Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.AUTO)
+# ArduPilot's AR_WPNav: the lowest speed a waypoint controller takes, m/s.
+_SPEED_MIN_MPS = 0.05
 
 
 def _whole(value: float) -> int:
@@ -138,8 +159,14 @@ class Vehicle:
         self.mode = Mode.MANUAL
         self.armed = False
         self.target_enu = self.home_enu.copy()
-        self.speed_mps = min(params["WP_SPEED"], self.max_speed_mps)
+        #: GUIDED's submode: True driving to ``target_enu``, False loitering (keeping station there).
+        self.driving = False
+        self._notify_reached = False
+        self._reached_pending = False
+        self._arrival_after_s = 0.0
+        self.speed_mps = self._wp_speed()
         self.last_gcs_heartbeat_s: float | None = None
+        self._gcs_lost_since_s: float | None = None
         self.failsafe = False
         self.battery_empty = False
         self.intervals_s = {msgid: 1.0 / hz for msgid, hz in DEFAULT_STREAM_HZ.items()}
@@ -169,23 +196,37 @@ class Vehicle:
         }
 
     # --- what the boat does ------------------------------------------------------------------
-    def guidance(self, position_enu) -> tuple[np.ndarray, float, bool]:
-        """(waypoint (2,) m ENU, speed m/s, hold) for the plant, from the boat's true position.
+    def _wp_speed(self) -> float:
+        return min(self.params["WP_SPEED"], self.max_speed_mps)
+
+    def guidance(self, position_enu, t_s: float = math.inf) -> tuple[np.ndarray, float, bool]:
+        """(waypoint (2,) m ENU, speed m/s, hold) for the plant, from the boat's true position at
+        simulated time ``t_s``.
 
         ``hold`` (thrusters off) when disarmed, out of battery, in MANUAL or HOLD, or inside
-        WP_RADIUS of the point the mode drives to.
+        WP_RADIUS of the point the mode drives to. A GUIDED boat that comes inside WP_RADIUS of
+        its target loiters there from then on (and says so in its next :meth:`tick`) — but not
+        before its target could have got there at top speed: ArduPilot shapes the path of its
+        position target from where the boat stopped, and calls the destination reached only once
+        that target is on it, so a speed sent just after a target close by is still taken.
         """
         if not self.armed or self.battery_empty or self.mode not in _GUIDED_LIKE:
             return self.target_enu, 0.0, True
         goal = self.home_enu if self.mode is Mode.RTL else self.target_enu
-        speed = min(self.params["WP_SPEED"], self.max_speed_mps) if self.mode is Mode.RTL else self.speed_mps
         position = np.asarray(position_enu, dtype=float)
         inside = math.hypot(goal[0] - position[0], goal[1] - position[1]) < self.params["WP_RADIUS"]
-        return goal, speed, bool(inside or speed <= 0.0)
+        if inside and self.mode is Mode.GUIDED and self.driving and t_s >= self._arrival_after_s:
+            self.driving = False  # ArduPilot: destination reached, back to loiter
+            self._reached_pending = self._notify_reached
+            self._notify_reached = False
+        return goal, self.speed_mps, bool(inside or self.speed_mps <= 0.0)
 
     def tick(self, snap: FleetSnapshot) -> list:
         """What the boat sends on its own at ``snap.t_s``: failsafe notice, HEARTBEAT, streams."""
         out = self._check_failsafe(snap.t_s)
+        if self._reached_pending:
+            self._reached_pending = False
+            out.append(M.MAVLink_mission_item_reached_message(0))
         self.battery_empty = bool(snap.battery_wh[self.index] <= 0.0)
         t = snap.t_s + 1e-9  # due times are sums of intervals: forgive their round-off
         if t >= self._next_heartbeat_s:
@@ -246,42 +287,75 @@ class Vehicle:
 
     # --- modes, failsafe ---------------------------------------------------------------------
     def set_mode(self, number, position_enu) -> int:
-        """Switch to custom mode ``number``; returns the MAV_RESULT (FAILED: unknown or AUTO)."""
+        """Switch to custom mode ``number``; returns the MAV_RESULT (FAILED: unknown or AUTO).
+
+        The mode the boat is in already: ACCEPTED, nothing changes (no re-entry). Entering
+        GUIDED or LOITER keeps station where the boat is; entering GUIDED or RTL resets the
+        speed to WP_SPEED (ArduPilot re-initialises its waypoint controller).
+        """
         try:
             mode = Mode(_whole(number))
         except ValueError:
             return M.MAV_RESULT_FAILED
         if mode is Mode.AUTO:
             return M.MAV_RESULT_FAILED  # Rover refuses AUTO without a mission
-        if mode in (Mode.GUIDED, Mode.LOITER) and mode is not self.mode:
+        if mode is self.mode:
+            return M.MAV_RESULT_ACCEPTED
+        if mode in (Mode.GUIDED, Mode.LOITER):
             self.target_enu = np.array(position_enu, dtype=float)  # stop where it is
+        if mode in (Mode.GUIDED, Mode.RTL):
+            self.speed_mps = self._wp_speed()
+        self.driving = self._notify_reached = False
         self.mode = mode
         return M.MAV_RESULT_ACCEPTED
 
     def _check_failsafe(self, t_s: float) -> list:
+        """ArduPilot Rover's GCS failsafe: raised after FS_GCS_TIMEOUT s without our GCS's
+        heartbeat, acted on FS_TIMEOUT s after that (unless in HOLD or RTL), cleared (with its
+        notice) once a heartbeat is heard again."""
         p = self.params
-        if not p["FS_GCS_ENABLE"] or self.last_gcs_heartbeat_s is None or self.failsafe:
+        if not p["FS_GCS_ENABLE"] or self.last_gcs_heartbeat_s is None:
             return []
-        if t_s - self.last_gcs_heartbeat_s < p["FS_GCS_TIMEOUT"]:
+        lost = t_s - self.last_gcs_heartbeat_s >= p["FS_GCS_TIMEOUT"]
+        if not lost:
+            self._gcs_lost_since_s = None
+            if self.failsafe:
+                self.failsafe = False
+                return [self.statustext(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")]
             return []
-        if not self.armed or self.mode in (Mode.HOLD, Mode.RTL):
+        if self._gcs_lost_since_s is None:
+            self._gcs_lost_since_s = t_s
+        if self.failsafe or t_s - self._gcs_lost_since_s <= p["FS_TIMEOUT"] or self.mode in (Mode.HOLD, Mode.RTL):
             return []
         self.failsafe = True
         self.counters["gcs_failsafe"] += 1
+        out = [self.statustext(M.MAV_SEVERITY_WARNING, "GCS Failsafe")]
         if self.mode is Mode.AUTO and p["FS_GCS_ENABLE"] == 2:
-            return [self.statustext(M.MAV_SEVERITY_WARNING, "GCS Failsafe - Continuing Auto Mode")]
+            return [*out, self.statustext(M.MAV_SEVERITY_WARNING, "Failsafe - Continuing Auto Mode")]
         action = FAILSAFE_ACTIONS[int(p["FS_ACTION"])]
         if action != "none":
-            self.mode = Mode[action]
-        return [self.statustext(M.MAV_SEVERITY_CRITICAL, f"GCS Failsafe: {action}")]
+            self.set_mode(Mode[action], self.target_enu)
+        return out
 
     def _heartbeat_in(self, msg, snap):
         if msg.get_srcSystem() == int(self.params["SYSID_MYGCS"]):
             self.last_gcs_heartbeat_s = snap.t_s
-            if self.failsafe:
-                self.failsafe = False
-                return [self.statustext(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")]
         return []
+
+    def _set_speed(self, speed: float) -> int:
+        """ArduPilot's ``set_desired_speed`` of the current mode: the MAV_RESULT."""
+        driving = (self.mode is Mode.GUIDED and self.driving) or self.mode is Mode.RTL
+        if not driving or not (math.isfinite(speed) and speed >= _SPEED_MIN_MPS):
+            return M.MAV_RESULT_FAILED
+        self.speed_mps = min(float(speed), self.max_speed_mps)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _drive_to(self, goal, snap) -> None:
+        distance_m = float(np.linalg.norm(np.asarray(goal, float) - self._position(snap)))
+        self._arrival_after_s = snap.t_s + distance_m / self.max_speed_mps
+        self.target_enu = goal
+        self.driving = self._notify_reached = True
+        self._reached_pending = False
 
     def _position(self, snap):
         return snap.positions[self.index]
@@ -322,31 +396,28 @@ class Vehicle:
         return M.MAV_RESULT_DENIED, []
 
     def _cmd_reposition(self, p, snap, is_int, frame):
+        if not is_int:  # ArduPilot has no frame for it in a COMMAND_LONG
+            return M.MAV_RESULT_UNSUPPORTED, []
         change_mode = _whole(p[1]) > 0 and _whole(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
         if self.mode is not Mode.GUIDED and not change_mode:
             return M.MAV_RESULT_DENIED, []
-        if is_int and frame not in _GLOBAL_FRAMES:
+        if frame not in _GLOBAL_FRAMES:
             return M.MAV_RESULT_DENIED, []
-        lat, lon = (p[4] / 1e7, p[5] / 1e7) if is_int else (p[4], p[5])
-        goal = self._enu(lat, lon)
+        goal = self._enu(p[4] / 1e7, p[5] / 1e7)
         if goal is None:
             return M.MAV_RESULT_DENIED, []
         if not self.armed:
             return M.MAV_RESULT_DENIED, [self.statustext(M.MAV_SEVERITY_WARNING, "Guided target refused: disarmed")]
-        if math.isfinite(p[0]) and p[0] > 0:
-            self.speed_mps = min(float(p[0]), self.max_speed_mps)
         self.set_mode(Mode.GUIDED, self._position(snap))
-        self.target_enu = goal
+        if math.isfinite(p[0]) and p[0] > 0:
+            result = self._set_speed(p[0])  # FAILED while loitering: no target is set then
+            if result != M.MAV_RESULT_ACCEPTED:
+                return result, []
+        self._drive_to(goal, snap)
         return M.MAV_RESULT_ACCEPTED, []
 
     def _cmd_change_speed(self, p, snap, is_int, frame):
-        speed = p[1]
-        if speed == -1.0:  # MAVLink: −1 is "no change"
-            return M.MAV_RESULT_ACCEPTED, []
-        if not (math.isfinite(speed) and speed > 0):
-            return M.MAV_RESULT_FAILED, []
-        self.speed_mps = min(float(speed), self.max_speed_mps)
-        return M.MAV_RESULT_ACCEPTED, []
+        return self._set_speed(p[1]), []
 
     def _cmd_rtl(self, p, snap, is_int, frame):
         return self.set_mode(Mode.RTL, self._position(snap)), []
@@ -419,7 +490,7 @@ class Vehicle:
         if goal is None or self.mode is not Mode.GUIDED or not self.armed:
             self.counters["refused"] += 1
             return []
-        self.target_enu = goal
+        self._drive_to(goal, snap)
         return []
 
     def _mission_item(self, msg, snap):
@@ -442,7 +513,7 @@ class Vehicle:
         if not self.armed:
             self.counters["refused"] += 1
             return ack(M.MAV_MISSION_DENIED)
-        self.target_enu = goal
+        self._drive_to(goal, snap)
         return ack(M.MAV_MISSION_ACCEPTED)
 
     def _mission_request_list(self, msg, snap):
@@ -485,7 +556,7 @@ class Vehicle:
             self.counters["refused"] += 1
             return [self.statustext(M.MAV_SEVERITY_WARNING, str(exc)), self._param_value(name)]
         if name == "WP_SPEED":
-            self.speed_mps = min(self.params[name], self.max_speed_mps)
+            self.speed_mps = self._wp_speed()
         return [self._param_value(name)]
 
     def _timesync(self, msg, snap):

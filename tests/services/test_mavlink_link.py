@@ -204,10 +204,12 @@ async def test_in_progress_then_accepted():
 async def test_goto_sends_do_reposition_at_origin_offset():
     async with linked(sysids=(1,)) as (fleet, link):
         await link.boat(1).goto(east_m=120.0, north_m=-40.0, speed_mps=1.5)
-        cmd = fleet.boats[1].commands[-1]
+        cmd, speed = fleet.boats[1].commands[-2:]
         assert cmd.get_type() == "COMMAND_INT"
-        assert cmd.command == mavlink.MAV_CMD_DO_REPOSITION and cmd.param1 == 1.5
+        # the target without a speed (ArduPilot refuses a speed while loitering), then the speed
+        assert cmd.command == mavlink.MAV_CMD_DO_REPOSITION and cmd.param1 == -1
         assert cmd.frame == mavlink.MAV_FRAME_GLOBAL
+        assert speed.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and speed.param2 == 1.5
         # independent check: pymap3d's forward map of the commanded point
         east, north, _ = pymap3d.geodetic2enu(cmd.x / 1e7, cmd.y / 1e7, 0, ORIGIN_LAT_DEG,
                                               ORIGIN_LON_DEG, 0)
@@ -334,7 +336,7 @@ async def test_a_gcs_failsafe_statustext_is_an_event_and_its_end_is_not():
     async with linked(sysids=(1,)) as (fleet, link):
         events = []
         link.subscribe(events.append)
-        for severity, text in ((mavlink.MAV_SEVERITY_CRITICAL, b"GCS Failsafe: HOLD"),  # the SITL's
+        for severity, text in ((mavlink.MAV_SEVERITY_CRITICAL, b"GCS Failsafe: HOLD"),  # an older stand-in
                                (mavlink.MAV_SEVERITY_WARNING, b"GCS Failsafe"),  # Rover 4.x
                                (mavlink.MAV_SEVERITY_INFO, b"GCS Failsafe Cleared"),
                                (mavlink.MAV_SEVERITY_WARNING, b"GCS Failsafe - Continuing Auto Mode"),

@@ -168,7 +168,8 @@ async def test_gcs_heartbeat_on_fleet_clock_keeps_failsafe_quiet():
         await link.close()  # no more heartbeats: the boat holds within the timeout
         t_closed = fleet.plant.t_s
         await _until(lambda: fleet.vehicles[0].mode.name == "HOLD", timeout_s=10)
-        assert fleet.plant.t_s - t_closed <= params["FS_GCS_TIMEOUT"] + 1.0 + 0.5
+        # ArduPilot acts FS_TIMEOUT (1.5 s) after the GCS timeout, checked at 1 Hz
+        assert fleet.plant.t_s - t_closed <= params["FS_GCS_TIMEOUT"] + 1.5 + 1.0 + 0.5
 
 
 async def test_bad_arguments_never_reach_the_boat():

@@ -303,6 +303,25 @@ def test_clock_maps_boot_clocks_by_offset_and_rebooted_boats():
     assert clock.now_s() >= 5001.0
 
 
+def test_clock_moves_from_boot_time_onto_unix_time_at_the_first_fix():
+    """ArduPilot reports its boot time until its GPS has a fix: the fleet then runs on unix
+    time (the receivers' clocks), and whatever was stored on the boot scale moves with it."""
+    wall = _Wall()
+    clock = FleetClock(wall)
+    clock.observe(("a", "boot"), 3.0, absolute=False)
+    clock.observe(("b", "boot"), 3.4, absolute=False)
+    wall.t += 1.0
+    clock.observe(("a", "boot"), 4.0, absolute=False)
+    before = clock.now_s()
+    jump = clock.observe(("a", "unix"), 1_800_000_004.0)
+    assert jump == pytest.approx(1_800_000_004.0 - before)
+    assert clock.now_s() == pytest.approx(1_800_000_004.0)
+    wall.t += 1.0
+    clock.observe(("b", "boot"), 5.4, absolute=False)  # b still without a fix: on the new scale
+    assert clock.now_s() == pytest.approx(1_800_000_005.4)
+    assert clock.observe(("b", "unix"), 1_800_000_005.5) == 0.0  # a second fix is no new scale
+
+
 # --- robustness ------------------------------------------------------------------------------
 
 def _valid_packets(rng: random.Random) -> list[bytes]:

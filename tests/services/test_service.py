@@ -303,7 +303,7 @@ async def test_a_failsafe_from_a_one_way_fade_is_recovered_though_the_boats_were
     records = samples(tmp_path / "run.jsonl")
     events = [e for r in records for e in r["service"]["events"]]
     # three from the fade (a busy machine may add some: each is recovered the same way)
-    announced = sum("failsafe (GCS Failsafe: HOLD)" in e for e in events)
+    announced = sum("failsafe (GCS Failsafe)" in e for e in events)
     assert failsafes >= 3 and announced == failsafes and not any(re.match(r"boat \d+ lost", e) for e in events), events
     assert sum("GUIDED again" in e for e in events) == failsafes, events
     back = first_time(records, lambda r: r["t_s"] > 50.0 + shift and all(r["fleet"]["alive"]))

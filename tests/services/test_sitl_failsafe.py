@@ -1,5 +1,6 @@
 """GCS failsafe over the wire: a ground station that stops its heartbeat leaves the boat in
-HOLD within FS_GCS_TIMEOUT + 1 s of simulated time, seen in the boat's own HEARTBEAT."""
+HOLD FS_GCS_TIMEOUT + FS_TIMEOUT (1.5 s, ArduPilot's failsafe delay) after the last one, within
+1 s of simulated time, seen in the boat's own HEARTBEAT."""
 
 import threading
 
@@ -10,6 +11,7 @@ from mpc_track.services.mission import free_udp_port
 
 SPEEDUP = 10.0
 TIMEOUT_S = 5.0
+FS_TIMEOUT_S = 1.5  # FS_TIMEOUT's default
 
 
 def test_silent_ground_station_leaves_the_boat_in_hold_within_the_timeout():
@@ -33,7 +35,8 @@ def test_silent_ground_station_leaves_the_boat_in_hold_within_the_timeout():
             assert gcs.command_long(1, M.MAV_CMD_DO_SET_MODE, 1, 15) == M.MAV_RESULT_ACCEPTED
             assert gcs.command_long(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
             lat, lon = fleet.fleet.config.origin.to_geodetic(0.0, 400.0)
-            assert gcs.command_int(1, M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, 1.0, 0, 0, 0,
+            # param1 = -1: keep WP_SPEED (a speed is refused while the boat loiters, as ArduPilot's)
+            assert gcs.command_int(1, M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, -1.0, 0, 0, 0,
                                    int(lat * 1e7), int(lon * 1e7)) == M.MAV_RESULT_ACCEPTED
             t_on = fleet.t_s()
             wait_until(lambda: fleet.t_s() > t_on + 3 * TIMEOUT_S, what="three timeouts of heartbeats")
@@ -51,8 +54,9 @@ def test_silent_ground_station_leaves_the_boat_in_hold_within_the_timeout():
 
             wait_until(in_hold, timeout_s=30.0, what="HOLD")
             t_hold = next(t for t, mode in samples if mode == "HOLD")
-            assert last_heard + TIMEOUT_S <= t_hold <= last_heard + TIMEOUT_S + 1.0  # not early, not late
-            gcs.recv("STATUSTEXT", sysid=1, where=lambda m: "Failsafe" in m.text)
+            t_due = last_heard + TIMEOUT_S + FS_TIMEOUT_S
+            assert t_due <= t_hold <= t_due + 1.0  # not early, not late
+            gcs.recv("STATUSTEXT", sysid=1, where=lambda m: m.text == "GCS Failsafe")
             gcs.wait_mode(1, 4, armed=True)  # and the boat's HEARTBEAT says HOLD
         finally:
             beating.clear()

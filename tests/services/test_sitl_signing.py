@@ -24,7 +24,7 @@ def reposition_bytes(lat, lon, key=None) -> bytes:
         mav.signing.secret_key = key
         mav.signing.sign_outgoing = True
         mav.signing.timestamp = signing_timestamp_now()
-    msg = M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_INT, M.MAV_CMD_DO_REPOSITION, 0, 0, 1.0, 0, 0, 0,
+    msg = M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_INT, M.MAV_CMD_DO_REPOSITION, 0, 0, -1.0, 0, 0, 0,
                                         int(lat * 1e7), int(lon * 1e7), 0)
     return msg.pack(mav)
 
@@ -50,7 +50,7 @@ def test_unsigned_and_wrongly_signed_repositions_are_ignored_a_signed_one_obeyed
             t0 = fleet.t_s()
             wait_until(lambda: fleet.t_s() > t0 + 20.0, what="20 s of simulated time")
             assert math.dist(fleet.position(1), start) < 1.0  # still holding where it was
-            assert gcs.command_int(1, M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, 1.0, 0, 0, 0,
+            assert gcs.command_int(1, M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, -1.0, 0, 0, 0,
                                    int(lat * 1e7), int(lon * 1e7), 0) == M.MAV_RESULT_ACCEPTED
             wait_arrival(fleet, goal)
         finally:

@@ -105,17 +105,46 @@ def test_reposition_refused_while_disarmed_or_outside_guided_without_the_change_
     command(v, M.MAV_CMD_DO_SET_MODE, 1, Mode.HOLD)
     assert reposition(v, lat, lon) == M.MAV_RESULT_DENIED  # HOLD, no change-mode flag
     assert reposition(v, 0.0, 0.0, flags=1) == M.MAV_RESULT_DENIED  # not a position
-    assert reposition(v, lat, lon, speed=1.2, flags=M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) == M.MAV_RESULT_ACCEPTED
-    assert v.mode is Mode.GUIDED and v.speed_mps == pytest.approx(1.2)
+    # ArduPilot: the flag switches to GUIDED, which a boat enters loitering: a speed is refused
+    # there (FAILED) and the target is not set.
+    assert reposition(v, lat, lon, speed=1.2, flags=M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) == M.MAV_RESULT_FAILED
+    assert v.mode is Mode.GUIDED and not v.driving and np.allclose(v.target_enu, HOME)
+    assert reposition(v, lat, lon, speed=-1.0) == M.MAV_RESULT_ACCEPTED
+    assert v.driving and v.speed_mps == pytest.approx(1.0)  # WP_SPEED
     # degE7 quantisation: 1e-7 degree is 1.1 cm of latitude
     assert np.allclose(v.target_enu, (100.0, 200.0), atol=0.02)
-    assert reposition(v, lat, lon, speed=9.0) == M.MAV_RESULT_ACCEPTED
+    assert reposition(v, lat, lon, speed=9.0) == M.MAV_RESULT_ACCEPTED  # driving: a speed is taken
     assert v.speed_mps == 1.5  # clipped to the boat's maximum
+    reply = command(v, M.MAV_CMD_DO_REPOSITION, 1.0, 0, 0, 0, lat, lon, 0)
+    assert ack_of(reply, M.MAV_CMD_DO_REPOSITION) == M.MAV_RESULT_UNSUPPORTED  # COMMAND_LONG: no frame
+
+
+def test_guided_loiters_on_entry_and_on_arrival_and_speed_needs_a_target():
+    v = armed_guided()
+    assert not v.driving
+    assert ack_of(command(v, M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.7), M.MAV_CMD_DO_CHANGE_SPEED) == M.MAV_RESULT_FAILED
+    assert reposition(v, *geodetic(0.0, 100.0)) == M.MAV_RESULT_ACCEPTED
+    assert ack_of(command(v, M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.7), M.MAV_CMD_DO_CHANGE_SPEED) == 0
+    assert ack_of(command(v, M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.01), M.MAV_CMD_DO_CHANGE_SPEED) == M.MAV_RESULT_FAILED
+    assert not v.guidance((0.0, 80.0))[2] and v.driving
+    assert v.guidance((0.0, 97.0))[2] and not v.driving  # inside WP_RADIUS: loiters again
+    reached = [m for m in v.tick(snapshot(1.0)) if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert [m.seq for m in reached] == [0]
+    assert not [m for m in v.tick(snapshot(2.0)) if m.get_type() == "MISSION_ITEM_REACHED"]  # once
+    assert ack_of(command(v, M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.7), M.MAV_CMD_DO_CHANGE_SPEED) == M.MAV_RESULT_FAILED
+    assert reposition(v, *geodetic(0.0, 300.0)) == M.MAV_RESULT_ACCEPTED
+    assert v.speed_mps == pytest.approx(0.7)  # the speed holds for a later target
+    command(v, M.MAV_CMD_DO_SET_MODE, 1, Mode.GUIDED)  # already GUIDED: nothing changes
+    assert v.driving and v.speed_mps == pytest.approx(0.7)
+    command(v, M.MAV_CMD_DO_SET_MODE, 1, Mode.HOLD)
+    assert ack_of(command(v, M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.7), M.MAV_CMD_DO_CHANGE_SPEED) == M.MAV_RESULT_FAILED
+    command(v, M.MAV_CMD_DO_SET_MODE, 1, Mode.GUIDED)  # entered again: loiter, WP_SPEED
+    assert not v.driving and v.speed_mps == pytest.approx(1.0)
 
 
 def test_guidance_drives_to_the_target_and_stops_inside_wp_radius():
     v = armed_guided(WP_RADIUS=8.0)
-    reposition(v, *geodetic(0.0, 100.0), speed=1.0)
+    reposition(v, *geodetic(0.0, 100.0))
     goal, speed, hold = v.guidance((0.0, 80.0))
     assert np.allclose(goal, (0, 100), atol=0.02) and speed == 1.0 and not hold
     assert v.guidance((0.0, 92.5))[2]  # 7.5 m < WP_RADIUS
@@ -216,8 +245,12 @@ def failsafe_run(v, until_s, gcs_sysid=255):
 def test_gcs_failsafe_holds_after_fs_gcs_timeout_of_silence():
     v = armed_guided(FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=5.0)
     changed, texts = failsafe_run(v, 12.0)
-    assert v.mode is Mode.HOLD and changed == pytest.approx(7.0, abs=DT + 1e-9)
-    assert any("Failsafe" in t for t in texts)
+    # heard until t = 2, raised at 7 (FS_GCS_TIMEOUT), acted on 1.5 s later (FS_TIMEOUT)
+    assert v.mode is Mode.HOLD and changed == pytest.approx(8.5, abs=DT + 1e-9)
+    assert texts == ["GCS Failsafe"]
+    v.handle(wire(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 8, 0, 0, 0, 3)), snapshot(12.1))
+    assert [m.text for m in v.tick(snapshot(12.2)) if m.get_type() == "STATUSTEXT"] == ["GCS Failsafe Cleared"]
+    assert v.mode is Mode.HOLD  # stays where the failsafe put it
 
 
 def test_gcs_failsafe_rtl_by_parameter_and_only_our_gcs_counts():
@@ -268,3 +301,16 @@ def test_telemetry_frames_against_pymap3d():
     assert bat.current_battery == round(100.0 / 25.2 * 100)
     st = wire(BUILDERS[M.MAVLINK_MSG_ID_SYSTEM_TIME](s, 0), src=1)
     assert st.time_unix_usec == (1_700_000_000 + 12.5) * 1e6
+
+
+def test_a_near_target_is_not_reached_before_the_firmware_could_reach_it():
+    """ArduPilot declares a GUIDED target reached only once its shaped position target is on it:
+    a speed sent right after a target 6 m away still finds the boat driving."""
+    v = armed_guided()
+    here = np.array(HOME)
+    goal = here + (0.0, 6.0)
+    assert reposition(v, *geodetic(*goal), snap=snapshot(10.0)) == M.MAV_RESULT_ACCEPTED
+    assert v.guidance(here + (0.0, 1.5), t_s=10.5)[2] and v.driving  # inside WP_RADIUS, 0.5 s on
+    reply = command(v, M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.8, snap=snapshot(10.5))
+    assert ack_of(reply, M.MAV_CMD_DO_CHANGE_SPEED) == M.MAV_RESULT_ACCEPTED
+    assert v.guidance(here + (0.0, 1.5), t_s=10.0 + 6.0 / 1.5)[2] and not v.driving  # 6 m at 1.5 m/s

@@ -1,0 +1,16 @@
+"""``mpc-track tag-sim``: the simulated acoustic tag and the boats' receivers, beside any MAVLink fleet.
+
+The project's stand-in fleet (:mod:`mpc_track.services.sitl`) simulates the tag itself; real
+autopilot firmware (ArduPilot Rover SITL) knows nothing about fish. This package reads each
+boat's true position over a MAVLink connection of its own, pings the tag through the project's
+acoustic channel to receivers carried by the boats, sends every detection as a ``$TBR`` datagram
+and writes a truth log that :func:`mpc_track.services.scoring.record_from_run` scores against.
+
+:func:`run_tag_sim` runs it in-process (``await run_tag_sim(config, stop)``);
+``python -m mpc_track.services.tagsim`` and ``mpc-track tag-sim`` run it as a process.
+"""
+
+from mpc_track.services.tagsim.config import TagSimConfig
+from mpc_track.services.tagsim.sim import TagSim, TagSimError, run_tag_sim
+
+__all__ = ["TagSim", "TagSimConfig", "TagSimError", "run_tag_sim"]

@@ -1,0 +1,139 @@
+"""One MAVLink connection to one (or several) boats, read in a thread of its own.
+
+pymavlink's connections block, so each one lives in a thread that owns it (pymavlink is not
+thread-safe: the thread also sends the requests) and hands what it reads to the event loop as
+plain tuples on a queue, each stamped with its wall arrival time (``time.monotonic()``).
+
+What is asked of each boat heard (MAV_CMD_SET_MESSAGE_INTERVAL, per channel on ArduPilot, so
+asking on tag-sim's own port leaves the ground station's streams alone): SIMSTATE (the
+simulator's true position; ArduPilot SITL only), GLOBAL_POSITION_INT (the fallback: the stand-in
+fleet's truth with ``--gps-noise 0``, else an estimate), SYSTEM_TIME (the fleet clock), all at
+``stream_hz`` of the boat's clock, and BATTERY_STATUS at 1 Hz. The requests are repeated every
+few wall seconds until the message arrives (a booting firmware ignores them).
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+__all__ = ["BoatLink"]
+
+_REQUEST_AGAIN_WALL_S = 2.0
+_CONNECT_RETRY_WALL_S = 0.5
+_WANTED = {"SIMSTATE": mav.MAVLINK_MSG_ID_SIMSTATE, "GLOBAL_POSITION_INT": mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+           "SYSTEM_TIME": mav.MAVLINK_MSG_ID_SYSTEM_TIME, "BATTERY_STATUS": mav.MAVLINK_MSG_ID_BATTERY_STATUS}
+# Message types that are not a vehicle: their heartbeats name no boat.
+_NOT_VEHICLES = {mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_GIMBAL, mav.MAV_TYPE_ADSB,
+                 mav.MAV_TYPE_CAMERA, mav.MAV_TYPE_ANTENNA_TRACKER}
+
+
+class BoatLink:
+    """Read one connection in a daemon thread; put ``(kind, link, wall_s, sysid, data)`` on ``out``.
+
+    Kinds: ``"heartbeat"`` (data: mode name, armed), ``"system_time"`` (unix s, > 0 only),
+    ``"position"`` (source, lat deg, lon deg, heading ENU rad), ``"battery"`` (energy used Wh or
+    None, remaining % or None, voltage V or None), ``"error"`` (sysid None, data: text),
+    ``"connected"`` (sysid None).
+    """
+
+    def __init__(self, index: int, url: str, out: queue.SimpleQueue, *, stream_hz: float, source_system: int,
+                 connect_deadline: float):
+        self.index, self.url, self._out = index, url, out
+        self._interval_us = {name: (1e6 / stream_hz if name != "BATTERY_STATUS" else 1e6) for name in _WANTED}
+        self._source_system = source_system
+        self._deadline = connect_deadline
+        self._stop = threading.Event()
+        self.last_error: str | None = None  # why the last connection attempt failed
+        self._seen: dict[int, set[str]] = {}   # sysid → wanted message types heard
+        self._asked: dict[int, float] = {}      # sysid → wall time of the last requests
+        self._thread = threading.Thread(target=self._run, name=f"tag-sim {url}", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+
+    def _put(self, kind: str, sysid, data) -> None:
+        self._out.put((kind, self.index, time.monotonic(), sysid, data))
+
+    def _connect(self):
+        last_error = None
+        while not self._stop.is_set() and time.monotonic() < self._deadline:
+            try:
+                return mavutil.mavlink_connection(self.url, source_system=self._source_system,
+                                                  source_component=mav.MAV_COMP_ID_ONBOARD_COMPUTER,
+                                                  dialect="ardupilotmega", retries=1, autoreconnect=False)
+            except Exception as exc:  # noqa: BLE001 — a SITL boot opens SERIAL1 late: try again until the deadline
+                last_error = exc
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                self._stop.wait(_CONNECT_RETRY_WALL_S)
+        if not self._stop.is_set():
+            self._put("error", None, f"cannot connect to {self.url}: {last_error}")
+        return None
+
+    def _run(self) -> None:
+        conn = self._connect()
+        if conn is None:
+            return
+        self._put("connected", None, None)
+        try:
+            while not self._stop.is_set():
+                try:
+                    msg = conn.recv_match(blocking=True, timeout=0.1)
+                except Exception as exc:  # noqa: BLE001 — a dropped TCP link: report it and end
+                    self._put("error", None, f"connection {self.url} failed: {exc}")
+                    return
+                if msg is not None and msg.get_type() != "BAD_DATA":
+                    self._handle(conn, msg)
+                self._request(conn)
+        finally:
+            conn.close()
+
+    def _request(self, conn) -> None:
+        now = time.monotonic()
+        for sysid, seen in self._seen.items():
+            if len(seen) == len(_WANTED) or now - self._asked.get(sysid, -math.inf) < _REQUEST_AGAIN_WALL_S:
+                continue
+            self._asked[sysid] = now
+            for name, msg_id in _WANTED.items():
+                if name not in seen:
+                    conn.mav.command_long_send(sysid, mav.MAV_COMP_ID_AUTOPILOT1, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                               0, msg_id, self._interval_us[name], 0, 0, 0, 0, 0)
+
+    def _handle(self, conn, msg) -> None:
+        sysid, kind = msg.get_srcSystem(), msg.get_type()
+        if kind == "HEARTBEAT":
+            if msg.type in _NOT_VEHICLES or sysid in (255, self._source_system) or \
+                    msg.get_srcComponent() != mav.MAV_COMP_ID_AUTOPILOT1:
+                return
+            self._seen.setdefault(sysid, set())
+            mode = mavutil.mode_mapping_bynumber(msg.type) or {}
+            armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._put("heartbeat", sysid, (mode.get(msg.custom_mode, str(msg.custom_mode)), armed))
+            return
+        if sysid not in self._seen or kind not in _WANTED:
+            return
+        self._seen[sysid].add(kind)
+        if kind == "SYSTEM_TIME":
+            if msg.time_unix_usec > 0:  # 0 until the (simulated) GPS has a fix
+                self._put("system_time", sysid, msg.time_unix_usec * 1e-6)
+        elif kind == "SIMSTATE":
+            # yaw: rad clockwise from north (NED) → ENU counter-clockwise from east
+            self._put("position", sysid, ("SIMSTATE", msg.lat * 1e-7, msg.lng * 1e-7, math.pi / 2 - msg.yaw))
+        elif kind == "GLOBAL_POSITION_INT":
+            heading = math.nan if msg.hdg == 65535 else math.pi / 2 - math.radians(msg.hdg / 100.0)
+            self._put("position", sysid, ("GLOBAL_POSITION_INT", msg.lat * 1e-7, msg.lon * 1e-7, heading))
+        elif kind == "BATTERY_STATUS" and msg.id == 0:
+            used_wh = None if msg.energy_consumed < 0 else msg.energy_consumed / 36.0  # hJ → Wh
+            volts = None if msg.voltages[0] == 65535 else msg.voltages[0] / 1000.0
+            remaining = None if msg.battery_remaining < 0 else float(msg.battery_remaining)
+            self._put("battery", sysid, (used_wh, remaining, volts))
