@@ -37,7 +37,7 @@ import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
-from mpc_track.config import PLANNER_KINDS, TrackerConfig, dataclass_from_dict
+from mpc_track.config import PLANNER_KINDS, TrackerConfig, dataclass_from_dict, default_grouping
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import CascadeConfig, WindowConfig
 from mpc_track.formation import Formation
@@ -172,6 +172,10 @@ class ServiceConfig:
         need not be exact), which ties the pings' emission times together in the window
         estimator (:mod:`mpc_track.estimation.window`, "Burst interval"); "random" (default):
         a tag with random intervals, each ping's emission time free.
+    receiver_latency_s : float
+        How late (fleet s after its time of arrival) a receiver's line may reach the service and
+        still join its ping; later ones start a ping of their own. Radio links to the receivers
+        decide it on the water; against a simulated fleet it is the wall delay × the speedup.
     """
 
     mavlink: tuple[str, ...] = ("udpin:0.0.0.0:14550",)
@@ -205,6 +209,7 @@ class ServiceConfig:
     toa_sigma_s: float = 1e-3
     receiver_position_sigma_m: float = 1.0
     tag_interval: str = "random"
+    receiver_latency_s: float = 0.5
 
     def __post_init__(self):
         if not self.boats:
@@ -241,7 +246,8 @@ class ServiceConfig:
                      "sound_speed_mps",
                      "position_rate_hz"):
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
-        for name in ("alpha", "min_speed_mps", "hold_radius_m", "toa_sigma_s", "receiver_position_sigma_m"):
+        for name in ("alpha", "min_speed_mps", "hold_radius_m", "toa_sigma_s", "receiver_position_sigma_m",
+                     "receiver_latency_s"):
             object.__setattr__(self, name, _positive(name, getattr(self, name), allow_zero=True))
         if not 0 <= _positive("battery_reserve_pct", self.battery_reserve_pct, allow_zero=True) < 100:
             raise ConfigError(f"battery_reserve_pct must be in [0, 100), got {self.battery_reserve_pct!r}")
@@ -286,9 +292,11 @@ class ServiceConfig:
 
     def tracker_config(self) -> TrackerConfig:
         """The tracker this service runs (written into the run log's header)."""
+        formation = (Formation.regular_polygon(self.n, self.radius_m) if self.formation == "polygon"
+                     else Formation.sunflower(self.n, self.spacing_m))
+        grouping = replace(default_grouping(formation, self.sound_speed_mps), latency_s=self.receiver_latency_s)
         return TrackerConfig(
-            formation=(Formation.regular_polygon(self.n, self.radius_m) if self.formation == "polygon"
-                       else Formation.sunflower(self.n, self.spacing_m)),
+            formation=formation, grouping=grouping,
             planner=PlannerConfig(alpha=self.alphas, solver=self.solver, max_step_m=self.max_speed_mps * self.tau_s,
                                   tau_s=self.tau_s),
             guidance=Guidance(tau_s=self.tau_s, max_speed_mps=self.max_speed_mps, min_speed_mps=self.min_speed_mps,

@@ -26,7 +26,8 @@ from mpc_track.services.service import TrackingService
 
 __all__ = ["run_ardupilot_mission", "start_tag_sim"]
 
-_STARTUP_TIMEOUT_S = 120.0  # wall: boot, GPS fix and EKF (~45 s simulated) at a slow speedup
+_STARTUP_TIMEOUT_S = 120.0
+_TAG_SIM_DELAY_WALL_S = 0.2  # wall: boot, GPS fix and EKF (~45 s simulated) at a slow speedup
 
 
 async def start_tag_sim(settings: MissionSettings, connections: list[str], tbr_port: int,
@@ -63,8 +64,11 @@ async def _stop_child(process: asyncio.subprocess.Process) -> None:
 async def _fly(settings: MissionSettings, boats, home, out: Path, status, http):
     """The service and the tag-sim on running boats, until the duration or a signal."""
     tbr_port = free_udp_port()
+    # the tag-sim sends a ping's lines once every boat's true track covers their arrivals: up to
+    # ~0.2 s of wall after them (a SIMSTATE period, its poll, a loaded machine), × the speedup
     config = mission_service_config(settings, 0, tbr_port, mavlink=[b.connection(0) for b in boats],
-                                    origin=home, startup_timeout_s=_STARTUP_TIMEOUT_S)
+                                    origin=home, startup_timeout_s=_STARTUP_TIMEOUT_S,
+                                    receiver_latency_s=max(0.5, _TAG_SIM_DELAY_WALL_S * settings.speedup))
     service = TrackingService(config, status=status)
     tag_sim = await start_tag_sim(settings, [b.connection(1) for b in boats], tbr_port, home, out)
     stop = asyncio.Event()

@@ -8,8 +8,9 @@ What is asked of each boat heard (MAV_CMD_SET_MESSAGE_INTERVAL, per channel on A
 asking on tag-sim's own port leaves the ground station's streams alone): SIMSTATE (the
 simulator's true position; ArduPilot SITL only), GLOBAL_POSITION_INT (the fallback: the stand-in
 fleet's truth with ``--gps-noise 0``, else an estimate), SYSTEM_TIME (the fleet clock), all at
-``stream_hz`` of the boat's clock, and BATTERY_STATUS at 1 Hz. The requests are repeated every
-few wall seconds until the message arrives (a booting firmware ignores them).
+``stream_hz`` of the boat's clock, and BATTERY_STATUS at 1 Hz; every other stream of the channel
+is stopped first (REQUEST_DATA_STREAM, all streams, 0). The requests are repeated every few wall
+seconds until the message arrives (a booting firmware ignores them).
 """
 
 from __future__ import annotations
@@ -115,6 +116,11 @@ class BoatLink:
             if msg.type in _NOT_VEHICLES or sysid in (255, self._source_system) or \
                     msg.get_srcComponent() != mav.MAV_COMP_ID_AUTOPILOT1:
                 return
+            if sysid not in self._seen:
+                # nothing but what is asked for below on this channel: at a SITL's speedup its
+                # default streams are thousands of messages a second, which a Python parser
+                # falls behind on under load (and then stamps old positions with a late clock)
+                conn.mav.request_data_stream_send(sysid, mav.MAV_COMP_ID_AUTOPILOT1, mav.MAV_DATA_STREAM_ALL, 0, 0)
             self._seen.setdefault(sysid, set())
             mode = mavutil.mode_mapping_bynumber(msg.type) or {}
             armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
