@@ -7,9 +7,11 @@ plain tuples on a queue, each stamped with its wall arrival time (``time.monoton
 What is asked of each boat heard (MAV_CMD_SET_MESSAGE_INTERVAL, per channel on ArduPilot, so
 asking on tag-sim's own port leaves the ground station's streams alone): SIMSTATE (the
 simulator's true position; ArduPilot SITL only), GLOBAL_POSITION_INT (the fallback: the stand-in
-fleet's truth with ``--gps-noise 0``, else an estimate), SYSTEM_TIME (the fleet clock), all at
-``stream_hz`` of the boat's clock, and BATTERY_STATUS at 1 Hz; every other stream of the channel
-is stopped first (REQUEST_DATA_STREAM, all streams, 0). The requests are repeated every few wall
+fleet's truth with ``--gps-noise 0``, else an estimate), both at ``stream_hz`` of the boat's
+clock, SYSTEM_TIME (the fleet clock) at 2 Hz and BATTERY_STATUS at 1 Hz. Once a boat sends
+SIMSTATE every other stream of the channel is stopped (:meth:`BoatLink._quieten`): at a SITL's
+speedup each message is that many times more frequent in wall time, and a Python parser that
+falls behind stamps positions late. The requests are repeated every few wall
 seconds until the message arrives (a booting firmware ignores them).
 """
 
@@ -46,13 +48,16 @@ class BoatLink:
     def __init__(self, index: int, url: str, out: queue.SimpleQueue, *, stream_hz: float, source_system: int,
                  connect_deadline: float):
         self.index, self.url, self._out = index, url, out
-        self._interval_us = {name: (1e6 / stream_hz if name != "BATTERY_STATUS" else 1e6) for name in _WANTED}
+        # positions at stream_hz; the clock and the battery at 2 and 1 Hz (the clock is a fit)
+        self._interval_us = {name: 1e6 / stream_hz for name in ("SIMSTATE", "GLOBAL_POSITION_INT")}
+        self._interval_us.update(SYSTEM_TIME=5e5, BATTERY_STATUS=1e6)
         self._source_system = source_system
         self._deadline = connect_deadline
         self._stop = threading.Event()
         self.last_error: str | None = None  # why the last connection attempt failed
         self._seen: dict[int, set[str]] = {}   # sysid → wanted message types heard
         self._asked: dict[int, float] = {}      # sysid → wall time of the last requests
+        self._quietened: set[int] = set()  # ArduPilot SITL boats whose other streams were stopped
         self._thread = threading.Thread(target=self._run, name=f"tag-sim {url}", daemon=True)
 
     def start(self) -> None:
@@ -110,17 +115,25 @@ class BoatLink:
                     conn.mav.command_long_send(sysid, mav.MAV_COMP_ID_AUTOPILOT1, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
                                                0, msg_id, self._interval_us[name], 0, 0, 0, 0, 0)
 
+    def _quieten(self, conn, sysid: int) -> None:
+        """An ArduPilot SITL boat (it sends SIMSTATE, and its streams are per channel): stop every
+        stream of this channel but SIMSTATE, SYSTEM_TIME and BATTERY_STATUS (asked again after
+        the stop). Not done before: the stand-in's streams are one set for all its peers."""
+        self._quietened.add(sysid)
+        send = conn.mav.command_long_send
+        conn.mav.request_data_stream_send(sysid, mav.MAV_COMP_ID_AUTOPILOT1, mav.MAV_DATA_STREAM_ALL, 0, 0)
+        send(sysid, mav.MAV_COMP_ID_AUTOPILOT1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+             mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, -1, 0, 0, 0, 0, 0)
+        for name in ("SIMSTATE", "SYSTEM_TIME", "BATTERY_STATUS"):
+            send(sysid, mav.MAV_COMP_ID_AUTOPILOT1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, _WANTED[name],
+                 self._interval_us[name], 0, 0, 0, 0, 0)
+
     def _handle(self, conn, msg) -> None:
         sysid, kind = msg.get_srcSystem(), msg.get_type()
         if kind == "HEARTBEAT":
             if msg.type in _NOT_VEHICLES or sysid in (255, self._source_system) or \
                     msg.get_srcComponent() != mav.MAV_COMP_ID_AUTOPILOT1:
                 return
-            if sysid not in self._seen:
-                # nothing but what is asked for below on this channel: at a SITL's speedup its
-                # default streams are thousands of messages a second, which a Python parser
-                # falls behind on under load (and then stamps old positions with a late clock)
-                conn.mav.request_data_stream_send(sysid, mav.MAV_COMP_ID_AUTOPILOT1, mav.MAV_DATA_STREAM_ALL, 0, 0)
             self._seen.setdefault(sysid, set())
             mode = mavutil.mode_mapping_bynumber(msg.type) or {}
             armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -133,6 +146,8 @@ class BoatLink:
             if msg.time_unix_usec > 0:  # 0 until the (simulated) GPS has a fix
                 self._put("system_time", sysid, msg.time_unix_usec * 1e-6)
         elif kind == "SIMSTATE":
+            if sysid not in self._quietened:
+                self._quieten(conn, sysid)
             # yaw: rad clockwise from north (NED) → ENU counter-clockwise from east
             self._put("position", sysid, ("SIMSTATE", msg.lat * 1e-7, msg.lng * 1e-7, math.pi / 2 - msg.yaw))
         elif kind == "GLOBAL_POSITION_INT":
