@@ -8,15 +8,12 @@
   sends no HEARTBEAT at all). A reader thread keeps every message; tests wait for what the
   firmware reports (HEARTBEAT mode and arming, COMMAND_ACK, STATUSTEXT) with a wall deadline,
   and read the boat's own clock (``time_boot_ms`` of SYSTEM_TIME, ATTITUDE…, simulated time).
-* :class:`MavProxy`: MAVProxy on a boat's port, driven through its stdin (as
-  ``tests/services/test_sitl_support.py`` drives it against the stand-in fleet).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -25,7 +22,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -298,52 +294,3 @@ def is_signed(msg) -> bool:
     """The packet carried a MAVLink 2 signature (incompat flag 1)."""
     header = msg.get_header()
     return bool(getattr(header, "incompat_flags", 0) & mavlink.MAVLINK_IFLAG_SIGNED)
-
-
-# --- MAVProxy ----------------------------------------------------------------------------------
-
-class MavProxy:
-    """MAVProxy (``mavproxy.py``) on one connection, commands written to its stdin, its output
-    collected by a reader thread (the way ``tests/services/test_sitl_support.py`` drives it)."""
-
-    def __init__(self, master: str, workdir: Path, source_system: int = 250):
-        exe = shutil.which("mavproxy.py") or shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
-        if exe is None:
-            pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
-        workdir.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ, HOME=str(workdir))  # no ~/.mavproxyrc, no saved signing keys
-        self.proc = subprocess.Popen([exe, f"--master={master}", f"--source-system={source_system}", "--no-state",
-                                      "--nowait"],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, env=env, cwd=str(workdir))
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-
-    def send(self, command: str) -> None:
-        self.proc.stdin.write(command + "\n")
-        self.proc.stdin.flush()
-
-    def wait_output(self, text: str, timeout_s: float = 20.0) -> str:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for line in list(self.lines):
-                if text in line:
-                    return line
-            time.sleep(0.05)  # polling the reader thread's lines
-        raise AssertionError(f"MAVProxy did not print {text!r} within {timeout_s} s; it printed:\n"
-                             + "\n".join(self.lines[-30:]))
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-        self._reader.join(5)

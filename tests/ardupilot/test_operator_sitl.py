@@ -14,10 +14,10 @@ from __future__ import annotations
 import contextlib
 
 import pytest
+from mavlink_tools import MavProxy
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from serve_process import (
     BoatWatch,
-    MavProxy,
     ServeProcesses,
     is_autopilot_heartbeat,
     mode_of,
@@ -62,7 +62,7 @@ def test_an_operators_mode_change_is_respected_and_logged(sitl_fleet, serve_proc
     watches, mavproxy = [], None
     try:
         watches = [BoatWatch(one.connection(1)), BoatWatch(two.connection(2))]
-        mavproxy = MavProxy(one.connection(2), tmp_path / "mavproxy", source_system=250)
+        mavproxy = MavProxy(one.connection(2), tmp_path / "mavproxy", "--source-system=250", "--nowait")
         for boat, watch in zip(fleet.boats, watches):
             watch.wait(lambda m: is_autopilot_heartbeat(m) and mode_of(m) != "INITIALISING", BOOT_WALL_S,
                        "a heartbeat past INITIALISING")

@@ -8,13 +8,12 @@ import hashlib
 import json
 import os
 import random
-import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
+from mavlink_tools import mavlogdump
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from test_mavlink_peer import ORIGIN_LAT_DEG, ORIGIN_LON_DEG, PeerFleet
@@ -150,13 +149,6 @@ async def test_unsigned_link_ignores_signatures():
 
 # --- tlog ------------------------------------------------------------------------------------
 
-def _mavlogdump() -> str:
-    script = Path(sys.executable).with_name("mavlogdump.py")
-    if not script.exists():
-        found = shutil.which("mavlogdump.py")
-        assert found, "pymavlink's mavlogdump.py is not installed"
-        script = Path(found)
-    return str(script)
 
 
 async def test_tlog_is_read_by_mavlogdump(tmp_path):
@@ -172,7 +164,7 @@ async def test_tlog_is_read_by_mavlogdump(tmp_path):
         counters = link.counters
     wall1 = time.time()
     # the real script, as a user would run it
-    out = subprocess.run([sys.executable, _mavlogdump(), "--format", "json", "--show-source",
+    out = subprocess.run([sys.executable, mavlogdump(), "--format", "json", "--show-source",
                           str(tlog)], capture_output=True, text=True, timeout=60, check=True)
     records = [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
     assert len(records) == counters.received + counters.sent

@@ -1,7 +1,8 @@
 """MAVProxy flies a simulated boat with its own commands on its stdin: GUIDED, arm, and
 ``guided LAT LON 0``; the boat (the plant's truth) moves to the point."""
 
-from test_sitl_support import MavProxy, running_fleet, wait_arrival, wait_until
+from mavlink_tools import MavProxy
+from test_sitl_support import LOCALHOST, running_fleet, wait_arrival, wait_until
 
 from mpc_track.services.mission import free_udp_port
 
@@ -26,7 +27,7 @@ def fly_with_mavproxy(mavproxy, fleet, north_m=60.0):
 def test_mavproxy_sets_guided_arms_and_sends_the_boat_to_a_point(tmp_path):
     port = free_udp_port()
     with running_fleet(port, boats=1, speedup=20.0) as fleet:
-        mavproxy = MavProxy(port, tmp_path)
+        mavproxy = MavProxy(f"udpin:{LOCALHOST}:{port}", tmp_path)
         try:
             fly_with_mavproxy(mavproxy, fleet)
         finally:

@@ -6,9 +6,10 @@ import math
 import socket
 import time
 
+from mavlink_tools import MavProxy
 from pymavlink.dialects.v20 import ardupilotmega as M
 from test_sitl_mavproxy import fly_with_mavproxy
-from test_sitl_support import LOCALHOST, GroundStation, MavProxy, running_fleet, wait_arrival, wait_until
+from test_sitl_support import LOCALHOST, GroundStation, running_fleet, wait_arrival, wait_until
 
 from mpc_track.services.mavlink.signing import key_from_passphrase, signing_timestamp_now
 from mpc_track.services.mission import free_udp_port
@@ -60,7 +61,7 @@ def test_unsigned_and_wrongly_signed_repositions_are_ignored_a_signed_one_obeyed
 def test_a_mavproxy_without_the_key_is_ignored_a_signed_one_drives_the_boat(tmp_path):
     port = free_udp_port()
     with running_fleet(port, boats=1, speedup=20.0, signing_key=KEY) as fleet:
-        mavproxy = MavProxy(port, tmp_path)
+        mavproxy = MavProxy(f"udpin:{LOCALHOST}:{port}", tmp_path)
         try:
             mavproxy.wait_output("online system 1")
             mavproxy.send("mode GUIDED")

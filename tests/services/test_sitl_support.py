@@ -189,56 +189,6 @@ class GroundStation:
         return self.recv("HEARTBEAT", timeout_s, sysid=sysid, where=ok)
 
 
-class MavProxy:
-    """MAVProxy (``mavproxy.py``) listening for the fleet, commands written to its stdin (it
-    reads stdin unless ``--non-interactive``), its output collected by a reader thread."""
-
-    def __init__(self, port: int, workdir):
-        import os
-        import shutil
-        import subprocess
-
-        exe = shutil.which("mavproxy.py")
-        if exe is None:
-            import pytest
-
-            pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
-        env = dict(os.environ, HOME=str(workdir))  # no ~/.mavproxyrc, no saved signing keys
-        self.proc = subprocess.Popen([exe, f"--master=udpin:{LOCALHOST}:{port}", "--no-state"],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, env=env, cwd=str(workdir))
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-
-    def send(self, command: str):
-        self.proc.stdin.write(command + "\n")
-        self.proc.stdin.flush()
-
-    def wait_output(self, text: str, timeout_s: float = 20.0) -> str:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for line in list(self.lines):
-                if text in line:
-                    return line
-            time.sleep(0.05)
-        raise TimeoutError(f"MAVProxy did not print {text!r} within {timeout_s} s; it printed:\n"
-                           + "\n".join(self.lines[-30:]))
-
-    def close(self):
-        self.proc.terminate()
-        try:
-            self.proc.wait(10)
-        except Exception:  # noqa: BLE001
-            self.proc.kill()
-            self.proc.wait(10)
-        self._reader.join(5)
-
-
 def wait_until(predicate, timeout_s: float = 20.0, what: str = "the condition"):
     deadline = time.monotonic() + timeout_s
     while not predicate():

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 import statistics
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from mavlink_tools import mavlogdump
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.geodesy import MissionOrigin
@@ -161,13 +161,6 @@ async def drive_tlog(tmp_path):
     return await script.write(tmp_path / "mavlink.tlog"), samples
 
 
-def _mavlogdump() -> str:
-    script = Path(sys.executable).with_name("mavlogdump.py")
-    if not script.exists():
-        found = shutil.which("mavlogdump.py")
-        assert found, "pymavlink's mavlogdump.py is not installed"
-        script = Path(found)
-    return str(script)
 
 
 # --- command answers ------------------------------------------------------------------------
@@ -271,7 +264,7 @@ def test_a_tlog_cut_mid_record_still_reads(drive_tlog, tmp_path):
 
 def test_mavlogdump_reads_the_scripted_tlog(drive_tlog):
     path, samples = drive_tlog
-    out = subprocess.run([sys.executable, _mavlogdump(), "--format", "json", "--show-source", str(path)],
+    out = subprocess.run([sys.executable, mavlogdump(), "--format", "json", "--show-source", str(path)],
                          capture_output=True, text=True, timeout=60, check=True)
     records = [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
     kinds = [r["meta"]["type"] for r in records]
