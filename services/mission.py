@@ -22,7 +22,7 @@ from pathlib import Path
 from mpc_track.errors import ConfigError
 from mpc_track.services import report
 from mpc_track.services.scenarios import Scenario
-from mpc_track.services.scoring import final_scale, record_from_run
+from mpc_track.services.scoring import flown_formation, record_from_run
 from mpc_track.services.service import TrackingService
 from mpc_track.services.service_config import ServiceConfig, load_service_config
 from mpc_track.services.simulation import SimulationConfig, summarize
@@ -155,11 +155,11 @@ def write_mission_summary(settings: MissionSettings, run_log: Path, truth_log: P
     """Score ``run_log`` against ``truth_log``; write summary.json and the plots beside them."""
     record = record_from_run(run_log, truth_log)
     record.estimator = getattr(estimator, "counters", {})
-    scenario = Scenario("run", f"{settings.boats} simulated boats over MAVLink", n=settings.boats,
-                        radius_m=settings.radius_m * final_scale(run_log), duration_s=settings.duration_s,
-                        alpha=(0.05,) * settings.boats)
+    formation, alpha, tau_s = flown_formation(run_log)
+    scenario = Scenario("run", f"{settings.boats} boats over MAVLink ({settings.fleet})", n=formation.n,
+                        radius_m=formation.radius_m, duration_s=settings.duration_s, alpha=alpha, tau_s=tau_s)
     summary = summarize(scenario, SimulationConfig(seed=settings.seed, solver=settings.solver, physics_dt_s=0.1),
-                        record)
+                        record, formation)
     summary["scenario"].update({"runtime": "run", "speedup": settings.speedup, "target": settings.target,
                                 "fleet": settings.fleet})
     summary["service"] = session

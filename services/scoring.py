@@ -20,7 +20,8 @@ from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.runlog import RunLogError, read_json_lines, read_run_log
 from mpc_track.services.simulation import Record
 
-__all__ = ["final_scale", "read_truth_log", "record_from_run", "reframe", "report_run_directory", "write_truth_log"]
+__all__ = ["final_scale", "flown_formation", "read_truth_log", "record_from_run", "reframe", "report_run_directory",
+           "write_truth_log"]
 
 
 def read_truth_log(path: str | Path) -> tuple[dict, list[dict]]:
@@ -88,6 +89,22 @@ def final_scale(run_log: str | Path) -> float:
     return float(samples[-1].get("overrides", {}).get("scale", 1.0)) if samples else 1.0
 
 
+def flown_formation(run_log: str | Path):
+    """The formation a run flew as it ended, and its planner's α and τ, from the run log's
+    header (the whole TrackerConfig) and its last operator scale — never guessed from the
+    distances: ``(Formation, alpha tuple, tau_s)``."""
+    from mpc_track.config import TrackerConfig
+
+    header, _ = read_run_log(run_log)
+    tracker = TrackerConfig.from_dict(header["tracker"])
+    formation = tracker.formation
+    alpha = np.broadcast_to(np.asarray(tracker.planner.alpha, dtype=float), (formation.n,))
+    scale = final_scale(run_log)
+    if scale != 1.0:
+        formation = formation.scaled(scale * formation.radius_m)
+    return formation, tuple(float(a) for a in alpha), float(tracker.planner.tau_s)
+
+
 def reframe(source: MissionOrigin, destination: MissionOrigin):
     """(…, 2) ENU metres around ``source`` → the same points around ``destination``."""
     def convert(points: np.ndarray) -> np.ndarray:
@@ -127,15 +144,12 @@ def report_run_directory(directory: str | Path) -> dict:
                               "and truth.jsonl)")
     header, _ = read_run_log(run_log)
     record = record_from_run(run_log, truth_log)
-    tracker, facts = header["tracker"], header["run"]
-    planner = tracker["planner"]
-    n = int(tracker["formation"]["n"])
-    side_m = float(np.mean(np.asarray(tracker["formation"]["distances"])))
-    radius = final_scale(run_log) * side_m / (2 * np.sin(np.pi / n))
-    alpha = planner["alpha"] if isinstance(planner["alpha"], list) else [planner["alpha"]] * n
-    scenario = Scenario(facts.get("scenario", facts.get("runtime", "run")), "a recorded run", n=n, radius_m=radius,
-                        duration_s=float(record.t_s[-1]), alpha=tuple(alpha), tau_s=float(planner["tau_s"]))
-    summary = summarize(scenario, SimulationConfig(seed=int(facts.get("seed", 0)), solver=planner["solver"]), record)
+    facts, planner = header["run"], header["tracker"]["planner"]
+    formation, alpha, tau_s = flown_formation(run_log)
+    scenario = Scenario(facts.get("scenario", facts.get("runtime", "run")), "a recorded run", n=formation.n,
+                        radius_m=formation.radius_m, duration_s=float(record.t_s[-1]), alpha=alpha, tau_s=tau_s)
+    summary = summarize(scenario, SimulationConfig(seed=int(facts.get("seed", 0)), solver=planner["solver"]), record,
+                        formation)
     summary["scenario"]["runtime"] = facts.get("runtime")
     (directory / "summary.json").write_text(json.dumps(summary, indent=2))
     report.write_plots(record, scenario, directory, summary)

@@ -406,12 +406,15 @@ def estimation_scores(record: Record) -> tuple[dict, dict]:
     return errors, consistency
 
 
-def summarize(scenario: Scenario, config: SimulationConfig, record: Record) -> dict:
-    """The run's ``summary.json`` content; errors against the true target and boats."""
+def summarize(scenario: Scenario, config: SimulationConfig, record: Record, formation: Formation | None = None) -> dict:
+    """The run's ``summary.json`` content; errors against the true target and boats.
+
+    ``formation``: the one the run flew, as it ended (default: the scenario's regular polygon).
+    """
     errors, consistency = estimation_scores(record)
     crlb = record.crlb_m[np.isfinite(record.crlb_m)]
     final = record.boats[-1]
-    formation = Formation.regular_polygon(scenario.n, scenario.radius_m)
+    formation = Formation.regular_polygon(scenario.n, scenario.radius_m) if formation is None else formation
     e = formation.edges
     edge_error = np.abs(np.linalg.norm(final[e[:, 0]] - final[e[:, 1]], axis=1) - formation.distances)
     i, j = np.triu_indices(scenario.n, 1)

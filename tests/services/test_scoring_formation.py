@@ -1,0 +1,38 @@
+"""A run is scored against the formation it flew — read from its run log's header — by the
+runtime that wrote it and by ``mpc-track report`` alike: not a regular polygon whose radius is
+guessed from the mean distance, which is right only for three boats (for four the mean takes
+in the diagonals) and wrong for the sunflower formation."""
+
+import asyncio
+
+import numpy as np
+import pytest
+from test_service import fleet_and_service
+
+from mpc_track.formation import Formation
+from mpc_track.services.mission import MissionSettings, write_mission_summary
+from mpc_track.services.scoring import record_from_run, report_run_directory
+
+FORMATION_NUMBERS = ("final_edge_error_max_m", "final_centroid_error_m", "min_separation_m")
+
+
+@pytest.mark.parametrize("n, service, expected", [
+    (4, {"radius_m": 50.0}, Formation.regular_polygon(4, 50.0)),
+    (6, {"radius_m": 40.0}, Formation.regular_polygon(6, 40.0)),
+    (6, {"formation": "sunflower", "spacing_m": 20.0}, Formation.sunflower(6, 20.0)),
+])
+async def test_run_and_report_score_the_formation_that_was_flown(tmp_path, n, service, expected):
+    boats = list(range(1, n + 1))
+    async with fleet_and_service(tmp_path, fleet={"boats": n}, service={"boats": boats, **service}) as (_, svc):
+        session = await asyncio.wait_for(svc.run(duration_s=60.0), 60.0)
+    run_log, truth_log = tmp_path / "run.jsonl", tmp_path / "truth.jsonl"
+    settings = MissionSettings(boats=n, duration_s=60.0, radius_m=service.get("radius_m", 50.0), out=str(tmp_path))
+    by_run = write_mission_summary(settings, run_log, truth_log, session.as_dict())["formation"]
+    by_report = report_run_directory(tmp_path)["formation"]
+    for name in FORMATION_NUMBERS:
+        assert by_report[name] == by_run[name], name
+    # independently: the last true positions against the formation the service was configured with
+    final = record_from_run(run_log, truth_log).boats[-1]
+    e = expected.edges
+    edge_error = np.abs(np.linalg.norm(final[e[:, 0]] - final[e[:, 1]], axis=1) - expected.distances)
+    assert by_run["final_edge_error_max_m"] == pytest.approx(edge_error.max(), rel=1e-12)
