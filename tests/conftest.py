@@ -10,6 +10,12 @@ ArduPilot Rover's own SITL firmware (the ``firmware`` fixture) is never shipped 
 project: it is found from ``$MPC_TRACK_ARDUROVER`` (a binary, or a folder holding ``ardurover``),
 else unpacked once per session from the prebuilt ``../shared/ardupilot/ardurover-sitl.tar.gz``
 beside the checkout; without either the tests that need it are skipped, saying so.
+
+Two tiers: the unit tier (``pytest -m "not integration"``: pure computation, about a minute on
+two cores, for the edit-test loop) and the integration tier, marked here by where the tests
+live: everything that starts processes or servers, opens sockets, drives a browser, builds
+wheels, runs notebooks, the firmware or real-time fleets (:data:`INTEGRATION`). The README's
+test command runs both.
 """
 
 import os
@@ -18,6 +24,27 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MPC_TRACK_NATIVE", "0")
+
+INTEGRATION = (
+    "ardupilot/", "conformance/", "notebooks/", "test_install.py", "test_docker.py",
+    "services/test_campaign.py", "services/test_campaign_scheduler.py", "services/test_cli.py",
+    "services/test_mavlink_link.py", "services/test_mavlink_peer.py", "services/test_mavlink_sitl.py",
+    "services/test_mavlink_wire.py", "services/test_mission.py", "services/test_scoring_formation.py",
+    "services/test_service.py", "services/test_service_process.py", "services/test_sitl_cli.py",
+    "services/test_sitl_failsafe.py", "services/test_sitl_fleet.py", "services/test_sitl_fuzz.py",
+    "services/test_sitl_mavproxy.py", "services/test_sitl_mavsdk.py", "services/test_sitl_signing.py",
+    "services/test_tag_sim.py", "services/test_web.py", "services/test_web_browser.py",
+)
+"""Test files and folders (below tests/) of the integration tier."""
+
+
+def pytest_collection_modifyitems(config, items):
+    root = Path(__file__).parent
+    for item in items:
+        where = Path(item.fspath).resolve().relative_to(root).as_posix()
+        if where.startswith(INTEGRATION):
+            item.add_marker(pytest.mark.integration)
+
 
 _PREBUILT = Path(__file__).resolve().parents[1].parent / "shared" / "ardupilot" / "ardurover-sitl.tar.gz"
 

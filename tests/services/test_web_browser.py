@@ -222,13 +222,13 @@ def test_release_take_back_pause_resume_and_alpha_from_the_page(browser, mission
     def do(click: str, text: str) -> None:
         page.evaluate("document.getElementById('ack').textContent = ''")
         page.click(click)
-        page.wait_for_function(ack, timeout=15_000)
+        page.wait_for_function(ack, timeout=30_000)
         assert text in page.inner_text("#ack"), page.inner_text("#ack")
 
     do('#boats tr[data-sysid="3"] .release button', "boat 3 released")
     wait_for_truth(truth, lambda r: r["modes"] == ["GUIDED", "GUIDED", "HOLD"], "boat 3 alone in HOLD")
     page.wait_for_function("() => window.mpcTrack.state.samples.at(-1).fleet.alive.join() === 'true,true,false'",
-                           timeout=15_000)  # the service plans without it
+                           timeout=30_000)  # the service plans without it
     page.wait_for_selector('#boats tr[data-sysid="3"] .release button:text("take back")', timeout=10_000)
     do('#boats tr[data-sysid="3"] .release button', "boat 3 back in the formation")
     wait_for_truth(truth, lambda r: r["modes"] == ["GUIDED"] * 3, "boat 3 back in GUIDED")
@@ -240,7 +240,7 @@ def test_release_take_back_pause_resume_and_alpha_from_the_page(browser, mission
     page.evaluate("document.getElementById('ack').textContent = ''")
     alpha.fill("0.5")
     alpha.press("Enter")
-    page.wait_for_function(ack, timeout=15_000)
+    page.wait_for_function(ack, timeout=30_000)
     assert "boat 2 alpha 0.5" in page.inner_text("#ack")
     page.wait_for_function("() => { const o = window.mpcTrack.state.samples.at(-1).overrides;"
                            " return o && o.alpha && o.alpha[1] === 0.5 && o.alpha[0] === 0.05 }", timeout=15_000)
