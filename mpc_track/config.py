@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,16 +27,30 @@ from mpc_track.mpc import MpcConfig, PredictivePlanner
 from mpc_track.planner import FormationPlanner, PlannerConfig
 from mpc_track.tracker import BatteryAlpha, Tracker
 
-__all__ = ["ESTIMATORS", "PLANNER_KINDS", "TrackerConfig", "build_tracker", "dataclass_from_dict",
-           "default_grouping"]
+__all__ = ["DEFAULT_ESTIMATOR", "ESTIMATORS", "EstimatorKind", "PLANNER_KINDS", "TrackerConfig",
+           "build_tracker", "dataclass_from_dict", "default_grouping"]
 
-#: "cascade": the TDOA cascade on the detections. "window": the sliding-window robust least
-#: squares on them (:mod:`mpc_track.estimation.window`). "external": an estimator the runtime
+@dataclass(frozen=True)
+class EstimatorKind:
+    """How a tracker gets its target estimator: ``build(config)`` makes it (None: the runtime
+    passes one in), and whether an update may ``block_loop`` — take tens of milliseconds, so a
+    service runs its steps in a worker thread instead of on its event loop."""
+
+    build: Callable[[TrackerConfig], TargetEstimator] | None
+    blocks_loop: bool
+
+
+#: "window": the sliding-window robust least squares on the detections
+#: (:mod:`mpc_track.estimation.window`; median 1.5 ms a ping, tens of ms when it tries other
+#: starts). "cascade": the TDOA cascade on them (≈ 1 ms). "external": an estimator the runtime
 #: supplies (the simulator's truth + noise); a replay feeds it the logged estimates.
-ESTIMATORS = ("cascade", "window", "external")
-#: the estimators :func:`build_tracker` builds itself
-_BUILT = {"cascade": lambda config: TdoaCascade(config.cascade),
-          "window": lambda config: WindowEstimator(config.window)}
+ESTIMATORS: dict[str, EstimatorKind] = {
+    "window": EstimatorKind(lambda config: WindowEstimator(config.window), blocks_loop=True),
+    "cascade": EstimatorKind(lambda config: TdoaCascade(config.cascade), blocks_loop=False),
+    "external": EstimatorKind(None, blocks_loop=False),
+}
+#: The estimator of every runtime unless one is asked for (docs/design-estimation.md says why).
+DEFAULT_ESTIMATOR = "window"
 #: "one-step": argmin V_tot (the paper, :class:`~mpc_track.planner.FormationPlanner`);
 #: "mpc": the receding horizon of :class:`~mpc_track.mpc.PredictivePlanner`.
 PLANNER_KINDS = ("one-step", "mpc")
@@ -61,8 +76,8 @@ class TrackerConfig:
         The planner's settings (α, solver, bounds, energy term, τ).
     guidance : Guidance
         Plan → waypoint and speed.
-    estimator : {"cascade", "window", "external"}
-        See :data:`ESTIMATORS`.
+    estimator : {"window", "cascade", "external"}
+        See :data:`ESTIMATORS` (default :data:`DEFAULT_ESTIMATOR`).
     cascade : CascadeConfig
         The TDOA cascade's settings (used when ``estimator == "cascade"``).
     window : WindowConfig
@@ -81,7 +96,7 @@ class TrackerConfig:
     formation: Formation
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     guidance: Guidance = field(default_factory=Guidance)
-    estimator: str = "cascade"
+    estimator: str = DEFAULT_ESTIMATOR
     cascade: CascadeConfig = field(default_factory=CascadeConfig)
     window: WindowConfig = field(default_factory=WindowConfig)
     grouping: GroupingParams | None = None
@@ -93,7 +108,7 @@ class TrackerConfig:
         if not isinstance(self.formation, Formation):
             raise ConfigError(f"formation must be a Formation, got {type(self.formation).__name__}")
         if self.estimator not in ESTIMATORS:
-            raise ConfigError(f"unknown estimator {self.estimator!r}; choose one of {ESTIMATORS}")
+            raise ConfigError(f"unknown estimator {self.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
         if self.planner_kind not in PLANNER_KINDS:
             raise ConfigError(f"unknown planner_kind {self.planner_kind!r}; choose one of {PLANNER_KINDS}")
         if self.battery_alpha is not None and not isinstance(self.battery_alpha, BatteryAlpha):
@@ -144,11 +159,12 @@ def build_tracker(config: TrackerConfig, estimator: TargetEstimator | None = Non
     "external" and refused otherwise (the cascade and the window estimator are built here)."""
     if not isinstance(config, TrackerConfig):
         raise ConfigError(f"config must be a TrackerConfig, got {type(config).__name__}")
-    if (estimator is None) != (config.estimator in _BUILT):
+    build = ESTIMATORS[config.estimator].build
+    if (estimator is None) != (build is not None):
         raise ConfigError("pass an estimator exactly when config.estimator is 'external' "
                           f"(it is {config.estimator!r})")
     if estimator is None:
-        estimator = _BUILT[config.estimator](config)
+        estimator = build(config)
     if config.planner_kind == "mpc":
         planner = PredictivePlanner(config.formation, config.planner, config.mpc)
     else:

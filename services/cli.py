@@ -30,6 +30,7 @@ from mpc_track.models.errors import MpcTrackError  # light: no numpy, no CasADi
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 SOLVERS = ("ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
+ESTIMATORS = ("window", "cascade", "truth")  # mirrors mpc_track.services.simulation.ESTIMATORS, the same way
 
 
 class UsageError(MpcTrackError, ValueError):
@@ -107,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
     sim.add_argument("--alpha", type=str, metavar="A[,A2,...]", help="movement weight(s) alpha >= 0, 1/s")
     sim.add_argument("--radius", type=float, metavar="M", help="formation radius r, metres")
-    sim.add_argument("--estimator", choices=("cascade", "window", "truth"), default="window",
+    sim.add_argument("--estimator", choices=ESTIMATORS, default=ESTIMATORS[0],
                      help="target estimator: the sliding-window robust least squares (window, default), "
                      "the TDOA cascade or truth + 2 m noise")
     sim.add_argument("--wire", action="store_true",

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc_track.config import build_tracker
+from mpc_track.config import ESTIMATORS, build_tracker
 from mpc_track.models.errors import MpcTrackError
 from mpc_track.models.vessel import DUCKLING
 from mpc_track.sampling import Sample, Sampler
@@ -152,7 +152,7 @@ class TrackingService:
         self.config = config
         self.tracker_config = config.tracker_config()
         self.tracker = build_tracker(self.tracker_config)
-        self._slow_estimator = self.tracker_config.estimator == "window"
+        self._slow_estimator = ESTIMATORS[self.tracker_config.estimator].blocks_loop
         self.sampler: Sampler | None = None
         self.summary = ServiceSummary()
         self._status = status or (lambda line: None)

@@ -37,7 +37,7 @@ import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
-from mpc_track.config import PLANNER_KINDS, TrackerConfig, dataclass_from_dict, default_grouping
+from mpc_track.config import DEFAULT_ESTIMATOR, PLANNER_KINDS, TrackerConfig, dataclass_from_dict, default_grouping
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import CascadeConfig, WindowConfig
 from mpc_track.formation import Formation
@@ -204,7 +204,7 @@ class ServiceConfig:
     out: str = "out/serve"
     startup_timeout_s: float = 60.0
     position_rate_hz: float = 5.0
-    estimator: str = "window"
+    estimator: str = DEFAULT_ESTIMATOR
     sound_speed_mps: float = 1500.0
     toa_sigma_s: float = 1e-3
     receiver_position_sigma_m: float = 1.0

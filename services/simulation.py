@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpc_track.config import TrackerConfig, build_tracker
+from mpc_track.config import DEFAULT_ESTIMATOR, TrackerConfig, build_tracker
+from mpc_track.config import ESTIMATORS as TRACKER_ESTIMATORS
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import CascadeConfig, Estimate
 from mpc_track.estimation.window import WindowConfig
@@ -35,7 +36,8 @@ from mpc_track.services.scenarios import Scenario
 from mpc_track.services.tbr_emitter import format_tbr_line
 from mpc_track.tracker import BatteryAlpha, Commands, FleetState
 
-ESTIMATORS = ("cascade", "window", "truth")
+#: the tracker's own estimators, and "truth": the true position plus noise (as "external")
+ESTIMATORS = (*(name for name in TRACKER_ESTIMATORS if name != "external"), "truth")
 # Lännerstasundet, Stockholm, where the paper's experiments ran (§VI)
 MISSION_ORIGIN = MissionOrigin(59.32, 18.25)
 _WIRE_EPOCH_UNIX_S = 1_780_000_000  # simulated t = 0 on the receivers' clocks
@@ -93,7 +95,7 @@ class SimulationConfig:
     solver: str = "ipopt"
     physics_dt_s: float = 0.25
     record_dt_s: float = 1.0
-    estimator: str = "window"
+    estimator: str = DEFAULT_ESTIMATOR
     wire: bool = False
     estimator_sigma_m: float = 2.0
     gps_sigma_m: float = 1.0  # per axis, on the positions the boats report to the tracker

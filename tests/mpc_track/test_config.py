@@ -20,7 +20,7 @@ def config():
         formation=Formation.regular_polygon(4, 30.0),
         planner=PlannerConfig(alpha=(0.05, 0.1, 0.2, 1.0), solver="sqp", max_step_m=12.0, tau_s=6.0),
         guidance=Guidance(tau_s=6.0, max_speed_mps=1.5, hold_radius_m=3.0),
-        cascade=CascadeConfig(sound_speed_mps=1485.0, toa_sigma_s=2e-3),
+        estimator="cascade", cascade=CascadeConfig(sound_speed_mps=1485.0, toa_sigma_s=2e-3),
     )
 
 
@@ -91,3 +91,15 @@ def test_the_predictive_planner_and_the_battery_rule_round_trip_and_build():
     assert tracker.battery_alpha == original.battery_alpha
     with pytest.raises(ConfigError, match="unknown planner_kind"):
         replace(original, planner_kind="lookahead")
+
+
+def test_the_command_line_offers_the_estimators_and_solvers_there_are():
+    """The CLI repeats the names to import light; this holds it to the real lists."""
+    from mpc_track import config as tracker_config
+    from mpc_track.planner import SOLVERS
+    from mpc_track.services import cli, simulation
+
+    assert cli.SOLVERS == SOLVERS
+    assert set(cli.ESTIMATORS) == set(simulation.ESTIMATORS)
+    assert cli.ESTIMATORS[0] == tracker_config.DEFAULT_ESTIMATOR
+    assert set(simulation.ESTIMATORS) - {"truth"} == set(tracker_config.ESTIMATORS) - {"external"}
