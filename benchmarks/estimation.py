@@ -41,10 +41,7 @@ Estimators (``--estimators``, default all three): ``cascade`` (:class:`TdoaCasca
 the simulated tag does), on the same seeds (so the same paths and noise).
 
 Time: the wall time of ``update`` for each three-receiver ping (input checks, grouping, the
-whole estimator and the output included); **goal: median ≤ 1 ms**. The window's CasADi
-functions run as native code (:mod:`mpc_track.estimation.native`), compiled or loaded from the
-cache before anything is timed (the report's "native code"); ``--no-native`` times them in
-CasADi's virtual machine, as where no C compiler is installed. The estimators are fed
+whole estimator and the output included); **goal: median ≤ 1 ms**. The estimators are fed
 each ping in turn, the order rotating, so the ratios between them hold even when the
 machine's speed drifts during a run (on the 2-core CI machine it drifts by ±30 % between runs
 minutes apart). Beside it, on the same pings, the medians of ``group_pings`` alone and of the closed-form fix alone
@@ -70,10 +67,8 @@ from tqdm import tqdm
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import CascadeConfig, TdoaCascade, group_pings, posterior_crlb, tdoa_fix_candidates
 from mpc_track.estimation.crlb import fisher_information, invert_information
-from mpc_track.estimation.native import NativeCache, native_cache, set_native_cache
 from mpc_track.estimation.state import constant_velocity_model
 from mpc_track.estimation.window import WindowConfig, WindowEstimator
-from mpc_track.estimation.window_residuals import prepare_native
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.models.target import CorrelatedRandomWalk, paper_target_path
 
@@ -328,20 +323,6 @@ def goals(rows, times):
     return out
 
 
-def _prepare_native(enabled: bool) -> str:
-    """Compile (or load from the cache) the window's native code before anything is timed, or
-    turn it off; what was done, for the report."""
-    if not enabled:
-        set_native_cache(NativeCache(enabled=False))
-        return "off (--no-native)"
-    cache = native_cache()
-    if cache.disabled:
-        return f"off ({cache.disabled})"
-    started = time.perf_counter()
-    ready = prepare_native(WindowConfig().window_pings, (2, 3), WindowConfig().motion_loss)
-    return f"{ready} functions ({cache.compiled} compiled, {time.perf_counter() - started:.0f} s)"
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=int, default=None, help="runs per scenario (default 40; 10 with --quick)")
@@ -352,8 +333,6 @@ def main(argv=None) -> int:
     parser.add_argument("--estimators", default=",".join(ESTIMATORS), help=f"comma-separated of {sorted(ESTIMATORS)}")
     parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the numbers as JSON")
     parser.add_argument("--no-progress", action="store_true", help="hide the tqdm bars")
-    parser.add_argument("--no-native", action="store_true",
-                        help="the window's CasADi functions in CasADi's virtual machine, not compiled")
     args = parser.parse_args(argv)
     runs = args.runs if args.runs is not None else (10 if args.quick else 40)
     pings = args.pings if args.pings is not None else (60 if args.quick else 90)
@@ -364,7 +343,6 @@ def main(argv=None) -> int:
         parser.error(f"need --runs >= 1, --pings > {WARMUP_PINGS}, scenarios among {SCENARIOS} and "
                      f"estimators among {sorted(ESTIMATORS)}")
 
-    native_code = _prepare_native(not args.no_native)
     started = time.perf_counter()
     rows, times_s = run(kinds, runs, pings, args.seed, progress=not args.no_progress, estimators=estimators)
     elapsed = time.perf_counter() - started
@@ -377,7 +355,7 @@ def main(argv=None) -> int:
     for g in results:
         print(f"  {'PASS' if g['pass'] else 'MISS'}  {g['goal']:<52} {g['value']}")
     env = {"python": platform.python_version(), "numpy": np.__version__, "machine": platform.machine(),
-           "cpus": os.cpu_count(), "native code": native_code}
+           "cpus": os.cpu_count()}
     print(f"\n{runs} runs x {pings} pings per scenario (first {WARMUP_PINGS} left out), seed {args.seed}, "
           f"{elapsed:.0f} s; " + ", ".join(f"{k} {v}" for k, v in env.items()))
     if args.json:

@@ -12,11 +12,8 @@
 #
 # Written without a Docker engine at hand (the development machines have none): hadolint checks
 # it in the tests (tests/test_docker.py), but it has not been built here. Every dependency ships
-# manylinux wheels except filterpy, a pure-Python sdist, so no compiler is needed. The image has
-# none at run time either: the window estimator's native code (mpc_track/estimation/native.py)
-# is then off, and its CasADi functions run in CasADi's virtual machine, with the same results
-# and some 1.3x the time per ping. An image derived with gcc (and MPC_TRACK_CACHE_DIR on a
-# volume) turns it on.
+# manylinux wheels except filterpy, a pure-Python sdist, so no compiler is needed, at build time or
+# at run time.
 
 ARG PYTHON_VERSION=3.11
 

@@ -1,11 +1,5 @@
 """Test-wide settings.
 
-Native code for the CasADi functions (:mod:`mpc_track.estimation.native`) is off unless a test
-turns it on: its background compiler would compete for the CPU with the tests that run real
-time (the fleet, the service), and the code it replaces gives the same results to the bit,
-which ``tests/mpc_track/test_native.py`` checks. ``MPC_TRACK_NATIVE=1 pytest`` runs everything
-with it.
-
 ArduPilot Rover's own SITL firmware (the ``firmware`` fixture) is never shipped with the
 project: it is found from ``$MPC_TRACK_ARDUROVER`` (a binary, or a folder holding ``ardurover``),
 else unpacked once per session from the prebuilt ``../shared/ardupilot/ardurover-sitl.tar.gz``
@@ -22,8 +16,6 @@ import os
 from pathlib import Path
 
 import pytest
-
-os.environ.setdefault("MPC_TRACK_NATIVE", "0")
 
 INTEGRATION = (
     "ardupilot/", "conformance/", "notebooks/", "test_install.py", "test_docker.py",

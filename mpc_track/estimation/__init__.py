@@ -9,7 +9,7 @@ Kalman update), :mod:`.tdoa` (model and fix), :mod:`.crlb` (bounds), :mod:`.grou
 of a ping that fails the gate), :mod:`.confirmation` (a track from recent fixes),
 :mod:`.config` and :mod:`.cascade`; and the sliding-window robust estimator :mod:`.window`
 (its residuals :mod:`.window_residuals`, its warm solves' compiled Levenberg–Marquardt
-:mod:`.levenberg`, the native code of its CasADi functions :mod:`.native`).
+:mod:`.levenberg`).
 This file only re-exports; no module of the package
 imports it.
 """

@@ -27,12 +27,6 @@ JᵀJ and CasADi's LDLᵀ (in numpy: a dense 90 × 50 product, a Cholesky and a 
 solves, 0.2 ms a ping). A warm solve's last trial is evaluated by it (most often it is the
 solution).
 
-Native code. Each shape's buffers start in CasADi's virtual machine and move to the residual
-function's native code once :mod:`~mpc_track.estimation.native` has it (compiled in the
-background, or loaded from its disk cache; :func:`prepare_native` does it at once): the step
-and the posterior are rebuilt around it, with the same results to the bit. The residual call
-goes 42 → 4.4 µs, the step 57 → 23 µs.
-
 The numpy functions :func:`~mpc_track.estimation.window.late_mixture`,
 :func:`~mpc_track.estimation.window.manoeuvre_mixture` and
 :func:`~mpc_track.estimation.window.huber` state the same transforms and are the reference the
@@ -49,9 +43,8 @@ import casadi as ca
 import numpy as np
 
 from mpc_track.estimation.levenberg import compiled_step
-from mpc_track.estimation.native import native_cache
 
-__all__ = ["RIDGE", "Posterior", "ResidualEvaluator", "pack_parameters", "posterior_function", "prepare_native",
+__all__ = ["RIDGE", "Posterior", "ResidualEvaluator", "pack_parameters", "posterior_function",
            "residual_function", "step_function"]
 
 _STATE = 5
@@ -170,7 +163,7 @@ def posterior_function(K: int, R: int, motion_loss: str) -> ca.Function:
 
 def posterior(residuals: ca.Function, K: int, R: int) -> ca.Function:
     """What the window needs at a solution, beside the outputs of ``residuals`` (a
-    :func:`residual_function` of ``K`` pings padded to ``R`` arrivals, or its native code), in
+    :func:`residual_function` of ``K`` pings padded to ``R`` arrivals), in
     one call: ``(z, p) -> (psi, jac, a, u, tail_covariance, leverage, arrival_information,
     arrival_step, arrival_constant)``.
 
@@ -220,16 +213,6 @@ def posterior(residuals: ca.Function, K: int, R: int) -> ca.Function:
                         ca.densify(arrival_step), arrival_constant],
                        ["z", "p"], [*names, "tail_covariance", "leverage", "arrival_information", "arrival_step",
                                     "arrival_constant"])
-
-
-def prepare_native(window_pings: int, receivers: tuple[int, ...], motion_loss: str) -> int:
-    """Load or compile now (not in the background) the native code of the residual functions of
-    every window of 1 to ``window_pings`` pings padded to R of ``receivers`` arrivals, for
-    ``motion_loss``: what a benchmark does before it times, a deployment before its mission.
-    The number of functions ready (0 where native code is off: :mod:`~mpc_track.estimation.native`)."""
-    cache = native_cache()
-    return sum(cache.get(residual_function(K, R, motion_loss), wait=True) is not None
-               for K in range(1, window_pings + 1) for R in receivers)
 
 
 def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: np.ndarray, n: np.ndarray,
@@ -287,7 +270,7 @@ class _ShapeBuffers:
     Levenberg–Marquardt step's (:func:`~mpc_track.estimation.levenberg.compiled_step`) and its
     posterior's, which share their argument and result arrays (z, p, ψ, the Jacobian's nonzeros,
     a, u; then the step's damping, scale, cost, step, predicted reduction and new scale, and the
-    posterior's own), in the virtual machine until ``upgrade`` finds native code; the row and column of
+    posterior's own); the row and column of
     each nonzero; the evaluator whose parameters p holds and the point the results are at; and
     where the nonzeros go for each pattern of kept rows."""
 
@@ -301,8 +284,7 @@ class _ShapeBuffers:
         post = posterior_function(K, R, motion_loss)
         self.posterior_arrays = tuple(np.zeros(post.nnz_out(i)) for i in range(len(results), post.n_out()))
         self.tail = post.size1_out(len(results))  # tail_covariance's side
-        self._function, self.shape = function, (K, R)
-        self.native = False
+        self.shape = (K, R)
         self._bind_all(function, step_function(K, R, motion_loss), post)
         self._columns = n
         self._pattern = tuple(np.array(i, dtype=np.intp) for i in function.sparsity_out(1).get_triplet())
@@ -316,17 +298,6 @@ class _ShapeBuffers:
         self._step_buffer, self.step_trigger = _bind(step, arguments + self.step_arrays[:2],
                                                      results + self.step_arrays[2:])
         self._posterior_buffer, self.posterior_trigger = _bind(post, arguments, results + self.posterior_arrays)
-
-    def upgrade(self) -> None:
-        """Evaluate by the native code of the residual function once it is ready
-        (:mod:`~mpc_track.estimation.native`; the same results to the bit, the residual function
-        ten times faster, the step two and a half)."""
-        native = native_cache().get(self._function)
-        if native is None:
-            return
-        K, R = self.shape
-        self._bind_all(native, compiled_step(native), posterior(native, K, R))
-        self.native, self.at = True, None
 
     def scatter(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(source, target): the nonzeros in ``rows`` and their flat indices in the (len(rows),
@@ -371,8 +342,6 @@ class ResidualEvaluator:
         if key not in cache:
             cache[key] = _ShapeBuffers(K, R, motion_loss)
         self._shared = shared = cache[key]
-        if not shared.native:
-            shared.upgrade()
         self._z, self._p, self._psi, self._nonzeros, self._a, self._u = shared.arrays
         self._parameters = np.ascontiguousarray(parameters, float)
         if self._parameters.shape != self._p.shape:
