@@ -1,6 +1,6 @@
 """When a sample starts: when a ping's detections are complete, or τ after the last sample.
 
-DESIGN "Time and sampling": sample N starts when a ping has been heard — its detections are
+Sample N starts when a ping has been heard — its detections are
 complete when every receiver has reported it or when the longest baseline's travel time plus a
 margin has passed since its first arrival (:class:`~mpc_track.estimation.grouping.PingGrouper`)
 — or, if the target is silent, a period τ plus that same grouping horizon after the last

@@ -196,7 +196,7 @@ def through_the_wire(detection, origin: MissionOrigin = MISSION_ORIGIN):
     """Send a detection as a ``$TBR`` line and read it back, as the service would receive it.
 
     Four decimals of arc-minutes (0.19 m) keep the wire's quantisation well below the GPS
-    noise; the DESIGN example's three (1.9 m) would add ~0.5 m RMS.
+    noise; three decimals (1.9 m) would add ~0.5 m RMS.
     """
     line = format_tbr_line(detection, origin, serial=detection.receiver_id + 1, epoch_unix_s=_WIRE_EPOCH_UNIX_S,
                            minute_decimals=4)

@@ -48,7 +48,7 @@ def _plain(x: float, decimals: int = 6) -> str:
 def _nmea_angle(value_deg: float, is_lat: bool, decimals: int, pad: bool) -> tuple[str, str]:
     """Signed degrees → ("ddmm.mmm" or "dddmm.mmm", hemisphere letter); ``pad`` writes the
     degrees with their full NMEA width (2 or 3 digits, "01131.161"), else without leading
-    zeros ("1131.161", as in DESIGN.md's example)."""
+    zeros ("1131.161", as the KTH forwarder writes them)."""
     scale = 10**decimals
     # Work in integer units of 10^-d arc-minute so rounding can carry into the degrees.
     units = round(abs(value_deg) * 60 * scale)
@@ -92,7 +92,7 @@ def format_tbr_record(tbr: TbrDetection, *, minute_decimals: int = 3,
         Decimals of the arc-minutes of a variant-1 position, 1..8 (3: 1.85 m, 4: 0.19 m).
     pad_degrees : bool
         Write variant-1 degrees with leading zeros to NMEA's fixed width ("01131.161");
-        False (the default) writes them as DESIGN.md's forwarder example does ("1131.161").
+        False (the default) writes them as the KTH forwarder does ("1131.161").
         The parser takes both.
     degree_decimals : int
         Decimals of the degrees of a variant-2 position, 1..8.

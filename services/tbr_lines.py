@@ -1,6 +1,6 @@
 """Parse Thelma Biotel TBR 700 RT receiver lines: the line shapes, their fields and ranges.
 
-The line shapes accepted (DESIGN.md, "Wire formats → Receivers", and what the devices send):
+The line shapes accepted (docs/wire-formats.md, and what the devices send):
 
 1. the KTH forwarder's line with the receiver's GPS fix and an NMEA XOR checksum, optionally
    with one trailing empty field (the ducklings' forwarder; the checksum covers that comma)::
