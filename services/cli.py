@@ -314,13 +314,12 @@ def _demo(args) -> int:
 
 
 def _simulate(args) -> int:
-    import json
     from pathlib import Path
 
     from tqdm import tqdm
 
-    from mpc_track.services import report, runlog, scenarios, simulation
-    from mpc_track.services.scoring import write_truth_log
+    from mpc_track.services import runlog, scenarios, simulation
+    from mpc_track.services.scoring import write_run_directory
 
     if args.list:
         for name, scenario in scenarios.SCENARIOS.items():
@@ -346,9 +345,7 @@ def _simulate(args) -> int:
             tqdm(total=scenario.duration_s, unit="s", disable=args.no_progress, desc=scenario.name) as bar:
         record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n), log=log)
     summary = simulation.summarize(scenario, config, record)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plots = report.write_plots(record, scenario, out, summary)
-    write_truth_log(record, out / "truth.jsonl")
+    plots = write_run_directory(out, summary, record, scenario, truth=True)
     err, form = summary["estimation_error_m"], summary["formation"]
     print(f"{scenario.name}: {scenario.duration_s:.0f} s simulated in {record.cpu_s:.2f} s CPU; "
           f"estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m "

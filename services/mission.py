@@ -10,7 +10,6 @@ truth log into the same ``summary.json`` and plots as ``mpc-track simulate``.
 from __future__ import annotations
 
 import asyncio
-import json
 import os
 import signal
 import socket
@@ -20,9 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mpc_track.errors import ConfigError
-from mpc_track.services import report
 from mpc_track.services.scenarios import Scenario
-from mpc_track.services.scoring import flown_formation, record_from_run
+from mpc_track.services.scoring import flown_formation, record_from_run, write_run_directory
 from mpc_track.services.service import TrackingService
 from mpc_track.services.service_config import ServiceConfig, load_service_config
 from mpc_track.services.simulation import SimulationConfig, summarize
@@ -151,8 +149,9 @@ async def run_mission(settings: MissionSettings, status=print, http=None) -> dic
 
 
 def write_mission_summary(settings: MissionSettings, run_log: Path, truth_log: Path, session: dict,
-                          estimator=None) -> dict:
-    """Score ``run_log`` against ``truth_log``; write summary.json and the plots beside them."""
+                          estimator=None, extra: dict | None = None) -> dict:
+    """Score ``run_log`` against ``truth_log``; write summary.json (with ``extra``'s parts) and the
+    plots beside them."""
     record = record_from_run(run_log, truth_log)
     record.estimator = getattr(estimator, "counters", {})
     formation, alpha, tau_s = flown_formation(run_log)
@@ -163,7 +162,6 @@ def write_mission_summary(settings: MissionSettings, run_log: Path, truth_log: P
     summary["scenario"].update({"runtime": "run", "speedup": settings.speedup, "target": settings.target,
                                 "fleet": settings.fleet})
     summary["service"] = session
-    out = run_log.parent
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    report.write_plots(record, scenario, out, summary)
+    summary.update(extra or {})
+    write_run_directory(run_log.parent, summary, record, scenario)
     return summary

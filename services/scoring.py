@@ -21,7 +21,7 @@ from mpc_track.services.runlog import RunLogError, read_json_lines, read_run_log
 from mpc_track.services.simulation import Record
 
 __all__ = ["final_scale", "flown_formation", "read_truth_log", "record_from_run", "reframe", "report_run_directory",
-           "write_truth_log"]
+           "write_run_directory", "write_truth_log"]
 
 
 def read_truth_log(path: str | Path) -> tuple[dict, list[dict]]:
@@ -129,10 +129,25 @@ def write_truth_log(record: Record, path: str | Path, epoch_unix_s: int = 0) -> 
                                   "battery_wh": record.battery_wh[k].tolist()}) + "\n")
 
 
+def write_run_directory(directory: str | Path, summary: dict, record: Record, scenario, *,
+                        truth: bool = False) -> list[Path]:
+    """The one writer of a run directory's results, for every runtime: ``summary.json`` and the
+    plots (and, for an in-process run, whose truth is its record, ``truth.jsonl``); returns the
+    plots' paths."""
+    from mpc_track.services import report
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "summary.json").write_text(json.dumps(summary, indent=2))
+    plots = report.write_plots(record, scenario, directory, summary)
+    if truth:
+        write_truth_log(record, directory / "truth.jsonl")
+    return plots
+
+
 def report_run_directory(directory: str | Path) -> dict:
     """summary.json and the plots of a run directory (``run.jsonl`` + ``truth.jsonl``), from
     ``mpc-track run`` or ``simulate``; returns the summary."""
-    from mpc_track.services import report
     from mpc_track.services.scenarios import Scenario
     from mpc_track.services.simulation import SimulationConfig, summarize
 
@@ -151,6 +166,5 @@ def report_run_directory(directory: str | Path) -> dict:
     summary = summarize(scenario, SimulationConfig(seed=int(facts.get("seed", 0)), solver=planner["solver"]), record,
                         formation)
     summary["scenario"]["runtime"] = facts.get("runtime")
-    (directory / "summary.json").write_text(json.dumps(summary, indent=2))
-    report.write_plots(record, scenario, directory, summary)
+    write_run_directory(directory, summary, record, scenario)
     return summary

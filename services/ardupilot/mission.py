@@ -13,7 +13,6 @@ and the firmware's own speed (VFR_HUD) against the planned one.
 from __future__ import annotations
 
 import asyncio
-import json
 import signal
 import sys
 from pathlib import Path
@@ -120,15 +119,10 @@ async def run_ardupilot_mission(settings: MissionSettings, status=print, http=No
     finally:
         crashed = fleet.crashed()
         await asyncio.to_thread(fleet.stop)
-    summary = write_mission_summary(settings, Path(service.summary.files["run"]), out / "truth.jsonl",
-                                    session.as_dict(), service.tracker.estimator)
     tlog = service.summary.files["tlog"]
-    answers = command_answers(tlog)
-    summary["ardupilot"] = {
-        "firmware": str(firmware.binary),
-        "crashed": crashed,
-        "movement_commands": movement_refusals(answers),
-        "speed_tracking": speed_tracking(tlog),
-    }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    ardupilot = {"firmware": str(firmware.binary), "crashed": crashed,
+                 "movement_commands": movement_refusals(command_answers(tlog)),
+                 "speed_tracking": speed_tracking(tlog)}
+    summary = write_mission_summary(settings, Path(service.summary.files["run"]), out / "truth.jsonl",
+                                    session.as_dict(), service.tracker.estimator, extra={"ardupilot": ardupilot})
     return summary

@@ -8,13 +8,11 @@ it from the installed package.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import socket
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
@@ -111,12 +109,9 @@ def run_one(spec: RunSpec, run_dir: str | None = None) -> dict:
     record = simulate(scenario, config)
     summary = summarize(scenario, config, record)
     if run_dir is not None:
-        from mpc_track.services.report import write_plots
+        from mpc_track.services.scoring import write_run_directory
 
-        path = Path(run_dir)
-        path.mkdir(parents=True, exist_ok=True)
-        (path / "summary.json").write_text(json.dumps(summary, indent=2))
-        write_plots(record, scenario, path)
+        write_run_directory(run_dir, summary, record, scenario)
     events = summary.pop("events", [])
     row = {"run_id": spec.run_id, "status": "ok", "scenario": spec.scenario, **spec.values,
            **flatten(summary), "events.count": len(events),
