@@ -105,7 +105,6 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--list", action="store_true", help="list the scenarios and exit")
     sim.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
     sim.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
-    sim.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
     sim.add_argument("--alpha", type=str, metavar="A[,A2,...]", help="movement weight(s) alpha >= 0, 1/s")
     sim.add_argument("--radius", type=float, metavar="M", help="formation radius r, metres")
     sim.add_argument("--estimator", choices=ESTIMATORS, default=ESTIMATORS[0],
@@ -113,15 +112,11 @@ def build_parser() -> argparse.ArgumentParser:
                      "the TDOA cascade or truth + 2 m noise")
     sim.add_argument("--wire", action="store_true",
                      help="pass every detection through a $TBR line (emit, parse, convert back)")
-    sim.add_argument("--guidance", choices=("paper", "cruise"), default="paper",
-                     help="paper: waypoint = plan (default); cruise: waypoint beyond the arrival radius, "
-                     "target velocity fed forward")
+    _plan_arguments(sim)
     sim.add_argument("--correction-time", type=float, metavar="S",
                      help="cruise: spread each correction over S seconds (default tau: the plain cruise)")
     sim.add_argument("--integral-time", type=float, metavar="S",
                      help="cruise: integral time of the correction, s (default: no integral)")
-    sim.add_argument("--planner", choices=("one-step", "mpc"), default="one-step",
-                     help="one-step argmin V_tot (default) or the predictive, energy-aware MPC")
     sim.add_argument("--battery-alpha", action="store_true", help="raise alpha of boats low on battery (tracker rule)")
     sim.add_argument("--out", default="out/simulate", metavar="DIR", help="output directory (default out/simulate)")
     sim.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -179,11 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="simulated seconds per wall second (default 20)")
     run.add_argument("--seed", type=int, default=0, help="seed of the simulated fleet (default 0)")
     run.add_argument("--radius", type=float, default=50.0, metavar="M", help="formation radius r, m (default 50)")
-    run.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
-    run.add_argument("--guidance", choices=("paper", "cruise"), default="paper",
-                     help="paper: waypoint = plan; cruise: no sprint-and-stop (default paper)")
-    run.add_argument("--planner", choices=("one-step", "mpc"), default="one-step",
-                     help="one-step argmin V_tot (the paper's) or the predictive energy-aware planner")
+    _plan_arguments(run)
     run.add_argument("--target", choices=("paper-path", "fish", "stationary"), default="paper-path",
                      help="the tag's motion (default paper-path)")
     run.add_argument("--out", default="out/run", metavar="DIR", help="run directory (default out/run)")
@@ -269,6 +260,16 @@ def build_parser() -> argparse.ArgumentParser:
     _http_arguments(view, disable=False)
     view.set_defaults(handler=_view)
     return parser
+
+
+def _plan_arguments(parser: argparse.ArgumentParser) -> None:
+    """The planner's backend, its kind and the guidance: one declaration for simulate and run."""
+    parser.add_argument("--solver", choices=SOLVERS, default=SOLVERS[0], help=f"planner backend (default {SOLVERS[0]})")
+    parser.add_argument("--planner", choices=("one-step", "mpc"), default="one-step",
+                        help="one-step argmin V_tot (the paper's, default) or the predictive, energy-aware MPC")
+    parser.add_argument("--guidance", choices=("paper", "cruise"), default="paper",
+                        help="paper: waypoint = plan (default); cruise: waypoint beyond the arrival radius, "
+                        "target velocity fed forward (no sprint-and-stop)")
 
 
 def _http_arguments(parser: argparse.ArgumentParser, disable: bool = True) -> None:
