@@ -1,244 +1,36 @@
-"""A sliding-window robust least-squares estimator of the tag from its times of arrival
-(issue 11; in the spirit of YAPS, Baktoft et al. 2017, but online over the last K pings).
+"""A sliding-window robust least-squares estimator of the tag from its times of arrival (in the
+spirit of YAPS, Baktoft et al. 2017, but online over the last K pings).
 
-Why a window. With three receivers one ping gives two range differences for two position
-unknowns: no redundancy, so a late (multipath) arrival cannot be seen in its own ping. It
-can be seen from the pings around it, through the target's motion. The estimator therefore
-re-solves, at every ping, one robust least-squares problem over the last K pings, so that
-whether an arrival was late is decided again as later pings come in — not once, ping by
-ping, as the cascade's gates do (:mod:`~mpc_track.estimation.cascade`).
+Why a window: with three receivers one ping gives two range differences for two position
+unknowns, so a late (multipath) arrival cannot be seen in its own ping — only from the pings
+around it, through the target's motion. At every ping the estimator re-solves one robust
+least-squares problem over the last K pings, so whether an arrival was late is decided again
+as later pings come in (not once per ping, as the cascade's gates do).
 
-Unknowns. Per kept ping k = 0 … K−1 (oldest first): position x_k (2,) m, velocity v_k (2,)
-m/s and the emission time as a range, e_k = c (t_k − τ_k) m, where τ_k is the ping's
-earliest time of arrival (so e_k ≈ −ρ of the nearest receiver, a small number). Stacked:
-z = (x_0, v_0, e_0, …, x_{K−1}, v_{K−1}, e_{K−1}), shape (5K,).
+Unknowns, per kept ping k (oldest first): position x_k (2,) m, velocity v_k (2,) m/s and the
+emission time as a range e_k = c (t_k − τ_k) m; z = (x_0, v_0, e_0, …) of shape (5K,).
 
-Residuals (all dimensionless, r ~ N(0, 1) under the model):
+Residuals, each N(0, 1) under the model:
 
-* arrival j of ping k at receiver s_kj (2,) with tag depth h_k = z_T − z_R::
+* arrivals a_kj = (c (toa_kj − τ_k) − e_k − ρ(x_k, s_kj, h_k)) / σ, through the negative
+  log-likelihood of a **late-only** mixture (direct N(0, 1), late uniform over [0, w]): C¹, ≈ a²
+  for small a, flat for a late arrival, which then loses all pull and is flagged;
+* the motion between pings, whitened by the constant-velocity model's F and Q, through a two-q
+  mixture (steady swimming or a manoeuvre);
+* with a stable burst interval, the emissions tied together by it; a prior on the oldest state
+  from the pings that left the window (their arrival cost, a Schur complement).
 
-      a_kj = (c (toa_kj − τ_k) − e_k − ρ(x_k, s_kj, h_k)) / σ,
-      ρ = √(|x_k − s_kj|² + h_k²),  σ² = (c σ_t)² + σ_p²   (m²)
+Each ping: a warm Levenberg–Marquardt solve from the last solution (one CasADi call per step,
+:mod:`~mpc_track.estimation.levenberg`), then, when the fit is poor or ambiguous, searches from
+other starts (the other root of the newest fix, a turn, late arrivals) with scipy's MINPACK.
+The alternatives found are kept as hypotheses and weighed by their evidence (cost + ln det of
+the Gauss–Newton information, Laplace's −2 ln posterior mass); the estimate is the newest state
+of the best, with a covariance that covers the competitive ones.
 
-  positive: the arrival is later than the direct path. Multipath is **late only**, so its
-  cost is the negative log-likelihood of a late-only mixture: a direct arrival N(0, 1) with
-  probability 1 − p, a late one uniform over [0, w] with w = c·``multipath_max_delay_s``/σ
-  with probability p::
-
-      ρ_M(a) = a²                                   (a ≤ 0: nothing arrives early)
-      ρ_M(a) = 2 ln((1 + ε) / (exp(−a²/2) + ε))     (a > 0),   ε = p √(2π) / ((1 − p) w)
-
-  ρ_M is C¹ at 0, ≈ a² for small a and saturates at 2 ln((1 + ε)/ε) for a late one: its
-  gradient ρ_M'(a) = 2a·π(a), π(a) = exp(−a²/2)/(exp(−a²/2) + ε) the posterior probability
-  that the arrival is direct, vanishes — a late arrival loses all pull (the estimate does
-  not move), and it is *flagged* where π(a) < ½, i.e. a > √(2 ln(1/ε)) (≈ 3.5 σ). p is the
-  configured ``multipath_probability`` until the run shows more: then the posterior mean of
-  a Beta prior worth 30 arrivals at it, given the arrivals flagged late when their ping left
-  the window (at most 0.3, never below the configured p). And w is learned from the delays
-  of those arrivals (below, "Late delays"). Because e_k
-  is free, the asymmetry is what tells "one receiver late" (one large positive residual,
-  cheap) from "the others early" (large negative ones, quadratic);
-* the motion between consecutive pings, the white-acceleration constant-velocity model of
-  :func:`~mpc_track.estimation.state.constant_velocity_model` (F, Q over Δt_k = t_{k+1} − t_k,
-  q = ``process_noise_psd`` m²/s³)::
-
-      m_k = L_k⁻¹ ((x_{k+1}, v_{k+1}) − F_k (x_k, v_k)),   Q_k = L_k L_kᵀ   (4,)
-
-  through the negative log-likelihood of a two-q mixture (:func:`manoeuvre_mixture`): the
-  step is quiet, N(0, I), with probability 1 − p_m, or a manoeuvre, N(0, λI), λ = q_m/q
-  (``maneuver_psd``/``process_noise_psd``), with probability p_m (an interacting-multiple-model
-  prior decided over the window): a burst or a turn of the fish is a motion residual paid at
-  the manoeuvre's price, not a set of arrivals thrown away (or, ``motion_loss="huber"``,
-  Huber's loss on each component);
-* a speed limit, per ping: (|v_k| − v_max)⁺ / σ_v (v_max = ``max_speed_mps``,
-  σ_v = ``speed_limit_sigma_mps``), so multipath cannot bend the track into an impossible speed;
-* the arrival cost of the oldest state, R_0 ((x_0, v_0) − μ_0) (4,): what the pings already
-  dropped from the window said about it (below); at the start a broad prior around the first
-  fix (``initial_position_sigma_m``, ``initial_velocity_sigma_mps``).
-
-Burst interval. With ``burst_interval_s`` set (a tag that pings every T seconds exactly,
-whatever T is to a few ppm) the emission times t_k = τ_k + e_k/c are no longer free: for
-each pair of consecutive steps (n_k = round((τ_{k+1} − τ_k)/T) whole intervals, a ping that
-no receiver heard counting as one) a row::
-
-      b_k = (D_{k+1}/n_{k+1} − D_k/n_k) / (c σ_b √(1/n_k + 1/n_{k+1})),  D_k = c (t_{k+1} − t_k)
-
-(σ_b = ``burst_sigma_s``; the consecutive rows' correlation is not modelled) says the mean
-interval does not change: the period itself is not a parameter, so a tag crystal off by some
-ppm costs nothing. Then every arrival in the window is a range from an emission time known
-to within the window's one offset and period, not only a difference within its ping: a
-two-receiver ping's late arrival, invisible in its own range difference, contradicts the
-other pings' (the tests: a 30 ms late arrival bends the free track 27 m, and is flagged at
-no error with the interval). In ``paper-r50-harsh`` (detection 0.7: most pings heard by two
-receivers; 10 % multipath) it took the closed loop from 10 to 3 of 20 seeds above 25 m
-(benchmarks/robustness.py). A step off a whole number of periods by more than
-``_INTERVAL_TOLERANCE_S`` (the tag is not what we were told, or another tag's ping) has no
-row. The rows are not in the arrival cost (they involve the next two pings' e_k, which it
-does not carry): an interval to a dropped ping is forgotten — conservative, not counted
-twice.
-
-One arrival. With the interval a ping heard by one receiver is still a range from a known
-emission, so once the track is confirmed such pings join the window too (without it, or
-before, they are skipped: their e_k would be free, or, at start-up, their weak constraints
-let the window lock early — paper-r50-harsh's seed 3 locked 19 m off). With detection 0.7 a
-fifth of the pings are heard by one receiver. Six of them in a row, while the tag turned,
-kept the track within 6.2 m, where skipping them let it drift 50 m (the tests). Over 40 seeds
-of paper-r50-harsh (benchmarks/robustness.py, hypotheses weighed by evidence either way):
-seeds above 25 m 4 → 3, the worst 42.7 → 31.4 m, median RMSE 3.90 → 3.79 m (seeds 0–19) and
-4.19 → 3.65 m (20–39); detection 0.7 2.89 → 2.80 m, worst 19.6 → 14.4 m. A late arrival of
-such a ping can only be told from the interval and the motion: of seeds 0–19 the worst error
-grew in three (seed 6: 8 → 23 m, where one receiver alone heard a ping 27 ms late) and shrank
-in seven.
-
-Every residual enters through a transform ψ with ψ² = ρ (ψ(a) = sign(a)√ρ(a)), so the sum of
-squares of the transformed residuals is the robust cost and Levenberg–Marquardt minimises it
-with the exact Jacobian ∂ψ/∂z = ψ'(a) ∂a/∂z, ψ' = ρ'/(2ψ): the warm solve of each ping (and
-of each hypothesis) by a loop whose step CasADi compiles (:mod:`~mpc_track.estimation.levenberg`),
-the searches from other starts by :func:`scipy.optimize.leastsq` (MINPACK's lmder, whose trust
-region suits starts far off). ψ and its Jacobian come from one CasADi function per window shape
-(:mod:`~mpc_track.estimation.window_residuals`; the numpy :func:`late_mixture`,
-:func:`manoeuvre_mixture` and :func:`huber` state the same transforms and are what the tests
-hold it to).
-
-Late delays. ``multipath_max_delay_s`` is a bound, not a measurement: how late multipath
-arrives depends on the water (bottom and shore, the receivers' depth). So the width W of the
-late component is learned as the rate is: with a Pareto prior on W (scale W_m, shape k = 1)
-and n flagged delays of which the longest is d, a new late arrival's density is the posterior
-predictive E[1/W] = (k + n) / ((k + n + 1) max(W_m, d)), ε ∝ 1/W_eff. W_m is half the
-configured bound, so W_eff is that bound until the first late arrival leaves the window; it
-can narrow to W_m (ε at most doubled) and widen without limit. A delay is the flagged
-arrival's residual as a time, at the solution its ping left with. In ``paper-r50-harsh``
-(delays uniform in 10–50 ms; 80 ms assumed) W_eff comes to about 50 ms and a late arrival
-costs 0.9 less: seed 7, where two late arrivals and a slow false turn were within 1 in
-evidence, stays within 22 m (it was 28 m off); 20 seeds above 25 m 1 → 0, seeds 20–39
-2 → 1 (benchmarks/robustness.py). Against delays drawn from 10–120 ms or 5–25 ms or an
-exponential tail, the same as a fixed 80 ms within a seed's noise.
-
-Each ping. The new ping joins the window (one received out of order is inserted in time
-order, one older than the window is *stale*; the arrivals of a ping split over two calls are
-merged into it); its state is predicted by the motion model from its predecessor and its
-e_k is −ρ to its earliest receiver — with a stable burst interval, the newest emission
-carried by whole intervals, as the earliest arrival may itself be late; the others start at
-the last solution (a warm start).
-When the window is full the oldest ping leaves it: its information is kept as the arrival
-cost of the new oldest state — the problem restricted to the rows that involve the dropped
-state (its prior, its arrivals, its speed row, the motion row to its successor),
-linearised at the last solution, with the dropped state (5,) eliminated by a Schur
-complement: Λ = H_bb − H_ba H_aa⁻¹ H_ab (4, 4), μ_0 = z_b − Λ⁻¹ (g_b − H_ba H_aa⁻¹ g_a),
-R_0 = chol(Λ)ᵀ (H = J_sᵀJ_s, g = J_sᵀψ_s of those rows). The information of the pings still
-in the window is not counted twice.
-
-Starts. The robust cost is not convex: the window can settle in a wrong basin (a velocity
-bent by late arrivals, against which the direct ones look late; a turn read as late
-arrivals). When an arrival of the newest ``recheck_pings`` pings is flagged, the same problem
-is also solved from other starts and the lowest cost wins — the same objective, so the
-comparison needs no threshold: the plain least-squares solution (every arrival Gaussian:
-pulled by all of them), a tolerant one (ε of e^{−6²/2}: arrivals up to 6 σ late count as
-direct), a loose one (every step at the manoeuvre's q), and for each of those pings j with
-a fix, the track turning at j (the states from j on on the straight line from state j − 1
-through each root of j's fix), and for each of those pings j, the track changing course at
-j (the states from j on on the Theil–Sen line through the fixes of the pings from j on: a
-stop or a turn whose onset only two-receiver pings saw). When the newest ping has a flagged
-arrival, or the track is not yet valid, the window is also solved cold, from several
-starts, each with the broad prior (at rest, around the start's oldest position) in place of
-the arrival cost: every state from the fixes of its pings
-(:func:`~mpc_track.estimation.tdoa.solve_fix`, of two roots the one nearest the receivers'
-centroid: the formation surrounds the target) with the velocity from a Theil–Sen line
-through them; the same from the other roots (the mirror track, which under multipath can fit
-every arrival at start-up); and the two best of the lines through two roots of two pings
-(RANSAC-like: each line scored, without a solve, by the late-only cost of every ping's
-arrivals at its point of the line — with many late arrivals half the fixes are wrong); and,
-with a stable burst interval, for each root of each fix, every ping placed by that root's
-emission time carried to it by whole periods (a two-receiver ping at the crossing of its two
-range circles), on the Theil–Sen line through them all — where most pings are heard by two
-receivers the lines through the fixes alone rest on two or three pings. Each
-cold solution is tried as a start of the warm problem, and the cheapest replaces the warm
-solution outright (the arrival cost dropped) when its cost without the arrival cost is
-lower than the warm one's by more than the χ²(4) quantile ``restart_probability``: a
-likelihood-ratio test that the arrival cost (4 dof) contradicts the data in the window.
-Such a restart is ``info["reinitialised"]`` and counted in ``reinit``; the warm solution
-stays a hypothesis (below), its cost above the cold one's by the test's margin.
-
-Hypotheses. A search's other local minima are not thrown away: up to ``hypotheses`` of them
-(and of those carried from the last ping), each with its own arrival cost (μ, R) and
-*offset* — the least cost of the pings it has dropped (``_Problem.arrival_cost``'s
-constant), so that cost + offset is its whole track's cost — are kept while their
-*evidence* is within ``hypothesis_cost_margin`` of the chosen solution's and their newest
-positions at least ``hypothesis_separation_m`` apart. Each takes every new ping (its state
-predicted from its own, its oldest dropped into its own arrival cost) and is solved once
-more, warm; the lowest evidence becomes the solution (counted in ``switches``). So the
-alternative a ping's search found — the other root, a turn against late arrivals — is still
-there when the pings after it decide, and not only if a later search finds it again.
-
-The evidence is −2 ln of a hypothesis's posterior mass in Laplace's approximation, up to a
-constant common to all: exp(−cost/2) about a minimum is a Gaussian of information JᵀJ, whose
-mass is exp(−cost_min/2) det(JᵀJ)^{−1/2}, so evidence = whole-track cost + ln det JᵀJ (ridge
-included; ``_Hypothesis.evidence``). Comparing minima by their cost alone, as before, ranks
-their peaks, not their mass: an explanation that fits every arrival exactly — a turn that
-makes two late arrivals direct — is sharp (the arrivals it uses pin it), one that calls them
-late is broad (a flagged arrival has no information), and the peak favours the sharp one.
-In paper-r50-harsh's seed 7 two two-receiver pings, each with the second boat 14 and 23 ms
-late, were read as a gradual turn at 2.4 less cost than two late arrivals; the turn's ln det
-was 3.6 higher, so by mass the late arrivals won, as they were (max error 42 → 29 m; the
-mixture's mean still leans to the turn). Over 20 seeds, random tag intervals in harsh water
-went from 1.3 to 0.8 % of valid estimates outside 3σ and from 12 to 10 seeds above 25 m
-(seeds 20–39: 1.9 → 0.7 %, 13 → 11; paper-r50-harsh there 4 → 3 seeds above 25 m), the
-other conditions unchanged within a run's noise (benchmarks/robustness.py). Within one basin
-(newest positions within ``hypothesis_separation_m``) the cheapest copy stands for it: the
-others are the same minimum less converged, and their determinants differ by noise.
-
-Estimate. The newest state with the covariance of the Gauss–Newton information JᵀJ at the
-solution (robust weights included: a flagged arrival contributes ψ'² ≈ 0) marginalised on
-it — (JᵀJ)⁻¹'s block — times the variance factor: the window's, or, when the newest ping's own
-rows misfit significantly (a burst the motion model resists), theirs; with hypotheses, the
-moments of the mixture of the solution and the hypotheses (each its newest state and block),
-the mean weighted e^{−Δ/2} by their evidence's excess Δ over the solution's, the covariance about
-it e^{−Δ/(2T)} with T = 4 (``_HYPOTHESIS_TEMPERATURE``; :func:`mixture_moments`), so the
-covariance covers the competitive alternatives; predicted to ``t_s`` with F and Q; plus,
-on the position, the *consider* covariance of the biases no filter averages
-(``receiver_position_bias_sigma_m``, ``clock_offset_sigma_s``: one fix's error from them, as the
-cascade adds it; with three receivers they are not observable — see the cascade's notes — so
-they are not states).
-``valid`` once the window holds ``min_pings`` pings, the solver converged, √trace of the
-position covariance ≤ ``max_position_sigma_m``, the speed ≤ ``max_speed_mps`` and at most
-``max_late_fraction`` of the window's arrivals are flagged — and, for a new track (until its
-first valid estimate), once no hypothesis competes (its evidence within ``_COMPETING_EXCESS`` =
-16 of the solution's) or the window is full (at start-up a mirror track must not be confirmed
-while the true one is still in play; the alternatives kept up to the margin of 36 would hold
-off a short run's first lock to the end), √trace of the
-position covariance is at most ``confirm_sigma_m``, and the last ping's solution passed
-these tests too and agrees with this one (its newest state carried to this ping within the
-χ²(2) 0.99 gate of the two covariances summed): a start-up solution that jumps from one ping
-to the next is not confirmed (multipath 20 %: a first lock 39 m off at σ 2 m, one ping
-before a lock 0.5 m off). Until the first
-ping heard by three receivers there is no estimate (nan, inf covariance); afterwards an
-invalid estimate
-still carries the window's position and its covariance, which the tracker uses to move the
-formation while the track is re-confirmed.
-
-Clock offsets with the interval. The stable burst interval does not make them observable: it
-gives each three-receiver ping one redundant range, but a receiver's constant range bias (its
-clock offset, its GPS error along the line to the tag) is still explained exactly by one
-emission offset common to the pings and a shifted position, for as long as the geometry stays —
-and keeping the tag in the middle of the boats is the formation's job. A 2 ms offset on one
-receiver of the test triangle leaves a track 2.0 m off with no misfit at all; a fourth receiver
-leaves 0.6 σ² of misfit per ping (the tests). In the simulator's runs with that offset
-(benchmarks/robustness.py) the per-receiver means of the final arrival residuals are 0.004,
-0.006 and −0.003 m (± 0.15) against the 3 m of range it adds, so no smoother over the run can
-remove it either.
-
-The hypotheses' temperature. Δ compares two explanations of the same arrivals (a turn against
-late arrivals, one root against the other) through priors that are themselves guesses (the
-multipath rate, the manoeuvre rate), so as an exact log-likelihood ratio it makes the mixture
-too sure. With e^{−Δ/2} for the covariance too, harsh water with random tag intervals had 4.3 %
-of valid estimates outside 3σ; with T = 2, 4, 8 and ∞ (equal weights) 2.8, 2.0, 1.5 and 1.45 %
-(20 seeds). The erratic fish 0.79 → 0.42 %, paper-r50-harsh 0.57 → 0.38 %, multipath 20 % 0.49
-→ 0.37 %, with their estimates unchanged seed by seed (maxima and RMSEs), as the mean keeps its
-weights; with random intervals the closed loop moves one seed of 20 (max 61 → 65 m). Tempering
-the mean too cost RMSE: harsh 4.12 → 4.18 m, multipath 20 % 2.33 → 2.44 m.
-
-Shapes: positions (2,), states (4,) (east, north, v_east, v_north), covariances (4, 4).
-Units: metres ENU, seconds, m/s. Bad input raises :class:`~mpc_track.errors.EstimationError`.
+The mechanisms in full, their maths and the measurements that decided them (seeds, before and
+after): docs/window-estimator.md, by section ("Burst interval", "One arrival", "Late delays",
+"Each ping", "Starts", "Hypotheses", "Estimate", "Clock offsets with the interval", "The
+hypotheses' temperature").
 """
 
 from __future__ import annotations
@@ -290,10 +82,10 @@ _CONFIRM_GATE = float(chi2.ppf(0.99, 2))
 # the 95th percentile of χ²(2)/2 under the model, and only with this much redundancy
 _LOCAL_SIGNIFICANT = 3.0
 _LOCAL_MIN_REDUNDANCY = 0.5
-# the hypotheses' evidence excess read as less decisive for the covariance (module notes)
+# the hypotheses' evidence excess read as less decisive for the covariance (docs/window-estimator.md)
 _HYPOTHESIS_TEMPERATURE = 4.0
 # a hypothesis competes with the solution for a new track's confirmation while its evidence excess
-# is at most this (module notes, "Estimate")
+# is at most this (docs/window-estimator.md, "Estimate")
 _COMPETING_EXCESS = 16.0
 
 
@@ -322,7 +114,7 @@ class WindowConfig:
         q of the constant-velocity model, m²/s³, > 0.
     motion_loss : {"mixture", "huber"}
         The loss of the whitened motion residual u (4,) of a step: "mixture", the negative
-        log-likelihood of "quiet (q) or manoeuvring (``maneuver_psd``)" (module notes); "huber",
+        log-likelihood of "quiet (q) or manoeuvring (``maneuver_psd``)" (docs/window-estimator.md); "huber",
         Huber's loss with κ = ``maneuver_huber`` on each component.
     maneuver_huber : float
         κ of the Huber loss, > 0 (σ units).
@@ -337,7 +129,7 @@ class WindowConfig:
         p, prior probability that an arrival is late, in (0, 1).
     multipath_max_delay_s : float
         Longest multipath delay, s, > 0: the width of the late component until the run
-        shows its own delays (module notes, "Late delays").
+        shows its own delays (docs/window-estimator.md, "Late delays").
     initial_position_sigma_m, initial_velocity_sigma_mps : float
         The broad prior of the first state (and of a cold solve) around the fix: m, m/s.
         0.5 m/s per component: a fish cruises at 0.3–0.8 m/s; with 1 m/s a late arrival in
@@ -369,21 +161,21 @@ class WindowConfig:
         they misfit significantly (``_local_variance_factor``).
     hypotheses : int
         Alternative solutions of the window kept beside the chosen one and propagated with
-        every ping (module notes), ≥ 0 (0: none).
+        every ping (docs/window-estimator.md), ≥ 0 (0: none).
     hypothesis_cost_margin : float
-        An alternative is kept while its evidence (module notes, "Hypotheses") exceeds the
+        An alternative is kept while its evidence (docs/window-estimator.md, "Hypotheses") exceeds the
         chosen one's by at most this, > 0 (measured when they were weighed by cost alone; 36:
         down to a weight e^{−Δ/2} of 1.5·10⁻⁸, but the covariance's
         tempered weight e^{−Δ/8} is 1 %: in harsh water with random tag intervals the right
         alternative, dropped at 16, left the mixture's covariance collapsed onto a wrong
         solution, 2.0 % of valid estimates outside 3σ against 1.3 %). Only those within 16
-        hold a new track's confirmation (module notes, "Estimate").
+        hold a new track's confirmation (docs/window-estimator.md, "Estimate").
     hypothesis_separation_m : float
         An alternative whose newest position is within this of a better one is the same
         solution (not kept), m, > 0.
     recheck_pings : int
         When an arrival of the newest ``recheck_pings`` pings is flagged, the window is also
-        solved from other starts (module notes), a turn being tried at each of those pings
+        solved from other starts (docs/window-estimator.md), a turn being tried at each of those pings
         with a fix, ≥ 1 (default 8: all but the two oldest pings of the default window, the
         setting its numbers were measured with).
     timing_slack_s : float
@@ -395,7 +187,7 @@ class WindowConfig:
     burst_interval_s : float or None
         The tag's nominal interval between pings, s, > 0, for a tag with a *stable* burst
         interval (the pings leave every T seconds, as the simulator's tag does): the emission
-        times are then tied from ping to ping (module notes, "Burst interval"). None (the
+        times are then tied from ping to ping (docs/window-estimator.md, "Burst interval"). None (the
         default): a tag with random intervals, the emission times free.
     burst_sigma_s : float
         σ of one interval about the tag's period, s, > 0 (its jitter and its clock's wander
@@ -470,7 +262,7 @@ class WindowConfig:
 
     @property
     def late_epsilon(self) -> float:
-        """ε of the late-only mixture (module notes): p √(2π) / ((1 − p) w)."""
+        """ε of the late-only mixture (docs/window-estimator.md): p √(2π) / ((1 − p) w)."""
         p = self.multipath_probability
         width = self.sound_speed_mps * self.multipath_max_delay_s / self.range_sigma_m
         return p * math.sqrt(2.0 * math.pi) / ((1.0 - p) * width)
@@ -478,7 +270,7 @@ class WindowConfig:
 
 # --- the robust transforms: ψ with ψ² = ρ, and ψ' -------------------------------------------
 def late_mixture(a: np.ndarray, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
-    """ψ_M(a) and ψ_M'(a) of the late-only mixture (module notes), elementwise.
+    """ψ_M(a) and ψ_M'(a) of the late-only mixture (docs/window-estimator.md), elementwise.
 
     Parameters
     ----------
@@ -628,7 +420,7 @@ def _merge(old: _Kept, ping: Ping, config: WindowConfig) -> bool:
 
 # --- the least-squares problem of one window -------------------------------------------------
 def _whole_intervals(dtau: np.ndarray, period_s: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """The burst intervals between consecutive pings (module notes, "Burst interval"):
+    """The burst intervals between consecutive pings (docs/window-estimator.md, "Burst interval"):
     n_k = round(dτ_k / T) (K − 1,), at least 1, for the gaps ``dtau`` (K − 1,) s between their
     first arrivals, and (K − 2,) 1.0 where both steps of a pair are whole numbers of periods to
     within ``_INTERVAL_TOLERANCE_S`` (the pair has a row), else 0.0 — every pair when
@@ -665,7 +457,7 @@ def _nearest_crossing(kept: _Kept, e_m: float, near: np.ndarray) -> np.ndarray |
 
 
 class _Problem:
-    """The transformed residuals ψ(z) and their Jacobian for the pings ``kept`` (module notes),
+    """The transformed residuals ψ(z) and their Jacobian for the pings ``kept`` (docs/window-estimator.md),
     evaluated by :mod:`~mpc_track.estimation.window_residuals` (one CasADi function per window
     shape gives both).
 
@@ -802,7 +594,7 @@ class _Problem:
         return self.a > math.sqrt(2.0 * math.log(1.0 / self.epsilon))
 
     def arrival_cost(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """(μ, R, c) of the prior on state 1 once state 0 leaves (module notes), from the rows
+        """(μ, R, c) of the prior on state 1 once state 0 leaves (docs/window-estimator.md), from the rows
         that involve state 0, linearised at ``z``: the rows' cost is ≈ |R (x_1 − μ)|² + c,
         c their least cost (what the dropped ping adds to the track's total cost), R the
         upper-triangular root of the Schur complement Λ the posterior gives."""
@@ -848,7 +640,7 @@ class _Hypothesis:
     @property
     def evidence(self) -> float:
         """−2 ln of the hypothesis's posterior mass in Laplace's approximation, up to a
-        constant common to all: total + ln det JᵀJ (module notes, "Hypotheses")."""
+        constant common to all: total + ln det JᵀJ (docs/window-estimator.md, "Hypotheses")."""
         return self.total + self.solution.log_information()
 
 
@@ -887,7 +679,7 @@ def mixture_moments(weights: np.ndarray, means: np.ndarray, covariances: np.ndar
 
 
 class WindowEstimator:
-    """Sliding-window robust least-squares TDOA estimator (see the module notes).
+    """Sliding-window robust least-squares TDOA estimator (see the docs/window-estimator.md).
 
     Implements :class:`~mpc_track.estimation.estimate.TargetEstimator`, as
     :class:`~mpc_track.estimation.cascade.TdoaCascade` does.
@@ -913,7 +705,7 @@ class WindowEstimator:
     late : int
         Arrivals flagged late when their ping left the window (the final decision).
     reinit : int
-        Restarts from a cold solve (module notes).
+        Restarts from a cold solve (docs/window-estimator.md).
     cold_solves : int
         Cold solves tried.
     not_converged : int
@@ -932,7 +724,7 @@ class WindowEstimator:
         self._tag = config.tag_id
         self._kept: list[_Kept] = []
         self._solution: _Solution | None = None
-        self._hypotheses: list[_Hypothesis] = []  # the alternatives, best first (module notes)
+        self._hypotheses: list[_Hypothesis] = []  # the alternatives, best first (docs/window-estimator.md)
         self._offset = 0.0  # the chosen solution's cost of the pings dropped (_Hypothesis.offset)
         self._confirmed = False  # a valid estimate since the start
         self._candidate: tuple[float, np.ndarray, np.ndarray] | None = None  # (_confirm)
@@ -974,7 +766,7 @@ class WindowEstimator:
         Returns
         -------
         Estimate
-            The newest window state predicted to ``t_s`` (module notes); ``info`` with
+            The newest window state predicted to ``t_s`` (docs/window-estimator.md); ``info`` with
             ``stage`` ("none" before the first fix, "fix" while the window is shorter than
             ``min_pings``, "window"), ``pings``, ``detections``, ``gated_receivers`` (ids of the
             arrivals of this call's pings flagged late), ``late_in_window``, ``reinitialised``,
@@ -1043,7 +835,7 @@ class WindowEstimator:
 
     def _fewest_arrivals(self) -> int:
         """The fewest arrivals of a ping the window takes: two; one with a stable burst
-        interval once the track is confirmed (module notes, "One arrival")."""
+        interval once the track is confirmed (docs/window-estimator.md, "One arrival")."""
         return 1 if self.config.burst_interval_s is not None and self._confirmed else 2
 
     def _start(self, kept: _Kept) -> _Kept | None:
@@ -1102,7 +894,7 @@ class WindowEstimator:
         return max(scale_s, self._longest_late_s) * (k + n + 1.0) / (k + n)
 
     def _carry(self, kept: _Kept, slot: int, t_new: float, drop: bool) -> None:
-        """Give every hypothesis the new ping before the main window takes it (module notes):
+        """Give every hypothesis the new ping before the main window takes it (docs/window-estimator.md):
         its state predicted from the hypothesis's own predecessor, its emission from its own
         emissions and position (:meth:`_new_emission`), the oldest ping (when ``drop``) folded
         into the hypothesis's own arrival cost and its least cost into its offset. A
@@ -1229,7 +1021,7 @@ class WindowEstimator:
         return _Solution(z, problem, converged, float(fvec @ fvec))
 
     def _solve(self) -> bool:
-        """Re-solve the window (module notes): search it from several starts (``_search``),
+        """Re-solve the window (docs/window-estimator.md): search it from several starts (``_search``),
         then weigh the local minima found against the hypotheses carried from the last ping
         (``_arbitrate``). Whether the cold solution replaced the warm one."""
         minima: list[_Hypothesis] = []
@@ -1294,7 +1086,7 @@ class WindowEstimator:
     def _arbitrate(self, minima: list[_Hypothesis], reinitialised: bool) -> None:
         """Weigh the chosen solution, the other local minima of this ping's search (``minima``)
         and the hypotheses carried from the last ping (each solved once more, warm, on its own
-        arrival cost) by their evidence (module notes), one per basin (the cheapest of those
+        arrival cost) by their evidence (docs/window-estimator.md), one per basin (the cheapest of those
         whose newest positions are within ``hypothesis_separation_m``); keep the lowest as the
         solution and up to ``hypotheses`` others within ``hypothesis_cost_margin`` of it. A restart forgets
         the carried hypotheses (its test said their arrival costs contradict the data)."""
@@ -1400,7 +1192,7 @@ class WindowEstimator:
         return z_cold[:4].copy()
 
     def _cold_starts(self) -> list[np.ndarray]:
-        """The cold starts (module notes): from the roots of the pings' fixes nearest their
+        """The cold starts (docs/window-estimator.md): from the roots of the pings' fixes nearest their
         receivers' centroid, and, when some ping has two roots, from the others (the mirror
         track, which the first may hide at start-up)."""
         starts = [self._cold_start(self._fix)]
@@ -1551,7 +1343,7 @@ class WindowEstimator:
         sigma = math.sqrt(max(float(P[0, 0] + P[1, 1]), 0.0))
         valid = (sol.problem is not None and self._valid_window(sol, flagged) and sigma <= cfg.max_position_sigma_m
                  and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
-        if not self._confirmed:  # a new track (module notes, "Estimate")
+        if not self._confirmed:  # a new track (docs/window-estimator.md, "Estimate")
             ready = valid and sigma <= cfg.confirm_sigma_m and (not self._competing()
                                                                  or len(self._kept) == cfg.window_pings)
             valid = self._confirm(ready, t_s, x, P, bool(new))
@@ -1592,7 +1384,7 @@ class WindowEstimator:
         """The newest state (4,) and covariance (4, 4) of the mixture of the chosen solution
         (state ``x``, covariance ``P``) and the hypotheses (:func:`mixture_moments`): the mean
         weighted by e^{−Δ/2} (Δ: a hypothesis's evidence above the chosen one's), the
-        covariance about it by e^{−Δ/(2T)}, T = ``_HYPOTHESIS_TEMPERATURE`` (module notes, "The
+        covariance about it by e^{−Δ/(2T)}, T = ``_HYPOTHESIS_TEMPERATURE`` (docs/window-estimator.md, "The
         hypotheses' temperature"): a covariance that covers the competitive alternatives."""
         base = self._main().evidence
         excess, means, covariances = [0.0], [x], [P]

@@ -1,7 +1,7 @@
 """The window estimator's transformed residuals ψ(z) and their Jacobian, as one CasADi function.
 
 :class:`~mpc_track.estimation.window.WindowEstimator` re-solves a small robust least-squares
-problem at every ping (the rows of its module notes: arrivals through the late-only mixture,
+problem at every ping (the rows of docs/window-estimator.md: arrivals through the late-only mixture,
 motion steps through the two-q mixture or Huber's loss, a speed limit per ping, the arrival
 cost). Levenberg–Marquardt asks for ψ and ∂ψ/∂z a handful of times per solve; written in numpy
 each evaluation is some hundred array operations on arrays of a few dozen numbers, and their
@@ -14,7 +14,7 @@ structural nonzeros, which :class:`ResidualEvaluator` scatters into the rows the
 
 Shapes. A window of K pings with at most R arrivals each is padded to R arrivals per ping; a
 missing arrival has mask 0 and its rows are zero (the caller drops them). The function is
-``f(z, p) -> (psi, jac, a, u)`` with z (5K,) as in the window's module notes, p the packed
+``f(z, p) -> (psi, jac, a, u)`` with z (5K,) as in docs/window-estimator.md, p the packed
 parameters of :func:`pack_parameters`, psi (R K + 4 (K − 1) + K + (K − 2) + 4,): arrivals,
 motion, speed, burst interval and arrival-cost rows; jac the nonzeros of ∂ψ/∂z (same rows,
 5K) in the order of its sparsity pattern (column-major), a (R K,) the standardised arrival
@@ -74,7 +74,7 @@ def _whitened_step(x0, x1, dt, q):
 
 
 def _late_only(a, epsilon):
-    """ψ_M(a) of the late-only mixture (window module notes), for SX ``a``."""
+    """ψ_M(a) of the late-only mixture (docs/window-estimator.md), for SX ``a``."""
     r = ca.fmax(a, _LINEAR_BELOW)
     root = ca.sqrt(2.0 * (ca.log1p(epsilon) - ca.log(ca.exp(-0.5 * r * r) + epsilon)))
     late = ca.if_else(a > _LINEAR_BELOW, root, a / ca.sqrt(1.0 + epsilon))
@@ -82,7 +82,7 @@ def _late_only(a, epsilon):
 
 
 def _two_q(u, ratio, probability):
-    """ψ(u) = g(|u|²) u of the two-q motion mixture (window module notes), for SX ``u`` (4,)."""
+    """ψ(u) = g(|u|²) u of the two-q motion mixture (docs/window-estimator.md), for SX ``u`` (4,)."""
     s = ca.sumsqr(u)
     log_a = ca.log1p(-probability) - 0.5 * s
     log_b = ca.log(probability) - 2.0 * ca.log(ratio) - 0.5 * s / ratio
@@ -131,7 +131,7 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
         psi_u = ca.vertcat(*[_two_q(step, ratio, probability) for step in steps]) if steps else ca.SX(0, 1)
     speed = ca.sqrt(Z[2, :] ** 2 + Z[3, :] ** 2 + _SPEED_FLOOR).T
     psi_v = ca.fmax(speed - max_speed, 0.0) / speed_sigma
-    # the tag's stable burst interval (window module notes): the mean interval of a step less
+    # the tag's stable burst interval (docs/window-estimator.md): the mean interval of a step less
     # that of the next, D_k = dτ_k + (e_{k+1} − e_k)/c over n_k whole intervals, in rows 0 where
     # the interval is not known
     rows = []
