@@ -42,11 +42,6 @@ class Firmware:
     binary: Path
     defaults: tuple[Path, ...]
 
-    def extra_params(self, name: str) -> Path | None:
-        """An optional parameter file shipped beside the defaults (e.g. ``no-logging.parm``)."""
-        path = self.defaults[0].parent / name
-        return path if path.is_file() else None
-
 
 def _defaults_for(binary: Path) -> tuple[Path, ...]:
     candidates = [binary.parent / "params"]

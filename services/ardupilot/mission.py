@@ -20,13 +20,20 @@ from pathlib import Path
 from mpc_track.errors import ConfigError
 from mpc_track.services.ardupilot.firmware import find_firmware
 from mpc_track.services.ardupilot.sitl import SitlFleet, ring_homes
-from mpc_track.services.mission import MissionSettings, free_udp_port, mission_service_config
+from mpc_track.services.mavlink.tlog_audit import (
+    TRACKING_TYPES,
+    command_answers,
+    movement_refusals,
+    read_tlog,
+    speed_tracking,
+)
+from mpc_track.services.mission import MissionSettings, free_udp_port, mission_service_config, write_mission_summary
 from mpc_track.services.service import TrackingService
 
 __all__ = ["run_ardupilot_mission", "start_tag_sim"]
 
-_STARTUP_TIMEOUT_S = 120.0
-_TAG_SIM_DELAY_WALL_S = 0.2  # wall: boot, GPS fix and EKF (~45 s simulated) at a slow speedup
+_STARTUP_TIMEOUT_S = 120.0  # wall: boot, GPS fix and EKF (~45 s simulated) at a slow speedup
+_TAG_SIM_DELAY_WALL_S = 0.2  # wall: how late the tag-sim sends a ping's lines (see _fly)
 
 
 async def start_tag_sim(settings: MissionSettings, connections: list[str], tbr_port: int,
@@ -102,9 +109,6 @@ async def run_ardupilot_mission(settings: MissionSettings, status=print, http=No
     ``settings.ardupilot``: the firmware (see :func:`~.firmware.find_firmware`); ``settings.home``:
     the tag's start, (lat, lon) degrees.
     """
-    from mpc_track.services.mavlink.tlog_audit import command_answers, movement_refusals, speed_tracking
-    from mpc_track.services.mission import write_mission_summary
-
     firmware = find_firmware(settings.ardupilot)
     out = Path(settings.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -119,7 +123,7 @@ async def run_ardupilot_mission(settings: MissionSettings, status=print, http=No
     finally:
         crashed = fleet.crashed()
         await asyncio.to_thread(fleet.stop)
-    tlog = service.summary.files["tlog"]
+    tlog = read_tlog(service.summary.files["tlog"], TRACKING_TYPES)  # once, for both audits
     ardupilot = {"firmware": str(firmware.binary), "crashed": crashed,
                  "movement_commands": movement_refusals(command_answers(tlog)),
                  "speed_tracking": speed_tracking(tlog)}

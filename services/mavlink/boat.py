@@ -27,7 +27,7 @@ from mpc_track.services.mavlink.errors import CommandError, LinkError, LinkSpecE
 if TYPE_CHECKING:  # the link imports this module; only type hints go the other way
     from mpc_track.services.mavlink.link import Link
 
-__all__ = ["Boat", "BoatState", "ROVER_MODES", "compass_deg_to_enu_rad"]
+__all__ = ["Boat", "BoatState", "ROVER_MODES", "compass_deg_to_enu_rad", "enum_name"]
 
 ROVER_MODES: dict[str, int] = {name: number for number, name in mavutil.mode_mapping_rover.items()}
 """ArduPilot Rover's custom modes by name (GUIDED = 15, HOLD = 4, RTL = 11, …), from pymavlink."""
@@ -131,7 +131,9 @@ def _mode_name(custom_mode: int) -> str:
     return mavutil.mode_mapping_rover.get(custom_mode, f"MODE_{custom_mode}")
 
 
-def _enum_name(enum: str, value: int) -> str:
+def enum_name(enum: str, value: int) -> str:
+    """The name of ``value`` in the MAVLink enum ``enum`` (``MAV_RESULT_FAILED``), or
+    ``enum(value)`` when the dialect has none."""
     entry = mavlink.enums.get(enum, {}).get(value)
     return entry.name if entry is not None else f"{enum}({value})"
 
@@ -435,7 +437,7 @@ class Boat:
         return await self._run_command(command, build)
 
     async def _run_command(self, command: int, build: Callable[[int], list]):
-        name = _enum_name("MAV_CMD", command)
+        name = enum_name("MAV_CMD", command)
         config = self._link.config
         lock = self._command_locks.setdefault(command, asyncio.Lock())
         loop = asyncio.get_running_loop()
@@ -461,7 +463,7 @@ class Boat:
                                 result="MAV_RESULT_IN_PROGRESS") from None
                     if ack.result == mavlink.MAV_RESULT_ACCEPTED:
                         return ack
-                    result = _enum_name("MAV_RESULT", ack.result)
+                    result = enum_name("MAV_RESULT", ack.result)
                     raise CommandError(
                         f"boat {self.sysid} answered {name} with {result}: check its mode, "
                         "arming state and parameters (e.g. a guided target needs GUIDED and "

@@ -388,7 +388,7 @@ class Link:
 
     def _observe_clock(self, source, clock_s: float, absolute: bool = True) -> None:
         jump_s = self.clock.observe(source, clock_s, absolute)
-        if jump_s:  # the fleet clock moved from the wall onto the boats' scale
+        if jump_s:  # the fleet clock moved onto a new scale: the boats', or their GPS time
             for boat in self.boats.values():
                 boat._shift_fleet_times(jump_s)
             self._next_heartbeat_s += jump_s

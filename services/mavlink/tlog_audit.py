@@ -19,6 +19,7 @@ faster (a simulated fleet at ``--speedup k``), so durations that are about the b
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -27,21 +28,18 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.mavlink.boat import enum_name
 
-__all__ = ["GCS_SYSID", "CommandAnswer", "boat_clock", "command_answers", "movement_refusals", "pair_answers",
-           "read_tlog", "speed_tracking"]
+__all__ = ["GCS_SYSID", "TRACKING_TYPES", "CommandAnswer", "boat_clock", "command_answers", "movement_refusals",
+           "pair_answers", "read_tlog", "speed_tracking"]
 
 GCS_SYSID = 255
 MOVEMENT_COMMANDS = frozenset({mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_DO_CHANGE_SPEED})
 STARTUP_COMMANDS = frozenset({mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM})
 _AUDITED = MOVEMENT_COMMANDS | STARTUP_COMMANDS
 _COMMAND_TYPES = ("COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK", "SET_POSITION_TARGET_GLOBAL_INT")
-_TRACKING_TYPES = _COMMAND_TYPES + ("VFR_HUD", "GLOBAL_POSITION_INT", "SYSTEM_TIME")
-
-
-def _enum_name(enum: str, value: int) -> str:
-    entry = mavlink.enums[enum].get(value)
-    return entry.name if entry is not None else f"{enum}_{value}"
+TRACKING_TYPES = _COMMAND_TYPES + ("VFR_HUD", "GLOBAL_POSITION_INT", "SYSTEM_TIME")
+"""What :func:`speed_tracking` reads of a tlog (and :func:`command_answers` a part of)."""
 
 
 @dataclass(frozen=True)
@@ -155,7 +153,7 @@ def _answers_in_order(messages: Iterable):
             sent = pending.pop(key, None) if final else pending.get(key)
             answer = CommandAnswer(
                 time_s=msg._timestamp, sysid=msg.get_srcSystem(),
-                command=_enum_name("MAV_CMD", msg.command), result=_enum_name("MAV_RESULT", msg.result),
+                command=enum_name("MAV_CMD", msg.command), result=enum_name("MAV_RESULT", msg.result),
                 kind="movement" if msg.command in MOVEMENT_COMMANDS else "start-up", **(sent or {}))
         yield msg, answer
 
@@ -183,13 +181,20 @@ def pair_answers(messages: Iterable) -> list[CommandAnswer]:
     return [answer for _msg, answer in _answers_in_order(messages) if answer is not None]
 
 
+def _messages(tlog, types: tuple[str, ...]) -> list:
+    """A tlog's messages of ``types``: read from the path, or a list already read (at least
+    those types) passed through, so an audit of both kinds reads a long log once."""
+    return read_tlog(tlog, types) if isinstance(tlog, (str, os.PathLike)) else tlog
+
+
 def command_answers(tlog_path, after_s: float | None = None) -> list[CommandAnswer]:
     """Every answer a boat gave to a movement or start-up command, from the tlog.
 
     Parameters
     ----------
-    tlog_path : str or Path
-        The run's ``mavlink.tlog``.
+    tlog_path : str, Path or list
+        The run's ``mavlink.tlog``, or its messages as :func:`read_tlog` gave them with
+        :data:`TRACKING_TYPES`.
     after_s : float, optional
         Keep only answers stamped at or after this unix time, s (the pairing still sees the
         whole log, so an answer just after ``after_s`` finds its command).
@@ -199,7 +204,7 @@ def command_answers(tlog_path, after_s: float | None = None) -> list[CommandAnsw
     list of CommandAnswer
         In tlog order; ``dataclasses.asdict`` makes each JSON-ready.
     """
-    answers = pair_answers(read_tlog(tlog_path, _COMMAND_TYPES))
+    answers = pair_answers(_messages(tlog_path, _COMMAND_TYPES))
     return answers if after_s is None else [a for a in answers if a.time_s >= after_s]
 
 
@@ -423,7 +428,7 @@ def speed_tracking(tlog_path, arrival_margin_m: float = 1.0, settle_s: float = 2
         ``driving_samples`` to ``vfr_samples``; ``clock`` is ``"boat"`` (SYSTEM_TIME) or
         ``"wall"`` (the boat sent none).
     """
-    messages = read_tlog(tlog_path, _TRACKING_TYPES)
+    messages = _messages(tlog_path, TRACKING_TYPES)
     clock_reports: dict[int, list[tuple[float, float]]] = {}
     for msg in messages:
         if msg.get_type() == "SYSTEM_TIME" and msg.get_srcSystem() != GCS_SYSID:

@@ -19,7 +19,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink.tlog import TlogWriter
-from mpc_track.services.mavlink.tlog_audit import command_answers, movement_refusals, speed_tracking
+from mpc_track.services.mavlink.tlog_audit import (
+    TRACKING_TYPES,
+    command_answers,
+    movement_refusals,
+    read_tlog,
+    speed_tracking,
+)
 
 T0 = 1_700_000_000.0  # wall clock at the start of the script, unix s
 SPEEDUP = 10.0        # the boats' clock runs 10× the wall (a SITL fleet at --speedup 10)
@@ -273,3 +279,10 @@ def test_mavlogdump_reads_the_scripted_tlog(drive_tlog):
     assert len(acks) == 7 and {r["meta"]["srcSystem"] for r in acks} == {1}
     stamps = [r["meta"]["timestamp"] for r in records]
     assert stamps == sorted(stamps) and stamps[0] == pytest.approx(T0 - 1.0)
+
+
+def test_a_log_read_once_gives_both_audits_the_same_answers(drive_tlog):
+    path, _ = drive_tlog
+    messages = read_tlog(path, TRACKING_TYPES)
+    assert command_answers(messages) == command_answers(path)
+    assert speed_tracking(messages, **AUDIT) == speed_tracking(path, **AUDIT)
