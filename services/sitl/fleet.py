@@ -41,7 +41,7 @@ from mpc_track.services.sitl.telemetry import FleetSnapshot
 from mpc_track.services.sitl.vehicle import Vehicle
 from mpc_track.services.tbr_emitter import format_tbr_line
 
-__all__ = ["TARGETS", "Fleet", "FleetConfig"]
+__all__ = ["TARGETS", "Fleet", "FleetConfig", "target_model"]
 
 TARGETS = ("fish", "paper-path", "stationary")
 _MAX_PEERS = 32
@@ -152,7 +152,9 @@ def _start_positions(config: FleetConfig) -> np.ndarray:
                             np.full(n, centre[1] - _FLEET_SOUTH_OF_TARGET_M)])
 
 
-def _target(config: FleetConfig, rng: np.random.Generator) -> TargetModel:
+def target_model(config: FleetConfig, rng: np.random.Generator) -> TargetModel:
+    """The tag's motion of ``config.target`` from its start (0, 0) m ENU; also the tag-sim's, so
+    that one seed gives both the same path."""
     if config.target == "stationary":
         return Stationary(_TARGET_START_ENU)
     if config.target == "paper-path":
@@ -196,7 +198,7 @@ class Fleet:
         channel = AcousticChannel(TagParams(tag_id=1, period_s=_TAG_PERIOD_S),
                                   ChannelParams(receiver_position_sigma_m=config.faults.gps_sigma_m),
                                   rng_channel)
-        self.plant = Plant(start, _target(config, rng_target), channel, vessel_params=config.vessel,
+        self.plant = Plant(start, target_model(config, rng_target), channel, vessel_params=config.vessel,
                            current_mps=config.current_mps, dt_s=config.physics_dt_s)
         self.vehicles = [Vehicle(i + 1, i, start[i], config.origin, ParamTable(i + 1, config.params),
                                  config.vessel.max_speed_mps) for i in range(n)]

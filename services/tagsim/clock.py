@@ -1,8 +1,9 @@
-"""The fleet's clock, read off a boat's SYSTEM_TIME and carried over the wall clock.
+"""One boat's clock, read off its SYSTEM_TIME and carried over the wall clock (not the link's
+:class:`~mpc_track.services.mavlink.clock.FleetClock`: this one also maps a past wall time).
 
 A SITL boat's ``SYSTEM_TIME.time_unix_usec`` is its simulated GPS time: 0 until the simulated
 GPS has a fix, then the process's start time plus simulated time, so it runs SPEEDUP times faster
-than the wall. :class:`FleetClock` fits fleet unix time = a + b·wall (least squares over the last
+than the wall. :class:`WallClockFit` fits fleet unix time = a + b·wall (least squares over the last
 few wall seconds of samples) so that a message without a time field (SIMSTATE) is stamped on the
 fleet clock at its wall arrival; b is the speedup reached.
 """
@@ -13,14 +14,14 @@ from collections import deque
 
 import numpy as np
 
-__all__ = ["FleetClock"]
+__all__ = ["WallClockFit"]
 
 _WINDOW_WALL_S = 3.0
 _MIN_SAMPLES = 3
 _MIN_SPAN_WALL_S = 0.2
 
 
-class FleetClock:
+class WallClockFit:
     """wall (``time.monotonic()``, s) → fleet unix time (s) of one boat's SYSTEM_TIME."""
 
     def __init__(self):

@@ -1,7 +1,7 @@
 """The tag simulator: the fleet's true tracks in, ``$TBR`` datagrams and a truth log out.
 
 Clock. Everything is timed on the fleet clock: SYSTEM_TIME of the reference boat (the lowest
-sysid of the first connection), carried over the wall clock by :class:`~.clock.FleetClock`
+sysid of the first connection), carried over the wall clock by :class:`~.clock.WallClockFit`
 (SIMSTATE has no time field, so every position is stamped with the reference clock at its wall
 arrival). Separate SITL processes each start their GPS clock at their own start time, so their
 SYSTEM_TIMEs differ by a constant: the receivers are taken as synchronised (real ones are, to GPS
@@ -36,8 +36,8 @@ import numpy as np
 from mpc_track.errors import ConfigError
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.sitl.fleet import FleetConfig, _target
-from mpc_track.services.tagsim.clock import FleetClock
+from mpc_track.services.sitl.fleet import FleetConfig, target_model
+from mpc_track.services.tagsim.clock import WallClockFit
 from mpc_track.services.tagsim.config import TagSimConfig
 from mpc_track.services.tagsim.links import BoatLink
 from mpc_track.services.tagsim.tracks import BoatTrack
@@ -61,7 +61,7 @@ class _Boat:
     def __init__(self, sysid: int, link: int):
         self.sysid, self.link = sysid, link
         self.track = BoatTrack(sysid)
-        self.clock = FleetClock()
+        self.clock = WallClockFit()
         self.source: str | None = None
         self.first_position_wall: float | None = None
         self.mode, self.armed = "UNKNOWN", False
@@ -87,7 +87,7 @@ class TagSim:
         rng_target, rng_channel, _, _ = (np.random.default_rng(s)
                                          for s in np.random.SeedSequence(config.seed).spawn(4))
         duration = 86_400.0 if config.duration_s is None else config.duration_s
-        self.target = _target(FleetConfig(target=config.target, duration_s=duration, seed=config.seed), rng_target)
+        self.target = target_model(FleetConfig(target=config.target, duration_s=duration, seed=config.seed), rng_target)
         self.channel = AcousticChannel(TagParams(tag_id=TAG_ID, period_s=TAG_PERIOD_S),
                                        ChannelParams(receiver_position_sigma_m=config.gps_sigma_m), rng_channel)
         self.counters: Counter = Counter()
