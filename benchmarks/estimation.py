@@ -28,7 +28,7 @@ truth; the first 15 pings of a run (the start-up) are left out. Per scenario the
 
 * RMSE — √ of the mean squared horizontal error over all runs and steady-state pings;
 * single-ping bound — √ of the mean of trace J⁻¹ (one ping, true geometry, eq. (5) of
-  :mod:`mpc_track.estimation.crlb`); **the goal is RMSE ≤ 1.1 × this bound**: a filter that
+  :mod:`mpc_track.estimation.core.crlb`); **the goal is RMSE ≤ 1.1 × this bound**: a filter that
   averages pings should not do worse than the best unbiased estimate from one ping;
 * filtered bound — √ of the mean trace of the posterior CRLB (6) along the true trajectory
   with q (for ``cv`` the attainable limit: RMSE/filtered ≈ 1 means efficient; for the other
@@ -36,7 +36,7 @@ truth; the first 15 pings of a run (the start-up) are left out. Per scenario the
 * max error, invalid estimates, and the cascade's counters.
 
 Estimators (``--estimators``, default all three): ``cascade`` (:class:`TdoaCascade`) and ``window``
-(:class:`~mpc_track.estimation.window.WindowEstimator`), each at its defaults, and
+(:class:`~mpc_track.estimation.window.estimator.WindowEstimator`), each at its defaults, and
 ``window-stable``, the window told that the tag pings every τ exactly (``burst_interval_s``, as
 the simulated tag does), on the same seeds (so the same paths and noise).
 
@@ -66,9 +66,9 @@ from tqdm import tqdm
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import CascadeConfig, TdoaCascade, group_pings, posterior_crlb, tdoa_fix_candidates
-from mpc_track.estimation.crlb import fisher_information, invert_information
-from mpc_track.estimation.state import constant_velocity_model
-from mpc_track.estimation.window import WindowConfig, WindowEstimator
+from mpc_track.estimation.core.crlb import fisher_information, invert_information
+from mpc_track.estimation.core.state import constant_velocity_model
+from mpc_track.estimation.window.estimator import WindowConfig, WindowEstimator
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.models.target import CorrelatedRandomWalk, paper_target_path
 

@@ -20,8 +20,8 @@ re-acquisition: the most pings, over all losses, from the first sample at which 
 is inside the boats' triangle again to a valid estimate.
 
 Estimators, side by side on the same seeds (``--variants``, default ``cascade,window``):
-*cascade* is :class:`~mpc_track.estimation.cascade.TdoaCascade` at its defaults, *window* the
-sliding-window robust least squares (:mod:`mpc_track.estimation.window`), *before* the
+*cascade* is :class:`~mpc_track.estimation.cascade.estimator.TdoaCascade` at its defaults, *window* the
+sliding-window robust least squares (:mod:`mpc_track.estimation.window.estimator`), *before* the
 cascade with the robustness features of issue 11 switched off (:data:`BEFORE`); the ratio
 column is the median RMSE of the last variant over the first's. With ``--smooth`` every run
 of the last variant is also recorded (run.jsonl, truth.jsonl in a temporary directory) and

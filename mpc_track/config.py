@@ -19,8 +19,8 @@ import numpy as np
 
 from mpc_track.errors import ConfigError, MpcTrackError
 from mpc_track.estimation import CascadeConfig, TargetEstimator, TdoaCascade
-from mpc_track.estimation.grouping import GroupingParams
-from mpc_track.estimation.window import WindowConfig, WindowEstimator
+from mpc_track.estimation.core.grouping import GroupingParams
+from mpc_track.estimation.window.estimator import WindowConfig, WindowEstimator
 from mpc_track.formation import Formation
 from mpc_track.guidance import Guidance
 from mpc_track.mpc import MpcConfig, PredictivePlanner
@@ -41,7 +41,7 @@ class EstimatorKind:
 
 
 #: "window": the sliding-window robust least squares on the detections
-#: (:mod:`mpc_track.estimation.window`; median 1.5 ms a ping, tens of ms when it tries other
+#: (:mod:`mpc_track.estimation.window.estimator`; median 1.5 ms a ping, tens of ms when it tries other
 #: starts). "cascade": the TDOA cascade on them (≈ 1 ms). "external": an estimator the runtime
 #: supplies (the simulator's truth + noise); a replay feeds it the logged estimates.
 ESTIMATORS: dict[str, EstimatorKind] = {

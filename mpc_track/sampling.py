@@ -2,7 +2,7 @@
 
 Sample N starts when a ping has been heard — its detections are
 complete when every receiver has reported it or when the longest baseline's travel time plus a
-margin has passed since its first arrival (:class:`~mpc_track.estimation.grouping.PingGrouper`)
+margin has passed since its first arrival (:class:`~mpc_track.estimation.core.grouping.PingGrouper`)
 — or, if the target is silent, a period τ plus that same grouping horizon after the last
 sample (the horizon is the longest a ping's group can take to close, so a ping that is on time
 always wins over the silence timer). After a ping sample the timer runs from the time its newest
@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from mpc_track.errors import ParameterError
-from mpc_track.estimation.grouping import GroupingParams, PingGroup, PingGrouper
+from mpc_track.estimation.core.grouping import GroupingParams, PingGroup, PingGrouper
 from mpc_track.models.checks import finite_float
 from mpc_track.validation import check_positive
 

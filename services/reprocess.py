@@ -47,11 +47,11 @@ from filterpy.kalman import rts_smoother
 from mpc_track.config import TrackerConfig
 from mpc_track.errors import ConfigError, EstimationError
 from mpc_track.estimation import TdoaCascade, WindowEstimator, constant_velocity_model
-from mpc_track.estimation.crlb import BiasConsider
-from mpc_track.estimation.grouping import Ping, pings_of_tag
-from mpc_track.estimation.spd import log_det, spd_factor, spd_solve
-from mpc_track.estimation.tdoa import solve_fix
-from mpc_track.estimation.window import WindowConfig
+from mpc_track.estimation.core.crlb import BiasConsider
+from mpc_track.estimation.core.grouping import Ping, pings_of_tag
+from mpc_track.estimation.core.spd import log_det, spd_factor, spd_solve
+from mpc_track.estimation.core.tdoa import solve_fix
+from mpc_track.estimation.window.estimator import WindowConfig
 from mpc_track.services.runlog import RunLogError, detection_from_dict, read_run_log
 from mpc_track.services.scoring import record_from_run
 from mpc_track.services.simulation import CHI2_2DOF_3SIGMA, nees

@@ -164,13 +164,13 @@ class ServiceConfig:
         GLOBAL_POSITION_INT rate asked of every boat (SET_MESSAGE_INTERVAL), Hz of its clock.
     estimator : str
         The TDOA estimator: "window" (the sliding-window robust least squares,
-        :mod:`mpc_track.estimation.window`; default) or "cascade" (fix → KF → XKF).
+        :mod:`mpc_track.estimation.window.estimator`; default) or "cascade" (fix → KF → XKF).
     sound_speed_mps, toa_sigma_s, receiver_position_sigma_m : float
         The acoustic channel as the estimator assumes it.
     tag_interval : str
         "stable": the tag pings every ``tau_s`` exactly (a fixed burst interval; its period
         need not be exact), which ties the pings' emission times together in the window
-        estimator (:mod:`mpc_track.estimation.window`, "Burst interval"); "random" (default):
+        estimator (:mod:`mpc_track.estimation.window.estimator`, "Burst interval"); "random" (default):
         a tag with random intervals, each ping's emission time free.
     receiver_latency_s : float
         How late (fleet s after its time of arrival) a receiver's line may reach the service and

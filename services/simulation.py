@@ -20,7 +20,7 @@ from mpc_track.config import DEFAULT_ESTIMATOR, TrackerConfig, build_tracker
 from mpc_track.config import ESTIMATORS as TRACKER_ESTIMATORS
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import CascadeConfig, Estimate
-from mpc_track.estimation.window import WindowConfig
+from mpc_track.estimation.window.estimator import WindowConfig
 from mpc_track.formation import Formation
 from mpc_track.guidance import GUIDANCE_KINDS, Guidance
 from mpc_track.models import vessel

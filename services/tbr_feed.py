@@ -6,7 +6,7 @@ against the configured receivers when it has a
 :class:`~mpc_track.services.receiver_registry.ReceiverRegistry`, queues what is accepted, and
 counts everything in one :class:`FeedCounters` — accepted, refused by reason, control lines,
 skipped bytes, and per receiver its refusals, unset clock and memory-address gaps — without
-ever stopping. :class:`~mpc_track.estimation.grouping.PingGrouper` gathers the detections of one
+ever stopping. :class:`~mpc_track.estimation.core.grouping.PingGrouper` gathers the detections of one
 ping.
 """
 

@@ -18,9 +18,9 @@ from mpc_track.estimation import (
     tdoa_covariance,
     tdoa_jacobian,
 )
-from mpc_track.estimation.crlb import fisher_information
-from mpc_track.estimation.state import constant_velocity_model
-from mpc_track.estimation.tdoa import predicted_range_differences
+from mpc_track.estimation.core.crlb import fisher_information
+from mpc_track.estimation.core.state import constant_velocity_model
+from mpc_track.estimation.core.tdoa import predicted_range_differences
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 
 TAU_S, DEPTH_M, SPEED_MPS = 8.0, 5.0, 0.5

@@ -7,9 +7,9 @@ from filterpy.kalman import KalmanFilter
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import crlb_rmse, posterior_crlb, steady_state_crlb, tdoa_crlb, tdoa_fix
-from mpc_track.estimation.crlb import fisher_information
-from mpc_track.estimation.state import constant_velocity_model
-from mpc_track.estimation.tdoa import covariance_from_units, model
+from mpc_track.estimation.core.crlb import fisher_information
+from mpc_track.estimation.core.state import constant_velocity_model
+from mpc_track.estimation.core.tdoa import covariance_from_units, model
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 
 C, SIGMA_T, SIGMA_P = 1500.0, 1e-3, 1.0

@@ -13,8 +13,8 @@ from scipy.stats import multivariate_normal
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import CvState, FixCandidate, constant_velocity_model
-from mpc_track.estimation.confirmation import best_track, fit_track
-from mpc_track.estimation.spd import log_det, mahalanobis2, spd_factor, spd_inverse, spd_solve
+from mpc_track.estimation.cascade.confirmation import best_track, fit_track
+from mpc_track.estimation.core.spd import log_det, mahalanobis2, spd_factor, spd_inverse, spd_solve
 
 H_POS = np.hstack([np.eye(2), np.zeros((2, 2))])
 
@@ -121,4 +121,4 @@ def test_no_module_of_the_package_imports_its_init_and_one_cholesky_home():
         text = path.read_text(encoding="utf-8")
         if path.name != "spd.py":
             for needle in ("linalg.cholesky", "linalg.inv(", "cho_factor", "cho_solve"):
-                assert needle not in text, f"{path.name} uses {needle}: use mpc_track.estimation.spd"
+                assert needle not in text, f"{path.name} uses {needle}: use mpc_track.estimation.core.spd"

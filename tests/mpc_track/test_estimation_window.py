@@ -1,4 +1,4 @@
-"""The sliding-window robust estimator (mpc_track.estimation.window): exact recovery of a
+"""The sliding-window robust estimator (mpc_track.estimation.window.estimator): exact recovery of a
 constant-velocity target from exact TOAs (a known geometry), late arrivals identified without
 moving the estimate, the compiled residuals against the module's numpy transforms and their
 Jacobian against finite differences, the covariance against
@@ -12,11 +12,11 @@ from scipy import stats
 
 from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError, EstimationError
-from mpc_track.estimation import window
-from mpc_track.estimation.grouping import Ping
-from mpc_track.estimation.state import constant_velocity_model
-from mpc_track.estimation.tdoa import solve_fix
-from mpc_track.estimation.window import (
+from mpc_track.estimation.core.grouping import Ping
+from mpc_track.estimation.core.state import constant_velocity_model
+from mpc_track.estimation.core.tdoa import solve_fix
+from mpc_track.estimation.window import estimator as window
+from mpc_track.estimation.window.estimator import (
     WindowConfig,
     WindowEstimator,
     _Hypothesis,
@@ -30,7 +30,7 @@ from mpc_track.estimation.window import (
     mixture_moments,
     whitened_motion,
 )
-from mpc_track.estimation.window_residuals import RIDGE
+from mpc_track.estimation.window.residuals import RIDGE
 from mpc_track.formation import Formation
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from mpc_track.estimation.levenberg import compiled_step, levenberg_marquardt
+from mpc_track.estimation.window.levenberg import compiled_step, levenberg_marquardt
 
 
 def _function(name, residuals, n, n_p=1):

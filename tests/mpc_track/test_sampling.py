@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import pytest
 
 from mpc_track.errors import ParameterError
-from mpc_track.estimation.grouping import GroupingParams
+from mpc_track.estimation.core.grouping import GroupingParams
 from mpc_track.sampling import Sampler
 
 

@@ -16,8 +16,8 @@ from mpc_track.estimation import (
     tdoa_jacobian,
     tdoa_residuals,
 )
-from mpc_track.estimation.checks import COINCIDENT_M, coincident_pair
-from mpc_track.estimation.tdoa import (
+from mpc_track.estimation.core.checks import COINCIDENT_M, coincident_pair
+from mpc_track.estimation.core.tdoa import (
     earliest_reference,
     impossible_pair,
     predicted_range_differences,

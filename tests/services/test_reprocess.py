@@ -9,9 +9,9 @@ import pytest
 from scipy.stats import multivariate_normal
 
 from mpc_track.estimation import constant_velocity_model
-from mpc_track.estimation.crlb import tdoa_crlb
-from mpc_track.estimation.grouping import Ping
-from mpc_track.estimation.window import WindowConfig
+from mpc_track.estimation.core.crlb import tdoa_crlb
+from mpc_track.estimation.core.grouping import Ping
+from mpc_track.estimation.window.estimator import WindowConfig
 from mpc_track.services import reprocess
 from mpc_track.services.cli import main
 from mpc_track.services.reprocess import predictive_cost, reprocess_directory
@@ -91,7 +91,7 @@ def test_the_smoothed_covariance_carries_the_biases_consider_term(tmp_path, monk
     """A receiver's 2 ms clock offset is a bias no smoother removes (three boats): the smoothed
     covariance adds what it does to one fix of the sample's receivers (BiasConsider), as the
     online estimate does; without that term the smoothed track is overconfident."""
-    from mpc_track.estimation.crlb import BiasConsider
+    from mpc_track.estimation.core.crlb import BiasConsider
 
     assert main(["simulate", "--scenario", "paper-r50", "--duration", "300", "--seed", "3", "--clock-offset", "0,0.002",
                  "--out", str(tmp_path), "--no-progress"]) == 0

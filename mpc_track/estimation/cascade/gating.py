@@ -1,7 +1,7 @@
 """Per-receiver gating of the cascade: which explanation fits a ping that fails the gate.
 
 Each ping is first tested whole against the stage-3 prior: χ² of the XKF innovation
-(:meth:`~mpc_track.estimation.xkf.RangeDifferenceModel.update`) against the
+(:meth:`~mpc_track.estimation.cascade.xkf.RangeDifferenceModel.update`) against the
 ``gate_probability`` quantile with m − 1 degrees of freedom. A ping that fails is explained,
 if it can be, by the likeliest (likelihood × prior) of
 
@@ -19,7 +19,7 @@ if it can be, by the likeliest (likelihood × prior) of
   followed by this ping's best option (:func:`undo_last_gating`).
 
 A ping that none explains is gated whole (a *miss* of the cascade,
-:mod:`~mpc_track.estimation.cascade`). A 10–50 ms late arrival (15–75 m)
+:mod:`~mpc_track.estimation.cascade.estimator`). A 10–50 ms late arrival (15–75 m)
 is 5–25 σ at the paper's noise; with three receivers the prior is the only redundancy, so
 delays near 10 ms can slip through (they move the fix by ≈ ⅔ of the range error).
 Multipath is independent between pings (as in :mod:`mpc_track.models.acoustics`), so the same
@@ -36,10 +36,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2 as _chi2
 
-from mpc_track.estimation.config import CascadeConfig
-from mpc_track.estimation.grouping import Ping
-from mpc_track.estimation.state import CvState
-from mpc_track.estimation.xkf import RangeDifferenceModel, Stages
+from mpc_track.estimation.cascade.config import CascadeConfig
+from mpc_track.estimation.cascade.xkf import RangeDifferenceModel, Stages
+from mpc_track.estimation.core.grouping import Ping
+from mpc_track.estimation.core.state import CvState
 
 __all__ = ["ChiSquareGates", "Explanation", "GatingRecord", "explain_failed_ping", "undo_last_gating"]
 

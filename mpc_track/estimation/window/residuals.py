@@ -1,6 +1,6 @@
 """The window estimator's transformed residuals ψ(z) and their Jacobian, as one CasADi function.
 
-:class:`~mpc_track.estimation.window.WindowEstimator` re-solves a small robust least-squares
+:class:`~mpc_track.estimation.window.estimator.WindowEstimator` re-solves a small robust least-squares
 problem at every ping (the rows of docs/window-estimator.md: arrivals through the late-only mixture,
 motion steps through the two-q mixture or Huber's loss, a speed limit per ping, the arrival
 cost). Levenberg–Marquardt asks for ψ and ∂ψ/∂z a handful of times per solve; written in numpy
@@ -27,9 +27,9 @@ JᵀJ and CasADi's LDLᵀ (in numpy: a dense 90 × 50 product, a Cholesky and a 
 solves, 0.2 ms a ping). A warm solve's last trial is evaluated by it (most often it is the
 solution).
 
-The numpy functions :func:`~mpc_track.estimation.window.late_mixture`,
-:func:`~mpc_track.estimation.window.manoeuvre_mixture` and
-:func:`~mpc_track.estimation.window.huber` state the same transforms and are the reference the
+The numpy functions :func:`~mpc_track.estimation.window.estimator.late_mixture`,
+:func:`~mpc_track.estimation.window.estimator.manoeuvre_mixture` and
+:func:`~mpc_track.estimation.window.estimator.huber` state the same transforms and are the reference the
 tests hold these expressions to.
 """
 
@@ -42,7 +42,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from mpc_track.estimation.levenberg import compiled_step
+from mpc_track.estimation.window.levenberg import compiled_step
 
 __all__ = ["RIDGE", "Posterior", "ResidualEvaluator", "pack_parameters", "posterior_function",
            "residual_function", "step_function"]
@@ -63,7 +63,7 @@ def _sizes(K: int, R: int) -> dict[str, int]:
 
 def _whitened_step(x0, x1, dt, q):
     """L⁻¹(x₁ − F x₀) (4,) of the constant-velocity model over ``dt`` (the rows of
-    :func:`~mpc_track.estimation.window.whitened_motion`, written out: per axis L⁻¹ =
+    :func:`~mpc_track.estimation.window.estimator.whitened_motion`, written out: per axis L⁻¹ =
     [[1/a, 0], [−√3/a, 2/√(qΔt)]], a = √(qΔt³/3))."""
     a = ca.sqrt(q * dt**3 / 3.0)
     position, cross, velocity = 1.0 / a, -np.sqrt(3.0) / a, 2.0 / ca.sqrt(q * dt)
@@ -150,7 +150,7 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
 @lru_cache(maxsize=128)
 def step_function(K: int, R: int, motion_loss: str) -> ca.Function:
     """:func:`residual_function`'s Levenberg–Marquardt step
-    (:func:`~mpc_track.estimation.levenberg.compiled_step`): ``(z, p, damping, scale) -> (psi,
+    (:func:`~mpc_track.estimation.window.levenberg.compiled_step`): ``(z, p, damping, scale) -> (psi,
     jac, a, u, cost, step, predicted, new_scale)``."""
     return compiled_step(residual_function(K, R, motion_loss))
 
@@ -267,7 +267,7 @@ _SCATTERS_KEPT = 64  # per window shape: the row patterns (paddings, interval ro
 
 class _ShapeBuffers:
     """One thread's CasADi buffers of one window shape: the residual function's, its
-    Levenberg–Marquardt step's (:func:`~mpc_track.estimation.levenberg.compiled_step`) and its
+    Levenberg–Marquardt step's (:func:`~mpc_track.estimation.window.levenberg.compiled_step`) and its
     posterior's, which share their argument and result arrays (z, p, ψ, the Jacobian's nonzeros,
     a, u; then the step's damping, scale, cost, step, predicted reduction and new scale, and the
     posterior's own); the row and column of
@@ -391,7 +391,7 @@ class ResidualEvaluator:
                          step.copy(), float(constant[0]))
 
     def step(self, z: np.ndarray, damping: float, scale: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
-        """:func:`~mpc_track.estimation.levenberg.levenberg_marquardt`'s step at ``z``: (F, δ,
+        """:func:`~mpc_track.estimation.window.levenberg.levenberg_marquardt`'s step at ``z``: (F, δ,
         predicted reduction, new scale), δ and the scale as new arrays; :meth:`evaluate` at the
         same z then reads the results without another call."""
         damping_in, scale_in, cost, delta, predicted, new_scale = self._shared.step_arrays

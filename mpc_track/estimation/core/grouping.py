@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpc_track.errors import EstimationError, ParameterError
-from mpc_track.estimation.checks import as_non_negative, as_sound_speed
+from mpc_track.estimation.core.checks import as_non_negative, as_sound_speed
 from mpc_track.models.checks import finite_float
 
 __all__ = ["GroupingParams", "Ping", "PingGroup", "PingGrouper", "group_pings", "pings_of_tag"]

@@ -4,25 +4,25 @@ The paper tracks the tag with "a three stage Kalman filter cascade" whose "conve
 guaranteed under mild assumptions" (§V-B.1). This module implements that idea after the
 eXogenous Kalman filter (XKF) of Johansen & Fossen (2017):
 
-1. **Fix** (:func:`~mpc_track.estimation.tdoa.solve_fix`): each ping heard by m ≥ 3 receivers
+1. **Fix** (:func:`~mpc_track.estimation.core.tdoa.solve_fix`): each ping heard by m ≥ 3 receivers
    (after gating) gives the closed-form position(s) (quadratic in the reference range),
    Gauss–Newton polished; of two roots, the one with the smaller score "Mahalanobis
    distance to the stage-2 prediction + the root's own χ²" is taken; a root farther than
    ``max_range_m`` (slant) from a receiver that heard the ping is rejected (range gate), and
    the chosen one must pass a χ² gate (2 dof) against the stage-2 prediction.
-2. **Exogenous filter**: a linear Kalman filter (:class:`~mpc_track.estimation.state.CvState`) with the
+2. **Exogenous filter**: a linear Kalman filter (:class:`~mpc_track.estimation.core.state.CvState`) with the
    constant-velocity model, state (e, n, v_e, v_n), fed the fixes with their covariance
    (HᵀR⁻¹H)⁻¹. Linear in its measurements, it cannot diverge through linearisation: the
    globally convergent, exogenous estimate x̄.
-3. **XKF** (:mod:`~mpc_track.estimation.xkf`): a second one on the raw range differences (eq. (1) of
-   :mod:`~mpc_track.estimation.tdoa`) linearised about x̄, not about its own estimate:
+3. **XKF** (:mod:`~mpc_track.estimation.cascade.xkf`): a second one on the raw range differences (eq. (1) of
+   :mod:`~mpc_track.estimation.core.tdoa`) linearised about x̄, not about its own estimate:
    d ≈ f(x̄) + H(x̄)(x − x̄), i.e. the pseudo-measurement z = d − f(x̄) + H(x̄)x̄ = H(x̄)x + n
    with the covariance R(x̄) of eq. (2). It is a linear time-varying filter, hence stable,
    and as accurate as an EKF when x̄ is close; it also takes pings heard by only two
    receivers (one range difference: a *partial* update) and pings whose fix was lost to
    an outlier.
 
-Gating (per receiver; :mod:`~mpc_track.estimation.gating`). Each ping is first tested whole
+Gating (per receiver; :mod:`~mpc_track.estimation.cascade.gating`). Each ping is first tested whole
 against the stage-3 prior (χ² of the XKF innovation, m − 1 dof). A ping that fails is
 explained, if it can be, by the likeliest of multipath at one receiver (it is gated,
 :attr:`TdoaCascade.gated`; the rest is used, a fix if ≥ 3 remain, else a partial update), a
@@ -38,7 +38,7 @@ off) cannot be seen, and the broad velocity prior (``initial_velocity_sigma_mps`
 would let the next ping set a velocity of ~2 m/s against which the good pings look like
 multipath. While tentative, every complete ping's fix joins the recent ones (up to
 ``confirm_fixes`` + 2); when ``confirm_fixes`` (default 3) of them fit a constant-velocity track
-(the test of rule (a), :mod:`~mpc_track.estimation.confirmation`) both stages restart from
+(the test of rule (a), :mod:`~mpc_track.estimation.cascade.confirmation`) both stages restart from
 it, *confirmed*. Otherwise a fix that passes
 the stage-2 gate updates both stages with the whole ping (no per-receiver gating: a
 tentative prediction cannot tell a late receiver), and one that fails it restarts the track
@@ -69,7 +69,7 @@ centroid (first fix, (c)): the formation surrounds the target. Restarts, a tenta
 included, are counted in :attr:`TdoaCascade.reinit` (its confirmation is not).
 
 Pings. ``update`` gets whatever was heard since the last call: zero, one or several pings,
-in any order; :func:`~mpc_track.estimation.grouping.group_pings` sorts them out (per tag, by a
+in any order; :func:`~mpc_track.estimation.core.grouping.group_pings` sorts them out (per tag, by a
 window of the receivers' spread over c plus ``timing_slack_s``, the earliest arrival per
 receiver). Pings are processed in time order, each referred to its estimated emission time
 t_e = t_r − ρ_r(x̂)/c; a ping older than the filters' state is skipped
@@ -101,9 +101,9 @@ error (Gauss–Markov, tens of seconds), a constant clock offset, a wrong c — 
   With either of the last two, bias states belong in the filter; with three receivers they
   would only be their priors.
 
-State. Both stages are :class:`~mpc_track.estimation.state.CvState` objects (x (4,), P (4, 4),
-t) held together as :class:`~mpc_track.estimation.xkf.Stages`; the prediction and the Kalman
-update are those of :mod:`~mpc_track.estimation.state` (filterpy's).
+State. Both stages are :class:`~mpc_track.estimation.core.state.CvState` objects (x (4,), P (4, 4),
+t) held together as :class:`~mpc_track.estimation.cascade.xkf.Stages`; the prediction and the Kalman
+update are those of :mod:`~mpc_track.estimation.core.state` (filterpy's).
 
 Units: metres ENU, seconds, m/s; covariances m², (m/s)². Bad input raises
 :class:`~mpc_track.errors.EstimationError`.
@@ -119,17 +119,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation.checks import as_finite, coincident_pair, collinear
-from mpc_track.estimation.config import CascadeConfig
-from mpc_track.estimation.confirmation import best_track
-from mpc_track.estimation.crlb import BiasConsider, single_ping_covariance
-from mpc_track.estimation.estimate import Estimate
-from mpc_track.estimation.gating import ChiSquareGates, GatingRecord, explain_failed_ping
-from mpc_track.estimation.grouping import Ping, pings_of_tag
-from mpc_track.estimation.spd import mahalanobis2
-from mpc_track.estimation.state import CvState, constant_velocity_model
-from mpc_track.estimation.tdoa import FixCandidate, impossible_pair, solve_fix
-from mpc_track.estimation.xkf import RangeDifferenceModel, Stages
+from mpc_track.estimation.cascade.config import CascadeConfig
+from mpc_track.estimation.cascade.confirmation import best_track
+from mpc_track.estimation.cascade.gating import ChiSquareGates, GatingRecord, explain_failed_ping
+from mpc_track.estimation.cascade.xkf import RangeDifferenceModel, Stages
+from mpc_track.estimation.core.checks import as_finite, coincident_pair, collinear
+from mpc_track.estimation.core.crlb import BiasConsider, single_ping_covariance
+from mpc_track.estimation.core.estimate import Estimate
+from mpc_track.estimation.core.grouping import Ping, pings_of_tag
+from mpc_track.estimation.core.spd import mahalanobis2
+from mpc_track.estimation.core.state import CvState, constant_velocity_model
+from mpc_track.estimation.core.tdoa import FixCandidate, impossible_pair, solve_fix
 
 __all__ = ["TdoaCascade"]
 
@@ -155,7 +155,7 @@ _DEFAULT_CONFIG = CascadeConfig()
 class TdoaCascade:
     """Target estimator from TDOAs: fix → linear KF → XKF (see the module notes).
 
-    Implements :class:`~mpc_track.estimation.estimate.TargetEstimator`.
+    Implements :class:`~mpc_track.estimation.core.estimate.TargetEstimator`.
 
     Parameters
     ----------
@@ -485,7 +485,7 @@ class TdoaCascade:
     def _restart_from_streak(self, ping: Ping, h: float, t_ping: float, out: _Outcome, k: int) -> bool:
         """Rule (a) and confirmation: restart, confirmed, from k of the recent fixes
         (``_streak``) if they form a constant-velocity track
-        (:func:`~mpc_track.estimation.confirmation.best_track`; with k < 3, tentatively
+        (:func:`~mpc_track.estimation.cascade.confirmation.best_track`; with k < 3, tentatively
         from this ping's fix)."""
         if k < 3:
             return self._restart_from_fix(ping, h, t_ping, out)

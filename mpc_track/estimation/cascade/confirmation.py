@@ -1,6 +1,6 @@
 """Track confirmation: do k of the recent fixes lie on one constant-velocity track?
 
-A track (re)started from one fix is *tentative* (see :mod:`~mpc_track.estimation.cascade`):
+A track (re)started from one fix is *tentative* (see :mod:`~mpc_track.estimation.cascade.estimator`):
 with three receivers a ping has no redundancy, so a multipath arrival in the first one
 cannot be seen. It is confirmed once ``CONFIRM_FIXES`` = 3 of the recent fixes (up to
 ``CONFIRM_FIXES`` + 2 of them: two spare slots skip outliers) fit a track; the same test
@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpc_track.estimation.state import CvState
-from mpc_track.estimation.tdoa import FixCandidate
+from mpc_track.estimation.core.state import CvState
+from mpc_track.estimation.core.tdoa import FixCandidate
 
 __all__ = ["CONFIRM_FIXES", "TrackFit", "best_track", "fit_track"]
 

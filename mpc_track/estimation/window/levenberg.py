@@ -1,6 +1,6 @@
 """Levenberg–Marquardt with its step compiled by CasADi: the window estimator's warm solves.
 
-The window (:mod:`~mpc_track.estimation.window`) solves a robust least-squares problem of some
+The window (:mod:`~mpc_track.estimation.window.estimator`) solves a robust least-squares problem of some
 50 unknowns and 90 residuals at every ping, most of them warm: started at the last solution,
 in its basin, where Gauss–Newton steps converge in two or three evaluations. Through
 :func:`scipy.optimize.leastsq` (MINPACK's lmder) each evaluation crosses into Python twice

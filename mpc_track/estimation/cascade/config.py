@@ -1,4 +1,4 @@
-"""Settings of the TDOA cascade (:class:`~mpc_track.estimation.cascade.TdoaCascade`): the
+"""Settings of the TDOA cascade (:class:`~mpc_track.estimation.cascade.estimator.TdoaCascade`): the
 channel it expects, its process noise, its gates and its recovery rules, validated once."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation.checks import set_channel, set_integer, set_number
+from mpc_track.estimation.core.checks import set_channel, set_integer, set_number
 
 __all__ = ["CascadeConfig"]
 
@@ -69,7 +69,7 @@ class CascadeConfig:
         σ_b per axis of the slowly varying part of the receiver GPS error (Gauss–Markov, tens
         of seconds), m, ≥ 0. Filtering cannot average it away, so the reported covariance adds
         its effect on one fix (a *consider* term; see the observability notes of
-        :mod:`~mpc_track.estimation.cascade`); 0: none.
+        :mod:`~mpc_track.estimation.cascade.estimator`); 0: none.
     clock_offset_sigma_s : float
         σ of an unknown constant clock offset per receiver, s, ≥ 0: added likewise.
     repeat_gating_is_miss : bool
@@ -78,7 +78,7 @@ class CascadeConfig:
         that is off makes one receiver look late every time.
     confirm_fixes : int
         Fixes on one constant-velocity track that confirm a tentative one, ≥ 3
-        (:mod:`~mpc_track.estimation.confirmation`). Three are the fewest with redundancy, but
+        (:mod:`~mpc_track.estimation.cascade.confirmation`). Three are the fewest with redundancy, but
         a late arrival in one of them bends the track into a velocity error of ~1 m/s that
         three fixes cannot tell from a walk; four decide over more pings (8 s more holding at
         the start) but, in benchmarks/robustness.py, lost more than they saved when pings drop

@@ -1,6 +1,6 @@
 """Cramér–Rao bounds for the tag position: one ping, and a constant-velocity filter.
 
-Single ping. The range differences of one ping (:mod:`mpc_track.estimation.tdoa`, eq. (1))
+Single ping. The range differences of one ping (:mod:`mpc_track.estimation.core.tdoa`, eq. (1))
 are, to first order, Gaussian with mean f(x) and the covariance R of eq. (2) (timestamp
 error σ_t and receiver-GPS error σ_p, the latter treated as measurement noise: the reported
 receiver positions are the only information about the true ones). The Fisher information
@@ -41,10 +41,10 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation.checks import as_depth, as_non_negative, as_position, as_receivers, as_sound_speed
-from mpc_track.estimation.spd import spd_factor, spd_solve
-from mpc_track.estimation.state import CvState, constant_velocity_model
-from mpc_track.estimation.tdoa import (
+from mpc_track.estimation.core.checks import as_depth, as_non_negative, as_position, as_receivers, as_sound_speed
+from mpc_track.estimation.core.spd import spd_factor, spd_solve
+from mpc_track.estimation.core.state import CvState, constant_velocity_model
+from mpc_track.estimation.core.tdoa import (
     _TINY_RANGE_M,
     DEFAULT_RECEIVER_DEPTH_M,
     DEFAULT_RECEIVER_POSITION_SIGMA_M,
@@ -219,7 +219,7 @@ def posterior_crlb(fisher, times_s, process_noise_psd: float, prior_covariance) 
     """Posterior CRLB of the constant-velocity state after each ping, recursion (6).
 
     P⁻ = FPFᵀ + Q, then the information update P = (P⁻⁻¹ + HₚᵀJHₚ)⁻¹ as the Kalman update of
-    :meth:`~mpc_track.estimation.state.CvState.update` with a whitened measurement: with
+    :meth:`~mpc_track.estimation.core.state.CvState.update` with a whitened measurement: with
     J = GGᵀ (G (2, r) from the eigenvectors of the r non-zero eigenvalues), z = GᵀHₚx + N(0, I_r)
     carries exactly the information J — valid for a singular J (two receivers: r = 1; r = 0
     leaves P⁻).

@@ -21,7 +21,7 @@ Residuals, each N(0, 1) under the model:
   from the pings that left the window (their arrival cost, a Schur complement).
 
 Each ping: a warm Levenberg–Marquardt solve from the last solution (one CasADi call per step,
-:mod:`~mpc_track.estimation.levenberg`), then, when the fit is poor or ambiguous, searches from
+:mod:`~mpc_track.estimation.window.levenberg`), then, when the fit is poor or ambiguous, searches from
 other starts (the other root of the newest fix, a turn, late arrivals) with scipy's MINPACK.
 The alternatives found are kept as hypotheses and weighed by their evidence (cost + ln det of
 the Gauss–Newton information, Laplace's −2 ln posterior mass); the estimate is the newest state
@@ -45,15 +45,15 @@ from scipy.optimize import leastsq
 from scipy.stats import chi2
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation.checks import as_finite, coincident_pair, collinear, set_channel, set_integer, set_number
-from mpc_track.estimation.crlb import BiasConsider, single_ping_covariance
-from mpc_track.estimation.estimate import Estimate
-from mpc_track.estimation.grouping import Ping, pings_of_tag
-from mpc_track.estimation.levenberg import levenberg_marquardt
-from mpc_track.estimation.spd import SpdFactor, log_det, spd_factor, spd_solve
-from mpc_track.estimation.state import constant_velocity_model
-from mpc_track.estimation.tdoa import solve_fix
-from mpc_track.estimation.window_residuals import RIDGE, Posterior, ResidualEvaluator, pack_parameters
+from mpc_track.estimation.core.checks import as_finite, coincident_pair, collinear, set_channel, set_integer, set_number
+from mpc_track.estimation.core.crlb import BiasConsider, single_ping_covariance
+from mpc_track.estimation.core.estimate import Estimate
+from mpc_track.estimation.core.grouping import Ping, pings_of_tag
+from mpc_track.estimation.core.spd import SpdFactor, log_det, spd_factor, spd_solve
+from mpc_track.estimation.core.state import constant_velocity_model
+from mpc_track.estimation.core.tdoa import solve_fix
+from mpc_track.estimation.window.levenberg import levenberg_marquardt
+from mpc_track.estimation.window.residuals import RIDGE, Posterior, ResidualEvaluator, pack_parameters
 
 __all__ = ["WindowConfig", "WindowEstimator", "huber", "late_mixture", "manoeuvre_mixture", "mixture_moments"]
 MOTION_LOSSES = ("mixture", "huber")
@@ -96,7 +96,7 @@ class WindowConfig:
     Parameters
     ----------
     sound_speed_mps, receiver_depth_m, toa_sigma_s, receiver_position_sigma_m : float
-        The channel as :class:`~mpc_track.estimation.config.CascadeConfig` takes it: c (m/s),
+        The channel as :class:`~mpc_track.estimation.cascade.config.CascadeConfig` takes it: c (m/s),
         z_R (m), σ_t (s), σ_p per axis (m).
     window_pings : int
         K, pings kept in the window, ≥ 3. Ten pings (≈ 80 s) see a late arrival from five pings
@@ -308,10 +308,10 @@ def huber(u: np.ndarray, kappa: float) -> tuple[np.ndarray, np.ndarray]:
 
 def whitened_motion(dt_s: np.ndarray, process_noise_psd: float) -> tuple[np.ndarray, np.ndarray]:
     """L⁻¹ and L⁻¹F (each (n, 4, 4)) of the constant-velocity model over the steps ``dt_s`` (n,)
-    (F, Q of :func:`~mpc_track.estimation.state.constant_velocity_model`, Q = L Lᵀ), in closed
+    (F, Q of :func:`~mpc_track.estimation.core.state.constant_velocity_model`, Q = L Lᵀ), in closed
     form: per axis Q₁ = q [[Δt³/3, Δt²/2], [Δt²/2, Δt]] has the Cholesky factor
     [[√(qΔt³/3), 0], [√(3qΔt)/2, √(qΔt)/2]]. The residual function
-    (:mod:`~mpc_track.estimation.window_residuals`) computes the same rows from Δt itself; this
+    (:mod:`~mpc_track.estimation.window.residuals`) computes the same rows from Δt itself; this
     is their numpy statement, the reference its tests hold it to."""
     dt = np.asarray(dt_s, float)[:, None]
     a = np.sqrt(process_noise_psd * dt**3 / 3.0)
@@ -458,7 +458,7 @@ def _nearest_crossing(kept: _Kept, e_m: float, near: np.ndarray) -> np.ndarray |
 
 class _Problem:
     """The transformed residuals ψ(z) and their Jacobian for the pings ``kept`` (docs/window-estimator.md),
-    evaluated by :mod:`~mpc_track.estimation.window_residuals` (one CasADi function per window
+    evaluated by :mod:`~mpc_track.estimation.window.residuals` (one CasADi function per window
     shape gives both).
 
     Δt_k are fixed at construction (from the starting point ``z0``): the emission times move
@@ -530,7 +530,7 @@ class _Problem:
 
     def posterior(self, z: np.ndarray) -> Posterior:
         """What the estimate and the arrival cost need at ``z``
-        (:func:`~mpc_track.estimation.window_residuals.posterior_function`; cached)."""
+        (:func:`~mpc_track.estimation.window.residuals.posterior_function`; cached)."""
         key = np.asarray(z, float).tobytes()
         if self._posterior is None or self._posterior[0] != key:
             self._posterior = (key, self._evaluator.posterior(z))
@@ -681,8 +681,8 @@ def mixture_moments(weights: np.ndarray, means: np.ndarray, covariances: np.ndar
 class WindowEstimator:
     """Sliding-window robust least-squares TDOA estimator (see the docs/window-estimator.md).
 
-    Implements :class:`~mpc_track.estimation.estimate.TargetEstimator`, as
-    :class:`~mpc_track.estimation.cascade.TdoaCascade` does.
+    Implements :class:`~mpc_track.estimation.core.estimate.TargetEstimator`, as
+    :class:`~mpc_track.estimation.cascade.estimator.TdoaCascade` does.
 
     Parameters
     ----------
@@ -999,7 +999,7 @@ class WindowEstimator:
              epsilon: float | None = None, config: WindowConfig | None = None, warm: bool = False) -> _Solution:
         """Solve the window from ``z0``: ``warm`` (z0 the last solution with the new ping) by the
         compiled Levenberg–Marquardt loop, else by MINPACK's, whose trust region suits starts
-        far from the solution (:mod:`~mpc_track.estimation.levenberg`'s notes)."""
+        far from the solution (:mod:`~mpc_track.estimation.window.levenberg`'s notes)."""
         problem = _Problem(self._kept, z0, prior_mean, prior_root, config or self.config, robust, epsilon,
                            self.config.burst_interval_s)
         if warm:

@@ -51,7 +51,7 @@ from scipy.linalg import solve_triangular
 from scipy.optimize import brentq
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation.checks import (
+from mpc_track.estimation.core.checks import (
     as_depth,
     as_non_negative,
     as_position,
@@ -62,7 +62,7 @@ from mpc_track.estimation.checks import (
     check_distinct,
     collinear,
 )
-from mpc_track.estimation.spd import spd_factor, spd_solve
+from mpc_track.estimation.core.spd import spd_factor, spd_solve
 
 __all__ = [
     "FixCandidate",
@@ -316,7 +316,7 @@ class FixCandidate:
         ≈ 0 for an exact root of three receivers).
     covariance : numpy.ndarray, shape (2, 2)
         (HᵀR⁻¹H)⁻¹ at ``position``, m²: the Gauss–Newton covariance of the fix, equal to the
-        single-ping Cramér–Rao bound there (:func:`mpc_track.estimation.crlb.tdoa_crlb`);
+        single-ping Cramér–Rao bound there (:func:`mpc_track.estimation.core.crlb.tdoa_crlb`);
         ``inf`` where the geometry is singular.
     reference_range_m : float
         ρ_r of the candidate, m (reference = the earliest arrival).

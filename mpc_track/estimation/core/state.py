@@ -7,7 +7,7 @@ motion model is white-noise acceleration of spectral density q per axis
 fix (H = [I₂ 0]) or the XKF's pseudo-measurement of range differences (H = [H(x̄) 0]).
 
 :meth:`CvState.update` runs filterpy's ``KalmanFilter.update`` (Joseph form) with S⁻¹ by
-Cholesky (:mod:`mpc_track.estimation.spd`) instead of filterpy's default ``inv``, and also
+Cholesky (:mod:`mpc_track.estimation.core.spd`) instead of filterpy's default ``inv``, and also
 returns what the gates need: χ² = νᵀS⁻¹ν and log det 2πS.
 """
 
@@ -21,7 +21,7 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kalman_predict
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation.spd import log_det, spd_factor, spd_solve
+from mpc_track.estimation.core.spd import log_det, spd_factor, spd_solve
 
 __all__ = ["CvState", "Update", "constant_velocity_model", "position_rows"]
 

@@ -3,13 +3,13 @@ state, linearised about the exogenous estimate x̄ (the eXogenous Kalman filter,
 Fossen 2017).
 
 For receivers ``idx`` of a ping (reference: their earliest arrival) the range differences
-d = f(x) + n (eq. (1) of :mod:`~mpc_track.estimation.tdoa`) are, to first order about x̄,
+d = f(x) + n (eq. (1) of :mod:`~mpc_track.estimation.core.tdoa`) are, to first order about x̄,
 d ≈ f(x̄) + H(x̄)(x − x̄); hence the pseudo-measurement
 
     z = d − f(x̄) + H(x̄) x̄ = [H(x̄) 0] x + n,    n ~ N(0, R(x̄))  (eq. (2)),
 
 linear in the state, so a Kalman update on it (:meth:`CvState.update`) cannot diverge
-through its own linearisation. The gates of :mod:`~mpc_track.estimation.gating` use the
+through its own linearisation. The gates of :mod:`~mpc_track.estimation.cascade.gating` use the
 same update for their χ² and likelihoods.
 """
 
@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpc_track.estimation.grouping import Ping
-from mpc_track.estimation.state import CvState, Update, position_rows
-from mpc_track.estimation.tdoa import covariance_from_units, model
+from mpc_track.estimation.core.grouping import Ping
+from mpc_track.estimation.core.state import CvState, Update, position_rows
+from mpc_track.estimation.core.tdoa import covariance_from_units, model
 
 __all__ = ["RangeDifferenceModel", "Stages"]
 
