@@ -9,7 +9,7 @@ fish-r50) and each way of commanding the boats it prints medians over the seeds 
   (``summary.json``'s ``energy_bound_wh``), Wh, and **E/bound** their ratio (goal ≤ 1.5);
 - **follow** — following the target's path at its *own* (varying) speed, Wh: the energy of a
   boat glued to the target (P ∝ u³ is convex, so it exceeds the bound when the speed varies);
-- **floor** — :func:`~mpc_track.services.energy_floor.energy_floor_wh` with the 3 m budget: the
+- **floor** — :func:`~mpc_track.services.sim.energy_floor.energy_floor_wh` with the 3 m budget: the
   least energy per boat of *any* fleet whose centroid stays within 3 m RMS of the target
   (Jensen's inequality over the boats), Wh, and **E/floor**. On paper-r50 the floor is
   ≈ 1.33 × the bound (the 300 m leg at 0.8 m/s alone costs 13.4 Wh, the bound 9.2 Wh for the
@@ -53,9 +53,9 @@ from mpc_track.formation import Formation
 from mpc_track.models import vessel
 from mpc_track.mpc import MpcConfig, PredictivePlanner
 from mpc_track.planner import PlannerConfig
-from mpc_track.services.energy_floor import energy_floor_wh
-from mpc_track.services.scenarios import get_scenario
-from mpc_track.services.simulation import SimulationConfig, simulate, summarize
+from mpc_track.services.sim.energy_floor import energy_floor_wh
+from mpc_track.services.sim.scenarios import get_scenario
+from mpc_track.services.sim.simulation import SimulationConfig, simulate, summarize
 
 SCENARIOS = ("paper-r50", "fish-r50")
 # the cruise guidance's slow PI correction: T_c = 3τ, T_i = 60 s

@@ -8,10 +8,10 @@ Run from the repository root::
     python benchmarks/robustness.py --workers 2     # seeds in two processes
     python benchmarks/robustness.py --only harsh --first-seed 20 --per-seed   # seeds 20-39, one by one
 
-Every run is ``mpc_track.services.simulation.simulate`` of ``paper-r50`` (700 s, the planner
+Every run is ``mpc_track.services.sim.simulation.simulate`` of ``paper-r50`` (700 s, the planner
 and boats as in any simulation; the tag pings every 8 s exactly, which the window estimator is
 told, except in the last condition) in one of the conditions below, scored by
-:func:`~mpc_track.services.simulation.estimation_scores`: every sample from the first valid
+:func:`~mpc_track.services.sim.simulation.estimation_scores`: every sample from the first valid
 estimate on, with the estimate in use (the last valid one, propagated) where none is valid.
 Per condition the table gives the seeds whose error exceeds 25 m at any scored sample, the
 worst max error, the median RMSE, the fraction of valid estimates outside 3σ (pooled over
@@ -25,7 +25,7 @@ sliding-window robust least squares (:mod:`mpc_track.estimation.window.estimator
 cascade with the robustness features of issue 11 switched off (:data:`BEFORE`); the ratio
 column is the median RMSE of the last variant over the first's. With ``--smooth`` every run
 of the last variant is also recorded (run.jsonl, truth.jsonl in a temporary directory) and
-reprocessed by :mod:`mpc_track.services.reprocess`: the last column is the median over the
+reprocessed by :mod:`mpc_track.services.runs.reprocess`: the last column is the median over the
 seeds of smoothed RMSE / online RMSE (goal ≤ 0.8).
 """
 
@@ -44,11 +44,11 @@ import numpy as np
 from tqdm import tqdm
 
 from mpc_track.models.acoustics import ChannelParams
-from mpc_track.services import scenarios
-from mpc_track.services.reprocess import reprocess_directory
-from mpc_track.services.runlog import RunLogWriter
-from mpc_track.services.scoring import write_truth_log
-from mpc_track.services.simulation import SimulationConfig, estimation_scores, run_facts, simulate, tracker_config
+from mpc_track.services.runs.reprocess import reprocess_directory
+from mpc_track.services.runs.runlog import RunLogWriter
+from mpc_track.services.runs.scoring import write_truth_log
+from mpc_track.services.sim import scenarios
+from mpc_track.services.sim.simulation import SimulationConfig, estimation_scores, run_facts, simulate, tracker_config
 
 PLAIN = ChannelParams()
 # (name, scenario overrides, simulation channel) — the rows of issue 11's table and two more

@@ -31,9 +31,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from mpc_track.services.mission import MissionSettings, free_udp_port, start_fleet, stop_fleet
-from mpc_track.services.service import TrackingService
-from mpc_track.services.service_config import load_service_config
+from mpc_track.services.service.config import load_service_config
+from mpc_track.services.service.mission import MissionSettings, free_udp_port, start_fleet, stop_fleet
+from mpc_track.services.service.tracking import TrackingService
 
 GOALS = {"latency_p99_ms_3_boats": 5.0, "latency_p99_ms_3_boats_sqp": 5.0, "loop_lag_p99_ms_100_boats": 10.0,
          "dropped_100_boats": 0}

@@ -48,8 +48,8 @@ import sys
 import tempfile
 import time
 
-from mpc_track.services import simulation
-from mpc_track.services.scenarios import get_scenario
+from mpc_track.services.sim import simulation
+from mpc_track.services.sim.scenarios import get_scenario
 from mpc_track.tracker import Tracker
 
 SCENARIO = "paper-r50"

@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc_track.services.mission import MissionSettings, free_udp_port, start_fleet, stop_fleet
-from mpc_track.services.service import ServiceError, TrackingService
-from mpc_track.services.service_config import load_service_config
+from mpc_track.services.service.config import load_service_config
+from mpc_track.services.service.mission import MissionSettings, free_udp_port, start_fleet, stop_fleet
+from mpc_track.services.service.tracking import ServiceError, TrackingService
 from mpc_track.services.web import HttpSettings, run_with_display
 
 CHROMIUM = "/usr/bin/chromium"

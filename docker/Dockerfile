@@ -50,7 +50,7 @@ WORKDIR /data
 VOLUME ["/data"]
 # The runtimes import with their dependencies (a broken or partial install fails here).
 HEALTHCHECK --interval=60s --timeout=20s --start-period=30s --retries=3 \
-    CMD ["python", "-c", "import mpc_track.services.simulation, mpc_track.services.campaign"]
+    CMD ["python", "-c", "import mpc_track.services.sim.simulation, mpc_track.services.campaign"]
 ENTRYPOINT ["mpc-track"]
 # The main job on the simulated fleet: a 700 s mission at 20x (about 35 s of wall time).
 CMD ["run", "--out", "/data/out"]

@@ -2,15 +2,15 @@
 
 Subcommands
 -----------
-``demo``      closed-loop planner demo on an ideal fleet (see :mod:`mpc_track.services.demo`).
-``simulate``  a paper scenario with boat physics and acoustics (see :mod:`mpc_track.services.simulation`).
-``replay``    re-run the tracker on a run log (see :mod:`mpc_track.services.runlog`).
+``demo``      closed-loop planner demo on an ideal fleet (see :mod:`mpc_track.services.sim.demo`).
+``simulate``  a paper scenario with boat physics and acoustics (see :mod:`mpc_track.services.sim.simulation`).
+``replay``    re-run the tracker on a run log (see :mod:`mpc_track.services.runs.runlog`).
 ``run``       the simulated fleet and the tracking service over loopback MAVLink
-              (see :mod:`mpc_track.services.mission`).
-``serve``     the tracking service for real boats (see :mod:`mpc_track.services.service`).
+              (see :mod:`mpc_track.services.service.mission`).
+``serve``     the tracking service for real boats (see :mod:`mpc_track.services.service.tracking`).
 ``sitl``      the simulated fleet alone, for any ground station (see :mod:`mpc_track.services.sitl`).
 ``tag-sim``   the simulated tag and receivers beside any MAVLink fleet (see :mod:`mpc_track.services.tagsim`).
-``report``    summary.json and plots of a run directory (see :mod:`mpc_track.services.scoring`).
+``report``    summary.json and plots of a run directory (see :mod:`mpc_track.services.runs.scoring`).
 ``campaign``  many simulations over scenario parameters on dask.distributed (see :mod:`mpc_track.services.campaign`).
 ``view``      the situation display over a recorded run (see :mod:`mpc_track.services.web`).
 
@@ -30,7 +30,7 @@ from mpc_track.models.errors import MpcTrackError  # light: no numpy, no CasADi
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 SOLVERS = ("ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
-ESTIMATORS = ("window", "cascade", "truth")  # mirrors mpc_track.services.simulation.ESTIMATORS, the same way
+ESTIMATORS = ("window", "cascade", "truth")  # mirrors mpc_track.services.sim.simulation.ESTIMATORS, the same way
 
 
 class UsageError(MpcTrackError, ValueError):
@@ -303,7 +303,7 @@ def _version() -> str:
 
 
 def _demo(args) -> int:
-    from mpc_track.services import demo  # numpy, casadi, matplotlib: only when needed
+    from mpc_track.services.sim import demo  # numpy, casadi, matplotlib: only when needed
 
     config = demo.DemoConfig(
         n=args.n, radius_m=args.radius, solver=args.solver, alpha=parse_alpha(args.alpha),
@@ -319,8 +319,9 @@ def _simulate(args) -> int:
 
     from tqdm import tqdm
 
-    from mpc_track.services import runlog, scenarios, simulation
-    from mpc_track.services.scoring import write_run_directory
+    from mpc_track.services.runs import runlog
+    from mpc_track.services.runs.scoring import write_run_directory
+    from mpc_track.services.sim import scenarios, simulation
 
     if args.list:
         for name, scenario in scenarios.SCENARIOS.items():
@@ -391,7 +392,7 @@ def _channel_overrides(args) -> dict:
 
 
 def _replay(args) -> int:
-    from mpc_track.services import runlog
+    from mpc_track.services.runs import runlog
 
     result = runlog.replay(args.log)
     verdict = "identical" if result.identical else "DIFFERENT"
@@ -405,7 +406,7 @@ def _replay(args) -> int:
 
 
 def _reprocess(args) -> int:
-    from mpc_track.services.reprocess import reprocess_directory
+    from mpc_track.services.runs.reprocess import reprocess_directory
 
     result = reprocess_directory(args.dir)
     line = (f"{args.dir}: {result['smoothed_samples']} of {result['samples']} samples smoothed "
@@ -430,7 +431,7 @@ def _guidance_options(args) -> tuple[tuple[str, float], ...]:
 def _run(args) -> int:
     import asyncio
 
-    from mpc_track.services.mission import MissionSettings, run_mission
+    from mpc_track.services.service.mission import MissionSettings, run_mission
 
     settings = MissionSettings(boats=args.boats, duration_s=args.duration, speedup=args.speedup, seed=args.seed,
                                radius_m=args.radius, solver=args.solver, guidance=args.guidance,
@@ -452,8 +453,8 @@ def _serve(args) -> int:
     import asyncio
     import signal
 
-    from mpc_track.services.service import TrackingService
-    from mpc_track.services.service_config import load_service_config
+    from mpc_track.services.service.config import load_service_config
+    from mpc_track.services.service.tracking import TrackingService
 
     sysids = None if args.sysids is None else [_int_list_item(v, "--sysids") for v in args.sysids.split(",")]
     config = load_service_config(args.config, mavlink=args.mavlink, boats=sysids, tbr=args.tbr,
@@ -518,7 +519,7 @@ def _tag_sim(args) -> int:
 
 
 def _report(args) -> int:
-    from mpc_track.services.scoring import report_run_directory
+    from mpc_track.services.runs.scoring import report_run_directory
 
     summary = report_run_directory(args.dir)
     print(_summary_line("report", summary))

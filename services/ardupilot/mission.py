@@ -27,8 +27,13 @@ from mpc_track.services.mavlink.tlog_audit import (
     read_tlog,
     speed_tracking,
 )
-from mpc_track.services.mission import MissionSettings, free_udp_port, mission_service_config, write_mission_summary
-from mpc_track.services.service import TrackingService
+from mpc_track.services.service.mission import (
+    MissionSettings,
+    free_udp_port,
+    mission_service_config,
+    write_mission_summary,
+)
+from mpc_track.services.service.tracking import TrackingService
 
 __all__ = ["run_ardupilot_mission", "start_tag_sim"]
 

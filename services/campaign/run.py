@@ -49,8 +49,8 @@ def build(spec: RunSpec):
     """The simulator's ``(scenario, config)`` for ``spec``; :class:`CampaignError` if it cannot
     take the values (e.g. ``alpha_5`` on a fleet of three)."""
     from mpc_track.models.acoustics import ChannelParams
-    from mpc_track.services.scenarios import get_scenario
-    from mpc_track.services.simulation import SimulationConfig
+    from mpc_track.services.sim.scenarios import get_scenario
+    from mpc_track.services.sim.simulation import SimulationConfig
 
     values = spec.values
     try:
@@ -102,14 +102,14 @@ def run_one(spec: RunSpec, run_dir: str | None = None) -> dict:
     With ``run_dir`` the run's ``summary.json`` and plots are written there (a path the worker
     can reach). Errors propagate: the campaign records them (and Dask retries the run).
     """
-    from mpc_track.services.simulation import simulate, summarize
+    from mpc_track.services.sim.simulation import simulate, summarize
 
     start = time.perf_counter()
     scenario, config = build(spec)
     record = simulate(scenario, config)
     summary = summarize(scenario, config, record)
     if run_dir is not None:
-        from mpc_track.services.scoring import write_run_directory
+        from mpc_track.services.runs.scoring import write_run_directory
 
         write_run_directory(run_dir, summary, record, scenario)
     events = summary.pop("events", [])

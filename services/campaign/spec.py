@@ -48,7 +48,7 @@ def _solvers() -> tuple[str, ...]:
 
 
 def _estimators() -> tuple[str, ...]:
-    from mpc_track.services.simulation import ESTIMATORS
+    from mpc_track.services.sim.simulation import ESTIMATORS
 
     return tuple(ESTIMATORS)
 

@@ -39,7 +39,7 @@ from mpc_track.services.sitl.faults import Faults
 from mpc_track.services.sitl.params import ParamTable
 from mpc_track.services.sitl.telemetry import FleetSnapshot
 from mpc_track.services.sitl.vehicle import Vehicle
-from mpc_track.services.tbr_emitter import format_tbr_line
+from mpc_track.services.tbr.emitter import format_tbr_line
 
 __all__ = ["TARGETS", "Fleet", "FleetConfig", "target_model"]
 

@@ -41,7 +41,7 @@ from mpc_track.services.tagsim.clock import WallClockFit
 from mpc_track.services.tagsim.config import TagSimConfig
 from mpc_track.services.tagsim.links import BoatLink
 from mpc_track.services.tagsim.tracks import BoatTrack
-from mpc_track.services.tbr_emitter import format_tbr_line
+from mpc_track.services.tbr.emitter import format_tbr_line
 
 __all__ = ["TagSim", "TagSimError", "run_tag_sim"]
 

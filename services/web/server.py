@@ -37,7 +37,7 @@ from typing import Protocol
 from aiohttp import WSMsgType, web
 
 from mpc_track.errors import ConfigError
-from mpc_track.services.service import OperatorError
+from mpc_track.services.service.tracking import OperatorError
 
 __all__ = ["DisplayServer", "HttpSettings", "parse_http_address"]
 

@@ -9,7 +9,7 @@ Messages (JSON over the WebSocket)
 ``header``     the run log's header, once the live service has opened its log
 ``sample``     ``record``: one run.jsonl sample line, at every sample
 ``event``      ``record``: one run.jsonl event line (link events, the operator's commands)
-``telemetry``  :meth:`~mpc_track.services.service.TrackingService.snapshot` a few times a second,
+``telemetry``  :meth:`~mpc_track.services.service.tracking.TrackingService.snapshot` a few times a second,
                with the truth rows written since the last one (``truth``)
 
 A truth row is ``{t_s, target_enu_m, boats_enu_m, headings_rad, modes, armed, battery_wh}`` on the mission clock
@@ -28,9 +28,9 @@ import numpy as np
 
 from mpc_track.models.vessel import DUCKLING
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.runlog import RunLogError, read_run_records
-from mpc_track.services.scoring import read_truth_log, reframe
-from mpc_track.services.service import OperatorError, ServiceSummary, TrackingService
+from mpc_track.services.runs.runlog import RunLogError, read_run_records
+from mpc_track.services.runs.scoring import read_truth_log, reframe
+from mpc_track.services.service.tracking import OperatorError, ServiceSummary, TrackingService
 from mpc_track.services.web.server import DisplayServer, HttpSettings
 
 __all__ = ["LiveSource", "RecordingSource", "run_with_display", "truth_rows", "view_run_directory"]
@@ -58,7 +58,7 @@ def truth_rows(run_facts: dict, truth_header: dict, states: list[dict]) -> list[
 
 
 class LiveSource:
-    """The running :class:`~mpc_track.services.service.TrackingService`: its run log's lines as
+    """The running :class:`~mpc_track.services.service.tracking.TrackingService`: its run log's lines as
     they are written, its telemetry at :data:`TELEMETRY_PERIOD_S`, the simulated fleet's truth
     log when there is one (``mpc-track run``), and its :meth:`control`."""
 

@@ -25,7 +25,7 @@ from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mpc_track.services.runlog import read_json_lines
+from mpc_track.services.runs.runlog import read_json_lines
 
 WATCH_SYSID = 254  # not SYSID_MYGCS (255): its messages never hold the GCS failsafe off
 WATCH_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER

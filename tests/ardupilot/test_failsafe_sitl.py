@@ -16,8 +16,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from serve_process import BoatWatch, ServeProcesses, is_autopilot_heartbeat, mode_of, serve_args
 
 from mpc_track.services.ardupilot import FIELD_PARAMS, ring_homes
-from mpc_track.services.mission import free_udp_port
-from mpc_track.services.runlog import read_run_log
+from mpc_track.services.runs.runlog import read_run_log
+from mpc_track.services.service.mission import free_udp_port
 
 SPEEDUP = 10.0
 FS_TIMEOUT_S = 1.5  # ArduPilot Rover's default FS_TIMEOUT, added to FS_GCS_TIMEOUT before FS_ACTION

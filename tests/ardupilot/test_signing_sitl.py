@@ -32,7 +32,7 @@ from serve_process import (
 )
 
 from mpc_track.services.ardupilot import ring_homes
-from mpc_track.services.mission import free_udp_port
+from mpc_track.services.service.mission import free_udp_port
 
 SPEEDUP = 10.0
 HOME = (59.3293, 18.0686)

@@ -15,9 +15,9 @@ from pymavlink import mavutil
 
 from mpc_track.services.ardupilot import ring_homes
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.scoring import read_truth_log
+from mpc_track.services.runs.scoring import read_truth_log
 from mpc_track.services.tagsim import TagSimConfig, run_tag_sim
-from mpc_track.services.tbr_lines import parse_tbr_line
+from mpc_track.services.tbr.lines import parse_tbr_line
 
 CENTRE = (59.32, 18.25)
 SOUND_MPS, RECEIVER_DEPTH_M, PERIOD_S = 1500.0, 0.5, 8.0

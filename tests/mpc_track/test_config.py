@@ -97,7 +97,8 @@ def test_the_command_line_offers_the_estimators_and_solvers_there_are():
     """The CLI repeats the names to import light; this holds it to the real lists."""
     from mpc_track import config as tracker_config
     from mpc_track.planner import SOLVERS
-    from mpc_track.services import cli, simulation
+    from mpc_track.services import cli
+    from mpc_track.services.sim import simulation
 
     assert cli.SOLVERS == SOLVERS
     assert set(cli.ESTIMATORS) == set(simulation.ESTIMATORS)

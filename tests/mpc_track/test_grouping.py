@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from mpc_track.errors import EstimationError, ParameterError
 from mpc_track.estimation import GroupingParams, PingGrouper, group_pings
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
-from mpc_track.services.receivers import nmea_checksum, parse_tbr_line
+from mpc_track.services.tbr.receivers import nmea_checksum, parse_tbr_line
 
 RECEIVERS = np.array([[120.0, 0.0], [-60.0, 104.0], [-60.0, -104.0]])
 V1 = "$TBR,000001,1464349787,245,S256,1,0,8,2329,4807.192,N,1131.161,E,1,12,0.9*11"  # DESIGN.md's example

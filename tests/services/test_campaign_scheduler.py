@@ -12,7 +12,7 @@ import pytest
 
 from mpc_track.services.campaign import main
 from mpc_track.services.campaign.cli import parse_args
-from mpc_track.services.mission import stop_fleet as stop_process  # SIGTERM, then SIGKILL
+from mpc_track.services.service.mission import stop_fleet as stop_process  # SIGTERM, then SIGKILL
 
 DASK = shutil.which("dask", path=str(Path(sys.executable).parent)) or shutil.which("dask")
 START_TIMEOUT_S = 90

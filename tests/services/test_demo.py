@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mpc_track import MpcTrackError
-from mpc_track.services import demo
+from mpc_track.services.sim import demo
 
 
 def test_min_separation_of_two_crossing_boats():

@@ -5,8 +5,8 @@ import pytest
 
 from mpc_track.models import vessel
 from mpc_track.models.target import Stationary, WaypointPath
-from mpc_track.services.energy_floor import EnergyFloorError, energy_floor_wh
-from mpc_track.services.scenarios import get_scenario
+from mpc_track.services.sim.energy_floor import EnergyFloorError, energy_floor_wh
+from mpc_track.services.sim.scenarios import get_scenario
 
 
 def test_a_constant_velocity_target_with_no_budget_costs_its_own_constant_speed():

@@ -5,8 +5,8 @@ import pytest
 
 from mpc_track.errors import ConfigError
 from mpc_track.models import vessel
-from mpc_track.services.scenarios import SCENARIOS, UNEQUAL_BATTERIES, ScenarioError, get_scenario
-from mpc_track.services.simulation import (
+from mpc_track.services.sim.scenarios import SCENARIOS, UNEQUAL_BATTERIES, ScenarioError, get_scenario
+from mpc_track.services.sim.simulation import (
     Record,
     SimulationConfig,
     initial_battery_wh,

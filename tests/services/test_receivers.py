@@ -13,7 +13,9 @@ from hypothesis import strategies as st
 from mpc_track.errors import MpcTrackError, ParameterError
 from mpc_track.models.acoustics import Detection
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.receivers import (
+from mpc_track.services.tbr.emitter import DEFAULT_EPOCH_UNIX_S, format_sensor_line, format_tbr_line, format_tbr_record
+from mpc_track.services.tbr.feed import TbrFeed
+from mpc_track.services.tbr.receivers import (
     REASONS,
     DepthScaling,
     ProtocolError,
@@ -23,8 +25,6 @@ from mpc_track.services.receivers import (
     parse_tbr_line,
     to_detection,
 )
-from mpc_track.services.tbr_emitter import DEFAULT_EPOCH_UNIX_S, format_sensor_line, format_tbr_line, format_tbr_record
-from mpc_track.services.tbr_feed import TbrFeed
 
 V1 = "$TBR,000001,1464349787,245,S256,1,0,8,2329,4807.192,N,1131.161,E,1,12,0.9*11"
 V2 = "$00045,1478085106,279,S256,40,14,43,67,103,63.332303,10.075933"

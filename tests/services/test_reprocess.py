@@ -12,10 +12,10 @@ from mpc_track.estimation import constant_velocity_model
 from mpc_track.estimation.core.crlb import tdoa_crlb
 from mpc_track.estimation.core.grouping import Ping
 from mpc_track.estimation.window.estimator import WindowConfig
-from mpc_track.services import reprocess
 from mpc_track.services.cli import main
-from mpc_track.services.reprocess import predictive_cost, reprocess_directory
-from mpc_track.services.runlog import RunLogError
+from mpc_track.services.runs import reprocess
+from mpc_track.services.runs.reprocess import predictive_cost, reprocess_directory
+from mpc_track.services.runs.runlog import RunLogError
 
 
 @pytest.fixture(scope="module", params=["window", "cascade"])

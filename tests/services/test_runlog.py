@@ -7,7 +7,7 @@ import pytest
 from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import EstimationError
 from mpc_track.services.cli import main
-from mpc_track.services.runlog import (
+from mpc_track.services.runs.runlog import (
     RunLogError,
     RunLogWriter,
     _logged_inputs,
@@ -16,8 +16,8 @@ from mpc_track.services.runlog import (
     read_run_records,
     replay,
 )
-from mpc_track.services.scenarios import get_scenario
-from mpc_track.services.simulation import SimulationConfig, run_facts, simulate, tracker_config
+from mpc_track.services.sim.scenarios import get_scenario
+from mpc_track.services.sim.simulation import SimulationConfig, run_facts, simulate, tracker_config
 
 
 def run_with_log(path, estimator="cascade", seconds=96.0):

@@ -10,8 +10,8 @@ import pytest
 from test_service import fleet_and_service
 
 from mpc_track.formation import Formation
-from mpc_track.services.mission import MissionSettings, write_mission_summary
-from mpc_track.services.scoring import record_from_run, report_run_directory
+from mpc_track.services.runs.scoring import record_from_run, report_run_directory
+from mpc_track.services.service.mission import MissionSettings, write_mission_summary
 
 FORMATION_NUMBERS = ("final_edge_error_max_m", "final_centroid_error_m", "min_separation_m")
 

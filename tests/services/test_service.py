@@ -15,10 +15,10 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.errors import EstimationError
-from mpc_track.services.mission import free_udp_port
-from mpc_track.services.runlog import read_run_log, read_run_records, replay
-from mpc_track.services.service import OperatorError, TrackingService
-from mpc_track.services.service_config import load_service_config
+from mpc_track.services.runs.runlog import read_run_log, read_run_records, replay
+from mpc_track.services.service.config import load_service_config
+from mpc_track.services.service.mission import free_udp_port
+from mpc_track.services.service.tracking import OperatorError, TrackingService
 from mpc_track.services.sitl.faults import Faults, SilentWindow
 from mpc_track.services.sitl.fleet import Fleet, FleetConfig
 

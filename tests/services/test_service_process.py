@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from mpc_track.services.mission import free_udp_port
-from mpc_track.services.runlog import RunLogError, read_run_log, replay
-from mpc_track.services.scoring import read_truth_log
+from mpc_track.services.runs.runlog import RunLogError, read_run_log, replay
+from mpc_track.services.runs.scoring import read_truth_log
+from mpc_track.services.service.mission import free_udp_port
 
 SPEEDUP = 10.0
 FS_GCS_TIMEOUT_S = 5.0

@@ -7,8 +7,8 @@ import pytest
 
 from mpc_track.errors import ConfigError
 from mpc_track.services.cli import main
-from mpc_track.services.scenarios import SCENARIOS, ScenarioError, get_scenario
-from mpc_track.services.simulation import SimulationConfig, simulate, summarize
+from mpc_track.services.sim.scenarios import SCENARIOS, ScenarioError, get_scenario
+from mpc_track.services.sim.simulation import SimulationConfig, simulate, summarize
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +118,7 @@ def test_cli_simulate_bad_input_is_one_clear_line(argv, message, capsys, tmp_pat
 
 def test_detections_survive_the_wire_within_its_resolution():
     from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
-    from mpc_track.services.simulation import through_the_wire
+    from mpc_track.services.sim.simulation import through_the_wire
 
     channel = AcousticChannel(TagParams(tag_id=1), ChannelParams(), 4)
     receivers = np.array([[0.0, 50.0], [-43.3, -25.0], [43.3, -25.0]])
@@ -163,8 +163,8 @@ def test_truth_estimator_remains_for_comparisons():
 
 def test_cli_cruise_correction_reaches_the_run_log_and_the_service_config(tmp_path):
     from mpc_track.config import TrackerConfig
-    from mpc_track.services.runlog import read_run_log
-    from mpc_track.services.service_config import load_service_config
+    from mpc_track.services.runs.runlog import read_run_log
+    from mpc_track.services.service.config import load_service_config
 
     assert main(["simulate", "--scenario", "paper-r50", "--duration", "40", "--guidance", "cruise",
                  "--correction-time", "24", "--integral-time", "60", "--out", str(tmp_path), "--no-progress"]) == 0
@@ -177,7 +177,7 @@ def test_cli_cruise_correction_reaches_the_run_log_and_the_service_config(tmp_pa
 
 
 def test_the_tag_interval_reaches_the_window_estimator_and_is_validated(tmp_path):
-    from mpc_track.services.service_config import load_service_config
+    from mpc_track.services.service.config import load_service_config
 
     toml = tmp_path / "service.toml"
     toml.write_text('boats = [1, 2, 3]\ntau_s = 10\ntag_interval = "stable"\n')
@@ -190,7 +190,7 @@ def test_the_tag_interval_reaches_the_window_estimator_and_is_validated(tmp_path
 
 
 def test_a_jittered_tag_pings_off_its_grid_and_the_window_is_not_told_of_an_interval():
-    from mpc_track.services.simulation import tracker_config
+    from mpc_track.services.sim.simulation import tracker_config
 
     scenario = get_scenario("paper-r50").with_overrides(duration_s=120.0)
     assert tracker_config(scenario, SimulationConfig()).window.burst_interval_s == 8.0

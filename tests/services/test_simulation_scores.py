@@ -4,7 +4,7 @@ estimate in use, gaps after the first lock are timed, NEES against its closed fo
 import numpy as np
 import pytest
 
-from mpc_track.services.simulation import Record, estimate_in_use, estimation_scores
+from mpc_track.services.sim.simulation import Record, estimate_in_use, estimation_scores
 
 
 def _record(estimates, velocity, covariance, truth, t):

@@ -7,8 +7,8 @@ import pytest
 
 from mpc_track.models.target import ErraticFish
 from mpc_track.services.cli import main
-from mpc_track.services.scenarios import ScenarioError, get_scenario
-from mpc_track.services.simulation import SimulationConfig, channel_of, tracker_config
+from mpc_track.services.sim.scenarios import ScenarioError, get_scenario
+from mpc_track.services.sim.simulation import SimulationConfig, channel_of, tracker_config
 
 
 def test_the_harsh_scenario_has_harsh_water_and_a_wrong_sound_speed():

@@ -11,8 +11,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 from test_sitl_support import LOCALHOST
 
-from mpc_track.services.receivers import parse_tbr_line
 from mpc_track.services.sitl.cli import add_arguments, build_config, parse_udp_address
+from mpc_track.services.tbr.receivers import parse_tbr_line
 
 
 def sitl(*args, timeout_s=60.0):

@@ -7,7 +7,7 @@ import threading
 from pymavlink.dialects.v20 import ardupilotmega as M
 from test_sitl_support import GroundStation, running_fleet, wait_until
 
-from mpc_track.services.mission import free_udp_port
+from mpc_track.services.service.mission import free_udp_port
 
 SPEEDUP = 10.0
 TIMEOUT_S = 5.0

@@ -12,11 +12,11 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from test_sitl_support import GroundStation, running_fleet, wait_until
 
 from mpc_track.models.vessel import DUCKLING, propulsion_power_w
-from mpc_track.services.mission import free_udp_port
-from mpc_track.services.receivers import parse_tbr_line
+from mpc_track.services.service.mission import free_udp_port
 from mpc_track.services.sitl.faults import Faults, SilentWindow, parse_window
 from mpc_track.services.sitl.fleet import Fleet, FleetConfig
 from mpc_track.services.sitl.vehicle import Mode
+from mpc_track.services.tbr.receivers import parse_tbr_line
 
 
 def run(fleet: Fleet, until_s=None):

@@ -9,7 +9,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 from test_sitl_support import LOCALHOST, GroundStation, running_fleet, wait_until
 
-from mpc_track.services.mission import free_udp_port
+from mpc_track.services.service.mission import free_udp_port
 
 DATAGRAMS = 100_000
 BATCH = 100  # well inside a UDP socket's default buffer

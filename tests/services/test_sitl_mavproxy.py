@@ -4,7 +4,7 @@
 from mavlink_tools import MavProxy
 from test_sitl_support import LOCALHOST, running_fleet, wait_arrival, wait_until
 
-from mpc_track.services.mission import free_udp_port
+from mpc_track.services.service.mission import free_udp_port
 
 
 def fly_with_mavproxy(mavproxy, fleet, north_m=60.0):

@@ -16,7 +16,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from test_sitl_support import running_fleet  # noqa: E402
 
-from mpc_track.services.mission import free_udp_port  # noqa: E402
+from mpc_track.services.service.mission import free_udp_port  # noqa: E402
 
 WALL_TIMEOUT_S = 30.0
 

@@ -12,7 +12,7 @@ from test_sitl_mavproxy import fly_with_mavproxy
 from test_sitl_support import LOCALHOST, GroundStation, running_fleet, wait_arrival, wait_until
 
 from mpc_track.services.mavlink.signing import key_from_passphrase, signing_timestamp_now
-from mpc_track.services.mission import free_udp_port
+from mpc_track.services.service.mission import free_udp_port
 
 PASSPHRASE = "duckling-fleet"
 KEY = key_from_passphrase(PASSPHRASE)

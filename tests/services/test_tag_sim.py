@@ -20,11 +20,11 @@ import numpy as np
 import pytest
 
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.mission import free_udp_port
-from mpc_track.services.scoring import read_truth_log
+from mpc_track.services.runs.scoring import read_truth_log
+from mpc_track.services.service.mission import free_udp_port
 from mpc_track.services.tagsim.cli import add_arguments
 from mpc_track.services.tagsim.cli import main as tag_sim_main
-from mpc_track.services.tbr_lines import parse_tbr_line
+from mpc_track.services.tbr.lines import parse_tbr_line
 
 SOUND_MPS, RECEIVER_DEPTH_M, PERIOD_S = 1500.0, 0.5, 8.0  # the paper channel's c and hydrophone depth
 ORIGIN = (59.32, 18.25)

@@ -15,11 +15,11 @@ from hypothesis import strategies as st
 from mpc_track.errors import MpcTrackError, ParameterError
 from mpc_track.models.acoustics import Detection
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.receiver_registry import ReceiverRegistry
-from mpc_track.services.receivers import TagDepths
-from mpc_track.services.tbr_feed import FeedStateError, ReceiverCounters, TbrFeed
-from mpc_track.services.tbr_framing import ControlLine, RecordFramer, parse_control_line
-from mpc_track.services.tbr_lines import TbrDetection
+from mpc_track.services.tbr.feed import FeedStateError, ReceiverCounters, TbrFeed
+from mpc_track.services.tbr.framing import ControlLine, RecordFramer, parse_control_line
+from mpc_track.services.tbr.lines import TbrDetection
+from mpc_track.services.tbr.receivers import TagDepths
+from mpc_track.services.tbr.registry import ReceiverRegistry
 
 ORIGIN = MissionOrigin(63.5, 10.2)
 FAST = settings(max_examples=200, derandomize=True, deadline=None,

@@ -14,10 +14,8 @@ from hypothesis import strategies as st
 from mpc_track.errors import MpcTrackError, ParameterError
 from mpc_track.models.acoustics import Detection
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.receiver_registry import ReceiverRegistry
-from mpc_track.services.receivers import PositionLimits, TagDepths, match_receiver, to_detection
-from mpc_track.services.tbr_emitter import format_sensor_line, format_tbr_line, format_tbr_record
-from mpc_track.services.tbr_lines import (
+from mpc_track.services.tbr.emitter import format_sensor_line, format_tbr_line, format_tbr_record
+from mpc_track.services.tbr.lines import (
     REASONS,
     ProtocolError,
     TbrDetection,
@@ -25,6 +23,8 @@ from mpc_track.services.tbr_lines import (
     parse_tbr_line,
     serial_numbers,
 )
+from mpc_track.services.tbr.receivers import PositionLimits, TagDepths, match_receiver, to_detection
+from mpc_track.services.tbr.registry import ReceiverRegistry
 
 ORIGIN = MissionOrigin(63.5, 10.2)
 FAST = settings(max_examples=300, derandomize=True, deadline=None,

@@ -14,7 +14,7 @@ import pytest
 
 from mpc_track.errors import ConfigError
 from mpc_track.services.cli import main
-from mpc_track.services.service import OperatorError
+from mpc_track.services.service.tracking import OperatorError
 from mpc_track.services.web import DisplayServer, HttpSettings, RecordingSource, parse_http_address
 from mpc_track.services.web.sources import truth_rows
 
@@ -53,9 +53,9 @@ async def test_a_service_that_cannot_start_fails_as_itself_with_the_display_on(t
     """No boat answers: the service's own LinkError comes out of run_with_display (not an
     ExceptionGroup), and the display has closed (its port is free again)."""
     from mpc_track.services.mavlink import LinkError
-    from mpc_track.services.mission import free_udp_port
-    from mpc_track.services.service import TrackingService
-    from mpc_track.services.service_config import load_service_config
+    from mpc_track.services.service.config import load_service_config
+    from mpc_track.services.service.mission import free_udp_port
+    from mpc_track.services.service.tracking import TrackingService
     from mpc_track.services.web import run_with_display
 
     config = load_service_config(None, boats=[1, 2], mavlink=[f"udpin:127.0.0.1:{free_udp_port()}"],
@@ -156,10 +156,10 @@ def test_truth_rows_move_onto_the_mission_clock_and_frame():
 
 
 def test_a_recording_gives_the_page_its_samples_events_and_truth(tmp_path: Path):
-    from mpc_track.services.runlog import RunLogWriter
-    from mpc_track.services.scenarios import get_scenario
-    from mpc_track.services.scoring import write_truth_log
-    from mpc_track.services.simulation import SimulationConfig, run_facts, simulate, tracker_config
+    from mpc_track.services.runs.runlog import RunLogWriter
+    from mpc_track.services.runs.scoring import write_truth_log
+    from mpc_track.services.sim.scenarios import get_scenario
+    from mpc_track.services.sim.simulation import SimulationConfig, run_facts, simulate, tracker_config
 
     scenario = get_scenario("paper-r50").with_overrides(duration_s=40.0)
     config = SimulationConfig(seed=0, estimator="truth")

@@ -1440,7 +1440,7 @@ class WindowEstimator:
         the pings in the order they joined the window (it does not change while a ping stays
         in it). A ping's state is smoothed by the pings after it in the window: the last one
         reported for a serial is a fixed-lag smoother's (lag up to ``window_pings`` − 1
-        pings) — what :mod:`mpc_track.services.reprocess` keeps. Empty before a solve."""
+        pings) — what :mod:`mpc_track.services.runs.reprocess` keeps. Empty before a solve."""
         sol = self._solution
         if sol is None or sol.problem is None or sol.problem.K != len(self._kept):
             return []

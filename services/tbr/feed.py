@@ -1,9 +1,9 @@
 """The live receiver feed: an asyncio UDP listener (and serial-read sink) for ``$TBR`` lines.
 
-:class:`TbrFeed` frames what arrives (:class:`~mpc_track.services.tbr_framing.RecordFramer`),
-parses each record (:func:`~mpc_track.services.tbr_lines.parse_tbr_line`), judges each detection
+:class:`TbrFeed` frames what arrives (:class:`~mpc_track.services.tbr.framing.RecordFramer`),
+parses each record (:func:`~mpc_track.services.tbr.lines.parse_tbr_line`), judges each detection
 against the configured receivers when it has a
-:class:`~mpc_track.services.receiver_registry.ReceiverRegistry`, queues what is accepted, and
+:class:`~mpc_track.services.tbr.registry.ReceiverRegistry`, queues what is accepted, and
 counts everything in one :class:`FeedCounters` — accepted, refused by reason, control lines,
 skipped bytes, and per receiver its refusals, unset clock and memory-address gaps — without
 ever stopping. :class:`~mpc_track.estimation.core.grouping.PingGrouper` gathers the detections of one
@@ -19,10 +19,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from mpc_track.errors import MpcTrackError, ParameterError
-from mpc_track.services.receiver_registry import ReceiverRegistry
-from mpc_track.services.receivers import require_clock_set
-from mpc_track.services.tbr_framing import ControlLine, RecordFramer
-from mpc_track.services.tbr_lines import ProtocolError, TbrDetection, TbrSensorReading, parse_tbr_line
+from mpc_track.services.tbr.framing import ControlLine, RecordFramer
+from mpc_track.services.tbr.lines import ProtocolError, TbrDetection, TbrSensorReading, parse_tbr_line
+from mpc_track.services.tbr.receivers import require_clock_set
+from mpc_track.services.tbr.registry import ReceiverRegistry
 
 __all__ = ["FeedCounters", "FeedStateError", "ReceiverCounters", "TbrFeed"]
 
@@ -113,10 +113,10 @@ class FeedCounters:
     accepted : int
         Lines accepted: detections queued plus sensor lines kept.
     refused : Counter[str]
-        Refused lines by reason (a :data:`~mpc_track.services.tbr_lines.REASONS` key, or
+        Refused lines by reason (a :data:`~mpc_track.services.tbr.lines.REASONS` key, or
         "queue_full", or "bad_config" when the configuration could not judge a line).
     control : Counter[str]
-        Control lines by kind (:data:`~mpc_track.services.tbr_framing.CONTROL_KINDS`).
+        Control lines by kind (:data:`~mpc_track.services.tbr.framing.CONTROL_KINDS`).
     sync_acks : Counter[str]
         Time-sync acknowledgements by text ("ack01", …); ``last_sync_ack`` the latest.
     skipped_junk_bytes, skipped_nul_bytes : int

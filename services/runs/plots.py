@@ -17,8 +17,8 @@ import numpy as np
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from mpc_track.services.scenarios import Scenario
-    from mpc_track.services.simulation import Record
+    from mpc_track.services.sim.scenarios import Scenario
+    from mpc_track.services.sim.simulation import Record
 
 _COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
 _DPI = 110

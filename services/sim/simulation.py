@@ -31,9 +31,9 @@ from mpc_track.mpc import MpcConfig
 from mpc_track.planner import PlannerConfig
 from mpc_track.sampling import Sampler
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.receivers import parse_tbr_line, to_detection
-from mpc_track.services.scenarios import Scenario
-from mpc_track.services.tbr_emitter import format_tbr_line
+from mpc_track.services.sim.scenarios import Scenario
+from mpc_track.services.tbr.emitter import format_tbr_line
+from mpc_track.services.tbr.receivers import parse_tbr_line, to_detection
 from mpc_track.tracker import BatteryAlpha, Commands, FleetState
 
 #: the tracker's own estimators, and "truth": the true position plus noise (as "external")
@@ -239,7 +239,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     """Run ``scenario`` in closed loop and return its :class:`Record`.
 
     ``progress``, if given, is called with the simulated time after every sample; ``log``, a
-    :class:`mpc_track.services.runlog.RunLogWriter`, gets every tracker step as it happens.
+    :class:`mpc_track.services.runs.runlog.RunLogWriter`, gets every tracker step as it happens.
     """
     start_cpu = time.process_time()
     rng_start, rng_estimator, rng_channel, rng_gps = _random_streams(config.seed)

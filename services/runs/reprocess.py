@@ -52,9 +52,9 @@ from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.spd import log_det, spd_factor, spd_solve
 from mpc_track.estimation.core.tdoa import solve_fix
 from mpc_track.estimation.window.estimator import WindowConfig
-from mpc_track.services.runlog import RunLogError, detection_from_dict, read_run_log
-from mpc_track.services.scoring import record_from_run
-from mpc_track.services.simulation import CHI2_2DOF_3SIGMA, nees
+from mpc_track.services.runs.runlog import RunLogError, detection_from_dict, read_run_log
+from mpc_track.services.runs.scoring import record_from_run
+from mpc_track.services.sim.simulation import CHI2_2DOF_3SIGMA, nees
 
 __all__ = ["SMOOTHER_Q_FACTORS", "SmoothedTrack", "predictive_cost", "reprocess_directory", "smooth_run"]
 

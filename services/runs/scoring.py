@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.runlog import RunLogError, read_json_lines, read_run_log
-from mpc_track.services.simulation import Record
+from mpc_track.services.runs.runlog import RunLogError, read_json_lines, read_run_log
+from mpc_track.services.sim.simulation import Record
 
 __all__ = ["final_scale", "flown_formation", "read_truth_log", "record_from_run", "reframe", "report_run_directory",
            "write_run_directory", "write_truth_log"]
@@ -34,7 +34,7 @@ def read_truth_log(path: str | Path) -> tuple[dict, list[dict]]:
 
 
 def record_from_run(run_log: str | Path, truth_log: str | Path) -> Record:
-    """The :class:`~mpc_track.services.simulation.Record` of a service run scored against the
+    """The :class:`~mpc_track.services.sim.simulation.Record` of a service run scored against the
     simulated fleet's truth, on the mission clock, over the span both logs cover."""
     header, samples = read_run_log(run_log)
     truth_header, states = read_truth_log(truth_log)
@@ -134,7 +134,7 @@ def write_run_directory(directory: str | Path, summary: dict, record: Record, sc
     """The one writer of a run directory's results, for every runtime: ``summary.json`` and the
     plots (and, for an in-process run, whose truth is its record, ``truth.jsonl``); returns the
     plots' paths."""
-    from mpc_track.services import report
+    from mpc_track.services.runs import plots as report
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -148,8 +148,8 @@ def write_run_directory(directory: str | Path, summary: dict, record: Record, sc
 def report_run_directory(directory: str | Path) -> dict:
     """summary.json and the plots of a run directory (``run.jsonl`` + ``truth.jsonl``), from
     ``mpc-track run`` or ``simulate``; returns the summary."""
-    from mpc_track.services.scenarios import Scenario
-    from mpc_track.services.simulation import SimulationConfig, summarize
+    from mpc_track.services.sim.scenarios import Scenario
+    from mpc_track.services.sim.simulation import SimulationConfig, summarize
 
     directory = Path(directory)
     run_log, truth_log = directory / "run.jsonl", directory / "truth.jsonl"

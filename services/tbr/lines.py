@@ -21,17 +21,17 @@ The line shapes accepted (docs/wire-formats.md, and what the devices send):
 
 ID-only tag protocols (:data:`ID_ONLY_PROTOCOLS`: R64K, R256, R04K, R01M, OPi) carry no tag
 data: the field is blank or 0, and the tag's depth comes from a
-:class:`~mpc_track.services.receivers.TagDepths`. A receiver whose clock was never set counts
+:class:`~mpc_track.services.tbr.receivers.TagDepths`. A receiver whose clock was never set counts
 seconds from power-up (``unix s`` < :data:`MIN_UNIX_S`): the line parses (a sensor line stays
 useful) and :attr:`TbrDetection.clock_set` is False;
-:func:`~mpc_track.services.receivers.to_detection` refuses it ("clock_not_set"). Framing
+:func:`~mpc_track.services.tbr.receivers.to_detection` refuses it ("clock_not_set"). Framing
 (several records per datagram, NUL padding, noise before ``$``) and control lines (``ack01``,
-``SN=…``) are :mod:`mpc_track.services.tbr_framing`'s.
+``SN=…``) are :mod:`mpc_track.services.tbr.framing`'s.
 
 :func:`parse_tbr_line` turns one line into a :class:`TbrDetection` or a
 :class:`TbrSensorReading`, or raises :class:`ProtocolError` whose ``reason`` says why (a short
 key, one of :data:`REASONS`). Making the controller's Detection of a line (which needs the
-configuration: receivers, origin, depths) is :mod:`mpc_track.services.receivers`'s. Times are
+configuration: receivers, origin, depths) is :mod:`mpc_track.services.tbr.receivers`'s. Times are
 unix seconds (int) unless a name says otherwise.
 """
 
@@ -132,7 +132,7 @@ class TbrDetection:
     tag_id : int
     tag_data : int or None
         The raw sensor value (depth for depth tags, see
-        :class:`~mpc_track.services.receivers.DepthScaling`); None when the
+        :class:`~mpc_track.services.tbr.receivers.DepthScaling`); None when the
         field is blank, or for an ID-only protocol (whose 0 is a placeholder, not data).
     snr : float
         Detection signal-to-noise ratio as the receiver reports it (dB, 0..255).
@@ -398,12 +398,12 @@ def parse_tbr_line(line: str | bytes) -> TbrDetection | TbrSensorReading:
     """Parse one receiver line (any of the three variants; see the module docstring).
 
     A trailing CR/LF is stripped (splitting a datagram or serial read into lines, skipping NUL
-    padding and noise before ``$``, is :class:`mpc_track.services.tbr_framing.RecordFramer`'s).
+    padding and noise before ``$``, is :class:`mpc_track.services.tbr.framing.RecordFramer`'s).
     Variant 1 must end in ``*hh``, the XOR of every byte between ``$`` and ``*`` as two hex
     digits (either case); a native line (2, 3) that carries one is checked too. Field counts,
     numbers (plain ASCII decimals: no signs, exponents, "nan") and ranges are checked; nothing
     is clamped. What needs configuration (the receiver, the clock, the position's
-    plausibility, the depth) is checked by :func:`mpc_track.services.receivers.to_detection`.
+    plausibility, the depth) is checked by :func:`mpc_track.services.tbr.receivers.to_detection`.
 
     Parameters
     ----------

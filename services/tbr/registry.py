@@ -1,6 +1,6 @@
 """The configured receivers of a mission: which serial is which boat, and what its lines need.
 
-:class:`ReceiverRegistry` holds everything :func:`mpc_track.services.receivers.to_detection`
+:class:`ReceiverRegistry` holds everything :func:`mpc_track.services.tbr.receivers.to_detection`
 needs to judge a live line — the receivers by serial (checked once: two configured receivers
 must never match the same line), the mission origin, the depth configuration, the position
 limits and a lookup of each boat's own telemetry position — so the feed can turn each detection
@@ -14,7 +14,8 @@ from collections.abc import Callable, Mapping
 from mpc_track.errors import ParameterError
 from mpc_track.models.acoustics import Detection
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.receivers import (
+from mpc_track.services.tbr.lines import TbrDetection
+from mpc_track.services.tbr.receivers import (
     DEFAULT_DEPTH_SCALING,
     DEFAULT_POSITION_LIMITS,
     DepthScaling,
@@ -25,7 +26,6 @@ from mpc_track.services.receivers import (
     receiver_key,
     to_detection,
 )
-from mpc_track.services.tbr_lines import TbrDetection
 
 __all__ = ["BoatPositionLookup", "ReceiverRegistry"]
 
@@ -42,7 +42,7 @@ class ReceiverRegistry:
     receivers : Mapping[str | int, int]
         Receiver serial (as configured: "00042", "1000042" or 42) → receiver id. A line
         matches a receiver under the spellings of
-        :func:`~mpc_track.services.tbr_lines.serial_numbers`.
+        :func:`~mpc_track.services.tbr.lines.serial_numbers`.
     origin : MissionOrigin
     depth_scaling : DepthScaling or Mapping[int, DepthScaling]
         Tag data → depth, one or per tag id.
@@ -102,7 +102,7 @@ class ReceiverRegistry:
 
     def accept(self, tbr: TbrDetection) -> Detection:
         """The Detection of a detection line, or ProtocolError with the reason it is refused
-        (see :func:`~mpc_track.services.receivers.to_detection`)."""
+        (see :func:`~mpc_track.services.tbr.receivers.to_detection`)."""
         rid = match_receiver(self.receivers, tbr.serial)
         boat = None
         if self.boat_position is not None and tbr.clock_set:

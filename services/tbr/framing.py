@@ -4,7 +4,7 @@ A TBR 700 RT ends its native lines in CR, forwarders in LF or CRLF, and one UDP 
 serial read may carry several records, NUL padding, or line noise before a record's ``$``.
 :class:`RecordFramer` splits on CR, LF or CRLF, skips NULs and discards the bytes before a
 record's ``$`` (as the receiver's own driver does), counting both. What is left is either a
-receiver line for :func:`mpc_track.services.tbr_lines.parse_tbr_line`, or a control line
+receiver line for :func:`mpc_track.services.tbr.lines.parse_tbr_line`, or a control line
 (:func:`parse_control_line`): a time-sync acknowledgement (``ack01``, ``ack02``, ``ack03``), the
 serial-number reply (``SN=000123 ><>``) or an echoed command (``(+)``) — traffic of the link,
 not errors.

@@ -19,11 +19,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mpc_track.errors import ConfigError
-from mpc_track.services.scenarios import Scenario
-from mpc_track.services.scoring import flown_formation, record_from_run, write_run_directory
-from mpc_track.services.service import TrackingService
-from mpc_track.services.service_config import ServiceConfig, load_service_config
-from mpc_track.services.simulation import SimulationConfig, summarize
+from mpc_track.services.runs.scoring import flown_formation, record_from_run, write_run_directory
+from mpc_track.services.service.config import ServiceConfig, load_service_config
+from mpc_track.services.service.tracking import TrackingService
+from mpc_track.services.sim.scenarios import Scenario
+from mpc_track.services.sim.simulation import SimulationConfig, summarize
 
 __all__ = ["FLEETS", "MissionSettings", "free_udp_port", "run_mission", "start_fleet"]
 
@@ -36,7 +36,7 @@ _FLEET_START_TIMEOUT_S = 30.0
 class MissionSettings:
     """A simulated mission: ``boats`` (≥ 2), ``duration_s`` and ``speedup`` (simulated seconds
     per wall second), ``seed``, formation ``radius_m``, planner ``solver``, ``guidance`` and
-    ``planner`` kinds (see :class:`~mpc_track.services.service_config.ServiceConfig`), the
+    ``planner`` kinds (see :class:`~mpc_track.services.service.config.ServiceConfig`), the
     fleet's target model (``fish``, ``paper-path`` or ``stationary``) and the run directory ``out``.
     ``fleet``: ``sim`` (the project's stand-in, ``mpc-track sitl``) or ``ardupilot`` (ArduPilot
     Rover's own SITL firmware at ``ardupilot``, else ``$MPC_TRACK_ARDUROVER``), with the tag's

@@ -41,10 +41,10 @@ from mpc_track.models.vessel import DUCKLING
 from mpc_track.sampling import Sample, Sampler
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink import CommandError, Link, LinkConfig, LinkError, LinkEvent
-from mpc_track.services.receiver_registry import ReceiverRegistry
-from mpc_track.services.runlog import RunLogWriter
-from mpc_track.services.service_config import ServiceConfig
-from mpc_track.services.tbr_feed import TbrFeed
+from mpc_track.services.runs.runlog import RunLogWriter
+from mpc_track.services.service.config import ServiceConfig
+from mpc_track.services.tbr.feed import TbrFeed
+from mpc_track.services.tbr.registry import ReceiverRegistry
 from mpc_track.tracker import NO_OVERRIDES, Commands, FleetState, Overrides
 
 __all__ = ["OPERATOR_ACTIONS", "OperatorError", "ServiceError", "ServiceSummary", "TrackingService",

@@ -11,7 +11,7 @@ target drives a seeded waypoint path at
 nearly collinear with it, as in Fig. 9.
 
 Positions are ``(n, 2)`` arrays, metres, local ENU; times in seconds; agents 0-based.
-The full simulator (:mod:`mpc_track.services.simulation`: ``models`` plant, low-level autopilot,
+The full simulator (:mod:`mpc_track.services.sim.simulation`: ``models`` plant, low-level autopilot,
 acoustics, TDOA estimation, ``Tracker``) is ``mpc-track simulate``; this demo isolates the
 planner, e.g. to watch formations of more than three boats.
 """
@@ -33,7 +33,7 @@ from mpc_track.models import vessel
 from mpc_track.models.plant import Plant
 from mpc_track.models.target import WaypointPath
 from mpc_track.planner import DEFAULT_ALPHA, SOLVERS, PlannerConfig
-from mpc_track.services.simulation import NoisyTruthEstimator
+from mpc_track.services.sim.simulation import NoisyTruthEstimator
 from mpc_track.tracker import FleetState, Tracker
 
 V_MAX_MPS = 1.5  # ducklings' maximum speed (paper, Table I)

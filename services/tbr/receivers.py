@@ -1,11 +1,11 @@
 """Receiver configuration, and the controller's Detection of a ``$TBR`` detection line.
 
 :func:`to_detection` makes a :class:`mpc_track.models.acoustics.Detection` of a parsed
-:class:`~mpc_track.services.tbr_lines.TbrDetection`: the receiver matched by its serial under the
+:class:`~mpc_track.services.tbr.lines.TbrDetection`: the receiver matched by its serial under the
 spellings firmware uses (:func:`match_receiver`), the receiver's clock checked, its position
 taken to the ENU frame and checked for plausibility (:class:`PositionLimits`), the depth from the
 tag data (:class:`DepthScaling`) or, for ID-only protocols, from the configuration
-(:class:`TagDepths`). The line parser lives in :mod:`mpc_track.services.tbr_lines`; its public
+(:class:`TagDepths`). The line parser lives in :mod:`mpc_track.services.tbr.lines`; its public
 names are re-exported here.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 from mpc_track.errors import ParameterError
 from mpc_track.models.acoustics import Detection
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.tbr_lines import (
+from mpc_track.services.tbr.lines import (
     ID_ONLY_PROTOCOLS,
     MAX_UNIX_S,
     MIN_UNIX_S,
@@ -235,7 +235,7 @@ def receiver_key(spelled: Mapping[str | int, frozenset[int]], serial: str) -> st
 
 def match_receiver(receivers: Mapping[str | int, int], serial: str) -> int:
     """The id of the configured receiver whose serial matches the line's ``serial`` under the
-    spellings of :func:`~mpc_track.services.tbr_lines.serial_numbers`.
+    spellings of :func:`~mpc_track.services.tbr.lines.serial_numbers`.
 
     Raises
     ------

@@ -1,7 +1,7 @@
 """Write ``$TBR`` receiver lines, so simulated receivers speak the wire format of real ones.
 
-The inverse of :func:`mpc_track.services.tbr_lines.parse_tbr_line`: :func:`format_tbr_record`
-writes a :class:`~mpc_track.services.tbr_lines.TbrDetection` (variant 1 with its checksum, or
+The inverse of :func:`mpc_track.services.tbr.lines.parse_tbr_line`: :func:`format_tbr_record`
+writes a :class:`~mpc_track.services.tbr.lines.TbrDetection` (variant 1 with its checksum, or
 variant 2, in every shape the parser accepts), and :func:`format_tbr_line` writes a
 :class:`mpc_track.models.acoustics.Detection` (simulated time, ENU position) as the line a
 receiver would send. :func:`format_sensor_line` writes a sensor line.
@@ -9,7 +9,7 @@ receiver would send. :func:`format_sensor_line` writes a sensor line.
 Wire resolution (what survives a round trip): time 1 ms; variant-1 position 10^-d arc-minute
 (d = ``minute_decimals``, 3 as the KTH forwarder sends: 1.852 m north, 1.852·cos φ m east);
 variant-2 position 10^-6 degree (0.11 m); depth one count of the tag's
-:class:`~mpc_track.services.receivers.DepthScaling`; SNR 1 dB (integers, as the receiver
+:class:`~mpc_track.services.tbr.receivers.DepthScaling`; SNR 1 dB (integers, as the receiver
 sends). Lines are returned without a line terminator (send ``line + "\\r"`` as a receiver
 does, or ``"\\r\\n"``).
 """
@@ -21,8 +21,7 @@ import math
 from mpc_track.errors import ParameterError
 from mpc_track.models.acoustics import Detection
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.receivers import DEFAULT_DEPTH_SCALING, DepthScaling
-from mpc_track.services.tbr_lines import (
+from mpc_track.services.tbr.lines import (
     MAX_UNIX_S,
     MIN_UNIX_S,
     ProtocolError,
@@ -31,6 +30,7 @@ from mpc_track.services.tbr_lines import (
     nmea_checksum,
     parse_tbr_line,
 )
+from mpc_track.services.tbr.receivers import DEFAULT_DEPTH_SCALING, DepthScaling
 
 __all__ = ["DEFAULT_EPOCH_UNIX_S", "format_tbr_line", "format_tbr_record",
            "format_sensor_line"]
@@ -104,7 +104,7 @@ def format_tbr_record(tbr: TbrDetection, *, minute_decimals: int = 3,
     ------
     ParameterError
         If a field cannot be written, or the line would not parse (a value out of range):
-        the line is checked with :func:`~mpc_track.services.tbr_lines.parse_tbr_line` before it is
+        the line is checked with :func:`~mpc_track.services.tbr.lines.parse_tbr_line` before it is
         returned, so an emitter never sends what the feed would reject.
     """
     if not isinstance(tbr, TbrDetection):
