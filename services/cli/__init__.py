@@ -1,0 +1,121 @@
+"""The ``mpc-track`` command line: a short registry of subcommands, one module each.
+
+Every subcommand module (argparse only at import) has ``add_arguments(parser)`` and
+``main(args) -> int``; the option groups several share are declared once in :mod:`.common`.
+Each subcommand imports what it needs when it runs, so ``mpc-track --help`` answers at once.
+Every error the project raises on purpose (a subclass of
+:class:`~mpc_track.models.errors.MpcTrackError`) is reported as one line on stderr with exit
+code 2; an OSError (a file or socket refused) as one line with exit code 1; anything else is
+a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from dataclasses import dataclass
+
+from mpc_track.services.cli.common import (
+    ESTIMATORS,
+    EXIT_FAILURE,
+    EXIT_OK,
+    EXIT_USAGE,
+    SOLVERS,
+    MpcTrackError,
+    Parser,
+    UsageError,
+    parse_alpha,
+)
+
+__all__ = ["COMMANDS", "ESTIMATORS", "SOLVERS", "Command", "UsageError", "build_parser", "main", "parse_alpha"]
+
+
+@dataclass(frozen=True)
+class Command:
+    """A subcommand: its name, the module with its ``add_arguments`` and ``main``, and its help
+    (default: the module's ``HELP`` and ``DESCRIPTION``)."""
+
+    name: str
+    module: str
+    help: str | None = None
+    description: str | None = None
+
+
+COMMANDS = (
+    Command("demo", "mpc_track.services.cli.demo"),
+    Command("simulate", "mpc_track.services.cli.simulate"),
+    Command("replay", "mpc_track.services.cli.replay"),
+    Command("reprocess", "mpc_track.services.cli.reprocess"),
+    Command("run", "mpc_track.services.cli.run"),
+    Command("serve", "mpc_track.services.cli.serve"),
+    Command("sitl", "mpc_track.services.sitl.cli",
+            help="the simulated fleet: ArduPilot Rover-like boats that MAVSDK and MAVProxy can fly",
+            description="Simulated boats (the duckling's physics, autopilot and battery) behind MAVLink, and "
+            "their receivers sending $TBR lines of a simulated tag."),
+    Command("tag-sim", "mpc_track.services.tagsim.cli",
+            help="the simulated tag and the boats' $TBR receivers, beside any MAVLink fleet (ArduPilot SITL)",
+            description="Read each boat's true position on a MAVLink connection of its own (SIMSTATE, else "
+            "GLOBAL_POSITION_INT), ping a simulated tag to receivers on the boats on the fleet's clock "
+            "(SYSTEM_TIME), send $TBR datagrams and write DIR/truth.jsonl for scoring."),
+    Command("report", "mpc_track.services.cli.report"),
+    # argparse only: Dask is imported when a campaign runs
+    Command("campaign", "mpc_track.services.campaign",
+            help="many simulations over scenario parameters on dask.distributed",
+            description="A grid or random sample of simulations, one row per run in DIR/results.parquet; runs on "
+            "a local Dask cluster or --scheduler; resumable."),
+    Command("view", "mpc_track.services.cli.view"),
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser (also used by the tests)."""
+    parser = Parser(prog="mpc-track",
+                    description="Formation tracking of an acoustically tagged target with a fleet of ASVs "
+                    "(Ringbäck et al.).")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    for command in COMMANDS:
+        module = importlib.import_module(command.module)
+        sub = subparsers.add_parser(command.name, help=command.help or module.HELP,
+                                    description=command.description or module.DESCRIPTION)
+        module.add_arguments(sub)
+        sub.set_defaults(handler=module.main)
+    return parser
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mpc-track")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def main(argv=None) -> int:
+    """Run the command line; returns the exit code (0 ok, 1 failure, 2 bad input)."""
+    try:
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except UsageError as exc:
+            print(exc, file=sys.stderr)
+            return EXIT_USAGE
+        except SystemExit as exc:  # --help and --version exit through argparse
+            return exc.code if isinstance(exc.code, int) else EXIT_OK
+        if args.command is None:
+            parser.print_help(sys.stderr)
+            return EXIT_USAGE
+        try:
+            return args.handler(args)
+        except MpcTrackError as exc:  # every error the project raises on purpose
+            print(f"mpc-track {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        except OSError as exc:  # the file system or the network said no: not a bug either
+            print(f"mpc-track {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_FAILURE
+        # anything else is a bug and keeps its traceback
+    except KeyboardInterrupt:
+        print("mpc-track: interrupted", file=sys.stderr)
+        return 130
