@@ -30,7 +30,6 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,17 +42,19 @@ from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink import CommandError, Link, LinkConfig, LinkError, LinkEvent
 from mpc_track.services.runs.runlog import RunLogWriter
 from mpc_track.services.service.config import ServiceConfig
+from mpc_track.services.service.errors import OperatorError, ServiceError
+from mpc_track.services.service.operator import OPERATOR_ACTIONS, Operator
+from mpc_track.services.service.records import ServiceSummary, planned_positions, run_directory_files, status_line
+from mpc_track.services.service.startup import hold_boats, start_up
 from mpc_track.services.tbr.feed import TbrFeed
 from mpc_track.services.tbr.registry import ReceiverRegistry
-from mpc_track.tracker import NO_OVERRIDES, Commands, FleetState, Overrides
+from mpc_track.tracker import Commands, FleetState, Overrides
 
 __all__ = ["OPERATOR_ACTIONS", "OperatorError", "ServiceError", "ServiceSummary", "TrackingService",
            "run_directory_files"]
 
 log = logging.getLogger(__name__)
 
-#: Rates asked of every boat at start (Hz of its clock); GLOBAL_POSITION_INT's is configurable.
-STREAM_RATES_HZ = {"SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
 #: Up to this many boats a tracker with the cascade steps on the event loop (≈ 2 ms for three:
 #: IPOPT ≈ 1 ms, the cascade ≈ 1 ms); above it, or with the window estimator (median 1.5 ms a
 #: ping but tens of ms when it tries its other starts), in a worker thread (CasADi and LAPACK
@@ -65,64 +66,6 @@ _MODE_SETTLES_FLEET_S = 2.5
 #: Link events after which the usable boats may have changed: re-plan at once.
 REPLAN_EVENTS = ("lost", "found", "mode", "armed", "disarmed")
 _LAG_PERIOD_WALL_S = 0.05
-_HOLD_TIMEOUT_WALL_S = 5.0
-
-
-class ServiceError(MpcTrackError):
-    """The service cannot start or go on (boats that do not answer, refuse to arm…)."""
-
-
-class OperatorError(ServiceError, ValueError):
-    """An operator's command that cannot be done (unknown action, boat or value); nothing changed."""
-
-
-#: What :meth:`TrackingService.control` accepts: pause tracking (every boat HOLD) and resume;
-#: ``scale`` every desired distance by ``value``; ``alpha`` of boat ``sysid``; ``release`` boat
-#: ``sysid`` from the formation (HOLD, never commanded) and ``take`` it back.
-OPERATOR_ACTIONS = ("pause", "resume", "scale", "alpha", "release", "take")
-
-
-def run_directory_files(out: Path) -> dict[str, Path]:
-    """The files of a new session in run directory ``out``: ``run.jsonl``, ``mavlink.tlog`` and
-    ``tbr.jsonl`` — or ``run-2.jsonl``, ``mavlink-2.tlog``… when a session (say, one killed and
-    restarted) already wrote there, so nothing recorded is ever overwritten."""
-    out.mkdir(parents=True, exist_ok=True)
-    k = 1
-    while (out / ("run.jsonl" if k == 1 else f"run-{k}.jsonl")).exists():
-        k += 1
-    suffix = "" if k == 1 else f"-{k}"
-    return {"run": out / f"run{suffix}.jsonl", "tlog": out / f"mavlink{suffix}.tlog",
-            "tbr": out / f"tbr{suffix}.jsonl"}
-
-
-@dataclass
-class ServiceSummary:
-    """What a service session did (wall times in ms)."""
-
-    samples: int = 0
-    replans: int = 0
-    silent_samples: int = 0
-    commands_sent: int = 0
-    command_failures: int = 0
-    detections: int = 0
-    receiver_feed: dict = field(default_factory=dict)
-    events: list[str] = field(default_factory=list)
-    latency_ms: list[float] = field(default_factory=list)
-    loop_lag_ms: list[float] = field(default_factory=list)
-    files: dict[str, str] = field(default_factory=dict)
-
-    def as_dict(self) -> dict:
-        def stats(values):
-            if not values:
-                return None
-            a = np.asarray(values)
-            return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
-
-        return {"samples": self.samples, "replans": self.replans, "silent_samples": self.silent_samples,
-                "commands_sent": self.commands_sent, "command_failures": self.command_failures,
-                "detections": self.detections, "receiver_feed": self.receiver_feed,
-                "latency_ms": stats(self.latency_ms), "loop_lag_ms": stats(self.loop_lag_ms),
-                "events": self.events[:200], "files": self.files}
 
 
 class _TbrSocket(asyncio.DatagramProtocol):
@@ -181,11 +124,8 @@ class TrackingService:
         self._tbr_file = None
         self._pending_events: list[str] = []
         self._replan_for: list[str] = []  # link events since the last decision that change who is usable
-        # The operator's hand (see control): overrides go to every tracker step and log line.
-        self.overrides: Overrides = NO_OVERRIDES
-        self._paused = False
-        self._held_by_pause: set[int] = set()
-        self._released: set[int] = set()
+        # the operator's hand (see control): its overrides go to every tracker step and log line
+        self.operator = Operator(self.link, self._sysids, config.alphas)
         self._listeners: list[Callable[[dict], None]] = []
         self.run_facts: dict | None = None  # the run log header's "run" facts, once open
 
@@ -214,7 +154,7 @@ class TrackingService:
                     # coroutine then never runs), and its own HOLD below is not a failsafe to undo
                     self._tasks = None
                     transport.close()
-                    await self._hold_all()
+                    await hold_boats(self.link, sorted(self._commanded), self._say)
             finally:
                 unsubscribe()
                 self._close_logs()
@@ -223,72 +163,12 @@ class TrackingService:
         return self.summary
 
     async def _start_up(self) -> None:
-        """Every boat heard and positioned, the origin set, stream rates asked for, and (only if
-        the configuration allows it) GUIDED and armed."""
-        timeout = self.config.startup_timeout_s
-        for sysid in self._sysids:
-            await self.link.boat(sysid).wait_heartbeat(timeout_s=timeout)
-        deadline = time.monotonic() + timeout
-        while any(self.link.boat(s).state.lat_deg is None for s in self._sysids):
-            if time.monotonic() > deadline:
-                missing = [s for s in self._sysids if self.link.boat(s).state.lat_deg is None]
-                raise LinkError(f"boats {missing} sent no position (GLOBAL_POSITION_INT) within {timeout} s")
-            await asyncio.sleep(0.02)
-        if self.config.origin is None:
-            first = self.link.boat(self._sysids[0]).state
-            self.link.origin = MissionOrigin(first.lat_deg, first.lon_deg)
-            self._say(f"mission origin: boat {self._sysids[0]}'s position {first.lat_deg:.6f}, {first.lon_deg:.6f}")
-        try:
-            async with asyncio.TaskGroup() as boats:  # every boat at once: a fleet of 100 starts in seconds
-                for sysid in self._sysids:
-                    boats.create_task(self._prepare(sysid), name=f"prepare boat {sysid}")
-        except ExceptionGroup as group:
-            if not all(isinstance(e, MpcTrackError) for e in group.exceptions):
-                raise
-            raise ServiceError("start-up failed: " + "; ".join(str(e) for e in group.exceptions)) from None
+        """The boats up (:func:`start_up`), then the mission epoch, the sampler and the feed."""
+        await start_up(self.link, self.config, self._say, self._commanded)
         self.epoch_unix_s = int(math.floor(self.link.fleet_time_s))
         self.sampler = Sampler(self.config.tau_s, self.tracker_config.grouping, start_s=self.now_s())
         self.feed = TbrFeed(registry=ReceiverRegistry(
             self._receiver_index, self.link.origin, boat_position=self._boat_position, epoch_unix_s=self.epoch_unix_s))
-        if not self.config.arm:
-            self._say("waiting for the operator: boats are commanded only while in GUIDED and armed")
-
-    async def _prepare(self, sysid: int) -> None:
-        """Ask one boat for the stream rates and, when allowed, set GUIDED and arm it.
-
-        Each step waits for what the boat reports, never for a time: a heartbeat past
-        INITIALISING before any command (ArduPilot Rover crashes on an arming command while it
-        initialises), GUIDED in its heartbeat, then its own pre-arm checks passing in GUIDED
-        (SYS_STATUS; ArduPilot's EKF needs a GPS position, ~43 s after boot), then armed in its
-        heartbeat. A mode switched away from GUIDED before the boat is armed (ArduPilot SITL's
-        RC mode switch, read once at boot) is asked for again.
-        """
-        boat = self.link.boat(sysid)
-        timeout = self.config.startup_timeout_s
-        await boat.wait_booted(timeout_s=timeout)
-        rates = {"GLOBAL_POSITION_INT": self.config.position_rate_hz, **STREAM_RATES_HZ}
-        for message, rate_hz in rates.items():
-            try:
-                await boat.set_message_interval(message, rate_hz)
-            except CommandError as exc:  # a boat that keeps its own rates is still usable
-                self._say(f"boat {sysid}: stream rate of {message} not set ({exc})")
-        if not self.config.arm:
-            return
-        deadline = time.monotonic() + timeout
-        while True:
-            if boat.state.mode != "GUIDED":
-                await boat.set_mode("GUIDED")
-            await boat.wait_until(lambda: boat.state.mode != "GUIDED" or boat.state.ready_to_arm is not False,
-                                  max(0.0, deadline - time.monotonic()), "pre-arm checks passing in GUIDED")
-            if boat.state.mode == "GUIDED" and not boat.state.armed:
-                await boat.arm()
-            if boat.state.mode == "GUIDED":
-                break
-            if time.monotonic() > deadline:
-                raise ServiceError(f"boat {sysid} keeps leaving GUIDED during start-up (now {boat.state.mode})")
-            self._say(f"boat {sysid}: switched to {boat.state.mode} during start-up; GUIDED again")
-        self._commanded.add(sysid)  # armed by this session: HOLD when it stops
-        self._say(f"boat {sysid}: GUIDED and armed")
 
     def _boat_position(self, receiver_id: int, toa_s: float):
         """The receiver's boat's latest telemetry position (a fix-less line's receiver position,
@@ -383,7 +263,7 @@ class TrackingService:
         self._reengage_returned_boats()
         fleet = self._fleet_state()
         self._suspended.clear()  # a failed boat sits out one sample, then is tried again
-        overrides = self.overrides
+        overrides = self.operator.overrides
         step = (functools.partial(self.tracker.replan, sample.t_s, fleet, overrides) if replan
                 else functools.partial(self.tracker.step, sample.t_s, fleet, sample.detections, overrides))
         stepping = time.perf_counter()
@@ -411,10 +291,10 @@ class TrackingService:
                                      service={"reason": sample.reason, "pings": sample.pings, "events": events,
                                               "latency_ms": latency_ms, "step_ms": step_ms,
                                               "loop_lag_ms": self._lag_since_sample_ms,
-                                              "planned_enu_m": _planned_positions(commands, fleet.alive)})
+                                              "planned_enu_m": planned_positions(commands, fleet.alive)})
         self._publish(record)
         self._lag_since_sample_ms = 0.0
-        self._say(self._status_line(sample, fleet, commands, latency_ms))
+        self._say(status_line(sample, fleet, commands, latency_ms))
 
     def _fleet_state(self) -> FleetState:
         """The tracker's view of the boats now; ``alive`` = may be commanded this sample."""
@@ -430,7 +310,7 @@ class TrackingService:
             battery[k] = s.battery_remaining_wh or 0.0
             alive[k] = (s.heard and not s.lost and s.mode == "GUIDED" and bool(s.armed)
                         and s.position_enu_m is not None and sysid not in self._sent_home
-                        and sysid not in self._suspended and sysid not in self._released and not self._paused)
+                        and sysid not in self._suspended and not self.operator.holds(sysid))
         return FleetState(positions, headings, speeds, battery, alive)
 
     async def _send(self, commands: Commands, alive: np.ndarray) -> list[str]:
@@ -487,9 +367,8 @@ class TrackingService:
         to work — only when the service may arm boats, and only after a silence: a mode an
         operator sets while the boat is connected is never undone, nor MANUAL ever (nor a HOLD
         the operator asked for: a released boat, a paused mission)."""
-        operator_holds = sysid in self._released or self._paused
-        if (self.config.arm and sysid not in self._sent_home and not operator_holds and mode in ("HOLD", "RTL")
-                and self._tasks is not None):
+        if (self.config.arm and sysid not in self._sent_home and not self.operator.holds(sysid)
+                and mode in ("HOLD", "RTL") and self._tasks is not None):
             self._tasks.create_task(self._reengage(sysid), name=f"re-engage boat {sysid}")
 
     async def _reengage(self, sysid: int) -> None:
@@ -521,20 +400,6 @@ class TrackingService:
             events.append(f"boat {sysid}: battery {pct:.0f} % below the {self.config.battery_reserve_pct:.0f} % "
                           "reserve: sent home (RTL), the rest re-plan")
         return events
-
-    async def _hold_all(self) -> None:
-        """HOLD every boat this session commanded (confirmed by its heartbeat, bounded in time)."""
-        async def hold(sysid: int) -> None:
-            boat = self.link.boat(sysid)
-            if boat.state.lost or boat.state.mode in ("HOLD", "RTL", "MANUAL"):
-                return
-            try:
-                await asyncio.wait_for(boat.set_mode("HOLD"), _HOLD_TIMEOUT_WALL_S)
-                self._say(f"boat {sysid}: HOLD")
-            except (CommandError, LinkError, TimeoutError) as exc:
-                self._say(f"boat {sysid}: could not set HOLD ({exc!r}); its GCS failsafe will")
-
-        await asyncio.gather(*(hold(s) for s in sorted(self._commanded)))
 
     async def _watch_lag(self) -> None:
         """How late the event loop wakes a sleeper: the service's responsiveness, ms (runs until
@@ -568,12 +433,16 @@ class TrackingService:
                           "heading_rad": s.heading_rad, "speed_mps": s.speed_mps,
                           "battery_pct": s.battery_remaining_pct, "sent_home": sysid in self._sent_home})
         return {"t_s": None if self.sampler is None else self.now_s(), "boats": boats,
-                "operator": {"paused": self._paused, "released": sorted(self._released),
-                             "overrides": self.overrides.as_dict()}}
+                "operator": self.operator.as_dict()}
+
+    @property
+    def overrides(self) -> Overrides:
+        """What the operator set, as the tracker takes it."""
+        return self.operator.overrides
 
     async def control(self, action: str, sysid: int | None = None, value: float | None = None) -> str:
-        """Do an operator's command (one of :data:`OPERATOR_ACTIONS`) and return its
-        acknowledgement, which is also recorded in run.jsonl (an ``operator`` event; the
+        """Do an operator's command (one of :data:`OPERATOR_ACTIONS`, :class:`Operator`) and return
+        its acknowledgement, which is also recorded in run.jsonl (an ``operator`` event; the
         overrides are in every following sample line). Mode changes are confirmed by the boats'
         heartbeats; a boat that refuses is named in the acknowledgement.
 
@@ -582,58 +451,12 @@ class TrackingService:
         OperatorError
             Unknown action, boat or value, or the service has not started yet.
         """
-        if action not in OPERATOR_ACTIONS:  # a malformed request is refused in any state
-            raise OperatorError(f"unknown action {action!r}: use one of {', '.join(OPERATOR_ACTIONS)}")
+        self.operator.check(action, sysid)  # a malformed request is refused in any state
         if self._runlog is None:
             raise OperatorError("the service is still starting: try again once the boats are up")
-        if action in ("alpha", "release", "take") and sysid not in self._sysids:
-            raise OperatorError(f"{action} needs the sysid of a boat of the fleet {self._sysids}, got {sysid!r}")
-        if action in ("scale", "alpha"):
-            try:
-                value = float(value)
-                if action == "scale":
-                    self.overrides = replace(self.overrides, scale=value)
-                else:
-                    alpha = list(self.overrides.alpha or self.config.alphas)
-                    alpha[self._sysids.index(sysid)] = value
-                    self.overrides = replace(self.overrides, alpha=tuple(alpha))
-            except (TypeError, ValueError, MpcTrackError) as exc:
-                raise OperatorError(f"{action}: bad value {value!r} ({exc})") from None
-            text = (f"operator: formation scale {value:g}" if action == "scale"
-                    else f"operator: boat {sysid} alpha {value:g} 1/s")
-        elif action == "pause":
-            self._paused = True
-            self._held_by_pause |= {s for s in self._sysids if self.link.boat(s).state.mode == "GUIDED"}
-            text = "operator: tracking paused, " + await self._set_modes(sorted(self._held_by_pause), "HOLD")
-        elif action == "resume":
-            self._paused = False
-            boats = sorted(self._held_by_pause - self._released)
-            self._held_by_pause.clear()
-            text = "operator: tracking resumed, " + await self._set_modes(boats, "GUIDED")
-        elif action == "release":
-            self._released.add(sysid)
-            text = f"operator: boat {sysid} released from the formation, " + await self._set_modes([sysid], "HOLD")
-        else:
-            self._released.discard(sysid)
-            back = [] if self._paused else [sysid]
-            text = f"operator: boat {sysid} back in the formation, " + await self._set_modes(back, "GUIDED")
+        text = await self.operator.act(action, sysid, value)
         self._record_event(self.now_s(), text, replan=True, kind="operator", action=action, sysid=sysid, value=value)
         return text
-
-    async def _set_modes(self, sysids: list[int], mode: str) -> str:
-        """Set ``mode`` on the boats at once (each confirmed by its heartbeat); says which did."""
-        async def one(sysid: int) -> str | None:
-            if self.link.boat(sysid).state.mode == mode:
-                return None
-            try:
-                await asyncio.wait_for(self.link.boat(sysid).set_mode(mode), _HOLD_TIMEOUT_WALL_S)
-            except (CommandError, LinkError, TimeoutError) as exc:
-                return f"boat {sysid} refused {mode} ({exc!r})"
-            return None
-
-        refusals = [r for r in await asyncio.gather(*(one(s) for s in sysids)) if r]
-        done = [s for s in sysids if self.link.boat(s).state.mode == mode]
-        return (f"{mode}: boats {done}" if done else f"{mode}: no boat changed") + "".join(f"; {r}" for r in refusals)
 
     # --- records -----------------------------------------------------------------------------------
     def _open_logs(self) -> None:
@@ -654,25 +477,3 @@ class TrackingService:
     def _say(self, line: str) -> None:
         log.info(line)
         self._status(line)
-
-    def _status_line(self, sample: Sample, fleet: FleetState, commands: Commands, latency_ms: float) -> str:
-        e = commands.estimate
-        if e.valid:
-            sigma = math.sqrt(max(0.0, float(np.trace(e.covariance[:2, :2]))))
-            where = f"target ({e.position[0]:7.1f}, {e.position[1]:7.1f}) m ±{sigma:4.1f}"
-        else:
-            where = "target: no estimate yet     "
-        moving = int(np.sum(fleet.alive & ~commands.hold))
-        return (f"t={sample.t_s:7.1f}s {sample.reason:6s} {len(sample.detections)} det  {where}  "
-                f"boats {int(fleet.alive.sum())}/{len(fleet.alive)} usable, {moving} moving  "
-                f"latency {latency_ms:5.1f} ms")
-
-
-def _planned_positions(commands: Commands, alive: np.ndarray) -> list | None:
-    """The plan's next position of every boat, (n, 2) m ENU with None rows for boats not planned."""
-    if commands.plan is None:
-        return None
-    planned: list = [None] * len(alive)
-    for k, position in zip(np.flatnonzero(alive), np.asarray(commands.plan.positions)):
-        planned[k] = position.tolist()
-    return planned

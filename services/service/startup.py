@@ -1,0 +1,117 @@
+"""The service's start-up and its counterpart at stop: every boat heard and positioned, the
+mission origin set, the stream rates asked for and, when the configuration allows it, GUIDED
+and armed.
+
+Each step waits for what a boat reports, never for a time: a heartbeat past INITIALISING
+before any command (ArduPilot Rover crashes on an arming command while it initialises),
+GUIDED in its heartbeat, its own pre-arm checks passing in GUIDED (SYS_STATUS; ArduPilot's
+EKF needs a GPS position, ~43 s after boot), then armed in its heartbeat. At stop, every
+boat the session commanded is set to HOLD.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+
+from mpc_track.models.errors import MpcTrackError
+from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.mavlink import CommandError, Link, LinkError
+from mpc_track.services.service.config import ServiceConfig
+from mpc_track.services.service.errors import ServiceError
+from mpc_track.services.service.operator import MODE_TIMEOUT_WALL_S
+
+__all__ = ["STREAM_RATES_HZ", "hold_boats", "prepare_boat", "start_up"]
+
+#: Rates asked of every boat at start (Hz of its clock); GLOBAL_POSITION_INT's is configurable.
+STREAM_RATES_HZ = {"SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
+
+
+async def start_up(link: Link, config: ServiceConfig, say: Callable[[str], None], armed: set[int]) -> None:
+    """Every boat of ``config`` heard and positioned, the origin set (the configured one, else the
+    first boat's position) and every boat prepared (:func:`prepare_boat`) at once — a fleet of
+    100 starts in seconds. The sysids of the boats it armed are added to ``armed`` as they arm,
+    so that the caller holds them even when another boat fails.
+
+    Raises
+    ------
+    LinkError
+        A boat sent no heartbeat or no position within ``config.startup_timeout_s``.
+    ServiceError
+        A boat could not be prepared (each boat's reason, joined).
+    """
+    sysids = [b.sysid for b in config.boats]
+    timeout = config.startup_timeout_s
+    for sysid in sysids:
+        await link.boat(sysid).wait_heartbeat(timeout_s=timeout)
+    deadline = time.monotonic() + timeout
+    while any(link.boat(s).state.lat_deg is None for s in sysids):
+        if time.monotonic() > deadline:
+            missing = [s for s in sysids if link.boat(s).state.lat_deg is None]
+            raise LinkError(f"boats {missing} sent no position (GLOBAL_POSITION_INT) within {timeout} s")
+        await asyncio.sleep(0.02)
+    if config.origin is None:
+        first = link.boat(sysids[0]).state
+        link.origin = MissionOrigin(first.lat_deg, first.lon_deg)
+        say(f"mission origin: boat {sysids[0]}'s position {first.lat_deg:.6f}, {first.lon_deg:.6f}")
+    try:
+        async with asyncio.TaskGroup() as boats:
+            for sysid in sysids:
+                boats.create_task(prepare_boat(link, sysid, config, say, armed), name=f"prepare boat {sysid}")
+    except ExceptionGroup as group:
+        if not all(isinstance(e, MpcTrackError) for e in group.exceptions):
+            raise
+        raise ServiceError("start-up failed: " + "; ".join(str(e) for e in group.exceptions)) from None
+    if not config.arm:
+        say("waiting for the operator: boats are commanded only while in GUIDED and armed")
+
+
+async def prepare_boat(link: Link, sysid: int, config: ServiceConfig, say: Callable[[str], None],
+                       armed: set[int]) -> None:
+    """Ask one boat for the stream rates and, when ``config.arm`` allows it, set GUIDED and arm
+    it (then its sysid goes into ``armed``). A mode switched away from GUIDED before the boat is armed
+    (ArduPilot SITL's RC mode switch, read once at boot) is asked for again."""
+    boat = link.boat(sysid)
+    timeout = config.startup_timeout_s
+    await boat.wait_booted(timeout_s=timeout)
+    rates = {"GLOBAL_POSITION_INT": config.position_rate_hz, **STREAM_RATES_HZ}
+    for message, rate_hz in rates.items():
+        try:
+            await boat.set_message_interval(message, rate_hz)
+        except CommandError as exc:  # a boat that keeps its own rates is still usable
+            say(f"boat {sysid}: stream rate of {message} not set ({exc})")
+    if not config.arm:
+        return
+    deadline = time.monotonic() + timeout
+    while True:
+        if boat.state.mode != "GUIDED":
+            await boat.set_mode("GUIDED")
+        await boat.wait_until(lambda: boat.state.mode != "GUIDED" or boat.state.ready_to_arm is not False,
+                              max(0.0, deadline - time.monotonic()), "pre-arm checks passing in GUIDED")
+        if boat.state.mode == "GUIDED" and not boat.state.armed:
+            await boat.arm()
+        if boat.state.mode == "GUIDED":
+            break
+        if time.monotonic() > deadline:
+            raise ServiceError(f"boat {sysid} keeps leaving GUIDED during start-up (now {boat.state.mode})")
+        say(f"boat {sysid}: switched to {boat.state.mode} during start-up; GUIDED again")
+    armed.add(sysid)
+    say(f"boat {sysid}: GUIDED and armed")
+
+
+async def hold_boats(link: Link, sysids: list[int], say: Callable[[str], None]) -> None:
+    """HOLD each of the boats ``sysids`` not already in HOLD, RTL or MANUAL, nor lost (each
+    confirmed by its heartbeat, bounded in time): what the service does to the boats it
+    commanded when it stops."""
+    async def hold(sysid: int) -> None:
+        boat = link.boat(sysid)
+        if boat.state.lost or boat.state.mode in ("HOLD", "RTL", "MANUAL"):
+            return
+        try:
+            await asyncio.wait_for(boat.set_mode("HOLD"), MODE_TIMEOUT_WALL_S)
+            say(f"boat {sysid}: HOLD")
+        except (CommandError, LinkError, TimeoutError) as exc:
+            say(f"boat {sysid}: could not set HOLD ({exc!r}); its GCS failsafe will")
+
+    await asyncio.gather(*(hold(s) for s in sysids))
