@@ -45,15 +45,15 @@ import numpy as np
 from filterpy.kalman import rts_smoother
 
 from mpc_track.config import TrackerConfig
-from mpc_track.errors import ConfigError, EstimationError
+from mpc_track.errors import EstimationError
 from mpc_track.estimation import TdoaCascade, WindowEstimator, constant_velocity_model
 from mpc_track.estimation.core.crlb import BiasConsider
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.spd import log_det, spd_factor, spd_solve
 from mpc_track.estimation.core.tdoa import solve_fix
 from mpc_track.estimation.window.estimator import WindowConfig
-from mpc_track.services.runs.runlog import RunLogError, detection_from_dict, read_run_log
-from mpc_track.services.runs.scoring import record_from_run
+from mpc_track.services.runs.record import RunRecord
+from mpc_track.services.runs.runlog import RunLogError, detection_from_dict
 from mpc_track.services.sim.simulation import CHI2_2DOF_3SIGMA, nees
 
 __all__ = ["SMOOTHER_Q_FACTORS", "SmoothedTrack", "predictive_cost", "reprocess_directory", "smooth_run"]
@@ -86,11 +86,8 @@ class SmoothedTrack:
 
 def smooth_run(run_log: str | Path) -> SmoothedTrack:
     """The run's estimator, smoothing, over the detections of ``run_log`` (module notes)."""
-    header, samples = read_run_log(run_log)
-    try:
-        config = TrackerConfig.from_dict(header["tracker"])
-    except (KeyError, ConfigError) as exc:
-        raise RunLogError(f"{run_log}:1: the header cannot rebuild the estimator ({exc})") from None
+    run = RunRecord.read(run_log)
+    config, samples = run.tracker, run.samples
     t = np.array([r["t_s"] for r in samples], float)
     if config.estimator == "window":
         out_x, out_P, q, costs = _smooth_window(config, samples, t)
@@ -287,7 +284,7 @@ def reprocess_directory(directory: str | Path) -> dict:
                   np.linalg.norm(track.position - track.online, axis=1)[smoothed & online])}
     truth_log = directory / "truth.jsonl"
     if truth_log.is_file():
-        truth = record_from_run(run_log, truth_log)
+        truth = RunRecord.read(run_log, truth_log).scored()
         keep = np.isin(track.t_s, truth.sample_t_s)
         target = np.full((len(track.t_s), 2), np.nan)
         target[keep] = truth.target_at_sample

@@ -19,11 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mpc_track.errors import ConfigError
-from mpc_track.services.runs.scoring import flown_formation, record_from_run, write_run_directory
+from mpc_track.services.runs.record import RunRecord
+from mpc_track.services.runs.scoring import score_run, write_run_directory
 from mpc_track.services.service.config import ServiceConfig, load_service_config
 from mpc_track.services.service.tracking import TrackingService
-from mpc_track.services.sim.scenarios import Scenario
-from mpc_track.services.sim.simulation import SimulationConfig, summarize
 
 __all__ = ["FLEETS", "MissionSettings", "free_udp_port", "run_mission", "start_fleet"]
 
@@ -152,13 +151,10 @@ def write_mission_summary(settings: MissionSettings, run_log: Path, truth_log: P
                           estimator=None, extra: dict | None = None) -> dict:
     """Score ``run_log`` against ``truth_log``; write summary.json (with ``extra``'s parts) and the
     plots beside them."""
-    record = record_from_run(run_log, truth_log)
-    record.estimator = getattr(estimator, "counters", {})
-    formation, alpha, tau_s = flown_formation(run_log)
-    scenario = Scenario("run", f"{settings.boats} boats over MAVLink ({settings.fleet})", n=formation.n,
-                        radius_m=formation.radius_m, duration_s=settings.duration_s, alpha=alpha, tau_s=tau_s)
-    summary = summarize(scenario, SimulationConfig(seed=settings.seed, solver=settings.solver, physics_dt_s=0.1),
-                        record, formation)
+    summary, record, scenario = score_run(RunRecord.read(run_log, truth_log), "run",
+                                          f"{settings.boats} boats over MAVLink ({settings.fleet})",
+                                          duration_s=settings.duration_s, seed=settings.seed, physics_dt_s=0.1,
+                                          estimator=estimator)
     summary["scenario"].update({"runtime": "run", "speedup": settings.speedup, "target": settings.target,
                                 "fleet": settings.fleet})
     summary["service"] = session

@@ -4,7 +4,7 @@ The project's stand-in fleet (:mod:`mpc_track.services.sitl`) simulates the tag 
 autopilot firmware (ArduPilot Rover SITL) knows nothing about fish. This package reads each
 boat's true position over a MAVLink connection of its own, pings the tag through the project's
 acoustic channel to receivers carried by the boats, sends every detection as a ``$TBR`` datagram
-and writes a truth log that :func:`mpc_track.services.runs.scoring.record_from_run` scores against.
+and writes a truth log that :class:`mpc_track.services.runs.record.RunRecord` scores against.
 
 :func:`run_tag_sim` runs it in-process (``await run_tag_sim(config, stop)``);
 ``python -m mpc_track.services.tagsim`` and ``mpc-track tag-sim`` run it as a process.

@@ -28,8 +28,8 @@ import numpy as np
 
 from mpc_track.models.vessel import DUCKLING
 from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.runs.record import read_truth_log, reframe
 from mpc_track.services.runs.runlog import RunLogError, read_run_records
-from mpc_track.services.runs.scoring import read_truth_log, reframe
 from mpc_track.services.service.tracking import OperatorError, ServiceSummary, TrackingService
 from mpc_track.services.web.server import DisplayServer, HttpSettings
 

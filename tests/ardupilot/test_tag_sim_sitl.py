@@ -15,7 +15,7 @@ from pymavlink import mavutil
 
 from mpc_track.services.ardupilot import ring_homes
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.runs.scoring import read_truth_log
+from mpc_track.services.runs.record import read_truth_log
 from mpc_track.services.tagsim import TagSimConfig, run_tag_sim
 from mpc_track.services.tbr.lines import parse_tbr_line
 

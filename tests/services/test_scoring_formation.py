@@ -10,7 +10,8 @@ import pytest
 from test_service import fleet_and_service
 
 from mpc_track.formation import Formation
-from mpc_track.services.runs.scoring import record_from_run, report_run_directory
+from mpc_track.services.runs.record import RunRecord
+from mpc_track.services.runs.scoring import report_run_directory
 from mpc_track.services.service.mission import MissionSettings, write_mission_summary
 
 FORMATION_NUMBERS = ("final_edge_error_max_m", "final_centroid_error_m", "min_separation_m")
@@ -32,7 +33,7 @@ async def test_run_and_report_score_the_formation_that_was_flown(tmp_path, n, se
     for name in FORMATION_NUMBERS:
         assert by_report[name] == by_run[name], name
     # independently: the last true positions against the formation the service was configured with
-    final = record_from_run(run_log, truth_log).boats[-1]
+    final = RunRecord.read(tmp_path).scored().boats[-1]
     e = expected.edges
     edge_error = np.abs(np.linalg.norm(final[e[:, 0]] - final[e[:, 1]], axis=1) - expected.distances)
     assert by_run["final_edge_error_max_m"] == pytest.approx(edge_error.max(), rel=1e-12)

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from mpc_track.services.runs.record import read_truth_log
 from mpc_track.services.runs.runlog import RunLogError, read_run_log, replay
-from mpc_track.services.runs.scoring import read_truth_log
 from mpc_track.services.service.mission import free_udp_port
 
 SPEEDUP = 10.0

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.runs.scoring import read_truth_log
+from mpc_track.services.runs.record import read_truth_log
 from mpc_track.services.service.mission import free_udp_port
 from mpc_track.services.tagsim.cli import add_arguments
 from mpc_track.services.tagsim.cli import main as tag_sim_main

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import pytest
 
+from mpc_track.services.runs.record import read_truth_log
 from mpc_track.services.runs.runlog import RunLogError, read_run_log
-from mpc_track.services.runs.scoring import read_truth_log
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",

@@ -1,0 +1,161 @@
+"""A run directory read back, whichever runtime wrote it (``simulate``, ``run``, ``serve``):
+its run log (the header with the whole :class:`~mpc_track.config.TrackerConfig`, the samples,
+the events) and, when present, the truth beside it.
+
+The service's run log holds what it knew (fleet reports, detections, estimates, plans) on the
+mission clock (fleet unix seconds minus the run's ``epoch_unix_s``); the truth log holds what
+was (boats, target, batteries) on its writer's clock with its own ``epoch_unix_s``. Both epochs
+are unix seconds, so one offset puts the truth on the mission clock; and both frames are ENU
+around an origin given in degrees, so the truth's positions are carried into the run's frame
+through latitude and longitude (pymap3d) when the origins differ.
+
+What the run flew — its formation, α and τ — is read from the header, never guessed from the
+distances the boats kept.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mpc_track.errors import ConfigError
+from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.runs.runlog import RunLogError, read_json_lines, read_run_log
+from mpc_track.services.sim.simulation import Record
+
+__all__ = ["RunRecord", "read_truth_log", "reframe"]
+
+
+def read_truth_log(path: str | Path) -> tuple[dict, list[dict]]:
+    """A truth log (the simulated fleet's, tag-sim's or an in-process run's): its header and its
+    ``state`` rows (a last line cut short by a crash is ignored)."""
+    rows = read_json_lines(path)
+    if not rows or rows[0].get("type") != "header":
+        raise RunLogError(f"{path}:1: not a truth log of the simulated fleet (no header)")
+    return rows[0], [r for r in rows[1:] if r.get("type") == "state"]
+
+
+def reframe(source: MissionOrigin, destination: MissionOrigin):
+    """(…, 2) ENU metres around ``source`` → the same points around ``destination``."""
+    def convert(points: np.ndarray) -> np.ndarray:
+        if source == destination:
+            return points
+        lat, lon = source.to_geodetic(points[..., 0], points[..., 1])
+        east, north = destination.to_enu(lat, lon)
+        return np.stack([east, north], axis=-1)
+
+    return convert
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """One run's logs: ``header`` and ``samples`` of its run log, and ``truth_header`` and
+    ``truth_states`` of its truth log (None and empty when it has none)."""
+
+    run_log: Path
+    header: dict
+    samples: list[dict]
+    truth_header: dict | None = None
+    truth_states: tuple[dict, ...] = ()
+
+    @classmethod
+    def read(cls, where: str | Path, truth_log: str | Path | None = None) -> RunRecord:
+        """The run in directory ``where`` (its ``run.jsonl``), or the run log ``where`` itself, with
+        the truth log ``truth_log`` (default: the ``truth.jsonl`` beside the run log, if any)."""
+        where = Path(where)
+        run_log = where / "run.jsonl" if where.is_dir() else where
+        if not run_log.is_file():
+            raise RunLogError(f"{run_log}: missing (a run directory of mpc-track run, serve or simulate holds "
+                              "run.jsonl)")
+        header, samples = read_run_log(run_log)
+        truth_log = Path(truth_log) if truth_log is not None else run_log.parent / "truth.jsonl"
+        truth_header, states = read_truth_log(truth_log) if truth_log.is_file() else (None, [])
+        return cls(run_log, header, samples, truth_header, tuple(states))
+
+    @property
+    def facts(self) -> dict:
+        """What the runtime said of the run (the header's ``run``: runtime, seed, epoch, origin…)."""
+        return self.header.get("run", {})
+
+    @functools.cached_property
+    def tracker(self):
+        """The run's :class:`~mpc_track.config.TrackerConfig`, rebuilt from the header."""
+        from mpc_track.config import TrackerConfig
+
+        try:
+            return TrackerConfig.from_dict(self.header["tracker"])
+        except (KeyError, ConfigError) as exc:
+            raise RunLogError(f"{self.run_log}:1: the header cannot rebuild the tracker ({exc})") from None
+
+    @property
+    def final_scale(self) -> float:
+        """The formation scale the run ended with (an operator's radius change,
+        ``Overrides.scale``; 1 when none)."""
+        return float(self.samples[-1].get("overrides", {}).get("scale", 1.0)) if self.samples else 1.0
+
+    def flown_formation(self):
+        """The formation as the run ended (the configured one times :attr:`final_scale`), and the
+        planner's α per boat and τ: ``(Formation, alpha tuple, tau_s)``."""
+        formation = self.tracker.formation
+        alpha = np.broadcast_to(np.asarray(self.tracker.planner.alpha, dtype=float), (formation.n,))
+        if self.final_scale != 1.0:
+            formation = formation.scaled(self.final_scale * formation.radius_m)
+        return formation, tuple(float(a) for a in alpha), float(self.tracker.planner.tau_s)
+
+    def scored(self) -> Record:
+        """The :class:`~mpc_track.services.sim.simulation.Record` of the run against its truth, on
+        the mission clock, over the span both logs cover."""
+        if self.truth_header is None:
+            raise RunLogError(f"{self.run_log.parent / 'truth.jsonl'}: missing (scoring needs the truth: "
+                              "mpc-track run and simulate write it)")
+        samples, states = self.samples, self.truth_states
+        if not samples or len(states) < 2:
+            raise RunLogError(f"{self.run_log}: too short to score (samples: {len(samples)}, "
+                              f"truth rows: {len(states)})")
+        shift = float(self.truth_header["epoch_unix_s"]) - float(self.facts.get("epoch_unix_s", 0))
+        t = np.array([s["t_s"] for s in states]) + shift  # truth on the mission clock
+        boats = np.array([s["boats_enu_m"] for s in states], float)
+        target = np.array([s["target_enu_m"] for s in states], float)
+        battery = np.array([s["battery_wh"] for s in states], float)
+        if "origin" in self.truth_header and "origin" in self.facts:
+            into_run_frame = reframe(MissionOrigin(*self.truth_header["origin"][:2]),
+                                     MissionOrigin(*self.facts["origin"][:2]))
+            boats, target = into_run_frame(boats), into_run_frame(target)
+        sample_t = np.array([r["t_s"] for r in samples], float)
+        inside = (sample_t >= t[0]) & (sample_t <= t[-1])
+        samples = [r for r, keep in zip(samples, inside) if keep]
+        sample_t = sample_t[inside]
+        span = (t >= sample_t[0]) & (t <= sample_t[-1] + self.header["tracker"]["planner"]["tau_s"])
+        return _record(samples, sample_t, t[span], boats[span], target[span], battery[span],
+                       np.column_stack([np.interp(sample_t, t, target[:, k]) for k in range(2)]))
+
+
+def _record(samples: list[dict], sample_t: np.ndarray, t: np.ndarray, boats: np.ndarray, target: np.ndarray,
+            battery: np.ndarray, target_at_sample: np.ndarray) -> Record:
+    """A Record of the logged samples and the truth over their span."""
+    nan2, nan22 = [np.nan, np.nan], [[np.nan, np.nan], [np.nan, np.nan]]
+    estimates = np.array([r["estimate"]["position"] if r["estimate"]["position"] is not None else nan2
+                          for r in samples], float).reshape(-1, 2)
+    valid = [r["estimate"]["valid"] for r in samples]
+    velocities = np.array([r["estimate"]["velocity"] if ok and r["estimate"]["velocity"] is not None else nan2
+                           for r, ok in zip(samples, valid)], float).reshape(-1, 2)
+    covariances = np.array([np.asarray(r["estimate"]["covariance"])[:2, :2]
+                            if ok and r["estimate"]["covariance"] is not None else nan22
+                            for r, ok in zip(samples, valid)], float).reshape(-1, 2, 2)
+    plans = [r["plan"] for r in samples if r["plan"] is not None]
+    events = [f"t={r['t_s']:.0f}s: {e}" for r in samples for e in r.get("service", {}).get("events", r["events"])]
+    return Record(
+        t_s=t, boats=boats, target=target, battery_wh=battery, sample_t_s=sample_t, estimates=estimates,
+        target_at_sample=target_at_sample,
+        solve_ms=np.array([1e3 * p["solve_time_s"] for p in plans if "solve_time_s" in p], float),
+        failures=sum(not p["success"] for p in plans),
+        energy_wh=battery[0] - battery[-1], distance_m=np.linalg.norm(np.diff(boats, axis=0), axis=2).sum(axis=0),
+        detections=sum(len(r["detections"]) for r in samples),
+        pings=sum(r.get("service", {}).get("pings", 0) for r in samples), cpu_s=0.0, events=events,
+        crlb_m=np.array([np.nan if r["estimate"].get("crlb_m") is None else r["estimate"]["crlb_m"]
+                         for r in samples], float),
+        estimator={}, estimate_velocity=velocities, estimate_covariance=covariances,
+    )
