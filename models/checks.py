@@ -28,3 +28,18 @@ def readonly(a: np.ndarray) -> np.ndarray:
     """``a``, flagged read-only (returned arrays must not be edited by callers)."""
     a.setflags(write=False)
     return a
+
+
+def nonnegative_float(value, what: str) -> float:
+    """``value`` as a finite float >= 0, or ModelError naming ``what``."""
+    x = finite_float(value, what)
+    if x < 0:
+        raise ModelError(f"{what} must be >= 0, got {x}")
+    return x
+
+
+def nonnegative_int(value, what: str) -> int:
+    """``value`` (an int or numpy integer, not a bool) as an int >= 0, or ModelError naming ``what``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ModelError(f"{what} must be an integer >= 0, got {value!r}")
+    return int(value)
