@@ -38,7 +38,8 @@ class Detection:
     depth_m : float
         The depth transmitted by the tag, m positive down.
     snr_db : float
-        Illustrative signal-to-noise ratio, dB (see :class:`ChannelParams`).
+        Illustrative signal-to-noise ratio, dB (see
+        :class:`~mpc_track.models.acoustics_params.ChannelParams`).
     """
 
     receiver_id: int
@@ -87,7 +88,7 @@ class PingTruth:
     """What really happened to one ping, for every receiver asked (heard or not).
 
     All arrays are read-only and indexed like the ``receiver_ids`` given to
-    :meth:`AcousticChannel.propagate`.
+    :meth:`~mpc_track.models.acoustics.AcousticChannel.propagate`.
 
     Attributes
     ----------
