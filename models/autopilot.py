@@ -22,24 +22,30 @@ others are filtered, s/(T_f s + 1)), a forward-Euler integrator in output units,
 a limit, and conditional integration as anti-windup (the integrator is frozen while the
 loop output is saturated in the direction of the error).
 
-The module also gives the loops' linearised transfer functions (python-control, imported
-only when an analysis function is called) and their stability margins; the default gains
-meet :data:`MIN_PHASE_MARGIN_DEG` and :data:`MIN_GAIN_MARGIN_DB` with the sample-and-hold
-delay of the slowest simulator step (:data:`ANALYSIS_SAMPLE_TIME_S`) included.
+The settings are :mod:`~mpc_track.models.autopilot_gains`'s; the loops' linearised transfer
+functions and stability margins are :mod:`~mpc_track.models.autopilot_loops`'s. This module
+re-exports both beside the autopilot.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mpc_track.models.autopilot_gains import DEFAULT_GAINS, AutopilotGains, PidGains
+from mpc_track.models.autopilot_loops import (
+    ANALYSIS_SAMPLE_TIME_S,
+    MIN_GAIN_MARGIN_DB,
+    MIN_PHASE_MARGIN_DEG,
+    Loop,
+    LoopMargins,
+    heading_loop,
+    speed_loop,
+    stability_margins,
+    yaw_rate_loop,
+)
 from mpc_track.models.vessel import DUCKLING, ModelError, VesselParams, VesselState
-
-if TYPE_CHECKING:  # python-control costs ~0.9 s to import: only the loop analysis loads it
-    import control
 
 __all__ = [
     "ANALYSIS_SAMPLE_TIME_S",
@@ -56,108 +62,6 @@ __all__ = [
     "stability_margins",
     "yaw_rate_loop",
 ]
-
-#: Design bounds every loop must meet (a gain margin of ``inf`` meets the gain bound).
-MIN_PHASE_MARGIN_DEG = 45.0
-MIN_GAIN_MARGIN_DB = 6.0
-#: Sample time assumed by the loop analysis: the slowest simulator step. The zero-order hold
-#: is modelled as a delay of half a sample (2nd-order Padé approximation).
-ANALYSIS_SAMPLE_TIME_S = 0.25
-
-
-@dataclass(frozen=True)
-class PidGains:
-    """Gains of one PID loop, C(s) = K_p + K_i/s + K_d s/(T_f s + 1) (derivative on measurement).
-
-    Parameters
-    ----------
-    kp, ki, kd : float
-        Proportional, integral (per s) and derivative (s) gains, ≥ 0, in loop units
-        (output per input: heading rad → rad/s; yaw rate rad/s → N; speed m/s → N).
-    derivative_filter_s : float
-        T_f, s, > 0: first-order filter of the derivative term (unused by the heading loop,
-        whose derivative is the measured yaw rate).
-    integral_limit : float or None
-        Clamp of the integrator state, in output units, > 0; ``None`` → the loop's output
-        limit.
-    """
-
-    kp: float
-    ki: float = 0.0
-    kd: float = 0.0
-    derivative_filter_s: float = 0.1
-    integral_limit: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("kp", "ki", "kd", "derivative_filter_s"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ModelError(f"PidGains.{name} must be a finite number >= 0, got {value!r}")
-        if self.derivative_filter_s <= 0:
-            raise ModelError("PidGains.derivative_filter_s must be > 0 s")
-        if self.integral_limit is not None and not (
-            math.isfinite(self.integral_limit) and self.integral_limit > 0
-        ):
-            raise ModelError(
-                f"PidGains.integral_limit must be > 0 or None, got {self.integral_limit!r}")
-
-
-@dataclass(frozen=True)
-class AutopilotGains:
-    """Settings of the cascaded heading / yaw-rate / speed autopilot (Fig. 5).
-
-    Parameters
-    ----------
-    heading : PidGains
-        Heading error (rad) → yaw-rate reference (rad/s). Default P with K_p = 0.8 1/s
-        (the loop's crossover ≈ 0.75 rad/s, four times below the inner loop).
-    yaw_rate : PidGains
-        Yaw-rate error (rad/s) → differential thrust T_R − T_L (N). Default PI whose zero
-        cancels the yaw pole N_r/I: K_i/K_p = 1.11 1/s, K_p = 27 N s/rad → crossover
-        ≈ l K_p / I = 3 rad/s.
-    speed : PidGains
-        Surge-speed error (m/s) → total thrust T_L + T_R (N), added to the feed-forward
-        ``thrust_for_speed_n(v_ref)``. Default PI, K_p = 20 N s/m, K_i = 20 N/m: the
-        feed-forward carries the steady thrust, so the integrator only trims model errors
-        and is kept slow (zero at 1 1/s, below the surge pole ρCA u₀/M = 5.4 1/s at 1 m/s)
-        — a faster one (K_i ≈ 100) overshoots by 15–25 % when starting from rest.
-    max_yaw_rate_rad_s : float
-        Saturation of the yaw-rate reference, rad/s (1 rad/s: a 180° turn in ≈ 3.5 s; the
-        duckling can reach ≈ 2 rad/s with full differential thrust).
-    yaw_priority_exponent : float
-        p in the weight w = max(0, cos e_ψ)^p on the common thrust, ≥ 0 (0 disables the
-        weighting; the clip still gives the differential thrust priority).
-    arrival_radius_m : float
-        Positional control is off inside this distance to the waypoint, m (paper: 5 m).
-    speed_feedforward : bool
-        Add the steady thrust ½ρCA v_ref² to the speed PID's output.
-    """
-
-    heading: PidGains = field(default_factory=lambda: PidGains(kp=0.8))
-    yaw_rate: PidGains = field(default_factory=lambda: PidGains(kp=27.0, ki=30.0))
-    speed: PidGains = field(default_factory=lambda: PidGains(kp=20.0, ki=20.0))
-    max_yaw_rate_rad_s: float = 1.0
-    yaw_priority_exponent: float = 1.0
-    arrival_radius_m: float = 5.0
-    speed_feedforward: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("heading", "yaw_rate", "speed"):
-            if not isinstance(getattr(self, name), PidGains):
-                raise ModelError(f"AutopilotGains.{name} must be a PidGains")
-        for name, low in (("max_yaw_rate_rad_s", 0.0), ("arrival_radius_m", 0.0)):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > low):
-                raise ModelError(f"AutopilotGains.{name} must be finite and > 0, got {value!r}")
-        if not (math.isfinite(self.yaw_priority_exponent) and self.yaw_priority_exponent >= 0):
-            raise ModelError(
-                "AutopilotGains.yaw_priority_exponent must be >= 0, got "
-                f"{self.yaw_priority_exponent!r}"
-            )
-
-
-DEFAULT_GAINS = AutopilotGains()
-
 
 class Autopilot:
     """Waypoint-and-speed autopilot for n boats, holding each boat's integrator states.
@@ -189,7 +93,8 @@ class Autopilot:
         self.n = int(n)
         t_max, t_rev = params.max_thrust_n, params.max_reverse_thrust_n
         self._dt_lim = t_max + t_rev                         # |T_R − T_L| ≤ T_max + T_rev
-        self._drag_k = params.drag_constant_kg_per_m
+        # the speed loop's feed-forward ½ρCA v_ref² (off: 0)
+        self._feedforward_k = params.drag_constant_kg_per_m if gains.speed_feedforward else 0.0
         g = gains
         self._ilim_h = g.heading.integral_limit or g.max_yaw_rate_rad_s
         self._ilim_r = g.yaw_rate.integral_limit or self._dt_lim
@@ -211,8 +116,7 @@ class Autopilot:
             self._last = (zeros, zeros, zeros, zeros, [False] * n)
             return
         for i in np.arange(n)[boats].reshape(-1).tolist():
-            for memory in (self._i_h, self._i_r, self._i_u, self._d_r, self._d_u):
-                memory[i] = 0.0
+            self._forget(i)
 
     # Diagnostics of the last command, shape (n,) each (new arrays).
     @property
@@ -267,6 +171,52 @@ class Autopilot:
         ModelError
             Wrong shapes, non-finite values, speeds outside [0, max speed], dt_s ≤ 0.
         """
+        dt, wp, speeds, enabled = self._command_inputs(state, waypoints, speeds_mps, dt_s, active)
+        # Bearing and range to the waypoints with numpy's own arctan2 and hypot, once for all
+        # boats: math.atan2 and math.hypot differ from them in the last bit for a few
+        # percent of arguments, and the planner downstream would amplify that.
+        to_waypoint = wp - state.positions
+        bearings = np.arctan2(to_waypoint[:, 1], to_waypoint[:, 0]).tolist()
+        ranges_m = np.hypot(to_waypoint[:, 0], to_waypoint[:, 1]).tolist()
+        headings, yaw_rates, surges = (state.headings_rad.tolist(), state.yaw_rate_rad_s.tolist(),
+                                       state.surge_mps.tolist())
+        first = self._prev_r is None  # no previous measurement: the derivative filters wait
+        prev_r = yaw_rates if first else self._prev_r
+        prev_u = surges if first else self._prev_u
+
+        # The cascade of Fig. 5, one boat at a time on plain floats: for a handful of boats
+        # this is several times cheaper than numpy's per-call overhead on (n,) arrays. The
+        # expressions are those of the module docstring, evaluated in the same order as the
+        # vectorised form would.
+        radius_m, speed = self.gains.arrival_radius_m, self.gains.speed
+        left, right, e_hs, r_refs, commons, diffs, ons = [], [], [], [], [], [], []
+        for i in range(self.n):
+            e_h = _wrap(bearings[i] - headings[i])
+            r_ref = self._heading_loop(i, e_h, yaw_rates[i], dt)
+            half_diff = 0.5 * self._yaw_rate_loop(i, r_ref, yaw_rates[i], prev_r[i], first, dt)
+            e_u, c_req = self._speed_loop(i, speeds[i], surges[i], prev_u[i], first, dt)
+            common = self._yaw_priority(e_h, c_req, half_diff)
+            if speed.ki:  # its anti-windup sees the common thrust applied, weighted and clipped
+                self._i_u[i] = _integrate(self._i_u[i], speed.ki * dt * e_u, c_req, common, self._ilim_u)
+            on = enabled[i] and ranges_m[i] >= radius_m
+            if not on:  # inside the arrival radius or held: thrust off, memory cleared
+                common = half_diff = r_ref = 0.0
+                self._forget(i)
+            left.append(common - half_diff)
+            right.append(common + half_diff)
+            e_hs.append(e_h)
+            r_refs.append(r_ref)
+            commons.append(common)
+            diffs.append(2.0 * half_diff)
+            ons.append(on)
+        self._prev_r, self._prev_u = yaw_rates, surges
+        self._last = (e_hs, r_refs, commons, diffs, ons)
+        return np.array(left), np.array(right)
+
+    def _command_inputs(self, state: VesselState, waypoints, speeds_mps, dt_s, active
+                        ) -> tuple[float, np.ndarray, list[float], list[bool]]:
+        """:meth:`command`'s inputs, checked: the period dt (s), the (n, 2) waypoints (m), the
+        cruise speeds (m/s) and whether each boat is under control, as plain floats and bools."""
         n = self.n
         dt = float(dt_s)
         if not (dt > 0.0 and math.isfinite(dt)):
@@ -298,97 +248,77 @@ class Autopilot:
             if act.shape != (n,):
                 raise ModelError(f"active must have shape ({n},), got {act.shape}")
             enabled = act.tolist()
+        return dt, wp, speeds, enabled
 
-        # Bearing and range to the waypoints with numpy's own arctan2 and hypot, once for all
-        # boats: math.atan2 and math.hypot differ from them in the last bit for a few
-        # percent of arguments, and the planner downstream would amplify that.
-        to_waypoint = wp - state.positions
-        bearings = np.arctan2(to_waypoint[:, 1], to_waypoint[:, 0]).tolist()
-        ranges_m = np.hypot(to_waypoint[:, 0], to_waypoint[:, 1]).tolist()
-        headings, yaw_rates, surges = (state.headings_rad.tolist(), state.yaw_rate_rad_s.tolist(),
-                                       state.surge_mps.tolist())
-        first = self._prev_r is None
-        prev_r = yaw_rates if first else self._prev_r
-        prev_u = surges if first else self._prev_u
+    def _forget(self, i: int) -> None:
+        """Zero boat i's integrators and derivative filters."""
+        self._i_h[i] = self._i_r[i] = self._i_u[i] = self._d_r[i] = self._d_u[i] = 0.0
 
-        # The cascade of Fig. 5, one boat at a time on plain floats: for a handful of boats
-        # this is several times cheaper than numpy's per-call overhead on (n,) arrays. The
-        # expressions are those of the module docstring, evaluated in the same order as the
-        # vectorised form would.
-        g = self.gains
-        gh, gr, gu = g.heading, g.yaw_rate, g.speed
-        kp_h, kd_h, ki_h_dt = gh.kp, gh.kd, gh.ki * dt
-        kp_r, kd_r, ki_r_dt, tf_r = gr.kp, gr.kd, gr.ki * dt, gr.derivative_filter_s
-        kp_u, kd_u, ki_u_dt, tf_u = gu.kp, gu.kd, gu.ki * dt, gu.derivative_filter_s
-        i_h, i_r, i_u, d_r, d_u = self._i_h, self._i_r, self._i_u, self._d_r, self._d_u
-        lim, dt_lim, radius_m = g.max_yaw_rate_rad_s, self._dt_lim, g.arrival_radius_m
-        ilim_h, ilim_r, ilim_u = self._ilim_h, self._ilim_r, self._ilim_u
-        t_max, t_rev = self.params.max_thrust_n, self.params.max_reverse_thrust_n
-        drag_k = self._drag_k if g.speed_feedforward else 0.0
-        p = g.yaw_priority_exponent
-        pi, two_pi, cos = math.pi, 2.0 * math.pi, math.cos
-        left, right, e_hs, r_refs, commons, diffs, ons = [], [], [], [], [], [], []
-        for i in range(n):
-            psi, r, u, v_ref = headings[i], yaw_rates[i], surges[i], speeds[i]
-            on = enabled[i] and ranges_m[i] >= radius_m
+    # The loops of Fig. 5 for boat i, on floats; each advances that boat's own memory.
+    def _heading_loop(self, i: int, e_h: float, r: float, dt: float) -> float:
+        """Outer loop: heading error e_ψ (rad) → yaw-rate reference r_ref (rad/s), saturated at
+        ±r_max; its derivative acts on the measurement (ψ̇ = r)."""
+        g, lim = self.gains.heading, self.gains.max_yaw_rate_rad_s
+        raw = g.kp * e_h + self._i_h[i]
+        if g.kd:
+            raw = raw - g.kd * r
+        r_ref = lim if raw > lim else (-lim if raw < -lim else raw)
+        if g.ki:
+            self._i_h[i] = _integrate(self._i_h[i], g.ki * dt * e_h, raw, r_ref, self._ilim_h)
+        return r_ref
 
-            # Heading loop (outer): bearing error → yaw-rate reference; D on measurement (ψ̇ = r).
-            e_h = bearings[i] - psi
-            e_h = pi - (pi - e_h) % two_pi  # wrap to (−π, π]
-            raw = kp_h * e_h + i_h[i]
-            if kd_h:
-                raw = raw - kd_h * r
-            r_ref = lim if raw > lim else (-lim if raw < -lim else raw)
-            if gh.ki:
-                i_h[i] = _integrate(i_h[i], ki_h_dt * e_h, raw, r_ref, ilim_h)
+    def _yaw_rate_loop(self, i: int, r_ref: float, r: float, prev_r: float, first: bool,
+                       dt: float) -> float:
+        """Inner loop: yaw-rate error (rad/s) → differential thrust ΔT = T_R − T_L (N), saturated
+        at ±(T_max + T_rev); derivative on the filtered measurement."""
+        g, lim = self.gains.yaw_rate, self._dt_lim
+        e_r = r_ref - r
+        raw = g.kp * e_r + self._i_r[i]
+        if g.kd:
+            if not first:
+                self._d_r[i] = _filtered_rate(self._d_r[i], r, prev_r, g.derivative_filter_s, dt)
+            raw = raw - g.kd * self._d_r[i]
+        diff = lim if raw > lim else (-lim if raw < -lim else raw)
+        if g.ki:
+            self._i_r[i] = _integrate(self._i_r[i], g.ki * dt * e_r, raw, diff, self._ilim_r)
+        return diff
 
-            # Yaw-rate loop (inner): → differential thrust ΔT = T_R − T_L.
-            e_r = r_ref - r
-            raw = kp_r * e_r + i_r[i]
-            if kd_r:
-                if not first:  # s/(T_f s + 1) by backward Euler
-                    d_r[i] = (tf_r * d_r[i] + (r - prev_r[i])) / (tf_r + dt)
-                raw = raw - kd_r * d_r[i]
-            diff = dt_lim if raw > dt_lim else (-dt_lim if raw < -dt_lim else raw)
-            if gr.ki:
-                i_r[i] = _integrate(i_r[i], ki_r_dt * e_r, raw, diff, ilim_r)
+    def _speed_loop(self, i: int, v_ref: float, u: float, prev_u: float, first: bool,
+                    dt: float) -> tuple[float, float]:
+        """Speed loop: the speed error e_u (m/s), and the common thrust it asks for, half the
+        feed-forward ½ρCA v_ref² (v_ref ≥ 0) plus the PID's total thrust T_L + T_R (N). Its
+        integrator advances in :meth:`command`, once the yaw priority has applied the request."""
+        g = self.gains.speed
+        e_u = v_ref - u
+        raw = g.kp * e_u + self._i_u[i]
+        if self._feedforward_k:
+            raw = raw + self._feedforward_k * (v_ref * v_ref)
+        if g.kd:
+            if not first:
+                self._d_u[i] = _filtered_rate(self._d_u[i], u, prev_u, g.derivative_filter_s, dt)
+            raw = raw - g.kd * self._d_u[i]
+        return e_u, 0.5 * raw
 
-            # Speed loop: feed-forward ½ρCA v_ref² (v_ref >= 0) + PID → total thrust T_L + T_R.
-            e_u = v_ref - u
-            raw = kp_u * e_u + i_u[i]
-            if drag_k:
-                raw = raw + drag_k * (v_ref * v_ref)
-            if kd_u:
-                if not first:
-                    d_u[i] = (tf_u * d_u[i] + (u - prev_u[i])) / (tf_u + dt)
-                raw = raw - kd_u * d_u[i]
+    def _yaw_priority(self, e_h: float, c_req: float, half_diff: float) -> float:
+        """The common thrust c: the request weighted by the heading error, w = max(0, cos e_ψ)^p,
+        then clipped into what the differential part leaves, −T_rev + |ΔT|/2 ≤ c ≤ T_max − |ΔT|/2."""
+        p = self.gains.yaw_priority_exponent
+        weight = math.cos(e_h)
+        weight = weight if weight > 0.0 else 0.0
+        if p != 1.0:
+            weight = weight**p
+        room = abs(half_diff)
+        return _clip(weight * c_req, room - self.params.max_reverse_thrust_n, self.params.max_thrust_n - room)
 
-            # Yaw priority: weight the common thrust by the heading error, then clip it into
-            # what the differential part leaves: −T_rev + |ΔT|/2 ≤ c ≤ T_max − |ΔT|/2.
-            half_diff = 0.5 * diff
-            c_req = 0.5 * raw
-            weight = cos(e_h)
-            weight = weight if weight > 0.0 else 0.0
-            if p != 1.0:
-                weight = weight**p
-            room = abs(half_diff)
-            common = _clip(weight * c_req, room - t_rev, t_max - room)
-            if gu.ki:
-                i_u[i] = _integrate(i_u[i], ki_u_dt * e_u, c_req, common, ilim_u)
 
-            if not on:  # inside the arrival radius or held: thrust off, memory cleared
-                common = half_diff = r_ref = 0.0
-                i_h[i] = i_r[i] = i_u[i] = d_r[i] = d_u[i] = 0.0
-            left.append(common - half_diff)
-            right.append(common + half_diff)
-            e_hs.append(e_h)
-            r_refs.append(r_ref)
-            commons.append(common)
-            diffs.append(2.0 * half_diff)
-            ons.append(on)
-        self._prev_r, self._prev_u = yaw_rates, surges
-        self._last = (e_hs, r_refs, commons, diffs, ons)
-        return np.array(left), np.array(right)
+def _wrap(angle_rad: float) -> float:
+    """An angle wrapped to (−π, π], rad, on floats (as :func:`~mpc_track.models.vessel.wrap_angle`)."""
+    return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
+
+
+def _filtered_rate(previous: float, x: float, x_prev: float, filter_s: float, dt: float) -> float:
+    """The derivative filter s/(T_f s + 1) by backward Euler: (T_f d + (x − x_prev))/(T_f + dt)."""
+    return (filter_s * previous + (x - x_prev)) / (filter_s + dt)
 
 
 def _clip(x: float, low: float, high: float) -> float:
@@ -406,145 +336,3 @@ def _integrate(state: float, increment: float, requested: float, applied: float,
     """
     grow = increment if (requested - applied) * increment <= 0.0 else 0.0
     return _clip(state + grow, -limit, limit)
-
-
-# --- loop analysis (python-control) -------------------------------------------------------
-# Each function imports python-control itself (~0.9 s, scipy.signal and scipy.stats with it):
-# a simulation that never analyses its loops never pays for it.
-@dataclass(frozen=True)
-class Loop:
-    """A linearised loop: open-loop L(s) (for margins) and closed-loop reference → output."""
-
-    name: str
-    open_loop: control.TransferFunction
-    closed_loop: control.TransferFunction
-
-
-@dataclass(frozen=True)
-class LoopMargins:
-    """Stability margins and step-response figures of one loop.
-
-    gain_margin_db is ``inf`` when the phase never crosses −180°; overshoot_pct is percent
-    of the final value; settling_time_s uses the 2 % band (control.step_info).
-    """
-
-    name: str
-    gain_margin_db: float
-    phase_margin_deg: float
-    crossover_rad_s: float
-    settling_time_s: float
-    overshoot_pct: float
-
-
-def _hold_delay(sample_time_s: float) -> control.TransferFunction:
-    """e^{−s T/2}, the zero-order hold's mean delay, as a 2nd-order Padé approximant."""
-    import control
-
-    if sample_time_s < 0 or not math.isfinite(sample_time_s):
-        raise ModelError(f"sample_time_s must be finite and >= 0, got {sample_time_s!r}")
-    if sample_time_s == 0:
-        return control.tf([1.0], [1.0])
-    num, den = control.pade(sample_time_s / 2.0, 2)
-    return control.tf(num, den)
-
-
-def _pi(g: PidGains) -> control.TransferFunction:
-    import control
-
-    return control.tf([g.kp, g.ki], [1.0, 0.0])
-
-
-def _derivative(g: PidGains, filtered: bool = True) -> control.TransferFunction:
-    import control
-
-    if filtered:
-        return control.tf([g.kd, 0.0], [g.derivative_filter_s, 1.0])
-    return control.tf([g.kd, 0.0], [1.0])
-
-
-def _loop(name, plant, g: PidGains, filtered_derivative: bool = True, feedforward=None) -> Loop:
-    """L = (C_PI + C_D) P and T = P (F + C_PI)/(1 + (C_PI + C_D) P), D on measurement."""
-    import control
-
-    c_pi = _pi(g)
-    c_all = c_pi + _derivative(g, filtered_derivative) if g.kd else c_pi
-    open_loop = control.minreal(c_all * plant, verbose=False)
-    forward = c_pi if feedforward is None else c_pi + feedforward
-    closed = control.minreal(control.feedback(plant, c_all) * forward, verbose=False)
-    return Loop(name, open_loop, closed)
-
-
-def yaw_rate_loop(params: VesselParams = DUCKLING, gains: AutopilotGains = DEFAULT_GAINS,
-                  sample_time_s: float = ANALYSIS_SAMPLE_TIME_S) -> Loop:
-    """Inner loop, linearised about r = 0: P_r(s) = l e^{−sT/2} / (I s + N_r).
-
-    The input is the differential thrust T_R − T_L, N; the output r, rad/s.
-
-    (The quadratic yaw damping has zero slope at r = 0.) Closed loop: r_ref → r.
-    """
-    import control
-
-    plant = control.tf([params.lever_arm_m],
-                       [params.yaw_inertia_kgm2, params.yaw_damping_linear_nms])
-    plant = plant * _hold_delay(sample_time_s)
-    return _loop("yaw_rate", plant, gains.yaw_rate)
-
-
-def heading_loop(params: VesselParams = DUCKLING, gains: AutopilotGains = DEFAULT_GAINS,
-                 sample_time_s: float = ANALYSIS_SAMPLE_TIME_S) -> Loop:
-    """Outer loop with the yaw-rate loop closed inside: P_ψ(s) = T_r(s)/s.
-
-    T_r is :func:`yaw_rate_loop`'s closed loop (r_ref → r). The heading derivative acts on
-    the measured yaw rate (K_d s, unfiltered). Closed loop: θ_ref → ψ (small errors, no
-    saturation of r_ref, yaw priority weight ≈ 1).
-    """
-    import control
-
-    inner = yaw_rate_loop(params, gains, sample_time_s).closed_loop
-    plant = inner * control.tf([1.0], [1.0, 0.0])
-    return _loop("heading", plant, gains.heading, filtered_derivative=False)
-
-
-def speed_loop(params: VesselParams = DUCKLING, gains: AutopilotGains = DEFAULT_GAINS,
-               speed_mps: float = 1.0, sample_time_s: float = ANALYSIS_SAMPLE_TIME_S) -> Loop:
-    """Speed loop linearised about u₀: P_u(s) = e^{−sT/2} / (M s + ρ C A u₀).
-
-    The input is the total thrust T_L + T_R, N; the output u, m/s.
-
-    d(½ρCA u|u|)/du = ρ C A |u₀|; M = m(1+a). The closed loop v_ref → u includes the
-    linearised feed-forward ρ C A u₀ when ``gains.speed_feedforward``.
-    """
-    import control
-
-    slope = params.water_density_kgm3 * params.drag_area_m2 * abs(float(speed_mps))
-    plant = control.tf([1.0], [params.surge_mass_kg, slope]) * _hold_delay(sample_time_s)
-    ff = control.tf([slope], [1.0]) if gains.speed_feedforward else None
-    return _loop("speed", plant, gains.speed, feedforward=ff)
-
-
-def stability_margins(params: VesselParams = DUCKLING, gains: AutopilotGains = DEFAULT_GAINS,
-                      sample_time_s: float = ANALYSIS_SAMPLE_TIME_S,
-                      speed_mps: float = 1.0) -> dict[str, LoopMargins]:
-    """Gain/phase margins (control.margin) and closed-loop step figures (control.step_info).
-
-    Returns
-    -------
-    dict
-        ``{"yaw_rate": LoopMargins, "heading": LoopMargins, "speed": LoopMargins}``.
-    """
-    import control
-
-    out = {}
-    for loop in (yaw_rate_loop(params, gains, sample_time_s),
-                 heading_loop(params, gains, sample_time_s),
-                 speed_loop(params, gains, speed_mps, sample_time_s)):
-        gm, pm, _wcg, wcp = control.margin(loop.open_loop)
-        gm_db = math.inf if (gm is None or not np.isfinite(gm)) else 20.0 * math.log10(gm)
-        # control's automatic horizon misses slow, nearly cancelled poles: give one that
-        # covers 8 time constants of the slowest pole.
-        slowest = min(abs(p.real) for p in control.poles(loop.closed_loop) if p.real < 0)
-        horizon = min(max(8.0 / slowest, 10.0), 200.0)
-        info = control.step_info(loop.closed_loop, timepts=np.linspace(0.0, horizon, 20001))
-        out[loop.name] = LoopMargins(loop.name, float(gm_db), float(pm), float(wcp),
-                                     float(info["SettlingTime"]), float(info["Overshoot"]))
-    return out
