@@ -14,10 +14,9 @@ Backends
 ``"ipopt"``  IPOPT, exact Hessian by CasADi (default; supports the bounds).
 ``"sqp"``    CasADi ``sqpmethod`` with the ``daqp`` dense active-set QP solver and the Gauss–Newton
              Hessian JᵀJ of the residual form (supports the bounds): the fast backend. JᵀJ is
-             positive semi-definite, so every QP is convex; with the exact Hessian, which is
-             indefinite away from Φ, sqpmethod stalled (200 iterations at n = 3) or stopped on
-             a saddle point in development trials. Only the step bound's (convex) curvature
-             is added to JᵀJ. daqp beat qrqp, qpOASES, OSQP and ProxQP at n = 3 and 64.
+             positive semi-definite, so every QP is convex; the exact Hessian is indefinite
+             away from Φ, so its QPs are not. Only the step bound's (convex) curvature is
+             added to JᵀJ. (docs/paper-to-code.md: how the alternatives fared.)
 ``"lm"``     scipy ``least_squares(method="lm")`` (MINPACK Levenberg–Marquardt, as the paper's
              Apache Commons Math solver) on the residual form V_tot = ½‖r‖², Jacobian by
              CasADi. Unconstrained only.
@@ -236,6 +235,11 @@ class Plan:
     solver: str
 
 
+def _target_at_origin(s: potentials.Symbols, expr):
+    """``expr`` with the target at the origin of the scaled coordinates (x_t ≡ 0)."""
+    return ca.substitute(expr, s.x_t, ca.DM.zeros(2))
+
+
 @dataclass
 class _WarmStart:
     y: np.ndarray | None = None
@@ -295,27 +299,49 @@ class FormationPlanner:
 
     # --- construction ------------------------------------------------------------------
     def _build(self) -> None:
+        """Compile the NLP for this formation and backend, once.
+
+        In scaled, target-centred coordinates (x_t ≡ 0), with the sample positions, α, the
+        distances d, the centre distances c and the per-boat energy coefficients as parameters.
+        """
         c = self._config
         s = potentials.symbols(self._formation)
         n = s.n
         # parameters in scaled, target-centred coordinates: x_t ≡ 0
         energy = ca.SX.sym("energy", n)  # per-boat coefficient of the scaled energy term
         p = ca.vertcat(s.x_n, s.alpha, s.d, s.c, energy)
-
-        def target_at_origin(expr):
-            return ca.substitute(expr, s.x_t, ca.DM.zeros(2))
-
-        residuals = target_at_origin(s.residuals(c.cost))
+        residuals = _target_at_origin(s, s.residuals(c.cost))
         # ‖Δ_i‖³ smoothed at the origin: (‖Δ‖² + ε²)^{3/2} − ε³ is C² where ‖Δ‖³'s Hessian is not
         move_cubed = (s.movement_squared + _ENERGY_SMOOTHING**2) ** 1.5 - _ENERGY_SMOOTHING**3
         energy_term = ca.dot(energy, move_cubed)
-        objective = target_at_origin(s.total(c.cost)) + energy_term
+        objective = _target_at_origin(s, s.total(c.cost)) + energy_term
         self._objective = ca.Function("objective", [s.x, p], [objective])
         if c.solver == "lm":
             self._residual_jac = ca.Function(
                 "residual_jac", [s.x, p], [residuals, ca.jacobian(residuals, s.x)]
             )
             return
+        g = self._bounds(s)
+        nlp = {"x": s.x, "p": p, "f": objective, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
+        if c.solver == "ipopt":
+            opts = self._ipopt_options(bounded=bool(g))
+        else:
+            opts = self._sqp_options(s, p, nlp["g"], energy_term)
+        self._nlp = ca.nlpsol(f"plan_{c.solver}", "ipopt" if c.solver == "ipopt" else "sqpmethod", nlp, opts)
+        lam = ca.SX.sym("lam", nlp["g"].numel())
+        self._kkt = ca.Function(
+            "kkt", [s.x, p, lam], [ca.gradient(objective, s.x) + ca.jacobian(nlp["g"], s.x).T @ lam, nlp["g"]]
+        )
+
+    def _bounds(self, s: potentials.Symbols) -> list:
+        """The constraints g of the bounds asked for, and their limits (:attr:`_lbg`, :attr:`_ubg`).
+
+        The step bound ‖x_i − x_{i,N}‖² ≤ 1 for each boat (its first :attr:`_n_step` rows), then
+        the separation bound ‖x_i − x_j‖² ≥ 1 for each pair: squared, so smooth, and with unit
+        limits that :meth:`_solve_nlp` rescales on every call to (max_step_m/L)² and
+        (min_separation_m/L)².
+        """
+        c, n = self._config, s.n
         g, self._lbg, self._ubg = [], [], []
         pts = ca.reshape(s.x, 2, n)
         if c.max_step_m is not None:
@@ -328,60 +354,63 @@ class FormationPlanner:
             self._lbg.append(np.full(len(i), 1.0))  # rescaled per call
             self._ubg.append(np.full(len(i), np.inf))
         self._n_step = n if c.max_step_m is not None else 0
-        nlp = {"x": s.x, "p": p, "f": objective, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
-        if c.solver == "ipopt":
-            opts = {
-                "print_time": False,
-                "record_time": True,
-                "ipopt": {
-                    "print_level": 0,
-                    "sb": "yes",
-                    "tol": c.tol,
-                    "max_iter": c.max_iter,
-                    "hessian_approximation": "exact",
-                    "warm_start_init_point": "yes" if (g and c.warm_start) else "no",
-                    "mu_strategy": "adaptive",
-                    # bounds are physical (speed, separation): do not let IPOPT relax them
-                    "bound_relax_factor": 0.0,
-                    "constr_viol_tol": c.tol,
-                },
-            }
-        else:
-            jac = ca.jacobian(target_at_origin(s.shape_residuals(c.cost)), s.x)
-            lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", nlp["g"].numel())
-            # JᵀJ of the shape residuals plus the α term's exact (diagonal) Hessian, plus a
-            # tiny Levenberg shift: with α = 0 rotations about the target cost nothing and JᵀJ
-            # is singular. It changes steps, never the stationary point.
-            diagonal = ca.repmat(s.alpha.T, 2, 1).reshape((2 * n, 1)) + _LEVENBERG_SHIFT
-            hess = lam_f * (jac.T @ jac + ca.diag(diagonal) + ca.hessian(energy_term, s.x)[0])  # convex
-            if c.max_step_m is not None:
-                # the step bound's curvature 2λ_i·I (λ_i ≥ 0) is kept: its linearisation at
-                # x_{·,N} is empty, so without it the first QP is blind to the bound
-                step_weight = ca.fmax(lam_g[: self._n_step], 0)
-                hess += ca.hessian(ca.dot(step_weight, nlp["g"][: self._n_step]), s.x)[0]
-            gauss_newton = ca.Function(
-                "nlp_hess_l", [s.x, p, lam_f, lam_g], [hess],
-                ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"],
-            )
-            opts = {
-                "hess_lag": gauss_newton,
-                "print_time": False,
-                "record_time": True,
-                "print_header": False,
-                "print_iteration": False,
-                "print_status": False,
-                "qpsol": "daqp",
-                "qpsol_options": {"error_on_fail": False},
+        return g
+
+    def _ipopt_options(self, bounded: bool) -> dict:
+        """IPOPT with CasADi's exact Hessian; the bounds are physical, so never relaxed."""
+        c = self._config
+        return {
+            "print_time": False,
+            "record_time": True,
+            "ipopt": {
+                "print_level": 0,
+                "sb": "yes",
+                "tol": c.tol,
                 "max_iter": c.max_iter,
-                "tol_du": c.tol,
-                "tol_pr": c.tol,
-                "error_on_fail": False,
-            }
-        self._nlp = ca.nlpsol(f"plan_{c.solver}", "ipopt" if c.solver == "ipopt" else "sqpmethod", nlp, opts)
-        lam = ca.SX.sym("lam", nlp["g"].numel())
-        self._kkt = ca.Function(
-            "kkt", [s.x, p, lam], [ca.gradient(objective, s.x) + ca.jacobian(nlp["g"], s.x).T @ lam, nlp["g"]]
+                "hessian_approximation": "exact",
+                "warm_start_init_point": "yes" if (bounded and c.warm_start) else "no",
+                "mu_strategy": "adaptive",
+                # bounds are physical (speed, separation): do not let IPOPT relax them
+                "bound_relax_factor": 0.0,
+                "constr_viol_tol": c.tol,
+            },
+        }
+
+    def _sqp_options(self, s: potentials.Symbols, p, g, energy_term) -> dict:
+        """sqpmethod with daqp on the Gauss–Newton Hessian of the Lagrangian (see the module
+        docstring): JᵀJ of the shape residuals, the α and energy terms' exact Hessians, a tiny
+        Levenberg shift and the step bound's curvature, so every QP is convex."""
+        c, n = self._config, s.n
+        jac = ca.jacobian(_target_at_origin(s, s.shape_residuals(c.cost)), s.x)
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
+        # JᵀJ of the shape residuals plus the α term's exact (diagonal) Hessian, plus a
+        # tiny Levenberg shift: with α = 0 rotations about the target cost nothing and JᵀJ
+        # is singular. It changes steps, never the stationary point.
+        diagonal = ca.repmat(s.alpha.T, 2, 1).reshape((2 * n, 1)) + _LEVENBERG_SHIFT
+        hess = lam_f * (jac.T @ jac + ca.diag(diagonal) + ca.hessian(energy_term, s.x)[0])  # convex
+        if c.max_step_m is not None:
+            # the step bound's curvature 2λ_i·I (λ_i ≥ 0) is kept: its linearisation at
+            # x_{·,N} is empty, so without it the first QP is blind to the bound
+            step_weight = ca.fmax(lam_g[: self._n_step], 0)
+            hess += ca.hessian(ca.dot(step_weight, g[: self._n_step]), s.x)[0]
+        gauss_newton = ca.Function(
+            "nlp_hess_l", [s.x, p, lam_f, lam_g], [hess],
+            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"],
         )
+        return {
+            "hess_lag": gauss_newton,
+            "print_time": False,
+            "record_time": True,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "qpsol": "daqp",
+            "qpsol_options": {"error_on_fail": False},
+            "max_iter": c.max_iter,
+            "tol_du": c.tol,
+            "tol_pr": c.tol,
+            "error_on_fail": False,
+        }
 
     def for_agents(self, agents) -> FormationPlanner:
         """The planner of a subset of the boats (e.g. the survivors when boats drop out).
