@@ -9,6 +9,8 @@ Internally the problem is solved in coordinates centred on the target and scaled
 largest desired distance L: y = (x − x_T)/L. V_tot scales exactly as L²·V_tot(y; d/L), so the
 solver sees an O(1) problem whatever the ENU offset or the formation size.
 
+The settings are :mod:`~mpc_track.planner_config`'s :class:`PlannerConfig` (re-exported here).
+
 Backends
 --------
 ``"ipopt"``  IPOPT, exact Hessian by CasADi (default; supports the bounds).
@@ -25,7 +27,7 @@ Backends
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
@@ -35,19 +37,12 @@ from mpc_track import potentials
 from mpc_track.errors import ParameterError, PlannerError
 from mpc_track.formation import Formation
 from mpc_track.models.checks import readonly
-from mpc_track.models.vessel import DUCKLING, VesselParams, propulsion_energy_wh
-from mpc_track.validation import (
-    check_alpha,
-    check_apart,
-    check_count,
-    check_per_agent,
-    check_point,
-    check_positions,
-    check_positive,
-)
+from mpc_track.models.vessel import propulsion_energy_wh
+from mpc_track.planner_config import DEFAULT_ALPHA, SOLVERS, PlannerConfig, refuse_energy_for_lm
+from mpc_track.validation import check_alpha, check_apart, check_per_agent, check_point, check_positions
 
-SOLVERS = ("ipopt", "sqp", "lm")
-DEFAULT_ALPHA = 0.05
+__all__ = ["DEFAULT_ALPHA", "SOLVERS", "FormationPlanner", "Plan", "PlannerConfig"]
+
 _LEVENBERG_SHIFT = 1e-8  # scaled units: a 1e-8 relative change of the Gauss–Newton Hessian
 _LM_RELATIVE_TOL = 1e-14
 _ENERGY_SMOOTHING = 1e-6  # scaled units (1e-6·L): smooths ‖Δ‖³ where its Hessian is singular
@@ -61,146 +56,7 @@ _LM_STATUS = {
     3: "xtol satisfied",
     4: "ftol and xtol satisfied",
 }
-
-
-def _refuse_energy_for_lm(weights, solver: str) -> None:
-    if solver == "lm" and np.any(np.asarray(weights) > 0):
-        raise PlannerError(
-            "Levenberg-Marquardt takes only the paper's V_tot: the energy term is not a sum of "
-            "smooth squares; use solver='ipopt' or 'sqp' with energy_weight"
-        )
-
-
-def _weights(value, name: str, unit: str) -> float | tuple[float, ...]:
-    """A setting that is one value or one per boat, as a float or a tuple of floats (≥ 0); the
-    number of boats is checked by the planner, which knows it."""
-    what = f"PlannerConfig.{name}"
-    try:
-        a = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{what} must be a number or one number per boat ({unit}), got {value!r}") from exc
-    if a.ndim > 1 or (a.ndim == 1 and a.size == 0):
-        raise ParameterError(f"{what} must be a number or a flat, non-empty sequence of one per boat ({unit}), "
-                             f"got shape {a.shape}")
-    a = check_per_agent(a, max(a.size, 1), what, unit)
-    return float(a[0]) if np.ndim(value) == 0 else tuple(float(v) for v in a)
-
-
-@dataclass(frozen=True)
-class PlannerConfig:
-    """The settings of a :class:`FormationPlanner`, frozen: the compiled NLP depends on them.
-
-    Serialisable: ``dataclasses.asdict(config)`` holds only numbers, strings, booleans, None
-    and lists, and :meth:`from_dict` rebuilds the config from it.
-
-    Parameters
-    ----------
-    alpha : float or tuple of float (n,)
-        Movement weights α_i ≥ 0 of eq. (20), 1/s: one for every boat or one per boat. The
-        default 0.05 is small enough that one plan lands within a few per cent of Φ yet makes
-        the minimiser unique: with α = 0 the whole formation may rotate about the target at no
-        cost, and the proximal term picks the rotation that moves the boats least. At a fixed
-        point (boats at their plan) the α term vanishes, so the closed loop still reaches Φ
-        exactly. :meth:`FormationPlanner.plan` may override it per call.
-    solver : {"ipopt", "sqp", "lm"}
-        Backend (see the module docstring).
-    cost : {"centroid", "target-node"}
-        Objective form, see :func:`mpc_track.potentials.total_potential`.
-    max_step_m : float, optional
-        Bound on each boat's move per sample, ‖x_i − x_{i,N}‖ ≤ max_step_m (m), i.e. v_max·τ.
-    min_separation_m : float, optional
-        Bound ‖x_i − x_j‖ ≥ min_separation_m (m) on every pair of boats, edges or not.
-    warm_start : bool
-        Start each solve from the previous solution (relative to the target) instead of
-        from x_{·,N}.
-    tol : float
-        Convergence tolerance on the scaled problem (gradient / KKT error, dimensionless).
-    max_iter : int
-        Iteration limit of the backend.
-    energy_weight : float or tuple of float (n,)
-        W_i ≥ 0 in m²/Wh: adds Σ_i W_i·E_i to V_tot, where E_i = k·‖x_i − x_{i,N}‖³/τ² is the
-        propulsion energy (Wh) of boat i covering its move in one sample at constant speed,
-        from the vessel model's quadratic resistance (:func:`mpc_track.models.vessel.propulsion_energy_wh`;
-        P ∝ u³ so E ∝ s³/τ²). 0 (default) is the paper's objective. For the duckling, a 1 m/s
-        move over τ = 8 s costs 0.52 Wh, so W = 100 prices it at 52 m² of V_tot. Where α is
-        a quadratic stand-in for movement cost, this term is the model's own energy.
-    tau_s : float
-        Sample period τ (s) for the energy term.
-    vessel : mpc_track.models.vessel.VesselParams
-        The boats, for the energy term.
-
-    Raises
-    ------
-    PlannerError
-        Unknown solver or cost, or bounds or energy weights requested from the backend that
-        cannot honour them (``"lm"``).
-    ParameterError
-        Negative or non-finite α or energy weight, non-positive bounds, τ or tolerance, a
-        non-integer or non-positive iteration limit, a vessel that is not a VesselParams.
-    """
-
-    alpha: float | tuple[float, ...] = DEFAULT_ALPHA
-    solver: str = "ipopt"
-    cost: str = "centroid"
-    max_step_m: float | None = None
-    min_separation_m: float | None = None
-    warm_start: bool = True
-    tol: float = 1e-10
-    max_iter: int = 200
-    energy_weight: float | tuple[float, ...] = 0.0
-    tau_s: float = 8.0
-    vessel: VesselParams = DUCKLING
-
-    def __post_init__(self):
-        def store(name, value):  # frozen: normalise through object.__setattr__
-            object.__setattr__(self, name, value)
-
-        if self.solver not in SOLVERS:
-            raise PlannerError(f"unknown solver {self.solver!r}; choose one of {SOLVERS}")
-        if self.cost not in potentials.COSTS:
-            raise PlannerError(f"unknown cost {self.cost!r}; choose one of {potentials.COSTS}")
-        store("alpha", _weights(self.alpha, "alpha", "1/s"))
-        store("energy_weight", _weights(self.energy_weight, "energy_weight", "m²/Wh"))
-        for name in ("max_step_m", "min_separation_m"):
-            bound = getattr(self, name)
-            if bound is not None:
-                store(name, check_positive(bound, f"PlannerConfig.{name} (m, or None for no bound)"))
-        if not isinstance(self.warm_start, (bool, np.bool_)):
-            raise ParameterError(f"PlannerConfig.warm_start must be True or False, got {self.warm_start!r}")
-        store("warm_start", bool(self.warm_start))
-        store("tol", check_positive(self.tol, "PlannerConfig.tol"))
-        store("max_iter", check_count(self.max_iter, "PlannerConfig.max_iter"))
-        store("tau_s", check_positive(self.tau_s, "PlannerConfig.tau_s (s)"))
-        if not isinstance(self.vessel, VesselParams):
-            raise ParameterError(f"PlannerConfig.vessel must be a VesselParams, got {type(self.vessel).__name__}")
-        if self.solver == "lm" and (self.max_step_m is not None or self.min_separation_m is not None):
-            raise PlannerError(
-                "Levenberg-Marquardt cannot honour max_step_m or min_separation_m (it is an "
-                "unconstrained least-squares method); use solver='ipopt' or 'sqp' for bounds"
-            )
-        _refuse_energy_for_lm(self.energy_weight, self.solver)
-
-    @classmethod
-    def from_dict(cls, settings: dict) -> PlannerConfig:
-        """The config of ``dataclasses.asdict(config)`` (e.g. read back from JSON).
-
-        Raises
-        ------
-        ParameterError
-            Keys that are not fields of :class:`PlannerConfig`, or a vessel that
-            :class:`~mpc_track.models.vessel.VesselParams` refuses.
-        """
-        known = {f.name for f in fields(cls)}
-        unknown = set(settings) - known
-        if unknown:
-            raise ParameterError(f"unknown PlannerConfig field(s) {sorted(unknown)}; known: {sorted(known)}")
-        values = dict(settings)
-        if isinstance(values.get("vessel"), dict):
-            vessel_fields = {f.name for f in fields(VesselParams)}
-            if set(values["vessel"]) - vessel_fields:
-                raise ParameterError(f"unknown VesselParams field(s) {sorted(set(values['vessel']) - vessel_fields)}")
-            values["vessel"] = VesselParams(**values["vessel"])
-        return cls(**values)
+_DEFAULT_CONFIG = PlannerConfig()
 
 
 @dataclass(frozen=True)
@@ -273,7 +129,7 @@ class FormationPlanner:
     __slots__ = ("_alpha", "_config", "_energy_k", "_energy_weight", "_formation", "_kkt", "_lbg", "_n_step",
                  "_nlp", "_objective", "_residual_jac", "_ubg", "_warm")
 
-    def __init__(self, formation: Formation, config: PlannerConfig = PlannerConfig()):
+    def __init__(self, formation: Formation, config: PlannerConfig = _DEFAULT_CONFIG):
         if not isinstance(formation, Formation):
             raise PlannerError(f"formation must be a Formation, got {type(formation).__name__}")
         if not isinstance(config, PlannerConfig):
@@ -504,7 +360,7 @@ class FormationPlanner:
             w = self._energy_weight
         else:
             w = check_per_agent(energy_weight, f.n, "energy_weight", "m²/Wh")
-            _refuse_energy_for_lm(w, self._config.solver)
+            refuse_energy_for_lm(w, self._config.solver)
         # W·k·s³/τ² in m², with s = L·‖Δy‖, divided by L² like the rest of V_tot
         energy = w * self._energy_k * scale / self._config.tau_s**2
         params = np.concatenate([y_n.ravel(), a, shape_f.distances / scale, shape_f.centre_distances / scale, energy])
