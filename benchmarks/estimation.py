@@ -65,7 +65,14 @@ import numpy as np
 from tqdm import tqdm
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation import CascadeConfig, TdoaCascade, group_pings, posterior_crlb, tdoa_fix_candidates
+from mpc_track.estimation import (
+    AssumedChannel,
+    CascadeConfig,
+    TdoaCascade,
+    group_pings,
+    posterior_crlb,
+    tdoa_fix_candidates,
+)
 from mpc_track.estimation.core.crlb import fisher_information, invert_information
 from mpc_track.estimation.core.state import constant_velocity_model
 from mpc_track.estimation.window.estimator import WindowConfig, WindowEstimator
@@ -80,8 +87,10 @@ BOAT_LAG_S = 8.0
 GOAL_RATIO = 1.1
 GOAL_MS = 1.0
 MAX_CV_SPEED_MPS = 1.2
-ESTIMATORS = {"cascade": lambda: TdoaCascade(CascadeConfig()), "window": lambda: WindowEstimator(WindowConfig()),
-              "window-stable": lambda: WindowEstimator(WindowConfig(burst_interval_s=TAU_S))}
+ASSUMED = AssumedChannel()  # what every estimator assumes of the water: the defaults
+ESTIMATORS = {"cascade": lambda: TdoaCascade(CascadeConfig(), ASSUMED),
+              "window": lambda: WindowEstimator(WindowConfig(), ASSUMED),
+              "window-stable": lambda: WindowEstimator(WindowConfig(burst_interval_s=TAU_S), ASSUMED)}
 
 
 @dataclass
@@ -210,11 +219,11 @@ def run_one(kind: str, seed: int, pings: int, config: CascadeConfig, estimators=
         fishers.append(J)
         times_s.append(t_e)
         if len(detections) == 3:
-            parts_s["grouping"].append(_time(group_pings, detections, config.sound_speed_mps, config.timing_slack_s))
+            parts_s["grouping"].append(_time(group_pings, detections, ASSUMED.sound_speed_mps, ASSUMED.timing_slack_s))
             receivers = np.array([d.receiver_position for d in detections])
             toa = np.array([d.toa_s for d in detections])
             parts_s["fix"].append(_time(tdoa_fix_candidates, receivers, toa, detections[0].depth_m,
-                                        config.receiver_depth_m, config.sound_speed_mps))
+                                        ASSUMED.receiver_depth_m, ASSUMED.sound_speed_mps))
         if k < WARMUP_PINGS:
             continue
         single.append(float(np.trace(invert_information(fisher_information(

@@ -69,7 +69,8 @@ CONDITIONS = [
     # the tag's intervals random (as the service assumes by default): the window's emission times free
     ("harsh, random tag intervals ±2 s", {"name": "paper-r50-harsh", "tag_jitter_s": 2.0}, None),
 ]
-# the cascade options that switch issue 11's robustness features off (the estimator before)
+# the cascade options that switch issue 11's robustness features off (the estimator before); the
+# bias σ is a field of the assumed channel, which tracker_config takes from the options too
 BEFORE: tuple[tuple[str, object], ...] = (
     ("repeat_gating_is_miss", False), ("partial_maneuvers", True), ("receiver_position_bias_sigma_m", 0.0),
 

@@ -1,11 +1,12 @@
 """The tracker's whole configuration, as one frozen, serialisable object, and its one builder.
 
 A :class:`TrackerConfig` says everything that decides the :class:`~mpc_track.tracker.Tracker`'s
-answers: the formation, the planner's settings, the guidance, the estimator and how a ping's
-detections are grouped. Every runtime (the in-process simulator, the service, a field run)
+answers: the formation, the planner's settings, the guidance, the estimator, the channel it
+assumes and how a ping's detections are grouped. Every runtime (the in-process simulator, the service, a field run)
 writes it as the header of its run log (:meth:`TrackerConfig.to_dict`, plain JSON types), and
 ``mpc-track replay`` rebuilds the very same tracker from that header alone
-(:meth:`TrackerConfig.from_dict` and :func:`build_tracker`).
+(:meth:`TrackerConfig.from_dict` and :func:`build_tracker`; a header written before the channel
+was its own section still reads, :func:`_channel_from_old_header`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpc_track.errors import ConfigError, MpcTrackError
-from mpc_track.estimation import CascadeConfig, TargetEstimator, TdoaCascade
+from mpc_track.estimation import AssumedChannel, CascadeConfig, TargetEstimator, TdoaCascade
 from mpc_track.estimation.core.grouping import GroupingParams
 from mpc_track.estimation.window.estimator import WindowConfig, WindowEstimator
 from mpc_track.formation import Formation
@@ -45,8 +46,8 @@ class EstimatorKind:
 #: starts). "cascade": the TDOA cascade on them (≈ 1 ms). "external": an estimator the runtime
 #: supplies (the simulator's truth + noise); a replay feeds it the logged estimates.
 ESTIMATORS: dict[str, EstimatorKind] = {
-    "window": EstimatorKind(lambda config: WindowEstimator(config.window), blocks_loop=True),
-    "cascade": EstimatorKind(lambda config: TdoaCascade(config.cascade), blocks_loop=False),
+    "window": EstimatorKind(lambda config: WindowEstimator(config.window, config.channel), blocks_loop=True),
+    "cascade": EstimatorKind(lambda config: TdoaCascade(config.cascade, config.channel), blocks_loop=False),
     "external": EstimatorKind(None, blocks_loop=False),
 }
 #: The estimator of every runtime unless one is asked for (docs/design-estimation.md says why).
@@ -82,9 +83,11 @@ class TrackerConfig:
         The TDOA cascade's settings (used when ``estimator == "cascade"``).
     window : WindowConfig
         The sliding-window estimator's settings (used when ``estimator == "window"``).
+    channel : AssumedChannel
+        What either TDOA estimator assumes about the water.
     grouping : GroupingParams or None
         How the runtime's :class:`~mpc_track.sampling.Sampler` groups a ping's detections;
-        None: :func:`default_grouping` of the formation and the estimator's sound speed.
+        None: :func:`default_grouping` of the formation and the channel's sound speed.
     planner_kind : {"one-step", "mpc"}
         See :data:`PLANNER_KINDS`.
     mpc : MpcConfig
@@ -99,6 +102,7 @@ class TrackerConfig:
     estimator: str = DEFAULT_ESTIMATOR
     cascade: CascadeConfig = field(default_factory=CascadeConfig)
     window: WindowConfig = field(default_factory=WindowConfig)
+    channel: AssumedChannel = field(default_factory=AssumedChannel)
     grouping: GroupingParams | None = None
     planner_kind: str = "one-step"
     mpc: MpcConfig = field(default_factory=MpcConfig)
@@ -114,15 +118,14 @@ class TrackerConfig:
         if self.battery_alpha is not None and not isinstance(self.battery_alpha, BatteryAlpha):
             raise ConfigError(f"battery_alpha must be a BatteryAlpha or None, got {type(self.battery_alpha).__name__}")
         for name, kind in (("planner", PlannerConfig), ("guidance", Guidance), ("cascade", CascadeConfig),
-                           ("window", WindowConfig), ("mpc", MpcConfig)):
+                           ("window", WindowConfig), ("channel", AssumedChannel), ("mpc", MpcConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise ConfigError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         if self.planner.tau_s != self.guidance.tau_s:
             raise ConfigError(f"the planner's tau_s ({self.planner.tau_s} s) and the guidance's "
                               f"({self.guidance.tau_s} s) must agree: both are the sample period")
         if self.grouping is None:
-            c = self.window.sound_speed_mps if self.estimator == "window" else self.cascade.sound_speed_mps
-            object.__setattr__(self, "grouping", default_grouping(self.formation, c))
+            object.__setattr__(self, "grouping", default_grouping(self.formation, self.channel.sound_speed_mps))
         elif not isinstance(self.grouping, GroupingParams):
             raise ConfigError(f"grouping must be a GroupingParams or None, got {type(self.grouping).__name__}")
 
@@ -141,9 +144,13 @@ class TrackerConfig:
     @classmethod
     def from_dict(cls, data: dict) -> TrackerConfig:
         """Inverse of :meth:`to_dict`; :class:`~mpc_track.errors.ConfigError` names the key
-        that is missing, unknown or invalid."""
+        that is missing, unknown or invalid. A header without "channel" whose "cascade" or
+        "window" hold the channel's fields (written before it was its own section) is read
+        as :func:`_channel_from_old_header` says."""
         if not isinstance(data, dict):
             raise ConfigError(f"a tracker configuration must be a mapping, got {type(data).__name__}")
+        if "channel" not in data:
+            data = _channel_from_old_header(data)
         try:
             f = data["formation"]
             formation = Formation(int(f["n"]), [tuple(e) for e in f["edges"]], f["distances"])
@@ -170,6 +177,45 @@ def build_tracker(config: TrackerConfig, estimator: TargetEstimator | None = Non
     else:
         planner = FormationPlanner(config.formation, config.planner)
     return Tracker(planner, estimator, config.guidance, config.battery_alpha)
+
+
+# the window's name, in headers before the channel was its own section, for the delays' high end
+_OLD_MAX_DELAY = "multipath_max_delay_s"
+
+
+def _channel_from_old_header(data: dict) -> dict:
+    """``data`` (a tracker header without "channel") with the channel's fields moved out of its
+    "cascade" and "window" sections into one "channel": where the two disagree, the values of
+    the estimator the header names (the window's for "window" or "external": the default),
+    the other's where it lacks one. The window's ``multipath_max_delay_s`` becomes the
+    delays' high end; the low end is the cascade's where below it (the window never used it),
+    else 0. A header with neither section's channel fields is returned as it is."""
+    names = {f.name for f in dataclasses.fields(AssumedChannel)}
+    sections = {}
+    for name, extra in (("cascade", set()), ("window", {_OLD_MAX_DELAY})):
+        section = data.get(name)
+        if isinstance(section, dict) and (names | extra) & set(section):
+            sections[name] = section
+    if not sections:
+        return data
+    out = {**data, **{name: {k: v for k, v in section.items() if k not in names | {_OLD_MAX_DELAY}}
+                      for name, section in sections.items()}}
+    cascade = {k: v for k, v in sections.get("cascade", {}).items() if k in names}
+    window = {k: v for k, v in sections.get("window", {}).items() if k in names}
+    high = sections.get("window", {}).get(_OLD_MAX_DELAY)
+    if high is not None:
+        low = cascade.get("multipath_delay_s", AssumedChannel.multipath_delay_s)[0]
+        window["multipath_delay_s"] = [low if _number_below(low, high) else 0.0, high]
+    preferred, other = (cascade, window) if data.get("estimator") == "cascade" else (window, cascade)
+    out["channel"] = {**other, **preferred}
+    return out
+
+
+def _number_below(a, b) -> bool:
+    try:
+        return float(a) < float(b)
+    except (TypeError, ValueError):
+        return False  # the channel's own check names the bad value
 
 
 # --- serialisation of nested frozen dataclasses ----------------------------------------------

@@ -11,6 +11,7 @@ This file only re-exports; no module of the package imports it.
 
 from mpc_track.estimation.cascade.config import CascadeConfig
 from mpc_track.estimation.cascade.estimator import TdoaCascade
+from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.crlb import crlb_rmse, posterior_crlb, steady_state_crlb, tdoa_crlb
 from mpc_track.estimation.core.estimate import Estimate, TargetEstimator
 from mpc_track.estimation.core.grouping import GroupingParams, Ping, PingGroup, PingGrouper, group_pings
@@ -28,6 +29,7 @@ from mpc_track.estimation.core.tdoa import (
 from mpc_track.estimation.window.estimator import WindowConfig, WindowEstimator
 
 __all__ = [
+    "AssumedChannel",
     "CascadeConfig",
     "CvState",
     "Estimate",

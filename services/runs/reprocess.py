@@ -46,7 +46,7 @@ from filterpy.kalman import rts_smoother
 
 from mpc_track.config import TrackerConfig
 from mpc_track.errors import ConfigError, EstimationError
-from mpc_track.estimation import TdoaCascade, WindowEstimator, constant_velocity_model
+from mpc_track.estimation import AssumedChannel, TdoaCascade, WindowEstimator, constant_velocity_model
 from mpc_track.estimation.core.crlb import BiasConsider
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.spd import log_det, spd_factor, spd_solve
@@ -94,11 +94,9 @@ def smooth_run(run_log: str | Path) -> SmoothedTrack:
     t = np.array([r["t_s"] for r in samples], float)
     if config.estimator == "window":
         out_x, out_P, q, costs = _smooth_window(config, samples, t)
-        estimator_config = config.window
     else:
         (out_x, out_P), q, costs = _smooth_cascade(config, samples, t), config.cascade.process_noise_psd, {}
-        estimator_config = config.cascade
-    _add_consider(out_x, out_P, samples, estimator_config)
+    _add_consider(out_x, out_P, samples, config.channel)
     online = np.array([r["estimate"]["position"] if r["estimate"]["position"] is not None else [np.nan] * 2
                        for r in samples], float).reshape(-1, 2)
     return SmoothedTrack(t, out_x[:, :2], out_x[:, 2:], out_P, online, q, costs)
@@ -108,20 +106,20 @@ def _detections(record: dict) -> list:
     return [detection_from_dict(d) for d in record["detections"]]
 
 
-def _add_consider(out_x: np.ndarray, out_P: np.ndarray, samples: list[dict], estimator_config) -> None:
+def _add_consider(out_x: np.ndarray, out_P: np.ndarray, samples: list[dict], channel: AssumedChannel) -> None:
     """Add to each smoothed position covariance the *consider* covariance of the biases the
-    run's estimator adds to its estimate (``receiver_position_bias_sigma_m``,
-    ``clock_offset_sigma_s``: what they do to one fix of the sample's receivers, the last
+    run's estimator adds to its estimate (the ``channel``'s ``receiver_position_bias_sigma_m``
+    and ``clock_offset_sigma_s``: what they do to one fix of the sample's receivers, the last
     three-receiver geometry for a sample with fewer): smoothing averages no bias either
     (a receiver's 2 ms clock offset left 22 % of the smoothed samples outside 3σ without it)."""
-    consider = BiasConsider(estimator_config.receiver_position_bias_sigma_m, estimator_config.clock_offset_sigma_s,
-                            estimator_config.sound_speed_mps)
+    consider = BiasConsider(channel.receiver_position_bias_sigma_m, channel.clock_offset_sigma_s,
+                            channel.sound_speed_mps)
     h = 0.0
     for k, record in enumerate(samples):
         heard = {d["receiver_id"]: d for d in record["detections"]}
         receivers = np.array([d["receiver_position"] for d in heard.values()], float).reshape(-1, 2)
         if heard:
-            h = float(next(iter(heard.values()))["depth_m"]) - estimator_config.receiver_depth_m
+            h = float(next(iter(heard.values()))["depth_m"]) - channel.receiver_depth_m
         if np.all(np.isfinite(out_x[k])):
             out_P[k] += consider(out_x[k, :2], receivers if len(receivers) >= 3 else None, h)
 
@@ -132,27 +130,28 @@ def _carried(t_s: float, t_ping: float, x: np.ndarray, P: np.ndarray, psd: float
     return F @ x, (F @ P @ F.T + Q)[:2, :2]
 
 
-def predictive_cost(ping: Ping, state: tuple[float, np.ndarray, np.ndarray], config: WindowConfig) -> float | None:
+def predictive_cost(ping: Ping, state: tuple[float, np.ndarray, np.ndarray], config: WindowConfig,
+                    channel: AssumedChannel) -> float | None:
     """One ping's term of the smoother's choice of q (module notes): ½ min(dᵀS⁻¹d, 16) + ½ ln det S.
 
     ``state`` is (t s, x (4,), P (4, 4)), the window's newest state before ``ping``; it is
     predicted to the ping's first arrival with ``config.process_noise_psd``; d is the ping's
-    fix (of its roots the one nearest the prediction) less the predicted position, S the
-    predicted position covariance plus the fix's. None for a ping of fewer than three
-    receivers or without a fix.
+    fix in the assumed ``channel`` (of its roots the one nearest the prediction) less the
+    predicted position, S the predicted position covariance plus the fix's. None for a ping
+    of fewer than three receivers or without a fix.
     """
-    fixes = _ping_fixes(ping, config)
+    fixes = _ping_fixes(ping, channel)
     return None if fixes is None else _predictive_term(*fixes, state, config.process_noise_psd)
 
 
-def _ping_fixes(ping: Ping, config: WindowConfig):
+def _ping_fixes(ping: Ping, channel: AssumedChannel):
     """(first arrival s, fix candidates) of a ping heard by three receivers or more; else None."""
     if len(ping.toa_s) < 3:
         return None
-    c = config.sound_speed_mps
+    c = channel.sound_speed_mps
     try:
-        fixes = solve_fix(ping.receiver_positions, ping.toa_s, ping.depth_m - config.receiver_depth_m, c,
-                          (c * config.toa_sigma_s) ** 2, config.receiver_position_sigma_m**2)
+        fixes = solve_fix(ping.receiver_positions, ping.toa_s, ping.depth_m - channel.receiver_depth_m, c,
+                          (c * channel.toa_sigma_s) ** 2, channel.receiver_position_sigma_m**2)
     except EstimationError:
         return None
     return float(np.min(ping.toa_s)), fixes
@@ -173,21 +172,22 @@ def _predictive_term(t_s: float, fixes, state: tuple[float, np.ndarray, np.ndarr
     return 0.5 * min(float(d @ spd_solve(factor, d)), _PREDICTIVE_CAP) + 0.5 * log_det(factor)
 
 
-def _sample_fixes(detections: list[list], config: WindowConfig) -> list[list]:
+def _sample_fixes(detections: list[list], config: WindowConfig, channel: AssumedChannel) -> list[list]:
     """Per sample, the (first arrival, fix candidates) of each of its pings of the tracked tag
     (:func:`_ping_fixes`): the same for every candidate q, so computed once."""
     tag, out = config.tag_id, []
     for batch in detections:
-        pings, tag, _, _ = pings_of_tag(batch, tag, config.sound_speed_mps, config.timing_slack_s)
-        out.append([fixes for ping in pings if (fixes := _ping_fixes(ping, config)) is not None])
+        pings, tag, _, _ = pings_of_tag(batch, tag, channel.sound_speed_mps, channel.timing_slack_s)
+        out.append([fixes for ping in pings if (fixes := _ping_fixes(ping, channel)) is not None])
     return out
 
 
-def _window_pass(config: WindowConfig, samples: list[dict], detections: list[list], fixes: list[list]):
+def _window_pass(config: WindowConfig, channel: AssumedChannel, samples: list[dict], detections: list[list],
+                 fixes: list[list]):
     """The window over the run (``detections`` and ``fixes`` per sample): the last state of
     each ping (serial → (t, x, P)), the samples that brought a new ping (sample index →
     serial) and the summed :func:`predictive_cost`."""
-    estimator = WindowEstimator(config)
+    estimator = WindowEstimator(config, channel)
     final: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
     last_of_sample: dict[int, int] = {}
     newest, newest_state, cost = -1, None, 0.0
@@ -212,8 +212,9 @@ def _smooth_window(config: TrackerConfig, samples: list[dict], t: np.ndarray):
     psds = [window.process_noise_psd * f for f in SMOOTHER_Q_FACTORS
             if f == 1.0 or window.process_noise_psd * f < window.maneuver_psd]
     detections = [_detections(record) for record in samples]
-    fixes = _sample_fixes(detections, window)
-    passes = {q: _window_pass(replace(window, process_noise_psd=q), samples, detections, fixes) for q in psds}
+    fixes = _sample_fixes(detections, window, config.channel)
+    passes = {q: _window_pass(replace(window, process_noise_psd=q), config.channel, samples, detections, fixes)
+              for q in psds}
     q = min(passes, key=lambda psd: passes[psd][2])
     final, last_of_sample, _ = passes[q]
     out_x, out_P = np.full((len(t), 4), np.nan), np.full((len(t), 2, 2), np.nan)
@@ -226,7 +227,7 @@ def _smooth_window(config: TrackerConfig, samples: list[dict], t: np.ndarray):
 def _smooth_cascade(config: TrackerConfig, samples: list[dict], t: np.ndarray):
     """Forward cascade + backward RTS smoother."""
     cfg = config.cascade
-    cascade = TdoaCascade(cfg)
+    cascade = TdoaCascade(cfg, config.channel)
     # per ping: (sample index, x (4,), P (4, 4), t_s, starts a segment, manoeuvre)
     pings, last_t = [], None
     for k, record in enumerate(samples):

@@ -39,7 +39,7 @@ from pathlib import Path
 
 from mpc_track.config import DEFAULT_ESTIMATOR, PLANNER_KINDS, TrackerConfig, dataclass_from_dict, default_grouping
 from mpc_track.errors import ConfigError
-from mpc_track.estimation import CascadeConfig, WindowConfig
+from mpc_track.estimation import AssumedChannel, WindowConfig
 from mpc_track.formation import Formation
 from mpc_track.guidance import GUIDANCE_KINDS, Guidance
 from mpc_track.models.vessel import DUCKLING
@@ -307,16 +307,15 @@ class ServiceConfig:
                                         reserve_fraction=self.battery_reserve_pct / 100.0)
                            if self.battery_alpha else None),
             estimator=self.estimator,
-            cascade=CascadeConfig(**self._channel),
-            window=WindowConfig(**self._channel,
-                                burst_interval_s=self.tau_s if self.tag_interval == "stable" else None),
+            window=WindowConfig(burst_interval_s=self.tau_s if self.tag_interval == "stable" else None),
+            channel=self._channel,
         )
 
     @property
-    def _channel(self) -> dict:
+    def _channel(self) -> AssumedChannel:
         """What both TDOA estimators are told of the water."""
-        return {"sound_speed_mps": self.sound_speed_mps, "toa_sigma_s": self.toa_sigma_s,
-                "receiver_position_sigma_m": self.receiver_position_sigma_m}
+        return AssumedChannel(sound_speed_mps=self.sound_speed_mps, toa_sigma_s=self.toa_sigma_s,
+                              receiver_position_sigma_m=self.receiver_position_sigma_m)
 
     def with_overrides(self, **overrides) -> ServiceConfig:
         """A copy with the given keys replaced (None values are ignored: "not on the command line")."""

@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 from mpc_track.config import DEFAULT_ESTIMATOR, TrackerConfig, build_tracker
 from mpc_track.config import ESTIMATORS as TRACKER_ESTIMATORS
 from mpc_track.errors import ConfigError
-from mpc_track.estimation import CascadeConfig, Estimate
+from mpc_track.estimation import AssumedChannel, CascadeConfig, Estimate
 from mpc_track.estimation.window.estimator import WindowConfig
 from mpc_track.formation import Formation
 from mpc_track.guidance import GUIDANCE_KINDS, Guidance
@@ -80,12 +80,15 @@ class SimulationConfig:
     switches on the tracker's battery-aware α rule (reserve ``reserve_fraction`` of the pack,
     also the reserve the summary's time to first reserve counts to), ``battery_fraction`` the
     charge of each battery at the start (one fraction of the pack per boat; None: the scenario's).
-    ``channel`` (None: the scenario's) is the water as it is; the estimator is tuned to it
-    except for c, which it takes from ``assumed_sound_speed_mps`` (None: the scenario's
-    assumption, else the true c). ``cascade_options`` are :class:`CascadeConfig` fields set
-    beyond the channel's (name, value) pairs, e.g. to switch a robustness feature off;
-    ``window_options`` likewise for :class:`WindowConfig`, and ``guidance_options`` for
-    :class:`~mpc_track.guidance.Guidance` (e.g. the cruise guidance's ``correction_time_s``).
+    ``channel`` (None: the scenario's) is the water as it is; the estimator's
+    :class:`~mpc_track.estimation.core.channel.AssumedChannel` is told its c (as
+    ``assumed_sound_speed_mps`` says: None, the scenario's assumption, else the true c), depth,
+    noise levels and biases' sizes, and keeps its defaults for the rest (multipath).
+    ``cascade_options`` are :class:`CascadeConfig` fields as (name, value) pairs, e.g. to
+    switch a robustness feature off; ``window_options`` likewise for :class:`WindowConfig`, and
+    ``guidance_options`` for :class:`~mpc_track.guidance.Guidance` (e.g. the cruise guidance's
+    ``correction_time_s``). An :class:`AssumedChannel` field among the estimators' options
+    sets the one channel both assume (:func:`estimator_options`).
     ``tag_jitter_s`` makes the tag's intervals random: each ping leaves up to that many seconds
     either side of its slot (:class:`TagParams` ``jitter_s``); at 0 (default) the tag pings
     every τ exactly, and the window estimator is told so (``burst_interval_s``).
@@ -143,17 +146,38 @@ def assumed_sound_speed_mps(scenario: Scenario, config: SimulationConfig) -> flo
     return channel_of(scenario, config).sound_speed_mps
 
 
+def estimator_options(config: SimulationConfig) -> tuple[dict, dict, dict]:
+    """The config's ``cascade_options`` and ``window_options`` as dicts without the
+    :class:`AssumedChannel` fields, and those fields (from either: the channel is one, and a
+    field the two set to different values is refused with a :class:`ConfigError`)."""
+    channel_fields = {f.name for f in fields(AssumedChannel)}
+    channel: dict = {}
+    own: dict[str, dict] = {"cascade_options": {}, "window_options": {}}
+    for name, options in own.items():
+        for key, value in getattr(config, name):
+            if key not in channel_fields:
+                options[key] = value
+            elif key in channel and channel[key] != value:
+                raise ConfigError(f"cascade_options set the channel's {key} to {channel[key]!r} and window_options "
+                                  f"to {value!r}: both estimators assume one channel")
+            else:
+                channel[key] = value
+    return own["cascade_options"], own["window_options"], channel
+
+
 def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfig:
     """The tracker configuration of a simulated run: the scenario's formation and α, the
-    config's solver, guidance, planner kind and battery rule, the estimators tuned to the
-    simulated channel (c as assumed)."""
+    config's solver, guidance, planner kind and battery rule, the estimators' channel that of
+    the simulated water (c as assumed)."""
     ch = channel_of(scenario, config)
-    channel_settings = {  # what both TDOA estimators are told of the water
+    cascade_options, window_options, channel_options = estimator_options(config)
+    channel = AssumedChannel(**{  # what both TDOA estimators are told of the water
         "sound_speed_mps": assumed_sound_speed_mps(scenario, config), "receiver_depth_m": ch.receiver_depth_m,
         "toa_sigma_s": ch.toa_sigma_s, "receiver_position_sigma_m": ch.receiver_position_sigma_m,
         "receiver_position_bias_sigma_m": ch.gps_bias_sigma_m,
         # a receiver clock's constant offset as the GPS bias is told: its size, not its value
-        "clock_offset_sigma_s": float(np.sqrt(np.mean(np.square(ch.clock_offset_s)))) if ch.clock_offset_s else 0.0}
+        "clock_offset_sigma_s": float(np.sqrt(np.mean(np.square(ch.clock_offset_s)))) if ch.clock_offset_s else 0.0,
+        **channel_options})
     max_speed = config.vessel.max_speed_mps
     battery_alpha = (BatteryAlpha(capacity_wh=config.vessel.battery_energy_wh, reserve_fraction=config.reserve_fraction)
                      if config.battery_alpha else None)
@@ -164,10 +188,10 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
         guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed, kind=config.guidance,
                           **dict(config.guidance_options)),
         estimator="external" if config.estimator == "truth" else config.estimator,
-        cascade=CascadeConfig(**{**channel_settings, **dict(config.cascade_options)}),
+        cascade=CascadeConfig(**cascade_options),
         # a tag without jitter pings every τ exactly: a stable burst interval
-        window=WindowConfig(**{**channel_settings, "burst_interval_s": None if config.tag_jitter_s else scenario.tau_s,
-                               **dict(config.window_options)}),
+        window=WindowConfig(**{"burst_interval_s": None if config.tag_jitter_s else scenario.tau_s, **window_options}),
+        channel=channel,
         planner_kind=config.planner_kind,
         mpc=config.mpc,
         battery_alpha=battery_alpha,

@@ -9,6 +9,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import (
+    AssumedChannel,
     CascadeConfig,
     Estimate,
     TargetEstimator,
@@ -345,14 +346,15 @@ def test_duck_typed_detections_are_accepted_and_not_modified():
     lambda: TdoaCascade().update(0.0, [Duck(0, 1.0, [0.0, 0.0], depth_m=-2.0)]),
     lambda: TdoaCascade().update(0.0, [Duck(-1, 1.0, [0.0, 0.0])]),
     lambda: TdoaCascade().update(0.0, 5),
-    lambda: CascadeConfig(sound_speed_mps=-1500.0),
-    lambda: CascadeConfig(toa_sigma_s=0.0, receiver_position_sigma_m=0.0),
+    lambda: AssumedChannel(sound_speed_mps=-1500.0),
+    lambda: AssumedChannel(toa_sigma_s=0.0, receiver_position_sigma_m=0.0),
     lambda: CascadeConfig(gate_probability=1.0),
     lambda: CascadeConfig(process_noise_psd=0.0),
     lambda: CascadeConfig(max_misses=0),
-    lambda: CascadeConfig(multipath_delay_s=(0.05, 0.01)),
+    lambda: AssumedChannel(multipath_delay_s=(0.05, 0.01)),
     lambda: CascadeConfig(tag_id=-3),
     lambda: TdoaCascade(config="fast"),
+    lambda: TdoaCascade(CascadeConfig(), channel="brackish"),
     lambda: TdoaCascade(prior_position=[0.0]),
     lambda: TdoaCascade(prior_position=[0.0, 0.0], prior_sigma_m=0.0),
 ])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation import CascadeConfig, TdoaCascade, tdoa_crlb
+from mpc_track.estimation import AssumedChannel, CascadeConfig, TdoaCascade, tdoa_crlb
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 
 RECEIVERS = np.array([[-40.0, -25.0], [45.0, -20.0], [0.0, 50.0]])
@@ -38,7 +38,7 @@ def test_the_consider_covariance_is_the_single_ping_bound_of_the_bias():
     pings = _pings(12)
     plain = _run(TdoaCascade(), pings)[-1]
     sigma_b = 1.5
-    biased = _run(TdoaCascade(CascadeConfig(receiver_position_bias_sigma_m=sigma_b)), pings)[-1]
+    biased = _run(TdoaCascade(channel=AssumedChannel(receiver_position_bias_sigma_m=sigma_b)), pings)[-1]
     np.testing.assert_array_equal(biased.position, plain.position)  # the filter is untouched
     reported = np.array([d.receiver_position for d in pings[-1][1]])
     bound = tdoa_crlb(biased.position, reported, DEPTH_M, toa_sigma_s=0.0, receiver_position_sigma_m=sigma_b)
@@ -66,8 +66,10 @@ def test_no_manoeuvre_is_read_from_one_range_difference():
         assert (cascade.gated > 0) is not expect  # without the manoeuvre, the late pings are gated
 
 
-@pytest.mark.parametrize("bad", [dict(receiver_position_bias_sigma_m=-1.0), dict(clock_offset_sigma_s=float("nan")),
-                                 dict(repeat_gating_is_miss=1), dict(confirm_fixes=2)])
-def test_bad_robustness_settings_are_refused(bad):
-    with pytest.raises(EstimationError):
-        CascadeConfig(**bad)
+@pytest.mark.parametrize("kind, bad", [(AssumedChannel, dict(receiver_position_bias_sigma_m=-1.0)),
+                                       (AssumedChannel, dict(clock_offset_sigma_s=float("nan"))),
+                                       (CascadeConfig, dict(repeat_gating_is_miss=1)),
+                                       (CascadeConfig, dict(confirm_fixes=2))])
+def test_bad_robustness_settings_are_refused(kind, bad):
+    with pytest.raises(EstimationError, match=next(iter(bad))):
+        kind(**bad)

@@ -12,6 +12,7 @@ from scipy import stats
 
 from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError, EstimationError
+from mpc_track.estimation import AssumedChannel
 from mpc_track.estimation.core.grouping import Ping
 from mpc_track.estimation.core.state import constant_velocity_model
 from mpc_track.estimation.core.tdoa import solve_fix
@@ -25,9 +26,11 @@ from mpc_track.estimation.window.estimator import (
     _Problem,
     _Solution,
     huber,
+    late_epsilon,
     late_mixture,
     manoeuvre_mixture,
     mixture_moments,
+    range_sigma_m,
     whitened_motion,
 )
 from mpc_track.estimation.window.residuals import RIDGE
@@ -35,6 +38,7 @@ from mpc_track.formation import Formation
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 
 C_MPS = 1500.0
+CHANNEL = AssumedChannel()  # c = C_MPS, z_R = RECEIVER_DEPTH_M
 RECEIVERS = np.array([[-40.0, -25.0], [45.0, -20.0], [0.0, 50.0]])
 DEPTH_M = 2.0
 RECEIVER_DEPTH_M = 0.5
@@ -142,7 +146,7 @@ def _window_problem(config, robust=True, seed=3, period_s=None, two_receivers=2)
         toa = np.array([d.toa_s for d in _exact_detections(k)]) + rng.normal(0, 2e-3, 3)
         toa[k % 3] += 0.02 * (k % 2)  # some late arrivals
         heard = [0, 2] if k == two_receivers else [0, 1, 2]
-        kept.append(_kept(Ping(RECEIVERS[heard], toa[heard], np.array(heard), 7, DEPTH_M), config))
+        kept.append(_kept(Ping(RECEIVERS[heard], toa[heard], np.array(heard), 7, DEPTH_M), CHANNEL))
     z = []
     for k, p in enumerate(kept):
         x = _truth(8.0 * k) + rng.normal(0, 3.0, 2)
@@ -152,7 +156,7 @@ def _window_problem(config, robust=True, seed=3, period_s=None, two_receivers=2)
     z = np.array(z).ravel()
     z[7:9] = [2.1, 1.0]  # over the speed limit at ping 1
     prior_root = np.linalg.cholesky(np.linalg.inv(np.diag([4.0, 4.0, 0.1, 0.1]) + 0.01)).T
-    return kept, z, _Problem(kept, z, z[:4] + 0.5, prior_root, config, robust=robust, period_s=period_s)
+    return kept, z, _Problem(kept, z, z[:4] + 0.5, prior_root, config, CHANNEL, robust=robust, period_s=period_s)
 
 
 def _finite_difference_jacobian(problem, z, h=1e-6):
@@ -169,10 +173,10 @@ def test_the_compiled_residuals_are_the_module_notes_rows(motion_loss, robust, p
     config = WindowConfig(motion_loss=motion_loss)
     kept, z, problem = _window_problem(config, robust, period_s=period_s)
     Z = z.reshape(-1, 5)
-    sigma = config.range_sigma_m
+    sigma = range_sigma_m(CHANNEL)
     a = np.concatenate([(k.ranges_m - Z[i, 4] - np.sqrt(np.sum((Z[i, :2] - k.receivers) ** 2, axis=1) + k.h_m**2))
                         / sigma for i, k in enumerate(kept)])
-    psi_a = late_mixture(a, config.late_epsilon)[0] if robust else a
+    psi_a = late_mixture(a, late_epsilon(CHANNEL))[0] if robust else a
     W, WF = whitened_motion(np.diff(problem.t_s), config.process_noise_psd)
     u = np.einsum("kij,kj->ki", W, Z[1:, :4]) - np.einsum("kij,kj->ki", WF, Z[:-1, :4])
     if motion_loss == "huber":
@@ -183,7 +187,7 @@ def test_the_compiled_residuals_are_the_module_notes_rows(motion_loss, robust, p
     psi_p = problem.prior_root @ (Z[0, :4] - problem.prior_mean)
     psi_i = np.zeros(0)
     if period_s is not None:  # (Δt_{k+1}/n_{k+1} − Δt_k/n_k) / (σ_b √(1/n_k + 1/n_{k+1})), t_k = τ_k + e_k/c
-        t = np.array([k.first_toa_s for k in kept]) + Z[:, 4] / config.sound_speed_mps
+        t = np.array([k.first_toa_s for k in kept]) + Z[:, 4] / CHANNEL.sound_speed_mps
         n = np.rint(np.diff([k.first_toa_s for k in kept]) / period_s)
         mean_interval = np.diff(t) / n
         psi_i = np.diff(mean_interval) / (config.burst_sigma_s * np.sqrt(1 / n[:-1] + 1 / n[1:]))
@@ -288,7 +292,7 @@ def test_a_step_that_starts_at_rest_has_a_finite_jacobian():
     Z = z.reshape(-1, 5)
     Z[:, 2:4] = 0.0
     Z[1:, :2] = Z[0, :2]
-    problem = _Problem(kept, Z.ravel(), Z[0, :4], np.eye(4), config)
+    problem = _Problem(kept, Z.ravel(), Z[0, :4], np.eye(4), config, CHANNEL)
     J = problem.jacobian(Z.ravel())
     assert np.all(np.isfinite(J)) and np.all(problem.residuals(Z.ravel())[problem.row_motion:problem.row_speed] == 0)
 
@@ -350,12 +354,12 @@ def test_the_arrival_cost_and_its_constant_are_the_dropped_rows_least_cost():
     rng = np.random.default_rng(8)
     config = WindowConfig()
     kept = [_kept(Ping(RECEIVERS, np.array([d.toa_s for d in _exact_detections(k)]) + rng.normal(0, 1e-3, 3),
-                       np.arange(3), 7, DEPTH_M), config) for k in range(4)]
+                       np.arange(3), 7, DEPTH_M), CHANNEL) for k in range(4)]
     h = DEPTH_M - RECEIVER_DEPTH_M
     z = np.concatenate([[*(_truth(8.0 * k) + rng.normal(0, 2.0, 2)), *(V0 + rng.normal(0, 0.1, 2)),
                          kept[k].ranges_m[0] - math.hypot(*(_truth(8.0 * k) - RECEIVERS[0]), h)] for k in range(4)])
     prior_root = np.diag([0.1, 0.1, 2.0, 2.0])
-    problem = _Problem(kept, z, z[:4] + 1.0, prior_root, config)
+    problem = _Problem(kept, z, z[:4] + 1.0, prior_root, config, CHANNEL)
     mean, root, constant = problem.arrival_cost(z)
     r, J = problem.residuals(z), problem.jacobian(z)
     rows = np.concatenate([np.flatnonzero(problem.ping_of == 0), problem.row_motion + np.arange(4),
@@ -376,20 +380,20 @@ def test_the_late_components_width_is_the_pareto_posterior_predictive_of_the_del
     configured 80 ms and 150 ms widens it, and ε moves inversely."""
     config = WindowConfig(window_pings=6, **FLAT)
     est = WindowEstimator(config)
-    assert est._late_width_s() == pytest.approx(config.multipath_max_delay_s)  # before any late arrival
+    assert est._late_width_s() == pytest.approx(CHANNEL.multipath_delay_s[1])  # before any late arrival
     for n, longest_s in ((1, 0.010), (3, 0.045), (12, 0.150)):
         est.late, est._longest_late_s = n, longest_s
         k = window._DELAY_PRIOR_WEIGHT
-        posterior = stats.pareto(b=k + n, scale=max(config.multipath_max_delay_s * k / (k + 1), longest_s))
+        posterior = stats.pareto(b=k + n, scale=max(CHANNEL.multipath_delay_s[1] * k / (k + 1), longest_s))
         assert 1.0 / est._late_width_s() == pytest.approx(posterior.expect(lambda w: 1.0 / w), rel=1e-6)
     for delay_s, width_s in ((0.045, 0.045 * 5 / 4), (0.150, 0.150 * 5 / 4)):
         est = WindowEstimator(config)
         _run(est, 18, late=lambda k, d=delay_s: {1: d} if k in (5, 8, 11) else None)
         assert est.late == 3 and est._longest_late_s == pytest.approx(delay_s, abs=1e-6)
         assert est._late_width_s() == pytest.approx(width_s, rel=1e-4)
-        p0, p = config.multipath_probability, (3 + 30 * config.multipath_probability) / (est._arrivals_left + 30)
+        p0, p = CHANNEL.multipath_probability, (3 + 30 * CHANNEL.multipath_probability) / (est._arrivals_left + 30)
         odds = (p / (1 - p)) / (p0 / (1 - p0))
-        assert est._epsilon == pytest.approx(config.late_epsilon * odds * 0.08 / width_s, rel=1e-4)
+        assert est._epsilon == pytest.approx(late_epsilon(CHANNEL) * odds * 0.08 / width_s, rel=1e-4)
 
 
 def _mirror_detections(k):
@@ -631,7 +635,7 @@ def test_two_ranges_place_the_tag_at_the_crossing_nearest_the_guess():
     x = np.array([10.0, 20.0])
     h = DEPTH_M - RECEIVER_DEPTH_M
     rho = np.sqrt(np.sum((RECEIVERS[:2] - x) ** 2, axis=1) + h**2)
-    kept = _kept(Ping(RECEIVERS[:2], 0.3 + rho / C_MPS, np.arange(2), 7, DEPTH_M), WindowConfig())
+    kept = _kept(Ping(RECEIVERS[:2], 0.3 + rho / C_MPS, np.arange(2), 7, DEPTH_M), CHANNEL)
     e_m = kept.ranges_m[0] - rho[0]  # the emission as a range: ranges y − e are the true ρ
     np.testing.assert_allclose(_nearest_crossing(kept, e_m, x + 3.0), x, atol=1e-9)
     mirror = _nearest_crossing(kept, e_m, np.array([0.0, -80.0]))  # the other crossing
@@ -658,10 +662,10 @@ def test_tied_starts_place_two_receiver_pings_on_the_track():
 def test_burst_interval_rows_are_dropped_where_the_pings_are_not_whole_periods_apart():
     config = WindowConfig(burst_interval_s=8.0)
     kept = [_kept(Ping(RECEIVERS, np.array([d.toa_s for d in _exact_detections(k)]) + shift, np.arange(3), 7,
-                       DEPTH_M), config) for k, shift in enumerate([0.0, 0.0, 0.0, 2.0, 2.0])]
+                       DEPTH_M), CHANNEL) for k, shift in enumerate([0.0, 0.0, 0.0, 2.0, 2.0])]
     z = np.zeros(25)
-    rows = _Problem(kept, z, np.zeros(4), np.eye(4), config, period_s=8.0)
-    free = _Problem(kept, z, np.zeros(4), np.eye(4), config)
+    rows = _Problem(kept, z, np.zeros(4), np.eye(4), config, CHANNEL, period_s=8.0)
+    free = _Problem(kept, z, np.zeros(4), np.eye(4), config, CHANNEL)
     # steps 0–1 and 1–2 are whole periods (one row); 2–3 is 2 s off (its two rows go); 3–4 is whole
     assert rows.row_prior - rows.row_interval == 1 and free.row_prior == free.row_interval
     assert rows.m == free.m + 1
@@ -672,8 +676,12 @@ def test_window_config_validates_and_names_the_field():
         WindowConfig(window_pings=2)
     with pytest.raises(EstimationError, match="min_pings"):
         WindowConfig(window_pings=4, min_pings=5)
-    with pytest.raises(EstimationError, match="multipath_probability"):
+    with pytest.raises(TypeError, match="multipath_probability"):  # the channel's, not the window's
         WindowConfig(multipath_probability=1.0)
+    with pytest.raises(EstimationError, match="tag_id"):
+        WindowConfig(tag_id=-1)
+    with pytest.raises(EstimationError, match="channel must be an AssumedChannel"):
+        WindowEstimator(WindowConfig(), channel={"sound_speed_mps": 1500.0})
     with pytest.raises(EstimationError, match="burst_interval_s"):
         WindowConfig(burst_interval_s=0.0)
     with pytest.raises(EstimationError, match="burst_sigma_s"):

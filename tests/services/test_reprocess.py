@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from mpc_track.estimation import constant_velocity_model
+from mpc_track.estimation import AssumedChannel, constant_velocity_model
 from mpc_track.estimation.core.crlb import tdoa_crlb
 from mpc_track.estimation.core.grouping import Ping
 from mpc_track.estimation.window.estimator import WindowConfig
@@ -69,22 +69,23 @@ def test_the_predictive_cost_is_the_fixs_gaussian_density_with_a_cap():
     """½ dᵀS⁻¹d + ½ ln det S = −ln N(fix; prediction, S) − ln 2π, S the CV prediction's
     covariance plus the single-ping bound at the fix (exact TOAs: the fix is the truth)."""
     receivers = np.array([[-40.0, -25.0], [45.0, -20.0], [0.0, 50.0]])
-    truth, depth, config = np.array([3.0, 4.0]), 2.0, WindowConfig()
-    c = config.sound_speed_mps
-    rho = np.sqrt(np.sum((receivers - truth) ** 2, axis=1) + (depth - config.receiver_depth_m) ** 2)
+    truth, depth, config, channel = np.array([3.0, 4.0]), 2.0, WindowConfig(), AssumedChannel()
+    c = channel.sound_speed_mps
+    rho = np.sqrt(np.sum((receivers - truth) ** 2, axis=1) + (depth - channel.receiver_depth_m) ** 2)
     ping = Ping(receivers, 100.0 + rho / c, np.arange(3), 7, depth)
     x0, P0 = np.array([-1.0, 2.0, 0.3, 0.1]), np.diag([2.0, 3.0, 0.04, 0.05])
     t0 = 90.0
     F, Q = constant_velocity_model(float(np.min(ping.toa_s)) - t0, config.process_noise_psd)
-    S = (F @ P0 @ F.T + Q)[:2, :2] + tdoa_crlb(truth, receivers, depth, receiver_depth_m=config.receiver_depth_m,
-                                               sound_speed_mps=c, toa_sigma_s=config.toa_sigma_s,
-                                               receiver_position_sigma_m=config.receiver_position_sigma_m)
+    S = (F @ P0 @ F.T + Q)[:2, :2] + tdoa_crlb(truth, receivers, depth, receiver_depth_m=channel.receiver_depth_m,
+                                               sound_speed_mps=c, toa_sigma_s=channel.toa_sigma_s,
+                                               receiver_position_sigma_m=channel.receiver_position_sigma_m)
     expected = -multivariate_normal((F @ x0)[:2], S).logpdf(truth) - np.log(2 * np.pi)
-    assert predictive_cost(ping, (t0, x0, P0), config) == pytest.approx(expected, rel=1e-6)
+    assert predictive_cost(ping, (t0, x0, P0), config, channel) == pytest.approx(expected, rel=1e-6)
     far = np.array([300.0, 0.0, 0.0, 0.0])  # > 4σ off: the cap, not the distance
-    capped = predictive_cost(ping, (t0, far, P0), config)
+    capped = predictive_cost(ping, (t0, far, P0), config, channel)
     assert capped == pytest.approx(8.0 + 0.5 * np.log(np.linalg.det(S)), rel=1e-3)
-    assert predictive_cost(Ping(receivers[:2], ping.toa_s[:2], np.arange(2), 7, depth), (t0, x0, P0), config) is None
+    two = Ping(receivers[:2], ping.toa_s[:2], np.arange(2), 7, depth)
+    assert predictive_cost(two, (t0, x0, P0), config, channel) is None
 
 
 def test_the_smoothed_covariance_carries_the_biases_consider_term(tmp_path, monkeypatch):
@@ -102,7 +103,7 @@ def test_the_smoothed_covariance_carries_the_biases_consider_term(tmp_path, monk
     without = [json.loads(line) for line in (tmp_path / "smoothed.jsonl").read_text().splitlines()]
     assert honest["smoothed_outside_3sigma_fraction"] <= 0.03 < 0.1 < bare["smoothed_outside_3sigma_fraction"]
     header, *records = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()]
-    sigma_s = header["tracker"]["window"]["clock_offset_sigma_s"]
+    sigma_s = header["tracker"]["channel"]["clock_offset_sigma_s"]
     assert sigma_s == pytest.approx(0.002 / np.sqrt(2))  # the rms of the offsets, as simulate tells it
     consider = BiasConsider(0.0, sigma_s, 1500.0)
     by_time = {r["t_s"]: r for r in records if r.get("type") == "sample"}
@@ -112,7 +113,7 @@ def test_the_smoothed_covariance_carries_the_biases_consider_term(tmp_path, monk
         if len(detections) < 3:
             continue
         receivers = np.array([d["receiver_position"] for d in detections.values()])
-        h = next(iter(detections.values()))["depth_m"] - header["tracker"]["window"]["receiver_depth_m"]
+        h = next(iter(detections.values()))["depth_m"] - header["tracker"]["channel"]["receiver_depth_m"]
         expected = consider(np.array(a["position"]), receivers, h)
         np.testing.assert_allclose(np.array(a["covariance"]) - np.array(b["covariance"]), expected, rtol=1e-9)
         checked += 1

@@ -123,6 +123,7 @@ from mpc_track.estimation.cascade.config import CascadeConfig
 from mpc_track.estimation.cascade.confirmation import best_track
 from mpc_track.estimation.cascade.gating import ChiSquareGates, GatingRecord, explain_failed_ping
 from mpc_track.estimation.cascade.xkf import RangeDifferenceModel, Stages
+from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.checks import as_finite, coincident_pair, collinear
 from mpc_track.estimation.core.crlb import BiasConsider, single_ping_covariance
 from mpc_track.estimation.core.estimate import Estimate
@@ -149,9 +150,6 @@ class _Outcome:
     candidates: int = 0
 
 
-_DEFAULT_CONFIG = CascadeConfig()
-
-
 class TdoaCascade:
     """Target estimator from TDOAs: fix → linear KF → XKF (see the module notes).
 
@@ -159,7 +157,10 @@ class TdoaCascade:
 
     Parameters
     ----------
-    config : CascadeConfig
+    config : CascadeConfig or None
+        The cascade's own settings (None: the defaults).
+    channel : AssumedChannel or None
+        What it assumes about the water (None: the defaults).
     prior_position : array_like, shape (2,), optional
         A prior of the target position, m. Without it the cascade starts at the first
         ping heard by ≥ 3 receivers. With it the filters start there (velocity 0), as a
@@ -198,13 +199,17 @@ class TdoaCascade:
         Stages 2 and 3 at the time of the last ping processed (None before the first fix).
     """
 
-    def __init__(self, config: CascadeConfig = _DEFAULT_CONFIG, *, prior_position=None,
-                 prior_sigma_m: float = 100.0):
+    def __init__(self, config: CascadeConfig | None = None, channel: AssumedChannel | None = None, *,
+                 prior_position=None, prior_sigma_m: float = 100.0):
+        config = CascadeConfig() if config is None else config
+        channel = AssumedChannel() if channel is None else channel
         if not isinstance(config, CascadeConfig):
             raise EstimationError(f"config must be a CascadeConfig, got {type(config).__name__}")
-        self.config = config
-        c = config.sound_speed_mps
-        self._rd = RangeDifferenceModel(c, (c * config.toa_sigma_s) ** 2, config.receiver_position_sigma_m**2)
+        if not isinstance(channel, AssumedChannel):
+            raise EstimationError(f"channel must be an AssumedChannel, got {type(channel).__name__}")
+        self.config, self.channel = config, channel
+        c = channel.sound_speed_mps
+        self._rd = RangeDifferenceModel(c, (c * channel.toa_sigma_s) ** 2, channel.receiver_position_sigma_m**2)
         self._gates = ChiSquareGates(config)
         self.state: Stages | None = None
         self._tag: int | None = config.tag_id
@@ -223,7 +228,7 @@ class TdoaCascade:
         self._last_gating: GatingRecord | None = None  # the last ping, if explained by multipath
         self._last_gated: int | None = None  # the receiver gated alone at the last ping
         # the unaveraged biases' covariance (receiver_position_bias_sigma_m, clock_offset_sigma_s)
-        self._consider = BiasConsider(config.receiver_position_bias_sigma_m, config.clock_offset_sigma_s, c)
+        self._consider = BiasConsider(channel.receiver_position_bias_sigma_m, channel.clock_offset_sigma_s, c)
         if prior_position is not None:
             p = np.array(prior_position, dtype=float)
             if p.shape != (2,) or not np.all(np.isfinite(p)):
@@ -269,8 +274,8 @@ class TdoaCascade:
         t = as_finite(t_s, "t_s (s)")
         if t < self._t_last_call:
             raise EstimationError(f"t_s went backwards: {t} after {self._t_last_call}")
-        pings, self._tag, count, other = pings_of_tag(detections, self._tag, self.config.sound_speed_mps,
-                                                      self.config.timing_slack_s)
+        pings, self._tag, count, other = pings_of_tag(detections, self._tag, self.channel.sound_speed_mps,
+                                                      self.channel.timing_slack_s)
         self.other_tags += other
         outcomes = [self._process(p) for p in pings]
         self._t_last_call = t
@@ -312,9 +317,9 @@ class TdoaCascade:
     def _emission_time(self, ping: Ping) -> float:
         ref = int(np.argmin(ping.toa_s))
         guess = ping.receiver_positions.mean(axis=0) if self.state is None else self.state.exogenous.position
-        h = ping.depth_m - self.config.receiver_depth_m
+        h = ping.depth_m - self.channel.receiver_depth_m
         rho = math.sqrt(float(np.sum((guess - ping.receiver_positions[ref]) ** 2)) + h * h)
-        return float(ping.toa_s[ref]) - rho / self.config.sound_speed_mps
+        return float(ping.toa_s[ref]) - rho / self.channel.sound_speed_mps
 
     def _process(self, ping: Ping) -> _Outcome | None:
         m = len(ping.toa_s)
@@ -326,11 +331,11 @@ class TdoaCascade:
             self.stale += 1
             return None
         self.pings += 1
-        if impossible_pair(ping.receiver_positions, ping.toa_s, self.config.sound_speed_mps) is not None:
+        if impossible_pair(ping.receiver_positions, ping.toa_s, self.channel.sound_speed_mps) is not None:
             self.impossible += 1
         self._geometry = (ping.receiver_positions, ping.depth_m)
         cfg = self.config
-        h = ping.depth_m - cfg.receiver_depth_m
+        h = ping.depth_m - self.channel.receiver_depth_m
         out = _Outcome()
         lost = self.state is not None and self._lost()
         if self.state is None or lost:
@@ -355,7 +360,7 @@ class TdoaCascade:
             self.reinit += 1
             return out
         why = explain_failed_ping(ping, h, score, self.state, self._maneuver_dq, self._last_gating,
-                                  bool(self._suspects), cfg, self._rd, self._gates)
+                                  bool(self._suspects), cfg, self.channel, self._rd, self._gates)
         inliers, gated, verdict = why.inliers, why.gated, why.verdict
         if verdict == "undo":  # the last ping was the manoeuvre: the filters take that branch
             self.state = Stages.both(why.undo_state)
@@ -450,10 +455,10 @@ class TdoaCascade:
         if coincident_pair(s) is not None or collinear(s):
             return ()
         try:
-            found = solve_fix(s, toa, h, self.config.sound_speed_mps, self._rd.var_range_m2, self._rd.var_pos_m2)
+            found = solve_fix(s, toa, h, self.channel.sound_speed_mps, self._rd.var_range_m2, self._rd.var_pos_m2)
         except EstimationError:
             return ()
-        max_range = self.config.max_range_m
+        max_range = self.channel.max_range_m
         kept = []
         for f in found:
             rho = np.sqrt(np.sum((f.position - s) ** 2, axis=1) + h * h)
@@ -564,7 +569,7 @@ class TdoaCascade:
         x, P = now.x, 0.5 * (now.P + now.P.T)
         info["crlb_m"] = self._crlb(x[:2])
         s, depth = self._geometry if self._geometry is not None else (None, 0.0)
-        P[:2, :2] += self._consider(x[:2], s, depth - self.config.receiver_depth_m)
+        P[:2, :2] += self._consider(x[:2], s, depth - self.channel.receiver_depth_m)
         info["tentative"] = self._tentative
         valid = (not self._tentative and now.position_sigma_m <= self.config.max_position_sigma_m
                  and now.speed_mps <= self.config.max_speed_mps)
@@ -574,6 +579,6 @@ class TdoaCascade:
         if self._geometry is None:
             return math.nan
         s, depth = self._geometry
-        C = single_ping_covariance(position, s, depth - self.config.receiver_depth_m, self._rd.var_range_m2,
+        C = single_ping_covariance(position, s, depth - self.channel.receiver_depth_m, self._rd.var_range_m2,
                                    self._rd.var_pos_m2)
         return float(np.sqrt(np.trace(C)))

@@ -38,6 +38,7 @@ from scipy.stats import chi2 as _chi2
 
 from mpc_track.estimation.cascade.config import CascadeConfig
 from mpc_track.estimation.cascade.xkf import RangeDifferenceModel, Stages
+from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.grouping import Ping
 from mpc_track.estimation.core.state import CvState
 
@@ -116,7 +117,7 @@ def undo_last_gating(ping: Ping, h_m: float, last: GatingRecord, now: Stages, co
 
 def explain_failed_ping(ping: Ping, h_m: float, score: float, prior: Stages, maneuver_dq: np.ndarray,
                         last: GatingRecord | None, suspect_standing: bool, config: CascadeConfig,
-                        rd: RangeDifferenceModel, gates: ChiSquareGates) -> Explanation:
+                        channel: AssumedChannel, rd: RangeDifferenceModel, gates: ChiSquareGates) -> Explanation:
     """Explain a ping that fails the gate (``score`` = its normalised χ² > 1) against
     ``prior`` by the likeliest of the explanations in the module notes (multipath at j,
     manoeuvre of covariance ``maneuver_dq`` (4, 4), the ``last`` gating undone; dropping j
@@ -136,9 +137,9 @@ def explain_failed_ping(ping: Ping, h_m: float, score: float, prior: Stages, man
     if score <= 1.0:
         return Explanation(idx)
     gated: list[int] = []
-    lo, hi = (config.sound_speed_mps * d for d in config.multipath_delay_s)
-    log_mp = math.log(config.multipath_probability / (hi - lo)) if hi > lo else -math.inf
-    log_p_mp = math.log(config.multipath_probability)
+    lo, hi = (channel.sound_speed_mps * d for d in channel.multipath_delay_s)
+    log_mp = math.log(channel.multipath_probability / (hi - lo)) if hi > lo else -math.inf
+    log_p_mp = math.log(channel.multipath_probability)
     log_maneuver = math.log(config.maneuver_probability)
     undo = None if last is None else undo_last_gating(ping, h_m, last, prior, config, rd, gates)
     while score > 1.0:

@@ -28,9 +28,9 @@ __all__ = [
     "as_reference",
     "as_sound_speed",
     "as_toas",
-    "set_channel",
     "set_integer",
     "set_number",
+    "set_tag_id",
 ]
 
 # Receivers closer than this are "coincident": their TDOA carries no position information.
@@ -177,16 +177,9 @@ def set_integer(config, name: str, low: int) -> None:
     object.__setattr__(config, name, int(value))
 
 
-def set_channel(config) -> None:
-    """Check the channel fields every TDOA estimator's settings share — c (> 0), z_R, σ_t, σ_p
-    (not both 0), the grouping slack, the consider biases (all ≥ 0) and ``tag_id`` (None or an
-    integer ≥ 0) — and store the numbers as floats."""
-    set_number(config, "sound_speed_mps", 0, True)
-    for name in ("receiver_depth_m", "toa_sigma_s", "receiver_position_sigma_m", "timing_slack_s",
-                 "receiver_position_bias_sigma_m", "clock_offset_sigma_s"):
-        set_number(config, name, 0)
-    if config.toa_sigma_s == 0 and config.receiver_position_sigma_m == 0:
-        raise EstimationError("toa_sigma_s and receiver_position_sigma_m cannot both be 0")
+def set_tag_id(config) -> None:
+    """Check the field ``tag_id`` of an estimator's settings is None (the first tag heard) or an
+    integer ≥ 0 (not a bool); else raise :class:`~mpc_track.errors.EstimationError`."""
     tag = config.tag_id
     if tag is not None and (isinstance(tag, bool) or not isinstance(tag, (int, np.integer)) or tag < 0):
         raise EstimationError(f"tag_id must be None or an integer >= 0, got {tag!r}")

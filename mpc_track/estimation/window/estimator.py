@@ -45,7 +45,8 @@ from scipy.optimize import leastsq
 from scipy.stats import chi2
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation.core.checks import as_finite, coincident_pair, collinear, set_channel, set_integer, set_number
+from mpc_track.estimation.core.channel import AssumedChannel
+from mpc_track.estimation.core.checks import as_finite, coincident_pair, collinear, set_integer, set_number, set_tag_id
 from mpc_track.estimation.core.crlb import BiasConsider, single_ping_covariance
 from mpc_track.estimation.core.estimate import Estimate
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
@@ -55,7 +56,8 @@ from mpc_track.estimation.core.tdoa import solve_fix
 from mpc_track.estimation.window.levenberg import levenberg_marquardt
 from mpc_track.estimation.window.residuals import RIDGE, Posterior, ResidualEvaluator, pack_parameters
 
-__all__ = ["WindowConfig", "WindowEstimator", "huber", "late_mixture", "manoeuvre_mixture", "mixture_moments"]
+__all__ = ["WindowConfig", "WindowEstimator", "huber", "late_epsilon", "late_mixture", "manoeuvre_mixture",
+           "mixture_moments", "range_sigma_m"]
 MOTION_LOSSES = ("mixture", "huber")
 
 COUNTERS = ("pings", "skipped", "stale", "merged", "other_tags", "late", "reinit", "cold_solves",
@@ -66,10 +68,10 @@ _LOWER = np.tri(4)  # the lower triangle of a (4, 4) factor
 _XTOL = _FTOL = 1e-4  # the solvers' tolerances on the scaled step and on the relative reduction of the cost
 # ε of the tolerant start: arrivals up to 6 σ late count as direct (exp(−6²/2))
 _TOLERANT_EPSILON = math.exp(-18.0)
-_PRIOR_ARRIVALS = 30.0  # weight of the configured multipath probability, in arrivals (_adapted_epsilon)
+_PRIOR_ARRIVALS = 30.0  # weight of the assumed multipath probability, in arrivals (_adapted_epsilon)
 _MAX_MULTIPATH = 0.3  # the largest multipath probability the estimator adapts to
 # the late delays' Pareto prior, in late arrivals (_late_width_s): with 1, the width before
-# any late arrival is the configured multipath_max_delay_s, and a late arrival's delay weighs
+# any late arrival is the channel's longest multipath delay, and a late arrival's delay weighs
 # as much as the whole prior
 _DELAY_PRIOR_WEIGHT = 1.0
 # two pings' first arrivals are spaced as their emissions to within this (their receivers'
@@ -91,13 +93,12 @@ _COMPETING_EXCESS = 16.0
 
 @dataclass(frozen=True)
 class WindowConfig:
-    """Settings of :class:`WindowEstimator` (validated on construction).
+    """Settings of :class:`WindowEstimator` (validated on construction); the channel it assumes
+    (c, the noise levels, the multipath prior, the longest delay, the range gate, the grouping
+    slack, the consider biases) is its :class:`~mpc_track.estimation.core.channel.AssumedChannel`.
 
     Parameters
     ----------
-    sound_speed_mps, receiver_depth_m, toa_sigma_s, receiver_position_sigma_m : float
-        The channel as :class:`~mpc_track.estimation.cascade.config.CascadeConfig` takes it: c (m/s),
-        z_R (m), σ_t (s), σ_p per axis (m).
     window_pings : int
         K, pings kept in the window, ≥ 3. Ten pings (≈ 80 s) see a late arrival from five pings
         on either side of it once it is in the middle of the window, and bridge a receiver's
@@ -125,11 +126,6 @@ class WindowConfig:
         p_m, prior probability that a step is a manoeuvre, in (0, 1). 0.02 (one step in 50):
         the paper's path stops or turns every minute or two; 0.1 made a late arrival in a
         two-receiver ping too cheap to read as a turn (benchmarks/robustness.py).
-    multipath_probability : float
-        p, prior probability that an arrival is late, in (0, 1).
-    multipath_max_delay_s : float
-        Longest multipath delay, s, > 0: the width of the late component until the run
-        shows its own delays (docs/window-estimator.md, "Late delays").
     initial_position_sigma_m, initial_velocity_sigma_mps : float
         The broad prior of the first state (and of a cold solve) around the fix: m, m/s.
         0.5 m/s per component: a fish cruises at 0.3–0.8 m/s; with 1 m/s a late arrival in
@@ -149,8 +145,6 @@ class WindowConfig:
         lock came 26 m off at σ 13 m waited two pings and locked 1.6 m off.
     max_late_fraction : float
         Largest fraction of flagged arrivals in the window of a valid estimate, in (0, 1].
-    max_range_m : float
-        Largest plausible slant range from a receiver to a fix, m (a farther root is not used).
     restart_probability : float
         χ²(4) quantile of the restart test, in (0, 1).
     max_evaluations : int
@@ -178,12 +172,8 @@ class WindowConfig:
         solved from other starts (docs/window-estimator.md), a turn being tried at each of those pings
         with a fix, ≥ 1 (default 8: all but the two oldest pings of the default window, the
         setting its numbers were measured with).
-    timing_slack_s : float
-        Added to the receivers' spread over c to group a ping's arrivals, s.
     tag_id : int or None
         Tag to track; None tracks the first tag heard.
-    receiver_position_bias_sigma_m, clock_offset_sigma_s : float
-        σ of the unaveraged biases added as a consider covariance, m and s, ≥ 0.
     burst_interval_s : float or None
         The tag's nominal interval between pings, s, > 0, for a tag with a *stable* burst
         interval (the pings leave every T seconds, as the simulator's tag does): the emission
@@ -195,10 +185,6 @@ class WindowConfig:
         exactly: it only counts the whole intervals between two pings.
     """
 
-    sound_speed_mps: float = 1500.0
-    receiver_depth_m: float = 0.5
-    toa_sigma_s: float = 1e-3
-    receiver_position_sigma_m: float = 1.0
     window_pings: int = 10
     min_pings: int = 4
     process_noise_psd: float = 0.002
@@ -206,8 +192,6 @@ class WindowConfig:
     maneuver_huber: float = 2.0
     maneuver_psd: float = 0.05
     maneuver_probability: float = 0.02
-    multipath_probability: float = 0.05
-    multipath_max_delay_s: float = 0.08
     initial_position_sigma_m: float = 50.0
     initial_velocity_sigma_mps: float = 0.5
     max_speed_mps: float = 2.0
@@ -215,7 +199,6 @@ class WindowConfig:
     max_position_sigma_m: float = 50.0
     confirm_sigma_m: float = 10.0
     max_late_fraction: float = 0.5
-    max_range_m: float = 1500.0
     restart_probability: float = 0.9999
     max_evaluations: int = 30
     variance_factor: bool = True
@@ -223,23 +206,19 @@ class WindowConfig:
     hypothesis_cost_margin: float = 36.0
     hypothesis_separation_m: float = 3.0
     recheck_pings: int = 8
-    timing_slack_s: float = 0.06
     tag_id: int | None = None
-    receiver_position_bias_sigma_m: float = 0.0
-    clock_offset_sigma_s: float = 0.0
     burst_interval_s: float | None = None
     burst_sigma_s: float = 1e-4
 
     def __post_init__(self):
-        set_channel(self)
-        for name in ("process_noise_psd", "maneuver_huber", "maneuver_psd", "multipath_max_delay_s",
-                     "initial_position_sigma_m", "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps",
-                     "max_position_sigma_m", "confirm_sigma_m", "max_range_m", "hypothesis_cost_margin",
-                     "hypothesis_separation_m", "burst_sigma_s"):
+        set_tag_id(self)
+        for name in ("process_noise_psd", "maneuver_huber", "maneuver_psd", "initial_position_sigma_m",
+                     "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps", "max_position_sigma_m",
+                     "confirm_sigma_m", "hypothesis_cost_margin", "hypothesis_separation_m", "burst_sigma_s"):
             set_number(self, name, 0, True)
         if self.burst_interval_s is not None:
             set_number(self, "burst_interval_s", 0, True)
-        for name in ("multipath_probability", "restart_probability", "maneuver_probability"):
+        for name in ("restart_probability", "maneuver_probability"):
             set_number(self, name, 0, True, 1, True)
         set_number(self, "max_late_fraction", 0, True, 1)
         for name, low in (("window_pings", 3), ("min_pings", 2), ("max_evaluations", 5), ("recheck_pings", 1),
@@ -255,17 +234,18 @@ class WindowConfig:
         if self.min_pings > self.window_pings:
             raise EstimationError(f"min_pings ({self.min_pings}) must not exceed window_pings ({self.window_pings})")
 
-    @property
-    def range_sigma_m(self) -> float:
-        """σ of one arrival as a range, √((c σ_t)² + σ_p²), m."""
-        return math.hypot(self.sound_speed_mps * self.toa_sigma_s, self.receiver_position_sigma_m)
 
-    @property
-    def late_epsilon(self) -> float:
-        """ε of the late-only mixture (docs/window-estimator.md): p √(2π) / ((1 − p) w)."""
-        p = self.multipath_probability
-        width = self.sound_speed_mps * self.multipath_max_delay_s / self.range_sigma_m
-        return p * math.sqrt(2.0 * math.pi) / ((1.0 - p) * width)
+def range_sigma_m(channel: AssumedChannel) -> float:
+    """σ of one arrival as a range, √((c σ_t)² + σ_p²), m, in the assumed ``channel``."""
+    return math.hypot(channel.sound_speed_mps * channel.toa_sigma_s, channel.receiver_position_sigma_m)
+
+
+def late_epsilon(channel: AssumedChannel) -> float:
+    """ε of the late-only mixture (docs/window-estimator.md) in the assumed ``channel``:
+    p √(2π) / ((1 − p) w), w = c W / σ with W the high end of its multipath delays."""
+    p = channel.multipath_probability
+    width = channel.sound_speed_mps * channel.multipath_delay_s[1] / range_sigma_m(channel)
+    return p * math.sqrt(2.0 * math.pi) / ((1.0 - p) * width)
 
 
 # --- the robust transforms: ψ with ψ² = ρ, and ψ' -------------------------------------------
@@ -398,21 +378,21 @@ class _Kept:
         return self.block
 
 
-def _kept(ping: Ping, config: WindowConfig) -> _Kept:
+def _kept(ping: Ping, channel: AssumedChannel) -> _Kept:
     first = float(ping.toa_s.min())
-    return _Kept(first, ping.receiver_positions, config.sound_speed_mps * (ping.toa_s - first), ping.receiver_ids,
-                 ping.depth_m - config.receiver_depth_m, ping)
+    return _Kept(first, ping.receiver_positions, channel.sound_speed_mps * (ping.toa_s - first), ping.receiver_ids,
+                 ping.depth_m - channel.receiver_depth_m, ping)
 
 
-def _merge(old: _Kept, ping: Ping, config: WindowConfig) -> bool:
+def _merge(old: _Kept, ping: Ping, channel: AssumedChannel) -> bool:
     """Add to ``old`` the arrivals of ``ping`` from receivers it lacks; whether any were added."""
     new = ~np.isin(ping.receiver_ids, old.receiver_ids)
     if not np.any(new):
         return False
-    toa = np.concatenate([old.first_toa_s + old.ranges_m / config.sound_speed_mps, ping.toa_s[new]])
+    toa = np.concatenate([old.first_toa_s + old.ranges_m / channel.sound_speed_mps, ping.toa_s[new]])
     merged = Ping(np.vstack([old.receivers, ping.receiver_positions[new]]), toa,
                   np.concatenate([old.receiver_ids, ping.receiver_ids[new]]), ping.tag_id, old.ping.depth_m)
-    fresh = _kept(merged, config)
+    fresh = _kept(merged, channel)
     old.first_toa_s, old.receivers, old.ranges_m = fresh.first_toa_s, fresh.receivers, fresh.ranges_m
     old.receiver_ids, old.ping, old.fixes, old.block = fresh.receiver_ids, merged, None, None
     return True
@@ -466,13 +446,13 @@ class _Problem:
     """
 
     def __init__(self, kept: list[_Kept], z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
-                 config: WindowConfig, robust: bool = True, epsilon: float | None = None,
+                 config: WindowConfig, channel: AssumedChannel, robust: bool = True, epsilon: float | None = None,
                  period_s: float | None = None):
         self.config = config
         self.robust = robust
         self.K = K = len(kept)
         self.n = _STATE * K
-        c = config.sound_speed_mps
+        c = channel.sound_speed_mps
         counts = [len(k.ranges_m) for k in kept]
         R = max(counts)
         # the function's arrivals are padded to R per ping; `slots` picks ours out of its rows
@@ -487,7 +467,7 @@ class _Problem:
         self.slots = slot = np.flatnonzero(arrivals[1])  # (n_a,) the kept arrivals' padded slots
         self.ping_of = slot // R  # (n_a,)
         self.n_a = n_a = len(slot)
-        self.epsilon = config.late_epsilon if epsilon is None else epsilon
+        self.epsilon = late_epsilon(channel) if epsilon is None else epsilon
         tau = np.array([k.first_toa_s for k in kept])
         self.t_s = t = tau + z0[4::_STATE] / c
         self.prior_mean, self.prior_root = prior_mean, prior_root
@@ -504,7 +484,7 @@ class _Problem:
         base = R * K + 4 * (K - 1) + K  # the function's first interval row
         rows = np.concatenate([slot, np.arange(R * K, base), base + intervals, base + max(K - 2, 0) + np.arange(4)])
         # in the order of the residual function's scalars (window_residuals._SCALARS)
-        scalars = np.array([1.0 / config.range_sigma_m, self.epsilon, float(robust),
+        scalars = np.array([1.0 / range_sigma_m(channel), self.epsilon, float(robust),
                             config.maneuver_psd / config.process_noise_psd, config.maneuver_probability,
                             config.maneuver_huber, config.max_speed_mps, config.speed_limit_sigma_mps,
                             config.process_noise_psd, c, config.burst_sigma_s])
@@ -686,7 +666,10 @@ class WindowEstimator:
 
     Parameters
     ----------
-    config : WindowConfig
+    config : WindowConfig or None
+        The estimator's own settings (None: the defaults).
+    channel : AssumedChannel or None
+        What it assumes about the water (None: the defaults).
 
     Attributes
     ----------
@@ -716,11 +699,15 @@ class WindowEstimator:
         Pings at which an alternative hypothesis became the chosen solution.
     """
 
-    def __init__(self, config: WindowConfig | None = None):
+    def __init__(self, config: WindowConfig | None = None, channel: AssumedChannel | None = None):
         config = WindowConfig() if config is None else config
+        channel = AssumedChannel() if channel is None else channel
         if not isinstance(config, WindowConfig):
             raise EstimationError(f"config must be a WindowConfig, got {type(config).__name__}")
-        self.config = config
+        if not isinstance(channel, AssumedChannel):
+            raise EstimationError(f"channel must be an AssumedChannel, got {type(channel).__name__}")
+        self.config, self.channel = config, channel
+        self._range_sigma_m = range_sigma_m(channel)
         self._tag = config.tag_id
         self._kept: list[_Kept] = []
         self._solution: _Solution | None = None
@@ -729,13 +716,13 @@ class WindowEstimator:
         self._confirmed = False  # a valid estimate since the start
         self._candidate: tuple[float, np.ndarray, np.ndarray] | None = None  # (_confirm)
         self._arrivals_left = 0  # arrivals of the pings that left the window
-        self._epsilon = config.late_epsilon  # ε at the multipath probability seen (_adapted_epsilon)
+        self._epsilon = late_epsilon(channel)  # ε at the multipath probability seen (_adapted_epsilon)
         self._longest_late_s = 0.0  # the longest delay of the arrivals flagged late that left the window
         self._prior_mean = np.zeros(4)
         self._prior_root = np.zeros((4, 4))
         self._geometry: tuple[np.ndarray, float] | None = None
-        self._consider = BiasConsider(config.receiver_position_bias_sigma_m, config.clock_offset_sigma_s,
-                                      config.sound_speed_mps)
+        self._consider = BiasConsider(channel.receiver_position_bias_sigma_m, channel.clock_offset_sigma_s,
+                                      channel.sound_speed_mps)
         self._t_last_call = -math.inf
         for name in COUNTERS:
             setattr(self, name, 0)
@@ -778,8 +765,9 @@ class WindowEstimator:
         t = as_finite(t_s, "t_s (s)")
         if t < self._t_last_call:
             raise EstimationError(f"t_s went backwards: {t} after {self._t_last_call}")
-        cfg = self.config
-        pings, self._tag, count, other = pings_of_tag(detections, self._tag, cfg.sound_speed_mps, cfg.timing_slack_s)
+        channel = self.channel
+        pings, self._tag, count, other = pings_of_tag(detections, self._tag, channel.sound_speed_mps,
+                                                      channel.timing_slack_s)
         self.other_tags += other
         new: list[_Kept] = []
         reinitialised = False
@@ -801,7 +789,7 @@ class WindowEstimator:
         if len(ping.toa_s) < self._fewest_arrivals():
             self.skipped += 1
             return None
-        kept = _kept(ping, cfg)
+        kept = _kept(ping, self.channel)
         if self._solution is None:
             return self._start(kept)
         z = self._solution.z
@@ -809,7 +797,7 @@ class WindowEstimator:
         e_new, t_new = self._new_emission(kept, times, self._predict_position(times, z, kept.first_toa_s))
         near = np.flatnonzero(np.abs(times - t_new) < _MERGE_S)
         if near.size:  # the rest of a ping already kept (its arrivals split over two calls)
-            if _merge(self._kept[near[0]], ping, cfg):
+            if _merge(self._kept[near[0]], ping, self.channel):
                 self.merged += 1
                 return self._kept[near[0]]
             self.stale += 1
@@ -863,7 +851,7 @@ class WindowEstimator:
         leaving = int(np.searchsorted(problem.ping_of, 1))  # ping 0's arrivals: the first rows
         late = problem.flagged(sol.z)[:leaving]
         if np.any(late):
-            delays_s = problem.a[:leaving][late] * self.config.range_sigma_m / self.config.sound_speed_mps
+            delays_s = problem.a[:leaving][late] * self._range_sigma_m / self.channel.sound_speed_mps
             self._longest_late_s = max(self._longest_late_s, float(delays_s.max()))
         self.late += int(np.count_nonzero(late))
         self._arrivals_left += leaving
@@ -874,23 +862,24 @@ class WindowEstimator:
     def _adapted_epsilon(self) -> float:
         """ε of the late-only mixture at the multipath probability and delays the run has
         shown: p the posterior mean under a Beta prior worth ``_PRIOR_ARRIVALS`` arrivals at
-        ``multipath_probability``, given the arrivals flagged late of those that left the
-        window — never below the configured p (the clean path is unchanged) nor above
+        the channel's ``multipath_probability``, given the arrivals flagged late of those that
+        left the window — never below the assumed p (the clean path is unchanged) nor above
         ``_MAX_MULTIPATH``; the late component's width :meth:`_late_width_s`."""
-        cfg = self.config
-        p0 = cfg.multipath_probability
+        channel = self.channel
+        p0 = channel.multipath_probability
         p = (self.late + p0 * _PRIOR_ARRIVALS) / (self._arrivals_left + _PRIOR_ARRIVALS)
         p = min(max(p, p0), _MAX_MULTIPATH)
-        return cfg.late_epsilon * (p / (1.0 - p)) / (p0 / (1.0 - p0)) * cfg.multipath_max_delay_s / self._late_width_s()
+        return (late_epsilon(channel) * (p / (1.0 - p)) / (p0 / (1.0 - p0)) * channel.multipath_delay_s[1]
+                / self._late_width_s())
 
     def _late_width_s(self) -> float:
         """The width W of the late component, s, learned from the delays flagged late (module
         notes, "Late delays"): the posterior predictive of a uniform [0, W] under a Pareto
         prior (scale W_m, shape k = ``_DELAY_PRIOR_WEIGHT``) given n late delays, the
         longest d: 1/W_eff = (k + n) / ((k + n + 1) max(W_m, d)), W_m set so that W_eff
-        is ``multipath_max_delay_s`` before any."""
+        is the channel's longest delay (``multipath_delay_s``' high end) before any."""
         k, n = _DELAY_PRIOR_WEIGHT, self.late
-        scale_s = self.config.multipath_max_delay_s * k / (k + 1.0)
+        scale_s = self.channel.multipath_delay_s[1] * k / (k + 1.0)
         return max(scale_s, self._longest_late_s) * (k + n + 1.0) / (k + n)
 
     def _carry(self, kept: _Kept, slot: int, t_new: float, drop: bool) -> None:
@@ -928,7 +917,7 @@ class WindowEstimator:
         (:meth:`_tied_emission`), else from its earliest receiver's range (:meth:`_emission`)."""
         e, t = self._emission(kept, position)
         tied = self._tied_emission(times, t)
-        return (e, t) if tied is None else (self.config.sound_speed_mps * (tied - kept.first_toa_s), tied)
+        return (e, t) if tied is None else (self.channel.sound_speed_mps * (tied - kept.first_toa_s), tied)
 
     def _tied_emission(self, times: np.ndarray, t_new: float) -> float | None:
         """With a stable burst interval, the emission time of a ping newer than the window
@@ -951,7 +940,7 @@ class WindowEstimator:
 
     def _times(self, z: np.ndarray) -> np.ndarray:
         """(K,) emission times of the kept pings, s, from the e_k of ``z``."""
-        c = self.config.sound_speed_mps
+        c = self.channel.sound_speed_mps
         return np.array([k.emission_s(z[_STATE * i + 4], c) for i, k in enumerate(self._kept)])
 
     def _emission(self, kept: _Kept, position: np.ndarray) -> tuple[float, float]:
@@ -959,7 +948,7 @@ class WindowEstimator:
         first = int(kept.ranges_m.argmin())
         rho = math.hypot(*(position - kept.receivers[first]), kept.h_m)
         e = kept.ranges_m[first] - rho
-        return e, kept.emission_s(e, self.config.sound_speed_mps)
+        return e, kept.emission_s(e, self.channel.sound_speed_mps)
 
     def _predict_position(self, times: np.ndarray, z: np.ndarray, t_s: float) -> np.ndarray:
         Z = z.reshape(-1, _STATE)
@@ -978,16 +967,16 @@ class WindowEstimator:
             kept.fixes = ()
             s = kept.receivers
             if len(s) >= 3 and coincident_pair(s) is None and not collinear(s):
-                cfg = self.config
-                toa = kept.first_toa_s + kept.ranges_m / cfg.sound_speed_mps
+                ch = self.channel
+                toa = kept.first_toa_s + kept.ranges_m / ch.sound_speed_mps
                 try:
-                    found = solve_fix(s, toa, kept.h_m, cfg.sound_speed_mps, (cfg.sound_speed_mps * cfg.toa_sigma_s)**2,
-                                      cfg.receiver_position_sigma_m**2)
+                    found = solve_fix(s, toa, kept.h_m, ch.sound_speed_mps, (ch.sound_speed_mps * ch.toa_sigma_s)**2,
+                                      ch.receiver_position_sigma_m**2)
                 except EstimationError:
                     found = ()
                 kept.fixes = tuple(f.position for f in found
                                    if np.all(np.sqrt(np.sum((f.position - s) ** 2, axis=1) + kept.h_m**2)
-                                             <= cfg.max_range_m))
+                                             <= ch.max_range_m))
                 self.no_fix += not kept.fixes
         if not kept.fixes:
             return None
@@ -1000,8 +989,8 @@ class WindowEstimator:
         """Solve the window from ``z0``: ``warm`` (z0 the last solution with the new ping) by the
         compiled Levenberg–Marquardt loop, else by MINPACK's, whose trust region suits starts
         far from the solution (:mod:`~mpc_track.estimation.window.levenberg`'s notes)."""
-        problem = _Problem(self._kept, z0, prior_mean, prior_root, config or self.config, robust, epsilon,
-                           self.config.burst_interval_s)
+        problem = _Problem(self._kept, z0, prior_mean, prior_root, config or self.config, self.channel, robust,
+                           epsilon, self.config.burst_interval_s)
         if warm:
             result = levenberg_marquardt(problem.step, z0, self.config.max_evaluations, xtol=_XTOL, ftol=_FTOL,
                                          cost=problem.cost)
@@ -1130,7 +1119,7 @@ class WindowEstimator:
         cfg = self.config
         Z = z.reshape(-1, _STATE)
         K = len(self._kept)
-        times = np.array([k.emission_s(Z[i, 4], cfg.sound_speed_mps) for i, k in enumerate(self._kept)])
+        times = np.array([k.emission_s(Z[i, 4], self.channel.sound_speed_mps) for i, k in enumerate(self._kept)])
         starts = []
         for j in range(max(1, K - cfg.recheck_pings), K):
             if self._fix(self._kept[j]) is None:
@@ -1209,7 +1198,7 @@ class WindowEstimator:
         cfg = self.config
         if cfg.burst_interval_s is None:
             return []
-        c, T = cfg.sound_speed_mps, cfg.burst_interval_s
+        c, T = self.channel.sound_speed_mps, cfg.burst_interval_s
         starts = []
         for ref in self._kept:
             if self._fix(ref) is None:
@@ -1260,12 +1249,11 @@ class WindowEstimator:
     def _line_costs(self, x: np.ndarray) -> np.ndarray:
         """(L,) the late-only arrival cost of the window's pings at the positions ``x`` (L, K, 2)
         of L candidate tracks, each ping's e_k the best of its arrivals taken as direct."""
-        cfg = self.config
         total = np.zeros(len(x))
         for i, k in enumerate(self._kept):
             d = x[:, i, None, :] - k.receivers[None]  # (L, m, 2)
             lag = k.ranges_m - np.sqrt(np.sum(d * d, axis=2) + k.h_m**2)  # (L, m): e_k + the lateness
-            a = (lag[:, None, :] - lag[:, :, None]) / cfg.range_sigma_m  # (L, reference, m)
+            a = (lag[:, None, :] - lag[:, :, None]) / self._range_sigma_m  # (L, reference, m)
             psi, _ = late_mixture(a, self._epsilon)
             total += np.min(np.sum(psi * psi, axis=2), axis=1)
         return total
@@ -1334,8 +1322,9 @@ class WindowEstimator:
         P = 0.5 * (P + P.T)
         if self._geometry is not None:
             s, h = self._geometry
+            ch = self.channel
             info["crlb_m"] = float(np.sqrt(np.trace(single_ping_covariance(
-                x[:2], s, h, (cfg.sound_speed_mps * cfg.toa_sigma_s) ** 2, cfg.receiver_position_sigma_m**2))))
+                x[:2], s, h, (ch.sound_speed_mps * ch.toa_sigma_s) ** 2, ch.receiver_position_sigma_m**2))))
             P[:2, :2] += self._consider(x[:2], s, h)
         tentative = len(self._kept) < cfg.min_pings
         info["tentative"] = tentative
