@@ -34,8 +34,9 @@ class AssumedChannel:
         σ_p cannot both be 0.
     multipath_probability : float
         Prior probability that an arrival is late (multipath), in (0, 1). 0.05, the window
-        estimator's tuning (it adapts the probability to the run from there; the cascade was
-        tuned at 0.02).
+        estimator's tuning (it adapts the probability to the run from there). The cascade was
+        tuned at 0.02; at 0.05 its median RMSE in benchmarks/robustness.py is up to 5 % higher
+        with multipath or an erratic fish, its seeds above 25 m the same (docs/estimation.md).
     multipath_delay_s : (float, float)
         Range (low, high) of a late arrival's lateness, s, 0 ≤ low < high; wider than the
         simulator's 10–50 ms to allow for the noise of its estimate. The cascade's gate
