@@ -44,10 +44,11 @@ async def measure(boats: int, duration_s: float, speedup: float, position_rate_h
     gcs, tbr = free_udp_port(), free_udp_port()
     settings = MissionSettings(boats=boats, duration_s=duration_s, speedup=speedup, target="paper-path", out=str(out))
     fleet = start_fleet(settings, gcs, tbr, out / "truth.jsonl")
-    config = load_service_config(None, boats=list(range(1, boats + 1)), mavlink=[f"udpin:127.0.0.1:{gcs}"],
-                                 tbr=f"udpin:127.0.0.1:{tbr}", arm=True, out=str(out), startup_timeout_s=60.0,
-                                 formation="polygon" if boats <= 12 else "sunflower",
-                                 position_rate_hz=position_rate_hz, solver=solver)
+    config = load_service_config(None, {"boats": list(range(1, boats + 1)), "mavlink": [f"udpin:127.0.0.1:{gcs}"],
+                                        "tbr": f"udpin:127.0.0.1:{tbr}", "arm": True, "out": str(out),
+                                        "startup_timeout_s": 60.0, "position_rate_hz": position_rate_hz,
+                                        "tracker.formation.kind": "polygon" if boats <= 12 else "sunflower",
+                                        "tracker.planner.solver": solver})
     service = TrackingService(config, status=None)
     started = time.perf_counter()
     try:

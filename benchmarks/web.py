@@ -48,9 +48,10 @@ async def measure(case: str, duration_s: float, out: Path) -> dict:
     gcs, tbr = free_udp_port(), free_udp_port()
     settings = MissionSettings(boats=BOATS, duration_s=duration_s, speedup=1.0, target="paper-path", out=str(out))
     fleet = start_fleet(settings, gcs, tbr, out / "truth.jsonl")
-    config = load_service_config(None, boats=list(range(1, BOATS + 1)), mavlink=[f"udpin:127.0.0.1:{gcs}"],
-                                 tbr=f"udpin:127.0.0.1:{tbr}", arm=True, out=str(out), startup_timeout_s=60.0,
-                                 formation="sunflower", position_rate_hz=10.0)
+    config = load_service_config(None, {"boats": list(range(1, BOATS + 1)), "mavlink": [f"udpin:127.0.0.1:{gcs}"],
+                                        "tbr": f"udpin:127.0.0.1:{tbr}", "arm": True, "out": str(out),
+                                        "startup_timeout_s": 60.0, "position_rate_hz": 10.0,
+                                        "tracker.formation.kind": "sunflower"})
     service = TrackingService(config, status=None)
     page: asyncio.subprocess.Process | None = None
     page_seconds = max(5.0, duration_s - 8.0)

@@ -121,6 +121,11 @@ class TrackerConfig:
                            ("window", WindowConfig), ("channel", AssumedChannel), ("mpc", MpcConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise ConfigError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
+        for name in ("alpha", "energy_weight"):
+            value = getattr(self.planner, name)
+            if isinstance(value, tuple) and len(value) != self.formation.n:
+                raise ConfigError(f"planner.{name} has {len(value)} values for a formation of {self.formation.n} "
+                                  "agents: give one, or one per agent")
         if self.planner.tau_s != self.guidance.tau_s:
             raise ConfigError(f"the planner's tau_s ({self.planner.tau_s} s) and the guidance's "
                               f"({self.guidance.tau_s} s) must agree: both are the sample period")

@@ -33,8 +33,10 @@ def main(args) -> int:
     from mpc_track.services.service.tracking import TrackingService
 
     sysids = None if args.sysids is None else integers(args.sysids, "--sysids")
-    config = load_service_config(args.config, mavlink=args.mavlink, boats=sysids, tbr=args.tbr,
-                                 radius_m=args.radius, solver=args.solver, arm=args.arm, out=args.out)
+    config = load_service_config(args.config, {"mavlink": args.mavlink, "boats": sysids, "tbr": args.tbr,
+                                               "tracker.formation.radius_m": args.radius,
+                                               "tracker.planner.solver": args.solver, "arm": args.arm,
+                                               "out": args.out})
     http = http_settings(args)
 
     async def serve() -> None:

@@ -29,6 +29,7 @@ __all__ = ["FLEETS", "MissionSettings", "free_udp_port", "run_mission", "start_f
 FLEETS = ("sim", "ardupilot")
 
 _FLEET_START_TIMEOUT_S = 30.0
+_TAG_INTERVAL_S = 8.0  # the simulated fleet's tag pings every 8 s exactly (τ: a sample per ping)
 
 
 @dataclass(frozen=True)
@@ -105,12 +106,13 @@ def stop_fleet(fleet: subprocess.Popen) -> None:
 def mission_service_config(settings: MissionSettings, gcs_port: int, tbr_port: int, **overrides) -> ServiceConfig:
     """The service's configuration for a simulated mission (it may arm the boats); ``overrides``
     replace keys (another fleet's ``mavlink`` connections, its ``origin``…)."""
-    keys = dict(boats=list(range(1, settings.boats + 1)), mavlink=[f"udpin:127.0.0.1:{gcs_port}"],
-                tbr=f"udpin:127.0.0.1:{tbr_port}", radius_m=settings.radius_m, solver=settings.solver,
-                guidance=settings.guidance, planner=settings.planner, arm=True, out=settings.out,
-                tag_interval="stable",  # the simulated tag pings every 8 s
-                startup_timeout_s=_FLEET_START_TIMEOUT_S)
-    return load_service_config(None, **{**keys, **overrides})
+    keys = {"boats": list(range(1, settings.boats + 1)), "mavlink": [f"udpin:127.0.0.1:{gcs_port}"],
+            "tbr": f"udpin:127.0.0.1:{tbr_port}", "arm": True, "out": settings.out,
+            "startup_timeout_s": _FLEET_START_TIMEOUT_S,
+            "tracker.formation.radius_m": settings.radius_m, "tracker.planner.solver": settings.solver,
+            "tracker.guidance.kind": settings.guidance, "tracker.planner_kind": settings.planner,
+            "tracker.window.burst_interval_s": _TAG_INTERVAL_S}
+    return load_service_config(None, {**keys, **overrides})
 
 
 async def run_mission(settings: MissionSettings, status=print, http=None) -> dict:

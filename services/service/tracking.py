@@ -93,7 +93,7 @@ class TrackingService:
         if not isinstance(config, ServiceConfig):
             raise MpcTrackError(f"config must be a ServiceConfig, got {type(config).__name__}")
         self.config = config
-        self.tracker_config = config.tracker_config()
+        self.tracker_config = config.tracker
         self.tracker = build_tracker(self.tracker_config)
         self._slow_estimator = ESTIMATORS[self.tracker_config.estimator].blocks_loop
         self.sampler: Sampler | None = None
@@ -166,7 +166,7 @@ class TrackingService:
         """The boats up (:func:`start_up`), then the mission epoch, the sampler and the feed."""
         await start_up(self.link, self.config, self._say, self._commanded)
         self.epoch_unix_s = int(math.floor(self.link.fleet_time_s))
-        self.sampler = Sampler(self.config.tau_s, self.tracker_config.grouping, start_s=self.now_s())
+        self.sampler = Sampler(self.tracker_config.tau_s, self.tracker_config.grouping, start_s=self.now_s())
         self.feed = TbrFeed(registry=ReceiverRegistry(
             self._receiver_index, self.link.origin, boat_position=self._boat_position, epoch_unix_s=self.epoch_unix_s))
 

@@ -79,10 +79,11 @@ class LiveSource:
         return None if facts is None else {"tracker": self.service.tracker_config.to_dict(), "run": facts}
 
     def hello(self) -> dict:
-        config = self.service.config
+        formation = self.service.tracker_config.formation
+        ring = bool(np.allclose(formation.centre_distances, formation.radius_m))  # a polygon around the target
         return {"mode": "live", "header": self._header(), "samples": list(self._samples), "events": self._events,
                 "truth": self._truth, "battery_capacity_wh": DUCKLING.battery_energy_wh,
-                "radius_m": config.radius_m if config.formation == "polygon" else None}
+                "radius_m": formation.radius_m if ring else None}
 
     async def control(self, action: str, sysid: int | None, value: float | None) -> str:
         return await self.service.control(action, sysid, value)

@@ -18,16 +18,17 @@ FORMATION_NUMBERS = ("final_edge_error_max_m", "final_centroid_error_m", "min_se
 
 
 @pytest.mark.parametrize("n, service, expected", [
-    (4, {"radius_m": 50.0}, Formation.regular_polygon(4, 50.0)),
-    (6, {"radius_m": 40.0}, Formation.regular_polygon(6, 40.0)),
-    (6, {"formation": "sunflower", "spacing_m": 20.0}, Formation.sunflower(6, 20.0)),
+    (4, {"tracker.formation.radius_m": 50.0}, Formation.regular_polygon(4, 50.0)),
+    (6, {"tracker.formation.radius_m": 40.0}, Formation.regular_polygon(6, 40.0)),
+    (6, {"tracker.formation.kind": "sunflower", "tracker.formation.spacing_m": 20.0}, Formation.sunflower(6, 20.0)),
 ])
 async def test_run_and_report_score_the_formation_that_was_flown(tmp_path, n, service, expected):
     boats = list(range(1, n + 1))
     async with fleet_and_service(tmp_path, fleet={"boats": n}, service={"boats": boats, **service}) as (_, svc):
         session = await asyncio.wait_for(svc.run(duration_s=60.0), 60.0)
     run_log, truth_log = tmp_path / "run.jsonl", tmp_path / "truth.jsonl"
-    settings = MissionSettings(boats=n, duration_s=60.0, radius_m=service.get("radius_m", 50.0), out=str(tmp_path))
+    settings = MissionSettings(boats=n, duration_s=60.0, radius_m=service.get("tracker.formation.radius_m", 50.0),
+                               out=str(tmp_path))
     by_run = write_mission_summary(settings, run_log, truth_log, session.as_dict())["formation"]
     by_report = report_run_directory(tmp_path)["formation"]
     for name in FORMATION_NUMBERS:

@@ -37,9 +37,9 @@ async def fleet_and_service(tmp_path: Path, fleet: dict | None = None, service: 
     sim = Fleet(fleet_config)
     stop_fleet = asyncio.Event()
     fleet_task = asyncio.create_task(sim.run(stop_fleet))
-    config = load_service_config(None, **{"boats": [1, 2, 3], "mavlink": [f"udpin:127.0.0.1:{gcs_port}"],
-                                          "tbr": f"udpin:127.0.0.1:{tbr_port}", "arm": True, "out": str(tmp_path),
-                                          "startup_timeout_s": 20.0, **(service or {})})
+    config = load_service_config(None, {"boats": [1, 2, 3], "mavlink": [f"udpin:127.0.0.1:{gcs_port}"],
+                                        "tbr": f"udpin:127.0.0.1:{tbr_port}", "arm": True, "out": str(tmp_path),
+                                        "startup_timeout_s": 20.0, **(service or {})})
     lines: list[str] = []
     tracking = TrackingService(config, status=lines.append)
     tracking.status_lines = lines
@@ -59,7 +59,7 @@ def first_time(records, predicate) -> float | None:
 
 
 async def test_before_the_boats_are_up_an_unknown_action_is_refused_as_unknown(tmp_path):
-    config = load_service_config(None, boats=[1, 2, 3], mavlink=["udpin:127.0.0.1:14550"], out=str(tmp_path))
+    config = load_service_config(None, {"boats": [1, 2, 3], "mavlink": ["udpin:127.0.0.1:14550"], "out": str(tmp_path)})
     service = TrackingService(config, status=None)
     with pytest.raises(OperatorError, match="unknown action 'fly'"):
         await service.control("fly")

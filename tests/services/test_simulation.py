@@ -171,8 +171,9 @@ def test_cli_cruise_correction_reaches_the_run_log_and_the_service_config(tmp_pa
     guidance = TrackerConfig.from_dict(read_run_log(tmp_path / "run.jsonl")[0]["tracker"]).guidance
     assert (guidance.kind, guidance.correction_time_s, guidance.integral_time_s) == ("cruise", 24.0, 60.0)
     toml = tmp_path / "service.toml"
-    toml.write_text('boats = [1, 2, 3]\nguidance = "cruise"\ncorrection_time_s = 24\nintegral_time_s = 60\n')
-    guidance = load_service_config(toml).tracker_config().guidance
+    toml.write_text('boats = [1, 2, 3]\n[tracker.guidance]\nkind = "cruise"\ncorrection_time_s = 24\n'
+                    'integral_time_s = 60\n')
+    guidance = load_service_config(toml).tracker.guidance
     assert (guidance.correction_time_s, guidance.integral_time_s) == (24.0, 60.0)
 
 
@@ -180,12 +181,12 @@ def test_the_tag_interval_reaches_the_window_estimator_and_is_validated(tmp_path
     from mpc_track.services.service.config import load_service_config
 
     toml = tmp_path / "service.toml"
-    toml.write_text('boats = [1, 2, 3]\ntau_s = 10\ntag_interval = "stable"\n')
-    assert load_service_config(toml).tracker_config().window.burst_interval_s == 10.0
+    toml.write_text('boats = [1, 2, 3]\n[tracker.window]\nburst_interval_s = 10\n')
+    assert load_service_config(toml).tracker.window.burst_interval_s == 10.0
     toml.write_text("boats = [1, 2, 3]\n")
-    assert load_service_config(toml).tracker_config().window.burst_interval_s is None
-    toml.write_text('boats = [1, 2, 3]\ntag_interval = "fixed"\n')
-    with pytest.raises(ConfigError, match="tag_interval must be one of"):
+    assert load_service_config(toml).tracker.window.burst_interval_s is None
+    toml.write_text('boats = [1, 2, 3]\n[tracker.window]\nburst_interval_s = "fixed"\n')
+    with pytest.raises(ConfigError, match="config.tracker.window"):
         load_service_config(toml)
 
 

@@ -58,8 +58,9 @@ async def test_a_service_that_cannot_start_fails_as_itself_with_the_display_on(t
     from mpc_track.services.service.tracking import TrackingService
     from mpc_track.services.web import run_with_display
 
-    config = load_service_config(None, boats=[1, 2], mavlink=[f"udpin:127.0.0.1:{free_udp_port()}"],
-                                 tbr=f"udpin:127.0.0.1:{free_udp_port()}", out=str(tmp_path), startup_timeout_s=0.5)
+    config = load_service_config(None, {"boats": [1, 2], "mavlink": [f"udpin:127.0.0.1:{free_udp_port()}"],
+                                        "tbr": f"udpin:127.0.0.1:{free_udp_port()}", "out": str(tmp_path),
+                                        "startup_timeout_s": 0.5})
     lines = []
     with pytest.raises(LinkError, match="no heartbeat from boat 1"):
         await run_with_display(TrackingService(config, status=None), asyncio.Event(), 1.0,
