@@ -55,7 +55,8 @@ def oversized(path: Path, root: Path = ROOT) -> list[str]:
         if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > MAX_CLASS_LINES:
             found.append(f"{where}:{node.lineno}: class {node.name} of {node.end_lineno - node.lineno + 1} lines "
                          f"(at most {MAX_CLASS_LINES})")
-        elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and function_code_lines(node) > MAX_FUNCTION_LINES:
+        elif (isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+              and function_code_lines(node) > MAX_FUNCTION_LINES):
             found.append(f"{where}:{node.lineno}: {node.name} has {function_code_lines(node)} lines of code "
                          f"(at most {MAX_FUNCTION_LINES})")
     return found
