@@ -13,6 +13,7 @@ import logging
 import math
 from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -28,7 +29,13 @@ from mpc_track.services.mavlink.signing import (
     signing_timestamp_now,
 )
 from mpc_track.services.mavlink.tlog import TlogWriter
-from mpc_track.services.mavlink.transports import ConnectionSpec, Transport, open_transport, parse_connection
+from mpc_track.services.mavlink.transports import (
+    ConnectionSpec,
+    Peer,
+    Transport,
+    open_transport,
+    parse_connection,
+)
 
 __all__ = ["Link", "LinkConfig", "LinkCounters"]
 
@@ -208,7 +215,7 @@ class Link:
         self._events = EventBus()
         self._transports: list[Transport] = []
         self._parsers: dict[Transport, mavlink.MAVLink] = {}
-        self._routes: dict[int, tuple[Transport, object]] = {}
+        self._routes: dict[int, tuple[Transport, Peer]] = {}
         self._tlog = TlogWriter(self.config.tlog_path) if self.config.tlog_path else None
         self._runner: asyncio.Task | None = None
         self._next_heartbeat_s = 0.0
@@ -275,7 +282,7 @@ class Link:
         async with asyncio.TaskGroup() as tasks:
             tasks.create_task(self._tick_forever(), name="mavlink heartbeat and watch")
             if self._tlog is not None:
-                tasks.create_task(self._flush_forever(), name="mavlink tlog")
+                tasks.create_task(self._flush_forever(self._tlog), name="mavlink tlog")
 
     # --- what users read ---------------------------------------------------------------------
 
@@ -336,7 +343,7 @@ class Link:
 
     # --- receiving ---------------------------------------------------------------------------
 
-    def _deliver(self, data: bytes, transport: Transport, peer) -> None:
+    def _deliver(self, data: bytes, transport: Transport, peer: Peer) -> None:
         parser = self._parsers.get(transport)
         if parser is None:
             return  # closing
@@ -356,7 +363,7 @@ class Link:
             for msg in messages:
                 self._dispatch(msg, transport, peer)
 
-    def _dispatch(self, msg, transport: Transport, peer) -> None:
+    def _dispatch(self, msg: Any, transport: Transport, peer: Peer) -> None:
         msg_type = msg.get_type()
         if msg_type == "BAD_DATA":
             if msg.reason != "Invalid signature":  # those are the signing counters'
@@ -451,10 +458,10 @@ class Link:
             wait_s = min(self._next_heartbeat_s - now_s, watch_step_s)
             await asyncio.sleep(self.clock.wall_for(wait_s, floor_s=1e-3, ceiling_s=0.1))
 
-    async def _flush_forever(self) -> None:
+    async def _flush_forever(self, tlog: TlogWriter) -> None:
         while True:
             await asyncio.sleep(_TLOG_FLUSH_PERIOD_S)
             try:
-                await self._tlog.flush()
+                await tlog.flush()
             except OSError as exc:
-                log.error("tlog %s: write failed (%s); packets stay queued", self._tlog.path, exc)
+                log.error("tlog %s: write failed (%s); packets stay queued", tlog.path, exc)

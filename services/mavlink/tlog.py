@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import struct
 import time
 from pathlib import Path
+from typing import BinaryIO
 
 __all__ = ["TlogWriter"]
 
@@ -30,17 +32,17 @@ class TlogWriter:
         The file; created (with its parent folders) or truncated on :meth:`open`.
     """
 
-    def __init__(self, path):
+    def __init__(self, path: str | os.PathLike[str]):
         self.path = Path(path)
         self._pending = bytearray()
-        self._file = None
+        self._file: BinaryIO | None = None
         self._lock = asyncio.Lock()
         self.records = 0
         self.bytes_written = 0
 
     async def open(self) -> None:
         """Create the file (in a thread: opening may touch a slow disk)."""
-        def _open():
+        def _open() -> BinaryIO:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             return open(self.path, "wb")
         self._file = await asyncio.to_thread(_open)
@@ -55,19 +57,16 @@ class TlogWriter:
     async def flush(self) -> None:
         """Write what is queued (in a worker thread) and flush it to the OS."""
         async with self._lock:
-            if self._file is None or not self._pending:
+            file = self._file
+            if file is None or not self._pending:
                 return
             chunk, self._pending = bytes(self._pending), bytearray()
             try:
-                await asyncio.to_thread(self._write, chunk)
+                await asyncio.to_thread(_write, file, chunk)
             except OSError:
                 self._pending[:0] = chunk  # keep it for the next try: nothing recorded is lost
                 raise
             self.bytes_written += len(chunk)
-
-    def _write(self, chunk: bytes) -> None:
-        self._file.write(chunk)
-        self._file.flush()
 
     async def close(self) -> None:
         """Write the rest and close the file (idempotent)."""
@@ -77,3 +76,8 @@ class TlogWriter:
                 await asyncio.to_thread(self._file.close)
                 self._file = None
                 log.info("tlog %s closed: %d packets", self.path, self.records)
+
+
+def _write(file: BinaryIO, chunk: bytes) -> None:
+    file.write(chunk)
+    file.flush()

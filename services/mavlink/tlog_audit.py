@@ -304,8 +304,8 @@ class _BoatPlan:
 
 
 def _apply_answer(plan: _BoatPlan, a: CommandAnswer, speed_step_mps: float) -> None:
-    if not a.accepted or a.sent_s is None:
-        return
+    if not a.accepted or a.sent_s is None or a.param1 is None or a.param2 is None:
+        return  # no command of ours answered (the params come with sent_s, from the command)
     speed = None
     if a.command == "MAV_CMD_DO_CHANGE_SPEED" and a.param2 > 0:
         speed = a.param2  # ≤ 0 is "no change" (-1) or "default" (-2)
@@ -315,7 +315,7 @@ def _apply_answer(plan: _BoatPlan, a: CommandAnswer, speed_step_mps: float) -> N
         if plan.speed_mps is None or abs(speed - plan.speed_mps) > speed_step_mps:
             plan.speed_since_s = a.time_s
         plan.speed_mps = speed
-    if a.lat_deg is not None:
+    if a.lat_deg is not None and a.lon_deg is not None:
         plan.target = (a.lat_deg, a.lon_deg)
 
 

@@ -29,6 +29,10 @@ import socket
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import serial
 
 from mpc_track.services.mavlink.errors import LinkError, LinkSpecError
 
@@ -36,7 +40,10 @@ __all__ = ["ConnectionSpec", "Transport", "open_transport", "parse_connection"]
 
 log = logging.getLogger(__name__)
 
-Deliver = Callable[[bytes, "Transport", object], None]
+#: Where a chunk came from: a UDP sender's address, (host, port) or IPv6's (host, port, flow,
+#: scope); None on a stream (TCP, serial), which has one far end.
+Peer = tuple[Any, ...] | None
+Deliver = Callable[[bytes, "Transport", Peer], None]
 
 _KINDS = ("udpin", "udpout", "tcp", "serial")
 
@@ -94,7 +101,7 @@ class Transport:
     async def open(self) -> None:
         raise NotImplementedError
 
-    def send(self, data: bytes, peer=None) -> None:
+    def send(self, data: bytes, peer: Peer = None) -> None:
         """Send bytes to ``peer`` (UDP listen: an address seen) or to the far end."""
         raise NotImplementedError
 
@@ -102,7 +109,7 @@ class Transport:
         """Send bytes to every far end this transport knows."""
         self.send(data)
 
-    def heard_from(self, peer) -> None:
+    def heard_from(self, peer: Peer) -> None:
         """A valid message came from ``peer``: a far end to answer (UDP listen only)."""
 
     async def close(self) -> None:
@@ -129,7 +136,7 @@ class _DatagramProtocol(asyncio.DatagramProtocol):
     def __init__(self, owner: _UdpTransport):
         self._owner = owner
 
-    def datagram_received(self, data: bytes, addr) -> None:
+    def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
         self._owner._received(data, addr)
 
     def error_received(self, exc: Exception) -> None:
@@ -158,7 +165,7 @@ class _UdpTransport(Transport):
                             "name right?") from exc
         _enlarge_receive_buffer(self._transport.get_extra_info("socket"))
 
-    def _received(self, data: bytes, addr) -> None:
+    def _received(self, data: bytes, addr: tuple[Any, ...]) -> None:
         self._deliver(data, self, addr)
 
     def local_address(self):
@@ -181,18 +188,20 @@ class UdpInTransport(_UdpTransport):
 
     def __init__(self, spec, deliver):
         super().__init__(spec, deliver)
-        self.peers: collections.OrderedDict[object, None] = collections.OrderedDict()
+        self.peers: collections.OrderedDict[tuple[Any, ...], None] = collections.OrderedDict()
 
     def _endpoint(self) -> dict:
         return {"local_addr": (self.spec.host, self.spec.port)}
 
-    def heard_from(self, peer) -> None:
+    def heard_from(self, peer: Peer) -> None:
+        if peer is None:  # a datagram always has a sender; nothing to answer otherwise
+            return
         self.peers[peer] = None
         self.peers.move_to_end(peer)
         while len(self.peers) > self.max_peers:
             self.peers.popitem(last=False)
 
-    def send(self, data: bytes, peer=None) -> None:
+    def send(self, data: bytes, peer: Peer = None) -> None:
         if self._transport is None:
             return
         if peer is None:
@@ -213,7 +222,7 @@ class UdpOutTransport(_UdpTransport):
     def _endpoint(self) -> dict:
         return {"remote_addr": (self.spec.host, self.spec.port)}
 
-    def send(self, data: bytes, peer=None) -> None:
+    def send(self, data: bytes, peer: Peer = None) -> None:
         if self._transport is not None:
             self._transport.sendto(data)
 
@@ -225,25 +234,25 @@ class TcpTransport(Transport):
         super().__init__(spec, deliver)
         self._retry_s = retry_s
         self._writer: asyncio.StreamWriter | None = None
-        self._reader: asyncio.StreamReader | None = None
         self._task: asyncio.Task | None = None
         self.reconnects = 0
 
-    async def _connect(self) -> None:
-        self._reader, self._writer = await asyncio.open_connection(self.spec.host, self.spec.port)
+    async def _connect(self) -> asyncio.StreamReader:
+        reader, self._writer = await asyncio.open_connection(self.spec.host, self.spec.port)
+        return reader
 
     async def open(self) -> None:
         try:
-            await self._connect()
+            reader = await self._connect()
         except OSError as exc:
             raise LinkError(f"cannot connect to {self.name}: {exc}; is the server up?") from exc
-        self._task = asyncio.get_running_loop().create_task(self._read_forever(),
+        self._task = asyncio.get_running_loop().create_task(self._read_forever(reader),
                                                             name=f"mavlink {self.name}")
 
-    async def _read_forever(self) -> None:
+    async def _read_forever(self, reader: asyncio.StreamReader) -> None:
         while True:
             try:
-                data = await self._reader.read(65536)
+                data = await reader.read(65536)
             except OSError as exc:
                 log.warning("%s: read failed: %s", self.name, exc)
                 data = b""
@@ -254,7 +263,7 @@ class TcpTransport(Transport):
             while True:  # reconnect until the server is back or we are closed
                 await asyncio.sleep(self._retry_s)
                 try:
-                    await self._connect()
+                    reader = await self._connect()
                 except OSError:
                     self.socket_errors += 1
                     continue
@@ -267,7 +276,7 @@ class TcpTransport(Transport):
             self._writer.close()
             self._writer = None
 
-    def send(self, data: bytes, peer=None) -> None:
+    def send(self, data: bytes, peer: Peer = None) -> None:
         if self._writer is not None and not self._writer.is_closing():
             self._writer.write(data)
 
@@ -289,7 +298,7 @@ class SerialTransport(Transport):
 
     def __init__(self, spec, deliver):
         super().__init__(spec, deliver)
-        self._port = None
+        self._port: serial.Serial | None = None
         self._outgoing: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -298,24 +307,27 @@ class SerialTransport(Transport):
         import serial  # pyserial: imported here so the link works without it for UDP/TCP
 
         try:
-            self._port = await asyncio.to_thread(serial.Serial, self.spec.host, self.spec.port,
-                                                 timeout=0.1, write_timeout=1.0)
+            port = await asyncio.to_thread(serial.Serial, self.spec.host, self.spec.port,
+                                           timeout=0.1, write_timeout=1.0)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise LinkError(f"cannot open {self.name}: {exc}; check the device and its "
                             "permissions") from exc
+        self._port = port
         loop = asyncio.get_running_loop()
+        # The threads hold the port they serve: close() ends them before it lets go of _port.
         self._threads = [
-            threading.Thread(target=self._read_loop, args=(loop,), name=f"{self.name} reader",
+            threading.Thread(target=self._read_loop, args=(port, loop), name=f"{self.name} reader",
                              daemon=True),
-            threading.Thread(target=self._write_loop, name=f"{self.name} writer", daemon=True),
+            threading.Thread(target=self._write_loop, args=(port,), name=f"{self.name} writer",
+                             daemon=True),
         ]
         for thread in self._threads:
             thread.start()
 
-    def _read_loop(self, loop: asyncio.AbstractEventLoop) -> None:
+    def _read_loop(self, port: serial.Serial, loop: asyncio.AbstractEventLoop) -> None:
         while not self._stop.is_set():
             try:
-                data = self._port.read(max(1, self._port.in_waiting))
+                data = port.read(max(1, port.in_waiting))
             except Exception as exc:  # the port is gone (unplugged): report and stop reading
                 if not self._stop.is_set():
                     log.error("%s: read failed, reader stops: %s", self.name, exc)
@@ -327,17 +339,17 @@ class SerialTransport(Transport):
     def _count_error(self) -> None:
         self.socket_errors += 1
 
-    def _write_loop(self) -> None:
+    def _write_loop(self, port: serial.Serial) -> None:
         while True:
             data = self._outgoing.get()
             if data is None:
                 return
             try:
-                self._port.write(data)
+                port.write(data)
             except Exception as exc:
                 log.warning("%s: write failed: %s", self.name, exc)
 
-    def send(self, data: bytes, peer=None) -> None:
+    def send(self, data: bytes, peer: Peer = None) -> None:
         if self._port is not None:
             self._outgoing.put(bytes(data))
 
