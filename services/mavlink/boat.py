@@ -5,7 +5,9 @@ and keeps the latest of each; :attr:`Boat.state` is an immutable snapshot in the
 conventions (ENU metres around the mission origin, ENU heading in radians, 0 = east,
 counter-clockwise). Commands are coroutines that return the boat's COMMAND_ACK or raise a
 :class:`~mpc_track.services.mavlink.errors.CommandError`; those that change a state the boat
-reports (mode, arming) return only once its HEARTBEAT shows it.
+reports (mode, arming) return only once its HEARTBEAT shows it. Sending, resending and matching
+the ACKs is the command protocol's (:mod:`~mpc_track.services.mavlink.commands`); what each
+command means is here.
 """
 
 from __future__ import annotations
@@ -16,12 +18,13 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mpc_track.services.mavlink.commands import CommandChannel, enum_name
 from mpc_track.services.mavlink.errors import CommandError, LinkError, LinkSpecError
 
 if TYPE_CHECKING:  # the link imports this module; only type hints go the other way
@@ -46,7 +49,7 @@ def compass_deg_to_enu_rad(compass_deg: float) -> float:
     return math.pi if wrapped <= -math.pi else wrapped  # (−π, π]: due west is +π
 
 
-def _frozen(values) -> np.ndarray:
+def _frozen(values: tuple[float, float]) -> np.ndarray:
     a = np.array(values, dtype=float)
     a.setflags(write=False)
     return a
@@ -131,14 +134,7 @@ def _mode_name(custom_mode: int) -> str:
     return mavutil.mode_mapping_rover.get(custom_mode, f"MODE_{custom_mode}")
 
 
-def enum_name(enum: str, value: int) -> str:
-    """The name of ``value`` in the MAVLink enum ``enum`` (``MAV_RESULT_FAILED``), or
-    ``enum(value)`` when the dialect has none."""
-    entry = mavlink.enums.get(enum, {}).get(value)
-    return entry.name if entry is not None else f"{enum}({value})"
-
-
-def _positive_finite(value, what: str) -> float:
+def _positive_finite(value: float, what: str) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -146,6 +142,16 @@ def _positive_finite(value, what: str) -> float:
     if not math.isfinite(v) or v <= 0:
         raise LinkSpecError(f"{what} must be finite and > 0, got {value!r}")
     return v
+
+
+class _Heartbeat(NamedTuple):
+    """When the last heartbeat arrived, on the fleet clock and on the watch clock, s."""
+
+    fleet_s: float
+    watch_s: float
+
+    def shifted(self, jump_s: float) -> _Heartbeat:
+        return _Heartbeat(self.fleet_s + jump_s, self.watch_s + jump_s)
 
 
 class Boat:
@@ -158,15 +164,12 @@ class Boat:
         self._link = link
         self.sysid = sysid
         self.compid = mavlink.MAV_COMP_ID_AUTOPILOT1  # until the autopilot's heartbeat says
-        self._heard = False
         self._lost = False
         self._custom_mode: int | None = None
         self._armed: bool | None = None
-        self._heartbeat_fleet_s: float | None = None
-        self._heartbeat_watch_s: float | None = None  # on the watch clock (FleetClock.watch_s)
-        self._lat_e7: int | None = None
-        self._lon_e7: int | None = None
-        self._enu_cache: tuple[tuple, np.ndarray] | None = None
+        self._last_heartbeat: _Heartbeat | None = None  # None: never heard
+        self._lat_lon_e7: tuple[int, int] | None = None
+        self._enu_cache: tuple[tuple[Any, ...], np.ndarray] | None = None
         self._velocity_enu_mps: np.ndarray | None = None
         self._heading_rad: float | None = None
         self._speed_mps: float | None = None
@@ -178,9 +181,8 @@ class Boat:
         self._time_boot_s: float | None = None
         self._ready_to_arm: bool | None = None
         self._heartbeat_event = asyncio.Event()
-        self._pending_acks: dict[int, asyncio.Future] = {}
-        self._command_locks: dict[int, asyncio.Lock] = {}
-        self._handlers: dict[str, Callable] = {
+        self._commands = CommandChannel(link, self)
+        self._handlers: dict[str, Callable[[Any], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "GLOBAL_POSITION_INT": self._on_global_position_int,
             "ATTITUDE": self._on_attitude,
@@ -188,7 +190,7 @@ class Boat:
             "BATTERY_STATUS": self._on_battery_status,
             "SYS_STATUS": self._on_sys_status,
             "SYSTEM_TIME": self._on_system_time,
-            "COMMAND_ACK": self._on_command_ack,
+            "COMMAND_ACK": self._commands.on_ack,
             "STATUSTEXT": self._on_statustext,
         }
 
@@ -209,33 +211,37 @@ class Boat:
 
     @property
     def heard(self) -> bool:
-        return self._heard
+        return self._last_heartbeat is not None
 
     @property
     def state(self) -> BoatState:
         """An immutable snapshot of the latest reports (see :class:`BoatState`)."""
+        lat_lon = self._lat_lon_e7
+        heartbeat = self._last_heartbeat
         return BoatState(
-            sysid=self.sysid, heard=self._heard, lost=self._lost, mode=self.mode,
+            sysid=self.sysid, heard=heartbeat is not None, lost=self._lost, mode=self.mode,
             custom_mode=self._custom_mode, armed=self._armed,
             position_enu_m=self._position_enu_m(),
-            lat_deg=None if self._lat_e7 is None else self._lat_e7 / 1e7,
-            lon_deg=None if self._lon_e7 is None else self._lon_e7 / 1e7,
+            lat_deg=None if lat_lon is None else lat_lon[0] / 1e7,
+            lon_deg=None if lat_lon is None else lat_lon[1] / 1e7,
             velocity_enu_mps=self._velocity_enu_mps, heading_rad=self._heading_rad,
             speed_mps=self._speed_mps, battery_remaining_pct=self._battery_pct,
             battery_remaining_wh=self._battery_remaining_wh(),
             battery_consumed_wh=self._battery_consumed_wh,
             battery_voltage_v=self._battery_voltage_v, battery_current_a=self._battery_current_a,
             time_s=self._time_s, time_boot_s=self._time_boot_s,
-            heartbeat_fleet_s=self._heartbeat_fleet_s, ready_to_arm=self._ready_to_arm)
+            heartbeat_fleet_s=None if heartbeat is None else heartbeat.fleet_s,
+            ready_to_arm=self._ready_to_arm)
 
     def _position_enu_m(self) -> np.ndarray | None:
         # Converted on demand: telemetry arrives far more often than anyone reads it.
-        if self._lat_e7 is None:
+        lat_lon = self._lat_lon_e7
+        if lat_lon is None:
             return None
-        key = (self._lat_e7, self._lon_e7, self._link.origin)  # the origin may be set later
+        key = (lat_lon, self._link.origin)  # the origin may be set later
         cache = self._enu_cache
         if cache is None or cache[0] != key:
-            east, north = self._link.origin.to_enu(self._lat_e7 / 1e7, self._lon_e7 / 1e7)
+            east, north = self._link.origin.to_enu(lat_lon[0] / 1e7, lat_lon[1] / 1e7)
             cache = self._enu_cache = (key, _frozen((east, north)))
         return cache[1]
 
@@ -252,7 +258,7 @@ class Boat:
 
     # --- message handlers (called by the link) ---------------------------------------------
 
-    def _handle(self, msg, msg_type: str) -> None:
+    def _handle(self, msg: Any, msg_type: str) -> None:
         handler = self._handlers.get(msg_type)
         if handler is not None:
             handler(msg)
@@ -264,20 +270,19 @@ class Boat:
         now = link.fleet_time_s
         self.compid = msg.get_srcComponent()
         armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        if not self._heard:
-            self._heard = True
+        last = self._last_heartbeat
+        if last is None:
             link._publish("new", self, f"mode {_mode_name(msg.custom_mode)}")
         elif self._lost:
             self._lost = False
-            link._publish("found", self, f"after {now - self._heartbeat_fleet_s:.1f} s")
+            link._publish("found", self, f"after {now - last.fleet_s:.1f} s")
         if self._custom_mode is not None and msg.custom_mode != self._custom_mode:
             link._publish("mode", self, _mode_name(msg.custom_mode))
         if self._armed is not None and armed != self._armed:
             link._publish("armed" if armed else "disarmed", self)
         self._custom_mode = msg.custom_mode
         self._armed = armed
-        self._heartbeat_fleet_s = now
-        self._heartbeat_watch_s = link.clock.watch_s()
+        self._last_heartbeat = _Heartbeat(now, link.clock.watch_s())
         event, self._heartbeat_event = self._heartbeat_event, asyncio.Event()
         event.set()
 
@@ -285,7 +290,7 @@ class Boat:
         if not (-900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon
                 <= 1_800_000_000) or msg.lat == msg.lon == 0:
             return  # off the globe, or ArduPilot's (0, 0) before a GPS fix: not a position
-        self._lat_e7, self._lon_e7 = msg.lat, msg.lon
+        self._lat_lon_e7 = (msg.lat, msg.lon)
         # vx, vy: cm/s north and east (NED) → (east, north) m/s
         self._velocity_enu_mps = _frozen((msg.vy / 100.0, msg.vx / 100.0))
         self._speed_mps = math.hypot(msg.vx, msg.vy) / 100.0
@@ -341,28 +346,19 @@ class Boat:
         if "gcs failsafe" in lowered and "cleared" not in lowered and "continuing" not in lowered:
             self._link._publish("failsafe", self, text.strip("\x00 "))
 
-    def _on_command_ack(self, msg) -> None:
-        if msg.target_system not in (0, self._link.config.gcs_sysid):
-            return  # another ground station's answer
-        future = self._pending_acks.get(msg.command)
-        if future is not None and not future.done():
-            future.set_result(msg)
-
     def _fail_pending(self, error: Exception) -> None:
-        for future in self._pending_acks.values():
-            if not future.done():
-                future.set_exception(error)
+        self._commands.fail_pending(error)
 
     def _shift_fleet_times(self, jump_s: float) -> None:
-        if self._heartbeat_fleet_s is not None:
-            self._heartbeat_fleet_s += jump_s
-            self._heartbeat_watch_s += jump_s
+        if self._last_heartbeat is not None:
+            self._last_heartbeat = self._last_heartbeat.shifted(jump_s)
 
     def _check_silence(self, watch_s: float, lost_after_s: float) -> None:
         """Lost once silent for over ``lost_after_s`` on the watch clock (``watch_s`` now)."""
-        if self._heard and not self._lost and watch_s - self._heartbeat_watch_s > lost_after_s:
+        last = self._last_heartbeat
+        if last is not None and not self._lost and watch_s - last.watch_s > lost_after_s:
             self._lost = True
-            self._link._publish("lost", self, f"silent for {watch_s - self._heartbeat_watch_s:.1f} s")
+            self._link._publish("lost", self, f"silent for {watch_s - last.watch_s:.1f} s")
 
     # --- waiting ---------------------------------------------------------------------------
 
@@ -383,14 +379,14 @@ class Boat:
                          what: str) -> BoatState:
         """Wait until the boat is heard, not lost and ``predicate()`` holds, looked at on every
         heartbeat; ``timeout_s`` wall seconds (None: forever), then :class:`LinkError`."""
-        async def reached():
-            while not self._heard or self._lost or not predicate():
+        async def reached() -> None:
+            while not self.heard or self._lost or not predicate():
                 await self._heartbeat_event.wait()
         try:
             await asyncio.wait_for(reached(), timeout_s)
         except TimeoutError:
             heard = (f"its last heartbeat shows mode {self.mode}, armed={self._armed}, "
-                     f"ready_to_arm={self._ready_to_arm}" if self._heard else
+                     f"ready_to_arm={self._ready_to_arm}" if self.heard else
                      f"it was never heard: is it on one of {self._link.connection_names}?")
             raise LinkError(f"no {what} from boat {self.sysid} within {timeout_s} s: {heard}") from None
         return self.state
@@ -416,67 +412,28 @@ class Boat:
 
     # --- commands --------------------------------------------------------------------------
 
-    async def command_long(self, command: int, *params: float):
+    async def command_long(self, command: int, *params: float) -> Any:
         """Send COMMAND_LONG ``command`` with up to 7 params; return the accepted COMMAND_ACK.
 
         Each retry increments the ``confirmation`` field (MAVLink's rule for resends).
         """
         values = _seven(params)
-        def build(attempt: int):
+        def build(attempt: int) -> list[Any]:
             return [self._link.mav.command_long_encode(self.sysid, self.compid, command,
                                                        min(attempt, 255), *values)]
-        return await self._run_command(command, build)
+        return await self._commands.run(command, build)
 
-    async def command_int(self, command: int, frame: int, params=(0, 0, 0, 0), x: int = 0,
-                          y: int = 0, z: float = 0.0):
+    async def command_int(self, command: int, frame: int,
+                          params: tuple[float, ...] = (0, 0, 0, 0), x: int = 0, y: int = 0,
+                          z: float = 0.0) -> Any:
         """Send COMMAND_INT (params 1–4, x/y as int32, z); return the accepted COMMAND_ACK."""
         p = tuple(float(v) for v in params) + (0.0,) * (4 - len(params))
-        def build(attempt: int):
+        def build(attempt: int) -> list[Any]:
             return [self._link.mav.command_int_encode(self.sysid, self.compid, frame, command,
                                                       0, 0, *p[:4], int(x), int(y), float(z))]
-        return await self._run_command(command, build)
+        return await self._commands.run(command, build)
 
-    async def _run_command(self, command: int, build: Callable[[int], list]):
-        name = enum_name("MAV_CMD", command)
-        config = self._link.config
-        lock = self._command_locks.setdefault(command, asyncio.Lock())
-        loop = asyncio.get_running_loop()
-        async with lock:  # one at a time per command: an ACK names only the command
-            try:
-                for attempt in range(config.command_retries + 1):
-                    future = self._pending_acks[command] = loop.create_future()
-                    for msg in build(attempt):
-                        self._link._send_to_boat(self, msg)
-                    try:
-                        ack = await asyncio.wait_for(future, config.ack_timeout_s)
-                    except TimeoutError:
-                        continue
-                    while ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
-                        future = self._pending_acks[command] = loop.create_future()
-                        try:
-                            ack = await asyncio.wait_for(future, config.in_progress_timeout_s)
-                        except TimeoutError:
-                            raise CommandError(
-                                f"{name} to boat {self.sysid} stayed IN_PROGRESS for "
-                                f"{config.in_progress_timeout_s} s without a final answer",
-                                sysid=self.sysid, command=name,
-                                result="MAV_RESULT_IN_PROGRESS") from None
-                    if ack.result == mavlink.MAV_RESULT_ACCEPTED:
-                        return ack
-                    result = enum_name("MAV_RESULT", ack.result)
-                    raise CommandError(
-                        f"boat {self.sysid} answered {name} with {result}: check its mode, "
-                        "arming state and parameters (e.g. a guided target needs GUIDED and "
-                        "armed)", sysid=self.sysid, command=name, result=result)
-                tries = config.command_retries + 1
-                raise CommandError(
-                    f"no COMMAND_ACK for {name} from boat {self.sysid} after {tries} tries "
-                    f"{config.ack_timeout_s} s apart: is the boat on the link (lost={self._lost})?",
-                    sysid=self.sysid, command=name, result=None)
-            finally:
-                self._pending_acks.pop(command, None)
-
-    async def set_mode(self, mode: str | int):
+    async def set_mode(self, mode: str | int) -> Any:
         """Switch to a Rover mode (``"GUIDED"``, ``"HOLD"``, ``"RTL"`` … or its number) with
         MAV_CMD_DO_SET_MODE; returns once the heartbeat reports it."""
         number = _mode_number(mode)
@@ -486,16 +443,16 @@ class Boat:
                                   f"mode {_mode_name(number)}")
         return ack
 
-    async def arm(self, force: bool = False):
+    async def arm(self, force: bool = False) -> Any:
         """Arm (MAV_CMD_COMPONENT_ARM_DISARM); returns once the heartbeat shows it armed.
         ``force`` skips the boat's pre-arm checks (ArduPilot's 21196)."""
         return await self._arm_disarm(True, force)
 
-    async def disarm(self, force: bool = False):
+    async def disarm(self, force: bool = False) -> Any:
         """Disarm; returns once the heartbeat shows it disarmed."""
         return await self._arm_disarm(False, force)
 
-    async def _arm_disarm(self, armed: bool, force: bool):
+    async def _arm_disarm(self, armed: bool, force: bool) -> Any:
         ack = await self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if armed else 0.0,
                                       _ARM_FORCE_MAGIC if force else 0.0)
         await self._wait_reported(lambda: self._armed is armed, "MAV_CMD_COMPONENT_ARM_DISARM",
@@ -509,7 +466,7 @@ class Boat:
         return round(lat_deg * 1e7), round(lon_deg * 1e7), speed
 
     async def goto(self, east_m: float, north_m: float, speed_mps: float, *,
-                   lat_lon_deg: tuple[float, float] | None = None):
+                   lat_lon_deg: tuple[float, float] | None = None) -> Any:
         """Drive to (east, north) m of the mission origin at ``speed_mps``, in two acknowledged
         steps: MAV_CMD_DO_REPOSITION as COMMAND_INT (lat/lon ×1e7, param1 = −1: no speed), then
         MAV_CMD_DO_CHANGE_SPEED. Returns the speed's COMMAND_ACK.
@@ -528,33 +485,33 @@ class Boat:
         return await self.set_speed(speed)
 
     async def goto_position_target(self, east_m: float, north_m: float, speed_mps: float, *,
-                                   lat_lon_deg: tuple[float, float] | None = None):
+                                   lat_lon_deg: tuple[float, float] | None = None) -> Any:
         """The alternative to :meth:`goto`: SET_POSITION_TARGET_GLOBAL_INT (type_mask 3580,
         position only) followed by MAV_CMD_DO_CHANGE_SPEED. The target has no ACK of its own;
         it is resent with every retry of the speed command, whose ACK is returned."""
         lat_e7, lon_e7, speed = self._target(east_m, north_m, speed_mps, lat_lon_deg)
         mav = self._link.mav
-        def build(attempt: int):
+        def build(attempt: int) -> list[Any]:
             target = mav.set_position_target_global_int_encode(
                 int(time.monotonic() * 1000) & 0xFFFFFFFF, self.sysid, self.compid,
                 mavlink.MAV_FRAME_GLOBAL_INT, 3580, lat_e7, lon_e7, self._link.origin.alt_m,
                 0, 0, 0, 0, 0, 0, 0, 0)
             return [target, self._change_speed_msg(speed, attempt)]
-        return await self._run_command(mavlink.MAV_CMD_DO_CHANGE_SPEED, build)
+        return await self._commands.run(mavlink.MAV_CMD_DO_CHANGE_SPEED, build)
 
-    def _change_speed_msg(self, speed_mps: float, attempt: int):
+    def _change_speed_msg(self, speed_mps: float, attempt: int) -> Any:
         # param1 = 1: ground speed; param3 = -1: leave the throttle alone
         return self._link.mav.command_long_encode(
             self.sysid, self.compid, mavlink.MAV_CMD_DO_CHANGE_SPEED, min(attempt, 255),
             1.0, speed_mps, -1.0, 0, 0, 0, 0)
 
-    async def set_speed(self, speed_mps: float):
+    async def set_speed(self, speed_mps: float) -> Any:
         """MAV_CMD_DO_CHANGE_SPEED (ground speed, m/s); returns the COMMAND_ACK."""
         speed = _positive_finite(speed_mps, "speed_mps")
-        return await self._run_command(mavlink.MAV_CMD_DO_CHANGE_SPEED,
-                                       lambda attempt: [self._change_speed_msg(speed, attempt)])
+        return await self._commands.run(mavlink.MAV_CMD_DO_CHANGE_SPEED,
+                                        lambda attempt: [self._change_speed_msg(speed, attempt)])
 
-    async def set_message_interval(self, message: str | int, rate_hz: float | None):
+    async def set_message_interval(self, message: str | int, rate_hz: float | None) -> Any:
         """MAV_CMD_SET_MESSAGE_INTERVAL: stream ``message`` (name or id) at ``rate_hz`` (of the
         boat's clock); 0 stops it, None restores the boat's default. Returns the COMMAND_ACK."""
         msg_id = _message_id(message)
@@ -567,7 +524,7 @@ class Boat:
         return await self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
 
 
-def _seven(params) -> tuple[float, ...]:
+def _seven(params: tuple[float, ...]) -> tuple[float, ...]:
     if len(params) > 7:
         raise LinkSpecError(f"COMMAND_LONG has 7 params, got {len(params)}")
     return tuple(float(p) for p in params) + (0.0,) * (7 - len(params))

@@ -28,7 +28,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.mavlink.boat import enum_name
+from mpc_track.services.mavlink.commands import enum_name
 
 __all__ = ["GCS_SYSID", "TRACKING_TYPES", "CommandAnswer", "boat_clock", "command_answers", "movement_refusals",
            "pair_answers", "read_tlog", "speed_tracking"]
