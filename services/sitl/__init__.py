@@ -7,8 +7,11 @@ the service's link can fly them; each boat's acoustic receiver sends its detecti
 ``$TBR`` lines; the truth is written to a log of its own.
 
 - :mod:`~mpc_track.services.sitl.params` — the boats' parameter table (ArduPilot names).
-- :mod:`~mpc_track.services.sitl.vehicle` — one boat's MAVLink behaviour (modes, commands,
-  parameters, streams, GCS failsafe), pure: no sockets, no clock.
+- :mod:`~mpc_track.services.sitl.vehicle` — one boat's MAVLink behaviour (the commands and
+  messages it answers, what it sends on its own), pure: no sockets, no clock; with
+  :mod:`~mpc_track.services.sitl.modes` (its modes and GUIDED's submodes: where it drives),
+  :mod:`~mpc_track.services.sitl.failsafe` (the GCS failsafe) and
+  :mod:`~mpc_track.services.sitl.streams` (its telemetry streams' rates).
 - :mod:`~mpc_track.services.sitl.telemetry` — the telemetry messages built from the plant.
 - :mod:`~mpc_track.services.sitl.faults` — injected faults (silent links and receivers,
   packet loss).

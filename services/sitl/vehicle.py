@@ -6,20 +6,10 @@ telemetry streams at their rates, the GCS failsafe's STATUSTEXT) and where its t
 should take it (:meth:`Vehicle.guidance`). Time is the simulation's, read from the
 :class:`~mpc_track.services.sitl.telemetry.FleetSnapshot` given to each call.
 
-What it does (ArduPilot Rover's conventions; where it differs, said here):
+What it answers (ArduPilot Rover's conventions; where it differs, said here). The modes and
+GUIDED's submodes are :mod:`~mpc_track.services.sitl.modes`, the GCS failsafe is
+:mod:`~mpc_track.services.sitl.failsafe`; both are specified there.
 
-- Modes (custom modes of HEARTBEAT): MANUAL 0 (the boot mode; no RC, so thrusters off),
-  HOLD 4 (thrusters off: the boat drifts with the current), LOITER 5 (keeps station where it
-  was entered), AUTO 10 (refused: the simulator holds no mission), RTL 11 (goes home and
-  keeps station there), GUIDED 15. A request for the mode the boat is already in changes
-  nothing (as ArduPilot's); an unknown mode is FAILED. A disarmed boat's thrusters are off in
-  every mode.
-- GUIDED has ArduPilot's submodes for a boat: entering GUIDED starts in *loiter* (keeps station
-  where it was entered) and resets the speed to WP_SPEED; a target (DO_REPOSITION,
-  SET_POSITION_TARGET_GLOBAL_INT, MISSION_ITEM current = 2) switches to *waypoint*, driving to
-  it at the current speed; inside WP_RADIUS of it the boat sends MISSION_ITEM_REACHED seq 0 and
-  loiters again. A speed can be set only in waypoint (and RTL): while loitering, and in MANUAL,
-  HOLD and LOITER, a speed change is FAILED (Rover's loiter has no speed to set).
 - Commands, each answered by a COMMAND_ACK saying what happened (COMMAND_LONG and COMMAND_INT
   alike unless said): DO_SET_MODE, COMPONENT_ARM_DISARM, DO_REPOSITION (COMMAND_INT only: by
   COMMAND_LONG it is UNSUPPORTED, as ArduPilot has no frame for it there; not in GUIDED
@@ -30,73 +20,40 @@ What it does (ArduPilot Rover's conventions; where it differs, said here):
   driving to a target or in RTL; the speed holds for later targets until GUIDED is entered
   again; NaN is FAILED), NAV_RETURN_TO_LAUNCH, SET_MESSAGE_INTERVAL,
   GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION;
-  anything else is UNSUPPORTED. Speeds above the boat's maximum are clipped to it. Also the
-  SET_MODE message (acknowledged as ArduPilot does, with command = 11),
+  anything else is UNSUPPORTED.
+- Messages: SET_MODE (acknowledged as ArduPilot does, with command = 11),
   SET_POSITION_TARGET_GLOBAL_INT (position only; ignored unless GUIDED and armed — the message
-  has no acknowledgement), MISSION_ITEM_INT / MISSION_ITEM with
-  current = 2 (a guided target, answered by MISSION_ACK), REQUEST_DATA_STREAM,
-  PARAM_REQUEST_LIST / READ / SET, MISSION_REQUEST_LIST (an empty mission), TIMESYNC and
-  FILE_TRANSFER_PROTOCOL (a NAK: no files here).
-- GCS failsafe: with FS_GCS_ENABLE ≠ 0, once a heartbeat from SYSID_MYGCS has been seen, no
-  such heartbeat for FS_GCS_TIMEOUT s raises the failsafe; FS_TIMEOUT s later, in a mode other
-  than HOLD and RTL (armed or not, as ArduPilot), it says "GCS Failsafe" (STATUSTEXT, warning)
-  and switches to FS_ACTION's mode (HOLD by default; FS_GCS_ENABLE = 2 lets AUTO continue,
-  "Failsafe - Continuing Auto Mode"). The next such heartbeat clears it: "GCS Failsafe
-  Cleared" (info), and the boat stays in the mode the failsafe chose.
+  has no acknowledgement), MISSION_ITEM_INT / MISSION_ITEM with current = 2 (a guided target,
+  answered by MISSION_ACK), REQUEST_DATA_STREAM, PARAM_REQUEST_LIST / READ / SET,
+  MISSION_REQUEST_LIST (an empty mission), TIMESYNC and FILE_TRANSFER_PROTOCOL (a NAK: no
+  files here).
 - Position: the boat knows where it is from boot (no EKF start-up, no GPS fix delay), so
   arming is never refused for want of a position and SYSTEM_TIME carries the time from t = 0;
-  ArduPilot's SITL needs ~43 s of simulated time before it can arm in GUIDED and sends
-  time_unix_usec = 0 until its GPS has a fix (docs/conformance.md).
+  ArduPilot's SITL waits for both (docs/conformance.md has its times).
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
-from enum import IntEnum
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.errors import ParameterError
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.sitl.params import FAILSAFE_ACTIONS, PARAM_SPECS, ParamTable
+from mpc_track.services.sitl.failsafe import GcsFailsafe
+from mpc_track.services.sitl.modes import GUIDED_LIKE, Mode, Navigator, whole
+from mpc_track.services.sitl.params import PARAM_SPECS, ParamSpec, ParamTable
+from mpc_track.services.sitl.streams import DATA_STREAM_GROUPS, DEFAULT_STREAM_HZ, DUE_SLACK_S, Streams
 from mpc_track.services.sitl.telemetry import BUILDERS, FleetSnapshot
 
 __all__ = ["DATA_STREAM_GROUPS", "DEFAULT_STREAM_HZ", "Mode", "Vehicle"]
 
 M = mavlink
-
-
-class Mode(IntEnum):
-    """ArduPilot Rover's custom modes (HEARTBEAT.custom_mode)."""
-
-    MANUAL = 0
-    HOLD = 4
-    LOITER = 5
-    AUTO = 10
-    RTL = 11
-    GUIDED = 15
-
-
-#: Stream rates at boot, Hz of simulated time (about 16 messages per boat per second).
-DEFAULT_STREAM_HZ = {
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
-    M.MAVLINK_MSG_ID_ATTITUDE: 5.0,
-    M.MAVLINK_MSG_ID_VFR_HUD: 2.0,
-    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
-}
-#: REQUEST_DATA_STREAM groups → the messages ArduPilot puts in them (of those simulated).
-DATA_STREAM_GROUPS = {
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS,),
-    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
-    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
-    M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
-    M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_SYSTEM_TIME),
-}
-DATA_STREAM_GROUPS[M.MAV_DATA_STREAM_ALL] = tuple(m for ids in DATA_STREAM_GROUPS.values() for m in ids)
 
 _HEARTBEAT_PERIOD_S = 1.0
 _FORCE_ARM_MAGIC = 21196
@@ -112,17 +69,11 @@ _POSITION_IGNORED = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYP
 # FTP: opcode of a NAK and the error "file not found" (mavlink FTP protocol).
 _FTP_NAK, _FTP_FILE_NOT_FOUND = 129, 10
 _FTP_PAYLOAD_BYTES = 251
-_GUIDED_LIKE = (Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.AUTO)
-# ArduPilot's AR_WPNav: the lowest speed a waypoint controller takes, m/s.
-_SPEED_MIN_MPS = 0.05
+#: What a command handler returns: the MAV_RESULT and the messages that follow the ACK.
+_Answer = tuple[int, list[Any]]
 
 
-def _whole(value: float) -> int:
-    """A float command parameter as an int, −1 if it is not a finite number."""
-    return int(value) if math.isfinite(value) else -1
-
-
-def _ack(command: int, result: int, msg) -> M.MAVLink_command_ack_message:
+def _ack(command: int, result: int, msg: Any) -> mavlink.MAVLink_command_ack_message:
     return M.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
 
@@ -146,8 +97,8 @@ class Vehicle:
 
     compid = 1
 
-    def __init__(self, sysid: int, index: int, home_enu, origin: MissionOrigin, params: ParamTable,
-                 max_speed_mps: float):
+    def __init__(self, sysid: int, index: int, home_enu: ArrayLike, origin: MissionOrigin,
+                 params: ParamTable, max_speed_mps: float):
         if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 255:
             raise ParameterError(f"sysid must be an int in 1..255, got {sysid!r}")
         self.sysid, self.index = sysid, int(index)
@@ -156,24 +107,16 @@ class Vehicle:
         self.home_enu = np.array(home_enu, dtype=float)
         lat, lon = origin.to_geodetic(*self.home_enu)
         self.home_lat_lon = (float(lat), float(lon))
-        self.mode = Mode.MANUAL
         self.armed = False
-        self.target_enu = self.home_enu.copy()
-        #: GUIDED's submode: True driving to ``target_enu``, False loitering (keeping station there).
-        self.driving = False
-        self._notify_reached = False
-        self._reached_pending = False
-        self._arrival_after_s = 0.0
-        self.speed_mps = self._wp_speed()
-        self.last_gcs_heartbeat_s: float | None = None
-        self._gcs_lost_since_s: float | None = None
-        self.failsafe = False
+        self._nav = Navigator(self.home_enu, params, self.max_speed_mps)
+        self._gcs_failsafe = GcsFailsafe(params)
         self.battery_empty = False
-        self.intervals_s = {msgid: 1.0 / hz for msgid, hz in DEFAULT_STREAM_HZ.items()}
-        self._next_due_s: dict[int, float] = {}
+        self._streams = Streams()
+        #: Each telemetry stream's period, s of simulated time; None: off (streams.py).
+        self.intervals_s = self._streams.intervals_s
         self._next_heartbeat_s = 0.0
-        self.counters: Counter = Counter()
-        self._handlers = {
+        self.counters: Counter[str] = Counter()
+        self._handlers: dict[str, Callable[[Any, FleetSnapshot], list[Any]]] = {
             "HEARTBEAT": self._heartbeat_in, "COMMAND_LONG": self._command_long,
             "COMMAND_INT": self._command_int, "SET_MODE": self._set_mode_message,
             "SET_POSITION_TARGET_GLOBAL_INT": self._position_target,
@@ -184,7 +127,7 @@ class Vehicle:
             "PARAM_SET": self._param_set, "TIMESYNC": self._timesync,
             "FILE_TRANSFER_PROTOCOL": self._ftp,
         }
-        self._commands = {
+        self._commands: dict[int, Callable[[tuple[float, ...], FleetSnapshot, bool, int | None], _Answer]] = {
             M.MAV_CMD_DO_SET_MODE: self._cmd_set_mode, M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
             M.MAV_CMD_DO_REPOSITION: self._cmd_reposition, M.MAV_CMD_DO_CHANGE_SPEED: self._cmd_change_speed,
             M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
@@ -195,52 +138,75 @@ class Vehicle:
             M.MAV_CMD_GET_HOME_POSITION: self._cmd_home,
         }
 
-    # --- what the boat does ------------------------------------------------------------------
-    def _wp_speed(self) -> float:
-        return min(self.params["WP_SPEED"], self.max_speed_mps)
+    # --- the mode, GUIDED's target and the failsafe (modes.py, failsafe.py) --------------------
+    @property
+    def mode(self) -> Mode:
+        return self._nav.mode
 
-    def guidance(self, position_enu, t_s: float = math.inf) -> tuple[np.ndarray, float, bool]:
+    @property
+    def driving(self) -> bool:
+        """GUIDED's submode: True driving to ``target_enu``, False loitering (keeping station there)."""
+        return self._nav.driving
+
+    @property
+    def target_enu(self) -> np.ndarray:
+        """Where GUIDED (or LOITER) keeps the boat, m ENU."""
+        return self._nav.target_enu
+
+    @target_enu.setter
+    def target_enu(self, value: np.ndarray) -> None:
+        self._nav.target_enu = value
+
+    @property
+    def speed_mps(self) -> float:
+        """The speed the boat drives at, m/s."""
+        return self._nav.speed_mps
+
+    @speed_mps.setter
+    def speed_mps(self, value: float) -> None:
+        self._nav.speed_mps = value
+
+    @property
+    def last_gcs_heartbeat_s(self) -> float | None:
+        """Simulated time of the last heartbeat from SYSID_MYGCS, s; None: none yet."""
+        return self._gcs_failsafe.last_heartbeat_s
+
+    @property
+    def failsafe(self) -> bool:
+        """The GCS failsafe has been raised and acted on (until a heartbeat clears it)."""
+        return self._gcs_failsafe.active
+
+    def set_mode(self, number: float, position_enu: ArrayLike) -> int:
+        """Switch to custom mode ``number``; returns the MAV_RESULT (see :meth:`.Navigator.set_mode`)."""
+        return self._nav.set_mode(number, position_enu)
+
+    def guidance(self, position_enu: ArrayLike, t_s: float = math.inf) -> tuple[np.ndarray, float, bool]:
         """(waypoint (2,) m ENU, speed m/s, hold) for the plant, from the boat's true position at
-        simulated time ``t_s``.
+        simulated time ``t_s``; thrusters off when disarmed or out of battery, else as
+        :meth:`.Navigator.guidance` says. A target reached is announced in the next :meth:`tick`."""
+        return self._nav.guidance(position_enu, t_s, powered=self.armed and not self.battery_empty)
 
-        ``hold`` (thrusters off) when disarmed, out of battery, in MANUAL or HOLD, or inside
-        WP_RADIUS of the point the mode drives to. A GUIDED boat that comes inside WP_RADIUS of
-        its target loiters there from then on (and says so in its next :meth:`tick`) — but not
-        before its target could have got there at top speed: ArduPilot shapes the path of its
-        position target from where the boat stopped, and calls the destination reached only once
-        that target is on it, so a speed sent just after a target close by is still taken.
-        """
-        if not self.armed or self.battery_empty or self.mode not in _GUIDED_LIKE:
-            return self.target_enu, 0.0, True
-        goal = self.home_enu if self.mode is Mode.RTL else self.target_enu
-        position = np.asarray(position_enu, dtype=float)
-        inside = math.hypot(goal[0] - position[0], goal[1] - position[1]) < self.params["WP_RADIUS"]
-        if inside and self.mode is Mode.GUIDED and self.driving and t_s >= self._arrival_after_s:
-            self.driving = False  # ArduPilot: destination reached, back to loiter
-            self._reached_pending = self._notify_reached
-            self._notify_reached = False
-        return goal, self.speed_mps, bool(inside or self.speed_mps <= 0.0)
+    def _check_failsafe(self, t_s: float) -> list[Any]:
+        step = self._gcs_failsafe.check(t_s, self.mode)
+        if step.raised:
+            self.counters["gcs_failsafe"] += 1
+        if step.switch_to is not None:
+            self.set_mode(step.switch_to, self.target_enu)
+        return [self.statustext(severity, text) for severity, text in step.notices]
 
-    def tick(self, snap: FleetSnapshot) -> list:
+    # --- what the boat sends and answers ----------------------------------------------------
+    def tick(self, snap: FleetSnapshot) -> list[Any]:
         """What the boat sends on its own at ``snap.t_s``: failsafe notice, HEARTBEAT, streams."""
         out = self._check_failsafe(snap.t_s)
-        if self._reached_pending:
-            self._reached_pending = False
+        if self._nav.take_reached():
             out.append(M.MAVLink_mission_item_reached_message(0))
         self.battery_empty = bool(snap.battery_wh[self.index] <= 0.0)
-        t = snap.t_s + 1e-9  # due times are sums of intervals: forgive their round-off
-        if t >= self._next_heartbeat_s:
+        if snap.t_s + DUE_SLACK_S >= self._next_heartbeat_s:
             out.append(self.heartbeat())
             self._next_heartbeat_s = max(self._next_heartbeat_s + _HEARTBEAT_PERIOD_S, snap.t_s)
-        for msgid, interval in self.intervals_s.items():
-            due = self._next_due_s.get(msgid, 0.0)
-            if interval is not None and t >= due:
-                out.append(BUILDERS[msgid](snap, self.index))
-                # Never more than one per tick: rates above the physics rate are capped to it.
-                self._next_due_s[msgid] = max(due + interval, snap.t_s)
-        return out
+        return out + self._streams.due(snap, self.index)
 
-    def handle(self, msg, snap: FleetSnapshot) -> list:
+    def handle(self, msg: Any, snap: FleetSnapshot) -> list[Any]:
         """Messages in answer to ``msg`` (a pymavlink message from a ground station)."""
         handler = self._handlers.get(msg.get_type())
         if handler is None:
@@ -253,7 +219,7 @@ class Vehicle:
         return handler(msg, snap)
 
     # --- messages the boat builds itself -----------------------------------------------------
-    def heartbeat(self) -> M.MAVLink_heartbeat_message:
+    def heartbeat(self) -> mavlink.MAVLink_heartbeat_message:
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if self.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -261,7 +227,7 @@ class Vehicle:
             base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         else:
             base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
-            if self.mode in _GUIDED_LIKE:
+            if self.mode in GUIDED_LIKE:
                 base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
             if self.mode in (Mode.AUTO, Mode.RTL):
                 base |= M.MAV_MODE_FLAG_AUTO_ENABLED
@@ -270,11 +236,11 @@ class Vehicle:
         return M.MAVLink_heartbeat_message(M.MAV_TYPE_SURFACE_BOAT, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                            base, int(self.mode), status, 3)
 
-    def autopilot_version(self) -> M.MAVLink_autopilot_version_message:
+    def autopilot_version(self) -> mavlink.MAVLink_autopilot_version_message:
         return M.MAVLink_autopilot_version_message(_CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0,
                                                    [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid, [0] * 18)
 
-    def home_position(self, snap: FleetSnapshot) -> M.MAVLink_home_position_message:
+    def home_position(self, snap: FleetSnapshot) -> mavlink.MAVLink_home_position_message:
         lat, lon = self.home_lat_lon
         east, north = self.home_enu
         return M.MAVLink_home_position_message(
@@ -282,82 +248,18 @@ class Vehicle:
             float(north), float(east), 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
             int(round(snap.t_s * 1e6)))
 
-    def statustext(self, severity: int, text: str) -> M.MAVLink_statustext_message:
+    def statustext(self, severity: int, text: str) -> mavlink.MAVLink_statustext_message:
         return M.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"), 0, 0)
 
-    # --- modes, failsafe ---------------------------------------------------------------------
-    def set_mode(self, number, position_enu) -> int:
-        """Switch to custom mode ``number``; returns the MAV_RESULT (FAILED: unknown or AUTO).
-
-        The mode the boat is in already: ACCEPTED, nothing changes (no re-entry). Entering
-        GUIDED or LOITER keeps station where the boat is; entering GUIDED or RTL resets the
-        speed to WP_SPEED (ArduPilot re-initialises its waypoint controller).
-        """
-        try:
-            mode = Mode(_whole(number))
-        except ValueError:
-            return M.MAV_RESULT_FAILED
-        if mode is Mode.AUTO:
-            return M.MAV_RESULT_FAILED  # Rover refuses AUTO without a mission
-        if mode is self.mode:
-            return M.MAV_RESULT_ACCEPTED
-        if mode in (Mode.GUIDED, Mode.LOITER):
-            self.target_enu = np.array(position_enu, dtype=float)  # stop where it is
-        if mode in (Mode.GUIDED, Mode.RTL):
-            self.speed_mps = self._wp_speed()
-        self.driving = self._notify_reached = False
-        self.mode = mode
-        return M.MAV_RESULT_ACCEPTED
-
-    def _check_failsafe(self, t_s: float) -> list:
-        """ArduPilot Rover's GCS failsafe: raised after FS_GCS_TIMEOUT s without our GCS's
-        heartbeat, acted on FS_TIMEOUT s after that (unless in HOLD or RTL), cleared (with its
-        notice) once a heartbeat is heard again."""
-        p = self.params
-        if not p["FS_GCS_ENABLE"] or self.last_gcs_heartbeat_s is None:
-            return []
-        lost = t_s - self.last_gcs_heartbeat_s >= p["FS_GCS_TIMEOUT"]
-        if not lost:
-            self._gcs_lost_since_s = None
-            if self.failsafe:
-                self.failsafe = False
-                return [self.statustext(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")]
-            return []
-        if self._gcs_lost_since_s is None:
-            self._gcs_lost_since_s = t_s
-        if self.failsafe or t_s - self._gcs_lost_since_s <= p["FS_TIMEOUT"] or self.mode in (Mode.HOLD, Mode.RTL):
-            return []
-        self.failsafe = True
-        self.counters["gcs_failsafe"] += 1
-        out = [self.statustext(M.MAV_SEVERITY_WARNING, "GCS Failsafe")]
-        if self.mode is Mode.AUTO and p["FS_GCS_ENABLE"] == 2:
-            return [*out, self.statustext(M.MAV_SEVERITY_WARNING, "Failsafe - Continuing Auto Mode")]
-        action = FAILSAFE_ACTIONS[int(p["FS_ACTION"])]
-        if action != "none":
-            self.set_mode(Mode[action], self.target_enu)
-        return out
-
-    def _heartbeat_in(self, msg, snap):
+    def _heartbeat_in(self, msg: Any, snap: FleetSnapshot) -> list[Any]:
         if msg.get_srcSystem() == int(self.params["SYSID_MYGCS"]):
-            self.last_gcs_heartbeat_s = snap.t_s
+            self._gcs_failsafe.heard(snap.t_s)
         return []
 
-    def _set_speed(self, speed: float) -> int:
-        """ArduPilot's ``set_desired_speed`` of the current mode: the MAV_RESULT."""
-        driving = (self.mode is Mode.GUIDED and self.driving) or self.mode is Mode.RTL
-        if not driving or not (math.isfinite(speed) and speed >= _SPEED_MIN_MPS):
-            return M.MAV_RESULT_FAILED
-        self.speed_mps = min(float(speed), self.max_speed_mps)
-        return M.MAV_RESULT_ACCEPTED
+    def _drive_to(self, goal: np.ndarray, snap: FleetSnapshot) -> None:
+        self._nav.drive_to(goal, self._position(snap), snap.t_s)
 
-    def _drive_to(self, goal, snap) -> None:
-        distance_m = float(np.linalg.norm(np.asarray(goal, float) - self._position(snap)))
-        self._arrival_after_s = snap.t_s + distance_m / self.max_speed_mps
-        self.target_enu = goal
-        self.driving = self._notify_reached = True
-        self._reached_pending = False
-
-    def _position(self, snap):
+    def _position(self, snap: FleetSnapshot) -> np.ndarray:
         return snap.positions[self.index]
 
     # --- commands ----------------------------------------------------------------------------
@@ -380,7 +282,7 @@ class Vehicle:
         return [_ack(command, result, msg), *extra]
 
     def _cmd_set_mode(self, p, snap, is_int, frame):
-        if not _whole(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if not whole(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return M.MAV_RESULT_UNSUPPORTED, []
         return self.set_mode(p[1], self._position(snap)), []
 
@@ -398,7 +300,7 @@ class Vehicle:
     def _cmd_reposition(self, p, snap, is_int, frame):
         if not is_int:  # ArduPilot has no frame for it in a COMMAND_LONG
             return M.MAV_RESULT_UNSUPPORTED, []
-        change_mode = _whole(p[1]) > 0 and _whole(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        change_mode = whole(p[1]) > 0 and whole(p[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
         if self.mode is not Mode.GUIDED and not change_mode:
             return M.MAV_RESULT_DENIED, []
         if frame not in _GLOBAL_FRAMES:
@@ -410,45 +312,29 @@ class Vehicle:
             return M.MAV_RESULT_DENIED, [self.statustext(M.MAV_SEVERITY_WARNING, "Guided target refused: disarmed")]
         self.set_mode(Mode.GUIDED, self._position(snap))
         if math.isfinite(p[0]) and p[0] > 0:
-            result = self._set_speed(p[0])  # FAILED while loitering: no target is set then
+            result = self._nav.set_speed(p[0])  # FAILED while loitering: no target is set then
             if result != M.MAV_RESULT_ACCEPTED:
                 return result, []
         self._drive_to(goal, snap)
         return M.MAV_RESULT_ACCEPTED, []
 
     def _cmd_change_speed(self, p, snap, is_int, frame):
-        return self._set_speed(p[1]), []
+        return self._nav.set_speed(p[1]), []
 
     def _cmd_rtl(self, p, snap, is_int, frame):
         return self.set_mode(Mode.RTL, self._position(snap)), []
 
     def _cmd_set_interval(self, p, snap, is_int, frame):
-        msgid, interval_us = _whole(p[0]), p[1]
-        # MESSAGE_INTERVAL reports it as an int32 of µs: nothing longer can be set.
-        if msgid not in BUILDERS or not (math.isfinite(interval_us) and interval_us < 2**31):
-            return M.MAV_RESULT_FAILED, []
-        if interval_us < 0:
-            self.intervals_s[msgid] = None
-        elif interval_us == 0:
-            hz = DEFAULT_STREAM_HZ.get(msgid)
-            self.intervals_s[msgid] = 1.0 / hz if hz else None
-        else:
-            self.intervals_s[msgid] = interval_us * 1e-6
-            self._next_due_s[msgid] = snap.t_s + self.intervals_s[msgid]
-        return M.MAV_RESULT_ACCEPTED, []
+        return self._streams.set_interval(whole(p[0]), p[1], snap.t_s), []
 
     def _cmd_get_interval(self, p, snap, is_int, frame):
-        msgid = _whole(p[0])
+        msgid = whole(p[0])
         if not 0 <= msgid <= 0xFFFF:
             return M.MAV_RESULT_FAILED, []
-        if msgid not in BUILDERS:
-            return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msgid, 0)]
-        interval = self.intervals_s.get(msgid)
-        us = -1 if interval is None else int(round(interval * 1e6))
-        return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msgid, us)]
+        return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(msgid, self._streams.interval_us(msgid))]
 
     def _cmd_request_message(self, p, snap, is_int, frame):
-        message = self._message_by_id(_whole(p[0]), snap)
+        message = self._message_by_id(whole(p[0]), snap)
         return (M.MAV_RESULT_ACCEPTED, [message]) if message is not None else (M.MAV_RESULT_FAILED, [])
 
     def _cmd_capabilities(self, p, snap, is_int, frame):
@@ -525,39 +411,37 @@ class Vehicle:
                                               M.MAV_MISSION_UNSUPPORTED, getattr(msg, "mission_type", 0))]
 
     def _request_data_stream(self, msg, snap):
-        ids = DATA_STREAM_GROUPS.get(msg.req_stream_id, ())
-        for msgid in ids:
-            on = msg.start_stop and msg.req_message_rate > 0
-            self.intervals_s[msgid] = 1.0 / msg.req_message_rate if on else None
-            self._next_due_s[msgid] = snap.t_s + (self.intervals_s[msgid] or 0.0)
+        self._streams.request_data_stream(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop), snap.t_s)
         return []
 
-    def _param_value(self, name: str):
-        spec = ParamTable.spec(name)
+    def _param_value(self, spec: ParamSpec) -> mavlink.MAVLink_param_value_message:
+        name = spec.name
         return M.MAVLink_param_value_message(name.encode("ascii"), self.params[name], spec.param_type,
                                              len(self.params), ParamTable.index_of(name))
 
-    def _param_request_list(self, msg, snap):
-        return [self._param_value(spec.name) for spec in PARAM_SPECS]
+    def _param_request_list(self, msg: Any, snap: FleetSnapshot) -> list[Any]:
+        return [self._param_value(spec) for spec in PARAM_SPECS]
 
-    def _param_request_read(self, msg, snap):
+    def _param_request_read(self, msg: Any, snap: FleetSnapshot) -> list[Any]:
         name = _param_name(msg.param_id) if msg.param_index < 0 else ParamTable.name_at(msg.param_index)
-        if name is None or ParamTable.spec(name) is None:
+        spec = None if name is None else ParamTable.spec(name)
+        if spec is None:
             return []
-        return [self._param_value(name)]
+        return [self._param_value(spec)]
 
-    def _param_set(self, msg, snap):
+    def _param_set(self, msg: Any, snap: FleetSnapshot) -> list[Any]:
         name = _param_name(msg.param_id)
-        if ParamTable.spec(name) is None:
+        spec = ParamTable.spec(name)
+        if spec is None:
             return []  # ArduPilot does not answer a PARAM_SET of an unknown name
         try:
             self.params.set(name, msg.param_value)
         except ParameterError as exc:
             self.counters["refused"] += 1
-            return [self.statustext(M.MAV_SEVERITY_WARNING, str(exc)), self._param_value(name)]
+            return [self.statustext(M.MAV_SEVERITY_WARNING, str(exc)), self._param_value(spec)]
         if name == "WP_SPEED":
-            self.speed_mps = self._wp_speed()
-        return [self._param_value(name)]
+            self.speed_mps = self._nav.wp_speed()
+        return [self._param_value(spec)]
 
     def _timesync(self, msg, snap):
         if msg.tc1 != 0:
@@ -578,7 +462,7 @@ class Vehicle:
                                                          list(payload))]
 
 
-def _param_name(raw) -> str:
+def _param_name(raw: bytes | str) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
     return str(raw).split("\x00", 1)[0].strip()
