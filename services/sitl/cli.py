@@ -43,13 +43,15 @@ def parse_udp_address(text: str) -> tuple[str, int]:
     return host, number
 
 
-def _pairs(text: str, what: str, count: int) -> tuple[float, ...]:
+def _numbers(text: str, what: str, counts: tuple[int, ...]) -> tuple[float, ...]:
+    """``text``'s comma-separated finite numbers, as many as one of ``counts``."""
     try:
         values = tuple(float(v) for v in str(text).split(","))
     except ValueError:
         values = ()
-    if len(values) not in (count, count + 1) or not all(math.isfinite(v) for v in values):
-        raise ParameterError(f"{what} takes {count} comma-separated numbers, got {text!r}")
+    if len(values) not in counts or not all(math.isfinite(v) for v in values):
+        how_many = " or ".join(str(c) for c in counts)
+        raise ParameterError(f"{what} takes {how_many} comma-separated numbers, got {text!r}")
     return values
 
 
@@ -140,6 +142,7 @@ def build_config(args: argparse.Namespace):
         except OSError as exc:
             raise ParameterError(f"cannot read --signing-passphrase-file: {exc}") from None
         key = key_from_passphrase(passphrase)
+    east_mps, north_mps = _numbers(args.current, "--current", (2,))
     faults = Faults(link_silent=tuple(parse_window(w) for w in args.link_silent),
                     uplink_silent=tuple(parse_window(w) for w in args.uplink_silent),
                     receiver_silent=tuple(parse_window(w) for w in args.receiver_silent),
@@ -147,9 +150,9 @@ def build_config(args: argparse.Namespace):
     return FleetConfig(
         boats=args.boats, gcs=tuple(gcs), tbr=None if args.tbr is None else parse_udp_address(args.tbr),
         listen=_listen(args.listen, gcs), speedup=args.speedup,
-        origin=MissionOrigin(*_pairs(args.origin, "--origin", 2)),
+        origin=MissionOrigin(*_numbers(args.origin, "--origin", (2, 3))),
         seed=args.seed, target=args.target, duration_s=args.duration, physics_dt_s=args.physics_dt,
-        current_mps=_pairs(args.current, "--current", 2)[:2],
+        current_mps=(east_mps, north_mps),
         params=dict(parse_param_assignment(p) for p in args.param),
         faults=faults, signing_key=key, receiver_serials=dict(_serial(s) for s in args.receiver_serial),
         truth_path=args.truth, truth_interval_s=args.truth_interval, epoch_unix_s=args.epoch_unix_s,

@@ -24,6 +24,7 @@ import math
 import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
+from typing import Any, TextIO
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -204,13 +205,13 @@ class Fleet:
                                  config.vessel.max_speed_mps) for i in range(n)]
         self._signing = new_signing_state(config.signing_key)
         self._packers = [self._mavlink(i + 1) for i in range(n)]
-        self._peers: OrderedDict = OrderedDict()  # address → parser, most recent last
+        self._peers: OrderedDict[Any, mavlink.MAVLink] = OrderedDict()  # address → parser, most recent last
         self._destinations = set(config.gcs)
-        self.counters: Counter = Counter()
+        self.counters: Counter[str] = Counter()
         self.epoch_unix_s = int(time.time()) if config.epoch_unix_s is None else int(config.epoch_unix_s)
-        self._transport = None
-        self.local_address = None
-        self._truth = None
+        self._transport: asyncio.DatagramTransport | None = None
+        self.local_address: tuple[str, int] | None = None
+        self._truth: TextIO | None = None
         self._next_truth_s = 0.0
         self._snapshot = self._measure()
         self.running = asyncio.Event()
@@ -300,8 +301,10 @@ class Fleet:
         sigma = self.config.faults.gps_sigma_m
         positions = s.positions + (self._rng_gps.normal(0.0, sigma, s.positions.shape) if sigma else 0.0)
         velocity = s.velocity_mps + self.plant.current_mps
+        power_w = s.power_w
+        assert power_w is not None  # VesselState fills it in (None is its constructor's "0 W")
         return FleetSnapshot(self.plant.t_s, positions, velocity, s.headings_rad, s.yaw_rate_rad_s, s.surge_mps,
-                             s.battery_wh, s.energy_used_wh, s.power_w, self.config.vessel.battery_energy_wh,
+                             s.battery_wh, s.energy_used_wh, power_w, self.config.vessel.battery_energy_wh,
                              self.config.vessel.max_speed_mps, self.config.origin, self.epoch_unix_s)
 
     def step(self) -> None:
@@ -337,9 +340,12 @@ class Fleet:
             self._transport.sendto((line + "\r\n").encode("ascii"), self.config.tbr)
 
     # --- truth -------------------------------------------------------------------------------
-    def _truth_line(self, record: dict) -> None:
-        self._truth.write(json.dumps(record) + "\n")
-        self._truth.flush()
+    def _truth_line(self, record: dict[str, Any]) -> None:
+        truth = self._truth
+        if truth is None:  # no truth log
+            return
+        truth.write(json.dumps(record) + "\n")
+        truth.flush()
 
     def _write_truth(self) -> None:
         s, t = self.plant.state, self.plant.t_s
@@ -352,9 +358,9 @@ class Fleet:
         })
 
     def _open_truth(self) -> None:
-        if self.config.truth_path is None:
-            return
         c = self.config
+        if c.truth_path is None:
+            return
         self._truth = open(c.truth_path, "w", encoding="utf-8")
         self._truth_line({"type": "header", "boats": c.boats, "sysids": [v.sysid for v in self.vehicles],
                           "origin": [c.origin.lat_deg, c.origin.lon_deg, c.origin.alt_m], "seed": c.seed,

@@ -39,8 +39,9 @@ class ParamSpec:
     allowed: tuple[float, ...] | None = None
     writable: bool = True
 
-    def check(self, value: float) -> float:
-        """The value as stored (integers rounded), or :class:`ParameterError` saying why not."""
+    def check(self, value: float | str) -> float:
+        """The value as stored (integers rounded), or :class:`ParameterError` saying why not;
+        from a number, or its text (the command line's ``--param``)."""
         v = finite_float(value, self.name, ParameterError)
         if self.param_type != _REAL32:
             if v != round(v):

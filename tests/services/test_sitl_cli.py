@@ -70,6 +70,7 @@ def test_a_short_run_sends_mavlink_tbr_lines_and_writes_the_truth(tmp_path):
     (["--gcs", "udp:nowhere"], "udp:HOST:PORT"),
     (["--packet-loss", "1.5"], "packet loss"),
     (["--signing-passphrase-file", "/nonexistent/pass"], "passphrase"),
+    (["--current", "0.1,0.2,0.3"], "--current takes 2 comma-separated numbers"),  # was cut to 2
 ])
 def test_bad_input_is_one_line_and_exit_code_2(args, message):
     done = sitl(*args, "--duration", "1")
