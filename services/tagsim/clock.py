@@ -24,8 +24,8 @@ _MIN_SPAN_WALL_S = 0.2
 class WallClockFit:
     """wall (``time.monotonic()``, s) → fleet unix time (s) of one boat's SYSTEM_TIME."""
 
-    def __init__(self):
-        self._samples: deque = deque(maxlen=2000)
+    def __init__(self) -> None:
+        self._samples: deque[tuple[float, float]] = deque(maxlen=2000)
         self._fit: tuple[float, float, float] | None = None  # (wall0, unix0, rate)
 
     def add(self, wall_s: float, unix_s: float) -> None:
@@ -49,10 +49,15 @@ class WallClockFit:
 
     @property
     def rate(self) -> float:
-        """Fleet seconds per wall second (the speedup reached)."""
-        return self._fit[2]
+        """Fleet seconds per wall second (the speedup reached); only once :attr:`ready`."""
+        return self._fitted()[2]
 
     def at(self, wall_s: float) -> float:
-        """Fleet unix time at wall time ``wall_s``, s."""
-        w0, u0, rate = self._fit
+        """Fleet unix time at wall time ``wall_s``, s; only once :attr:`ready`."""
+        w0, u0, rate = self._fitted()
         return u0 + rate * (wall_s - w0)
+
+    def _fitted(self) -> tuple[float, float, float]:
+        if self._fit is None:
+            raise RuntimeError("the clock has no fit yet: read it only once it is ready")
+        return self._fit

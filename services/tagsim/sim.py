@@ -29,7 +29,10 @@ import queue
 import socket
 import time
 from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -70,6 +73,20 @@ class _Boat:
         self.voltage_v: float | None = None
 
 
+@dataclass(frozen=True)
+class _Started:
+    """What start-up fixed: the reference boat, whose clock is the fleet's, t = 0 in fleet unix
+    time, and the frame."""
+
+    reference: _Boat
+    epoch_unix_s: int
+    origin: MissionOrigin
+
+    def now_t(self) -> float:
+        """The fleet clock now, s after t = 0."""
+        return self.reference.clock.at(time.monotonic()) - self.epoch_unix_s
+
+
 class TagSim:
     """A tag and its receivers beside a MAVLink fleet: ``await TagSim(config).run(stop)``.
 
@@ -81,7 +98,7 @@ class TagSim:
         The truth log's header once the fleet is up (origin, epoch, sysids, sources, clock).
     """
 
-    def __init__(self, config: TagSimConfig, status=None):
+    def __init__(self, config: TagSimConfig, status: Callable[[str], None] | None = None):
         self.config = config
         self._status = status
         rng_target, rng_channel, _, _ = (np.random.default_rng(s)
@@ -90,9 +107,9 @@ class TagSim:
         self.target = target_model(FleetConfig(target=config.target, duration_s=duration, seed=config.seed), rng_target)
         self.channel = AcousticChannel(TagParams(tag_id=TAG_ID, period_s=TAG_PERIOD_S),
                                        ChannelParams(receiver_position_sigma_m=config.gps_sigma_m), rng_channel)
-        self.counters: Counter = Counter()
-        self.header: dict | None = None
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self.counters: Counter[str] = Counter()
+        self.header: dict[str, Any] | None = None
+        self._queue: queue.SimpleQueue[tuple[str, int, float, int, Any]] = queue.SimpleQueue()
         self._links: list[BoatLink] = []
         self._connected: set[int] = set()
         self._boats: dict[int, _Boat] = {}
@@ -100,8 +117,9 @@ class TagSim:
         self._reference: _Boat | None = None
         self.origin: MissionOrigin | None = config.origin
         self.epoch_unix_s: int | None = None
-        self._truth = self._log_file = None
-        self._socket = None
+        self._truth: TextIO | None = None
+        self._log_file: TextIO | None = None
+        self._socket: socket.socket | None = None
 
     # --- input -------------------------------------------------------------------------------
     def _log(self, text: str) -> None:
@@ -166,8 +184,10 @@ class TagSim:
         for i, url in enumerate(c.mavlink):
             if i in self._connected and not any(b.link == i for b in self._boats.values()):
                 missing.append(f"no heartbeat on {url}")
-        if len(self._boats) < c.boats:
-            missing.append(f"heard {len(self._boats)} of {c.boats} boats")
+        expected = c.boats
+        assert expected is not None  # TagSimConfig fills it in (None: one boat per connection)
+        if len(self._boats) < expected:
+            missing.append(f"heard {len(self._boats)} of {expected} boats")
         first = sorted(b.sysid for b in self._boats.values() if b.link == 0)
         self._reference = self._boats[first[0]] if first else None
         for b in sorted(self._boats.values(), key=lambda b: b.sysid):
@@ -177,11 +197,14 @@ class TagSim:
                                "its GPS has a fix)")
             elif len(b.track) < 2:
                 missing.append(f"no position (SIMSTATE or GLOBAL_POSITION_INT) from {where}")
-            elif b.source != "SIMSTATE" and now_wall - b.first_position_wall < _SIMSTATE_GRACE_WALL_S:
+            elif b.source != "SIMSTATE" and (b.first_position_wall is None
+                                             or now_wall - b.first_position_wall < _SIMSTATE_GRACE_WALL_S):
                 missing.append(f"waiting for a SIMSTATE from {where}")
         return missing
 
-    async def _start(self, stop: asyncio.Event) -> bool:
+    async def _start(self, stop: asyncio.Event) -> _Started | None:
+        """Connect and wait until the fleet is ready (None: stopped first); fix the clock and the
+        frame, and write the header."""
         c = self.config
         deadline = time.monotonic() + c.startup_timeout_s
         self._links = [BoatLink(i, url, self._queue, stream_hz=c.stream_hz, source_system=c.source_system,
@@ -194,51 +217,55 @@ class TagSim:
             if not missing:
                 break
             if stop.is_set():
-                return False
+                return None
             if time.monotonic() > deadline:
                 raise TagSimError(f"the fleet was not ready within {c.startup_timeout_s:g} s: " + "; ".join(missing))
             await asyncio.sleep(_POLL_WALL_S)
+        reference = self._reference
+        assert reference is not None  # else _missing() names the first connection's heartbeat
         self.boats = sorted(self._boats.values(), key=lambda b: b.sysid)
-        if self.origin is None:
+        origin = self.origin
+        if origin is None:
             # the centre of the first positions, averaged in a local frame (no longitude wrap)
             first = MissionOrigin(*self.boats[0].track.first_geodetic)
             east, north = first.to_enu(*np.array([b.track.first_geodetic for b in self.boats]).T)
-            self.origin = MissionOrigin(*first.to_geodetic(float(np.mean(east)), float(np.mean(north))))
+            origin = self.origin = MissionOrigin(*first.to_geodetic(float(np.mean(east)), float(np.mean(north))))
         for b in self.boats:
-            b.track.set_origin(self.origin)
-        now_unix = self._reference.clock.at(time.monotonic())
+            b.track.set_origin(origin)
+        now_unix = reference.clock.at(time.monotonic())
         self.epoch_unix_s = int(math.floor(now_unix)) + 1  # t = 0 (the first ping) a moment ahead
         wall = time.monotonic()
-        offsets = {str(b.sysid): b.clock.at(wall) - self._reference.clock.at(wall) for b in self.boats}
+        offsets = {str(b.sysid): b.clock.at(wall) - reference.clock.at(wall) for b in self.boats}
         self.header = {
             "type": "header", "runtime": "tag-sim", "boats": len(self.boats), "sysids": [b.sysid for b in self.boats],
-            "origin": [self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m], "seed": c.seed,
+            "origin": [origin.lat_deg, origin.lon_deg, origin.alt_m], "seed": c.seed,
             "target": c.target, "epoch_unix_s": self.epoch_unix_s, "frame": "ENU m around origin",
             "tag": {"id": TAG_ID, "period_s": TAG_PERIOD_S},
             "serials": [c.serial_of(b.sysid, i) for i, b in enumerate(self.boats)],
             "connections": {str(b.sysid): c.mavlink[b.link] for b in self.boats},
             "position_source": {str(b.sysid): b.source for b in self.boats},
-            "clock": {"reference_sysid": self._reference.sysid, "speedup": self._reference.clock.rate,
+            "clock": {"reference_sysid": reference.sysid, "speedup": reference.clock.rate,
                       "offsets_s": offsets},
             "battery_capacity_wh": c.battery_capacity_wh,
         }
         self._truth_line(self.header)
         self._log(f"started: boats {self.header['sysids']}, positions from {self.header['position_source']}, "
-                  f"origin {self.origin.lat_deg:.7f},{self.origin.lon_deg:.7f}, epoch {self.epoch_unix_s}, "
-                  f"speedup {self._reference.clock.rate:.2f}, clock offsets {offsets}")
-        return True
+                  f"origin {origin.lat_deg:.7f},{origin.lon_deg:.7f}, epoch {self.epoch_unix_s}, "
+                  f"speedup {reference.clock.rate:.2f}, clock offsets {offsets}")
+        return _Started(reference, self.epoch_unix_s, origin)
 
     # --- output ------------------------------------------------------------------------------
-    def _truth_line(self, record: dict) -> None:
+    def _truth_line(self, record: dict[str, Any]) -> None:
         if self._truth is not None:
             self._truth.write(json.dumps(record) + "\n")
             self._truth.flush()
 
-    def _covered_until(self, boat: _Boat) -> float:
-        return boat.track.last_t - self.epoch_unix_s
+    @staticmethod
+    def _covered_until(boat: _Boat, started: _Started) -> float:
+        return boat.track.last_t - started.epoch_unix_s
 
-    def _write_truth(self, t: float) -> None:
-        u = self.epoch_unix_s + t
+    def _write_truth(self, t: float, started: _Started) -> None:
+        u = started.epoch_unix_s + t
         cap = self.config.battery_capacity_wh
         used = [b.energy_used_wh for b in self.boats]
         self._truth_line({
@@ -255,14 +282,15 @@ class TagSim:
         })
         self.counters["truth_rows"] += 1
 
-    def _ping(self, t_e: float, now_t: float) -> bool:
+    def _ping(self, t_e: float, now_t: float, started: _Started) -> bool:
         """Propagate the ping emitted at ``t_e`` if the tracks reach past its arrivals; whether it went."""
         tag = np.asarray(self.target.position(t_e), float)
-        u_e = self.epoch_unix_s + t_e
+        epoch = started.epoch_unix_s
+        u_e = epoch + t_e
         c = self.channel.channel.sound_speed_mps
         reach = max(math.hypot(*(np.array(b.track.position(u_e)) - tag)) for b in self.boats)
         needed = t_e + 1.5 * reach / c + _ARRIVAL_MARGIN_S
-        covering = [i for i, b in enumerate(self.boats) if self._covered_until(b) >= needed]
+        covering = [i for i, b in enumerate(self.boats) if self._covered_until(b, started) >= needed]
         if len(covering) < len(self.boats) and now_t < needed + _STALE_S:
             return False
         self.counters["receivers_left_out"] += len(self.boats) - len(covering)
@@ -270,9 +298,8 @@ class TagSim:
         if not covering:
             return True
         tracks = [self.boats[i].track for i in covering]
-        epoch = self.epoch_unix_s
 
-        def receivers(t):
+        def receivers(t: float) -> np.ndarray:
             return np.array([tr.position(epoch + t) for tr in tracks])
 
         detections, truth = self.channel.propagate(t_e, tag, float(self.target.depth(t_e)), receivers,
@@ -285,11 +312,11 @@ class TagSim:
             index = detection.receiver_id
             boat = self.boats[index]
             serial = self.config.serial_of(boat.sysid, index)
-            line = format_tbr_line(detection, self.origin, serial, epoch_unix_s=self.epoch_unix_s)
+            line = format_tbr_line(detection, started.origin, serial, epoch_unix_s=epoch)
             self.counters["detections"] += 1
             self._truth_line({"type": "detection", "t_s": now_t, "sysid": boat.sysid, "serial": serial,
                               "toa_s": detection.toa_s, "line": line})
-            if self._socket is not None:
+            if self._socket is not None and self.config.tbr is not None:
                 try:
                     self._socket.sendto((line + "\r\n").encode("ascii"), self.config.tbr)
                     self.counters["tbr_sent"] += 1
@@ -317,8 +344,9 @@ class TagSim:
             self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._socket.setblocking(False)
         try:
-            if await self._start(stop):
-                await self._loop(stop)
+            started = await self._start(stop)
+            if started is not None:
+                await self._loop(stop, started)
         finally:
             for link in self._links:
                 await asyncio.to_thread(link.stop)
@@ -327,31 +355,34 @@ class TagSim:
             for handle in (self._truth, self._log_file, self._socket):
                 if handle is not None:
                     handle.close()
-            self._truth = self._log_file = self._socket = None
+            self._truth = self._log_file = None
+            self._socket = None
 
-    async def _loop(self, stop: asyncio.Event) -> None:
+    async def _loop(self, stop: asyncio.Event, started: _Started) -> None:
         end = math.inf if self.config.duration_s is None else self.config.duration_s
-        window, next_truth, pending = 0.0, 0.0, []
+        window, next_truth = 0.0, 0.0
+        pending: list[float] = []
         while not stop.is_set():
             self._drain()
-            now_t = self._reference.clock.at(time.monotonic()) - self.epoch_unix_s
+            now_t = started.now_t()
             if now_t > window:
                 upto = min(now_t, end)
                 if upto > window:
                     pending.extend(self.channel.emission_times(window, upto).tolist())
                     window = upto
-            while pending and self._ping(pending[0], now_t):
+            while pending and self._ping(pending[0], now_t, started):
                 pending.pop(0)
-            covered = min(self._covered_until(b) for b in self.boats)
+            covered = min(self._covered_until(b, started) for b in self.boats)
             while next_truth <= end and (covered >= next_truth + _TRUTH_LEAD_S or now_t > next_truth + _STALE_S):
-                self._write_truth(next_truth)
+                self._write_truth(next_truth, started)
                 next_truth += self.config.truth_interval_s
             if window >= end and not pending and next_truth > end:
                 return
             await asyncio.sleep(_POLL_WALL_S)
 
 
-async def run_tag_sim(config: TagSimConfig, stop_event: asyncio.Event | None = None, status=None) -> TagSim:
+async def run_tag_sim(config: TagSimConfig, stop_event: asyncio.Event | None = None,
+                      status: Callable[[str], None] | None = None) -> TagSim:
     """Run a tag simulator in this event loop until ``config.duration_s`` or ``stop_event``; returns it
     (its ``counters`` and ``header``). ``status``: a callable given one line per event (None: quiet)."""
     sim = TagSim(config, status=status)

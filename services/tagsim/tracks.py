@@ -12,6 +12,9 @@ __all__ = ["BoatTrack"]
 
 _KEEP_S = 300.0  # simulated seconds of track kept: pings and truth rows need only the last few
 
+#: The samples as arrays: times, east, north, heading.
+_Arrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
 
 class BoatTrack:
     """One boat's true positions.
@@ -28,7 +31,7 @@ class BoatTrack:
         self._enu: list[tuple[float, float]] = []
         self._heading: list[float] = []
         self._origin: MissionOrigin | None = None
-        self._arrays = None
+        self._arrays: _Arrays | None = None
 
     def __len__(self) -> int:
         return len(self._t)
@@ -68,7 +71,7 @@ class BoatTrack:
             self._enu = list(zip(np.atleast_1d(east).tolist(), np.atleast_1d(north).tolist()))
         self._arrays = None
 
-    def _as_arrays(self):
+    def _as_arrays(self) -> _Arrays:
         if self._arrays is None:
             enu = np.array(self._enu, float).reshape(-1, 2)
             self._arrays = (np.array(self._t), enu[:, 0].copy(), enu[:, 1].copy(), np.array(self._heading))
