@@ -218,10 +218,10 @@ class CampaignSpec:
         rng = np.random.default_rng(self.sample_seed)
         out = []
         for _ in range(self.points):
-            point = {}
+            point: dict[str, Any] = {}
             for key, (lo, hi) in self.uniform.items():  # dict order: the draw order is stable
-                if parameter(key).kind is int:
-                    point[key] = int(rng.integers(lo, hi, endpoint=True))
+                if parameter(key).kind is int:  # its bounds were coerced to ints
+                    point[key] = int(rng.integers(int(lo), int(hi), endpoint=True))
                 else:
                     point[key] = float(rng.uniform(lo, hi))
             for key, values in self.choice.items():

@@ -93,19 +93,21 @@ class LiveSource:
         if self.server is not None:
             self.server.broadcast({"type": kind, "record": record})
 
-    async def push_forever(self) -> None:
-        """Telemetry (and new truth rows) to every page, a few times a second (until cancelled)."""
+    async def push_forever(self, server: DisplayServer) -> None:
+        """Telemetry (and new truth rows) to every page of ``server``, a few times a second (until
+        cancelled)."""
         while True:
             await asyncio.sleep(TELEMETRY_PERIOD_S)
-            header = self._header()
-            if header is not None and not self._header_sent:
-                self.server.broadcast({"type": "header", "header": header})
+            facts = self.service.run_facts
+            if facts is not None and not self._header_sent:
+                server.broadcast({"type": "header", "header": self._header()})
                 self._header_sent = True
-            truth = await self._read_truth() if header is not None else []
-            self.server.broadcast({"type": "telemetry", **self.service.snapshot(), "truth": truth})
+            truth = await self._read_truth(facts) if facts is not None else []
+            server.broadcast({"type": "telemetry", **self.service.snapshot(), "truth": truth})
 
-    async def _read_truth(self) -> list[dict]:
-        """The truth rows appended since the last call (read in a worker thread)."""
+    async def _read_truth(self, run_facts: dict) -> list[dict]:
+        """The truth rows appended since the last call (read in a worker thread), in the frame
+        and on the clock of the run ``run_facts`` describes."""
         if self.truth_path is None:
             return []
         lines, self._truth_offset = await asyncio.to_thread(_read_new_lines, self.truth_path, self._truth_offset)
@@ -115,7 +117,7 @@ class LiveSource:
             if not headers:
                 return []
             self._truth_header = headers[0]
-        rows = truth_rows(self.service.run_facts, self._truth_header, [r for r in records if r.get("type") == "state"])
+        rows = truth_rows(run_facts, self._truth_header, [r for r in records if r.get("type") == "state"])
         self._truth += rows
         return rows
 
@@ -145,7 +147,7 @@ async def run_with_display(service: TrackingService, stop: asyncio.Event, durati
         # A task awaited here rather than a TaskGroup's, so that the service's own errors reach the
         # caller as they are (not wrapped in an ExceptionGroup): the command line reports them in
         # one line, as without a display.
-        pusher = asyncio.create_task(source.push_forever(), name="display telemetry")
+        pusher = asyncio.create_task(source.push_forever(server), name="display telemetry")
         try:
             return await service.run(stop, duration_s)
         finally:
