@@ -141,6 +141,7 @@ class Vehicle:
     # --- the mode, GUIDED's target and the failsafe (modes.py, failsafe.py) --------------------
     @property
     def mode(self) -> Mode:
+        """The custom mode the HEARTBEAT reports."""
         return self._nav.mode
 
     @property
