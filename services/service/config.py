@@ -149,7 +149,8 @@ class ServiceConfig:
     startup_timeout_s: float = 60.0
     position_rate_hz: float = 5.0
     receiver_latency_s: float = 0.5
-    tracker: TrackerConfig | None = None
+    # None only until __post_init__ builds the [tracker] table's defaults for these boats
+    tracker: TrackerConfig = None  # type: ignore[assignment]
 
     def __post_init__(self):
         if not self.boats:
