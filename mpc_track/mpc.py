@@ -43,7 +43,15 @@ from mpc_track import potentials
 from mpc_track.errors import PlannerError
 from mpc_track.formation import Formation
 from mpc_track.models.vessel import energy_cost_wh, propulsion_energy_wh
-from mpc_track.planner import _ENERGY_SMOOTHING, _IPOPT_OK, DEFAULT_ALPHA, FormationPlanner, Plan, PlannerConfig
+from mpc_track.planner import (
+    _ENERGY_SMOOTHING,
+    _IPOPT_OK,
+    DEFAULT_ALPHA,
+    CompiledPlanner,
+    FormationPlanner,
+    Plan,
+    PlannerConfig,
+)
 from mpc_track.validation import (
     check_alpha,
     check_apart,
@@ -137,7 +145,7 @@ class MpcPlan(Plan):
 _DEFAULT_PLANNER, _DEFAULT_MPC = PlannerConfig(), MpcConfig()
 
 
-class PredictivePlanner:
+class PredictivePlanner(CompiledPlanner):
     """Receding-horizon formation planner (see the module docstring).
 
     Parameters
@@ -163,7 +171,8 @@ class PredictivePlanner:
         if np.any(np.asarray(config.energy_weight) > 0):
             raise PlannerError("set the predictive planner's energy price in MpcConfig.energy_weight, "
                                "not PlannerConfig.energy_weight")
-        self._formation, self._config, self._mpc = formation, config, mpc
+        super().__init__(formation, config)
+        self._mpc = mpc
         self._alpha = check_alpha(config.alpha, formation.n)
         # c with E_prop = c·s³/τ² (Wh), read off the vessel model at s = 1 m, τ = 1 s
         self._energy_k = float(propulsion_energy_wh(1.0, 1.0, config.vessel))
@@ -171,14 +180,6 @@ class PredictivePlanner:
         self._last: np.ndarray | None = None  # (H, n, 2) last trajectory, m ENU
         self._fallback: PredictivePlanner | None = None  # IPOPT, when fatrop fails (_ipopt_instead)
         self._build()
-
-    @property
-    def formation(self) -> Formation:
-        return self._formation
-
-    @property
-    def config(self) -> PlannerConfig:
-        return self._config
 
     @property
     def mpc(self) -> MpcConfig:

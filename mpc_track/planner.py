@@ -104,7 +104,27 @@ class _WarmStart:
     extra: dict = field(default_factory=dict)
 
 
-class FormationPlanner:
+class CompiledPlanner:
+    """What every planner of a formation shows: the formation it was compiled for and its
+    settings, both fixed for its life (α, d and the target change per call instead)."""
+
+    __slots__ = ("_config", "_formation")
+
+    def __init__(self, formation: Formation, config: PlannerConfig):
+        self._formation, self._config = formation, config
+
+    @property
+    def formation(self) -> Formation:
+        """The formation this planner was compiled for (graph and default distances)."""
+        return self._formation
+
+    @property
+    def config(self) -> PlannerConfig:
+        """The planner's settings (frozen)."""
+        return self._config
+
+
+class FormationPlanner(CompiledPlanner):
     """Solve argmin_x V_tot(x; x_{·,N}, x_{T,N}, α, d) once per sample.
 
     Parameters
@@ -126,7 +146,7 @@ class FormationPlanner:
     """
 
     # no other attributes: ``planner.max_step_m = 1`` raises instead of silently changing nothing
-    __slots__ = ("_alpha", "_config", "_energy_k", "_energy_weight", "_formation", "_kkt", "_lbg", "_n_step",
+    __slots__ = ("_alpha", "_energy_k", "_energy_weight", "_kkt", "_lbg", "_n_step",
                  "_nlp", "_objective", "_residual_jac", "_ubg", "_warm")
 
     def __init__(self, formation: Formation, config: PlannerConfig = _DEFAULT_CONFIG):
@@ -134,24 +154,13 @@ class FormationPlanner:
             raise PlannerError(f"formation must be a Formation, got {type(formation).__name__}")
         if not isinstance(config, PlannerConfig):
             raise PlannerError(f"config must be a PlannerConfig, got {type(config).__name__}")
-        self._formation = formation
-        self._config = config
+        super().__init__(formation, config)
         self._alpha = readonly(check_alpha(config.alpha, formation.n))
         self._energy_weight = readonly(check_per_agent(config.energy_weight, formation.n, "energy_weight", "m²/Wh"))
         # E(s, τ) = k·s³/τ² (Wh): the cube law of mpc_track.models.vessel, read off at s = 1 m, τ = 1 s
         self._energy_k = float(propulsion_energy_wh(1.0, 1.0, config.vessel))
         self._warm = _WarmStart()
         self._build()
-
-    @property
-    def formation(self) -> Formation:
-        """The formation this planner was compiled for (graph and default distances)."""
-        return self._formation
-
-    @property
-    def config(self) -> PlannerConfig:
-        """The planner's settings (frozen)."""
-        return self._config
 
     # --- construction ------------------------------------------------------------------
     def _build(self) -> None:

@@ -23,7 +23,7 @@ import numpy as np
 
 from mpc_track.errors import ConfigError
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.runs.runlog import RunLogError, read_json_lines, read_run_log
+from mpc_track.services.runs.runlog import RunLogError, read_json_lines, read_run_records
 from mpc_track.services.sim.simulation import Record
 
 __all__ = ["RunRecord", "read_truth_log", "reframe"]
@@ -52,12 +52,13 @@ def reframe(source: MissionOrigin, destination: MissionOrigin):
 
 @dataclass(frozen=True)
 class RunRecord:
-    """One run's logs: ``header`` and ``samples`` of its run log, and ``truth_header`` and
-    ``truth_states`` of its truth log (None and empty when it has none)."""
+    """One run's logs: ``header``, ``samples`` and ``events`` of its run log, and
+    ``truth_header`` and ``truth_states`` of its truth log (None and empty when it has none)."""
 
     run_log: Path
     header: dict
     samples: list[dict]
+    events: list[dict]
     truth_header: dict | None = None
     truth_states: tuple[dict, ...] = ()
 
@@ -70,10 +71,12 @@ class RunRecord:
         if not run_log.is_file():
             raise RunLogError(f"{run_log}: missing (a run directory of mpc-track run, serve or simulate holds "
                               "run.jsonl)")
-        header, samples = read_run_log(run_log)
+        header, records = read_run_records(run_log)
+        samples = [r for r in records if r.get("type") == "sample"]
+        events = [r for r in records if r.get("type") == "event"]
         truth_log = Path(truth_log) if truth_log is not None else run_log.parent / "truth.jsonl"
         truth_header, states = read_truth_log(truth_log) if truth_log.is_file() else (None, [])
-        return cls(run_log, header, samples, truth_header, tuple(states))
+        return cls(run_log, header, samples, events, truth_header, tuple(states))
 
     @property
     def facts(self) -> dict:

@@ -28,8 +28,7 @@ import numpy as np
 
 from mpc_track.models.vessel import DUCKLING
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.runs.record import read_truth_log, reframe
-from mpc_track.services.runs.runlog import RunLogError, read_run_records
+from mpc_track.services.runs.record import RunRecord, reframe
 from mpc_track.services.service.tracking import OperatorError, ServiceSummary, TrackingService
 from mpc_track.services.web.server import DisplayServer, HttpSettings
 
@@ -164,23 +163,12 @@ class RecordingSource:
     it when present; read once, sent whole in the hello (the page plays it back)."""
 
     def __init__(self, path: str | Path):
-        path = Path(path)
-        run_log = path / "run.jsonl" if path.is_dir() else path
-        if not run_log.is_file():
-            raise RunLogError(f"{run_log}: missing (mpc-track view takes a run directory holding run.jsonl, "
-                              "or a run log)")
-        header, records = read_run_records(run_log)
-        samples = [r for r in records if r.get("type") == "sample"]
-        events = [r for r in records if r.get("type") == "event"]
-        truth_log = run_log.parent / "truth.jsonl"
-        truth = []
-        if truth_log.is_file():
-            truth_header, states = read_truth_log(truth_log)
-            truth = truth_rows(header.get("run", {}), truth_header, states)
-        self.path = run_log
-        self._hello = {"mode": "recording", "header": {"tracker": header["tracker"], "run": header.get("run", {})},
-                       "samples": samples, "events": events, "truth": truth,
-                       "battery_capacity_wh": DUCKLING.battery_energy_wh, "radius_m": None, "source": str(run_log)}
+        run = RunRecord.read(path)
+        truth = [] if run.truth_header is None else truth_rows(run.facts, run.truth_header, list(run.truth_states))
+        self.path = run.run_log
+        self._hello = {"mode": "recording", "header": {"tracker": run.header["tracker"], "run": run.facts},
+                       "samples": run.samples, "events": run.events, "truth": truth,
+                       "battery_capacity_wh": DUCKLING.battery_energy_wh, "radius_m": None, "source": str(run.run_log)}
 
     def hello(self) -> dict:
         return self._hello
