@@ -5,11 +5,12 @@ project: it is found from ``$MPC_TRACK_ARDUROVER`` (a binary, or a folder holdin
 else unpacked once per session from the prebuilt ``../shared/ardupilot/ardurover-sitl.tar.gz``
 beside the checkout; without either the tests that need it are skipped, saying so.
 
-Two tiers: the unit tier (``pytest -m "not integration"``: pure computation, about a minute on
-two cores, for the edit-test loop) and the integration tier, marked here by where the tests
-live: everything that starts processes or servers, opens sockets, drives a browser, builds
+Two tiers: the unit tier (``pytest -m "not integration"``: pure computation, about a minute and
+a half on two cores, for the edit-test loop) and the integration tier, marked here by where the
+tests live: everything that starts processes or servers, opens sockets, drives a browser, builds
 wheels, runs notebooks, the firmware or real-time fleets (:data:`INTEGRATION`). The README's
-test command runs both.
+test command runs both. The long Monte Carlo tests (``slow``) run only when the marker
+expression names them (``pytest -m slow``).
 """
 
 import os
@@ -36,6 +37,11 @@ def pytest_collection_modifyitems(config, items):
         where = Path(item.fspath).resolve().relative_to(root).as_posix()
         if where.startswith(INTEGRATION):
             item.add_marker(pytest.mark.integration)
+    if "slow" not in (config.option.markexpr or ""):
+        slow = [item for item in items if item.get_closest_marker("slow")]
+        if slow:
+            config.hook.pytest_deselected(items=slow)
+            items[:] = [item for item in items if not item.get_closest_marker("slow")]
 
 
 _PREBUILT = Path(__file__).resolve().parents[1].parent / "shared" / "ardupilot" / "ardurover-sitl.tar.gz"
