@@ -10,7 +10,7 @@ import pytest
 from mpc_track.config import TrackerConfig, build_tracker, default_grouping
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import AssumedChannel, CascadeConfig, TdoaCascade, WindowEstimator
-from mpc_track.estimation.window.estimator import late_epsilon, range_sigma_m
+from mpc_track.estimation.window.losses import late_epsilon, range_sigma_m
 from mpc_track.formation import Formation
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 
@@ -94,9 +94,10 @@ def test_the_window_reads_its_late_component_from_the_channel():
     its ε that of the channel's probability and width."""
     channel = AssumedChannel(multipath_probability=0.1, multipath_delay_s=(0.005, 0.040))
     estimator = WindowEstimator(channel=channel)
-    assert estimator._late_width_s() == pytest.approx(0.040)
+    assert estimator.late_arrivals.width_s() == pytest.approx(0.040)
     width = 1500.0 * 0.040 / range_sigma_m(channel)
-    assert estimator._epsilon == late_epsilon(channel) == pytest.approx(0.1 * math.sqrt(2 * math.pi) / (0.9 * width))
+    assert estimator.late_arrivals.epsilon == late_epsilon(channel) == pytest.approx(
+        0.1 * math.sqrt(2 * math.pi) / (0.9 * width))
     assert late_epsilon(channel) != late_epsilon(AssumedChannel())
 
 

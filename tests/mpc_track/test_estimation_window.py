@@ -1,10 +1,12 @@
-"""The sliding-window robust estimator (mpc_track.estimation.window.estimator): exact recovery of a
+"""The sliding-window robust estimator (mpc_track.estimation.window): exact recovery of a
 constant-velocity target from exact TOAs (a known geometry), late arrivals identified without
-moving the estimate, the compiled residuals against the module's numpy transforms and their
-Jacobian against finite differences, the covariance against
-Monte Carlo spread (NEES), the wiring into TrackerConfig, and the closed loop."""
+moving the estimate, the compiled residuals against the numpy transforms of its losses and their
+Jacobian against finite differences, the covariance against Monte Carlo spread (NEES), its
+collaborators through their public functions (the problem, the starts, the hypotheses, the
+covariance, the confirmation), the wiring into TrackerConfig, and the closed loop."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,27 +15,33 @@ from scipy import stats
 from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError, EstimationError
 from mpc_track.estimation import AssumedChannel
-from mpc_track.estimation.core.grouping import Ping
+from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.state import constant_velocity_model
 from mpc_track.estimation.core.tdoa import solve_fix
-from mpc_track.estimation.window import estimator as window
-from mpc_track.estimation.window.estimator import (
-    WindowConfig,
-    WindowEstimator,
-    _Hypothesis,
-    _kept,
-    _nearest_crossing,
-    _Problem,
-    _Solution,
+from mpc_track.estimation.window import estimator as window_estimator
+from mpc_track.estimation.window.confirmation import COMPETING_EXCESS, Confirmation, competing
+from mpc_track.estimation.window.covariance import (
+    local_variance_factor,
+    marginals,
+    newest_covariance,
+    variance_factor,
+)
+from mpc_track.estimation.window.emissions import emission_times, nearest_crossing
+from mpc_track.estimation.window.estimator import WindowConfig, WindowEstimator
+from mpc_track.estimation.window.hypotheses import Hypothesis, carry_hypotheses, mixture_moments
+from mpc_track.estimation.window.losses import (
+    DELAY_PRIOR_WEIGHT,
+    LateArrivals,
     huber,
     late_epsilon,
     late_mixture,
     manoeuvre_mixture,
-    mixture_moments,
     range_sigma_m,
     whitened_motion,
 )
+from mpc_track.estimation.window.problem import Problem, Solution, kept_ping, solve_window
 from mpc_track.estimation.window.residuals import RIDGE
+from mpc_track.estimation.window.starts import Fixes, Starts
 from mpc_track.formation import Formation
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, Detection, TagParams
 
@@ -146,7 +154,7 @@ def _window_problem(config, robust=True, seed=3, period_s=None, two_receivers=2)
         toa = np.array([d.toa_s for d in _exact_detections(k)]) + rng.normal(0, 2e-3, 3)
         toa[k % 3] += 0.02 * (k % 2)  # some late arrivals
         heard = [0, 2] if k == two_receivers else [0, 1, 2]
-        kept.append(_kept(Ping(RECEIVERS[heard], toa[heard], np.array(heard), 7, DEPTH_M), CHANNEL))
+        kept.append(kept_ping(Ping(RECEIVERS[heard], toa[heard], np.array(heard), 7, DEPTH_M), CHANNEL))
     z = []
     for k, p in enumerate(kept):
         x = _truth(8.0 * k) + rng.normal(0, 3.0, 2)
@@ -156,7 +164,7 @@ def _window_problem(config, robust=True, seed=3, period_s=None, two_receivers=2)
     z = np.array(z).ravel()
     z[7:9] = [2.1, 1.0]  # over the speed limit at ping 1
     prior_root = np.linalg.cholesky(np.linalg.inv(np.diag([4.0, 4.0, 0.1, 0.1]) + 0.01)).T
-    return kept, z, _Problem(kept, z, z[:4] + 0.5, prior_root, config, CHANNEL, robust=robust, period_s=period_s)
+    return kept, z, Problem(kept, z, z[:4] + 0.5, prior_root, config, CHANNEL, robust=robust, period_s=period_s)
 
 
 def _finite_difference_jacobian(problem, z, h=1e-6):
@@ -243,7 +251,7 @@ def test_a_hypothesis_evidence_is_its_cost_plus_the_log_determinant_of_its_infor
     fd = _finite_difference_jacobian(problem, z)
     sign, log_det = np.linalg.slogdet(fd.T @ fd + RIDGE * np.eye(len(z)))
     assert sign > 0
-    hypothesis = _Hypothesis(_Solution(z, problem, True, float(r @ r)), z[:4], np.eye(4), offset=1.5)
+    hypothesis = Hypothesis(Solution(z, problem, True, float(r @ r)), z[:4], np.eye(4), offset=1.5)
     assert hypothesis.evidence == pytest.approx(float(r @ r) + 1.5 + log_det, rel=1e-8)
     moved = z + 0.3
     hypothesis.solution.z, hypothesis.solution.cost = moved, 0.0
@@ -271,12 +279,11 @@ def test_a_warm_solve_reaches_minpacks_minimum():
     lmder end at the same point (levenberg's module notes)."""
     config = WindowConfig()
     kept, z, problem = _window_problem(config)
-    estimator = WindowEstimator(config)
-    estimator._kept = kept
     prior = (problem.prior_mean, problem.prior_root)
-    minimum = estimator._run(z, *prior).z
+    minimum = solve_window(kept, z, *prior, config, CHANNEL).z
     start = minimum + np.random.default_rng(5).normal(0.0, 0.3, len(z))
-    warm, reference = estimator._run(start, *prior, warm=True), estimator._run(start, *prior)
+    warm, reference = solve_window(kept, start, *prior, config, CHANNEL, warm=True), \
+        solve_window(kept, start, *prior, config, CHANNEL)
     assert warm.converged and reference.converged
     # both stop within their tolerance of the minimum (ftol, xtol 1e-4: here a centimetre)
     np.testing.assert_allclose(warm.z, reference.z, atol=0.02)
@@ -292,7 +299,7 @@ def test_a_step_that_starts_at_rest_has_a_finite_jacobian():
     Z = z.reshape(-1, 5)
     Z[:, 2:4] = 0.0
     Z[1:, :2] = Z[0, :2]
-    problem = _Problem(kept, Z.ravel(), Z[0, :4], np.eye(4), config, CHANNEL)
+    problem = Problem(kept, Z.ravel(), Z[0, :4], np.eye(4), config, CHANNEL)
     J = problem.jacobian(Z.ravel())
     assert np.all(np.isfinite(J)) and np.all(problem.residuals(Z.ravel())[problem.row_motion:problem.row_speed] == 0)
 
@@ -353,13 +360,13 @@ def test_the_arrival_cost_and_its_constant_are_the_dropped_rows_least_cost():
     # an independent least-squares solve over the dropped state must reproduce
     rng = np.random.default_rng(8)
     config = WindowConfig()
-    kept = [_kept(Ping(RECEIVERS, np.array([d.toa_s for d in _exact_detections(k)]) + rng.normal(0, 1e-3, 3),
+    kept = [kept_ping(Ping(RECEIVERS, np.array([d.toa_s for d in _exact_detections(k)]) + rng.normal(0, 1e-3, 3),
                        np.arange(3), 7, DEPTH_M), CHANNEL) for k in range(4)]
     h = DEPTH_M - RECEIVER_DEPTH_M
     z = np.concatenate([[*(_truth(8.0 * k) + rng.normal(0, 2.0, 2)), *(V0 + rng.normal(0, 0.1, 2)),
                          kept[k].ranges_m[0] - math.hypot(*(_truth(8.0 * k) - RECEIVERS[0]), h)] for k in range(4)])
     prior_root = np.diag([0.1, 0.1, 2.0, 2.0])
-    problem = _Problem(kept, z, z[:4] + 1.0, prior_root, config, CHANNEL)
+    problem = Problem(kept, z, z[:4] + 1.0, prior_root, config, CHANNEL)
     mean, root, constant = problem.arrival_cost(z)
     r, J = problem.residuals(z), problem.jacobian(z)
     rows = np.concatenate([np.flatnonzero(problem.ping_of == 0), problem.row_motion + np.arange(4),
@@ -379,21 +386,22 @@ def test_the_late_components_width_is_the_pareto_posterior_predictive_of_the_del
     delays are known to the microsecond, 45 ms narrows the late component below the
     configured 80 ms and 150 ms widens it, and ε moves inversely."""
     config = WindowConfig(window_pings=6, **FLAT)
-    est = WindowEstimator(config)
-    assert est._late_width_s() == pytest.approx(CHANNEL.multipath_delay_s[1])  # before any late arrival
+    assert WindowEstimator(config).late_arrivals.width_s() == pytest.approx(CHANNEL.multipath_delay_s[1])  # none yet
+    seen = LateArrivals(CHANNEL)
     for n, longest_s in ((1, 0.010), (3, 0.045), (12, 0.150)):
-        est.late, est._longest_late_s = n, longest_s
-        k = window._DELAY_PRIOR_WEIGHT
+        seen.late, seen.longest_late_s = n, longest_s
+        k = DELAY_PRIOR_WEIGHT
         posterior = stats.pareto(b=k + n, scale=max(CHANNEL.multipath_delay_s[1] * k / (k + 1), longest_s))
-        assert 1.0 / est._late_width_s() == pytest.approx(posterior.expect(lambda w: 1.0 / w), rel=1e-6)
+        assert 1.0 / seen.width_s() == pytest.approx(posterior.expect(lambda w: 1.0 / w), rel=1e-6)
     for delay_s, width_s in ((0.045, 0.045 * 5 / 4), (0.150, 0.150 * 5 / 4)):
         est = WindowEstimator(config)
         _run(est, 18, late=lambda k, d=delay_s: {1: d} if k in (5, 8, 11) else None)
-        assert est.late == 3 and est._longest_late_s == pytest.approx(delay_s, abs=1e-6)
-        assert est._late_width_s() == pytest.approx(width_s, rel=1e-4)
-        p0, p = CHANNEL.multipath_probability, (3 + 30 * CHANNEL.multipath_probability) / (est._arrivals_left + 30)
+        seen = est.late_arrivals
+        assert est.late == seen.late == 3 and seen.longest_late_s == pytest.approx(delay_s, abs=1e-6)
+        assert seen.width_s() == pytest.approx(width_s, rel=1e-4)
+        p0, p = CHANNEL.multipath_probability, (3 + 30 * CHANNEL.multipath_probability) / (seen.arrivals + 30)
         odds = (p / (1 - p)) / (p0 / (1 - p0))
-        assert est._epsilon == pytest.approx(late_epsilon(CHANNEL) * odds * 0.08 / width_s, rel=1e-4)
+        assert seen.epsilon == pytest.approx(late_epsilon(CHANNEL) * odds * 0.08 / width_s, rel=1e-4)
 
 
 def _mirror_detections(k):
@@ -422,7 +430,7 @@ def test_a_mirror_root_track_loses_to_the_true_one_and_the_covariance_covers_bot
     np.testing.assert_allclose(e.position, truth, atol=1e-3)  # the true track, not the mirror's
     # the mirror fits the exact TOAs within ~1 of the truth's cost and stays among the
     # hypotheses, but its sharper fit has 20+ less evidence: it no longer holds the track
-    assert not est._competing()
+    assert not competing(est.chosen, list(est.hypotheses))
 
 
 def test_a_new_track_is_confirmed_one_ping_after_it_is_ready_and_not_on_a_jump():
@@ -435,12 +443,13 @@ def test_a_new_track_is_confirmed_one_ping_after_it_is_ready_and_not_on_a_jump()
     assert estimates[3].info["stage"] == "window"  # ready, held to the next ping
     P = np.diag([2.0, 2.0, 0.01, 0.01])  # 1 m² per axis in each solve: 2 m² summed
     for shift_sigmas, confirmed in ((5.0, False), (1.0, True)):
-        est = WindowEstimator(WindowConfig())
+        confirmation = Confirmation(WindowConfig().process_noise_psd)
         x = np.array([10.0, 20.0, 0.0, 0.0])
-        assert not est._confirm(True, 8.0, x, P / 2, True)
-        assert not est._confirm(True, 9.0, x, P / 2, False)  # no ping: the same solution cannot confirm itself
+        assert not confirmation.update(True, 8.0, x, P / 2, True)
+        assert not confirmation.update(True, 9.0, x, P / 2, False)  # no ping: the same solution cannot confirm itself
         moved = x + np.array([shift_sigmas * math.sqrt(2.0), 0.0, 0.0, 0.0])
-        assert est._confirm(True, 8.0, moved, P / 2, True) is confirmed
+        assert confirmation.update(True, 8.0, moved, P / 2, True) is confirmed
+        assert confirmation.confirmed is confirmed
 
 
 def test_only_alternatives_within_16_of_the_solution_hold_a_new_track():
@@ -448,12 +457,13 @@ def test_only_alternatives_within_16_of_the_solution_hold_a_new_track():
     only for those within 16: one 20 above does not compete, one 10 above does."""
     est = WindowEstimator(WindowConfig(**FLAT))
     _run(est, 5)
-    base = est._solution.cost + est._offset
-    assert WindowConfig().hypothesis_cost_margin == 36.0
+    chosen = est.chosen
+    base = chosen.solution.cost + chosen.offset
+    assert WindowConfig().hypothesis_cost_margin == 36.0 and COMPETING_EXCESS == 16.0
     for excess, competes in ((20.0, False), (10.0, True), (16.0, True)):
-        est._hypotheses = [_Hypothesis(est._solution, est._prior_mean, est._prior_root, est._offset + excess)]
-        assert est._hypotheses[0].total == pytest.approx(base + excess)
-        assert est._competing() is competes
+        rival = replace(chosen, offset=chosen.offset + excess)  # the same solution, its track costlier
+        assert rival.total == pytest.approx(base + excess)
+        assert competing(chosen, [rival]) is competes
 
 
 def _approaching_detections(k):
@@ -480,22 +490,24 @@ def test_a_new_track_is_not_confirmed_beyond_confirm_sigma():
 
 
 @pytest.mark.parametrize("interval_s", [None, 8.0])
-def test_a_carried_hypothesis_times_the_new_ping_from_its_own_position(interval_s):
+def test_a_carried_hypothesis_times_the_new_ping_from_its_own_position(interval_s, monkeypatch):
     """A hypothesis's new ping is emitted when its earliest arrival left the hypothesis's own
     predicted position, or, with the tag's stable interval, a whole number of the hypothesis's
     own mean intervals after its newest emission. With the main track's emission instead (the
-    mirror tens of metres away), every arrival of the ping looked late, into the flat late tail."""
+    mirror tens of metres away), every arrival of the ping looked late, into the flat late tail.
+    Every call of carry_hypotheses the estimator makes is recorded (its arguments: the window,
+    the new ping, where it goes; its result)."""
     est = WindowEstimator(WindowConfig(burst_interval_s=interval_s, **FLAT))
     carried = []
-    carry = est._carry
 
-    def recording_carry(kept, slot, t_new, drop):
-        before = [est._times(h.solution.z) for h in est._hypotheses]
-        carry(kept, slot, t_new, drop)
-        main = est._solution.z.reshape(-1, 5)[slot - 1 - drop, :2]
+    def recording_carry(hypotheses, window, kept, slot, t_new, drop, c, period_s):
+        before = [emission_times(window, h.solution.z, c) for h in hypotheses]
+        main = est.chosen.solution.z.reshape(-1, 5)[slot - 1, :2]  # the main track's predecessor
+        result = carry_hypotheses(hypotheses, window, kept, slot, t_new, drop, c, period_s)
         carried.extend((kept, h.solution.z.reshape(-1, 5)[slot - drop], main, times)
-                       for h, times in zip(est._hypotheses, before))
-    est._carry = recording_carry
+                       for h, times in zip(result, before))
+        return result
+    monkeypatch.setattr(window_estimator, "carry_hypotheses", recording_carry)
     for k in range(20):
         est.update(8.0 * k + 1.0, _approaching_detections(k))
     assert len(carried) >= 3
@@ -536,12 +548,12 @@ def test_a_burst_in_the_newest_ping_inflates_its_covariance_by_its_own_rows_misf
         est = WindowEstimator(WindowConfig(**FLAT))
         for k in range(8):
             est.update(8.0 * k + 1.0, _exact_detections(k) if k < 7 else _burst_detections(k, offset_m))
-        sol = est._solution
+        sol = est.chosen.solution
         problem, flagged = sol.problem, sol.problem.flagged(sol.z)
-        local = est._local_variance_factor(problem, flagged, problem.posterior(sol.z))
-        window = est._variance_factor(problem, sol.z, flagged)
-        plain = est._marginals(sol, [problem.K - 1], flagged)[0]  # the window's factor only
-        newest = est._newest_covariance(sol, flagged)
+        local = local_variance_factor(problem, flagged, problem.posterior(sol.z))
+        window = variance_factor(problem, sol.z, flagged)
+        plain = marginals(sol, [problem.K - 1], flagged)[0]  # the window's factor only
+        newest = newest_covariance(sol, flagged)
         return local, _local_factor_by_hat_matrix(problem, sol.z, flagged), window, plain, newest
     local, by_hat, window, plain, newest = factors([10.0, 0.0])
     assert by_hat > 3.0 and local == pytest.approx(by_hat, rel=1e-6) and local > window
@@ -635,37 +647,40 @@ def test_two_ranges_place_the_tag_at_the_crossing_nearest_the_guess():
     x = np.array([10.0, 20.0])
     h = DEPTH_M - RECEIVER_DEPTH_M
     rho = np.sqrt(np.sum((RECEIVERS[:2] - x) ** 2, axis=1) + h**2)
-    kept = _kept(Ping(RECEIVERS[:2], 0.3 + rho / C_MPS, np.arange(2), 7, DEPTH_M), CHANNEL)
+    kept = kept_ping(Ping(RECEIVERS[:2], 0.3 + rho / C_MPS, np.arange(2), 7, DEPTH_M), CHANNEL)
     e_m = kept.ranges_m[0] - rho[0]  # the emission as a range: ranges y − e are the true ρ
-    np.testing.assert_allclose(_nearest_crossing(kept, e_m, x + 3.0), x, atol=1e-9)
-    mirror = _nearest_crossing(kept, e_m, np.array([0.0, -80.0]))  # the other crossing
+    np.testing.assert_allclose(nearest_crossing(kept, e_m, x + 3.0), x, atol=1e-9)
+    mirror = nearest_crossing(kept, e_m, np.array([0.0, -80.0]))  # the other crossing
     assert np.linalg.norm(mirror - x) > 10.0
     np.testing.assert_allclose(np.hypot(*(mirror - RECEIVERS[0])), np.hypot(*(x - RECEIVERS[0])), atol=1e-9)
-    assert _nearest_crossing(kept, e_m + 1e6, x) is None  # a negative range
+    assert nearest_crossing(kept, e_m + 1e6, x) is None  # a negative range
 
 
 def test_tied_starts_place_two_receiver_pings_on_the_track():
     """Pings 0 and 3 heard by three receivers, the rest by two: the starts from the fixes rest on
-    two pings; the tied ones place every ping from the interval, exactly for exact TOAs."""
-    estimator = WindowEstimator(WindowConfig(window_pings=8, burst_interval_s=8.0, **FLAT))
+    two pings; the tied ones place every ping from the interval, exactly for exact TOAs (the
+    window's pings as the estimator groups and keeps them)."""
+    config = WindowConfig(window_pings=8, burst_interval_s=8.0, **FLAT)
+    kept = []
     for k in range(8):
         detections = _exact_detections(k)
-        estimator.update(8.0 * k + 1.0, detections if k in (0, 3) else detections[:2])
-    starts = [z.reshape(-1, 5) for z in estimator._tied_starts()]
+        (ping,), *_ = pings_of_tag(detections if k in (0, 3) else detections[:2], 7, C_MPS, CHANNEL.timing_slack_s)
+        kept.append(kept_ping(ping, CHANNEL))
+    starts = [z.reshape(-1, 5) for z in Starts(kept, Fixes(CHANNEL), config, CHANNEL, late_epsilon(CHANNEL)).tied()]
     assert starts
     times = 8.0 * np.arange(8) + 0.3
     errors = [max(np.hypot(*(Z[i, :2] - _truth(t))) for i, t in enumerate(times)) for Z in starts]
     assert min(errors) < 1e-6
-    assert WindowEstimator(WindowConfig())._tied_starts() == []  # no interval known: none
+    assert Starts(kept, Fixes(CHANNEL), WindowConfig(), CHANNEL, late_epsilon(CHANNEL)).tied() == []  # no interval
 
 
 def test_burst_interval_rows_are_dropped_where_the_pings_are_not_whole_periods_apart():
     config = WindowConfig(burst_interval_s=8.0)
-    kept = [_kept(Ping(RECEIVERS, np.array([d.toa_s for d in _exact_detections(k)]) + shift, np.arange(3), 7,
+    kept = [kept_ping(Ping(RECEIVERS, np.array([d.toa_s for d in _exact_detections(k)]) + shift, np.arange(3), 7,
                        DEPTH_M), CHANNEL) for k, shift in enumerate([0.0, 0.0, 0.0, 2.0, 2.0])]
     z = np.zeros(25)
-    rows = _Problem(kept, z, np.zeros(4), np.eye(4), config, CHANNEL, period_s=8.0)
-    free = _Problem(kept, z, np.zeros(4), np.eye(4), config, CHANNEL)
+    rows = Problem(kept, z, np.zeros(4), np.eye(4), config, CHANNEL, period_s=8.0)
+    free = Problem(kept, z, np.zeros(4), np.eye(4), config, CHANNEL)
     # steps 0–1 and 1–2 are whole periods (one row); 2–3 is 2 s off (its two rows go); 3–4 is whole
     assert rows.row_prior - rows.row_interval == 1 and free.row_prior == free.row_interval
     assert rows.m == free.m + 1
@@ -769,12 +784,12 @@ def test_a_clock_offset_is_absorbed_with_three_receivers_and_shows_with_a_fourth
     bias = absorbed - X0
     assert 1.5 < np.hypot(*bias) < 3.0
     np.testing.assert_allclose(e.position, absorbed, atol=1e-4)
-    problem = estimator._solution.problem
+    problem = estimator.chosen.solution.problem
     assert float(problem.a @ problem.a) < 1e-8 and e.info["late_in_window"] == 0
 
     four = np.vstack([RECEIVERS, [[5.0, -70.0]]])
     estimator = WindowEstimator(config)
     for k in range(12):
         e = estimator.update(8.0 * k + 1.0, _at_rest_detections(k, four, offsets + [0.0]))
-    problem = estimator._solution.problem
+    problem = estimator.chosen.solution.problem
     assert float(problem.a @ problem.a) / problem.K > 0.2  # per ping, in units of σ²

@@ -27,9 +27,9 @@ JᵀJ and CasADi's LDLᵀ (in numpy: a dense 90 × 50 product, a Cholesky and a 
 solves, 0.2 ms a ping). A warm solve's last trial is evaluated by it (most often it is the
 solution).
 
-The numpy functions :func:`~mpc_track.estimation.window.estimator.late_mixture`,
-:func:`~mpc_track.estimation.window.estimator.manoeuvre_mixture` and
-:func:`~mpc_track.estimation.window.estimator.huber` state the same transforms and are the reference the
+The numpy functions :func:`~mpc_track.estimation.window.losses.late_mixture`,
+:func:`~mpc_track.estimation.window.losses.manoeuvre_mixture` and
+:func:`~mpc_track.estimation.window.losses.huber` state the same transforms and are the reference the
 tests hold these expressions to.
 """
 
@@ -63,7 +63,7 @@ def _sizes(K: int, R: int) -> dict[str, int]:
 
 def _whitened_step(x0, x1, dt, q):
     """L⁻¹(x₁ − F x₀) (4,) of the constant-velocity model over ``dt`` (the rows of
-    :func:`~mpc_track.estimation.window.estimator.whitened_motion`, written out: per axis L⁻¹ =
+    :func:`~mpc_track.estimation.window.losses.whitened_motion`, written out: per axis L⁻¹ =
     [[1/a, 0], [−√3/a, 2/√(qΔt)]], a = √(qΔt³/3))."""
     a = ca.sqrt(q * dt**3 / 3.0)
     position, cross, velocity = 1.0 / a, -np.sqrt(3.0) / a, 2.0 / ca.sqrt(q * dt)

@@ -1,0 +1,69 @@
+"""When a new track is confirmed: its first valid estimate.
+
+At start-up a solution may rest on a poor geometry or a mirror root, and a confident estimate
+20–40 m off costs more than holding the boats. So a new track is confirmed only when its
+estimate is valid, √trace of its position covariance is at most ``confirm_sigma_m``, no
+hypothesis competes (:func:`competing`: its evidence within ``COMPETING_EXCESS`` of the
+solution's) unless the window is full, and the last ping's solution was ready too and agrees
+with this one: its newest state carried to this ping within the χ²(2) 0.99 gate of their two
+position covariances summed (:class:`Confirmation`) — a start-up solution that jumps from one
+ping to the next is not confirmed. docs/window-estimator.md: "Estimate".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import chi2
+
+from mpc_track.estimation.core.spd import spd_factor, spd_solve
+from mpc_track.estimation.core.state import constant_velocity_model
+from mpc_track.estimation.window.hypotheses import Hypothesis
+
+__all__ = ["COMPETING_EXCESS", "CONFIRM_GATE", "Confirmation", "competing"]
+
+# a new track's newest position agrees with the last ping's, carried to it, within this χ²(2)
+# quantile (0.99) of their summed covariances (conservative: the two solves share pings)
+CONFIRM_GATE = float(chi2.ppf(0.99, 2))
+# a hypothesis competes with the solution for a new track's confirmation while its evidence excess
+# is at most this (docs/window-estimator.md, "Estimate")
+COMPETING_EXCESS = 16.0
+
+
+def competing(main: Hypothesis, hypotheses: list[Hypothesis]) -> bool:
+    """Whether one of the ``hypotheses`` has an evidence within ``COMPETING_EXCESS`` of the
+    chosen solution's (``main``)."""
+    if not hypotheses:
+        return False
+    base = main.evidence
+    return any(h.evidence - base <= COMPETING_EXCESS for h in hypotheses)
+
+
+class Confirmation:
+    """Whether the track is ``confirmed``, and the last ping's solution a new track is held to
+    (``candidate``: (t s, newest state (4,), covariance (4, 4)), or None), under the
+    constant-velocity model of ``process_noise_psd`` (m²/s³)."""
+
+    def __init__(self, process_noise_psd: float):
+        self.process_noise_psd = process_noise_psd
+        self.confirmed = False  # a valid estimate since the start
+        self.candidate: tuple[float, np.ndarray, np.ndarray] | None = None
+
+    def update(self, ready: bool, t_s: float, x: np.ndarray, P: np.ndarray, fresh: bool) -> bool:
+        """Whether a new track is confirmed now: this call brought a ping (``fresh``: a call
+        without one re-reports the same solution, which cannot confirm itself), it is ``ready``
+        (valid, √trace P ≤ ``confirm_sigma_m``, no competing hypothesis or a full window) and
+        so was the last ping's solution, whose newest state (4,) carried to ``t_s`` agrees with
+        ``x`` (4,) within ``CONFIRM_GATE`` of the summed position covariances. A fresh call's
+        solution becomes the candidate the next ping is held to."""
+        if not fresh:
+            return False
+        agrees = False
+        if ready and self.candidate is not None:
+            t_last, x_last, P_last = self.candidate
+            F, Q = constant_velocity_model(max(t_s - t_last, 0.0), self.process_noise_psd)
+            offset = x[:2] - (F @ x_last)[:2]
+            factor = spd_factor(P[:2, :2] + (F @ P_last @ F.T + Q)[:2, :2])
+            agrees = factor is not None and float(offset @ spd_solve(factor, offset)) <= CONFIRM_GATE
+        self.candidate = (t_s, x.copy(), P.copy()) if ready else None
+        self.confirmed = agrees
+        return agrees
