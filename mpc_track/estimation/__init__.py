@@ -14,15 +14,13 @@ from mpc_track.estimation.cascade.estimator import TdoaCascade
 from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.crlb import crlb_rmse, posterior_crlb, steady_state_crlb, tdoa_crlb
 from mpc_track.estimation.core.estimate import Estimate, TargetEstimator
+from mpc_track.estimation.core.fix import FixCandidate, tdoa_fix, tdoa_fix_candidates
 from mpc_track.estimation.core.grouping import GroupingParams, Ping, PingGroup, PingGrouper, group_pings
 from mpc_track.estimation.core.state import CvState, constant_velocity_model
 from mpc_track.estimation.core.tdoa import (
-    FixCandidate,
     impossible_pair,
     slant_ranges,
     tdoa_covariance,
-    tdoa_fix,
-    tdoa_fix_candidates,
     tdoa_jacobian,
     tdoa_residuals,
 )

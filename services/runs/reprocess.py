@@ -48,9 +48,9 @@ from mpc_track.config import TrackerConfig
 from mpc_track.errors import EstimationError
 from mpc_track.estimation import AssumedChannel, TdoaCascade, WindowEstimator, constant_velocity_model
 from mpc_track.estimation.core.crlb import BiasConsider
+from mpc_track.estimation.core.fix import solve_fix
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.spd import log_det, spd_factor, spd_solve
-from mpc_track.estimation.core.tdoa import solve_fix
 from mpc_track.estimation.window.estimator import WindowConfig
 from mpc_track.services.runs.record import RunRecord
 from mpc_track.services.runs.runlog import RunLogError, detection_from_dict

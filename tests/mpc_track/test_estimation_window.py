@@ -15,9 +15,9 @@ from scipy import stats
 from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError, EstimationError
 from mpc_track.estimation import AssumedChannel
+from mpc_track.estimation.core.fix import solve_fix
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.state import constant_velocity_model
-from mpc_track.estimation.core.tdoa import solve_fix
 from mpc_track.estimation.window import estimator as window_estimator
 from mpc_track.estimation.window.confirmation import COMPETING_EXCESS, Confirmation, competing
 from mpc_track.estimation.window.covariance import (

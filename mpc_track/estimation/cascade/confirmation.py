@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mpc_track.estimation.core.fix import FixCandidate
 from mpc_track.estimation.core.state import CvState
-from mpc_track.estimation.core.tdoa import FixCandidate
 
 __all__ = ["CONFIRM_FIXES", "TrackFit", "best_track", "fit_track"]
 

@@ -52,9 +52,10 @@ from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.checks import as_finite
 from mpc_track.estimation.core.crlb import BiasConsider
 from mpc_track.estimation.core.estimate import Estimate
+from mpc_track.estimation.core.fix import FixCandidate
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.state import CvState
-from mpc_track.estimation.core.tdoa import FixCandidate, impossible_pair
+from mpc_track.estimation.core.tdoa import impossible_pair
 
 __all__ = ["TdoaCascade"]
 

@@ -1,7 +1,7 @@
 """The cascade's stages on one ping: the fix (stage 1), the linear KF on it (stage 2) and the XKF
 on the range differences (stage 3), with the tests the gates and the recovery rules make.
 
-1. The fix (:func:`~mpc_track.estimation.core.tdoa.solve_fix`) of the receivers kept, each root
+1. The fix (:func:`~mpc_track.estimation.core.fix.solve_fix`) of the receivers kept, each root
    no farther than ``max_range_m`` (slant) from a receiver that heard the ping (range gate).
 2. Of two roots the one with the smaller "Mahalanobis distance to the stage-2 prediction + the
    root's own χ²", which must pass the χ² gate (2 dof) against it; then a linear Kalman update
@@ -34,10 +34,10 @@ from mpc_track.estimation.cascade.xkf import RangeDifferenceModel, Stages
 from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.checks import coincident_pair, collinear
 from mpc_track.estimation.core.crlb import single_ping_covariance
+from mpc_track.estimation.core.fix import FixCandidate, solve_fix
 from mpc_track.estimation.core.grouping import Ping
 from mpc_track.estimation.core.spd import mahalanobis2
 from mpc_track.estimation.core.state import CvState, constant_velocity_model
-from mpc_track.estimation.core.tdoa import FixCandidate, solve_fix
 
 __all__ = ["FixUpdate", "StageUpdates"]
 

@@ -20,7 +20,7 @@ import numpy as np
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.checks import coincident_pair, collinear
-from mpc_track.estimation.core.tdoa import solve_fix
+from mpc_track.estimation.core.fix import solve_fix
 from mpc_track.estimation.window.config import WindowConfig
 from mpc_track.estimation.window.emissions import emission_times, first_arrival_emission, nearest_crossing
 from mpc_track.estimation.window.losses import late_mixture, range_sigma_m
@@ -30,7 +30,7 @@ __all__ = ["Fixes", "Starts", "theil_sen_line"]
 
 
 class Fixes:
-    """The fixes of the window's pings (:func:`~mpc_track.estimation.core.tdoa.solve_fix`, kept in
+    """The fixes of the window's pings (:func:`~mpc_track.estimation.core.fix.solve_fix`, kept in
     :attr:`Kept.fixes <mpc_track.estimation.window.problem.Kept.fixes>` once computed), their
     roots range-gated by the ``channel``'s ``max_range_m``; ``missing`` counts the pings of ≥ 3
     receivers that had no admissible fix."""
