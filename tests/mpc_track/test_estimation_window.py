@@ -501,11 +501,10 @@ def test_a_carried_hypothesis_times_the_new_ping_from_its_own_position(interval_
     carried = []
 
     def recording_carry(hypotheses, window, kept, slot, t_new, drop, c, period_s):
-        before = [emission_times(window, h.solution.z, c) for h in hypotheses]
+        before = {id(h): emission_times(window, h.solution.z, c) for h in hypotheses}
         main = est.chosen.solution.z.reshape(-1, 5)[slot - 1, :2]  # the main track's predecessor
         result = carry_hypotheses(hypotheses, window, kept, slot, t_new, drop, c, period_s)
-        carried.extend((kept, h.solution.z.reshape(-1, 5)[slot - drop], main, times)
-                       for h, times in zip(result, before))
+        carried.extend((kept, h.solution.z.reshape(-1, 5)[slot - drop], main, before[id(h)]) for h in result)
         return result
     monkeypatch.setattr(window_estimator, "carry_hypotheses", recording_carry)
     for k in range(20):
