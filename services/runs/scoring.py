@@ -77,5 +77,19 @@ def report_run_directory(directory: str | Path) -> dict:
     run = RunRecord.read(directory)
     summary, record, scenario = score_run(run, run.facts.get("scenario", run.facts.get("runtime", "run")),
                                           "a recorded run")
+    # what the runtime wrote that the logs cannot give again (the service's session, the tlog's
+    # audit, the mission's speed-up) is kept: a report never loses a number
+    previous = _summary_of(run.run_log.parent / "summary.json")
+    summary["scenario"] = {**previous.get("scenario", {}), **summary["scenario"]}
+    summary.update({key: value for key, value in previous.items() if key not in summary})
     write_run_directory(run.run_log.parent, summary, record, scenario)
     return summary
+
+
+def _summary_of(path: Path) -> dict:
+    """The summary.json at ``path``, or {} when there is none (or it is not a JSON object)."""
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return summary if isinstance(summary, dict) else {}

@@ -29,10 +29,13 @@ async def test_run_and_report_score_the_formation_that_was_flown(tmp_path, n, se
     run_log, truth_log = tmp_path / "run.jsonl", tmp_path / "truth.jsonl"
     settings = MissionSettings(boats=n, duration_s=60.0, radius_m=service.get("tracker.formation.radius_m", 50.0),
                                out=str(tmp_path))
-    by_run = write_mission_summary(settings, run_log, truth_log, session.as_dict())["formation"]
-    by_report = report_run_directory(tmp_path)["formation"]
+    run_summary = write_mission_summary(settings, run_log, truth_log, session.as_dict())
+    report_summary = report_run_directory(tmp_path)
+    by_run, by_report = run_summary["formation"], report_summary["formation"]
     for name in FORMATION_NUMBERS:
         assert by_report[name] == by_run[name], name
+    # what only the runtime knew (its session) is kept in the rewritten summary.json
+    assert report_summary["service"] == run_summary["service"] == session.as_dict()
     # independently: the last true positions against the formation the service was configured with
     final = RunRecord.read(tmp_path).scored().boats[-1]
     e = expected.edges
