@@ -105,7 +105,9 @@ class AcousticChannel:
         self._rng = np.random.default_rng(rng)
         self._jitter_key = int(self._rng.integers(0, 2**63))
         # the options beyond the paper's channel draw from here (the main stream is untouched)
-        self._rng_extra = np.random.default_rng(self._rng.bit_generator.seed_seq.spawn(1)[0])
+        # numpy types seed_seq as the abstract ISeedSequence, without spawn; a seeded generator's is a SeedSequence
+        self._rng_extra = np.random.default_rng(
+            self._rng.bit_generator.seed_seq.spawn(1)[0])  # type: ignore[attr-defined]
         self._gps_bias: dict[int, tuple[float, np.ndarray]] = {}  # id -> (t_s, b (2,))
 
     # --- schedule --------------------------------------------------------------------------
@@ -182,8 +184,7 @@ class AcousticChannel:
         if x_t.shape != (2,) or not np.all(np.isfinite(x_t)):
             raise ModelError(f"tag_position must be a finite (2,) array, got {tag_position!r}")
         z_t = _nonnegative(tag_depth_m, "tag_depth_m")
-        moving = callable(receiver_positions)
-        x_r = self._receivers(receiver_positions(t_e) if moving else receiver_positions)
+        x_r = self._receivers(receiver_positions(t_e) if callable(receiver_positions) else receiver_positions)
         n = len(x_r)
         ids = self._ids(receiver_ids, n)
         dz = z_t - ch.receiver_depth_m
@@ -192,7 +193,7 @@ class AcousticChannel:
             return np.sqrt(np.sum((x - x_t) ** 2, axis=-1) + dz * dz)
 
         rho = slant(x_r)
-        if moving:
+        if callable(receiver_positions):  # moving receivers
             self._meet_moving_receivers(receiver_positions, t_e, x_t, dz, x_r, rho)
         arrival = t_e + rho / ch.sound_speed_mps  # t_i = t_e + ρ_i / c
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -216,7 +217,7 @@ class ChannelParams:
     @classmethod
     def ideal(cls, **overrides) -> ChannelParams:
         """A noise-free channel: no timestamp or GPS error, no multipath, every ping heard."""
-        settings = dict(toa_sigma_s=0.0, receiver_position_sigma_m=0.0,
+        settings: dict[str, Any] = dict(toa_sigma_s=0.0, receiver_position_sigma_m=0.0,
                         detection_midpoint_m=math.inf, multipath_probability=0.0)
         settings.update(overrides)
         return cls(**settings)

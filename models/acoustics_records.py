@@ -80,7 +80,9 @@ class Detection:
                 and (self.snr_db == other.snr_db
                      or (math.isnan(self.snr_db) and math.isnan(other.snr_db))))
 
-    __hash__ = None
+    # unhashable, as equality is by value; mypy allows None over object's __hash__ only with this
+    # (typeshed marks its own unhashable classes the same way)
+    __hash__ = None  # type: ignore[assignment]
 
 
 @dataclass(frozen=True, eq=False)

@@ -111,7 +111,8 @@ class Autopilot:
             # Per-boat controller memory as plain floats (see :meth:`command`).
             self._i_h, self._i_r, self._i_u = [0.0] * n, [0.0] * n, [0.0] * n
             self._d_r, self._d_u = [0.0] * n, [0.0] * n
-            self._prev_r = self._prev_u = None
+            self._prev_r: list[float] | None = None
+            self._prev_u: list[float] | None = None
             zeros = [0.0] * n
             self._last = (zeros, zeros, zeros, zeros, [False] * n)
             return
@@ -181,8 +182,8 @@ class Autopilot:
         headings, yaw_rates, surges = (state.headings_rad.tolist(), state.yaw_rate_rad_s.tolist(),
                                        state.surge_mps.tolist())
         first = self._prev_r is None  # no previous measurement: the derivative filters wait
-        prev_r = yaw_rates if first else self._prev_r
-        prev_u = surges if first else self._prev_u
+        prev_r = yaw_rates if self._prev_r is None else self._prev_r  # both None or neither
+        prev_u = surges if self._prev_u is None else self._prev_u
 
         # The cascade of Fig. 5, one boat at a time on plain floats: for a handful of boats
         # this is several times cheaper than numpy's per-call overhead on (n,) arrays. The

@@ -165,11 +165,17 @@ class Plant:
         moved = self._state.positions - previous
         self._distance += np.linalg.norm(moved, axis=1)
         detections: list[Detection] = []
-        for emit in self._emissions_before(t0 + dt):
+        channel = self.channel
+        if channel is None:  # no channel, no pings
+            return detections
+        for emit in self._emissions_before(channel, t0 + dt):
             self.pings_emitted += 1
             velocity = moved / dt
-            heard, _ = self.channel.propagate(emit, self.target.position(emit), self.target.depth(emit),
-                                              lambda s, p=previous, v=velocity: p + v * (s - t0))
+
+            def receivers_at(s: float, p: np.ndarray = previous, v: np.ndarray = velocity) -> np.ndarray:
+                return p + v * (s - t0)  # the boats straight along this step
+
+            heard, _ = channel.propagate(emit, self.target.position(emit), self.target.depth(emit), receivers_at)
             detections += heard
         return detections
 
@@ -184,13 +190,12 @@ class Plant:
         return np.asarray(self.target.position(self.t_s if t_s is None else t_s), dtype=float)
 
     # --- internals ---------------------------------------------------------------------------
-    def _emissions_before(self, t_end_s: float) -> list[float]:
-        """Pop the scheduled emissions before ``t_end_s`` (those of the current step)."""
-        if self.channel is None:
-            return []
+    def _emissions_before(self, channel: AcousticChannel, t_end_s: float) -> list[float]:
+        """Pop the scheduled emissions of ``channel`` (the plant's) before ``t_end_s`` (those of
+        the current step)."""
         while self._scheduled_until_s < t_end_s:
-            horizon = self._scheduled_until_s + _EMISSION_BATCH_PERIODS * self.channel.tag.period_s
-            self._emissions += self.channel.emission_times(self._scheduled_until_s, horizon).tolist()
+            horizon = self._scheduled_until_s + _EMISSION_BATCH_PERIODS * channel.tag.period_s
+            self._emissions += channel.emission_times(self._scheduled_until_s, horizon).tolist()
             self._scheduled_until_s = horizon
         due = [t for t in self._emissions if t < t_end_s]
         del self._emissions[:len(due)]

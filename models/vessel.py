@@ -113,7 +113,8 @@ class VesselState:
     yaw_rate_rad_s: np.ndarray
     energy_used_wh: np.ndarray
     battery_wh: np.ndarray
-    power_w: np.ndarray | None = None
+    # None (a fresh state: 0 W) only until __post_init__ makes it the (n,) array it always is
+    power_w: np.ndarray = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         pos = np.array(self.positions, dtype=float)
