@@ -172,11 +172,12 @@ def build_tracker(config: TrackerConfig, estimator: TargetEstimator | None = Non
     if not isinstance(config, TrackerConfig):
         raise ConfigError(f"config must be a TrackerConfig, got {type(config).__name__}")
     build = ESTIMATORS[config.estimator].build
-    if (estimator is None) != (build is not None):
+    if estimator is None and build is not None:
+        estimator = build(config)
+    elif estimator is None or build is not None:
         raise ConfigError("pass an estimator exactly when config.estimator is 'external' "
                           f"(it is {config.estimator!r})")
-    if estimator is None:
-        estimator = build(config)
+    planner: FormationPlanner | PredictivePlanner
     if config.planner_kind == "mpc":
         planner = PredictivePlanner(config.formation, config.planner, config.mpc)
     else:

@@ -34,7 +34,8 @@ the one-step planner it is solved in target-centred coordinates scaled by the la
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -119,7 +120,8 @@ class MpcConfig:
         if self.solver not in MPC_SOLVERS:
             raise PlannerError(f"unknown MpcConfig.solver {self.solver!r}; choose one of {MPC_SOLVERS}")
         if not ca.has_nlpsol(self.solver):
-            raise PlannerError(f"this casadi ({ca.__version__}) has no {self.solver!r} plugin: upgrade casadi "
+            version = ca.__version__  # type: ignore[attr-defined]  # casadi's stubs omit __version__
+            raise PlannerError(f"this casadi ({version}) has no {self.solver!r} plugin: upgrade casadi "
                                "(fatrop ships with casadi >= 3.6.5) or set MpcConfig.solver='ipopt'")
         object.__setattr__(self, "tol", check_positive(self.tol, "MpcConfig.tol"))
         object.__setattr__(self, "max_iter", check_count(self.max_iter, "MpcConfig.max_iter"))
@@ -130,8 +132,8 @@ class MpcPlan(Plan):
     """A :class:`Plan` (``positions`` = the first stage) with the whole planned ``trajectory``
     (H, n, 2) m ENU and the predicted ``targets`` (H, 2) it was planned about."""
 
-    trajectory: np.ndarray = field(default=None)
-    targets: np.ndarray = field(default=None)
+    trajectory: np.ndarray
+    targets: np.ndarray
 
 
 _DEFAULT_PLANNER, _DEFAULT_MPC = PlannerConfig(), MpcConfig()
@@ -219,9 +221,9 @@ class PredictivePlanner:
                     is_equality.append(np.zeros(n, bool))
             w = ca.vec(y)
             trajectory = w
-            opts = {"ipopt": {"print_level": 0, "sb": "yes", "tol": self._mpc.tol, "max_iter": self._mpc.max_iter,
-                              "mu_strategy": "adaptive", "bound_relax_factor": 0.0,
-                              "constr_viol_tol": self._mpc.tol}}
+            opts: dict[str, Any] = {
+                "ipopt": {"print_level": 0, "sb": "yes", "tol": self._mpc.tol, "max_iter": self._mpc.max_iter,
+                          "mu_strategy": "adaptive", "bound_relax_factor": 0.0, "constr_viol_tol": self._mpc.tol}}
         else:
             # fatrop's optimal-control form: state z_k = (X_k, Δ_k) (positions, last move), control
             # u_k = the move, dynamics z_{k+1} = (X_k + u_k, u_k); variables and constraints in
@@ -245,13 +247,14 @@ class PredictivePlanner:
             trajectory = ca.vertcat(*[zk[: 2 * n] for zk in z[1:]])
             opts = {"structure_detection": "auto", "expand": True,
                     "fatrop": {"print_level": 0, "tol": self._mpc.tol, "max_iter": self._mpc.max_iter}}
-        g = ca.vertcat(*g) if g else ca.SX(0, 1)
+        constraints = ca.vertcat(*g) if g else ca.SX(0, 1)
         self._is_equality = np.concatenate(is_equality) if is_equality else np.zeros(0, bool)
         if self._mpc.solver == "fatrop":
             opts["equality"] = self._is_equality.tolist()
         self._objective = ca.Function("mpc_objective", [w, p], [objective])
         self._trajectory = ca.Function("mpc_trajectory", [w], [trajectory])
-        self._nlp = ca.nlpsol(f"mpc_{self._mpc.solver}", self._mpc.solver, {"x": w, "p": p, "f": objective, "g": g},
+        self._nlp = ca.nlpsol(f"mpc_{self._mpc.solver}", self._mpc.solver,
+                              {"x": w, "p": p, "f": objective, "g": constraints},
                               {"print_time": False, "record_time": True, **opts})
 
     def _decision(self, guess: np.ndarray, y_n: np.ndarray, step0: np.ndarray) -> np.ndarray:

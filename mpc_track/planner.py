@@ -206,7 +206,7 @@ class FormationPlanner:
             self._ubg.append(np.full(n, 1.0))  # rescaled per call
         if c.min_separation_m is not None:
             i, j = np.triu_indices(n, 1)
-            g.append(ca.vertcat(*[ca.sumsqr(pts[:, a] - pts[:, b]) for a, b in zip(i, j)]))
+            g.append(ca.vertcat(*[ca.sumsqr(pts[:, a] - pts[:, b]) for a, b in zip(i.tolist(), j.tolist())]))
             self._lbg.append(np.full(len(i), 1.0))  # rescaled per call
             self._ubg.append(np.full(len(i), np.inf))
         self._n_step = n if c.max_step_m is not None else 0

@@ -196,7 +196,7 @@ _INPUTS = ("x", "x_n", "x_t", "alpha", "d", "c")
 @lru_cache(maxsize=256)
 def _function(n: int, edges_key: bytes, what: str, cost: str | None, order: int) -> ca.Function:
     s = _symbols_for(n, edges_key)
-    if what == "total":
+    if cost is not None:  # what == "total", the one expression with a cost form (None otherwise)
         expr = s.total(cost)
     else:
         expr = {

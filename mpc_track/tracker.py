@@ -206,7 +206,7 @@ class Tracker:
             return alpha.copy()
         return alpha * self.battery_alpha.factors(fleet.battery_wh, fleet.alive)
 
-    def planner_for(self, alive: Sequence[bool]) -> FormationPlanner | PredictivePlanner:
+    def planner_for(self, alive: Sequence[bool] | np.ndarray) -> FormationPlanner | PredictivePlanner:
         """The (cached) planner of the boats flagged ``alive``."""
         key = tuple(int(i) for i in np.flatnonzero(alive))
         if key not in self._planners:
@@ -294,6 +294,7 @@ class Tracker:
         distances = None if overrides.scale == 1.0 else overrides.scale * planner.formation.distances
         # a lost track's recovery point does not move: no velocity to feed forward
         velocity = estimate.velocity if estimate.valid else np.zeros(2)
+        plan: Plan
         if isinstance(planner, PredictivePlanner):
             velocities = np.asarray(fleet.speeds_mps, float)[:, None] * np.column_stack(
                 [np.cos(fleet.headings_rad), np.sin(fleet.headings_rad)])
