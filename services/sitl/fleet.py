@@ -301,10 +301,8 @@ class Fleet:
         sigma = self.config.faults.gps_sigma_m
         positions = s.positions + (self._rng_gps.normal(0.0, sigma, s.positions.shape) if sigma else 0.0)
         velocity = s.velocity_mps + self.plant.current_mps
-        power_w = s.power_w
-        assert power_w is not None  # VesselState fills it in (None is its constructor's "0 W")
         return FleetSnapshot(self.plant.t_s, positions, velocity, s.headings_rad, s.yaw_rate_rad_s, s.surge_mps,
-                             s.battery_wh, s.energy_used_wh, power_w, self.config.vessel.battery_energy_wh,
+                             s.battery_wh, s.energy_used_wh, s.power_w, self.config.vessel.battery_energy_wh,
                              self.config.vessel.max_speed_mps, self.config.origin, self.epoch_unix_s)
 
     def step(self) -> None:
