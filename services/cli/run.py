@@ -39,10 +39,11 @@ def main(args) -> int:
 
     from mpc_track.services.service.mission import MissionSettings, run_mission
 
+    lat, lon = numbers(args.home, "--home", 2)
     settings = MissionSettings(boats=args.boats, duration_s=args.duration, speedup=args.speedup, seed=args.seed,
                                radius_m=args.radius, solver=args.solver, guidance=args.guidance,
                                planner=args.planner, target=args.target, out=args.out, fleet=args.fleet,
-                               ardupilot=args.ardupilot, home=numbers(args.home, "--home", 2))
+                               ardupilot=args.ardupilot, home=(lat, lon))
     summary = asyncio.run(run_mission(settings, http=http_settings(args)))
     print(summary_line("run", summary))
     if "ardupilot" in summary:

@@ -38,8 +38,8 @@ def plot_distances(record: Record, scenario: Scenario, path: Path) -> Path:
     top.set_ylabel("boat–target (m)")
     top.legend(loc="upper right", fontsize=8)
     edge = 2 * scenario.radius_m * np.sin(np.pi / n)
-    i, j = np.triu_indices(n, 1)
-    for a, b in zip(i, j):
+    first, second = np.triu_indices(n, 1)
+    for a, b in zip(first, second):
         bottom.plot(record.t_s, np.linalg.norm(record.boats[:, a] - record.boats[:, b], axis=1), label=f"{a}–{b}")
     bottom.axhline(edge, color="k", ls="--", label=f"d = {edge:.1f} m")
     bottom.set_ylabel("boat–boat (m)")

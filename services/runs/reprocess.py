@@ -40,13 +40,20 @@ import json
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from filterpy.kalman import rts_smoother
 
 from mpc_track.config import TrackerConfig
 from mpc_track.errors import EstimationError
-from mpc_track.estimation import AssumedChannel, TdoaCascade, WindowEstimator, constant_velocity_model
+from mpc_track.estimation import (
+    AssumedChannel,
+    FixCandidate,
+    TdoaCascade,
+    WindowEstimator,
+    constant_velocity_model,
+)
 from mpc_track.estimation.core.crlb import BiasConsider
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.spd import log_det, spd_factor, spd_solve
@@ -141,7 +148,7 @@ def predictive_cost(ping: Ping, state: tuple[float, np.ndarray, np.ndarray], con
     return None if fixes is None else _predictive_term(*fixes, state, config.process_noise_psd)
 
 
-def _ping_fixes(ping: Ping, channel: AssumedChannel):
+def _ping_fixes(ping: Ping, channel: AssumedChannel) -> tuple[float, list[FixCandidate]] | None:
     """(first arrival s, fix candidates) of a ping heard by three receivers or more; else None."""
     if len(ping.toa_s) < 3:
         return None
@@ -154,7 +161,8 @@ def _ping_fixes(ping: Ping, channel: AssumedChannel):
     return float(np.min(ping.toa_s)), fixes
 
 
-def _predictive_term(t_s: float, fixes, state: tuple[float, np.ndarray, np.ndarray], psd: float) -> float | None:
+def _predictive_term(t_s: float, fixes: list[FixCandidate], state: tuple[float, np.ndarray, np.ndarray],
+                     psd: float) -> float | None:
     """:func:`predictive_cost` of the fix candidates ``fixes`` of a ping first heard at ``t_s``."""
     t0, x0, P0 = state
     F, Q = constant_velocity_model(t_s - t0, psd)
@@ -226,7 +234,8 @@ def _smooth_cascade(config: TrackerConfig, samples: list[dict], t: np.ndarray):
     cfg = config.cascade
     cascade = TdoaCascade(cfg, config.channel)
     # per ping: (sample index, x (4,), P (4, 4), t_s, starts a segment, manoeuvre)
-    pings, last_t = [], None
+    pings: list[tuple[int, np.ndarray, np.ndarray, float, bool, bool]] = []
+    last_t: float | None = None
     for k, record in enumerate(samples):
         estimate = cascade.update(record["t_s"], _detections(record))
         state = cascade.state
@@ -277,12 +286,12 @@ def reprocess_directory(directory: str | Path) -> dict:
                                   "velocity": track.velocity[k].tolist(), "covariance": track.covariance[k].tolist(),
                                   "online": track.online[k].tolist() if online[k] else None}) + "\n")
     sigma = np.sqrt(np.trace(track.covariance[smoothed], axis1=1, axis2=2))
-    result = {"samples": len(track.t_s), "smoothed_samples": int(smoothed.sum()), "online_samples": int(online.sum()),
-              "smoother_process_noise_psd": track.process_noise_psd,
-              "predictive_costs": {f"{q:g}": cost for q, cost in track.predictive_costs.items()},
-              "smoothed_sigma_m_mean": float(sigma.mean()) if sigma.size else None,
-              "online_vs_smoothed_rms_m": _rmse(
-                  np.linalg.norm(track.position - track.online, axis=1)[smoothed & online])}
+    result: dict[str, Any] = {
+        "samples": len(track.t_s), "smoothed_samples": int(smoothed.sum()), "online_samples": int(online.sum()),
+        "smoother_process_noise_psd": track.process_noise_psd,
+        "predictive_costs": {f"{q:g}": cost for q, cost in track.predictive_costs.items()},
+        "smoothed_sigma_m_mean": float(sigma.mean()) if sigma.size else None,
+        "online_vs_smoothed_rms_m": _rmse(np.linalg.norm(track.position - track.online, axis=1)[smoothed & online])}
     truth_log = directory / "truth.jsonl"
     if truth_log.is_file():
         truth = RunRecord.read(run_log, truth_log).scored()

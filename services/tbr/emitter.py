@@ -120,7 +120,7 @@ def format_tbr_record(tbr: TbrDetection, *, minute_decimals: int = 3,
     if tbr.variant == 1:
         if tbr.memory_address is None:
             raise ParameterError("a variant-1 ($TBR) line needs memory_address")
-        if tbr.lat_deg is None:
+        if tbr.lat_deg is None or tbr.lon_deg is None:  # both, as checked above
             position = ["", "", "", ""]
         else:
             position = [*_nmea_angle(tbr.lat_deg, True, minute_decimals, pad_degrees),
