@@ -103,7 +103,8 @@ class TrackerConfig:
     cascade: CascadeConfig = field(default_factory=CascadeConfig)
     window: WindowConfig = field(default_factory=WindowConfig)
     channel: AssumedChannel = field(default_factory=AssumedChannel)
-    grouping: GroupingParams | None = None
+    # None only until __post_init__ fills in default_grouping for this formation and channel
+    grouping: GroupingParams = None  # type: ignore[assignment]
     planner_kind: str = "one-step"
     mpc: MpcConfig = field(default_factory=MpcConfig)
     battery_alpha: BatteryAlpha | None = None

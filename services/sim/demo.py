@@ -204,6 +204,7 @@ def simulate(config: DemoConfig, progress: bool = False) -> DemoResult:
                            np.ones(config.n, bool))
         commands = tracker.step(t_s[k], fleet)
         plan = commands.plan
+        assert plan is not None  # the noise-free truth estimate and every boat alive: always planned
         plans[k], solve_s[k], success[k] = plan.positions, plan.solve_time_s, plan.success
         statuses.append(plan.status)
         plant.command(commands.waypoints, commands.speeds_mps, commands.hold)  # a failed plan holds

@@ -40,8 +40,9 @@ class Scenario:
     duration_s: float = 700.0
     alpha: tuple[float, ...] = (0.05, 0.05, 0.05)
     tau_s: float = 8.0
-    start: Callable[[np.random.Generator, float], np.ndarray] = field(repr=False, default=None)
-    target: Callable[[int, float], TargetModel] = field(repr=False, default=None)
+    # None in a flown run's description (services/runs/scoring.py), which is never simulated
+    start: Callable[[np.random.Generator, float], np.ndarray] | None = field(repr=False, default=None)
+    target: Callable[[int, float], TargetModel] | None = field(repr=False, default=None)
     battery_fraction: tuple[float, ...] | None = None
     channel: ChannelParams = field(default_factory=ChannelParams)
     assumed_sound_speed_mps: float | None = None

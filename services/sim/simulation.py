@@ -31,9 +31,9 @@ from mpc_track.mpc import MpcConfig
 from mpc_track.planner import PlannerConfig
 from mpc_track.sampling import Sampler
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.sim.scenarios import Scenario
+from mpc_track.services.sim.scenarios import Scenario, ScenarioError
 from mpc_track.services.tbr.emitter import format_tbr_line
-from mpc_track.services.tbr.receivers import parse_tbr_line, to_detection
+from mpc_track.services.tbr.receivers import TbrDetection, parse_tbr_line, to_detection
 from mpc_track.tracker import BatteryAlpha, Commands, FleetState
 
 #: the tracker's own estimators, and "truth": the true position plus noise (as "external")
@@ -108,7 +108,7 @@ class SimulationConfig:
     assumed_sound_speed_mps: float | None = None
     cascade_options: tuple[tuple[str, object], ...] = ()
     window_options: tuple[tuple[str, object], ...] = ()
-    guidance_options: tuple[tuple[str, object], ...] = ()
+    guidance_options: tuple[tuple[str, float], ...] = ()
     ideal_boats: bool = False
     guidance: str = "paper"
     planner_kind: str = "one-step"
@@ -225,6 +225,7 @@ def through_the_wire(detection, origin: MissionOrigin = MISSION_ORIGIN):
     line = format_tbr_line(detection, origin, serial=detection.receiver_id + 1, epoch_unix_s=_WIRE_EPOCH_UNIX_S,
                            minute_decimals=4)
     tbr = parse_tbr_line(line + "\r\n")
+    assert isinstance(tbr, TbrDetection)  # format_tbr_line writes a detection's line, never a sensor reading
     return to_detection(tbr, origin, receiver_id=tbr.serial_number - 1, epoch_unix_s=_WIRE_EPOCH_UNIX_S)
 
 
@@ -259,21 +260,24 @@ def _random_streams(seed: int) -> list[np.random.Generator]:
 
 
 def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
-             progress: Callable[[float], None] | None = None, log=None) -> Record:
+             progress: Callable[[float], object] | None = None, log=None) -> Record:
     """Run ``scenario`` in closed loop and return its :class:`Record`.
 
     ``progress``, if given, is called with the simulated time after every sample; ``log``, a
     :class:`mpc_track.services.runs.runlog.RunLogWriter`, gets every tracker step as it happens.
     """
     start_cpu = time.process_time()
+    place_boats, make_target = scenario.start, scenario.target
+    if place_boats is None or make_target is None:
+        raise ScenarioError(f"scenario {scenario.name!r} has no start or no target to simulate")
     rng_start, rng_estimator, rng_channel, rng_gps = _random_streams(config.seed)
-    target = scenario.target(config.seed, scenario.duration_s)
+    target = make_target(config.seed, scenario.duration_s)
     settings = tracker_config(scenario, config)
     estimator = (NoisyTruthEstimator(target, config.estimator_sigma_m, rng_estimator)
                  if config.estimator == "truth" else None)
     tracker = build_tracker(settings, estimator)
     tag = TagParams(tag_id=1, period_s=scenario.tau_s, jitter_s=config.tag_jitter_s, phase_s=_FIRST_PING_S)
-    plant = Plant(scenario.start(rng_start, scenario.radius_m), target,
+    plant = Plant(place_boats(rng_start, scenario.radius_m), target,
                   AcousticChannel(tag, channel_of(scenario, config), rng_channel), vessel_params=config.vessel,
                   current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats,
                   battery_wh=initial_battery_wh(scenario, config))
@@ -424,7 +428,7 @@ def estimation_scores(record: Record) -> tuple[dict, dict]:
         "samples_before_first_lock": first,
         "time_without_estimate_s": float(gaps.sum()),
     }
-    consistency = {"nees_mean": None, "nees_median": None, "outside_3sigma_fraction": None}
+    consistency: dict[str, float | None] = {"nees_mean": None, "nees_median": None, "outside_3sigma_fraction": None}
     if record.estimate_covariance is not None and valid.any():
         m2 = nees((record.estimates - record.target_at_sample)[valid], record.estimate_covariance[valid])
         consistency = {"nees_mean": float(m2.mean()), "nees_median": float(np.median(m2)),
