@@ -133,7 +133,7 @@ class ServiceConfig:
         decide it on the water; against a simulated fleet it is the wall delay × the speedup.
     tracker : TrackerConfig
         The tracker the service runs (the ``[tracker]`` table; its formation has one agent per
-        boat, its α one per boat).
+        boat, its α one per boat or one for all).
     """
 
     mavlink: tuple[str, ...] = ("udpin:0.0.0.0:14550",)
@@ -206,8 +206,9 @@ class ServiceConfig:
 
     @property
     def alphas(self) -> tuple[float, ...]:
-        """α per boat, 1/s."""
-        return tuple(float(a) for a in self.tracker.planner.alpha)
+        """α per boat, 1/s (a tracker's one α for every boat, repeated)."""
+        alpha = self.tracker.planner.alpha
+        return tuple(float(a) for a in alpha) if isinstance(alpha, tuple) else (float(alpha),) * self.n
 
     def signing_passphrase(self) -> str | None:
         """The passphrase read from :attr:`signing_passphrase_file` (None: signing off)."""

@@ -6,7 +6,8 @@ import pytest
 from mpc_track.config import TrackerConfig
 from mpc_track.errors import ConfigError
 from mpc_track.formation import Formation
-from mpc_track.services.service.config import load_service_config
+from mpc_track.planner import PlannerConfig
+from mpc_track.services.service.config import BoatSpec, ServiceConfig, load_service_config
 from mpc_track.services.service.tracker_table import MOVED_KEYS
 
 
@@ -54,6 +55,14 @@ def test_defaults_are_the_trackers_own_and_a_boats_alpha_is_its_own(tmp_path):
     assert (tracker.estimator, tracker.planner.solver, tracker.guidance.max_speed_mps) == ("window", "ipopt", 1.5)
     assert tracker.planner.max_step_m == pytest.approx(1.5 * 8.0)
     assert tracker.window.burst_interval_s is None and tracker.battery_alpha is None
+
+
+def test_a_trackers_one_alpha_is_every_boats():
+    # a TrackerConfig may give one α for all; the service's per-boat α (its operator's) was a
+    # TypeError for it (found by mypy)
+    tracker = TrackerConfig(Formation.regular_polygon(3, 50.0), planner=PlannerConfig(alpha=0.2))
+    config = ServiceConfig(boats=tuple(BoatSpec(sysid=s) for s in (1, 2, 3)), tracker=tracker)
+    assert config.alphas == (0.2, 0.2, 0.2)
 
 
 def test_dotted_overrides_win_over_the_file(tmp_path):
