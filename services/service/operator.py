@@ -64,6 +64,7 @@ class Operator:
             boats = sorted(self._held_by_pause - self.released)
             self._held_by_pause.clear()
             return "operator: tracking resumed, " + await self.set_modes(boats, "GUIDED")
+        assert sysid is not None  # release and take: check() has made it a boat of the fleet
         if action == "release":
             self.released.add(sysid)
             return f"operator: boat {sysid} released from the formation, " + await self.set_modes([sysid], "HOLD")
@@ -77,6 +78,7 @@ class Operator:
             if action == "scale":
                 self.overrides = replace(self.overrides, scale=value)
             else:
+                assert sysid is not None  # alpha: check() has made it a boat of the fleet
                 alpha = list(self.overrides.alpha or self._alphas)
                 alpha[self._sysids.index(sysid)] = value
                 self.overrides = replace(self.overrides, alpha=tuple(alpha))

@@ -53,6 +53,7 @@ async def start_up(link: Link, config: ServiceConfig, say: Callable[[str], None]
         await asyncio.sleep(0.02)
     if config.origin is None:
         first = link.boat(sysids[0]).state
+        assert first.lat_deg is not None and first.lon_deg is not None  # the wait above: every boat has a position
         link.origin = MissionOrigin(first.lat_deg, first.lon_deg)
         say(f"mission origin: boat {sysids[0]}'s position {first.lat_deg:.6f}, {first.lon_deg:.6f}")
     try:

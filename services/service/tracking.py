@@ -30,7 +30,9 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -69,14 +71,27 @@ _LAG_PERIOD_WALL_S = 0.05
 
 
 class _TbrSocket(asyncio.DatagramProtocol):
-    """The receivers' UDP socket: each datagram is recorded raw, then parsed by the feed."""
+    """The receivers' UDP socket: each datagram is recorded raw in ``out`` (a line with the fleet
+    clock ``fleet_time_s`` and the wall clock), then parsed by the feed."""
 
-    def __init__(self, feed: TbrFeed, record: Callable[[bytes], None]):
-        self._feed, self._record = feed, record
+    def __init__(self, feed: TbrFeed, out: TextIO, fleet_time_s: Callable[[], float]):
+        self._feed, self._out, self._fleet_time_s = feed, out, fleet_time_s
 
     def datagram_received(self, data: bytes, addr) -> None:
-        self._record(data)
+        record = {"fleet_s": self._fleet_time_s(), "wall_s": time.time(), "data": data.decode("latin-1")}
+        self._out.write(json.dumps(record) + "\n")
+        self._out.flush()
         self._feed.feed_datagram(data)
+
+
+@dataclass(frozen=True)
+class _Session:
+    """What the sample loop runs with once start-up is done: the sampler, the run log and the
+    session's task group (the boats' commands run in it)."""
+
+    sampler: Sampler
+    runlog: RunLogWriter
+    tasks: asyncio.TaskGroup
 
 
 class TrackingService:
@@ -100,7 +115,7 @@ class TrackingService:
         self.summary = ServiceSummary()
         self._status = status or (lambda line: None)
         self._sysids = [b.sysid for b in config.boats]
-        self._receiver_index = {b.serial: k for k, b in enumerate(config.boats)}
+        self._receiver_index: dict[str | int, int] = {b.serial: k for k, b in enumerate(config.boats)}
         connections = list(dict.fromkeys([*config.mavlink, *(b.connection for b in config.boats if b.connection)]))
         self._files = run_directory_files(Path(config.out))
         self.summary.files = {k: str(v) for k, v in self._files.items()}
@@ -121,7 +136,7 @@ class TrackingService:
         self._tasks: asyncio.TaskGroup | None = None
         self._lag_since_sample_ms = 0.0
         self._runlog: RunLogWriter | None = None
-        self._tbr_file = None
+        self._tbr_file: TextIO | None = None
         self._pending_events: list[str] = []
         self._replan_for: list[str] = []  # link events since the last decision that change who is usable
         # the operator's hand (see control): its overrides go to every tracker step and log line
@@ -137,15 +152,16 @@ class TrackingService:
         async with self.link:
             unsubscribe = self.link.subscribe(self._on_link_event)
             try:
-                await self._start_up()
-                self._open_logs()
-                transport = await self._open_tbr_socket()
+                sampler, feed = await self._start_up()
+                runlog, tbr_file = self._open_logs()
+                transport = await self._open_tbr_socket(feed, tbr_file)
                 try:
                     async with asyncio.TaskGroup() as tasks:
                         self._tasks = tasks
-                        workers = [tasks.create_task(self._receive_detections(), name="tbr detections"),
+                        workers = [tasks.create_task(self._receive_detections(feed, sampler), name="tbr detections"),
                                    tasks.create_task(self._watch_lag(), name="loop lag")]
-                        tasks.create_task(self._sample_loop(stop, duration_s), name="sample loop")
+                        tasks.create_task(self._sample_loop(stop, duration_s, _Session(sampler, runlog, tasks)),
+                                          name="sample loop")
                         await stop.wait()
                         for worker in [*workers, *self._inflight.values()]:
                             worker.cancel()
@@ -162,13 +178,14 @@ class TrackingService:
                     self.summary.receiver_feed = self.feed.counters.as_dict()
         return self.summary
 
-    async def _start_up(self) -> None:
+    async def _start_up(self) -> tuple[Sampler, TbrFeed]:
         """The boats up (:func:`start_up`), then the mission epoch, the sampler and the feed."""
         await start_up(self.link, self.config, self._say, self._commanded)
         self.epoch_unix_s = int(math.floor(self.link.fleet_time_s))
         self.sampler = Sampler(self.tracker_config.tau_s, self.tracker_config.grouping, start_s=self.now_s())
         self.feed = TbrFeed(registry=ReceiverRegistry(
             self._receiver_index, self.link.origin, boat_position=self._boat_position, epoch_unix_s=self.epoch_unix_s))
+        return self.sampler, self.feed
 
     def _boat_position(self, receiver_id: int, toa_s: float):
         """The receiver's boat's latest telemetry position (a fix-less line's receiver position,
@@ -180,25 +197,20 @@ class TrackingService:
         return self.link.fleet_time_s - self.epoch_unix_s
 
     # --- inputs ------------------------------------------------------------------------------------
-    async def _open_tbr_socket(self):
+    async def _open_tbr_socket(self, feed: TbrFeed, tbr_file: TextIO):
         host, port = self.config.tbr.removeprefix("udpin:").rsplit(":", 1)
         loop = asyncio.get_running_loop()
         transport, _ = await loop.create_datagram_endpoint(
-            lambda: _TbrSocket(self.feed, self._record_tbr), local_addr=(host, int(port)))
+            lambda: _TbrSocket(feed, tbr_file, lambda: self.link.fleet_time_s), local_addr=(host, int(port)))
         self.tbr_address = transport.get_extra_info("sockname")[:2]
         return transport
 
-    def _record_tbr(self, data: bytes) -> None:
-        record = {"fleet_s": self.link.fleet_time_s, "wall_s": time.time(), "data": data.decode("latin-1")}
-        self._tbr_file.write(json.dumps(record) + "\n")
-        self._tbr_file.flush()
-
-    async def _receive_detections(self) -> None:
+    async def _receive_detections(self, feed: TbrFeed, sampler: Sampler) -> None:
         """The feed's checked detections into the sampler, as they arrive (runs until cancelled)."""
         while True:
-            detection = await self.feed.queue.get()
+            detection = await feed.queue.get()
             self.summary.detections += 1
-            self.sampler.add(detection)
+            sampler.add(detection)
             self._wake.set()
 
     def _on_link_event(self, event: LinkEvent) -> None:
@@ -233,7 +245,7 @@ class TrackingService:
         self._say(text)
 
     # --- the sample loop ---------------------------------------------------------------------------
-    async def _sample_loop(self, stop: asyncio.Event, duration_s: float | None) -> None:
+    async def _sample_loop(self, stop: asyncio.Event, duration_s: float | None, session: _Session) -> None:
         while not stop.is_set():
             try:
                 await asyncio.wait_for(self._wake.wait(), self.link.clock.wall_for(_TICK_FLEET_S))
@@ -244,14 +256,14 @@ class TrackingService:
             if duration_s is not None and now >= duration_s:
                 stop.set()
                 break
-            sample = self.sampler.poll(now)
+            sample = session.sampler.poll(now)
             if sample is not None:
                 self._replan_for.clear()  # the sample plans with the boats as they are now
-                await self._decide(sample)
+                await self._decide(sample, session)
             elif self._replan_for:
-                await self._decide(Sample(now, (), "replan"))
+                await self._decide(Sample(now, (), "replan"), session)
 
-    async def _decide(self, sample: Sample) -> None:
+    async def _decide(self, sample: Sample, session: _Session) -> None:
         """One tracker step and its commands: a sample, or (``sample.reason == "replan"``) a
         re-plan between samples because a boat was lost, came back, or changed mode or arming —
         so the others re-plan at once instead of at the next ping."""
@@ -274,20 +286,20 @@ class TrackingService:
                 commands = step()
         except Exception as exc:
             # the inputs go to the run log first: `mpc-track replay` runs the step again
-            self._runlog.failure(sample.t_s, fleet, sample.detections, exc, overrides, replan=replan)
+            session.runlog.failure(sample.t_s, fleet, sample.detections, exc, overrides, replan=replan)
             self._say(f"t={sample.t_s:.1f}s: the tracker failed ({type(exc).__name__}: {exc}); its inputs are "
-                      f"in {self._runlog.path}, `mpc-track replay` runs it again; holding the boats")
+                      f"in {session.runlog.path}, `mpc-track replay` runs it again; holding the boats")
             raise
         step_ms = 1e3 * (time.perf_counter() - stepping)
         events += commands.events
-        events += await self._send(commands, fleet.alive)
+        events += await self._send(commands, fleet.alive, session.tasks)
         latency_ms = 1e3 * (time.perf_counter() - started)
         self.summary.samples += not replan
         self.summary.replans += replan
         self.summary.silent_samples += sample.reason == "silent"
         self.summary.latency_ms.append(latency_ms)
         self.summary.events += [f"t={sample.t_s:.0f}s: {e}" for e in events]
-        record = self._runlog.sample(sample.t_s, fleet, sample.detections, commands, overrides, replan=replan,
+        record = session.runlog.sample(sample.t_s, fleet, sample.detections, commands, overrides, replan=replan,
                                      service={"reason": sample.reason, "pings": sample.pings, "events": events,
                                               "latency_ms": latency_ms, "step_ms": step_ms,
                                               "loop_lag_ms": self._lag_since_sample_ms,
@@ -313,7 +325,7 @@ class TrackingService:
                         and sysid not in self._suspended and not self.operator.holds(sysid))
         return FleetState(positions, headings, speeds, battery, alive)
 
-    async def _send(self, commands: Commands, alive: np.ndarray) -> list[str]:
+    async def _send(self, commands: Commands, alive: np.ndarray, tasks: asyncio.TaskGroup) -> list[str]:
         """Each moving boat its waypoint and speed. The commands run as tasks of the session's
         TaskGroup, so a boat that does not answer never delays the others or the next sample; a
         command still unanswered when the boat's next one is due is superseded (cancelled). A
@@ -331,7 +343,7 @@ class TrackingService:
                 previous.cancel()
                 events.append(f"boat {sysid}: previous command still unanswered, superseded")
             east, north = (float(v) for v in commands.waypoints[k])
-            self._inflight[sysid] = self._tasks.create_task(
+            self._inflight[sysid] = tasks.create_task(
                 self._command(sysid, east, north, float(commands.speeds_mps[k]), (float(lat), float(lon))),
                 name=f"command boat {sysid}")
         await asyncio.sleep(0)  # let every command task put its message on the wire
@@ -459,7 +471,7 @@ class TrackingService:
         return text
 
     # --- records -----------------------------------------------------------------------------------
-    def _open_logs(self) -> None:
+    def _open_logs(self) -> tuple[RunLogWriter, TextIO]:
         facts = {"runtime": "serve", "mavlink": list(self.link.connection_names), "tbr": self.config.tbr,
                  "sysids": self._sysids, "origin": [self.link.origin.lat_deg, self.link.origin.lon_deg],
                  "epoch_unix_s": self.epoch_unix_s, "tlog": self._files["tlog"].name,
@@ -467,6 +479,7 @@ class TrackingService:
         self._runlog = RunLogWriter(self._files["run"], self.tracker_config, facts)
         self.run_facts = facts
         self._tbr_file = self._files["tbr"].open("a", encoding="utf-8")
+        return self._runlog, self._tbr_file
 
     def _close_logs(self) -> None:
         if self._runlog is not None:
