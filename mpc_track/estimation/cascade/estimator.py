@@ -51,17 +51,62 @@ from mpc_track.estimation.cascade.xkf import Stages
 from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.checks import as_finite
 from mpc_track.estimation.core.crlb import BiasConsider
-from mpc_track.estimation.core.estimate import Estimate
+from mpc_track.estimation.core.estimate import Count, Counted, Counts, Estimate
 from mpc_track.estimation.core.fix import FixCandidate
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.state import CvState
 from mpc_track.estimation.core.tdoa import impossible_pair
 
-__all__ = ["TdoaCascade"]
+__all__ = ["CascadeCounts", "TdoaCascade"]
 
 STAGES = ("none", "fix", "xkf", "partial")  # the values of Estimate.info["stage"]
-COUNTERS = ("pings", "fixes", "rejected_fixes", "partial", "gated", "retracted", "maneuvers", "reinit",
-            "skipped", "stale", "other_tags", "impossible", "repeat_gated")
+
+
+@dataclass
+class CascadeCounts(Counts):
+    """What a :class:`TdoaCascade` counted (its ``counts``; ``counters`` as a dict, in this order).
+
+    Attributes
+    ----------
+    pings : int
+        Pings processed (≥ 2 receivers).
+    fixes : int
+        Stage-1 fixes accepted by stage 2.
+    rejected_fixes : int
+        Fixes rejected by the range or χ² gate.
+    partial : int
+        Stage-3 updates from a single range difference.
+    gated : int
+        Detections rejected by the gate (a ping gated whole counts all its receivers).
+    retracted : int
+        Suspect pings undone (rule (d)) and gatings undone (rule (e)).
+    maneuvers : int
+        Pings accepted as manoeuvres (rule (e)).
+    reinit : int
+        Restarts (rules (a)–(c), (f), of a tentative track) and stage-3 resets (rule (b)).
+    skipped, stale, other_tags : int
+        Pings heard by one receiver only; pings older than the filters; detections of
+        other tags.
+    impossible : int
+        Pings (of ≥ 2 receivers) with a range difference longer than its baseline.
+    repeat_gated : int
+        Pings whose single gated receiver was also gated alone at the previous ping
+        (``repeat_gating_is_miss``: counted as misses).
+    """
+
+    pings: int = 0
+    fixes: int = 0
+    rejected_fixes: int = 0
+    partial: int = 0
+    gated: int = 0
+    retracted: int = 0
+    maneuvers: int = 0
+    reinit: int = 0
+    skipped: int = 0
+    stale: int = 0
+    other_tags: int = 0
+    impossible: int = 0
+    repeat_gated: int = 0
 
 
 @dataclass
@@ -103,10 +148,11 @@ def _prior_state(prior_position, prior_sigma_m: float, velocity_sigma_mps: float
     return CvState.from_fix(p, np.eye(2) * sigma**2, -math.inf, velocity_sigma_mps)
 
 
-class TdoaCascade:
+class TdoaCascade(Counted[CascadeCounts]):
     """Target estimator from TDOAs: fix → linear KF → XKF (see the module notes).
 
-    Implements :class:`~mpc_track.estimation.core.estimate.TargetEstimator`.
+    Implements :class:`~mpc_track.estimation.core.estimate.TargetEstimator`; counts what it
+    did as :class:`~mpc_track.estimation.core.estimate.Counted` says.
 
     Parameters
     ----------
@@ -124,33 +170,27 @@ class TdoaCascade:
 
     Attributes
     ----------
-    pings : int
-        Pings processed (≥ 2 receivers).
-    fixes : int
-        Stage-1 fixes accepted by stage 2.
-    rejected_fixes : int
-        Fixes rejected by the range or χ² gate.
-    partial : int
-        Stage-3 updates from a single range difference.
-    gated : int
-        Detections rejected by the gate (a ping gated whole counts all its receivers).
-    retracted : int
-        Suspect pings undone (rule (d)) and gatings undone (rule (e)).
-    maneuvers : int
-        Pings accepted as manoeuvres (rule (e)).
-    reinit : int
-        Restarts (rules (a)–(c), (f), of a tentative track) and stage-3 resets (rule (b)).
-    skipped, stale, other_tags : int
-        Pings heard by one receiver only; pings older than the filters; detections of
-        other tags.
-    impossible : int
-        Pings (of ≥ 2 receivers) with a range difference longer than its baseline.
-    repeat_gated : int
-        Pings whose single gated receiver was also gated alone at the previous ping
-        (``repeat_gating_is_miss``: counted as misses).
+    counts : CascadeCounts
+        What it counted (pings, fixes, gated, reinit, …: see :class:`CascadeCounts`), each
+        counter also an attribute (``cascade.reinit``); ``counters`` the same as a dict.
     state : Stages or None
         Stages 2 and 3 at the time of the last ping processed (None before the first fix).
     """
+
+    # the counters, read only (what each counts: CascadeCounts)
+    pings = Count()
+    fixes = Count()
+    rejected_fixes = Count()
+    partial = Count()
+    gated = Count()
+    retracted = Count()
+    maneuvers = Count()
+    reinit = Count()
+    skipped = Count()
+    stale = Count()
+    other_tags = Count()
+    impossible = Count()
+    repeat_gated = Count()
 
     def __init__(self, config: CascadeConfig | None = None, channel: AssumedChannel | None = None, *,
                  prior_position=None, prior_sigma_m: float = 100.0):
@@ -174,8 +214,7 @@ class TdoaCascade:
         # ping while tentative, the misses while confirmed; two spare slots skip outliers
         self._streak: deque = deque(maxlen=max(config.max_misses, config.confirm_fixes) + 2)
         self._geometry: tuple[np.ndarray, float] | None = None
-        for name in COUNTERS:
-            setattr(self, name, 0)
+        self._counts = CascadeCounts()
         self._maneuver_dq = np.zeros((4, 4))
         self._last_gating: GatingRecord | None = None  # the last ping, if explained by multipath
         self._last_gated: int | None = None  # the receiver gated alone at the last ping
@@ -186,11 +225,6 @@ class TdoaCascade:
             self._start(_prior_state(prior_position, prior_sigma_m, config.initial_velocity_sigma_mps))
 
     # --- public ------------------------------------------------------------------------------
-    @property
-    def counters(self) -> dict[str, int]:
-        """The counters as a dict (for the simulator's summary)."""
-        return {n: int(getattr(self, n)) for n in COUNTERS}
-
     def update(self, t_s: float, detections: Sequence) -> Estimate:
         """Process the pings in ``detections`` and return the estimate at ``t_s``.
 
@@ -222,7 +256,7 @@ class TdoaCascade:
             raise EstimationError(f"t_s went backwards: {t} after {self._t_last_call}")
         pings, self._tag, count, other = pings_of_tag(detections, self._tag, self.channel.sound_speed_mps,
                                                       self.channel.timing_slack_s)
-        self.other_tags += other
+        self._counts.other_tags += other
         outcomes = [self._process(p) for p in pings]
         self._t_last_call = t
         return self._estimate(t, _call_info([o for o in outcomes if o is not None], count))
@@ -258,7 +292,7 @@ class TdoaCascade:
         if self.state is None or lost:
             if m >= 3 and self._restart_from_fix(ping, h, t_ping, out):
                 out.reinitialised = lost
-                self.reinit += lost
+                self._counts.reinit += lost
             elif self.state is not None:
                 self._predict(t_ping)
             return out
@@ -273,7 +307,7 @@ class TdoaCascade:
             # rule (f): an uncertain filter (coasting on partial pings) that disagrees with a
             # complete ping is more likely wrong than the ping: restart from its fix
             out.reinitialised = True
-            self.reinit += 1
+            self._counts.reinit += 1
             return out
         inliers, gated, repeat = self._gate(ping, h, t_ping, score, out)
         fix_rejected, fix_all = self._update_stages(ping, inliers, h, out)
@@ -291,15 +325,15 @@ class TdoaCascade:
         for the consider covariance and the bound), else None: heard by one receiver
         (``skipped``) or older than the filters (``stale``)."""
         if len(ping.toa_s) < 2:
-            self.skipped += 1
+            self._counts.skipped += 1
             return None
         t_ping = self._stages.emission_time(ping, self.state)
         if self.state is not None and t_ping < self.state.t_s - 1e-9:
-            self.stale += 1
+            self._counts.stale += 1
             return None
-        self.pings += 1
+        self._counts.pings += 1
         if impossible_pair(ping.receiver_positions, ping.toa_s, self.channel.sound_speed_mps) is not None:
-            self.impossible += 1
+            self._counts.impossible += 1
         self._geometry = (ping.receiver_positions, ping.depth_m)
         return t_ping
 
@@ -318,8 +352,8 @@ class TdoaCascade:
         if verdict == "undo":  # the last ping was the manoeuvre: the filters take that branch
             self.state = Stages.both(why.undo_state)
             out.retracted = out.maneuver = True
-            self.retracted += 1
-            self.maneuvers += 1
+            self._counts.retracted += 1
+            self._counts.maneuvers += 1
             score = self._gate_chi2(ping, everyone, h)
         if len(inliers) == 0 and self._suspects and self._retract(ping, h, t_ping):
             out.retracted = True
@@ -328,7 +362,7 @@ class TdoaCascade:
         if verdict == "maneuver":
             self.state = self.state.inflate(self._maneuver_dq)
             out.maneuver = True
-            self.maneuvers += 1
+            self._counts.maneuvers += 1
         # rule (d): a ping accepted whole but with a χ² above the suspect quantile may be a
         # multipath arrival that slipped through; keep the prior it was applied to.
         # A ping that updated nothing leaves the suspect standing.
@@ -338,12 +372,12 @@ class TdoaCascade:
             else:
                 self._suspects.clear()
         out.gated = [int(ping.receiver_ids[i]) for i in gated]
-        self.gated += len(gated)
+        self._counts.gated += len(gated)
         self._last_gating = why.record
         # the same receiver late on consecutive pings: more likely the track is off (config)
         repeat = cfg.repeat_gating_is_miss and len(out.gated) == 1 and out.gated[0] == self._last_gated
         self._last_gated = out.gated[0] if len(out.gated) == 1 else None
-        self.repeat_gated += repeat
+        self._counts.repeat_gated += repeat
         return inliers, gated, repeat
 
     def _update_stages(self, ping: Ping, inliers, h: float, out: _Outcome):
@@ -359,7 +393,7 @@ class TdoaCascade:
         if len(inliers) >= 2:
             self._stage3(ping, inliers, h)
             out.stage = "xkf" if len(inliers) >= 3 else "partial"
-            self.partial += len(inliers) == 2
+            self._counts.partial += len(inliers) == 2
         return fix_rejected, fix_all
 
     def _miss(self, ping: Ping, h: float, t_ping: float, out: _Outcome, fix_all) -> bool:
@@ -376,7 +410,7 @@ class TdoaCascade:
                 self._streak.append((t_ping, fix_all))
         if self._misses >= cfg.max_misses and self._restart_from_streak(ping, h, t_ping, out, cfg.max_misses):
             out.reinitialised = True
-            self.reinit += 1
+            self._counts.reinit += 1
             return True
         return False
 
@@ -395,12 +429,12 @@ class TdoaCascade:
         if status is False:
             self._restart_from_fix(ping, h, t_ping, out, near=self.state.exogenous.position, found=found)
             out.reinitialised = True
-            self.reinit += 1
+            self._counts.reinit += 1
             return
         if status or self._gate_chi2(ping, everyone, h) <= 1.0:
             self._stage3(ping, everyone, h)
             out.stage = "xkf" if m >= 3 else "partial"
-            self.partial += m == 2
+            self._counts.partial += m == 2
         self._check_divergence(out)
 
     def _fix(self, ping: Ping, idx, h: float) -> tuple[FixCandidate, ...]:
@@ -408,7 +442,7 @@ class TdoaCascade:
         (:meth:`~mpc_track.estimation.cascade.stages.StageUpdates.fix`); the roots rejected
         counted."""
         found, rejected = self._stages.fix(ping, idx, h)
-        self.rejected_fixes += rejected
+        self._counts.rejected_fixes += rejected
         return found
 
     def _restart_from_fix(self, ping: Ping, h: float, t_ping: float, out: _Outcome, near=None,
@@ -427,7 +461,7 @@ class TdoaCascade:
         if not self._streak or self._streak[-1][0] != t_ping:  # unless already there
             self._streak.append((t_ping, found))
         out.stage = "fix"
-        self.fixes += 1
+        self._counts.fixes += 1
         return True
 
     def _restart_from_streak(self, ping: Ping, h: float, t_ping: float, out: _Outcome, k: int) -> bool:
@@ -453,9 +487,9 @@ class TdoaCascade:
         None: no fix (geometry, no admissible root)."""
         update = self._stages.stage2(self.state, ping, idx, h)
         out.candidates = len(update.found)
-        self.rejected_fixes += update.rejected
+        self._counts.rejected_fixes += update.rejected
         self.state = update.state
-        self.fixes += update.status is True
+        self._counts.fixes += update.status is True
         return update.status, update.found
 
     def _retract(self, ping: Ping, h: float, t_ping: float) -> bool:
@@ -466,7 +500,7 @@ class TdoaCascade:
             return False
         back, self.state = undone
         self._suspects.clear()
-        self.retracted += back
+        self._counts.retracted += back
         return True
 
     def _gate_chi2(self, ping: Ping, idx, h: float, state: Stages | None = None) -> float:
@@ -483,7 +517,7 @@ class TdoaCascade:
         if self._stages.diverged(self.state):
             self.state = Stages.both(self.state.exogenous)
             out.reinitialised = True
-            self.reinit += 1
+            self._counts.reinit += 1
 
     # --- output ------------------------------------------------------------------------------
     def _estimate(self, t_s: float, info: dict) -> Estimate:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -38,7 +38,7 @@ from mpc_track.errors import EstimationError
 from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.checks import as_finite
 from mpc_track.estimation.core.crlb import BiasConsider, single_ping_covariance
-from mpc_track.estimation.core.estimate import Estimate
+from mpc_track.estimation.core.estimate import Count, Counted, Counts, Estimate
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.state import constant_velocity_model
 from mpc_track.estimation.window.config import WindowConfig
@@ -66,25 +66,14 @@ from mpc_track.estimation.window.problem import (
 from mpc_track.estimation.window.search import Search
 from mpc_track.estimation.window.starts import Fixes
 
-__all__ = ["COUNTERS", "WindowConfig", "WindowEstimator"]
-
-COUNTERS = ("pings", "skipped", "stale", "merged", "other_tags", "late", "reinit", "cold_solves",
-            "not_converged", "no_fix", "switches")
-_KEPT_ELSEWHERE = ("late", "no_fix")  # the counters its collaborators keep (LateArrivals, Fixes)
+__all__ = ["COUNTERS", "WindowConfig", "WindowCounts", "WindowEstimator"]
 
 
-class WindowEstimator:
-    """Sliding-window robust least-squares TDOA estimator (docs/window-estimator.md).
-
-    Implements :class:`~mpc_track.estimation.core.estimate.TargetEstimator`, as
-    :class:`~mpc_track.estimation.cascade.estimator.TdoaCascade` does.
-
-    Parameters
-    ----------
-    config : WindowConfig or None
-        The estimator's own settings (None: the defaults).
-    channel : AssumedChannel or None
-        What it assumes about the water (None: the defaults).
+@dataclass
+class WindowCounts(Counts):
+    """What a :class:`WindowEstimator` counted (its ``counts``; ``counters`` as a dict, in this
+    order). ``late`` and ``no_fix`` are its collaborators' (LateArrivals, Fixes), copied in
+    when ``counts`` is read.
 
     Attributes
     ----------
@@ -112,10 +101,60 @@ class WindowEstimator:
         Pings of ≥ 3 receivers without an admissible fix (only matters for a cold solve).
     switches : int
         Pings at which an alternative hypothesis became the chosen solution.
+    """
+
+    pings: int = 0
+    skipped: int = 0
+    stale: int = 0
+    merged: int = 0
+    other_tags: int = 0
+    late: int = 0
+    reinit: int = 0
+    cold_solves: int = 0
+    not_converged: int = 0
+    no_fix: int = 0
+    switches: int = 0
+
+
+COUNTERS = tuple(f.name for f in fields(WindowCounts))  # the counters' names, in order
+
+
+class WindowEstimator(Counted[WindowCounts]):
+    """Sliding-window robust least-squares TDOA estimator (docs/window-estimator.md).
+
+    Implements :class:`~mpc_track.estimation.core.estimate.TargetEstimator`, as
+    :class:`~mpc_track.estimation.cascade.estimator.TdoaCascade` does, and counts what it did
+    as :class:`~mpc_track.estimation.core.estimate.Counted` says.
+
+    Parameters
+    ----------
+    config : WindowConfig or None
+        The estimator's own settings (None: the defaults).
+    channel : AssumedChannel or None
+        What it assumes about the water (None: the defaults).
+
+    Attributes
+    ----------
+    counts : WindowCounts
+        What it counted (pings, stale, late, reinit, …: see :class:`WindowCounts`), each
+        counter also an attribute (``estimator.late``); ``counters`` the same as a dict.
     chosen, hypotheses, late_arrivals
         What the window holds (read only): the chosen solution with its arrival cost, the
         hypotheses beside it, what the run has shown of late arrivals.
     """
+
+    # the counters, read only (what each counts: WindowCounts)
+    pings = Count()
+    skipped = Count()
+    stale = Count()
+    merged = Count()
+    other_tags = Count()
+    late = Count()
+    reinit = Count()
+    cold_solves = Count()
+    not_converged = Count()
+    no_fix = Count()
+    switches = Count()
 
     def __init__(self, config: WindowConfig | None = None, channel: AssumedChannel | None = None):
         config = WindowConfig() if config is None else config
@@ -140,25 +179,15 @@ class WindowEstimator:
         self._consider = BiasConsider(channel.receiver_position_bias_sigma_m, channel.clock_offset_sigma_s,
                                       channel.sound_speed_mps)
         self._t_last_call = -math.inf
-        for name in COUNTERS:
-            if name not in _KEPT_ELSEWHERE:
-                setattr(self, name, 0)
+        self._counts = WindowCounts()
         self._search = Search(config, channel)
 
     @property
-    def counters(self) -> dict[str, int]:
-        """The counters as a dict (for the simulator's summary)."""
-        return {n: int(getattr(self, n)) for n in COUNTERS}
-
-    @property
-    def late(self) -> int:
-        """Arrivals flagged late when their ping left the window (the final decision)."""
-        return self._late.late
-
-    @property
-    def no_fix(self) -> int:
-        """Pings of ≥ 3 receivers without an admissible fix (only matters for a cold solve)."""
-        return self._fixes.missing
+    def counts(self) -> WindowCounts:
+        """The counters (:class:`WindowCounts`), ``late`` and ``no_fix`` as the late arrivals'
+        record and the fixes keep them."""
+        self._counts.late, self._counts.no_fix = self._late.late, self._fixes.missing
+        return self._counts
 
     @property
     def chosen(self) -> Hypothesis | None:
@@ -206,7 +235,7 @@ class WindowEstimator:
         channel = self.channel
         pings, self._tag, count, other = pings_of_tag(detections, self._tag, channel.sound_speed_mps,
                                                       channel.timing_slack_s)
-        self.other_tags += other
+        self._counts.other_tags += other
         new: list[Kept] = []
         reinitialised = False
         for ping in pings:
@@ -240,7 +269,7 @@ class WindowEstimator:
         if it was skipped, stale or merged."""
         cfg = self.config
         if len(ping.toa_s) < self._fewest_arrivals():
-            self.skipped += 1
+            self._counts.skipped += 1
             return None
         kept = kept_ping(ping, self.channel)
         if self._solution is None:
@@ -253,15 +282,15 @@ class WindowEstimator:
         near = np.flatnonzero(np.abs(times - t_new) < MERGE_S)
         if near.size:  # the rest of a ping already kept (its arrivals split over two calls)
             if merge_ping(self._kept[near[0]], ping, self.channel):
-                self.merged += 1
+                self._counts.merged += 1
                 return self._kept[near[0]]
-            self.stale += 1
+            self._counts.stale += 1
             return None
         if t_new < times[0]:
-            self.stale += 1
+            self._counts.stale += 1
             return None
-        kept.serial = self.pings
-        self.pings += 1
+        kept.serial = self._counts.pings
+        self._counts.pings += 1
         if len(ping.toa_s) >= 3:
             self._geometry = (ping.receiver_positions, kept.h_m)
         slot = int(np.searchsorted(times, t_new))
@@ -287,10 +316,10 @@ class WindowEstimator:
         """The first ping with a fix starts the window with the broad prior around it."""
         fix = self._fixes.nearest(kept)
         if fix is None:
-            self.skipped += 1
+            self._counts.skipped += 1
             return None
-        kept.serial = self.pings
-        self.pings += 1
+        kept.serial = self._counts.pings
+        self._counts.pings += 1
         self._geometry = (kept.receivers, kept.h_m)
         e, _ = first_arrival_emission(kept, fix, self.channel.sound_speed_mps)
         self._kept = [kept]
@@ -322,9 +351,9 @@ class WindowEstimator:
         cold solution replaced the warm one."""
         found = self._search(self._kept, self._fixes, self._solution.z, self._prior_mean, self._prior_root,
                              self._late.epsilon)
-        self.cold_solves += found.cold_solves
-        self.not_converged += found.not_converged
-        self.reinit += found.reinitialised
+        self._counts.cold_solves += found.cold_solves
+        self._counts.not_converged += found.not_converged
+        self._counts.reinit += found.reinitialised
         self._solution, self._prior_mean, self._prior_root = found.solution, found.prior_mean, found.prior_root
         self._arbitrate(found.minima, found.reinitialised)
         return found.reinitialised
@@ -349,12 +378,12 @@ class WindowEstimator:
         for h in self._hypotheses:
             h.solution = solve_window(self._kept, h.solution.z, h.prior_mean, h.prior_root, cfg, self.channel,
                                       epsilon=self._late.epsilon, warm=True)
-            self.not_converged += not h.solution.converged
+            self._counts.not_converged += not h.solution.converged
             pool.append(h)
         chosen = choose(pool, cfg.hypothesis_separation_m, cfg.hypothesis_cost_margin, cfg.hypotheses)
         best = chosen[0]
         if best.solution is not main.solution:
-            self.switches += 1
+            self._counts.switches += 1
             self._solution, self._prior_mean, self._prior_root = best.solution, best.prior_mean, best.prior_root
             self._offset = best.offset
         self._hypotheses = chosen[1:]
