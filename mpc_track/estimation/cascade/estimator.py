@@ -275,8 +275,14 @@ class TdoaCascade(Counted[CascadeCounts]):
     def _from_fix(self, fix: FixCandidate, t_s: float) -> CvState:
         return CvState.from_fix(fix.position, fix.covariance, t_s, self.config.initial_velocity_sigma_mps)
 
+    @property
+    def _started(self) -> Stages:
+        """``state`` once the filters have started: ``_process`` calls what follows only then."""
+        assert self.state is not None, "the cascade's filters have not started"
+        return self.state
+
     def _predict(self, t_s: float) -> None:
-        self.state, self._maneuver_dq = self._stages.predict(self.state, t_s)
+        self.state, self._maneuver_dq = self._stages.predict(self._started, t_s)
 
     def _process(self, ping: Ping) -> _Outcome | None:
         """One ping, in time order (docs/estimation.md, "Cascade"): admitted, then a start or a
@@ -346,10 +352,10 @@ class TdoaCascade(Counted[CascadeCounts]):
         cfg = self.config
         m = len(ping.toa_s)
         everyone = np.arange(m)
-        why = explain_failed_ping(ping, h, score, self.state, self._maneuver_dq, self._last_gating,
+        why = explain_failed_ping(ping, h, score, self._started, self._maneuver_dq, self._last_gating,
                                   bool(self._suspects), cfg, self.channel, self._rd, self._gates)
         inliers, gated, verdict = why.inliers, why.gated, why.verdict
-        if verdict == "undo":  # the last ping was the manoeuvre: the filters take that branch
+        if why.undo_state is not None:  # verdict "undo": the last ping was the manoeuvre, the filters take it
             self.state = Stages.both(why.undo_state)
             out.retracted = out.maneuver = True
             self._counts.retracted += 1
@@ -360,7 +366,7 @@ class TdoaCascade(Counted[CascadeCounts]):
             score = self._gate_chi2(ping, everyone, h)
             inliers, gated, verdict = everyone, [], ""
         if verdict == "maneuver":
-            self.state = self.state.inflate(self._maneuver_dq)
+            self.state = self._started.inflate(self._maneuver_dq)
             out.maneuver = True
             self._counts.maneuvers += 1
         # rule (d): a ping accepted whole but with a χ² above the suspect quantile may be a
@@ -368,7 +374,7 @@ class TdoaCascade(Counted[CascadeCounts]):
         # A ping that updated nothing leaves the suspect standing.
         if len(inliers):
             if not gated and score > self._gates.suspect(m - 1):
-                self._suspects.append(self.state)
+                self._suspects.append(self._started)
             else:
                 self._suspects.clear()
         out.gated = [int(ping.receiver_ids[i]) for i in gated]
@@ -427,7 +433,7 @@ class TdoaCascade(Counted[CascadeCounts]):
             if self._restart_from_streak(ping, h, t_ping, out, self.config.confirm_fixes):
                 return
         if status is False:
-            self._restart_from_fix(ping, h, t_ping, out, near=self.state.exogenous.position, found=found)
+            self._restart_from_fix(ping, h, t_ping, out, near=self._started.exogenous.position, found=found)
             out.reinitialised = True
             self._counts.reinit += 1
             return
@@ -485,7 +491,7 @@ class TdoaCascade(Counted[CascadeCounts]):
         """Stage 1 + 2: the fix from the inliers ``idx`` updates the linear KF if it passes the
         gate. Returns (status, candidates); status True: accepted, False: rejected by a gate,
         None: no fix (geometry, no admissible root)."""
-        update = self._stages.stage2(self.state, ping, idx, h)
+        update = self._stages.stage2(self._started, ping, idx, h)
         out.candidates = len(update.found)
         self._counts.rejected_fixes += update.rejected
         self.state = update.state
@@ -506,16 +512,16 @@ class TdoaCascade(Counted[CascadeCounts]):
     def _gate_chi2(self, ping: Ping, idx, h: float, state: Stages | None = None) -> float:
         """χ² of the XKF innovation of ``idx`` (against ``state``, by default the filters')
         over its gate threshold."""
-        return self._stages.gate_chi2(self.state if state is None else state, ping, idx, h)
+        return self._stages.gate_chi2(self._started if state is None else state, ping, idx, h)
 
     def _stage3(self, ping: Ping, idx, h: float) -> None:
         """XKF update with the range differences of ``idx``, linearised about stage 2."""
-        self.state = self._stages.stage3(self.state, ping, idx, h)
+        self.state = self._stages.stage3(self._started, ping, idx, h)
 
     def _check_divergence(self, out: _Outcome) -> None:
         """Rule (b): stage 3 restarts from stage 2 when they disagree."""
-        if self._stages.diverged(self.state):
-            self.state = Stages.both(self.state.exogenous)
+        if self._stages.diverged(self._started):
+            self.state = Stages.both(self._started.exogenous)
             out.reinitialised = True
             self._counts.reinit += 1
 

@@ -85,8 +85,9 @@ class GatingRecord:
 @dataclass(frozen=True, eq=False)
 class Explanation:
     """The verdict on a ping: use receivers ``inliers``; ``gated`` were rejected; ``verdict``
-    "" | "maneuver" (inflate the prior by the manoeuvre first) | "undo" (take ``undo_state``
-    for both stages, then the whole ping); ``record`` for the next ping, or None."""
+    "" | "maneuver" (inflate the prior by the manoeuvre first) | "undo" (take ``undo_state``,
+    set with this verdict only, for both stages, then the whole ping); ``record`` for the next
+    ping, or None."""
 
     inliers: np.ndarray
     gated: list = field(default_factory=list)
@@ -96,7 +97,7 @@ class Explanation:
 
 
 def undo_last_gating(ping: Ping, h_m: float, last: GatingRecord, now: Stages, config: CascadeConfig,
-                     rd: RangeDifferenceModel, gates: ChiSquareGates):
+                     rd: RangeDifferenceModel, gates: ChiSquareGates) -> tuple[float, CvState] | None:
     """The hypothesis that ``last`` was a manoeuvre, not multipath: the XKF from the state it
     was applied to, inflated by the manoeuvre, takes it whole and predicts to this ping (the
     time of ``now``). Returns (log prior × likelihood of both pings whole, less that of the
@@ -163,6 +164,7 @@ def explain_failed_ping(ping: Ping, h_m: float, score: float, prior: Stages, man
             return Explanation(np.array([], dtype=int), gated + [int(i) for i in idx])
         best, k, chi2_best = max(options)
         if k == -2:
+            assert undo is not None  # the option k = -2 is offered only with an undo
             return Explanation(idx, [], "undo", undo_state=undo[1])
         if k == -1:
             return Explanation(idx, gated, "maneuver")

@@ -21,7 +21,7 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kalman_predict
 
 from mpc_track.errors import EstimationError
-from mpc_track.estimation.core.spd import log_det, spd_factor, spd_solve
+from mpc_track.estimation.core.spd import SpdFactor, log_det, spd_factor, spd_solve
 
 __all__ = ["CvState", "Update", "constant_velocity_model", "position_rows"]
 
@@ -66,8 +66,8 @@ class _CholeskyInverse:
 
     __slots__ = ("factor",)
 
-    def __init__(self):
-        self.factor = None
+    def __init__(self) -> None:
+        self.factor: SpdFactor | None = None  # of the last S inverted
 
     def __call__(self, S: np.ndarray) -> np.ndarray:
         self.factor = spd_factor(S)
@@ -159,7 +159,9 @@ class CvState:
             kf.update(z, R=R, H=H)
         except EstimationError:
             return Update(self, math.inf, math.inf)
+        factor = inverse.factor
+        assert factor is not None  # kf.update inverted S through the hook, which raised if it could not
         nu = kf.y
-        chi2 = float(nu @ spd_solve(inverse.factor, nu))
-        log_det_2pi_s = log_det(inverse.factor) + len(nu) * _LOG_2PI
+        chi2 = float(nu @ spd_solve(factor, nu))
+        log_det_2pi_s = log_det(factor) + len(nu) * _LOG_2PI
         return Update(CvState(kf.x, 0.5 * (kf.P + kf.P.T), self.t_s), chi2, log_det_2pi_s)
