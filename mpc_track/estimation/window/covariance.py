@@ -36,7 +36,7 @@ def newest_covariance(sol: Solution, flagged: np.ndarray, scale: bool = True) ->
     times, when ``scale`` (``WindowConfig.variance_factor``), the larger of the window's
     variance factor (of the arrivals not ``flagged`` late) and the newest rows' own
     (:func:`local_variance_factor`); inf where JᵀJ is singular."""
-    problem = sol.problem
+    problem = sol.solved
     posterior = problem.posterior(sol.z)
     tail = posterior.tail_covariance
     if not np.isfinite(tail).all():
@@ -51,7 +51,7 @@ def marginals(sol: Solution, slots, flagged: np.ndarray, scale: bool = True) -> 
     """The covariances (len(slots), 4, 4) of the states (x, v) of the window's pings
     ``slots``: their blocks of the Gauss–Newton (JᵀJ)⁻¹ at the solution, times the window's
     variance factor when ``scale``; inf where JᵀJ is singular."""
-    problem = sol.problem
+    problem = sol.solved
     factor = problem.information_factor(sol.z)
     if factor is None:
         return np.tile(np.diag(np.full(4, math.inf)), (len(slots), 1, 1))

@@ -332,8 +332,8 @@ class WindowEstimator(Counted[WindowCounts]):
     def _drop_oldest(self) -> None:
         """The oldest ping leaves: its rows become the arrival cost of the next (their least
         cost joins the offset), its arrivals' verdicts what the run has shown of late ones."""
-        sol = self._solution
-        problem = sol.problem  # the last solve's, on the pings still kept
+        sol = self._started
+        problem = sol.solved  # the last solve's, on the pings still kept
         self._prior_mean, self._prior_root, constant = problem.arrival_cost(sol.z)
         self._offset += constant
         leaving = int(np.searchsorted(problem.ping_of, 1))  # ping 0's arrivals: the first rows
@@ -349,7 +349,7 @@ class WindowEstimator(Counted[WindowCounts]):
         (:class:`~mpc_track.estimation.window.search.Search`), then weigh the local minima
         found against the hypotheses carried from the last ping (``_arbitrate``). Whether a
         cold solution replaced the warm one."""
-        found = self._search(self._kept, self._fixes, self._solution.z, self._prior_mean, self._prior_root,
+        found = self._search(self._kept, self._fixes, self._started.z, self._prior_mean, self._prior_root,
                              self._late.epsilon)
         self._counts.cold_solves += found.cold_solves
         self._counts.not_converged += found.not_converged
@@ -388,9 +388,16 @@ class WindowEstimator(Counted[WindowCounts]):
             self._offset = best.offset
         self._hypotheses = chosen[1:]
 
+    @property
+    def _started(self) -> Solution:
+        """The chosen solution once the window has started (the first ping with a fix): all
+        that follows ``_start`` (the drop, the solve, the estimate's mixture) runs only then."""
+        assert self._solution is not None, "the window has not started"
+        return self._solution
+
     def _main(self) -> Hypothesis:
         """The chosen solution as a hypothesis (its arrival cost and offset)."""
-        return Hypothesis(self._solution, self._prior_mean, self._prior_root, self._offset)
+        return Hypothesis(self._started, self._prior_mean, self._prior_root, self._offset)
 
     # --- output --------------------------------------------------------------------------------
     def _estimate(self, t_s: float, new: list[Kept], info: dict) -> Estimate:
@@ -405,7 +412,7 @@ class WindowEstimator(Counted[WindowCounts]):
         if sol is None:
             nan2 = np.full(2, math.nan)
             return Estimate(t_s, nan2, nan2.copy(), np.diag(np.full(4, math.inf)), valid=False, info=info)
-        problem = sol.problem
+        problem = sol.solved  # every ping since the window started was solved (update)
         flagged = problem.flagged(sol.z)
         P = newest_covariance(sol, flagged, cfg.variance_factor)
         x = sol.z[problem.n - STATE:problem.n - 1].copy()
@@ -436,7 +443,7 @@ class WindowEstimator(Counted[WindowCounts]):
         info["tentative"] = tentative
         info["stage"] = "fix" if tentative else "window"
         sigma = math.sqrt(max(float(P[0, 0] + P[1, 1]), 0.0))
-        valid = (sol.problem is not None and valid_window(sol, flagged, len(self._kept), cfg)
+        valid = (valid_window(sol, flagged, len(self._kept), cfg)
                  and sigma <= cfg.max_position_sigma_m and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
         if not self._confirmation.confirmed:  # a new track (docs/window-estimator.md, "Estimate")
             ready = valid and sigma <= cfg.confirm_sigma_m and (not competing(self._main(), self._hypotheses)

@@ -156,12 +156,13 @@ def mixture(main: Hypothesis, hypotheses: list[Hypothesis], x: np.ndarray, P: np
     excess, means, covariances = [0.0], [x], [P]
     for h in hypotheses:
         sol = h.solution
-        flagged = sol.problem.flagged(sol.z)
+        problem = sol.solved  # every hypothesis kept was solved on this window (_arbitrate)
+        flagged = problem.flagged(sol.z)
         excess.append(max(h.evidence - base, 0.0))
-        means.append(sol.z[sol.problem.n - STATE:sol.problem.n - 1])
+        means.append(sol.z[problem.n - STATE:problem.n - 1])
         covariances.append(newest_covariance(sol, flagged, scale))
     if not np.all(np.isfinite(covariances)):
         return x, P
-    excess = np.array(excess)
-    return mixture_moments(np.exp(-0.5 * excess), np.array(means), np.array(covariances),
-                           spread_weights=np.exp(-0.5 * excess / HYPOTHESIS_TEMPERATURE))
+    delta = np.array(excess)
+    return mixture_moments(np.exp(-0.5 * delta), np.array(means), np.array(covariances),
+                           spread_weights=np.exp(-0.5 * delta / HYPOTHESIS_TEMPERATURE))

@@ -106,6 +106,12 @@ class LmResult:
 Step = Callable[[np.ndarray, float, np.ndarray], tuple[float, np.ndarray, float, np.ndarray]]
 
 
+def _gain_ratio(actual: float, predicted: float, trial_cost: float) -> float:
+    """The gain ratio of a step: its ``actual`` reduction of the cost over its ``predicted``
+    one; −1 (refused) without a predicted gain or at a trial of cost ``trial_cost`` not finite."""
+    return actual / predicted if predicted > 0.0 and math.isfinite(trial_cost) else -1.0
+
+
 def levenberg_marquardt(step: Step, z0: np.ndarray, max_evaluations: int, xtol: float = 1e-4,
                         ftol: float = 1e-4, damping: float = 1e-9,
                         cost: Callable[[np.ndarray], float] | None = None) -> LmResult:
@@ -147,12 +153,15 @@ def levenberg_marquardt(step: Step, z0: np.ndarray, max_evaluations: int, xtol: 
         scaled_step, scaled_point = root * delta, root * z  # |·| as np.linalg.norm takes it, without its overhead
         small_step = math.sqrt(scaled_step @ scaled_step) <= xtol * (math.sqrt(scaled_point @ scaled_point) + xtol)
         if small_step and cost is not None:
-            trial_cost, trial_delta, trial_predicted, trial_scale = cost(trial), None, None, None
-        else:
-            trial_cost, trial_delta, trial_predicted, trial_scale = step(trial, damping, scale)
+            # the last trial (a small step converges whatever it gives): its cost is all it needs
+            trial_cost = cost(trial)
+            if _gain_ratio(current - trial_cost, predicted, trial_cost) > _ACCEPT:
+                z, current = trial, trial_cost
+            return LmResult(z, current, True, evaluations + 1)
+        trial_cost, trial_delta, trial_predicted, trial_scale = step(trial, damping, scale)
         evaluations += 1
         actual = current - trial_cost
-        ratio = actual / predicted if predicted > 0.0 and math.isfinite(trial_cost) else -1.0
+        ratio = _gain_ratio(actual, predicted, trial_cost)
         # MINPACK's tests, on a refused step too (at the noise floor a step can neither gain nor
         # be accepted): the point returned is the last accepted one
         converged = small_step or (abs(actual) <= ftol * current and predicted <= ftol * current and ratio <= 2.0)

@@ -53,7 +53,7 @@ class Kept:
     receiver_ids: np.ndarray  # (m,)
     h_m: float  # z_T − z_R, m
     ping: Ping
-    fixes: tuple | None = None  # the fix candidates, computed when a cold solve needs them
+    fixes: tuple[np.ndarray, ...] | None = None  # the fix roots (2,), computed when a cold solve needs them
     serial: int = -1  # the order in which the ping joined the window (window_states)
     block: np.ndarray | None = None  # (5, m) its arrivals as the residual function takes them
 
@@ -112,6 +112,11 @@ class Problem:
     by the travel time of a few metres, which changes the motion model by nothing measurable.
     """
 
+    # at the last point evaluated (_evaluate): ψ (m,), a (n_a,) and u (K − 1, 4)
+    _r: np.ndarray
+    a: np.ndarray
+    u: np.ndarray
+
     def __init__(self, kept: list[Kept], z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
                  config: WindowConfig, channel: AssumedChannel, robust: bool = True, epsilon: float | None = None,
                  period_s: float | None = None):
@@ -158,9 +163,11 @@ class Problem:
         self._evaluator = ResidualEvaluator(K, R, config.motion_loss, pack_parameters(
             K, R, arrivals, np.maximum(t[1:] - t[:-1], 1e-3), dtau, whole, paired, prior_mean, prior_root, scalars),
             rows)
-        self._z = self._J = self._posterior = None
+        self._z: bytes | None = None  # the last point evaluated, as bytes (_evaluate)
+        self._J: np.ndarray | None = None  # the Jacobian there, once asked for
+        self._posterior: tuple[bytes, Posterior] | None = None  # (point, its posterior), the last asked for
 
-    def _evaluate(self, z: np.ndarray):
+    def _evaluate(self, z: np.ndarray) -> None:
         """ψ, a and u at ``z`` (cached: MINPACK asks for the same point more than once)."""
         key = np.asarray(z, float).tobytes()  # a bytes compare: a tenth of np.array_equal's time
         if key == self._z:
@@ -266,19 +273,28 @@ class Problem:
 @dataclass
 class Solution:
     """A solve of the window: its point ``z`` (5K,), the ``problem`` solved (None for the first
-    ping's, before any solve), whether it ``converged`` and its ``cost`` Σψ² at ``z``."""
+    ping's, before any solve, and for a carried hypothesis's until it is solved on the new
+    window: :func:`~mpc_track.estimation.window.hypotheses.carry_hypotheses`), whether it
+    ``converged`` and its ``cost`` Σψ² at ``z``."""
 
     z: np.ndarray
-    problem: Problem
+    problem: Problem | None
     converged: bool
     cost: float
-    _log_information: tuple | None = field(default=None, repr=False)  # (z, value) (log_information)
+    _log_information: tuple[np.ndarray, float] | None = field(default=None, repr=False)  # (z, value)
+
+    @property
+    def solved(self) -> Problem:
+        """``problem``, of a solution that has been solved (:func:`solve_window`'s, as every one
+        is but in the two cases its docstring names)."""
+        assert self.problem is not None, "the window's solution has not been solved"
+        return self.problem
 
     def log_information(self) -> float:
         """ln det of the Gauss–Newton information at ``z`` (:meth:`Problem.log_information`; kept
         for this ``z``)."""
         if self._log_information is None or self._log_information[0] is not self.z:
-            self._log_information = (self.z, self.problem.log_information(self.z))
+            self._log_information = (self.z, self.solved.log_information(self.z))
         return self._log_information[1]
 
 
@@ -315,5 +331,5 @@ def valid_window(sol: Solution, flagged: np.ndarray, pings: int, config: WindowC
     """Whether the solution ``sol`` of a window of ``pings`` pings may be reported: converged,
     at least ``min_pings`` long, and with at most ``max_late_fraction`` of its arrivals
     ``flagged`` (the solution's)."""
-    return (sol.converged and pings >= config.min_pings
-            and np.count_nonzero(flagged) <= config.max_late_fraction * len(flagged))
+    return bool(sol.converged and pings >= config.min_pings
+                and np.count_nonzero(flagged) <= config.max_late_fraction * len(flagged))

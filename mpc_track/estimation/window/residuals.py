@@ -255,10 +255,12 @@ _buffers = threading.local()
 def _bind(function: ca.Function, arguments, results):
     """``function``'s buffer and trigger with its arguments and results in the arrays given."""
     buffer, trigger = function.buffer()
+    # casadi's stubs give set_arg and set_res a third argument, the buffer's size, which its SWIG
+    # wrapper takes from the memoryview itself (and refuses when passed): a gap in the stubs
     for i, array in enumerate(arguments):
-        buffer.set_arg(i, memoryview(array))
+        buffer.set_arg(i, memoryview(array))  # type: ignore[call-arg]
     for i, array in enumerate(results):
-        buffer.set_res(i, memoryview(array))
+        buffer.set_res(i, memoryview(array))  # type: ignore[call-arg]
     return buffer, trigger
 
 

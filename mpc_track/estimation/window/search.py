@@ -83,10 +83,10 @@ class Search:
         solutions not kept are the ``minima``, with their priors (after a restart: the other
         cold solutions and the warm rival)."""
         ours = prior_mean, prior_root
-        found = Searched(None, prior_mean, prior_root)
         starts = Starts(kept, fixes, self.config, self.channel, epsilon)
-        warm = self._run(kept, found, z, prior_mean, prior_root, epsilon=epsilon, warm=True)
-        problem = warm.problem
+        warm = self._run(kept, None, z, prior_mean, prior_root, epsilon=epsilon, warm=True)
+        found = Searched(warm, prior_mean, prior_root, not_converged=int(not warm.converged))  # _run counts the rest
+        problem = warm.solved
         recent = problem.ping_of >= problem.K - self.config.recheck_pings
         newest = problem.ping_of == problem.K - 1
         if np.any(problem.flagged(warm.z)[recent]):
@@ -100,7 +100,7 @@ class Search:
                     warm, other = other, warm
                 found.minima.append(Hypothesis(other, *ours))
         found.solution = warm
-        flagged = warm.problem.flagged(warm.z)
+        flagged = warm.solved.flagged(warm.z)
         doubt = bool(np.any(flagged[newest])) or not valid_window(warm, flagged, len(kept), self.config)
         if doubt and len(kept) >= 2:
             self._restart(kept, starts, found, epsilon)
@@ -130,7 +130,7 @@ class Search:
             return
         colds.sort(key=lambda h: h.solution.cost)
         cold = colds[0].solution
-        margin = warm.problem.data_cost(warm.z) - self.restart_threshold - cold.problem.data_cost(cold.z)
+        margin = warm.solved.data_cost(warm.z) - self.restart_threshold - cold.solved.data_cost(cold.z)
         if margin > 0:
             # should the restart be wrong, the pings that follow undo it
             rival = Hypothesis(warm, *ours, offset=cold.cost + margin - warm.cost)

@@ -39,8 +39,8 @@ class Fixes:
         self.channel = channel
         self.missing = 0
 
-    def nearest(self, kept: Kept) -> np.ndarray | None:
-        """The ping's fix (2,) — of two roots the one nearest its receivers' centroid — or None."""
+    def roots(self, kept: Kept) -> tuple[np.ndarray, ...]:
+        """The ping's admissible fix roots (2,) each, none, one or two (computed once)."""
         if kept.fixes is None:
             kept.fixes = ()
             s = kept.receivers
@@ -56,17 +56,23 @@ class Fixes:
                                    if np.all(np.sqrt(np.sum((f.position - s) ** 2, axis=1) + kept.h_m**2)
                                              <= ch.max_range_m))
                 self.missing += not kept.fixes
-        if not kept.fixes:
+        return kept.fixes
+
+    def nearest(self, kept: Kept) -> np.ndarray | None:
+        """The ping's fix (2,) — of two roots the one nearest its receivers' centroid — or None."""
+        roots = self.roots(kept)
+        if not roots:
             return None
         centroid = kept.receivers.mean(axis=0)
-        return min(kept.fixes, key=lambda p: float(np.sum((p - centroid) ** 2)))
+        return min(roots, key=lambda p: float(np.sum((p - centroid) ** 2)))
 
     def farthest(self, kept: Kept) -> np.ndarray | None:
         """The ping's fix root farthest from its receivers' centroid (the only one if one), or None."""
-        if self.nearest(kept) is None:
+        roots = self.roots(kept)
+        if not roots:
             return None
         centroid = kept.receivers.mean(axis=0)
-        return max(kept.fixes, key=lambda p: float(np.sum((p - centroid) ** 2)))
+        return max(roots, key=lambda p: float(np.sum((p - centroid) ** 2)))
 
 
 def theil_sen_line(times, fixes, max_speed_mps: float) -> tuple[np.ndarray, np.ndarray, float] | None:
@@ -109,7 +115,7 @@ class Starts:
         roots, from the others (the mirror track, which the first may hide at start-up); the
         best sampled lines (:meth:`sampled_lines`); the tied starts (:meth:`tied`)."""
         starts = [self._cold_start(self.fixes.nearest, z)]
-        if any(self.fixes.nearest(k) is not None and len(k.fixes) > 1 for k in self.kept):
+        if any(len(self.fixes.roots(k)) > 1 for k in self.kept):
             starts.append(self._cold_start(self.fixes.farthest, z))
         return [start for start in starts if start is not None] + self.sampled_lines(z) + self.tied()
 
@@ -130,7 +136,7 @@ class Starts:
         pings are wrong, and a Theil–Sen line through them all can miss the track."""
         cfg = self.config
         times = emission_times(self.kept, z, self.c)
-        roots = [(i, f) for i, k in enumerate(self.kept) if self.fixes.nearest(k) is not None for f in k.fixes]
+        roots = [(i, f) for i, k in enumerate(self.kept) for f in self.fixes.roots(k)]
         if len(roots) < 2:
             return []
         ping = np.array([i for i, _ in roots])
@@ -144,7 +150,8 @@ class Starts:
             return []
         x = p[a][:, None, :] + v[:, None, :] * (times[None, :] - times[ping[a]][:, None])[..., None]  # (L, K, 2)
         order = np.argsort(self.line_costs(x))
-        starts, chosen = [], []
+        starts: list[np.ndarray] = []
+        chosen: list[int] = []
         for line in order:
             if len(starts) == count:
                 break
@@ -179,9 +186,7 @@ class Starts:
         c, T = self.c, cfg.burst_interval_s
         starts = []
         for ref in self.kept:
-            if self.fixes.nearest(ref) is None:
-                continue
-            for root in ref.fixes:
+            for root in self.fixes.roots(ref):
                 t_ref = self._first_arrival(ref, root)[1]
                 times = np.array([t_ref + round((k.first_toa_s - t_ref) / T) * T for k in self.kept])
                 placed = [(t, nearest_crossing(k, c * (t - k.first_toa_s), root)) for t, k in zip(times, self.kept)]
@@ -202,9 +207,7 @@ class Starts:
         times = np.array([k.emission_s(Z[i, 4], self.c) for i, k in enumerate(self.kept)])
         starts = []
         for j in range(max(1, K - cfg.recheck_pings), K):
-            if self.fixes.nearest(self.kept[j]) is None:
-                continue
-            for fix in self.kept[j].fixes:
+            for fix in self.fixes.roots(self.kept[j]):
                 v = (fix - Z[j - 1, :2]) / max(times[j] - times[j - 1], 1e-3)
                 if float(np.hypot(*v)) > cfg.max_speed_mps:
                     continue
