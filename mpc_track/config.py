@@ -21,6 +21,7 @@ import numpy as np
 from mpc_track.errors import ConfigError, MpcTrackError
 from mpc_track.estimation import AssumedChannel, CascadeConfig, TargetEstimator, TdoaCascade
 from mpc_track.estimation.core.grouping import GroupingParams
+from mpc_track.estimation.core.state import load_kalman
 from mpc_track.estimation.window.estimator import WindowConfig, WindowEstimator
 from mpc_track.formation import Formation
 from mpc_track.guidance import Guidance
@@ -29,7 +30,7 @@ from mpc_track.planner import FormationPlanner, PlannerConfig
 from mpc_track.tracker import BatteryAlpha, Tracker
 
 __all__ = ["DEFAULT_ESTIMATOR", "ESTIMATORS", "EstimatorKind", "PLANNER_KINDS", "TrackerConfig",
-           "build_tracker", "dataclass_from_dict", "default_grouping"]
+           "build_tracker", "dataclass_from_dict", "default_grouping", "load_deferred"]
 
 @dataclass(frozen=True)
 class EstimatorKind:
@@ -165,6 +166,15 @@ class TrackerConfig:
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"tracker configuration: formation is not valid ({exc})") from None
         return dataclass_from_dict(cls, {**data, "formation": formation}, "tracker")
+
+
+def load_deferred() -> None:
+    """Import what the estimators and planners otherwise import on first use (filterpy's Kalman
+    filter with scipy.stats, scipy.optimize): 0.5 s that a long-lived service pays while it
+    starts rather than in its first sample."""
+    import scipy.optimize  # noqa: F401  (the fix's root finder, the window's cold solves, the LM planner)
+
+    load_kalman()
 
 
 def build_tracker(config: TrackerConfig, estimator: TargetEstimator | None = None) -> Tracker:

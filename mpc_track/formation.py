@@ -10,10 +10,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import Delaunay, QhullError
 
 from mpc_track.errors import FormationError
 from mpc_track.models.checks import finite_float, readonly
@@ -149,6 +147,7 @@ class Formation:
         pts = _as_points(points)
         if len(pts) < 3:
             return cls.from_points(pts)
+        from scipy.spatial import Delaunay, QhullError  # on first use: 0.1 s of import
         try:
             tri = Delaunay(pts)
         except QhullError as exc:  # qhull fails on collinear input
@@ -376,6 +375,7 @@ class Formation:
         rng = np.random.default_rng(0)
         best, best_err = start, np.inf
         scale = float(np.max(d))
+        from scipy.optimize import least_squares  # on first use: 0.2 s of import a run may never need
         for attempt in range(_REALIZATION_STARTS):
             x0 = start if attempt == 0 else start + 0.3 * scale * rng.standard_normal(start.shape)
             sol = least_squares(residual, x0.ravel(), xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)

@@ -31,7 +31,6 @@ from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import least_squares
 
 from mpc_track import potentials
 from mpc_track.errors import ParameterError, PlannerError
@@ -443,6 +442,8 @@ class FormationPlanner(CompiledPlanner):
                 r, jac = self._residual_jac(y, params)
                 cache[key] = (np.array(r).ravel(), np.array(jac))
             return cache[key]
+
+        from scipy.optimize import least_squares  # on first use: 0.2 s of import a run may never need
 
         result = least_squares(
             lambda y: evaluate(y)[0],

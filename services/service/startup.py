@@ -15,6 +15,7 @@ import asyncio
 import time
 from collections.abc import Callable
 
+from mpc_track.config import load_deferred
 from mpc_track.models.errors import MpcTrackError
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink import CommandError, Link, LinkError
@@ -32,7 +33,9 @@ async def start_up(link: Link, config: ServiceConfig, say: Callable[[str], None]
     """Every boat of ``config`` heard and positioned, the origin set (the configured one, else the
     first boat's position) and every boat prepared (:func:`prepare_boat`) at once — a fleet of
     100 starts in seconds. The sysids of the boats it armed are added to ``armed`` as they arm,
-    so that the caller holds them even when another boat fails.
+    so that the caller holds them even when another boat fails. Meanwhile, off the event loop,
+    the imports the tracker defers to first use are done (:func:`~mpc_track.config.load_deferred`),
+    so that the first sample does not pay them.
 
     Raises
     ------
@@ -41,6 +44,15 @@ async def start_up(link: Link, config: ServiceConfig, say: Callable[[str], None]
     ServiceError
         A boat could not be prepared (each boat's reason, joined).
     """
+    deferred = asyncio.create_task(asyncio.to_thread(load_deferred), name="deferred imports")
+    try:
+        await _start_boats(link, config, say, armed)
+    finally:
+        await deferred
+
+
+async def _start_boats(link: Link, config: ServiceConfig, say: Callable[[str], None], armed: set[int]) -> None:
+    """:func:`start_up`'s boats: heard, positioned, the origin set, each prepared."""
     sysids = [b.sysid for b in config.boats]
     timeout = config.startup_timeout_s
     for sysid in sysids:

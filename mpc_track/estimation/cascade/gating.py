@@ -34,12 +34,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2 as _chi2
 
 from mpc_track.estimation.cascade.config import CascadeConfig
 from mpc_track.estimation.cascade.xkf import RangeDifferenceModel, Stages
 from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.grouping import Ping
+from mpc_track.estimation.core.quantiles import chi2_quantile
 from mpc_track.estimation.core.state import CvState
 
 __all__ = ["ChiSquareGates", "Explanation", "GatingRecord", "explain_failed_ping", "undo_last_gating"]
@@ -52,16 +52,16 @@ class ChiSquareGates:
 
     def __init__(self, config: CascadeConfig):
         self._probability = config.gate_probability
-        self._gate = [math.inf] + [float(_chi2.ppf(config.gate_probability, k))
+        self._gate = [math.inf] + [chi2_quantile(config.gate_probability, k)
                                    for k in range(1, _TABULATED_DOF + 1)]
-        self._suspect = [math.inf] + [float(_chi2.ppf(config.suspect_probability, k)) / self._gate[k]
+        self._suspect = [math.inf] + [chi2_quantile(config.suspect_probability, k) / self._gate[k]
                                       for k in range(1, _TABULATED_DOF + 1)]
-        self.divergence = float(_chi2.ppf(config.divergence_probability, 2))
+        self.divergence = chi2_quantile(config.divergence_probability, 2)
 
     def threshold(self, dof: int) -> float:
         """The ``gate_probability`` quantile of χ² with ``dof`` degrees of freedom (inf for 0)."""
         if dof >= len(self._gate):
-            return float(_chi2.ppf(self._probability, dof))
+            return chi2_quantile(self._probability, dof)
         return self._gate[dof]
 
     def suspect(self, dof: int) -> float:

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import solve_triangular
-from scipy.optimize import brentq
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.core.checks import (
@@ -179,6 +178,8 @@ def _sr_ls(G: np.ndarray, b: np.ndarray, h: float) -> np.ndarray | None:
     a, c = lo + 1e-12 * width, hi - 1e-12 * width
     if not (phi(a) > 0 > phi(c)):
         return None
+    from scipy.optimize import brentq  # on first use: 0.2 s of import a run may never need
+
     root = brentq(phi, a, c, xtol=1e-14 * max(1.0, abs(lo), abs(hi)), maxiter=200)
     return Li.T @ (V @ (w / (1.0 + root * lam)))
 

@@ -13,17 +13,17 @@ returns what the gates need: χ² = νᵀS⁻¹ν and log det 2πS.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
-from filterpy.kalman import predict as kalman_predict
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.core.spd import SpdFactor, log_det, spd_factor, spd_solve
 
-__all__ = ["CvState", "Update", "constant_velocity_model", "position_rows"]
+__all__ = ["CvState", "Update", "constant_velocity_model", "load_kalman", "position_rows"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -53,6 +53,16 @@ def constant_velocity_model(dt_s: float, process_noise_psd: float) -> tuple[np.n
     q11, q12, q22 = q * a**3 / 3.0, q * a * a / 2.0, q * a
     Q = np.array([[q11, 0, q12, 0], [0, q11, 0, q12], [q12, 0, q22, 0], [0, q12, 0, q22]])
     return F, Q
+
+
+@functools.cache
+def load_kalman() -> ModuleType:
+    """filterpy's Kalman filter module, imported on first use: it imports scipy.stats (through
+    filterpy.stats), 0.5 s that a process which never filters need not pay. A service calls
+    it while it starts, so its first sample does not pay it either."""
+    import filterpy.kalman
+
+    return filterpy.kalman
 
 
 def position_rows(H: np.ndarray) -> np.ndarray:
@@ -139,7 +149,7 @@ class CvState:
     def predict(self, t_s: float, process_noise_psd: float) -> CvState:
         """x⁻ = F x, P⁻ = F P Fᵀ + Q over t_s − self.t_s (:func:`constant_velocity_model`)."""
         F, Q = constant_velocity_model(t_s - self.t_s, process_noise_psd)
-        x, P = kalman_predict(self.x, self.P, F, Q)
+        x, P = load_kalman().predict(self.x, self.P, F, Q)
         return CvState(x, P, t_s)
 
     def inflate(self, extra_covariance: np.ndarray) -> CvState:
@@ -152,7 +162,7 @@ class CvState:
         filterpy's ``KalmanFilter.update``: K = P⁻HᵀS⁻¹, x = x⁻ + Kν, P = (I − KH)P⁻(I − KH)ᵀ +
         KRKᵀ (Joseph form: stays symmetric positive definite), then symmetrised.
         """
-        kf = KalmanFilter(dim_x=4, dim_z=len(z))
+        kf = load_kalman().KalmanFilter(dim_x=4, dim_z=len(z))
         kf.x, kf.P = self.x, self.P
         kf.inv = inverse = _CholeskyInverse()
         try:

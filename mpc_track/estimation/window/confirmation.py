@@ -13,8 +13,8 @@ ping to the next is not confirmed. docs/window-estimator.md: "Estimate".
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2
 
+from mpc_track.estimation.core.quantiles import chi2_quantile
 from mpc_track.estimation.core.spd import spd_factor, spd_solve
 from mpc_track.estimation.core.state import constant_velocity_model
 from mpc_track.estimation.window.hypotheses import Hypothesis
@@ -23,7 +23,7 @@ __all__ = ["COMPETING_EXCESS", "CONFIRM_GATE", "Confirmation", "competing"]
 
 # a new track's newest position agrees with the last ping's, carried to it, within this χ²(2)
 # quantile (0.99) of their summed covariances (conservative: the two solves share pings)
-CONFIRM_GATE = float(chi2.ppf(0.99, 2))
+CONFIRM_GATE = chi2_quantile(0.99, 2)
 # a hypothesis competes with the solution for a new track's confirmation while its evidence excess
 # is at most this (docs/window-estimator.md, "Estimate")
 COMPETING_EXCESS = 16.0

@@ -20,7 +20,6 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import leastsq
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.core.channel import AssumedChannel
@@ -314,6 +313,7 @@ def solve_window(kept: list[Kept], z0: np.ndarray, prior_mean: np.ndarray, prior
                                      cost=problem.cost)
         z, converged = result.z, result.converged
     else:
+        from scipy.optimize import leastsq  # on first use: 0.2 s of import a run may never need
         # leastsq: the same MINPACK lmder least_squares(method="lm") calls (the same scaling
         # by the Jacobian's columns), without its per-call wrappers. Without full_output,
         # which would also invert the normal matrix for a covariance we do not use; its

@@ -20,9 +20,9 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.stats import chi2
 
 from mpc_track.estimation.core.channel import AssumedChannel
+from mpc_track.estimation.core.quantiles import chi2_quantile
 from mpc_track.estimation.window.config import WindowConfig
 from mpc_track.estimation.window.hypotheses import Hypothesis
 from mpc_track.estimation.window.problem import Kept, Solution, solve_window, valid_window
@@ -57,7 +57,7 @@ class Search:
     def __init__(self, config: WindowConfig, channel: AssumedChannel):
         self.config, self.channel = config, channel
         cfg = config
-        self.restart_threshold = float(chi2.ppf(cfg.restart_probability, 4))
+        self.restart_threshold = chi2_quantile(cfg.restart_probability, 4)
         # the loose start's model: every step as free as a manoeuvre
         self.loose = replace(cfg, process_noise_psd=cfg.maneuver_psd,
                              maneuver_psd=cfg.maneuver_psd * cfg.maneuver_psd / cfg.process_noise_psd)

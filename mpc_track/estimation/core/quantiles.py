@@ -1,0 +1,17 @@
+"""χ² quantiles for the estimators' gates and tests, from scipy.special.
+
+scipy.stats' ``chi2.ppf(p, k)`` is ``2·gammaincinv(k/2, p)`` (its ``_ppf``); calling the
+special function directly gives the same numbers without importing scipy.stats, whose import
+alone took 0.8 s of the controller's 1.1 s.
+"""
+
+from __future__ import annotations
+
+from scipy.special import gammaincinv
+
+__all__ = ["chi2_quantile"]
+
+
+def chi2_quantile(probability: float, dof: int) -> float:
+    """x with P(χ²_dof ≤ x) = ``probability``, for 0 < probability < 1 and dof ≥ 1."""
+    return float(2.0 * gammaincinv(dof / 2.0, probability))
