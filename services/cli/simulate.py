@@ -32,6 +32,8 @@ def add_arguments(parser) -> None:
                         help="raise alpha of boats low on battery (tracker rule)")
     parser.add_argument("--out", default="out/simulate", metavar="DIR", help="output directory (default out/simulate)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--no-plots", action="store_true",
+                        help="write no PNG plots (mpc-track report DIR draws them later)")
     water = parser.add_argument_group("the water (defaults: the scenario's channel)")
     water.add_argument("--target", metavar="NAME", help="target model: paper-path, fish or erratic-fish")
     water.add_argument("--sound-speed", type=float, metavar="C", help="true speed of sound, m/s")
@@ -84,7 +86,7 @@ def main(args) -> int:
             tqdm(total=scenario.duration_s, unit="s", disable=args.no_progress, desc=scenario.name) as bar:
         record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n), log=log)
     summary = simulation.summarize(scenario, config, record)
-    plots = write_run_directory(out, summary, record, scenario, truth=True)
+    plots = write_run_directory(out, summary, record, scenario, truth=True, plots=not args.no_plots)
     err, form = summary["estimation_error_m"], summary["formation"]
     print(f"{scenario.name}: {scenario.duration_s:.0f} s simulated in {record.cpu_s:.2f} s CPU; "
           f"estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m "
@@ -92,7 +94,8 @@ def main(args) -> int:
           f"{form['final_edge_error_max_m']:.2f} m, centroid error {form['final_centroid_error_m']:.1f} m, "
           f"closest approach {form['min_separation_m']:.1f} m; energy "
           + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
-    print(f"wrote {out / 'summary.json'}, {out / 'run.jsonl'}, truth.jsonl and " + ", ".join(p.name for p in plots))
+    print(f"wrote {out / 'summary.json'}, {out / 'run.jsonl'}, truth.jsonl"
+          + "".join(f", {p.name}" for p in plots))
     return EXIT_OK
 
 

@@ -56,19 +56,21 @@ def write_truth_log(record: Record, path: str | Path, epoch_unix_s: int = 0) -> 
 
 
 def write_run_directory(directory: str | Path, summary: dict, record: Record, scenario, *,
-                        truth: bool = False) -> list[Path]:
-    """The one writer of a run directory's results, for every runtime: ``summary.json`` and the
-    plots (and, for an in-process run, whose truth is its record, ``truth.jsonl``); returns the
-    plots' paths."""
-    from mpc_track.services.runs import plots as report
-
+                        truth: bool = False, plots: bool = True) -> list[Path]:
+    """The one writer of a run directory's results, for every runtime: ``summary.json`` and
+    (unless ``plots`` is False) the plots, and, for an in-process run, whose truth is its
+    record, ``truth.jsonl``; returns the plots' paths (``mpc-track report`` draws them later)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "summary.json").write_text(json.dumps(summary, indent=2))
-    plots = report.write_plots(record, scenario, directory, summary)
+    drawn: list[Path] = []
+    if plots:
+        from mpc_track.services.runs.plots import write_plots  # matplotlib only when drawing
+
+        drawn = write_plots(record, scenario, directory, summary)
     if truth:
         write_truth_log(record, directory / "truth.jsonl")
-    return plots
+    return drawn
 
 
 def report_run_directory(directory: str | Path) -> dict:

@@ -101,6 +101,21 @@ def test_cli_simulate_writes_summary_and_plots(tmp_path, capsys):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_cli_simulate_without_plots_writes_the_same_summary_and_report_draws_them(tmp_path):
+    """--no-plots leaves out only the PNGs: summary.json is the run's, and report draws them."""
+    drawn, bare = tmp_path / "drawn", tmp_path / "bare"
+    for out, extra in ((drawn, []), (bare, ["--no-plots"])):
+        assert main(["simulate", "--scenario", "paper-fig9", "--duration", "40", "--out", str(out), "--no-progress",
+                     *extra]) == 0
+    assert not list(bare.glob("*.png"))
+    summary = json.loads((bare / "summary.json").read_text())
+    reference = json.loads((drawn / "summary.json").read_text())
+    assert summary["estimation_error_m"] == reference["estimation_error_m"]
+    assert summary["formation"] == reference["formation"]
+    assert main(["report", str(bare)]) == 0
+    assert {p.name for p in bare.glob("*.png")} == {p.name for p in drawn.glob("*.png")}
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--scenario", "nope"], "unknown scenario"),
     (["--scenario", "paper-r50", "--duration", "-5"], "positive"),
