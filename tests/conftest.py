@@ -30,6 +30,12 @@ INTEGRATION = (
 )
 """Test files and folders (below tests/) of the integration tier."""
 
+REAL_TIME = ("ardupilot/", "conformance/", "services/test_web_browser.py")
+"""The tests whose clocks are other processes' (ArduPilot's firmware, a browser over a running
+mission): one worker runs them one after another (the ``realtime`` xdist group; pyproject's
+``--dist loadgroup``), so that two of them never share the two cores. Under each other's load
+a firmware's failsafe was timed 0.5 s late and the page's acknowledgement took over 30 s."""
+
 
 def pytest_collection_modifyitems(config, items):
     root = Path(__file__).parent
@@ -37,6 +43,8 @@ def pytest_collection_modifyitems(config, items):
         where = Path(item.fspath).resolve().relative_to(root).as_posix()
         if where.startswith(INTEGRATION):
             item.add_marker(pytest.mark.integration)
+        if where.startswith(REAL_TIME):
+            item.add_marker(pytest.mark.xdist_group("realtime"))
     if "slow" not in (config.option.markexpr or ""):
         slow = [item for item in items if item.get_closest_marker("slow")]
         if slow:

@@ -14,9 +14,9 @@ import sys
 
 import pytest
 
-# one run at a time (pyproject's --dist loadgroup): two fleets of SITL firmware, tag-sims and
-# services at once on two cores let the tag-sim fall behind the fleet's clock
-pytestmark = pytest.mark.xdist_group("ardupilot-run")
+# one run at a time (pyproject's --dist loadgroup; tests/conftest.py's REAL_TIME): two fleets of
+# SITL firmware, tag-sims and services at once on two cores let the tag-sim fall behind the fleet's clock
+pytestmark = pytest.mark.xdist_group("realtime")
 
 
 def _run(tmp_path, firmware, *args):

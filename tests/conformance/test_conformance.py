@@ -15,7 +15,7 @@ from conformance_support import CASES, RESULTS
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 # One worker runs the cases in order (pyproject's --dist loadgroup): each starts where the last left.
-pytestmark = pytest.mark.xdist_group("conformance")
+pytestmark = pytest.mark.xdist_group("realtime")  # one worker, in order (tests/conftest.py's REAL_TIME)
 
 R = M  # results
 NAMES = {M.MAV_RESULT_ACCEPTED: "ACCEPTED", M.MAV_RESULT_TEMPORARILY_REJECTED: "TEMP_REJECTED",
