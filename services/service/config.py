@@ -183,8 +183,8 @@ class ServiceConfig:
             object.__setattr__(self, "origin", (lat, lon))
         for name in ("lost_after_s", "startup_timeout_s", "position_rate_hz"):
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
-        for name in ("receiver_latency_s",):
-            object.__setattr__(self, name, _positive(name, getattr(self, name), allow_zero=True))
+        object.__setattr__(self, "receiver_latency_s",
+                           _positive("receiver_latency_s", self.receiver_latency_s, allow_zero=True))
         if not 0 <= _positive("battery_reserve_pct", self.battery_reserve_pct, allow_zero=True) < 100:
             raise ConfigError(f"battery_reserve_pct must be in [0, 100), got {self.battery_reserve_pct!r}")
         if self.command not in COMMAND_FORMS:
