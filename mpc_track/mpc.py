@@ -45,14 +45,14 @@ from mpc_track.errors import PlannerError
 from mpc_track.formation import Formation
 from mpc_track.models.vessel import energy_cost_wh, propulsion_energy_wh
 from mpc_track.planner import (
-    _ENERGY_SMOOTHING,
-    _IPOPT_OK,
     DEFAULT_ALPHA,
     CompiledPlanner,
     FormationPlanner,
     Plan,
     PlannerConfig,
 )
+from mpc_track.planner_backends import IPOPT_OK
+from mpc_track.planner_problem import ENERGY_SMOOTHING
 from mpc_track.validation import (
     check_alpha,
     check_apart,
@@ -205,7 +205,7 @@ class PredictivePlanner(CompiledPlanner):
             cost = stage_vtot(after, before, targets[:, k], alpha, d, c)
             cost += 0.5 * smooth[min(k, 1)] * ca.sumsqr(after - before - previous_step)
             # ‖Δ‖³ smoothed at 0 as in the one-step planner: C² where ‖Δ‖³ is not
-            return cost + ca.dot(energy, (move2 + _ENERGY_SMOOTHING**2) ** 1.5 - _ENERGY_SMOOTHING**3), move2
+            return cost + ca.dot(energy, (move2 + ENERGY_SMOOTHING**2) ** 1.5 - ENERGY_SMOOTHING**3), move2
 
         bounded = self._config.max_step_m is not None
         if self._mpc.solver == "ipopt":
@@ -336,7 +336,7 @@ class PredictivePlanner(CompiledPlanner):
         status = str(stats.get("return_status", "unknown"))
         decision = np.array(sol["x"]).ravel()
         y = np.array(self._trajectory(decision)).ravel()
-        converged = status in _IPOPT_OK if self._mpc.solver == "ipopt" else bool(stats.get("success", False))
+        converged = status in IPOPT_OK if self._mpc.solver == "ipopt" else bool(stats.get("success", False))
         success = converged and bool(np.all(np.isfinite(y)))
         if not np.all(np.isfinite(y)):
             y, status = np.tile(((xs - x_hat) / scale).ravel(), H), f"{status}; non-finite iterate, holding x_n"

@@ -11,14 +11,19 @@ solver sees an O(1) problem whatever the ENU offset or the formation size.
 
 The settings are :mod:`~mpc_track.planner_config`'s :class:`PlannerConfig` (re-exported here).
 
-Backends
+The centroid term couples every boat; the sparse backends lift it into two variables
+(:mod:`~mpc_track.planner_problem`), so their cost grows with the edges, not with n³.
+
+Backends (:mod:`~mpc_track.planner_backends`, :mod:`~mpc_track.planner_newton`)
 --------
-``"ipopt"``  IPOPT, exact Hessian by CasADi (default; supports the bounds).
+``"newton"`` Newton's method on the sparse first-order conditions, one compiled CasADi call,
+             kept only when a second call confirms a strict local minimum inside the bounds;
+             otherwise IPOPT answers. The fastest at every n (docs/benchmarks.md).
+``"ipopt"``  IPOPT, exact Hessian by CasADi, on the lifted (sparse) problem; bounds as constraints.
 ``"sqp"``    CasADi ``sqpmethod`` with the ``daqp`` dense active-set QP solver and the Gauss–Newton
-             Hessian JᵀJ of the residual form (supports the bounds): the fast backend. JᵀJ is
-             positive semi-definite, so every QP is convex; the exact Hessian is indefinite
-             away from Φ, so its QPs are not. Only the step bound's (convex) curvature is
-             added to JᵀJ. (docs/paper-to-code.md: how the alternatives fared.)
+             Hessian JᵀJ of the residual form (supports the bounds). JᵀJ is positive
+             semi-definite, so every QP is convex; the exact Hessian is indefinite away from Φ,
+             so its QPs are not. Dense: for small n. (docs/paper-to-code.md: the alternatives.)
 ``"lm"``     scipy ``least_squares(method="lm")`` (MINPACK Levenberg–Marquardt, as the paper's
              Apache Commons Math solver) on the residual form V_tot = ½‖r‖², Jacobian by
              CasADi. Unconstrained only.
@@ -27,35 +32,27 @@ Backends
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
 
-from mpc_track import potentials
 from mpc_track.errors import ParameterError, PlannerError
 from mpc_track.formation import Formation
 from mpc_track.models.checks import readonly
 from mpc_track.models.vessel import propulsion_energy_wh
+from mpc_track.planner_backends import Backend, IpoptBackend, Limits, LmBackend, SqpBackend
 from mpc_track.planner_config import DEFAULT_ALPHA, SOLVERS, PlannerConfig, refuse_energy_for_lm
+from mpc_track.planner_newton import NewtonBackend
+from mpc_track.planner_problem import build_problem
 from mpc_track.validation import check_alpha, check_apart, check_per_agent, check_point, check_positions
 
 __all__ = ["DEFAULT_ALPHA", "SOLVERS", "FormationPlanner", "Plan", "PlannerConfig"]
 
-_LEVENBERG_SHIFT = 1e-8  # scaled units: a 1e-8 relative change of the Gauss–Newton Hessian
-_LM_RELATIVE_TOL = 1e-14
-_ENERGY_SMOOTHING = 1e-6  # scaled units (1e-6·L): smooths ‖Δ‖³ where its Hessian is singular
-_SQP_STALL = "Search_Direction_Becomes_Too_Small"
-_IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
-_LM_STATUS = {
-    -1: "improper input parameters",
-    0: "maximum number of function evaluations exceeded",
-    1: "gtol satisfied",
-    2: "ftol satisfied",
-    3: "xtol satisfied",
-    4: "ftol and xtol satisfied",
-}
 _DEFAULT_CONFIG = PlannerConfig()
+_BACKENDS: dict[str, type[Backend]] = {
+    "ipopt": IpoptBackend, "sqp": SqpBackend, "lm": LmBackend, "newton": NewtonBackend,
+}
 
 
 @dataclass(frozen=True)
@@ -88,19 +85,6 @@ class Plan:
     status: str
     success: bool
     solver: str
-
-
-def _target_at_origin(s: potentials.Symbols, expr):
-    """``expr`` with the target at the origin of the scaled coordinates (x_t ≡ 0)."""
-    return ca.substitute(expr, s.x_t, ca.DM.zeros(2))
-
-
-@dataclass
-class _WarmStart:
-    y: np.ndarray | None = None
-    lam_x: np.ndarray | None = None
-    lam_g: np.ndarray | None = None
-    extra: dict = field(default_factory=dict)
 
 
 class CompiledPlanner:
@@ -145,8 +129,8 @@ class FormationPlanner(CompiledPlanner):
     """
 
     # no other attributes: ``planner.max_step_m = 1`` raises instead of silently changing nothing
-    __slots__ = ("_alpha", "_energy_k", "_energy_weight", "_kkt", "_lbg", "_n_step",
-                 "_nlp", "_objective", "_residual_jac", "_ubg", "_warm")
+    __slots__ = ("_alpha", "_backend", "_default_shape", "_energy", "_energy_k", "_energy_weight",
+                 "_objective", "_warm_y")
 
     def __init__(self, formation: Formation, config: PlannerConfig = _DEFAULT_CONFIG):
         if not isinstance(formation, Formation):
@@ -158,123 +142,18 @@ class FormationPlanner(CompiledPlanner):
         self._energy_weight = readonly(check_per_agent(config.energy_weight, formation.n, "energy_weight", "m²/Wh"))
         # E(s, τ) = k·s³/τ² (Wh): the cube law of mpc_track.models.vessel, read off at s = 1 m, τ = 1 s
         self._energy_k = float(propulsion_energy_wh(1.0, 1.0, config.vessel))
-        self._warm = _WarmStart()
-        self._build()
+        self._warm_y: np.ndarray | None = None
+        problem = build_problem(formation, config)
+        self._objective = ca.Function("objective", [problem.y, problem.p], [problem.dense_objective])
+        self._backend: Backend = _BACKENDS[config.solver](problem, config)
+        # the per-call parameters of the formation's own distances, computed once
+        self._default_shape = self._shape_parameters(formation)
+        self._energy = self._energy_coefficients(self._energy_weight, self._default_shape[0])
 
-    # --- construction ------------------------------------------------------------------
-    def _build(self) -> None:
-        """Compile the NLP for this formation and backend, once.
-
-        In scaled, target-centred coordinates (x_t ≡ 0), with the sample positions, α, the
-        distances d, the centre distances c and the per-boat energy coefficients as parameters.
-        """
-        c = self._config
-        s = potentials.symbols(self._formation)
-        n = s.n
-        # parameters in scaled, target-centred coordinates: x_t ≡ 0
-        energy = ca.SX.sym("energy", n)  # per-boat coefficient of the scaled energy term
-        p = ca.vertcat(s.x_n, s.alpha, s.d, s.c, energy)
-        residuals = _target_at_origin(s, s.residuals(c.cost))
-        # ‖Δ_i‖³ smoothed at the origin: (‖Δ‖² + ε²)^{3/2} − ε³ is C² where ‖Δ‖³'s Hessian is not
-        move_cubed = (s.movement_squared + _ENERGY_SMOOTHING**2) ** 1.5 - _ENERGY_SMOOTHING**3
-        energy_term = ca.dot(energy, move_cubed)
-        objective = _target_at_origin(s, s.total(c.cost)) + energy_term
-        self._objective = ca.Function("objective", [s.x, p], [objective])
-        if c.solver == "lm":
-            self._residual_jac = ca.Function(
-                "residual_jac", [s.x, p], [residuals, ca.jacobian(residuals, s.x)]
-            )
-            return
-        g = self._bounds(s)
-        nlp = {"x": s.x, "p": p, "f": objective, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
-        if c.solver == "ipopt":
-            opts = self._ipopt_options(bounded=bool(g))
-        else:
-            opts = self._sqp_options(s, p, nlp["g"], energy_term)
-        self._nlp = ca.nlpsol(f"plan_{c.solver}", "ipopt" if c.solver == "ipopt" else "sqpmethod", nlp, opts)
-        lam = ca.SX.sym("lam", nlp["g"].numel())
-        self._kkt = ca.Function(
-            "kkt", [s.x, p, lam], [ca.gradient(objective, s.x) + ca.jacobian(nlp["g"], s.x).T @ lam, nlp["g"]]
-        )
-
-    def _bounds(self, s: potentials.Symbols) -> list:
-        """The constraints g of the bounds asked for, and their limits (:attr:`_lbg`, :attr:`_ubg`).
-
-        The step bound ‖x_i − x_{i,N}‖² ≤ 1 for each boat (its first :attr:`_n_step` rows), then
-        the separation bound ‖x_i − x_j‖² ≥ 1 for each pair: squared, so smooth, and with unit
-        limits that :meth:`_solve_nlp` rescales on every call to (max_step_m/L)² and
-        (min_separation_m/L)².
-        """
-        c, n = self._config, s.n
-        g, self._lbg, self._ubg = [], [], []
-        pts = ca.reshape(s.x, 2, n)
-        if c.max_step_m is not None:
-            g.append(ca.sum1((pts - ca.reshape(s.x_n, 2, n)) ** 2).T)
-            self._lbg.append(np.full(n, -np.inf))
-            self._ubg.append(np.full(n, 1.0))  # rescaled per call
-        if c.min_separation_m is not None:
-            i, j = np.triu_indices(n, 1)
-            g.append(ca.vertcat(*[ca.sumsqr(pts[:, a] - pts[:, b]) for a, b in zip(i.tolist(), j.tolist())]))
-            self._lbg.append(np.full(len(i), 1.0))  # rescaled per call
-            self._ubg.append(np.full(len(i), np.inf))
-        self._n_step = n if c.max_step_m is not None else 0
-        return g
-
-    def _ipopt_options(self, bounded: bool) -> dict:
-        """IPOPT with CasADi's exact Hessian; the bounds are physical, so never relaxed."""
-        c = self._config
-        return {
-            "print_time": False,
-            "record_time": True,
-            "ipopt": {
-                "print_level": 0,
-                "sb": "yes",
-                "tol": c.tol,
-                "max_iter": c.max_iter,
-                "hessian_approximation": "exact",
-                "warm_start_init_point": "yes" if (bounded and c.warm_start) else "no",
-                "mu_strategy": "adaptive",
-                # bounds are physical (speed, separation): do not let IPOPT relax them
-                "bound_relax_factor": 0.0,
-                "constr_viol_tol": c.tol,
-            },
-        }
-
-    def _sqp_options(self, s: potentials.Symbols, p, g, energy_term) -> dict:
-        """sqpmethod with daqp on the Gauss–Newton Hessian of the Lagrangian (see the module
-        docstring): JᵀJ of the shape residuals, the α and energy terms' exact Hessians, a tiny
-        Levenberg shift and the step bound's curvature, so every QP is convex."""
-        c, n = self._config, s.n
-        jac = ca.jacobian(_target_at_origin(s, s.shape_residuals(c.cost)), s.x)
-        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
-        # JᵀJ of the shape residuals plus the α term's exact (diagonal) Hessian, plus a
-        # tiny Levenberg shift: with α = 0 rotations about the target cost nothing and JᵀJ
-        # is singular. It changes steps, never the stationary point.
-        diagonal = ca.repmat(s.alpha.T, 2, 1).reshape((2 * n, 1)) + _LEVENBERG_SHIFT
-        hess = lam_f * (jac.T @ jac + ca.diag(diagonal) + ca.hessian(energy_term, s.x)[0])  # convex
-        if c.max_step_m is not None:
-            # the step bound's curvature 2λ_i·I (λ_i ≥ 0) is kept: its linearisation at
-            # x_{·,N} is empty, so without it the first QP is blind to the bound
-            step_weight = ca.fmax(lam_g[: self._n_step], 0)
-            hess += ca.hessian(ca.dot(step_weight, g[: self._n_step]), s.x)[0]
-        gauss_newton = ca.Function(
-            "nlp_hess_l", [s.x, p, lam_f, lam_g], [hess],
-            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"],
-        )
-        return {
-            "hess_lag": gauss_newton,
-            "print_time": False,
-            "record_time": True,
-            "print_header": False,
-            "print_iteration": False,
-            "print_status": False,
-            "qpsol": "daqp",
-            "qpsol_options": {"error_on_fail": False},
-            "max_iter": c.max_iter,
-            "tol_du": c.tol,
-            "tol_pr": c.tol,
-            "error_on_fail": False,
-        }
+    @property
+    def functions(self) -> tuple[ca.Function, ...]:
+        """The compiled CasADi objects this planner calls (built once, in the constructor)."""
+        return (self._objective, *self._backend.functions)
 
     def for_agents(self, agents) -> FormationPlanner:
         """The planner of a subset of the boats (e.g. the survivors when boats drop out).
@@ -308,7 +187,18 @@ class FormationPlanner(CompiledPlanner):
     # --- solving -----------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the warm start (e.g. after the formation lost track of the target)."""
-        self._warm = _WarmStart()
+        self._warm_y = None
+        self._backend.forget()
+
+    @staticmethod
+    def _shape_parameters(shape: Formation) -> tuple[float, np.ndarray]:
+        """L (m) and the scaled distances (d/L, c/L) of ``shape``."""
+        scale = float(shape.distances.max())
+        return scale, np.concatenate([shape.distances / scale, shape.centre_distances / scale])
+
+    def _energy_coefficients(self, weights: np.ndarray, scale: float) -> np.ndarray:
+        """W·k·s³/τ² in m², with s = L·‖Δy‖, divided by L² like the rest of V_tot."""
+        return weights * self._energy_k * scale / self._config.tau_s**2
 
     def plan(self, x_n, x_t, *, alpha=None, distances=None, energy_weight=None) -> Plan:
         """Plan the next positions: argmin_x V_tot(x; x_{·,N}, x_{T,N}, α, d) (+ energy term).
@@ -361,101 +251,40 @@ class FormationPlanner(CompiledPlanner):
         target = check_point(x_t)
         check_apart(xs, f)
         a = self._alpha if alpha is None else check_alpha(alpha, f.n)
-        shape_f = f if distances is None else f.with_distances(distances)
-        scale = float(shape_f.distances.max())
-        y_n = (xs - target) / scale
+        if distances is None:
+            scale, shape_params = self._default_shape
+        else:
+            scale, shape_params = self._shape_parameters(f.with_distances(distances))
         if energy_weight is None:
-            w = self._energy_weight
+            energy = self._energy if distances is None else self._energy_coefficients(self._energy_weight, scale)
         else:
             w = check_per_agent(energy_weight, f.n, "energy_weight", "m²/Wh")
             refuse_energy_for_lm(w, self._config.solver)
-        # W·k·s³/τ² in m², with s = L·‖Δy‖, divided by L² like the rest of V_tot
-        energy = w * self._energy_k * scale / self._config.tau_s**2
-        params = np.concatenate([y_n.ravel(), a, shape_f.distances / scale, shape_f.centre_distances / scale, energy])
-        y0 = self._warm.y if (self._config.warm_start and self._warm.y is not None) else y_n.ravel()
+            energy = self._energy_coefficients(w, scale)
+        y_n = ((xs - target) / scale).ravel()
+        params = np.concatenate([y_n, a, shape_params, energy])
+        y0 = self._warm_y if (self._config.warm_start and self._warm_y is not None) else y_n
+        c = self._config
+        limits = Limits(None if c.max_step_m is None else (c.max_step_m / scale) ** 2,
+                        None if c.min_separation_m is None else (c.min_separation_m / scale) ** 2)
 
         start = time.perf_counter()
-        if self._config.solver == "lm":
-            y, iterations, status, success = self._solve_lm(y0, params)
-        else:
-            y, iterations, status, success = self._solve_nlp(y0, params, scale)
+        outcome = self._backend.solve(y0, params, limits)
         elapsed = time.perf_counter() - start
 
+        y, success, status = outcome.y, outcome.success, outcome.status
         if not np.all(np.isfinite(y)):
-            y, success, status = y_n.ravel(), False, f"{status}; non-finite iterate, holding x_n"
+            y, success, status = y_n, False, f"{status}; non-finite iterate, holding x_n"
         if success:
-            self._warm.y = y.copy()
+            self._warm_y = y.copy()
         else:
             self.reset()
-        objective = scale**2 * float(self._objective(y, params))
         return Plan(
             positions=target + scale * y.reshape(f.n, 2),
-            objective=objective,
-            iterations=int(iterations),
+            objective=scale**2 * float(self._objective(y, params)),
+            iterations=outcome.iterations,
             solve_time_s=elapsed,
             status=status,
             success=bool(success),
-            solver=self._config.solver,
+            solver=c.solver,
         )
-
-    def _solve_nlp(self, y0, params, scale):
-        lbg = np.concatenate(self._lbg) if self._lbg else np.zeros(0)
-        ubg = np.concatenate(self._ubg) if self._ubg else np.zeros(0)
-        if self._config.max_step_m is not None:
-            ubg[: self._n_step] = (self._config.max_step_m / scale) ** 2
-        if self._config.min_separation_m is not None:
-            lbg[self._n_step :] = (self._config.min_separation_m / scale) ** 2
-        args = {"x0": y0, "p": params, "lbg": lbg, "ubg": ubg}
-        if self._config.warm_start and self._warm.lam_g is not None and len(lbg):
-            args["lam_g0"] = self._warm.lam_g
-            args["lam_x0"] = self._warm.lam_x
-        sol = self._nlp(**args)
-        stats = self._nlp.stats()
-        status = str(stats.get("return_status", "unknown"))
-        if self._config.solver == "ipopt":
-            success = status in _IPOPT_OK
-        else:
-            success = bool(stats.get("success", False))
-            if not success and status == _SQP_STALL:
-                success = self._verified_stationary(sol, params, lbg, ubg)
-                status += "; KKT verified" if success else ""
-        if success and len(lbg):
-            self._warm.lam_g = np.array(sol["lam_g"]).ravel()
-            self._warm.lam_x = np.array(sol["lam_x"]).ravel()
-        return np.array(sol["x"]).ravel(), stats.get("iter_count", 0), status, success
-
-    def _verified_stationary(self, sol, params, lbg, ubg) -> bool:
-        """sqpmethod stops with "search direction too small" when the step underflows at the
-        optimum before its own test fires; accept the point only if its KKT conditions hold:
-        stationarity ‖∇f + J_gᵀλ‖∞ and constraint violation within √tol (scaled units)."""
-        gradient, g = (np.array(v).ravel() for v in self._kkt(sol["x"], params, sol["lam_g"]))
-        violation = np.maximum(0.0, np.maximum(g - ubg, lbg - g)).max(initial=0.0)
-        return bool(np.abs(gradient).max() <= np.sqrt(self._config.tol) and violation <= self._config.tol)
-
-    def _solve_lm(self, y0, params):
-        cache: dict = {}
-
-        def evaluate(y):
-            key = y.tobytes()
-            if key not in cache:
-                cache.clear()
-                r, jac = self._residual_jac(y, params)
-                cache[key] = (np.array(r).ravel(), np.array(jac))
-            return cache[key]
-
-        from scipy.optimize import least_squares  # on first use: 0.2 s of import a run may never need
-
-        result = least_squares(
-            lambda y: evaluate(y)[0],
-            y0,
-            jac=lambda y: evaluate(y)[1],
-            method="lm",
-            # MINPACK's ftol/xtol are relative: at 1e-10 it stopped with the weakly curved
-            # rotation mode (curvature α) unconverged, mm away from IPOPT's minimiser
-            xtol=min(self._config.tol, _LM_RELATIVE_TOL),
-            ftol=min(self._config.tol, _LM_RELATIVE_TOL),
-            gtol=self._config.tol,
-            max_nfev=100 * self._config.max_iter,
-        )
-        status = _LM_STATUS.get(result.status, f"status {result.status}")
-        return result.x, result.njev or result.nfev, status, result.status > 0

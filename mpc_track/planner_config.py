@@ -22,7 +22,7 @@ from mpc_track.validation import check_count, check_per_agent, check_positive
 
 __all__ = ["DEFAULT_ALPHA", "SOLVERS", "PlannerConfig", "refuse_energy_for_lm"]
 
-SOLVERS = ("ipopt", "sqp", "lm")
+SOLVERS = ("ipopt", "sqp", "lm", "newton")
 DEFAULT_ALPHA = 0.05
 
 
@@ -67,7 +67,7 @@ class PlannerConfig:
         cost, and the proximal term picks the rotation that moves the boats least. At a fixed
         point (boats at their plan) the α term vanishes, so the closed loop still reaches Φ
         exactly. :meth:`~mpc_track.planner.FormationPlanner.plan` may override it per call.
-    solver : {"ipopt", "sqp", "lm"}
+    solver : {"ipopt", "sqp", "lm", "newton"}
         Backend (see :mod:`mpc_track.planner`).
     cost : {"centroid", "target-node"}
         Objective form, see :func:`mpc_track.potentials.total_potential`.

@@ -95,7 +95,7 @@ PARAMETERS: dict[str, Parameter] = {
     "radius_m": Parameter(float, "formation radius in metres > 0", _positive),
     "alpha": Parameter(float, "movement weight >= 0 (1/s), the same for every boat", _nonnegative),
     "n": Parameter(int, f"fleet size, an integer 3..{MAX_BOATS}", lambda v: 3 <= v <= MAX_BOATS),
-    "solver": Parameter(str, "one of the planner backends (ipopt, sqp, lm)", choices=_solvers),
+    "solver": Parameter(str, "one of the planner backends (ipopt, sqp, lm, newton)", choices=_solvers),
     "estimator": Parameter(str, "cascade (TDOA on the pings) or truth (true target + noise)", choices=_estimators),
     "estimator_sigma_m": Parameter(float, "noise of the truth estimator per axis, metres >= 0", _nonnegative),
     "gps_sigma_m": Parameter(float, "GPS noise of the boats' reports per axis, metres >= 0", _nonnegative),

@@ -13,7 +13,7 @@ import signal
 from mpc_track.models.errors import MpcTrackError  # light: no numpy, no CasADi
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
-SOLVERS = ("ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
+SOLVERS = ("ipopt", "sqp", "lm", "newton")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
 ESTIMATORS = ("window", "cascade", "truth")  # mirrors mpc_track.services.sim.simulation.ESTIMATORS, the same way
 
 

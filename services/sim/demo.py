@@ -52,7 +52,7 @@ class DemoConfig:
         Number of boats, 3 ≤ n ≤ 12; the formation is a regular n-gon, complete graph.
     radius_m : float
         Circumradius r of the formation, metres (desired boat–target distance).
-    solver : {"ipopt", "sqp", "lm"}
+    solver : {"ipopt", "sqp", "lm", "newton"}
         Planner backend.
     alpha : float or tuple of float
         Movement weight(s) α_i ≥ 0 of eq. (20), 1/s: one value for all boats or one per boat.

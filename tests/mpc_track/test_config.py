@@ -58,7 +58,7 @@ def test_it_is_frozen():
 
 @pytest.mark.parametrize("edit, message", [
     (lambda d: d["planner"].update(max_stepp_m=3.0), r"tracker\.planner: unknown key\(s\) \['max_stepp_m'\]"),
-    (lambda d: d["planner"].update(solver="newton"), r"tracker\.planner: .*newton"),
+    (lambda d: d["planner"].update(solver="gauss-seidel"), r"tracker\.planner: .*gauss-seidel"),
     (lambda d: d.pop("formation"), "formation needs key"),
     (lambda d: d.update(estimator="oracle"), "unknown estimator 'oracle'"),
     (lambda d: d["guidance"].update(tau_s=8.0), "must agree"),

@@ -145,10 +145,10 @@ def test_warm_start_changes_speed_not_the_answer():
 def test_parameters_change_without_rebuilding(solver):
     f, x_n, x_t = scenario(3, seed=1)
     planner = FormationPlanner(f, PlannerConfig(alpha=0.0, solver=solver))
-    nlp = planner._nlp
+    compiled = planner.functions
     wider = np.array([100.0, 110.0, 120.0])
     plan = planner.plan(x_n, x_t, distances=wider)
-    assert planner._nlp is nlp and plan.success
+    assert unchanged(planner, compiled) and plan.success
     e = f.edges
     edges = np.linalg.norm(plan.positions[e[:, 0]] - plan.positions[e[:, 1]], axis=1)
     np.testing.assert_allclose(edges, wider, rtol=1e-6)
@@ -223,7 +223,7 @@ def test_bad_input_raises_the_specific_error():
     with pytest.raises(FormationError, match="realised"):
         planner.plan(x_n, x_t, distances=[1.0, 1.0, 5.0])
     with pytest.raises(PlannerError, match="unknown solver"):
-        FormationPlanner(f, PlannerConfig(solver="newton"))
+        FormationPlanner(f, PlannerConfig(solver="gauss-seidel"))
     with pytest.raises(PlannerError, match="unknown cost"):
         FormationPlanner(f, PlannerConfig(cost="nearest"))
     with pytest.raises(ParameterError, match="max_step"):
@@ -343,7 +343,7 @@ def test_planner_settings_cannot_be_changed_after_construction():
 
 
 @pytest.mark.parametrize("field, value, error, match", [
-    ("solver", "newton", PlannerError, "unknown solver 'newton'"),
+    ("solver", "gauss-seidel", PlannerError, "unknown solver 'gauss-seidel'"),
     ("cost", "nearest", PlannerError, "unknown cost 'nearest'"),
     ("alpha", -0.1, ParameterError, "PlannerConfig.alpha must be finite and >= 0"),
     ("alpha", (0.1, np.nan), ParameterError, "PlannerConfig.alpha must be finite"),
@@ -380,19 +380,19 @@ def test_per_agent_settings_must_have_one_value_per_boat():
         planner.plan(x_n, x_t, energy_weight=[0.1, 0.2])
 
 
-def compiled_problem(planner):
-    """The CasADi object a rebuild would replace."""
-    return planner._residual_jac if planner.config.solver == "lm" else planner._nlp
+def unchanged(planner, compiled) -> bool:
+    """Whether the planner still calls the very CasADi objects in ``compiled`` (no rebuild)."""
+    return all(a is b for a, b in zip(planner.functions, compiled, strict=True))
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_per_call_alpha_is_the_equilibrium_of_that_alpha_without_rebuilding(solver):
     f, x_n, x_t = scenario(3, seed=21)
     planner = FormationPlanner(f, PlannerConfig(solver=solver, warm_start=False))
-    problem = compiled_problem(planner)
+    compiled = planner.functions
     a = [1.5, 0.1, 0.4]
     plan = planner.plan(x_n, x_t, alpha=a)
-    assert compiled_problem(planner) is problem and plan.success
+    assert unchanged(planner, compiled) and plan.success
     assert relative_gap(plan.positions, flow_equilibrium(f, x_n, x_t, a), x_t, f) < 1e-6
     own = FormationPlanner(f, PlannerConfig(alpha=a, solver=solver, warm_start=False)).plan(x_n, x_t)
     assert np.abs(plan.positions - own.positions).max() < 1e-9 * f.radius_m
@@ -403,10 +403,10 @@ def test_per_call_alpha_is_the_equilibrium_of_that_alpha_without_rebuilding(solv
 def test_per_call_radius_reuses_the_nlp_and_matches_a_planner_built_for_it(solver, cost):
     f, x_n, x_t = scenario(3, seed=22)
     planner = FormationPlanner(f, PlannerConfig(solver=solver, cost=cost))
-    problem = compiled_problem(planner)
+    compiled = planner.functions
     for radius_m in (80.0, 35.0):
         plan = planner.plan(x_n, x_t, distances=f.scaled(radius_m).distances)
-        assert compiled_problem(planner) is problem and plan.success, plan.status
+        assert unchanged(planner, compiled) and plan.success, plan.status
         own = FormationPlanner(Formation.regular_polygon(3, radius_m), PlannerConfig(solver=solver, cost=cost))
         expected = own.plan(x_n, x_t)
         # bit-identical parameters would give bit-identical plans; these differ by rounding
