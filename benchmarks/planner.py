@@ -1,34 +1,28 @@
-"""Planner speed: IPOPT vs GN-SQP (daqp) vs Levenberg–Marquardt, cold and warm-started.
+"""Planner speed: the sparse Newton backend, IPOPT, GN-SQP (daqp) and Levenberg–Marquardt beside a
+compiled CasADi Newton baseline written here (newton_baseline.py), cold and warm-started.
 
 Run from the repository root::
 
-    python benchmarks/planner.py                 # the full default run (~1 min on 2 cores)
-    python benchmarks/planner.py --quick         # n = 3, 12, 64 with fewer repeats
+    python benchmarks/planner.py                 # n = 3, 12, 48, 192, 768 (~3 min on 2 cores)
+    python benchmarks/planner.py --quick         # n = 3, 12, 48, 192 with fewer repeats
     python benchmarks/planner.py --sizes 3,64 --repeats 100 --json out/planner.json
 
 What is measured
 ----------------
 For every formation size n a seeded *input sequence* of (x_n, x_T) pairs is made once:
 the target does a random walk of 0.5–1 m per sample and the boats sit at the previous
-plan plus ~0.5 m of noise, as if they had almost reached their waypoints. The sequence is
-generated with a reference solver (IPOPT, cold) so that every backend, in both modes, is
-fed *identical* inputs. The two modes differ only in the planner's ``warm_start`` flag:
-
-* ``cold``: ``warm_start=False``, every solve starts from x_n;
-* ``warm``: ``warm_start=True``, every solve starts from the backend's previous solution.
-
-Within one (n, mode) the backends are called in turn on each sample (round-robin), so
-that a burst of background load hits them all alike (it also means they share the CPU
-caches: IPOPT alone runs ~10 % faster at n = 3 than interleaved). Reported per cell: the median of
-``Plan.solve_time_s`` (the solver call alone), the median wall time around ``plan()``
-(including input checks and Python overhead), the median iteration count and the number of
-failed solves (``Plan.success`` false). The first ``WARMUP`` samples are solved but not
-counted (they hold the first, cold call of each warm planner and any one-off allocation).
+plan plus ~0.5 m of noise, as if they had almost reached their waypoints. Every backend and
+the baseline, in both modes, are fed *identical* inputs. The two modes differ only in the
+planner's ``warm_start`` flag (cold: every solve starts from x_n; warm: from the previous
+solution). Within one (n, mode) they are called in turn on each sample (round-robin), so a
+burst of background load hits them all alike. Per cell: the median of ``Plan.solve_time_s``
+(the solver call), the median wall time around ``plan()`` (input checks, Python and the
+solver), iterations, failed solves, and the largest distance of its plans from the
+baseline's (m). The ratio to the baseline is of the walls. The first ``WARMUP`` samples are
+solved but not counted. The dense backends (sqp, lm) run up to n = 64 only.
 
 Formations: a regular polygon of radius 50 m (complete graph) for n ≤ 6; for larger n a
-sunflower (phyllotaxis) disc of spacing 20 m on its Delaunay triangulation, because a
-many-vertex polygon's complete graph is badly conditioned and any sparse graph on it is
-nearly flexible.
+sunflower (phyllotaxis) disc of spacing 20 m on its Delaunay triangulation.
 """
 
 from __future__ import annotations
@@ -49,19 +43,27 @@ from tqdm import tqdm
 
 from mpc_track import Formation, FormationPlanner, PlannerConfig
 
-BACKENDS = ("ipopt", "sqp", "lm")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from newton_baseline import NewtonBaseline  # noqa: E402
+
+BACKENDS = ("newton", "ipopt", "sqp", "lm")
+DENSE = ("sqp", "lm")  # their linear algebra is dense: n <= DENSE_MAX_N only
+DENSE_MAX_N = 64
+BASELINE = "baseline"
 MODES = ("cold", "warm")
-DEFAULT_SIZES = (3, 6, 12, 24, 48, 64)
-QUICK_SIZES = (3, 12, 64)
+DEFAULT_SIZES = (3, 12, 48, 192, 768)
+QUICK_SIZES = (3, 12, 48, 192)
 POLYGON_RADIUS_M = 50.0
 SUNFLOWER_SPACING_M = 20.0
 WARMUP = 5
+ALPHA = 0.05
+TOL = 1e-10
 
-# The issue's goals, on the median solver time (ms).
-GOAL_N3_FASTEST_MS = 0.3
-GOAL_N3_SPEEDUP_VS_LM = 3.0
-GOAL_N3_IPOPT_MS = 1.0
-GOAL_N64_FASTEST_MS = 20.0
+# The issue's goals: the best backend's median wall within this factor of the baseline's at
+# these n, and at most GOAL_N192_MS at n = 192.
+GOAL_RATIO = 1.5
+GOAL_RATIO_SIZES = (3, 12, 48, 192)
+GOAL_N192_MS = 2.0
 
 
 @dataclass
@@ -79,6 +81,7 @@ class Cell:
     iterations_median: float
     failures: int
     failure_statuses: dict
+    max_gap_m: float  # largest distance of a plan from the baseline's
 
 
 def formation_for(n: int) -> Formation:
@@ -96,7 +99,7 @@ def input_sequence(formation: Formation, count: int, seed: int) -> list[tuple[np
     afterwards sit at the reference plan plus 0.5 m of noise.
     """
     rng = np.random.default_rng(seed)
-    reference = FormationPlanner(formation, PlannerConfig(solver="ipopt", warm_start=False))
+    reference = FormationPlanner(formation, PlannerConfig(solver="newton", warm_start=False))
     target = np.array([100.0, -40.0])  # off the origin, so the ENU offset is exercised
     heading = rng.uniform(0.0, 2.0 * math.pi)
     boats = target + formation.shape + 2.0 * rng.standard_normal(formation.shape.shape)
@@ -110,32 +113,45 @@ def input_sequence(formation: Formation, count: int, seed: int) -> list[tuple[np
     return sequence
 
 
+def backends_for(n: int) -> tuple[str, ...]:
+    return tuple(b for b in BACKENDS if n <= DENSE_MAX_N or b not in DENSE)
+
+
 def run(sizes, repeats: int, seed: int, progress: bool = True) -> list[Cell]:
-    """Measure every (n, mode, backend) cell; see the module docstring."""
+    """Measure every (n, mode, backend) cell and the baseline's; see the module docstring."""
     count = WARMUP + repeats
     total = len(sizes) * len(MODES) * count
     cells: list[Cell] = []
     with tqdm(total=total, desc="planner benchmark", unit="sample", disable=not progress, file=sys.stderr) as bar:
         for n in sizes:
             formation = formation_for(n)
-            bar.set_postfix_str(f"n={n}: reference sequence")
+            bar.set_postfix_str(f"n={n}: building")
             sequence = input_sequence(formation, count, seed + n)
             for mode in MODES:
+                warm = mode == "warm"
+                names = backends_for(n)
+                settings = dict(warm_start=warm, alpha=ALPHA, tol=TOL)
+                planners = {b: FormationPlanner(formation, PlannerConfig(solver=b, **settings)) for b in names}
+                baseline = NewtonBaseline(n, formation.edges, formation.distances, ALPHA, TOL)
                 bar.set_postfix_str(f"n={n} {mode}")
-                planners = {b: FormationPlanner(formation, PlannerConfig(solver=b, warm_start=(mode == "warm")))
-                            for b in BACKENDS}
-                records = {b: [] for b in BACKENDS}  # (solve s, wall s, iterations, success)
-                statuses = {b: {} for b in BACKENDS}  # status text -> count, failed solves only
+                records = {b: [] for b in (*names, BASELINE)}  # (solve s, wall s, iterations, success, gap m)
+                statuses = {b: {} for b in names}  # status text -> count, failed solves only
                 gc.collect()
                 gc.disable()  # a collection inside one timed call would be charged to one backend
                 try:
                     for k, (x_n, x_t) in enumerate(sequence):
+                        start = time.perf_counter()
+                        expected = baseline.plan(x_n, x_t, warm)
+                        wall = time.perf_counter() - start
+                        if k >= WARMUP:
+                            records[BASELINE].append((wall, wall, 0, True, 0.0))
                         for backend, planner in planners.items():
                             start = time.perf_counter()
                             plan = planner.plan(x_n, x_t)
                             wall = time.perf_counter() - start
                             if k >= WARMUP:
-                                records[backend].append((plan.solve_time_s, wall, plan.iterations, plan.success))
+                                gap = float(np.abs(plan.positions - expected).max())
+                                records[backend].append((plan.solve_time_s, wall, plan.iterations, plan.success, gap))
                                 if not plan.success:
                                     statuses[backend][plan.status] = statuses[backend].get(plan.status, 0) + 1
                         bar.update()
@@ -150,7 +166,8 @@ def run(sizes, repeats: int, seed: int, progress: bool = True) -> list[Cell]:
                         wall_ms_median=1e3 * float(np.median(a[:, 1])),
                         iterations_median=float(np.median(a[:, 2])),
                         failures=int(np.sum(a[:, 3] == 0)),
-                        failure_statuses=statuses[backend],
+                        failure_statuses=statuses.get(backend, {}),
+                        max_gap_m=float(a[:, 4].max()),
                     ))
     return cells
 
@@ -160,27 +177,19 @@ def _lookup(cells, n, mode, backend) -> Cell | None:
 
 
 def table(cells: list[Cell]) -> str:
-    """One text table: rows n × mode; per backend solve/wall median ms, iterations, failures,
-    and LM's time divided by the backend's (> 1: faster than LM)."""
-    head1 = f"{'':>4} {'':>5} {'':>4} |"
-    head2 = f"{'n':>4} {'edges':>5} {'mode':>4} |"
-    for b in BACKENDS:
-        head1 += f" {b.upper():^30} |"
-        head2 += f" {'solve':>7} {'wall':>7} {'it':>4} {'fail':>4} {'LM/x':>4} |"
-    lines = [head1, head2, "-" * len(head2)]
-    for n in sorted({c.n for c in cells}):
-        for mode in MODES:
-            lm = _lookup(cells, n, mode, "lm")
-            row = ""
-            for b in BACKENDS:
-                c = _lookup(cells, n, mode, b)
-                ratio = lm.solve_ms_median / c.solve_ms_median if lm and c.solve_ms_median > 0 else float("nan")
-                row += (f" {c.solve_ms_median:7.3f} {c.wall_ms_median:7.3f} {c.iterations_median:4.0f}"
-                        f" {c.failures:4d} {ratio:4.1f} |")
-                edges = c.edges
-            lines.append(f"{n:>4} {edges:>5} {mode:>4} |{row}")
+    """One line per (n, mode, backend): solve and wall medians (ms), the wall's ratio to the
+    baseline's, iterations, failures and the largest distance from the baseline's plans (m)."""
+    lines = [f"{'n':>4} {'edges':>5} {'mode':>4} {'backend':>8} | {'solve':>8} {'wall':>8} {'x base':>6} "
+             f"{'it':>3} {'fail':>4} {'gap m':>8}"]
+    lines.append("-" * len(lines[0]))
+    for c in cells:
+        base = _lookup(cells, c.n, c.mode, BASELINE)
+        ratio = c.wall_ms_median / base.wall_ms_median if base else float("nan")
+        lines.append(f"{c.n:>4} {c.edges:>5} {c.mode:>4} {c.backend:>8} | {c.solve_ms_median:8.3f} "
+                     f"{c.wall_ms_median:8.3f} {ratio:6.2f} {c.iterations_median:3.0f} {c.failures:4d} "
+                     f"{c.max_gap_m:8.1e}")
     lines.append("solve = median Plan.solve_time_s (ms), wall = median time around plan() incl. Python (ms),")
-    lines.append("it = median iterations, fail = solves with success False, LM/x = LM solve time / this backend's")
+    lines.append("x base = wall / the baseline's wall, it = median iterations, fail = solves with success False")
     failed = [c for c in cells if c.failures]
     if failed:
         lines.append("failed solves by status:")
@@ -191,29 +200,24 @@ def table(cells: list[Cell]) -> str:
 
 
 def goals(cells: list[Cell]) -> list[dict]:
-    """The issue's targets, each with its measured value and PASS/MISS (None if not measured)."""
+    """The issue's targets, each with its measured value and PASS/MISS."""
     out = []
-
-    def fastest(n, mode):
-        row = [c for c in cells if c.n == n and c.mode == mode]
-        return min(row, key=lambda c: c.solve_ms_median) if row else None
-
-    f3, lm3, ip3 = fastest(3, "warm"), _lookup(cells, 3, "warm", "lm"), _lookup(cells, 3, "warm", "ipopt")
-    if f3 and lm3 and ip3:
-        out.append({"goal": f"n=3 warm: fastest backend median <= {GOAL_N3_FASTEST_MS} ms",
-                    "value": f"{f3.backend} {f3.solve_ms_median:.3f} ms",
-                    "pass": f3.solve_ms_median <= GOAL_N3_FASTEST_MS})
-        speedup = lm3.solve_ms_median / f3.solve_ms_median
-        out.append({"goal": f"n=3 warm: fastest >= {GOAL_N3_SPEEDUP_VS_LM:g}x faster than LM",
-                    "value": f"{f3.backend} {speedup:.1f}x", "pass": speedup >= GOAL_N3_SPEEDUP_VS_LM})
-        out.append({"goal": f"n=3 warm: IPOPT median <= {GOAL_N3_IPOPT_MS} ms",
-                    "value": f"{ip3.solve_ms_median:.3f} ms", "pass": ip3.solve_ms_median <= GOAL_N3_IPOPT_MS})
-    for mode in MODES:
-        f64 = fastest(64, mode)
-        if f64:
-            out.append({"goal": f"n=64 {mode}: fastest backend median <= {GOAL_N64_FASTEST_MS:g} ms",
-                        "value": f"{f64.backend} {f64.solve_ms_median:.3f} ms",
-                        "pass": f64.solve_ms_median <= GOAL_N64_FASTEST_MS})
+    for n in sorted({c.n for c in cells}):
+        for mode in MODES:
+            row = [c for c in cells if c.n == n and c.mode == mode and c.backend != BASELINE and not c.failures]
+            base = _lookup(cells, n, mode, BASELINE)
+            if not row or base is None:
+                continue
+            best = min(row, key=lambda c: c.wall_ms_median)
+            ratio = best.wall_ms_median / base.wall_ms_median
+            if n in GOAL_RATIO_SIZES:
+                out.append({"goal": f"n={n} {mode}: best backend within {GOAL_RATIO:g}x of the baseline",
+                            "value": f"{best.backend} {best.wall_ms_median:.3f} ms = {ratio:.2f}x",
+                            "pass": ratio <= GOAL_RATIO})
+            if n == 192:
+                out.append({"goal": f"n=192 {mode}: best backend <= {GOAL_N192_MS:g} ms",
+                            "value": f"{best.backend} {best.wall_ms_median:.3f} ms",
+                            "pass": best.wall_ms_median <= GOAL_N192_MS})
     return out
 
 
@@ -232,14 +236,14 @@ def main(argv=None) -> int:
     parser.add_argument("--sizes", type=_sizes, default=None,
                         help=f"comma-separated n (default {','.join(map(str, DEFAULT_SIZES))})")
     parser.add_argument("--repeats", type=int, default=None,
-                        help="timed samples per cell (default 500; 50 with --quick)")
+                        help="timed samples per cell (default 200; 50 with --quick)")
     parser.add_argument("--quick", action="store_true", help=f"sizes {','.join(map(str, QUICK_SIZES))} and 50 repeats")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the numbers as JSON")
     parser.add_argument("--no-progress", action="store_true", help="hide the tqdm bar")
     args = parser.parse_args(argv)
     sizes = args.sizes or (QUICK_SIZES if args.quick else DEFAULT_SIZES)
-    repeats = args.repeats if args.repeats is not None else (50 if args.quick else 500)
+    repeats = args.repeats if args.repeats is not None else (50 if args.quick else 200)
     if repeats < 1:
         parser.error("--repeats must be >= 1")
 
@@ -250,7 +254,7 @@ def main(argv=None) -> int:
 
     print(table(cells))
     print()
-    print("goals (median solver time, warm = warm-started realistic sequence):")
+    print("goals (median wall around plan(), warm = warm-started realistic sequence):")
     for g in results:
         print(f"  {'PASS' if g['pass'] else 'MISS'}  {g['goal']:<48} {g['value']}")
     import casadi  # only for the version line

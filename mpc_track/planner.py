@@ -272,16 +272,16 @@ class FormationPlanner(CompiledPlanner):
         outcome = self._backend.solve(y0, params, limits)
         elapsed = time.perf_counter() - start
 
-        y, success, status = outcome.y, outcome.success, outcome.status
+        y, success, status, objective = outcome.y, outcome.success, outcome.status, outcome.objective
         if not np.all(np.isfinite(y)):
-            y, success, status = y_n, False, f"{status}; non-finite iterate, holding x_n"
+            y, success, status, objective = y_n, False, f"{status}; non-finite iterate, holding x_n", None
         if success:
             self._warm_y = y.copy()
         else:
             self.reset()
         return Plan(
             positions=target + scale * y.reshape(f.n, 2),
-            objective=scale**2 * float(self._objective(y, params)),
+            objective=scale**2 * float(self._objective(y, params) if objective is None else objective),
             iterations=outcome.iterations,
             solve_time_s=elapsed,
             status=status,

@@ -43,12 +43,14 @@ class Limits:
 
 @dataclass(frozen=True)
 class Outcome:
-    """A backend's answer: positions y (2n,), its iterations, status text and convergence."""
+    """A backend's answer: positions y (2n,), its iterations, status text and convergence, and
+    V_tot/L² (+ energy) at y when the backend computed it anyway (None: the planner does)."""
 
     y: np.ndarray
     iterations: int
     status: str
     success: bool
+    objective: float | None = None
 
 
 class Backend(Protocol):

@@ -8,9 +8,9 @@ n. Newton's method alone finds stationary points, not minima, and does not know 
 its answer is kept only if one more compiled call confirms it:
 
 * the residual ‖F(z)‖∞ ≤ tol, with every entry finite (the rootfinder may report success on NaN);
-* a strict local minimum: the LDLᵀ factors of K = ∂F/∂z have exactly dim(ȳ) negative pivots,
-  which by Sylvester's law and the Haynsworth inertia formula means the dense Hessian of V_tot
-  is positive definite;
+* a strict local minimum: the dense Hessian of V_tot is positive definite — for a few boats by
+  its Cholesky factor, beyond by the LDLᵀ factors of K = ∂F/∂z, which have exactly dim(ȳ)
+  negative pivots iff it is (Sylvester's law and the Haynsworth inertia formula);
 * every bound holds (then it is inactive, and the unconstrained minimum is the bounded one).
 
 Otherwise IPOPT on the same lifted problem solves it from the same start, with the bounds as
@@ -29,6 +29,8 @@ from mpc_track.planner_problem import Problem
 
 __all__ = ["NewtonBackend"]
 
+_DENSE_CURVATURE_MAX_N = 16
+
 
 class NewtonBackend:
     """Newton's method on the sparse first-order conditions, IPOPT where it cannot answer."""
@@ -39,20 +41,35 @@ class NewtonBackend:
         stationarity = problem.stationarity
         self.rootfinder = ca.rootfinder(
             "plan_newton", "newton", ca.Function("stationarity", [z, p], [stationarity]),
+            # AMD preordering: 25 % less time per plan at n = 192 (less fill-in on the sunflower's graph)
             {"abstol": config.tol, "max_iter": config.max_iter, "linear_solver": "ldl", "error_on_fail": False,
-             "show_eval_warnings": False},
+             "linear_solver_options": {"preordering": True}, "show_eval_warnings": False},
         )
-        jacobian = ca.jacobian(stationarity, z)
-        limits = [ca.mmax(problem.step_sq) if problem.n else ca.SX(0)]
-        if problem.separation_sq.numel():
-            limits.append(ca.mmin(problem.separation_sq))
-        self.check = ca.Function(
-            "plan_newton_check", [z, p], [ca.norm_inf(stationarity), jacobian, *limits]
-        )
-        self._inertia = ca.Linsol("plan_newton_inertia", "ldl", jacobian.sparsity())
-        self._inertia.sfact(ca.DM(jacobian.sparsity(), 1.0))  # the pattern is fixed: once
+        extremes = ca.vertcat(ca.mmax(problem.step_sq),
+                              ca.mmin(problem.separation_sq) if problem.separation_sq.numel() else ca.SX(0))
+        # the curvature test: for a few boats numpy's Cholesky of the dense Hessian costs less
+        # than building the DM a sparse factorization takes; beyond, LDLᵀ of the sparse K
+        self._dense_curvature = problem.n <= _DENSE_CURVATURE_MAX_N
+        if self._dense_curvature:
+            curvature = ca.densify(ca.hessian(problem.dense_objective, problem.y)[0])
+        else:
+            curvature = problem.kkt
+            self._inertia = ca.Linsol("plan_newton_inertia", "ldl", curvature.sparsity(), {"preordering": True})
+            self._inertia.sfact(ca.DM(curvature.sparsity(), 1.0))  # the pattern is fixed: once
+        self._curvature_sparsity = curvature.sparsity()
+        self.check = ca.Function("plan_newton_check", [z, p],
+                                 [ca.norm_inf(stationarity), curvature, extremes, problem.dense_objective])
         self._negative_pivots = int(problem.lifted.numel())
         self.fallback = IpoptBackend(problem, config)
+        # CasADi's buffer interface: the calls of every plan read and write these arrays in
+        # place, without the Python wrapper's conversions (a third of a plan's time at n = 3)
+        size = z.numel()
+        self._z0, self._z, self._p = np.zeros(size), np.zeros(size), np.zeros(p.numel())
+        self._residual, self._curvature = np.zeros(1), np.zeros(self._curvature_sparsity.nnz())
+        self._extremes, self._objective = np.zeros(2), np.zeros(1)
+        self._find_root = _InPlace(self.rootfinder, [self._z0, self._p], [self._z])
+        self._run_check = _InPlace(self.check, [self._z, self._p],
+                                   [self._residual, self._curvature, self._extremes, self._objective])
 
     @property
     def functions(self) -> tuple[ca.Function, ...]:
@@ -63,37 +80,80 @@ class NewtonBackend:
         self.fallback.forget()
 
     def solve(self, y0: np.ndarray, params: np.ndarray, limits: Limits) -> Outcome:
-        z = np.array(self.rootfinder(self._problem.lift(y0), params)).ravel()
-        iterations = int(self.rootfinder.stats().get("iter_count", 0))
-        refusal = self._refusal(z, params, limits)
+        n = self._problem.n
+        self._p[:] = params
+        self._z0[: 2 * n] = y0
+        if self._negative_pivots:
+            self._z0[2 * n :] = y0.reshape(n, 2).mean(axis=0)
+        self._find_root()
+        iterations = int(self._find_root.stats().get("iter_count", 0))
+        refusal = self._refusal(limits)
         if refusal is None:
-            return Outcome(z[: 2 * self._problem.n], iterations, "Newton: converged to a strict local minimum", True)
+            return Outcome(self._z[: 2 * n].copy(), iterations, "Newton: converged to a strict local minimum", True,
+                           float(self._objective[0]))
         answer = self.fallback.solve(y0, params, limits)
         status, success = f"Newton: {refusal}; IPOPT: {answer.status}", answer.success
-        unbounded = limits.step_sq is None and limits.separation_sq is None
-        if success and unbounded and not self._strict_minimum(self.check(self._problem.lift(answer.y), params)[1]):
-            # IPOPT too may stop on a stationary point that is no minimum: never call it a plan
-            status, success = f"{status}, but not a strict local minimum either", False
+        if success and limits.step_sq is None and limits.separation_sq is None:
+            self._z[:] = self._problem.lift(answer.y)
+            self._run_check()
+            if not self._strict_minimum():
+                # IPOPT too may stop on a stationary point that is no minimum: never call it a plan
+                status, success = f"{status}, but not a strict local minimum either", False
         return Outcome(answer.y, iterations + answer.iterations, status, success)
 
-    def _refusal(self, z: np.ndarray, params: np.ndarray, limits: Limits) -> str | None:
-        """Why ``z`` is not the plan (None: it is), by the tests of the module docstring."""
-        if not np.all(np.isfinite(z)):
+    def _refusal(self, limits: Limits) -> str | None:
+        """Why the rootfinder's answer is not the plan (None: it is), by the tests of the module
+        docstring."""
+        if not np.all(np.isfinite(self._z)):
             return "non-finite iterate"
-        residual, jacobian, *extremes = self.check(z, params)
-        if not float(residual) <= self._config.tol:
-            return f"stationarity residual {float(residual):.3g} above tol"
-        if not self._strict_minimum(jacobian):
+        self._run_check()
+        residual = float(self._residual[0])
+        if not residual <= self._config.tol:
+            return f"stationarity residual {residual:.3g} above tol"
+        if not self._strict_minimum():
             return "a saddle or singular point, not a strict minimum"
-        if limits.step_sq is not None and float(extremes[0]) > limits.step_sq:
+        if limits.step_sq is not None and self._extremes[0] > limits.step_sq:
             return "step bound active"
-        if limits.separation_sq is not None and float(extremes[1]) < limits.separation_sq:
+        if limits.separation_sq is not None and self._extremes[1] < limits.separation_sq:
             return "separation bound active"
         return None
 
-    def _strict_minimum(self, jacobian: ca.DM) -> bool:
-        """Whether the Jacobian K of the stationarity system at a point certifies a strict local
-        minimum there: nonsingular, with exactly dim(ȳ) negative LDLᵀ pivots."""
-        self._inertia.nfact(jacobian)
-        nonsingular = self._inertia.rank(jacobian) == jacobian.size1()
-        return nonsingular and self._inertia.neig(jacobian) == self._negative_pivots
+    def _strict_minimum(self) -> bool:
+        """Whether the last check certifies a strict local minimum: the dense Hessian has a
+        Cholesky factor, or the Jacobian K of the stationarity system is nonsingular with exactly
+        dim(ȳ) negative LDLᵀ pivots."""
+        if self._dense_curvature:
+            size = 2 * self._problem.n
+            try:
+                np.linalg.cholesky(self._curvature.reshape(size, size))
+            except np.linalg.LinAlgError:
+                return False
+            return True
+        kkt = ca.DM(self._curvature_sparsity, self._curvature)
+        self._inertia.nfact(kkt)
+        nonsingular = self._inertia.rank(kkt) == kkt.size1()
+        return nonsingular and self._inertia.neig(kkt) == self._negative_pivots
+
+
+class _InPlace:
+    """A CasADi function called on fixed numpy arrays in place, through its buffer interface:
+    no conversion of arguments or results per call. It holds the buffer and the arrays, which
+    CasADi's evaluate does not own."""
+
+    __slots__ = ("_arrays", "_buffer", "_evaluate")
+
+    def __init__(self, function: ca.Function, inputs: list[np.ndarray], outputs: list[np.ndarray]):
+        self._buffer, self._evaluate = function.buffer()
+        self._arrays = (*inputs, *outputs)
+        # the type stubs spell SWIG's (buffer, size) pair as two arguments; at run time it is one
+        for i, array in enumerate(inputs):
+            self._buffer.set_arg(i, memoryview(array))  # type: ignore[call-arg, arg-type]
+        for i, array in enumerate(outputs):
+            self._buffer.set_res(i, memoryview(array))  # type: ignore[call-arg, arg-type]
+
+    def __call__(self) -> None:
+        self._evaluate()
+
+    def stats(self) -> dict:
+        """The last evaluation's stats (the function's own stats stay empty on this path)."""
+        return self._buffer.stats()

@@ -61,6 +61,10 @@ class Problem:
         ‖y_i − y_{i,N}‖², for the step bound.
     separation_sq : casadi.SX, (n(n−1)/2,) or (0,)
         ‖y_i − y_j‖² of every pair (i < j), when the config bounds the separation.
+    kkt : casadi.SX
+        K = ∂(stationarity)/∂z, assembled from each edge's and each boat's own Hessian block
+        (:func:`_assembled_kkt`): the same matrix as CasADi's Jacobian of the whole system, in
+        about a quarter of the operations.
     """
 
     n: int
@@ -75,6 +79,7 @@ class Problem:
     energy_term: ca.SX
     step_sq: ca.SX
     separation_sq: ca.SX
+    kkt: ca.SX
 
     @property
     def z(self) -> ca.SX:
@@ -120,7 +125,9 @@ def build_problem(formation: Formation, config: PlannerConfig) -> Problem:
     if config.cost == "centroid":
         lifted = ca.SX.sym("centroid", 2)
         coupling = ca.sum2(pts) - n * lifted
-        edges_and_moves = 0.5 * ca.sumsqr(shape[2:]) + 0.5 * ca.dot(s.alpha, s.movement_squared)
+        # ½Σγ(β_k) written as γ, not as the residuals' ½Σr_k²: the same value without a square root,
+        # and about half the operations in the Newton system
+        edges_and_moves = 0.5 * s.collision + 0.5 * ca.dot(s.alpha, s.movement_squared)
         objective = 0.5 * n * ca.sumsqr(lifted) + edges_and_moves + energy_term
     else:
         lifted, coupling, objective = ca.SX(0, 1), ca.SX(0, 1), dense
@@ -133,4 +140,59 @@ def build_problem(formation: Formation, config: PlannerConfig) -> Problem:
         n=n, y=s.x, lifted=lifted, p=p, objective=objective, dense_objective=dense, coupling=coupling,
         shape_residuals=shape, residuals=_target_at_origin(s, s.residuals(config.cost)),
         energy_term=energy_term, step_sq=s.movement_squared, separation_sq=separation,
+        kkt=_assembled_kkt(formation, s, energy, lifted, config.cost),
     )
+
+
+def _assembled_kkt(formation: Formation, s: potentials.Symbols, energy: ca.SX, lifted: ca.SX, cost: str) -> ca.SX:
+    """K = ∂/∂z [∇_y f + J_hᵀȳ; h], block by block.
+
+    f is a sum of terms that each involve one edge (½γ(β_ij, d_ij²), a function of y_i − y_j)
+    or one boat (the α, energy and target-node terms: 2×2 in y_i); CasADi
+    differentiates each small term and the blocks are added where the graph puts them. The
+    lifted rows are constant: J_h = [I₂ … I₂ | −n·I₂]. Differentiating the whole gradient at once
+    colours its columns and re-evaluates it per colour, about four times the work.
+    """
+    n = s.n
+    entries: dict[tuple[int, int], ca.SX] = {}
+
+    def add(rows: list[int], cols: list[int], block: ca.SX, sign: float = 1.0) -> None:
+        for a, row in enumerate(rows):
+            for b, col in enumerate(cols):
+                term = block[a, b] if sign > 0 else -block[a, b]
+                entries[(row, col)] = entries[(row, col)] + term if (row, col) in entries else term
+
+    # ½γ(‖y_i − y_j‖²) depends on y_i − y_j alone: its Hessian in (y_i, y_j) is [[A, −A], [−A, A]]
+    # with A the 2×2 Hessian in the difference
+    difference, d2 = ca.SX.sym("difference", 2), ca.SX.sym("d2")
+    edge_hessian = ca.Function("edge_hessian", [difference, d2],
+                               [ca.hessian(0.5 * potentials.gamma(ca.sumsqr(difference), d2), difference)[0]])
+    for k, (i, j) in enumerate(formation.edges.tolist()):
+        block = edge_hessian(s.x[2 * i : 2 * i + 2] - s.x[2 * j : 2 * j + 2], s.d[k] ** 2)
+        mine, theirs = [2 * i, 2 * i + 1], [2 * j, 2 * j + 1]
+        add(mine, mine, block)
+        add(theirs, theirs, block)
+        add(mine, theirs, block, -1.0)
+        add(theirs, mine, block, -1.0)
+    point, sample, weight, radius = ca.SX.sym("point", 2), ca.SX.sym("sample", 2), ca.SX.sym("e"), ca.SX.sym("c")
+    moved = ca.sumsqr(point - sample)
+    own = weight * ((moved + ENERGY_SMOOTHING**2) ** 1.5 - ENERGY_SMOOTHING**3)
+    if cost == "target-node":
+        own += 0.5 * potentials.gamma(ca.sumsqr(point), radius**2)
+    alpha = ca.SX.sym("alpha")
+    boat_hessian = ca.Function("boat_hessian", [point, sample, alpha, weight, radius],
+                               [ca.hessian(own + 0.5 * alpha * moved, point)[0]])
+    for i in range(n):
+        rows = [2 * i, 2 * i + 1]
+        add(rows, rows, boat_hessian(s.x[rows], s.x_n[rows], s.alpha[i], energy[i], s.c[i]))
+    size = 2 * n + lifted.numel()
+    if lifted.numel():
+        for i in range(n):
+            for axis in range(2):
+                entries[(2 * i + axis, 2 * n + axis)] = ca.SX(1.0)
+                entries[(2 * n + axis, 2 * i + axis)] = ca.SX(1.0)
+        for axis in range(2):
+            entries[(2 * n + axis, 2 * n + axis)] = ca.SX(-float(n))
+    keys = sorted(entries, key=lambda rc: (rc[1], rc[0]))
+    rows, cols = [r for r, _ in keys], [c for _, c in keys]
+    return ca.SX.triplet(rows, cols, ca.vertcat(*[entries[k] for k in keys]), size, size)

@@ -40,7 +40,7 @@ _SCALAR = EXPRESSIONS[:3]
 
 
 # --- symbolic definitions (the one home of each equation) ---------------------------------
-def _gamma(beta, d2):
+def gamma(beta, d2):
     """γ(β) = (β − d²)²/β, the collision-avoiding edge potential of eq. (5)."""
     return (beta - d2) ** 2 / beta
 
@@ -132,11 +132,11 @@ def _symbols_for(n: int, edges_key: bytes) -> Symbols:
     z = ca.vertcat(*[x[2 * i : 2 * i + 2] - x[2 * j : 2 * j + 2] for i, j in edges])
     beta = ca.sum1(ca.reshape(z, 2, m) ** 2).T
     b = ca.SX.sym("b", m)
-    rho = ca.substitute(ca.gradient(ca.sum1(_gamma(b, d**2)), b), b, beta)
+    rho = ca.substitute(ca.gradient(ca.sum1(gamma(b, d**2)), b), b, beta)
     return Symbols(
         n=n, m=m, x=x, x_n=x_n, x_t=x_t, alpha=alpha, d=d, c=c, beta=beta,
         classic=0.25 * ca.sumsqr(beta - d**2),
-        collision=ca.sum1(_gamma(beta, d**2)),
+        collision=ca.sum1(gamma(beta, d**2)),
         rho=rho,
         rigidity=0.5 * ca.jacobian(beta, x),
     )

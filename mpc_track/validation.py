@@ -45,9 +45,11 @@ def check_point(p, what: str = "target position") -> np.ndarray:
 def check_apart(x: np.ndarray, formation: Formation) -> None:
     """:class:`PositionError` if two neighbours of ``formation`` coincide in ``x`` (n, 2), m."""
     e = formation.edges
-    gaps = np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1)
+    sides = x[e[:, 0]] - x[e[:, 1]]
+    squared = np.einsum("ij,ij->i", sides, sides)  # the per-sample path: no sqrt, no norm()
     tiny = 1e-9 * float(formation.distances.max())
-    if np.any(gaps <= tiny):
+    if squared.min() <= tiny * tiny:
+        gaps = np.sqrt(squared)
         k = int(np.argmin(gaps))
         raise PositionError(
             f"agents {e[k, 0]} and {e[k, 1]} coincide (distance {gaps[k]:.3g} m): the collision "
