@@ -117,3 +117,17 @@ def test_the_newton_system_has_the_graphs_sparsity():
     # the boats' block is the graph's (2×2 per boat and per ordered neighbour pair); each lifted
     # coordinate couples to its own coordinate of every boat (row and column), plus −n on the diagonal
     assert pattern.nnz() == 4 * (n + 2 * len(f.edges)) + 2 * 2 * n + 2
+
+
+@pytest.mark.parametrize(("n", "cost"), [(3, "target-node"), (12, "centroid")])
+def test_the_block_assembled_kkt_matrix_is_casadis_jacobian_of_the_whole_system(n, cost):
+    f = Formation.regular_polygon(n, 50.0) if n <= 6 else Formation.sunflower(n, 20.0)
+    problem = build_problem(f, PlannerConfig(cost=cost))
+    both = ca.Function("both", [problem.z, problem.p],
+                       [problem.kkt, ca.jacobian(problem.stationarity, problem.z)])
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        z = rng.normal(size=problem.z.numel())
+        params = np.abs(rng.normal(size=problem.p.numel()))  # α, distances and energy weights > 0
+        assembled, whole = (np.array(m) for m in both(z, params))
+        np.testing.assert_allclose(assembled, whole, rtol=1e-12, atol=1e-12 * np.abs(whole).max())
