@@ -10,8 +10,6 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from mpc_track.errors import FormationError
 from mpc_track.models.checks import finite_float, readonly
@@ -46,6 +44,32 @@ def complete_edges(n: int) -> np.ndarray:
     """All n(n−1)/2 unordered pairs (i, j), i < j, as an ``(m, 2)`` int array."""
     i, j = np.triu_indices(n, 1)
     return np.column_stack([i, j])
+
+
+def components(n: int, edges: np.ndarray) -> np.ndarray:
+    """Connected component of each of the ``n`` agents of the undirected graph of ``edges``
+    ((m, 2) agent pairs): labels (n,) int, numbered 0, 1, … in the order of each component's
+    lowest agent (agent 0 is in component 0).
+
+    Union–find over the edges, in Python: a formation has at most a few thousand edges, and
+    scipy.sparse.csgraph, which would do it in C, costs 0.3 s to import (its sparse arrays and
+    scipy's array API layer), more than importing the whole controller without it.
+    """
+    parent = list(range(n))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]  # path halving
+            i = parent[i]
+        return i
+
+    for i, j in np.asarray(edges, dtype=int).reshape(-1, 2).tolist():
+        ri, rj = root(i), root(j)
+        if ri != rj:
+            parent[max(ri, rj)] = min(ri, rj)  # the lower agent stays the root
+    roots = [root(i) for i in range(n)]
+    label = {r: k for k, r in enumerate(dict.fromkeys(roots))}
+    return np.array([label[r] for r in roots], dtype=int)
 
 
 def rigidity_rank(points: np.ndarray, edges: np.ndarray) -> int:
@@ -325,9 +349,8 @@ class Formation:
         return d
 
     def _check_connected(self) -> None:
-        e = self._edges
-        adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(self._n, self._n))
-        count, labels = connected_components(adj, directed=False)
+        labels = components(self._n, self._edges)
+        count = int(labels.max()) + 1
         if count > 1:
             alone = np.flatnonzero(labels != labels[0])
             raise FormationError(

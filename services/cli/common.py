@@ -7,10 +7,12 @@ Importing it is cheap (argparse only), so ``mpc-track --help`` answers at once.
 from __future__ import annotations
 
 import argparse
-import asyncio
-import signal
+from typing import TYPE_CHECKING
 
 from mpc_track.models.errors import MpcTrackError  # light: no numpy, no CasADi
+
+if TYPE_CHECKING:  # asyncio is 80 ms of import that a command without an event loop need not pay
+    import asyncio
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 SOLVERS = ("ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
@@ -101,6 +103,9 @@ def http_settings(args):
 
 def stop_on_signals() -> asyncio.Event:
     """An event set by SIGINT or SIGTERM (call inside the running loop)."""
+    import asyncio
+    import signal
+
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

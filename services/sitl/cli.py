@@ -9,11 +9,9 @@ code (2 for bad input, said in one line on stderr).
 from __future__ import annotations
 
 import argparse
-import asyncio
 import contextlib
 import ipaddress
 import math
-import signal
 import sys
 
 from mpc_track.errors import ParameterError
@@ -160,6 +158,9 @@ def build_config(args: argparse.Namespace):
 
 
 async def _serve(fleet) -> None:
+    import asyncio
+    import signal
+
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -180,6 +181,8 @@ async def _serve(fleet) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run the simulated fleet; returns the exit code."""
+    import asyncio  # here, not at import: building mpc-track's parser imports this module
+
     from mpc_track.services.sitl.fleet import Fleet
 
     try:

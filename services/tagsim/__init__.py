@@ -10,7 +10,23 @@ and writes a truth log that :class:`mpc_track.services.runs.record.RunRecord` sc
 ``python -m mpc_track.services.tagsim`` and ``mpc-track tag-sim`` run it as a process.
 """
 
-from mpc_track.services.tagsim.config import TagSimConfig
-from mpc_track.services.tagsim.sim import TagSim, TagSimError, run_tag_sim
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from mpc_track.services.tagsim.config import TagSimConfig
+    from mpc_track.services.tagsim.sim import TagSim, TagSimError, run_tag_sim
 
 __all__ = ["TagSim", "TagSimConfig", "TagSimError", "run_tag_sim"]
+
+# Loaded when asked for (PEP 562): building mpc-track's parser imports this package for
+# tag-sim's options, and its modules import the fleet, MAVLink and the geodesy (0.6 s).
+_HOMES = {"TagSimConfig": "config", "TagSim": "sim", "TagSimError": "sim", "run_tag_sim": "sim"}
+
+
+def __getattr__(name: str):
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_HOMES[name]}"), name)

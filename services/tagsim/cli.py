@@ -9,9 +9,7 @@ saying which connection).
 from __future__ import annotations
 
 import argparse
-import asyncio
 import contextlib
-import signal
 import sys
 
 from mpc_track.models.errors import MpcTrackError
@@ -73,6 +71,9 @@ def build_config(args: argparse.Namespace):
 
 
 async def _serve(config) -> object:
+    import asyncio
+    import signal
+
     from mpc_track.services.tagsim.sim import TagSim
 
     stop = asyncio.Event()
@@ -87,6 +88,8 @@ async def _serve(config) -> object:
 
 def main(args: argparse.Namespace) -> int:
     """Run the tag simulator; returns the exit code."""
+    import asyncio  # here, not at import: building mpc-track's parser imports this module
+
     try:
         config = build_config(args)
         asyncio.run(_serve(config))

@@ -122,3 +122,13 @@ def test_no_module_of_the_package_imports_its_init_and_one_cholesky_home():
         if path.name != "spd.py":
             for needle in ("linalg.cholesky", "linalg.inv(", "cho_factor", "cho_solve"):
                 assert needle not in text, f"{path.name} uses {needle}: use mpc_track.estimation.core.spd"
+
+
+@pytest.mark.parametrize("dof", [1, 2, 3, 4, 7])
+@pytest.mark.parametrize("probability", [0.5, 0.9, 0.99, 0.999])
+def test_chi2_quantile_is_scipy_stats_quantile(probability, dof):
+    from scipy.stats import chi2
+
+    from mpc_track.estimation.core.quantiles import chi2_quantile
+
+    assert chi2_quantile(probability, dof) == chi2.ppf(probability, dof)  # the same formula: the same number

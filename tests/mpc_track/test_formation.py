@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from mpc_track.errors import FormationError
-from mpc_track.formation import Formation
+from mpc_track.formation import Formation, components
 
 # The paper's Appendix A edge order 1 = (1, 2), 2 = (2, 3), 3 = (3, 1), 0-based.
 PAPER_EDGES = [(0, 1), (1, 2), (2, 0)]
@@ -275,3 +275,21 @@ def test_sunflower_is_a_rigid_sparse_disc_with_even_spacing():
     assert 20.0 < np.median(nearest) < 2.2 * 20.0
     with pytest.raises(FormationError):
         Formation.sunflower(1)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_components_partition_the_agents_as_scipy_csgraph_does(seed):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 40))
+    edges = rng.integers(0, n, size=(int(rng.integers(0, 2 * n)), 2))
+    labels = components(n, edges)
+    count, theirs = connected_components(coo_matrix((np.ones(len(edges)), edges.T), shape=(n, n)), directed=False)
+    assert labels.max() + 1 == count and labels[0] == 0
+    # the same partition: a label of ours maps to one of theirs and back
+    assert len(set(zip(labels.tolist(), theirs.tolist()))) == count
+    # numbered in the order of each component's lowest agent
+    firsts = [int(np.flatnonzero(labels == k)[0]) for k in range(count)]
+    assert firsts == sorted(firsts)

@@ -64,6 +64,25 @@ def test_importing_the_cli_is_light():
     assert done.stdout.strip() == "[]"
 
 
+def test_version_is_the_installed_distributions():
+    from importlib.metadata import version
+
+    done = subprocess.run([sys.executable, "-m", "mpc_track.services.cli", "--version"], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == f"mpc-track {version('mpc-track')}"
+
+def test_building_the_parser_is_light_too():
+    # every command builds the whole parser first: its subcommands' modules must not import the
+    # fleets, MAVLink, an event loop or the package metadata (only --version asks for it)
+    heavy = ("numpy", "casadi", "matplotlib", "scipy", "asyncio", "pymavlink", "importlib.metadata")
+    code = ("import sys, mpc_track.services.cli as cli; cli.build_parser(); "
+            f"print(sorted(m for m in {heavy!r} if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
 # --- a short demo, checked against its own trajectory -------------------------------------
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):

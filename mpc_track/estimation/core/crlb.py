@@ -38,7 +38,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.core.checks import as_depth, as_non_negative, as_position, as_receivers, as_sound_speed
@@ -303,6 +302,8 @@ def steady_state_crlb(fisher, period_s: float, process_noise_psd: float) -> np.n
     if not np.all(np.isfinite(R)):
         raise EstimationError("the per-ping information is singular: no steady state")
     F, Q = constant_velocity_model(tau, q)
+    from scipy.linalg import solve_discrete_are  # on first use: 0.25 s of import the controller need not pay
+
     prior = solve_discrete_are(F.T, _H_POSITION.T, Q, R)
     # the covariance after a measurement of covariance J⁻¹ (the mean plays no part)
     return CvState(np.zeros(4), prior, 0.0).update(np.zeros(2), _H_POSITION, R).state.P

@@ -29,7 +29,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.core.checks import (
@@ -162,6 +161,10 @@ def _sr_ls(G: np.ndarray, b: np.ndarray, h: float) -> np.ndarray | None:
     factor = spd_factor(G.T @ G)
     if factor is None:
         return None
+    # scipy.linalg and scipy.optimize on first use, like brentq below: 0.25 s of import that
+    # importing the controller need not pay
+    from scipy.linalg import solve_triangular
+
     Li = solve_triangular(np.tril(factor[0]), np.eye(3), lower=True)  # L⁻¹ of the 3×3 factor
     K = Li @ np.diag([1.0, 1.0, -1.0]) @ Li.T
     lam, V = np.linalg.eigh(K)

@@ -1,5 +1,6 @@
 """Solves with symmetric positive-definite matrices (covariances, information matrices, normal
-equations): one Cholesky helper for the whole package, on scipy.linalg's Cholesky routines.
+equations): one Cholesky helper for the whole package, on scipy.linalg's Cholesky routines,
+looked up on the first solve.
 
 The factor is scipy's ``(c, lower)`` pair, so ``scipy.linalg.cho_solve`` accepts it too. The
 matrices here are 2×2 to 4×4 and a ping needs dozens of solves, so the helper calls the
@@ -10,6 +11,12 @@ finiteness once instead. (Not trtrs with a matrix right-hand side: it calls the 
 which scipy's OpenBLAS runs on every core whatever the size, twice a 5 × 5 solve's CPU time on
 two cores; potrs with many columns does not.)
 
+scipy.linalg is imported on the first call, not with this module: its import (scipy's array
+API layer, which loads numpy.testing, numpy.f2py and numpy.ma) is 0.25 s, most of what
+importing the controller cost beyond numpy and CasADi, and a process that never filters (the
+command line, a planner-only run) need not pay it. A service pays it before its first sample
+(:func:`mpc_track.config.load_deferred` imports scipy.optimize, which imports scipy.linalg).
+
 A matrix that is not positive definite (or not finite) gives ``None`` from :func:`spd_factor`
 and callers decide what that means (an infinite χ², a rejected fix); :func:`spd_inverse` raises.
 """
@@ -17,9 +24,9 @@ and callers decide what that means (an infinite χ², a rejected fix); :func:`sp
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
-from scipy.linalg import get_lapack_funcs
 
 from mpc_track.errors import EstimationError
 
@@ -27,13 +34,24 @@ __all__ = ["SpdFactor", "log_det", "mahalanobis2", "spd_factor", "spd_inverse", 
 
 SpdFactor = tuple  # (c, lower) as returned by scipy.linalg.cho_factor
 
-_POTRF, _POTRS = get_lapack_funcs(("potrf", "potrs"), (np.zeros((2, 2)),))  # float64
+_LAPACK: tuple[Callable, Callable] | None = None  # (potrf, potrs) for float64, on first use
+
+
+def _lapack() -> tuple[Callable, Callable]:
+    """LAPACK's float64 ``potrf`` and ``potrs`` from scipy.linalg, looked up once (the import
+    on the first call: see the module notes)."""
+    global _LAPACK
+    if _LAPACK is None:
+        from scipy.linalg import get_lapack_funcs
+
+        _LAPACK = get_lapack_funcs(("potrf", "potrs"), (np.zeros((2, 2)),))
+    return _LAPACK
 
 
 def spd_factor(matrix: np.ndarray) -> SpdFactor | None:
     """Cholesky factor of a symmetric (n, n) matrix (scipy's ``(c, lower)``), or None if the
     matrix is not positive definite or not finite."""
-    c, info = _POTRF(np.asarray(matrix, dtype=float), lower=1, clean=0)
+    c, info = _lapack()[0](np.asarray(matrix, dtype=float), lower=1, clean=0)
     if info != 0 or not np.isfinite(c).all():
         return None
     return c, True
@@ -41,7 +59,7 @@ def spd_factor(matrix: np.ndarray) -> SpdFactor | None:
 
 def spd_solve(factor: SpdFactor, b: np.ndarray) -> np.ndarray:
     """A⁻¹b for the factor of A; ``b`` (n,) or (n, k)."""
-    x, info = _POTRS(factor[0], b, lower=1)
+    x, info = _lapack()[1](factor[0], b, lower=1)
     if info != 0:  # only for malformed arguments (a shape mismatch): a bug of the caller
         raise EstimationError(f"LAPACK potrs refused its arguments (info {info}): shapes {factor[0].shape}, "
                               f"{np.shape(b)}")

@@ -19,11 +19,12 @@ from mpc_track.estimation.core.spd import spd_factor, spd_solve
 from mpc_track.estimation.core.state import constant_velocity_model
 from mpc_track.estimation.window.hypotheses import Hypothesis
 
-__all__ = ["COMPETING_EXCESS", "CONFIRM_GATE", "Confirmation", "competing"]
+__all__ = ["COMPETING_EXCESS", "CONFIRM_PROBABILITY", "Confirmation", "competing"]
 
-# a new track's newest position agrees with the last ping's, carried to it, within this χ²(2)
-# quantile (0.99) of their summed covariances (conservative: the two solves share pings)
-CONFIRM_GATE = chi2_quantile(0.99, 2)
+# a new track's newest position agrees with the last ping's, carried to it, within the χ²(2)
+# quantile of this probability of their summed covariances (conservative: the two solves share
+# pings); the quantile is computed when a Confirmation is built, not at import (scipy.special)
+CONFIRM_PROBABILITY = 0.99
 # a hypothesis competes with the solution for a new track's confirmation while its evidence excess
 # is at most this (docs/window-estimator.md, "Estimate")
 COMPETING_EXCESS = 16.0
@@ -45,6 +46,7 @@ class Confirmation:
 
     def __init__(self, process_noise_psd: float):
         self.process_noise_psd = process_noise_psd
+        self.gate = chi2_quantile(CONFIRM_PROBABILITY, 2)  # a squared Mahalanobis distance (no unit)
         self.confirmed = False  # a valid estimate since the start
         self.candidate: tuple[float, np.ndarray, np.ndarray] | None = None
 
@@ -53,8 +55,8 @@ class Confirmation:
         without one re-reports the same solution, which cannot confirm itself), it is ``ready``
         (valid, √trace P ≤ ``confirm_sigma_m``, no competing hypothesis or a full window) and
         so was the last ping's solution, whose newest state (4,) carried to ``t_s`` agrees with
-        ``x`` (4,) within ``CONFIRM_GATE`` of the summed position covariances. A fresh call's
-        solution becomes the candidate the next ping is held to."""
+        ``x`` (4,) within ``gate`` (χ²(2) at ``CONFIRM_PROBABILITY``) of the summed position
+        covariances. A fresh call's solution becomes the candidate the next ping is held to."""
         if not fresh:
             return False
         agrees = False
@@ -63,7 +65,7 @@ class Confirmation:
             F, Q = constant_velocity_model(max(t_s - t_last, 0.0), self.process_noise_psd)
             offset = x[:2] - (F @ x_last)[:2]
             factor = spd_factor(P[:2, :2] + (F @ P_last @ F.T + Q)[:2, :2])
-            agrees = factor is not None and float(offset @ spd_solve(factor, offset)) <= CONFIRM_GATE
+            agrees = factor is not None and float(offset @ spd_solve(factor, offset)) <= self.gate
         self.candidate = (t_s, x.copy(), P.copy()) if ready else None
         self.confirmed = agrees
         return agrees
