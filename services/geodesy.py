@@ -9,7 +9,9 @@ returns the point on that surface whose (east, north) are the ones given, not th
 tangent plane (which lies d²/2R higher, 2 m at 5 km).
 
 The functions are vectorised: scalars give floats, array_likes give arrays of the broadcast
-shape. Inputs are never modified.
+shape. Inputs are never modified. pymap3d is imported on the first conversion (it imports
+dateutil and its time zones for the ECI frames: 50 ms that an in-process simulation, which
+builds an origin but never converts, need not pay).
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pymap3d
 
 from mpc_track.errors import PositionError
 from mpc_track.models.checks import finite_float
@@ -86,6 +87,8 @@ class MissionOrigin:
         if np.any(np.abs(lat) > 90):
             raise PositionError(f"lat_deg must be in [-90, 90], got {lat_deg!r}")
         lat, lon = np.broadcast_arrays(lat, lon)
+        import pymap3d
+
         east, north, _up = pymap3d.geodetic2enu(lat, lon, np.full(lat.shape, self.alt_m),
                                                self.lat_deg, self.lon_deg, self.alt_m)
         return _out(np.asarray(east, dtype=float)), _out(np.asarray(north, dtype=float))
@@ -108,6 +111,8 @@ class MissionOrigin:
         north = _float_array(north_m, "north_m")
         east, north = np.broadcast_arrays(east, north)
         h = np.full(east.shape, self.alt_m)
+        import pymap3d
+
         # Start from the tangent-plane point (up = 0), then correct (east, north) by what
         # to_enu gives back: a fixed point converging like (d/R)² per step — from 0.6 m at
         # 30 km, two steps leave 3e-10 m.
