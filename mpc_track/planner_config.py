@@ -20,9 +20,10 @@ from mpc_track.errors import ParameterError, PlannerError
 from mpc_track.models.vessel import DUCKLING, VesselParams
 from mpc_track.validation import check_count, check_per_agent, check_positive
 
-__all__ = ["DEFAULT_ALPHA", "SOLVERS", "PlannerConfig", "refuse_energy_for_lm"]
+__all__ = ["DEFAULT_ALPHA", "DEFAULT_SOLVER", "SOLVERS", "PlannerConfig", "refuse_energy_for_lm"]
 
-SOLVERS = ("ipopt", "sqp", "lm", "newton")
+SOLVERS = ("newton", "ipopt", "sqp", "lm")  # the first is DEFAULT_SOLVER
+DEFAULT_SOLVER = SOLVERS[0]  # the fastest at every n, IPOPT where it cannot certify (docs/benchmarks.md)
 DEFAULT_ALPHA = 0.05
 
 
@@ -67,8 +68,9 @@ class PlannerConfig:
         cost, and the proximal term picks the rotation that moves the boats least. At a fixed
         point (boats at their plan) the α term vanishes, so the closed loop still reaches Φ
         exactly. :meth:`~mpc_track.planner.FormationPlanner.plan` may override it per call.
-    solver : {"ipopt", "sqp", "lm", "newton"}
-        Backend (see :mod:`mpc_track.planner`).
+    solver : {"newton", "ipopt", "sqp", "lm"}
+        Backend (see :mod:`mpc_track.planner`). The default, "newton", is the fastest at every
+        size and keeps IPOPT's answers where it cannot certify its own (bounds active, a saddle).
     cost : {"centroid", "target-node"}
         Objective form, see :func:`mpc_track.potentials.total_potential`.
     max_step_m : float, optional
@@ -105,7 +107,7 @@ class PlannerConfig:
     """
 
     alpha: float | tuple[float, ...] = DEFAULT_ALPHA
-    solver: str = "ipopt"
+    solver: str = DEFAULT_SOLVER
     cost: str = "centroid"
     max_step_m: float | None = None
     min_separation_m: float | None = None

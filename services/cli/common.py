@@ -15,7 +15,7 @@ if TYPE_CHECKING:  # asyncio is 80 ms of import that a command without an event 
     import asyncio
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
-SOLVERS = ("ipopt", "sqp", "lm", "newton")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
+SOLVERS = ("newton", "ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
 ESTIMATORS = ("window", "cascade", "truth")  # mirrors mpc_track.services.sim.simulation.ESTIMATORS, the same way
 
 

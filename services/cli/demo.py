@@ -15,7 +15,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--n", type=int, default=3, help="number of boats, 3..12 (default 3)")
     parser.add_argument("--radius", type=float, default=50.0, metavar="M",
                         help="formation radius r in metres: desired boat-target distance (default 50)")
-    parser.add_argument("--solver", choices=SOLVERS, default="ipopt", help="planner backend (default ipopt)")
+    parser.add_argument("--solver", choices=SOLVERS, default=SOLVERS[0], help=f"planner backend (default {SOLVERS[0]})")
     parser.add_argument("--alpha", type=str, default="0.05", metavar="A[,A2,...]",
                         help="movement weight(s) alpha >= 0 of eq. (20), 1/s: one value, or one per boat "
                         "(default 0.05)")

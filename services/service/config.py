@@ -23,7 +23,7 @@ Example ``mission.toml``::
     [tracker.formation]
     radius_m = 50.0
     [tracker.planner]
-    solver = "ipopt"
+    solver = "newton"
     [tracker.window]
     burst_interval_s = 8.0           # the tag pings every 8 s exactly; omit for random intervals
 

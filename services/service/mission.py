@@ -47,7 +47,7 @@ class MissionSettings:
     speedup: float = 20.0
     seed: int = 0
     radius_m: float = 50.0
-    solver: str = "ipopt"
+    solver: str = "newton"  # mpc_track.planner_config.DEFAULT_SOLVER, not imported: this module stays light
     guidance: str = "paper"
     planner: str = "one-step"
     target: str = "paper-path"

@@ -32,7 +32,7 @@ from mpc_track.guidance import Guidance
 from mpc_track.models import vessel
 from mpc_track.models.plant import Plant
 from mpc_track.models.target import WaypointPath
-from mpc_track.planner import DEFAULT_ALPHA, SOLVERS, PlannerConfig
+from mpc_track.planner_config import DEFAULT_ALPHA, DEFAULT_SOLVER, SOLVERS, PlannerConfig
 from mpc_track.services.sim.simulation import NoisyTruthEstimator
 from mpc_track.tracker import FleetState, Tracker
 
@@ -73,7 +73,7 @@ class DemoConfig:
 
     n: int = 3
     radius_m: float = 50.0
-    solver: str = "ipopt"
+    solver: str = DEFAULT_SOLVER
     alpha: float | tuple[float, ...] = DEFAULT_ALPHA
     samples: int = 40
     tau_s: float = 8.0

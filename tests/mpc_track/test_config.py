@@ -107,6 +107,10 @@ def test_the_command_line_offers_the_estimators_and_solvers_there_are():
     from mpc_track.services.sim import simulation
 
     assert cli.SOLVERS == SOLVERS
+    from mpc_track.planner_config import DEFAULT_SOLVER
+    from mpc_track.services.service.mission import MissionSettings
+
+    assert MissionSettings.solver == DEFAULT_SOLVER  # the mission repeats the default to stay light
     assert set(cli.ESTIMATORS) == set(simulation.ESTIMATORS)
     assert cli.ESTIMATORS[0] == tracker_config.DEFAULT_ESTIMATOR
     assert set(simulation.ESTIMATORS) - {"truth"} == set(tracker_config.ESTIMATORS) - {"external"}

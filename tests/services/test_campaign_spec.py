@@ -21,7 +21,7 @@ def test_campaign_error_is_a_project_input_error():
     ({"radius": 50}, ["'radius'", "radius_m", "alpha_K"]),          # unknown key: the known ones listed
     ({"radius_m": -5}, ["radius_m", "> 0"]),
     ({"radius_m": "wide"}, ["radius_m", "'wide'", "float"]),
-    ({"solver": "newton"}, ["solver", "ipopt", "sqp", "lm"]),
+    ({"solver": "gauss-seidel"}, ["solver", "ipopt", "sqp", "lm", "newton"]),
     ({"n": 2}, ["n", "3..12"]),
     ({"seed": 1.5}, ["seed", "integer"]),
     ({"alpha_0": True}, ["alpha_0"]),

@@ -52,7 +52,7 @@ def test_defaults_are_the_trackers_own_and_a_boats_alpha_is_its_own(tmp_path):
     tracker = config.tracker
     assert tracker.planner.alpha == (0.05, 1.0, 0.05) and config.alphas == (0.05, 1.0, 0.05)
     assert tracker.formation == Formation.regular_polygon(3, 50.0)
-    assert (tracker.estimator, tracker.planner.solver, tracker.guidance.max_speed_mps) == ("window", "ipopt", 1.5)
+    assert (tracker.estimator, tracker.planner.solver, tracker.guidance.max_speed_mps) == ("window", "newton", 1.5)
     assert tracker.planner.max_step_m == pytest.approx(1.5 * 8.0)
     assert tracker.window.burst_interval_s is None and tracker.battery_alpha is None
 
@@ -69,7 +69,7 @@ def test_dotted_overrides_win_over_the_file(tmp_path):
     config = config_of(tmp_path, "boats = [1, 2, 3]\n[tracker.formation]\nradius_m = 40.0\n",
                        {"tracker.formation.radius_m": 25.0, "tracker.planner.solver": None, "arm": True})
     assert config.tracker.formation == Formation.regular_polygon(3, 25.0)
-    assert config.tracker.planner.solver == "ipopt" and config.arm is True
+    assert config.tracker.planner.solver == "newton" and config.arm is True
 
 
 def test_a_sunflower_has_one_agent_per_boat(tmp_path):
