@@ -23,6 +23,7 @@ from mpc_track.estimation import AssumedChannel, CascadeConfig, TargetEstimator,
 from mpc_track.estimation.core.grouping import GroupingParams
 from mpc_track.estimation.core.state import load_kalman
 from mpc_track.estimation.window.estimator import WindowConfig, WindowEstimator
+from mpc_track.estimation.window.residuals import prebuild
 from mpc_track.formation import Formation
 from mpc_track.guidance import Guidance
 from mpc_track.mpc import MpcConfig, PredictivePlanner
@@ -30,24 +31,31 @@ from mpc_track.planner import FormationPlanner, PlannerConfig
 from mpc_track.tracker import BatteryAlpha, Tracker
 
 __all__ = ["DEFAULT_ESTIMATOR", "ESTIMATORS", "EstimatorKind", "PLANNER_KINDS", "TrackerConfig",
-           "build_tracker", "dataclass_from_dict", "default_grouping", "load_deferred"]
+           "build_planner", "build_tracker", "dataclass_from_dict", "default_grouping", "load_deferred", "prepare"]
 
 @dataclass(frozen=True)
 class EstimatorKind:
     """How a tracker gets its target estimator: ``build(config)`` makes it (None: the runtime
-    passes one in), and whether an update may ``block_loop`` — take tens of milliseconds, so a
-    service runs its steps in a worker thread instead of on its event loop."""
+    passes one in), whether an update may ``block_loop`` — take tens of milliseconds, so a
+    service runs its steps in a worker thread instead of on its event loop — and what
+    ``prebuild(config)`` builds ahead of its first update that it would build on first use (the
+    number of CasADi functions built; None: nothing)."""
 
     build: Callable[[TrackerConfig], TargetEstimator] | None
     blocks_loop: bool
+    prebuild: Callable[[TrackerConfig], int] | None = None
 
 
 #: "window": the sliding-window robust least squares on the detections
 #: (:mod:`mpc_track.estimation.window.estimator`; median 1.5 ms a ping, tens of ms when it tries other
 #: starts). "cascade": the TDOA cascade on them (≈ 1 ms). "external": an estimator the runtime
-#: supplies (the simulator's truth + noise); a replay feeds it the logged estimates.
+#: supplies (the simulator's truth + noise); a replay feeds it the logged estimates. The window
+#: builds a CasADi function per window shape (:func:`~mpc_track.estimation.window.residuals.prebuild`;
+#: one receiver per boat); the cascade builds none (filterpy's import is :func:`load_deferred`'s).
 ESTIMATORS: dict[str, EstimatorKind] = {
-    "window": EstimatorKind(lambda config: WindowEstimator(config.window, config.channel), blocks_loop=True),
+    "window": EstimatorKind(lambda config: WindowEstimator(config.window, config.channel), blocks_loop=True,
+                            prebuild=lambda config: prebuild(config.window.window_pings, config.formation.n,
+                                                             config.window.motion_loss)),
     "cascade": EstimatorKind(lambda config: TdoaCascade(config.cascade, config.channel), blocks_loop=False),
     "external": EstimatorKind(None, blocks_loop=False),
 }
@@ -188,12 +196,37 @@ def build_tracker(config: TrackerConfig, estimator: TargetEstimator | None = Non
     elif estimator is None or build is not None:
         raise ConfigError("pass an estimator exactly when config.estimator is 'external' "
                           f"(it is {config.estimator!r})")
-    planner: FormationPlanner | PredictivePlanner
+    return Tracker(build_planner(config), estimator, config.guidance, config.battery_alpha)
+
+
+def build_planner(config: TrackerConfig) -> FormationPlanner | PredictivePlanner:
+    """The planner of ``config`` for its whole formation (its NLP compiled here, not on first use)."""
     if config.planner_kind == "mpc":
-        planner = PredictivePlanner(config.formation, config.planner, config.mpc)
-    else:
-        planner = FormationPlanner(config.formation, config.planner)
-    return Tracker(planner, estimator, config.guidance, config.battery_alpha)
+        return PredictivePlanner(config.formation, config.planner, config.mpc)
+    return FormationPlanner(config.formation, config.planner)
+
+
+def prepare(config: TrackerConfig) -> int:
+    """Do now, once per process, what a tracker of ``config`` would otherwise do on its first
+    samples: the deferred imports (:func:`load_deferred`), its estimator's CasADi functions
+    (:attr:`EstimatorKind.prebuild`, cached for the process: every later tracker of the same
+    window shape builds none) and one solve of a planner of ``config`` built for the purpose,
+    whose first call in a process pays what later ones do not (some 3 ms of IPOPT's 10 at
+    3 boats, 100 ms at 100): the tracker's own planner is left untouched, so its answers
+    (and a replay's) are those of a planner that never solved before. Blocking (0.1–1 s at
+    3 boats; some 10 s of window functions at 100): a service calls it in a worker thread
+    while its boats start, a campaign's worker once before its first run. Returns how many
+    CasADi functions of the estimator it built (0: the process had them all)."""
+    if not isinstance(config, TrackerConfig):
+        raise ConfigError(f"config must be a TrackerConfig, got {type(config).__name__}")
+    load_deferred()
+    prebuild_estimator = ESTIMATORS[config.estimator].prebuild
+    built = 0 if prebuild_estimator is None else prebuild_estimator(config)
+    shape = config.formation.shape
+    # a target off the centroid, so that the warm-up solve iterates as a sample's does
+    target = shape.mean(axis=0) + np.array([float(np.mean(config.formation.distances)), 0.0])
+    build_planner(config).plan(shape, target)
+    return built
 
 
 # the window's name, in headers before the channel was its own section, for the delays' high end

@@ -15,7 +15,7 @@ import asyncio
 import time
 from collections.abc import Callable
 
-from mpc_track.config import load_deferred
+from mpc_track.config import prepare
 from mpc_track.models.errors import MpcTrackError
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink import CommandError, Link, LinkError
@@ -31,11 +31,15 @@ STREAM_RATES_HZ = {"SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
 
 async def start_up(link: Link, config: ServiceConfig, say: Callable[[str], None], armed: set[int]) -> None:
     """Every boat of ``config`` heard and positioned, the origin set (the configured one, else the
-    first boat's position) and every boat prepared (:func:`prepare_boat`) at once — a fleet of
-    100 starts in seconds. The sysids of the boats it armed are added to ``armed`` as they arm,
-    so that the caller holds them even when another boat fails. Meanwhile, off the event loop,
-    the imports the tracker defers to first use are done (:func:`~mpc_track.config.load_deferred`),
-    so that the first sample does not pay them.
+    first boat's position) and every boat prepared (:func:`prepare_boat`) at once — the boats of
+    a fleet of 100 start in seconds. The sysids of the boats it armed are added to ``armed`` as
+    they arm, so that the caller holds them even when another boat fails. Meanwhile, off the
+    event loop, what the tracker would do on its first samples is done
+    (:func:`~mpc_track.config.prepare`: the deferred imports, the estimator's CasADi functions, a
+    first solve), so that the first samples are as fast as the others. It overlaps the wait for
+    the boats' heartbeats and positions and is done before the boats are commanded, whose
+    answers are timed: at 100 boats it is some 10 s of CPU, which beside a simulated fleet on 2
+    cores made their acknowledgements time out.
 
     Raises
     ------
@@ -44,15 +48,21 @@ async def start_up(link: Link, config: ServiceConfig, say: Callable[[str], None]
     ServiceError
         A boat could not be prepared (each boat's reason, joined).
     """
-    deferred = asyncio.create_task(asyncio.to_thread(load_deferred), name="deferred imports")
     try:
-        await _start_boats(link, config, say, armed)
-    finally:
-        await deferred
+        async with asyncio.TaskGroup() as group:
+            preparing = group.create_task(asyncio.to_thread(prepare, config.tracker), name="prepare the tracker")
+            await _hear_boats(link, config, say)
+            await preparing
+            await _prepare_boats(link, config, say, armed)
+    except ExceptionGroup as failed:
+        # the boats' failure (or the preparation's) as itself, as the callers catch it
+        if len(failed.exceptions) == 1:
+            raise failed.exceptions[0] from None
+        raise
 
 
-async def _start_boats(link: Link, config: ServiceConfig, say: Callable[[str], None], armed: set[int]) -> None:
-    """:func:`start_up`'s boats: heard, positioned, the origin set, each prepared."""
+async def _hear_boats(link: Link, config: ServiceConfig, say: Callable[[str], None]) -> None:
+    """:func:`start_up`'s first part: every boat heard and positioned, the origin set."""
     sysids = [b.sysid for b in config.boats]
     timeout = config.startup_timeout_s
     for sysid in sysids:
@@ -68,6 +78,11 @@ async def _start_boats(link: Link, config: ServiceConfig, say: Callable[[str], N
         assert first.lat_deg is not None and first.lon_deg is not None  # the wait above: every boat has a position
         link.origin = MissionOrigin(first.lat_deg, first.lon_deg)
         say(f"mission origin: boat {sysids[0]}'s position {first.lat_deg:.6f}, {first.lon_deg:.6f}")
+
+
+async def _prepare_boats(link: Link, config: ServiceConfig, say: Callable[[str], None], armed: set[int]) -> None:
+    """:func:`start_up`'s second part: every boat prepared (:func:`prepare_boat`) at once."""
+    sysids = [b.sysid for b in config.boats]
     try:
         async with asyncio.TaskGroup() as boats:
             for sysid in sysids:

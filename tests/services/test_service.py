@@ -15,7 +15,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.errors import EstimationError
+from mpc_track.estimation.window import residuals
 from mpc_track.services.runs.runlog import read_run_log, read_run_records, replay
+from mpc_track.services.service import tracking
 from mpc_track.services.service.config import load_service_config
 from mpc_track.services.service.mission import free_udp_port
 from mpc_track.services.service.tracking import OperatorError, TrackingService
@@ -80,6 +82,24 @@ async def test_the_service_tracks_and_its_run_replays_bit_for_bit(tmp_path):
     tbr = [json.loads(line) for line in (tmp_path / "tbr.jsonl").read_text().splitlines()]
     assert len(tbr) >= 30 and all(r["data"].startswith("$TBR") for r in tbr)
     assert any("latency" in line for line in service.status_lines)
+
+
+async def test_the_tracker_is_prepared_while_the_boats_start_and_its_samples_build_nothing(tmp_path, monkeypatch):
+    for function in (residuals.residual_function, residuals.step_function, residuals.posterior_function):
+        function.cache_clear()  # as in a fresh process
+    at_start: list[int] = []
+
+    async def start_up(*args):  # the service's own start-up, then the count of functions built by then
+        await real_start_up(*args)
+        at_start.append(residuals.function_builds())
+
+    real_start_up = tracking.start_up
+    monkeypatch.setattr(tracking, "start_up", start_up)
+    async with fleet_and_service(tmp_path, service={"tracker.window.window_pings": 5}) as (_, service):
+        await asyncio.wait_for(service.run(duration_s=70.0), 60.0)
+    assert at_start == [3 * 5]  # the residuals, the step and the posterior of K = 1 … 5 pings, R = 3
+    assert residuals.function_builds() == at_start[0]
+    assert sum(r["service"]["pings"] > 0 for r in samples(tmp_path / "run.jsonl")) >= 6  # the window full, sliding
 
 
 async def test_a_silent_boat_is_dropped_and_readmitted(tmp_path):

@@ -44,8 +44,8 @@ import numpy as np
 
 from mpc_track.estimation.window.levenberg import compiled_step
 
-__all__ = ["RIDGE", "Posterior", "ResidualEvaluator", "pack_parameters", "posterior_function",
-           "residual_function", "step_function"]
+__all__ = ["RIDGE", "Posterior", "ResidualEvaluator", "function_builds", "pack_parameters", "posterior_function",
+           "prebuild", "residual_function", "step_function"]
 
 _STATE = 5
 RIDGE = 1e-9  # added to the information before inverting: an arrival flagged late leaves e_k unseen
@@ -159,6 +159,29 @@ def step_function(K: int, R: int, motion_loss: str) -> ca.Function:
 def posterior_function(K: int, R: int, motion_loss: str) -> ca.Function:
     """:func:`posterior`'s function of :func:`residual_function`."""
     return posterior(residual_function(K, R, motion_loss), K, R)
+
+
+def function_builds() -> int:
+    """How many of the window's CasADi functions this process has built (the misses of
+    :func:`residual_function`'s, :func:`step_function`'s and :func:`posterior_function`'s caches):
+    a counter that stays put while every window shape asked for is cached."""
+    return sum(f.cache_info().misses for f in (residual_function, step_function, posterior_function))
+
+
+def prebuild(max_pings: int, receivers: int, motion_loss: str) -> int:
+    """Build now the functions of every window a track of ``receivers`` receivers grows
+    through, K = 1 … ``max_pings`` pings padded to ``receivers`` arrivals (R is the most
+    arrivals of a ping in the window: once a ping every receiver heard is in it, as in a
+    formation the tag's pings reach whole). Each is some 10–500 ms of CasADi work that would
+    otherwise fall on the first ping of its K, in the tracker's step. Returns how many this
+    call built (0: all were cached already)."""
+    if max_pings < 1 or receivers < 1:
+        raise ValueError(f"prebuild needs max_pings >= 1 and receivers >= 1, got {max_pings} and {receivers}")
+    before = function_builds()
+    for K in range(1, max_pings + 1):
+        step_function(K, receivers, motion_loss)
+        posterior_function(K, receivers, motion_loss)
+    return function_builds() - before
 
 
 def posterior(residuals: ca.Function, K: int, R: int) -> ca.Function:
