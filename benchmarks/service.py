@@ -13,7 +13,7 @@ samples pay is what a process pays once), the fleet (``mpc-track sitl``) a proce
   first samples, issue 27); the event loop's lag (how late a 50 ms sleeper wakes) and how long
   ``prepare`` took.
 * **100 boats** streaming GLOBAL_POSITION_INT at 10 Hz at 1× (a sunflower formation; its planner
-  runs in the worker thread), with the service's start-up: the loop lag (goal: p99 ≤ 10 ms) and
+  runs in the worker thread), with either start-up: the loop lag (goal: p99 ≤ 10 ms) and
   the telemetry the service dropped — datagrams the kernel threw away because a receive buffer
   was full, the UDP ``RcvbufErrors`` of /proc/net/snmp over the run (machine-wide: run it on a
   quiet machine; goal: none) — beside the messages the link decoded.
@@ -166,8 +166,8 @@ def main(argv=None) -> int:
     rounds = args.rounds or (1 if args.quick else 2)
     cases = [{"boats": 3, "duration_s": small_s, "speedup": 20.0, "position_rate_hz": 5.0, "solver": solver,
               "start": start} for solver in ("ipopt", "sqp") for start in STARTS]
-    cases.append({"boats": 100, "duration_s": large_s, "speedup": 1.0, "position_rate_hz": 10.0, "solver": "ipopt",
-                  "start": "prepare"})
+    cases += [{"boats": 100, "duration_s": large_s, "speedup": 1.0, "position_rate_hz": 10.0, "solver": "ipopt",
+               "start": start} for start in STARTS]
     results = []
     # one fresh interpreter per case: its first samples are those of a process that starts cold
     spawn = multiprocessing.get_context("spawn")

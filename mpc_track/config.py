@@ -211,12 +211,13 @@ def prepare(config: TrackerConfig) -> int:
     samples: the deferred imports (:func:`load_deferred`), its estimator's CasADi functions
     (:attr:`EstimatorKind.prebuild`, cached for the process: every later tracker of the same
     window shape builds none) and one solve of a planner of ``config`` built for the purpose,
-    whose first call in a process pays what later ones do not (some 3 ms of IPOPT's 10 at
-    3 boats, 100 ms at 100): the tracker's own planner is left untouched, so its answers
-    (and a replay's) are those of a planner that never solved before. Blocking (0.1–1 s at
-    3 boats; some 10 s of window functions at 100): a service calls it in a worker thread
-    while its boats start, a campaign's worker once before its first run. Returns how many
-    CasADi functions of the estimator it built (0: the process had them all)."""
+    whose first call in a process pays what later ones do not (some 3 ms more than IPOPT's
+    usual 9 at 3 boats, 100 ms at 100): the tracker's own planner is left untouched, so its
+    answers (and a replay's) are those of a planner that never solved before. It blocks for
+    seconds, growing with the boats (the window's functions have a row per receiver; tens of
+    seconds at 100 boats on a loaded machine): a service calls it in a worker thread while
+    its boats start, a campaign's worker once before its first run. Returns how many CasADi
+    functions of the estimator it built (0: the process had them all)."""
     if not isinstance(config, TrackerConfig):
         raise ConfigError(f"config must be a TrackerConfig, got {type(config).__name__}")
     load_deferred()

@@ -52,7 +52,8 @@ async def start_up(link: Link, config: ServiceConfig, say: Callable[[str], None]
         async with asyncio.TaskGroup() as group:
             preparing = group.create_task(asyncio.to_thread(prepare, config.tracker), name="prepare the tracker")
             await _hear_boats(link, config, say)
-            await preparing
+            # done, not raised here: a failure is the group's to report, once
+            await asyncio.wait([preparing])
             await _prepare_boats(link, config, say, armed)
     except ExceptionGroup as failed:
         # the boats' failure (or the preparation's) as itself, as the callers catch it
