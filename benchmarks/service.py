@@ -3,7 +3,7 @@
 Every case runs in a fresh interpreter (a service's process starts cold once: what its first
 samples pay is what a process pays once), the fleet (``mpc-track sitl``) a process of its own:
 
-* **3 boats** at 20× real time, with IPOPT and with the GN-SQP planner, each with the start-up
+* **3 boats** at 20× real time, with the Newton (default), IPOPT and GN-SQP planners, each with the start-up
   the service has (``prepare``: :func:`mpc_track.config.prepare` in a worker thread while the
   boats start: the deferred imports, the window estimator's CasADi functions, a first solve)
   and without it (``imports``: the deferred imports only, as before the prebuild), interleaved:
@@ -12,8 +12,8 @@ samples pay is what a process pays once), the fleet (``mpc-track sitl``) a proce
   shape at each of them) and of the rest, and p99 of all (goal: p99 ≤ 20 ms including the
   first samples, issue 27); the event loop's lag (how late a 50 ms sleeper wakes) and how long
   ``prepare`` took.
-* **100 boats** streaming GLOBAL_POSITION_INT at 10 Hz at 1× (a sunflower formation; its planner
-  runs in the worker thread), with either start-up: the loop lag (goal: p99 ≤ 10 ms) and
+* **100 boats** streaming GLOBAL_POSITION_INT at 10 Hz at 1× (a sunflower formation, the default
+  planner, which runs in the worker thread), with either start-up: the loop lag (goal: p99 ≤ 10 ms) and
   the telemetry the service dropped — datagrams the kernel threw away because a receive buffer
   was full, the UDP ``RcvbufErrors`` of /proc/net/snmp over the run (machine-wide: run it on a
   quiet machine; goal: none) — beside the messages the link decoded.
@@ -41,13 +41,14 @@ from pathlib import Path
 
 import numpy as np
 
-GOALS = {"latency_p99_ms_3_boats": 20.0, "latency_p99_ms_3_boats_sqp": 20.0, "loop_lag_p99_ms_100_boats": 10.0,
-         "dropped_100_boats": 0}
+SOLVERS = ("newton", "ipopt", "sqp")  # the default first
+GOALS = {"latency_p99_ms_3_boats": 20.0, "latency_p99_ms_3_boats_ipopt": 20.0, "latency_p99_ms_3_boats_sqp": 20.0,
+         "loop_lag_p99_ms_100_boats": 10.0, "dropped_100_boats": 0}
 STARTS = ("imports", "prepare")  # the start-up without the prebuild (as before it), and the service's
 
 
 async def measure(boats: int, duration_s: float, speedup: float, position_rate_hz: float, out: Path,
-                  solver: str = "ipopt", start: str = "prepare") -> dict:
+                  solver: str = SOLVERS[0], start: str = "prepare") -> dict:
     """One service session against a fleet of ``boats``: its samples' latencies (ms, in order),
     its loop lags, the telemetry, and how long its start-up's preparation took (s)."""
     from mpc_track import config as tracker_config
@@ -134,7 +135,7 @@ def report(results: list[dict], first: int) -> dict:
               f"{np.median(p['prepare']) if p['prepare'] else float('nan'):9.2f} {head:>19} {_stats(p['rest']):>16} "
               f"{np.percentile(every, 99) if every else float('nan'):10.1f} {_stats(p['lag']):>20} "
               f"{p['received']:>9} {p['dropped']:>8}")
-    for solver in ("ipopt", "sqp"):
+    for solver in SOLVERS:
         before, after = pooled.get((3, solver, "imports")), pooled.get((3, solver, "prepare"))
         if before and after and before["first"] and after["first"]:
             ratio = np.median(before["first"]) / np.median(after["first"])
@@ -146,10 +147,13 @@ def report(results: list[dict], first: int) -> dict:
     def p99(values) -> float:
         return float(np.percentile(values, 99)) if len(values) else float("inf")
 
-    three, three_sqp, hundred = (pooled.get(k, {}) for k in ((3, "ipopt", "prepare"), (3, "sqp", "prepare"),
-                                                             (100, "ipopt", "prepare")))
-    return {"latency_p99_ms_3_boats": p99(three.get("first", []) + three.get("rest", [])),
-            "latency_p99_ms_3_boats_sqp": p99(three_sqp.get("first", []) + three_sqp.get("rest", [])),
+    def latency(solver: str) -> float:
+        cell = pooled.get((3, solver, "prepare"), {})
+        return p99(cell.get("first", []) + cell.get("rest", []))
+
+    hundred = pooled.get((100, SOLVERS[0], "prepare"), {})
+    return {"latency_p99_ms_3_boats": latency(SOLVERS[0]),
+            "latency_p99_ms_3_boats_ipopt": latency("ipopt"), "latency_p99_ms_3_boats_sqp": latency("sqp"),
             "loop_lag_p99_ms_100_boats": p99(hundred.get("lag", [])),
             "dropped_100_boats": hundred.get("dropped", 0)}
 
@@ -165,8 +169,8 @@ def main(argv=None) -> int:
     small_s, large_s = (120.0, 15.0) if args.quick else (300.0, 40.0)
     rounds = args.rounds or (1 if args.quick else 2)
     cases = [{"boats": 3, "duration_s": small_s, "speedup": 20.0, "position_rate_hz": 5.0, "solver": solver,
-              "start": start} for solver in ("ipopt", "sqp") for start in STARTS]
-    cases += [{"boats": 100, "duration_s": large_s, "speedup": 1.0, "position_rate_hz": 10.0, "solver": "ipopt",
+              "start": start} for solver in SOLVERS for start in STARTS]
+    cases += [{"boats": 100, "duration_s": large_s, "speedup": 1.0, "position_rate_hz": 10.0, "solver": SOLVERS[0],
                "start": start} for start in STARTS]
     results = []
     # one fresh interpreter per case: its first samples are those of a process that starts cold
