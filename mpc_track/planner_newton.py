@@ -13,9 +13,10 @@ its answer is kept only if one more compiled call confirms it:
   negative pivots iff it is (Sylvester's law and the Haynsworth inertia formula);
 * every bound holds (then it is inactive, and the unconstrained minimum is the bounded one).
 
-Otherwise IPOPT on the same lifted problem solves it from the same start, with the bounds as
-constraints; the plan's status says why. Without bounds IPOPT's answer passes the same tests,
-or the plan is not a success (IPOPT, like any local method, can stop on a saddle).
+Otherwise a constrained solver answers from the same start, with the bounds as constraints:
+for a few boats the dense GN-SQP (2–3× faster than IPOPT there), beyond IPOPT on the lifted
+problem; the plan's status says why and who answered. Without bounds that answer must pass
+the same tests, or the plan is not a success (any local method can stop on a saddle).
 """
 
 from __future__ import annotations
@@ -23,17 +24,18 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from mpc_track.planner_backends import IpoptBackend, Limits, Outcome
+from mpc_track.planner_backends import IpoptBackend, Limits, Outcome, SqpBackend
 from mpc_track.planner_config import PlannerConfig
 from mpc_track.planner_problem import Problem
 
 __all__ = ["NewtonBackend"]
 
-_DENSE_CURVATURE_MAX_N = 16
+_SMALL_N = 16  # up to this many boats, dense linear algebra costs less than the sparse one's setup
 
 
 class NewtonBackend:
-    """Newton's method on the sparse first-order conditions, IPOPT where it cannot answer."""
+    """Newton's method on the sparse first-order conditions, a constrained solver where it cannot
+    answer (:attr:`fallback`)."""
 
     def __init__(self, problem: Problem, config: PlannerConfig):
         self._problem, self._config = problem, config
@@ -49,7 +51,7 @@ class NewtonBackend:
                               ca.mmin(problem.separation_sq) if problem.separation_sq.numel() else ca.SX(0))
         # the curvature test: for a few boats numpy's Cholesky of the dense Hessian costs less
         # than building the DM a sparse factorization takes; beyond, LDLᵀ of the sparse K
-        self._dense_curvature = problem.n <= _DENSE_CURVATURE_MAX_N
+        self._dense_curvature = problem.n <= _SMALL_N
         if self._dense_curvature:
             curvature = ca.densify(ca.hessian(problem.dense_objective, problem.y)[0])
         else:
@@ -60,7 +62,9 @@ class NewtonBackend:
         self.check = ca.Function("plan_newton_check", [z, p],
                                  [ca.norm_inf(stationarity), curvature, extremes, problem.dense_objective])
         self._negative_pivots = int(problem.lifted.numel())
-        self.fallback = IpoptBackend(problem, config)
+        small = problem.n <= _SMALL_N
+        self.fallback: SqpBackend | IpoptBackend = (SqpBackend if small else IpoptBackend)(problem, config)
+        self._fallback_name = "SQP" if small else "IPOPT"
         # CasADi's buffer interface: the calls of every plan read and write these arrays in
         # place, without the Python wrapper's conversions (a third of a plan's time at n = 3)
         size = z.numel()
@@ -92,12 +96,12 @@ class NewtonBackend:
             return Outcome(self._z[: 2 * n].copy(), iterations, "Newton: converged to a strict local minimum", True,
                            float(self._objective[0]))
         answer = self.fallback.solve(y0, params, limits)
-        status, success = f"Newton: {refusal}; IPOPT: {answer.status}", answer.success
+        status, success = f"Newton: {refusal}; {self._fallback_name}: {answer.status}", answer.success
         if success and limits.step_sq is None and limits.separation_sq is None:
             self._z[:] = self._problem.lift(answer.y)
             self._run_check()
             if not self._strict_minimum():
-                # IPOPT too may stop on a stationary point that is no minimum: never call it a plan
+                # the fallback too may stop on a stationary point that is no minimum: never call it a plan
                 status, success = f"{status}, but not a strict local minimum either", False
         return Outcome(answer.y, iterations + answer.iterations, status, success)
 

@@ -51,16 +51,18 @@ def test_newton_prices_energy_like_ipopt():
     assert newton.objective == pytest.approx(ipopt.objective, rel=1e-10)
 
 
-def test_an_active_step_bound_goes_to_ipopt_and_holds():
-    f, x_n, x_t = sunflower_case(3, seed=4, noise_m=15.0)
+@pytest.mark.parametrize(("n", "noise_m", "fallback"), [(3, 15.0, "SQP"), (24, 3.0, "IPOPT")])
+def test_an_active_step_bound_goes_to_a_constrained_solver_and_holds(n, noise_m, fallback):
+    f, x_n, x_t = sunflower_case(n, seed=4, noise_m=noise_m)
     free = FormationPlanner(f, PlannerConfig(solver="newton")).plan(x_n, x_t)
+    assert free.status.startswith("Newton: converged"), free.status
     longest = np.linalg.norm(free.positions - x_n, axis=1).max()
     bound = 0.5 * longest
     plan = FormationPlanner(f, PlannerConfig(solver="newton", max_step_m=bound)).plan(x_n, x_t)
-    assert plan.success and "step bound active; IPOPT: Solve_Succeeded" in plan.status
+    assert plan.success and f"step bound active; {fallback}: " in plan.status, plan.status
     assert np.linalg.norm(plan.positions - x_n, axis=1).max() <= bound * (1 + 1e-9)
-    sqp = FormationPlanner(f, PlannerConfig(solver="sqp", max_step_m=bound, tol=1e-12)).plan(x_n, x_t)
-    assert np.abs(plan.positions - sqp.positions).max() < 1e-6
+    ipopt = FormationPlanner(f, PlannerConfig(solver="ipopt", max_step_m=bound, tol=1e-12)).plan(x_n, x_t)
+    assert np.abs(plan.positions - ipopt.positions).max() < 1e-6
     # an inactive bound changes nothing: Newton's answer is kept
     loose = FormationPlanner(f, PlannerConfig(solver="newton", max_step_m=2 * longest)).plan(x_n, x_t)
     assert loose.status.startswith("Newton: converged")
