@@ -30,6 +30,7 @@ re-exports both beside the autopilot.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +46,7 @@ from mpc_track.models.autopilot_loops import (
     stability_margins,
     yaw_rate_loop,
 )
-from mpc_track.models.vessel import DUCKLING, ModelError, VesselParams, VesselState
+from mpc_track.models.vessel import DUCKLING, VECTOR_MIN_BOATS, ModelError, VesselParams, VesselState
 
 __all__ = [
     "ANALYSIS_SAMPLE_TIME_S",
@@ -99,6 +100,8 @@ class Autopilot:
         self._ilim_h = g.heading.integral_limit or g.max_yaw_rate_rad_s
         self._ilim_r = g.yaw_rate.integral_limit or self._dt_lim
         self._ilim_u = g.speed.integral_limit or 2 * t_max
+        # a large fleet steps as arrays: numpy's per-call cost is then shared by many boats
+        self._arrays = self.n > VECTOR_MIN_BOATS
         self.reset()
 
     def reset(self, boats=None) -> None:
@@ -108,13 +111,18 @@ class Autopilot:
         """
         n = self.n
         if boats is None:
-            # Per-boat controller memory as plain floats (see :meth:`command`).
-            self._i_h, self._i_r, self._i_u = [0.0] * n, [0.0] * n, [0.0] * n
-            self._d_r, self._d_u = [0.0] * n, [0.0] * n
-            self._prev_r: list[float] | None = None
-            self._prev_u: list[float] | None = None
+            # Per-boat controller memory as plain floats (see :meth:`command`), or as arrays
+            # for a large fleet (:meth:`_command_arrays`).
+            memory: Any = (lambda: np.zeros(n)) if self._arrays else (lambda: [0.0] * n)
+            self._i_h: Any = memory()
+            self._i_r: Any = memory()
+            self._i_u: Any = memory()
+            self._d_r: Any = memory()
+            self._d_u: Any = memory()
+            self._prev_r: Any = None  # the last measurements (list or array), None before one
+            self._prev_u: Any = None
             zeros = [0.0] * n
-            self._last = (zeros, zeros, zeros, zeros, [False] * n)
+            self._last: tuple[Any, ...] = (zeros, zeros, zeros, zeros, [False] * n)
             return
         for i in np.arange(n)[boats].reshape(-1).tolist():
             self._forget(i)
@@ -173,6 +181,8 @@ class Autopilot:
             Wrong shapes, non-finite values, speeds outside [0, max speed], dt_s ≤ 0.
         """
         dt, wp, speeds, enabled = self._command_inputs(state, waypoints, speeds_mps, dt_s, active)
+        if self._arrays:
+            return self._command_arrays(state, wp, speeds, dt, enabled)
         # Bearing and range to the waypoints with numpy's own arctan2 and hypot, once for all
         # boats: math.atan2 and math.hypot differ from them in the last bit for a few
         # percent of arguments, and the planner downstream would amplify that.
@@ -214,10 +224,64 @@ class Autopilot:
         self._last = (e_hs, r_refs, commons, diffs, ons)
         return np.array(left), np.array(right)
 
-    def _command_inputs(self, state: VesselState, waypoints, speeds_mps, dt_s, active
-                        ) -> tuple[float, np.ndarray, list[float], list[bool]]:
+    def _command_arrays(self, state: VesselState, wp: np.ndarray, speeds: np.ndarray, dt: float,
+                        enabled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`command` for a large fleet: the same cascade, the same expressions in the same
+        order, on (n,) arrays (equal to the float path to rounding: numpy's cos and the float
+        path's math.cos may differ in the last bit). At 192 boats it is ~20× cheaper than
+        one boat at a time."""
+        g, p = self.gains, self.params
+        gh, gr, gu = g.heading, g.yaw_rate, g.speed
+        to_waypoint = wp - state.positions
+        psi, r, u = state.headings_rad, state.yaw_rate_rad_s, state.surge_mps
+        first = self._prev_r is None
+        on = enabled & (np.hypot(to_waypoint[:, 0], to_waypoint[:, 1]) >= g.arrival_radius_m)
+        e_h = np.arctan2(to_waypoint[:, 1], to_waypoint[:, 0]) - psi
+        e_h = math.pi - np.remainder(math.pi - e_h, 2.0 * math.pi)
+        raw = gh.kp * e_h + self._i_h
+        if gh.kd:
+            raw = raw - gh.kd * r
+        r_ref = np.minimum(np.maximum(raw, -g.max_yaw_rate_rad_s), g.max_yaw_rate_rad_s)
+        if gh.ki:
+            self._i_h = _integrate_arrays(self._i_h, gh.ki * dt * e_h, raw, r_ref, self._ilim_h)
+        e_r = r_ref - r
+        raw = gr.kp * e_r + self._i_r
+        if gr.kd:
+            if not first:
+                self._d_r = (gr.derivative_filter_s * self._d_r + (r - self._prev_r)) / (gr.derivative_filter_s + dt)
+            raw = raw - gr.kd * self._d_r
+        diff = np.minimum(np.maximum(raw, -self._dt_lim), self._dt_lim)
+        if gr.ki:
+            self._i_r = _integrate_arrays(self._i_r, gr.ki * dt * e_r, raw, diff, self._ilim_r)
+        e_u = speeds - u
+        raw = gu.kp * e_u + self._i_u
+        if self._feedforward_k:
+            raw = raw + self._feedforward_k * (speeds * speeds)
+        if gu.kd:
+            if not first:
+                self._d_u = (gu.derivative_filter_s * self._d_u + (u - self._prev_u)) / (gu.derivative_filter_s + dt)
+            raw = raw - gu.kd * self._d_u
+        half_diff, c_req = 0.5 * diff, 0.5 * raw
+        weight = np.maximum(np.cos(e_h), 0.0)
+        if g.yaw_priority_exponent != 1.0:
+            weight = weight**g.yaw_priority_exponent
+        room = np.abs(half_diff)
+        common = np.minimum(np.maximum(weight * c_req, room - p.max_reverse_thrust_n), p.max_thrust_n - room)
+        if gu.ki:
+            self._i_u = _integrate_arrays(self._i_u, gu.ki * dt * e_u, c_req, common, self._ilim_u)
+        off = ~on  # inside the arrival radius or held: thrust off, memory cleared
+        common, half_diff, r_ref = (np.where(off, 0.0, a) for a in (common, half_diff, r_ref))
+        for memory in (self._i_h, self._i_r, self._i_u, self._d_r, self._d_u):
+            memory[off] = 0.0
+        self._prev_r, self._prev_u = r, u
+        self._last = (e_h, r_ref, common, 2.0 * half_diff, on)
+        return common - half_diff, common + half_diff
+
+    def _command_inputs(self, state: VesselState, waypoints, speeds_mps, dt_s,
+                        active) -> tuple[float, np.ndarray, Any, Any]:
         """:meth:`command`'s inputs, checked: the period dt (s), the (n, 2) waypoints (m), the
-        cruise speeds (m/s) and whether each boat is under control, as plain floats and bools."""
+        cruise speeds (m/s) and whether each boat is under control, as plain floats and bools
+        (a large fleet's as (n,) arrays)."""
         n = self.n
         dt = float(dt_s)
         if not (dt > 0.0 and math.isfinite(dt)):
@@ -228,27 +292,28 @@ class Autopilot:
         if wp.shape != (n, 2):
             raise ModelError(f"waypoints must have shape ({n}, 2), got {wp.shape}")
         v_ref = np.asarray(speeds_mps, dtype=float)
-        if v_ref.shape == (n,):
-            speeds = v_ref.tolist()
-        elif v_ref.ndim == 0:
-            speeds = [float(v_ref)] * n
-        else:
+        if v_ref.shape != (n,) and v_ref.ndim != 0:
             raise ModelError(f"speeds_mps must be a scalar or have shape ({n},), got {v_ref.shape}")
-        if not math.isfinite(sum(wp.ravel().tolist()) + sum(speeds)):
+        speeds: Any
+        if self._arrays:
+            speeds = np.broadcast_to(v_ref, (n,))
+            finite, low, high = bool(np.isfinite(wp).all() and np.isfinite(speeds).all()), speeds.min(), speeds.max()
+        else:
+            speeds = v_ref.tolist() if v_ref.ndim else [float(v_ref)] * n
+            finite, low, high = math.isfinite(sum(wp.ravel().tolist()) + sum(speeds)), min(speeds), max(speeds)
+        if not finite:
             raise ModelError("waypoints / speeds_mps contain NaN or infinite values")
         v_max = self.params.max_speed_mps
-        if min(speeds) < 0.0 or max(speeds) > v_max * (1 + 1e-12):
+        if low < 0.0 or high > v_max * (1 + 1e-12):
             raise ModelError(
-                f"speeds_mps must lie in [0, {v_max}] m/s (the maximum speed), got "
-                f"[{min(speeds):.4g}, {max(speeds):.4g}]"
-            )
+                f"speeds_mps must lie in [0, {v_max}] m/s (the maximum speed), got [{low:.4g}, {high:.4g}]")
         if active is None:
-            enabled = [True] * n
+            enabled = np.ones(n, bool) if self._arrays else [True] * n
         else:
             act = np.asarray(active, dtype=bool)
             if act.shape != (n,):
                 raise ModelError(f"active must have shape ({n},), got {act.shape}")
-            enabled = act.tolist()
+            enabled = act if self._arrays else act.tolist()
         return dt, wp, speeds, enabled
 
     def _forget(self, i: int) -> None:
@@ -310,6 +375,13 @@ class Autopilot:
             weight = weight**p
         room = abs(half_diff)
         return _clip(weight * c_req, room - self.params.max_reverse_thrust_n, self.params.max_thrust_n - room)
+
+
+def _integrate_arrays(state: np.ndarray, increment: np.ndarray, requested: np.ndarray, applied: np.ndarray,
+                      limit: float) -> np.ndarray:
+    """:func:`_integrate` on (n,) arrays (a new array)."""
+    grow = np.where((requested - applied) * increment <= 0.0, increment, 0.0)
+    return np.minimum(np.maximum(state + grow, -limit), limit)
 
 
 def _wrap(angle_rad: float) -> float:

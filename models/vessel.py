@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -51,9 +52,14 @@ from mpc_track.models.vessel_energy import (
 )
 from mpc_track.models.vessel_params import DUCKLING, HOTEL_LOAD_BREAKDOWN_W, VesselParams
 
+#: Above this many boats :func:`step` and the autopilot work on arrays (numpy's per-call cost
+#: then shared by many boats), below on plain floats one boat at a time (cheaper for a few).
+VECTOR_MIN_BOATS = 16
+
 __all__ = [
     "DUCKLING",
     "HOTEL_LOAD_BREAKDOWN_W",
+    "VECTOR_MIN_BOATS",
     "ModelError",
     "VesselParams",
     "VesselState",
@@ -226,7 +232,10 @@ def step(state: VesselState, thrust_left_n, thrust_right_n, dt_s: float,
         Non-positive or non-finite ``dt_s``; thrusts or current of the wrong shape or not
         finite.
     """
-    dt, left, right, current = _step_inputs(state, thrust_left_n, thrust_right_n, dt_s, current_mps)
+    arrays = state.positions.shape[0] > VECTOR_MIN_BOATS
+    dt, left, right, current = _step_inputs(state, thrust_left_n, thrust_right_n, dt_s, current_mps, arrays)
+    if arrays:
+        return _step_arrays(state, left, right, dt, current, _step_constants(params))
 
     # Plain floats, one boat at a time: for a handful of boats this is ~10x cheaper than
     # numpy's per-call overhead on (n,) arrays, and it evaluates the very same expressions
@@ -278,28 +287,57 @@ def step(state: VesselState, thrust_left_n, thrust_right_n, dt_s: float,
                                 np.array(powers))
 
 
-def _step_inputs(state: VesselState, thrust_left_n, thrust_right_n, dt_s,
-                 current_mps) -> tuple[float, list[float], list[float], list[list[float]]]:
-    """:func:`step`'s inputs, checked and as plain floats: the step dt (s), the commanded
-    thrusts of the n boats (N, not yet clipped) and the current at each boat (m/s)."""
+def _step_arrays(state: VesselState, left: np.ndarray, right: np.ndarray, dt: float, current: np.ndarray,
+                 c: _StepConstants) -> VesselState:
+    """:func:`step` for a large fleet: the same expressions in the same order on (n,) arrays
+    (equal to the float path to rounding), ~10× cheaper than one boat at a time at 192 boats."""
+    t_rev, t_max = c.max_reverse_thrust_n, c.max_thrust_n
+    tl, tr = (np.minimum(np.maximum(t, -t_rev), t_max) for t in (left, right))
+    al, ar = np.abs(tl), np.abs(tr)
+    power = (al * np.sqrt(al) + ar * np.sqrt(ar)) * c.power_coefficient + c.hotel_load_w
+    need_wh = power * (dt / 3600.0)
+    frac = np.minimum(state.battery_wh / np.maximum(need_wh, 1e-300), 1.0)
+    used_wh = frac * need_wh
+    u, r, psi = state.surge_mps, state.yaw_rate_rad_s, state.headings_rad
+    u_new = (u + dt / c.surge_mass_kg * frac * (tl + tr)) / (1.0 + dt * c.drag_k / c.surge_mass_kg * np.abs(u))
+    half_lin = 0.5 * dt * c.yaw_damping_linear_nms / c.yaw_inertia_kgm2
+    r_new = (r * (1.0 - half_lin) + dt * c.lever_arm_m / c.yaw_inertia_kgm2 * frac * (tr - tl)) / (
+        1.0 + half_lin + dt * c.yaw_damping_quadratic_nms2 / c.yaw_inertia_kgm2 * np.abs(r))
+    psi_new = psi + 0.5 * dt * (r + r_new)
+    half = 0.5 * dt
+    positions = np.column_stack([
+        state.positions[:, 0] + half * (u * np.cos(psi) + u_new * np.cos(psi_new)) + dt * current[:, 0],
+        state.positions[:, 1] + half * (u * np.sin(psi) + u_new * np.sin(psi_new)) + dt * current[:, 1]])
+    heading = math.pi - np.remainder(math.pi - psi_new, 2.0 * math.pi)  # wrap to (−π, π]
+    battery = np.maximum(state.battery_wh - used_wh, 0.0)
+    return VesselState._trusted(positions, heading, u_new, r_new, state.energy_used_wh + used_wh, battery,
+                                frac * power)
+
+
+def _step_inputs(state: VesselState, thrust_left_n, thrust_right_n, dt_s, current_mps, arrays: bool = False
+                 ) -> tuple[float, Any, Any, Any]:
+    """:func:`step`'s inputs, checked and as plain floats (``arrays``: as (n,) and (n, 2)
+    arrays, for the array path): the step dt (s), the commanded thrusts of the n boats (N, not
+    yet clipped) and the current at each boat (m/s)."""
     dt = float(dt_s)
     if not (dt > 0.0 and math.isfinite(dt)):
         raise ModelError(f"dt_s must be a finite time step > 0 s, got {dt_s!r}")
     n = state.positions.shape[0]
-    left = _per_boat(thrust_left_n, n)
-    right = _per_boat(thrust_right_n, n)
+    left = _per_boat(thrust_left_n, n, arrays)
+    right = _per_boat(thrust_right_n, n, arrays)
     if left is None or right is None:
         raise ModelError(
             f"thrust_left_n and thrust_right_n must have shape ({n},), got "
             f"{np.shape(thrust_left_n)} and {np.shape(thrust_right_n)}"
         )
-    if not math.isfinite(sum(left) + sum(right)):
+    total = left.sum() + right.sum() if arrays else sum(left) + sum(right)
+    if not math.isfinite(total):
         raise ModelError("thrust_left_n / thrust_right_n contain NaN or infinite values")
     cur = np.asarray(current_mps, dtype=float)
     if cur.shape == (2,):
-        current = [cur.tolist()] * n
+        current = np.broadcast_to(cur, (n, 2)) if arrays else [cur.tolist()] * n
     elif cur.shape == (n, 2):
-        current = cur.tolist()
+        current = cur if arrays else cur.tolist()
     else:
         raise ModelError(f"current_mps must have shape (2,) or ({n}, 2), got {cur.shape}")
     if not math.isfinite(sum(cur.ravel().tolist())):
@@ -307,13 +345,14 @@ def _step_inputs(state: VesselState, thrust_left_n, thrust_right_n, dt_s,
     return dt, left, right, current
 
 
-def _per_boat(value, n: int) -> list[float] | None:
-    """A scalar or an (n,) array_like as n floats; ``None`` if it has another shape."""
+def _per_boat(value, n: int, arrays: bool = False) -> Any:
+    """A scalar or an (n,) array_like as n floats (``arrays``: an (n,) array); ``None`` if it
+    has another shape."""
     arr = np.asarray(value, dtype=float)
     if arr.shape == (n,):
-        return arr.tolist()
+        return arr if arrays else arr.tolist()
     if arr.ndim == 0:
-        return [float(arr)] * n
+        return np.full(n, float(arr)) if arrays else [float(arr)] * n
     return None
 
 

@@ -6,6 +6,7 @@ simulated time, the asyncio service with the boats' own timestamps.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
@@ -152,6 +153,9 @@ class Commands:
     ``estimate`` the target estimate used; ``plan`` the planner's result for the alive boats
     (None when nothing was planned); ``events`` what went wrong, in words; ``alpha`` (n,) the
     α the planner was given (after overrides and the battery rule; None when nothing was planned).
+    ``stages_s`` is the wall time (s, ``time.perf_counter``) the step spent in ``estimation``
+    (0 in a re-plan), ``planning`` (the planner's whole call) and ``guidance`` (the rest of the
+    step: the target, α, guidance), so that every runtime can say where a sample's time goes.
     """
 
     t_s: float
@@ -162,6 +166,7 @@ class Commands:
     plan: Plan | None
     events: list[str] = field(default_factory=list)
     alpha: np.ndarray | None = None
+    stages_s: dict[str, float] = field(default_factory=dict)
 
 
 class Tracker:
@@ -241,8 +246,9 @@ class Tracker:
 
         ``overrides`` changes α and the formation's size for this sample (see :class:`Overrides`)."""
         self._check(fleet, overrides)
+        started = time.perf_counter()
         self._last_estimate = self.estimator.update(t_s, detections)
-        return self._plan(t_s, fleet, self._last_estimate, overrides)
+        return self._plan(t_s, fleet, self._last_estimate, overrides, time.perf_counter() - started)
 
     def replan(self, t_s: float, fleet: FleetState, overrides: Overrides = NO_OVERRIDES) -> Commands:
         """Plan again between samples — a boat was lost, taken by an operator or sent home —
@@ -278,16 +284,25 @@ class Tracker:
         if len(fleet.positions) != n:
             raise ParameterError(f"fleet has {len(fleet.positions)} boats, the formation {n}")
 
-    def _plan(self, t_s: float, fleet: FleetState, estimate: Estimate, overrides: Overrides) -> Commands:
+    def _plan(self, t_s: float, fleet: FleetState, estimate: Estimate, overrides: Overrides,
+              estimation_s: float = 0.0) -> Commands:
+        started = time.perf_counter()
+        planning_s = 0.0
+
+        def timed(commands: Commands) -> Commands:
+            guidance_s = time.perf_counter() - started - planning_s
+            return replace(commands, stages_s={"estimation": estimation_s, "planning": planning_s,
+                                               "guidance": guidance_s})
+
         n = self.formation.n
         here = np.asarray(fleet.positions, float)
         alive = np.asarray(fleet.alive, bool)
         hold_all = Commands(t_s, here.copy(), np.zeros(n), np.ones(n, bool), estimate, None)
         target, events = self._target(estimate)
         if target is None:
-            return replace(hold_all, events=["no target estimate yet: holding"])
+            return timed(replace(hold_all, events=["no target estimate yet: holding"]))
         if alive.sum() < 2:
-            return replace(hold_all, events=[f"only {int(alive.sum())} boat(s) alive: holding"])
+            return timed(replace(hold_all, events=[f"only {int(alive.sum())} boat(s) alive: holding"]))
         events += [] if alive.all() else [f"planning for boats {np.flatnonzero(alive).tolist()} only"]
         planner = self.planner_for(alive)
         alpha = self.alpha_for(fleet, overrides)
@@ -295,6 +310,7 @@ class Tracker:
         # a lost track's recovery point does not move: no velocity to feed forward
         velocity = estimate.velocity if estimate.valid else np.zeros(2)
         plan: Plan
+        planning = time.perf_counter()
         if isinstance(planner, PredictivePlanner):
             velocities = np.asarray(fleet.speeds_mps, float)[:, None] * np.column_stack(
                 [np.cos(fleet.headings_rad), np.sin(fleet.headings_rad)])
@@ -303,11 +319,12 @@ class Tracker:
         else:
             plan = planner.plan(here[alive], self.guidance.aim(target, velocity),
                                 alpha=alpha[alive], distances=distances)
+        planning_s = time.perf_counter() - planning
         if not plan.success:
-            return replace(hold_all, plan=plan, alpha=alpha,
-                           events=events + [f"planner failed ({plan.status}): holding"])
+            return timed(replace(hold_all, plan=plan, alpha=alpha,
+                                 events=events + [f"planner failed ({plan.status}): holding"]))
         integral = self._integrate(estimate, alive, plan, here, velocity)
         command = self.guidance.command(here[alive], plan.positions, velocity, integral)
         waypoints, speeds, hold = here.copy(), np.zeros(n), np.ones(n, bool)
         waypoints[alive], speeds[alive], hold[alive] = command.waypoints, command.speeds_mps, command.hold
-        return Commands(t_s, waypoints, speeds, hold, estimate, plan, events, alpha)
+        return timed(Commands(t_s, waypoints, speeds, hold, estimate, plan, events, alpha))

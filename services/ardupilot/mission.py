@@ -118,7 +118,7 @@ async def run_ardupilot_mission(settings: MissionSettings, status=print, http=No
     out = Path(settings.out)
     out.mkdir(parents=True, exist_ok=True)
     home = settings.home
-    fleet = SitlFleet(firmware, ring_homes(home, settings.boats, settings.radius_m), out / "sitl",
+    fleet = SitlFleet(firmware, ring_homes(home, settings.boats, settings.start_ring_m), out / "sitl",
                       speedup=settings.speedup)
     boats = await asyncio.to_thread(fleet.start)
     try:

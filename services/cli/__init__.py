@@ -6,7 +6,8 @@ Each subcommand imports what it needs when it runs, so ``mpc-track --help`` answ
 Every error the project raises on purpose (a subclass of
 :class:`~mpc_track.models.errors.MpcTrackError`) is reported as one line on stderr with exit
 code 2; an OSError (a file or socket refused) as one line with exit code 1; anything else is
-a bug and keeps its traceback.
+a bug and keeps its traceback. Every command runs numpy's BLAS on one thread
+(:func:`~.common.limit_blas_threads`), which the solvers need their cores for.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from mpc_track.services.cli.common import (
     MpcTrackError,
     Parser,
     UsageError,
+    limit_blas_threads,
     parse_alpha,
 )
 
@@ -95,6 +97,7 @@ def _version() -> str:
 
 def main(argv=None) -> int:
     """Run the command line; returns the exit code (0 ok, 1 failure, 2 bad input)."""
+    limit_blas_threads()  # before any subcommand loads numpy
     try:
         parser = build_parser()
         try:

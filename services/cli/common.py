@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import signal
 
 from mpc_track.models.errors import MpcTrackError  # light: no numpy, no CasADi
@@ -15,6 +16,26 @@ from mpc_track.models.errors import MpcTrackError  # light: no numpy, no CasADi
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 SOLVERS = ("ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
 ESTIMATORS = ("window", "cascade", "truth")  # mirrors mpc_track.services.sim.simulation.ESTIMATORS, the same way
+FORMATIONS = ("polygon", "sunflower")  # mirrors mpc_track.services.service.tracker_table.FORMATIONS
+#: Up to this many boats a summary line names each boat's energy; above, its median and range.
+_ENERGY_PER_BOAT_MAX = 6
+
+
+#: The BLAS thread pools a command starts with one thread (unless the environment sets them).
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def limit_blas_threads() -> None:
+    """One BLAS thread in this process and the ones it starts (the simulated fleet, tag-sim,
+    Dask's workers inherit the environment), unless the environment already says otherwise.
+
+    numpy's OpenBLAS pool spins its threads after every call; on a machine of few cores they
+    take the solver's core, and IPOPT's plan at n = 192 took twice as long beside it (issue 27;
+    ``benchmarks/simulation.py --blas``). The arrays of a sample are small, so one thread
+    loses nothing. OpenBLAS reads the variable once, when numpy loads: call this first.
+    """
+    for name in BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(name, "1")
 
 
 class UsageError(MpcTrackError, ValueError):
@@ -78,6 +99,41 @@ def plan_arguments(parser: argparse.ArgumentParser) -> None:
                         "target velocity fed forward (no sprint-and-stop)")
 
 
+def fleet_arguments(parser: argparse.ArgumentParser, boats_default: int | None) -> None:
+    """--boats, --formation and --spacing: how many boats and in what shape, for simulate and
+    run (``boats_default`` None: the scenario's)."""
+    default = "the scenario's" if boats_default is None else str(boats_default)
+    parser.add_argument("--boats", type=int, default=boats_default, metavar="N",
+                        help=f"number of boats, >= 2 (default {default})")
+    parser.add_argument("--formation", choices=FORMATIONS, default=None,
+                        help="polygon: a regular polygon of --radius around the target (the paper's, default); "
+                        "sunflower: a disc of neighbour spacing --spacing, sparse and well conditioned for large "
+                        "fleets")
+    parser.add_argument("--spacing", type=float, default=None, metavar="M",
+                        help="--formation sunflower: the neighbour spacing, m (default 20)")
+
+
+def energy_text(energy_wh) -> str:
+    """Each boat's energy (Wh), or for a large fleet its median and range."""
+    if len(energy_wh) <= _ENERGY_PER_BOAT_MAX:
+        return ", ".join(f"{e:.1f}" for e in energy_wh) + " Wh"
+    ordered = sorted(energy_wh)
+    return (f"median {ordered[len(ordered) // 2]:.1f} Wh ({ordered[0]:.1f}-{ordered[-1]:.1f} Wh over "
+            f"{len(ordered)} boats)")
+
+
+def timing_line(summary: dict) -> str:
+    """Where a run's samples spent their wall time: each stage's median (p95) in ms."""
+    timing = summary.get("timing_ms")
+    if not timing:
+        return "timing: not measured"
+    stages = [f"{name} {t['median']:.2f} ({t['p95']:.2f})" for name, t in timing.items()
+              if isinstance(t, dict) and name != "sample"]
+    whole = timing["sample"]
+    return (f"per sample, ms median (p95) over {timing['count']}: " + ", ".join(stages)
+            + f"; whole sample {whole['median']:.2f} ({whole['p95']:.2f})")
+
+
 def http_arguments(parser: argparse.ArgumentParser, disable: bool = True) -> None:
     """--http HOST:PORT, --http-token and (for the services) --no-http."""
     parser.add_argument("--http", default="127.0.0.1:8765", metavar="HOST:PORT",
@@ -113,4 +169,4 @@ def summary_line(what: str, summary: dict) -> str:
     err, form = summary["estimation_error_m"], summary["formation"]
     return (f"{what}: estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m; final edge error "
             f"{form['final_edge_error_max_m']:.2f} m, closest approach {form['min_separation_m']:.1f} m; energy "
-            + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
+            f"{energy_text(summary['energy_wh'])}\n{timing_line(summary)}")

@@ -3,7 +3,15 @@
 
 from __future__ import annotations
 
-from mpc_track.services.cli.common import EXIT_OK, http_arguments, http_settings, numbers, plan_arguments, summary_line
+from mpc_track.services.cli.common import (
+    EXIT_OK,
+    fleet_arguments,
+    http_arguments,
+    http_settings,
+    numbers,
+    plan_arguments,
+    summary_line,
+)
 
 HELP = "the main job: the simulated fleet and the tracking service over real loopback MAVLink"
 DESCRIPTION = ("Start the simulated fleet (its GCS failsafe on) and the tracking service together over loopback UDP; "
@@ -12,12 +20,12 @@ DESCRIPTION = ("Start the simulated fleet (its GCS failsafe on) and the tracking
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--boats", type=int, default=3, metavar="N", help="number of boats (default 3)")
     parser.add_argument("--duration", type=float, default=700.0, metavar="S", help="mission seconds (default 700)")
     parser.add_argument("--speedup", type=float, default=20.0, metavar="K",
                         help="simulated seconds per wall second (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated fleet (default 0)")
     parser.add_argument("--radius", type=float, default=50.0, metavar="M", help="formation radius r, m (default 50)")
+    fleet_arguments(parser, boats_default=3)
     plan_arguments(parser)
     parser.add_argument("--target", choices=("paper-path", "fish", "stationary"), default="paper-path",
                         help="the tag's motion (default paper-path)")
@@ -43,7 +51,8 @@ def main(args) -> int:
     settings = MissionSettings(boats=args.boats, duration_s=args.duration, speedup=args.speedup, seed=args.seed,
                                radius_m=args.radius, solver=args.solver, guidance=args.guidance,
                                planner=args.planner, target=args.target, out=args.out, fleet=args.fleet,
-                               ardupilot=args.ardupilot, home=(lat, lon))
+                               ardupilot=args.ardupilot, home=(lat, lon), formation=args.formation or "polygon",
+                               spacing_m=20.0 if args.spacing is None else args.spacing)
     summary = asyncio.run(run_mission(settings, http=http_settings(args)))
     print(summary_line("run", summary))
     if "ardupilot" in summary:

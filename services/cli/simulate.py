@@ -3,7 +3,17 @@
 
 from __future__ import annotations
 
-from mpc_track.services.cli.common import ESTIMATORS, EXIT_OK, UsageError, numbers, parse_alpha, plan_arguments
+from mpc_track.services.cli.common import (
+    ESTIMATORS,
+    EXIT_OK,
+    UsageError,
+    energy_text,
+    fleet_arguments,
+    numbers,
+    parse_alpha,
+    plan_arguments,
+    timing_line,
+)
 
 HELP = "closed-loop simulation of a paper experiment (boats, autopilots, acoustics)"
 DESCRIPTION = ("Simulate a scenario named after the paper's experiments: duckling physics and autopilots, the "
@@ -18,6 +28,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
     parser.add_argument("--alpha", type=str, metavar="A[,A2,...]", help="movement weight(s) alpha >= 0, 1/s")
     parser.add_argument("--radius", type=float, metavar="M", help="formation radius r, metres")
+    fleet_arguments(parser, boats_default=None)
     parser.add_argument("--estimator", choices=ESTIMATORS, default=ESTIMATORS[0],
                         help="target estimator: the sliding-window robust least squares (window, default), "
                         "the TDOA cascade or truth + 2 m noise")
@@ -74,6 +85,7 @@ def main(args) -> int:
         duration_s=args.duration, radius_m=args.radius,
         alpha=None if args.alpha is None else parse_alpha(args.alpha),
         target=args.target, channel=channel_overrides(args), assumed_sound_speed_mps=args.assumed_sound_speed,
+        boats=args.boats, formation_kind=args.formation, spacing_m=args.spacing,
     )
     config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire,
                                          guidance=args.guidance, planner_kind=args.planner,
@@ -92,8 +104,8 @@ def main(args) -> int:
           f"estimation error max {err['max']:.1f} m, rmse {err['rmse']:.1f} m "
           f"(CRLB median {summary['crlb_m']['median'] or float('nan'):.1f} m); final edge error "
           f"{form['final_edge_error_max_m']:.2f} m, centroid error {form['final_centroid_error_m']:.1f} m, "
-          f"closest approach {form['min_separation_m']:.1f} m; energy "
-          + ", ".join(f"{e:.1f}" for e in summary["energy_wh"]) + " Wh")
+          f"closest approach {form['min_separation_m']:.1f} m; energy {energy_text(summary['energy_wh'])}")
+    print(timing_line(summary))
     print(f"wrote {out / 'summary.json'}, {out / 'run.jsonl'}, truth.jsonl"
           + "".join(f", {p.name}" for p in plots))
     return EXIT_OK

@@ -22,16 +22,23 @@ if TYPE_CHECKING:
 
 _COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
 _DPI = 110
+#: Up to this many boats the plots draw and label each boat (and each pair) on its own.
+_EACH_BOAT_MAX = 6
 # zlib level 1 instead of 6: about a third of the encoding time for ~20 % larger files.
 _PNG_OPTIONS = {"compress_level": 1}
 
 
 def plot_distances(record: Record, scenario: Scenario, path: Path) -> Path:
-    """Fig. 10: boat–target and boat–boat distances against time, with r and the edge length."""
+    """Fig. 10: boat–target and boat–boat distances against time, with r and the edge length.
+    A fleet of more than :data:`_EACH_BOAT_MAX` boats: the boat–target distances unlabelled,
+    and for boat–boat the median and largest error of the formation's edges (all pairs with a
+    legend each would be 18 336 lines at 192 boats)."""
     fig = _figure((8, 6), bottom=0.09, top=0.92)
     top, bottom = fig.subplots(2, 1, sharex=True)
     n = record.boats.shape[1]
     to_target = np.linalg.norm(record.boats - record.target[:, None, :], axis=2)
+    if n > _EACH_BOAT_MAX:
+        return _save(_fleet_distances(fig, top, bottom, record, scenario, to_target), path)
     for i in range(n):
         top.plot(record.t_s, to_target[:, i], color=_COLOURS[i % 6], label=f"boat {i}")
     top.axhline(scenario.radius_m, color="k", ls="--", label=f"r = {scenario.radius_m:g} m")
@@ -47,6 +54,23 @@ def plot_distances(record: Record, scenario: Scenario, path: Path) -> Path:
     bottom.legend(loc="upper right", fontsize=8, ncol=2)
     fig.suptitle(f"{scenario.name}: formation convergence (cf. Fig. 10)")
     return _save(fig, path)
+
+
+def _fleet_distances(fig, top, bottom, record: Record, scenario: Scenario, to_target: np.ndarray):
+    """:func:`plot_distances`'s panels for a large fleet (m against s)."""
+    n = to_target.shape[1]
+    top.plot(record.t_s, to_target, color="tab:blue", lw=0.4, alpha=0.5)
+    top.set_ylabel(f"boat–target (m), {n} boats")
+    formation = scenario.formation()
+    e = formation.edges
+    error = np.abs(np.linalg.norm(record.boats[:, e[:, 0]] - record.boats[:, e[:, 1]], axis=2) - formation.distances)
+    bottom.plot(record.t_s, np.median(error, axis=1), color="tab:blue", label="median")
+    bottom.plot(record.t_s, error.max(axis=1), color="tab:red", label="largest")
+    bottom.set_ylabel(f"edge error (m), {formation.m} edges")
+    bottom.set_xlabel("time (s)")
+    bottom.legend(loc="upper right", fontsize=8)
+    fig.suptitle(f"{scenario.name}: formation convergence, {n} boats ({scenario.formation_kind})")
+    return fig
 
 
 def plot_estimation(record: Record, scenario: Scenario, path: Path) -> Path:
@@ -75,8 +99,9 @@ def plot_trajectories(record: Record, scenario: Scenario, path: Path) -> Path:
     fig = _figure((7, 7), bottom=0.08, top=0.94)
     ax = fig.subplots()
     n = record.boats.shape[1]
-    for i in range(n):
-        ax.plot(record.boats[:, i, 0], record.boats[:, i, 1], color=_COLOURS[i % 6], lw=1, label=f"boat {i}")
+    for i in range(n):  # a large fleet's boats unlabelled: a legend of 192 entries says nothing
+        ax.plot(record.boats[:, i, 0], record.boats[:, i, 1], color=_COLOURS[i % 6], lw=1,
+                label=f"boat {i}" if n <= _EACH_BOAT_MAX else None)
     ax.plot(record.target[:, 0], record.target[:, 1], "k-", lw=1.5, label="target")
     instants = np.linspace(0, len(record.t_s) - 1, 4).astype(int)
     # the formation at those instants as one line (NaN breaks between the rings), one marker set
@@ -102,7 +127,8 @@ def plot_energy(record: Record, scenario: Scenario, path: Path, summary: dict | 
     top.legend(loc="upper right", fontsize=8)
     used = record.battery_wh[0] - record.battery_wh
     for i in range(used.shape[1]):
-        bottom.plot(record.t_s, used[:, i], color=_COLOURS[i % 6], label=f"boat {i}")
+        bottom.plot(record.t_s, used[:, i], color=_COLOURS[i % 6],
+                    label=f"boat {i}" if used.shape[1] <= _EACH_BOAT_MAX else None)
     if summary is not None:
         duration = max(float(record.t_s[-1]), 1e-9)
         bottom.plot(record.t_s, summary["energy_bound_wh"][0] * record.t_s / duration, "k--", label="bound")

@@ -161,4 +161,14 @@ def _record(samples: list[dict], sample_t: np.ndarray, t: np.ndarray, boats: np.
         crlb_m=np.array([np.nan if r["estimate"].get("crlb_m") is None else r["estimate"]["crlb_m"]
                          for r in samples], float),
         estimator={}, estimate_velocity=velocities, estimate_covariance=covariances,
+        stages_ms=_stages_ms(samples),
     )
+
+
+def _stages_ms(samples: list[dict]) -> dict[str, np.ndarray] | None:
+    """Each stage's wall ms over the samples (re-plans, which estimate nothing, aside) from the
+    lines' ``stages_ms``; None when the runtime did not time them (a log from before they were)."""
+    timed = [r["stages_ms"] for r in samples if r.get("kind") != "replan" and "stages_ms" in r]
+    if not timed:
+        return None
+    return {name: np.array([t.get(name, np.nan) for t in timed], float) for name in timed[0]}

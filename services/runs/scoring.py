@@ -11,11 +11,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
+from mpc_track.formation import Formation
 from mpc_track.services.runs.record import RunRecord
 from mpc_track.services.sim.scenarios import Scenario
 from mpc_track.services.sim.simulation import ESTIMATORS, Record
 
-__all__ = ["report_run_directory", "score_run", "write_run_directory", "write_truth_log"]
+__all__ = ["report_run_directory", "score_run", "shape_of", "write_run_directory", "write_truth_log"]
 
 
 def score_run(run: RunRecord, name: str, description: str, *, duration_s: float | None = None,
@@ -31,8 +34,9 @@ def score_run(run: RunRecord, name: str, description: str, *, duration_s: float 
     formation, alpha, tau_s = run.flown_formation()
     tracker = run.tracker
     duration_s = float(record.t_s[-1]) if duration_s is None else duration_s
+    kind, spacing_m = shape_of(formation)
     scenario = Scenario(name, description, n=formation.n, radius_m=formation.radius_m, duration_s=duration_s,
-                        alpha=alpha, tau_s=tau_s)
+                        alpha=alpha, tau_s=tau_s, formation_kind=kind or "polygon", spacing_m=spacing_m or 20.0)
     config = SimulationConfig(seed=int(run.facts.get("seed", 0)) if seed is None else seed,
                               solver=tracker.planner.solver, physics_dt_s=physics_dt_s,
                               estimator=tracker.estimator if tracker.estimator in ESTIMATORS else "truth",
@@ -40,7 +44,26 @@ def score_run(run: RunRecord, name: str, description: str, *, duration_s: float 
                               battery_alpha=tracker.battery_alpha is not None)
     summary = summarize(scenario, config, record, formation)
     summary["scenario"]["runtime"] = run.facts.get("runtime")
+    if kind is None:  # a shape of the runtime's own (a TrackerConfig built in code)
+        summary["scenario"].update(formation="other", spacing_m=None)
     return summary, record, scenario
+
+
+def shape_of(formation: Formation) -> tuple[str | None, float | None]:
+    """Which of the ``[tracker.formation]`` shapes ``formation`` is: ("polygon", None), or
+    ("sunflower", its spacing in m), or (None, None). The run log's header holds the
+    formation's graph and distances, not the shape's name; a sunflower of spacing s is s times
+    the one of spacing 1 (same triangulation), which gives s."""
+    n, distances = formation.n, formation.distances
+    polygon = Formation.regular_polygon(n, formation.radius_m)
+    if np.array_equal(polygon.edges, formation.edges) and np.allclose(polygon.distances, distances, rtol=1e-9):
+        return "polygon", None
+    unit = Formation.sunflower(n, 1.0) if n > 2 else None
+    if unit is not None and np.array_equal(unit.edges, formation.edges):
+        spacing_m = float(formation.radius_m / unit.radius_m)
+        if np.allclose(spacing_m * unit.distances, distances, rtol=1e-9):
+            return "sunflower", spacing_m
+    return None, None
 
 
 def write_truth_log(record: Record, path: str | Path, epoch_unix_s: int = 0) -> None:

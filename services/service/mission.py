@@ -35,7 +35,8 @@ _TAG_INTERVAL_S = 8.0  # the simulated fleet's tag pings every 8 s exactly (τ: 
 @dataclass(frozen=True)
 class MissionSettings:
     """A simulated mission: ``boats`` (≥ 2), ``duration_s`` and ``speedup`` (simulated seconds
-    per wall second), ``seed``, formation ``radius_m``, planner ``solver``, ``guidance`` and
+    per wall second), ``seed``, the ``formation`` ("polygon" of ``radius_m``, or "sunflower" of
+    neighbour spacing ``spacing_m``, as ``[tracker.formation]`` says), planner ``solver``, ``guidance`` and
     ``planner`` kinds (see :class:`~mpc_track.services.service.config.ServiceConfig`), the
     fleet's target model (``fish``, ``paper-path`` or ``stationary``) and the run directory ``out``.
     ``fleet``: ``sim`` (the project's stand-in, ``mpc-track sitl``) or ``ardupilot`` (ArduPilot
@@ -55,11 +56,21 @@ class MissionSettings:
     fleet: str = "sim"
     ardupilot: str | None = None
     home: tuple[float, float] = (59.3293, 18.0686)
+    formation: str = "polygon"
+    spacing_m: float = 20.0
+
+    @property
+    def start_ring_m(self) -> float:
+        """The radius of the ring the boats start on around the tag, m: the polygon's, or the
+        sunflower disc's outer radius, spacing·√(n − ½), so that they start a spacing apart."""
+        return self.radius_m if self.formation == "polygon" else self.spacing_m * (self.boats - 0.5) ** 0.5
 
     def __post_init__(self):
         if isinstance(self.boats, bool) or not isinstance(self.boats, int) or self.boats < 2:
             raise ConfigError(f"--boats must be an integer >= 2, got {self.boats!r}")
-        for name in ("duration_s", "speedup", "radius_m"):
+        if self.formation not in ("polygon", "sunflower"):
+            raise ConfigError(f"--formation must be polygon or sunflower, got {self.formation!r}")
+        for name in ("duration_s", "speedup", "radius_m", "spacing_m"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and value < float("inf")):
                 raise ConfigError(f"--{name.split('_')[0]} must be a positive number, got {value!r}")
@@ -86,7 +97,7 @@ def start_fleet(settings: MissionSettings, gcs_port: int, tbr_port: int, truth_p
                "--gcs", f"udp:127.0.0.1:{gcs_port}", "--tbr", f"udp:127.0.0.1:{tbr_port}",
                "--speedup", f"{settings.speedup:g}", "--seed", str(settings.seed), "--target", settings.target,
                "--duration", f"{settings.duration_s + 120.0:g}", "--truth", str(truth_path),
-               "--start-ring", f"{settings.radius_m:g}", "--param", "FS_GCS_ENABLE=1", *extra_args]
+               "--start-ring", f"{settings.start_ring_m:g}", "--param", "FS_GCS_ENABLE=1", *extra_args]
     truth_path.parent.mkdir(parents=True, exist_ok=True)
     log = (truth_path.parent / "sitl.log").open("w", encoding="utf-8")
     return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -109,7 +120,8 @@ def mission_service_config(settings: MissionSettings, gcs_port: int, tbr_port: i
     keys = {"boats": list(range(1, settings.boats + 1)), "mavlink": [f"udpin:127.0.0.1:{gcs_port}"],
             "tbr": f"udpin:127.0.0.1:{tbr_port}", "arm": True, "out": settings.out,
             "startup_timeout_s": _FLEET_START_TIMEOUT_S,
-            "tracker.formation.radius_m": settings.radius_m, "tracker.planner.solver": settings.solver,
+            "tracker.formation.kind": settings.formation, "tracker.formation.radius_m": settings.radius_m,
+            "tracker.formation.spacing_m": settings.spacing_m, "tracker.planner.solver": settings.solver,
             "tracker.guidance.kind": settings.guidance, "tracker.planner_kind": settings.planner,
             "tracker.window.burst_interval_s": _TAG_INTERVAL_S}
     return load_service_config(None, {**keys, **overrides})

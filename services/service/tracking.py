@@ -68,6 +68,10 @@ _MODE_SETTLES_FLEET_S = 2.5
 #: Link events after which the usable boats may have changed: re-plan at once.
 REPLAN_EVENTS = ("lost", "found", "mode", "armed", "disarmed")
 _LAG_PERIOD_WALL_S = 0.05
+#: The stages of a decision each run-log line times (ms, time.perf_counter): the inputs (the
+#: boats' states, batteries sent home), the tracker's estimation, planning and guidance, the
+#: commands put on the wire, and the whole (the rest: the hand-off to the tracker's thread).
+SERVICE_STAGES = ("inputs", "estimation", "planning", "guidance", "commanding", "sample")
 
 
 class _TbrSocket(asyncio.DatagramProtocol):
@@ -290,10 +294,14 @@ class TrackingService:
             self._say(f"t={sample.t_s:.1f}s: the tracker failed ({type(exc).__name__}: {exc}); its inputs are "
                       f"in {session.runlog.path}, `mpc-track replay` runs it again; holding the boats")
             raise
-        step_ms = 1e3 * (time.perf_counter() - stepping)
+        commanding = time.perf_counter()
+        step_ms = 1e3 * (commanding - stepping)
         events += commands.events
         events += await self._send(commands, fleet.alive, session.tasks)
-        latency_ms = 1e3 * (time.perf_counter() - started)
+        done = time.perf_counter()
+        latency_ms = 1e3 * (done - started)
+        stages_ms = {"inputs": 1e3 * (stepping - started), **{k: 1e3 * v for k, v in commands.stages_s.items()},
+                     "commanding": 1e3 * (done - commanding), "sample": latency_ms}
         self.summary.samples += not replan
         self.summary.replans += replan
         self.summary.silent_samples += sample.reason == "silent"
@@ -303,7 +311,8 @@ class TrackingService:
                                      service={"reason": sample.reason, "pings": sample.pings, "events": events,
                                               "latency_ms": latency_ms, "step_ms": step_ms,
                                               "loop_lag_ms": self._lag_since_sample_ms,
-                                              "planned_enu_m": planned_positions(commands, fleet.alive)})
+                                              "planned_enu_m": planned_positions(commands, fleet.alive)},
+                                     stages_ms=stages_ms)
         self._publish(record)
         self._lag_since_sample_ms = 0.0
         self._say(status_line(sample, fleet, commands, latency_ms))

@@ -1,20 +1,24 @@
 """Named simulation scenarios after the paper's experiments (§VI, Fig. 9–13).
 
-A scenario fixes the fleet, the formation radius, α, the target's motion and the starting
-positions; the seed varies the target's path, the noise and the starting jitter. Times in
-seconds, positions in metres ENU around the mission origin.
+A scenario fixes the fleet, the formation (the paper's polygon of a radius, or a sunflower disc
+of a neighbour spacing for large fleets), α, the target's motion and the starting positions; the
+seed varies the target's path, the noise and the starting jitter. Times in seconds, positions
+in metres ENU around the mission origin.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from mpc_track.formation import Formation
 from mpc_track.models.acoustics import ChannelParams
 from mpc_track.models.errors import MpcTrackError
 from mpc_track.models.target import CorrelatedRandomWalk, ErraticFish, Stationary, TargetModel, paper_target_path
+from mpc_track.services.service.tracker_table import FORMATIONS, FormationShape
 
 
 class ScenarioError(MpcTrackError, ValueError):
@@ -30,7 +34,10 @@ class Scenario:
     duration; ``battery_fraction`` (one per boat, in (0, 1]) is the charge of each battery at
     the start, a fraction of the pack (None: full). ``channel`` is the water as it is (true
     sound speed, noise, multipath, ...); ``assumed_sound_speed_mps`` what the estimator is told
-    c is (None: the true one).
+    c is (None: the true one). ``formation_kind`` is "polygon" (a regular polygon of
+    ``radius_m``, complete graph: the paper's triangle) or "sunflower" (a disc of neighbour
+    spacing ``spacing_m`` on its Delaunay triangulation, whose sparse graph keeps large
+    fleets well conditioned), as the service's ``[tracker.formation]`` table says it.
     """
 
     name: str
@@ -46,8 +53,14 @@ class Scenario:
     battery_fraction: tuple[float, ...] | None = None
     channel: ChannelParams = field(default_factory=ChannelParams)
     assumed_sound_speed_mps: float | None = None
+    formation_kind: str = "polygon"
+    spacing_m: float = 20.0
 
     def __post_init__(self):
+        if self.formation_kind not in FORMATIONS:
+            raise ScenarioError(f"formation must be one of {', '.join(FORMATIONS)}, got {self.formation_kind!r}")
+        if not (np.isfinite(self.spacing_m) and self.spacing_m > 0):
+            raise ScenarioError(f"spacing must be a positive number of metres, got {self.spacing_m}")
         if self.battery_fraction is not None:
             fractions = tuple(float(f) for f in self.battery_fraction)
             if len(fractions) != self.n or not all(0.0 < f <= 1.0 for f in fractions):
@@ -55,12 +68,18 @@ class Scenario:
                                     f"got {self.battery_fraction!r}")
             object.__setattr__(self, "battery_fraction", fractions)
 
+    def formation(self) -> Formation:
+        """The formation the scenario's boats fly (its kind, radius or spacing, and n)."""
+        return _formation(self.formation_kind, self.radius_m, self.spacing_m, self.n)
+
     def with_overrides(self, *, duration_s=None, alpha=None, radius_m=None, target=None,
-                       channel=None, assumed_sound_speed_mps=None) -> Scenario:
+                       channel=None, assumed_sound_speed_mps=None, boats=None, formation_kind=None,
+                       spacing_m=None) -> Scenario:
         """A copy with the CLI's overrides applied and checked: ``target`` a name of
         :data:`TARGETS`, ``channel`` a dict of :class:`ChannelParams` fields changed from the
-        scenario's, ``assumed_sound_speed_mps`` the estimator's c (m/s)."""
-        out = self
+        scenario's, ``assumed_sound_speed_mps`` the estimator's c (m/s); ``boats``,
+        ``formation_kind`` and ``spacing_m`` (m) another fleet (:meth:`with_fleet`)."""
+        out = self.with_fleet(boats, formation_kind, spacing_m)
         if target is not None:
             if target not in TARGETS:
                 raise ScenarioError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")
@@ -92,6 +111,26 @@ class Scenario:
             out = replace(out, alpha=a)
         return out
 
+    def with_fleet(self, boats=None, formation_kind=None, spacing_m=None) -> Scenario:
+        """A copy flying ``boats`` boats (≥ 2) in a ``formation_kind`` formation of neighbour
+        spacing ``spacing_m`` (m, a sunflower's; None: unchanged). Its boats start on the new
+        formation around the target, each a few metres off (the paper's runs began with the boats
+        roughly in place), and the scenario's α, one for all, is every boat's; a scenario
+        whose boats differ (α or batteries) keeps its own fleet size."""
+        n = self.n if boats is None else boats
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise ScenarioError(f"boats must be an integer >= 2, got {boats!r}")
+        kind = self.formation_kind if formation_kind is None else formation_kind
+        spacing = self.spacing_m if spacing_m is None else float(spacing_m)
+        if (n, kind, spacing) == (self.n, self.formation_kind, self.spacing_m):
+            return self
+        if n != self.n and (len(set(self.alpha)) > 1 or self.battery_fraction is not None):
+            raise ScenarioError(f"scenario {self.name!r} gives each of its {self.n} boats its own alpha or battery: "
+                                "it cannot fly another number of boats (choose a scenario of one alpha, e.g. "
+                                "paper-r50)")
+        out = replace(self, n=int(n), alpha=(self.alpha[0],) * int(n), formation_kind=kind, spacing_m=spacing)
+        return replace(out, start=_on_formation(out, _FORMATION_START_JITTER_M))
+
 
 def _around(points: np.ndarray, jitter_m: float):
     def start(rng: np.random.Generator, radius_m: float) -> np.ndarray:
@@ -100,6 +139,25 @@ def _around(points: np.ndarray, jitter_m: float):
     return start
 
 
+@functools.lru_cache(maxsize=16)
+def _formation(kind: str, radius_m: float, spacing_m: float, n: int) -> Formation:
+    """One Formation (immutable) per shape: a run asks for it at its start, its tracker and its
+    score, and checking a 192-boat sunflower's rigidity alone takes an SVD of ~0.1–0.8 s."""
+    return FormationShape(kind, radius_m, spacing_m).formation(n)
+
+
+def _on_formation(scenario: Scenario, jitter_m: float):
+    """Start the boats on the scenario's formation around the target (a polygon of the radius
+    given at the start), each ``jitter_m`` (σ per axis, m) off."""
+    def start(rng: np.random.Generator, radius_m: float) -> np.ndarray:
+        points = replace(scenario, radius_m=radius_m).formation().shape
+        return points + rng.normal(0.0, jitter_m, points.shape)
+
+    return start
+
+
+# as the paper scenarios' rough start (3 m): the boats start nearly in place
+_FORMATION_START_JITTER_M = 3.0
 # Fig. 9: the ducklings start almost on a line south of the target (scaled with the radius).
 _NEARLY_COLLINEAR = np.array([[-70.0, -45.0], [-5.0, -40.0], [65.0, -30.0]])
 # Fig. 12/13: the boats had already gathered roughly around the target.

@@ -43,6 +43,8 @@ MISSION_ORIGIN = MissionOrigin(59.32, 18.25)
 _WIRE_EPOCH_UNIX_S = 1_780_000_000  # simulated t = 0 on the receivers' clocks
 _FIRST_PING_S = 7.0  # the tag's first ping after the start (its schedule is its own)
 _MAX_TAG_JITTER_S = 3.0  # below half the shortest scenario's τ (8 s): pings stay in order
+#: The stages of a simulated sample, timed with time.perf_counter (:func:`timing_summary`).
+SIMULATE_STAGES = ("plant", "inputs", "estimation", "planning", "guidance", "commanding", "sample")
 
 
 class NoisyTruthEstimator:
@@ -182,7 +184,7 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
     battery_alpha = (BatteryAlpha(capacity_wh=config.vessel.battery_energy_wh, reserve_fraction=config.reserve_fraction)
                      if config.battery_alpha else None)
     return TrackerConfig(
-        formation=Formation.regular_polygon(scenario.n, scenario.radius_m),
+        formation=scenario.formation(),
         planner=PlannerConfig(alpha=tuple(scenario.alpha), solver=config.solver,
                               max_step_m=max_speed * scenario.tau_s, tau_s=scenario.tau_s, vessel=config.vessel),
         guidance=Guidance(tau_s=scenario.tau_s, max_speed_mps=max_speed, kind=config.guidance,
@@ -252,6 +254,8 @@ class Record:
     estimator: dict  # the estimator's counters (pings, gated, partial, reinit, ...)
     estimate_velocity: np.ndarray | None = None  # (s, 2) m/s at each sample (NaN: no valid estimate)
     estimate_covariance: np.ndarray | None = None  # (s, 2, 2) position covariance, m² (NaN: none)
+    # name → (s,) wall ms each sample spent in that stage (see timing_summary); None: not measured
+    stages_ms: dict[str, np.ndarray] | None = None
 
 
 def _random_streams(seed: int) -> list[np.random.Generator]:
@@ -287,35 +291,35 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
 
     times, boats, truth = [0.0], [plant.state.positions.copy()], [target.position(0.0)]
     battery = [plant.state.battery_wh.copy()]
-    sample_t, estimates, truth_at_sample, solve_ms, events, crlb = [], [], [], [], [], []
-    velocities, covariances = [], []
-    failures = heard = 0
+    samples = _Samples()
+    heard = 0
+    plant_s = 0.0  # the physics and the acoustics since the last sample
     for k in range(1, steps + 1):
+        stepping = time.perf_counter()
         for detection in plant.step():
             sampler.add(through_the_wire(detection) if config.wire else detection)
             heard += 1
         t = plant.t_s
         sample = sampler.poll(t)
+        deciding = time.perf_counter()
+        plant_s += deciding - stepping
         if sample is not None:
             report = plant.report()
             reported = report.positions + rng_gps.normal(0.0, config.gps_sigma_m, report.positions.shape)
             fleet = FleetState(reported, report.headings_rad, report.speeds_mps, report.battery_wh,
                                report.battery_wh > 0)
+            stepped = time.perf_counter()
             commands: Commands = tracker.step(t, fleet, sample.detections)
-            if log is not None:
-                log.sample(t, fleet, sample.detections, commands)
+            commanding = time.perf_counter()
             plant.command(commands.waypoints, commands.speeds_mps, commands.hold)
-            sample_t.append(t)
-            valid = commands.estimate.valid
-            estimates.append(commands.estimate.position if valid else np.full(2, np.nan))
-            velocities.append(commands.estimate.velocity if valid else np.full(2, np.nan))
-            covariances.append(np.asarray(commands.estimate.covariance)[:2, :2] if valid else np.full((2, 2), np.nan))
-            crlb.append(commands.estimate.info.get("crlb_m", np.nan))
-            truth_at_sample.append(target.position(t))
-            if commands.plan is not None:
-                solve_ms.append(1e3 * commands.plan.solve_time_s)
-                failures += not commands.plan.success
-            events += [f"t={t:.0f}s: {e}" for e in commands.events]
+            done = time.perf_counter()
+            stages_ms = {name: 1e3 * s for name, s in {
+                "plant": plant_s, "inputs": stepped - deciding, **commands.stages_s,
+                "commanding": done - commanding, "sample": plant_s + done - deciding}.items()}
+            plant_s = 0.0
+            if log is not None:
+                log.sample(t, fleet, sample.detections, commands, stages_ms=stages_ms)
+            samples.add(t, commands, target.position(t), stages_ms)
             if progress is not None:
                 progress(t)
         if k % record_every == 0:
@@ -327,14 +331,47 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
     report = plant.report()
     return Record(
         t_s=np.array(times), boats=np.array(boats), target=np.array(truth), battery_wh=np.array(battery),
-        sample_t_s=np.array(sample_t), estimates=np.array(estimates).reshape(-1, 2),
-        target_at_sample=np.array(truth_at_sample).reshape(-1, 2), solve_ms=np.array(solve_ms),
-        failures=failures, energy_wh=report.energy_used_wh, distance_m=report.distance_m,
-        detections=heard, pings=plant.pings_emitted, cpu_s=time.process_time() - start_cpu, events=events,
-        crlb_m=np.array(crlb, float), estimator=getattr(tracker.estimator, "counters", {}),
-        estimate_velocity=np.array(velocities, float).reshape(-1, 2),
-        estimate_covariance=np.array(covariances, float).reshape(-1, 2, 2),
+        sample_t_s=np.array(samples.t_s), estimates=np.array(samples.estimates).reshape(-1, 2),
+        target_at_sample=np.array(samples.truth).reshape(-1, 2), solve_ms=np.array(samples.solve_ms),
+        failures=samples.failures, energy_wh=report.energy_used_wh, distance_m=report.distance_m,
+        detections=heard, pings=plant.pings_emitted, cpu_s=time.process_time() - start_cpu, events=samples.events,
+        crlb_m=np.array(samples.crlb, float), estimator=getattr(tracker.estimator, "counters", {}),
+        estimate_velocity=np.array(samples.velocities, float).reshape(-1, 2),
+        estimate_covariance=np.array(samples.covariances, float).reshape(-1, 2, 2),
+        stages_ms={name: np.array(values, float) for name, values in samples.stages_ms.items()},
     )
+
+
+class _Samples:
+    """What a simulated run keeps of each sample, for its :class:`Record`."""
+
+    def __init__(self):
+        self.t_s: list[float] = []
+        self.estimates: list[np.ndarray] = []
+        self.velocities: list[np.ndarray] = []
+        self.covariances: list[np.ndarray] = []
+        self.crlb: list[float] = []
+        self.truth: list[np.ndarray] = []
+        self.solve_ms: list[float] = []
+        self.failures = 0
+        self.events: list[str] = []
+        self.stages_ms: dict[str, list[float]] = {name: [] for name in SIMULATE_STAGES}
+
+    def add(self, t_s: float, commands: Commands, truth: np.ndarray, stages_ms: dict[str, float]) -> None:
+        """Sample ``commands`` at ``t_s`` with the true target ``truth`` (m) and its stage times."""
+        self.t_s.append(t_s)
+        estimate, valid = commands.estimate, commands.estimate.valid
+        self.estimates.append(estimate.position if valid else np.full(2, np.nan))
+        self.velocities.append(estimate.velocity if valid else np.full(2, np.nan))
+        self.covariances.append(np.asarray(estimate.covariance)[:2, :2] if valid else np.full((2, 2), np.nan))
+        self.crlb.append(estimate.info.get("crlb_m", np.nan))
+        self.truth.append(truth)
+        if commands.plan is not None:
+            self.solve_ms.append(1e3 * commands.plan.solve_time_s)
+            self.failures += not commands.plan.success
+        self.events += [f"t={t_s:.0f}s: {e}" for e in commands.events]
+        for name in SIMULATE_STAGES:
+            self.stages_ms[name].append(stages_ms[name])
 
 
 def tracking_energy_summary(scenario: Scenario, config: SimulationConfig, record: Record) -> dict:
@@ -436,24 +473,59 @@ def estimation_scores(record: Record) -> tuple[dict, dict]:
     return errors, consistency
 
 
+def timing_summary(stages_ms: dict[str, np.ndarray] | None) -> dict | None:
+    """The ``timing_ms`` block of the summary: for each stage of a sample, the median, p95 and
+    max of its wall time over the run's samples (ms), and their ``count`` (None: not measured).
+
+    A simulated sample's stages (:data:`SIMULATE_STAGES`): ``plant``, the physics and the
+    acoustics since the previous sample (the sampler too); ``inputs``, the boats' reports made
+    the tracker's fleet state; ``estimation``, ``planning`` and ``guidance``, the tracker's step
+    (:attr:`~mpc_track.tracker.Commands.stages_s`); ``commanding``, the commands into the plant.
+    A service's (:data:`~mpc_track.services.service.tracking.SERVICE_STAGES`): ``inputs`` (the
+    boats' states, batteries sent home), the tracker's three, ``commanding`` (every boat's
+    command on the wire). ``sample`` is the whole of each: the stages are parts of it, and in a
+    service the rest is the hand-off to the tracker's thread. The run log and the recording of
+    the truth are left out: they are the recorder's, not the loop's.
+    """
+    if not stages_ms or not len(stages_ms.get("sample", ())):
+        return None
+    out: dict = {"count": int(len(stages_ms["sample"]))}
+    for name, values in stages_ms.items():
+        v = np.asarray(values, float)
+        out[name] = {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+    return out
+
+
+def min_separation_m(boats: np.ndarray) -> float:
+    """The closest two boats ever came, m, of positions (k, n, 2): each instant's nearest pair
+    from a k-d tree, because all n(n−1)/2 pairs at every instant are 200 MB at n = 192 and
+    700 recorded instants."""
+    from scipy.spatial import cKDTree  # scipy.spatial loads only when scoring
+
+    closest = np.inf
+    for positions in boats:
+        gaps, _ = cKDTree(positions).query(positions, k=2)
+        closest = min(closest, float(gaps[:, 1].min()))
+    return closest
+
+
 def summarize(scenario: Scenario, config: SimulationConfig, record: Record, formation: Formation | None = None) -> dict:
     """The run's ``summary.json`` content; errors against the true target and boats.
 
-    ``formation``: the one the run flew, as it ended (default: the scenario's regular polygon).
+    ``formation``: the one the run flew, as it ended (default: the scenario's).
     """
     errors, consistency = estimation_scores(record)
     crlb = record.crlb_m[np.isfinite(record.crlb_m)]
     final = record.boats[-1]
-    formation = Formation.regular_polygon(scenario.n, scenario.radius_m) if formation is None else formation
+    formation = scenario.formation() if formation is None else formation
     e = formation.edges
     edge_error = np.abs(np.linalg.norm(final[e[:, 0]] - final[e[:, 1]], axis=1) - formation.distances)
-    i, j = np.triu_indices(scenario.n, 1)
-    separation = np.linalg.norm(record.boats[:, i] - record.boats[:, j], axis=2)
     solve = record.solve_ms if len(record.solve_ms) else np.array([np.nan])
     tracking = tracking_energy_summary(scenario, config, record)
     return {
         "scenario": {
             "name": scenario.name, "n": scenario.n, "radius_m": scenario.radius_m,
+            "formation": scenario.formation_kind, "spacing_m": scenario.spacing_m,
             "duration_s": scenario.duration_s, "tau_s": scenario.tau_s, "alpha": list(scenario.alpha),
             "seed": config.seed, "solver": config.solver, "physics_dt_s": config.physics_dt_s,
             "estimator": config.estimator, "estimator_sigma_m": config.estimator_sigma_m, "wire": config.wire,
@@ -468,7 +540,7 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record, form
         "formation": {
             "final_edge_error_max_m": float(edge_error.max()),
             "final_centroid_error_m": float(np.linalg.norm(final.mean(axis=0) - record.target[-1])),
-            "min_separation_m": float(separation.min()),
+            "min_separation_m": min_separation_m(record.boats),
             "centroid_error_m": tracking["centroid_error_m"],
         },
         "energy_wh": record.energy_wh.tolist(),
@@ -482,5 +554,6 @@ def summarize(scenario: Scenario, config: SimulationConfig, record: Record, form
         },
         "acoustics": {"pings": record.pings, "detections": record.detections},
         "cpu_s": record.cpu_s,
+        "timing_ms": timing_summary(record.stages_ms),
         "events": record.events[:50],
     }

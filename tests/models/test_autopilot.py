@@ -264,11 +264,13 @@ FULL_PID = AutopilotGains(
 )
 
 
+# 40 boats: a large fleet's array path (above VECTOR_MIN_BOATS); four: the float path
+@pytest.mark.parametrize("n", [4, 40])
 @pytest.mark.parametrize("gains", [DEFAULT_GAINS, FULL_PID], ids=["default", "full-pid"])
-def test_command_gives_the_trajectories_of_the_vectorised_reference(gains):
-    # four boats chasing waypoints that jump every 8 s, some held, some arriving (5 m radius)
+def test_command_gives_the_trajectories_of_the_vectorised_reference(gains, n):
+    # boats chasing waypoints that jump every 8 s, some held, some arriving (5 m radius)
     rng = np.random.default_rng(7)
-    n, dt, samples = 4, 0.25, 60
+    dt, samples = 0.25, 60
     start = VesselState.initial(rng.uniform(-30.0, 30.0, (n, 2)), rng.uniform(-math.pi, math.pi, n))
     fast, ref_state = start, start
     autopilot, reference = Autopilot(P, gains, n), ReferenceAutopilot(P, gains, n)

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from mpc_track.models.vessel import (
     DUCKLING,
     HOTEL_LOAD_BREAKDOWN_W,
+    VECTOR_MIN_BOATS,
     ModelError,
     VesselParams,
     VesselState,
@@ -328,7 +329,8 @@ def as_reference(state):
             "yaw_rate": state.yaw_rate_rad_s, "used": state.energy_used_wh, "battery": state.battery_wh}
 
 
-@pytest.mark.parametrize("seed, n, dt", [(0, 3, 0.25), (1, 1, 0.1), (2, 6, 0.05)])
+# n = 40 and 192: a large fleet's array path (above VECTOR_MIN_BOATS), the others its float path
+@pytest.mark.parametrize("seed, n, dt", [(0, 3, 0.25), (1, 1, 0.1), (2, 6, 0.05), (3, 40, 0.25), (4, 192, 0.1)])
 def test_step_gives_the_trajectories_of_the_vectorised_reference(seed, n, dt):
     # random commands beyond both limits, a per-boat current, one battery that runs out
     rng = np.random.default_rng(seed)
@@ -354,12 +356,15 @@ def test_step_gives_the_trajectories_of_the_vectorised_reference(seed, n, dt):
     np.testing.assert_allclose(state.power_w, ref_power, rtol=1e-12)
 
 
-def test_step_takes_scalar_thrusts_and_a_shared_current_like_the_reference():
-    state = VesselState.initial([[0.0, 0.0], [3.0, 4.0]], [0.3, -2.0], surge_mps=[0.5, 1.0])
+@pytest.mark.parametrize("n", [2, VECTOR_MIN_BOATS + 1])
+def test_step_takes_scalar_thrusts_and_a_shared_current_like_the_reference(n):
+    state = VesselState.initial(np.column_stack([3.0 * np.arange(n), 4.0 * np.arange(n)]),
+                                np.linspace(0.3, -2.0, n), surge_mps=np.linspace(0.5, 1.0, n))
+    right = np.linspace(12.0, 45.0, n)
     ref = as_reference(state)
     for _ in range(200):
-        state = step(state, 30.0, [12.0, 45.0], 0.25, (0.1, -0.05))
-        ref, _ = reference_step(ref, 30.0, [12.0, 45.0], 0.25, (0.1, -0.05))
+        state = step(state, 30.0, right, 0.25, (0.1, -0.05))
+        ref, _ = reference_step(ref, 30.0, right, 0.25, (0.1, -0.05))
     np.testing.assert_allclose(state.positions, ref["positions"], rtol=0, atol=1e-9)
 
 
