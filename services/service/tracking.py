@@ -295,11 +295,9 @@ class TrackingService:
                       f"in {session.runlog.path}, `mpc-track replay` runs it again; holding the boats")
             raise
         commanding = time.perf_counter()
-        step_ms = 1e3 * (commanding - stepping)
-        events += commands.events
-        events += await self._send(commands, fleet.alive, session.tasks)
+        events += commands.events + await self._send(commands, fleet.alive, session.tasks)
         done = time.perf_counter()
-        latency_ms = 1e3 * (done - started)
+        step_ms, latency_ms = 1e3 * (commanding - stepping), 1e3 * (done - started)
         stages_ms = {"inputs": 1e3 * (stepping - started), **{k: 1e3 * v for k, v in commands.stages_s.items()},
                      "commanding": 1e3 * (done - commanding), "sample": latency_ms}
         self.summary.samples += not replan

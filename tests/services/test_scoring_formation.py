@@ -13,16 +13,18 @@ from mpc_track.formation import Formation
 from mpc_track.services.runs.record import RunRecord
 from mpc_track.services.runs.scoring import report_run_directory
 from mpc_track.services.service.mission import MissionSettings, write_mission_summary
+from mpc_track.services.service.tracking import SERVICE_STAGES
 
 FORMATION_NUMBERS = ("final_edge_error_max_m", "final_centroid_error_m", "min_separation_m")
 
 
-@pytest.mark.parametrize("n, service, expected", [
-    (4, {"tracker.formation.radius_m": 50.0}, Formation.regular_polygon(4, 50.0)),
-    (6, {"tracker.formation.radius_m": 40.0}, Formation.regular_polygon(6, 40.0)),
-    (6, {"tracker.formation.kind": "sunflower", "tracker.formation.spacing_m": 20.0}, Formation.sunflower(6, 20.0)),
+@pytest.mark.parametrize("n, service, expected, kind", [
+    (4, {"tracker.formation.radius_m": 50.0}, Formation.regular_polygon(4, 50.0), "polygon"),
+    (6, {"tracker.formation.radius_m": 40.0}, Formation.regular_polygon(6, 40.0), "polygon"),
+    (6, {"tracker.formation.kind": "sunflower", "tracker.formation.spacing_m": 20.0}, Formation.sunflower(6, 20.0),
+     "sunflower"),
 ])
-async def test_run_and_report_score_the_formation_that_was_flown(tmp_path, n, service, expected):
+async def test_run_and_report_score_the_formation_that_was_flown(tmp_path, n, service, expected, kind):
     boats = list(range(1, n + 1))
     async with fleet_and_service(tmp_path, fleet={"boats": n}, service={"boats": boats, **service}) as (_, svc):
         session = await asyncio.wait_for(svc.run(duration_s=60.0), 60.0)
@@ -41,3 +43,14 @@ async def test_run_and_report_score_the_formation_that_was_flown(tmp_path, n, se
     e = expected.edges
     edge_error = np.abs(np.linalg.norm(final[e[:, 0]] - final[e[:, 1]], axis=1) - expected.distances)
     assert by_run["final_edge_error_max_m"] == pytest.approx(edge_error.max(), rel=1e-12)
+    assert run_summary["scenario"]["formation"] == report_summary["scenario"]["formation"] == kind
+    # each decision's stages are parts of its whole, which is the latency the service measured
+    timing = run_summary["timing_ms"]
+    assert set(timing) == {"count", *SERVICE_STAGES} and report_summary["timing_ms"] == timing
+    lines = [r for r in RunRecord.read(tmp_path).samples if r.get("kind") != "replan"]
+    assert 0 < timing["count"] <= len(lines)
+    for line in lines:
+        stages = line["stages_ms"]
+        assert sum(stages[k] for k in SERVICE_STAGES if k != "sample") <= stages["sample"]
+        assert stages["sample"] == line["service"]["latency_ms"]
+        assert stages["estimation"] > 0.0

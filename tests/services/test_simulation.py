@@ -69,6 +69,7 @@ def test_one_seed_gives_identical_summaries():
     runs = [summarize(scenario, config, simulate(scenario, config)) for _ in range(2)]
     for summary in runs:  # wall-clock measurements differ by nature
         summary.pop("cpu_s")
+        summary.pop("timing_ms")
         for key in ("median_ms", "max_ms"):
             summary["solver"].pop(key)
     assert runs[0] == runs[1]
