@@ -17,6 +17,16 @@ the reference figures measured before the plant was rewritten, medians of:
 
 Goals (issue 12): plant ≤ 0.1 s CPU per mission; the command ≤ 0.8 s wall.
 
+Two more sections (issue 27), each on its own option:
+
+- ``--blas``: IPOPT's plan at n = 192 (a sunflower) in a fresh interpreter with numpy's
+  OpenBLAS pool as it comes and with one thread (``OPENBLAS_NUM_THREADS=1``, what every
+  ``mpc-track`` command sets), the two interleaved, a matrix product between plans as a
+  sample's numpy work: median ms per plan of each and their ratio;
+- ``--fleets``: ``mpc-track simulate --boats N --formation sunflower`` of the whole 700 s
+  paper-r50 mission (N = 48, 192; ``--no-plots`` and with the plots): wall seconds, and the
+  per-sample stage split from its summary.json (``timing_ms``).
+
 Reference figures of the code before the change (scalar plant, lazy python-control, lighter
 plots), medians, on the shared 2-core machine. "Quiet" was measured at a load average of
 ≈ 1 (CPU of the command at ≈ 4); "loaded", at 6–8, in the same session as the figures of the
@@ -39,6 +49,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import cProfile
+import json
 import os
 import pstats
 import resource
@@ -100,11 +111,89 @@ def command_s(out_dir: str) -> tuple[float, float]:
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
+#: One IPOPT plan after another at n = 192 in a fresh interpreter (its BLAS as the environment
+#: says); prints the median ms per plan. A matrix product between plans wakes numpy's pool.
+_PLANS_AT_192 = """
+import statistics, sys, time
+import numpy as np
+from mpc_track.formation import Formation
+from mpc_track.planner import FormationPlanner, PlannerConfig
+formation = Formation.sunflower(192, 20.0)
+planner = FormationPlanner(formation, PlannerConfig(alpha=0.05, solver="ipopt", max_step_m=16.0))
+rng = np.random.default_rng(int(sys.argv[1]))
+work = rng.normal(size=(300, 300))
+times = []
+for k in range(int(sys.argv[2])):
+    here = formation.shape + rng.normal(0.0, 2.0, formation.shape.shape)
+    work @ work
+    start = time.perf_counter()
+    planner.plan(here, rng.normal(0.0, 2.0, 2))
+    times.append(time.perf_counter() - start)
+print(1e3 * statistics.median(times[3:]))
+"""
+
+
+def blas_threads(rounds: int, plans: int) -> None:
+    """Median ms per IPOPT plan at n = 192 with numpy's BLAS pool and with one thread,
+    interleaved round by round (the machine's load drifts), and their ratio."""
+    blas_names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    plain = {k: v for k, v in os.environ.items() if k not in blas_names}
+    cases = {"BLAS pool (default)": plain, "one BLAS thread": {**plain, **dict.fromkeys(blas_names, "1")}}
+    found: dict[str, list[float]] = {name: [] for name in cases}
+    for k in range(rounds):
+        for name, env in cases.items():
+            done = subprocess.run([sys.executable, "-c", _PLANS_AT_192, str(k), str(plans)], env=env,
+                                  capture_output=True, text=True, check=True)
+            found[name].append(float(done.stdout.split()[-1]))
+    print(f"IPOPT plan at n = 192, ms per plan: median over {rounds} interpreters of each one's median of "
+          f"{plans - 3} plans (cores: {os.cpu_count()})")
+    for name, values in found.items():
+        print(f"  {name:20s} {statistics.median(values):7.2f}   ({', '.join(f'{v:.1f}' for v in values)})")
+    pool, one = (statistics.median(v) for v in found.values())
+    print(f"  pool / one thread: {pool / one:.2f}x")
+
+
+def fleets(sizes: tuple[int, ...], repeats: int) -> None:
+    """Wall seconds of ``mpc-track simulate`` of the 700 s mission with large sunflower fleets,
+    without and with the plots, interleaved, and each stage's per-sample median (p95) in ms."""
+    walls: dict[tuple[int, bool], list[float]] = {(n, plots): [] for n in sizes for plots in (False, True)}
+    timing: dict[int, dict] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeats):
+            for n, plots in walls:
+                out = f"{tmp}/{n}-{plots}"
+                command = [sys.executable, "-m", "mpc_track.services.cli", "simulate", "--scenario", SCENARIO,
+                           "--boats", str(n), "--formation", "sunflower", "--out", out, "--no-progress",
+                           *([] if plots else ["--no-plots"])]
+                start = time.perf_counter()
+                subprocess.run(command, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "MPLBACKEND": "Agg"})
+                walls[n, plots].append(time.perf_counter() - start)
+                with open(f"{out}/summary.json", encoding="utf-8") as summary:
+                    timing[n] = json.load(summary)["timing_ms"]
+    print(f"mpc-track simulate --scenario {SCENARIO} --formation sunflower (700 s), wall s, median of {repeats}")
+    for n in sizes:
+        print(f"  {n:4d} boats: {statistics.median(walls[n, False]):6.1f} s without plots, "
+              f"{statistics.median(walls[n, True]):6.1f} s with them")
+        stages = timing[n]
+        print("        per sample (last run), ms median (p95): "
+              + ", ".join(f"{name} {t['median']:.1f} ({t['p95']:.1f})" for name, t in stages.items()
+                          if isinstance(t, dict)) + f"; {stages['count']} samples")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--profile", action="store_true", help="also profile one sqp mission")
+    parser.add_argument("--blas", action="store_true", help="only IPOPT at n = 192 with and without the BLAS pool")
+    parser.add_argument("--fleets", action="store_true", help="only simulate with 48 and 192 boats (sunflower)")
+    parser.add_argument("--plans", type=int, default=15, help="--blas: plans per interpreter (default 15)")
     args = parser.parse_args()
+    if args.blas or args.fleets:
+        if args.blas:
+            blas_threads(args.repeats, args.plans)
+        if args.fleets:
+            fleets((48, 192), args.repeats)
+        return
     scenario = get_scenario(SCENARIO)
 
     medians, plant = {}, []

@@ -245,22 +245,13 @@ class Autopilot:
         if gh.ki:
             self._i_h = _integrate_arrays(self._i_h, gh.ki * dt * e_h, raw, r_ref, self._ilim_h)
         e_r = r_ref - r
-        raw = gr.kp * e_r + self._i_r
-        if gr.kd:
-            if not first:
-                self._d_r = (gr.derivative_filter_s * self._d_r + (r - self._prev_r)) / (gr.derivative_filter_s + dt)
-            raw = raw - gr.kd * self._d_r
+        raw, self._d_r = _pid_arrays(gr, e_r, self._i_r, None, self._d_r, r, self._prev_r, first, dt)
         diff = np.minimum(np.maximum(raw, -self._dt_lim), self._dt_lim)
         if gr.ki:
             self._i_r = _integrate_arrays(self._i_r, gr.ki * dt * e_r, raw, diff, self._ilim_r)
         e_u = speeds - u
-        raw = gu.kp * e_u + self._i_u
-        if self._feedforward_k:
-            raw = raw + self._feedforward_k * (speeds * speeds)
-        if gu.kd:
-            if not first:
-                self._d_u = (gu.derivative_filter_s * self._d_u + (u - self._prev_u)) / (gu.derivative_filter_s + dt)
-            raw = raw - gu.kd * self._d_u
+        feedforward = self._feedforward_k * (speeds * speeds) if self._feedforward_k else None
+        raw, self._d_u = _pid_arrays(gu, e_u, self._i_u, feedforward, self._d_u, u, self._prev_u, first, dt)
         half_diff, c_req = 0.5 * diff, 0.5 * raw
         weight = np.maximum(np.cos(e_h), 0.0)
         if g.yaw_priority_exponent != 1.0:
@@ -377,6 +368,22 @@ class Autopilot:
         return _clip(weight * c_req, room - self.params.max_reverse_thrust_n, self.params.max_thrust_n - room)
 
 
+def _pid_arrays(g: PidGains, error: np.ndarray, integral: np.ndarray, feedforward: np.ndarray | None,
+                derivative: np.ndarray, x: np.ndarray, x_prev: np.ndarray | None, first: bool,
+                dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """A loop's output before saturation on (n,) arrays, K_p e + I (+ the feed-forward) − K_d
+    ẋ_f with the derivative filtered on the measurement x, and that derivative; as the float
+    path's loops compute them, in the same order."""
+    raw = g.kp * error + integral
+    if feedforward is not None:
+        raw = raw + feedforward
+    if g.kd:
+        if not first:
+            derivative = _filtered_rate(derivative, x, x_prev, g.derivative_filter_s, dt)
+        raw = raw - g.kd * derivative
+    return raw, derivative
+
+
 def _integrate_arrays(state: np.ndarray, increment: np.ndarray, requested: np.ndarray, applied: np.ndarray,
                       limit: float) -> np.ndarray:
     """:func:`_integrate` on (n,) arrays (a new array)."""
@@ -389,8 +396,9 @@ def _wrap(angle_rad: float) -> float:
     return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
 
 
-def _filtered_rate(previous: float, x: float, x_prev: float, filter_s: float, dt: float) -> float:
-    """The derivative filter s/(T_f s + 1) by backward Euler: (T_f d + (x − x_prev))/(T_f + dt)."""
+def _filtered_rate(previous: Any, x: Any, x_prev: Any, filter_s: float, dt: float) -> Any:
+    """The derivative filter s/(T_f s + 1) by backward Euler: (T_f d + (x − x_prev))/(T_f + dt),
+    on floats or (n,) arrays."""
     return (filter_s * previous + (x - x_prev)) / (filter_s + dt)
 
 

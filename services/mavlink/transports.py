@@ -126,7 +126,8 @@ class Transport:
 UDP_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 
 
-def _enlarge_receive_buffer(sock) -> None:
+def enlarge_receive_buffer(sock) -> None:
+    """Ask for a :data:`UDP_RECEIVE_BUFFER_BYTES` receive buffer on ``sock`` (None: nothing)."""
     if sock is not None:
         with contextlib.suppress(OSError):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
@@ -163,7 +164,7 @@ class _UdpTransport(Transport):
         except OSError as exc:
             raise LinkError(f"cannot open {self.name}: {exc}; is the port free and the host "
                             "name right?") from exc
-        _enlarge_receive_buffer(self._transport.get_extra_info("socket"))
+        enlarge_receive_buffer(self._transport.get_extra_info("socket"))
 
     def _received(self, data: bytes, addr: tuple[Any, ...]) -> None:
         self._deliver(data, self, addr)

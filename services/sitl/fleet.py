@@ -36,6 +36,7 @@ from mpc_track.models.target import CorrelatedRandomWalk, Stationary, TargetMode
 from mpc_track.models.vessel import DUCKLING, VesselParams
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink.signing import new_signing_state, replay_table_guard
+from mpc_track.services.mavlink.transports import enlarge_receive_buffer
 from mpc_track.services.sitl.faults import Faults
 from mpc_track.services.sitl.params import ParamTable
 from mpc_track.services.sitl.telemetry import FleetSnapshot
@@ -376,6 +377,9 @@ class Fleet:
         self._open_truth()
         transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self),
                                                            local_addr=self.config.listen)
+        # a service starting a large fleet asks every boat for its streams at once: 768 commands
+        # for 192 boats overflowed the default 208 KiB buffer, and its resends came as one burst too
+        enlarge_receive_buffer(transport.get_extra_info("socket"))
         self._transport = transport
         self.local_address = transport.get_extra_info("sockname")[:2]
         self.running.set()
