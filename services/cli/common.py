@@ -7,14 +7,16 @@ Importing it is cheap (argparse only), so ``mpc-track --help`` answers at once.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import os
-import signal
+from typing import TYPE_CHECKING
 
 from mpc_track.models.errors import MpcTrackError  # light: no numpy, no CasADi
 
+if TYPE_CHECKING:  # asyncio is 80 ms of import that a command without an event loop need not pay
+    import asyncio
+
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
-SOLVERS = ("ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
+SOLVERS = ("newton", "ipopt", "sqp", "lm")  # mirrors mpc_track.planner.SOLVERS; repeated to keep import light
 ESTIMATORS = ("window", "cascade", "truth")  # mirrors mpc_track.services.sim.simulation.ESTIMATORS, the same way
 FORMATIONS = ("polygon", "sunflower")  # mirrors mpc_track.services.service.tracker_table.FORMATIONS
 #: Up to this many boats a summary line names each boat's energy; above, its median and range.
@@ -157,6 +159,9 @@ def http_settings(args):
 
 def stop_on_signals() -> asyncio.Event:
     """An event set by SIGINT or SIGTERM (call inside the running loop)."""
+    import asyncio
+    import signal
+
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -58,7 +58,7 @@ def test_it_is_frozen():
 
 @pytest.mark.parametrize("edit, message", [
     (lambda d: d["planner"].update(max_stepp_m=3.0), r"tracker\.planner: unknown key\(s\) \['max_stepp_m'\]"),
-    (lambda d: d["planner"].update(solver="newton"), r"tracker\.planner: .*newton"),
+    (lambda d: d["planner"].update(solver="gauss-seidel"), r"tracker\.planner: .*gauss-seidel"),
     (lambda d: d.pop("formation"), "formation needs key"),
     (lambda d: d.update(estimator="oracle"), "unknown estimator 'oracle'"),
     (lambda d: d["guidance"].update(tau_s=8.0), "must agree"),
@@ -107,6 +107,10 @@ def test_the_command_line_offers_the_estimators_and_solvers_there_are():
     from mpc_track.services.sim import simulation
 
     assert cli.SOLVERS == SOLVERS
+    from mpc_track.planner_config import DEFAULT_SOLVER
+    from mpc_track.services.service.mission import MissionSettings
+
+    assert MissionSettings.solver == DEFAULT_SOLVER  # the mission repeats the default to stay light
     assert set(cli.ESTIMATORS) == set(simulation.ESTIMATORS)
     assert cli.ESTIMATORS[0] == tracker_config.DEFAULT_ESTIMATOR
     assert set(simulation.ESTIMATORS) - {"truth"} == set(tracker_config.ESTIMATORS) - {"external"}
