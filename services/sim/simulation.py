@@ -28,7 +28,7 @@ from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.models.plant import Plant
 from mpc_track.models.target import TargetModel
 from mpc_track.mpc import MpcConfig
-from mpc_track.planner import PlannerConfig
+from mpc_track.planner_config import DEFAULT_SOLVER, PlannerConfig
 from mpc_track.sampling import Sampler
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.sim.scenarios import Scenario, ScenarioError
@@ -97,7 +97,7 @@ class SimulationConfig:
     """
 
     seed: int = 0
-    solver: str = "ipopt"
+    solver: str = DEFAULT_SOLVER
     physics_dt_s: float = 0.25
     record_dt_s: float = 1.0
     estimator: str = DEFAULT_ESTIMATOR
