@@ -22,8 +22,7 @@ FUNCTIONS_PER_SHAPE = 3  # the residuals, their Levenberg–Marquardt step, the 
 @pytest.fixture
 def cold():
     """The window's function caches emptied, as in a process that has built none."""
-    for function in (residuals.residual_function, residuals.step_function, residuals.posterior_function):
-        function.cache_clear()
+    residuals.forget_functions()
 
 
 def pings(n):

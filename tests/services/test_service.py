@@ -85,8 +85,7 @@ async def test_the_service_tracks_and_its_run_replays_bit_for_bit(tmp_path):
 
 
 async def test_the_tracker_is_prepared_while_the_boats_start_and_its_samples_build_nothing(tmp_path, monkeypatch):
-    for function in (residuals.residual_function, residuals.step_function, residuals.posterior_function):
-        function.cache_clear()  # as in a fresh process
+    residuals.forget_functions()  # as in a fresh process
     at_start: list[int] = []
 
     async def start_up(*args):  # the service's own start-up, then the count of functions built by then

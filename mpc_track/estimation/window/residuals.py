@@ -168,6 +168,14 @@ def function_builds() -> int:
     return sum(f.cache_info().misses for f in (residual_function, step_function, posterior_function))
 
 
+def forget_functions() -> None:
+    """Empty the function caches and this thread's evaluation buffers (which hold the functions
+    too): the state of a process that has built none, for tests and measurements of cold starts."""
+    for function in (residual_function, step_function, posterior_function):
+        function.cache_clear()
+    _buffers.cache = {}
+
+
 def prebuild(max_pings: int, receivers: int, motion_loss: str) -> int:
     """Build now the functions of every window a track of ``receivers`` receivers grows
     through, K = 1 … ``max_pings`` pings padded to ``receivers`` arrivals (R is the most
