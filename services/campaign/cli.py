@@ -62,8 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="local cluster's dashboard (default :8787; 'none' for none)")
     how.add_argument("--retries", type=int, default=1, metavar="N", help="re-runs of a run that raised (default 1)")
     how.add_argument("--run-dirs", action="store_true",
-                     help="also write each run's summary.json and plots to DIR/runs/ID/ (by the worker: "
+                     help="also write each run's summary.json to DIR/runs/ID/ (by the worker: "
                      "with --scheduler, DIR must be a path the workers share)")
+    how.add_argument("--run-plots", action="store_true",
+                     help="also draw each run's plots into DIR/runs/ID/ (implies --run-dirs; 1-2 s a run)")
     how.add_argument("--retry-failed", action="store_true", help="run again the runs recorded as failed")
     how.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     actions = parser.add_subparsers(dest="campaign_action", metavar="ACTION", parser_class=type(parser))
@@ -107,8 +109,8 @@ def main(args) -> int:
     dashboard = None if args.dashboard_address.lower() == "none" else args.dashboard_address
     result = run_campaign(
         spec_from_args(args), args.out, scheduler=args.scheduler, workers=args.workers, retries=args.retries,
-        run_dirs=args.run_dirs, retry_failed=args.retry_failed, progress=not args.no_progress,
-        dashboard_address=dashboard,
+        run_dirs=args.run_dirs, run_plots=args.run_plots, retry_failed=args.retry_failed,
+        progress=not args.no_progress, dashboard_address=dashboard,
     )
     print(f"campaign: {result.total} runs ({result.executed} run now, {result.skipped} done before), "
           f"{result.total - result.failed} ok, {result.failed} failed; wrote {result.table}")

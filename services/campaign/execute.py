@@ -11,6 +11,10 @@ Robustness comes from Dask, not from code of ours: a worker that dies mid-run is
 ``retries`` times. What still fails is recorded with its error and traceback in the run's
 row, and the campaign goes on. Each result is written as soon as it arrives, so an
 interrupted campaign resumes where it stopped.
+
+Every worker is readied once for all its runs (:mod:`.worker`: the simulator imported, the
+deferred imports done) as it joins; the results stream back as they complete, gathered in the
+background, one task per run so that whichever worker frees first takes the next run.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from __future__ import annotations
 import os
 import traceback as tb
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,22 +51,33 @@ def failed_row(run: RunSpec, error: BaseException, traceback_text: str) -> dict:
             "error": f"{type(error).__name__}: {error}", "traceback": traceback_text}
 
 
-def _client(stack: ExitStack, scheduler: str | None, workers: int | None, dashboard_address: str | None):
+def connect(stack: ExitStack, scheduler: str | None = None, workers: int | None = None,
+            dashboard_address: str | None = None):
+    """A client of the cluster at ``scheduler``, or of a new local cluster of ``workers``
+    processes (default one per core) with the campaign's configuration, closed with ``stack``;
+    it returns once every worker is readied for runs (:class:`~.worker.WarmWorker`)."""
+    import dask
     from distributed import Client, LocalCluster
 
+    from mpc_track.services.campaign.worker import LOCAL_CLUSTER_CONFIG, WarmWorker
+
     if scheduler is not None:
-        return stack.enter_context(Client(scheduler, timeout="30s"))
-    cluster = stack.enter_context(LocalCluster(
-        n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-        dashboard_address=dashboard_address,
-    ))
-    return stack.enter_context(Client(cluster))
+        client = stack.enter_context(Client(scheduler, timeout="30s"))
+    else:
+        with dask.config.set(LOCAL_CLUSTER_CONFIG):  # read as the scheduler and the workers start
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                dashboard_address=dashboard_address,
+            ))
+        client = stack.enter_context(Client(cluster))
+    client.register_plugin(WarmWorker())  # returns once every worker is ready
+    return client
 
 
 def run_campaign(spec: CampaignSpec, out_dir, *, scheduler: str | None = None, workers: int | None = None,
-                 retries: int = 1, run_dirs: bool = False, retry_failed: bool = False, progress: bool = True,
-                 dashboard_address: str | None = ":8787", run: Callable[..., dict] = run_one,
-                 echo: Callable[[str], None] = print) -> CampaignResult:
+                 retries: int = 1, run_dirs: bool = False, run_plots: bool = False, retry_failed: bool = False,
+                 progress: bool = True, dashboard_address: str | None = ":8787",
+                 run: Callable[..., dict] = run_one, echo: Callable[[str], None] = print) -> CampaignResult:
     """Run every run of ``spec`` not yet in ``out_dir`` and write ``out_dir/results.parquet``.
 
     Parameters
@@ -77,9 +93,12 @@ def run_campaign(spec: CampaignSpec, out_dir, *, scheduler: str | None = None, w
     retries : int
         How often Dask re-runs a run that raised before it is recorded as failed.
     run_dirs : bool
-        Also write each run's summary.json and plots into ``out_dir/runs/<run_id>/``.
+        Also write each run's summary.json into ``out_dir/runs/<run_id>/``.
+    run_plots : bool
+        Also draw each run's plots there (implies ``run_dirs``; 1-2 s a run).
     run : callable
-        ``run(spec, run_dir) -> row``; :func:`~.run.run_one` unless a caller wraps it.
+        ``run(spec, run_dir) -> row`` (``run(spec, run_dir, plots=True)`` with ``run_plots``);
+        :func:`~.run.run_one` unless a caller wraps it.
     echo : callable
         Where the progress messages (dashboard address, counts) go.
     """
@@ -97,31 +116,36 @@ def run_campaign(spec: CampaignSpec, out_dir, *, scheduler: str | None = None, w
     keep = {"ok", "failed"} if not retry_failed else {"ok"}
     todo = [r for r in runs if stored.get(r.run_id, {}).get("status") not in keep]
     echo(f"campaign: {len(runs)} runs, {len(runs) - len(todo)} already in {store.runs_dir}, {len(todo)} to run")
-    dashboard = None
+    dashboard, written = None, None
     if todo:
-        with ExitStack() as stack:
-            client = _client(stack, scheduler, workers, dashboard_address)
+        with ThreadPoolExecutor(1) as writer, ExitStack() as stack:  # the stack (the cluster) closes first
+            client = connect(stack, scheduler, workers, dashboard_address)
             dashboard = client.dashboard_link if dashboard_address is not None or scheduler else None
             echo(f"campaign: scheduler {client.scheduler.address}, "
                  f"{len(client.scheduler_info(n_workers=-1)['workers'])} workers; dashboard {dashboard or 'off'}")
+            options = {"plots": True} if run_plots else {}
             futures = {
-                client.submit(run, r, str(store.run_dir(r.run_id)) if run_dirs else None,
+                client.submit(run, r, str(store.run_dir(r.run_id)) if run_dirs or run_plots else None, **options,
                               key=f"mpc-track-run-{r.run_id}", retries=retries, pure=False): r
                 for r in todo
             }
             with tqdm(total=len(todo), unit="run", disable=not progress, desc="campaign") as bar:
-                for future in as_completed(futures):
+                # results fetched as they complete, in the client's thread, not one round trip
+                # per run from this loop
+                for future, value in as_completed(futures, with_results=True, raise_errors=False):
                     r = futures[future]
-                    try:
-                        row = future.result()
-                    except Exception as exc:  # noqa: BLE001 - any run's failure is data, not a stop
-                        remote = future.traceback()
-                        row = failed_row(r, exc, "".join(tb.format_tb(remote)) if remote else "")
+                    if future.status == "finished":
+                        row = value
+                    else:  # raised, or given up on by the cluster: any run's failure is data, not a stop
+                        remote = future.traceback()  # the client holds both: no round trip
+                        row = failed_row(r, future.exception(), "".join(tb.format_tb(remote)) if remote else "")
                     store.write(row)
                     stored[r.run_id] = row
                     bar.update(1)
                     future.release()
+            # the table is written while the cluster shuts down, which mostly waits on its processes
+            written = writer.submit(store.write_table, [stored[r.run_id] for r in runs])
     rows = [stored[r.run_id] for r in runs]
     failed = sum(row.get("status") != "ok" for row in rows)
-    table = store.write_table(rows)
+    table = written.result() if written is not None else store.write_table(rows)
     return CampaignResult(len(runs), len(todo), len(runs) - len(todo), failed, table, dashboard)

@@ -94,28 +94,32 @@ def flatten(tree, prefix: str = "") -> dict:
     return out
 
 
-def run_one(spec: RunSpec, run_dir: str | None = None) -> dict:
+def run_one(spec: RunSpec, run_dir: str | None = None, plots: bool = False) -> dict:
     """Simulate ``spec`` and return its row: ``run_id``, ``status`` "ok", the run's parameters,
     the flattened summary (``estimation_error_m.rmse``, ``energy_wh.0``, …, plus the fleet's
-    ``energy_wh.total`` and ``distance_m.total``), ``wall_s`` and the ``worker`` (host:pid).
+    ``energy_wh.total`` and ``distance_m.total``), ``wall_s`` and ``cpu_s`` (seconds: the run's
+    wall time, and the CPU time of the thread that ran it, so a run slowed by a busy machine
+    shows as wall over CPU) and the ``worker`` (host:pid).
 
-    With ``run_dir`` the run's ``summary.json`` and plots are written there (a path the worker
-    can reach). Errors propagate: the campaign records them (and Dask retries the run).
+    With ``run_dir`` the run's ``summary.json`` is written there (a path the worker can reach),
+    and with ``plots`` too its plots (1-2 s a run, matplotlib imported only then). Errors
+    propagate: the campaign records them (and Dask retries the run).
     """
     from mpc_track.services.sim.simulation import simulate, summarize
 
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.thread_time()
     scenario, config = build(spec)
     record = simulate(scenario, config)
     summary = summarize(scenario, config, record)
     if run_dir is not None:
         from mpc_track.services.runs.scoring import write_run_directory
 
-        write_run_directory(run_dir, summary, record, scenario)
+        write_run_directory(run_dir, summary, record, scenario, plots=plots)
     events = summary.pop("events", [])
     row = {"run_id": spec.run_id, "status": "ok", "scenario": spec.scenario, **spec.values,
            **flatten(summary), "events.count": len(events),
            "energy_wh.total": float(np.sum(summary["energy_wh"])),
            "distance_m.total": float(np.sum(summary["distance_m"])),
-           "wall_s": time.perf_counter() - start, "worker": f"{socket.gethostname()}:{os.getpid()}"}
+           "wall_s": time.perf_counter() - start, "cpu_s": time.thread_time() - cpu_start,
+           "worker": f"{socket.gethostname()}:{os.getpid()}"}
     return row

@@ -4,7 +4,7 @@
 
     DIR/campaign.json          the campaign as run (scenario, set, grid, vary, sample)
     DIR/runs/<run_id>.json     one row per finished run (ok or failed), written atomically
-    DIR/runs/<run_id>/         summary.json and plots of the run (only with --run-dirs)
+    DIR/runs/<run_id>/         summary.json of the run (only with --run-dirs), its plots (--run-plots)
     DIR/results.parquet        one row per run of the campaign, written when it completes
 
 A run's file appears whole or not at all (written to a temporary name, then renamed), so an

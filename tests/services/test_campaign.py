@@ -189,16 +189,63 @@ def test_a_worker_that_dies_mid_run_is_survived(cluster, tmp_path):
 def test_run_directories_and_report(cluster, tmp_path):
     out = tmp_path / "c"
     spec = CampaignSpec("paper-r50", fixed=SHORT, grid={"alpha_0": [0.05, 1.0]}, seeds=2)
-    run_campaign(spec, out, scheduler=cluster.scheduler_address, progress=False, run_dirs=True, echo=lambda s: None)
+    run_campaign(spec, out, scheduler=cluster.scheduler_address, progress=False, run_plots=True, echo=lambda s: None)
     for run in spec.runs():
         folder = out / "runs" / run.run_id
         assert json.loads((folder / "summary.json").read_text())["scenario"]["alpha"][0] == run.values["alpha_0"]
         assert (folder / "distances.png").stat().st_size > 0
+    # without --run-plots a run directory holds the summary alone, the same summary (its timings aside)
+    summaries = tmp_path / "s"
+    run_campaign(spec, summaries, scheduler=cluster.scheduler_address, progress=False, run_dirs=True,
+                 echo=lambda s: None)
+    for run in spec.runs():
+        folder = summaries / "runs" / run.run_id
+        assert [p.name for p in folder.iterdir()] == ["summary.json"]
+        alone, beside_plots = (json.loads((d / "runs" / run.run_id / "summary.json").read_text())
+                               for d in (summaries, out))
+        for summary in (alone, beside_plots):
+            del summary["solver"], summary["cpu_s"]  # the planner's and the run's times
+        assert alone == beside_plots
     table = pd.read_parquet(out / "results.parquet")
     assert varied_parameters(table, json.loads((out / "campaign.json").read_text())) == ["alpha_0"]
     paths, text = write_report(out)
     assert [p.name for p in paths] == ["distributions.png", "pareto.png"]
     assert all(p.stat().st_size > 10_000 for p in paths) and text.startswith("4 runs, 4 ok, 0 failed")
+
+
+WARMED_MODULES = ("mpc_track.services.sim.simulation", "scipy.optimize", "filterpy.kalman")
+
+
+def test_each_worker_is_readied_before_its_first_run(tmp_path):
+    from distributed import Client, LocalCluster
+
+    from mpc_track.services.campaign.worker import PLUGIN_NAME
+
+    def loaded():
+        import sys
+
+        return [name in sys.modules for name in WARMED_MODULES]
+
+    def readiness(spec, run_dir):  # what its worker had imported before the run started (shipped by value)
+        from distributed import get_worker
+
+        return {"run_id": spec.run_id, "status": "ok", **spec.values, **dict(zip(WARMED_MODULES, loaded())),
+                "plugins": sorted(get_worker().plugins)}
+
+    # a fresh worker has none of them: it imports what it unpickles, the campaign's run module alone
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as fresh, \
+            Client(fresh) as client:
+        assert not any(any(modules) for modules in client.run(loaded).values())
+        result = run_campaign(CampaignSpec("paper-r50", fixed=SHORT, seeds=4), tmp_path / "c",
+                              scheduler=fresh.scheduler_address, progress=False, run=readiness, echo=lambda s: None)
+        table = pd.read_parquet(result.table)
+        assert table[list(WARMED_MODULES)].to_numpy().all()
+        assert all(PLUGIN_NAME in plugins for plugins in table["plugins"])
+        # a second campaign on the same cluster registers nothing again (the plugin is idempotent)
+        installed = client.run(lambda dask_worker: id(dask_worker.plugins[PLUGIN_NAME]))
+        run_campaign(CampaignSpec("paper-r50", fixed=SHORT, seeds=1), tmp_path / "d", scheduler=fresh.scheduler_address,
+                     progress=False, run=readiness, echo=lambda s: None)
+        assert client.run(lambda dask_worker: id(dask_worker.plugins[PLUGIN_NAME])) == installed
 
 
 def test_report_of_a_random_alpha_sample(tmp_path):

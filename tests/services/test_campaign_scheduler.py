@@ -12,6 +12,7 @@ import pytest
 
 from mpc_track.services.campaign import main
 from mpc_track.services.campaign.cli import parse_args
+from mpc_track.services.campaign.worker import PLUGIN_NAME
 from mpc_track.services.service.mission import stop_fleet as stop_process  # SIGTERM, then SIGKILL
 
 DASK = shutil.which("dask", path=str(Path(sys.executable).parent)) or shutil.which("dask")
@@ -70,6 +71,10 @@ def test_campaign_runs_on_an_existing_dask_cluster(dask_cluster, tmp_path, capsy
     assert sorted(zip(table["solver"], table["seed"])) == sorted((s, k) for s in ("ipopt", "sqp") for k in range(4))
     ran_in = {int(w.rsplit(":", 1)[1]) for w in table["worker"]}
     assert ran_in <= worker_pids and len(ran_in) == 2  # in the dask worker processes, both of them
+    from distributed import Client
+
+    with Client(address, timeout=START_TIMEOUT_S) as client:  # both readied by the campaign's plugin
+        assert all(PLUGIN_NAME in names for names in client.run(lambda dask_worker: list(dask_worker.plugins)).values())
     # the cluster outlives the client: a second call finds everything done
     assert main(parse_args(argv)) == 0
     assert "8 runs, 8 already in" in capsys.readouterr().out
