@@ -13,8 +13,10 @@ row, and the campaign goes on. Each result is written as soon as it arrives, so 
 interrupted campaign resumes where it stopped.
 
 Every worker is readied once for all its runs (:mod:`.worker`: the simulator imported, the
-deferred imports done) as it joins; the results stream back as they complete, gathered in the
-background, one task per run so that whichever worker frees first takes the next run.
+deferred imports done) as it joins, and a local cluster's workers fork from one process that
+loads the simulator while the runs are checked; the results stream back as they complete,
+gathered in the background, one task per run so that whichever worker frees first takes the
+next run.
 """
 
 from __future__ import annotations
@@ -108,13 +110,17 @@ def run_campaign(spec: CampaignSpec, out_dir, *, scheduler: str | None = None, w
     from tqdm import tqdm
 
     runs = spec.runs()
-    for r in runs:
-        build(r)  # a bad value fails here, before any cluster starts
     store = ResultStore(out_dir)
-    store.prepare(spec.to_dict())
     stored = store.rows()
     keep = {"ok", "failed"} if not retry_failed else {"ok"}
     todo = [r for r in runs if stored.get(r.run_id, {}).get("status") not in keep]
+    if todo and scheduler is None:
+        from mpc_track.services.campaign.worker import start_forkserver
+
+        start_forkserver()  # it loads the simulator for the workers while this process checks the runs
+    for r in runs:
+        build(r)  # a bad value fails here, before any cluster starts
+    store.prepare(spec.to_dict())
     echo(f"campaign: {len(runs)} runs, {len(runs) - len(todo)} already in {store.runs_dir}, {len(todo)} to run")
     dashboard, written = None, None
     if todo:

@@ -16,6 +16,9 @@ campaign wants none of it finer than a second. Workers of an existing cluster
 
 from __future__ import annotations
 
+import os
+
+import dask
 from distributed import WorkerPlugin
 
 PLUGIN_NAME = "mpc-track-campaign"
@@ -28,6 +31,8 @@ LOCAL_CLUSTER_CONFIG = {
     # one run per single-threaded worker at a time: the next goes to whichever worker frees
     # first, so the last runs do not queue behind a busy worker while another idles
     "distributed.scheduler.worker-saturation": 1.0,
+    # worker processes forked from one process that has the simulator loaded (start_forkserver)
+    "distributed.worker.multiprocessing-method": "forkserver",
 }
 
 
@@ -59,3 +64,31 @@ class WarmWorker(WorkerPlugin):
 
     def setup(self, worker) -> None:
         prepare_worker()
+
+
+def start_forkserver() -> None:
+    """Start, in the background, the process the local cluster's workers will fork from, and
+    have it import the simulator (:mod:`.preload`).
+
+    With Dask's default (spawn) every worker is a fresh interpreter that imports Dask and the
+    simulator itself: 2 s of CPU each, and the same again in every worker a nanny restarts.
+    Forked from one readied process, a worker starts with them loaded, and that one process
+    loads them while the campaign's process checks the runs. Its environment is Dask's
+    ``distributed.nanny.pre-spawn-environ`` (one BLAS thread), which a forked worker inherits
+    from it rather than from the nanny. Does nothing if it is already running.
+    """
+    import multiprocessing
+    import multiprocessing.forkserver
+
+    multiprocessing.get_context("forkserver").set_forkserver_preload(["mpc_track.services.campaign.preload"])
+    environ = {key: str(value) for key, value in dask.config.get("distributed.nanny.pre-spawn-environ").items()}
+    saved = {key: os.environ.get(key) for key in environ}
+    os.environ.update(environ)
+    try:
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value

@@ -248,6 +248,21 @@ def test_each_worker_is_readied_before_its_first_run(tmp_path):
         assert client.run(lambda dask_worker: id(dask_worker.plugins[PLUGIN_NAME])) == installed
 
 
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="reads the processes' memory maps in /proc")
+def test_a_local_clusters_workers_fork_from_one_process_with_the_simulator_loaded(tmp_path):
+    def parent(spec, run_dir):  # the worker's parent, and whether CasADi's library is mapped in it
+        ppid = os.getppid()
+        maps = Path(f"/proc/{ppid}/maps").read_text()
+        return {"run_id": spec.run_id, "status": "ok", **spec.values, "ppid": ppid, "casadi": "_casadi" in maps}
+
+    result = run_campaign(CampaignSpec("paper-r50", fixed=SHORT, seeds=6), tmp_path / "c", workers=2,
+                          dashboard_address=None, progress=False, run=parent, echo=lambda s: None)
+    table = pd.read_parquet(result.table)
+    # not this process (whose nannies spawn workers by default) but one other, that imported the simulator
+    assert table["ppid"].nunique() == 1 and table["ppid"].iloc[0] != os.getpid()
+    assert table["casadi"].all()
+
+
 def test_report_of_a_random_alpha_sample(tmp_path):
     out = tmp_path / "c"
     spec = CampaignSpec("paper-r50", fixed={**SHORT, "estimator": "truth"}, points=12, uniform={"alpha": [0.0, 2.0]})
