@@ -61,11 +61,12 @@ def connect(stack: ExitStack, scheduler: str | None = None, workers: int | None 
     import dask
     from distributed import Client, LocalCluster
 
-    from mpc_track.services.campaign.worker import LOCAL_CLUSTER_CONFIG, WarmWorker
+    from mpc_track.services.campaign.worker import LOCAL_CLUSTER_CONFIG, WarmWorker, start_forkserver
 
     if scheduler is not None:
         client = stack.enter_context(Client(scheduler, timeout="30s"))
     else:
+        start_forkserver()  # unless run_campaign started it already
         with dask.config.set(LOCAL_CLUSTER_CONFIG):  # read as the scheduler and the workers start
             cluster = stack.enter_context(LocalCluster(
                 n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,

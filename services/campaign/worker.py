@@ -4,7 +4,8 @@ A worker is a long-lived process: whatever it imports or builds for its first ru
 run finds ready. :func:`prepare_worker` does that work once, when the worker joins (through
 the :class:`WarmWorker` plugin, which the scheduler also gives every worker that joins later,
 such as one a nanny restarts after a crash), so that no run pays it and a run's ``wall_s`` is
-the run's own.
+the run's own. A local cluster's workers go further: they fork from one process that did that
+work already (:func:`start_forkserver`), so that none of them imports anything.
 
 :data:`LOCAL_CLUSTER_CONFIG` is the Dask configuration of the local cluster a campaign starts:
 Dask's defaults poll the event loop every 20 ms, the memory every 100 ms and sample the running
@@ -16,12 +17,15 @@ campaign wants none of it finer than a second. Workers of an existing cluster
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 
 import dask
 from distributed import WorkerPlugin
 
 PLUGIN_NAME = "mpc-track-campaign"
+# fork from a readied process where the platform can (Linux, macOS), spawn elsewhere
+_FORKSERVER = "forkserver" in multiprocessing.get_all_start_methods()
 LOCAL_CLUSTER_CONFIG = {
     # the dashboard's profile page stays empty; the task stream and progress still show
     "distributed.worker.profile.enabled": False,
@@ -32,7 +36,7 @@ LOCAL_CLUSTER_CONFIG = {
     # first, so the last runs do not queue behind a busy worker while another idles
     "distributed.scheduler.worker-saturation": 1.0,
     # worker processes forked from one process that has the simulator loaded (start_forkserver)
-    "distributed.worker.multiprocessing-method": "forkserver",
+    "distributed.worker.multiprocessing-method": "forkserver" if _FORKSERVER else "spawn",
 }
 
 
@@ -75,11 +79,13 @@ def start_forkserver() -> None:
     Forked from one readied process, a worker starts with them loaded, and that one process
     loads them while the campaign's process checks the runs. Its environment is Dask's
     ``distributed.nanny.pre-spawn-environ`` (one BLAS thread), which a forked worker inherits
-    from it rather than from the nanny. Does nothing if it is already running.
+    from it rather than from the nanny. Does nothing if it is already running, or where the
+    platform has no forkserver (the workers are spawned there).
     """
-    import multiprocessing
     import multiprocessing.forkserver
 
+    if not _FORKSERVER:
+        return
     multiprocessing.get_context("forkserver").set_forkserver_preload(["mpc_track.services.campaign.preload"])
     environ = {key: str(value) for key, value in dask.config.get("distributed.nanny.pre-spawn-environ").items()}
     saved = {key: os.environ.get(key) for key in environ}
