@@ -86,7 +86,7 @@ def run_campaign(spec: CampaignSpec, out_dir, *, scheduler: str | None = None, w
     Parameters
     ----------
     spec : CampaignSpec
-        The campaign; every run is checked (:func:`~.run.build`) before anything starts.
+        The campaign; every run is checked (:func:`~.run.build`) before any cluster starts.
     out_dir : path
         The campaign directory (see :mod:`.store`); runs already stored there are skipped
         (failed ones too, unless ``retry_failed``).
