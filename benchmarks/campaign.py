@@ -1,6 +1,6 @@
 """Campaigns of paper-r50 missions on the local Dask cluster against the same runs serially.
 
-Run ``python benchmarks/campaign.py [--runs 8 40] [--workers N] [--solver ipopt] [--duration S]
+Run ``python benchmarks/campaign.py [--runs 8 40] [--workers N] [--solver NAME] [--duration S]
 [--repeats K] [--no-cold]``. For each campaign size, measured in this one run and interleaved
 (the order alternates between repeats), the parallel efficiency
 T_serial / (workers · T_parallel) two ways (issue 27's goals: ≥ 85 % at 8 runs, ≥ 90 % at 40):
@@ -150,13 +150,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, nargs="+", default=sorted(GOALS), help="campaign sizes (default 8 40)")
     parser.add_argument("--workers", type=int, default=os.cpu_count(), help="local cluster size (default: cores)")
-    parser.add_argument("--solver", default="ipopt")
+    parser.add_argument("--solver", help="the planner's backend (default: the simulation's)")
     parser.add_argument("--duration", type=float, help="mission seconds (default: the scenario's 700)")
     parser.add_argument("--repeats", type=int, default=1, help="interleaved pairs per size (default 1)")
     parser.add_argument("--no-cold", action="store_true", help="skip the fresh-process (cold) comparison")
     args = parser.parse_args()
     load = os.getloadavg()
-    fixed = {"solver": args.solver, **({"duration_s": args.duration} if args.duration else {})}
+    fixed = {key: value for key, value in (("solver", args.solver), ("duration_s", args.duration)) if value}
     warm_run = RunSpec("paper-r50", tuple(sorted({**fixed, "seed": _WARM_SEED}.items())))
     prepare_worker()
     run_one(warm_run)

@@ -204,7 +204,8 @@ def test_run_directories_and_report(cluster, tmp_path):
         alone, beside_plots = (json.loads((d / "runs" / run.run_id / "summary.json").read_text())
                                for d in (summaries, out))
         for summary in (alone, beside_plots):
-            del summary["solver"], summary["cpu_s"]  # the planner's and the run's times
+            for times in ("solver", "cpu_s", "timing_ms"):  # the planner's, the run's and each stage's times
+                summary.pop(times, None)
         assert alone == beside_plots
     table = pd.read_parquet(out / "results.parquet")
     assert varied_parameters(table, json.loads((out / "campaign.json").read_text())) == ["alpha_0"]
