@@ -51,8 +51,8 @@ class NewtonBackend:
                               ca.mmin(problem.separation_sq) if problem.separation_sq.numel() else ca.SX(0))
         # the curvature test: for a few boats numpy's Cholesky of the dense Hessian costs less
         # than building the DM a sparse factorization takes; beyond, LDLᵀ of the sparse K
-        self._dense_curvature = problem.n <= _SMALL_N
-        if self._dense_curvature:
+        small = self._dense_curvature = problem.n <= _SMALL_N
+        if small:
             curvature = ca.densify(ca.hessian(problem.dense_objective, problem.y)[0])
         else:
             curvature = problem.kkt
@@ -62,7 +62,6 @@ class NewtonBackend:
         self.check = ca.Function("plan_newton_check", [z, p],
                                  [ca.norm_inf(stationarity), curvature, extremes, problem.dense_objective])
         self._negative_pivots = int(problem.lifted.numel())
-        small = problem.n <= _SMALL_N
         self.fallback: SqpBackend | IpoptBackend = (SqpBackend if small else IpoptBackend)(problem, config)
         self._fallback_name = "SQP" if small else "IPOPT"
         # CasADi's buffer interface: the calls of every plan read and write these arrays in
