@@ -273,7 +273,7 @@ class FormationPlanner(CompiledPlanner):
         elapsed = time.perf_counter() - start
 
         y, success, status, objective = outcome.y, outcome.success, outcome.status, outcome.objective
-        if not np.all(np.isfinite(y)):
+        if not np.isfinite(y).all():
             y, success, status, objective = y_n, False, f"{status}; non-finite iterate, holding x_n", None
         if success:
             self._warm_y = y.copy()

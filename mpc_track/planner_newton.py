@@ -9,7 +9,7 @@ its answer is kept only if one more compiled call confirms it:
 
 * the residual ‖F(z)‖∞ ≤ tol, with every entry finite (the rootfinder may report success on NaN);
 * a strict local minimum: the dense Hessian of V_tot is positive definite — for a few boats by
-  its Cholesky factor, beyond by the LDLᵀ factors of K = ∂F/∂z, which have exactly dim(ȳ)
+  the pivots of its LDLᵀ, beyond by the LDLᵀ factors of K = ∂F/∂z, which have exactly dim(ȳ)
   negative pivots iff it is (Sylvester's law and the Haynsworth inertia formula);
 * every bound holds (then it is inactive, and the unconstrained minimum is the bounded one).
 
@@ -49,11 +49,13 @@ class NewtonBackend:
         )
         extremes = ca.vertcat(ca.mmax(problem.step_sq),
                               ca.mmin(problem.separation_sq) if problem.separation_sq.numel() else ca.SX(0))
-        # the curvature test: for a few boats numpy's Cholesky of the dense Hessian costs less
-        # than building the DM a sparse factorization takes; beyond, LDLᵀ of the sparse K
+        # the curvature test: for a few boats the smallest pivot of the dense Hessian's LDLᵀ
+        # without pivoting (all > 0 iff positive definite: its leading minors), computed inside
+        # the check's own call; beyond, the inertia of the sparse K's LDLᵀ
         small = self._dense_curvature = problem.n <= _SMALL_N
         if small:
-            curvature = ca.densify(ca.hessian(problem.dense_objective, problem.y)[0])
+            pivots, _, _ = ca.ldl(ca.densify(ca.hessian(problem.dense_objective, problem.y)[0]), False)
+            curvature = ca.mmin(pivots)
         else:
             curvature = problem.kkt
             self._inertia = ca.Linsol("plan_newton_inertia", "ldl", curvature.sparsity(), {"preordering": True})
@@ -87,7 +89,7 @@ class NewtonBackend:
         self._p[:] = params
         self._z0[: 2 * n] = y0
         if self._negative_pivots:
-            self._z0[2 * n :] = y0.reshape(n, 2).mean(axis=0)
+            self._z0[2 * n :] = y0.reshape(n, 2).sum(axis=0) / n
         self._find_root()
         iterations = int(self._find_root.stats().get("iter_count", 0))
         refusal = self._refusal(limits)
@@ -107,7 +109,7 @@ class NewtonBackend:
     def _refusal(self, limits: Limits) -> str | None:
         """Why the rootfinder's answer is not the plan (None: it is), by the tests of the module
         docstring."""
-        if not np.all(np.isfinite(self._z)):
+        if not np.isfinite(self._z).all():
             return "non-finite iterate"
         self._run_check()
         residual = float(self._residual[0])
@@ -122,16 +124,11 @@ class NewtonBackend:
         return None
 
     def _strict_minimum(self) -> bool:
-        """Whether the last check certifies a strict local minimum: the dense Hessian has a
-        Cholesky factor, or the Jacobian K of the stationarity system is nonsingular with exactly
+        """Whether the last check certifies a strict local minimum: the dense Hessian's LDLᵀ
+        pivots are all positive, or the Jacobian K of the stationarity system is nonsingular with exactly
         dim(ȳ) negative LDLᵀ pivots."""
         if self._dense_curvature:
-            size = 2 * self._problem.n
-            try:
-                np.linalg.cholesky(self._curvature.reshape(size, size))
-            except np.linalg.LinAlgError:
-                return False
-            return True
+            return bool(self._curvature[0] > 0)  # False for NaN too: a breakdown of the LDLᵀ
         kkt = ca.DM(self._curvature_sparsity, self._curvature)
         self._inertia.nfact(kkt)
         nonsingular = self._inertia.rank(kkt) == kkt.size1()
