@@ -105,6 +105,8 @@ class BoatState:
         SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health bit: the autopilot's own pre-arm checks
         pass in its current mode (ArduPilot: in GUIDED only once its EKF has a position). None:
         the autopilot does not report it.
+    status_reports : int
+        SYS_STATUS messages heard so far: a wait for the next one waits for this to grow.
     """
 
     sysid: int
@@ -128,6 +130,7 @@ class BoatState:
     time_boot_s: float | None
     heartbeat_fleet_s: float | None
     ready_to_arm: bool | None = None
+    status_reports: int = 0
 
 
 def _mode_name(custom_mode: int) -> str:
@@ -180,6 +183,7 @@ class Boat:
         self._time_s: float | None = None
         self._time_boot_s: float | None = None
         self._ready_to_arm: bool | None = None
+        self._status_reports = 0
         self._heartbeat_event = asyncio.Event()
         self._commands = CommandChannel(link, self)
         self._handlers: dict[str, Callable[[Any], None]] = {
@@ -231,7 +235,7 @@ class Boat:
             battery_voltage_v=self._battery_voltage_v, battery_current_a=self._battery_current_a,
             time_s=self._time_s, time_boot_s=self._time_boot_s,
             heartbeat_fleet_s=None if heartbeat is None else heartbeat.fleet_s,
-            ready_to_arm=self._ready_to_arm)
+            ready_to_arm=self._ready_to_arm, status_reports=self._status_reports)
 
     def _position_enu_m(self) -> np.ndarray | None:
         # Converted on demand: telemetry arrives far more often than anyone reads it.
@@ -319,6 +323,7 @@ class Boat:
             self._battery_current_a = msg.current_battery / 100.0
 
     def _on_sys_status(self, msg) -> None:
+        self._status_reports += 1
         prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
         if msg.onboard_control_sensors_present & prearm:  # ArduPilot: its pre-arm checks pass
             self._ready_to_arm = bool(msg.onboard_control_sensors_health & prearm)

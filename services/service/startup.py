@@ -18,7 +18,7 @@ from collections.abc import Callable
 from mpc_track.config import prepare
 from mpc_track.models.errors import MpcTrackError
 from mpc_track.services.geodesy import MissionOrigin
-from mpc_track.services.mavlink import CommandError, Link, LinkError
+from mpc_track.services.mavlink import Boat, CommandError, Link, LinkError
 from mpc_track.services.service.config import ServiceConfig
 from mpc_track.services.service.errors import ServiceError
 from mpc_track.services.service.operator import MODE_TIMEOUT_WALL_S
@@ -81,6 +81,12 @@ async def _hear_boats(link: Link, config: ServiceConfig, say: Callable[[str], No
         say(f"mission origin: boat {sysids[0]}'s position {first.lat_deg:.6f}, {first.lon_deg:.6f}")
 
 
+async def _next_status_report(boat: Boat, timeout_s: float) -> None:
+    """Wait for the boat's next SYS_STATUS (its status_reports to grow)."""
+    reports = boat.state.status_reports
+    await boat.wait_until(lambda: boat.state.status_reports > reports, timeout_s, "a SYS_STATUS after the refusal")
+
+
 async def _prepare_boats(link: Link, config: ServiceConfig, say: Callable[[str], None], armed: set[int]) -> None:
     """:func:`start_up`'s second part: every boat prepared (:func:`prepare_boat`) at once."""
     sysids = [b.sysid for b in config.boats]
@@ -119,7 +125,17 @@ async def prepare_boat(link: Link, sysid: int, config: ServiceConfig, say: Calla
         await boat.wait_until(lambda: boat.state.mode != "GUIDED" or boat.state.ready_to_arm is not False,
                               max(0.0, deadline - time.monotonic()), "pre-arm checks passing in GUIDED")
         if boat.state.mode == "GUIDED" and not boat.state.armed:
-            await boat.arm()
+            try:
+                await boat.arm()
+            except CommandError as refused:
+                if refused.result != "MAV_RESULT_FAILED" or time.monotonic() > deadline:
+                    raise
+                # its pre-arm checks fail after all: the SYS_STATUS read was still the mode's
+                # before GUIDED (ArduPilot's EKF needs a position in GUIDED only). Its next one
+                # says, and the wait above holds until it passes
+                say(f"boat {sysid}: arming refused ({refused}); waiting for its next SYS_STATUS")
+                await _next_status_report(boat, max(0.0, deadline - time.monotonic()))
+                continue
         if boat.state.mode == "GUIDED":
             break
         if time.monotonic() > deadline:
