@@ -18,7 +18,8 @@ Backends (:mod:`~mpc_track.planner_backends`, :mod:`~mpc_track.planner_newton`)
 --------
 ``"newton"`` Newton's method on the sparse first-order conditions, one compiled CasADi call,
              kept only when a second call confirms a strict local minimum inside the bounds;
-             otherwise IPOPT answers. The fastest at every n (docs/benchmarks.md).
+             otherwise GN-SQP (≤ 16 boats) or IPOPT answers. The default: the fastest at
+             every n (docs/benchmarks.md).
 ``"ipopt"``  IPOPT, exact Hessian by CasADi, on the lifted (sparse) problem; bounds as constraints.
 ``"sqp"``    CasADi ``sqpmethod`` with the ``daqp`` dense active-set QP solver and the Gauss–Newton
              Hessian JᵀJ of the residual form (supports the bounds). JᵀJ is positive

@@ -23,7 +23,7 @@ from mpc_track.validation import check_count, check_per_agent, check_positive
 __all__ = ["DEFAULT_ALPHA", "DEFAULT_SOLVER", "SOLVERS", "PlannerConfig", "refuse_energy_for_lm"]
 
 SOLVERS = ("newton", "ipopt", "sqp", "lm")  # the first is DEFAULT_SOLVER
-DEFAULT_SOLVER = SOLVERS[0]  # the fastest at every n, IPOPT where it cannot certify (docs/benchmarks.md)
+DEFAULT_SOLVER = SOLVERS[0]  # the fastest at every n; SQP or IPOPT where it cannot certify (docs/benchmarks.md)
 DEFAULT_ALPHA = 0.05
 
 
@@ -70,7 +70,7 @@ class PlannerConfig:
         exactly. :meth:`~mpc_track.planner.FormationPlanner.plan` may override it per call.
     solver : {"newton", "ipopt", "sqp", "lm"}
         Backend (see :mod:`mpc_track.planner`). The default, "newton", is the fastest at every
-        size and keeps IPOPT's answers where it cannot certify its own (bounds active, a saddle).
+        size and gives GN-SQP's or IPOPT's answer where it cannot certify its own (a bound active, a saddle).
     cost : {"centroid", "target-node"}
         Objective form, see :func:`mpc_track.potentials.total_potential`.
     max_step_m : float, optional
