@@ -52,7 +52,7 @@ from mpc_track.planner import (
     PlannerConfig,
 )
 from mpc_track.planner_backends import IPOPT_OK
-from mpc_track.planner_problem import ENERGY_SMOOTHING
+from mpc_track.planner_problem import smoothed_cube
 from mpc_track.validation import (
     check_alpha,
     check_apart,
@@ -205,7 +205,7 @@ class PredictivePlanner(CompiledPlanner):
             cost = stage_vtot(after, before, targets[:, k], alpha, d, c)
             cost += 0.5 * smooth[min(k, 1)] * ca.sumsqr(after - before - previous_step)
             # ‖Δ‖³ smoothed at 0 as in the one-step planner: C² where ‖Δ‖³ is not
-            return cost + ca.dot(energy, (move2 + ENERGY_SMOOTHING**2) ** 1.5 - ENERGY_SMOOTHING**3), move2
+            return cost + ca.dot(energy, smoothed_cube(move2)), move2
 
         bounded = self._config.max_step_m is not None
         if self._mpc.solver == "ipopt":

@@ -73,7 +73,7 @@ class _NlpBackend(ABC):
 
     def __init__(self, problem: Problem, config: PlannerConfig, lifted: bool):
         self._config, self._lifted = config, lifted and problem.lifted.numel() > 0
-        self._n = problem.n
+        self._problem = problem
         rows: list[tuple[ca.SX, float, float]] = []  # (g, lower, upper) per block
         if self._lifted:
             rows.append((problem.coupling, 0.0, 0.0))
@@ -114,7 +114,7 @@ class _NlpBackend(ABC):
 
     def solve(self, y0: np.ndarray, params: np.ndarray, limits: Limits) -> Outcome:
         lbg, ubg = self._limits(limits)
-        x0 = np.concatenate([y0, y0.reshape(self._n, 2).mean(axis=0)]) if self._lifted else y0
+        x0 = self._problem.lift(y0) if self._lifted else y0
         args = {"x0": x0, "p": params, "lbg": lbg, "ubg": ubg}
         if self._config.warm_start and self._multipliers is not None:
             args["lam_x0"], args["lam_g0"] = self._multipliers
@@ -128,7 +128,7 @@ class _NlpBackend(ABC):
         if success and len(lbg):
             self._multipliers = (np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel())
         x = np.array(sol["x"]).ravel()
-        return Outcome(x[: 2 * self._n], int(stats.get("iter_count", 0)), status, success)
+        return Outcome(x[: 2 * self._problem.n], int(stats.get("iter_count", 0)), status, success)
 
     @abstractmethod
     def _converged(self, stats: dict, status: str) -> bool:

@@ -87,9 +87,7 @@ class NewtonBackend:
     def solve(self, y0: np.ndarray, params: np.ndarray, limits: Limits) -> Outcome:
         n = self._problem.n
         self._p[:] = params
-        self._z0[: 2 * n] = y0
-        if self._negative_pivots:
-            self._z0[2 * n :] = y0.reshape(n, 2).sum(axis=0) / n
+        self._z0[:] = self._problem.lift(y0)
         self._find_root()
         iterations = int(self._find_root.stats().get("iter_count", 0))
         refusal = self._refusal(limits)

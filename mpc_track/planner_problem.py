@@ -19,6 +19,7 @@ coefficients (n).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -27,9 +28,15 @@ from mpc_track import potentials
 from mpc_track.formation import Formation
 from mpc_track.planner_config import PlannerConfig
 
-__all__ = ["ENERGY_SMOOTHING", "Problem", "build_problem"]
+__all__ = ["ENERGY_SMOOTHING", "Problem", "build_problem", "smoothed_cube"]
 
 ENERGY_SMOOTHING = 1e-6  # scaled units (1e-6·L): smooths ‖Δ‖³ where its Hessian is singular
+
+
+def smoothed_cube(squared):
+    """‖Δ‖³ smoothed at the origin, from ‖Δ‖²: (‖Δ‖² + ε²)^{3/2} − ε³, C² where ‖Δ‖³'s Hessian
+    is not (ε = :data:`ENERGY_SMOOTHING`); elementwise on CasADi expressions."""
+    return (squared + ENERGY_SMOOTHING**2) ** 1.5 - ENERGY_SMOOTHING**3
 
 
 @dataclass(frozen=True)
@@ -61,10 +68,10 @@ class Problem:
         ‖y_i − y_{i,N}‖², for the step bound.
     separation_sq : casadi.SX, (n(n−1)/2,) or (0,)
         ‖y_i − y_j‖² of every pair (i < j), when the config bounds the separation.
-    kkt : casadi.SX
-        K = ∂(stationarity)/∂z, assembled from each edge's and each boat's own Hessian block
-        (:func:`_assembled_kkt`): the same matrix as CasADi's Jacobian of the whole system, in
-        about a quarter of the operations.
+    formation : Formation
+        The graph it was built for.
+    cost : str
+        Its cost form.
     """
 
     n: int
@@ -79,7 +86,18 @@ class Problem:
     energy_term: ca.SX
     step_sq: ca.SX
     separation_sq: ca.SX
-    kkt: ca.SX
+    formation: Formation
+    cost: str
+
+    @cached_property
+    def kkt(self) -> ca.SX:
+        """K = ∂(stationarity)/∂z, assembled from each edge's and each boat's own Hessian block
+        (:func:`_assembled_kkt`): the same matrix as CasADi's Jacobian of the whole system, in
+        about a quarter of the operations. Built on first use: only the Newton backend's
+        certificate beyond a few boats needs it (2.6 s of construction at n = 768)."""
+        s = potentials.symbols(self.formation)
+        energy = self.p[self.p.numel() - self.n :]  # the last n parameters (module docstring)
+        return _assembled_kkt(self.formation, s, energy, self.lifted, self.cost)
 
     @property
     def z(self) -> ca.SX:
@@ -103,7 +121,7 @@ class Problem:
         """The start z0 = (y0, ȳ0) of a solve from positions y0 (2n,)."""
         if self.lifted.numel() == 0:
             return y0
-        return np.concatenate([y0, y0.reshape(self.n, 2).mean(axis=0)])
+        return np.concatenate([y0, y0.reshape(self.n, 2).sum(axis=0) / self.n])
 
 
 def _target_at_origin(s: potentials.Symbols, expr):
@@ -116,9 +134,7 @@ def build_problem(formation: Formation, config: PlannerConfig) -> Problem:
     n = s.n
     energy = ca.SX.sym("energy", n)
     p = ca.vertcat(s.x_n, s.alpha, s.d, s.c, energy)
-    # ‖Δ_i‖³ smoothed at the origin: (‖Δ‖² + ε²)^{3/2} − ε³ is C² where ‖Δ‖³'s Hessian is not
-    move_cubed = (s.movement_squared + ENERGY_SMOOTHING**2) ** 1.5 - ENERGY_SMOOTHING**3
-    energy_term = ca.dot(energy, move_cubed)
+    energy_term = ca.dot(energy, smoothed_cube(s.movement_squared))
     shape = _target_at_origin(s, s.shape_residuals(config.cost))
     dense = _target_at_origin(s, s.total(config.cost)) + energy_term
     pts = ca.reshape(s.x, 2, n)
@@ -140,7 +156,7 @@ def build_problem(formation: Formation, config: PlannerConfig) -> Problem:
         n=n, y=s.x, lifted=lifted, p=p, objective=objective, dense_objective=dense, coupling=coupling,
         shape_residuals=shape, residuals=_target_at_origin(s, s.residuals(config.cost)),
         energy_term=energy_term, step_sq=s.movement_squared, separation_sq=separation,
-        kkt=_assembled_kkt(formation, s, energy, lifted, config.cost),
+        formation=formation, cost=config.cost,
     )
 
 
@@ -176,7 +192,7 @@ def _assembled_kkt(formation: Formation, s: potentials.Symbols, energy: ca.SX, l
         add(theirs, mine, block, -1.0)
     point, sample, weight, radius = ca.SX.sym("point", 2), ca.SX.sym("sample", 2), ca.SX.sym("e"), ca.SX.sym("c")
     moved = ca.sumsqr(point - sample)
-    own = weight * ((moved + ENERGY_SMOOTHING**2) ** 1.5 - ENERGY_SMOOTHING**3)
+    own = weight * smoothed_cube(moved)
     if cost == "target-node":
         own += 0.5 * potentials.gamma(ca.sumsqr(point), radius**2)
     alpha = ca.SX.sym("alpha")
