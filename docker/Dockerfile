@@ -12,8 +12,8 @@
 #
 # Written without a Docker engine at hand (the development machines have none): hadolint checks
 # it in the tests (tests/test_docker.py), but it has not been built here. Every dependency ships
-# manylinux wheels except filterpy, a pure-Python sdist, so no compiler is needed, at build time or
-# at run time.
+# wheels (manylinux for x86_64 and aarch64, or pure Python), so no compiler is needed, at build
+# time or at run time.
 
 ARG PYTHON_VERSION=3.11
 
@@ -25,11 +25,13 @@ WORKDIR /src
 # Only what the package needs (.dockerignore keeps the rest out of the context as well). The
 # three folders install as mpc_track, mpc_track.models and mpc_track.services (setuptools'
 # package-dir mapping in pyproject.toml), so all three must be here.
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md requirements.lock ./
 COPY models/ models/
 COPY mpc_track/ mpc_track/
 COPY services/ services/
-RUN pip wheel --wheel-dir /wheels .
+# The dependencies at the versions of requirements.lock, the set the tests passed with (.ci/run
+# installs the same); it pins wheels for x86_64 and aarch64 alike, so the image builds for both.
+RUN pip wheel --wheel-dir /wheels -c requirements.lock .
 
 # --- runtime stage: install the wheels, nothing else -----------------------------------------
 FROM python:${PYTHON_VERSION}-slim

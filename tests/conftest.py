@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 INTEGRATION = (
-    "ardupilot/", "conformance/", "notebooks/", "test_install.py", "test_docker.py",
+    "ardupilot/", "conformance/", "notebooks/", "test_install.py", "test_docker.py", "test_lock_aarch64.py",
     "services/test_campaign.py", "services/test_campaign_scheduler.py", "services/test_cli.py",
     "services/test_mavlink_link.py", "services/test_mavlink_peer.py", "services/test_mavlink_sitl.py",
     "services/test_mavlink_wire.py", "services/test_mission.py", "services/test_scoring_formation.py",
@@ -27,7 +27,7 @@ INTEGRATION = (
     "services/test_sitl_failsafe.py", "services/test_sitl_fleet.py", "services/test_sitl_fuzz.py",
     "services/test_sitl_mavproxy.py", "services/test_sitl_mavsdk.py", "services/test_sitl_signing.py",
     "services/test_tag_sim.py", "services/test_web.py", "services/test_web_browser.py",
-    "services/test_mavlink_fence.py",
+    "services/test_mavlink_fence.py", "services/test_cli_pipes.py",
 )
 """Test files and folders (below tests/) of the integration tier."""
 

@@ -67,7 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     how.add_argument("--run-plots", action="store_true",
                      help="also draw each run's plots into DIR/runs/ID/ (implies --run-dirs; 1-2 s a run)")
     how.add_argument("--retry-failed", action="store_true", help="run again the runs recorded as failed")
-    how.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    how.add_argument("--no-progress", action="store_true",
+                     help="hide the progress bar (never shown where stderr is no terminal)")
     actions = parser.add_subparsers(dest="campaign_action", metavar="ACTION", parser_class=type(parser))
     report = actions.add_parser("report", help="draw the plots of a campaign directory",
                                 description="Draw distributions.png and pareto.png from DIR/results.parquet.")

@@ -136,7 +136,7 @@ def run_campaign(spec: CampaignSpec, out_dir, *, scheduler: str | None = None, w
                               key=f"mpc-track-run-{r.run_id}", retries=retries, pure=False): r
                 for r in todo
             }
-            with tqdm(total=len(todo), unit="run", disable=not progress, desc="campaign") as bar:
+            with tqdm(total=len(todo), unit="run", disable=None if progress else True, desc="campaign") as bar:
                 # results fetched as they complete, in the client's thread, not one round trip
                 # per run from this loop
                 for future, value in as_completed(futures, with_results=True, raise_errors=False):

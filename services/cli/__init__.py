@@ -129,7 +129,13 @@ def program() -> None:
     at once (the atexit handlers run and stdout and stderr are flushed first):
     the interpreter's teardown, freeing every module's objects one by one, was 0.1 s after a
     simulate run (issue 27: a fifth of its 0.5 s goal), with nothing left to write.
+
+    Its output suits whoever reads it, a terminal, a pipe or systemd's journal
+    (:func:`~.output.configure_output`).
     """
+    from mpc_track.services.cli.output import configure_output
+
+    configure_output()
     code, quick_exit = _run(None)
     waited_for = [t for t in threading.enumerate() if not t.daemon and t is not threading.main_thread()]
     if quick_exit and code == EXIT_OK and not waited_for:

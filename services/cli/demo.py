@@ -23,7 +23,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--tau", type=float, default=8.0, metavar="S", help="sample period in seconds (default 8)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the start and the target path (default 0)")
     parser.add_argument("--out", default="out/demo", metavar="DIR", help="output directory (default out/demo)")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="hide the progress bar (never shown where stderr is no terminal)")
 
 
 def main(args) -> int:

@@ -42,7 +42,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--battery-alpha", action="store_true",
                         help="raise alpha of boats low on battery (tracker rule)")
     parser.add_argument("--out", default="out/simulate", metavar="DIR", help="output directory (default out/simulate)")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="hide the progress bar (never shown where stderr is no terminal)")
     parser.add_argument("--no-plots", action="store_true",
                         help="write no PNG plots (mpc-track report DIR draws them later)")
     water = parser.add_argument_group("the water (defaults: the scenario's channel)")
@@ -99,7 +100,8 @@ def main(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with runlog.RunLogWriter(out / "run.jsonl", simulation.tracker_config(scenario, config),
                              simulation.run_facts(scenario, config)) as log, \
-            tqdm(total=scenario.duration_s, unit="s", disable=args.no_progress, desc=scenario.name) as bar:
+            tqdm(total=scenario.duration_s, unit="s", disable=True if args.no_progress else None,
+                 desc=scenario.name) as bar:
         record = simulation.simulate(scenario, config, progress=lambda t: bar.update(t - bar.n), log=log)
     summary = simulation.summarize(scenario, config, record)
     plots = write_run_directory(out, summary, record, scenario, truth=True, plots=not args.no_plots)

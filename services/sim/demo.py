@@ -198,7 +198,7 @@ def simulate(config: DemoConfig, progress: bool = False) -> DemoResult:
     plans = np.empty((config.samples, config.n, 2))
     solve_s, success, statuses = np.empty(config.samples), np.empty(config.samples, bool), []
     for k in tqdm(range(config.samples), desc=f"demo ({config.solver})", unit="sample",
-                  disable=not progress, file=sys.stderr):
+                  disable=None if progress else True, file=sys.stderr):
         report = plant.report()
         fleet = FleetState(report.positions, report.headings_rad, report.speeds_mps, report.battery_wh,
                            np.ones(config.n, bool))
