@@ -20,6 +20,7 @@ import pytest
 
 INTEGRATION = (
     "ardupilot/", "conformance/", "notebooks/", "test_install.py", "test_docker.py", "test_lock_aarch64.py",
+    "test_systemd_unit.py",
     "services/test_campaign.py", "services/test_campaign_scheduler.py", "services/test_cli.py",
     "services/test_mavlink_link.py", "services/test_mavlink_peer.py", "services/test_mavlink_sitl.py",
     "services/test_mavlink_wire.py", "services/test_mission.py", "services/test_scoring_formation.py",
