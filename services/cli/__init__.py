@@ -58,6 +58,7 @@ COMMANDS = (
     Command("simulate", "mpc_track.services.cli.simulate", quick_exit=True),
     Command("replay", "mpc_track.services.cli.replay"),
     Command("reprocess", "mpc_track.services.cli.reprocess"),
+    Command("export", "mpc_track.services.cli.export"),
     Command("run", "mpc_track.services.cli.run"),
     Command("serve", "mpc_track.services.cli.serve"),
     Command("sitl", "mpc_track.services.sitl.cli",

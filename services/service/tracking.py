@@ -479,7 +479,8 @@ class TrackingService:
     # --- records -----------------------------------------------------------------------------------
     def _open_logs(self) -> tuple[RunLogWriter, TextIO]:
         facts = {"runtime": "serve", "mavlink": list(self.link.connection_names), "tbr": self.config.tbr,
-                 "sysids": self._sysids, "origin": [self.link.origin.lat_deg, self.link.origin.lon_deg],
+                 "sysids": self._sysids, "receiver_serials": [b.serial for b in self.config.boats],
+                 "origin": [self.link.origin.lat_deg, self.link.origin.lon_deg],
                  "epoch_unix_s": self.epoch_unix_s, "tlog": self._files["tlog"].name,
                  "tbr_lines": self._files["tbr"].name}
         self._runlog = RunLogWriter(self._files["run"], self.tracker_config, facts)
