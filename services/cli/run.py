@@ -45,6 +45,10 @@ def add_arguments(parser) -> None:
                        "else ardurover on PATH)")
     fleet.add_argument("--home", metavar="LAT,LON", default="59.3293,18.0686",
                        help="--fleet ardupilot: the tag's start, degrees; the boats start on a ring around it")
+    parser.add_argument("--html-report", action="store_true",
+                        help="at the end also write DIR/report.html, the self-contained mission report (a few "
+                        "seconds of plotting); the live page links to it (else `mpc-track report DIR --html` "
+                        "writes it later)")
     http_arguments(parser)
 
 
@@ -59,7 +63,7 @@ def main(args) -> int:
                                planner=args.planner, target=args.target, out=args.out, fleet=args.fleet,
                                ardupilot=args.ardupilot, home=(lat, lon), formation=args.formation or "polygon",
                                spacing_m=20.0 if args.spacing is None else args.spacing, tags=args.tags,
-                               water=args.water)
+                               water=args.water, html_report=args.html_report)
     summary = asyncio.run(run_mission(settings, http=http_settings(args)))
     print(summary_line("run", summary))
     if "ardupilot" in summary:
@@ -68,5 +72,6 @@ def main(args) -> int:
         print(f"ardupilot: {answers['refused']} of {answers['movement_answers']} movement commands refused after "
               f"start-up; |achieved - planned speed| median {achieved} over {speed['driving_samples']} VFR_HUD "
               "reports while driving")
-    print(f"wrote {args.out}/summary.json, run.jsonl, mavlink.tlog, tbr.jsonl, truth.jsonl and the plots")
+    print(f"wrote {args.out}/summary.json, run.jsonl, mavlink.tlog, tbr.jsonl, truth.jsonl and the plots"
+          + (", report.html" if args.html_report else ""))
     return EXIT_OK

@@ -104,9 +104,11 @@ def write_run_directory(directory: str | Path, summary: dict, record: Record, sc
     return drawn
 
 
-def report_run_directory(directory: str | Path) -> dict:
+def report_run_directory(directory: str | Path, *, html: bool = False) -> dict:
     """summary.json and the plots of a run directory (``run.jsonl`` + ``truth.jsonl``), from
-    ``mpc-track run``, ``serve`` beside tag-sim, or ``simulate``; returns the summary."""
+    ``mpc-track run``, ``serve`` beside tag-sim, or ``simulate``, and with ``html`` the
+    self-contained ``report.html`` (:mod:`~mpc_track.services.runs.html_report`); returns the
+    summary."""
     run = RunRecord.read(directory)
     summary, record, scenario = score_run(run, run.facts.get("scenario", run.facts.get("runtime", "run")),
                                           "a recorded run")
@@ -116,6 +118,10 @@ def report_run_directory(directory: str | Path) -> dict:
     summary["scenario"] = {**previous.get("scenario", {}), **summary["scenario"]}
     summary.update({key: value for key, value in previous.items() if key not in summary})
     write_run_directory(run.run_log.parent, summary, record, scenario)
+    if html:
+        from mpc_track.services.runs.html_report import write_html_report
+
+        write_html_report(run.run_log.parent, summary, record)
     return summary
 
 

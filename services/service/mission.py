@@ -42,7 +42,9 @@ class MissionSettings:
     ``fleet``: ``sim`` (the project's stand-in, ``mpc-track sitl``) or ``ardupilot`` (ArduPilot
     Rover's own SITL firmware at ``ardupilot``, else ``$MPC_TRACK_ARDUROVER``), with the tag's
     start at ``home`` (lat, lon degrees). ``tags``: tags in the water (the stand-in fleet's
-    ``FleetConfig.tags``; ``sim`` only)."""
+    ``FleetConfig.tags``; ``sim`` only). ``html_report``: at the end also write the mission
+    report ``out/report.html`` (:mod:`~mpc_track.services.runs.html_report`; a few seconds of
+    plotting and encoding), which the live page then links to."""
 
     boats: int = 3
     duration_s: float = 700.0
@@ -61,6 +63,7 @@ class MissionSettings:
     spacing_m: float = 20.0
     water: str | None = None  # a GeoJSON file of the water around the stand-in fleet's origin
     tags: int = 1
+    html_report: bool = False
 
     @property
     def start_ring_m(self) -> float:
@@ -156,6 +159,20 @@ async def run_mission(settings: MissionSettings, status=print, http=None) -> dic
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    written: dict = {}
+
+    async def finish(session) -> dict:
+        """With a display: stop the fleet, score the run and write its report while the page is
+        still served (in worker threads: the loop keeps serving it), for the ``ended`` message."""
+        from mpc_track.services.runs.html_report import REPORT_NAME
+        from mpc_track.services.web.sources import ended_message
+
+        await asyncio.to_thread(stop_fleet, fleet)
+        written["summary"] = await asyncio.to_thread(write_mission_summary, settings,
+                                                     Path(service.summary.files["run"]), truth, session.as_dict(),
+                                                     service.tracker.estimator)
+        return await asyncio.to_thread(ended_message, out, out / REPORT_NAME if settings.html_report else None)
+
     try:
         if http is None:
             session = await service.run(stop, duration_s=settings.duration_s)
@@ -163,11 +180,13 @@ async def run_mission(settings: MissionSettings, status=print, http=None) -> dic
             from mpc_track.services.web import run_with_display  # aiohttp only with a display
 
             session = await run_with_display(service, stop, settings.duration_s, http, truth_path=truth,
-                                             announce=status)
+                                             announce=status, finish=finish)
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
         await asyncio.to_thread(stop_fleet, fleet)
+    if "summary" in written:
+        return written["summary"]
     return write_mission_summary(settings, Path(service.summary.files["run"]), truth, session.as_dict(),
                                  service.tracker.estimator)
 
@@ -175,7 +194,7 @@ async def run_mission(settings: MissionSettings, status=print, http=None) -> dic
 def write_mission_summary(settings: MissionSettings, run_log: Path, truth_log: Path, session: dict,
                           estimator=None, extra: dict | None = None) -> dict:
     """Score ``run_log`` against ``truth_log``; write summary.json (with ``extra``'s parts) and the
-    plots beside them."""
+    plots beside them, and with ``settings.html_report`` the mission report."""
     summary, record, scenario = score_run(RunRecord.read(run_log, truth_log), "run",
                                           f"{settings.boats} boats over MAVLink ({settings.fleet})",
                                           duration_s=settings.duration_s, seed=settings.seed, physics_dt_s=0.1,
@@ -185,4 +204,8 @@ def write_mission_summary(settings: MissionSettings, run_log: Path, truth_log: P
     summary["service"] = session
     summary.update(extra or {})
     write_run_directory(run_log.parent, summary, record, scenario)
+    if settings.html_report:
+        from mpc_track.services.runs.html_report import write_html_report
+
+        write_html_report(run_log.parent, summary, record)
     return summary

@@ -153,6 +153,16 @@ class DisplayServer:
         self._announce(f"display: {self.url}")
         return self.url
 
+    async def drain(self, timeout_s: float) -> bool:
+        """Wait (up to ``timeout_s`` wall seconds) until every page has been sent all that was
+        broadcast to it (a page that goes away meanwhile is not waited for); returns whether
+        they all were."""
+        try:
+            await asyncio.wait_for(asyncio.gather(*(queue.join() for queue in list(self._clients))), timeout_s)
+        except TimeoutError:
+            return False
+        return True
+
     async def close(self) -> None:
         """Close every WebSocket and stop listening."""
         for queue in list(self._clients):
@@ -183,6 +193,7 @@ class DisplayServer:
             except asyncio.QueueFull:
                 self._clients.discard(queue)
                 queue.get_nowait()
+                _release(queue)
                 queue.put_nowait(None)
 
     # --- handlers ------------------------------------------------------------------------------
@@ -220,12 +231,14 @@ class DisplayServer:
                 await sender
             except asyncio.CancelledError:
                 pass
+            _release(queue)
         return ws
 
     @staticmethod
     async def _send_queue(ws: web.WebSocketResponse, queue: asyncio.Queue) -> None:
         while (text := await queue.get()) is not None:
             await ws.send_str(text)
+            queue.task_done()  # sent: what drain() waits for
         await ws.close()
 
     async def _control(self, request: web.Request) -> web.Response:
@@ -248,3 +261,13 @@ class DisplayServer:
             return web.json_response({"error": f"a control request is a JSON object "
                                                f'{{"action", "sysid", "value"}} ({exc})'}, status=400)
         return web.json_response({"ack": ack})
+
+
+def _release(queue: asyncio.Queue) -> None:
+    """Mark everything put on ``queue`` as done: its page is gone, and :meth:`DisplayServer.drain`
+    waits for it no more."""
+    while True:
+        try:
+            queue.task_done()
+        except ValueError:  # nothing left unfinished
+            return

@@ -13,6 +13,11 @@ Messages (JSON over the WebSocket)
 ``event``      ``record``: one run.jsonl event line (link events, the operator's commands)
 ``telemetry``  :meth:`~mpc_track.services.service.tracking.TrackingService.snapshot` a few times a second,
                with the truth rows written since the last one (``truth``)
+``ended``      once, when ``mpc-track run``'s mission is over and scored, just before the server
+               closes (:func:`ended_message`): ``directory`` (the run directory), ``report``
+               (``{"name", "html"}``: the mission report's file name and its whole text, which
+               the page keeps and links to once the server is gone; None when the run wrote
+               none) and ``command`` (the one that writes it afterwards)
 
 A truth row is ``{t_s, target_enu_m, boats_enu_m, headings_rad, modes, armed, battery_wh}`` on the mission clock
 and in the run's ENU frame (the simulated fleet keeps its own epoch and origin), with ``tags_enu_m``
@@ -29,7 +34,7 @@ from __future__ import annotations
 import asyncio
 import json
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 import numpy as np
@@ -41,9 +46,10 @@ from mpc_track.services.service.tracking import OperatorError, ServiceSummary, T
 from mpc_track.services.web.server import DisplayServer, HttpSettings
 from mpc_track.services.web.water_view import recorded_water, water_view
 
-__all__ = ["LiveSource", "RecordingSource", "run_with_display", "truth_rows", "view_run_directory"]
+__all__ = ["LiveSource", "RecordingSource", "ended_message", "run_with_display", "truth_rows", "view_run_directory"]
 
 TELEMETRY_PERIOD_S = 0.25  # wall seconds between telemetry pushes (4 Hz)
+ENDED_DRAIN_S = 10.0  # wall seconds the pages get to receive the ``ended`` message before the server closes
 _HISTORY_SAMPLES = 5000    # samples a page opened late still gets
 
 
@@ -159,11 +165,24 @@ def _read_new_lines(path: Path, offset: int) -> tuple[list[str], int]:
     return data[:end].decode("utf-8").splitlines(), offset + end
 
 
+def ended_message(directory: str | Path, report: Path | None) -> dict:
+    """The ``ended`` message's fields for the run directory ``directory``: the mission report
+    ``report`` (its path; None: none written) as its name and whole text, and the command
+    that writes it."""
+    return {"directory": str(directory),
+            "report": None if report is None else {"name": report.name, "html": report.read_text(encoding="utf-8")},
+            "command": f"mpc-track report {directory} --html"}
+
+
 async def run_with_display(service: TrackingService, stop: asyncio.Event, duration_s: float | None,
                            http: HttpSettings | None, truth_path: Path | None = None,
-                           announce: Callable[[str], None] = print) -> ServiceSummary:
+                           announce: Callable[[str], None] = print,
+                           finish: Callable[[ServiceSummary], Awaitable[dict]] | None = None) -> ServiceSummary:
     """Run ``service`` with its display (none when ``http`` is None): the server listens
-    before the boats are up and closes after they are held."""
+    before the boats are up and closes after they are held. ``finish``: awaited with the
+    service's summary once it has stopped, while the page is still served (scoring the run,
+    writing its report); what it returns is pushed to every page as the ``ended`` message
+    (:func:`ended_message`) before the server closes. Without a display ``finish`` is not called."""
     if http is None:
         return await service.run(stop, duration_s)
     source = LiveSource(service, truth_path)
@@ -175,13 +194,17 @@ async def run_with_display(service: TrackingService, stop: asyncio.Event, durati
         # one line, as without a display.
         pusher = asyncio.create_task(source.push_forever(server), name="display telemetry")
         try:
-            return await service.run(stop, duration_s)
+            session = await service.run(stop, duration_s)
         finally:
             pusher.cancel()
             try:
                 await pusher
             except asyncio.CancelledError:
                 pass
+        if finish is not None:
+            server.broadcast({"type": "ended", **await finish(session)})
+            await server.drain(ENDED_DRAIN_S)
+        return session
 
 
 class RecordingSource:

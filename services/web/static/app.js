@@ -13,7 +13,7 @@ const S = {
   mode: null, header: null, samples: [], events: [], truth: [], telemetry: null, trails: new Map(),
   canControl: false, capacityWh: 1, radiusM: null, cursor: null, playing: false, speed: 20,
   view: { cx: 0, cy: 0, k: 1, auto: true }, dirty: true, frameMs: [], lastTableDraw: 0, shownEvents: -1,
-  water: null, drawn: { water: 0, tags: [] },
+  water: null, drawn: { water: 0, tags: [] }, ended: null,
 };
 window.mpcTrack = { state: S, frameMs: S.frameMs, edgeLengths: () => edgeRows(current()),
                    positions: () => current().boats.map((b) => b.position), tags: () => tagsAt(current()),
@@ -35,7 +35,7 @@ function connect() {
   ws.onopen = () => setText("connection", "connected", "good");
   ws.onclose = () => {
     setText("connection", "offline", "bad");
-    if (S.mode !== "recording") setTimeout(connect, 1000);  // the service may come back
+    if (S.mode !== "recording" && !S.ended) setTimeout(connect, 1000);  // the service may come back
   };
 }
 
@@ -51,6 +51,7 @@ function receive(msg) {
     case "header": S.header = msg.header; break;
     case "sample": S.samples.push(msg.record); break;
     case "event": S.events.push(msg.record); break;
+    case "ended": S.ended = msg; showEnded(msg); break;
     case "telemetry":
       S.telemetry = msg;
       for (const row of msg.truth) S.truth.push(row);
@@ -63,6 +64,27 @@ function receive(msg) {
       }
       break;
   }
+}
+
+// The run is over and scored; the server closes next. The report (self-contained HTML) comes whole
+// in the message and is kept as a blob, so its link still opens once the server is gone.
+function showEnded(msg) {
+  const el = document.getElementById("ended");
+  el.textContent = "run ended · ";
+  if (msg.report) {
+    const url = URL.createObjectURL(new Blob([msg.report.html], { type: "text/html" }));
+    const open = Object.assign(document.createElement("a"), { href: url, target: "_blank", id: "report-link",
+                                                              textContent: "mission report" });
+    const save = Object.assign(document.createElement("a"), { href: url, download: msg.report.name,
+                                                              textContent: "save" });
+    open.title = `${msg.directory}/${msg.report.name}`;
+    el.append(open, save);
+  } else {
+    const code = document.createElement("code");
+    code.textContent = msg.command;
+    el.append("its report: ", code);
+  }
+  el.hidden = false;
 }
 
 function setupMode() {
