@@ -53,9 +53,13 @@ from mpc_track.search_local import (
     listening_centre,
     lost_pattern,
     lost_radius_m,
+    range_from_detection_rate,
 )
 
-__all__ = ["Mission", "MissionCommand", "MissionConfig", "SearchArea"]
+__all__ = ["FIX_RECEIVERS", "Mission", "MissionCommand", "MissionConfig", "SearchArea"]
+
+#: a contact steers by an unconfirmed fix only at a step whose ping this many receivers heard
+FIX_RECEIVERS = 3
 
 
 @dataclass(frozen=True)
@@ -97,8 +101,14 @@ class Mission:
         self._silent: list[np.ndarray] = []
         self._last_valid = None  # the newest valid Estimate
         self._observed: Observation | None = None  # the last step's observation (a re-plan repeats it)
-        # the newest unconfirmed fix of this contact (m, and whether its range is trusted)
-        self._contact_fix: tuple[np.ndarray, bool] | None = None
+        # the newest unconfirmed fix of this contact (m, whether its range is trusted, and the
+        # boats' centre when it was made: the origin of its bearing)
+        self._contact_fix: tuple[np.ndarray, bool, np.ndarray] | None = None
+        # the bearings (unit vectors, and when) of the fixes made while the boats were too close
+        # together to trust a range, since the last leg: averaged before the next
+        self._bearings: list[tuple[float, np.ndarray]] = []
+        # the pings (heard by any receiver) and detections counted, the boats holding, since the last leg
+        self._rate: tuple[int, int] = (0, 0)
         self._settled_s: float | None = None  # since when every alive boat holds on its contact station
 
     @property
@@ -140,14 +150,27 @@ class Mission:
         if transition is not None and transition.to_phase is Phase.SEARCH:
             self._cues, self._silent = [], []  # a new search: the old detections made no contact
         if transition is not None and transition.to_phase is Phase.CONTACT:
-            self._contact_fix, self._settled_s = None, None
+            self._contact_fix, self._settled_s, self._bearings, self._rate = None, None, [], (0, 0)
         if self.state.phase in (Phase.SEARCH, Phase.CONTACT):
             self._note_cues(detections, positions)
-        if estimate is not None and not estimate.valid and self.state.phase is Phase.CONTACT:
-            self._contact_fix = self._coarse_position(estimate, positions) or self._contact_fix
+        heard = self._receivers_heard(detections)
+        if self.state.phase is Phase.CONTACT and self._settled_s is not None and heard:
+            self._rate = (self._rate[0] + 1, self._rate[1] + heard)  # heard at rest, on their stations
+        if (estimate is not None and not estimate.valid and self.state.phase is Phase.CONTACT
+                and heard >= FIX_RECEIVERS):
+            fix = self._coarse_position(estimate, positions)
+            if fix is not None:
+                self._contact_fix = fix
+                offset = fix[0] - fix[2]
+                if not fix[1] and float(np.hypot(*offset)) > 1e-9:
+                    self._bearings.append((observation.t_s, offset / float(np.hypot(*offset))))
         return transition
 
-    def _coarse_position(self, estimate, positions: np.ndarray) -> tuple[np.ndarray, bool] | None:
+    def _receivers_heard(self, detections) -> int:
+        """How many distinct receivers heard the mission's tags in ``detections``."""
+        return len({int(d.receiver_id) for d in detections if self.machine.settings.follows(d.tag_id)})
+
+    def _coarse_position(self, estimate, positions: np.ndarray) -> tuple[np.ndarray, bool, np.ndarray] | None:
         """The estimator's unconfirmed position (2,) m when √trace P ≤ ``coarse_sigma_m``, and
         whether its range is trusted: the receivers spread at least as wide as the contact's
         triangle (a fix is only as good as its baseline: from boats 20 m apart its range is
@@ -160,7 +183,7 @@ class Mission:
         spread = float(np.max(np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=2)))
         # the side of the contact's triangle, √3·B, less the stations' acceptance radius both ends
         wide = math.sqrt(3.0) * self._contact_baseline_m() - 2.0 * self.config.acceptance_radius_m
-        return position, spread >= wide
+        return position, spread >= wide, positions.mean(axis=0)
 
     def _contact_baseline_m(self) -> float:
         baseline = self.config.contact_baseline_m
@@ -193,7 +216,7 @@ class Mission:
             return MissionCommand(waypoints, speeds, hold, ["no boat alive: holding"])
         key = (phase, tuple(index.tolist()), self.state.since_t_s)
         events = []
-        if key != self._laid_for or (phase is Phase.CONTACT and self._listened(t_s)):
+        if key != self._laid_for or (phase is Phase.CONTACT and self._listened(t_s) and self._bearings_ready(t_s)):
             said = self._lay(phase, t_s, here[index])
             events += [said] if said else []
             self._laid_for = key
@@ -223,6 +246,28 @@ class Mission:
         for ``contact_listen_s``: the estimator has the new geometry's pings, so the next leg
         may be laid (a boat under way hears its own propellers)."""
         return self._settled_s is not None and t_s - self._settled_s >= self.config.contact_listen_s
+
+    def _bearings_ready(self, t_s: float) -> bool:
+        """Whether a leg along an untrusted fix's bearing may be laid: ``contact_bearing_fixes``
+        bearings since the last leg, or ``contact_bearing_wait_s`` since the first of them (a
+        trusted fix, or none at all, needs no waiting)."""
+        fix = self._contact_fix
+        if fix is None or fix[1] or not self._bearings:
+            return True
+        counted = self.config.contact_near_radius_m is None or self._rate[0] >= self.config.contact_rate_pings
+        return ((len(self._bearings) >= self.config.contact_bearing_fixes and counted)
+                or t_s - self._bearings[0][0] >= self.config.contact_bearing_wait_s)
+
+    def _rate_range_m(self, n_boats: int) -> float | None:
+        """The fish's range from the boats' centre by the detection rate since the last leg
+        (:func:`~mpc_track.search_local.range_from_detection_rate`), m; None without the law
+        (``contact_near_radius_m``) or before ``contact_rate_pings`` pings."""
+        cfg = self.config
+        pings, heard = self._rate
+        if cfg.contact_near_radius_m is None or pings < cfg.contact_rate_pings:
+            return None
+        return range_from_detection_rate(min(heard, n_boats * pings), pings, n_boats, cfg.contact_near_radius_m,
+                                         cfg.cue_radius_m)
 
     def _routed(self, phase: Phase) -> bool:
         """Whether the boats follow routes (a coverage, a lost spiral) rather than go to stations."""
@@ -275,9 +320,19 @@ class Mission:
                 return ""  # no fix yet: go on listening where they are
             self._set_pattern(SearchPattern("contact-listen", tuple(b[None, :].copy() for b in boats), region))
             return f"contact: listening where the boats are, {len(self._cues)} detection(s)"
-        aim, known = self._contact_fix
+        aim, known, origin = self._contact_fix
+        if not known and self._bearings:  # the bearings since the last leg averaged (their unit vectors' mean)
+            mean = np.sum([u for _, u in self._bearings], axis=0)
+            if float(np.hypot(*mean)) > 1e-9:
+                aim = origin + mean / float(np.hypot(*mean)) * max(float(np.hypot(*(aim - origin))), 1.0)
         source = "the estimator's unconfirmed fix" + ("" if known else " (its bearing)")
-        centre = listening_centre(boats.mean(axis=0), aim, cfg.contact_leg_m, range_known=known, area=self._area)
+        leg = cfg.contact_leg_m
+        rate_range = None if known else self._rate_range_m(len(boats))
+        if rate_range is not None:
+            leg = max(leg, rate_range - cfg.contact_standoff_m)
+            source += f", {rate_range:.0f} m off by the detection rate"
+        centre = listening_centre(boats.mean(axis=0), aim, leg, range_known=known, area=self._area,
+                                  bearing_from=origin)
         if old is not None and old.kind == "contact-converge":
             shift = centre - np.asarray(old.area.centroid.coords[0])
             if np.linalg.norm(shift) <= 0.5 * baseline:
@@ -288,6 +343,7 @@ class Mission:
         else:
             pattern = contact_pattern([ContactCue(centre)], len(boats), cfg.cue_radius_m, baseline, boats=entry)
         self._set_pattern(pattern)
+        self._bearings, self._rate = [], (0, 0)  # the next leg's bearings and rate come from the new stations
         return f"contact: listening triangle on ({centre[0]:.0f}, {centre[1]:.0f}) m toward {source}"
 
     def _cue_region(self):

@@ -112,6 +112,26 @@ class MissionConfig:
     contact_listen_s : float
         How long every boat holds on its contact station, listening at full range, before the
         next leg is laid, s (two pings of τ = 8 s bring the window estimator the new geometry).
+    contact_bearing_fixes : int
+        How many unconfirmed fixes (each from a ping three receivers heard) the boats, while
+        closer together than the triangle, average the bearing of before their first leg (≥ 1;
+        1: the first fix's). From boats 20 m apart one fix's bearing is off by 10–20° at 700 m.
+    contact_bearing_wait_s : float
+        The longest the boats wait for them after the first, s: a far fish is seldom heard by
+        all three.
+    contact_near_radius_m : float or None
+        The range within which a receiver at rest hears the tag 9 times in 10, m (e.g.
+        ``ChannelParams.detection_range_m(0.9)``): with ``contact_radius_m`` (then the 10 % range
+        at rest) the channel's law at rest, from which the boats, holding together, take the
+        fish's range from how often they hear it
+        (:func:`~mpc_track.search_local.range_from_detection_rate`), and stretch their first leg
+        to it less ``contact_standoff_m``; None: every untrusted leg is ``contact_leg_m``.
+    contact_rate_pings : int
+        How many pings (heard by at least one receiver) the boats count, holding, before they
+        take a range from the rate (≥ 1; they wait for them, up to ``contact_bearing_wait_s``
+        after the first fix).
+    contact_standoff_m : float
+        How far short of the rate's range the leg ends, m: where the triangle can confirm a fix.
     fish_speed_mps : float
         The fish's plausible sustained speed, m/s ≥ 0: how fast the lost search's disc grows.
     lost_min_radius_m : float
@@ -135,6 +155,11 @@ class MissionConfig:
     coarse_sigma_m: float = 100.0
     contact_leg_m: float = 200.0
     contact_listen_s: float = 16.0
+    contact_bearing_fixes: int = 1
+    contact_bearing_wait_s: float = 60.0
+    contact_near_radius_m: float | None = None
+    contact_rate_pings: int = 6
+    contact_standoff_m: float = 250.0
     fish_speed_mps: float = 0.5
     lost_min_radius_m: float = 20.0
     acceptance_radius_m: float = 15.0
@@ -147,13 +172,21 @@ class MissionConfig:
         if not isinstance(self.phases, PhaseSettings):
             raise MissionError(f"MissionConfig.phases must be a PhaseSettings, got {type(self.phases).__name__}")
         for name in ("detection_radius_m", "search_speed_mps", "transit_speed_mps", "lost_min_radius_m",
-                     "acceptance_radius_m", "spacing_factor", "coarse_sigma_m", "contact_leg_m", "contact_listen_s"):
+                     "acceptance_radius_m", "spacing_factor", "coarse_sigma_m", "contact_leg_m", "contact_listen_s",
+                     "contact_bearing_wait_s", "contact_standoff_m"):
             object.__setattr__(self, name, _positive(getattr(self, name), f"MissionConfig.{name}"))
         if self.spacing_factor > 1:
             raise MissionError(f"MissionConfig.spacing_factor must be in (0, 1], got {self.spacing_factor}")
-        for name in ("contact_radius_m", "contact_baseline_m"):
+        for name in ("contact_radius_m", "contact_baseline_m", "contact_near_radius_m"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, _positive(getattr(self, name), f"MissionConfig.{name}"))
+        for name in ("contact_bearing_fixes", "contact_rate_pings"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise MissionError(f"MissionConfig.{name} must be an int >= 1, got {value!r}")
+        if self.contact_near_radius_m is not None and not self.contact_near_radius_m < self.cue_radius_m:
+            raise MissionError(f"MissionConfig.contact_near_radius_m ({self.contact_near_radius_m} m) must be less "
+                               f"than the contact cue's radius ({self.cue_radius_m} m): the 90 % and 10 % ranges")
         speed = finite_float(self.fish_speed_mps, "MissionConfig.fish_speed_mps", MissionError)
         if speed < 0:
             raise MissionError(f"MissionConfig.fish_speed_mps must be >= 0 m/s, got {speed}")

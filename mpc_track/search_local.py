@@ -42,7 +42,8 @@ from mpc_track.search import (
     disc_area,
 )
 
-__all__ = ["ContactCue", "contact_pattern", "contact_region", "listening_centre", "lost_pattern", "lost_radius_m"]
+__all__ = ["ContactCue", "contact_pattern", "contact_region", "listening_centre", "lost_pattern", "lost_radius_m",
+           "range_from_detection_rate"]
 
 # a spiral's polyline leaves its arc by at most this fraction of the swath's half-width (its sagitta)
 _SPIRAL_SAGITTA = 0.05
@@ -325,8 +326,8 @@ def contact_pattern(cues: Sequence[ContactCue], n_boats: int, detection_radius_m
     return SearchPattern(kind, tuple(readonly(stations[i:i + 1].copy()) for i in range(n)), region)
 
 
-def listening_centre(fleet_centre, toward, leg_m: float, *, range_known: bool, area: BaseGeometry | None = None
-                     ) -> np.ndarray:
+def listening_centre(fleet_centre, toward, leg_m: float, *, range_known: bool, area: BaseGeometry | None = None,
+                     bearing_from=None) -> np.ndarray:
     """The centre of a contact's next listening triangle, from the boats' ``fleet_centre`` (2,)
     m ENU toward ``toward`` (2,) m, the estimator's unconfirmed fix, kept inside ``area`` (the
     operator's, where the fish is) when given.
@@ -344,15 +345,61 @@ def listening_centre(fleet_centre, toward, leg_m: float, *, range_known: bool, a
     coarse-estimate recovery (:data:`~mpc_track.tracker.RECOVERY_SIGMA_M`) does without a
     mission; a capped step would only add holds to a far fish's approach. A centre that would
     leave ``area`` is moved to the nearest point of it.
+
+    ``bearing_from`` (2,) m: where the receivers were when they made the fix (default
+    ``fleet_centre``). A fix whose range is not trusted is a bearing *from there*: once the boats
+    have moved a leg, the bearing from where they are now to the old fix's point (which may lie
+    20 m from the old centre, behind them) would send them back — seen in search-1km, the
+    triangle going to and fro between the corner and its first leg's end.
     """
     c, aim = _point(fleet_centre, "fleet_centre"), _point(toward, "toward")
     leg = _positive(leg_m, "leg_m")
     offset = aim - c
     distance = float(np.hypot(*offset))
-    if distance <= 1e-9:
-        centre = aim
+    ray = aim - (c if bearing_from is None else _point(bearing_from, "bearing_from"))
+    if range_known or float(np.hypot(*ray)) <= 1e-9:
+        centre = aim if distance <= 1e-9 or range_known else c + offset / distance * leg
     else:
-        centre = c + offset / distance * (distance if range_known else leg)
+        centre = c + ray / float(np.hypot(*ray)) * leg
     if area is not None and not area.covers(Point(centre)):
         centre = _nearest_in(area, centre)
     return centre
+
+
+def range_from_detection_rate(detections: int, pings: int, receivers: int, near_m: float, far_m: float) -> float:
+    """The range of a tag, m, from how often ``receivers`` receivers at rest, together (each at
+    about the same range), heard it: ``detections`` in all over ``pings`` pings that at least
+    one of them heard (a ping none heard is not seen, so it is not counted).
+
+    The channel's law at rest is logistic, p(ρ) = 1 / (1 + exp((ρ − ρ₅₀)/w)); the operator knows
+    it by two of its ranges, ``near_m`` where p = 0.9 and ``far_m`` where p = 0.1 (ρ₅₀ their mean,
+    w = (far − near) / (2 ln 9)). Each receiver hears a ping independently, so given that at least
+    one heard it the mean count is n·p / (1 − (1 − p)ⁿ); the likelihood's maximum in p solves
+    detections / pings = n·p / (1 − (1 − p)ⁿ) (the same equation), and ρ̂ = p⁻¹(p̂). p̂ is kept
+    within [0.1, 0.9], ρ̂ within [near, far]: a fish every receiver heard every time is only
+    known to be nearer than ``near_m``.
+    """
+    k, m, n = int(detections), int(pings), int(receivers)
+    if n < 1 or m < 1 or not m <= k <= n * m:
+        raise MissionError(f"need receivers >= 1, pings >= 1 and pings <= detections <= receivers·pings, got "
+                           f"{k}, {m}, {n}")
+    near, far = _positive(near_m, "near_m"), _positive(far_m, "far_m")
+    if not far > near:
+        raise MissionError(f"far_m must exceed near_m, got {near}, {far}")
+
+    def mean_count(p: float) -> float:  # n·p / (1 − (1 − p)ⁿ), increasing from 1 (p → 0) to n (p = 1)
+        return n * p / (1.0 - (1.0 - p) ** n)
+
+    rate = k / m
+    lo, hi = 0.1, 0.9
+    if rate <= mean_count(lo):
+        p = lo
+    elif rate >= mean_count(hi):
+        p = hi
+    else:
+        for _ in range(60):  # bisection: mean_count is monotone
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if mean_count(mid) < rate else (lo, mid)
+        p = 0.5 * (lo + hi)
+    midpoint, width = 0.5 * (near + far), (far - near) / (2.0 * math.log(9.0))
+    return midpoint + width * math.log(1.0 / p - 1.0)

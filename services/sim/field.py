@@ -34,9 +34,12 @@ SILENT_START_S, SILENT_DURATION_S, ESCAPE_SPEED_MPS = 300.0, 120.0, 0.5
 SEARCH_SPEED_MPS = 1.0  # along the lanes (the swept area 2·r(v)·v peaks near 0.8 m/s: r shrinks with v)
 # the contact's legs, at the boats' top speed: they listen only while holding between them
 TRANSIT_SPEED_MPS = 1.5
-# the contact's listening triangle (its circle's radius, m), its longest leg, m, and how long the
-# tag may go unheard, s
-CONTACT_BASELINE_M, CONTACT_LEG_M, CONTACT_TIMEOUT_S = 150.0, 250.0, 240.0
+# the contact's listening triangle (its circle's radius, m), its shortest leg, m, and how long the
+# tag may go unheard, s (a leg the detection rate stretches to 600 m keeps the boats deaf ≈ 350 s)
+CONTACT_BASELINE_M, CONTACT_LEG_M, CONTACT_TIMEOUT_S = 150.0, 250.0, 400.0
+# the three-receiver fixes whose bearings the first leg averages, and how far short of the
+# detection rate's range it ends, m (a triangle ≈ 300 m off a fish seldom confirms it)
+CONTACT_BEARING_FIXES, CONTACT_STANDOFF_M = 3, 150.0
 
 
 def search_fleet_start(rng: np.random.Generator, radius_m: float) -> np.ndarray:
@@ -77,6 +80,8 @@ def _radii(channel: ChannelParams) -> dict:
     return {"detection_radius_m": channel.detection_range_m(0.9, SEARCH_SPEED_MPS),
             "contact_radius_m": channel.detection_range_m(0.1, 0.0), "contact_baseline_m": CONTACT_BASELINE_M,
             "contact_leg_m": CONTACT_LEG_M, "transit_speed_mps": TRANSIT_SPEED_MPS,
+            "contact_bearing_fixes": CONTACT_BEARING_FIXES, "contact_standoff_m": CONTACT_STANDOFF_M,
+            "contact_near_radius_m": channel.detection_range_m(0.9, 0.0),
             "phases": PhaseSettings(contact_timeout_s=CONTACT_TIMEOUT_S)}
 
 

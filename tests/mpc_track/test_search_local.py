@@ -10,6 +10,7 @@ import shapely
 from shapely.geometry import LineString, Point, box
 
 from mpc_track.errors import MissionError
+from mpc_track.models.acoustics import ChannelParams
 from mpc_track.search_local import (
     ContactCue,
     contact_pattern,
@@ -17,6 +18,7 @@ from mpc_track.search_local import (
     listening_centre,
     lost_pattern,
     lost_radius_m,
+    range_from_detection_rate,
 )
 
 CENTRE = np.array([200.0, -100.0])
@@ -154,3 +156,39 @@ def test_a_listening_leg_follows_the_bearing_until_the_range_is_trusted_and_stay
     np.testing.assert_allclose(listening_centre([50.0, 50.0], [50.0, 60.0], 250.0, range_known=False,
                                                 area=box(0.0, 0.0, 100.0, 200.0)), [50.0, 200.0])
     np.testing.assert_allclose(listening_centre([5.0, 5.0], [5.0, 5.0], 250.0, range_known=False), [5.0, 5.0])
+
+
+def test_the_detection_rate_range_inverts_the_channels_law():
+    """Receivers at rest that hear each ping with the channel's p(ρ) (ChannelParams, independent of
+    the inverse): at the expected count given a ping heard, n·p/(1 − (1 − p)ⁿ), the range comes
+    back; a Monte-Carlo hold of many pings lands near it; the extremes are clipped to the 90 % and
+    10 % ranges."""
+    channel = ChannelParams()
+    near, far = channel.detection_range_m(0.9), channel.detection_range_m(0.1)
+    for rho in (620.0, 700.0, 750.0, 820.0, 900.0):
+        p = float(channel.detection_probability(rho))
+        pings = 10**6
+        count = round(pings * 3 * p / (1.0 - (1.0 - p) ** 3))
+        assert range_from_detection_rate(count, pings, 3, near, far) == pytest.approx(rho, abs=0.5)
+    rng = np.random.default_rng(7)
+    heard = rng.random((4000, 3)) < float(channel.detection_probability(720.0))
+    seen = heard[heard.any(axis=1)]
+    assert range_from_detection_rate(int(seen.sum()), len(seen), 3, near, far) == pytest.approx(720.0, abs=10.0)
+    assert range_from_detection_rate(30, 10, 3, near, far) == pytest.approx(near)  # all heard: nearer than that
+    assert range_from_detection_rate(10, 10, 3, near, far) == pytest.approx(far)
+    with pytest.raises(MissionError):
+        range_from_detection_rate(31, 10, 3, near, far)
+    with pytest.raises(MissionError):
+        range_from_detection_rate(5, 10, 3, far, near)
+
+
+def test_a_leg_along_an_untrusted_fix_keeps_the_bearing_from_where_the_fix_was_made():
+    """After a leg, the old fix (20 m from the old centre) lies behind the boats: its bearing from
+    where it was made sends them on, not back."""
+    origin, fix, here = np.array([20.0, 15.0]), np.array([30.0, 32.0]), np.array([150.0, 235.0])
+    centre = listening_centre(here, fix, 250.0, range_known=False, bearing_from=origin)
+    unit = (fix - origin) / np.linalg.norm(fix - origin)
+    np.testing.assert_allclose(centre, here + 250.0 * unit)
+    back = listening_centre(here, fix, 250.0, range_known=False)  # from here: toward the corner
+    assert np.linalg.norm(back - origin) < np.linalg.norm(here - origin)
+    np.testing.assert_allclose(listening_centre(here, fix, 250.0, range_known=True, bearing_from=origin), fix)

@@ -17,7 +17,7 @@ from mpc_track.mission_config import MissionConfig, SearchArea
 from mpc_track.models.acoustics import Detection
 from mpc_track.phases import PhaseSettings
 from mpc_track.search import coverage_pattern
-from mpc_track.search_local import lost_pattern
+from mpc_track.search_local import lost_pattern, range_from_detection_rate
 from mpc_track.tracker import FleetState, Tracker
 
 SQUARE = ((0.0, 0.0), (600.0, 0.0), (600.0, 600.0), (0.0, 600.0))
@@ -152,7 +152,30 @@ def test_a_contact_listens_then_legs_along_the_bearing_then_moves_its_triangle_o
     assert np.all(leg.speeds_mps == mission.transit_speed_mps)
     stations = leg.waypoints.copy()
     for t in (24.0, 32.0):  # on their stations, spread √3·80 m wide: the next fix's range is trusted
-        assert tracker.step(t, _fleet(stations)).hold.all()
+        assert tracker.step(t, _fleet(stations), [_ping(i, stations[i]) for i in range(3)]).hold.all()
     moved = tracker.step(40.0, _fleet(stations))
     shift = moved.waypoints - stations
     np.testing.assert_allclose(shift, np.repeat([[200.0, 420.0] - centre], 3, axis=0), atol=1e-6)
+
+
+def test_a_first_leg_is_as_long_as_the_detection_rate_says_and_waits_for_its_pings():
+    """Boats holding together count the pings and their detections (not the one heard before they
+    held); once ``contact_rate_pings`` are in, the leg along the fix's bearing is the rate's range
+    (range_from_detection_rate of the law's 90 % and 10 % ranges) less the standoff."""
+    nan = [np.nan, np.nan]
+    script = [(nan, False)] + [([24.0, 30.0], False)] * 4
+    mission = _mission(contact_leg_m=50.0, contact_listen_s=16.0, contact_radius_m=915.0,
+                       contact_near_radius_m=585.0, contact_rate_pings=4, contact_standoff_m=150.0,
+                       area=SearchArea(exterior_m=((0.0, 0.0), (2000.0, 0.0), (2000.0, 2000.0), (0.0, 2000.0))))
+    tracker = Tracker(FormationPlanner(Formation.regular_polygon(3, 50)), ScriptedEstimator(script), Guidance(),
+                      mission=mission)
+    boats = np.array([[10.0, 10.0], [30.0, 10.0], [20.0, 27.0]])
+    heard = [[0], [0, 1, 2], [0, 1], [2], [0, 1, 2]]  # counted from t = 8 s: 4 pings, 9 detections
+    for k, ids in enumerate(heard[:-1]):
+        assert tracker.step(8.0 * k, _fleet(boats), [_ping(i, boats[i]) for i in ids]).hold.all()
+    leg = tracker.step(32.0, _fleet(boats), [_ping(i, boats[i]) for i in heard[-1]])
+    centre = leg.waypoints.mean(axis=0)
+    bearing = np.array([24.0, 30.0]) - boats.mean(axis=0)
+    expected = range_from_detection_rate(9, 4, 3, 585.0, 915.0) - 150.0
+    assert expected > 500.0
+    np.testing.assert_allclose(centre - boats.mean(axis=0), expected * bearing / np.linalg.norm(bearing), atol=1e-6)
