@@ -13,7 +13,8 @@ Every run is ``mpc_track.services.sim.simulation.simulate`` of the scenario with
   median over the seeds of ``first_valid_estimate_s`` (goal ≤ 300 s), and the seeds in which the
   fish is tracked at 600 s — the last sample at or before 600 s is in *tracking* with a valid
   estimate within 25 m of the truth (:func:`~mpc_track.services.sim.field.tracked_at`; goal ≥ 19
-  of 20).
+  of 20). Beside them, how many first valid estimates were more than 25 m off (a false first
+  lock, e.g. a mirror root beside the boats) and when the first one within 25 m came.
 - **paper-r50-silent** (the tag silent for 120 s from t = 300 s while the fish swims away at
   0.5 m/s): the re-acquisition time, from the end of the silence to the first sample in
   *tracking* with a valid estimate within 25 m of the truth (goal ≤ 180 s in ≥ 19 of 20), and
@@ -49,7 +50,12 @@ def run(name: str, seed: int) -> dict:
     end = field.SILENT_START_S + field.SILENT_DURATION_S
     after = np.flatnonzero(good & (record.sample_t_s >= end))
     moves = summary["phases"]["transitions"]["list"]
+    valid = np.flatnonzero(np.isfinite(errors))
+    accurate = np.flatnonzero(errors <= TRACKED_WITHIN_M)
     return {"scenario": name, "seed": seed, "first_valid_estimate_s": summary["first_valid_estimate_s"],
+            # a first lock far from the fish (a mirror root) counts above; these say whether it was one
+            "first_valid_error_m": float(errors[valid[0]]) if valid.size else None,
+            "first_accurate_estimate_s": float(record.sample_t_s[accurate[0]]) if accurate.size else None,
             "tracked_at_600_s": field.tracked_at(TRACKED_BY_S, record.sample_t_s, record.phases, errors,
                                                  TRACKED_WITHIN_M),
             "reacquired_after_s": float(record.sample_t_s[after[0]] - end) if after.size else None,
@@ -71,10 +77,14 @@ def table(rows: list[dict]) -> dict:
         first = [r["first_valid_estimate_s"] for r in mine]
         found = [t for t in first if t is not None]
         back = [r["reacquired_after_s"] for r in mine]
+        accurate = [r["first_accurate_estimate_s"] for r in mine]
         out[name] = {
             "seeds": len(mine),
             "first_valid_estimate_s": {"median": float(np.median([np.inf if t is None else t for t in first])),
                                        "found": len(found), "values": first},
+            "false_first_locks": sum((r["first_valid_error_m"] or 0.0) > TRACKED_WITHIN_M for r in mine),
+            "first_accurate_estimate_s": {"median": float(np.median([np.inf if t is None else t for t in accurate])),
+                                          "found": sum(t is not None for t in accurate), "values": accurate},
             "tracked_at_600_s": sum(r["tracked_at_600_s"] for r in mine),
             "reacquired_within_180_s": (sum(b is not None and b <= REACQUIRE_WITHIN_S for b in back)
                                         if name == "paper-r50-silent" else None),
@@ -106,7 +116,9 @@ def main(argv=None) -> int:
     for name, t in result.items():
         f = t["first_valid_estimate_s"]
         print(f"{name}: {t['seeds']} seeds; first valid estimate median {f['median']:.0f} s (found in "
-              f"{f['found']}); tracked ≤ {TRACKED_WITHIN_M:g} m at {TRACKED_BY_S:g} s in {t['tracked_at_600_s']}; "
+              f"{f['found']}; {t['false_first_locks']} of them > {TRACKED_WITHIN_M:g} m off); first within "
+              f"{TRACKED_WITHIN_M:g} m median {t['first_accurate_estimate_s']['median']:.0f} s; tracked ≤ "
+              f"{TRACKED_WITHIN_M:g} m at {TRACKED_BY_S:g} s in {t['tracked_at_600_s']}; "
               f"loss declared in {t['loss_declared']}, re-acquired within {REACQUIRE_WITHIN_S:g} s in "
               f"{t['reacquired_within_180_s']}; median phase durations {t['median_durations_s']}")
     if args.json:

@@ -1,6 +1,8 @@
 """The TDOA model and the closed-form fix against exact geometry, finite differences, a Monte
 Carlo of the noise and a second solver (scipy least_squares)."""
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -265,8 +267,7 @@ def test_inconsistent_toas_raise():
 CLOSE = np.array([[0.0, 0.0], [4.0, 0.0], [2.0, 3.0]])  # receivers 4 m apart
 
 
-@pytest.mark.parametrize("toa", [[0.0, 0.0045, 0.001], [0.0045, 0.0, 0.002], [0.0, 0.0045, 0.0],
-                                 [0.0, 0.0045, 0.0045]])
+@pytest.mark.parametrize("toa", [[0.0, 0.0045, 0.001], [0.0045, 0.0, 0.002], [0.0, 0.0045, 0.0]])
 def test_a_range_difference_longer_than_its_baseline_gives_no_point(toa):
     """4 m apart, 4.5 ms apart: 6.75 m of range difference over a 4 m baseline. Within the
     paper's noise (σ_t = 1 ms) no position can be told apart (the root lies on the asymptote,
@@ -275,6 +276,31 @@ def test_a_range_difference_longer_than_its_baseline_gives_no_point(toa):
         tdoa_fix(CLOSE, toa, 5.0)
     with pytest.raises(EstimationError, match=r"impossible ping: receivers \d and \d are \d.\d+ m apart"):
         tdoa_fix(CLOSE, toa, 5.0, toa_sigma_s=1e-4, receiver_position_sigma_m=0.1)
+
+
+def test_a_root_far_along_its_bearing_comes_with_a_covariance_that_says_so():
+    """Two range differences of 6.75 m over 4 m baselines, within the noise: the closed form's
+    root is finite (82 m off), and its covariance says its range is unknown (σ hundreds of times
+    its distance) instead of the fix refusing the ping (issue 29, far pings)."""
+    (fix,) = tdoa_fix_candidates(CLOSE, [0.0, 0.0045, 0.0045], 5.0)
+    distance = float(np.hypot(*(fix.position - CLOSE.mean(axis=0))))
+    assert math.sqrt(np.trace(fix.covariance)) > 100.0 * distance
+
+
+@pytest.mark.parametrize("distance_m, bearing_deg", [(535.0, 10.0), (700.0, 200.0), (300.0, 45.0)])
+def test_a_far_consistent_ping_keeps_its_true_root(distance_m, bearing_deg):
+    """A noise-free ping from a tag 300–700 m from a 120 m triangle (range differences up to
+    0.99 of their baselines): the true position is among the candidates (once refused as "at
+    infinity", or only the near mirror root returned), with a covariance as wide as the
+    geometry makes it (σ tens of metres and more, where a fix inside the triangle has 2–3 m)."""
+    s = triangle(120.0 / math.sqrt(3.0))
+    tag = distance_m * np.array([math.cos(math.radians(bearing_deg)), math.sin(math.radians(bearing_deg))])
+    toa = np.sqrt(np.sum((s - tag) ** 2, axis=1) + 4.5**2) / 1500.0
+    candidates = tdoa_fix_candidates(s, toa, 5.0)
+    errors = [float(np.hypot(*(c.position - tag))) for c in candidates]
+    best = candidates[int(np.argmin(errors))]
+    assert min(errors) < 1e-6
+    assert math.sqrt(np.trace(best.covariance)) > 50.0
 
 
 def test_impossible_pair_is_the_triangle_inequality():

@@ -60,6 +60,9 @@ __all__ = ["AMBIGUITY_CHI2", "IMPOSSIBLE_SIGMAS", "FixCandidate", "gauss_newton"
 AMBIGUITY_CHI2 = 16.0
 # Candidates closer than this after refinement are one candidate.
 _SAME_CANDIDATE_M = 1e-3
+# a root farther than this many times the receivers' extent lies on a hyperbola's asymptote
+# (10¹⁵ m, say): no acoustic tag is heard a thousand baselines away
+FAR_ROOT_FACTOR = 1e3
 _GN_MAX_ITER = 20
 _GN_STEP_HALVINGS = 8
 _GN_TOL = 1e-7  # step (relative to the largest range) at which Gauss–Newton stops
@@ -281,20 +284,29 @@ def solve_fix(s, toa, h, c, var_range, var_pos, refine=True, max_chi2_excess=AMB
             continue
         found.append(FixCandidate(x, float(chi2), cov, float(rho[ref])))
     if not found:
-        raise EstimationError("the fix found no position it can locate (a range difference at or beyond "
-                              "its baseline puts the root at infinity): inconsistent TOAs or a target "
-                              "far outside the receivers")
+        raise EstimationError("the fix found no position it can locate: every root of the closed form is "
+                              "on a hyperbola's asymptote (a range difference equal to its baseline) or "
+                              "not finite; inconsistent TOAs (check the receivers' clocks and positions)")
     found.sort(key=lambda f: f.chi2)
     best = found[0].chi2
     return tuple(f for f in found if f.chi2 <= best + max_chi2_excess)[:2]
 
 
 def _uninformative(covariance: np.ndarray, reference_range_m: float, scale_m: float) -> bool:
-    """A root whose σ (√trace of its covariance, m) exceeds both its range and the receivers'
-    extent carries no position: the asymptote of a hyperbola, where a range difference at or
-    beyond its baseline puts the closed-form root (10¹⁵ m away, say)."""
-    sigma = math.sqrt(float(np.trace(covariance))) if np.all(np.isfinite(covariance)) else math.inf
-    return sigma > max(reference_range_m, scale_m)
+    """A root that carries no position: not finite, or on the asymptote of a hyperbola, where a
+    range difference at its baseline puts the closed-form root 10¹⁵ m away (beyond
+    ``FAR_ROOT_FACTOR`` times the receivers' extent ``scale_m``).
+
+    A far root with a large covariance is *not* refused: a tag 215 m from a 120 m triangle
+    (a range difference of 95 m against a 120 m baseline) or 500 m from boats 20 m apart has a
+    good bearing and a poor range, which its covariance says (σ along the range grows as the
+    square of range over baseline). Refusing it kept only the other root of the quadratic, a
+    near one — in search-1km a confident first lock 520 m off inside the boats' cluster, which
+    the far root, kept, holds off as a competing hypothesis. Those who need a bounded range
+    gate the root by it (the window's fixes by the channel's ``max_range_m``)."""
+    if not np.all(np.isfinite(covariance)):
+        return True
+    return reference_range_m > FAR_ROOT_FACTOR * max(scale_m, 1.0)
 
 
 def tdoa_fix_candidates(receivers, toa_s, tag_depth_m, receiver_depth_m=DEFAULT_RECEIVER_DEPTH_M,

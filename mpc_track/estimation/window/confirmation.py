@@ -7,7 +7,9 @@ hypothesis competes (:func:`competing`: its evidence within ``COMPETING_EXCESS``
 solution's) unless the window is full, and the last ping's solution was ready too and agrees
 with this one: its newest state carried to this ping within the χ²(2) 0.99 gate of their two
 position covariances summed (:class:`Confirmation`) — a start-up solution that jumps from one
-ping to the next is not confirmed. docs/window-estimator.md: "Estimate".
+ping to the next is not confirmed. Nor is one whose pings a far source explains as well
+(:func:`far_source_fits`): boats close together cannot tell a fish beside them from one far away
+along the same bearing. docs/window-estimator.md: "Estimate".
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from mpc_track.estimation.core.spd import spd_factor, spd_solve
 from mpc_track.estimation.core.state import constant_velocity_model
 from mpc_track.estimation.window.hypotheses import Hypothesis
 
-__all__ = ["COMPETING_EXCESS", "CONFIRM_PROBABILITY", "Confirmation", "competing"]
+__all__ = ["COMPETING_EXCESS", "CONFIRM_PROBABILITY", "Confirmation", "competing", "far_source_fits"]
 
 # a new track's newest position agrees with the last ping's, carried to it, within the χ²(2)
 # quantile of this probability of their summed covariances (conservative: the two solves share
@@ -28,6 +30,40 @@ CONFIRM_PROBABILITY = 0.99
 # a hypothesis competes with the solution for a new track's confirmation while its evidence excess
 # is at most this (docs/window-estimator.md, "Estimate")
 COMPETING_EXCESS = 16.0
+
+
+# the bearings a plane wave is tried from (1° apart; the fit's minimum is then within 0.01 of a
+# ping's χ² on a 20 m cluster, far inside the test's quantile)
+_BEARINGS = np.linspace(0.0, 2.0 * np.pi, 360, endpoint=False)
+_UNIT = np.stack([np.cos(_BEARINGS), np.sin(_BEARINGS)])  # (2, B)
+
+
+def far_source_fits(kept, range_sigma_m: float, probability: float = CONFIRM_PROBABILITY) -> bool:
+    """Whether a source at infinity — a plane wave, one bearing per ping — explains the arrivals
+    of the window's pings ``kept`` heard by three receivers or more, within the χ² quantile of
+    ``probability`` (one arrival's σ ``range_sigma_m``, m).
+
+    A plane wave from the unit bearing u gives the arrivals as ranges y_i = e − s_iᵀu (s_i the
+    receiver's position, e a common offset): m − 2 degrees of freedom per ping of m receivers,
+    whose χ² is min over u of ‖(y − ȳ) + (S − S̄)u‖² / σ². A fish beside the boats bends the
+    wavefront by about L²/2D over an array of extent L at distance D (4 m for L = 20 m at
+    D = 50 m, or inside a formation: no plane wave fits), so its pings refuse a plane wave; a
+    fish 500 m from boats 20 m apart bends it by 0.4 m, under the arrivals' noise, and the
+    quadratic of the closed-form fix then also has a root beside the boats that fits as well.
+    Such a window cannot tell near from far (the mirror is exact, not a matter of σ), so a new
+    track is not confirmed on it; search-1km's first locks 520 m off inside the boats' cluster
+    came from it. False without any such ping (two receivers' pings fit any bearing)."""
+    chi2, dof = 0.0, 0
+    for k in kept:
+        m = len(k.ranges_m)
+        if m < 3:
+            continue
+        y = k.ranges_m - k.ranges_m.mean()
+        s = k.receivers - k.receivers.mean(axis=0)
+        residual = y[:, None] + s @ _UNIT  # (m, B)
+        chi2 += float(np.min(np.sum(residual * residual, axis=0))) / range_sigma_m**2
+        dof += m - 2
+    return dof > 0 and chi2 <= chi2_quantile(probability, dof)
 
 
 def competing(main: Hypothesis, hypotheses: list[Hypothesis]) -> bool:

@@ -42,7 +42,7 @@ from mpc_track.estimation.core.estimate import Count, Counted, Counts, Estimate
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.state import constant_velocity_model
 from mpc_track.estimation.window.config import WindowConfig
-from mpc_track.estimation.window.confirmation import Confirmation, competing
+from mpc_track.estimation.window.confirmation import Confirmation, competing, far_source_fits
 from mpc_track.estimation.window.covariance import marginals, newest_covariance
 from mpc_track.estimation.window.emissions import (
     emission_times,
@@ -451,7 +451,8 @@ class WindowEstimator(Counted[WindowCounts]):
         valid = (valid_window(sol, flagged, len(self._kept), cfg)
                  and sigma <= cfg.max_position_sigma_m and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
         if not self._confirmation.confirmed:  # a new track (docs/window-estimator.md, "Estimate")
-            ready = valid and sigma <= cfg.confirm_sigma_m and (not competing(self._main(), self._hypotheses)
-                                                                or len(self._kept) == cfg.window_pings)
+            ready = (valid and sigma <= cfg.confirm_sigma_m
+                     and (not competing(self._main(), self._hypotheses) or len(self._kept) == cfg.window_pings)
+                     and not far_source_fits(self._kept, self._range_sigma_m))
             valid = self._confirmation.update(ready, t_s, x, P, bool(new))
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
