@@ -303,6 +303,25 @@ def test_a_far_consistent_ping_keeps_its_true_root(distance_m, bearing_deg):
     assert math.sqrt(np.trace(best.covariance)) > 50.0
 
 
+def test_the_far_pings_covariance_contains_its_error_95_percent_of_the_time():
+    """Issue 29's far ping: a tag 215 m from a 120 m triangle, 94 m of range difference over a
+    120 m baseline. Under the paper's noise (σ_t 1 ms, the receivers' reported positions 1 m σ
+    off) the fix is never refused and its covariance contains its error at the χ²(2) 0.95
+    level in 95 % of 400 draws (within 3 binomial σ, ±3.3 %)."""
+    s = triangle(120.0 / math.sqrt(3.0))
+    tag = 215.0 * np.array([math.cos(math.radians(30.0)), math.sin(math.radians(30.0))])
+    slant = np.sqrt(np.sum((s - tag) ** 2, axis=1) + 4.5**2)
+    assert np.ptp(slant) == pytest.approx(94.2, abs=0.1)
+    rng = np.random.default_rng(0)
+    draws, inside = 400, 0
+    for _ in range(draws):
+        toa = slant / 1500.0 + rng.normal(0.0, 1e-3, 3)
+        fix = tdoa_fix_candidates(s + rng.normal(0.0, 1.0, s.shape), toa, 5.0)[0]
+        error = fix.position - tag
+        inside += float(error @ np.linalg.solve(fix.covariance, error)) <= 5.991  # χ²(2) at 0.95
+    assert abs(inside / draws - 0.95) <= 3.0 * math.sqrt(0.95 * 0.05 / draws)
+
+
 def test_impossible_pair_is_the_triangle_inequality():
     rng = np.random.default_rng(3)
     for _ in range(200):  # every real ping satisfies it
