@@ -122,19 +122,19 @@ class RunRecord:
         shift = float(self.truth_header["epoch_unix_s"]) - float(self.facts.get("epoch_unix_s", 0))
         t = np.array([s["t_s"] for s in states]) + shift  # truth on the mission clock
         boats = np.array([s["boats_enu_m"] for s in states], float)
-        target = np.array([s["target_enu_m"] for s in states], float)
+        tracks = _tag_tracks(states)
         battery = np.array([s["battery_wh"] for s in states], float)
         if "origin" in self.truth_header and "origin" in self.facts:
             into_run_frame = reframe(MissionOrigin(*self.truth_header["origin"][:2]),
                                      MissionOrigin(*self.facts["origin"][:2]))
-            boats, target = into_run_frame(boats), into_run_frame(target)
+            boats, tracks = into_run_frame(boats), {tag: into_run_frame(p) for tag, p in tracks.items()}
         sample_t = np.array([r["t_s"] for r in samples], float)
         inside = (sample_t >= t[0]) & (sample_t <= t[-1])
         samples = [r for r, keep in zip(samples, inside) if keep]
         sample_t = sample_t[inside]
+        target, target_at_sample = _followed_truth(tracks, t, samples)
         span = (t >= sample_t[0]) & (t <= sample_t[-1] + self.header["tracker"]["planner"]["tau_s"])
-        record = _record(samples, sample_t, t[span], boats[span], target[span], battery[span],
-                         np.column_stack([np.interp(sample_t, t, target[:, k]) for k in range(2)]))
+        record = _record(samples, sample_t, t[span], boats[span], target[span], battery[span], target_at_sample)
         record.mission = self.tracker.mission
         water = self.run_log.parent / "water.geojson"
         if water.exists():  # the water the run kept to, and its legs, for the audit
@@ -142,6 +142,35 @@ class RunRecord:
 
             record = replace(record, water=load_water(water), legs=_legs(samples))
         return record
+
+
+def _tag_tracks(states: list[dict]) -> dict[str, np.ndarray]:
+    """Every tag's true track (T, 2) m ENU by tag id: tag 1's from ``target_enu_m``, the others'
+    from ``tags_enu_m`` where the fleet had several."""
+    tracks = {"1": np.array([s["target_enu_m"] for s in states], float)}
+    for tag in states[0].get("tags_enu_m", {}):
+        if tag != "1":
+            tracks[tag] = np.array([s["tags_enu_m"][tag] for s in states], float)
+    return tracks
+
+
+def _followed_truth(tracks: dict[str, np.ndarray], t_s: np.ndarray, samples: list[dict]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The truth the tracker is scored against: the tag it followed (a sample's ``followed``;
+    tag 1 before any, or when the truth has no such tag). Returns the track (T, 2) at the truth's
+    times ``t_s`` — each row the tag followed at the last sample at or before it — and the
+    position (s, 2) at each sample of the tag that sample followed."""
+    tags = [str(r.get("followed") or 1) for r in samples]
+    tags = [tag if tag in tracks else "1" for tag in tags]
+    sample_t = np.array([r["t_s"] for r in samples], float)
+    index = np.clip(np.searchsorted(sample_t, t_s, side="right") - 1, 0, max(len(samples) - 1, 0))
+    row_tags = np.array(tags, dtype=object)[index] if tags else np.full(len(t_s), "1", dtype=object)
+    rows = tracks["1"].copy()
+    for tag, track in tracks.items():
+        rows[row_tags == tag] = track[row_tags == tag]
+    at_sample = np.array([[np.interp(t, t_s, tracks[tag][:, k]) for k in range(2)]
+                          for t, tag in zip(sample_t, tags)], float).reshape(-1, 2)
+    return rows, at_sample
 
 
 def _legs(samples: list[dict]) -> Legs:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from test_service import fleet_and_service
 
-from mpc_track.services.runs.record import read_truth_log
+from mpc_track.services.runs.record import RunRecord, read_truth_log
 from mpc_track.services.runs.runlog import read_run_records, replay
 from mpc_track.services.service.tracking import OperatorError
 
@@ -59,5 +59,11 @@ async def test_the_operator_switches_to_the_second_tag_and_the_formation_follows
     assert np.linalg.norm(centroid - final["tags_enu_m"]["1"]) > 45.0
     before = [r for r in records if r["type"] == "sample" and r["t_s"] < switched_s]
     assert before[-1]["followed"] == 1
+    # the run is scored against the tag followed at each sample: against tag 1's truth the
+    # estimates of tag 2 would be 60 m off
+    scored = RunRecord.read(tmp_path).scored()
+    late = scored.sample_t_s > events[-1]["t_s"] + 40.0
+    assert late.sum() >= 5
+    assert np.nanmax(np.linalg.norm(scored.estimates[late] - scored.target_at_sample[late], axis=1)) < 25.0
     assert replay(tmp_path / "run.jsonl").identical
     json.dumps(summary.as_dict())
