@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 
 from mpc_track.services.runs.record import read_truth_log
-from mpc_track.services.runs.runlog import RunLogError, read_run_log
+from mpc_track.services.runs.runlog import RunLogError, read_run_log, read_run_records
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -286,13 +286,14 @@ LAND_RGB, WATER_RGB = (0xE6, 0xE1, 0xD3), (0xD6, 0xE9, 0xF6)  # layers.js's LAND
 
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory):
-    """simulate's two-tags (the operator's switch to tag 2 at 350 s) and lake-shore run directories."""
+    """simulate's two-tags (the operator's switch to tag 2 at 350 s), lake-shore and search-1km
+    (seed 3: search, contact from 7 s, tracking from 337 s) run directories."""
     from mpc_track.services.cli import main
 
     out = tmp_path_factory.mktemp("web-recordings")
-    for scenario, duration in (("two-tags", "420"), ("lake-shore", "600")):
-        assert main(["simulate", "--scenario", scenario, "--duration", duration, "--out", str(out / scenario),
-                     "--no-progress", "--no-plots"]) == 0
+    for scenario, duration, seed in (("two-tags", "420", "0"), ("lake-shore", "600", "0"), ("search-1km", "900", "3")):
+        assert main(["simulate", "--scenario", scenario, "--duration", duration, "--seed", seed,
+                     "--out", str(out / scenario), "--no-progress", "--no-plots"]) == 0
     return out
 
 
@@ -369,30 +370,19 @@ def test_the_water_of_a_lake_shore_recording_is_drawn(browser, recordings, tmp_p
         page.screenshot(path=tmp_path / "web-water.png")
 
 
-def test_the_phases_are_shown_when_the_run_log_has_them(browser, recordings, tmp_path):
-    """A copy of the two-tags run log whose samples carry a mission phase and its transitions (the
-    fields the phase machine writes): the badge says the phase at the cursor, the events list the
-    transitions up to it."""
-    directory = tmp_path / "phased"
-    directory.mkdir()
-    lines = (recordings / "two-tags" / "run.jsonl").read_text().splitlines()
-    phased, phase = [lines[0]], None
-    for line in lines[1:]:
-        record = json.loads(line)
-        if record["type"] == "sample":
-            now = "contact" if record["t_s"] < 60.0 else "tracking"
-            record["transition"] = None if now == phase else {
-                "t_s": record["t_s"], "from": phase or "search", "to": now, "reason": "test", "detail": "3 pings"}
-            if record["transition"]:  # the tracker's own line of it, as Tracker.step says it
-                record["events"] = [f"{phase or 'search'} → {now}: 3 pings", *record["events"]]
-            record["phase"] = phase = now
-        phased.append(json.dumps(record))
-    (directory / "run.jsonl").write_text("\n".join(phased) + "\n")
-    with view_at(browser, directory, 30.0, tmp_path / "view.log") as page:
+def test_the_phases_of_a_search_are_shown(browser, recordings, tmp_path):
+    """search-1km's own run log: the badge says the phase its samples logged at the cursor, the
+    events list each transition, with its reason, up to it."""
+    samples = [r for r in read_run_records(recordings / "search-1km" / "run.jsonl")[1] if r["type"] == "sample"]
+    moves = [r["transition"] for r in samples if r["transition"]]
+    assert [(m["from"], m["to"]) for m in moves][:2] == [("search", "contact"), ("contact", "tracking")]
+    contact_s, tracking_s = math.ceil(moves[0]["t_s"]) + 10, math.ceil(moves[1]["t_s"]) + 20  # the slider steps by 1 s
+    with view_at(browser, recordings / "search-1km", contact_s, tmp_path / "view.log") as page:
         assert page.is_visible("#phase") and page.inner_text("#phase").lower() == "contact"
-        assert "phase search → contact: test (3 pings)" in page.inner_text("#events")
-        page.evaluate("() => { const s = document.getElementById('slider'); s.value = 200;"
+        assert f"phase search → contact: {moves[0]['reason']}" in page.inner_text("#events")
+        assert "→ tracking" not in page.inner_text("#events")
+        page.evaluate(f"() => {{ const s = document.getElementById('slider'); s.value = {tracking_s};"
                       " s.dispatchEvent(new Event('input')); }")
         page.wait_for_function("() => document.getElementById('phase').textContent === 'tracking'")
-        assert "phase contact → tracking: test" in page.inner_text("#events")
+        assert f"phase contact → tracking: {moves[1]['reason']}" in page.inner_text("#events")
         assert page.inner_text("#events").count("→ tracking") == 1, "one line a transition"
