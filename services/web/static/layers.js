@@ -117,8 +117,13 @@ function updateTags(c) {
   if (S.followChoices !== key) {  // rebuilt only when a tag is first heard: an open list stays open
     select.innerHTML = `<option value="">policy (auto)</option>` + heard.map((id) => `<option value="${id}">tag ${id}</option>`).join("");
     S.followChoices = key;
+    if (S.followPick !== undefined) select.value = S.followPick;
   }
-  if (document.activeElement !== select) select.value = chosen === undefined || chosen === null ? "" : String(chosen);
+  // the operator's pick stands until it is sent (the samples would put the current choice back
+  // in the list between the pick and the click on "follow": a click would then send that)
+  if (document.activeElement !== select && S.followPick === undefined) {
+    select.value = chosen === undefined || chosen === null ? "" : String(chosen);
+  }
   const followed = tags.find((t) => t.followed);
   setText("followed", followed ? `following tag ${followed.id}` + (chosen === undefined || chosen === null
     ? " (the configured policy)" : " (the operator's choice)") : "no tag followed yet");
@@ -150,7 +155,9 @@ function phaseEvents(t) {
   return out;
 }
 
-document.getElementById("set-follow").addEventListener("click", () => {
+document.getElementById("follow-tag").addEventListener("change", (e) => { S.followPick = e.target.value; });
+document.getElementById("set-follow").addEventListener("click", async () => {
   const v = document.getElementById("follow-tag").value;
-  control({ action: "follow", value: v === "" ? null : +v });
+  await control({ action: "follow", value: v === "" ? null : +v });
+  S.followPick = undefined;
 });
