@@ -24,7 +24,7 @@ import numpy as np
 from mpc_track.errors import ConfigError
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.runs.runlog import RunLogError, read_json_lines, read_run_records
-from mpc_track.services.sim.samples import Legs
+from mpc_track.services.sim.samples import Legs, TagTrack
 from mpc_track.services.sim.simulation import Record
 
 __all__ = ["RunRecord", "read_truth_log", "reframe"]
@@ -135,6 +135,8 @@ class RunRecord:
         target, target_at_sample = _followed_truth(tracks, t, samples)
         span = (t >= sample_t[0]) & (t <= sample_t[-1] + self.header["tracker"]["planner"]["tau_s"])
         record = _record(samples, sample_t, t[span], boats[span], target[span], battery[span], target_at_sample)
+        if len(tracks) > 1 and any("other_tags" in r for r in samples):
+            record = replace(record, **_several_tags(samples, sample_t, tracks, t, span))
         record.mission = self.tracker.mission
         water = self.run_log.parent / "water.geojson"
         if water.exists():  # the water the run kept to, and its legs, for the audit
@@ -171,6 +173,26 @@ def _followed_truth(tracks: dict[str, np.ndarray], t_s: np.ndarray, samples: lis
     at_sample = np.array([[np.interp(t, t_s, tracks[tag][:, k]) for k in range(2)]
                           for t, tag in zip(sample_t, tags)], float).reshape(-1, 2)
     return rows, at_sample
+
+
+def _several_tags(samples: list[dict], sample_t: np.ndarray, tracks: dict[str, np.ndarray], t_s: np.ndarray,
+                  span: np.ndarray) -> dict:
+    """The Record fields of a run with several tags: each tag's own track (its estimate at every
+    sample — the followed one's in ``estimate``, the others' in ``other_tags`` — beside its
+    fish's truth), the tag followed at each sample (0: none yet) and every fish at the truth's
+    times ``t_s[span]`` (tags 1…m in order)."""
+    def position(e: dict | None) -> list:
+        return e["position"] if e and e.get("valid") and e.get("position") is not None else [np.nan, np.nan]
+
+    followed = np.array([r.get("followed") or 0 for r in samples], int)
+    tags = {}
+    for tag, track in tracks.items():
+        estimates = np.array([position(r["estimate"] if r.get("followed") == int(tag)
+                                       else r.get("other_tags", {}).get(tag)) for r in samples], float)
+        truth = np.column_stack([np.interp(sample_t, t_s, track[:, k]) for k in range(2)])
+        tags[int(tag)] = TagTrack(sample_t.copy(), estimates.reshape(-1, 2), truth)
+    order = sorted(tracks, key=int)
+    return {"tags": tags, "followed": followed, "fish": np.stack([tracks[tag][span] for tag in order], axis=1)}
 
 
 def _legs(samples: list[dict]) -> Legs:

@@ -65,5 +65,10 @@ async def test_the_operator_switches_to_the_second_tag_and_the_formation_follows
     late = scored.sample_t_s > events[-1]["t_s"] + 40.0
     assert late.sum() >= 5
     assert np.nanmax(np.linalg.norm(scored.estimates[late] - scored.target_at_sample[late], axis=1)) < 25.0
+    # and each tag's own track against its own fish (60 m apart: a mix-up would show)
+    assert set(scored.tags) == {1, 2}
+    for track in scored.tags.values():
+        valid = np.all(np.isfinite(track.estimates), axis=1)
+        assert valid.sum() >= 5 and np.median(np.linalg.norm(track.estimates[valid] - track.truth[valid], axis=1)) < 10.0
     assert replay(tmp_path / "run.jsonl").identical
     json.dumps(summary.as_dict())
