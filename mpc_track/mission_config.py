@@ -143,6 +143,12 @@ class MissionConfig:
         In (0, 1]: the lanes' spacing as a fraction of 2r (coverage and lost patterns).
     start_phase : {"search", "contact", "tracking"}
         The phase at the mission's first step.
+    approach_spread : bool
+        While tracking a fish farther from the boats' centroid than they are spread, plan the
+        formation as wide as they are (its radius min(spread, distance), never below the
+        formation's own): a formation shrunk onto a fish still 150 m off hears it from outside
+        its triangle, and the estimate's error grows as the boats close in (search-1km: 9 → 44 m
+        over 120 s). The boats then surround the fish before they close up.
     """
 
     area: SearchArea
@@ -165,6 +171,7 @@ class MissionConfig:
     acceptance_radius_m: float = 15.0
     spacing_factor: float = 0.9
     start_phase: str = Phase.SEARCH.value
+    approach_spread: bool = True
 
     def __post_init__(self):
         if not isinstance(self.area, SearchArea):
@@ -191,6 +198,8 @@ class MissionConfig:
         if speed < 0:
             raise MissionError(f"MissionConfig.fish_speed_mps must be >= 0 m/s, got {speed}")
         object.__setattr__(self, "fish_speed_mps", speed)
+        if not isinstance(self.approach_spread, bool):
+            raise MissionError(f"MissionConfig.approach_spread must be true or false, got {self.approach_spread!r}")
         PhaseMachine(self.phases).initial(0.0, self.start_phase)  # refuses "lost" and unknown names
 
     @property

@@ -341,7 +341,7 @@ class Tracker:
         transition = self.mission.observe(observation, estimate, detections, here)
         ordered = self.mission.command(t_s, here, np.asarray(fleet.alive, bool), self.guidance.max_speed_mps)
         if ordered is None:
-            commands = self._plan(t_s, fleet, estimate, overrides, estimation_s)
+            commands = self._plan(t_s, fleet, estimate, self._approach(fleet, estimate, overrides), estimation_s)
         else:
             self._integral[:] = 0.0  # the cruise guidance's integral is the formation's lag: none here
             command = GuidanceCommand(ordered.waypoints, ordered.speeds_mps, ordered.hold)
@@ -356,6 +356,21 @@ class Tracker:
         said = [] if transition is None else [f"{transition.from_phase} → {transition.to_phase}: {transition.detail}"]
         return replace(commands, phase=self.mission.phase.value, transition=transition,
                        events=said + commands.events)
+
+    def _approach(self, fleet: FleetState, estimate: Estimate, overrides: Overrides) -> Overrides:
+        """``overrides`` with the formation scaled, while tracking with a mission whose
+        ``approach_spread`` is set, to min(spread, distance)/r ≥ 1: spread the alive boats' mean
+        distance from their centroid, distance the centroid's from the estimate, r the
+        formation's (operator-scaled) radius (:class:`~mpc_track.mission.MissionConfig`)."""
+        alive = np.asarray(fleet.alive, bool)
+        if self.mission is None or not self.mission.config.approach_spread or not estimate.valid or alive.sum() < 3:
+            return overrides
+        here = np.asarray(fleet.positions, float)[alive]
+        centre = here.mean(axis=0)
+        spread = float(np.mean(np.linalg.norm(here - centre, axis=1)))
+        distance = float(np.linalg.norm(centre - np.asarray(estimate.position, float)))
+        factor = min(spread, distance) / (self.formation.radius_m * overrides.scale)
+        return overrides if factor <= 1.0 else replace(overrides, scale=overrides.scale * factor)
 
     def _integrate(self, estimate: Estimate, alive: np.ndarray, plan: Plan, here: np.ndarray,
                    velocity: np.ndarray) -> np.ndarray | None:

@@ -179,3 +179,23 @@ def test_a_first_leg_is_as_long_as_the_detection_rate_says_and_waits_for_its_pin
     expected = range_from_detection_rate(9, 4, 3, 585.0, 915.0) - 150.0
     assert expected > 500.0
     np.testing.assert_allclose(centre - boats.mean(axis=0), expected * bearing / np.linalg.norm(bearing), atol=1e-6)
+
+
+@pytest.mark.parametrize("approach, radius_m", [(True, 150.0), (False, 50.0)])
+def test_a_formation_approaching_a_far_fish_keeps_its_spread(approach, radius_m):
+    """Tracking a fish 200 m from boats spread 150 m about their centroid: the plan's formation
+    is as wide as the boats (min(spread, distance) = 150 m; its circumradius measured from the
+    planned positions), so the fish is inside it when the boats arrive; without
+    ``approach_spread`` it is the formation's own 50 m. The centroid is the paper's either way."""
+    fish = np.array([200.0, 0.0])
+    tracker = Tracker(FormationPlanner(Formation.regular_polygon(3, 50)),
+                      ScriptedEstimator([(fish, True)]), Guidance(),
+                      mission=_mission(start_phase="tracking", approach_spread=approach))
+    angles = np.deg2rad([90.0, 210.0, 330.0])
+    boats = 150.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    commands = tracker.step(0.0, _fleet(boats), [_ping(0, boats[0])])
+    assert commands.phase == "tracking" and commands.plan.success
+    planned = commands.plan.positions
+    assert np.linalg.norm(planned - planned.mean(axis=0), axis=1) == pytest.approx(np.full(3, radius_m), rel=0.02)
+    # V_tot's centroid term against the movement cost α = 0.05 of boats centred on 0: fish/(1 + α)
+    assert planned.mean(axis=0) == pytest.approx(fish / 1.05, abs=1e-6)
