@@ -136,6 +136,18 @@ def timing_line(summary: dict) -> str:
             + f"; whole sample {whole['median']:.2f} ({whole['p95']:.2f})")
 
 
+def gcs_arguments(parser: argparse.ArgumentParser) -> None:
+    """--gcs URL (repeatable), --gcs-rate HZ and --gcs-tags: the fish on ground stations, as
+    ADS-B traffic (serve and run; README "Ground stations")."""
+    parser.add_argument("--gcs", action="append", metavar="URL",
+                        help="a ground station the fish goes to as ADSB_VEHICLE traffic: udpout:HOST:PORT (a station "
+                        "listening, e.g. mavproxy.py --master=udpin:HOST:PORT), udpin:, tcp:, serial:; repeatable")
+    parser.add_argument("--gcs-rate", type=float, metavar="HZ",
+                        help="reports per second on --gcs (default 1, at most 10)")
+    parser.add_argument("--gcs-tags", choices=("followed", "all"),
+                        help="--gcs: the followed tag only (default) or every tag heard")
+
+
 def http_arguments(parser: argparse.ArgumentParser, disable: bool = True) -> None:
     """--http HOST:PORT, --http-token and (for the services) --no-http."""
     parser.add_argument("--http", default="127.0.0.1:8765", metavar="HOST:PORT",

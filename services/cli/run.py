@@ -6,6 +6,7 @@ from __future__ import annotations
 from mpc_track.services.cli.common import (
     EXIT_OK,
     fleet_arguments,
+    gcs_arguments,
     http_arguments,
     http_settings,
     numbers,
@@ -33,6 +34,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--water", metavar="FILE",
                         help="GeoJSON of the water the boats keep to (around the stand-in fleet's origin, "
                              "59.32 N 18.25 E; the boats get its geofence); --fleet sim only")
+    gcs_arguments(parser)
     fleet = parser.add_argument_group("the fleet")
     fleet.add_argument("--tags", type=int, default=1, metavar="N",
                        help="--fleet sim: tags in the water (default 1); tag 2 keeps 60 m beside tag 1, and the "
@@ -59,7 +61,8 @@ def main(args) -> int:
                                planner=args.planner, target=args.target, out=args.out, fleet=args.fleet,
                                ardupilot=args.ardupilot, home=(lat, lon), formation=args.formation or "polygon",
                                spacing_m=20.0 if args.spacing is None else args.spacing, tags=args.tags,
-                               water=args.water)
+                               water=args.water, gcs=tuple(args.gcs or ()), gcs_rate_hz=args.gcs_rate or 1.0,
+                               gcs_tags=args.gcs_tags or "followed")
     summary = asyncio.run(run_mission(settings, http=http_settings(args)))
     print(summary_line("run", summary))
     if "ardupilot" in summary:

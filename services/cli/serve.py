@@ -3,7 +3,15 @@
 
 from __future__ import annotations
 
-from mpc_track.services.cli.common import EXIT_OK, SOLVERS, http_arguments, http_settings, integers, stop_on_signals
+from mpc_track.services.cli.common import (
+    EXIT_OK,
+    SOLVERS,
+    gcs_arguments,
+    http_arguments,
+    http_settings,
+    integers,
+    stop_on_signals,
+)
 
 HELP = "the tracking service: command real (or simulated) boats over MAVLink"
 DESCRIPTION = ("Listen to the boats (MAVLink) and the receivers ($TBR lines over UDP), estimate the tag, and send "
@@ -31,6 +39,7 @@ def add_arguments(parser) -> None:
                         help="the tag the formation follows when several are heard (default: the first heard)")
     parser.add_argument("--duration", type=float, metavar="S",
                         help="stop after S mission seconds (default: run until stopped)")
+    gcs_arguments(parser)
     http_arguments(parser)
 
 
@@ -46,7 +55,8 @@ def main(args) -> int:
                                                "tracker.planner.solver": args.solver, "arm": args.arm,
                                                "out": args.out, "water": args.water,
                                                "search_area": args.search_area,
-                                               "tracker.follow.follow": args.follow})
+                                               "tracker.follow.follow": args.follow, "gcs": args.gcs,
+                                               "gcs_rate_hz": args.gcs_rate, "gcs_tags": args.gcs_tags})
     http = http_settings(args)
 
     async def serve() -> None:

@@ -112,6 +112,11 @@ class Transport:
     def heard_from(self, peer: Peer) -> None:
         """A valid message came from ``peer``: a far end to answer (UDP listen only)."""
 
+    def backlogged(self) -> bool:
+        """Bytes handed to :meth:`send` are still waiting to go out (the kernel refused them, the
+        far end reads slower than we write): a sender that can wait should not add more."""
+        return False
+
     async def close(self) -> None:
         raise NotImplementedError
 
@@ -168,6 +173,12 @@ class _UdpTransport(Transport):
 
     def _received(self, data: bytes, addr: tuple[Any, ...]) -> None:
         self._deliver(data, self, addr)
+
+    def backlogged(self) -> bool:
+        # asyncio's datagram transports keep what the kernel refused and say how much (typeshed's
+        # DatagramTransport does not declare it)
+        size = getattr(self._transport, "get_write_buffer_size", None)
+        return size is not None and size() > 0
 
     def local_address(self):
         if self._transport is None:
@@ -281,6 +292,9 @@ class TcpTransport(Transport):
         if self._writer is not None and not self._writer.is_closing():
             self._writer.write(data)
 
+    def backlogged(self) -> bool:
+        return self._writer is not None and self._writer.transport.get_write_buffer_size() > 0
+
     async def close(self) -> None:
         if self._task is not None:
             self._task.cancel()
@@ -353,6 +367,9 @@ class SerialTransport(Transport):
     def send(self, data: bytes, peer: Peer = None) -> None:
         if self._port is not None:
             self._outgoing.put(bytes(data))
+
+    def backlogged(self) -> bool:
+        return not self._outgoing.empty()  # the writer thread has not taken everything yet
 
     async def close(self) -> None:
         if self._port is None:

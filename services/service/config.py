@@ -17,6 +17,7 @@ Example ``mission.toml``::
     arm = false                      # true: the service sets GUIDED and arms the boats itself
     out = "runs/2026-06-01"
     signing_passphrase_file = "/etc/mpc-track/signing"
+    gcs = ["udpout:127.0.0.1:14551"]  # ground stations: the fish as ADS-B traffic, 1 Hz (gcs_rate_hz)
 
     [tracker]                        # what decides the tracker's answers (services/service/tracker_table.py)
     estimator = "window"
@@ -47,6 +48,8 @@ from pathlib import Path
 from mpc_track.config import TrackerConfig, dataclass_from_dict
 from mpc_track.errors import ConfigError, MpcTrackError
 from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.mavlink import LinkSpecError, parse_connection
+from mpc_track.services.service.fish_beacon import GCS_TAGS, MAX_GCS_RATE_HZ
 from mpc_track.services.service.tracker_table import refuse_moved_keys, tracker_from_table
 from mpc_track.services.water_file import LoadedWater, load_water, water_file_origin
 from mpc_track.shore import WaterConfig
@@ -150,6 +153,18 @@ class ServiceConfig:
     last_known : (float, float, float) or None
         Instead of an area: the fish's last-known position and the radius to search about it,
         (lat deg, lon deg, m).
+    gcs : tuple of str
+        Ground stations' MAVLink URLs the fish goes to as ADS-B traffic (ADSB_VEHICLE and its
+        2DRMS, :mod:`~mpc_track.services.service.fish_beacon`); empty: none.
+    gcs_rate_hz : float
+        Reports per wall second on the ``gcs`` connections, in (0, 10].
+    gcs_tags : str
+        ``"followed"``: the followed tag's estimate; ``"all"``: every tag's.
+    gcs_sysid : int
+        The system the reports come from (as its ADS-B component): 255 by default;
+        QGroundControl draws traffic only from a system it is connected to (README).
+    simulated : bool
+        The boats are simulated: the reports say so (ADSB_FLAGS_SIMULATED).
     tracker : TrackerConfig
         The tracker the service runs (the ``[tracker]`` table; its formation has one agent per
         boat, its α one per boat or one for all).
@@ -173,6 +188,11 @@ class ServiceConfig:
     geofence: bool = True
     search_area: str | None = None
     last_known: tuple[float, float, float] | None = None
+    gcs: tuple[str, ...] = ()
+    gcs_rate_hz: float = 1.0
+    gcs_tags: str = "followed"
+    gcs_sysid: int = 255
+    simulated: bool = False
     # None only until __post_init__ builds the [tracker] table's defaults for these boats
     tracker: TrackerConfig = None  # type: ignore[assignment]
     # the water file as read by __post_init__: the start-up, the fence and the page take it from here
@@ -227,11 +247,34 @@ class ServiceConfig:
             raise ConfigError(f"tracker: its formation has {self.tracker.formation.n} agents for {self.n} boats")
         if not isinstance(self.geofence, bool):
             raise ConfigError(f"geofence must be true or false, got {self.geofence!r}")
+        self._check_gcs()
         if self.water is not None:
             loaded = self._read_water()
             object.__setattr__(self, "_loaded_water", loaded)
             object.__setattr__(self, "origin", (loaded.origin.lat_deg, loaded.origin.lon_deg))
             object.__setattr__(self, "tracker", replace(self.tracker, water=WaterConfig.of(loaded.water)))
+
+    def _check_gcs(self) -> None:
+        """The ground-station keys (``gcs``…), ConfigError naming the one that is wrong."""
+        if isinstance(self.gcs, str):
+            object.__setattr__(self, "gcs", (self.gcs,))
+        object.__setattr__(self, "gcs", tuple(self.gcs))
+        for url in self.gcs:
+            try:
+                parse_connection(url)
+            except LinkSpecError as exc:
+                raise ConfigError(f"gcs: {exc}") from None
+        rate = _positive("gcs_rate_hz", self.gcs_rate_hz)
+        if rate > MAX_GCS_RATE_HZ:
+            raise ConfigError(f"gcs_rate_hz must be at most {MAX_GCS_RATE_HZ:g} Hz (an estimate changes once a "
+                              f"ping, seconds apart), got {self.gcs_rate_hz!r}")
+        object.__setattr__(self, "gcs_rate_hz", rate)
+        if self.gcs_tags not in GCS_TAGS:
+            raise ConfigError(f"gcs_tags must be one of {GCS_TAGS}, got {self.gcs_tags!r}")
+        if isinstance(self.gcs_sysid, bool) or not isinstance(self.gcs_sysid, int) or not 1 <= self.gcs_sysid <= 255:
+            raise ConfigError(f"gcs_sysid must be an integer in 1..255, got {self.gcs_sysid!r}")
+        if not isinstance(self.simulated, bool):
+            raise ConfigError(f"simulated must be true or false, got {self.simulated!r}")
 
     def loaded_water(self) -> LoadedWater:
         """The water file, in the mission origin's frame (:attr:`water`), as read once when the

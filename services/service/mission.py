@@ -42,7 +42,9 @@ class MissionSettings:
     ``fleet``: ``sim`` (the project's stand-in, ``mpc-track sitl``) or ``ardupilot`` (ArduPilot
     Rover's own SITL firmware at ``ardupilot``, else ``$MPC_TRACK_ARDUROVER``), with the tag's
     start at ``home`` (lat, lon degrees). ``tags``: tags in the water (the stand-in fleet's
-    ``FleetConfig.tags``; ``sim`` only)."""
+    ``FleetConfig.tags``; ``sim`` only). ``gcs``, ``gcs_rate_hz``, ``gcs_tags``: the ground
+    stations the fish goes to as ADS-B traffic (the service's keys of those names), flagged
+    simulated."""
 
     boats: int = 3
     duration_s: float = 700.0
@@ -61,6 +63,9 @@ class MissionSettings:
     spacing_m: float = 20.0
     water: str | None = None  # a GeoJSON file of the water around the stand-in fleet's origin
     tags: int = 1
+    gcs: tuple[str, ...] = ()
+    gcs_rate_hz: float = 1.0
+    gcs_tags: str = "followed"
 
     @property
     def start_ring_m(self) -> float:
@@ -134,7 +139,9 @@ def mission_service_config(settings: MissionSettings, gcs_port: int, tbr_port: i
             "tracker.formation.kind": settings.formation, "tracker.formation.radius_m": settings.radius_m,
             "tracker.formation.spacing_m": settings.spacing_m, "tracker.planner.solver": settings.solver,
             "tracker.guidance.kind": settings.guidance, "tracker.planner_kind": settings.planner,
-            "tracker.window.burst_interval_s": _TAG_INTERVAL_S, "water": settings.water}
+            "tracker.window.burst_interval_s": _TAG_INTERVAL_S, "water": settings.water,
+            "gcs": list(settings.gcs), "gcs_rate_hz": settings.gcs_rate_hz, "gcs_tags": settings.gcs_tags,
+            "simulated": True}
     return load_service_config(None, {**keys, **overrides})
 
 

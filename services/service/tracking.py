@@ -5,7 +5,8 @@ waypoint and a speed over MAVLink — around the same :class:`~mpc_track.tracker
 One asyncio program. The :class:`~mpc_track.services.mavlink.Link` owns the MAVLink connections,
 the ground-station heartbeat and the boats' heartbeat watch; the service's own
 :class:`asyncio.TaskGroup` owns the ``$TBR`` receiver socket's consumer, the sample loop, the
-event-loop lag watch and the link-event recorder. For large fleets the tracker steps in a
+event-loop lag watch, the link-event recorder and the ground stations' beacon (the fish as ADS-B
+traffic, :mod:`~mpc_track.services.service.fish_beacon`). For large fleets the tracker steps in a
 worker thread, so telemetry keeps flowing while it solves; for a few boats (a step of ~2 ms) it
 steps on the loop, where a thread hand-off would cost more than it frees.
 
@@ -45,6 +46,7 @@ from mpc_track.services.mavlink import CommandError, Link, LinkConfig, LinkError
 from mpc_track.services.runs.runlog import RunLogWriter
 from mpc_track.services.service.config import ServiceConfig
 from mpc_track.services.service.errors import OperatorError, ServiceError
+from mpc_track.services.service.fish_beacon import FishBeacon
 from mpc_track.services.service.operator import OPERATOR_ACTIONS, Operator
 from mpc_track.services.service.records import ServiceSummary, planned_positions, run_directory_files, status_line
 from mpc_track.services.service.startup import hold_boats, start_up
@@ -147,6 +149,7 @@ class TrackingService:
         self.operator = Operator(self.link, self._sysids, config.alphas)
         self._listeners: list[Callable[[dict], None]] = []
         self.run_facts: dict | None = None  # the run log header's "run" facts, once open
+        self.beacon = FishBeacon.of(config, lambda: self.link.origin, self.now_s, self._say)  # ground stations
 
     # --- the session ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event | None = None, duration_s: float | None = None) -> ServiceSummary:
@@ -163,7 +166,8 @@ class TrackingService:
                     async with asyncio.TaskGroup() as tasks:
                         self._tasks = tasks
                         workers = [tasks.create_task(self._receive_detections(feed, sampler), name="tbr detections"),
-                                   tasks.create_task(self._watch_lag(), name="loop lag")]
+                                   tasks.create_task(self._watch_lag(), name="loop lag"),
+                                   tasks.create_task(self.beacon.run(), name="ground-station beacon")]
                         tasks.create_task(self._sample_loop(stop, duration_s, _Session(sampler, runlog, tasks)),
                                           name="sample loop")
                         await stop.wait()
@@ -296,6 +300,7 @@ class TrackingService:
             raise
         commanding = time.perf_counter()
         session.sampler.follow(commands.followed)  # several tags: samples on the followed one's pings
+        self.beacon.update(commands)
         events += commands.events + await self._send(commands, fleet.alive, session.tasks)
         done = time.perf_counter()
         step_ms, latency_ms = 1e3 * (commanding - stepping), 1e3 * (done - started)
@@ -488,10 +493,9 @@ class TrackingService:
         return self._runlog, self._tbr_file
 
     def _close_logs(self) -> None:
-        if self._runlog is not None:
-            self._runlog.close()
-        if self._tbr_file is not None:
-            self._tbr_file.close()
+        for log_file in (self._runlog, self._tbr_file):
+            if log_file is not None:
+                log_file.close()
 
     def _say(self, line: str) -> None:
         log.info(line)
