@@ -40,6 +40,7 @@ from mpc_track.tracker import Commands
 
 if TYPE_CHECKING:  # the configuration imports this module's constants
     from mpc_track.services.service.config import ServiceConfig
+    from mpc_track.services.service.records import ServiceSummary
 
 __all__ = ["GCS_TAGS", "ICAO_BASE", "MAX_GCS_RATE_HZ", "BeaconCounters", "FishBeacon", "adsb_message",
            "callsign_of", "icao_of", "sigma_message"]
@@ -160,14 +161,16 @@ class FishBeacon:
         The fleet is a simulation: ADSB_FLAGS_SIMULATED on every report.
     say : callable
         Where the beacon's one-line news go (the service's status).
+    report : dict or None
+        Filled with :attr:`counters` when the beacon stops (the service's summary).
     """
 
     def __init__(self, connections, rate_hz: float, origin: Callable[[], MissionOrigin], now_s: Callable[[], float],
                  tags: str = "followed", sysid: int = 255, simulated: bool = False,
-                 say: Callable[[str], None] = print):
+                 say: Callable[[str], None] = print, report: dict | None = None):
         self._specs = [parse_connection(c) for c in connections]
         self.rate_hz, self._all, self._simulated = float(rate_hz), tags == "all", simulated
-        self._origin, self._now_s, self._say = origin, now_s, say
+        self._origin, self._now_s, self._say, self._report = origin, now_s, say, report
         self.mav = mavlink.MAVLink(None, sysid, mavlink.MAV_COMP_ID_ADSB)
         self._parser = mavlink.MAVLink(None, sysid, mavlink.MAV_COMP_ID_ADSB)
         self._parser.robust_parsing = True
@@ -178,10 +181,11 @@ class FishBeacon:
 
     @classmethod
     def of(cls, config: ServiceConfig, origin: Callable[[], MissionOrigin], now_s: Callable[[], float],
-           say: Callable[[str], None]) -> FishBeacon:
-        """The beacon of a service's configuration (its ``gcs`` keys and ``simulated``)."""
+           say: Callable[[str], None], summary: ServiceSummary | None = None) -> FishBeacon:
+        """The beacon of a service's configuration (its ``gcs`` keys and ``simulated``), its
+        counters reported in ``summary.ground_stations``."""
         return cls(config.gcs, config.gcs_rate_hz, origin, now_s, config.gcs_tags, config.gcs_sysid,
-                   config.simulated, say)
+                   config.simulated, say, None if summary is None else summary.ground_stations)
 
     def update(self, commands: Commands) -> None:
         """Take a decision's estimates: the followed tag's (or, with ``tags = "all"``, every tag's)."""
@@ -249,6 +253,8 @@ class FishBeacon:
         finally:
             for transport in self.transports:
                 await transport.close()
+            if self._report is not None:
+                self._report.update(self.counters.as_dict(), connections=[t.name for t in self.transports])
 
     async def _publish_forever(self) -> None:
         period_s, next_heartbeat_s = 1.0 / self.rate_hz, time.monotonic()

@@ -46,6 +46,8 @@ class ServiceSummary:
     #: the tag the last decision followed (None: none yet), and every tag heard
     followed: int | None = None
     tags: list[int] = field(default_factory=list)
+    #: the ground stations' beacon: its connections, rounds, messages sent and rounds skipped (empty: none)
+    ground_stations: dict = field(default_factory=dict)
 
     def add_decision(self, sample: Sample, commands: Commands, events: list[str], latency_ms: float) -> None:
         """Count one decision (a sample, or a re-plan between samples) and what it said."""
@@ -73,7 +75,8 @@ class ServiceSummary:
                 "commands_sent": self.commands_sent, "command_failures": self.command_failures,
                 "detections": self.detections, "receiver_feed": self.receiver_feed,
                 "latency_ms": stats(self.latency_ms), "loop_lag_ms": stats(self.loop_lag_ms),
-                "followed": self.followed, "tags": self.tags, "events": self.events[:200], "files": self.files}
+                "followed": self.followed, "tags": self.tags, "events": self.events[:200], "files": self.files,
+                "ground_stations": self.ground_stations}
 
 
 def status_line(sample: Sample, fleet: FleetState, commands: Commands, latency_ms: float) -> str:

@@ -149,7 +149,7 @@ class TrackingService:
         self.operator = Operator(self.link, self._sysids, config.alphas)
         self._listeners: list[Callable[[dict], None]] = []
         self.run_facts: dict | None = None  # the run log header's "run" facts, once open
-        self.beacon = FishBeacon.of(config, lambda: self.link.origin, self.now_s, self._say)  # ground stations
+        self.beacon = FishBeacon.of(config, lambda: self.link.origin, self.now_s, self._say, self.summary)
 
     # --- the session ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event | None = None, duration_s: float | None = None) -> ServiceSummary:

@@ -1,8 +1,9 @@
 """The fish on the ground stations, end to end: ``mpc-track run`` (the stand-in fleet and the
 service over loopback MAVLink) with two ``--gcs`` outputs: one sending to MAVProxy, which
-listens; one listening for pymavlink's mavutil, which connects and sends its heartbeat. Both decode ADSB_VEHICLE; every position MAVProxy prints is a
-logged estimate of run.jsonl (converted by pymap3d, not the service's geodesy) to 1e-6 deg; the
-2DRMS beside it is a logged covariance's; the reports come at the configured rate."""
+listens; one listening for pymavlink's mavutil, which connects and sends its heartbeat. Both
+decode ADSB_VEHICLE; every position MAVProxy prints is a logged estimate of run.jsonl (converted
+by pymap3d, not the service's geodesy) to 1e-6 deg; the 2DRMS beside it is a logged
+covariance's; the reports come at the configured rate; the summary counts them."""
 
 import json
 import os
@@ -110,6 +111,9 @@ def test_mavproxy_and_pymavlink_see_the_fish_at_the_logged_estimate_and_the_conf
     drms = np.array([msg.value for _, msg in listener.of_type("NAMED_VALUE_FLOAT") if msg.name == "2drms1"])
     assert len(drms) == len(adsb)
     assert np.abs(drms[:, None] - sigmas[None, :]).min(axis=1).max() < 1e-4 * max(1.0, sigmas.max())  # float32
+    stations = json.loads((out / "summary.json").read_text())["service"]["ground_stations"]
+    assert stations["connections"] == [f"udpout:127.0.0.1:{mavproxy_port}", f"udpin:127.0.0.1:{pymavlink_port}"]
+    assert stations["skipped"] == 0 and stations["rounds"] >= len(adsb)
     beats = [msg for _, msg in listener.of_type("HEARTBEAT")]
     assert beats and all(b.type == mavlink.MAV_TYPE_ADSB and b.autopilot == mavlink.MAV_AUTOPILOT_INVALID
                          for b in beats)
