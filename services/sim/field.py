@@ -34,9 +34,10 @@ SILENT_START_S, SILENT_DURATION_S, ESCAPE_SPEED_MPS = 300.0, 120.0, 0.5
 SEARCH_SPEED_MPS = 1.0  # along the lanes (the swept area 2·r(v)·v peaks near 0.8 m/s: r shrinks with v)
 # the contact's legs, at the boats' top speed: they listen only while holding between them
 TRANSIT_SPEED_MPS = 1.5
-# the contact's listening triangle (its circle's radius, m), its shortest leg, m, and how long the
+# the contact's listening triangle (its circle's radius, m: a 346 m side; 150 and 250 did worse
+# on seeds 0-19 and 150 on 20-39, docs/field-mission.md), its shortest leg, m, and how long the
 # tag may go unheard, s (a leg the detection rate stretches to 600 m keeps the boats deaf ≈ 350 s)
-CONTACT_BASELINE_M, CONTACT_LEG_M, CONTACT_TIMEOUT_S = 150.0, 250.0, 400.0
+CONTACT_BASELINE_M, CONTACT_LEG_M, CONTACT_TIMEOUT_S = 200.0, 250.0, 400.0
 # the three-receiver fixes whose bearings the first leg averages, and how far short of the
 # detection rate's range it ends, m (a triangle ≈ 300 m off a fish seldom confirms it)
 CONTACT_BEARING_FIXES, CONTACT_STANDOFF_M = 3, 150.0

@@ -287,7 +287,7 @@ LAND_RGB, WATER_RGB = (0xE6, 0xE1, 0xD3), (0xD6, 0xE9, 0xF6)  # layers.js's LAND
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory):
     """simulate's two-tags (the operator's switch to tag 2 at 350 s), lake-shore and search-1km
-    (seed 3: search, contact from 7 s, tracking from 337 s) run directories."""
+    (seed 3: search, contact from 7 s, tracking from 431 s) run directories."""
     from mpc_track.services.cli import main
 
     out = tmp_path_factory.mktemp("web-recordings")
