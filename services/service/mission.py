@@ -44,7 +44,9 @@ class MissionSettings:
     start at ``home`` (lat, lon degrees). ``tags``: tags in the water (the stand-in fleet's
     ``FleetConfig.tags``; ``sim`` only). ``html_report``: at the end also write the mission
     report ``out/report.html`` (:mod:`~mpc_track.services.runs.html_report`; a few seconds of
-    plotting and encoding), which the live page then links to."""
+    plotting and encoding), which the live page then links to. ``gcs``, ``gcs_rate_hz``,
+    ``gcs_tags``: the ground stations the fish goes to as ADS-B traffic (the service's keys of
+    those names), flagged simulated."""
 
     boats: int = 3
     duration_s: float = 700.0
@@ -64,6 +66,9 @@ class MissionSettings:
     water: str | None = None  # a GeoJSON file of the water around the stand-in fleet's origin
     tags: int = 1
     html_report: bool = False
+    gcs: tuple[str, ...] = ()
+    gcs_rate_hz: float = 1.0
+    gcs_tags: str = "followed"
 
     @property
     def start_ring_m(self) -> float:
@@ -137,7 +142,9 @@ def mission_service_config(settings: MissionSettings, gcs_port: int, tbr_port: i
             "tracker.formation.kind": settings.formation, "tracker.formation.radius_m": settings.radius_m,
             "tracker.formation.spacing_m": settings.spacing_m, "tracker.planner.solver": settings.solver,
             "tracker.guidance.kind": settings.guidance, "tracker.planner_kind": settings.planner,
-            "tracker.window.burst_interval_s": _TAG_INTERVAL_S, "water": settings.water}
+            "tracker.window.burst_interval_s": _TAG_INTERVAL_S, "water": settings.water,
+            "gcs": list(settings.gcs), "gcs_rate_hz": settings.gcs_rate_hz, "gcs_tags": settings.gcs_tags,
+            "simulated": True}
     return load_service_config(None, {**keys, **overrides})
 
 
