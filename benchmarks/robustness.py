@@ -10,7 +10,9 @@ Run from the repository root::
 
 Every run is ``mpc_track.services.sim.simulation.simulate`` of ``paper-r50`` (700 s, the planner
 and boats as in any simulation; the tag pings every 8 s exactly, which the window estimator is
-told, except in the last condition) in one of the conditions below, scored by
+told, except in the random-interval conditions: ``--only random`` runs those, issue 29's
+``paper-r50-random`` and ``paper-r50-harsh-random`` with the window told the tag's sequence, its
+range only, or nothing) in one of the conditions below, scored by
 :func:`~mpc_track.services.sim.scores.estimation_scores`: every sample from the first valid
 estimate on, with the estimate in use (the last valid one, propagated) where none is valid.
 Per condition the table gives the seeds whose error exceeds 25 m at any scored sample, the
@@ -52,6 +54,7 @@ from mpc_track.services.sim.scores import estimation_scores
 from mpc_track.services.sim.simulation import SimulationConfig, run_facts, simulate, tracker_config
 
 PLAIN = ChannelParams()
+RANGE_ONLY = (("interval_sequence_s", None), ("interval_range_s", scenarios.RANDOM_INTERVALS_S))
 # (name, scenario overrides, simulation channel) — the rows of issue 11's table and two more
 CONDITIONS = [
     ("default channel", {}, PLAIN),
@@ -69,6 +72,15 @@ CONDITIONS = [
      replace(scenarios.HARSH_CHANNEL, multipath_delay_distribution="exponential")),
     # the tag's intervals random (as the service assumes by default): the window's emission times free
     ("harsh, random tag intervals ±2 s", {"name": "paper-r50-harsh", "tag_jitter_s": 2.0}, None),
+    # issue 29: a tag of random intervals uniform over 6–10 s by its protocol's pseudo-random
+    # sequence, the window told the sequence; then told only the range (a box on each interval),
+    # then nothing (the emissions free)
+    ("paper-r50-random", {"name": "paper-r50-random"}, None),
+    ("paper-r50-harsh-random", {"name": "paper-r50-harsh-random"}, None),
+    ("paper-r50-random, range only", {"name": "paper-r50-random", "window_options": RANGE_ONLY}, None),
+    ("paper-r50-harsh-random, range only", {"name": "paper-r50-harsh-random", "window_options": RANGE_ONLY}, None),
+    ("paper-r50-harsh-random, emissions free", {"name": "paper-r50-harsh-random",
+                                                "window_options": (("interval_sequence_s", None),)}, None),
 ]
 # the cascade options that switch issue 11's robustness features off (the estimator before); the
 # bias σ is a field of the assumed channel, which tracker_config takes from the options too
@@ -118,10 +130,11 @@ def run(condition, seed: int, variant: str, smooth: bool) -> dict:
     overrides = dict(overrides)
     scenario = scenarios.get_scenario(overrides.pop("name", "paper-r50"))
     jitter_s = overrides.pop("tag_jitter_s", 0.0)
+    window_options = overrides.pop("window_options", ())
     scenario = scenario.with_overrides(**overrides)
     estimator, options = VARIANTS[variant]
     config = SimulationConfig(seed=seed, channel=channel, estimator=estimator, cascade_options=options,
-                              tag_jitter_s=jitter_s)
+                              tag_jitter_s=jitter_s, window_options=window_options)
     with tempfile.TemporaryDirectory() as directory:
         if smooth:
             with RunLogWriter(Path(directory) / "run.jsonl", tracker_config(scenario, config),

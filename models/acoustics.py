@@ -110,6 +110,7 @@ class AcousticChannel:
         self.channel = channel
         self._rng = np.random.default_rng(rng)
         self._jitter_key = int(self._rng.integers(0, 2**63))
+        self._random_times: list[float] = [tag.phase_s]  # a random-interval tag's emissions so far
         # the options beyond the paper's channel draw from here (the main stream is untouched)
         # numpy types seed_seq as the abstract ISeedSequence, without spawn; a seeded generator's is a SeedSequence
         self._rng_extra = np.random.default_rng(
@@ -121,7 +122,8 @@ class AcousticChannel:
         """Emission times of the pings in the half-open window [t0_s, t1_s).
 
         Ping k is emitted at ``phase_s + k·period_s + u_k``, u_k uniform in [−jitter_s,
-        jitter_s], seeded per ping (see the class notes), unless it falls in one of the tag's
+        jitter_s], seeded per ping (see the class notes) — with the tag's ``interval_range_s``,
+        at phase_s plus k intervals each uniform over it — unless it falls in one of the tag's
         ``silent_s`` intervals. Consecutive windows partition the schedule.
 
         Parameters
@@ -138,12 +140,39 @@ class AcousticChannel:
         if t1 < t0:
             raise ModelError(f"the window must have t0_s <= t1_s, got [{t0}, {t1})")
         tag = self.tag
+        if tag.interval_range_s is not None or tag.interval_sequence_s is not None:
+            t = self._random_schedule(t1)
+            keep = (t >= t0) & (t < t1)
+            return t[keep & ~tag.silent_at(t)] if tag.silent_s else t[keep]
         k_lo = math.floor((t0 - tag.phase_s - tag.jitter_s) / tag.period_s)
         k_hi = math.ceil((t1 - tag.phase_s + tag.jitter_s) / tag.period_s)
         k = np.arange(k_lo, k_hi + 1)
         t = tag.phase_s + k * tag.period_s + self._jitter(k)
         keep = (t >= t0) & (t < t1)
         return t[keep & ~tag.silent_at(t)] if tag.silent_s else t[keep]
+
+    def _random_schedule(self, t1: float) -> np.ndarray:
+        """The emissions of a random-interval tag from ping 0 until past ``t1`` (s): each interval
+        uniform over the tag's ``interval_range_s``, seeded per interval as the jitter is per ping
+        (the same schedule whatever the calls' windows and order), or its ``interval_sequence_s``
+        from a start index of the channel's key; grown as asked, kept."""
+        tag = self.tag
+        times = self._random_times
+        while times[-1] < t1:
+            i = len(times) - 1
+            if tag.interval_sequence_s is not None:
+                sequence = tag.interval_sequence_s
+                interval = sequence[(self._jitter_key + i) % len(sequence)]
+            else:
+                low, high = tag.interval_range_s or (0.0, 0.0)
+                interval = low + (high - low) * self._uniform(i)
+            times.append(times[-1] + interval)
+        return np.asarray(times)
+
+    def _uniform(self, k: int) -> float:
+        """A uniform in [0, 1) of (the channel's key, ``k``): independent of call order."""
+        state = np.random.SeedSequence([self._jitter_key, k + _PING_INDEX_OFFSET]).generate_state(1, np.uint64)[0]
+        return float(state >> np.uint64(11)) * 2.0**-53
 
     def _jitter(self, k: np.ndarray) -> np.ndarray:
         j = self.tag.jitter_s

@@ -132,6 +132,17 @@ class TagParams:
         jitter_s] (not cumulative); 0 ≤ jitter_s < period_s / 2 keeps pings in order.
     phase_s : float
         Nominal time of ping k = 0, s.
+    interval_range_s : (float, float) or None
+        A tag with *random* burst intervals (YAPS's "rbi"): each interval between consecutive
+        pings drawn uniformly from [T_min, T_max] s, independently (cumulative: ping k leaves at
+        phase_s + the sum of the k intervals before it); 0 < T_min ≤ T_max. Replaces
+        ``period_s``/``jitter_s``'s schedule (``jitter_s`` must be 0); None (default): the
+        stable schedule above.
+    interval_sequence_s : tuple of float or None
+        A tag whose random intervals follow a pseudo-random sequence of its protocol (YAPS's
+        "pbi"): interval i is ``interval_sequence_s[(i0 + i) mod L]`` s, from a start index i0
+        drawn by the channel (a tag switched on anywhere in its cycle); each > 0, at least two.
+        Not with ``interval_range_s`` or ``jitter_s``. None (default): no sequence.
     silent_s : tuple of (float, float)
         Intervals [start, end) of s in which the tag emits nothing (a fish in a hole, a tag
         shadowed: issue 28's loss test); the schedule outside them is unchanged. Default none.
@@ -142,6 +153,8 @@ class TagParams:
     jitter_s: float = 0.0
     phase_s: float = 0.0
     silent_s: tuple[tuple[float, float], ...] = ()
+    interval_range_s: tuple[float, float] | None = None
+    interval_sequence_s: tuple[float, ...] | None = None
 
     def __post_init__(self):
         _nonnegative_int(self.tag_id, "tag_id")
@@ -160,6 +173,27 @@ class TagParams:
         if any(b <= a for a, b in silent):
             raise ModelError(f"each silent interval needs start < end (s), got {silent}")
         object.__setattr__(self, "silent_s", silent)
+        if self.interval_range_s is not None:
+            try:
+                low, high = (_finite(v, "interval_range_s") for v in self.interval_range_s)
+            except (TypeError, ValueError) as exc:
+                raise ModelError(f"interval_range_s must be (T_min, T_max) s, got {self.interval_range_s!r}") from exc
+            if not 0.0 < low <= high:
+                raise ModelError(f"interval_range_s needs 0 < T_min <= T_max (s), got ({low}, {high})")
+            if jitter:
+                raise ModelError("a tag with random intervals (interval_range_s) has no jitter_s: set it to 0")
+            object.__setattr__(self, "interval_range_s", (low, high))
+        if self.interval_sequence_s is not None:
+            try:
+                sequence = tuple(_finite(v, "interval_sequence_s") for v in self.interval_sequence_s)
+            except (TypeError, ValueError) as exc:
+                raise ModelError(f"interval_sequence_s must be intervals in s, "
+                                 f"got {self.interval_sequence_s!r}") from exc
+            if len(sequence) < 2 or min(sequence) <= 0.0:
+                raise ModelError(f"interval_sequence_s needs at least two intervals, each > 0 s, got {sequence}")
+            if jitter or self.interval_range_s is not None:
+                raise ModelError("a tag with an interval sequence has no jitter_s and no interval_range_s")
+            object.__setattr__(self, "interval_sequence_s", sequence)
 
     def silent_at(self, t_s: np.ndarray) -> np.ndarray:
         """(m,) bool: whether the tag is silent at each time of ``t_s`` (m,), s."""

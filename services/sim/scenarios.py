@@ -50,6 +50,11 @@ class Scenario:
     ``mission`` builds a field mission (:class:`~mpc_track.mission_config.MissionConfig`: search,
     contact, tracking, lost) from the run's true channel (its detection ranges); None: the
     tracker only tracks. ``tag_silent_s`` are intervals [start, end) s in which the tag is silent.
+    ``tag_interval_range_s`` (T_min, T_max) s makes the tag's intervals random, each uniform over
+    that range (:class:`~mpc_track.models.acoustics.TagParams`), and the window estimator is told
+    the range; ``tag_interval_sequence_s`` makes them a pseudo-random sequence of the tag's
+    protocol (intervals uniform over a range, cycled from an unknown index), which the window
+    estimator is told; neither: the tag pings every ``tau_s`` exactly.
     """
 
     name: str
@@ -79,6 +84,8 @@ class Scenario:
     switches: tuple[tuple[float, int], ...] = ()
     mission: Callable[[ChannelParams], MissionConfig] | None = field(repr=False, default=None)
     tag_silent_s: tuple[tuple[float, float], ...] = ()
+    tag_interval_range_s: tuple[float, float] | None = None
+    tag_interval_sequence_s: tuple[float, ...] | None = None
 
     def __post_init__(self):
         if self.formation_kind not in FORMATIONS:
@@ -233,6 +240,12 @@ TARGETS: dict[str, Callable[[int, float], TargetModel]] = {
 HARSH_CHANNEL = ChannelParams(sound_speed_mps=1485.0, gps_bias_sigma_m=1.5, gps_bias_correlation_s=60.0,
                               multipath_probability=0.10, receiver_detection_probability=0.7)
 
+#: The random-interval scenarios' tag range (T_min, T_max) s: the paper's 8 s on average
+RANDOM_INTERVALS_S = (6.0, 10.0)
+#: Their tag's protocol: 64 intervals uniform over that range, to the millisecond, cycled (a
+#: pseudo-random sequence the tag's maker publishes, as YAPS's "pbi" tags have)
+RANDOM_SEQUENCE_S = tuple(float(v) for v in np.round(np.random.default_rng(29).uniform(*RANDOM_INTERVALS_S, 64), 3))
+
 #: The field missions' water: the receivers keep 45 % of their range at 1 m/s (their own propellers)
 FIELD_CHANNEL = ChannelParams(self_noise_range_fraction=0.45)
 
@@ -266,6 +279,24 @@ SCENARIOS: dict[str, Scenario] = {
             target=_paper_path,
             channel=HARSH_CHANNEL,
             assumed_sound_speed_mps=1500.0,
+        ),
+        Scenario(
+            "paper-r50-random",
+            "issue 29: paper-r50 with a tag of random intervals uniform over 6-10 s, by its protocol's pseudo-random "
+            "sequence (the estimator told the sequence)",
+            start=_around(_ROUGH_TRIANGLE, 3.0),
+            target=_paper_path,
+            tag_interval_sequence_s=RANDOM_SEQUENCE_S,
+        ),
+        Scenario(
+            "paper-r50-harsh-random",
+            "issue 29: paper-r50-harsh with the tag of paper-r50-random (intervals uniform over 6-10 s by a known "
+            "pseudo-random sequence)",
+            start=_around(_ROUGH_TRIANGLE, 3.0),
+            target=_paper_path,
+            channel=HARSH_CHANNEL,
+            assumed_sound_speed_mps=1500.0,
+            tag_interval_sequence_s=RANDOM_SEQUENCE_S,
         ),
         Scenario(
             "paper-fig11",

@@ -207,7 +207,7 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
         estimator="external" if config.estimator == "truth" else config.estimator,
         cascade=CascadeConfig(**cascade_options),
         # a tag without jitter pings every τ exactly: a stable burst interval
-        window=WindowConfig(**{"burst_interval_s": None if config.tag_jitter_s else scenario.tau_s, **window_options}),
+        window=WindowConfig(**{**tag_model(scenario, config), **window_options}),
         channel=channel,
         planner_kind=config.planner_kind,
         mpc=config.mpc,
@@ -216,6 +216,20 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
         follow=FollowPolicy(follow=scenario.follow),
         **field_mission.tracker_fields(scenario, ch),
     )
+
+
+def tag_model(scenario: Scenario, config: SimulationConfig) -> dict:
+    """What the window estimator is told of the simulated tag (:class:`WindowConfig` fields): a
+    tag without jitter pings every τ exactly, a stable burst interval; one of the scenario's random
+    intervals, their range, or their sequence where its protocol defines one; a jittered one,
+    nothing. A scenario's random intervals refuse a jitter (:class:`ConfigError`)."""
+    if scenario.tag_interval_range_s is not None or scenario.tag_interval_sequence_s is not None:
+        if config.tag_jitter_s:
+            raise ConfigError(f"scenario {scenario.name!r} has a tag of random intervals: it takes no tag jitter "
+                              f"(got {config.tag_jitter_s} s)")
+        return {"burst_interval_s": None, "interval_range_s": scenario.tag_interval_range_s,
+                "interval_sequence_s": scenario.tag_interval_sequence_s}
+    return {"burst_interval_s": None if config.tag_jitter_s else scenario.tau_s}
 
 
 def water_of(scenario: Scenario, config: SimulationConfig) -> LoadedWater | None:
@@ -321,7 +335,8 @@ def _plant(scenario: Scenario, config: SimulationConfig, start: np.ndarray, targ
     """The run's plant: the boats at ``start`` (n, 2) m, tag 1 on ``target`` (its channel on
     ``rng``) and the ``others``."""
     tag = TagParams(tag_id=1, period_s=scenario.tau_s, jitter_s=config.tag_jitter_s, phase_s=_FIRST_PING_S,
-                    silent_s=scenario.tag_silent_s)
+                    silent_s=scenario.tag_silent_s, interval_range_s=scenario.tag_interval_range_s,
+                    interval_sequence_s=scenario.tag_interval_sequence_s)
     return Plant(start, target, AcousticChannel(tag, channel_of(scenario, config), rng), vessel_params=config.vessel,
                  current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats,
                  battery_wh=initial_battery_wh(scenario, config), others=others)
@@ -333,7 +348,9 @@ def _other_tags(scenario: Scenario, config: SimulationConfig,
     one before on a channel of its own random stream."""
     return [(make(config.seed, scenario.duration_s),
              AcousticChannel(TagParams(tag_id=2 + k, period_s=scenario.tau_s, jitter_s=config.tag_jitter_s,
-                                       phase_s=_FIRST_PING_S + _OTHER_TAG_DELAY_S * (k + 1)),
+                                       phase_s=_FIRST_PING_S + _OTHER_TAG_DELAY_S * (k + 1),
+                                       interval_range_s=scenario.tag_interval_range_s,
+                                       interval_sequence_s=scenario.tag_interval_sequence_s),
                              channel_of(scenario, config), rng))
             for k, (make, rng) in enumerate(zip(scenario.others, rngs, strict=True))]
 

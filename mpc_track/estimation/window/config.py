@@ -10,6 +10,7 @@ default are in its parameter's note and in docs/window-estimator.md.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from mpc_track.errors import EstimationError
@@ -114,6 +115,22 @@ class WindowConfig:
         σ of one interval about the tag's period, s, > 0 (its jitter and its clock's wander
         over an interval), for ``burst_interval_s``. The period itself need not be known
         exactly: it only counts the whole intervals between two pings.
+    interval_range_s : (float, float) or None
+        (T_min, T_max) s, 0 < T_min ≤ T_max, for a tag with *random* burst intervals drawn from
+        that range (YAPS's "rbi"; not with ``burst_interval_s``): the emission times stay free,
+        and a soft box prior on each step's emission interval (docs/window-estimator.md, "Random
+        intervals") says it lies in [n T_min, n T_max] for the n intervals it spans. None (the
+        default): nothing is known of the intervals.
+    interval_sequence_s : tuple of float or None
+        The intervals (L,) s, each > 0, of a tag whose random intervals follow a pseudo-random
+        sequence its protocol defines (YAPS's "pbi": interval i is the sequence's i mod L), from
+        an index the window finds itself (:mod:`~mpc_track.estimation.window.schedule`); the
+        emission times are then tied as with ``burst_interval_s`` (docs/window-estimator.md,
+        "Random intervals"). Not with ``burst_interval_s`` or ``interval_range_s``. None (the
+        default): no sequence known.
+    interval_edge_sigma_s : float
+        σ of the box prior's edges, s, > 0: an interval this far outside the range costs one σ²
+        (the tag's clock and the arrivals' noise blur the edges).
     """
 
     window_pings: int = 10
@@ -140,15 +157,23 @@ class WindowConfig:
     tag_id: int | None = None
     burst_interval_s: float | None = None
     burst_sigma_s: float = 1e-4
+    interval_range_s: tuple[float, float] | None = None
+    interval_edge_sigma_s: float = 0.005
+    interval_sequence_s: tuple[float, ...] | None = None
 
     def __post_init__(self):
         set_tag_id(self)
         for name in ("process_noise_psd", "maneuver_huber", "maneuver_psd", "initial_position_sigma_m",
                      "initial_velocity_sigma_mps", "max_speed_mps", "speed_limit_sigma_mps", "max_position_sigma_m",
-                     "confirm_sigma_m", "hypothesis_cost_margin", "hypothesis_separation_m", "burst_sigma_s"):
+                     "confirm_sigma_m", "hypothesis_cost_margin", "hypothesis_separation_m", "burst_sigma_s",
+                     "interval_edge_sigma_s"):
             set_number(self, name, 0, True)
         if self.burst_interval_s is not None:
             set_number(self, "burst_interval_s", 0, True)
+        if self.interval_range_s is not None:
+            self._check_interval_range()
+        if self.interval_sequence_s is not None:
+            self._check_interval_sequence()
         for name in ("restart_probability", "maneuver_probability"):
             set_number(self, name, 0, True, 1, True)
         set_number(self, "max_late_fraction", 0, True, 1)
@@ -164,3 +189,39 @@ class WindowConfig:
             raise EstimationError(f"variance_factor must be True or False, got {self.variance_factor!r}")
         if self.min_pings > self.window_pings:
             raise EstimationError(f"min_pings ({self.min_pings}) must not exceed window_pings ({self.window_pings})")
+
+    def _check_interval_range(self) -> None:
+        """``interval_range_s`` as a (T_min, T_max) pair of floats, 0 < T_min ≤ T_max, and not
+        beside ``burst_interval_s``."""
+        value = self.interval_range_s
+        try:
+            low, high = (float(v) for v in value)  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            raise EstimationError(f"interval_range_s must be (T_min, T_max) in seconds, got {value!r}") from None
+        if not (math.isfinite(low) and math.isfinite(high) and 0.0 < low <= high):
+            raise EstimationError(f"interval_range_s needs 0 < T_min <= T_max (s), got {value!r}")
+        if self.burst_interval_s is not None:
+            raise EstimationError("interval_range_s (random intervals) and burst_interval_s (a stable interval) "
+                                  "describe two kinds of tag: set one of them")
+        object.__setattr__(self, "interval_range_s", (low, high))
+
+    def _check_interval_sequence(self) -> None:
+        """``interval_sequence_s`` as a tuple of at least two intervals > 0 s, alone."""
+        value = self.interval_sequence_s
+        try:
+            sequence = tuple(float(v) for v in value)  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            raise EstimationError(f"interval_sequence_s must be the tag's intervals in seconds, "
+                                  f"got {value!r}") from None
+        if len(sequence) < 2 or not all(math.isfinite(v) and v > 0.0 for v in sequence):
+            raise EstimationError(f"interval_sequence_s needs at least two intervals, each > 0 s, got {value!r}")
+        if self.burst_interval_s is not None or self.interval_range_s is not None:
+            raise EstimationError("interval_sequence_s (a known sequence) excludes burst_interval_s and "
+                                  "interval_range_s: set one of the three")
+        object.__setattr__(self, "interval_sequence_s", sequence)
+
+    @property
+    def tag_schedule(self) -> float | tuple[float, ...] | None:
+        """What ties the emission times: the stable ``burst_interval_s`` (s), the known
+        ``interval_sequence_s`` (L,) s, or None (free)."""
+        return self.interval_sequence_s if self.interval_sequence_s is not None else self.burst_interval_s

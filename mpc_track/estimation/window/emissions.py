@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from mpc_track.estimation.window.problem import INTERVAL_TOLERANCE_S, STATE, Kept
+from mpc_track.estimation.window.schedule import sequence_emission
 
 __all__ = ["emission_times", "first_arrival_emission", "nearest_crossing", "new_emission", "predict_position",
            "predicted_state", "tied_emission"]
@@ -39,14 +40,17 @@ def first_arrival_emission(kept: Kept, position: np.ndarray, c: float) -> tuple[
     return e, kept.emission_s(e, c)
 
 
-def tied_emission(times: np.ndarray, t_new: float, period_s: float | None) -> float | None:
+def tied_emission(times: np.ndarray, t_new: float, period_s: float | tuple[float, ...] | None) -> float | None:
     """With a stable burst interval ``period_s``, the emission time of a ping newer than the
     window (s): the newest kept emission ``times[-1]`` carried by whole mean intervals of the
     window, if that lies within ``INTERVAL_TOLERANCE_S`` of ``t_new`` (its earliest
     arrival's) — else None (and None without an interval). The earliest arrival may be late: a
     warm start that took it as direct made the ping's other arrivals look early, and three
     two-receiver pings whose nearer receiver was 20–30 ms late bent the track 30–46 m (the
-    tests)."""
+    tests). ``period_s`` a tag's known interval sequence (L,) s: carried along it
+    (:func:`~mpc_track.estimation.window.schedule.sequence_emission`)."""
+    if isinstance(period_s, tuple):
+        return sequence_emission(times, t_new, period_s)
     if period_s is None or len(times) < 2 or t_new <= times[-1]:
         return None
     span = times[-1] - times[0]
@@ -60,7 +64,7 @@ def tied_emission(times: np.ndarray, t_new: float, period_s: float | None) -> fl
 
 
 def new_emission(kept: Kept, times: np.ndarray, position: np.ndarray, c: float,
-                 period_s: float | None) -> tuple[float, float]:
+                 period_s: float | tuple[float, ...] | None) -> tuple[float, float]:
     """(e_k m, t_k s) of a new ping ``kept`` for a track whose kept emissions are ``times`` (K,)
     and that puts the tag at ``position`` (2,): carried by the stable interval ``period_s``
     (:func:`tied_emission`), else from its earliest receiver's range

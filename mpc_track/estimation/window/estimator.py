@@ -79,7 +79,7 @@ class WindowCounts(Counts):
     ----------
     pings : int
         Pings used once the window has started (≥ 2 receivers; 1 with a stable burst
-        interval once the track is confirmed).
+        interval or a known sequence once the track is confirmed).
     skipped : int
         Pings heard by one receiver (but with a stable burst interval once the track is
         confirmed), or before the first ping with a fix.
@@ -283,7 +283,7 @@ class WindowEstimator(Counted[WindowCounts]):
         c = self.channel.sound_speed_mps
         times = emission_times(self._kept, z, c)
         e_new, t_new = new_emission(kept, times, predict_position(times, z, kept.first_toa_s), c,
-                                    cfg.burst_interval_s)
+                                    cfg.tag_schedule)
         near = np.flatnonzero(np.abs(times - t_new) < MERGE_S)
         if near.size:  # the rest of a ping already kept (its arrivals split over two calls)
             if merge_ping(self._kept[near[0]], ping, self.channel):
@@ -303,7 +303,7 @@ class WindowEstimator(Counted[WindowCounts]):
         full = len(self._kept) == cfg.window_pings
         # every hypothesis takes the new ping before the main window does
         self._hypotheses = carry_hypotheses(self._hypotheses, self._kept, kept, slot, t_new, full, c,
-                                            cfg.burst_interval_s)
+                                            cfg.tag_schedule)
         if full:
             self._drop_oldest()
             slot -= 1
@@ -314,8 +314,8 @@ class WindowEstimator(Counted[WindowCounts]):
 
     def _fewest_arrivals(self) -> int:
         """The fewest arrivals of a ping the window takes: two; one with a stable burst
-        interval once the track is confirmed (docs/window-estimator.md, "One arrival")."""
-        return 1 if self.config.burst_interval_s is not None and self._confirmation.confirmed else 2
+        interval or a known sequence once the track is confirmed (docs/window-estimator.md, "One arrival")."""
+        return 1 if self.config.tag_schedule is not None and self._confirmation.confirmed else 2
 
     def _start(self, kept: Kept) -> Kept | None:
         """The first ping with a fix starts the window with the broad prior around it."""

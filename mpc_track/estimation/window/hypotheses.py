@@ -91,15 +91,16 @@ def mixture_moments(weights: np.ndarray, means: np.ndarray, covariances: np.ndar
 
 
 def carry_hypotheses(hypotheses: list[Hypothesis], window: list[Kept], kept: Kept, slot: int, t_new: float,
-                     drop: bool, c: float, period_s: float | None) -> list[Hypothesis]:
+                     drop: bool, c: float, period_s: float | tuple[float, ...] | None) -> list[Hypothesis]:
     """Give every hypothesis the new ping ``kept`` (emitted at ``t_new`` by the main track,
     going in at ``slot`` of the ``window``'s pings) before the main window takes it
     (docs/window-estimator.md, "Hypotheses"): its state predicted from the hypothesis's own
     predecessor, its emission from its own emissions and position
-    (:func:`~mpc_track.estimation.window.emissions.new_emission`; ``c`` m/s, the burst interval
-    ``period_s``), the oldest ping (when ``drop``) folded into the hypothesis's own arrival
-    cost and its least cost into its offset. The hypotheses carried, changed in place (to be
-    solved again on the new window); one not solved on the current window is dropped.
+    (:func:`~mpc_track.estimation.window.emissions.new_emission`; ``c`` m/s, the tag's schedule
+    ``period_s``: a stable interval, a known sequence or None), the oldest ping (when ``drop``)
+    folded into the hypothesis's own arrival cost and its least cost into its offset. The
+    hypotheses carried, changed in place (to be solved again on the new window); one not
+    solved on the current window is dropped.
 
     The emission is the hypothesis's own: the main track's, from a position tens of metres
     away, made every arrival of the ping look late, into the late tail where the cost is

@@ -29,9 +29,10 @@ from mpc_track.estimation.window.config import WindowConfig
 from mpc_track.estimation.window.levenberg import levenberg_marquardt
 from mpc_track.estimation.window.losses import late_epsilon, range_sigma_m
 from mpc_track.estimation.window.residuals import RIDGE, Posterior, ResidualEvaluator, pack_parameters
+from mpc_track.estimation.window.schedule import sequence_intervals
 
 __all__ = ["INTERVAL_TOLERANCE_S", "MERGE_S", "STATE", "Kept", "Problem", "Solution", "kept_ping", "merge_ping",
-           "solve_window", "valid_window", "whole_intervals"]
+           "random_interval_box", "solve_window", "valid_window", "whole_intervals"]
 
 STATE = 5  # unknowns per ping: x (2), v (2), e (1)
 MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are one ping (pings are ~8 s apart)
@@ -102,6 +103,27 @@ def whole_intervals(dtau: np.ndarray, period_s: float | None) -> tuple[np.ndarra
     return np.maximum(n, 1.0), np.array([a and b for a, b in zip(whole[:-1], whole[1:])], dtype=float)
 
 
+def random_interval_box(dtau: np.ndarray, interval_range_s: tuple[float, float] | None) -> np.ndarray:
+    """The random intervals' box per step (docs/window-estimator.md, "Random intervals"): (3,
+    K − 1) rows n T_min, n T_max (s) and 1.0 where the step has a row, for the gaps ``dtau``
+    (K − 1,) s between the pings' first arrivals and the tag's range (T_min, T_max) s. n is the
+    number of intervals the step spans: the one n ≥ 1 whose [n T_min, n T_max] holds the gap to
+    within ``INTERVAL_TOLERANCE_S`` (the first arrivals' travel times differ by less); a gap
+    that several n or none fit (a ping missed by every receiver where the range is wide,
+    another tag's ping) has no row. All zeros without a range."""
+    box = np.zeros((3, len(dtau)))
+    if interval_range_s is None:
+        return box
+    low, high = interval_range_s
+    for k, gap in enumerate(dtau.tolist()):
+        first = max(1, math.ceil((gap - INTERVAL_TOLERANCE_S) / high))  # the fewest intervals that reach it
+        tol = INTERVAL_TOLERANCE_S
+        fits = [n for n in (first, first + 1) if n * low - tol <= gap <= n * high + tol]
+        if len(fits) == 1:
+            box[:, k] = fits[0] * low, fits[0] * high, 1.0
+    return box
+
+
 class Problem:
     """The transformed residuals ψ(z) and their Jacobian for the pings ``kept``
     (docs/window-estimator.md), evaluated by :mod:`~mpc_track.estimation.window.residuals` (one
@@ -118,7 +140,7 @@ class Problem:
 
     def __init__(self, kept: list[Kept], z0: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
                  config: WindowConfig, channel: AssumedChannel, robust: bool = True, epsilon: float | None = None,
-                 period_s: float | None = None):
+                 period_s: float | tuple[float, ...] | None = None):
         self.config = config
         self.robust = robust
         self.K = K = len(kept)
@@ -143,25 +165,32 @@ class Problem:
         self.t_s = t = tau + z0[4::STATE] / c
         self.prior_mean, self.prior_root = prior_mean, prior_root
         dtau = tau[1:] - tau[:-1]
-        whole, paired = whole_intervals(dtau, period_s)
+        # a known interval sequence (schedule.py) or a stable interval ties the emissions
+        whole, paired = (sequence_intervals(tau, period_s) if isinstance(period_s, tuple)
+                         else whole_intervals(dtau, period_s))
         intervals = np.flatnonzero(paired)
+        box = random_interval_box(dtau, config.interval_range_s)
+        boxed = np.flatnonzero(box[2])
         # row layout: arrivals, motion (4 per step), speed (1 per ping), burst intervals (1 per
-        # pair of steps whose intervals are known), prior (4)
+        # pair of steps whose intervals are known), random intervals (1 per step with a box), prior (4)
         self.row_motion = n_a
         self.row_speed = n_a + 4 * (K - 1)
         self.row_interval = self.row_speed + K
-        self.row_prior = self.row_interval + len(intervals)
+        self.row_range = self.row_interval + len(intervals)
+        self.row_prior = self.row_range + len(boxed)
         self.m = self.row_prior + 4
         base = R * K + 4 * (K - 1) + K  # the function's first interval row
-        rows = np.concatenate([slot, np.arange(R * K, base), base + intervals, base + max(K - 2, 0) + np.arange(4)])
+        ranged = base + max(K - 2, 0)  # its first random-interval row
+        rows = np.concatenate([slot, np.arange(R * K, base), base + intervals, ranged + boxed,
+                               ranged + K - 1 + np.arange(4)])
         # in the order of the residual function's scalars (residuals._SCALARS)
         scalars = np.array([1.0 / range_sigma_m(channel), self.epsilon, float(robust),
                             config.maneuver_psd / config.process_noise_psd, config.maneuver_probability,
                             config.maneuver_huber, config.max_speed_mps, config.speed_limit_sigma_mps,
-                            config.process_noise_psd, c, config.burst_sigma_s])
+                            config.process_noise_psd, c, config.burst_sigma_s, config.interval_edge_sigma_s])
         self._evaluator = ResidualEvaluator(K, R, config.motion_loss, pack_parameters(
-            K, R, arrivals, np.maximum(t[1:] - t[:-1], 1e-3), dtau, whole, paired, prior_mean, prior_root, scalars),
-            rows)
+            K, R, arrivals, np.maximum(t[1:] - t[:-1], 1e-3), dtau, whole, paired, prior_mean, prior_root, scalars,
+            box), rows)
         self._z: bytes | None = None  # the last point evaluated, as bytes (_evaluate)
         self._J: np.ndarray | None = None  # the Jacobian there, once asked for
         self._posterior: tuple[bytes, Posterior] | None = None  # (point, its posterior), the last asked for
@@ -307,7 +336,7 @@ def solve_window(kept: list[Kept], z0: np.ndarray, prior_mean: np.ndarray, prior
     solution with the new ping) by the compiled Levenberg–Marquardt loop, else by MINPACK's,
     whose trust region suits starts far from the solution
     (:mod:`~mpc_track.estimation.window.levenberg`'s notes)."""
-    problem = Problem(kept, z0, prior_mean, prior_root, config, channel, robust, epsilon, config.burst_interval_s)
+    problem = Problem(kept, z0, prior_mean, prior_root, config, channel, robust, epsilon, config.tag_schedule)
     if warm:
         result = levenberg_marquardt(problem.step, z0, config.max_evaluations, xtol=XTOL, ftol=FTOL,
                                      cost=problem.cost)

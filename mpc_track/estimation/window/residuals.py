@@ -15,8 +15,8 @@ structural nonzeros, which :class:`ResidualEvaluator` scatters into the rows the
 Shapes. A window of K pings with at most R arrivals each is padded to R arrivals per ping; a
 missing arrival has mask 0 and its rows are zero (the caller drops them). The function is
 ``f(z, p) -> (psi, jac, a, u)`` with z (5K,) as in docs/window-estimator.md, p the packed
-parameters of :func:`pack_parameters`, psi (R K + 4 (K − 1) + K + (K − 2) + 4,): arrivals,
-motion, speed, burst interval and arrival-cost rows; jac the nonzeros of ∂ψ/∂z (same rows,
+parameters of :func:`pack_parameters`, psi (R K + 4 (K − 1) + K + (K − 2) + (K − 1) + 4,):
+arrivals, motion, speed, burst interval, random interval and arrival-cost rows; jac the nonzeros of ∂ψ/∂z (same rows,
 5K) in the order of its sparsity pattern (column-major), a (R K,) the standardised arrival
 residuals and u (4 (K − 1),) the whitened motion residuals (row-major by step).
 
@@ -53,12 +53,13 @@ _LINEAR_BELOW = 1e-4  # ψ_M(a) = a/√(1 + ε) + O(a³) for 0 < a below this (t
 _SPEED_FLOOR = 1e-30  # |v| = √(v·v + this): differentiable at v = 0 (the start of every new ping's step)
 # scalars at the end of p
 _SCALARS = ("inv_sigma", "epsilon", "robust", "ratio", "probability", "kappa", "max_speed", "speed_sigma",
-            "process_noise_psd", "sound_speed", "burst_sigma")
+            "process_noise_psd", "sound_speed", "burst_sigma", "range_sigma")
 
 
 def _sizes(K: int, R: int) -> dict[str, int]:
     return {"y": R * K, "mask": R * K, "sx": R * K, "sy": R * K, "h2": R * K, "dt": K - 1, "dtau": K - 1,
-            "n": K - 1, "interval": max(K - 2, 0), "prior_mean": 4, "prior_root": 16, "scalars": len(_SCALARS)}
+            "n": K - 1, "interval": max(K - 2, 0), "range_low": K - 1, "range_high": K - 1, "range_on": K - 1,
+            "prior_mean": 4, "prior_root": 16, "scalars": len(_SCALARS)}
 
 
 def _whitened_steps(x0, x1, dt, q):
@@ -115,7 +116,7 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
     part, at = {}, 0
     for name, size in sizes.items():
         part[name], at = p[at:at + size], at + size
-    inv_sigma, epsilon, robust, ratio, probability, kappa, max_speed, speed_sigma, q, c, burst_sigma = (
+    inv_sigma, epsilon, robust, ratio, probability, kappa, max_speed, speed_sigma, q, c, burst_sigma, range_sigma = (
         part["scalars"][i] for i in range(len(_SCALARS)))
     Z = ca.reshape(z, _STATE, K)  # column k: (x, y, v_x, v_y, e) of ping k
     # The graph is built a row of pings (or of steps) at a time: the same scalar expressions as
@@ -146,8 +147,16 @@ def residual_function(K: int, R: int, motion_loss: str) -> ca.Function:
         psi_i = part["interval"] * (mean[1:] - mean[:K - 2]) / (burst_sigma * ca.sqrt(per[:K - 2] + per[1:]))
     else:
         psi_i = ca.SX(0, 1)
+    # random intervals (docs/window-estimator.md, "Random intervals"): each step's emission
+    # interval d_k = dτ_k + (e_{k+1} − e_k)/c inside [low_k, high_k], a hinge on either side
+    if K > 1:
+        d = part["dtau"] + (Z[4, 1:].T - Z[4, :K - 1].T) / c
+        outside = ca.fmax(part["range_low"] - d, 0.0) + ca.fmax(d - part["range_high"], 0.0)
+        psi_r = part["range_on"] * outside / range_sigma
+    else:
+        psi_r = ca.SX(0, 1)
     psi_p = ca.reshape(part["prior_root"], 4, 4).T @ (Z[:4, 0] - part["prior_mean"])
-    psi = ca.vertcat(psi_a, psi_u, psi_v, psi_i, psi_p)
+    psi = ca.vertcat(psi_a, psi_u, psi_v, psi_i, psi_r, psi_p)
     return ca.Function(f"window_residuals_{K}x{R}_{motion_loss}", [z, p], [psi, ca.jacobian(psi, z), a, u],
                        ["z", "p"], ["psi", "jac", "a", "u"])
 
@@ -254,7 +263,7 @@ def posterior(residuals: ca.Function, K: int, R: int) -> ca.Function:
 
 def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: np.ndarray, n: np.ndarray,
                     interval: np.ndarray, prior_mean: np.ndarray, prior_root: np.ndarray,
-                    scalars: np.ndarray) -> np.ndarray:
+                    scalars: np.ndarray, box: np.ndarray | None = None) -> np.ndarray:
     """The parameter vector p of :func:`residual_function`.
 
     ``arrivals`` (5, R K): per padded arrival slot (R per ping) its range y m, mask (1 where an
@@ -263,9 +272,13 @@ def pack_parameters(K: int, R: int, arrivals: np.ndarray, dt: np.ndarray, dtau: 
     model; ``dtau`` (K − 1,) s the gaps between the pings' first arrivals, ``n`` (K − 1,) the
     whole burst intervals in them (≥ 1) and ``interval`` (K − 2,) 1 where a pair of steps has a
     burst-interval row, else 0; ``prior_mean`` (4,) and ``prior_root`` (4, 4) the arrival cost;
-    ``scalars`` (len(_SCALARS),) in the order of ``_SCALARS``.
+    ``scalars`` (len(_SCALARS),) in the order of ``_SCALARS``; ``box`` (3, K − 1) the random
+    intervals' bounds per step, s, and 1 where the step has that row, else 0 (None: no rows).
     """
-    return np.concatenate([arrivals.ravel(), dt, dtau, n, interval, prior_mean, prior_root.ravel(), scalars])
+    if box is None:
+        box = np.zeros((3, K - 1))
+    return np.concatenate([arrivals.ravel(), dt, dtau, n, interval, box.ravel(), prior_mean, prior_root.ravel(),
+                           scalars])
 
 
 @dataclass(frozen=True)

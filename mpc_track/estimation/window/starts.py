@@ -25,6 +25,7 @@ from mpc_track.estimation.window.config import WindowConfig
 from mpc_track.estimation.window.emissions import emission_times, first_arrival_emission, nearest_crossing
 from mpc_track.estimation.window.losses import late_mixture, range_sigma_m
 from mpc_track.estimation.window.problem import MERGE_S, STATE, Kept
+from mpc_track.estimation.window.schedule import sequence_offsets
 
 __all__ = ["Fixes", "Starts", "theil_sen_line"]
 
@@ -179,16 +180,28 @@ class Starts:
         carried to every other ping by whole periods, so that a two-receiver ping's arrivals
         are two ranges and place it (the circles' crossing nearest the root); states on the
         Theil–Sen line through every ping so placed. Where most pings are heard by two
-        receivers, the lines through the fixes alone rest on two or three of them."""
+        receivers, the lines through the fixes alone rest on two or three of them. With a known
+        interval sequence, carried along it (:func:`~mpc_track.estimation.window.schedule.sequence_offsets`)."""
         cfg = self.config
-        if cfg.burst_interval_s is None:
+        schedule = cfg.tag_schedule
+        if schedule is None:
             return []
-        c, T = self.c, cfg.burst_interval_s
+        c = self.c
+        if isinstance(schedule, tuple):
+            offsets = sequence_offsets(np.array([k.first_toa_s for k in self.kept]), schedule)
+            if offsets is None:
+                return []
+            T = 0.0
+        else:
+            offsets, T = None, schedule
         starts = []
-        for ref in self.kept:
+        for i, ref in enumerate(self.kept):
             for root in self.fixes.roots(ref):
                 t_ref = self._first_arrival(ref, root)[1]
-                times = np.array([t_ref + round((k.first_toa_s - t_ref) / T) * T for k in self.kept])
+                if offsets is not None:
+                    times = t_ref + offsets - offsets[i]
+                else:
+                    times = np.array([t_ref + round((k.first_toa_s - t_ref) / T) * T for k in self.kept])
                 placed = [(t, nearest_crossing(k, c * (t - k.first_toa_s), root)) for t, k in zip(times, self.kept)]
                 placed = [(t, x) for t, x in placed if x is not None]
                 line = theil_sen_line([t for t, _ in placed], [x for _, x in placed], cfg.max_speed_mps)
