@@ -203,3 +203,13 @@ def test_paper_r50_random_closed_loop_tracks_and_refuses_a_jitter():
     assert np.all(np.isfinite(record.estimates[-5:])) and errors["max"] < 15.0 and errors["rmse"] < 5.0
     with pytest.raises(ConfigError, match="takes no tag jitter"):
         tracker_config(scenario, SimulationConfig(tag_jitter_s=1.0))
+
+
+def test_the_services_tracker_table_takes_a_sequence_and_names_a_bad_range():
+    from mpc_track.services.service.tracker_table import tracker_from_table
+
+    options = {"receiver_latency_s": 0.0, "battery_reserve_pct": 20.0}
+    tracker = tracker_from_table({"window": {"interval_sequence_s": [6.5, 9.25, 7.0]}}, [None] * 3, **options)
+    assert tracker.window.interval_sequence_s == (6.5, 9.25, 7.0) and tracker.window.burst_interval_s is None
+    with pytest.raises(ConfigError, match=r"config\.tracker\.window: interval_range_s needs 0 < T_min <= T_max"):
+        tracker_from_table({"window": {"interval_range_s": [10.0, 6.0]}}, [None] * 3, **options)
