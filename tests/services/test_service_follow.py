@@ -69,6 +69,7 @@ async def test_the_operator_switches_to_the_second_tag_and_the_formation_follows
     assert set(scored.tags) == {1, 2}
     for track in scored.tags.values():
         valid = np.all(np.isfinite(track.estimates), axis=1)
-        assert valid.sum() >= 5 and np.median(np.linalg.norm(track.estimates[valid] - track.truth[valid], axis=1)) < 10.0
+        off = np.linalg.norm(track.estimates[valid] - track.truth[valid], axis=1)
+        assert valid.sum() >= 5 and np.median(off) < 10.0
     assert replay(tmp_path / "run.jsonl").identical
     json.dumps(summary.as_dict())

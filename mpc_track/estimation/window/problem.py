@@ -5,12 +5,14 @@ emission time as a range e_k = c (t_k − τ_k) m, τ_k the ping's earliest arri
 e_0, …) (5K,). The rows, each N(0, 1) under the model and through its loss
 (:mod:`~mpc_track.estimation.window.losses`): every arrival, the motion of every step, a speed
 limit per ping, with a stable burst interval the interval of every pair of steps that are whole
-periods (:func:`whole_intervals`), and the arrival cost (μ, R) of the oldest state: what the
-pings already dropped said of it, the Schur complement of the rows that involve it
+periods (:func:`whole_intervals`; with a known interval sequence, every pair once the pings are
+placed in it: :mod:`~mpc_track.estimation.window.schedule`), with a random-interval tag's range a
+box on each step's emission interval (:func:`random_interval_box`), and the arrival cost (μ, R)
+of the oldest state: what the pings already dropped said of it, the Schur complement of the rows that involve it
 (:meth:`Problem.arrival_cost`). :class:`Problem` evaluates them, with their Jacobian, through
 the compiled functions of :mod:`~mpc_track.estimation.window.residuals`; :func:`solve_window`
 solves it warm by the compiled Levenberg–Marquardt loop or from a far start by MINPACK.
-docs/window-estimator.md: "Unknowns", "Residuals", "Burst interval", "Each ping".
+docs/window-estimator.md: "Unknowns", "Residuals", "Burst interval", "Random intervals", "Each ping".
 """
 
 from __future__ import annotations
