@@ -16,6 +16,7 @@ distances the boats kept.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -146,7 +147,7 @@ class RunRecord:
         return record
 
 
-def _tag_tracks(states: list[dict]) -> dict[str, np.ndarray]:
+def _tag_tracks(states: Sequence[dict]) -> dict[str, np.ndarray]:
     """Every tag's true track (T, 2) m ENU by tag id: tag 1's from ``target_enu_m``, the others'
     from ``tags_enu_m`` where the fleet had several."""
     tracks = {"1": np.array([s["target_enu_m"] for s in states], float)}
