@@ -25,7 +25,11 @@ SWITCH_AFTER_S = 70.0  # fleet s: both tracks held by then (the boats start on a
 async def test_the_operator_switches_to_the_second_tag_and_the_formation_follows_it(tmp_path):
     # the policy follows tag 1 (serve --follow 1): which tag the service hears first after its
     # start-up is the fleet clock's chance (tag 2 pings 2.3 s after tag 1)
-    async with fleet_and_service(tmp_path, fleet={"tags": 2}, service={"tracker.follow.follow": 1}) as (_, service):
+    # 5×, not the module's 10×: fleet and service share one event loop, and under a loaded CI
+    # machine a 0.5 s stall was 5 s of fleet time without the service's heartbeat — every boat's
+    # GCS failsafe put it in HOLD, and the formation ended 45–98 m from tag 2
+    async with fleet_and_service(tmp_path, fleet={"tags": 2, "speedup": 5.0},
+                                 service={"tracker.follow.follow": 1}) as (_, service):
         run = asyncio.create_task(service.run(duration_s=190.0))
         while service.sampler is None or service.now_s() < SWITCH_AFTER_S:
             await asyncio.sleep(0.05)
