@@ -39,7 +39,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_track.errors import ParameterError, PlannerError
-from mpc_track.formation import Formation
+from mpc_track.formation import Formation, complete_edges
 from mpc_track.models.checks import readonly
 from mpc_track.models.vessel import propulsion_energy_wh
 from mpc_track.planner_backends import Backend, IpoptBackend, Limits, LmBackend, SqpBackend
@@ -107,6 +107,20 @@ class CompiledPlanner:
     def config(self) -> PlannerConfig:
         """The planner's settings (frozen)."""
         return self._config
+
+
+def _sub_formation(formation: Formation, keep: list[int]) -> Formation:
+    """The formation of the agents ``keep`` on a complete graph. Its distances are the
+    formation's own where it has every pair among them as an edge (a polygon's complete graph):
+    so a formation rebuilt from its distances (a run log's header, whose shape comes out
+    rotated) gives its subsets the very same floats, and a replay after a boat dropped out is
+    bit for bit. Else they are measured on the formation's shape."""
+    given = {(int(i), int(j)): d for (i, j), d in zip(formation.edges.tolist(), formation.distances.tolist())}
+    given.update({(j, i): d for (i, j), d in list(given.items())})
+    pairs = complete_edges(len(keep))
+    if all((keep[a], keep[b]) in given for a, b in pairs.tolist()):
+        return Formation(len(keep), pairs, [given[(keep[a], keep[b])] for a, b in pairs.tolist()])
+    return Formation.from_points(formation.shape[keep])
 
 
 class FormationPlanner(CompiledPlanner):
@@ -183,7 +197,7 @@ class FormationPlanner(CompiledPlanner):
         def own(value):
             return value if np.ndim(value) == 0 else tuple(value[i] for i in keep)
 
-        return FormationPlanner(Formation.from_points(self._formation.shape[keep]),
+        return FormationPlanner(_sub_formation(self._formation, keep),
                                 replace(c, alpha=own(c.alpha), energy_weight=own(c.energy_weight)))
 
     # --- solving -----------------------------------------------------------------------

@@ -28,10 +28,12 @@ INTEGRATION = (
     "services/test_sitl_mavproxy.py", "services/test_sitl_mavsdk.py", "services/test_sitl_signing.py",
     "services/test_tag_sim.py", "services/test_web.py", "services/test_web_browser.py",
     "services/test_mavlink_fence.py", "services/test_export_run.py", "services/test_report_browser.py",
+    "services/test_soak.py",
 )
 """Test files and folders (below tests/) of the integration tier."""
 
-REAL_TIME = ("ardupilot/", "conformance/", "services/test_web_browser.py", "services/test_report_browser.py")
+REAL_TIME = ("ardupilot/", "conformance/", "services/test_web_browser.py", "services/test_report_browser.py",
+             "services/test_soak.py")
 """The tests whose clocks are other processes' (ArduPilot's firmware, a browser over a running
 mission): one worker runs them one after another (the ``realtime`` xdist group; pyproject's
 ``--dist loadgroup``), so that two of them never share the two cores. Under each other's load

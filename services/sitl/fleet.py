@@ -8,6 +8,13 @@ boat's receiver; the truth is logged. Between steps the event loop delivers the 
 ground stations sent, each parsed by pymavlink (CRC, signing) and handed to the boat it is
 addressed to (target_system 0 or none: every boat).
 
+A boat told ``MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN`` (param1 = 1) reboots as ArduPilot does: it
+acknowledges, falls silent for :data:`REBOOT_SILENCE_S` of simulated time (thrusters off), and
+comes back as a fresh autopilot — MANUAL, disarmed, its default stream rates, its failsafe and
+fence state reset — keeping its parameters (ArduPilot keeps them in EEPROM) and its home. Its
+boot clock is the fleet's and does not restart (a simplification: the service does not see the
+reboot in its SYSTEM_TIME, only in the silence and the heartbeat's mode).
+
 One UDP socket carries the whole fleet, as a telemetry radio network does: messages are told
 apart by sysid. It sends to every ``--gcs`` address and to every peer that has sent it a valid
 message. Malformed or fuzzed datagrams are counted and dropped; nothing a peer sends stops it.
@@ -43,7 +50,7 @@ from mpc_track.services.sitl.telemetry import FleetSnapshot
 from mpc_track.services.sitl.vehicle import Vehicle
 from mpc_track.services.tbr.emitter import format_tbr_line
 
-__all__ = ["TARGETS", "Fleet", "FleetConfig", "target_model"]
+__all__ = ["REBOOT_SILENCE_S", "TARGETS", "Fleet", "FleetConfig", "target_model"]
 
 TARGETS = ("fish", "paper-path", "stationary")
 _MAX_PEERS = 32
@@ -57,6 +64,8 @@ _TAG_PERIOD_S = 8.0
 # simulate's two-tags scenario places its second fish.
 _OTHER_TAG_OFFSET_M = 60.0
 _OTHER_TAG_DELAY_S = 2.3
+#: Simulated seconds a rebooting boat is silent (ArduPilot on a Pixhawk boots in about 5 s).
+REBOOT_SILENCE_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -231,6 +240,7 @@ class Fleet:
                            current_mps=config.current_mps, dt_s=config.physics_dt_s, others=self._others)
         self.vehicles = [Vehicle(i + 1, i, start[i], config.origin, ParamTable(i + 1, config.params),
                                  config.vessel.max_speed_mps) for i in range(n)]
+        self._rebooting: dict[int, float] = {}  # boat index → simulated time its reboot ends
         self._signing = new_signing_state(config.signing_key)
         self._packers = [self._mavlink(i + 1) for i in range(n)]
         self._peers: OrderedDict[Any, mavlink.MAVLink] = OrderedDict()  # address → parser, most recent last
@@ -302,14 +312,28 @@ class Fleet:
             recipients = self.vehicles[target - 1:target] if 1 <= target <= len(self.vehicles) else []
         t = self.plant.t_s
         for vehicle in recipients:
-            if not self.config.faults.uplink_up(vehicle.sysid, t):
+            if not self.config.faults.uplink_up(vehicle.sysid, t) or vehicle.index in self._rebooting:
                 self.counters["link_silent_in"] += 1
+                continue
+            if (msg.get_type() == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+                    and msg.param1 == 1):
+                self._send(vehicle, mavlink.MAVLink_command_ack_message(
+                    msg.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+                self._reboot(vehicle)
                 continue
             for reply in vehicle.handle(msg, self._snapshot):
                 self._send(vehicle, reply)
 
+    def _reboot(self, old: Vehicle) -> None:
+        """Replace ``old`` by a freshly booted autopilot, silent until its boot is over."""
+        self.counters["reboots"] += 1
+        self.vehicles[old.index] = Vehicle(old.sysid, old.index, old.home_enu, self.config.origin, old.params,
+                                           old.max_speed_mps)
+        self._rebooting[old.index] = self.plant.t_s + REBOOT_SILENCE_S
+
     def _send(self, vehicle: Vehicle, msg) -> None:
-        if self._transport is None or not self.config.faults.link_up(vehicle.sysid, self.plant.t_s):
+        if (self._transport is None or not self.config.faults.link_up(vehicle.sysid, self.plant.t_s)
+                or vehicle.index in self._rebooting):
             return
         mav = self._packers[vehicle.index]
         buf = msg.pack(mav)
@@ -342,6 +366,9 @@ class Fleet:
         detections = self.plant.step()
         self.counters["steps"] += 1
         self._snapshot = self._measure()
+        for index, until_s in list(self._rebooting.items()):
+            if self.plant.t_s + 1e-9 >= until_s:
+                del self._rebooting[index]
         for vehicle in self.vehicles:
             for msg in vehicle.tick(self._snapshot):
                 self._send(vehicle, msg)

@@ -1,0 +1,38 @@
+"""The chaos soak (issue 29 item 4): the service against the simulated fleet for hours of mission
+while faults arrive at random, its invariants checked all the way (:mod:`mpc_track.services.soak`).
+
+    python benchmarks/soak.py --mission-s 14400 --speedup 20 --out out/soak     # 4 h, about 12 min wall
+
+Prints the tables of faults and invariants and writes OUT/soak.json (with the journal of every
+fault) and OUT/soak.md; exits 1 if any invariant was violated. docs/soak.md has a 4-hour result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from mpc_track.services.soak.driver import SoakSettings, run_soak
+from mpc_track.services.soak.report import markdown
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mission-s", type=float, default=14_400.0, help="mission seconds (default 14400: 4 h)")
+    parser.add_argument("--speedup", type=float, default=20.0, help="simulated s per wall s (default 20)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--min-each", type=int, default=1, help="at least this many faults of each kind (default 1)")
+    parser.add_argument("--out", type=Path, default=Path("out/soak"))
+    parser.add_argument("--water", type=Path, default=None, help="GeoJSON water (default: the shipped lake)")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    result = run_soak(SoakSettings(mission_s=args.mission_s, speedup=args.speedup, out=args.out, seed=args.seed,
+                                   min_each=args.min_each, progress=not args.no_progress), water=args.water)
+    print(markdown(result))
+    print(f"wrote {args.out / 'soak.json'} and {args.out / 'soak.md'}")
+    return 0 if result["violations"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
