@@ -1,7 +1,7 @@
 """The chaos soak (issue 29 item 4): the service against the simulated fleet for hours of mission
 while faults arrive at random, its invariants checked all the way (:mod:`mpc_track.services.soak`).
 
-    python benchmarks/soak.py --mission-s 14400 --speedup 20 --out out/soak     # 4 h, about 12 min wall
+    python benchmarks/soak.py --mission-s 14400 --speedup 20 --out out/soak     # 4 h: 12 min wall at 20x
 
 Prints the tables of faults and invariants and writes OUT/soak.json (with the journal of every
 fault) and OUT/soak.md; exits 1 if any invariant was violated. docs/soak.md has a 4-hour result.
@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from mpc_track.services.soak.driver import SoakSettings, run_soak
-from mpc_track.services.soak.report import markdown
+from mpc_track.services.soak.report import markdown, reevaluate
 
 
 def main(argv=None) -> int:
@@ -26,9 +26,14 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/soak"))
     parser.add_argument("--water", type=Path, default=None, help="GeoJSON water (default: the shipped lake)")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--evaluate", action="store_true",
+                        help="run no soak: check the finished soak in --out again (its soak.json and run directory)")
     args = parser.parse_args(argv)
-    result = run_soak(SoakSettings(mission_s=args.mission_s, speedup=args.speedup, out=args.out, seed=args.seed,
-                                   min_each=args.min_each, progress=not args.no_progress), water=args.water)
+    if args.evaluate:
+        result = reevaluate(args.out)
+    else:
+        result = run_soak(SoakSettings(mission_s=args.mission_s, speedup=args.speedup, out=args.out, seed=args.seed,
+                                       min_each=args.min_each, progress=not args.no_progress), water=args.water)
     print(markdown(result))
     print(f"wrote {args.out / 'soak.json'} and {args.out / 'soak.md'}")
     return 0 if result["violations"] == 0 else 1

@@ -37,6 +37,7 @@ _ORIGIN = MissionOrigin(59.32, 18.25)  # the stand-in fleet's, where the shipped
 _FS_GCS_TIMEOUT_S = 5.0
 _TICK_WALL_S = 0.05
 _STARTUP_WALL_S = 120.0
+_SETTLE_S = 10.0  # mission s between the end of a disruptive fault and the start of the next
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,7 @@ class _Processes:
     service: subprocess.Popen | None = None
     fleet: subprocess.Popen | None = None
     starts: int = 0
+    ready_session: int = 0
     unexpected_exits: list = field(default_factory=list)
 
     @property
@@ -129,9 +131,15 @@ class _Processes:
         return self.run_dir / ("run.jsonl" if self.starts == 1 else f"run-{self.starts}.jsonl")
 
     def service_ready(self) -> bool:
-        """Whether the latest session has logged a sample (its start-up is over)."""
+        """Whether the latest session has logged a sample (its start-up is over). Read once per
+        session and only while it starts: the proxies share this event loop, and reading a
+        long log every tick held their datagrams back by seconds."""
+        if self.ready_session == self.starts:
+            return True
         path = self.session_log()
-        return path.exists() and '"type": "sample"' in path.read_text(encoding="utf-8")
+        if path.exists() and '"type": "sample"' in path.read_text(encoding="utf-8"):
+            self.ready_session = self.starts
+        return self.ready_session == self.starts
 
     def check_alive(self, mission_s: float) -> None:
         if self.service is not None and self.service.poll() is not None:
@@ -211,18 +219,20 @@ class _Injector:
                                        if a["action"] == action and a["serial"] == sysid]
 
 
-def _may_start(fault: Fault, active: list[Fault], procs: _Processes) -> bool:
+def _may_start(fault: Fault, active: list[Fault], procs: _Processes, settled: bool) -> bool:
+    """Whether ``fault`` may start now; ``settled``: the last disruptive fault ended
+    :data:`_SETTLE_S` ago or more (so that its boat is back, and the next one is seen anew)."""
     if any(f.kind == "service_kill" for f in active) or not procs.service_ready():
         return False
     if fault.kind == "service_kill":
-        return not active
-    return fault.kind not in DISRUPTIVE or not any(f.kind in DISRUPTIVE for f in active)
+        return not active and settled
+    return fault.kind not in DISRUPTIVE or (settled and not any(f.kind in DISRUPTIVE for f in active))
 
 
 async def _drive(procs: _Processes, injector: _Injector, faults: list[Fault], clock, bar) -> int:
     """Run the schedule until the mission is over; returns the liveness polls made."""
     s = procs.settings
-    waiting, polls = list(faults), 0
+    waiting, polls, settled_from = list(faults), 0, 0.0
     active: list[Fault] = []
     async with asyncio.TaskGroup() as group:
         while (now := clock()) < s.mission_s or active:
@@ -232,8 +242,10 @@ async def _drive(procs: _Processes, injector: _Injector, faults: list[Fault], cl
                 injector.end(fault)
                 fault.ended_s = round(now, 3)
                 active.remove(fault)
+                if fault.kind in DISRUPTIVE:
+                    settled_from = now + _SETTLE_S
             for fault in [f for f in waiting if f.t_s <= now]:
-                if now < s.mission_s and _may_start(fault, active, procs):
+                if now < s.mission_s and _may_start(fault, active, procs, now >= settled_from):
                     fault.started_s = round(now, 3)
                     await injector.start(fault, group)
                     waiting.remove(fault)

@@ -27,6 +27,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.geodesy import MissionOrigin
+from mpc_track.services.mavlink.transports import enlarge_receive_buffer
 from mpc_track.services.tbr.lines import nmea_checksum
 
 __all__ = ["MavlinkProxy", "TbrProxy", "header_sysid_msgid", "shift_tbr_clock"]
@@ -73,7 +74,8 @@ class _Side(asyncio.DatagramProtocol):
 
 
 async def _bind(loop: asyncio.AbstractEventLoop, on_datagram, port: int) -> _Side:
-    _transport, side = await loop.create_datagram_endpoint(lambda: _Side(on_datagram), local_addr=("127.0.0.1", port))
+    transport, side = await loop.create_datagram_endpoint(lambda: _Side(on_datagram), local_addr=("127.0.0.1", port))
+    enlarge_receive_buffer(transport.get_extra_info("socket"))  # the fleet's telemetry comes in bursts
     return side
 
 

@@ -12,7 +12,7 @@ from mpc_track.services.soak.checks import check_commands, check_lag, check_log,
 from mpc_track.services.soak.schedule import KINDS
 from mpc_track.services.water_file import load_water
 
-__all__ = ["evaluate", "markdown", "write_report"]
+__all__ = ["evaluate", "markdown", "reevaluate", "write_report"]
 
 # the stand-in fleet's boats (the duckling's top speed), m/s
 _MAX_SPEED_MPS = 1.5
@@ -71,8 +71,33 @@ def evaluate(settings, outcome: dict) -> dict:
         "violations": sum(v["violations"] for v in invariants.values()),
         "loop_lag_p99_ms": lag["p99_ms"], "loop_lag_max_ms": lag["max_ms"], "max_sample_gap_s": stall["max_gap_s"],
         "sessions": len(all_sessions), "proxy": outcome["proxy"],
+        "processes": {k: outcome[k] for k in ("polls", "final_returncode", "unexpected_exits", "epoch_unix_s",
+                                               "sessions_started")},
         "journal": [f.as_dict() for f in outcome["faults"]],
     }
+
+
+def reevaluate(out: Path) -> dict:
+    """The checks again over a finished soak's folder (its ``soak.json`` journal and run
+    directory), e.g. after a change to the checks; rewrites ``soak.json`` and ``soak.md``."""
+    from mpc_track.services.runs.record import read_truth_log
+    from mpc_track.services.soak.driver import SoakSettings
+    from mpc_track.services.soak.schedule import Fault
+
+    old = json.loads((out / "soak.json").read_text(encoding="utf-8"))
+    s = old["settings"]
+    settings = SoakSettings(mission_s=s["mission_s"], speedup=s["speedup"], out=out, seed=s["seed"], boats=s["boats"],
+                            min_separation_m=s["min_separation_m"], lag_p99_bound_ms=s["lag_p99_bound_ms"],
+                            stall_bound_s=s["stall_bound_s"], progress=False)
+    alive = next(v for k, v in old["invariants"].items() if k.startswith("service alive"))
+    processes = old.get("processes") or {  # a soak.json written before it kept them
+        "polls": alive["checks"], "final_returncode": 0 if not alive["violations"] else None,
+        "unexpected_exits": [], "sessions_started": old["sessions"],
+        "epoch_unix_s": read_truth_log(out / "run" / "truth.jsonl")[0]["epoch_unix_s"]}
+    outcome = {**processes, "proxy": old["proxy"], "faults": [Fault(**f) for f in old["journal"]]}
+    result = evaluate(settings, outcome)
+    write_report(out, result)
+    return result
 
 
 def markdown(result: dict) -> str:

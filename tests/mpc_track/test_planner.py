@@ -301,7 +301,13 @@ def test_for_agents_keeps_every_setting_and_the_agents_own_weights():
     assert sub.config == PlannerConfig(alpha=(0.1, 0.3, 0.4), solver="sqp", cost="target-node", max_step_m=12.0,
                                        min_separation_m=20.0, warm_start=False, tol=1e-9, max_iter=50,
                                        energy_weight=(1.0, 3.0, 4.0), tau_s=6.0, vessel=heavy)
-    np.testing.assert_allclose(sub.formation.shape + f.shape[[0, 2, 3]].mean(axis=0), f.shape[[0, 2, 3]], atol=1e-9)
+    # the survivors' formation: the formation's own distances between them (the very floats),
+    # realised in some rotation (the planner reads only distances)
+    own = {tuple(e): d for e, d in zip(f.edges.tolist(), f.distances.tolist())}
+    assert sub.formation.distances.tolist() == [own[(0, 2)], own[(0, 3)], own[(2, 3)]]
+    sub_shape = sub.formation.shape
+    np.testing.assert_allclose(np.linalg.norm(sub_shape[[0, 0, 1]] - sub_shape[[1, 2, 2]], axis=1),
+                               np.linalg.norm(f.shape[[0, 0, 2]] - f.shape[[2, 3, 3]], axis=1), atol=1e-9)
     # the bounds are in force, not only recorded: a far target makes the step bound bind
     x_n = f.shape[[0, 2, 3]]
     plan = sub.plan(x_n, [200.0, 0.0])
