@@ -19,7 +19,8 @@ from pathlib import Path
 import pytest
 
 INTEGRATION = (
-    "ardupilot/", "conformance/", "notebooks/", "test_install.py", "test_docker.py",
+    "ardupilot/", "conformance/", "notebooks/", "test_install.py", "test_docker.py", "test_lock_aarch64.py",
+    "test_systemd_unit.py",
     "services/test_campaign.py", "services/test_campaign_scheduler.py", "services/test_cli.py",
     "services/test_mavlink_link.py", "services/test_mavlink_peer.py", "services/test_mavlink_sitl.py",
     "services/test_mavlink_wire.py", "services/test_mission.py", "services/test_scoring_formation.py",
@@ -28,12 +29,13 @@ INTEGRATION = (
     "services/test_sitl_mavproxy.py", "services/test_sitl_mavsdk.py", "services/test_sitl_signing.py",
     "services/test_tag_sim.py", "services/test_web.py", "services/test_web_browser.py",
     "services/test_mavlink_fence.py", "services/test_export_run.py", "services/test_report_browser.py",
-    "services/test_soak.py",
+    "services/test_fish_beacon_gcs.py", "services/test_web_follow_live.py", "services/test_service_follow.py",
+    "services/test_cli_pipes.py", "services/test_soak.py",
 )
 """Test files and folders (below tests/) of the integration tier."""
 
 REAL_TIME = ("ardupilot/", "conformance/", "services/test_web_browser.py", "services/test_report_browser.py",
-             "services/test_soak.py")
+             "services/test_web_follow_live.py", "services/test_soak.py")
 """The tests whose clocks are other processes' (ArduPilot's firmware, a browser over a running
 mission): one worker runs them one after another (the ``realtime`` xdist group; pyproject's
 ``--dist loadgroup``), so that two of them never share the two cores. Under each other's load
