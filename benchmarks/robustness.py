@@ -17,7 +17,9 @@ range only, or nothing) in one of the conditions below, scored by
 estimate on, with the estimate in use (the last valid one, propagated) where none is valid.
 Per condition the table gives the seeds whose error exceeds 25 m at any scored sample, the
 worst max error, the median RMSE, the fraction of valid estimates outside 3σ (pooled over
-the seeds), the median time without a valid estimate after the first lock, and the
+the seeds), the median ping of the first valid estimate (one sample per ping) and the seeds
+whose first valid estimate is more than 25 m off (false first locks), the median time without
+a valid estimate after the first lock, and the
 re-acquisition: the most pings, over all losses, from the first sample at which the target
 is inside the boats' triangle again to a valid estimate.
 
@@ -146,7 +148,11 @@ def run(condition, seed: int, variant: str, smooth: bool) -> dict:
             record, smoothed = simulate(scenario, config), None
     errors, consistency = estimation_scores(record)
     valid = np.all(np.isfinite(record.estimates), axis=1)
-    return {"max": errors["max"], "rmse": errors["rmse"], "gap_s": errors["time_without_estimate_s"],
+    first = int(np.argmax(valid)) if valid.any() else None
+    return {"first_pings": None if first is None else first + 1,  # one sample per ping
+            "first_error_m": None if first is None else float(np.linalg.norm(
+                record.estimates[first] - record.target_at_sample[first])),
+            "max": errors["max"], "rmse": errors["rmse"], "gap_s": errors["time_without_estimate_s"],
             "outside": consistency["outside_3sigma_fraction"] or 0.0, "valid": int(valid.sum()),
             "reacquire": reacquisition_pings(record, scenario.tau_s), "cpu_s": record.cpu_s,
             "samples": len(record.sample_t_s),
@@ -179,6 +185,9 @@ def table(results: dict) -> dict:
             "median_gap_s": float(np.median([r["gap_s"] for r in runs])),
             "worst_reacquire_pings": int(max(r["reacquire"] for r in runs)),
             "cpu_ms": float(np.mean([r["cpu_s"] for r in runs])) * 1e3 / max(1, np.mean([r["samples"] for r in runs])),
+            # the first valid estimate's ping (inf: never valid) and the first locks beyond 25 m
+            "median_first_pings": float(np.median([r["first_pings"] or np.inf for r in runs])),
+            "false_first_locks": sum(1 for r in runs if (r["first_error_m"] or 0.0) > LIMIT_M),
             "smoothed_over_online": (float(np.median([r["smoothed_over_online"] for r in runs]))
                                      if all(r["smoothed_over_online"] for r in runs) else None),
         }
@@ -192,7 +201,8 @@ def main(argv=None) -> int:
                         help="the first seed: seeds FIRST .. FIRST + SEEDS - 1 (default 0)")
     parser.add_argument("--per-seed", action="store_true",
                         help="also list the last variant's runs seed by seed (max, RMSE, outside 3σ)")
-    parser.add_argument("--only", metavar="TEXT", help="run only the conditions whose name contains TEXT")
+    parser.add_argument("--only", metavar="TEXT",
+                        help="run only the conditions whose name contains TEXT (or one of TEXT|TEXT…)")
     parser.add_argument("--json", metavar="FILE", help="also write the tables as JSON")
     parser.add_argument("--variants", default="cascade,window",
                         help=f"comma-separated estimators to compare, of {sorted(VARIANTS)} (default cascade,window)")
@@ -209,7 +219,7 @@ def main(argv=None) -> int:
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     if not variants or any(v not in VARIANTS for v in variants):
         parser.error(f"--variants must name some of {sorted(VARIANTS)}, got {args.variants!r}")
-    conditions = [c for c in CONDITIONS if args.only is None or args.only in c[0]]
+    conditions = [c for c in CONDITIONS if args.only is None or any(t in c[0] for t in args.only.split("|"))]
     start = time.perf_counter()
     tables = {}
     seeds = range(args.first_seed, args.first_seed + args.seeds)
@@ -224,8 +234,9 @@ def main(argv=None) -> int:
     first, last = variants[0], variants[-1]
     arrow = " → ".join(variants)
     print(f"| condition ({arrow}) | > 25 m | worst max m | median RMSE m | RMSE ratio {last}/{first} "
-          "| outside 3σ % | median gap s | worst re-acquire pings | mean CPU ms/sample | smoothed/online |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "| outside 3σ % | median first valid ping | first valid > 25 m | median gap s | worst re-acquire pings "
+          "| mean CPU ms/sample | smoothed/online |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in tables[last]:
         rows = [tables[v][name] for v in variants]
 
@@ -237,6 +248,7 @@ def main(argv=None) -> int:
         smoothed = tables[last][name]["smoothed_over_online"]
         print(f"| {name} | {above} | {cells('worst_max_m', '{:.1f}')} | {cells('median_rmse_m', '{:.2f}')} "
               f"| {rows[-1]['median_rmse_m'] / rows[0]['median_rmse_m']:.2f} | {outside} "
+              f"| {cells('median_first_pings', '{:.1f}')} | {cells('false_first_locks', '{}')} "
               f"| {cells('median_gap_s', '{:.0f}')} | {cells('worst_reacquire_pings', '{}')} "
               f"| {cells('cpu_ms', '{:.1f}')} | {smoothed if smoothed is None else f'{smoothed:.2f}'} |")
     if args.per_seed:

@@ -192,6 +192,7 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
         "sound_speed_mps": assumed_sound_speed_mps(scenario, config), "receiver_depth_m": ch.receiver_depth_m,
         "toa_sigma_s": ch.toa_sigma_s, "receiver_position_sigma_m": ch.receiver_position_sigma_m,
         "receiver_position_bias_sigma_m": ch.gps_bias_sigma_m,
+        "receiver_position_bias_correlation_s": ch.gps_bias_correlation_s,
         # a receiver clock's constant offset as the GPS bias is told: its size, not its value
         "clock_offset_sigma_s": float(np.sqrt(np.mean(np.square(ch.clock_offset_s)))) if ch.clock_offset_s else 0.0,
         **channel_options})

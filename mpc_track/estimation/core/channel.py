@@ -53,9 +53,20 @@ class AssumedChannel:
         σ_b per axis of the slowly varying part of the receiver GPS error (Gauss–Markov, tens
         of seconds), m, ≥ 0. Filtering cannot average it away, so the reported covariance adds
         its effect on one fix (a *consider* term, :class:`~mpc_track.estimation.core.crlb.BiasConsider`);
-        0: none.
+        0 (the default): none — then a slow GPS error is not in the reported covariance: a
+        1.5 m / 60 s GPS error or a 2 ms clock offset on one receiver put 4.7 and 7.0 % of the
+        window's estimates outside 3σ, told 1.5 m 0.1 and 0.4 % (the clock offset untold;
+        docs/window-estimator.md, "Correlated errors"). Tell it (``[tracker.channel]``) for
+        uncorrected GNSS.
+    receiver_position_bias_correlation_s : float
+        T_b, the correlation time of that slowly varying GPS error, s, > 0 (60: uncorrected
+        GNSS wanders over a minute or more). The window estimator scales the bias's consider
+        covariance by how much of it its newest position averages over its pings' times
+        (:func:`~mpc_track.estimation.core.correlation.bias_variance_factor`; 1.01 at 60 s and
+        pings 8 s apart, 0.85 at 10 s: docs/window-estimator.md, "Correlated errors").
     clock_offset_sigma_s : float
-        σ of an unknown constant clock offset per receiver, s, ≥ 0: added likewise.
+        σ of an unknown constant clock offset per receiver, s, ≥ 0: added likewise (constant:
+        nothing averages it).
     """
 
     sound_speed_mps: float = 1500.0
@@ -67,10 +78,12 @@ class AssumedChannel:
     max_range_m: float = 1500.0
     timing_slack_s: float = 0.06
     receiver_position_bias_sigma_m: float = 0.0
+    receiver_position_bias_correlation_s: float = 60.0
     clock_offset_sigma_s: float = 0.0
 
     def __post_init__(self):
-        set_number(self, "sound_speed_mps", 0, True)
+        for name in ("sound_speed_mps", "receiver_position_bias_correlation_s"):
+            set_number(self, name, 0, True)
         for name in ("receiver_depth_m", "toa_sigma_s", "receiver_position_sigma_m", "timing_slack_s",
                      "receiver_position_bias_sigma_m", "clock_offset_sigma_s"):
             set_number(self, name, 0)

@@ -115,12 +115,14 @@ class BiasConsider:
         self.var_range_m2 = (float(sound_speed_mps) * float(clock_sigma_s)) ** 2
         self.last = np.zeros((2, 2))
 
-    def __call__(self, position, receivers, h) -> np.ndarray:
+    def __call__(self, position, receivers, h, position_factor: float = 1.0) -> np.ndarray:
         """(2, 2) m² at ``position`` (2,) for receivers (m, 2) (m ≥ 3, else the last one),
-        h = z_T − z_R m."""
+        h = z_T − z_R m; the GPS bias's variance times ``position_factor`` (the part of a
+        time-correlated bias the estimate does not average away,
+        :func:`~mpc_track.estimation.core.correlation.bias_variance_factor`)."""
         if (self.var_pos_m2 == 0 and self.var_range_m2 == 0) or receivers is None or len(receivers) < 3:
             return self.last
-        C = single_ping_covariance(position, receivers, h, self.var_range_m2, self.var_pos_m2)
+        C = single_ping_covariance(position, receivers, h, self.var_range_m2, self.var_pos_m2 * position_factor)
         if np.all(np.isfinite(C)):
             self.last = C
         return self.last

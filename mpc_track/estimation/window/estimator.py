@@ -37,6 +37,7 @@ import numpy as np
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.checks import as_finite
+from mpc_track.estimation.core.correlation import bias_variance_factor
 from mpc_track.estimation.core.crlb import BiasConsider, single_ping_covariance
 from mpc_track.estimation.core.estimate import Count, Counted, Counts, Estimate
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
@@ -405,6 +406,17 @@ class WindowEstimator(Counted[WindowCounts]):
         return Hypothesis(self._started, self._prior_mean, self._prior_root, self._offset)
 
     # --- output --------------------------------------------------------------------------------
+    def _bias_factor(self, t_s: np.ndarray, crlb_m: float) -> float:
+        """The part of the GPS bias's variance the newest position keeps (docs/window-estimator.md,
+        "Correlated errors"): wᵀCw of a constant-velocity smoother over the window's ping times
+        ``t_s`` (s), its pings' fixes of σ ``crlb_m``/√2 per axis (m), for a Gauss–Markov bias
+        of the channel's correlation time; 1 without a bias or a finite σ."""
+        ch = self.channel
+        if ch.receiver_position_bias_sigma_m == 0 or not math.isfinite(crlb_m) or crlb_m <= 0:
+            return 1.0
+        return bias_variance_factor(t_s, ch.receiver_position_bias_correlation_s, crlb_m / math.sqrt(2.0),
+                                    self.config.process_noise_psd)
+
     def _estimate(self, t_s: float, new: list[Kept], info: dict) -> Estimate:
         """The estimate at ``t_s`` after this call's pings ``new`` (docs/window-estimator.md,
         "Estimate"): the newest state of the solution, or of its mixture with the hypotheses,
@@ -443,7 +455,7 @@ class WindowEstimator(Counted[WindowCounts]):
             ch = self.channel
             info["crlb_m"] = float(np.sqrt(np.trace(single_ping_covariance(
                 x[:2], s, h, (ch.sound_speed_mps * ch.toa_sigma_s) ** 2, ch.receiver_position_sigma_m**2))))
-            P[:2, :2] += self._consider(x[:2], s, h)
+            P[:2, :2] += self._consider(x[:2], s, h, self._bias_factor(problem.t_s, info["crlb_m"]))
         tentative = len(self._kept) < cfg.min_pings
         info["tentative"] = tentative
         info["stage"] = "fix" if tentative else "window"
