@@ -31,7 +31,12 @@ async def test_the_operator_switches_to_the_second_tag_and_the_formation_follows
     async with fleet_and_service(tmp_path, fleet={"tags": 2, "speedup": 5.0},
                                  service={"tracker.follow.follow": 1}) as (_, service):
         run = asyncio.create_task(service.run(duration_s=190.0))
+        deadline = asyncio.get_running_loop().time() + 120.0
         while service.sampler is None or service.now_s() < SWITCH_AFTER_S:
+            if run.done():  # the service stopped before the switch: say why
+                pytest.fail(f"the service ended before t = {SWITCH_AFTER_S} s: {run.result()!r}"
+                            f"\n{chr(10).join(service.status_lines[-20:])}")
+            assert asyncio.get_running_loop().time() < deadline, "\n".join(service.status_lines[-20:])
             await asyncio.sleep(0.05)
         assert service.snapshot()["tags"] == [1, 2] and service.snapshot()["followed"] == 1
         for bad in (-1, 1.5, "two", True):
