@@ -171,9 +171,13 @@ def _followed_truth(tracks: dict[str, np.ndarray], t_s: np.ndarray, samples: lis
     rows = tracks["1"].copy()
     for tag, track in tracks.items():
         rows[row_tags == tag] = track[row_tags == tag]
-    at_sample = np.array([[np.interp(t, t_s, tracks[tag][:, k]) for k in range(2)]
-                          for t, tag in zip(sample_t, tags)], float).reshape(-1, 2)
-    return rows, at_sample
+    sampled = {tag: _at_times(track, t_s, sample_t) for tag, track in tracks.items() if tag in tags}
+    return rows, np.array([sampled[tag][i] for i, tag in enumerate(tags)], float).reshape(-1, 2)
+
+
+def _at_times(track: np.ndarray, t_s: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """The track (T, 2) at ``t_s`` interpolated to ``times`` (s,): (s, 2)."""
+    return np.column_stack([np.interp(times, t_s, track[:, k]) for k in range(2)])
 
 
 def _several_tags(samples: list[dict], sample_t: np.ndarray, tracks: dict[str, np.ndarray], t_s: np.ndarray,
@@ -190,8 +194,7 @@ def _several_tags(samples: list[dict], sample_t: np.ndarray, tracks: dict[str, n
     for tag, track in tracks.items():
         estimates = np.array([position(r["estimate"] if r.get("followed") == int(tag)
                                        else r.get("other_tags", {}).get(tag)) for r in samples], float)
-        truth = np.column_stack([np.interp(sample_t, t_s, track[:, k]) for k in range(2)])
-        tags[int(tag)] = TagTrack(sample_t.copy(), estimates.reshape(-1, 2), truth)
+        tags[int(tag)] = TagTrack(sample_t.copy(), estimates.reshape(-1, 2), _at_times(track, t_s, sample_t))
     order = sorted(tracks, key=int)
     return {"tags": tags, "followed": followed, "fish": np.stack([tracks[tag][span] for tag in order], axis=1)}
 

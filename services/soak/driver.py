@@ -25,7 +25,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.service.mission import free_udp_port
 from mpc_track.services.soak.injectors import Operator, flood
 from mpc_track.services.soak.proxy import MavlinkProxy, TbrProxy
@@ -33,7 +32,6 @@ from mpc_track.services.soak.schedule import DISRUPTIVE, Fault, make_schedule
 
 __all__ = ["SoakSettings", "run_soak"]
 
-_ORIGIN = MissionOrigin(59.32, 18.25)  # the stand-in fleet's, where the shipped lake lies
 _FS_GCS_TIMEOUT_S = 5.0
 _TICK_WALL_S = 0.05
 _STARTUP_WALL_S = 120.0
@@ -267,7 +265,10 @@ async def _run(settings: SoakSettings, water: Path) -> dict:
     ports = {name: free_udp_port() for name in ("service_mavlink", "proxy_mavlink", "fleet", "service_tbr",
                                                  "proxy_tbr")}
     procs = _Processes(settings, ports, water, epoch_unix_s=int(time.time()))
-    mav = MavlinkProxy(ports["proxy_mavlink"], ports["service_mavlink"], _ORIGIN)
+    # the stand-in fleet's default origin, where the shipped lake lies
+    from mpc_track.services.sim.simulation import MISSION_ORIGIN
+
+    mav = MavlinkProxy(ports["proxy_mavlink"], ports["service_mavlink"], MISSION_ORIGIN)
     tbr = TbrProxy(ports["proxy_tbr"], ports["service_tbr"], seed=settings.seed)
     await mav.start()
     await tbr.start()
