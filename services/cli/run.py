@@ -33,7 +33,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", default="out/run", metavar="DIR", help="run directory (default out/run)")
     parser.add_argument("--water", metavar="FILE",
                         help="GeoJSON of the water the boats keep to (around the stand-in fleet's origin, "
-                             "59.32 N 18.25 E; the boats get its geofence); --fleet sim only")
+                             "59.32 N 18.25 E; the boats get its geofence), or a shipped one's name (lake-shore); "
+                             "--fleet sim only")
     gcs_arguments(parser)
     fleet = parser.add_argument_group("the fleet")
     fleet.add_argument("--tags", type=int, default=1, metavar="N",

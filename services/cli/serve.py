@@ -30,8 +30,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--arm", action="store_true", default=None, help="let the service set GUIDED and arm")
     parser.add_argument("--out", metavar="DIR", help="run directory")
     parser.add_argument("--water", metavar="FILE",
-                        help="GeoJSON of the water (shore, islands, no-go zones) the boats keep to; their own "
-                             "geofences are uploaded from it (docs/water.md)")
+                        help="GeoJSON of the water (shore, islands, no-go zones) the boats keep to, or a shipped "
+                             "one's name (lake-shore); their own geofences are uploaded from it (docs/water.md)")
     parser.add_argument("--search-area", metavar="FILE",
                         help="GeoJSON polygon the fleet searches before its first contact (a field mission: "
                              "its settings in the TOML's [tracker.mission], docs/field-mission.md)")

@@ -51,7 +51,7 @@ from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink import LinkSpecError, parse_connection
 from mpc_track.services.service.fish_beacon import GCS_TAGS, MAX_GCS_RATE_HZ
 from mpc_track.services.service.tracker_table import refuse_moved_keys, tracker_from_table
-from mpc_track.services.water_file import LoadedWater, load_water, water_file_origin
+from mpc_track.services.water_file import SHIPPED, LoadedWater, load_water, shipped_water_path, water_file_origin
 from mpc_track.shore import WaterConfig
 
 __all__ = ["COMMAND_FORMS", "BoatSpec", "ServiceConfig", "load_service_config", "service_config_from_dict"]
@@ -139,7 +139,7 @@ class ServiceConfig:
         decide it on the water; against a simulated fleet it is the wall delay × the speedup.
     water : str or None
         A GeoJSON file of the water (shore, islands, no-go zones: docs/water.md) every plan and
-        commanded leg keeps to; None: open water. Its ENU frame is the mission origin's: the
+        commanded leg keeps to, or a shipped one's name (``"lake-shore"``); None: open water. Its ENU frame is the mission origin's: the
         configured one, else the file's, else the water's centre (so the origin is known before
         any boat is heard).
     water_margin_m : float or None
@@ -248,6 +248,8 @@ class ServiceConfig:
         if not isinstance(self.geofence, bool):
             raise ConfigError(f"geofence must be true or false, got {self.geofence!r}")
         self._check_gcs()
+        if isinstance(self.water, str) and self.water in SHIPPED:  # by name, as `simulate --water` takes it
+            object.__setattr__(self, "water", str(shipped_water_path(self.water)))
         if self.water is not None:
             loaded = self._read_water()
             object.__setattr__(self, "_loaded_water", loaded)

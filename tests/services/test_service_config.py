@@ -97,3 +97,19 @@ def test_an_old_flat_key_is_refused_with_its_new_place(tmp_path, key, value):
 def test_a_bad_tracker_table_names_the_key(tmp_path, table, message):
     with pytest.raises(ConfigError, match=message):
         config_of(tmp_path, "boats = [1, 2, 3]\n" + table)
+
+
+def test_a_shipped_water_is_taken_by_its_name_as_simulate_takes_it(tmp_path):
+    import json
+
+    from mpc_track.services.water_file import shipped_water_path
+
+    named = config_of(tmp_path, 'boats = [1, 2, 3]\nwater = "lake-shore"\n')
+    lake = json.loads(shipped_water_path("lake-shore").read_text(encoding="utf-8"))
+    written = tmp_path / "lake.geojson"
+    written.write_text(json.dumps(lake), encoding="utf-8")
+    by_file = config_of(tmp_path, f'boats = [1, 2, 3]\nwater = "{written}"\n')
+    assert named.loaded_water().water.area.equals(by_file.loaded_water().water.area)
+    assert named.origin == by_file.origin
+    with pytest.raises(ConfigError, match="cannot read the water file"):
+        config_of(tmp_path, 'boats = [1, 2, 3]\nwater = "lake-shores"\n')
