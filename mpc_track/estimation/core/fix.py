@@ -53,7 +53,7 @@ from mpc_track.estimation.core.tdoa import (
 )
 
 __all__ = ["AMBIGUITY_CHI2", "IMPOSSIBLE_SIGMAS", "FixCandidate", "gauss_newton", "solve_fix", "tdoa_fix",
-           "tdoa_fix_candidates"]
+           "tdoa_fix_candidates", "without_late_arrivals"]
 
 # A second fix candidate is kept only if its χ² is within this of the best one's
 # (a likelihood ratio of e⁸ ≈ 3000): genuinely ambiguous roots survive, stray ones do not.
@@ -252,6 +252,34 @@ def gauss_newton(x0, s, d, h, ref, var_range, var_pos, max_iter=_GN_MAX_ITER):
     return x, max(cost, 0.0), 0.5 * (cov + cov.T), rho
 
 
+def _impossible_tolerance_m(s, h, var_range, var_pos) -> float:
+    """How far a range difference may exceed its baseline before the ping is impossible, m:
+    ``IMPOSSIBLE_SIGMAS`` σ of a range difference (an upper bound), plus rounding."""
+    scale = float(np.max(np.ptp(s, axis=0))) + abs(h)
+    return IMPOSSIBLE_SIGMAS * math.sqrt(2.0 * (var_range + var_pos)) + 1e-9 * scale
+
+
+def without_late_arrivals(s, toa, h, c, var_range, var_pos, min_receivers: int = 3) -> np.ndarray:
+    """The indices of the arrivals left once, while the ping is impossible
+    (:func:`~mpc_track.estimation.core.tdoa.impossible_pair`) and more than ``min_receivers``
+    remain, the later arrival of its most impossible pair is dropped.
+
+    Multipath only delays an arrival, so of two arrivals further apart than their baseline
+    allows the later one is the suspect. With many receivers nearly every ping has a late
+    arrival (1 − 0.98¹⁹² = 98 % at 2 % multipath and 192 boats): refusing the whole ping left a
+    192-boat fleet without a first fix for 600 s. Unchecked, as :func:`solve_fix`.
+    """
+    keep = np.arange(len(toa))
+    tolerance = _impossible_tolerance_m(s, h, var_range, var_pos)
+    while len(keep) > min_receivers:
+        pair = impossible_pair(s[keep], toa[keep], c, tolerance)
+        if pair is None:
+            break
+        i, j = pair[:2]
+        keep = np.delete(keep, i if toa[keep[i]] > toa[keep[j]] else j)
+    return keep
+
+
 def solve_fix(s, toa, h, c, var_range, var_pos, refine=True, max_chi2_excess=AMBIGUITY_CHI2):
     """Unchecked kernel of :func:`tdoa_fix_candidates` (``s`` (m, 2), ``toa`` (m,), h = z_T − z_R)."""
     ref = int(np.argmin(toa))
@@ -260,7 +288,7 @@ def solve_fix(s, toa, h, c, var_range, var_pos, refine=True, max_chi2_excess=AMB
     scale = float(np.max(np.ptp(s, axis=0))) + abs(h)
     sigma_d = math.sqrt(2.0 * (var_range + var_pos))  # σ of a range difference (an upper bound)
     tol = 3.0 * sigma_d + 1e-9 * scale
-    pair = impossible_pair(s, toa, c, IMPOSSIBLE_SIGMAS * sigma_d + 1e-9 * scale)
+    pair = impossible_pair(s, toa, c, _impossible_tolerance_m(s, h, var_range, var_pos))
     if pair is not None:
         i, j, d_m, baseline_m = pair
         raise EstimationError(

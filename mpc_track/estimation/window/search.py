@@ -1,12 +1,13 @@
 """The search of each ping: the warm solve, the other starts, and the restart test.
 
 The window's robust cost is not convex, so one warm solve from the last solution can settle in
-a wrong basin (a velocity bent by late arrivals; a turn read as late arrivals). When an arrival
-of the newest ``recheck_pings`` pings is flagged the same problem is also solved from other
+a wrong basin (a velocity bent by late arrivals; a turn read as late arrivals). When a ping of
+the newest ``recheck_pings`` has more arrivals flagged than the channel's multipath explains
+(any, below 1/p receivers: :func:`_unexplained`) the same problem is also solved from other
 starts — the plain least-squares solution (every arrival Gaussian), a tolerant one (arrivals up
 to 6 σ late direct), a loose one (every step at the manoeuvre's q), a turn or a course change at
 each of those pings (:class:`~mpc_track.estimation.window.starts.Starts`) — and the lowest cost
-wins: one objective, no threshold. When the newest ping has a flagged arrival or the window is
+wins: one objective, no threshold. When the newest ping has such flagged arrivals or the window is
 not valid, it is also solved cold (the broad prior in place of the arrival cost); the cheapest
 cold solution replaces the warm one when its cost without the arrival cost is lower by more
 than the χ²(4) quantile ``restart_probability``: a likelihood-ratio test that the arrival cost
@@ -89,7 +90,7 @@ class Search:
         problem = warm.solved
         recent = problem.ping_of >= problem.K - self.config.recheck_pings
         newest = problem.ping_of == problem.K - 1
-        if np.any(problem.flagged(warm.z)[recent]):
+        if _unexplained(problem.flagged(warm.z), problem.ping_of, recent, self.channel.multipath_probability):
             plain = self._run(kept, found, warm.z, prior_mean, prior_root, robust=False)
             tolerant = self._run(kept, found, warm.z, prior_mean, prior_root, epsilon=TOLERANT_EPSILON)
             loose = self._run(kept, found, warm.z, prior_mean, prior_root, epsilon=epsilon, config=self.loose)
@@ -101,7 +102,8 @@ class Search:
                 found.minima.append(Hypothesis(other, *ours))
         found.solution = warm
         flagged = warm.solved.flagged(warm.z)
-        doubt = bool(np.any(flagged[newest])) or not valid_window(warm, flagged, len(kept), self.config)
+        doubt = (_unexplained(flagged, problem.ping_of, newest, self.channel.multipath_probability)
+                 or not valid_window(warm, flagged, len(kept), self.config))
         if doubt and len(kept) >= 2:
             self._restart(kept, starts, found, epsilon)
         return found
@@ -138,3 +140,18 @@ class Search:
             found.solution = cold
             found.prior_mean, found.prior_root = colds[0].prior_mean, colds[0].prior_root
             found.reinitialised = True
+
+
+def _unexplained(flagged: np.ndarray, ping_of: np.ndarray, among: np.ndarray, late_probability: float) -> bool:
+    """Whether a ping of the arrivals ``among`` (bool, as ``flagged``) has more arrivals
+    ``flagged`` than the channel's multipath explains: more than its expected count of late
+    arrivals m·p rounded down — any flag while m < 1/p (20 receivers at the default 5 %).
+
+    With many receivers a late arrival in a ping is the rule, not a sign of a wrong track
+    (98 % of pings at 192 boats and 2 % multipath); searching every such ping from every start
+    and cold cost a 192-boat run 12 cold solves and 1.9 s of estimation per ping."""
+    pings = ping_of[among]
+    late = np.bincount(pings, weights=flagged[among])
+    heard = np.bincount(pings)
+    return bool(np.any(late > np.floor(heard * late_probability)))
+

@@ -20,7 +20,7 @@ import numpy as np
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.core.channel import AssumedChannel
 from mpc_track.estimation.core.checks import coincident_pair, collinear
-from mpc_track.estimation.core.fix import solve_fix
+from mpc_track.estimation.core.fix import solve_fix, without_late_arrivals
 from mpc_track.estimation.window.config import WindowConfig
 from mpc_track.estimation.window.emissions import emission_times, first_arrival_emission, nearest_crossing
 from mpc_track.estimation.window.losses import late_mixture, range_sigma_m
@@ -33,8 +33,10 @@ __all__ = ["Fixes", "Starts", "theil_sen_line"]
 class Fixes:
     """The fixes of the window's pings (:func:`~mpc_track.estimation.core.fix.solve_fix`, kept in
     :attr:`Kept.fixes <mpc_track.estimation.window.problem.Kept.fixes>` once computed), their
-    roots range-gated by the ``channel``'s ``max_range_m``; ``missing`` counts the pings of ≥ 3
-    receivers that had no admissible fix."""
+    roots range-gated by the ``channel``'s ``max_range_m``; of a ping of more than three receivers
+    the late arrivals that make it impossible are left out first
+    (:func:`~mpc_track.estimation.core.fix.without_late_arrivals`); ``missing`` counts the pings of
+    ≥ 3 receivers that had no admissible fix."""
 
     def __init__(self, channel: AssumedChannel):
         self.channel = channel
@@ -48,9 +50,10 @@ class Fixes:
             if len(s) >= 3 and coincident_pair(s) is None and not collinear(s):
                 ch = self.channel
                 toa = kept.first_toa_s + kept.ranges_m / ch.sound_speed_mps
+                noise = ((ch.sound_speed_mps * ch.toa_sigma_s)**2, ch.receiver_position_sigma_m**2)
+                heard = without_late_arrivals(s, toa, kept.h_m, ch.sound_speed_mps, *noise)
                 try:
-                    found = solve_fix(s, toa, kept.h_m, ch.sound_speed_mps, (ch.sound_speed_mps * ch.toa_sigma_s)**2,
-                                      ch.receiver_position_sigma_m**2)
+                    found = solve_fix(s[heard], toa[heard], kept.h_m, ch.sound_speed_mps, *noise)
                 except EstimationError:
                     found = ()
                 kept.fixes = tuple(f.position for f in found
