@@ -30,7 +30,7 @@ INTEGRATION = (
     "services/test_tag_sim.py", "services/test_web.py", "services/test_web_browser.py",
     "services/test_mavlink_fence.py", "services/test_export_run.py", "services/test_report_browser.py",
     "services/test_fish_beacon_gcs.py", "services/test_web_follow_live.py", "services/test_service_follow.py",
-    "services/test_cli_pipes.py", "services/test_soak.py",
+    "services/test_cli_pipes.py", "services/test_soak.py", "services/test_soak_proxy.py",
 )
 """Test files and folders (below tests/) of the integration tier."""
 

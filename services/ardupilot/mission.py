@@ -35,7 +35,7 @@ from mpc_track.services.service.mission import (
 )
 from mpc_track.services.service.tracking import TrackingService
 
-__all__ = ["run_ardupilot_mission", "start_tag_sim"]
+__all__ = ["run_ardupilot_mission", "start_tag_sim", "stop_child"]
 
 _STARTUP_TIMEOUT_S = 120.0  # wall: boot, GPS fix and EKF (~45 s simulated) at a slow speedup
 _TAG_SIM_DELAY_WALL_S = 0.2  # wall: how late the tag-sim sends a ping's lines (see _fly)
@@ -61,7 +61,7 @@ async def _stop_when_it_exits(tag_sim: asyncio.subprocess.Process, stop: asyncio
     stop.set()
 
 
-async def _stop_child(process: asyncio.subprocess.Process) -> None:
+async def stop_child(process: asyncio.subprocess.Process) -> None:
     """SIGTERM (the tag-sim flushes its truth log), then SIGKILL after 10 s."""
     if process.returncode is None:
         process.terminate()
@@ -101,7 +101,7 @@ async def _fly(settings: MissionSettings, boats, home, out: Path, status, http):
         failed = tag_sim.returncode not in (None, 0)
         watch.cancel()
         await asyncio.gather(watch, return_exceptions=True)
-        await _stop_child(tag_sim)
+        await stop_child(tag_sim)
     if failed:
         tail = (out / "tag-sim.log").read_text(errors="replace")[-1500:]
         raise ConfigError(f"mpc-track tag-sim exited with {tag_sim.returncode}, so the mission stopped:\n{tail}")

@@ -23,7 +23,7 @@ import signal
 import socket
 import subprocess
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,7 +46,9 @@ FIELD_PARAMS: dict[str, float] = {
 """The parameters the README's "Connecting real boats" asks every boat to carry."""
 
 _BOOT_BANNER = "Waiting for connection"
+_LAST_BIND = "SERIAL2 on TCP port"
 _BIND_FAILED = "bind failed"
+_REBIND_WALL_S = 20.0
 _START_TIMEOUT_S = 10.0
 _PORT_TRIES = 20
 
@@ -121,10 +123,14 @@ class SitlFleet:
         Parameters over the firmware's defaults (default :data:`FIELD_PARAMS`).
     logging : bool
         Keep the firmware's dataflash logs (4-6 MB per simulated minute and boat); off by default.
+    serial0 : callable or None
+        Boat index → its SERIAL0 device instead of the TCP server (``udpclient:127.0.0.1:PORT``:
+        the boat sends its MAVLink there and boots at once, without waiting for a client).
     """
 
     def __init__(self, firmware: Firmware, homes: Sequence[tuple[float, float, float]], folder,
-                 speedup: float = 1.0, params: Mapping[str, float] | None = None, logging: bool = False):
+                 speedup: float = 1.0, params: Mapping[str, float] | None = None, logging: bool = False,
+                 serial0: Callable[[int], str] | None = None):
         if not homes:
             raise ConfigError("a SITL fleet needs at least one home")
         if not (math.isfinite(speedup) and speedup > 0):
@@ -135,7 +141,9 @@ class SitlFleet:
         self.speedup = float(speedup)
         self.params = dict(FIELD_PARAMS if params is None else params)
         self.logging = logging
+        self.serial0 = serial0
         self.boats: list[SitlBoat] = []
+        self._defaults = ""
 
     def _param_files(self) -> str:
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -146,35 +154,76 @@ class SitlFleet:
         ours.write_text("\n".join(lines) + "\n")
         return ",".join(str(p) for p in (*self.firmware.defaults, ours))
 
-    def _start_one(self, index: int, defaults: str, taken: set[int], start_unix_s: int) -> SitlBoat:
+    def _launch(self, index: int, base: int, start_unix_s: int, wipe: bool) -> subprocess.Popen | None:
+        """One boat's firmware on ports ``base``...; None if a port was taken (the process is gone)."""
         folder = self.folder / f"boat{index}"
         folder.mkdir(parents=True, exist_ok=True)
         lat, lon, heading = self.homes[index]
+        log_path = folder / "stdout.log"
+        args = [str(self.firmware.binary), *(["-w"] if wipe else []), "-S", "--model", "motorboat",
+                "--speedup", f"{self.speedup:g}", f"-I{index}", "--base-port", str(base),
+                "--rc-in-port", str(base + 9), "--home", f"{lat:.8f},{lon:.8f},0,{heading:g}",
+                "--sysid", str(index + 1), "--defaults", self._defaults, "--start-time", str(start_unix_s)]
+        if self.serial0 is not None:
+            args += ["--serial0", self.serial0(index)]
+        with log_path.open("a" if not wipe else "w") as log:
+            log.write(f"--- started {time.strftime('%Y-%m-%dT%H:%M:%S')}: {' '.join(args)}\n")
+            log.flush()
+            offset = log.tell()
+            process = subprocess.Popen(args, cwd=folder, stdout=log, stderr=subprocess.STDOUT,
+                                       stdin=subprocess.DEVNULL, start_new_session=True)
+        # a TCP SERIAL0 waits for its client; else SERIAL2's line is the last bind of the start-up
+        banner = _BOOT_BANNER if self.serial0 is None else _LAST_BIND
+        if self._wait_bound(process, log_path, offset, banner):
+            return process
+        _terminate(process)  # another process took a port between the probe and the bind
+        return None
+
+    def _start_one(self, index: int, taken: set[int], start_unix_s: int) -> SitlBoat:
+        lat, lon, heading = self.homes[index]
         for _ in range(_PORT_TRIES):
             base = _free_base_port(taken)
-            log_path = folder / "stdout.log"
-            args = [str(self.firmware.binary), "-w", "-S", "--model", "motorboat",
-                    "--speedup", f"{self.speedup:g}", f"-I{index}", "--base-port", str(base),
-                    "--rc-in-port", str(base + 9), "--home", f"{lat:.8f},{lon:.8f},0,{heading:g}",
-                    "--sysid", str(index + 1), "--defaults", defaults, "--start-time", str(start_unix_s)]
-            with log_path.open("w") as log:
-                process = subprocess.Popen(args, cwd=folder, stdout=log, stderr=subprocess.STDOUT,
-                                           stdin=subprocess.DEVNULL, start_new_session=True)
-            if self._wait_bound(process, log_path):
+            process = self._launch(index, base, start_unix_s, wipe=True)
+            if process is not None:
                 taken.add(base)
-                return SitlBoat(index, index + 1, base, (lat, lon, heading), folder, process)
-            _terminate(process)  # another process took a port between the probe and the bind
+                return SitlBoat(index, index + 1, base, (lat, lon, heading), self.folder / f"boat{index}", process)
         raise ConfigError(f"SITL boat {index} could not bind its ports after {_PORT_TRIES} tries; "
-                          f"see {folder / 'stdout.log'}")
+                          f"see {self.folder / f'boat{index}' / 'stdout.log'}")
+
+    def restart(self, index: int, start_unix_s: int) -> SitlBoat:
+        """Kill boat ``index``'s firmware (SIGKILL: a power cut) and start it again on the same
+        ports, folder and ``eeprom.bin`` (its parameters kept); it boots disarmed in MANUAL at its
+        home, with its GPS clock at ``start_unix_s`` plus its new simulated time.
+
+        Raises
+        ------
+        ConfigError
+            If its ports stay taken for :data:`_REBIND_WALL_S` (another process took them).
+        """
+        old = self.boats[index]
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(old.process.pid, signal.SIGKILL)
+        old.process.wait()
+        deadline = time.monotonic() + _REBIND_WALL_S
+        while time.monotonic() < deadline:
+            process = self._launch(index, old.port, start_unix_s, wipe=False)
+            if process is not None:
+                self.boats[index] = SitlBoat(old.index, old.sysid, old.port, old.home, old.folder, process)
+                return self.boats[index]
+            time.sleep(0.2)  # the killed process's sockets are being released
+        raise ConfigError(f"SITL boat {index} could not bind its ports {old.port}.. again within "
+                          f"{_REBIND_WALL_S:g} s of its kill; see {old.folder / 'stdout.log'}")
 
     @staticmethod
-    def _wait_bound(process: subprocess.Popen, log_path: Path) -> bool:
+    def _wait_bound(process: subprocess.Popen, log_path: Path, offset: int, banner: str) -> bool:
         deadline = time.monotonic() + _START_TIMEOUT_S
         while time.monotonic() < deadline:
-            text = log_path.read_text(errors="replace")
+            with log_path.open("rb") as fh:  # this start's lines only (a restart appends)
+                fh.seek(offset)
+                text = fh.read().decode(errors="replace")
             if _BIND_FAILED in text:
                 return False
-            if _BOOT_BANNER in text:
+            if banner in text:
                 return True
             if process.poll() is not None:
                 raise ConfigError(f"the SITL firmware exited with {process.returncode} before it "
@@ -185,14 +234,14 @@ class SitlFleet:
     def start(self) -> list[SitlBoat]:
         """Start every boat; returns them once each listens on its SERIAL0 port (each then waits
         for a client there before it boots)."""
-        defaults = self._param_files()
+        self._defaults = self._param_files()
         taken: set[int] = set()
         # one GPS epoch for the fleet: each boat's unix time is its start time plus its simulated
         # time, and boats started a second apart would otherwise disagree by that second
         start_unix_s = int(time.time())
         try:
             for index in range(len(self.homes)):
-                self.boats.append(self._start_one(index, defaults, taken, start_unix_s))
+                self.boats.append(self._start_one(index, taken, start_unix_s))
         except BaseException:
             self.stop()
             raise

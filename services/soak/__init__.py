@@ -1,4 +1,5 @@
-"""The chaos soak (issue 29): the service against the simulated fleet while faults arrive at random.
+"""The chaos soak (issue 29): the service against a fleet (the stand-in, or ArduPilot's SITL
+firmware: :mod:`.fleets`) while faults arrive at random.
 
 :mod:`.schedule` draws the faults (seeded Poisson arrivals), :mod:`.proxy` sits on the MAVLink
 and ``$TBR`` paths between fleet and service (dropping a boat's link, glitching its GPS,

@@ -4,7 +4,9 @@
 kind                      seen when
 ========================  =====================================================================
 ``link_drop``             a ``lost`` event for the boat during the cut (or up to 10 s after)
-``boat_reboot``           a ``lost`` event for the boat within 15 s of the reboot
+``boat_reboot``           a ``lost`` event for the boat within 15 s of the reboot, or a
+                          ``disarmed`` one (a SITL firmware killed and restarted is back
+                          within a wall second: at 10× before the 3 s silence of ``lost``)
 ``mode_change``           a ``mode`` event for the boat naming the mode, within 10 s
 ``service_kill``          a later session (``run-N.jsonl``) that took samples after the kill
 ``gps_glitch``            a sample during the glitch whose logged position of the boat is 40 m
@@ -98,7 +100,7 @@ def _seen(fault: Fault, events, all_sessions, fleet_epoch_s, truth, received: Co
     if kind == "link_drop":
         return _event_seen(events, "lost", fault.sysid, t0, t1 + 10.0)
     if kind == "boat_reboot":
-        return _event_seen(events, "lost", fault.sysid, t0, t0 + 15.0)
+        return any(_event_seen(events, k, fault.sysid, t0, t0 + 15.0) for k in ("lost", "disarmed"))
     if kind == "mode_change":
         return _event_seen(events, "mode", fault.sysid, t0, t0 + 10.0, fault.detail["mode"])
     if kind == "service_kill":
@@ -116,7 +118,8 @@ def _seen(fault: Fault, events, all_sessions, fleet_epoch_s, truth, received: Co
 def account_faults(faults: list[Fault], all_sessions: list[Session], fleet_epoch_s: float,
                    truth_path: Path) -> dict[str, dict]:
     """Per kind: ``injected``, ``seen``, the ``unseen`` faults (their due times) and those
-    ``not_injected`` (their turn never came before the mission ended: their due times)."""
+    ``not_injected`` (their turn never came before the mission ended, or a ``$TBR`` fault's
+    receiver sent no line to alter: their due times)."""
     from mpc_track.services.runs.record import read_truth_log
 
     truth = read_truth_log(truth_path)[1]
@@ -125,7 +128,7 @@ def account_faults(faults: list[Fault], all_sessions: list[Session], fleet_epoch
     table: dict[str, dict] = {}
     for fault in faults:
         row = table.setdefault(fault.kind, {"injected": 0, "seen": 0, "unseen": [], "not_injected": []})
-        if fault.started_s is None:
+        if fault.started_s is None or "not_injected" in fault.detail:
             row["not_injected"].append(fault.t_s)
             continue
         row["injected"] += 1

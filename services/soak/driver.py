@@ -1,15 +1,16 @@
-"""The soak: ``mpc-track sitl`` and ``mpc-track serve`` as processes, the proxies between them,
-the faults on their schedule, and the invariants afterwards.
+"""The soak: a fleet (:mod:`.fleets`: ``mpc-track sitl``, or ArduPilot's SITL firmware and
+``mpc-track tag-sim``) and ``mpc-track serve`` as processes, the proxies between them, the
+faults on their schedule, and the invariants afterwards.
 
 Processes and ports (all on 127.0.0.1): the fleet sends MAVLink to the MAVLink proxy, which
 forwards to the service's ``udpin`` port, and its ``$TBR`` lines to the TBR proxy, which
-forwards to the service's ``--tbr`` port; the operator and the flood send straight to the
-fleet's and the service's own ports. The service runs with ``--arm``, the shipped lake as its
-water and a planner bound on the boats' separation; the fleet with its GCS failsafe on (HOLD
-after 5 s without the ground station). A disruptive fault (:data:`~.schedule.DISRUPTIVE`) waits
-for the one before it to be over, every fault waits while the service starts up, and a kill
-waits for every other fault to be over: each fault is injected at the first mission second
-its turn allows (``started_s``), and the journal says when.
+forwards to the service's ``--tbr`` port; the operator sends to the fleet (its own port, or
+through the proxy to a SITL boat) and the flood to the service's own port. The service runs
+with ``--arm``, the shipped lake as its water and a planner bound on the boats' separation; the
+fleet with its GCS failsafe on (HOLD after 5 s without the ground station). A disruptive fault
+(:data:`~.schedule.DISRUPTIVE`) waits for the one before it to be over, every fault waits while
+the service starts up, and a kill waits for every other fault to be over: each fault is
+injected at the first mission second its turn allows (``started_s``), and the journal says when.
 """
 
 from __future__ import annotations
@@ -25,14 +26,15 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mpc_track.errors import MpcTrackError
 from mpc_track.services.service.mission import free_udp_port
+from mpc_track.services.soak.fleets import StandInFleet, make_fleet, wait_exit
 from mpc_track.services.soak.injectors import Operator, flood
 from mpc_track.services.soak.proxy import MavlinkProxy, TbrProxy
 from mpc_track.services.soak.schedule import DISRUPTIVE, Fault, make_schedule
 
-__all__ = ["SoakSettings", "run_soak"]
+__all__ = ["SoakSettings", "SoakTimeout", "run_soak"]
 
-_FS_GCS_TIMEOUT_S = 5.0
 _TICK_WALL_S = 0.05
 _STARTUP_WALL_S = 120.0
 _SETTLE_S = 10.0  # mission s between the end of a disruptive fault and the start of the next
@@ -68,6 +70,17 @@ class SoakSettings:
     boats : int
     counts : dict or None
         Exactly this many faults of a kind (kind → count), instead of its Poisson count.
+    fleet : str
+        ``stand-in`` (``mpc-track sitl``) or ``ardupilot`` (ArduPilot Rover's SITL firmware and
+        ``mpc-track tag-sim``: :mod:`.fleets`).
+    ardupilot : str or None
+        The SITL binary (None: ``$MPC_TRACK_ARDUROVER``, else ``ardurover`` on PATH).
+    geofence : bool or None
+        The service uploads the water as a fence (None: the fleet's default, on for ArduPilot,
+        off for the stand-in).
+    wall_timeout_s : float or None
+        Give up (:class:`SoakTimeout`, every process stopped) once the schedule has run this
+        many wall seconds; None: no bound.
     """
 
     mission_s: float
@@ -82,6 +95,14 @@ class SoakSettings:
     progress: bool = True
     boats: int = 3
     counts: dict | None = None
+    fleet: str = "stand-in"
+    ardupilot: str | None = None
+    geofence: bool | None = None
+    wall_timeout_s: float | None = None
+
+
+class SoakTimeout(MpcTrackError):
+    """The soak ran past its ``wall_timeout_s``: the machine is too loaded for it, or a process hung."""
 
 
 @dataclass
@@ -89,9 +110,8 @@ class _Processes:
     settings: SoakSettings
     ports: dict
     water: Path
-    epoch_unix_s: int
+    fleet: StandInFleet
     service: subprocess.Popen | None = None
-    fleet: subprocess.Popen | None = None
     starts: int = 0
     ready_session: int = 0
     unexpected_exits: list = field(default_factory=list)
@@ -100,21 +120,12 @@ class _Processes:
     def run_dir(self) -> Path:
         return self.settings.out / "run"
 
-    def start_fleet(self) -> None:
-        s, p = self.settings, self.ports
-        self.fleet = subprocess.Popen(
-            [sys.executable, "-m", "mpc_track.services.sitl", "--boats", str(s.boats),
-             "--gcs", f"udp:127.0.0.1:{p['proxy_mavlink']}", "--listen", f"127.0.0.1:{p['fleet']}",
-             "--tbr", f"udp:127.0.0.1:{p['proxy_tbr']}", "--speedup", f"{s.speedup:g}", "--target", "fish",
-             "--seed", str(s.seed), "--duration", f"{s.mission_s + 600.0:g}", "--epoch-unix-s", str(self.epoch_unix_s),
-             "--truth", str(self.run_dir / "truth.jsonl"), "--param", "FS_GCS_ENABLE=1",
-             "--param", f"FS_GCS_TIMEOUT={_FS_GCS_TIMEOUT_S:g}"],
-            stdout=subprocess.DEVNULL, stderr=(s.out / "sitl.log").open("w"))
-
     def start_service(self) -> None:
         s, p = self.settings, self.ports
         config = s.out / "soak.toml"
-        config.write_text(f"geofence = false\n[tracker.planner]\nmin_separation_m = {s.min_separation_m!r}\n")
+        fence = self.fleet.geofence if s.geofence is None else s.geofence
+        config.write_text(f"geofence = {str(fence).lower()}\n{self.fleet.service_toml()}"
+                          f"[tracker.planner]\nmin_separation_m = {s.min_separation_m!r}\n")
         self.starts += 1
         self.service = subprocess.Popen(
             [sys.executable, "-m", "mpc_track.services.cli", "serve", "--config", str(config),
@@ -146,13 +157,6 @@ class _Processes:
             self.start_service()  # the soak goes on: the exit is the violation
 
 
-async def _wait_exit(process: subprocess.Popen, timeout_s: float) -> int | None:
-    deadline = time.monotonic() + timeout_s
-    while process.poll() is None and time.monotonic() < deadline:
-        await asyncio.sleep(0.05)
-    return process.poll()
-
-
 class _Injector:
     """Starts and ends faults on the processes, proxies and operator."""
 
@@ -168,7 +172,7 @@ class _Injector:
         if k == "link_drop" and sysid is not None:
             self.mav.cut.add(sysid)
         elif k == "boat_reboot" and sysid is not None:
-            self.operator.reboot(sysid)
+            await self.procs.fleet.reboot(sysid, self.operator)
         elif k == "mode_change" and sysid is not None:
             self.operator.set_mode(sysid, fault.detail["mode"])
         elif k == "clock_jump" and sysid is not None:
@@ -184,7 +188,7 @@ class _Injector:
                       self.procs.settings.seed + len(self.floods)))
         elif k == "service_kill" and self.procs.service is not None:
             self.procs.service.send_signal(signal.SIGKILL)
-            await _wait_exit(self.procs.service, 10.0)
+            await wait_exit(self.procs.service, 10.0)
             self.procs.start_service()
 
     def over(self, fault: Fault, mission_s: float) -> bool:
@@ -195,14 +199,36 @@ class _Injector:
             return self.floods[id(fault)].done()
         if fault.kind == "service_kill":
             return self.procs.service_ready()
-        return mission_s >= (fault.started_s or 0.0) + fault.duration_s
+        due = mission_s >= (fault.started_s or 0.0) + fault.duration_s
+        fleet = self.procs.fleet
+        if fault.kind in ("boat_reboot", "mode_change") and fleet.confirms_by_heartbeat and fault.sysid is not None:
+            if fault.kind == "mode_change" and "heartbeat_s" not in fault.detail and fleet.mode_is(
+                    fault.sysid, fault.detail["mode"]):
+                fault.detail["heartbeat_s"] = round(mission_s, 3)  # the boat says it took the mode
+            if not due:
+                return False
+            fault.detail.setdefault("hand_back_s", round(mission_s, 3))
+            if not fleet.hand_back(fault.sysid, self.operator):
+                return False
+            fault.detail["guided_armed_s"] = round(mission_s, 3)  # its HEARTBEAT: GUIDED and armed again
+            return True
+        return due
+
+    def give_up(self, fault: Fault) -> None:
+        """End a ``$TBR`` fault whose receiver sent too few lines before the mission ended (a boat
+        out of the tag's range); with no datagram altered it was never injected."""
+        self.tbr.pending.pop((fault.kind[4:], fault.sysid or 0), None)
+        self.end(fault)
+        if not fault.detail["altered"]:
+            fault.detail["not_injected"] = "its receiver sent no line after it started, before the mission ended"
 
     def end(self, fault: Fault) -> None:
         k, sysid = fault.kind, fault.sysid
         fault.detail["wall_end_s"] = time.time()
         if k == "link_drop":
             self.mav.cut.discard(sysid or 0)
-        elif k in ("boat_reboot", "mode_change") and sysid is not None:  # the operator hands it back
+        elif k in ("boat_reboot", "mode_change") and sysid is not None and not self.procs.fleet.confirms_by_heartbeat:
+            # the operator hands it back (a SITL boat was handed back until its HEARTBEAT said so)
             self.operator.set_mode(sysid, "GUIDED")
             self.operator.arm(sysid)
         elif k == "clock_jump":
@@ -231,11 +257,15 @@ async def _drive(procs: _Processes, injector: _Injector, faults: list[Fault], cl
     """Run the schedule until the mission is over; returns the liveness polls made."""
     s = procs.settings
     waiting, polls, settled_from = list(faults), 0, 0.0
+    give_up = math.inf if s.wall_timeout_s is None else time.monotonic() + s.wall_timeout_s
     active: list[Fault] = []
     async with asyncio.TaskGroup() as group:
         while (now := clock()) < s.mission_s or active:
             procs.check_alive(now)
             polls += 1
+            for fault in [f for f in active if f.kind.startswith("tbr_") and now >= s.mission_s]:
+                injector.give_up(fault)
+                active.remove(fault)
             for fault in [f for f in active if injector.over(f, now)]:
                 injector.end(fault)
                 fault.ended_s = round(now, 3)
@@ -253,6 +283,10 @@ async def _drive(procs: _Processes, injector: _Injector, faults: list[Fault], cl
                 bar.update(step)  # tqdm redraws at most every mininterval
             if now >= s.mission_s + 300.0:  # a fault that never ends is reported, not waited for
                 break
+            if time.monotonic() > give_up:
+                raise SoakTimeout(f"the soak reached {now:.0f} of {s.mission_s:g} mission s within its wall bound "
+                                  f"of {s.wall_timeout_s:g} s; pending faults {[f.kind for f in active]}: see "
+                                  f"{s.out} (a loaded machine: allow more, or a lower speed-up)")
             await asyncio.sleep(_TICK_WALL_S)
     for fault in waiting:
         fault.detail["not_injected"] = "its turn never came before the mission ended"
@@ -264,7 +298,7 @@ async def _run(settings: SoakSettings, water: Path) -> dict:
     (settings.out / "run").mkdir(exist_ok=True)
     ports = {name: free_udp_port() for name in ("service_mavlink", "proxy_mavlink", "fleet", "service_tbr",
                                                  "proxy_tbr")}
-    procs = _Processes(settings, ports, water, epoch_unix_s=int(time.time()))
+    procs = _Processes(settings, ports, water, make_fleet(settings, ports, settings.out / "run", int(time.time())))
     # the stand-in fleet's default origin, where the shipped lake lies
     from mpc_track.services.sim.simulation import MISSION_ORIGIN
 
@@ -272,17 +306,18 @@ async def _run(settings: SoakSettings, water: Path) -> dict:
     tbr = TbrProxy(ports["proxy_tbr"], ports["service_tbr"], seed=settings.seed)
     await mav.start()
     await tbr.start()
-    operator = Operator(("127.0.0.1", ports["fleet"]))
+    operator = procs.fleet.operator(mav)
     faults = make_schedule(settings.seed, settings.mission_s, settings.boats, settings.rates_per_h,
                            settings.min_each, counts=settings.counts)
     bar = None
     try:
-        procs.start_fleet()
+        await procs.fleet.start()
         procs.start_service()
         t0 = time.monotonic()
         while not procs.service_ready():
             if time.monotonic() - t0 > _STARTUP_WALL_S or procs.service.poll() is not None:  # type: ignore[union-attr]
-                raise RuntimeError(f"the service did not start: see {settings.out / 'service.log'}")
+                raise SoakTimeout(f"the service did not start (it exited, or took over {_STARTUP_WALL_S:g} wall s): "
+                                  f"see {settings.out / 'service.log'}")
             await asyncio.sleep(0.1)
         def clock() -> float:
             return _fleet_now(procs)
@@ -298,23 +333,25 @@ async def _run(settings: SoakSettings, water: Path) -> dict:
         final_rc = None
         if procs.service is not None and procs.service.poll() is None:
             procs.service.send_signal(signal.SIGTERM)
-            final_rc = await _wait_exit(procs.service, 60.0)
-        if procs.fleet is not None:
-            procs.fleet.send_signal(signal.SIGTERM)
-            if await _wait_exit(procs.fleet, 20.0) is None:
-                procs.fleet.kill()
+            final_rc = await wait_exit(procs.service, 60.0)
+        crashed = procs.fleet.crashed()
+        await procs.fleet.stop()
         mav.close()
         tbr.close()
         operator.close()
-    return {"faults": faults, "polls": polls, "final_returncode": final_rc, "epoch_unix_s": procs.epoch_unix_s,
-            "unexpected_exits": procs.unexpected_exits, "sessions_started": procs.starts,
-            "proxy": {"mavlink": dict(mav.counters), "tbr": dict(tbr.counters)}}
+    return {"faults": faults, "polls": polls, "final_returncode": final_rc,
+            "epoch_unix_s": procs.fleet.fleet_epoch_unix_s(), "unexpected_exits": procs.unexpected_exits,
+            "sessions_started": procs.starts, "proxy": {"mavlink": dict(mav.counters), "tbr": dict(tbr.counters)},
+            "fleet": {"name": procs.fleet.name, "crashed": crashed,
+                      "restarts": getattr(procs.fleet, "restarts", [])}}
 
 
 def _fleet_now(procs: _Processes) -> float:
     """The fleet's mission time, s: its truth log's last whole row (one a simulated second; the
     fleet falls behind its speed-up when the machine is loaded, so the soak keeps its clock)."""
     path = procs.run_dir / "truth.jsonl"
+    if not path.exists():  # the tag-sim writes it once the boats are up
+        return 0.0
     with path.open("rb") as fh:
         fh.seek(max(0, path.stat().st_size - 8192))
         lines = fh.read().decode("utf-8", "replace").splitlines()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
+from collections.abc import Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -25,10 +26,13 @@ _FLOOD_TICK_S = 0.01
 
 
 class Operator:
-    """A ground station at ``fleet_address`` (host, port) that sends and never listens."""
+    """A ground station at ``fleet_address`` (host, port) that sends and never listens; or,
+    with ``send`` (sysid, datagram), one whose datagrams ``send`` delivers (through the MAVLink
+    proxy to a SITL boat's own SERIAL0)."""
 
-    def __init__(self, fleet_address: tuple[str, int]):
+    def __init__(self, fleet_address: tuple[str, int] | None, send: Callable[[int, bytes], object] | None = None):
         self.address = fleet_address
+        self._send = send
         self._mav = mavlink.MAVLink(None, srcSystem=254, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._socket.setblocking(False)
@@ -40,7 +44,10 @@ class Operator:
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         for _ in range(3):  # UDP, no listening for the ACK: the same command thrice is the same command
-            self._socket.sendto(buf, self.address)
+            if self._send is not None:
+                self._send(sysid, bytes(buf))
+            elif self.address is not None:
+                self._socket.sendto(buf, self.address)
 
     def set_mode(self, sysid: int, mode: str) -> None:
         self._command(sysid, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODES[mode])

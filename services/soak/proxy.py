@@ -2,13 +2,17 @@
 
 :class:`MavlinkProxy` sits on the MAVLink path: the fleet sends to its ``fleet_port`` (the
 fleet's ``--gcs``), it forwards each datagram to the service's ``udpin`` port from a socket of
-its own, and the service's answers back to the fleet. It cuts a boat's link (the boat's
+its own, and the service's answers back to the boat they address (a broadcast to every boat). Each boat's
+address is where its datagrams come from: the stand-in fleet's boats share one socket, each
+ArduPilot SITL boat (SERIAL0 ``udpclient``) has its own. It cuts a boat's link (the boat's
 datagrams are dropped, and the service's datagrams addressed to it; a broadcast such as the
-service's HEARTBEAT still reaches the fleet's one socket, so a cut boat keeps hearing the ground
-station's heartbeat and its GCS failsafe may not fire), and glitches a boat's GPS (its
-GLOBAL_POSITION_INT and GPS_RAW_INT moved by an ENU offset, re-packed with the boat's own
-sequence number). The stand-in fleet sends one MAVLink message per datagram, which the proxy
-relies on to read the sender from the packet's header.
+service's HEARTBEAT still reaches an address another boat shares, so a cut stand-in boat keeps
+hearing the ground station's heartbeat and its GCS failsafe may not fire, while a cut SITL boat
+hears nothing), and glitches a boat's GPS (its GLOBAL_POSITION_INT and GPS_RAW_INT moved by an
+ENU offset, re-packed with the boat's own sequence number). It keeps each boat's last HEARTBEAT
+(mode, armed) and SYSTEM_TIME, and sends the operator's datagrams to a boat
+(:meth:`MavlinkProxy.to_boat`). Both fleets send one MAVLink message per datagram, which the
+proxy relies on to read the sender from the packet's header.
 
 :class:`TbrProxy` sits on the receivers' ``$TBR`` path: it duplicates, reorders (holds a line
 until the next one has gone) and truncates a receiver's next lines, and shifts a receiver's
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections import Counter
 from typing import Any
 
@@ -33,6 +38,7 @@ from mpc_track.services.tbr.lines import nmea_checksum
 __all__ = ["MavlinkProxy", "TbrProxy", "header_sysid_msgid", "shift_tbr_clock"]
 
 _POSITION_MSGIDS = (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT)
+_KEPT_MSGIDS = (mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME)
 
 
 def header_sysid_msgid(data: bytes) -> tuple[int, int] | None:
@@ -97,9 +103,13 @@ class MavlinkProxy:
         self.cut: set[int] = set()
         self.glitch: dict[int, tuple[float, float]] = {}  # sysid → (east, north) offset, m
         self.counters: Counter[str] = Counter()
-        self._fleet_addr: Any = None
+        self.heartbeats: dict[int, tuple[int, bool, float]] = {}  # sysid → (custom mode, armed, monotonic s)
+        self.system_time: dict[int, tuple[float, float]] = {}  # sysid → (unix s, monotonic s) of the last set one
+        self._fleet_addrs: dict[int, Any] = {}  # sysid → where its datagrams come from
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
+        self._fleet_parser = mavlink.MAVLink(None)
+        self._fleet_parser.robust_parsing = True
         self._fleet_side: _Side | None = None
         self._service_side: _Side | None = None
 
@@ -114,16 +124,38 @@ class MavlinkProxy:
                 side.transport.close()
 
     def _from_fleet(self, data: bytes, addr) -> None:
-        self._fleet_addr = addr
         head = header_sysid_msgid(data)
+        if head is not None:
+            self._fleet_addrs[head[0]] = addr
         if head is not None and head[0] in self.cut:
             self.counters["cut_from_boat"] += 1
             return
+        if head is not None and head[1] in _KEPT_MSGIDS:
+            self._keep(data)
         if head is not None and head[0] in self.glitch and head[1] in _POSITION_MSGIDS:
             data = self._glitched(data, self.glitch[head[0]])
         if self._service_side is not None and self._service_side.transport is not None:
             self._service_side.transport.sendto(data, ("127.0.0.1", self.service_port))
             self.counters["to_service"] += 1
+
+    def _keep(self, data: bytes) -> None:
+        """Note a boat's HEARTBEAT (its autopilot's) or set SYSTEM_TIME."""
+        now = time.monotonic()
+        for msg in self._fleet_parser.parse_buffer(data) or []:
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.heartbeats[msg.get_srcSystem()] = (int(msg.custom_mode), armed, now)
+            elif msg.get_type() == "SYSTEM_TIME" and msg.time_unix_usec > 0:
+                self.system_time[msg.get_srcSystem()] = (msg.time_unix_usec * 1e-6, now)
+
+    def to_boat(self, sysid: int, data: bytes) -> bool:
+        """Send ``data`` to boat ``sysid`` from the service's side (the operator's way in);
+        False if the boat has not been heard yet."""
+        addr = self._fleet_addrs.get(sysid)
+        if addr is None or self._fleet_side is None or self._fleet_side.transport is None:
+            return False
+        self._fleet_side.transport.sendto(data, addr)
+        return True
 
     def _glitched(self, data: bytes, offset: tuple[float, float]) -> bytes:
         messages = self._parser.parse_buffer(data) or []
@@ -139,13 +171,19 @@ class MavlinkProxy:
         return bytes(msg.pack(packer))
 
     def _from_service(self, data: bytes, addr) -> None:
-        if self.cut:
-            messages = self._parser.parse_buffer(data) or []
-            if any(getattr(m, "target_system", 0) in self.cut for m in messages):
-                self.counters["cut_to_boat"] += 1
-                return
-        if self._fleet_addr is not None and self._fleet_side is not None and self._fleet_side.transport is not None:
-            self._fleet_side.transport.sendto(data, self._fleet_addr)
+        if self._fleet_side is None or self._fleet_side.transport is None:
+            return
+        targets = {getattr(m, "target_system", 0) for m in self._parser.parse_buffer(data) or []}
+        if targets & self.cut:
+            self.counters["cut_to_boat"] += 1
+            return
+        addressed = targets - {0}
+        sysids = [s for s in self._fleet_addrs if s in addressed] or list(self._fleet_addrs)  # else: a broadcast
+        destinations = {self._fleet_addrs[s] for s in sysids if s not in self.cut}
+        if not destinations and sysids:
+            self.counters["cut_to_boat"] += 1
+        for destination in destinations:
+            self._fleet_side.transport.sendto(data, destination)
             self.counters["to_fleet"] += 1
 
     def set_glitch(self, sysid: int, offset_m: float, bearing_deg: float) -> None:

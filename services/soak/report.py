@@ -64,13 +64,13 @@ def evaluate(settings, outcome: dict) -> dict:
         "examples": [f"{k} due at {t:.0f} s" for k, row in faults.items() for t in row["unseen"]][:5]}
     return {
         "settings": {"mission_s": settings.mission_s, "speedup": settings.speedup, "seed": settings.seed,
-                     "boats": settings.boats, "min_separation_m": settings.min_separation_m,
+                     "boats": settings.boats, "min_separation_m": settings.min_separation_m, "fleet": settings.fleet,
                      "lag_p99_bound_ms": settings.lag_p99_bound_ms, "stall_bound_s": settings.stall_bound_s},
         "faults": {k: faults[k] for k in KINDS if k in faults},
         "invariants": invariants,
         "violations": sum(v["violations"] for v in invariants.values()),
         "loop_lag_p99_ms": lag["p99_ms"], "loop_lag_max_ms": lag["max_ms"], "max_sample_gap_s": stall["max_gap_s"],
-        "sessions": len(all_sessions), "proxy": outcome["proxy"],
+        "sessions": len(all_sessions), "proxy": outcome["proxy"], "fleet": outcome.get("fleet", {}),
         "processes": {k: outcome[k] for k in ("polls", "final_returncode", "unexpected_exits", "epoch_unix_s",
                                                "sessions_started")},
         "journal": [f.as_dict() for f in outcome["faults"]],
@@ -87,6 +87,7 @@ def reevaluate(out: Path) -> dict:
     old = json.loads((out / "soak.json").read_text(encoding="utf-8"))
     s = old["settings"]
     settings = SoakSettings(mission_s=s["mission_s"], speedup=s["speedup"], out=out, seed=s["seed"], boats=s["boats"],
+                            fleet=s.get("fleet", "stand-in"),
                             min_separation_m=s["min_separation_m"], lag_p99_bound_ms=s["lag_p99_bound_ms"],
                             stall_bound_s=s["stall_bound_s"], progress=False)
     alive = next(v for k, v in old["invariants"].items() if k.startswith("service alive"))
@@ -94,7 +95,8 @@ def reevaluate(out: Path) -> dict:
         "polls": alive["checks"], "final_returncode": 0 if not alive["violations"] else None,
         "unexpected_exits": [], "sessions_started": old["sessions"],
         "epoch_unix_s": read_truth_log(out / "run" / "truth.jsonl")[0]["epoch_unix_s"]}
-    outcome = {**processes, "proxy": old["proxy"], "faults": [Fault(**f) for f in old["journal"]]}
+    outcome = {**processes, "proxy": old["proxy"], "fleet": old.get("fleet", {}),
+               "faults": [Fault(**f) for f in old["journal"]]}
     result = evaluate(settings, outcome)
     write_report(out, result)
     return result
@@ -103,7 +105,8 @@ def reevaluate(out: Path) -> dict:
 def markdown(result: dict) -> str:
     """The two tables (faults; invariants) and the headline numbers, as Markdown."""
     s = result["settings"]
-    lines = [f"Soak: {s['mission_s']:g} mission s at {s['speedup']:g}x, seed {s['seed']}, {s['boats']} boats, "
+    lines = [f"Soak: {s['mission_s']:g} mission s at {s['speedup']:g}x, seed {s['seed']}, {s['boats']} boats "
+             f"({s.get('fleet', 'stand-in')} fleet), "
              f"{result['sessions']} service sessions; loop lag p99 {result['loop_lag_p99_ms']:.1f} ms "
              f"(max {result['loop_lag_max_ms']:.1f}), longest gap between samples {result['max_sample_gap_s']:.1f} s.",
              "", "| fault | injected | seen by the service | not injected (mission over) |",

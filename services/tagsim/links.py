@@ -12,7 +12,9 @@ clock, SYSTEM_TIME (the fleet clock) at 2 Hz and BATTERY_STATUS at 1 Hz. Once a 
 SIMSTATE every other stream of the channel is stopped (:meth:`BoatLink._quieten`): at a SITL's
 speedup each message is that many times more frequent in wall time, and a Python parser that
 falls behind stamps positions late. The requests are repeated every few wall
-seconds until the message arrives (a booting firmware ignores them).
+seconds until the message arrives (a booting firmware ignores them). A link that drops (an
+error, or silent for a few wall seconds: a rebooted boat) is connected again, and its streams
+asked for again; the boat is left out of pings meanwhile (its track stops).
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ __all__ = ["BoatLink"]
 
 _REQUEST_AGAIN_WALL_S = 2.0
 _CONNECT_RETRY_WALL_S = 0.5
+_SILENT_WALL_S = 3.0      # a link silent this long is taken as dropped (boats stream at several Hz)
+_RECONNECT_WALL_S = 120.0  # how long a dropped link is tried again (a rebooting SITL re-binds in ~1 s)
 _WANTED = {"SIMSTATE": mav.MAVLINK_MSG_ID_SIMSTATE, "GLOBAL_POSITION_INT": mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
            "SYSTEM_TIME": mav.MAVLINK_MSG_ID_SYSTEM_TIME, "BATTERY_STATUS": mav.MAVLINK_MSG_ID_BATTERY_STATUS}
 # Message types that are not a vehicle: their heartbeats name no boat.
@@ -88,18 +92,33 @@ class BoatLink:
 
     def _run(self) -> None:
         conn = self._connect()
-        if conn is None:
-            return
-        self._put("connected", None, None)
+        while conn is not None:
+            self._put("connected", None, None)
+            self._read(conn)
+            if self._stop.is_set():
+                return
+            # the link dropped (a boat rebooting closes its TCP ports): connect again, and ask the
+            # new firmware for its streams anew
+            self._seen, self._asked, self._quietened = {}, {}, set()
+            self._deadline = time.monotonic() + _RECONNECT_WALL_S
+            conn = self._connect()
+
+    def _read(self, conn) -> None:
+        """Read until stopped or until the link drops: an error, or silence for
+        :data:`_SILENT_WALL_S` (pymavlink's TCP reader returns nothing after an EOF)."""
+        heard = time.monotonic()
         try:
             while not self._stop.is_set():
                 try:
                     msg = conn.recv_match(blocking=True, timeout=0.1)
-                except Exception as exc:  # noqa: BLE001 — a dropped TCP link: report it and end
-                    self._put("error", None, f"connection {self.url} failed: {exc}")
+                except Exception:  # noqa: BLE001 — a dropped TCP link (reset): connect again
                     return
+                now = time.monotonic()
                 if msg is not None and msg.get_type() != "BAD_DATA":
+                    heard = now
                     self._handle(conn, msg)
+                elif now - heard > _SILENT_WALL_S:
+                    return
                 self._request(conn)
         finally:
             conn.close()
