@@ -26,6 +26,7 @@ from mpc_track.estimation.tags import FollowPolicy, TagEstimator, TagTracks
 from mpc_track.estimation.window.estimator import WindowConfig, WindowEstimator
 from mpc_track.estimation.window.residuals import prebuild
 from mpc_track.formation import Formation
+from mpc_track.gps_check import GpsCheck
 from mpc_track.guidance import Guidance
 from mpc_track.mission_config import MissionConfig
 from mpc_track.mpc import MpcConfig, PredictivePlanner
@@ -134,6 +135,10 @@ class TrackerConfig:
         A field mission's phases, search area and patterns (:mod:`mpc_track.mission`); None:
         the tracker always plans the formation, as before missions existed (and the header then
         has no "mission" key, so every earlier log reads and writes the same).
+    gps_check : GpsCheck
+        When a boat's fix is a GPS jump, not planned with (:mod:`mpc_track.gps_check`). A header
+        without it (written before the check) replays with the check, which no fix of a run
+        without a jump meets.
     """
 
     formation: Formation
@@ -151,6 +156,7 @@ class TrackerConfig:
     follow: FollowPolicy = field(default_factory=FollowPolicy)
     water: WaterConfig | None = None
     mission: MissionConfig | None = None
+    gps_check: GpsCheck = field(default_factory=GpsCheck)
 
     def __post_init__(self):
         if not isinstance(self.formation, Formation):
@@ -171,7 +177,7 @@ class TrackerConfig:
                 raise ConfigError(f"{name} must be a {cls.__name__} or None, got {type(getattr(self, name)).__name__}")
         for name, kind in (("planner", PlannerConfig), ("guidance", Guidance), ("cascade", CascadeConfig),
                            ("window", WindowConfig), ("channel", AssumedChannel), ("mpc", MpcConfig),
-                           ("follow", FollowPolicy)):
+                           ("follow", FollowPolicy), ("gps_check", GpsCheck)):
             if not isinstance(getattr(self, name), kind):
                 raise ConfigError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         for name in ("alpha", "energy_weight"):
@@ -242,7 +248,7 @@ def build_tracker(config: TrackerConfig, estimator: TargetEstimator | None = Non
                           f"(it is {config.estimator!r})")
     shore = None if config.water is None else Shore(config.water)
     return Tracker(build_planner(config), estimator, config.guidance, config.battery_alpha, shore,
-                   mission=config.mission)
+                   mission=config.mission, gps_check=config.gps_check)
 
 
 def build_planner(config: TrackerConfig) -> FormationPlanner | PredictivePlanner:

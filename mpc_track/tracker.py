@@ -16,6 +16,7 @@ from mpc_track.errors import ParameterError
 from mpc_track.estimation import Estimate, TargetEstimator
 from mpc_track.estimation.tags import TagTracks
 from mpc_track.formation import Formation
+from mpc_track.gps_check import GpsCheck, GpsJumps
 from mpc_track.guidance import Guidance, GuidanceCommand
 from mpc_track.mission_config import MissionConfig
 from mpc_track.mpc import PredictivePlanner
@@ -211,11 +212,14 @@ class Tracker:
         A field mission's phases (:mod:`mpc_track.mission`): the boats search, converge on a
         contact and search about a lost track by its patterns, and fly the plan only while
         tracking. None: always the plan, with the coarse-estimate recovery of :meth:`_target`.
+    gps_check : GpsCheck, optional
+        When a boat's fix is a GPS jump, and the boat not planned with (:mod:`mpc_track.gps_check`;
+        :class:`~mpc_track.config.TrackerConfig` turns it on). None: every fix is taken.
     """
 
     def __init__(self, planner: FormationPlanner | PredictivePlanner, estimator: TargetEstimator,
                  guidance: Guidance, battery_alpha: BatteryAlpha | None = None, shore: Shore | None = None,
-                 mission: MissionConfig | None = None):
+                 mission: MissionConfig | None = None, gps_check: GpsCheck | None = None):
         if not isinstance(estimator, TargetEstimator):
             raise ParameterError(f"estimator must have update(t_s, detections), got {type(estimator).__name__}")
         if battery_alpha is not None and not isinstance(battery_alpha, BatteryAlpha):
@@ -233,6 +237,7 @@ class Tracker:
         self._last_estimate: Estimate | None = None  # what the last step estimated, for a re-plan
         self._last_valid: Estimate | None = None  # the last valid estimate, for a lost track
         self._integral = np.zeros((self.formation.n, 2))  # the cruise guidance's I_i, m (per boat)
+        self._gps = GpsJumps(self.formation.n, GpsCheck(enabled=False) if gps_check is None else gps_check)
         self.mission = None
         if mission is not None:
             from mpc_track.mission import Mission  # shapely's patterns: only for a mission
@@ -332,8 +337,18 @@ class Tracker:
 
     def _act(self, t_s: float, fleet: FleetState, estimate: Estimate, overrides: Overrides, estimation_s: float,
              observation: Observation | None, detections: Sequence) -> Commands:
-        """The step's commands: the plan (:meth:`_plan`), or, with a mission, its phase's
-        pattern unless tracking; the mission's phase and transition in them."""
+        """The step's commands for the boats alive whose fix is no GPS jump
+        (:mod:`mpc_track.gps_check`), and what the check said."""
+        alive, jumps = self._gps.screen(t_s, np.asarray(fleet.positions, float), np.asarray(fleet.alive, bool))
+        if jumps or not np.array_equal(alive, fleet.alive):
+            fleet = replace(fleet, alive=alive)
+        commands = self._commands(t_s, fleet, estimate, overrides, estimation_s, observation, detections)
+        return replace(commands, events=jumps + commands.events) if jumps else commands
+
+    def _commands(self, t_s: float, fleet: FleetState, estimate: Estimate, overrides: Overrides, estimation_s: float,
+                  observation: Observation | None, detections: Sequence) -> Commands:
+        """The plan (:meth:`_plan`), or, with a mission, its phase's pattern unless tracking;
+        the mission's phase and transition in them."""
         if self.mission is None or observation is None:
             return self._plan(t_s, fleet, estimate, overrides, estimation_s)
         started = time.perf_counter()

@@ -11,6 +11,7 @@ from mpc_track.config import TrackerConfig, build_tracker
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import Estimate
 from mpc_track.formation import Formation
+from mpc_track.gps_check import GpsCheck
 from mpc_track.guidance import Guidance
 from mpc_track.shore import WaterConfig, clip_to_region
 from mpc_track.tracker import FleetState
@@ -36,8 +37,10 @@ class Fixed:
 
 
 def tracker(guidance=None, water=True):
+    # the boats are put where each test needs them (on the plan, on land), not driven: no GPS check
     config = TrackerConfig(formation=FORMATION, estimator="external", guidance=guidance or Guidance(),
-                           water=WaterConfig.of(Water(LAKE, margin_m=MARGIN_M), sides=16) if water else None)
+                           water=WaterConfig.of(Water(LAKE, margin_m=MARGIN_M), sides=16) if water else None,
+                           gps_check=GpsCheck(enabled=False))
     return build_tracker(config, Fixed())
 
 
