@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from mpc_track.estimation.reference import ReferenceTag
 from mpc_track.models.acoustics import ChannelParams
 from mpc_track.services.runs.reprocess import reprocess_directory
 from mpc_track.services.runs.runlog import RunLogWriter
@@ -56,6 +57,8 @@ from mpc_track.services.sim.scores import estimation_scores
 from mpc_track.services.sim.simulation import SimulationConfig, run_facts, simulate, tracker_config
 
 PLAIN = ChannelParams()
+# a moored reference tag amid paper-r50's track (which spans 0–270 m east, 0–150 m north)
+REFERENCE_TAG = ReferenceTag(tag_id=99, position_m=(150.0, 60.0))
 RANGE_ONLY = (("interval_sequence_s", None), ("interval_range_s", scenarios.RANDOM_INTERVALS_S))
 # (name, scenario overrides, simulation channel) — the rows of issue 11's table and two more
 CONDITIONS = [
@@ -67,6 +70,17 @@ CONDITIONS = [
     ("erratic fish", {"target": "erratic-fish"}, PLAIN),
     ("c 1485 (1500 assumed)", {"assumed_sound_speed_mps": 1500.0}, replace(PLAIN, sound_speed_mps=1485.0)),
     ("clock +2 ms on receiver 1", {}, replace(PLAIN, clock_offset_s=(0.0, 0.002))),
+    # issue 29: the same offset with a moored reference tag (mpc_track.estimation.reference; --only
+    # 'reference tag'), drifting, and in paper-r50-harsh's water
+    ("receiver 1 offset +2 ms, reference tag", {"reference_tag": REFERENCE_TAG},
+     replace(PLAIN, clock_offset_s=(0.0, 0.002))),
+    ("receiver 1 offset +2 ms drifting 1 µs/s, reference tag", {"reference_tag": REFERENCE_TAG},
+     replace(PLAIN, clock_offset_s=(0.0, 0.002), clock_drift_s_per_s=(0.0, 1e-6))),
+    ("harsh water, receiver 1 offset +2 ms", {"name": "paper-r50-harsh"},
+     replace(scenarios.HARSH_CHANNEL, clock_offset_s=(0.0, 0.002))),
+    ("harsh water, receiver 1 offset +2 ms, reference tag",
+     {"name": "paper-r50-harsh", "reference_tag": REFERENCE_TAG},
+     replace(scenarios.HARSH_CHANNEL, clock_offset_s=(0.0, 0.002))),
     ("paper-r50-harsh", {"name": "paper-r50-harsh"}, None),
     # its delays with a tail beyond 50 ms (10 ms + an exponential of mean 20 ms): the window
     # learns the late delays' width, and must not have learned the uniform 10–50 ms only
@@ -133,10 +147,11 @@ def run(condition, seed: int, variant: str, smooth: bool) -> dict:
     scenario = scenarios.get_scenario(overrides.pop("name", "paper-r50"))
     jitter_s = overrides.pop("tag_jitter_s", 0.0)
     window_options = overrides.pop("window_options", ())
+    reference_tag = overrides.pop("reference_tag", None)
     scenario = scenario.with_overrides(**overrides)
     estimator, options = VARIANTS[variant]
     config = SimulationConfig(seed=seed, channel=channel, estimator=estimator, cascade_options=options,
-                              tag_jitter_s=jitter_s, window_options=window_options)
+                              tag_jitter_s=jitter_s, window_options=window_options, reference_tag=reference_tag)
     with tempfile.TemporaryDirectory() as directory:
         if smooth:
             with RunLogWriter(Path(directory) / "run.jsonl", tracker_config(scenario, config),

@@ -22,6 +22,7 @@ from mpc_track.errors import ConfigError, MpcTrackError
 from mpc_track.estimation import AssumedChannel, CascadeConfig, TargetEstimator, TdoaCascade
 from mpc_track.estimation.core.grouping import GroupingParams
 from mpc_track.estimation.core.state import load_kalman
+from mpc_track.estimation.reference import ClockSync, ReferenceTag
 from mpc_track.estimation.tags import FollowPolicy, TagEstimator, TagTracks
 from mpc_track.estimation.window.estimator import WindowConfig, WindowEstimator
 from mpc_track.estimation.window.residuals import prebuild
@@ -57,22 +58,37 @@ class EstimatorKind:
 #: one receiver per boat); the cascade builds none (filterpy's import is :func:`load_deferred`'s).
 ESTIMATORS: dict[str, EstimatorKind] = {
     "window": EstimatorKind(lambda config: _per_tag(config, lambda tag: WindowEstimator(
-        _for_tag(config.window, tag), config.channel)), blocks_loop=True,
+        _for_tag(config.window, tag), _estimators_channel(config))), blocks_loop=True,
                             prebuild=lambda config: prebuild(config.window.window_pings, config.formation.n,
                                                              config.window.motion_loss)),
     "cascade": EstimatorKind(lambda config: _per_tag(config, lambda tag: TdoaCascade(
-        _for_tag(config.cascade, tag), config.channel)), blocks_loop=False),
+        _for_tag(config.cascade, tag), _estimators_channel(config))), blocks_loop=False),
     "external": EstimatorKind(None, blocks_loop=False),
 }
 def _per_tag(config: TrackerConfig, build: Callable[[int | None], TagEstimator]) -> TagTracks:
-    """One estimator per tag heard, the followed one's estimate (:mod:`mpc_track.estimation.tags`)."""
-    return TagTracks(build, config.follow)
+    """One estimator per tag heard, the followed one's estimate (:mod:`mpc_track.estimation.tags`),
+    the arrivals corrected by the reference tag's clock offsets when one is configured."""
+    sync = None if config.reference_tag is None else ClockSync(config.reference_tag, config.channel)
+    return TagTracks(build, config.follow, sync)
+
+
+def _estimators_channel(config: TrackerConfig) -> AssumedChannel:
+    """The channel the estimators are built with: with a reference tag the clock offsets' σ is
+    the offsets' prior, and what their estimate leaves is added by the tag tracks (a consider
+    term of the remaining σ, :mod:`mpc_track.estimation.reference`), not by the estimators."""
+    if config.reference_tag is None:
+        return config.channel
+    return dataclasses.replace(config.channel, clock_offset_sigma_s=0.0)
 
 
 def _for_tag(settings, tag: int | None):
     """An estimator's settings for ``tag`` (None: its own ``tag_id``, e.g. the first heard)."""
     return settings if tag is None else dataclasses.replace(settings, tag_id=tag)
 
+
+#: Sections a header leaves out when they are None, so that a log written before they existed
+#: reads and writes the same.
+_OMITTED_WHEN_NONE = ("mission", "reference_tag")
 
 #: The estimator of every runtime unless one is asked for (docs/design-estimation.md says why).
 DEFAULT_ESTIMATOR = "window"
@@ -134,6 +150,10 @@ class TrackerConfig:
         A field mission's phases, search area and patterns (:mod:`mpc_track.mission`); None:
         the tracker always plans the formation, as before missions existed (and the header then
         has no "mission" key, so every earlier log reads and writes the same).
+    reference_tag : ReferenceTag or None
+        A reference tag at a known position whose pings give the receivers' clock offsets
+        (:mod:`mpc_track.estimation.reference`; the TDOA estimators only); its id is never
+        tracked. None (the header then has no "reference_tag" key): none.
     """
 
     formation: Formation
@@ -151,6 +171,7 @@ class TrackerConfig:
     follow: FollowPolicy = field(default_factory=FollowPolicy)
     water: WaterConfig | None = None
     mission: MissionConfig | None = None
+    reference_tag: ReferenceTag | None = None
 
     def __post_init__(self):
         if not isinstance(self.formation, Formation):
@@ -165,7 +186,8 @@ class TrackerConfig:
             if self.planner_kind != "one-step" or self.planner.solver == "lm":
                 raise ConfigError("water needs the one-step planner with a constrained solver (newton, ipopt or "
                                   f"sqp), not planner_kind {self.planner_kind!r} with solver {self.planner.solver!r}")
-        optional: tuple[tuple[str, type], ...] = (("battery_alpha", BatteryAlpha), ("mission", MissionConfig))
+        optional: tuple[tuple[str, type], ...] = (("battery_alpha", BatteryAlpha), ("mission", MissionConfig),
+                                                  ("reference_tag", ReferenceTag))
         for name, cls in optional:
             if getattr(self, name) is not None and not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"{name} must be a {cls.__name__} or None, got {type(getattr(self, name)).__name__}")
@@ -182,10 +204,28 @@ class TrackerConfig:
         if self.planner.tau_s != self.guidance.tau_s:
             raise ConfigError(f"the planner's tau_s ({self.planner.tau_s} s) and the guidance's "
                               f"({self.guidance.tau_s} s) must agree: both are the sample period")
+        self._check_reference_tag()
         if self.grouping is None:
             object.__setattr__(self, "grouping", default_grouping(self.formation, self.channel.sound_speed_mps))
         elif not isinstance(self.grouping, GroupingParams):
             raise ConfigError(f"grouping must be a GroupingParams or None, got {type(self.grouping).__name__}")
+
+    def _check_reference_tag(self) -> None:
+        """A reference tag's boat must be one of the formation's, its id none the policy follows."""
+        tag = self.reference_tag
+        if tag is None:
+            return
+        if tag.boat is not None and tag.boat >= self.formation.n:
+            raise ConfigError(f"reference_tag.boat = {tag.boat}, but the formation has {self.formation.n} boats "
+                              f"(0 … {self.formation.n - 1}): give the index of the boat carrying the tag")
+        if tag.tag_id == self.follow.follow or tag.tag_id in self.follow.priorities:
+            raise ConfigError(f"reference_tag.tag_id = {tag.tag_id} is also a tag to follow ([tracker.follow]): "
+                              "a reference tag is never tracked; give it its own id")
+
+    @property
+    def reference_tag_id(self) -> int | None:
+        """The reference tag's id (None: none), whose pings never start a sample."""
+        return None if self.reference_tag is None else self.reference_tag.tag_id
 
     @property
     def tau_s(self) -> float:
@@ -195,7 +235,7 @@ class TrackerConfig:
     def to_dict(self) -> dict:
         """Plain JSON types (dicts, lists, numbers, strings, None)."""
         out = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
-               if f.name != "formation" and not (f.name == "mission" and self.mission is None)}
+               if f.name != "formation" and not (f.name in _OMITTED_WHEN_NONE and getattr(self, f.name) is None)}
         out["formation"] = {"n": self.formation.n, "edges": self.formation.edges.tolist(),
                             "distances": self.formation.distances.tolist()}
         return out

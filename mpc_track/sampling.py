@@ -52,6 +52,9 @@ class Sampler:
         receivers) lets a sample start as soon as every receiver has heard the ping.
     start_s : float
         Clock reading at which the silence timer starts, s.
+    reference_tag_id : int or None
+        A reference tag's id (:mod:`mpc_track.estimation.reference`): its pings never start a
+        sample (they go with the next one), before a tag is followed as after.
 
     Examples
     --------
@@ -66,7 +69,8 @@ class Sampler:
             commands = tracker.step(sample.t_s, fleet, sample.detections)
     """
 
-    def __init__(self, tau_s: float, grouping: GroupingParams, start_s: float = 0.0):
+    def __init__(self, tau_s: float, grouping: GroupingParams, start_s: float = 0.0,
+                 reference_tag_id: int | None = None):
         self.tau_s = check_positive(tau_s, "tau_s (s)")
         if not isinstance(grouping, GroupingParams):
             raise ParameterError(f"grouping must be a GroupingParams, got {type(grouping).__name__}")
@@ -76,6 +80,7 @@ class Sampler:
         self._ready: list[PingGroup] = []
         self._last_s = float(start_s)
         self._leader: int | None = None
+        self._reference = reference_tag_id
         self.samples = 0
         self.silent_samples = 0
 
@@ -105,7 +110,8 @@ class Sampler:
         now_s = finite_float(now_s, "now_s (s)", ParameterError)
         self._ready += self._grouper.advance(now_s)
         anchor_s = now_s
-        if self._ready and (self._leader is None or any(g.tag_id == self._leader for g in self._ready)):
+        if any(g.tag_id == self._leader if self._leader is not None else g.tag_id != self._reference
+               for g in self._ready):
             groups, self._ready = self._ready, []
             sample = Sample(float(now_s), tuple(d for g in groups for d in g.detections), "ping", len(groups))
             horizon_s = self.grouping.window_s + self.grouping.latency_s

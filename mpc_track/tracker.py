@@ -287,6 +287,8 @@ class Tracker:
         started = time.perf_counter()
         tags, switches = self._follow(overrides)
         self._last_estimate = self.estimator.update(t_s, detections)
+        if tags is not None and tags.sync is not None:  # a reference tag is no fish: no contact for the mission
+            detections = [d for d in detections if d.tag_id != tags.sync.tag.tag_id]
         if tags is not None and len(tags.switches) > switches:
             # a lost track's recovery goes to the new tag's last valid position, not the old tag's
             self._last_valid = tags.followed_last_valid

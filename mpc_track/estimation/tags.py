@@ -15,6 +15,11 @@ Which tag is followed (:class:`FollowPolicy`), in this order: the operator's las
 :meth:`TagTracks.follow`, else the policy's ``follow``, else the first of its ``priorities``
 with a valid estimate (a tag keeps the lead until a higher one is valid), else the primary's tag.
 Every change is a :class:`Switch` record, with its reason, for the run log and the events.
+
+With a reference tag (``sync``, :class:`~mpc_track.estimation.reference.ClockSync`) its
+detections go to the receivers' clock offsets and never to an estimator; every other tag's
+arrivals are corrected by them first, and each tag's estimate carries the consider covariance
+of the offsets' remaining σ.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import numpy as np
 
 from mpc_track.errors import EstimationError
 from mpc_track.estimation.core.estimate import Estimate, TargetEstimator
+from mpc_track.estimation.reference import ClockSync
 
 __all__ = ["FollowPolicy", "Switch", "TagEstimator", "TagTracks"]
 
@@ -97,12 +103,18 @@ class TagTracks:
     build : callable (tag_id or None) -> TagEstimator
         Makes the estimator of one tag (None: of the first tag it hears).
     policy : FollowPolicy
+    sync : ClockSync or None
+        The receivers' clock offsets from a reference tag (module docstring); None: none.
     """
 
-    def __init__(self, build: Callable[[int | None], TagEstimator], policy: FollowPolicy = FollowPolicy()):
+    def __init__(self, build: Callable[[int | None], TagEstimator], policy: FollowPolicy = FollowPolicy(),
+                 sync: ClockSync | None = None):
         if not isinstance(policy, FollowPolicy):
             raise EstimationError(f"policy must be a FollowPolicy, got {type(policy).__name__}")
-        self._build, self.policy = build, policy
+        if sync is not None and not isinstance(sync, ClockSync):
+            raise EstimationError(f"sync must be a ClockSync or None, got {type(sync).__name__}")
+        self._build, self.policy, self.sync = build, policy, sync
+        self._clock_consider: dict[int, np.ndarray] = {}  # tag → the last clock consider covariance, m²
         self._primary = build(policy.follow)
         self._others: dict[int, TagEstimator] = {}
         self._chosen: int | None = None  # by the operator
@@ -142,9 +154,11 @@ class TagTracks:
     @property
     def counters(self) -> dict[str, int]:
         """The followed tag's estimator's counters (the primary's before any is followed),
-        for the summaries; every tag's: :meth:`estimator_of`."""
+        for the summaries; every tag's: :meth:`estimator_of`. With a reference tag, its
+        counters too (:attr:`ClockSync.counters`)."""
         followed = None if self._followed is None else self.estimator_of(self._followed)
-        return dict(getattr(followed or self._primary, "counters", {}))
+        out = dict(getattr(followed or self._primary, "counters", {}))
+        return out if self.sync is None else {**out, **self.sync.counters}
 
     def follow(self, tag_id: int | None) -> None:
         """Follow ``tag_id`` from the next :meth:`update` on (the operator's choice; a tag not
@@ -160,14 +174,19 @@ class TagTracks:
         EstimationError
             What the estimators raise (the primary, updated first, with every detection).
         """
+        if self.sync is not None:
+            reference = self.sync.tag.tag_id
+            self.sync.update([d for d in detections if d.tag_id == reference])
+            detections = self.sync.correct([d for d in detections if d.tag_id != reference])
         primary = self._primary.update(t_s, detections)
         mine = self._primary_tag
         if mine is not None:
-            self.estimates[mine] = primary
+            self.estimates[mine] = primary = self._widened(mine, primary, detections)
         for tag in sorted({d.tag_id for d in detections} - {mine} - set(self._others)):
             self._others[tag] = self._build(tag)
         for tag, estimator in self._others.items():
-            self.estimates[tag] = estimator.update(t_s, [d for d in detections if d.tag_id == tag])
+            own = [d for d in detections if d.tag_id == tag]
+            self.estimates[tag] = self._widened(tag, estimator.update(t_s, own), own)
         self.last_valid.update({tag: e for tag, e in self.estimates.items() if e.valid})
         self._switch(t_s, *self._choice(mine))
         if self._followed is None:
@@ -175,6 +194,16 @@ class TagTracks:
         if self._followed in self.estimates:
             return self.estimates[self._followed]
         return _not_heard(t_s, self._followed)
+
+    def _widened(self, tag: int, estimate: Estimate, detections: Sequence) -> Estimate:
+        """``estimate`` of ``tag`` with the reference tag's remaining clock σ as a consider
+        covariance (as it is without a reference tag)."""
+        if self.sync is None:
+            return estimate
+        own = [d for d in detections if d.tag_id == tag]
+        last = self._clock_consider.get(tag, np.zeros((2, 2)))
+        estimate, self._clock_consider[tag] = self.sync.widen(estimate, own, last)
+        return estimate
 
     def reselect(self, t_s: float) -> Estimate | None:
         """Apply a changed choice between updates (the operator's switch, so that the formation

@@ -64,6 +64,9 @@ def add_arguments(parser) -> None:
     water.add_argument("--detection", type=float, metavar="P", help="per-receiver detection probability, 0..1")
     water.add_argument("--clock-offset", metavar="S0,S1,...", help="constant clock offset per receiver id, s")
     water.add_argument("--clock-drift", metavar="D0,D1,...", help="clock drift per receiver id, s/s")
+    water.add_argument("--reference-tag", metavar="EAST,NORTH[,ID]",
+                       help="a moored reference tag at EAST,NORTH m (mission frame; id ID, default 99) pinging every "
+                            "tau: the estimator takes the receivers' clock offsets from its pings")
     water.add_argument("--tag-jitter", type=float, default=0.0, metavar="S",
                        help="random tag intervals: each ping up to S s off its slot (default 0: every tau "
                             "exactly, which the window estimator is told)")
@@ -95,7 +98,8 @@ def main(args) -> int:
     config = simulation.SimulationConfig(seed=args.seed, solver=args.solver, estimator=args.estimator, wire=args.wire,
                                          guidance=args.guidance, planner_kind=args.planner,
                                          battery_alpha=args.battery_alpha, tag_jitter_s=args.tag_jitter,
-                                         guidance_options=guidance_options(args), water=args.water)
+                                         guidance_options=guidance_options(args), water=args.water,
+                                         reference_tag=reference_tag(args.reference_tag, scenario.tau_s))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with runlog.RunLogWriter(out / "run.jsonl", simulation.tracker_config(scenario, config),
@@ -137,6 +141,24 @@ def channel_overrides(args) -> dict:
     if args.clock_drift is not None:
         out["clock_drift_s_per_s"] = numbers(args.clock_drift, "--clock-drift")
     return out
+
+
+def reference_tag(text: str | None, interval_s: float):
+    """``--reference-tag EAST,NORTH[,ID]`` as a moored :class:`ReferenceTag` pinging every
+    ``interval_s`` (None: none)."""
+    from mpc_track.errors import MpcTrackError
+    from mpc_track.estimation.reference import ReferenceTag
+
+    if text is None:
+        return None
+    values = numbers(text, "--reference-tag")
+    if len(values) not in (2, 3) or (len(values) == 3 and not values[2].is_integer()):
+        raise UsageError(f"--reference-tag takes EAST,NORTH (m) or EAST,NORTH,ID (an integer tag id), got {text!r}")
+    try:
+        return ReferenceTag(tag_id=int(values[2]) if len(values) == 3 else 99, interval_s=interval_s,
+                            position_m=(values[0], values[1]))
+    except MpcTrackError as exc:
+        raise UsageError(f"--reference-tag: {exc}") from None
 
 
 def guidance_options(args) -> tuple[tuple[str, float], ...]:

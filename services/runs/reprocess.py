@@ -58,6 +58,7 @@ from mpc_track.estimation.core.crlb import BiasConsider
 from mpc_track.estimation.core.fix import solve_fix
 from mpc_track.estimation.core.grouping import Ping, pings_of_tag
 from mpc_track.estimation.core.spd import log_det, spd_factor, spd_solve
+from mpc_track.estimation.reference import corrected_batches
 from mpc_track.estimation.window.estimator import WindowConfig
 from mpc_track.services.runs.record import RunRecord
 from mpc_track.services.runs.runlog import RunLogError, detection_from_dict
@@ -216,7 +217,7 @@ def _smooth_window(config: TrackerConfig, samples: list[dict], t: np.ndarray):
     window = config.window
     psds = [window.process_noise_psd * f for f in SMOOTHER_Q_FACTORS
             if f == 1.0 or window.process_noise_psd * f < window.maneuver_psd]
-    detections = [_detections(record) for record in samples]
+    detections = corrected_batches(config.reference_tag, config.channel, [_detections(r) for r in samples])
     fixes = _sample_fixes(detections, window, config.channel)
     passes = {q: _window_pass(replace(window, process_noise_psd=q), config.channel, samples, detections, fixes)
               for q in psds}
@@ -236,8 +237,9 @@ def _smooth_cascade(config: TrackerConfig, samples: list[dict], t: np.ndarray):
     # per ping: (sample index, x (4,), P (4, 4), t_s, starts a segment, manoeuvre)
     pings: list[tuple[int, np.ndarray, np.ndarray, float, bool, bool]] = []
     last_t: float | None = None
-    for k, record in enumerate(samples):
-        estimate = cascade.update(record["t_s"], _detections(record))
+    batches = corrected_batches(config.reference_tag, config.channel, [_detections(r) for r in samples])
+    for k, (record, batch) in enumerate(zip(samples, batches)):
+        estimate = cascade.update(record["t_s"], batch)
         state = cascade.state
         if state is None or state.t_s == last_t or not math.isfinite(state.t_s):
             continue

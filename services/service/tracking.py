@@ -37,7 +37,7 @@ from typing import TextIO
 
 import numpy as np
 
-from mpc_track.config import ESTIMATORS, build_tracker
+from mpc_track.config import ESTIMATORS, TrackerConfig, build_tracker
 from mpc_track.models.errors import MpcTrackError
 from mpc_track.models.vessel import DUCKLING
 from mpc_track.sampling import Sample, Sampler
@@ -190,7 +190,7 @@ class TrackingService:
         """The boats up (:func:`start_up`), then the mission epoch, the sampler and the feed."""
         await start_up(self.link, self.config, self._say, self._commanded)
         self.epoch_unix_s = int(math.floor(self.link.fleet_time_s))
-        self.sampler = Sampler(self.tracker_config.tau_s, self.tracker_config.grouping, start_s=self.now_s())
+        self.sampler = _sampler(self.tracker_config, self.now_s())
         self.feed = TbrFeed(registry=ReceiverRegistry(
             self._receiver_index, self.link.origin, boat_position=self._boat_position, epoch_unix_s=self.epoch_unix_s))
         return self.sampler, self.feed
@@ -500,3 +500,8 @@ class TrackingService:
     def _say(self, line: str) -> None:
         log.info(line)
         self._status(line)
+
+
+def _sampler(config: TrackerConfig, start_s: float) -> Sampler:
+    """The service's sampler for ``config`` from ``start_s`` (fleet s) on: a reference tag's pings start none."""
+    return Sampler(config.tau_s, config.grouping, start_s=start_s, reference_tag_id=config.reference_tag_id)

@@ -21,6 +21,7 @@ from mpc_track.config import DEFAULT_ESTIMATOR, TrackerConfig, build_tracker
 from mpc_track.config import ESTIMATORS as TRACKER_ESTIMATORS
 from mpc_track.errors import ConfigError
 from mpc_track.estimation import AssumedChannel, CascadeConfig, Estimate
+from mpc_track.estimation.reference import ReferenceTag
 from mpc_track.estimation.tags import FollowPolicy
 from mpc_track.estimation.window.estimator import WindowConfig
 from mpc_track.formation import Formation
@@ -30,6 +31,7 @@ from mpc_track.models import vessel
 from mpc_track.models.acoustics import AcousticChannel, ChannelParams, TagParams
 from mpc_track.models.plant import Plant
 from mpc_track.models.target import TargetModel
+from mpc_track.models.target_paths import Stationary
 from mpc_track.mpc import MpcConfig
 from mpc_track.planner_config import DEFAULT_SOLVER, PlannerConfig
 from mpc_track.sampling import Sampler
@@ -107,7 +109,10 @@ class SimulationConfig:
     either side of its slot (:class:`TagParams` ``jitter_s``); at 0 (default) the tag pings
     every τ exactly, and the window estimator is told so (``burst_interval_s``).
     ``water`` is the water the boats must keep in, a GeoJSON file or the name of a shipped one
-    (None: the scenario's, :func:`water_of`).
+    (None: the scenario's, :func:`water_of`). ``reference_tag`` (None: none) is a moored
+    reference tag in the water, pinging through the run's channel (its clock offsets, multipath
+    and detection, a random stream of its own) from :data:`_FIRST_PING_S` plus half its
+    interval on, and the tracker is told it (:mod:`mpc_track.estimation.reference`).
     """
 
     seed: int = 0
@@ -134,6 +139,7 @@ class SimulationConfig:
     battery_fraction: tuple[float, ...] | None = None
     tag_jitter_s: float = 0.0
     water: str | None = None  # a GeoJSON file (or a shipped water's name) instead of the scenario's
+    reference_tag: ReferenceTag | None = None
 
     def __post_init__(self):
         if self.estimator not in ESTIMATORS:
@@ -148,6 +154,8 @@ class SimulationConfig:
             raise ConfigError(f"tag_jitter_s must lie in [0, {_MAX_TAG_JITTER_S}) s, got {self.tag_jitter_s}")
         if not (self.physics_dt_s > 0 and self.record_dt_s > 0):
             raise ConfigError("physics_dt_s and record_dt_s must be > 0 s")
+        if self.reference_tag is not None and self.reference_tag.position_m is None:
+            raise ConfigError("the simulator moors its reference tag: give its position_m, not a boat")
 
 
 def channel_of(scenario: Scenario, config: SimulationConfig) -> ChannelParams:
@@ -215,6 +223,7 @@ def tracker_config(scenario: Scenario, config: SimulationConfig) -> TrackerConfi
         battery_alpha=battery_alpha,
         water=None if (water := water_of(scenario, config)) is None else WaterConfig.of(water.water),
         follow=FollowPolicy(follow=scenario.follow),
+        reference_tag=config.reference_tag,
         **field_mission.tracker_fields(scenario, ch),
     )
 
@@ -334,13 +343,13 @@ def _overrides_at(scenario: Scenario, t_s: float) -> Overrides:
 def _plant(scenario: Scenario, config: SimulationConfig, start: np.ndarray, target: TargetModel,
            rng: np.random.Generator, others: list[tuple[TargetModel, AcousticChannel]]) -> Plant:
     """The run's plant: the boats at ``start`` (n, 2) m, tag 1 on ``target`` (its channel on
-    ``rng``) and the ``others``."""
+    ``rng``), the ``others`` and the config's reference tag, if any."""
     tag = TagParams(tag_id=1, period_s=scenario.tau_s, jitter_s=config.tag_jitter_s, phase_s=_FIRST_PING_S,
                     silent_s=scenario.tag_silent_s, interval_range_s=scenario.tag_interval_range_s,
                     interval_sequence_s=scenario.tag_interval_sequence_s)
     return Plant(start, target, AcousticChannel(tag, channel_of(scenario, config), rng), vessel_params=config.vessel,
                  current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats,
-                 battery_wh=initial_battery_wh(scenario, config), others=others)
+                 battery_wh=initial_battery_wh(scenario, config), others=others + _reference_tag(scenario, config))
 
 
 def _other_tags(scenario: Scenario, config: SimulationConfig,
@@ -354,6 +363,20 @@ def _other_tags(scenario: Scenario, config: SimulationConfig,
                                        interval_sequence_s=scenario.tag_interval_sequence_s),
                              channel_of(scenario, config), rng))
             for k, (make, rng) in enumerate(zip(scenario.others, rngs, strict=True))]
+
+
+def _reference_tag(scenario: Scenario, config: SimulationConfig) -> list[tuple[TargetModel, AcousticChannel]]:
+    """The config's reference tag as a plant's other tag (none: []): moored, on the run's
+    channel with a random stream of its own (the last of the seed's: the others' stay theirs)."""
+    tag = config.reference_tag
+    if tag is None or tag.position_m is None:
+        return []
+    if 1 <= tag.tag_id <= 1 + len(scenario.others):
+        raise ConfigError(f"the reference tag's id {tag.tag_id} is a fish's (tags 1 … {1 + len(scenario.others)}): "
+                          "give it an id of its own")
+    rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(5 + len(scenario.others))[-1])
+    params = TagParams(tag_id=tag.tag_id, period_s=tag.interval_s, phase_s=_FIRST_PING_S + 0.5 * tag.interval_s)
+    return [(Stationary(tag.position_m, tag.depth_m), AcousticChannel(params, channel_of(scenario, config), rng))]
 
 
 def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
@@ -375,7 +398,7 @@ def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),
                  if config.estimator == "truth" else None)
     tracker = build_tracker(settings, estimator)
     plant = _plant(scenario, config, place_boats(rng_start, scenario.radius_m), target, rng_channel, others)
-    sampler = Sampler(scenario.tau_s, settings.grouping)
+    sampler = Sampler(scenario.tau_s, settings.grouping, reference_tag_id=settings.reference_tag_id)
     steps = int(np.floor(scenario.duration_s / config.physics_dt_s + 1e-9))
     record_every = max(1, int(round(config.record_dt_s / config.physics_dt_s)))
 
