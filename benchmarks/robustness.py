@@ -71,8 +71,10 @@ CONDITIONS = [
     ("c 1485 (1500 assumed)", {"assumed_sound_speed_mps": 1500.0}, replace(PLAIN, sound_speed_mps=1485.0)),
     ("clock +2 ms on receiver 1", {}, replace(PLAIN, clock_offset_s=(0.0, 0.002))),
     # issue 29: the same offset with a moored reference tag (mpc_track.estimation.reference; --only
-    # 'reference tag'), drifting, and in paper-r50-harsh's water
+    # 'reference tag'), one on a boat, drifting, and in paper-r50-harsh's water
     ("receiver 1 offset +2 ms, reference tag", {"reference_tag": REFERENCE_TAG},
+     replace(PLAIN, clock_offset_s=(0.0, 0.002))),
+    ("receiver 1 offset +2 ms, reference tag on boat 0", {"reference_tag": ReferenceTag(tag_id=99, boat=0)},
      replace(PLAIN, clock_offset_s=(0.0, 0.002))),
     ("receiver 1 offset +2 ms drifting 1 µs/s, reference tag", {"reference_tag": REFERENCE_TAG},
      replace(PLAIN, clock_offset_s=(0.0, 0.002), clock_drift_s_per_s=(0.0, 1e-6))),

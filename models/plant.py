@@ -82,6 +82,10 @@ class Plant:
     others : sequence of (TargetModel, AcousticChannel)
         More tagged fish in the same water, each with its own tag (id, schedule) and channel
         (its own random stream); their detections come after the first tag's in each step.
+    carried : sequence of (int, float, AcousticChannel)
+        Tags carried by a boat (a reference tag on its hull): the boat's index, the tag's depth
+        (m, ≥ 0) and its channel; each pings from where its boat is at the emission (as the
+        receivers move while the sound travels), its detections after the others'.
 
     Notes
     -----
@@ -91,7 +95,8 @@ class Plant:
     def __init__(self, start_positions, target: TargetModel, channel: AcousticChannel | None, *,
                  vessel_params: vessel.VesselParams = vessel.DUCKLING, current_mps=(0.0, 0.0),
                  dt_s: float = 0.25, heading_rad=math.pi / 2, ideal: bool = False, battery_wh=None,
-                 others: Sequence[tuple[TargetModel, AcousticChannel]] = ()):
+                 others: Sequence[tuple[TargetModel, AcousticChannel]] = (),
+                 carried: Sequence[tuple[int, float, AcousticChannel]] = ()):
         if not isinstance(target, TargetModel):
             raise ModelError(f"target must be a TargetModel, got {type(target).__name__}")
         if channel is not None and not isinstance(channel, AcousticChannel):
@@ -122,6 +127,11 @@ class Plant:
                 raise ModelError("others must be (TargetModel, AcousticChannel) pairs")
         # every tag: its fish, its channel and its emission schedule (pending times, scheduled until)
         self._tags = [_Tag(target, channel), *(_Tag(t, c) for t, c in others)] if channel is not None else []
+        for boat, depth_m, carried_channel in carried:
+            if not (isinstance(boat, int) and 0 <= boat < self.n) or not isinstance(carried_channel, AcousticChannel):
+                raise ModelError(f"carried tags must be (boat index in 0..{self.n - 1}, depth m, AcousticChannel), "
+                                 f"got boat {boat!r}")
+            self._tags.append(_Tag(None, carried_channel, boat, finite_float(depth_m, "carried depth_m")))
 
     @property
     def t_s(self) -> float:
@@ -185,8 +195,11 @@ class Plant:
             speeds = np.abs(self._state.surge_mps) if channel.channel.hears_own_speed else None
             for emit in tag.emissions_before(t0 + dt):
                 self.pings_emitted += 1
-                heard, _ = channel.propagate(emit, target.position(emit), target.depth(emit), receivers_at,
-                                             receiver_speeds_mps=speeds)
+                if target is None:  # on a boat: where that boat is at the emission
+                    where, depth = receivers_at(emit)[tag.boat], tag.depth_m
+                else:
+                    where, depth = target.position(emit), target.depth(emit)
+                heard, _ = channel.propagate(emit, where, depth, receivers_at, receiver_speeds_mps=speeds)
                 detections += heard
         return detections
 
@@ -216,12 +229,14 @@ class Plant:
 
 
 class _Tag:
-    """One tagged fish of a plant: its motion, its channel and the emissions scheduled ahead."""
+    """One tag of a plant: its fish's motion (or the boat carrying it), its channel and the
+    emissions scheduled ahead."""
 
-    __slots__ = ("channel", "pending", "scheduled_until_s", "target")
+    __slots__ = ("boat", "channel", "depth_m", "pending", "scheduled_until_s", "target")
 
-    def __init__(self, target: TargetModel, channel: AcousticChannel):
-        self.target, self.channel = target, channel
+    def __init__(self, target: TargetModel | None, channel: AcousticChannel, boat: int = -1, depth_m: float = 0.0):
+        self.target, self.channel = target, channel  # target None: carried by boat ``boat`` at ``depth_m``
+        self.boat, self.depth_m = boat, depth_m
         self.pending: list[float] = []
         self.scheduled_until_s = 0.0
 

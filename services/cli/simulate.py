@@ -65,8 +65,9 @@ def add_arguments(parser) -> None:
     water.add_argument("--clock-offset", metavar="S0,S1,...", help="constant clock offset per receiver id, s")
     water.add_argument("--clock-drift", metavar="D0,D1,...", help="clock drift per receiver id, s/s")
     water.add_argument("--reference-tag", metavar="EAST,NORTH[,ID]",
-                       help="a moored reference tag at EAST,NORTH m (mission frame; id ID, default 99) pinging every "
-                            "tau: the estimator takes the receivers' clock offsets from its pings")
+                       help="a reference tag moored at EAST,NORTH m (mission frame), or boat:K on boat K (0-based), "
+                            "id ID (default 99), pinging every tau: the estimator takes the receivers' clock offsets "
+                            "from its pings")
     water.add_argument("--tag-jitter", type=float, default=0.0, metavar="S",
                        help="random tag intervals: each ping up to S s off its slot (default 0: every tau "
                             "exactly, which the window estimator is told)")
@@ -144,19 +145,22 @@ def channel_overrides(args) -> dict:
 
 
 def reference_tag(text: str | None, interval_s: float):
-    """``--reference-tag EAST,NORTH[,ID]`` as a moored :class:`ReferenceTag` pinging every
-    ``interval_s`` (None: none)."""
+    """``--reference-tag EAST,NORTH[,ID]`` (moored) or ``boat:K[,ID]`` (on boat K) as a
+    :class:`ReferenceTag` pinging every ``interval_s`` (None: none; ID default 99)."""
     from mpc_track.errors import MpcTrackError
     from mpc_track.estimation.reference import ReferenceTag
 
     if text is None:
         return None
-    values = numbers(text, "--reference-tag")
-    if len(values) not in (2, 3) or (len(values) == 3 and not values[2].is_integer()):
-        raise UsageError(f"--reference-tag takes EAST,NORTH (m) or EAST,NORTH,ID (an integer tag id), got {text!r}")
+    on_boat = text.startswith("boat:")
+    values = numbers(text.removeprefix("boat:"), "--reference-tag")
+    place = 1 if on_boat else 2
+    if len(values) not in (place, place + 1) or not all(v.is_integer() for v in values[place:] + values[:on_boat]):
+        raise UsageError(f"--reference-tag takes EAST,NORTH (m) or boat:K (a boat's index), then optionally ,ID "
+                         f"(an integer tag id), got {text!r}")
+    where = dict(boat=int(values[0])) if on_boat else dict(position_m=(values[0], values[1]))
     try:
-        return ReferenceTag(tag_id=int(values[2]) if len(values) == 3 else 99, interval_s=interval_s,
-                            position_m=(values[0], values[1]))
+        return ReferenceTag(tag_id=int(values[place]) if len(values) > place else 99, interval_s=interval_s, **where)
     except MpcTrackError as exc:
         raise UsageError(f"--reference-tag: {exc}") from None
 

@@ -109,8 +109,8 @@ class SimulationConfig:
     either side of its slot (:class:`TagParams` ``jitter_s``); at 0 (default) the tag pings
     every τ exactly, and the window estimator is told so (``burst_interval_s``).
     ``water`` is the water the boats must keep in, a GeoJSON file or the name of a shipped one
-    (None: the scenario's, :func:`water_of`). ``reference_tag`` (None: none) is a moored
-    reference tag in the water, pinging through the run's channel (its clock offsets, multipath
+    (None: the scenario's, :func:`water_of`). ``reference_tag`` (None: none) is a reference
+    tag in the water, moored or on a boat, pinging through the run's channel (its clock offsets, multipath
     and detection, a random stream of its own) from :data:`_FIRST_PING_S` plus half its
     interval on, and the tracker is told it (:mod:`mpc_track.estimation.reference`).
     """
@@ -154,8 +154,6 @@ class SimulationConfig:
             raise ConfigError(f"tag_jitter_s must lie in [0, {_MAX_TAG_JITTER_S}) s, got {self.tag_jitter_s}")
         if not (self.physics_dt_s > 0 and self.record_dt_s > 0):
             raise ConfigError("physics_dt_s and record_dt_s must be > 0 s")
-        if self.reference_tag is not None and self.reference_tag.position_m is None:
-            raise ConfigError("the simulator moors its reference tag: give its position_m, not a boat")
 
 
 def channel_of(scenario: Scenario, config: SimulationConfig) -> ChannelParams:
@@ -347,9 +345,10 @@ def _plant(scenario: Scenario, config: SimulationConfig, start: np.ndarray, targ
     tag = TagParams(tag_id=1, period_s=scenario.tau_s, jitter_s=config.tag_jitter_s, phase_s=_FIRST_PING_S,
                     silent_s=scenario.tag_silent_s, interval_range_s=scenario.tag_interval_range_s,
                     interval_sequence_s=scenario.tag_interval_sequence_s)
+    moored, carried = _reference_tag(scenario, config)
     return Plant(start, target, AcousticChannel(tag, channel_of(scenario, config), rng), vessel_params=config.vessel,
                  current_mps=config.current_mps, dt_s=config.physics_dt_s, ideal=config.ideal_boats,
-                 battery_wh=initial_battery_wh(scenario, config), others=others + _reference_tag(scenario, config))
+                 battery_wh=initial_battery_wh(scenario, config), others=others + moored, carried=carried)
 
 
 def _other_tags(scenario: Scenario, config: SimulationConfig,
@@ -365,18 +364,22 @@ def _other_tags(scenario: Scenario, config: SimulationConfig,
             for k, (make, rng) in enumerate(zip(scenario.others, rngs, strict=True))]
 
 
-def _reference_tag(scenario: Scenario, config: SimulationConfig) -> list[tuple[TargetModel, AcousticChannel]]:
-    """The config's reference tag as a plant's other tag (none: []): moored, on the run's
-    channel with a random stream of its own (the last of the seed's: the others' stay theirs)."""
+def _reference_tag(scenario: Scenario, config: SimulationConfig) -> tuple[list, list]:
+    """The config's reference tag as the plant's ``others`` (moored) or ``carried`` (on a boat)
+    entries, ([], []) without one: on the run's channel with a random stream of its own (the
+    last of the seed's: the others' stay theirs)."""
     tag = config.reference_tag
-    if tag is None or tag.position_m is None:
-        return []
+    if tag is None:
+        return [], []
     if 1 <= tag.tag_id <= 1 + len(scenario.others):
         raise ConfigError(f"the reference tag's id {tag.tag_id} is a fish's (tags 1 … {1 + len(scenario.others)}): "
                           "give it an id of its own")
     rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(5 + len(scenario.others))[-1])
     params = TagParams(tag_id=tag.tag_id, period_s=tag.interval_s, phase_s=_FIRST_PING_S + 0.5 * tag.interval_s)
-    return [(Stationary(tag.position_m, tag.depth_m), AcousticChannel(params, channel_of(scenario, config), rng))]
+    channel = AcousticChannel(params, channel_of(scenario, config), rng)
+    if tag.position_m is None:
+        return [], [(int(tag.boat or 0), tag.depth_m, channel)]
+    return [(Stationary(tag.position_m, tag.depth_m), channel)], []
 
 
 def simulate(scenario: Scenario, config: SimulationConfig = SimulationConfig(),

@@ -94,6 +94,16 @@ def test_a_simulated_offset_with_a_reference_tag_is_removed_and_replays(tmp_path
     assert with_tag["rmse"] == pytest.approx(without_offset["rmse"], abs=0.3)  # ... as if it had never been
 
 
+def test_a_reference_tag_on_a_boat_pings_from_that_boat_and_removes_the_offset_too():
+    offset = get_scenario("paper-r50").with_overrides(duration_s=240.0, channel={"clock_offset_s": (0.0, 0.002)})
+    on_boat = SimulationConfig(seed=3, reference_tag=ReferenceTag(tag_id=99, boat=2))
+    record = simulate(offset, on_boat)
+    # every ping the carrying boat's receiver heard was usable: its position is that receiver's
+    assert record.estimator["reference_pings"] >= 25 and record.estimator["reference_unusable"] == 0
+    untold = estimation_scores(simulate(offset, SimulationConfig(seed=3)))[0]
+    assert estimation_scores(record)[0]["rmse"] < untold["rmse"] - 0.5
+
+
 def test_simulate_takes_a_reference_tag_and_refuses_a_bad_one(tmp_path, capsys):
     out = tmp_path / "sim"
     assert main(["simulate", "--scenario", "paper-r50", "--duration", "40", "--reference-tag", "150,60,77",
@@ -101,7 +111,13 @@ def test_simulate_takes_a_reference_tag_and_refuses_a_bad_one(tmp_path, capsys):
     header = json.loads((out / "run.jsonl").read_text().splitlines()[0])
     assert header["tracker"]["reference_tag"]["position_m"] == [150.0, 60.0]
     assert header["tracker"]["reference_tag"]["tag_id"] == 77
+    assert main(["simulate", "--scenario", "paper-r50", "--duration", "20", "--reference-tag", "boat:1",
+                 "--no-plots", "--no-progress", "--out", str(out)]) == 0
+    header = json.loads((out / "run.jsonl").read_text().splitlines()[0])
+    assert (header["tracker"]["reference_tag"]["boat"], header["tracker"]["reference_tag"]["tag_id"]) == (1, 99)
     assert main(["simulate", "--scenario", "paper-r50", "--reference-tag", "150", "--out", str(out)]) != 0
     assert "--reference-tag takes EAST,NORTH" in capsys.readouterr().err
     assert main(["simulate", "--scenario", "paper-r50", "--reference-tag", "150,60,1", "--out", str(out)]) != 0
     assert "is a fish's" in capsys.readouterr().err
+    assert main(["simulate", "--scenario", "paper-r50", "--reference-tag", "boat:3", "--out", str(out)]) != 0
+    assert "reference_tag.boat = 3, but the formation has 3 boats" in capsys.readouterr().err
