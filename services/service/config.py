@@ -139,9 +139,9 @@ class ServiceConfig:
         decide it on the water; against a simulated fleet it is the wall delay × the speedup.
     water : str or None
         A GeoJSON file of the water (shore, islands, no-go zones: docs/water.md) every plan and
-        commanded leg keeps to, or a shipped one's name (``"lake-shore"``); None: open water. Its ENU frame is the mission origin's: the
-        configured one, else the file's, else the water's centre (so the origin is known before
-        any boat is heard).
+        commanded leg keeps to, or a shipped one's name (``"lake-shore"``); None: open water. Its
+        ENU frame is the mission origin's: the configured one, else the file's, else the water's
+        centre (so the origin is known before any boat is heard).
     water_margin_m : float or None
         The boats' distance from the water's edge, m (None: the file's).
     geofence : bool
