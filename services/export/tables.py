@@ -1,7 +1,8 @@
 """A run directory read into the tables every export writes: the fish track, the boats'
 tracks, the receivers' detections, and the water.
 
-The run log (``run.jsonl``) holds positions as (east, north) metres around the mission origin
+The run log (``run.jsonl``, and ``run-2.jsonl``… of a service restarted into the directory: every
+session is read, in order) holds positions as (east, north) metres around the mission origin
 and times on the mission clock (s since the run's ``epoch_unix_s``). Here they become what
 people exchange: WGS 84 latitude/longitude (through :class:`~mpc_track.services.geodesy.MissionOrigin`,
 pymap3d), UTM metres (pyproj, the zone of the origin for the whole run, so a track stays in one
@@ -126,21 +127,36 @@ def read_run_tables(directory: str | Path) -> RunTables:
     if not directory.is_dir():
         raise RunLogError(f"{directory}: no such run directory (give one written by mpc-track simulate, run or "
                           "serve)")
-    run = RunRecord.read(directory)
-    facts = run.facts
+    sessions = [RunRecord.read(log) for log in session_logs(directory)]
     water_path = directory / "water.geojson"
     water = json.loads(water_path.read_text(encoding="utf-8")) if water_path.is_file() else None
-    origin = _origin(facts, water_path if water is not None else None)
-    epoch = float(facts.get("epoch_unix_s", SIMULATED_EPOCH_UNIX_S))
-    utm = UtmZone.of(origin)
-    samples = [r for r in run.samples if r.get("kind") != "replan"]  # a re-plan repeats the last estimate
-    geo = _Geo(origin, utm, epoch)
-    config = run.tracker
+    geos, samples = [], []
+    for run in sessions:  # each session in its own origin and clock, as it logged them
+        origin = _origin(run.facts, water_path if water is not None else None)
+        epoch = float(run.facts.get("epoch_unix_s", SIMULATED_EPOCH_UNIX_S))
+        utm = UtmZone.of(origin) if not geos else geos[0].utm  # one grid for the whole run
+        geos.append(_Geo(origin, utm, epoch))
+        samples.append([r for r in run.samples if r.get("kind") != "replan"])  # a re-plan repeats the estimate
+    first, geo = sessions[0], geos[0]
+    config = first.tracker
     configured = (config.window if config.estimator == "window" else config.cascade).tag_id
-    fish = pd.concat([_online(samples, geo), _smoothed(directory / "smoothed.jsonl", samples, configured, geo)],
-                     ignore_index=True)
-    return RunTables(directory, origin, epoch, utm, fish, _boats(samples, facts, geo),
-                     _detections(samples, facts, directory, geo), water, config.channel.receiver_depth_m)
+    fish = pd.concat([*(_online(s, g) for s, g in zip(samples, geos)),
+                      _smoothed(directory / "smoothed.jsonl", samples[0], configured, geo)], ignore_index=True)
+    boats = pd.concat([_boats(s, run.facts, g) for s, run, g in zip(samples, sessions, geos)], ignore_index=True)
+    detections = pd.concat([_detections(s, run.facts, directory, g) for s, run, g in zip(samples, sessions, geos)],
+                           ignore_index=True).drop_duplicates(["receiver_id", "t_s", "tag"], ignore_index=True)
+    return RunTables(directory, geo.origin, geo.epoch, geo.utm, fish, boats, detections, water,
+                     config.channel.receiver_depth_m)
+
+
+def session_logs(directory: Path) -> list[Path]:
+    """The run logs of ``directory`` in order: ``run.jsonl``, then ``run-2.jsonl``, … — the
+    sessions of a service that was stopped or killed and restarted into the same directory
+    (:func:`~mpc_track.services.service.records.run_directory_files`)."""
+    logs = [directory / "run.jsonl"]
+    while (directory / f"run-{len(logs) + 1}.jsonl").is_file():
+        logs.append(directory / f"run-{len(logs) + 1}.jsonl")
+    return logs
 
 
 def _origin(facts: dict, water_path: Path | None) -> MissionOrigin:

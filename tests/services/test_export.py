@@ -145,3 +145,20 @@ def test_the_services_receiver_serials_name_the_receivers(sim_dir, tmp_path):
     receivers = [d["receiver_id"] for d in LoggedRun(served).detections()]
     assert list(vue["Receiver"]) == [("TBR-1000042", "TBR-000007", "TBR-000009")[i] for i in receivers]
     assert list(vue["Station Name"]) == [f"boat {4 + i}" for i in receivers]
+
+
+def test_a_restarted_services_sessions_export_as_one_run(sim_dir, tmp_path):
+    """A service killed and restarted into its run directory writes run.jsonl, then run-2.jsonl:
+    the export holds both sessions, exactly what the one unbroken log gives."""
+    split = tmp_path / "split"
+    shutil.copytree(sim_dir, split)
+    header, *records = (split / "run.jsonl").read_text().splitlines()
+    half = len(records) // 2
+    (split / "run.jsonl").write_text("\n".join([header, *records[:half]]) + "\n")
+    (split / "run-2.jsonl").write_text("\n".join([header, *records[half:]]) + "\n")
+    for directory in (sim_dir, split):
+        assert _export(directory, "csv", "--out", str(tmp_path / f"{directory.name}.csv")) == 0
+        assert _export(directory, "vue", "--out", str(tmp_path / f"{directory.name}-vue.csv")) == 0
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "split.csv"), pd.read_csv(tmp_path / "sim.csv"))
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "split-vue.csv"), pd.read_csv(tmp_path / "sim-vue.csv"))
+    assert len(pd.read_csv(tmp_path / "sim.csv")) > half
