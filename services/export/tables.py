@@ -130,7 +130,8 @@ def read_run_tables(directory: str | Path) -> RunTables:
     sessions = [RunRecord.read(log) for log in session_logs(directory)]
     water_path = directory / "water.geojson"
     water = json.loads(water_path.read_text(encoding="utf-8")) if water_path.is_file() else None
-    geos, samples = [], []
+    geos: list[_Geo] = []
+    samples: list[list[dict]] = []
     for run in sessions:  # each session in its own origin and clock, as it logged them
         origin = _origin(run.facts, water_path if water is not None else None)
         epoch = float(run.facts.get("epoch_unix_s", SIMULATED_EPOCH_UNIX_S))
