@@ -168,6 +168,8 @@ class Commands:
     ``stages_s`` is the wall time (s, ``time.perf_counter``) the step spent in ``estimation``
     (0 in a re-plan), ``planning`` (the planner's whole call) and ``guidance`` (the rest of the
     step: the target, α, guidance), so that every runtime can say where a sample's time goes.
+    ``planned_for`` (n,) bool: the boats ``plan`` is for (the fleet's alive boats less those
+    whose GPS fix jumped; None from a caller's own Commands: the fleet's alive ones).
     ``tags`` holds every tag's last estimate by id and ``followed`` the tag ``estimate`` is of,
     when the estimator keeps one track per tag (:class:`~mpc_track.estimation.tags.TagTracks`).
     With a mission (:mod:`mpc_track.mission`), ``phase`` is the mission's phase after this step
@@ -188,6 +190,12 @@ class Commands:
     followed: int | None = None
     phase: str | None = None
     transition: Transition | None = None
+    planned_for: np.ndarray | None = None
+
+    def planned_boats(self, fleet_alive) -> np.ndarray:
+        """(n,) bool: the boats :attr:`plan` is for, in its order — :attr:`planned_for` when the
+        tracker set it (it leaves out the boats whose fix jumped), else ``fleet_alive``."""
+        return np.asarray(fleet_alive if self.planned_for is None else self.planned_for, bool)
 
 
 class Tracker:
@@ -345,7 +353,7 @@ class Tracker:
         if jumps or not np.array_equal(alive, fleet.alive):
             fleet = replace(fleet, alive=alive)
         commands = self._commands(t_s, fleet, estimate, overrides, estimation_s, observation, detections)
-        return replace(commands, events=jumps + commands.events) if jumps else commands
+        return replace(commands, planned_for=alive, events=jumps + commands.events)
 
     def _commands(self, t_s: float, fleet: FleetState, estimate: Estimate, overrides: Overrides, estimation_s: float,
                   observation: Observation | None, detections: Sequence) -> Commands:

@@ -79,7 +79,8 @@ class RunLogWriter:
                                if tag != commands.followed}}),
             "plan": None if plan is None else {"status": plan.status, "success": plan.success,
                                                "iterations": plan.iterations, "solve_time_s": plan.solve_time_s,
-                                               "positions": _planned(plan.positions, fleet.alive)},
+                                               "positions": _planned(plan.positions,
+                                                                     commands.planned_boats(fleet.alive))},
             "events": commands.events,
             # a mission's phase after the step and the transition it made (None: none)
             **({} if commands.phase is None else {

@@ -101,6 +101,6 @@ def planned_positions(commands: Commands, alive: np.ndarray) -> list | None:
     if commands.plan is None:
         return None
     planned: list = [None] * len(alive)
-    for k, position in zip(np.flatnonzero(alive), np.asarray(commands.plan.positions)):
+    for k, position in zip(np.flatnonzero(commands.planned_boats(alive)), np.asarray(commands.plan.positions)):
         planned[k] = position.tolist()
     return planned

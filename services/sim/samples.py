@@ -67,7 +67,7 @@ class Samples:
         self.t_s.append(t_s)
         planned = np.full_like(commands.waypoints, np.nan)
         if commands.plan is not None and commands.plan.success:
-            planned[np.asarray(fleet.alive, bool)] = commands.plan.positions
+            planned[commands.planned_boats(fleet.alive)] = commands.plan.positions
         for kept, value in zip(self._legs, (planned, commands.waypoints, commands.hold, fleet.positions), strict=True):
             kept.append(np.array(value))
         estimate, valid = commands.estimate, commands.estimate.valid
