@@ -90,9 +90,10 @@ def status_line(sample: Sample, fleet: FleetState, commands: Commands, latency_m
         where = "target: no estimate yet     "
     if commands.followed is not None:
         where = f"tag {commands.followed} {where}"
-    moving = int(np.sum(fleet.alive & ~commands.hold))
+    usable = commands.planned_boats(fleet.alive)  # less a boat whose GPS fix jumped
+    moving = int(np.sum(usable & ~commands.hold))
     return (f"t={sample.t_s:7.1f}s {sample.reason:6s} {len(sample.detections)} det  {where}  "
-            f"boats {int(fleet.alive.sum())}/{len(fleet.alive)} usable, {moving} moving  "
+            f"boats {int(usable.sum())}/{len(fleet.alive)} usable, {moving} moving  "
             f"latency {latency_ms:5.1f} ms")
 
 
