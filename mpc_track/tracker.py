@@ -16,6 +16,7 @@ from mpc_track.errors import ParameterError
 from mpc_track.estimation import Estimate, TargetEstimator
 from mpc_track.estimation.tags import TagTracks
 from mpc_track.formation import Formation
+from mpc_track.gps_check import GpsCheck, GpsJumps
 from mpc_track.guidance import Guidance, GuidanceCommand
 from mpc_track.mission_config import MissionConfig
 from mpc_track.mpc import PredictivePlanner
@@ -167,6 +168,8 @@ class Commands:
     ``stages_s`` is the wall time (s, ``time.perf_counter``) the step spent in ``estimation``
     (0 in a re-plan), ``planning`` (the planner's whole call) and ``guidance`` (the rest of the
     step: the target, α, guidance), so that every runtime can say where a sample's time goes.
+    ``planned_for`` (n,) bool: the boats ``plan`` is for (the fleet's alive boats less those
+    whose GPS fix jumped; None from a caller's own Commands: the fleet's alive ones).
     ``tags`` holds every tag's last estimate by id and ``followed`` the tag ``estimate`` is of,
     when the estimator keeps one track per tag (:class:`~mpc_track.estimation.tags.TagTracks`).
     With a mission (:mod:`mpc_track.mission`), ``phase`` is the mission's phase after this step
@@ -187,6 +190,12 @@ class Commands:
     followed: int | None = None
     phase: str | None = None
     transition: Transition | None = None
+    planned_for: np.ndarray | None = None
+
+    def planned_boats(self, fleet_alive) -> np.ndarray:
+        """(n,) bool: the boats :attr:`plan` is for, in its order — :attr:`planned_for` when the
+        tracker set it (it leaves out the boats whose fix jumped), else ``fleet_alive``."""
+        return np.asarray(fleet_alive if self.planned_for is None else self.planned_for, bool)
 
 
 class Tracker:
@@ -211,11 +220,14 @@ class Tracker:
         A field mission's phases (:mod:`mpc_track.mission`): the boats search, converge on a
         contact and search about a lost track by its patterns, and fly the plan only while
         tracking. None: always the plan, with the coarse-estimate recovery of :meth:`_target`.
+    gps_check : GpsCheck, optional
+        When a boat's fix is a GPS jump, and the boat not planned with (:mod:`mpc_track.gps_check`;
+        :class:`~mpc_track.config.TrackerConfig` turns it on). None: every fix is taken.
     """
 
     def __init__(self, planner: FormationPlanner | PredictivePlanner, estimator: TargetEstimator,
                  guidance: Guidance, battery_alpha: BatteryAlpha | None = None, shore: Shore | None = None,
-                 mission: MissionConfig | None = None):
+                 mission: MissionConfig | None = None, gps_check: GpsCheck | None = None):
         if not isinstance(estimator, TargetEstimator):
             raise ParameterError(f"estimator must have update(t_s, detections), got {type(estimator).__name__}")
         if battery_alpha is not None and not isinstance(battery_alpha, BatteryAlpha):
@@ -233,6 +245,7 @@ class Tracker:
         self._last_estimate: Estimate | None = None  # what the last step estimated, for a re-plan
         self._last_valid: Estimate | None = None  # the last valid estimate, for a lost track
         self._integral = np.zeros((self.formation.n, 2))  # the cruise guidance's I_i, m (per boat)
+        self._gps = GpsJumps(self.formation.n, GpsCheck(enabled=False) if gps_check is None else gps_check)
         self.mission = None
         if mission is not None:
             from mpc_track.mission import Mission  # shapely's patterns: only for a mission
@@ -287,6 +300,8 @@ class Tracker:
         started = time.perf_counter()
         tags, switches = self._follow(overrides)
         self._last_estimate = self.estimator.update(t_s, detections)
+        if tags is not None and tags.sync is not None:  # a reference tag is no fish: no contact for the mission
+            detections = [d for d in detections if d.tag_id != tags.sync.tag.tag_id]
         if tags is not None and len(tags.switches) > switches:
             # a lost track's recovery goes to the new tag's last valid position, not the old tag's
             self._last_valid = tags.followed_last_valid
@@ -332,8 +347,18 @@ class Tracker:
 
     def _act(self, t_s: float, fleet: FleetState, estimate: Estimate, overrides: Overrides, estimation_s: float,
              observation: Observation | None, detections: Sequence) -> Commands:
-        """The step's commands: the plan (:meth:`_plan`), or, with a mission, its phase's
-        pattern unless tracking; the mission's phase and transition in them."""
+        """The step's commands for the boats alive whose fix is no GPS jump
+        (:mod:`mpc_track.gps_check`), and what the check said."""
+        alive, jumps = self._gps.screen(t_s, np.asarray(fleet.positions, float), np.asarray(fleet.alive, bool))
+        if jumps or not np.array_equal(alive, fleet.alive):
+            fleet = replace(fleet, alive=alive)
+        commands = self._commands(t_s, fleet, estimate, overrides, estimation_s, observation, detections)
+        return replace(commands, planned_for=alive, events=jumps + commands.events)
+
+    def _commands(self, t_s: float, fleet: FleetState, estimate: Estimate, overrides: Overrides, estimation_s: float,
+                  observation: Observation | None, detections: Sequence) -> Commands:
+        """The plan (:meth:`_plan`), or, with a mission, its phase's pattern unless tracking;
+        the mission's phase and transition in them."""
         if self.mission is None or observation is None:
             return self._plan(t_s, fleet, estimate, overrides, estimation_s)
         started = time.perf_counter()
