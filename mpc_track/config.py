@@ -196,8 +196,10 @@ class TrackerConfig:
         """Plain JSON types (dicts, lists, numbers, strings, None)."""
         out = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
                if f.name != "formation" and not (f.name == "mission" and self.mission is None)}
+        # the shape too: a formation realised again from its distances has centre distances an
+        # ulp off the original's, and the planner's answers then differ (a replay would not be exact)
         out["formation"] = {"n": self.formation.n, "edges": self.formation.edges.tolist(),
-                            "distances": self.formation.distances.tolist()}
+                            "distances": self.formation.distances.tolist(), "shape": self.formation.shape.tolist()}
         return out
 
     @classmethod
@@ -212,7 +214,10 @@ class TrackerConfig:
             data = _channel_from_old_header(data)
         try:
             f = data["formation"]
-            formation = Formation(int(f["n"]), [tuple(e) for e in f["edges"]], f["distances"])
+            # a header written before the shape was logged: realised from the distances
+            shape = f.get("shape")
+            formation = Formation(int(f["n"]), [tuple(e) for e in f["edges"]], f["distances"], shape=shape,
+                                  centred=shape is not None)
         except KeyError as exc:
             raise ConfigError(f"tracker configuration: formation needs key {exc}") from None
         except (TypeError, ValueError) as exc:

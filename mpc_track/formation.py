@@ -102,6 +102,11 @@ class Formation:
     shape : array_like, shape (n, 2), optional
         A configuration known to realise ``distances`` (the constructors pass it); when
         omitted one is computed numerically.
+    centred : bool
+        ``shape`` is centred on its centroid already (another formation's :attr:`shape`, as a
+        run log's header holds it): kept as it is, not centred again, so that the formation
+        rebuilt from it has the same shape and :attr:`centre_distances` bit for bit (centring
+        twice moves a coordinate by an ulp, and a numerical realisation by more).
 
     Raises
     ------
@@ -116,7 +121,8 @@ class Formation:
     :attr:`centre_distances`, are what the "target node" cost holds each boat at.
     """
 
-    def __init__(self, n: int, edges, distances, *, allow_unrealizable: bool = False, shape=None):
+    def __init__(self, n: int, edges, distances, *, allow_unrealizable: bool = False, shape=None,
+                 centred: bool = False):
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
             raise FormationError(f"a formation needs an integer n >= 2 agents, got {n!r}")
         self._n = int(n)
@@ -138,9 +144,13 @@ class Formation:
                 f"length by {100 * residual:.3g} %); check them against the triangle inequality, "
                 "or pass allow_unrealizable=True to track the best compromise"
             )
-        centred = shape - shape.mean(axis=0)
-        self._shape = readonly(centred)
-        self._centre_distances = readonly(np.linalg.norm(centred, axis=1))
+        if not centred:
+            shape = shape - shape.mean(axis=0)
+        elif np.abs(shape.mean(axis=0)).max() > 1e-9 * max(1.0, float(np.abs(shape).max())):
+            raise FormationError(f"shape is not centred (its centroid is at {shape.mean(axis=0).tolist()} m): "
+                                 "pass centred=False to have it centred")
+        self._shape = readonly(shape)
+        self._centre_distances = readonly(np.linalg.norm(shape, axis=1))
 
     # --- constructors --------------------------------------------------------------------
     @classmethod

@@ -35,6 +35,7 @@ def test_a_json_round_trip_gives_the_same_config_and_the_same_answers():
     assert again.channel == original.channel
     assert np.array_equal(again.formation.edges, original.formation.edges)
     assert np.array_equal(again.formation.distances, original.formation.distances)
+    assert np.array_equal(again.formation.shape, original.formation.shape)
     fleet = FleetState(np.array([[0.0, 40.0], [-35.0, 0.0], [0.0, -38.0], [33.0, 2.0]]), np.zeros(4), np.zeros(4),
                        np.full(4, 300.0), np.ones(4, bool))
     plans = []
@@ -43,6 +44,24 @@ def test_a_json_round_trip_gives_the_same_config_and_the_same_answers():
         planner = tracker.planner_for(np.ones(4, bool))
         plans.append(planner.plan(fleet.positions, np.array([2.0, -1.0])).positions)
     assert np.array_equal(plans[0], plans[1])
+
+
+@pytest.mark.parametrize("formation", [Formation.regular_polygon(3, 50.0), Formation.regular_polygon(5, 40.0),
+                                       Formation.sunflower(12, 30.0)], ids=["paper-r50", "pentagon", "sunflower-12"])
+def test_the_header_holds_the_formations_shape_so_a_replay_plans_with_the_same_centre_distances(formation):
+    """The planner's target-node cost holds each boat at its centre distance c_i/L: a header of
+    the distances alone realised the triangle anew, c_i an ulp off, and a replay's plans drifted
+    from the run's (2·10⁻⁹ m after a re-acquisition). A header without the shape (older logs)
+    still reads, realised from the distances as before."""
+    original = TrackerConfig(formation=formation)
+    data = json.loads(json.dumps(original.to_dict(), allow_nan=False))
+    again = TrackerConfig.from_dict(data)
+    assert np.array_equal(again.formation.shape, formation.shape)
+    assert np.array_equal(again.formation.centre_distances, formation.centre_distances)
+    del data["formation"]["shape"]
+    realised = TrackerConfig.from_dict(data).formation
+    assert realised == formation  # the same graph and distances
+    np.testing.assert_allclose(realised.centre_distances, formation.centre_distances, rtol=1e-9)
 
 
 def test_the_default_grouping_covers_the_formation_and_completes_with_every_boat():
@@ -156,7 +175,7 @@ def test_an_old_window_header_reads_with_the_windows_channel():
     config = TrackerConfig.from_dict(old_header("window"))
     assert config.channel == AssumedChannel(sound_speed_mps=1485.0, multipath_probability=0.05,
                                             multipath_delay_s=(0.005, 0.06), receiver_position_bias_sigma_m=1.5)
-    assert config.window == WindowConfig(tag_id=7, burst_interval_s=8.0)  # its own fields kept
+    assert config.window == WindowConfig(tag_id=7, burst_interval_s=8.0, min_pings=4)  # its own fields kept
     assert config.cascade == CascadeConfig()
     estimator = build_tracker(config).estimator.primary
     assert isinstance(estimator, WindowEstimator) and estimator.channel == config.channel

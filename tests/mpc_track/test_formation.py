@@ -293,3 +293,11 @@ def test_components_partition_the_agents_as_scipy_csgraph_does(seed):
     # numbered in the order of each component's lowest agent
     firsts = [int(np.flatnonzero(labels == k)[0]) for k in range(count)]
     assert firsts == sorted(firsts)
+
+
+def test_a_centred_shape_is_kept_bit_for_bit_and_an_off_centre_one_refused():
+    f = Formation.regular_polygon(3, 50.0)
+    again = Formation(f.n, f.edges, f.distances, shape=f.shape, centred=True)
+    assert np.array_equal(again.shape, f.shape) and np.array_equal(again.centre_distances, f.centre_distances)
+    with pytest.raises(FormationError, match="not centred"):
+        Formation(f.n, f.edges, f.distances, shape=f.shape + [5.0, 0.0], centred=True)
