@@ -433,14 +433,19 @@ def test_a_mirror_root_track_loses_to_the_true_one_and_the_covariance_covers_bot
     assert not competing(est.chosen, list(est.hypotheses))
 
 
-def test_a_new_track_is_confirmed_one_ping_after_it_is_ready_and_not_on_a_jump():
-    """Clean pings: ready at ``min_pings``, confirmed at the next ping, whose solution agrees
-    with the last one's; a call without a ping does not confirm; a start-up solution 5σ from
-    the last one's is not confirmed, 1σ is (the χ²(2) 0.99 gate is 9.21 on the summed
-    covariance)."""
-    estimates = _run(WindowEstimator(WindowConfig(min_pings=4, **FLAT)), 6)
-    assert [e.valid for e in estimates] == [False, False, False, False, True, True]
-    assert estimates[3].info["stage"] == "window"  # ready, held to the next ping
+def test_a_new_track_is_confirmed_at_min_pings_when_the_last_pings_solution_agrees_and_not_on_a_jump():
+    """Clean pings: the solution of the ping before ``min_pings`` is the candidate (every test
+    but the window's length), so the track is confirmed at ``min_pings`` itself — the third
+    ping at the default 3, the fourth at 4 — and never before a second ready solution agrees
+    (min_pings 2 still waits for the third ping: the first ping's solution is no candidate); a
+    call without a ping does not confirm; a start-up solution 5σ from the last one's is not
+    confirmed, 1σ is (the χ²(2) 0.99 gate is 9.21 on the summed covariance)."""
+    assert WindowConfig().min_pings == 3
+    for min_pings, first in ((2, 2), (3, 2), (4, 3), (5, 4)):
+        estimates = _run(WindowEstimator(WindowConfig(min_pings=min_pings, **FLAT)), 6)
+        assert [e.valid for e in estimates] == [k >= first for k in range(6)], min_pings
+        assert estimates[first].info["stage"] == "window" and estimates[first - 1].info["tentative"] == (
+            first - 1 < min_pings - 1)
     P = np.diag([2.0, 2.0, 0.01, 0.01])  # 1 m² per axis in each solve: 2 m² summed
     for shift_sigmas, confirmed in ((5.0, False), (1.0, True)):
         confirmation = Confirmation(WindowConfig().process_noise_psd)
@@ -452,18 +457,26 @@ def test_a_new_track_is_confirmed_one_ping_after_it_is_ready_and_not_on_a_jump()
         assert confirmation.confirmed is confirmed
 
 
-def test_only_alternatives_within_16_of_the_solution_hold_a_new_track():
-    """Alternatives are kept up to a cost excess of 36 (in the mixture) but a new track waits
-    only for those within 16: one 20 above does not compete, one 10 above does."""
+def test_only_alternatives_within_16_of_the_solution_and_beyond_confirm_sigma_hold_a_new_track():
+    """Alternatives are kept up to an evidence excess of 36 (in the mixture) but a new track
+    waits only for those within 16 whose newest position is more than ``confirm_sigma_m`` from
+    the solution's: 20 m away, one 20 above does not compete, one 10 above does; the same
+    solution (0 m away) does not compete at any excess (the mixture's covariance covers it)."""
     est = WindowEstimator(WindowConfig(**FLAT))
     _run(est, 5)
     chosen = est.chosen
-    base = chosen.solution.cost + chosen.offset
     assert WindowConfig().hypothesis_cost_margin == 36.0 and COMPETING_EXCESS == 16.0
-    for excess, competes in ((20.0, False), (10.0, True), (16.0, True)):
-        rival = replace(chosen, offset=chosen.offset + excess)  # the same solution, its track costlier
-        assert rival.total == pytest.approx(base + excess)
-        assert competing(chosen, [rival]) is competes
+    z = chosen.solution.z.copy()
+    z.reshape(-1, 5)[:, 0] += 20.0  # every ping's position 20 m east: the newest 20 m from the solution's
+    moved = replace(chosen, solution=replace(chosen.solution, z=z, _log_information=None))
+    for excess, competes in ((20.0, False), (10.0, True), (15.9, True)):
+        rival = replace(moved, offset=chosen.offset + excess - (moved.evidence - chosen.evidence))
+        assert rival.evidence - chosen.evidence == pytest.approx(excess)
+        assert competing(chosen, [rival], WindowConfig().confirm_sigma_m) is competes
+        assert competing(chosen, [rival], 25.0) is False  # within 25 m: not a rival track
+        same = replace(chosen, offset=chosen.offset + excess)  # the same solution, its track costlier
+        assert competing(chosen, [same], WindowConfig().confirm_sigma_m) is False
+        assert competing(chosen, [same]) is competes  # with no distance asked for: by evidence alone
 
 
 def _approaching_detections(k):

@@ -1,5 +1,6 @@
-"""The survivors' planner of a formation rebuilt from a run log's header (its distances only)
-plans bit for bit as the original's: a replay after a boat dropped out is identical."""
+"""The survivors' planner of a formation rebuilt from a run log's header (its shape, or in an
+older header its distances only) plans bit for bit as the original's: a replay after a boat
+dropped out is identical."""
 
 import numpy as np
 
@@ -11,14 +12,18 @@ from mpc_track.planner_config import PlannerConfig
 
 def test_a_rebuilt_formation_gives_its_subsets_the_same_plans():
     config = TrackerConfig(formation=Formation.regular_polygon(3, 50.0), planner=PlannerConfig(min_separation_m=10.0))
-    rebuilt = TrackerConfig.from_dict(config.to_dict())
-    # the header keeps the distances, not the shape: the rebuilt shape is another rotation
-    assert not np.allclose(rebuilt.formation.shape, config.formation.shape)
+    header = config.to_dict()
+    rebuilt = TrackerConfig.from_dict(header)
+    assert np.array_equal(rebuilt.formation.shape, config.formation.shape)  # the header keeps the shape
+    del header["formation"]["shape"]  # an older header keeps the distances only
+    realised = TrackerConfig.from_dict(header)
+    assert not np.allclose(realised.formation.shape, config.formation.shape)  # another rotation
     boats = np.array([[3.0, 41.0], [-40.0, -20.0], [45.0, -30.0]])
     target = np.array([12.0, 6.0])
     for keep in ([0, 1], [0, 2], [1, 2]):
         original = FormationPlanner(config.formation, config.planner).for_agents(keep)
-        again = FormationPlanner(rebuilt.formation, rebuilt.planner).for_agents(keep)
-        a, b = original.plan(boats[keep], target), again.plan(boats[keep], target)
-        assert np.array_equal(a.positions, b.positions), keep
+        a = original.plan(boats[keep], target)
+        for again in (rebuilt, realised):
+            b = FormationPlanner(again.formation, again.planner).for_agents(keep).plan(boats[keep], target)
+            assert np.array_equal(a.positions, b.positions), keep
         assert np.linalg.norm(a.positions[0] - a.positions[1]) >= 10.0 - 1e-9  # the bound holds

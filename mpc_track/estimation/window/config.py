@@ -41,7 +41,11 @@ class WindowConfig:
         boats for six of them); a ping's update costs 8 % more at the median, 40 % more at the
         95th percentile (benchmarks/estimation.py, interleaved).
     min_pings : int
-        Pings in the window before the estimate is valid, 2 ≤ ``min_pings`` ≤ K.
+        Pings in the window before the estimate is valid, 2 ≤ ``min_pings`` ≤ K. 3: a new track
+        is confirmed at the third ping when the second's solution passed every other test and
+        agrees with it (docs/window-estimator.md, "First lock": paper-r50's first valid
+        estimate at the median third ping, the fifth before); 2 locked at the second ping but
+        not honestly (two pings fit any velocity: false first locks with multipath).
     process_noise_psd : float
         q of the constant-velocity model, m²/s³, > 0.
     motion_loss : {"mixture", "huber"}
@@ -134,7 +138,7 @@ class WindowConfig:
     """
 
     window_pings: int = 10
-    min_pings: int = 4
+    min_pings: int = 3
     process_noise_psd: float = 0.002
     motion_loss: str = "mixture"
     maneuver_huber: float = 2.0

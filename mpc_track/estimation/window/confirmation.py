@@ -19,7 +19,7 @@ import numpy as np
 from mpc_track.estimation.core.quantiles import chi2_quantile
 from mpc_track.estimation.core.spd import spd_factor, spd_solve
 from mpc_track.estimation.core.state import constant_velocity_model
-from mpc_track.estimation.window.hypotheses import Hypothesis
+from mpc_track.estimation.window.hypotheses import Hypothesis, newest_position
 
 __all__ = ["COMPETING_EXCESS", "CONFIRM_PROBABILITY", "Confirmation", "competing", "far_source_fits"]
 
@@ -66,13 +66,17 @@ def far_source_fits(kept, range_sigma_m: float, probability: float = CONFIRM_PRO
     return dof > 0 and chi2 <= chi2_quantile(probability, dof)
 
 
-def competing(main: Hypothesis, hypotheses: list[Hypothesis]) -> bool:
+def competing(main: Hypothesis, hypotheses: list[Hypothesis], near_m: float | None = None) -> bool:
     """Whether one of the ``hypotheses`` has an evidence within ``COMPETING_EXCESS`` of the
-    chosen solution's (``main``)."""
+    chosen solution's (``main``) and, given ``near_m`` (m), its newest position more than that
+    from the solution's: one nearer is not a rival track (the mixture's covariance covers it)."""
     if not hypotheses:
         return False
     base = main.evidence
-    return any(h.evidence - base <= COMPETING_EXCESS for h in hypotheses)
+    x = newest_position(main.solution.z)
+    return any(h.evidence - base <= COMPETING_EXCESS
+               and (near_m is None or float(np.hypot(*(newest_position(h.solution.z) - x))) > near_m)
+               for h in hypotheses)
 
 
 class Confirmation:
@@ -86,13 +90,16 @@ class Confirmation:
         self.confirmed = False  # a valid estimate since the start
         self.candidate: tuple[float, np.ndarray, np.ndarray] | None = None
 
-    def update(self, ready: bool, t_s: float, x: np.ndarray, P: np.ndarray, fresh: bool) -> bool:
+    def update(self, ready: bool, t_s: float, x: np.ndarray, P: np.ndarray, fresh: bool,
+               long_enough: bool = True) -> bool:
         """Whether a new track is confirmed now: this call brought a ping (``fresh``: a call
-        without one re-reports the same solution, which cannot confirm itself), it is ``ready``
-        (valid, √trace P ≤ ``confirm_sigma_m``, no competing hypothesis or a full window) and
-        so was the last ping's solution, whose newest state (4,) carried to ``t_s`` agrees with
-        ``x`` (4,) within ``gate`` (χ²(2) at ``CONFIRM_PROBABILITY``) of the summed position
-        covariances. A fresh call's solution becomes the candidate the next ping is held to."""
+        without one re-reports the same solution, which cannot confirm itself), the window is
+        ``long_enough`` (``min_pings``), it is ``ready`` (every other test of a valid estimate,
+        √trace P ≤ ``confirm_sigma_m``, no competing hypothesis or a full window) and so was the
+        last ping's solution, whose newest state (4,) carried to ``t_s`` agrees with ``x`` (4,)
+        within ``gate`` (χ²(2) at ``CONFIRM_PROBABILITY``) of the summed position covariances.
+        A fresh call's ready solution becomes the candidate the next ping is held to, the window
+        long enough or not: so the first lock can come at ``min_pings``, not one ping after."""
         if not fresh:
             return False
         agrees = False
@@ -103,5 +110,5 @@ class Confirmation:
             factor = spd_factor(P[:2, :2] + (F @ P_last @ F.T + Q)[:2, :2])
             agrees = factor is not None and float(offset @ spd_solve(factor, offset)) <= self.gate
         self.candidate = (t_s, x.copy(), P.copy()) if ready else None
-        self.confirmed = agrees
-        return agrees
+        self.confirmed = agrees and long_enough
+        return self.confirmed

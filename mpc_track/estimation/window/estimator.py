@@ -62,7 +62,7 @@ from mpc_track.estimation.window.problem import (
     kept_ping,
     merge_ping,
     solve_window,
-    valid_window,
+    valid_fit,
 )
 from mpc_track.estimation.window.search import Search
 from mpc_track.estimation.window.starts import Fixes
@@ -460,11 +460,15 @@ class WindowEstimator(Counted[WindowCounts]):
         info["tentative"] = tentative
         info["stage"] = "fix" if tentative else "window"
         sigma = math.sqrt(max(float(P[0, 0] + P[1, 1]), 0.0))
-        valid = (valid_window(sol, flagged, len(self._kept), cfg)
+        sound = (valid_fit(sol, flagged, cfg)
                  and sigma <= cfg.max_position_sigma_m and float(np.hypot(x[2], x[3])) <= cfg.max_speed_mps)
+        valid = sound and not tentative
         if not self._confirmation.confirmed:  # a new track (docs/window-estimator.md, "Estimate")
-            ready = (valid and sigma <= cfg.confirm_sigma_m
-                     and (not competing(self._main(), self._hypotheses) or len(self._kept) == cfg.window_pings)
+            # ready: every test of a valid estimate but the window's length, so that the
+            # candidate a first lock is held to may come one ping before min_pings
+            full = len(self._kept) == cfg.window_pings
+            ready = (sound and sigma <= cfg.confirm_sigma_m
+                     and (full or not competing(self._main(), self._hypotheses, cfg.confirm_sigma_m))
                      and not far_source_fits(self._kept, self._range_sigma_m))
-            valid = self._confirmation.update(ready, t_s, x, P, bool(new))
+            valid = self._confirmation.update(ready, t_s, x, P, bool(new), long_enough=not tentative)
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)

@@ -34,7 +34,7 @@ from mpc_track.estimation.window.residuals import RIDGE, Posterior, ResidualEval
 from mpc_track.estimation.window.schedule import sequence_intervals
 
 __all__ = ["INTERVAL_TOLERANCE_S", "MERGE_S", "STATE", "Kept", "Problem", "Solution", "kept_ping", "merge_ping",
-           "random_interval_box", "solve_window", "valid_window", "whole_intervals"]
+           "random_interval_box", "solve_window", "valid_fit", "valid_window", "whole_intervals"]
 
 STATE = 5  # unknowns per ping: x (2), v (2), e (1)
 MERGE_S = 1.0  # two pings of one tag whose emissions are closer than this are one ping (pings are ~8 s apart)
@@ -358,9 +358,13 @@ def solve_window(kept: list[Kept], z0: np.ndarray, prior_mean: np.ndarray, prior
     return Solution(z, problem, converged, float(fvec @ fvec))
 
 
+def valid_fit(sol: Solution, flagged: np.ndarray, config: WindowConfig) -> bool:
+    """Whether the solution ``sol`` converged with at most ``max_late_fraction`` of its arrivals
+    ``flagged`` (the solution's): :func:`valid_window` but the window's length."""
+    return bool(sol.converged and np.count_nonzero(flagged) <= config.max_late_fraction * len(flagged))
+
+
 def valid_window(sol: Solution, flagged: np.ndarray, pings: int, config: WindowConfig) -> bool:
-    """Whether the solution ``sol`` of a window of ``pings`` pings may be reported: converged,
-    at least ``min_pings`` long, and with at most ``max_late_fraction`` of its arrivals
-    ``flagged`` (the solution's)."""
-    return bool(sol.converged and pings >= config.min_pings
-                and np.count_nonzero(flagged) <= config.max_late_fraction * len(flagged))
+    """Whether the solution ``sol`` of a window of ``pings`` pings may be reported: at least
+    ``min_pings`` long and :func:`valid_fit`."""
+    return pings >= config.min_pings and valid_fit(sol, flagged, config)

@@ -6,8 +6,9 @@ of the newest ``recheck_pings`` pings is flagged the same problem is also solved
 starts — the plain least-squares solution (every arrival Gaussian), a tolerant one (arrivals up
 to 6 σ late direct), a loose one (every step at the manoeuvre's q), a turn or a course change at
 each of those pings (:class:`~mpc_track.estimation.window.starts.Starts`) — and the lowest cost
-wins: one objective, no threshold. When the newest ping has a flagged arrival or the window is
-not valid, it is also solved cold (the broad prior in place of the arrival cost); the cheapest
+wins: one objective, no threshold. When the newest ping has a flagged arrival, the window is
+not valid or it holds fewer than ``COLD_START_PINGS`` pings, it is also solved cold (the broad
+prior in place of the arrival cost); the cheapest
 cold solution replaces the warm one when its cost without the arrival cost is lower by more
 than the χ²(4) quantile ``restart_probability``: a likelihood-ratio test that the arrival cost
 (4 dof) contradicts the window's data. Every other minimum found is returned as a hypothesis
@@ -28,10 +29,12 @@ from mpc_track.estimation.window.hypotheses import Hypothesis
 from mpc_track.estimation.window.problem import Kept, Solution, solve_window, valid_window
 from mpc_track.estimation.window.starts import Fixes, Starts
 
-__all__ = ["TOLERANT_EPSILON", "Search", "Searched"]
+__all__ = ["COLD_START_PINGS", "TOLERANT_EPSILON", "Search", "Searched"]
 
 # ε of the tolerant start: arrivals up to 6 σ late count as direct (exp(−6²/2))
 TOLERANT_EPSILON = math.exp(-18.0)
+# a window shorter than this is solved cold at each ping (what min_pings 4 did through validity)
+COLD_START_PINGS = 4
 
 
 @dataclass
@@ -101,7 +104,10 @@ class Search:
                 found.minima.append(Hypothesis(other, *ours))
         found.solution = warm
         flagged = warm.solved.flagged(warm.z)
-        doubt = bool(np.any(flagged[newest])) or not valid_window(warm, flagged, len(kept), self.config)
+        # the first pings are solved cold whatever min_pings: a start on the mirror root of the
+        # first fixes is left while the window is short (docs/window-estimator.md, "First lock")
+        doubt = (bool(np.any(flagged[newest])) or len(kept) < COLD_START_PINGS
+                 or not valid_window(warm, flagged, len(kept), self.config))
         if doubt and len(kept) >= 2:
             self._restart(kept, starts, found, epsilon)
         return found
