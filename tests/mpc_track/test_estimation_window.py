@@ -433,19 +433,23 @@ def test_a_mirror_root_track_loses_to_the_true_one_and_the_covariance_covers_bot
     assert not competing(est.chosen, list(est.hypotheses))
 
 
-def test_a_new_track_is_confirmed_at_min_pings_when_the_last_pings_solution_agrees_and_not_on_a_jump():
-    """Clean pings: the solution of the ping before ``min_pings`` is the candidate (every test
-    but the window's length), so the track is confirmed at ``min_pings`` itself — the third
-    ping at the default 3, the fourth at 4 — and never before a second ready solution agrees
-    (min_pings 2 still waits for the third ping: the first ping's solution is no candidate); a
-    call without a ping does not confirm; a start-up solution 5σ from the last one's is not
-    confirmed, 1σ is (the χ²(2) 0.99 gate is 9.21 on the summed covariance)."""
+def test_a_new_track_is_confirmed_at_lock_pings_when_the_last_pings_solution_agrees_and_not_on_a_jump():
+    """Clean pings: the solution of the ping before ``lock_pings`` is the candidate (every test
+    but the window's length), so the track is confirmed at ``lock_pings`` itself — ``min_pings``
+    with the tag's stable interval told (the third ping at the default 3), one more with the
+    emission times free — and never before a second ready solution agrees (min_pings 2 still
+    waits for the third ping: the first ping's solution is no candidate); a call without a ping
+    does not confirm; a start-up solution 5σ from the last one's is not confirmed, 1σ is (the
+    χ²(2) 0.99 gate is 9.21 on the summed covariance)."""
     assert WindowConfig().min_pings == 3
-    for min_pings, first in ((2, 2), (3, 2), (4, 3), (5, 4)):
-        estimates = _run(WindowEstimator(WindowConfig(min_pings=min_pings, **FLAT)), 6)
-        assert [e.valid for e in estimates] == [k >= first for k in range(6)], min_pings
-        assert estimates[first].info["stage"] == "window" and estimates[first - 1].info["tentative"] == (
-            first - 1 < min_pings - 1)
+    for burst_interval_s, extra in ((8.0, 0), (None, 1)):
+        for min_pings in (2, 3, 4, 5):
+            config = WindowConfig(min_pings=min_pings, burst_interval_s=burst_interval_s, **FLAT)
+            assert config.lock_pings == min_pings + extra
+            first = max(config.lock_pings, 3) - 1  # the index of the first valid estimate
+            estimates = _run(WindowEstimator(config), 6)
+            assert [e.valid for e in estimates] == [k >= first for k in range(6)], (burst_interval_s, min_pings)
+            assert estimates[first].info["stage"] == "window"
     P = np.diag([2.0, 2.0, 0.01, 0.01])  # 1 m² per axis in each solve: 2 m² summed
     for shift_sigmas, confirmed in ((5.0, False), (1.0, True)):
         confirmation = Confirmation(WindowConfig().process_noise_psd)

@@ -34,3 +34,18 @@ def test_the_first_valid_estimate_comes_at_the_third_ping_a_ping_before_min_ping
     old_pings, old_error_m = _first_lock(seed, (("min_pings", 4),))
     assert pings == 3 and old_pings >= 4
     assert error_m < 5.0 and old_error_m < 5.0  # σ of a fix here ≈ 2 m: no false lock (> 25 m)
+
+
+def test_with_the_emission_times_free_the_lock_waits_a_ping_more_and_is_not_taken_50_m_off():
+    """paper-r50-harsh-random told only the intervals' range (the emission times free, one
+    unknown a ping): seed 21's window locked at its third ping 50 m off (σ 8 m) when it waited
+    for ``min_pings`` alone; waiting one ping more it locks 5 m off."""
+    config = WindowConfig(interval_range_s=scenarios.RANDOM_INTERVALS_S)
+    assert config.tag_schedule is None and config.lock_pings == config.min_pings + 1
+    scenario = scenarios.get_scenario("paper-r50-harsh-random").with_overrides(duration_s=200.0)
+    record = simulate(scenario, SimulationConfig(seed=21, estimator="window", window_options=(
+        ("interval_sequence_s", None), ("interval_range_s", scenarios.RANDOM_INTERVALS_S))))
+    valid = np.all(np.isfinite(record.estimates), axis=1)
+    assert valid.any()
+    first = int(np.argmax(valid))
+    assert np.linalg.norm(record.estimates[first] - record.target_at_sample[first]) < 25.0

@@ -44,8 +44,9 @@ class WindowConfig:
         Pings in the window before the estimate is valid, 2 ≤ ``min_pings`` ≤ K. 3: a new track
         is confirmed at the third ping when the second's solution passed every other test and
         agrees with it (docs/window-estimator.md, "First lock": paper-r50's first valid
-        estimate at the median third ping, the fifth before); 2 locked at the second ping but
-        not honestly (two pings fit any velocity: false first locks with multipath).
+        estimate at the median third ping, the fifth before), at the fourth with the emission
+        times free (:attr:`lock_pings`); 2 locked at the second ping but not honestly (two
+        pings fit any velocity: false first locks with multipath).
     process_noise_psd : float
         q of the constant-velocity model, m²/s³, > 0.
     motion_loss : {"mixture", "huber"}
@@ -223,6 +224,15 @@ class WindowConfig:
             raise EstimationError("interval_sequence_s (a known sequence) excludes burst_interval_s and "
                                   "interval_range_s: set one of the three")
         object.__setattr__(self, "interval_sequence_s", sequence)
+
+    @property
+    def lock_pings(self) -> int:
+        """Pings in the window before a new track may be confirmed: ``min_pings``, one more
+        (up to K) when the emission times are free (no :attr:`tag_schedule`): each ping then
+        brings an unknown of its own, and three pings of three receivers leave two redundant
+        arrivals to see a late one by, against four with the schedule (docs/window-estimator.md,
+        "First lock")."""
+        return min(self.min_pings + (self.tag_schedule is None), self.window_pings)
 
     @property
     def tag_schedule(self) -> float | tuple[float, ...] | None:

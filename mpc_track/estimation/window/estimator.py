@@ -470,5 +470,6 @@ class WindowEstimator(Counted[WindowCounts]):
             ready = (sound and sigma <= cfg.confirm_sigma_m
                      and (full or not competing(self._main(), self._hypotheses, cfg.confirm_sigma_m))
                      and not far_source_fits(self._kept, self._range_sigma_m))
-            valid = self._confirmation.update(ready, t_s, x, P, bool(new), long_enough=not tentative)
+            valid = self._confirmation.update(ready, t_s, x, P, bool(new),
+                                              long_enough=len(self._kept) >= cfg.lock_pings)
         return Estimate(t_s, x[:2].copy(), x[2:].copy(), P, valid=bool(valid), info=info)
