@@ -50,9 +50,10 @@ from mpc_track.errors import ConfigError, MpcTrackError
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink import LinkSpecError, parse_connection
 from mpc_track.services.service.fish_beacon import GCS_TAGS, MAX_GCS_RATE_HZ
+from mpc_track.services.service.geofence import Geofence, inside_the_fence
 from mpc_track.services.service.tracker_table import refuse_moved_keys, tracker_from_table
 from mpc_track.services.water_file import SHIPPED, LoadedWater, load_water, shipped_water_path, water_file_origin
-from mpc_track.shore import WaterConfig
+from mpc_track.shore import DEFAULT_ALLOWANCE_M, WaterConfig
 
 __all__ = ["COMMAND_FORMS", "BoatSpec", "ServiceConfig", "load_service_config", "service_config_from_dict"]
 
@@ -197,6 +198,8 @@ class ServiceConfig:
     tracker: TrackerConfig = None  # type: ignore[assignment]
     # the water file as read by __post_init__: the start-up, the fence and the page take it from here
     _loaded_water: LoadedWater | None = field(default=None, init=False, repr=False, compare=False)
+    # the boats' fence of that water and the margin the file asked for (the water's own may be raised to it)
+    _fence: tuple[Geofence, float] | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if not self.boats:
@@ -252,6 +255,10 @@ class ServiceConfig:
             object.__setattr__(self, "water", str(shipped_water_path(self.water)))
         if self.water is not None:
             loaded = self._read_water()
+            if self.geofence:  # every plan inside the boats' own fence, whose edge lies inside the water
+                fenced, fence = inside_the_fence(loaded, DEFAULT_ALLOWANCE_M)
+                object.__setattr__(self, "_fence", (fence, loaded.water.margin_m))
+                loaded = fenced
             object.__setattr__(self, "_loaded_water", loaded)
             object.__setattr__(self, "origin", (loaded.origin.lat_deg, loaded.origin.lon_deg))
             object.__setattr__(self, "tracker", replace(self.tracker, water=WaterConfig.of(loaded.water)))
@@ -284,6 +291,13 @@ class ServiceConfig:
         if self._loaded_water is None:
             raise ConfigError("no water file configured (water = \"FILE.geojson\")")
         return self._loaded_water
+
+    def fence(self) -> tuple[Geofence, float] | None:
+        """The boats' fence of the water and the margin the water file (or ``water_margin_m``)
+        asked for, m; the loaded water's margin is raised above it where the fence needs
+        (:func:`~mpc_track.services.service.geofence.inside_the_fence`). None: no water, or
+        ``geofence = false``."""
+        return self._fence
 
     def _read_water(self) -> LoadedWater:
         """Read :attr:`water` around the configured origin, else the file's; ConfigError if unusable."""

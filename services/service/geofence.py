@@ -13,16 +13,20 @@ says how far its edge lies inside, and the service warns when it is too far.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink.fence import FENCE_STORAGE_BYTES, FenceItem, FenceSpecError, fence_items
 from mpc_track.services.service.errors import ServiceError
+from mpc_track.services.water_file import LoadedWater
 from mpc_track.water import Water
 
-__all__ = ["INSETS_M", "Geofence", "fence_from_water"]
+__all__ = ["ARDUROVER_FENCE_MARGIN_M", "INSETS_M", "Geofence", "fence_from_water", "inside_the_fence"]
+
+#: ArduPilot Rover's FENCE_MARGIN default, m: where its avoidance stops a boat short of the fence
+ARDUROVER_FENCE_MARGIN_M = 2.0
 
 #: the shrink-and-simplify distances tried, m
 INSETS_M = (1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
@@ -69,3 +73,19 @@ def fence_from_water(water: Water, origin: MissionOrigin, storage_bytes: int = F
         return Geofence(items, sum(len(r) for r in inclusion + exclusion), 2.0 * inset)
     raise ServiceError(f"the water does not make a fence the boats can store ({reason}): simplify its "
                        "shore, or run without the boats' fence (geofence = false)")
+
+
+def inside_the_fence(loaded: LoadedWater, allowance_m: float) -> tuple[LoadedWater, Geofence]:
+    """The boats' fence of ``loaded``'s water, and that water with its margin raised where the
+    fence needs it: every plan keeps margin + ``allowance_m`` from the shore, and must keep
+    ArduPilot's FENCE_MARGIN inside a fence whose edge lies up to ``inset_m`` inside the water,
+    so margin ≥ inset + FENCE_MARGIN − allowance. Against the firmware a fence 16 m inside the
+    lake and boats planned 13 m from its shore met: every fenced one-hour soak had boats stopped
+    at the fence (HOLD) and drifting out of the formation (docs/soak.md)."""
+    fence = fence_from_water(loaded.water, loaded.origin)
+    needed = fence.inset_m + ARDUROVER_FENCE_MARGIN_M - allowance_m
+    if needed <= loaded.water.margin_m:
+        return loaded, fence
+    water = loaded.water
+    return replace(loaded, water=type(water)(water.area, water.no_go, needed)), fence
+

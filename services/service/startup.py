@@ -23,14 +23,12 @@ from mpc_track.services.mavlink import Boat, CommandError, Link, LinkError
 from mpc_track.services.mavlink.fence import install_fence
 from mpc_track.services.service.config import ServiceConfig
 from mpc_track.services.service.errors import ServiceError
-from mpc_track.services.service.geofence import Geofence, fence_from_water
+from mpc_track.services.service.geofence import ARDUROVER_FENCE_MARGIN_M, Geofence
 from mpc_track.services.service.operator import MODE_TIMEOUT_WALL_S
 from mpc_track.services.water_file import save_water
 
-__all__ = ["ARDUROVER_FENCE_MARGIN_M", "STREAM_RATES_HZ", "hold_boats", "prepare_boat", "start_up"]
+__all__ = ["STREAM_RATES_HZ", "hold_boats", "prepare_boat", "start_up"]
 
-#: ArduPilot Rover's FENCE_MARGIN default, m: where its avoidance stops a boat short of the fence
-ARDUROVER_FENCE_MARGIN_M = 2.0
 #: Rates asked of every boat at start (Hz of its clock); GLOBAL_POSITION_INT's is configurable.
 STREAM_RATES_HZ = {"SYSTEM_TIME": 1.0, "BATTERY_STATUS": 1.0, "ATTITUDE": 2.0}
 
@@ -93,20 +91,19 @@ async def _hear_boats(link: Link, config: ServiceConfig, say: Callable[[str], No
 
 def _geofence(config: ServiceConfig, say: Callable[[str], None]) -> Geofence | None:
     """The boats' fence of the configured water (None: no water, or ``geofence = false``), and
-    a word when its edge lies so far inside the water that the autopilot may stop a boat the
-    planner sends near the shore (:mod:`~mpc_track.services.service.geofence`)."""
-    if config.water is None or not config.geofence:
+    what it asked of the planner: a margin raised so that every plan keeps the autopilot's
+    FENCE_MARGIN inside it (:func:`~mpc_track.services.service.geofence.inside_the_fence`)."""
+    fenced = config.fence()
+    if fenced is None:
         return None
+    fence, asked_m = fenced
+    say(f"geofence: {fence.vertices} vertices, its edge up to {fence.inset_m:g} m inside the water")
     water = config.tracker.water
     assert water is not None  # the configuration sets it from config.water
-    loaded = config.loaded_water()
-    fence = fence_from_water(loaded.water, loaded.origin)
-    say(f"geofence: {fence.vertices} vertices, its edge up to {fence.inset_m:g} m inside the water")
-    planned_m = water.allowance_m  # beyond the margin: how far inside the planner keeps the boats anyway
-    if fence.inset_m > water.margin_m + planned_m - ARDUROVER_FENCE_MARGIN_M:
-        say(f"geofence: its edge may lie {fence.inset_m:g} m inside the water, more than the planner keeps "
-            f"from the shore ({water.margin_m + planned_m:g} m, less the autopilot's {ARDUROVER_FENCE_MARGIN_M:g} m "
-            "fence margin): near an intricate shore the autopilot may stop a boat short of its waypoint")
+    if water.margin_m > asked_m:
+        say(f"geofence: the planner keeps {water.margin_m:g} m from the shore, not {asked_m:g} m, so that no plan "
+            f"lies within the autopilot's {ARDUROVER_FENCE_MARGIN_M:g} m of the fence (geofence = false: the "
+            "margin as asked, without the boats' own barrier)")
     return fence
 
 

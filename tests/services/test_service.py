@@ -342,5 +342,8 @@ async def test_with_a_water_file_every_boat_gets_its_geofence_and_the_run_keeps_
     kept = load_water(tmp_path / "water.geojson")
     assert kept.water.navigable.symmetric_difference(load_water(lake).water.navigable).area < 1e-3  # m²
     header, _ = read_run_log(tmp_path / "run.jsonl")
-    assert header["tracker"]["water"]["margin_m"] == 10.0
+    # the file's 10 m, raised so that every plan keeps the autopilot's FENCE_MARGIN inside the fence
+    fence, asked_m = service.config.fence()
+    assert asked_m == 10.0 and header["tracker"]["water"]["margin_m"] == fence.inset_m + 2.0 - 3.0 > asked_m
+    assert any("the planner keeps" in line for line in service.status_lines)
     assert replay(tmp_path / "run.jsonl").identical

@@ -113,3 +113,41 @@ def test_a_shipped_water_is_taken_by_its_name_as_simulate_takes_it(tmp_path):
     assert named.origin == by_file.origin
     with pytest.raises(ConfigError, match="cannot read the water file"):
         config_of(tmp_path, 'boats = [1, 2, 3]\nwater = "lake-shores"\n')
+
+
+def test_with_the_boats_fence_every_plan_keeps_the_autopilots_margin_inside_it(tmp_path):
+    """The fence of the shipped lake lies up to 2d inside the water; the planner's keep area
+    (its margin and allowance from the shore) must lie FENCE_MARGIN inside the fence the boats
+    store, rebuilt here from the items themselves (lat/lon × 1e7 → ENU)."""
+    import numpy as np
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+    from shapely.geometry import Polygon
+
+    from mpc_track.services.service.geofence import ARDUROVER_FENCE_MARGIN_M
+
+    fenced = config_of(tmp_path, 'boats = [1, 2, 3]\nwater = "lake-shore"\n')
+    asked = config_of(tmp_path, 'boats = [1, 2, 3]\nwater = "lake-shore"\ngeofence = false\n')
+    fence, asked_m = fenced.fence()
+    assert asked.fence() is None and asked_m == asked.tracker.water.margin_m == 10.0
+    water = fenced.tracker.water
+    assert water.margin_m == max(asked_m, fence.inset_m + ARDUROVER_FENCE_MARGIN_M - water.allowance_m) > asked_m
+    origin = fenced.loaded_water().origin
+    inclusion, exclusion, k = [], [], 0
+    while k < len(fence.items):  # each polygon: param1 vertices in a row
+        count, item = int(fence.items[k].param1), fence.items[k]
+        east, north = origin.to_enu(np.array([i.lat_e7 for i in fence.items[k:k + count]]) / 1e7,
+                                    np.array([i.lon_e7 for i in fence.items[k:k + count]]) / 1e7)
+        ring = Polygon(np.column_stack([east, north]))
+        inside = item.command == mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+        (inclusion if inside else exclusion).append(ring)
+        k += count
+    stored = inclusion[0]
+    for polygon in inclusion[1:]:
+        stored = stored.union(polygon)
+    for hole in exclusion:
+        stored = stored.difference(hole)
+    keep = fenced.loaded_water().water.navigable.buffer(-(water.margin_m + water.allowance_m))
+    assert stored.buffer(-ARDUROVER_FENCE_MARGIN_M + 0.01).contains(keep)
+    # with the margin as asked, the keep area reaches beyond what the autopilot lets the boats reach
+    asked_keep = asked.loaded_water().water.navigable.buffer(-(asked_m + water.allowance_m))
+    assert not stored.buffer(-ARDUROVER_FENCE_MARGIN_M).contains(asked_keep)
