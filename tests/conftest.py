@@ -35,11 +35,12 @@ INTEGRATION = (
 """Test files and folders (below tests/) of the integration tier."""
 
 REAL_TIME = ("ardupilot/", "conformance/", "services/test_web_browser.py", "services/test_report_browser.py",
-             "services/test_web_follow_live.py", "services/test_soak.py")
+             "services/test_web_follow_live.py", "services/test_soak.py", "services/test_service_follow.py")
 """The tests whose clocks are other processes' (ArduPilot's firmware, a browser over a running
 mission): one worker runs them one after another (the ``realtime`` xdist group; pyproject's
 ``--dist loadgroup``), so that two of them never share the two cores. Under each other's load
-a firmware's failsafe was timed 0.5 s late and the page's acknowledgement took over 30 s."""
+a firmware's failsafe was timed 0.5 s late and the page's acknowledgement took over 30 s; beside
+the firmware's soak (three SITL boats) the two-tag follow test's second track locked 14 samples late."""
 
 
 def pytest_collection_modifyitems(config, items):

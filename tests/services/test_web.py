@@ -233,7 +233,9 @@ async def test_the_follow_control_over_http_reaches_the_next_sample(tmp_path):
             async with aiohttp.ClientSession(timeout=aiohttp.ClientTimeout(total=20)) as http:
                 async with http.ws_connect(base + "ws") as ws:
                     hello = await ws.receive_json(timeout=10)
-                    assert hello["water"]["margin_m"] == 10.0 and len(hello["water"]["area"]) == 1
+                    # the file's 10 m, raised by the service so that every plan keeps inside the boats' fence
+                    assert hello["water"]["margin_m"] == service.config.tracker.water.margin_m > 10.0
+                    assert len(hello["water"]["area"]) == 1
 
                     async def follow(value, **kwargs):
                         async with http.post(base + "api/control", json={"action": "follow", "value": value},
