@@ -61,7 +61,10 @@ def test_kill_9_leaves_the_boats_to_their_gcs_failsafe_and_a_restart_takes_them_
         killed_at = [w.boot_s for w in watches]
         marks = [w.mark() for w in watches]
         first.kill9()
-        limit_s = FIELD_PARAMS["FS_GCS_TIMEOUT"] + FS_TIMEOUT_S + 2.0
+        # + 3 s: the kill's boot time is the watcher's last message before it (the service's last
+        # heartbeat to the boat may be a second older), and a starved firmware's clock runs on
+        # unevenly (8.66 s once in CI beside other tests, against 8.5 s allowed then)
+        limit_s = FIELD_PARAMS["FS_GCS_TIMEOUT"] + FS_TIMEOUT_S + 3.0
         for boat, watch, t0, mark in zip(boats, watches, killed_at, marks):
             held = watch.wait_state("HOLD", None, 3.0 * limit_s / SPEEDUP + 5.0, since=mark)
             text = watch.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("GCS Failsafe")
