@@ -8,12 +8,13 @@ trusted: a fix is a jump when
     ‖x − x_trusted‖ > v_jump · (t − t_trusted) + margin,
 
 v_jump above what the boat can do (the duckling's 1.5 m/s, twice) and the margin above two
-fixes' noise. A jumped boat is taken as not alive for the sample — it holds, and the others are
-planned without it — until a fix agrees with its trusted one again (the glitch is over), or its
-fixes have agreed with one another for ``accept_after_s`` (it really is there: towed, or a
-trusted fix that was itself the glitch). A boat not alive is not checked; its trusted fix ages, so
-the move allowed grows with the time it was away. The state is the tracker's inputs alone, so a
-replay meets every jump where the run did.
+fixes' noise. A jumped boat is taken as not alive — it holds, and the others are planned
+without it — while its fixes follow the jumped one; until one comes back within what the trusted
+fix allows (the glitch is over), or the jumped fixes have agreed with one another for
+``accept_after_s`` (it really is there: towed, or a trusted fix that was itself the glitch).
+A boat not alive is not checked; its trusted fix ages, so the move allowed grows with the time
+it was away. The state is the tracker's inputs alone, so a replay meets every jump where the
+run did.
 """
 
 from __future__ import annotations

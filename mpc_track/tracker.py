@@ -350,7 +350,7 @@ class Tracker:
         """The step's commands for the boats alive whose fix is no GPS jump
         (:mod:`mpc_track.gps_check`), and what the check said."""
         alive, jumps = self._gps.screen(t_s, np.asarray(fleet.positions, float), np.asarray(fleet.alive, bool))
-        if jumps or not np.array_equal(alive, fleet.alive):
+        if not np.array_equal(alive, fleet.alive):
             fleet = replace(fleet, alive=alive)
         commands = self._commands(t_s, fleet, estimate, overrides, estimation_s, observation, detections)
         return replace(commands, planned_for=alive, events=jumps + commands.events)

@@ -34,7 +34,7 @@ import pandas as pd
 from mpc_track.errors import ConfigError
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.runs.record import RunRecord
-from mpc_track.services.runs.runlog import RunLogError, read_json_lines
+from mpc_track.services.runs.runlog import RunLogError, read_json_lines, session_logs
 
 __all__ = ["DEFAULT_CODESPACE", "SIMULATED_EPOCH_UNIX_S", "RunTables", "UtmZone", "read_run_tables", "utc_text"]
 
@@ -149,15 +149,6 @@ def read_run_tables(directory: str | Path) -> RunTables:
     return RunTables(directory, geo.origin, geo.epoch, geo.utm, fish, boats, detections, water,
                      config.channel.receiver_depth_m)
 
-
-def session_logs(directory: Path) -> list[Path]:
-    """The run logs of ``directory`` in order: ``run.jsonl``, then ``run-2.jsonl``, … — the
-    sessions of a service that was stopped or killed and restarted into the same directory
-    (:func:`~mpc_track.services.service.records.run_directory_files`)."""
-    logs = [directory / "run.jsonl"]
-    while (directory / f"run-{len(logs) + 1}.jsonl").is_file():
-        logs.append(directory / f"run-{len(logs) + 1}.jsonl")
-    return logs
 
 
 def _origin(facts: dict, water_path: Path | None) -> MissionOrigin:

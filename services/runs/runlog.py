@@ -35,6 +35,17 @@ LOG_VERSION = 2
 _FLEET_FIELDS = ("positions", "headings_rad", "speeds_mps", "battery_wh", "alive")
 
 
+def session_logs(directory: str | Path) -> list[Path]:
+    """The run logs of run directory ``directory`` in the order they ran: ``run.jsonl``, then
+    ``run-2.jsonl``, … — the sessions of a service stopped or killed and restarted into it
+    (:func:`~mpc_track.services.service.records.run_directory_files` names them)."""
+    directory = Path(directory)
+    logs = [directory / "run.jsonl"]
+    while (directory / f"run-{len(logs) + 1}.jsonl").is_file():
+        logs.append(directory / f"run-{len(logs) + 1}.jsonl")
+    return logs
+
+
 class RunLogError(MpcTrackError, ValueError):
     """A run log that cannot be read or replayed; the message says which line and why."""
 

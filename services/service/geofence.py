@@ -8,7 +8,8 @@ smallest of :data:`INSETS_M` whose fence fits. Inside the water, because a barri
 boat onto the land in a bay is none; but the planner keeps its boats margin + allowance from the
 shore, and ArduPilot stops them FENCE_MARGIN short of the fence, so a fence whose edge lies more
 than that inside the water can stop a boat where the planner sent it: :func:`fence_from_water`
-says how far its edge lies inside, and the service warns when it is too far.
+says how far its edge lies inside, and :func:`inside_the_fence` raises the planner's margin so
+that no plan lies there.
 """
 
 from __future__ import annotations
@@ -86,6 +87,4 @@ def inside_the_fence(loaded: LoadedWater, allowance_m: float) -> tuple[LoadedWat
     needed = fence.inset_m + ARDUROVER_FENCE_MARGIN_M - allowance_m
     if needed <= loaded.water.margin_m:
         return loaded, fence
-    water = loaded.water
-    return replace(loaded, water=type(water)(water.area, water.no_go, needed)), fence
-
+    return replace(loaded, water=Water(loaded.water.area, loaded.water.no_go, needed)), fence

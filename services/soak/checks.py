@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mpc_track.services.geodesy import MissionOrigin
 from mpc_track.services.mavlink.tlog_audit import GCS_SYSID, read_tlog
-from mpc_track.services.runs.runlog import read_run_records, replay
+from mpc_track.services.runs.runlog import read_run_records, replay, session_logs
 from mpc_track.water import Water
 
 __all__ = ["Session", "check_commands", "check_lag", "check_log", "check_replay", "sessions"]
@@ -55,8 +55,7 @@ class Session:
 
 def sessions(run_dir: Path) -> list[Session]:
     """The run directory's sessions, in the order they ran."""
-    logs = [p for p in Path(run_dir).glob("run*.jsonl") if re.fullmatch(r"run(-\d+)?\.jsonl", p.name)]
-    return sorted((Session(p) for p in logs), key=lambda s: s.number)
+    return [Session(p) for p in session_logs(run_dir) if p.is_file()]
 
 
 def _result(checks: int, violations: list) -> dict:

@@ -160,4 +160,3 @@ def _unexplained(flagged: np.ndarray, ping_of: np.ndarray, among: np.ndarray, la
     late = np.bincount(pings, weights=flagged[among])
     heard = np.bincount(pings)
     return bool(np.any(late > np.floor(heard * late_probability)))
-
